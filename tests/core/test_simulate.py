@@ -1,0 +1,199 @@
+"""The simulator against its own physics and bookkeeping."""
+
+import math
+
+import numpy as np
+import pytest
+
+from napari_mems_kin import InputError, simulate
+from napari_mems_kin.demo import _pooled_sd
+from napari_mems_kin.precision import localization_precision
+from napari_mems_kin.simulate import _rotation, simulate_truth, simulation_parameters
+
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0)
+
+
+def _windows(stack, truth, half_px):
+    """Per (frame, particle): the pixels around the particle and their pixel coordinates."""
+    for row in truth.particles.itertuples():
+        cx, cy = int(round(row.x_px)), int(round(row.y_px))
+        window = stack[row.frame, cy - half_px : cy + half_px + 1, cx - half_px : cx + half_px + 1]
+        ys, xs = np.mgrid[cy - half_px : cy + half_px + 1, cx - half_px : cx + half_px + 1]
+        yield row, window.astype(np.float64), xs, ys
+
+
+def test_photons_per_particle_within_poisson_error():
+    stack, truth = simulate("small", n_positions=10, background_photons=0.0, **QUIET)
+    p = truth.parameters
+    per_frame = stack.reshape(p.n_frames, -1).sum(axis=1, dtype=np.float64) / p.n_particles
+    mean = per_frame.mean()
+    standard_error = math.sqrt(p.photons / (p.n_particles * p.n_frames))
+    assert abs(mean - p.photons) < 4 * standard_error
+    # and each particle alone, inside +-7 sigma
+    half = int(math.ceil(7 * p.sigma_nm / p.pixel_size_nm))
+    sums = np.array([w.sum() for _, w, _, _ in _windows(stack, truth, half)])
+    assert np.all(np.abs(sums - p.photons) < 5 * math.sqrt(p.photons))
+
+
+def test_psf_width_from_image_moments_within_2_percent():
+    stack, truth = simulate("small", n_positions=3, background_photons=0.0, **QUIET)
+    p = truth.parameters
+    sigma_px = p.sigma_nm / p.pixel_size_nm
+    half = int(math.ceil(7 * sigma_px))
+    for row, w, xs, ys in _windows(stack, truth, half):
+        total = w.sum()
+        mx, my = (w * xs).sum() / total, (w * ys).sum() / total
+        var_x = (w * (xs - mx) ** 2).sum() / total
+        var_y = (w * (ys - my) ** 2).sum() / total
+        # Integrating over a pixel adds a^2/12 to the variance of pixel-centre moments.
+        for variance in (var_x, var_y):
+            assert math.sqrt(variance - 1 / 12) == pytest.approx(sigma_px, rel=0.02)
+        assert mx == pytest.approx(row.x_px, abs=0.02)
+        assert my == pytest.approx(row.y_px, abs=0.02)
+
+
+def test_steps_are_differences_of_poses():
+    truth = simulate_truth(simulation_parameters("small", n_transients=2, drift_nm_per_frame=(0.3, -0.1)))
+    poses, steps = truth.poses, truth.steps
+    assert len(steps) == len(poses) - 1
+    np.testing.assert_allclose(steps["dx_nm"], np.diff(poses["x_nm"]), atol=1e-9)
+    np.testing.assert_allclose(steps["dy_nm"], np.diff(poses["y_nm"]), atol=1e-9)
+    np.testing.assert_allclose(steps["dtheta_urad"], np.diff(poses["theta_urad"]), atol=1e-9)
+    np.testing.assert_allclose(steps["distance_nm"], np.hypot(steps["dx_nm"], steps["dy_nm"]))
+    # two frames per position: odd intervals are steps, even ones rests with no motion
+    assert list(steps["kind"][:4]) == ["rest", "step", "rest", "step"]
+    rests = steps[steps["kind"] == "rest"]
+    assert np.all(rests["distance_nm"] == 0) and np.all(rests["dtheta_urad"] == 0)
+    assert (poses["theta_urad"].iloc[0], poses["frame"].iloc[-1]) == (0.0, truth.parameters.n_frames - 1)
+
+
+def test_particles_are_the_rigid_body_moved_by_pose_plus_camera_offset():
+    truth = simulate_truth(
+        simulation_parameters("small", n_reference=3, drift_random_walk_nm=0.5, rotation_jitter_urad=500.0)
+    )
+    p, poses = truth.parameters, truth.poses
+    centre = poses[["x_nm", "y_nm"]].to_numpy()
+    shift = poses[["camera_dx_nm", "camera_dy_nm"]].to_numpy()
+    theta = poses["theta_urad"].to_numpy() * 1e-6
+    phi = poses["camera_dtheta_urad"].to_numpy() * 1e-6
+    expected_device = centre[:, None] + np.einsum("tij,nj->tni", _rotation(theta + phi), truth.body_nm) + shift[:, None]
+    expected_reference = (
+        centre[:, None]
+        + np.einsum("tij,tnj->tni", _rotation(phi), truth.reference_nm[None] - centre[:, None])
+        + shift[:, None]
+    )
+    expected = np.concatenate([expected_device, expected_reference], axis=1)
+    n_all = p.n_particles + p.n_reference
+    got = truth.particles[["x_nm", "y_nm"]].to_numpy().reshape(p.n_frames, n_all, 2)
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+    np.testing.assert_allclose(truth.particles["x_px"] * p.pixel_size_nm, truth.particles["x_nm"])
+    # the device centroid is the pose: the body is centred on its centroid
+    np.testing.assert_allclose(got[:, : p.n_particles].mean(axis=1), centre + shift, atol=1e-6)
+    np.testing.assert_allclose(poses["observed_x_nm"], centre[:, 0] + shift[:, 0])
+    # references stay put in the sample frame: with the camera motion removed they do not move
+    assert np.ptp(truth.reference_nm, axis=0).min() > 0
+    assert set(truth.particles["role"]) == {"device", "reference"}
+
+
+def test_same_seed_same_stack_and_other_seed_other_stack():
+    a, truth_a = simulate("small", n_positions=3, seed=7)
+    b, truth_b = simulate("small", n_positions=3, seed=7)
+    c, _ = simulate("small", n_positions=3, seed=8)
+    np.testing.assert_array_equal(a, b)
+    assert truth_a.particles.equals(truth_b.particles)
+    assert not np.array_equal(a, c)
+
+
+def test_curvature_heading_and_step_distribution():
+    truth = simulate_truth(simulation_parameters("paper", n_positions=3000, n_transients=0, heading_rad=0.5))
+    steps = truth.steps[truth.steps["kind"] == "step"]
+    # rotation per path length: urad per nm equals rad per mm
+    np.testing.assert_allclose(steps["dtheta_urad"] / steps["distance_nm"], -1.91, rtol=1e-9)
+    se = 10.6 / math.sqrt(len(steps))
+    assert abs(steps["distance_nm"].mean() - 47.3) < 4 * se
+    assert steps["distance_nm"].std() == pytest.approx(10.6, rel=0.06)
+    first = steps.iloc[0]
+    assert math.atan2(first["dy_nm"], first["dx_nm"]) == pytest.approx(0.5, abs=1e-3)
+
+
+def test_transients_are_planted_aperiodically():
+    truth = simulate_truth(simulation_parameters("paper", n_positions=300, n_transients=3, step_sd_nm=0.0))
+    transients = truth.transients
+    assert len(transients) == 3
+    steps = truth.steps[truth.steps["kind"] == "step"].reset_index(drop=True)
+    for row in transients.itertuples():
+        segment = steps["distance_nm"].iloc[row.start_interval_step : row.start_interval_step + row.length_steps]
+        assert segment.iloc[0] == pytest.approx(47.3 * row.depth_fraction)
+        assert np.all(np.diff(segment) > 0)  # recovers step by step
+    outside = steps["transient_fraction"] == 1.0
+    np.testing.assert_allclose(steps.loc[outside, "distance_nm"], 47.3)
+    assert len(set(np.diff(transients["start_interval_step"]))) > 1 or len(transients) < 3
+
+
+def test_drift_is_linear_plus_random_walk():
+    truth = simulate_truth(simulation_parameters("small", drift_nm_per_frame=(0.5, -0.25), **QUIET))
+    frames = truth.poses["frame"].to_numpy()
+    np.testing.assert_allclose(truth.poses["camera_dx_nm"], 0.5 * frames)
+    np.testing.assert_allclose(truth.poses["camera_dy_nm"], -0.25 * frames)
+    walk = simulate_truth(simulation_parameters("small", drift_random_walk_nm=1.0, **QUIET))
+    increments = np.diff(walk.poses["camera_dx_nm"])
+    assert increments.std() == pytest.approx(1.0, rel=0.3)
+
+
+def test_paper_preset_size_and_uncertainty_near_the_paper():
+    truth = simulate_truth(simulation_parameters("paper"))
+    p = truth.parameters
+    height, width = truth.field_shape_px
+    assert 0.6e9 < p.n_frames * height * width * 2 < 0.8e9
+    # the whole path and constellation fit inside the field with the margin
+    assert truth.particles["x_px"].min() > 3 and truth.particles["x_px"].max() < width - 4
+    assert truth.particles["y_px"].min() > 3 and truth.particles["y_px"].max() < height - 4
+    positions = truth.poses["position"].to_numpy()
+    centroid = localization_precision(p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles)
+    for axis in ("observed_x_nm", "observed_y_nm"):
+        pooled = math.hypot(_pooled_sd(truth.poses[axis].to_numpy(), positions), centroid)
+        assert pooled == pytest.approx(0.9, rel=0.1)
+
+
+def test_bleaching_rgb_and_saturation():
+    stack, truth = simulate("small", n_positions=4, rgb=True, bleach_particles=[0], bleach_start_frame=2,
+                            bleach_time_constant_frames=1.0)
+    assert stack.shape[-1] == 3 and stack.dtype == np.uint16
+    red, green, blue = (stack[..., k].astype(float) for k in range(3))
+    assert green.max() > 10 * red.max() and red.max() < 60 and blue.max() < 60
+    photons = truth.particles.query("particle == 0")["photons"].to_numpy()
+    np.testing.assert_allclose(photons[:3], [257000, 257000, 257000])
+    np.testing.assert_allclose(photons[3:], 257000 * np.exp(-np.arange(1, 6)))
+    saturated, _ = simulate("small", n_positions=1, bit_depth=12, photons=2e6)
+    assert saturated.max() == 4095
+    small, _ = simulate("small", n_positions=1, bit_depth=8, photons=2000)
+    assert small.dtype == np.uint8
+
+
+def test_camera_gain_offset_and_read_noise():
+    stack, truth = simulate("small", n_positions=1, gain_adu_per_photon=2.0, offset_adu=100, read_noise_e=3.0, **QUIET)
+    background = np.median(stack[0])
+    assert background == pytest.approx(100 + 2 * 15, abs=2)
+    corner = stack[0, :20, :20].astype(float)
+    assert corner.std() == pytest.approx(2 * math.sqrt(15 + 9), rel=0.15)
+
+
+@pytest.mark.parametrize(
+    "overrides, words",
+    [
+        (dict(photons=-5.0), "photons"),
+        (dict(n_particles=0), "n_particles"),
+        (dict(field_shape_px=(60, 60)), "do not fit"),
+        (dict(min_separation_nm=20000.0), "cannot place"),
+        (dict(sigma_nm=0.0), "sigma"),
+        (dict(no_such_thing=1), "unknown simulation parameter"),
+    ],
+)
+def test_nonsense_parameters_are_clear_errors(overrides, words):
+    with pytest.raises(InputError, match=words):
+        simulate("small", n_positions=2, **overrides)
+
+
+def test_unknown_preset():
+    with pytest.raises(InputError, match="unknown preset"):
+        simulate("huge")
