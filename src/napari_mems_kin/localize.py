@@ -1,0 +1,346 @@
+"""Steps 1–3 on every frame of a stack: the localization table.
+
+Frames are read one at a time (from a memory map where the file allows), converted to float64
+photons (``(ADU - offset) / gain``), detected (Step 1), seeded by eq. (4) (Step 2) and fitted in
+batches of many frames (Step 3). Fits that go wrong are kept and flagged, never dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, fields
+
+import numpy as np
+import pandas as pd
+
+from .detect import DetectionParameters, detect_frame
+from .errors import InputError
+from .fit import STATUS_NAMES, fit_ragged, initial_estimate
+from .precision import localization_precision
+
+__all__ = ["LOCALIZATION_COLUMNS", "LocalizeParameters", "as_frames", "localize"]
+
+#: The columns of ``localizations.csv`` that exist before linking, in the contract's order.
+LOCALIZATION_COLUMNS = [
+    "frame", "x_px", "y_px", "amplitude", "sigma_px", "offset", "ssr", "rms", "iterations", "status",
+    "x_nm", "y_nm", "photons", "background_photons", "precision_nm", "roi_x0", "roi_y0", "roi_x1", "roi_y1",
+]
+#: Further columns of ours, after the contract's.
+EXTRA_COLUMNS = ["x_se_px", "y_se_px", "x_se_nm", "y_se_nm", "sigma_nm", "frame_background", "frame_threshold",
+                 "area_px"]
+
+
+@dataclass(frozen=True)
+class LocalizeParameters:
+    """Parameters of :func:`localize` beyond detection (see :class:`DetectionParameters`).
+
+    Attributes
+    ----------
+    estimator : {"lsq", "wlsq", "mle"}
+    psf : {"gaussian", "integrated"}
+    camera_offset_adu, camera_gain_adu_per_photon : float
+        ``photons = (ADU - offset) / gain``.
+    xtol, ftol : float
+        LM termination tolerances (the paper's 1e-6).
+    max_iterations : int
+    channel : {"auto", "gray", "red", "green", "blue"}
+        Channel of an RGB stack (auto: green).
+    frames : (first, last) or None
+        Inclusive-exclusive frame range, Python-style; None for all frames.
+    saturation_adu : float or None
+        Pixels at or above this are saturated; by default the integer type's maximum.
+    sigma_tolerance : float
+        Flag fits whose sigma differs from the frame's median sigma by more than this fraction.
+    merged_area_factor : float
+        Flag ROIs whose component is this many times the frame's median component area.
+    batch_frames : int
+        Frames whose ROIs are fitted in one batch.
+    """
+
+    estimator: str = "lsq"
+    psf: str = "gaussian"
+    camera_offset_adu: float = 0.0
+    camera_gain_adu_per_photon: float = 1.0
+    xtol: float = 1e-6
+    ftol: float = 1e-6
+    max_iterations: int = 100
+    channel: str = "auto"
+    frames: tuple[int, int] | None = None
+    saturation_adu: float | None = None
+    sigma_tolerance: float = 0.5
+    merged_area_factor: float = 2.0
+    batch_frames: int = 64
+
+    def __post_init__(self) -> None:
+        if self.camera_gain_adu_per_photon <= 0:
+            raise InputError(f"camera gain {self.camera_gain_adu_per_photon}: must be positive (ADU per photon)")
+        if self.channel not in ("auto", "gray", "red", "green", "blue"):
+            raise InputError(f"channel {self.channel!r}: choose auto, gray, red, green or blue")
+        if self.max_iterations < 1:
+            raise InputError("max_iterations must be at least 1")
+        if not (self.xtol > 0 and self.ftol > 0):
+            raise InputError("xtol and ftol must be positive")
+
+
+def _split_options(options: dict) -> tuple[DetectionParameters, LocalizeParameters]:
+    detection_names = {f.name for f in fields(DetectionParameters)}
+    localize_names = {f.name for f in fields(LocalizeParameters)}
+    unknown = sorted(set(options) - detection_names - localize_names)
+    if unknown:
+        raise InputError(
+            f"unknown localize option {unknown[0]!r}; known ones are {', '.join(sorted(detection_names | localize_names))}"
+        )
+    detection = DetectionParameters(**{k: v for k, v in options.items() if k in detection_names})
+    rest = {k: v for k, v in options.items() if k in localize_names}
+    if rest.get("frames") is not None:
+        rest["frames"] = tuple(rest["frames"])
+    return detection, LocalizeParameters(**rest)
+
+
+_CHANNELS = {"red": 0, "green": 1, "blue": 2}
+
+
+def as_frames(stack: np.ndarray, channel: str = "auto") -> np.ndarray:
+    """A view of ``stack`` as (T, Y, X) grey frames, choosing the channel of RGB data.
+
+    Parameters
+    ----------
+    stack : ndarray
+        ``(Y, X)``, ``(T, Y, X)``, ``(Y, X, 3)`` or ``(T, Y, X, 3|4)``; not copied.
+    channel : {"auto", "gray", "red", "green", "blue"}
+        ``auto`` takes green from RGB stacks (the paper's choice) and the data itself otherwise.
+
+    Raises
+    ------
+    InputError
+        For 1-D or more than 4-D arrays, or a colour channel asked of grey data.
+    """
+    array = stack
+    if array.ndim < 2 or array.ndim > 4:
+        raise InputError(
+            f"the image has {array.ndim} dimension(s) {tuple(array.shape)}; give a frame (Y, X), a stack "
+            "(T, Y, X) or an RGB stack (T, Y, X, 3)"
+        )
+    rgb = array.ndim == 4 or (array.ndim == 3 and array.shape[-1] in (3, 4) and channel not in ("gray",))
+    if array.ndim == 4 and array.shape[-1] not in (3, 4):
+        raise InputError(f"a 4-D image must be RGB (T, Y, X, 3); this one is {tuple(array.shape)}")
+    if rgb:
+        if channel == "gray":
+            raise InputError("this stack is RGB; choose --channel red, green or blue (auto takes green)")
+        index = _CHANNELS["green" if channel == "auto" else channel]
+        array = array[..., index]
+    elif channel in _CHANNELS:
+        raise InputError(f"--channel {channel}: the stack is not RGB; use --channel auto or gray")
+    if array.ndim == 2:
+        array = array[None]
+    return array
+
+
+def _saturation_level(dtype: np.dtype, explicit: float | None) -> float:
+    if explicit is not None:
+        return float(explicit)
+    if np.issubdtype(dtype, np.integer):
+        return float(np.iinfo(dtype).max)
+    return math.inf
+
+
+def _frame_range(n_frames: int, frames: tuple[int, int] | None) -> range:
+    if frames is None:
+        return range(n_frames)
+    first, last = frames
+    first = n_frames + first if first < 0 else first
+    last = n_frames if last is None else (n_frames + last if last < 0 else last)
+    if not (0 <= first < last <= n_frames):
+        raise InputError(f"--frames {frames[0]}:{frames[1]} is outside the stack's {n_frames} frames; "
+                         f"give FIRST:LAST with 0 <= FIRST < LAST <= {n_frames}")
+    return range(first, last)
+
+
+@dataclass
+class _Batch:
+    """ROIs gathered from several frames, waiting to be fitted."""
+
+    pixels: list
+    rows: list  # per ROI: frame, x0, y0, x1, y1, area, touches_edge, saturated, nonfinite, b, t
+    initial: list
+
+    @classmethod
+    def empty(cls) -> _Batch:
+        return cls([], [], [])
+
+
+def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: DetectionParameters,
+            settings: LocalizeParameters, saturation: float) -> None:
+    frame = (np.asarray(raw, dtype=np.float64) - settings.camera_offset_adu) / settings.camera_gain_adu_per_photon
+    found = detect_frame(frame, detection)
+    if not found.n_rois:
+        return
+    for (x0, y0, x1, y1), area, edge in zip(found.rois, found.areas, found.touches_edge):
+        roi = frame[y0:y1, x0:x1]
+        finite = np.isfinite(roi)
+        nonfinite = not finite.all()
+        if nonfinite:
+            roi = np.where(finite, roi, found.background)
+        saturated = bool(np.any(raw[y0:y1, x0:x1] >= saturation)) if math.isfinite(saturation) else False
+        batch.pixels.append(np.ascontiguousarray(roi).ravel())
+        batch.initial.append(initial_estimate(roi, found.background, found.threshold))
+        batch.rows.append((frame_index, x0, y0, x1, y1, area, edge, saturated, nonfinite,
+                           found.background, found.threshold))
+
+
+def _fit_batch(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float | None) -> pd.DataFrame:
+    rows = np.array(batch.rows, dtype=np.float64).reshape(-1, 11)
+    heights = (rows[:, 4] - rows[:, 2]).astype(np.int64)
+    widths = (rows[:, 3] - rows[:, 1]).astype(np.int64)
+    sizes = heights * widths
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    data = np.concatenate(batch.pixels) if batch.pixels else np.zeros(0)
+    result = fit_ragged(data, offsets, heights, widths, np.array(batch.initial).reshape(-1, 5),
+                        settings.estimator, settings.psf, settings.xtol, settings.ftol, settings.max_iterations)
+    params = result["params"]
+    se = np.sqrt(np.clip(np.diagonal(result["covariance"], axis1=1, axis2=2), 0, None))
+    amplitude, sigma, x_local, y_local, offset = params.T
+    objective = result["objective"]
+    if settings.estimator == "lsq":
+        ssr = objective
+    else:
+        ssr = np.array([_ssr(data[offsets[k]:offsets[k + 1]], params[k], heights[k], widths[k], settings.psf)
+                        for k in range(len(heights))])
+    a = np.nan if pixel_size_nm is None else float(pixel_size_nm)
+    photons = 2 * np.pi * amplitude * sigma**2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        precision = localization_precision(
+            np.abs(sigma) * a, a, np.where(photons > 0, photons, np.nan), np.clip(offset, 0, None),
+            estimator="mle" if settings.estimator == "mle" else "lsq",
+        ) if pixel_size_nm is not None and len(sigma) else np.full(len(sigma), np.nan)
+    table = pd.DataFrame(
+        {
+            "frame": rows[:, 0].astype(np.int64),
+            "x_px": x_local + rows[:, 1],
+            "y_px": y_local + rows[:, 2],
+            "amplitude": amplitude,
+            "sigma_px": sigma,
+            "offset": offset,
+            "ssr": ssr,
+            "rms": np.sqrt(ssr / sizes),
+            "iterations": result["iterations"],
+            "status": STATUS_NAMES[result["status"]],
+            "x_nm": (x_local + rows[:, 1]) * a,
+            "y_nm": (y_local + rows[:, 2]) * a,
+            "photons": photons,
+            "background_photons": offset,
+            "precision_nm": precision,
+            "roi_x0": rows[:, 1].astype(np.int64),
+            "roi_y0": rows[:, 2].astype(np.int64),
+            "roi_x1": rows[:, 3].astype(np.int64),
+            "roi_y1": rows[:, 4].astype(np.int64),
+            "x_se_px": se[:, 2],
+            "y_se_px": se[:, 3],
+            "x_se_nm": se[:, 2] * a,
+            "y_se_nm": se[:, 3] * a,
+            "sigma_nm": sigma * a,
+            "frame_background": rows[:, 9],
+            "frame_threshold": rows[:, 10],
+            "area_px": rows[:, 5].astype(np.int64),
+        }
+    )
+    table["_edge"] = rows[:, 6].astype(bool)
+    table["_saturated"] = rows[:, 7].astype(bool)
+    table["_nonfinite"] = rows[:, 8].astype(bool)
+    return table
+
+
+def _ssr(z: np.ndarray, p: np.ndarray, h: int, w: int, psf: str) -> float:
+    from .fit import _model
+
+    return float(((z.reshape(h, w) - _model(p[None], h, w, psf)[0]) ** 2).sum())
+
+
+def _flag(table: pd.DataFrame, settings: LocalizeParameters) -> pd.DataFrame:
+    """Turn ``converged`` into ``flagged:<reasons>`` for fits that cannot be trusted."""
+    if table.empty:
+        return table
+    grouped = table.groupby("frame")
+    median_sigma = grouped["sigma_px"].transform("median")
+    median_area = grouped["area_px"].transform("median")
+    count = grouped["area_px"].transform("size")
+    reasons = {
+        "nonfinite": table["_nonfinite"],
+        "saturated": table["_saturated"],
+        "edge": table["_edge"],
+        "merged": (count >= 3) & (table["area_px"] > settings.merged_area_factor * median_area),
+        "outside_roi": ~(
+            (table["x_px"] >= table["roi_x0"] - 0.5) & (table["x_px"] <= table["roi_x1"] - 0.5)
+            & (table["y_px"] >= table["roi_y0"] - 0.5) & (table["y_px"] <= table["roi_y1"] - 0.5)
+        ),
+        "amplitude": ~(table["amplitude"] > 0),
+        "sigma": (count >= 3) & ((table["sigma_px"] / median_sigma - 1).abs() > settings.sigma_tolerance),
+    }
+    labels = pd.Series([""] * len(table), index=table.index, dtype=object)
+    for name, hit in reasons.items():
+        hit = hit.fillna(True).to_numpy(bool)
+        labels[hit] = labels[hit] + np.where(labels[hit] == "", name, "," + name)
+    flagged = (table["status"] == "converged") & (labels != "")
+    table.loc[flagged, "status"] = "flagged:" + labels[flagged]
+    return table.drop(columns=["_edge", "_saturated", "_nonfinite"])
+
+
+def iter_batches(frames: np.ndarray, indices: range, detection: DetectionParameters,
+                 settings: LocalizeParameters, pixel_size_nm: float | None,
+                 progress: Callable[[int, int], None] | None = None) -> Iterator[pd.DataFrame]:
+    """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames."""
+    saturation = _saturation_level(frames.dtype, settings.saturation_adu)
+    batch = _Batch.empty()
+    done = 0
+    for count, index in enumerate(indices, start=1):
+        _gather(batch, index, frames[index], detection, settings, saturation)
+        if count % settings.batch_frames == 0 or count == len(indices):
+            if batch.rows:
+                yield _flag(_fit_batch(batch, settings, pixel_size_nm), settings)
+            batch = _Batch.empty()
+            done = count
+            if progress is not None:
+                progress(done, len(indices))
+
+
+def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
+             progress: Callable[[int, int], None] | None = None, **options) -> pd.DataFrame:
+    """Steps 1–3 of the method on every frame.
+
+    Parameters
+    ----------
+    stack : ndarray
+        ``(T, Y, X)``, ``(Y, X)`` or RGB ``(T, Y, X, 3)``, any numeric dtype; a memory map is read
+        frame by frame, never copied whole.
+    pixel_size_nm : float, optional
+        Pixel pitch in the object plane; without it the ``_nm`` columns are NaN.
+    progress : callable(done, total), optional
+        Called after each batch of frames.
+    **options
+        Fields of :class:`DetectionParameters` (``k``, ``min_area``, ``connectivity``,
+        ``background``, ``absolute_threshold``, ``margin_px``, ``exclude_edge``) and of
+        :class:`LocalizeParameters` (``estimator``, ``psf``, ``camera_offset_adu``,
+        ``camera_gain_adu_per_photon``, ``channel``, ``frames`` ...).
+
+    Returns
+    -------
+    DataFrame
+        One row per fit, the columns :data:`LOCALIZATION_COLUMNS` then :data:`EXTRA_COLUMNS`;
+        ``amplitude``, ``offset`` and ``photons`` in photons (ADU if gain and offset are left
+        at 1 and 0). A frame with no ROI adds no row.
+    """
+    detection, settings = _split_options(options)
+    if pixel_size_nm is not None and not pixel_size_nm > 0:
+        raise InputError(f"pixel size {pixel_size_nm}: must be a positive number of nm")
+    array = np.asarray(stack) if not isinstance(stack, np.ndarray) else stack
+    if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool) or np.iscomplexobj(array):
+        raise InputError(f"pixels of type {array.dtype} cannot be localized; give integer or float pixels")
+    frames = as_frames(array, settings.channel)
+    indices = _frame_range(frames.shape[0], settings.frames)
+    tables = list(iter_batches(frames, indices, detection, settings, pixel_size_nm, progress))
+    if not tables:
+        empty = pd.DataFrame({name: pd.Series(dtype=float) for name in LOCALIZATION_COLUMNS + EXTRA_COLUMNS})
+        empty["status"] = empty["status"].astype(object)
+        return empty
+    return pd.concat(tables, ignore_index=True)[LOCALIZATION_COLUMNS + EXTRA_COLUMNS]
