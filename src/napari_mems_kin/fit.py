@@ -11,8 +11,11 @@ parameter by at most ``xtol`` relative to its size, or when both the actual and 
 relative reduction of the objective are at most ``ftol``. Estimators:
 
 ``lsq``
-    least squares, the seed's method; standard errors from ``s^2 (J^T J)^-1``,
-    ``s^2 = SSR / (n - 5)``.
+    least squares, the seed's method; standard errors from the sandwich
+    ``(J^T J)^-1 (J^T V J) (J^T J)^-1`` with the pixel variance ``V = c mu`` following the model
+    (shot noise) and ``c`` fitted from the residuals (1 when the data are photons). The textbook
+    ``s^2 (J^T J)^-1`` assumes equal variance in every pixel and understates the position's error
+    about twofold at the paper's signal.
 ``wlsq``
     least squares weighted by ``1 / max(z, 1)`` (Poisson variance of the data); standard errors
     from ``chi2_red (J^T W J)^-1``.
@@ -40,7 +43,7 @@ _SQRT2 = math.sqrt(2.0)
 _SQRT_PI = math.sqrt(math.pi)
 
 
-@numba.njit(nogil=True, cache=True, fastmath=False)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _profiles(n, centre, sigma, psf, e, de_dc, de_ds):
     """1-D factors of the separable model along one axis, and their derivatives."""
     if psf == 0:
@@ -63,11 +66,18 @@ def _profiles(n, centre, sigma, psf, e, de_dc, de_ds):
             de_ds[i] = (lo * gl - up * gu) / (_SQRT_PI * sigma)
 
 
-@numba.njit(nogil=True, cache=True)
+# Reassociation and contraction let LLVM vectorize the pixel sums; NaN/inf semantics are kept
+# because the LM loop tests the objective for finiteness.
+_FAST = {"nsz", "arcp", "contract", "reassoc"}
+
+
+@numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
 def _accumulate(z, h, w, p, estimator, psf, ex, dex, dsx, ey, dey, dsy, jtj, jtr, grad):
     """Objective at ``p`` and, into jtj / jtr, its Gauss–Newton curvature and half gradient.
 
     Returns the objective (SSR, weighted SSR or Poisson deviance), or inf if undefined.
+    The sums are kept in scalars (15 for the symmetric 5x5 curvature, 5 for the gradient) so
+    that they stay in registers.
     """
     amplitude, sigma, x0, y0, offset = p[0], p[1], p[2], p[3], p[4]
     _profiles(w, x0, sigma, psf, ex, dex, dsx)
@@ -78,53 +88,92 @@ def _accumulate(z, h, w, p, estimator, psf, ex, dex, dsx, ey, dey, dsy, jtj, jtr
     else:
         norm = 2.0 * math.pi * sigma * sigma
         dnorm = 4.0 * math.pi * sigma
-    for a in range(5):
-        jtr[a] = 0.0
-        for b in range(5):
-            jtj[a, b] = 0.0
-    objective = 0.0
     k = norm * amplitude
+    s00 = s10 = s11 = s20 = s21 = s22 = s30 = s31 = s32 = s33 = 0.0
+    s40 = s41 = s42 = s43 = s44 = 0.0
+    r0 = r1 = r2 = r3 = r4 = 0.0
+    objective = 0.0
     for i in range(h):
+        eyi = ey[i]
+        deyi = dey[i]
+        dsyi = dsy[i]
+        row = i * w
         for j in range(w):
-            e = ex[j] * ey[i]
+            e = ex[j] * eyi
             mu = k * e + offset
-            data = z[i * w + j]
-            grad[0] = norm * e
-            if psf == 0:
-                grad[1] = amplitude * (dsx[j] * ey[i] + ex[j] * dsy[i])
+            data = z[row + j]
+            g0 = norm * e
+            g1 = amplitude * (dsx[j] * eyi + ex[j] * dsyi)
+            if psf != 0:
+                g1 = dnorm * amplitude * e + norm * g1
+            g2 = k * dex[j] * eyi
+            g3 = k * ex[j] * deyi
+            residual = data - mu
+            if estimator == 0:
+                weight = 1.0
+                objective += residual * residual
+            elif estimator == 2:
+                weight = 1.0 / max(data, 1.0)
+                objective += weight * residual * residual
+            elif estimator == 3:  # the "meat" of the sandwich covariance: sum of mu g g^T
+                weight = max(mu, 0.0)
             else:
-                grad[1] = dnorm * amplitude * e + k * (dsx[j] * ey[i] + ex[j] * dsy[i])
-            grad[2] = k * dex[j] * ey[i]
-            grad[3] = k * ex[j] * dey[i]
-            grad[4] = 1.0
-            if estimator == 1:
                 if mu <= 0.0:
                     return np.inf
                 weight = 1.0 / mu
-                residual = data - mu
                 if data > 0.0:
                     objective += 2.0 * (mu - data + data * math.log(data / mu))
                 else:
                     objective += 2.0 * mu
-                scaled = residual * weight
-            else:
-                weight = 1.0 if estimator == 0 else 1.0 / max(data, 1.0)
-                residual = data - mu
-                objective += weight * residual * residual
-                scaled = residual * weight
-            for a in range(5):
-                ga = grad[a]
-                jtr[a] += ga * scaled
-                wga = weight * ga
-                for b in range(a + 1):
-                    jtj[a, b] += wga * grad[b]
-    for a in range(5):
-        for b in range(a):
-            jtj[b, a] = jtj[a, b]
+            scaled = residual * weight
+            r0 += g0 * scaled
+            r1 += g1 * scaled
+            r2 += g2 * scaled
+            r3 += g3 * scaled
+            r4 += scaled
+            w0 = weight * g0
+            w1 = weight * g1
+            w2 = weight * g2
+            w3 = weight * g3
+            s00 += w0 * g0
+            s10 += w1 * g0
+            s11 += w1 * g1
+            s20 += w2 * g0
+            s21 += w2 * g1
+            s22 += w2 * g2
+            s30 += w3 * g0
+            s31 += w3 * g1
+            s32 += w3 * g2
+            s33 += w3 * g3
+            s40 += w0
+            s41 += w1
+            s42 += w2
+            s43 += w3
+            s44 += weight
+    jtr[0] = r0
+    jtr[1] = r1
+    jtr[2] = r2
+    jtr[3] = r3
+    jtr[4] = r4
+    jtj[0, 0] = s00
+    jtj[1, 0] = jtj[0, 1] = s10
+    jtj[1, 1] = s11
+    jtj[2, 0] = jtj[0, 2] = s20
+    jtj[2, 1] = jtj[1, 2] = s21
+    jtj[2, 2] = s22
+    jtj[3, 0] = jtj[0, 3] = s30
+    jtj[3, 1] = jtj[1, 3] = s31
+    jtj[3, 2] = jtj[2, 3] = s32
+    jtj[3, 3] = s33
+    jtj[4, 0] = jtj[0, 4] = s40
+    jtj[4, 1] = jtj[1, 4] = s41
+    jtj[4, 2] = jtj[2, 4] = s42
+    jtj[4, 3] = jtj[3, 4] = s43
+    jtj[4, 4] = s44
     return objective
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _cholesky_solve(m, rhs, out, factor):
     """Solve the 5x5 SPD system ``m out = rhs``; False if ``m`` is not positive definite."""
     n = 5
@@ -152,7 +201,7 @@ def _cholesky_solve(m, rhs, out, factor):
     return True
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _invert_spd(m, inverse, factor, column, unit):
     for c in range(5):
         for r in range(5):
@@ -164,26 +213,30 @@ def _invert_spd(m, inverse, factor, column, unit):
     return True
 
 
-@numba.njit(nogil=True, cache=True)
-def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance):
-    """Fit one ROI in place. Returns (objective, iterations, status code)."""
-    ex = np.empty(w)
-    dex = np.empty(w)
-    dsx = np.empty(w)
-    ey = np.empty(h)
-    dey = np.empty(h)
-    dsy = np.empty(h)
-    jtj = np.empty((5, 5))
-    jtr = np.empty(5)
-    grad = np.empty(5)
-    jtj_new = np.empty((5, 5))
-    jtr_new = np.empty(5)
-    damped = np.empty((5, 5))
-    factor = np.zeros((5, 5))
-    delta = np.empty(5)
-    trial = np.empty(5)
-    column = np.empty(5)
-    unit = np.empty(5)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors):
+    """Fit one ROI in place. Returns (objective, iterations, status code).
+
+    ``profiles`` (6, >= max(h, w)), ``matrices`` (4, 5, 5) and ``vectors`` (7, 5) are scratch
+    space, allocated once per thread rather than once per fit.
+    """
+    ex = profiles[0, :w]
+    dex = profiles[1, :w]
+    dsx = profiles[2, :w]
+    ey = profiles[3, :h]
+    dey = profiles[4, :h]
+    dsy = profiles[5, :h]
+    jtj = matrices[0]
+    jtj_new = matrices[1]
+    damped = matrices[2]
+    factor = matrices[3]
+    jtr = vectors[0]
+    grad = vectors[1]
+    jtr_new = vectors[2]
+    delta = vectors[3]
+    trial = vectors[4]
+    column = vectors[5]
+    unit = vectors[6]
     size = max(h, w)
 
     objective = _accumulate(z, h, w, p, estimator, psf, ex, dex, dsx, ey, dey, dsy, jtj, jtr, grad)
@@ -262,27 +315,59 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance):
             for b in range(5):
                 covariance[a, b] = np.nan
         return objective, iterations, 2
-    if estimator != 1:
-        dof = h * w - 5
-        s2 = objective / dof if dof > 0 else np.nan
+    dof = h * w - 5
+    if estimator == 2:
+        chi2_red = objective / dof if dof > 0 else np.nan
         for a in range(5):
             for b in range(5):
-                covariance[a, b] *= s2
+                covariance[a, b] *= chi2_red
+    elif estimator == 0:
+        # Shot noise makes the pixel variance follow the model, not a constant: the sandwich
+        # A^-1 (sum c mu g g^T) A^-1 with c fitted from the residuals (c = 1 in photons).
+        meat = jtj_new
+        _accumulate(z, h, w, p, 3, psf, ex, dex, dsx, ey, dey, dsy, meat, jtr_new, grad)
+        total_mu = meat[4, 4]
+        c = objective / total_mu * (h * w) / dof if (dof > 0 and total_mu > 0.0) else np.nan
+        for a in range(5):
+            for b in range(5):
+                acc = 0.0
+                for i in range(5):
+                    for j in range(5):
+                        acc += covariance[a, i] * meat[i, j] * covariance[j, b]
+                damped[a, b] = c * acc
+        for a in range(5):
+            for b in range(5):
+                covariance[a, b] = damped[a, b]
     return objective, iterations, status
 
 
-@numba.njit(parallel=True, nogil=True, cache=True)
+@numba.njit(parallel=True, nogil=True, cache=True, error_model="numpy")
 def _fit_batch(data, offsets, heights, widths, params, xtol, ftol, max_iter, estimator, psf,
-               objective_out, iterations_out, status_out, covariance_out):
+               objective_out, iterations_out, status_out, covariance_out, ssr_out, n_threads):
     n = heights.shape[0]
-    for k in numba.prange(n):
-        z = data[offsets[k] : offsets[k + 1]]
-        objective, iterations, status = _fit_one(
-            z, heights[k], widths[k], params[k], xtol, ftol, max_iter, estimator, psf, covariance_out[k]
-        )
-        objective_out[k] = objective
-        iterations_out[k] = iterations
-        status_out[k] = status
+    side = 1
+    for k in range(n):
+        side = max(side, heights[k], widths[k])
+    n_chunks = min(n, 8 * n_threads)
+    for chunk in numba.prange(n_chunks):
+        profiles = np.empty((6, side))
+        matrices = np.zeros((4, 5, 5))
+        vectors = np.empty((7, 5))
+        for k in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
+            z = data[offsets[k] : offsets[k + 1]]
+            objective, iterations, status = _fit_one(
+                z, heights[k], widths[k], params[k], xtol, ftol, max_iter, estimator, psf, covariance_out[k],
+                profiles, matrices, vectors,
+            )
+            objective_out[k] = objective
+            iterations_out[k] = iterations
+            status_out[k] = status
+            if estimator == 0:
+                ssr_out[k] = objective
+            else:
+                ssr_out[k] = _accumulate(z, heights[k], widths[k], params[k], 0, psf, profiles[0], profiles[1],
+                                         profiles[2], profiles[3], profiles[4], profiles[5], matrices[1],
+                                         vectors[2], vectors[1])
 
 
 def _codes(estimator: str, psf: str) -> tuple[int, int]:
@@ -320,8 +405,9 @@ def fit_ragged(
     Returns
     -------
     dict of arrays
-        ``params`` (n, 5), ``covariance`` (n, 5, 5), ``objective`` (n,), ``iterations`` (n,),
-        ``status`` (n,) codes into :data:`STATUS_NAMES`.
+        ``params`` (n, 5), ``covariance`` (n, 5, 5), ``objective`` (n,), ``ssr`` (n,, the plain
+        sum of squared residuals whatever the estimator), ``iterations`` (n,), ``status`` (n,)
+        codes into :data:`STATUS_NAMES`.
     """
     estimator_code, psf_code = _codes(estimator, psf)
     n = len(heights)
@@ -330,13 +416,14 @@ def fit_ragged(
     iterations = np.zeros(n, np.int64)
     status = np.zeros(n, np.int64)
     covariance = np.empty((n, 5, 5))
+    ssr = np.empty(n)
     if n:
         _fit_batch(np.ascontiguousarray(data, np.float64), np.asarray(offsets, np.int64),
                    np.asarray(heights, np.int64), np.asarray(widths, np.int64), params,
                    float(xtol), float(ftol), int(max_iterations), estimator_code, psf_code,
-                   objective, iterations, status, covariance)
+                   objective, iterations, status, covariance, ssr, numba.get_num_threads())
     return {"params": params, "covariance": covariance, "objective": objective,
-            "iterations": iterations, "status": status}
+            "iterations": iterations, "status": status, "ssr": ssr}
 
 
 def initial_estimate(roi: np.ndarray, background: float, threshold: float) -> np.ndarray:
@@ -359,15 +446,24 @@ def initial_estimate(roi: np.ndarray, background: float, threshold: float) -> np
 
 
 def _default_initial(rois: np.ndarray, k: float = 4.0) -> np.ndarray:
-    """Eq. (4) seeds for ROIs given without a frame: ``b`` from each ROI's border pixels."""
+    """Eq. (4) seeds for equal-sized ROIs given without a frame, vectorized.
+
+    ``b`` is the median of each ROI's border pixels and ``t = b + (max - b) / k``; the box is
+    the whole ROI. Returns (n, 5) ``(A1, sigma1, x1, y1, C1)``.
+    """
     n, h, w = rois.shape
-    out = np.empty((n, 5))
-    for index, roi in enumerate(rois):
-        border = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])
-        b = float(np.median(border))
-        t = b + (float(roi.max()) - b) / k
-        out[index] = initial_estimate(roi, b, t)
-    return out
+    border = np.concatenate([rois[:, 0, :], rois[:, -1, :], rois[:, 1:-1, 0], rois[:, 1:-1, -1]], axis=1)
+    b = np.median(border, axis=1)
+    flat = rois.reshape(n, -1)
+    peak_index = np.argmax(flat, axis=1)
+    peak = flat[np.arange(n), peak_index]
+    a1 = peak - b
+    t = b + a1 / k
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = (a1 + b) / (t - b)
+        sigma1 = np.where(ratio > 1.0, (w + h + 2) / (4.0 * np.sqrt(4.0 * np.log(np.where(ratio > 1.0, ratio, 2.0)))),
+                          (w + h + 2) / 8.0)
+    return np.column_stack([a1, sigma1, peak_index % w, peak_index // w, b]).astype(np.float64)
 
 
 def fit_rois(
@@ -419,33 +515,12 @@ def fit_rois(
         stack.reshape(-1), np.arange(n + 1, dtype=np.int64) * h * w, np.full(n, h, np.int64),
         np.full(n, w, np.int64), initial, estimator, psf, xtol, ftol, max_iterations,
     )
-    return _result_table(stack, result, psf)
+    return _result_table(result)
 
 
-def _model(params: np.ndarray, h: int, w: int, psf: str = "gaussian") -> np.ndarray:
-    """The fitted model of each ROI, (n, h, w)."""
-    a, s, x0, y0, c = (params[:, i, None] for i in range(5))
-    xs, ys = np.arange(w, dtype=float), np.arange(h, dtype=float)
-    if psf == "gaussian":
-        ex = np.exp(-((xs - x0) ** 2) / (2 * s**2))
-        ey = np.exp(-((ys - y0) ** 2) / (2 * s**2))
-        norm = 1.0
-    else:
-        from scipy.special import erf
-
-        r2s = np.sqrt(2.0) * s
-        ex = 0.5 * (erf((xs - x0 + 0.5) / r2s) - erf((xs - x0 - 0.5) / r2s))
-        ey = 0.5 * (erf((ys - y0 + 0.5) / r2s) - erf((ys - y0 - 0.5) / r2s))
-        norm = 2 * np.pi * s[:, :, None] ** 2
-    return (norm * a[:, :, None]) * ey[:, :, None] * ex[:, None, :] + c[:, :, None]
-
-
-def _result_table(stack: np.ndarray, result: dict[str, np.ndarray], psf: str) -> pd.DataFrame:
+def _result_table(result: dict[str, np.ndarray]) -> pd.DataFrame:
     params, covariance = result["params"], result["covariance"]
-    n, h, w = stack.shape
     se = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0, None))
-    residual = stack - _model(params, h, w, psf) if n else np.zeros((0, h, w))
-    ssr = (residual**2).sum(axis=(1, 2))
     return pd.DataFrame(
         {
             "x_px": params[:, 2],
@@ -453,7 +528,7 @@ def _result_table(stack: np.ndarray, result: dict[str, np.ndarray], psf: str) ->
             "amplitude": params[:, 0],
             "sigma_px": params[:, 1],
             "offset": params[:, 4],
-            "ssr": ssr,
+            "ssr": result["ssr"],
             "iterations": result["iterations"],
             "status": STATUS_NAMES[result["status"]],
             "x_se_px": se[:, 2],

@@ -201,12 +201,7 @@ def _fit_batch(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float
     params = result["params"]
     se = np.sqrt(np.clip(np.diagonal(result["covariance"], axis1=1, axis2=2), 0, None))
     amplitude, sigma, x_local, y_local, offset = params.T
-    objective = result["objective"]
-    if settings.estimator == "lsq":
-        ssr = objective
-    else:
-        ssr = np.array([_ssr(data[offsets[k]:offsets[k + 1]], params[k], heights[k], widths[k], settings.psf)
-                        for k in range(len(heights))])
+    ssr = result["ssr"]
     a = np.nan if pixel_size_nm is None else float(pixel_size_nm)
     photons = 2 * np.pi * amplitude * sigma**2
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -249,12 +244,6 @@ def _fit_batch(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float
     table["_saturated"] = rows[:, 7].astype(bool)
     table["_nonfinite"] = rows[:, 8].astype(bool)
     return table
-
-
-def _ssr(z: np.ndarray, p: np.ndarray, h: int, w: int, psf: str) -> float:
-    from .fit import _model
-
-    return float(((z.reshape(h, w) - _model(p[None], h, w, psf)[0]) ** 2).sum())
 
 
 def _flag(table: pd.DataFrame, settings: LocalizeParameters) -> pd.DataFrame:

@@ -1,0 +1,149 @@
+"""Fits per second of ``fit_rois`` beside a per-ROI scipy loop and Picasso, on the same spots.
+
+Run: ``.venv/bin/python benchmarks/bench_fit.py`` after ``pip install -e .[bench]`` (Picasso,
+``picassosr``, is optional: without it only the scipy column is printed).
+
+Two cases, both from the simulator:
+- ``paper``: the paper's optics (sigma = 160 nm on 46.82 nm pixels, 3.4 px; N = 257 000,
+  b^2 = 15) in 15 x 15 px ROIs;
+- ``low``: sigma = 1 px, N = 2 000, b^2 = 15, in 7 x 7 px ROIs.
+
+Every engine gets the same spots (in photons) and the same eq. (4) seeds where it takes seeds;
+Picasso gets its own seeds (``initial_parameters_gauss``) and its own default tolerance, as it
+ships. Ours and scipy run at the paper's 1e-6 tolerances. Each rate is the best of a few
+repeats, measured in one run; the ratios are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from napari_mems_kin import fit_rois, simulate
+from napari_mems_kin.fit import _default_initial
+
+CASES = {
+    "paper": dict(overrides=dict(), box=15),
+    "low": dict(overrides=dict(photons=2000.0, sigma_nm=46.82, min_separation_nm=800.0), box=7),
+}
+
+
+def make_spots(case: str, n_spots: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(n, box, box) float64 photons centred near simulated particles, and their true offsets."""
+    spec = CASES[case]
+    positions = max(2, n_spots // (2 * 10) + 1)
+    stack, truth = simulate("paper", n_positions=positions, seed=seed, jitter_nm=0.0, rotation_jitter_urad=0.0,
+                            n_transients=0, **spec["overrides"])
+    half = spec["box"] // 2
+    spots, true_xy = [], []
+    for row in truth.particles.itertuples():
+        cx, cy = int(round(row.x_px)), int(round(row.y_px))
+        spots.append(stack[row.frame, cy - half : cy + half + 1, cx - half : cx + half + 1])
+        true_xy.append((row.x_px - cx + half, row.y_px - cy + half))
+        if len(spots) == n_spots:
+            break
+    return np.asarray(spots, np.float64), np.asarray(true_xy)
+
+
+def best_rate(function, n_items: int, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        started = time.perf_counter()
+        function()
+        best = min(best, time.perf_counter() - started)
+    return n_items / best
+
+
+def scipy_loop(spots: np.ndarray, initial: np.ndarray) -> np.ndarray:
+    n, h, w = spots.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+
+    def residual(p, z):
+        a, s, x0, y0, c = p
+        return (a * np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * s * s)) + c - z).ravel()
+
+    return np.array([least_squares(residual, initial[i], args=(spots[i],), method="lm", xtol=1e-6, ftol=1e-6).x
+                     for i in range(n)])
+
+
+def picasso_fitters():
+    try:
+        from picasso.fitting import gaussfit, seeds
+    except ImportError:
+        return None
+
+    def prepare(spots):
+        spots32 = np.ascontiguousarray(spots, np.float32)
+        return spots32, seeds.initial_parameters_gauss(spots32, spots.shape[1], spherical=True)
+
+    def serial(spots32, theta0):
+        return gaussfit.fit_spots(gaussfit.SPHERICAL, spots32, theta0)
+
+    def threaded(spots32, theta0):
+        handle = gaussfit.fit_spots_async(gaussfit.SPHERICAL, spots32, theta0)
+        while not handle.finished():
+            time.sleep(0.001)
+        return handle.results()
+
+    return prepare, serial, threaded
+
+
+def run(case: str, n_spots: int, n_scipy: int, repeats: int) -> None:
+    spots, true_xy = make_spots(case, n_spots)
+    initial = _default_initial(spots)
+    fit_rois(spots[:4], initial[:4])  # compile / load the numba cache
+
+    ours = best_rate(lambda: fit_rois(spots, initial), len(spots), repeats)
+    ours_with_seeds = best_rate(lambda: fit_rois(spots), len(spots), repeats)
+    scipy_rate = best_rate(lambda: scipy_loop(spots[:n_scipy], initial[:n_scipy]), n_scipy, 1)
+
+    result = fit_rois(spots, initial)
+    reference = scipy_loop(spots[:n_scipy], initial[:n_scipy])
+    agreement = np.abs(result[["x_px", "y_px"]].to_numpy()[:n_scipy] - reference[:, 2:4]).max()
+    print(f"\n== {case}: {len(spots)} spots of {spots.shape[1]}x{spots.shape[2]} px ==")
+    print(f"fit_rois (lsq, tol 1e-6, eq.4 seeds given) : {ours:12.0f} fits/s")
+    print(f"fit_rois (lsq, tol 1e-6, seeds computed)   : {ours_with_seeds:12.0f} fits/s")
+    print(f"scipy least_squares lm loop (tol 1e-6)     : {scipy_rate:12.0f} fits/s   ours/scipy = {ours / scipy_rate:7.1f}x")
+    print(f"max |x,y ours - scipy| over {n_scipy} spots: {agreement:.2e} px")
+    precision = np.std(result[["x_px", "y_px"]].to_numpy() - true_xy, axis=0).mean()
+    print(f"SD of fitted x,y about the truth            : {precision:.4f} px")
+
+    fitters = picasso_fitters()
+    if fitters is None:
+        print("Picasso (picassosr) not installed: pip install -e .[bench] for that column")
+        return
+    prepare, serial, threaded = fitters
+    spots32, theta0 = prepare(spots)
+    serial(spots32[:4], theta0[:4])
+    threaded(spots32[:4], theta0[:4])
+    serial_rate = best_rate(lambda: serial(spots32, theta0), len(spots), repeats)
+    threaded_rate = best_rate(lambda: threaded(spots32, theta0), len(spots), repeats)
+    prep_rate = best_rate(lambda: prepare(spots), len(spots), repeats)
+    picasso_best = max(serial_rate, threaded_rate)
+    # Picasso's rate including its seeds, like "seeds computed" for ours
+    with_seeds = 1.0 / (1.0 / picasso_best + 1.0 / prep_rate)
+    thetas = serial(spots32, theta0)[0]
+    picasso_precision = np.std(thetas[:, 1:3] - true_xy, axis=0).mean()
+    print(f"Picasso gaussfit SPHERICAL serial          : {serial_rate:12.0f} fits/s")
+    print(f"Picasso gaussfit SPHERICAL threaded        : {threaded_rate:12.0f} fits/s")
+    print(f"Picasso best, fits only                    : {picasso_best:12.0f} fits/s   ours/picasso = {ours / picasso_best:7.2f}x")
+    print(f"Picasso best, with its seeds               : {with_seeds:12.0f} fits/s   ours/picasso = {ours_with_seeds / with_seeds:7.2f}x")
+    print(f"Picasso SD of x,y about the truth          : {picasso_precision:.4f} px")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--spots", type=int, default=20000)
+    parser.add_argument("--scipy-spots", type=int, default=300)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--case", choices=[*CASES, "all"], default="all")
+    args = parser.parse_args()
+    for case in CASES if args.case == "all" else [args.case]:
+        run(case, args.spots, args.scipy_spots, args.repeats)
+
+
+if __name__ == "__main__":
+    main()

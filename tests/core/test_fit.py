@@ -1,0 +1,89 @@
+"""The fit engine against the literal method (scipy LM on eq. 3) and the precision limit."""
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from napari_mems_kin import InputError, fit_rois, localization_precision, simulate
+from napari_mems_kin.fit import _default_initial, initial_estimate
+
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+
+
+def spots(n_positions=6, box=15, **overrides):
+    stack, truth = simulate("paper", n_positions=n_positions, seed=4, **{**QUIET, **overrides})
+    half = box // 2
+    out, true_xy = [], []
+    for row in truth.particles.itertuples():
+        cx, cy = int(round(row.x_px)), int(round(row.y_px))
+        out.append(stack[row.frame, cy - half : cy + half + 1, cx - half : cx + half + 1])
+        true_xy.append((row.x_px - cx + half, row.y_px - cy + half))
+    return np.asarray(out, np.float64), np.asarray(true_xy), truth
+
+
+def test_agrees_with_scipy_least_squares_lm_to_1e_4_px():
+    rois, _, _ = spots()
+    initial = _default_initial(rois)
+    ours = fit_rois(rois, initial)
+    ys, xs = np.mgrid[0:15, 0:15].astype(float)
+
+    def residual(p, z):
+        a, s, x0, y0, c = p
+        return (a * np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * s * s)) + c - z).ravel()
+
+    reference = np.array([least_squares(residual, initial[i], args=(rois[i],), method="lm", xtol=1e-6,
+                                        ftol=1e-6).x for i in range(len(rois))])
+    assert (ours["status"] == "converged").all()
+    np.testing.assert_allclose(ours[["x_px", "y_px"]].to_numpy(), reference[:, 2:4], atol=1e-4)
+    np.testing.assert_allclose(ours["sigma_px"], reference[:, 1], rtol=1e-4)
+    # eq. (4) lands within a pixel of the optimum ("generally", the paper says: the brightest
+    # pixel can be one further out when shot noise tops it up)
+    seed_error = np.abs(initial[:, 2:4] - ours[["x_px", "y_px"]].to_numpy()).max(axis=1)
+    assert np.mean(seed_error <= 1.0) >= 0.95 and seed_error.max() < 1.5
+    # reported SSR is the sum of squared residuals at the optimum
+    ssr = np.array([(residual(reference[i], rois[i]) ** 2).sum() for i in range(len(rois))])
+    np.testing.assert_allclose(ours["ssr"], ssr, rtol=1e-6)
+
+
+def test_initial_estimate_is_eq_4():
+    roi = np.full((9, 11), 10.0)
+    roi[4, 6] = 110.0
+    a1, sigma1, x1, y1, c1 = initial_estimate(roi, background=10.0, threshold=35.0)
+    assert (a1, x1, y1, c1) == (100.0, 6.0, 4.0, 10.0)
+    assert sigma1 == pytest.approx((11 + 9 + 2) / (4 * np.sqrt(4 * np.log(110.0 / 25.0))))
+
+
+@pytest.mark.parametrize("estimator, psf", [("lsq", "gaussian"), ("lsq", "integrated"), ("wlsq", "gaussian"),
+                                            ("mle", "gaussian"), ("mle", "integrated")])
+def test_estimators_are_unbiased_and_at_their_limit(estimator, psf):
+    rois, true_xy, truth = spots(n_positions=15, box=25)
+    fitted = fit_rois(rois, estimator=estimator, psf=psf)
+    assert (fitted["status"] == "converged").all()
+    a = truth.parameters.pixel_size_nm
+    error_nm = (fitted[["x_px", "y_px"]].to_numpy() - true_xy) * a
+    limit = localization_precision(160.0, a, 257000.0, 15.0, estimator="mle" if estimator != "lsq" else "lsq")
+    # 300 fits: the SD itself is known to ~4 % per axis; both axes pooled
+    assert np.std(error_nm) == pytest.approx(limit, rel=0.12)
+    assert np.abs(error_nm.mean(axis=0)).max() < 0.1
+    # the standard errors the fit reports match the scatter
+    assert fitted["x_se_px"].mean() * a == pytest.approx(np.std(error_nm), rel=0.15)
+    photons = 2 * np.pi * fitted["amplitude"] * fitted["sigma_px"] ** 2
+    assert photons.mean() == pytest.approx(257000, rel=0.02)
+
+
+def test_bad_shapes_are_clear_errors():
+    with pytest.raises(InputError, match=r"\(n, h, w\)"):
+        fit_rois(np.zeros((2, 3, 4, 5)))
+    with pytest.raises(InputError, match="cannot constrain"):
+        fit_rois(np.zeros((3, 2, 2)))
+    with pytest.raises(InputError, match="initial has shape"):
+        fit_rois(np.ones((2, 7, 7)), initial=np.ones((3, 5)))
+    with pytest.raises(InputError, match="estimator"):
+        fit_rois(np.ones((1, 7, 7)), estimator="magic")
+
+
+def test_flat_roi_is_reported_not_raised():
+    result = fit_rois(np.full((2, 7, 7), 5.0))
+    assert len(result) == 2
+    assert set(result["status"]) <= {"singular", "diverged", "converged", "max_iterations"}
+    assert fit_rois(np.zeros((0, 7, 7))).empty
