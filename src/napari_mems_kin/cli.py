@@ -71,6 +71,66 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _frames_option(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    first, sep, last = text.partition(":")
+    try:
+        return (int(first) if first else 0, int(last) if last else None)
+    except ValueError:
+        raise InputError(f"--frames {text!r}: write FIRST:LAST with frame numbers, e.g. --frames 0:100") from None
+
+
+def _localize_options(args: argparse.Namespace) -> dict:
+    channel = args.channel
+    return {
+        "k": args.k,
+        "min_area": args.min_area,
+        "estimator": args.estimator,
+        "psf": args.psf,
+        "camera_offset_adu": args.camera_offset,
+        "camera_gain_adu_per_photon": args.camera_gain,
+        "channel": channel,
+        "frames": _frames_option(args.frames),
+        "margin_px": args.margin,
+        "exclude_edge": args.exclude_edge,
+        "absolute_threshold": args.absolute_threshold,
+    }
+
+
+def _cmd_localize(args: argparse.Namespace) -> int:
+    from .io import open_stack
+    from .localize import localize
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
+    if out.is_dir():
+        raise InputError(f"{out} is a folder; give a .csv file for --out")
+    stack, metadata_pixel_nm = open_stack(args.stack)
+    pixel_size_nm = args.pixel_size if args.pixel_size is not None else metadata_pixel_nm
+    if pixel_size_nm is None:
+        raise InputError(f"{args.stack} has no pixel size in its metadata; give it with --pixel-size NM")
+    options = _localize_options(args)
+
+    def progress(done: int, total: int) -> None:
+        if sys.stderr.isatty():
+            width = 30
+            filled = int(width * done / total)
+            print(f"\rlocalize [{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames",
+                  end="" if done < total else "\n", file=sys.stderr)
+
+    table = localize(stack, pixel_size_nm=pixel_size_nm, progress=progress, **options)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    table.to_csv(tmp, index=False)
+    tmp.replace(out)
+    n_frames = table["frame"].nunique() if len(table) else 0
+    flagged = int((table["status"] != "converged").sum()) if len(table) else 0
+    print(f"wrote {out}: {len(table)} fits in {n_frames} frames ({flagged} not converged or flagged)")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -80,9 +140,26 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _not_yet(name: str):
     def run(args: argparse.Namespace) -> int:
         raise InputError(f"'{name}' is not yet available in napari-mems-kin {__version__}; "
-                         "use 'simulate' or 'demo' for now")
+                         "use 'simulate', 'localize' or 'demo' for now")
 
     return run
+
+
+def _add_localize_options(sub: argparse.ArgumentParser) -> None:
+    """The options the contract shares between localize, analyze and batch."""
+    sub.add_argument("--pixel-size", type=float, metavar="NM", help="pixel pitch, nm (default: from the file)")
+    sub.add_argument("--pixel-size-uncertainty", type=float, default=0.0, metavar="NM")
+    sub.add_argument("--channel", choices=["auto", "gray", "red", "green", "blue"], default="auto")
+    sub.add_argument("--k", type=float, default=4.0, help="threshold constant: t = b + (m - b) / k")
+    sub.add_argument("--min-area", type=int, default=9, metavar="N", help="area opening, pixels (8-connected)")
+    sub.add_argument("--estimator", choices=["lsq", "wlsq", "mle"], default="lsq")
+    sub.add_argument("--psf", choices=["gaussian", "integrated"], default="gaussian")
+    sub.add_argument("--camera-offset", type=float, default=0.0, metavar="ADU")
+    sub.add_argument("--camera-gain", type=float, default=1.0, metavar="ADU_PER_PHOTON")
+    sub.add_argument("--frames", metavar="FIRST:LAST", help="frame range (default: all)")
+    sub.add_argument("--margin", type=int, default=0, metavar="PX", help="pixels added around each ROI")
+    sub.add_argument("--exclude-edge", action="store_true", help="drop ROIs touching the frame edge")
+    sub.add_argument("--absolute-threshold", type=float, metavar="VALUE", help="threshold instead of b + (m-b)/k")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -119,8 +196,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--force", action="store_true", help="replace earlier results in DIR")
     demo.set_defaults(run=_cmd_demo)
 
+    loc = commands.add_parser("localize", help="Steps 1-3 of the method on every frame: the localization table")
+    loc.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
+    loc.add_argument("--out", required=True, type=Path, metavar="FILE.csv")
+    _add_localize_options(loc)
+    loc.add_argument("--force", action="store_true", help="replace FILE.csv if it exists")
+    loc.set_defaults(run=_cmd_localize)
+
     for name, text in (
-        ("localize", "localize every particle in every frame"),
         ("analyze", "the whole measurement: localize, register, steps, uncertainties"),
         ("batch", "analyze many stacks on a dask cluster"),
     ):

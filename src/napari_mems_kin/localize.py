@@ -28,7 +28,7 @@ LOCALIZATION_COLUMNS = [
 ]
 #: Further columns of ours, after the contract's.
 EXTRA_COLUMNS = ["x_se_px", "y_se_px", "x_se_nm", "y_se_nm", "sigma_nm", "frame_background", "frame_threshold",
-                 "area_px"]
+                 "area_px", "flags"]
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,8 @@ class LocalizeParameters:
     frames : (first, last) or None
         Inclusive-exclusive frame range, Python-style; None for all frames.
     saturation_adu : float or None
-        Pixels at or above this are saturated; by default the integer type's maximum.
+        Pixels at or above this are saturated; by default the integer type's maximum, and
+        a flat top at any full scale 2^bits - 1 (8 to 16 bits) is caught as well.
     sigma_tolerance : float
         Flag fits whose sigma differs from the frame's median sigma by more than this fraction.
     merged_area_factor : float
@@ -145,6 +146,20 @@ def _saturation_level(dtype: np.dtype, explicit: float | None) -> float:
     return math.inf
 
 
+_FULL_SCALES = {2**bits - 1 for bits in range(8, 17)}
+
+
+def _clipped(raw_roi: np.ndarray) -> bool:
+    """A flat top at a camera's full scale (2^bits - 1 for 8 to 16 bits), hit by 2+ pixels.
+
+    Catches 12- or 14-bit cameras stored in uint16, whose clipping level is not the type's.
+    """
+    if not np.issubdtype(raw_roi.dtype, np.integer):
+        return False
+    peak = int(raw_roi.max())
+    return peak in _FULL_SCALES and int(np.count_nonzero(raw_roi == peak)) >= 2
+
+
 def _frame_range(n_frames: int, frames: tuple[int, int] | None) -> range:
     if frames is None:
         return range(n_frames)
@@ -182,7 +197,8 @@ def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: Detecti
         nonfinite = not finite.all()
         if nonfinite:
             roi = np.where(finite, roi, found.background)
-        saturated = bool(np.any(raw[y0:y1, x0:x1] >= saturation)) if math.isfinite(saturation) else False
+        raw_roi = raw[y0:y1, x0:x1]
+        saturated = bool(np.any(raw_roi >= saturation)) or _clipped(raw_roi)
         batch.pixels.append(np.ascontiguousarray(roi).ravel())
         batch.initial.append(initial_estimate(roi, found.background, found.threshold))
         batch.rows.append((frame_index, x0, y0, x1, y1, area, edge, saturated, nonfinite,
@@ -247,7 +263,10 @@ def _fit_batch(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float
 
 
 def _flag(table: pd.DataFrame, settings: LocalizeParameters) -> pd.DataFrame:
-    """Turn ``converged`` into ``flagged:<reasons>`` for fits that cannot be trusted."""
+    """Turn ``converged`` into ``flagged:<reasons>`` for fits that cannot be trusted.
+
+    Every fit's reasons, whatever its status, also go into the ``flags`` column.
+    """
     if table.empty:
         return table
     grouped = table.groupby("frame")
@@ -270,6 +289,7 @@ def _flag(table: pd.DataFrame, settings: LocalizeParameters) -> pd.DataFrame:
     for name, hit in reasons.items():
         hit = hit.fillna(True).to_numpy(bool)
         labels[hit] = labels[hit] + np.where(labels[hit] == "", name, "," + name)
+    table["flags"] = labels
     flagged = (table["status"] == "converged") & (labels != "")
     table.loc[flagged, "status"] = "flagged:" + labels[flagged]
     return table.drop(columns=["_edge", "_saturated", "_nonfinite"])

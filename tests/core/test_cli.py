@@ -70,7 +70,8 @@ def test_existing_results_are_not_overwritten_without_force(tmp_path, capsys):
         (["simulate", "--preset", "tiny"], "invalid choice"),
         (["simulate", "--preset", "small", "--positions", "many"], "invalid int"),
         (["simulate", "--preset", "small"], "--out"),
-        (["localize", "stack.tif", "--out", "x.csv"], "not yet available"),
+        (["analyze", "stack.tif", "--out", "x"], "not yet available"),
+        (["localize", "missing.tif", "--out", "x.csv"], "no such file"),
         (["frobnicate"], "invalid choice"),
     ],
 )

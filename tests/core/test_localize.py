@@ -1,0 +1,114 @@
+"""Steps 1-3 on whole stacks: precision at the limit, flags, and bad input."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import tifffile
+from scipy.spatial import cKDTree
+
+from napari_mems_kin import InputError, localization_precision, localize, simulate
+from napari_mems_kin.cli import main
+from napari_mems_kin.localize import LOCALIZATION_COLUMNS
+
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+
+
+def errors_nm(table, truth):
+    """Fitted minus true positions, nm, matching each fit to its nearest true particle."""
+    out = []
+    for frame, group in table.groupby("frame"):
+        true = truth.particles[truth.particles["frame"] == frame][["x_nm", "y_nm"]].to_numpy()
+        _, index = cKDTree(true).query(group[["x_nm", "y_nm"]].to_numpy())
+        out.append(group[["x_nm", "y_nm"]].to_numpy() - true[index])
+    return np.concatenate(out)
+
+
+@pytest.fixture(scope="module")
+def paper_stack():
+    return simulate("paper", n_positions=15, seed=11, **QUIET)
+
+
+def test_columns_and_every_particle_found(paper_stack):
+    stack, truth = paper_stack
+    table = localize(stack, pixel_size_nm=46.82)
+    assert list(table.columns[: len(LOCALIZATION_COLUMNS)]) == LOCALIZATION_COLUMNS
+    assert len(table) == len(truth.particles)
+    assert (table["status"] == "converged").all()
+    assert table["frame"].nunique() == stack.shape[0]
+
+
+@pytest.mark.parametrize("estimator", ["lsq", "mle"])
+def test_precision_at_the_limit_with_a_margin(paper_stack, estimator):
+    stack, truth = paper_stack
+    table = localize(stack, pixel_size_nm=46.82, margin_px=4, estimator=estimator)
+    error = errors_nm(table, truth)
+    limit = localization_precision(160.0, 46.82, 257000.0, 15.0, estimator=estimator)
+    assert np.std(error) == pytest.approx(limit, rel=0.10)
+    assert np.abs(error.mean(axis=0)).max() < 0.05
+    np.testing.assert_allclose(table["precision_nm"].median(), limit, rtol=0.05)
+
+
+def test_bad_fits_are_flagged_not_dropped():
+    stack, truth = simulate("small", n_positions=2, photons=2e6, bit_depth=12, **QUIET)
+    table = localize(stack, pixel_size_nm=46.82)
+    assert len(table) == len(truth.particles)
+    assert table["flags"].str.contains("saturated").all()
+    assert not (table["status"] == "converged").any()
+    assert table["status"].str.startswith("flagged:saturated").any()
+
+
+def test_nan_pixels_constant_and_empty_frames():
+    stack, _ = simulate("small", n_positions=2, **QUIET)
+    data = stack.astype(np.float64)
+    data[1] = np.nan  # a blank NaN frame
+    data[2] = 7.0  # an all-constant frame
+    table = localize(data, pixel_size_nm=46.82)
+    assert set(table["frame"]) == {0, 3}
+    with_hole = stack.astype(np.float64)
+    row = localize(stack[:1], 46.82).iloc[0]
+    with_hole[0, int(row.y_px), int(row.x_px)] = np.inf
+    flagged = localize(with_hole[:1], pixel_size_nm=46.82)
+    assert flagged["status"].str.contains("nonfinite").sum() == 1
+    empty = localize(np.zeros((3, 32, 32)), pixel_size_nm=46.82)
+    assert empty.empty and list(empty.columns[:3]) == ["frame", "x_px", "y_px"]
+
+
+def test_rgb_single_frame_and_channel_choice():
+    stack, truth = simulate("small", n_positions=1, rgb=True, **QUIET)
+    green = localize(stack, pixel_size_nm=46.82)
+    assert len(green) == 2 * truth.parameters.n_particles
+    single = localize(stack[0, ..., 1], pixel_size_nm=46.82)
+    assert len(single) == truth.parameters.n_particles and (single["frame"] == 0).all()
+    with pytest.raises(InputError, match="RGB"):
+        localize(stack, pixel_size_nm=46.82, channel="gray")
+
+
+@pytest.mark.parametrize("shape", [(10,), (1, 2, 3, 4, 5)])
+def test_wrong_dimensions_are_clear_errors(shape):
+    with pytest.raises(InputError, match="dimension"):
+        localize(np.zeros(shape), pixel_size_nm=46.82)
+
+
+def test_nonsense_options():
+    with pytest.raises(InputError, match="unknown localize option"):
+        localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, kk=3)
+    with pytest.raises(InputError, match="threshold constant"):
+        localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, k=0)
+    with pytest.raises(InputError, match="outside the stack"):
+        localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, frames=(1, 9))
+
+
+def test_cli_localize(tmp_path, capsys):
+    stack, truth = simulate("small", n_positions=2, **QUIET)
+    path = tmp_path / "plain.tif"
+    tifffile.imwrite(path, stack)  # no pixel size in the file
+    out = tmp_path / "loc.csv"
+    assert main(["localize", str(path), "--out", str(out)]) == 2
+    assert "--pixel-size" in capsys.readouterr().err
+    assert main(["localize", str(path), "--out", str(out), "--pixel-size", "46.82", "--frames", "1:3"]) == 0
+    table = pd.read_csv(out)
+    assert set(table["frame"]) == {1, 2} and len(table) == 2 * truth.parameters.n_particles
+    junk = tmp_path / "junk.tif"
+    junk.write_bytes(b"not an image")
+    assert main(["localize", str(junk), "--out", str(tmp_path / "j.csv"), "--pixel-size", "40"]) == 2
+    assert "not a readable TIFF" in capsys.readouterr().err
