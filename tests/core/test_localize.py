@@ -101,7 +101,7 @@ def test_nonsense_options():
 def test_cli_localize(tmp_path, capsys):
     stack, truth = simulate("small", n_positions=2, **QUIET)
     path = tmp_path / "plain.tif"
-    tifffile.imwrite(path, stack)  # no pixel size in the file
+    tifffile.imwrite(path, stack, photometric="minisblack")  # no pixel size in the file
     out = tmp_path / "loc.csv"
     assert main(["localize", str(path), "--out", str(out)]) == 2
     assert "--pixel-size" in capsys.readouterr().err
