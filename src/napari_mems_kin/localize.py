@@ -205,7 +205,7 @@ def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: Detecti
                            found.background, found.threshold))
 
 
-def _fit_batch(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float | None) -> pd.DataFrame:
+def _fit_gathered(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float | None) -> pd.DataFrame:
     rows = np.array(batch.rows, dtype=np.float64).reshape(-1, 11)
     heights = (rows[:, 4] - rows[:, 2]).astype(np.int64)
     widths = (rows[:, 3] - rows[:, 1]).astype(np.int64)
@@ -301,16 +301,14 @@ def iter_batches(frames: np.ndarray, indices: range, detection: DetectionParamet
     """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames."""
     saturation = _saturation_level(frames.dtype, settings.saturation_adu)
     batch = _Batch.empty()
-    done = 0
     for count, index in enumerate(indices, start=1):
         _gather(batch, index, frames[index], detection, settings, saturation)
         if count % settings.batch_frames == 0 or count == len(indices):
             if batch.rows:
-                yield _flag(_fit_batch(batch, settings, pixel_size_nm), settings)
+                yield _flag(_fit_gathered(batch, settings, pixel_size_nm), settings)
             batch = _Batch.empty()
-            done = count
             if progress is not None:
-                progress(done, len(indices))
+                progress(count, len(indices))
 
 
 def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
