@@ -99,7 +99,7 @@ def _localize_options(args: argparse.Namespace) -> dict:
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from .io import open_stack
+    from .io import atomic_write_text, open_stack
     from .localize import localize
 
     out = Path(args.out)
@@ -122,9 +122,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
     table = localize(stack, pixel_size_nm=pixel_size_nm, progress=progress, **options)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
-    table.to_csv(tmp, index=False)
-    tmp.replace(out)
+    atomic_write_text(out, table.to_csv(index=False))
     n_frames = table["frame"].nunique() if len(table) else 0
     flagged = int((table["status"] != "converged").sum()) if len(table) else 0
     print(f"wrote {out}: {len(table)} fits in {n_frames} frames ({flagged} not converged or flagged)")

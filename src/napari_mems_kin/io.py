@@ -103,6 +103,22 @@ def write_ome_tiff(
     return path
 
 
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to a temporary name beside ``path`` and rename it into place.
+
+    An interrupted write leaves no half file under ``path``.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
 def _ome_pixel_size_nm(ome_xml: str) -> float | None:
     try:
         root = ET.fromstring(ome_xml)

@@ -45,7 +45,7 @@ import pandas as pd
 from scipy.special import erf
 
 from .errors import InputError
-from .io import write_ome_tiff
+from .io import atomic_write_text, write_ome_tiff
 
 __all__ = [
     "PRESETS",
@@ -631,14 +631,8 @@ def write_simulation(truth: SimulationTruth, out_dir: str | os.PathLike, force: 
     p = truth.parameters
     write_ome_tiff(out / "stack.ome.tif", render_frames(truth), stack_shape(truth), stack_dtype(p), p.pixel_size_nm)
     for stem, table in truth.tables().items():
-        _atomic_write_text(out / f"{stem}.csv", table.to_csv(index=False))
+        atomic_write_text(out / f"{stem}.csv", table.to_csv(index=False))
     meta = {"parameters": p.to_dict(), "field_shape_px": list(truth.field_shape_px),
             "n_frames": p.n_frames, "pixel_size_nm": p.pixel_size_nm}
-    _atomic_write_text(out / "truth_parameters.json", json.dumps(meta, indent=2))
+    atomic_write_text(out / "truth_parameters.json", json.dumps(meta, indent=2))
     return out
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
