@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
+import numba
 
 from .errors import InputError
 
@@ -79,8 +79,10 @@ class FrameDetection:
         Pixels in each ROI's component.
     touches_edge : ndarray, (n,) bool
         Whether the component touches the frame edge.
-    mask : ndarray, (Y, X) bool
-        The mask after the area opening.
+    labels : ndarray, (Y, X) int32
+        Connected components of the thresholded frame, numbered from 1 (0: below threshold).
+    opened_labels : ndarray, (k,) int32
+        The labels that survive the area opening.
     """
 
     background: float
@@ -89,11 +91,17 @@ class FrameDetection:
     rois: np.ndarray
     areas: np.ndarray
     touches_edge: np.ndarray
-    mask: np.ndarray
+    labels: np.ndarray
+    opened_labels: np.ndarray
 
     @property
     def n_rois(self) -> int:
         return len(self.rois)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(Y, X) bool: the mask after the area opening."""
+        return np.isin(self.labels, self.opened_labels)
 
 
 def _mode(frame: np.ndarray) -> float:
@@ -122,49 +130,183 @@ def frame_levels(frame: np.ndarray, params: DetectionParameters = DetectionParam
     return b, m, t
 
 
-_STRUCTURE = {4: ndimage.generate_binary_structure(2, 1), 8: ndimage.generate_binary_structure(2, 2)}
+@numba.njit(nogil=True, cache=True)
+def _root(parent, label):
+    while parent[label] != label:
+        parent[label] = parent[parent[label]]
+        label = parent[label]
+    return label
 
 
-def detect_frame(frame: np.ndarray, params: DetectionParameters = DetectionParameters()) -> FrameDetection:
+@numba.njit(nogil=True, cache=True)
+def _join(parent, a, b):
+    a = _root(parent, a)
+    b = _root(parent, b)
+    if a < b:
+        parent[b] = a
+        return a
+    if b < a:
+        parent[a] = b
+    return b
+
+
+@numba.njit(nogil=True, cache=True)
+def _label_above(raw, offset, gain, threshold, eight):
+    """Connected components of ``(raw - offset) / gain > threshold``: one raster pass with
+    union-find, then a pass that numbers the components in raster order of their first pixel
+    (as ``scipy.ndimage.label`` does) and gathers their areas and bounding boxes.
+
+    Returns labels (Y, X) int32 (0 = background) and, per component, area, x0, y0, x1, y1
+    (half-open boxes).
+    """
+    h, w = raw.shape
+    labels = np.zeros((h, w), np.int32)
+    parent = np.empty(h * w // 2 + 2, np.int32)
+    parent[0] = 0
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            if not ((raw[y, x] - offset) / gain > threshold):
+                continue
+            label = 0
+            if x > 0 and labels[y, x - 1] > 0:
+                label = labels[y, x - 1]
+            if y > 0:
+                for dx in (-1, 0, 1):
+                    if dx != 0 and not eight:
+                        continue
+                    xx = x + dx
+                    if 0 <= xx < w and labels[y - 1, xx] > 0:
+                        other = labels[y - 1, xx]
+                        label = other if label == 0 else _join(parent, label, other)
+            if label == 0:
+                n += 1
+                if n >= parent.size:  # only a pathological mask needs more; grow the table
+                    grown = np.empty(parent.size * 2, np.int32)
+                    grown[: parent.size] = parent
+                    parent = grown
+                parent[n] = n
+                label = n
+            labels[y, x] = label
+    compact = np.zeros(n + 1, np.int32)
+    area = np.zeros(n + 1, np.int64)
+    x0 = np.full(n + 1, w, np.int64)
+    y0 = np.full(n + 1, h, np.int64)
+    x1 = np.zeros(n + 1, np.int64)
+    y1 = np.zeros(n + 1, np.int64)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            label = labels[y, x]
+            if label == 0:
+                continue
+            root = _root(parent, label)
+            if compact[root] == 0:
+                count += 1
+                compact[root] = count
+            c = compact[root]
+            labels[y, x] = c
+            area[c] += 1
+            x0[c] = min(x0[c], x)
+            y0[c] = min(y0[c], y)
+            x1[c] = max(x1[c], x + 1)
+            y1[c] = max(y1[c], y + 1)
+    return labels, area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1]
+
+
+@numba.njit(nogil=True, cache=True)
+def _histogram_median_max(raw, lowest, n_bins):
+    """Exact median and maximum of an integer frame from a histogram of ``raw - lowest``."""
+    counts = np.zeros(n_bins, np.int64)
+    h, w = raw.shape
+    for y in range(h):
+        for x in range(w):
+            counts[raw[y, x] - lowest] += 1
+    total = h * w
+    low_rank = (total - 1) // 2
+    high_rank = total // 2
+    seen = 0
+    low = high = -1
+    top = 0
+    for value in range(n_bins):
+        c = counts[value]
+        if c == 0:
+            continue
+        if low < 0 and seen + c > low_rank:
+            low = value
+        if high < 0 and seen + c > high_rank:
+            high = value
+        seen += c
+        top = value
+    return 0.5 * (low + high) + lowest, float(top + lowest)
+
+
+def _kernel_frame(raw: np.ndarray) -> np.ndarray:
+    """``raw`` as an array numba compiles for: native byte order, no bool or float16."""
+    frame = np.asarray(raw)
+    if frame.dtype == bool:
+        return frame.view(np.uint8)
+    if frame.dtype == np.float16:
+        return frame.astype(np.float32)
+    if not frame.dtype.isnative:
+        return frame.astype(frame.dtype.newbyteorder("="))
+    return frame
+
+
+def _raw_levels(raw: np.ndarray, offset: float, gain: float,
+                params: DetectionParameters) -> tuple[float, float, float]:
+    """``frame_levels`` of ``(raw - offset) / gain`` without converting the whole frame.
+
+    The median of an integer frame of modest range comes from a histogram (exact, and several
+    times faster than a partition); anything else goes through :func:`frame_levels`.
+    """
+    if params.background == "median" and np.issubdtype(raw.dtype, np.integer) and raw.size:
+        lowest, highest = int(raw.min()), int(raw.max())
+        if highest - lowest < 1 << 20:
+            b_raw, m_raw = _histogram_median_max(raw, lowest, highest - lowest + 1)
+            b, m = (b_raw - offset) / gain, (m_raw - offset) / gain
+            t = float(params.absolute_threshold) if params.absolute_threshold is not None else b + (m - b) / params.k
+            return b, m, t
+    return frame_levels((np.asarray(raw, dtype=np.float64) - offset) / gain, params)
+
+
+def detect_frame(frame: np.ndarray, params: DetectionParameters = DetectionParameters(),
+                 offset_adu: float = 0.0, gain_adu_per_photon: float = 1.0) -> FrameDetection:
     """Step 1 on one frame.
 
     Parameters
     ----------
     frame : ndarray, (Y, X)
-        Pixel values, float64. Non-finite pixels never enter the mask.
+        Pixel values, any numeric dtype; detection runs on ``(frame - offset_adu) /
+        gain_adu_per_photon`` in float64. Non-finite pixels never enter the mask.
     params : DetectionParameters
+    offset_adu, gain_adu_per_photon : float
+        Camera offset and gain; the levels ``b, m, t`` are reported in the converted units.
 
     Returns
     -------
     FrameDetection
         An all-constant frame, or one with nothing above threshold, gives no ROIs.
     """
-    b, m, t = frame_levels(frame, params)
-    height, width = frame.shape
+    raw = _kernel_frame(frame)
+    if raw.ndim != 2:
+        raise InputError(f"detect_frame takes one frame (Y, X); this array has shape {raw.shape}")
+    offset, gain = float(offset_adu), float(gain_adu_per_photon)
+    b, m, t = _raw_levels(raw, offset, gain, params)
+    height, width = raw.shape
+    empty_labels = np.zeros(raw.shape, np.int32)
     empty = FrameDetection(b, m, t, np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0, bool),
-                           np.zeros(frame.shape, bool))
+                           empty_labels, np.zeros(0, np.int32))
     if not np.isfinite(t) or (params.absolute_threshold is None and m <= b):
         return empty
-    with np.errstate(invalid="ignore"):
-        mask = frame > t
-    labels, n = ndimage.label(mask, structure=_STRUCTURE[params.connectivity])
-    if n == 0:
-        return empty
-    areas = np.bincount(labels.ravel(), minlength=n + 1)[1:]
-    slices = ndimage.find_objects(labels)
+    labels, areas, x0, y0, x1, y1 = _label_above(raw, offset, gain, t, params.connectivity == 8)
     keep = np.flatnonzero(areas >= params.min_area)
-    rois, kept_areas, edge = [], [], []
-    for index in keep:
-        ys, xs = slices[index]
-        touches = ys.start == 0 or xs.start == 0 or ys.stop == height or xs.stop == width
-        if touches and params.exclude_edge:
-            continue
-        g = params.margin_px
-        rois.append((max(xs.start - g, 0), max(ys.start - g, 0), min(xs.stop + g, width), min(ys.stop + g, height)))
-        kept_areas.append(areas[index])
-        edge.append(touches)
-    opened = np.isin(labels, keep + 1)
-    if not rois:
-        return FrameDetection(b, m, t, empty.rois, empty.areas, empty.touches_edge, opened)
-    return FrameDetection(b, m, t, np.asarray(rois, np.int64), np.asarray(kept_areas, np.int64),
-                          np.asarray(edge, bool), opened)
+    opened_labels = (keep + 1).astype(np.int32)
+    touches = (x0[keep] == 0) | (y0[keep] == 0) | (x1[keep] == width) | (y1[keep] == height)
+    if params.exclude_edge:
+        keep, touches = keep[~touches], touches[~touches]
+    g = params.margin_px
+    rois = np.column_stack([np.maximum(x0[keep] - g, 0), np.maximum(y0[keep] - g, 0),
+                            np.minimum(x1[keep] + g, width), np.minimum(y1[keep] + g, height)]).astype(np.int64)
+    return FrameDetection(b, m, t, rois.reshape(-1, 4), areas[keep].astype(np.int64), touches.astype(bool),
+                          labels, opened_labels)

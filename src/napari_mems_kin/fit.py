@@ -174,10 +174,9 @@ def _accumulate(z, h, w, p, estimator, psf, ex, dex, dsx, ey, dey, dsy, jtj, jtr
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _cholesky_solve(m, rhs, out, factor):
-    """Solve the 5x5 SPD system ``m out = rhs``; False if ``m`` is not positive definite."""
-    n = 5
-    for i in range(n):
+def _cholesky(m, factor):
+    """Lower Cholesky factor of the 5x5 matrix ``m``; False if it is not positive definite."""
+    for i in range(5):
         for j in range(i + 1):
             s = m[i, j]
             for k in range(j):
@@ -188,26 +187,41 @@ def _cholesky_solve(m, rhs, out, factor):
                 factor[i, i] = math.sqrt(s)
             else:
                 factor[i, j] = s / factor[j, j]
-    for i in range(n):
+    return True
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _substitute(factor, rhs, out):
+    """Solve ``L L^T out = rhs`` given the Cholesky factor ``L``."""
+    for i in range(5):
         s = rhs[i]
         for k in range(i):
             s -= factor[i, k] * out[k]
         out[i] = s / factor[i, i]
-    for i in range(n - 1, -1, -1):
+    for i in range(4, -1, -1):
         s = out[i]
-        for k in range(i + 1, n):
+        for k in range(i + 1, 5):
             s -= factor[k, i] * out[k]
         out[i] = s / factor[i, i]
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _cholesky_solve(m, rhs, out, factor):
+    """Solve the 5x5 SPD system ``m out = rhs``; False if ``m`` is not positive definite."""
+    if not _cholesky(m, factor):
+        return False
+    _substitute(factor, rhs, out)
     return True
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _invert_spd(m, inverse, factor, column, unit):
+    if not _cholesky(m, factor):
+        return False
     for c in range(5):
         for r in range(5):
             unit[r] = 1.0 if r == c else 0.0
-        if not _cholesky_solve(m, unit, column, factor):
-            return False
+        _substitute(factor, unit, column)
         for r in range(5):
             inverse[r, c] = column[r]
     return True
@@ -328,16 +342,21 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
         _accumulate(z, h, w, p, 3, psf, ex, dex, dsx, ey, dey, dsy, meat, jtr_new, grad)
         total_mu = meat[4, 4]
         c = objective / total_mu * (h * w) / dof if (dof > 0 and total_mu > 0.0) else np.nan
+        for a in range(5):  # damped = covariance @ meat, then covariance = c damped @ covariance
+            for b in range(5):
+                acc = 0.0
+                for i in range(5):
+                    acc += covariance[a, i] * meat[i, b]
+                damped[a, b] = acc
         for a in range(5):
             for b in range(5):
                 acc = 0.0
                 for i in range(5):
-                    for j in range(5):
-                        acc += covariance[a, i] * meat[i, j] * covariance[j, b]
-                damped[a, b] = c * acc
+                    acc += damped[a, i] * covariance[i, b]
+                factor[a, b] = c * acc
         for a in range(5):
             for b in range(5):
-                covariance[a, b] = damped[a, b]
+                covariance[a, b] = factor[a, b]
     return objective, iterations, status
 
 
@@ -426,44 +445,74 @@ def fit_ragged(
             "iterations": iterations, "status": status, "ssr": ssr}
 
 
+@numba.njit(nogil=True, cache=True)
+def _eq4_sigma(a1, background, threshold, w, h):
+    """sigma1 of eq. (4); a box-size guess when the log is undefined (threshold at or below b)."""
+    if threshold > background:
+        ratio = (a1 + background) / (threshold - background)
+        if ratio > 1.0:
+            return (w + h + 2) / (4.0 * math.sqrt(4.0 * math.log(ratio)))
+    return (w + h + 2) / 8.0
+
+
 def initial_estimate(roi: np.ndarray, background: float, threshold: float) -> np.ndarray:
     """Eq. (4): the analytic estimate ``(A1, sigma1, x1, y1, C1)`` of one ROI.
 
     ``A1`` is the ROI's maximum minus the frame background ``b``, ``(x1, y1)`` a maximum pixel
-    (ROI-local), ``C1 = b``, and ``sigma1 = (w + h + 2) / (4 sqrt(4 ln((A1 + C1) / (t - C1))))``
-    with ``w x h`` the ROI box and ``t`` the frame's threshold.
+    (ROI-local, the first in raster order), ``C1 = b``, and
+    ``sigma1 = (w + h + 2) / (4 sqrt(4 ln((A1 + C1) / (t - C1))))`` with ``w x h`` the ROI box
+    and ``t`` the frame's threshold.
     """
     h, w = roi.shape
     flat = int(np.nanargmax(roi))
-    peak = float(roi.flat[flat])
-    a1 = peak - background
-    ratio = (a1 + background) / (threshold - background) if threshold > background else np.nan
-    if ratio > 1.0:
-        sigma1 = (w + h + 2) / (4.0 * math.sqrt(4.0 * math.log(ratio)))
-    else:  # degenerate ROI (e.g. absolute threshold at the background): a box-size guess
-        sigma1 = (w + h + 2) / 8.0
-    return np.array([a1, sigma1, float(flat % w), float(flat // w), background])
+    a1 = float(roi.flat[flat]) - background
+    return np.array([a1, _eq4_sigma(a1, background, threshold, w, h), float(flat % w), float(flat // w), background])
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)
+def _border_seeds(rois, k, out):
+    n, h, w = rois.shape
+    for i in numba.prange(n):
+        if h < 3 or w < 3:  # every pixel is on the border
+            b = np.median(rois[i])
+        else:
+            border = np.empty(2 * w + 2 * (h - 2))
+            m = 0
+            for x in range(w):
+                border[m] = rois[i, 0, x]
+                border[m + 1] = rois[i, h - 1, x]
+                m += 2
+            for y in range(1, h - 1):
+                border[m] = rois[i, y, 0]
+                border[m + 1] = rois[i, y, w - 1]
+                m += 2
+            b = np.median(border)
+        peak = rois[i, 0, 0]
+        at = 0
+        for y in range(h):
+            for x in range(w):
+                if rois[i, y, x] > peak:
+                    peak = rois[i, y, x]
+                    at = y * w + x
+        a1 = peak - b
+        out[i, 0] = a1
+        out[i, 1] = _eq4_sigma(a1, b, b + a1 / k, w, h)
+        out[i, 2] = at % w
+        out[i, 3] = at // w
+        out[i, 4] = b
 
 
 def _default_initial(rois: np.ndarray, k: float = 4.0) -> np.ndarray:
-    """Eq. (4) seeds for equal-sized ROIs given without a frame, vectorized.
+    """Eq. (4) seeds for equal-sized ROIs (n, h, w) given without a frame; (n, 5) float64.
 
     ``b`` is the median of each ROI's border pixels and ``t = b + (max - b) / k``; the box is
-    the whole ROI. Returns (n, 5) ``(A1, sigma1, x1, y1, C1)``.
+    the whole ROI.
     """
-    n, h, w = rois.shape
-    border = np.concatenate([rois[:, 0, :], rois[:, -1, :], rois[:, 1:-1, 0], rois[:, 1:-1, -1]], axis=1)
-    b = np.median(border, axis=1)
-    flat = rois.reshape(n, -1)
-    peak_index = np.argmax(flat, axis=1)
-    peak = flat[np.arange(n), peak_index]
-    a1 = peak - b
-    t = b + a1 / k
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = (a1 + b) / (t - b)
-        sigma1 = np.where(ratio > 1.0, (w + h + 2) / (4.0 * np.sqrt(4.0 * np.log(np.where(ratio > 1.0, ratio, 2.0)))),
-                          (w + h + 2) / 8.0)
-    return np.column_stack([a1, sigma1, peak_index % w, peak_index // w, b]).astype(np.float64)
+    stack = np.ascontiguousarray(rois, dtype=np.float64)
+    out = np.empty((stack.shape[0], 5))
+    if len(stack):
+        _border_seeds(stack, float(k), out)
+    return out
 
 
 def fit_rois(

@@ -11,12 +11,13 @@ import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 import pandas as pd
 
-from .detect import DetectionParameters, detect_frame
+from .detect import DetectionParameters, _kernel_frame, detect_frame
 from .errors import InputError
-from .fit import STATUS_NAMES, fit_ragged, initial_estimate
+from .fit import STATUS_NAMES, _eq4_sigma, fit_ragged
 from .precision import localization_precision
 
 __all__ = ["LOCALIZATION_COLUMNS", "LocalizeParameters", "as_frames", "localize"]
@@ -146,18 +147,62 @@ def _saturation_level(dtype: np.dtype, explicit: float | None) -> float:
     return math.inf
 
 
-_FULL_SCALES = {2**bits - 1 for bits in range(8, 17)}
+@numba.njit(nogil=True, cache=True)
+def _full_scale(value):
+    """Whether ``value`` is a camera's full scale, 2^bits - 1 for 8 to 16 bits."""
+    return value >= 255 and value <= 65535 and ((int(value) + 1) & int(value)) == 0
 
 
-def _clipped(raw_roi: np.ndarray) -> bool:
-    """A flat top at a camera's full scale (2^bits - 1 for 8 to 16 bits), hit by 2+ pixels.
+@numba.njit(nogil=True, cache=True)
+def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, integer, pixel_offsets,
+              pixels, initial, saturated, nonfinite):
+    """Cut each ROI out of a raw frame as float64 ``(raw - offset) / gain`` (non-finite pixels
+    replaced by the background), seed it by eq. (4), and note saturation and non-finite pixels.
 
-    Catches 12- or 14-bit cameras stored in uint16, whose clipping level is not the type's.
+    A ROI is saturated if a pixel reaches ``saturation`` or, for integer data, if two or more
+    pixels sit on a flat top at a full scale 2^bits - 1 (8 to 16 bits): this catches 12- or
+    14-bit cameras stored in uint16, whose clipping level is not the type's.
     """
-    if not np.issubdtype(raw_roi.dtype, np.integer):
-        return False
-    peak = int(raw_roi.max())
-    return peak in _FULL_SCALES and int(np.count_nonzero(raw_roi == peak)) >= 2
+    for r in range(rois.shape[0]):
+        x0, y0, x1, y1 = rois[r, 0], rois[r, 1], rois[r, 2], rois[r, 3]
+        w = x1 - x0
+        at = pixel_offsets[r]
+        peak = -np.inf
+        peak_index = 0
+        raw_peak = raw[y0, x0]
+        raw_peak_count = 0
+        hit = False
+        bad = False
+        for y in range(y0, y1):
+            for x in range(x0, x1):
+                value = raw[y, x]
+                converted = (value - offset) / gain
+                if not np.isfinite(converted):
+                    bad = True
+                    converted = background
+                elif value >= saturation:
+                    hit = True
+                if converted > peak:
+                    peak = converted
+                    peak_index = (y - y0) * w + (x - x0)
+                if integer:
+                    if value > raw_peak:
+                        raw_peak = value
+                        raw_peak_count = 1
+                    elif value == raw_peak:
+                        raw_peak_count += 1
+                pixels[at] = converted
+                at += 1
+        if integer and raw_peak_count >= 2 and _full_scale(raw_peak):
+            hit = True
+        a1 = peak - background
+        initial[r, 0] = a1
+        initial[r, 1] = _eq4_sigma(a1, background, threshold, w, y1 - y0)
+        initial[r, 2] = peak_index % w
+        initial[r, 3] = peak_index // w
+        initial[r, 4] = background
+        saturated[r] = hit
+        nonfinite[r] = bad
 
 
 def _frame_range(n_frames: int, frames: tuple[int, int] | None) -> range:
@@ -174,10 +219,10 @@ def _frame_range(n_frames: int, frames: tuple[int, int] | None) -> range:
 
 @dataclass
 class _Batch:
-    """ROIs gathered from several frames, waiting to be fitted."""
+    """ROIs gathered from several frames, waiting to be fitted; one array of each per frame."""
 
     pixels: list
-    rows: list  # per ROI: frame, x0, y0, x1, y1, area, touches_edge, saturated, nonfinite, b, t
+    rows: list  # (n, 11) per frame: frame, x0, y0, x1, y1, area, touches_edge, saturated, nonfinite, b, t
     initial: list
 
     @classmethod
@@ -187,32 +232,43 @@ class _Batch:
 
 def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: DetectionParameters,
             settings: LocalizeParameters, saturation: float) -> None:
-    frame = (np.asarray(raw, dtype=np.float64) - settings.camera_offset_adu) / settings.camera_gain_adu_per_photon
-    found = detect_frame(frame, detection)
-    if not found.n_rois:
+    raw = _kernel_frame(raw)
+    found = detect_frame(raw, detection, settings.camera_offset_adu, settings.camera_gain_adu_per_photon)
+    n = found.n_rois
+    if not n:
         return
-    for (x0, y0, x1, y1), area, edge in zip(found.rois, found.areas, found.touches_edge):
-        roi = frame[y0:y1, x0:x1]
-        finite = np.isfinite(roi)
-        nonfinite = not finite.all()
-        if nonfinite:
-            roi = np.where(finite, roi, found.background)
-        raw_roi = raw[y0:y1, x0:x1]
-        saturated = bool(np.any(raw_roi >= saturation)) or _clipped(raw_roi)
-        batch.pixels.append(np.ascontiguousarray(roi).ravel())
-        batch.initial.append(initial_estimate(roi, found.background, found.threshold))
-        batch.rows.append((frame_index, x0, y0, x1, y1, area, edge, saturated, nonfinite,
-                           found.background, found.threshold))
+    rois = found.rois
+    sizes = (rois[:, 2] - rois[:, 0]) * (rois[:, 3] - rois[:, 1])
+    pixel_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    pixels = np.empty(pixel_offsets[-1])
+    initial = np.empty((n, 5))
+    saturated = np.empty(n, bool)
+    nonfinite = np.empty(n, bool)
+    _cut_rois(raw, float(settings.camera_offset_adu), float(settings.camera_gain_adu_per_photon), rois,
+              found.background, found.threshold, float(saturation), np.issubdtype(raw.dtype, np.integer),
+              pixel_offsets, pixels, initial, saturated, nonfinite)
+    rows = np.empty((n, 11))
+    rows[:, 0] = frame_index
+    rows[:, 1:5] = rois
+    rows[:, 5] = found.areas
+    rows[:, 6] = found.touches_edge
+    rows[:, 7] = saturated
+    rows[:, 8] = nonfinite
+    rows[:, 9] = found.background
+    rows[:, 10] = found.threshold
+    batch.pixels.append(pixels)
+    batch.initial.append(initial)
+    batch.rows.append(rows)
 
 
 def _fit_gathered(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float | None) -> pd.DataFrame:
-    rows = np.array(batch.rows, dtype=np.float64).reshape(-1, 11)
+    rows = np.concatenate(batch.rows)
     heights = (rows[:, 4] - rows[:, 2]).astype(np.int64)
     widths = (rows[:, 3] - rows[:, 1]).astype(np.int64)
     sizes = heights * widths
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     data = np.concatenate(batch.pixels) if batch.pixels else np.zeros(0)
-    result = fit_ragged(data, offsets, heights, widths, np.array(batch.initial).reshape(-1, 5),
+    result = fit_ragged(data, offsets, heights, widths, np.concatenate(batch.initial),
                         settings.estimator, settings.psf, settings.xtol, settings.ftol, settings.max_iterations)
     params = result["params"]
     se = np.sqrt(np.clip(np.diagonal(result["covariance"], axis1=1, axis2=2), 0, None))

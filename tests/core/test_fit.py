@@ -53,6 +53,28 @@ def test_initial_estimate_is_eq_4():
     assert sigma1 == pytest.approx((11 + 9 + 2) / (4 * np.sqrt(4 * np.log(110.0 / 25.0))))
 
 
+def test_compiled_seeds_are_eq_4():
+    """The numba seeds (of ``fit_rois`` and of ``localize``) equal ``initial_estimate`` ROI by ROI."""
+    from napari_mems_kin.localize import _cut_rois
+
+    rois, _, _ = spots(n_positions=3)
+    for roi, seed in zip(rois, _default_initial(rois)):
+        border = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])
+        b = np.median(border)
+        np.testing.assert_allclose(seed, initial_estimate(roi, b, b + (roi.max() - b) / 4), rtol=1e-12)
+    frame = np.zeros((40, 50), np.uint16)
+    frame[3:18, 5:20] = rois[0]
+    frame[20:35, 30:45] = rois[1]
+    boxes = np.array([[5, 3, 20, 18], [30, 20, 45, 35]], np.int64)
+    seeds, pixels = np.empty((2, 5)), np.empty(450)
+    flags = np.empty(2, bool), np.empty(2, bool)
+    _cut_rois(frame, 100.0, 2.0, boxes, 3.0, 40.0, np.inf, True, np.array([0, 225, 450]), pixels, seeds, *flags)
+    for k, (x0, y0, x1, y1) in enumerate(boxes):
+        photons = (frame[y0:y1, x0:x1] - 100.0) / 2.0
+        np.testing.assert_allclose(seeds[k], initial_estimate(photons, 3.0, 40.0), rtol=1e-12)
+        np.testing.assert_array_equal(pixels[225 * k : 225 * (k + 1)], photons.ravel())
+
+
 @pytest.mark.parametrize("estimator, psf", [("lsq", "gaussian"), ("lsq", "integrated"), ("wlsq", "gaussian"),
                                             ("mle", "gaussian"), ("mle", "integrated")])
 def test_estimators_are_unbiased_and_at_their_limit(estimator, psf):

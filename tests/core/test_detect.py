@@ -1,0 +1,96 @@
+"""Step 1: threshold, area opening and bounding boxes, against scipy.ndimage as the reference."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from napari_mems_kin.detect import DetectionParameters, detect_frame, frame_levels
+from napari_mems_kin.errors import InputError
+
+
+def reference_detection(frame, params):
+    """The method written the plain way: median, t = b + (m - b) / k, scipy label, find_objects."""
+    b, m = np.median(frame), frame.max()
+    t = b + (m - b) / params.k
+    structure = ndimage.generate_binary_structure(2, 2 if params.connectivity == 8 else 1)
+    labels, n = ndimage.label(frame > t, structure=structure)
+    areas = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+    boxes = []
+    for index, (ys, xs) in enumerate(ndimage.find_objects(labels)):
+        if areas[index] >= params.min_area:
+            boxes.append((xs.start, ys.start, xs.stop, ys.stop, areas[index]))
+    return b, t, np.array(boxes, np.int64).reshape(-1, 5)
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.int16, np.float32, np.float64])
+def test_components_and_boxes_match_scipy(connectivity, dtype):
+    rng = np.random.default_rng(connectivity)
+    # blobs of every shape: smoothed noise thresholded at a quarter of the way to its peak
+    frame = ndimage.gaussian_filter(rng.random((97, 131)), 1.5) * 200
+    frame = frame.astype(dtype)
+    params = DetectionParameters(connectivity=connectivity, min_area=4)
+    found = detect_frame(frame, params)
+    b, t, boxes = reference_detection(frame.astype(np.float64), params)
+    assert found.background == pytest.approx(b, abs=1e-9)
+    assert found.threshold == pytest.approx(t, abs=1e-9)
+    assert len(boxes) > 5
+    np.testing.assert_array_equal(found.rois, boxes[:, :4])
+    np.testing.assert_array_equal(found.areas, boxes[:, 4])
+    structure = ndimage.generate_binary_structure(2, 2 if connectivity == 8 else 1)
+    reference_mask = ndimage.label(frame.astype(np.float64) > t, structure=structure)[0]
+    keep = np.flatnonzero(np.bincount(reference_mask.ravel())[1:] >= 4) + 1
+    np.testing.assert_array_equal(found.mask, np.isin(reference_mask, keep))
+
+
+@pytest.mark.parametrize("shape", [(10, 10), (9, 11), (1, 7)])
+def test_histogram_median_is_numpy_median(shape):
+    rng = np.random.default_rng(3)
+    for dtype, high in [(np.uint8, 255), (np.uint16, 65535), (np.int16, 3000)]:
+        frame = rng.integers(-3000 if dtype == np.int16 else 0, high, size=shape).astype(dtype)
+        found = detect_frame(frame, DetectionParameters(), offset_adu=100.0, gain_adu_per_photon=2.5)
+        b, m, t = frame_levels((frame.astype(np.float64) - 100.0) / 2.5)
+        assert (found.background, found.maximum, found.threshold) == pytest.approx((b, m, t), abs=1e-9)
+
+
+def test_threshold_is_a_quarter_of_the_way_to_the_peak_and_area_opening_keeps_nine():
+    frame = np.zeros((40, 40))
+    frame[5:8, 5:8] = 100.0   # 9 px: kept
+    frame[20:22, 20:24] = 100.0  # 8 px: opened away
+    frame[30, 30] = 26.0  # above t = 0 + 100 / 4 = 25 but alone
+    found = detect_frame(frame)
+    assert found.threshold == 25.0
+    np.testing.assert_array_equal(found.rois, [[5, 5, 8, 8]])
+    assert found.mask.sum() == 9
+    # 8-connected: a diagonal chain of 9 pixels is one component, 4-connected it is nine
+    chain = np.zeros((20, 20))
+    chain[np.arange(9) + 2, np.arange(9) + 2] = 100.0
+    assert detect_frame(chain).n_rois == 1
+    assert detect_frame(chain, DetectionParameters(connectivity=4)).n_rois == 0
+
+
+def test_margin_edge_and_absolute_threshold():
+    frame = np.zeros((30, 30))
+    frame[0:3, 10:13] = 100.0  # touches the top edge
+    frame[14:17, 14:17] = 100.0
+    found = detect_frame(frame, DetectionParameters(margin_px=4))
+    np.testing.assert_array_equal(found.rois, [[6, 0, 17, 7], [10, 10, 21, 21]])
+    np.testing.assert_array_equal(found.touches_edge, [True, False])
+    kept = detect_frame(frame, DetectionParameters(exclude_edge=True))
+    np.testing.assert_array_equal(kept.rois, [[14, 14, 17, 17]])
+    assert detect_frame(frame, DetectionParameters(absolute_threshold=150.0)).n_rois == 0
+
+
+def test_constant_nan_and_wrong_shapes():
+    assert detect_frame(np.full((20, 20), 7, np.uint16)).n_rois == 0
+    frame = np.zeros((20, 20))
+    frame[5:8, 5:8] = 100.0
+    frame[0, 0] = np.nan
+    frame[15, 15] = np.inf
+    found = detect_frame(frame)
+    np.testing.assert_array_equal(found.rois, [[5, 5, 8, 8]])
+    assert detect_frame(np.full((5, 5), np.nan)).n_rois == 0
+    with pytest.raises(InputError, match="one frame"):
+        detect_frame(np.zeros((2, 5, 5)))
+    # a big-endian frame as TIFF readers may give
+    assert detect_frame(frame[None].astype(">f8")[0]).n_rois == 1
