@@ -11,7 +11,7 @@ Two cases, both from the simulator:
 Every engine gets the same spots (in photons) and the same eq. (4) seeds where it takes seeds;
 Picasso gets its own seeds (``initial_parameters_gauss``) and its own default tolerance, as it
 ships. Ours and scipy run at the paper's 1e-6 tolerances. Each rate is the best of a few
-repeats, measured in one run; the ratios are printed.
+interleaved rounds, measured in one run; the ratios are printed.
 """
 
 from __future__ import annotations
@@ -91,19 +91,41 @@ def picasso_fitters():
     return prepare, serial, threaded
 
 
+def interleaved_best_rates(functions: dict, n_items: int, rounds: int) -> dict:
+    """Best rate of each function over ``rounds`` rounds that run every function once in turn.
+
+    Interleaving keeps a slow spell of this shared machine from landing on one engine only.
+    """
+    best = {name: np.inf for name in functions}
+    for _ in range(rounds):
+        for name, function in functions.items():
+            started = time.perf_counter()
+            function()
+            best[name] = min(best[name], time.perf_counter() - started)
+    return {name: n_items / seconds for name, seconds in best.items()}
+
+
 def run(case: str, n_spots: int, n_scipy: int, repeats: int) -> None:
     spots, true_xy = make_spots(case, n_spots)
     initial = _default_initial(spots)
     fit_rois(spots[:4], initial[:4])  # compile / load the numba cache
-
-    ours = best_rate(lambda: fit_rois(spots, initial), len(spots), repeats)
-    ours_with_seeds = best_rate(lambda: fit_rois(spots), len(spots), repeats)
+    functions = {"ours": lambda: fit_rois(spots, initial), "ours_with_seeds": lambda: fit_rois(spots)}
+    fitters = picasso_fitters()
+    if fitters is not None:
+        prepare, serial, threaded = fitters
+        spots32, theta0 = prepare(spots)
+        serial(spots32[:4], theta0[:4])
+        threaded(spots32[:4], theta0[:4])
+        functions.update(serial=lambda: serial(spots32, theta0), threaded=lambda: threaded(spots32, theta0),
+                         prepare=lambda: prepare(spots))
+    rates = interleaved_best_rates(functions, len(spots), repeats)
+    ours, ours_with_seeds = rates["ours"], rates["ours_with_seeds"]
     scipy_rate = best_rate(lambda: scipy_loop(spots[:n_scipy], initial[:n_scipy]), n_scipy, 1)
 
     result = fit_rois(spots, initial)
     reference = scipy_loop(spots[:n_scipy], initial[:n_scipy])
     agreement = np.abs(result[["x_px", "y_px"]].to_numpy()[:n_scipy] - reference[:, 2:4]).max()
-    print(f"\n== {case}: {len(spots)} spots of {spots.shape[1]}x{spots.shape[2]} px ==")
+    print(f"\n== {case}: {len(spots)} spots of {spots.shape[1]}x{spots.shape[2]} px, best of {repeats} interleaved rounds ==")
     print(f"fit_rois (lsq, tol 1e-6, eq.4 seeds given) : {ours:12.0f} fits/s")
     print(f"fit_rois (lsq, tol 1e-6, seeds computed)   : {ours_with_seeds:12.0f} fits/s")
     print(f"scipy least_squares lm loop (tol 1e-6)     : {scipy_rate:12.0f} fits/s   ours/scipy = {ours / scipy_rate:7.1f}x")
@@ -111,17 +133,10 @@ def run(case: str, n_spots: int, n_scipy: int, repeats: int) -> None:
     precision = np.std(result[["x_px", "y_px"]].to_numpy() - true_xy, axis=0).mean()
     print(f"SD of fitted x,y about the truth            : {precision:.4f} px")
 
-    fitters = picasso_fitters()
     if fitters is None:
         print("Picasso (picassosr) not installed: pip install -e .[bench] for that column")
         return
-    prepare, serial, threaded = fitters
-    spots32, theta0 = prepare(spots)
-    serial(spots32[:4], theta0[:4])
-    threaded(spots32[:4], theta0[:4])
-    serial_rate = best_rate(lambda: serial(spots32, theta0), len(spots), repeats)
-    threaded_rate = best_rate(lambda: threaded(spots32, theta0), len(spots), repeats)
-    prep_rate = best_rate(lambda: prepare(spots), len(spots), repeats)
+    serial_rate, threaded_rate, prep_rate = rates["serial"], rates["threaded"], rates["prepare"]
     picasso_best = max(serial_rate, threaded_rate)
     # Picasso's rate including its seeds, like "seeds computed" for ours
     with_seeds = 1.0 / (1.0 / picasso_best + 1.0 / prep_rate)
@@ -138,7 +153,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spots", type=int, default=20000)
     parser.add_argument("--scipy-spots", type=int, default=300)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--case", choices=[*CASES, "all"], default="all")
     args = parser.parse_args()
     for case in CASES if args.case == "all" else [args.case]:

@@ -47,13 +47,32 @@ _SQRT_PI = math.sqrt(math.pi)
 def _profiles(n, centre, sigma, psf, e, de_dc, de_ds):
     """1-D factors of the separable model along one axis, and their derivatives."""
     if psf == 0:
+        # exp(-d^2 / 2s^2) by recurrence outwards from the pixel nearest the centre: successive
+        # ratios differ by the constant factor exp(-1 / s^2), so four exps serve the whole row.
         inv2s2 = 1.0 / (2.0 * sigma * sigma)
+        inv_s2 = 2.0 * inv2s2
+        inv_s3 = inv_s2 / sigma
+        start = min(max(int(round(centre)), 0), n - 1) if math.isfinite(centre) else 0
+        d = start - centre
+        v = math.exp(-d * d * inv2s2)
+        step = math.exp(-inv_s2)
+        e[start] = v
+        up = v
+        ratio = math.exp(-(2.0 * d + 1.0) * inv2s2)
+        for i in range(start + 1, n):
+            up *= ratio
+            ratio *= step
+            e[i] = up
+        down = v
+        ratio = math.exp((2.0 * d - 1.0) * inv2s2)
+        for i in range(start - 1, -1, -1):
+            down *= ratio
+            ratio *= step
+            e[i] = down
         for i in range(n):
             d = i - centre
-            v = math.exp(-d * d * inv2s2)
-            e[i] = v
-            de_dc[i] = v * d / (sigma * sigma)
-            de_ds[i] = v * d * d / (sigma * sigma * sigma)
+            de_dc[i] = e[i] * d * inv_s2
+            de_ds[i] = e[i] * d * d * inv_s3
     else:
         scale = 1.0 / (_SQRT2 * sigma)
         for i in range(n):
@@ -173,6 +192,119 @@ def _accumulate(z, h, w, p, estimator, psf, ex, dex, dsx, ey, dey, dsy, jtj, jtr
     return objective
 
 
+# The five gradients of eq. (3) are sums of outer products u_j v_i of 1-D factors, with u one of
+# X = (ex, dex, dsx, 1) along x and v one of Y = (ey, dey, dsy, 1) along y:
+#   g_A = norm X0Y0;  g_sigma = alpha (X2Y0 + X0Y2) + beta X0Y0;  g_x0 = k X1Y0;  g_y0 = k X0Y1;
+#   g_C = X3Y3,
+# with k = alpha = norm A and beta = dnorm A (norm = 1, dnorm = 0 for the plain Gaussian). The
+# inner product of X_a Y_b with X_c Y_d is gx[a, c] gy[b, d], from the Gram matrices of X and Y.
+
+
+@numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
+def _gram(n, e, de, ds, out):
+    """4x4 Gram matrix of the factors (e, de, ds, 1) of one axis."""
+    g00 = g01 = g02 = g03 = g11 = g12 = g13 = g22 = g23 = 0.0
+    for i in range(n):
+        a, b, c = e[i], de[i], ds[i]
+        g00 += a * a
+        g01 += a * b
+        g02 += a * c
+        g03 += a
+        g11 += b * b
+        g12 += b * c
+        g13 += b
+        g22 += c * c
+        g23 += c
+    out[0, 0] = g00
+    out[0, 1] = out[1, 0] = g01
+    out[0, 2] = out[2, 0] = g02
+    out[0, 3] = out[3, 0] = g03
+    out[1, 1] = g11
+    out[1, 2] = out[2, 1] = g12
+    out[1, 3] = out[3, 1] = g13
+    out[2, 2] = g22
+    out[2, 3] = out[3, 2] = g23
+    out[3, 3] = n
+
+
+@numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
+def _accumulate_lsq(z, h, w, p, psf, level, sum_squares, ex, dex, dsx, ey, dey, dsy, grams, jtj, jtr):
+    """What :func:`_accumulate` gives for ``lsq``, from separable sums: the SSR, J^T J and J^T r.
+
+    J^T J needs only the 1-D Gram matrices of the factors; the data enter through three
+    weighted sums along each row (3 multiply-adds a pixel, not ~45). The data are taken relative
+    to ``level`` (their mean), with ``sum_squares`` = sum (z - level)^2, so that the SSR is a
+    difference of numbers of its own size rather than of sum z^2.
+    """
+    amplitude, sigma, x0, y0 = p[0], p[1], p[2], p[3]
+    offset = p[4] - level
+    _profiles(w, x0, sigma, psf, ex, dex, dsx)
+    _profiles(h, y0, sigma, psf, ey, dey, dsy)
+    if psf == 0:
+        norm = 1.0
+        dnorm = 0.0
+    else:
+        norm = 2.0 * math.pi * sigma * sigma
+        dnorm = 4.0 * math.pi * sigma
+    k = norm * amplitude
+    gx = grams[0]
+    gy = grams[1]
+    _gram(w, ex, dex, dsx, gx)
+    _gram(h, ey, dey, dsy, gy)
+    m00 = m01 = m02 = m10 = m20 = m33 = 0.0
+    for i in range(h):
+        s0 = s1 = s2 = s3 = 0.0
+        row = i * w
+        for j in range(w):
+            d = z[row + j] - level
+            s0 += ex[j] * d
+            s1 += dex[j] * d
+            s2 += dsx[j] * d
+            s3 += d
+        m00 += ey[i] * s0
+        m01 += dey[i] * s0
+        m02 += dsy[i] * s0
+        m10 += ey[i] * s1
+        m20 += ey[i] * s2
+        m33 += s3
+    alpha = k
+    beta = dnorm * amplitude
+    x00, x01, x02, x03 = gx[0, 0], gx[0, 1], gx[0, 2], gx[0, 3]
+    x11, x12, x13, x22, x23 = gx[1, 1], gx[1, 2], gx[1, 3], gx[2, 2], gx[2, 3]
+    y00, y01, y02, y03 = gy[0, 0], gy[0, 1], gy[0, 2], gy[0, 3]
+    y11, y12, y13, y22, y23 = gy[1, 1], gy[1, 2], gy[1, 3], gy[2, 2], gy[2, 3]
+    jtj[0, 0] = norm * norm * x00 * y00
+    jtj[1, 0] = jtj[0, 1] = norm * (alpha * (x02 * y00 + x00 * y02) + beta * x00 * y00)
+    jtj[1, 1] = (alpha * alpha * (x22 * y00 + 2.0 * x02 * y02 + x00 * y22)
+                 + 2.0 * alpha * beta * (x02 * y00 + x00 * y02) + beta * beta * x00 * y00)
+    jtj[2, 0] = jtj[0, 2] = norm * k * x01 * y00
+    jtj[2, 1] = jtj[1, 2] = k * (alpha * (x12 * y00 + x01 * y02) + beta * x01 * y00)
+    jtj[2, 2] = k * k * x11 * y00
+    jtj[3, 0] = jtj[0, 3] = norm * k * x00 * y01
+    jtj[3, 1] = jtj[1, 3] = k * (alpha * (x02 * y01 + x00 * y12) + beta * x00 * y01)
+    jtj[3, 2] = jtj[2, 3] = k * k * x01 * y01
+    jtj[3, 3] = k * k * x00 * y11
+    jtj[4, 0] = jtj[0, 4] = norm * x03 * y03
+    jtj[4, 1] = jtj[1, 4] = alpha * (x23 * y03 + x03 * y23) + beta * x03 * y03
+    jtj[4, 2] = jtj[2, 4] = k * x13 * y03
+    jtj[4, 3] = jtj[3, 4] = k * x03 * y13
+    jtj[4, 4] = h * w
+    # residual moments: sum X_a Y_b (z - mu), with mu - level = k X0Y0 + offset X3Y3
+    q00 = m00 - k * x00 * y00 - offset * x03 * y03
+    q20 = m20 - k * x02 * y00 - offset * x23 * y03
+    q02 = m02 - k * x00 * y02 - offset * x03 * y23
+    q10 = m10 - k * x01 * y00 - offset * x13 * y03
+    q01 = m01 - k * x00 * y01 - offset * x03 * y13
+    q33 = m33 - k * x03 * y03 - offset * h * w
+    jtr[0] = norm * q00
+    jtr[1] = alpha * (q20 + q02) + beta * q00
+    jtr[2] = k * q10
+    jtr[3] = k * q01
+    jtr[4] = q33
+    return (sum_squares - 2.0 * (k * m00 + offset * m33)
+            + k * k * x00 * y00 + 2.0 * k * offset * x03 * y03 + offset * offset * h * w)
+
+
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _cholesky(m, factor):
     """Lower Cholesky factor of the 5x5 matrix ``m``; False if it is not positive definite."""
@@ -228,11 +360,21 @@ def _invert_spd(m, inverse, factor, column, unit):
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors):
+def _objective(z, h, w, p, estimator, psf, level, sum_squares, profiles, grams, jtj, jtr, grad):
+    """Objective, curvature and half gradient at ``p``: separable sums for ``lsq``, else per pixel."""
+    if estimator == 0:
+        return _accumulate_lsq(z, h, w, p, psf, level, sum_squares, profiles[0], profiles[1], profiles[2],
+                               profiles[3], profiles[4], profiles[5], grams, jtj, jtr)
+    return _accumulate(z, h, w, p, estimator, psf, profiles[0], profiles[1], profiles[2], profiles[3],
+                       profiles[4], profiles[5], jtj, jtr, grad)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors, grams):
     """Fit one ROI in place. Returns (objective, iterations, status code).
 
-    ``profiles`` (6, >= max(h, w)), ``matrices`` (4, 5, 5) and ``vectors`` (7, 5) are scratch
-    space, allocated once per thread rather than once per fit.
+    ``profiles`` (6, >= max(h, w)), ``matrices`` (4, 5, 5), ``vectors`` (7, 5) and ``grams``
+    (2, 4, 4) are scratch space, allocated once per thread rather than once per fit.
     """
     ex = profiles[0, :w]
     dex = profiles[1, :w]
@@ -252,8 +394,15 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
     column = vectors[5]
     unit = vectors[6]
     size = max(h, w)
+    level = 0.0
+    for i in range(h * w):
+        level += z[i]
+    level /= h * w
+    sum_squares = 0.0
+    for i in range(h * w):
+        sum_squares += (z[i] - level) ** 2
 
-    objective = _accumulate(z, h, w, p, estimator, psf, ex, dex, dsx, ey, dey, dsy, jtj, jtr, grad)
+    objective = _objective(z, h, w, p, estimator, psf, level, sum_squares, profiles, grams, jtj, jtr, grad)
     if not math.isfinite(objective):
         return objective, 0, 3
     lam = 1e-3
@@ -279,8 +428,8 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
                 trial[1] = 0.5 * p[1]
                 for a in range(5):
                     delta[a] = trial[a] - p[a]
-            new_objective = _accumulate(z, h, w, trial, estimator, psf, ex, dex, dsx, ey, dey, dsy,
-                                        jtj_new, jtr_new, grad)
+            new_objective = _objective(z, h, w, trial, estimator, psf, level, sum_squares, profiles, grams,
+                                       jtj_new, jtr_new, grad)
             if math.isfinite(new_objective) and new_objective <= objective:
                 accepted = True
             else:
@@ -372,11 +521,12 @@ def _fit_batch(data, offsets, heights, widths, params, xtol, ftol, max_iter, est
         profiles = np.empty((6, side))
         matrices = np.zeros((4, 5, 5))
         vectors = np.empty((7, 5))
+        grams = np.empty((2, 4, 4))
         for k in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
             z = data[offsets[k] : offsets[k + 1]]
             objective, iterations, status = _fit_one(
                 z, heights[k], widths[k], params[k], xtol, ftol, max_iter, estimator, psf, covariance_out[k],
-                profiles, matrices, vectors,
+                profiles, matrices, vectors, grams,
             )
             objective_out[k] = objective
             iterations_out[k] = iterations
@@ -469,37 +619,67 @@ def initial_estimate(roi: np.ndarray, background: float, threshold: float) -> np
     return np.array([a1, _eq4_sigma(a1, background, threshold, w, h), float(flat % w), float(flat // w), background])
 
 
-@numba.njit(parallel=True, nogil=True, cache=True)
-def _border_seeds(rois, k, out):
-    n, h, w = rois.shape
-    for i in numba.prange(n):
-        if h < 3 or w < 3:  # every pixel is on the border
-            b = np.median(rois[i])
+@numba.njit(nogil=True, cache=True)
+def _median_in_place(values):
+    """Median of a 1-D float array by quickselect (reorders ``values``; no allocation)."""
+    n = values.size
+    target = (n - 1) // 2
+    low, high = 0, n - 1
+    while low < high:
+        pivot = values[(low + high) // 2]
+        i, j = low, high
+        while i <= j:
+            while values[i] < pivot:
+                i += 1
+            while values[j] > pivot:
+                j -= 1
+            if i <= j:
+                values[i], values[j] = values[j], values[i]
+                i += 1
+                j -= 1
+        if target <= j:
+            high = j
+        elif target >= i:
+            low = i
         else:
-            border = np.empty(2 * w + 2 * (h - 2))
+            break
+    lower = values[target]
+    if n % 2:
+        return lower
+    upper = values[target + 1]
+    for m in range(target + 2, n):  # the next order statistic: the least value above the target
+        upper = min(upper, values[m])
+    return 0.5 * (lower + upper)
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)
+def _border_seeds(rois, k, out, n_threads):
+    n, h, w = rois.shape
+    n_chunks = min(n, 8 * n_threads)
+    n_border = h * w if (h < 3 or w < 3) else 2 * w + 2 * (h - 2)
+    for chunk in numba.prange(n_chunks):
+        border = np.empty(n_border)  # scratch, once per chunk
+        for i in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
             m = 0
-            for x in range(w):
-                border[m] = rois[i, 0, x]
-                border[m + 1] = rois[i, h - 1, x]
-                m += 2
-            for y in range(1, h - 1):
-                border[m] = rois[i, y, 0]
-                border[m + 1] = rois[i, y, w - 1]
-                m += 2
-            b = np.median(border)
-        peak = rois[i, 0, 0]
-        at = 0
-        for y in range(h):
-            for x in range(w):
-                if rois[i, y, x] > peak:
-                    peak = rois[i, y, x]
-                    at = y * w + x
-        a1 = peak - b
-        out[i, 0] = a1
-        out[i, 1] = _eq4_sigma(a1, b, b + a1 / k, w, h)
-        out[i, 2] = at % w
-        out[i, 3] = at // w
-        out[i, 4] = b
+            for y in range(h):
+                for x in range(w):
+                    if y == 0 or y == h - 1 or x == 0 or x == w - 1 or h < 3 or w < 3:
+                        border[m] = rois[i, y, x]
+                        m += 1
+            b = _median_in_place(border)
+            peak = rois[i, 0, 0]
+            at = 0
+            for y in range(h):
+                for x in range(w):
+                    if rois[i, y, x] > peak:
+                        peak = rois[i, y, x]
+                        at = y * w + x
+            a1 = peak - b
+            out[i, 0] = a1
+            out[i, 1] = _eq4_sigma(a1, b, b + a1 / k, w, h)
+            out[i, 2] = at % w
+            out[i, 3] = at // w
+            out[i, 4] = b
 
 
 def _default_initial(rois: np.ndarray, k: float = 4.0) -> np.ndarray:
@@ -511,7 +691,7 @@ def _default_initial(rois: np.ndarray, k: float = 4.0) -> np.ndarray:
     stack = np.ascontiguousarray(rois, dtype=np.float64)
     out = np.empty((stack.shape[0], 5))
     if len(stack):
-        _border_seeds(stack, float(k), out)
+        _border_seeds(stack, float(k), out, numba.get_num_threads())
     return out
 
 

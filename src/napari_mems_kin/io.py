@@ -3,12 +3,15 @@
 Stacks are written as uncompressed, contiguous OME-TIFF so that they can be memory-mapped when
 read back; the pixel pitch travels in the OME ``PhysicalSizeX/Y`` attributes. Readers accept
 OME-TIFF, ImageJ TIFF (resolution tags plus the ``unit`` key) and plain TIFF (no pixel size).
+Files that cannot be memory-mapped (compressed, tiled or scattered pages) open as a dask array
+that reads one page per frame when asked, so a stack larger than memory is never read whole.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import threading
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable
 from pathlib import Path
@@ -181,7 +184,8 @@ def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
     -------
     stack
         The pixels as stored: ``(T, Y, X)``, ``(T, Y, X, 3)`` or ``(Y, X)``; a read-only memory
-        map for uncompressed contiguous files, else an in-memory array.
+        map for uncompressed contiguous files, else a dask array with one chunk per frame (each
+        read from its page on demand), or an in-memory array for a single frame.
     pixel_size_nm
         From the metadata, or ``None``.
 
@@ -198,10 +202,35 @@ def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
         try:
             stack = tifffile.memmap(path, mode="r")
         except (ValueError, OSError):
-            stack = tifffile.imread(path)
+            stack = _lazy_frames(path)
     except (tifffile.TiffFileError, ValueError, OSError, KeyError, IndexError) as error:
         reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
         raise InputError(
             f"{path}: not a readable TIFF ({reason}); check the file is complete and is a TIFF"
         ) from error
     return stack, pixel_size_nm
+
+
+def _lazy_frames(path: Path):
+    """A TIFF whose pages cannot be memory-mapped as a dask array of one chunk per page.
+
+    A single page, or pages that do not map one-to-one onto frames, is read whole instead.
+    """
+    tif = tifffile.TiffFile(path)
+    series = tif.series[0]
+    pages = series.pages
+    shape, dtype = tuple(series.shape), series.dtype
+    if len(pages) < 2 or shape[0] != len(pages) or tuple(pages[0].shape) != shape[1:]:
+        tif.close()
+        return tifffile.imread(path)
+    import dask
+    import dask.array as da
+
+    lock = threading.Lock()  # one file handle, read from dask's threads
+
+    def read(index: int) -> np.ndarray:
+        with lock:
+            return pages[index].asarray()
+
+    frames = [da.from_delayed(dask.delayed(read)(index), shape[1:], dtype) for index in range(shape[0])]
+    return da.stack(frames)

@@ -154,14 +154,15 @@ def _full_scale(value):
 
 
 @numba.njit(nogil=True, cache=True)
-def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, integer, pixel_offsets,
+def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, integer, frame_peak, pixel_offsets,
               pixels, initial, saturated, nonfinite):
     """Cut each ROI out of a raw frame as float64 ``(raw - offset) / gain`` (non-finite pixels
     replaced by the background), seed it by eq. (4), and note saturation and non-finite pixels.
 
     A ROI is saturated if a pixel reaches ``saturation`` or, for integer data, if two or more
-    pixels sit on a flat top at a full scale 2^bits - 1 (8 to 16 bits): this catches 12- or
-    14-bit cameras stored in uint16, whose clipping level is not the type's.
+    pixels sit on a flat top at a full scale 2^bits - 1 (8 to 16 bits) that is also the frame's
+    maximum ``frame_peak`` (raw units): this catches 12- or 14-bit cameras stored in uint16,
+    whose clipping level is not the type's, without flagging a dim spot whose peak is 255.
     """
     for r in range(rois.shape[0]):
         x0, y0, x1, y1 = rois[r, 0], rois[r, 1], rois[r, 2], rois[r, 3]
@@ -193,7 +194,7 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
                         raw_peak_count += 1
                 pixels[at] = converted
                 at += 1
-        if integer and raw_peak_count >= 2 and _full_scale(raw_peak):
+        if integer and raw_peak_count >= 2 and raw_peak >= frame_peak and _full_scale(raw_peak):
             hit = True
         a1 = peak - background
         initial[r, 0] = a1
@@ -246,7 +247,7 @@ def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: Detecti
     nonfinite = np.empty(n, bool)
     _cut_rois(raw, float(settings.camera_offset_adu), float(settings.camera_gain_adu_per_photon), rois,
               found.background, found.threshold, float(saturation), np.issubdtype(raw.dtype, np.integer),
-              pixel_offsets, pixels, initial, saturated, nonfinite)
+              found.maximum * settings.camera_gain_adu_per_photon + settings.camera_offset_adu - 0.5, pixel_offsets, pixels, initial, saturated, nonfinite)
     rows = np.empty((n, 11))
     rows[:, 0] = frame_index
     rows[:, 1:5] = rois
@@ -374,8 +375,9 @@ def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
     Parameters
     ----------
     stack : ndarray
-        ``(T, Y, X)``, ``(Y, X)`` or RGB ``(T, Y, X, 3)``, any numeric dtype; a memory map is read
-        frame by frame, never copied whole.
+        ``(T, Y, X)``, ``(Y, X)`` or RGB ``(T, Y, X, 3)``, any numeric dtype; a memory map or a
+        lazy array (dask, as :func:`~napari_mems_kin.io.open_stack` gives for compressed files)
+        is read frame by frame, never copied whole.
     pixel_size_nm : float, optional
         Pixel pitch in the object plane; without it the ``_nm`` columns are NaN.
     progress : callable(done, total), optional
@@ -396,7 +398,9 @@ def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
     detection, settings = _split_options(options)
     if pixel_size_nm is not None and not pixel_size_nm > 0:
         raise InputError(f"pixel size {pixel_size_nm}: must be a positive number of nm")
-    array = np.asarray(stack) if not isinstance(stack, np.ndarray) else stack
+    # arrays that read frames lazily (dask, zarr) are indexed frame by frame, never made whole
+    lazy = all(hasattr(stack, name) for name in ("shape", "dtype", "ndim", "__getitem__"))
+    array = stack if isinstance(stack, np.ndarray) or lazy else np.asarray(stack)
     if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool) or np.iscomplexobj(array):
         raise InputError(f"pixels of type {array.dtype} cannot be localized; give integer or float pixels")
     frames = as_frames(array, settings.channel)

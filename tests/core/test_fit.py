@@ -68,7 +68,7 @@ def test_compiled_seeds_are_eq_4():
     boxes = np.array([[5, 3, 20, 18], [30, 20, 45, 35]], np.int64)
     seeds, pixels = np.empty((2, 5)), np.empty(450)
     flags = np.empty(2, bool), np.empty(2, bool)
-    _cut_rois(frame, 100.0, 2.0, boxes, 3.0, 40.0, np.inf, True, np.array([0, 225, 450]), pixels, seeds, *flags)
+    _cut_rois(frame, 100.0, 2.0, boxes, 3.0, 40.0, np.inf, True, 65535.0, np.array([0, 225, 450]), pixels, seeds, *flags)
     for k, (x0, y0, x1, y1) in enumerate(boxes):
         photons = (frame[y0:y1, x0:x1] - 100.0) / 2.0
         np.testing.assert_allclose(seeds[k], initial_estimate(photons, 3.0, 40.0), rtol=1e-12)
@@ -109,3 +109,47 @@ def test_flat_roi_is_reported_not_raised():
     assert len(result) == 2
     assert set(result["status"]) <= {"singular", "diverged", "converged", "max_iterations"}
     assert fit_rois(np.zeros((0, 7, 7))).empty
+
+
+@pytest.mark.parametrize("psf", [0, 1])
+def test_separable_lsq_sums_equal_the_per_pixel_sums(psf):
+    """The lsq path's SSR, J^T J and J^T r (from 1-D Gram matrices) equal the pixel-by-pixel sums."""
+    from napari_mems_kin import fit as engine
+
+    rng = np.random.default_rng(psf)
+    for h, w in [(7, 7), (15, 15), (9, 13), (3, 40)]:
+        z = rng.poisson(20 + 500 * rng.random((h, w))).astype(float).ravel()
+        p = np.array([300.0, 1.0 + 3 * rng.random(), rng.uniform(0, w - 1), rng.uniform(0, h - 1), 15.0])
+        side = max(h, w)
+        profiles, jtj, jtr = np.empty((6, side)), np.empty((5, 5)), np.empty(5)
+        reference = engine._accumulate(z, h, w, p, 0, psf, *profiles, jtj, jtr, np.empty(5))
+        jtj_ref, jtr_ref = jtj.copy(), jtr.copy()
+        level = z.mean()
+        ssr = engine._accumulate_lsq(z, h, w, p, psf, level, ((z - level) ** 2).sum(), *profiles,
+                                     np.empty((2, 4, 4)), jtj, jtr)
+        assert ssr == pytest.approx(reference, rel=1e-10)
+        np.testing.assert_allclose(jtj, jtj_ref, rtol=1e-10, atol=1e-12 * np.abs(jtj_ref).max())
+        np.testing.assert_allclose(jtr, jtr_ref, rtol=1e-8, atol=1e-10 * np.abs(jtr_ref).max())
+
+
+def test_gaussian_profile_recurrence_matches_exp():
+    from napari_mems_kin import fit as engine
+
+    for n, centre, sigma in [(7, 3.2, 1.0), (60, 30.3, 1.0), (60, -5.0, 2.0), (25, 40.0, 0.7), (15, 7.1, 3.4)]:
+        e, de_dc, de_ds = np.empty(n), np.empty(n), np.empty(n)
+        engine._profiles(n, centre, sigma, 0, e, de_dc, de_ds)
+        d = np.arange(n) - centre
+        exact = np.exp(-d**2 / (2 * sigma**2))
+        np.testing.assert_allclose(e, exact, rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(de_dc, exact * d / sigma**2, rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(de_ds, exact * d**2 / sigma**3, rtol=1e-12, atol=1e-300)
+
+
+def test_quickselect_median_is_numpy_median():
+    from napari_mems_kin.fit import _median_in_place
+
+    rng = np.random.default_rng(0)
+    for n in [*range(1, 40), 56, 101]:
+        for trial in range(50):
+            values = rng.integers(0, 5, n).astype(float) if trial % 2 else rng.random(n)
+            assert _median_in_place(values.copy()) == np.median(values)

@@ -1,6 +1,7 @@
 """Reading stacks and their pixel size from OME-TIFF, ImageJ TIFF and plain TIFF."""
 
 import numpy as np
+import pandas as pd
 import pytest
 import tifffile
 
@@ -55,3 +56,16 @@ def test_unreadable_and_missing_files_are_input_errors(tmp_path):
     with pytest.raises(InputError):
         stack, _ = open_stack(truncated)
         np.asarray(stack).sum()
+
+
+def test_compressed_stack_opens_lazily_and_localizes_the_same(tmp_path):
+    from napari_mems_kin import localize, simulate
+
+    stack, _ = simulate("small", n_positions=3, seed=2)
+    path = tmp_path / "compressed.tif"
+    tifffile.imwrite(path, stack, compression="zlib")
+    lazy, _ = open_stack(path)
+    assert not isinstance(lazy, np.ndarray) and lazy.shape == stack.shape and lazy.dtype == stack.dtype
+    assert lazy.chunks[0] == (1,) * stack.shape[0]  # one frame per chunk: read page by page
+    np.testing.assert_array_equal(np.asarray(lazy[4]), stack[4])
+    pd.testing.assert_frame_equal(localize(lazy, pixel_size_nm=46.82), localize(stack, pixel_size_nm=46.82))

@@ -48,6 +48,20 @@ def test_precision_at_the_limit_with_a_margin(paper_stack, estimator):
     np.testing.assert_allclose(table["precision_nm"].median(), limit, rtol=0.05)
 
 
+def test_precision_at_low_signal():
+    """N = 2000, sigma = 1 px: lsq within 15 % of Mortensen's formula. At sigma = 1 px only ~9
+    pixels clear a quarter of the peak, so the area opening keeps components of 4 pixels."""
+    stack, truth = simulate("paper", n_positions=60, seed=3, photons=2000.0, sigma_nm=46.82,
+                            min_separation_nm=800.0, **QUIET)
+    table = localize(stack, pixel_size_nm=46.82, margin_px=3, min_area=4)
+    assert len(table) == len(truth.particles)
+    assert (table["status"] == "converged").all()
+    error = errors_nm(table, truth)
+    limit = localization_precision(46.82, 46.82, 2000.0, 15.0)
+    assert np.std(error) == pytest.approx(limit, rel=0.15)
+    assert np.abs(error.mean(axis=0)).max() < 0.1
+
+
 def test_bad_fits_are_flagged_not_dropped():
     stack, truth = simulate("small", n_positions=2, photons=2e6, bit_depth=12, **QUIET)
     table = localize(stack, pixel_size_nm=46.82)
