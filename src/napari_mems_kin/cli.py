@@ -98,6 +98,18 @@ def _localize_options(args: argparse.Namespace) -> dict:
     }
 
 
+def _progress_bar(label: str):
+    """A terminal progress bar on stderr (drawn only when stderr is a terminal)."""
+    def progress(done: int, total: int) -> None:
+        if sys.stderr.isatty():
+            width = 30
+            filled = int(width * done / total)
+            print(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames",
+                  end="" if done < total else "\n", file=sys.stderr)
+
+    return progress
+
+
 def _cmd_localize(args: argparse.Namespace) -> int:
     from .io import atomic_write_text, open_stack
     from .localize import localize
@@ -113,19 +125,121 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         raise InputError(f"{args.stack} has no pixel size in its metadata; give it with --pixel-size NM")
     options = _localize_options(args)
 
-    def progress(done: int, total: int) -> None:
-        if sys.stderr.isatty():
-            width = 30
-            filled = int(width * done / total)
-            print(f"\rlocalize [{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames",
-                  end="" if done < total else "\n", file=sys.stderr)
-
-    table = localize(stack, pixel_size_nm=pixel_size_nm, progress=progress, **options)
+    table = localize(stack, pixel_size_nm=pixel_size_nm, progress=_progress_bar("localize"), **options)
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, table.to_csv(index=False))
     n_frames = table["frame"].nunique() if len(table) else 0
     flagged = int((table["status"] != "converged").sum()) if len(table) else 0
     print(f"wrote {out}: {len(table)} fits in {n_frames} frames ({flagged} not converged or flagged)")
+    return 0
+
+
+def _rectangle(text: str) -> tuple[float, float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise InputError(f"ROI {text!r}: write X0,Y0,X1,Y1 in pixels of the first frame, e.g. 100,50,400,300")
+    return values
+
+
+def _phase(text: str):
+    if text == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise InputError(f"--phase {text!r}: give auto or a frame index 0, 1, ...") from None
+
+
+#: analyze options that a --params file may set, by their Python names
+_ANALYZE_OPTIONS = {
+    "frames_per_position": "--frames-per-position", "phase": "--phase", "device_roi": "--device-roi",
+    "reference_rois": "--reference-roi", "max_link_distance_nm": "--max-link-distance", "first_n": "--first-n",
+    "pixel_size_uncertainty_nm": "--pixel-size-uncertainty",
+}
+_LOCALIZE_FLAGS = {
+    "k": "--k", "min_area": "--min-area", "estimator": "--estimator", "psf": "--psf",
+    "camera_offset_adu": "--camera-offset", "camera_gain_adu_per_photon": "--camera-gain", "channel": "--channel",
+    "frames": "--frames", "margin_px": "--margin", "exclude_edge": "--exclude-edge",
+    "absolute_threshold": "--absolute-threshold",
+}
+
+
+def _given(flag: str, argv: Sequence[str]) -> bool:
+    return any(token == flag or token.startswith(flag + "=") for token in argv)
+
+
+def _analyze_options(args: argparse.Namespace, argv: Sequence[str]) -> dict:
+    options = {
+        **_localize_options(args),
+        "frames_per_position": args.frames_per_position,
+        "phase": _phase(args.phase),
+        "device_roi": _rectangle(args.device_roi) if args.device_roi else None,
+        "reference_rois": tuple(_rectangle(r) for r in args.reference_roi or ()),
+        "max_link_distance_nm": args.max_link_distance,
+        "first_n": args.first_n,
+        "pixel_size_uncertainty_nm": args.pixel_size_uncertainty,
+    }
+    if args.params is None:
+        return options
+    try:
+        loaded = json.loads(Path(args.params).read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise InputError(f"--params {args.params}: not a readable JSON file ({error})") from None
+    if isinstance(loaded, dict) and isinstance(loaded.get("parameters"), dict):
+        loaded = loaded["parameters"]  # a summary.json
+    if not isinstance(loaded, dict):
+        raise InputError(f"--params {args.params}: give a JSON object of parameter names and values")
+    flags = {**_ANALYZE_OPTIONS, **_LOCALIZE_FLAGS}
+    for name, value in loaded.items():
+        if name in flags and not _given(flags[name], argv):
+            options[name] = value
+    return options
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from .analyze import RESULT_FILES, analyze, file_sha256
+    from .io import open_stack
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} is a file; give a folder for --out")
+    existing = [name for name in RESULT_FILES if (out / name).exists()]
+    if existing and not args.force:  # checked before the work, not after
+        raise InputError(f"{out} already holds {existing[0]}; choose another --out folder or pass --force to replace it")
+    options = _analyze_options(args, args.argv)
+    stack, metadata_pixel_nm = open_stack(args.stack)
+    pixel_size_nm = args.pixel_size if args.pixel_size is not None else metadata_pixel_nm
+    if pixel_size_nm is None:
+        raise InputError(f"{args.stack} has no pixel size in its metadata; give it with --pixel-size NM")
+    result = analyze(stack, pixel_size_nm=pixel_size_nm, source=str(args.stack),
+                     source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"), **options)
+    result.save(out, force=args.force, figures=not args.no_figures)
+    summary = result.summary
+    for message in result.messages:
+        print(f"note: {message}", file=sys.stderr)
+    print(f"wrote {out}: {summary['n_frames']} frames, {summary['n_device_particles']} device and "
+          f"{summary['n_reference_particles']} reference particles, {summary['n_steps']} steps of "
+          f"{summary['step_mean_nm']:.2f} ± {summary['step_sd_nm']:.2f} nm; displacement uncertainty "
+          f"{summary['displacement_uncertainty_nm']:.2f} nm (precision limit {summary['displacement_precision_nm']:.2f} nm)")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from .analysis import compare_devices
+
+    tables = []
+    for folder in (args.a, args.b):
+        path = Path(folder) / "steps.csv"
+        if not path.is_file():
+            raise InputError(f"{folder} holds no steps.csv; give two folders written by 'analyze'")
+        tables.append(pd.read_csv(path))
+    result = compare_devices(*tables, first_n=args.first_n)
+    print(json.dumps(result, indent=2))
     return 0
 
 
@@ -138,7 +252,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _not_yet(name: str):
     def run(args: argparse.Namespace) -> int:
         raise InputError(f"'{name}' is not yet available in napari-mems-kin {__version__}; "
-                         "use 'simulate', 'localize' or 'demo' for now")
+                         "use 'analyze' on each stack for now")
 
     return run
 
@@ -201,13 +315,31 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--force", action="store_true", help="replace FILE.csv if it exists")
     loc.set_defaults(run=_cmd_localize)
 
-    for name, text in (
-        ("analyze", "the whole measurement: localize, register, steps, uncertainties"),
-        ("batch", "analyze many stacks on a dask cluster"),
-    ):
-        sub = commands.add_parser(name, help=f"{text} (not yet available)")
-        sub.add_argument("args", nargs=argparse.REMAINDER)
-        sub.set_defaults(run=_not_yet(name))
+    ana = commands.add_parser("analyze", help="the whole measurement: localize, register, steps, uncertainties")
+    ana.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
+    ana.add_argument("--out", required=True, type=Path, metavar="DIR")
+    _add_localize_options(ana)
+    ana.add_argument("--frames-per-position", type=int, default=2, metavar="N")
+    ana.add_argument("--phase", default="auto", help="auto, or the index of the first frame of the first position")
+    ana.add_argument("--device-roi", metavar="X0,Y0,X1,Y1", help="rectangle holding the device (first frame, px)")
+    ana.add_argument("--reference-roi", action="append", metavar="X0,Y0,X1,Y1",
+                     help="rectangle holding stationary reference particles (repeatable)")
+    ana.add_argument("--max-link-distance", type=float, default=500.0, metavar="NM")
+    ana.add_argument("--first-n", type=int, default=100, metavar="N", help="also report step statistics of the first N steps")
+    ana.add_argument("--params", type=Path, metavar="FILE", help="JSON parameters (flags on the command line win)")
+    ana.add_argument("--no-figures", action="store_true", help="skip the figures")
+    ana.add_argument("--force", action="store_true", help="write into a folder that already holds results")
+    ana.set_defaults(run=_cmd_analyze)
+
+    cmp = commands.add_parser("compare", help="compare two devices' steps (folders written by analyze)")
+    cmp.add_argument("a", type=Path, metavar="DIR_A")
+    cmp.add_argument("b", type=Path, metavar="DIR_B")
+    cmp.add_argument("--first-n", type=int, default=None, metavar="N", help="compare the first N steps of each")
+    cmp.set_defaults(run=_cmd_compare)
+
+    sub = commands.add_parser("batch", help="analyze many stacks on a dask cluster (not yet available)")
+    sub.add_argument("args", nargs=argparse.REMAINDER)
+    sub.set_defaults(run=_not_yet("batch"))
     return parser
 
 
@@ -216,6 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        args.argv = list(sys.argv[1:] if argv is None else argv)
         if args.command is None:
             parser.print_help()
             return EXIT_USAGE

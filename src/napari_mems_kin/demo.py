@@ -1,22 +1,22 @@
 """``napari-mems-kin demo``: a small paper-like experiment, simulated and reported.
 
-It simulates the paper's optics and constellation over a shorter run, writes the stack and its
-ground truth, and prints the quantities the measurement reports beside their true values. The
-columns the analysis recovers are filled in as the localization and kinematics stages land;
-until then they read "pending".
+It simulates the paper's optics and constellation over a shorter run, analyzes the stack the
+way ``analyze`` does, and prints the quantities the measurement reports beside their true values.
+With ``--out DIR`` the stack, its ground truth and the analysis (``DIR/analysis``) are kept.
 """
 
 from __future__ import annotations
 
-import tempfile
 import time
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
+from .analysis import uncertainty
+from .errors import InputError
 from .precision import displacement_precision, localization_precision
-from .simulate import simulate_truth, simulation_parameters, write_simulation
+from .simulate import simulate, write_simulation
 
 DEMO_OVERRIDES = dict(n_positions=60, seed=2012)
 
@@ -40,13 +40,20 @@ def truth_summary(truth) -> dict[str, float]:
     path_nm = np.concatenate([[0.0], np.cumsum(step_rows["distance_nm"].to_numpy())])
     theta_by_position = poses.groupby("position")["theta_urad"].first().to_numpy()
     slope = np.polyfit(path_nm[: len(theta_by_position)] * 1e-6, theta_by_position * 1e-6, 1)[0]
+    sigma_x = _pooled_sd(poses["observed_x_nm"].to_numpy(), poses["position"].to_numpy())
+    sigma_y = _pooled_sd(poses["observed_y_nm"].to_numpy(), poses["position"].to_numpy())
+    sigma_theta = _pooled_sd(poses["observed_theta_urad"].to_numpy(), poses["position"].to_numpy())
+    displacement_u, rotation_u = uncertainty(sigma_x, sigma_y, sigma_theta)
     return {
+        "n_steps": float(len(step_rows)),
         "step_mean_nm": float(step_rows["distance_nm"].mean()),
         "step_sd_nm": float(step_rows["distance_nm"].std(ddof=1)),
         "curvature_rad_per_mm": float(slope),
-        "sigma_x_nm": _pooled_sd(poses["observed_x_nm"].to_numpy(), poses["position"].to_numpy()),
-        "sigma_y_nm": _pooled_sd(poses["observed_y_nm"].to_numpy(), poses["position"].to_numpy()),
-        "orientation_sd_urad": _pooled_sd(poses["observed_theta_urad"].to_numpy(), poses["position"].to_numpy()),
+        "sigma_x_nm": sigma_x,
+        "sigma_y_nm": sigma_y,
+        "displacement_uncertainty_nm": displacement_u,
+        "orientation_sd_urad": sigma_theta,
+        "rotation_uncertainty_urad": rotation_u,
         "localization_precision_nm": localization_precision(p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons),
         "centroid_precision_nm": localization_precision(
             p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles),
@@ -56,27 +63,41 @@ def truth_summary(truth) -> dict[str, float]:
 
 
 def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO | None = None) -> int:
-    """Simulate the demo experiment into ``out`` (a temporary folder if None) and report it."""
+    """Simulate the demo experiment, analyze it and print recovered beside true values.
+
+    The true uncertainties are the pooled SDs of the simulated (observed) poses, without
+    localization error; the recovered ones include it, so they sit slightly above.
+    """
+    from .analyze import RESULT_FILES, analyze
+
     started = time.perf_counter()
-    params = simulation_parameters("paper", **DEMO_OVERRIDES)
-    truth = simulate_truth(params)
-    with tempfile.TemporaryDirectory(prefix="mems-kin-demo-") as scratch:
-        folder = Path(out) if out is not None else Path(scratch)
-        write_simulation(truth, folder, force=force)
-        summary = truth_summary(truth)
-        lines = [
-            f"napari-mems-kin demo: {params.n_particles} particles in a "
-            f"{params.constellation_diameter_nm / 1000:g} um constellation, {params.n_positions} positions x "
-            f"{params.frames_per_position} frames, {truth.field_shape_px[1]} x {truth.field_shape_px[0]} px "
-            f"at {params.pixel_size_nm:g} nm",
-            f"{'quantity':<30}{'true':>12}{'recovered':>12}",
-        ]
-        for key, value in summary.items():
-            lines.append(f"{key:<30}{value:>12.4g}{'pending':>12}")
-        lines.append(
-            "recovered values arrive with 'localize' and 'analyze'; the stack and truth are in "
-            + (str(folder) if out is not None else "a temporary folder (use --out DIR to keep them)")
-        )
-        lines.append(f"done in {time.perf_counter() - started:.1f} s")
-        print("\n".join(lines), file=stream)
+    stack, truth = simulate("paper", **DEMO_OVERRIDES)
+    params = truth.parameters
+    if out is not None:
+        existing = [name for name in RESULT_FILES if (Path(out) / "analysis" / name).exists()]
+        if existing and not force:
+            raise InputError(f"{Path(out) / 'analysis'} already holds {existing[0]}; choose another --out or pass --force")
+        write_simulation(truth, out, force=force)
+    result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source="demo (simulated)")
+    if out is not None:
+        result.save(Path(out) / "analysis", force=force)
+    expected = truth_summary(truth)
+    recovered = result.summary
+    lines = [
+        f"napari-mems-kin demo: {params.n_particles} particles in a "
+        f"{params.constellation_diameter_nm / 1000:g} um constellation, {params.n_positions} positions x "
+        f"{params.frames_per_position} frames, {truth.field_shape_px[1]} x {truth.field_shape_px[0]} px "
+        f"at {params.pixel_size_nm:g} nm",
+        f"{'quantity':<30}{'true':>12}{'recovered':>12}",
+    ]
+    for key, value in expected.items():
+        lines.append(f"{key:<30}{value:>12.4g}{recovered.get(key, float('nan')):>12.4g}")
+    lines.append(
+        "uncertainties: 'true' is the pooled SD of the simulated poses (jitter only); 'recovered' adds the "
+        "localization error, as the measurement must"
+    )
+    if out is not None:
+        lines.append(f"stack and truth in {out}, analysis in {Path(out) / 'analysis'}")
+    lines.append(f"done in {time.perf_counter() - started:.1f} s")
+    print("\n".join(lines), file=stream)
     return 0

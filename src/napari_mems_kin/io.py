@@ -106,20 +106,25 @@ def write_ome_tiff(
     return path
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to a temporary name beside ``path`` and rename it into place.
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to a temporary name beside ``path`` and rename it into place.
 
     An interrupted write leaves no half file under ``path``.
     """
     path = Path(path)
     tmp = path.with_name(path.name + ".partial")
     try:
-        tmp.write_text(text)
+        tmp.write_bytes(data)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """:func:`atomic_write_bytes` of ``text`` encoded as UTF-8."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _ome_pixel_size_nm(ome_xml: str) -> float | None:

@@ -70,7 +70,10 @@ def test_existing_results_are_not_overwritten_without_force(tmp_path, capsys):
         (["simulate", "--preset", "tiny"], "invalid choice"),
         (["simulate", "--preset", "small", "--positions", "many"], "invalid int"),
         (["simulate", "--preset", "small"], "--out"),
-        (["analyze", "stack.tif", "--out", "x"], "not yet available"),
+        (["analyze", "stack.tif", "--out", "x"], "no such file"),
+        (["analyze", "stack.tif", "--out", "x", "--device-roi", "1,2,3"], "X0,Y0,X1,Y1"),
+        (["analyze", "stack.tif", "--out", "x", "--phase", "first"], "--phase"),
+        (["batch", "stack.tif"], "not yet available"),
         (["localize", "missing.tif", "--out", "x.csv"], "no such file"),
         (["frobnicate"], "invalid choice"),
     ],
@@ -108,5 +111,11 @@ def test_console_script_is_installed_and_runs(tmp_path):
 def test_demo_runs_and_prints_side_by_side(tmp_path, capsys):
     code, stdout, stderr = run(["demo", "--out", tmp_path / "demo"], capsys)
     assert code == 0, stderr
-    assert "true" in stdout and "localization_precision_nm" in stdout
+    assert "true" in stdout and "recovered" in stdout
+    rows = {line.split()[0]: line.split()[1:] for line in stdout.splitlines() if len(line.split()) == 3}
+    for key, tolerance in [("step_mean_nm", 0.01), ("curvature_rad_per_mm", 0.05), ("displacement_uncertainty_nm", 0.1),
+                           ("localization_precision_nm", 0.05)]:
+        true, recovered = map(float, rows[key])
+        assert recovered == pytest.approx(true, rel=tolerance), key
     assert (tmp_path / "demo" / "stack.ome.tif").is_file()
+    assert (tmp_path / "demo" / "analysis" / "summary.json").is_file()

@@ -1,0 +1,279 @@
+"""The whole measurement: localize, link, pick constellations, register, steps, uncertainties.
+
+``analyze(stack, pixel_size_nm, **options)`` returns a :class:`Result` holding the tables and
+the summary of the contract; ``Result.save(folder)`` writes ``localizations.csv``,
+``poses.csv``, ``steps.csv``, ``summary.json`` and the figures.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .analysis import STEP_COLUMNS, check_frames_per_position, find_phase, steps_table, summarize
+from .detect import DetectionParameters
+from .errors import InputError
+from .io import atomic_write_text
+from .kinematics import (POSE_COLUMNS, assign_roles, link_tracks, register, remove_motion, stage_motion_at,
+                         track_array)
+from .localize import LOCALIZATION_COLUMNS, LocalizeParameters, _frame_range, as_frames, localize
+
+__all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze"]
+
+#: Files that ``Result.save`` writes (figures under ``figures/``).
+RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
+FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
+#: localizations.csv: the contract's columns, then ours.
+RESULT_LOCALIZATION_COLUMNS = LOCALIZATION_COLUMNS[:15] + ["particle", "role"] + LOCALIZATION_COLUMNS[15:]
+
+
+@dataclass(frozen=True)
+class AnalysisParameters:
+    """Parameters of the kinematics beyond localization.
+
+    Attributes
+    ----------
+    frames_per_position : int
+        Images taken at each actuator position.
+    phase : "auto" or int
+        Index of the first frame of the first position; ``auto`` picks the phase whose rest
+        pairs move least.
+    device_roi : (x0, y0, x1, y1) px or None
+        Rectangle on the first frame holding the device constellation (automatic if None).
+    reference_rois : tuple of rectangles
+        Rectangles holding stationary reference particles.
+    max_link_distance_nm : float
+        Furthest a particle may move between frames and still be linked.
+    pixel_size_uncertainty_nm : float
+        Standard uncertainty of the pixel pitch, propagated into displacements.
+    first_n : int
+        Step statistics are also reported over the first N steps.
+    transient_fraction : float
+        A transient is a run of steps below this fraction of the median step...
+    transient_min_steps : int
+        ...at least this many steps long.
+    """
+
+    frames_per_position: int = 2
+    phase: str | int = "auto"
+    device_roi: tuple[float, float, float, float] | None = None
+    reference_rois: tuple = ()
+    max_link_distance_nm: float = 500.0
+    pixel_size_uncertainty_nm: float = 0.0
+    first_n: int = 100
+    transient_fraction: float = 0.5
+    transient_min_steps: int = 2
+
+    def __post_init__(self) -> None:
+        if int(self.frames_per_position) < 1:
+            raise InputError(f"--frames-per-position {self.frames_per_position}: give 1 or more images per position")
+        if self.phase != "auto":
+            if not (isinstance(self.phase, (int, np.integer)) and 0 <= self.phase < self.frames_per_position):
+                raise InputError(f"--phase {self.phase}: give auto or a frame index from 0 to {self.frames_per_position - 1}")
+        if not self.max_link_distance_nm > 0:
+            raise InputError(f"--max-link-distance {self.max_link_distance_nm}: give a positive distance in nm")
+        if self.pixel_size_uncertainty_nm < 0:
+            raise InputError("--pixel-size-uncertainty must be 0 or more nm")
+        for rectangle in ([self.device_roi] if self.device_roi is not None else []) + list(self.reference_rois):
+            if len(rectangle) != 4:
+                raise InputError(f"ROI {rectangle}: give X0,Y0,X1,Y1 in pixels")
+
+
+def _split(options: dict) -> tuple[dict, AnalysisParameters]:
+    names = {f.name for f in fields(AnalysisParameters)}
+    localize_names = {f.name for f in fields(DetectionParameters)} | {f.name for f in fields(LocalizeParameters)}
+    unknown = sorted(set(options) - names - localize_names)
+    if unknown:
+        raise InputError(f"unknown analyze option {unknown[0]!r}; known ones are "
+                         f"{', '.join(sorted(names | localize_names))}")
+    kinematic = {k: v for k, v in options.items() if k in names}
+    if "reference_rois" in kinematic:
+        kinematic["reference_rois"] = tuple(tuple(r) for r in kinematic["reference_rois"] or ())
+    if kinematic.get("device_roi") is not None:
+        kinematic["device_roi"] = tuple(kinematic["device_roi"])
+    return {k: v for k, v in options.items() if k in localize_names}, AnalysisParameters(**kinematic)
+
+
+@dataclass
+class Result:
+    """What ``analyze`` measured: the contract's tables, the summary and the transients."""
+
+    localizations: pd.DataFrame
+    poses: pd.DataFrame
+    steps: pd.DataFrame
+    summary: dict
+    messages: list = field(default_factory=list)
+
+    def save(self, folder: str | Path, force: bool = False, figures: bool = True) -> Path:
+        """Write the tables, ``summary.json`` and the figures into ``folder``.
+
+        Raises
+        ------
+        InputError
+            If ``folder`` already holds results and ``force`` is false, or is a file.
+        """
+        out = Path(folder)
+        if out.exists() and not out.is_dir():
+            raise InputError(f"{out} is a file; give a folder for --out")
+        existing = [name for name in RESULT_FILES if (out / name).exists()]
+        if existing and not force:
+            raise InputError(f"{out} already holds {existing[0]}; choose another --out folder or pass --force to replace it")
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "localizations.csv", self.localizations.to_csv(index=False))
+        atomic_write_text(out / "poses.csv", self.poses.to_csv(index=False))
+        atomic_write_text(out / "steps.csv", self.steps.to_csv(index=False))
+        atomic_write_text(out / "summary.json", json.dumps(_jsonable(self.summary), indent=2) + "\n")
+        if figures:
+            from .figures import save_figures
+
+            save_figures(self, out / "figures")
+        return out
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def stack_sha256(stack: np.ndarray) -> str:
+    """SHA-256 of a stack's pixels, read frame by frame (works on memory maps and dask arrays)."""
+    digest = hashlib.sha256()
+    for index in range(stack.shape[0] if stack.ndim > 2 else 1):
+        frame = np.ascontiguousarray(np.asarray(stack[index] if stack.ndim > 2 else stack))
+        digest.update(frame.tobytes())
+    return digest.hexdigest()
+
+
+def file_sha256(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _poses(localizations: pd.DataFrame, frame_index: np.ndarray, settings: AnalysisParameters,
+           messages: list) -> pd.DataFrame:
+    usable = localizations[(localizations["particle"] >= 0) & (localizations["status"] == "converged")]
+    device = usable[usable["role"] == "device"]
+    reference = usable[usable["role"] == "reference"]
+    device_ids = np.unique(device["particle"].to_numpy())
+    if len(device_ids) == 0:
+        raise InputError("no device particles were found; check the threshold (--k, --min-area) or give --device-roi")
+    positions = track_array(device["frame"].to_numpy(), device["particle"].to_numpy(), device["x_nm"].to_numpy(),
+                            device["y_nm"].to_numpy(), frame_index, device_ids)
+    drift_xy = np.zeros((len(frame_index), 2))
+    drift_theta = np.zeros(len(frame_index))
+    if len(reference):
+        reference_ids = np.unique(reference["particle"].to_numpy())
+        stage = register(track_array(reference["frame"].to_numpy(), reference["particle"].to_numpy(),
+                                     reference["x_nm"].to_numpy(), reference["y_nm"].to_numpy(), frame_index,
+                                     reference_ids))
+        if len(reference_ids) < 2:
+            messages.append("one reference particle: drift is corrected in translation only")
+        positions = remove_motion(positions, stage)
+        device_start = np.nanmean(positions[np.isfinite(positions).all(axis=2).any(axis=1)][0], axis=0)
+        drift_xy, drift_theta = stage_motion_at(device_start, stage)
+        drift_theta = np.where(np.isfinite(stage.theta), drift_theta, 0.0)
+        missing = ~np.isfinite(stage.translation).all(axis=1)
+        if missing.any():
+            messages.append(f"{int(missing.sum())} frame(s) without reference particles: no pose there")
+            positions[missing] = np.nan
+    motion = register(positions)
+    if len(device_ids) < 2:
+        messages.append("one device particle: translation only, rotation is unavailable")
+    poses = pd.DataFrame({
+        "frame": frame_index,
+        "x_nm": motion.centroid[:, 0],
+        "y_nm": motion.centroid[:, 1],
+        "theta_urad": motion.theta * 1e6,
+        "n_particles": motion.n_particles,
+        "residual_nm": motion.residual,
+        "drift_x_nm": drift_xy[:, 0],
+        "drift_y_nm": drift_xy[:, 1],
+        "drift_theta_urad": drift_theta * 1e6,
+    })
+    lost = int(poses["x_nm"].isna().sum())
+    if lost:
+        messages.append(f"{lost} frame(s) where the device was not found: their pose is NaN, the rest is analysed")
+    return poses[POSE_COLUMNS]
+
+
+def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str | None = None,
+            source_sha256: str | None = None, progress: Callable[[int, int], None] | None = None,
+            **options) -> Result:
+    """The whole measurement on one stack.
+
+    Parameters
+    ----------
+    stack : ndarray
+        ``(T, Y, X)`` or RGB ``(T, Y, X, 3)``, any numeric dtype; read frame by frame.
+    pixel_size_nm : float
+        Pixel pitch in the object plane, nm (required).
+    source, source_sha256 : str, optional
+        The input's name and SHA-256 for the summary (the pixels' SHA-256 if not given).
+    progress : callable(done, total), optional
+        Called as frames are localized.
+    **options
+        Fields of :class:`AnalysisParameters` and every option of :func:`localize`.
+
+    Returns
+    -------
+    Result
+    """
+    if pixel_size_nm is None or not pixel_size_nm > 0:
+        raise InputError("the pixel size is unknown; give --pixel-size NM (the camera pixel pitch in the object plane)")
+    localize_options, settings = _split(options)
+    table = localize(stack, pixel_size_nm=pixel_size_nm, progress=progress, **localize_options)
+    messages: list[str] = []
+    if table.empty:
+        raise InputError("no particles were found in any frame; lower --k or --min-area, or check the stack")
+    usable = (table["status"] == "converged").to_numpy()
+    particle = np.full(len(table), -1, np.int64)
+    particle[usable] = link_tracks(table["frame"].to_numpy()[usable], table["x_nm"].to_numpy()[usable],
+                                   table["y_nm"].to_numpy()[usable], settings.max_link_distance_nm)
+    table.insert(len(LOCALIZATION_COLUMNS), "particle", particle)
+    channel = localize_options.get("channel", "auto")
+    frames = localize_options.get("frames")
+    frame_index = np.asarray(_frame_range(as_frames(stack, channel).shape[0], None if frames is None else tuple(frames)))
+    roles = assign_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], len(frame_index), pixel_size_nm,
+                         settings.device_roi, settings.reference_rois)
+    table["role"] = table["particle"].map(roles).fillna("unassigned").astype(object)
+    poses = _poses(table, frame_index, settings, messages)
+    if settings.phase == "auto":
+        phase = find_phase(poses, settings.frames_per_position)
+    else:
+        phase = int(settings.phase)
+        check_frames_per_position(poses, settings.frames_per_position, phase)
+    steps = steps_table(poses, settings.frames_per_position, phase)[STEP_COLUMNS]
+    localizations = table[RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]]
+    parameters = {"pixel_size_nm": float(pixel_size_nm), **{k: v for k, v in localize_options.items()},
+                  **{f.name: getattr(settings, f.name) for f in fields(AnalysisParameters)}, "phase_used": phase}
+    summary_settings = {**parameters, "phase": phase}
+    summary = {
+        "version": __version__,
+        "input": source if source is not None else "<array>",
+        "input_sha256": source_sha256 if source_sha256 is not None else stack_sha256(stack),
+        "parameters": _jsonable(parameters),
+        "pixel_size_nm": float(pixel_size_nm),
+        **summarize(localizations, poses, steps, summary_settings),
+        "messages": messages,
+    }
+    return Result(localizations, poses, steps, summary, messages)

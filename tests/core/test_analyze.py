@@ -1,0 +1,181 @@
+"""The whole measurement against the simulator's truth: registration, steps, uncertainties."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from napari_mems_kin import InputError, localization_precision, simulate
+from napari_mems_kin.analysis import STEP_COLUMNS, summarize, uncertainty
+from napari_mems_kin.analyze import RESULT_LOCALIZATION_COLUMNS, analyze
+from napari_mems_kin.cli import main
+from napari_mems_kin.kinematics import POSE_COLUMNS, rigid_icp
+
+PIXEL_NM = 46.82
+SIGMA_LOC = localization_precision(160.0, PIXEL_NM, 257000.0, 15.0)
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+
+
+def step_errors(result, truth):
+    """Recovered minus true step displacements (dx, dy nm) and rotations (urad), steps only."""
+    ours = result.steps.set_index("interval")
+    true = truth.steps.set_index("interval")
+    step = true["kind"] == "step"
+    assert (ours.loc[step.index, "kind"] == true["kind"]).all()
+    d = ours.loc[step[step].index, ["dx_nm", "dy_nm", "dtheta_urad"]] - true.loc[step, ["dx_nm", "dy_nm", "dtheta_urad"]]
+    return d.to_numpy()
+
+
+def r_rms_nm(truth):
+    return float(np.sqrt(np.mean(np.sum(truth.body_nm**2, axis=1))))
+
+
+def test_paper_uncertainty_numbers():
+    displacement, rotation = uncertainty(0.91, 0.94, 70.7)
+    assert displacement == pytest.approx(1.85, abs=0.005)
+    assert rotation == pytest.approx(100.0, abs=0.05)
+
+
+def test_icp_recovers_a_rotation_with_shuffled_points():
+    rng = np.random.default_rng(0)
+    source = rng.normal(size=(10, 2)) * 5000
+    source -= source.mean(axis=0)
+    angle = 1234e-6
+    c, s = np.cos(angle), np.sin(angle)
+    target = source @ np.array([[c, s], [-s, c]])
+    theta, residual = rigid_icp(source, target[rng.permutation(10)])
+    assert theta == pytest.approx(angle, abs=1e-12) and residual < 1e-9
+
+
+@pytest.fixture(scope="module")
+def quiet_run():
+    stack, truth = simulate("paper", n_positions=150, seed=21, **QUIET)
+    return analyze(stack, pixel_size_nm=PIXEL_NM, margin_px=4), truth
+
+
+def test_registration_adds_no_error_of_its_own(quiet_run):
+    result, truth = quiet_run
+    summary = result.summary
+    eta = truth.parameters.n_particles
+    assert summary["n_device_particles"] == eta and summary["n_reference_particles"] == 0
+    # per axis, the displacement uncertainty sqrt(2) sigma_x is sigma_loc sqrt(2 / eta)
+    for axis in ("sigma_x_nm", "sigma_y_nm"):
+        assert np.sqrt(2) * summary[axis] == pytest.approx(SIGMA_LOC * np.sqrt(2 / eta), rel=0.15)
+    assert summary["orientation_sd_urad"] == pytest.approx(SIGMA_LOC / (np.sqrt(eta) * r_rms_nm(truth)) * 1e6, rel=0.15)
+    assert summary["curvature_rad_per_mm"] == pytest.approx(-1.91, rel=0.05)
+    errors = step_errors(result, truth)
+    predicted = SIGMA_LOC * np.sqrt(2 / eta)
+    assert np.sqrt(np.mean(errors[:, :2] ** 2)) == pytest.approx(predicted, rel=0.20)
+    assert (result.poses["n_particles"] == eta).all()
+    assert result.poses["residual_nm"].max() < 5 * SIGMA_LOC
+
+
+def test_paper_preset_with_jitter_and_transients():
+    stack, truth = simulate("paper", n_positions=200, seed=5)
+    result = analyze(stack, pixel_size_nm=PIXEL_NM)
+    p = truth.parameters
+    errors = step_errors(result, truth)
+    centroid = SIGMA_LOC / np.sqrt(p.n_particles)
+    predicted_xy = np.sqrt(2 * (p.jitter_nm**2 + centroid**2))
+    assert np.sqrt(np.mean(errors[:, :2] ** 2)) == pytest.approx(predicted_xy, rel=0.20)
+    predicted_theta = np.sqrt(2 * (p.rotation_jitter_urad**2 + (SIGMA_LOC / (np.sqrt(p.n_particles) * r_rms_nm(truth)) * 1e6) ** 2))
+    assert np.sqrt(np.mean(errors[:, 2] ** 2)) == pytest.approx(predicted_theta, rel=0.20)
+    assert result.summary["curvature_rad_per_mm"] == pytest.approx(-1.91, rel=0.05)
+    found = pd.DataFrame(result.summary["transients"])
+    for planted in truth.transients.itertuples():
+        assert (np.abs(found["start_step"] - planted.start_interval_step) <= 2).any(), (planted, found)
+
+
+def test_drift_is_removed_with_reference_particles():
+    common = dict(n_positions=120, seed=8, rotation_jitter_urad=0.0, n_transients=0)
+    stack, truth = simulate("paper", n_reference=8, drift_nm_per_frame=(0.4, -0.3), drift_random_walk_nm=0.5, **common)
+    corrected = analyze(stack, pixel_size_nm=PIXEL_NM)
+    assert corrected.summary["n_reference_particles"] == 8 and corrected.summary["n_device_particles"] == 10
+    assert corrected.summary["drift_corrected"]
+    clean_stack, clean_truth = simulate("paper", **common)
+    clean = analyze(clean_stack, pixel_size_nm=PIXEL_NM)
+    rms_corrected = np.sqrt(np.mean(step_errors(corrected, truth)[:, :2] ** 2))
+    rms_clean = np.sqrt(np.mean(step_errors(clean, clean_truth)[:, :2] ** 2))
+    assert rms_corrected <= 1.2 * rms_clean
+    # the drift columns follow the simulated stage motion at the device
+    drift = corrected.poses[["drift_x_nm", "drift_y_nm"]].to_numpy()
+    camera = truth.poses[["camera_dx_nm", "camera_dy_nm"]].to_numpy()
+    assert np.sqrt(np.mean((drift - (camera - camera[0])) ** 2)) < 1.0
+
+
+def test_bleaching_particle_and_rgb_input():
+    stack, truth = simulate("paper", n_positions=60, seed=3, bleach_particles=(2,), bleach_start_frame=30,
+                            bleach_time_constant_frames=3.0, rgb=True, **QUIET)
+    assert stack.ndim == 4
+    result = analyze(stack, pixel_size_nm=PIXEL_NM)
+    assert result.poses["x_nm"].notna().all()
+    errors = step_errors(result, truth)
+    predicted = SIGMA_LOC * np.sqrt(2 / 9) * 1.18  # nine particles left; literal ROIs are ~18 % above eq. (1)
+    assert np.sqrt(np.mean(errors[:, :2] ** 2)) < 1.2 * predicted
+
+
+def test_one_device_particle_and_frames_without_device():
+    stack, truth = simulate("paper", n_positions=20, n_particles=1, seed=4, **QUIET)
+    result = analyze(stack, pixel_size_nm=PIXEL_NM)
+    assert result.summary["n_device_particles"] == 1
+    assert result.poses["theta_urad"].isna().all()
+    assert any("rotation is unavailable" in m for m in result.messages)
+    assert np.isfinite(result.summary["step_mean_nm"])
+
+    stack, truth = simulate("paper", n_positions=30, seed=6, **QUIET)
+    blank = stack.copy()
+    blank[[7, 20]] = np.median(stack[0]).astype(stack.dtype)
+    result = analyze(blank, pixel_size_nm=PIXEL_NM)
+    assert result.poses.loc[result.poses["frame"].isin([7, 20]), "x_nm"].isna().all()
+    assert result.poses["x_nm"].notna().sum() == stack.shape[0] - 2
+    assert result.summary["n_frames_without_pose"] == 2
+    assert np.isfinite(result.summary["sigma_x_nm"]) and np.isfinite(result.summary["curvature_rad_per_mm"])
+
+
+def test_inconsistent_frames_per_position_and_bad_options():
+    stack, _ = simulate("paper", n_positions=30, seed=6, **QUIET)
+    with pytest.raises(InputError, match="frames-per-position 3 does not match.*2 frames per position"):
+        analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=3)
+    with pytest.raises(InputError, match="pixel size"):
+        analyze(stack)
+    with pytest.raises(InputError, match="--phase"):
+        analyze(stack, pixel_size_nm=PIXEL_NM, phase=5)
+    with pytest.raises(InputError, match="unknown analyze option"):
+        analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_positon=2)
+
+
+def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_path, capsys):
+    assert main(["simulate", "--preset", "small", "--positions", "25", "--references", "3", "--out", str(tmp_path)]) == 0
+    out = tmp_path / "result"
+    assert main(["analyze", str(tmp_path / "stack.ome.tif"), "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    localizations = pd.read_csv(out / "localizations.csv")
+    poses = pd.read_csv(out / "poses.csv")
+    steps = pd.read_csv(out / "steps.csv")
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(localizations.columns[: len(RESULT_LOCALIZATION_COLUMNS)]) == RESULT_LOCALIZATION_COLUMNS
+    assert list(poses.columns) == POSE_COLUMNS and list(steps.columns) == STEP_COLUMNS
+    for key in ("version", "input", "input_sha256", "parameters", "pixel_size_nm", "n_frames", "n_device_particles",
+                "n_reference_particles", "drift_corrected", "n_steps", "n_rests", "sigma_x_nm", "sigma_y_nm",
+                "displacement_uncertainty_nm", "orientation_sd_urad", "rotation_uncertainty_urad",
+                "localization_precision_nm", "centroid_precision_nm", "displacement_precision_nm", "step_mean_nm",
+                "step_sd_nm", "step_min_nm", "step_max_nm", "curvature_rad_per_mm", "curvature_se_rad_per_mm"):
+        assert key in summary, key
+    assert summary["n_reference_particles"] == 3 and summary["n_device_particles"] == 6
+    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
+        ["trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png"])
+    again = summarize(localizations, poses, steps, {**summary["parameters"], "phase": summary["parameters"]["phase_used"]})
+    for key, value in again.items():
+        if isinstance(value, float) and np.isfinite(value):
+            assert summary[key] == pytest.approx(value, rel=1e-9), key
+    # results are never overwritten without --force; a second run says so in one line
+    assert main(["analyze", str(tmp_path / "stack.ome.tif"), "--out", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert "already holds" in error and "--force" in error and error.count("\n") == 1
+    assert main(["analyze", str(tmp_path / "stack.ome.tif"), "--out", str(out), "--frames-per-position", "0"]) == 2
+    # --params: a saved summary's parameters, with a flag on the command line winning
+    assert main(["analyze", str(tmp_path / "stack.ome.tif"), "--out", str(tmp_path / "again"),
+                 "--params", str(out / "summary.json"), "--first-n", "5", "--no-figures"]) == 0
+    rerun = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert rerun["first_n"] == 5 and rerun["step_mean_nm"] == pytest.approx(summary["step_mean_nm"])
