@@ -1,7 +1,8 @@
 """napari-mems-kin: MEMS kinematics by super-resolution fluorescence microscopy.
 
 The public API (see the project's interface contract): :func:`simulate`, :func:`localize`,
-:func:`fit_rois` and :func:`localization_precision`; the analysis arrives with a later release.
+:func:`fit_rois`, :func:`analyze` (returning a :class:`Result`), :func:`compare_devices` and
+:func:`localization_precision`.
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -11,6 +12,8 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
 
+from .analysis import compare_devices
+from .analyze import Result, analyze
 from .errors import InputError
 from .fit import fit_rois
 from .localize import localize
@@ -19,6 +22,9 @@ from .simulate import simulate
 
 __all__ = [
     "InputError",
+    "Result",
+    "analyze",
+    "compare_devices",
     "__version__",
     "displacement_precision",
     "fit_rois",

@@ -8,7 +8,8 @@ import pytest
 
 from napari_mems_kin import InputError, localization_precision, simulate
 from napari_mems_kin.analysis import STEP_COLUMNS, summarize, uncertainty
-from napari_mems_kin.analyze import RESULT_LOCALIZATION_COLUMNS, analyze
+from napari_mems_kin import analyze
+from napari_mems_kin.analyze import RESULT_LOCALIZATION_COLUMNS
 from napari_mems_kin.cli import main
 from napari_mems_kin.kinematics import POSE_COLUMNS, rigid_icp
 
@@ -179,3 +180,32 @@ def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_
                  "--params", str(out / "summary.json"), "--first-n", "5", "--no-figures"]) == 0
     rerun = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert rerun["first_n"] == 5 and rerun["step_mean_nm"] == pytest.approx(summary["step_mean_nm"])
+
+
+def test_roles_from_rectangles_compare_and_pixel_size_uncertainty():
+    stack, truth = simulate("paper", n_positions=40, n_reference=4, seed=9, **QUIET)
+    particles = truth.particles[truth.particles["frame"] == 0]
+    device_xy = particles.loc[particles["role"] == "device", ["x_px", "y_px"]]
+    reference_xy = particles.loc[particles["role"] == "reference", ["x_px", "y_px"]]
+    device_roi = (*(device_xy.min() - 10), *(device_xy.max() + 10))
+    reference_roi = (*(reference_xy.min() - 10), *(reference_xy.max() + 10))
+    # only half the device inside the device rectangle: the rest is unassigned, not guessed
+    half = device_xy.sort_values("x_px").iloc[:5]
+    half_roi = (*(half.min() - 5), *(half.max() + 5))
+    result = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=half_roi, reference_rois=[reference_roi],
+                     pixel_size_uncertainty_nm=0.4682, first_n=10)
+    assert result.summary["n_device_particles"] == 5 and result.summary["n_reference_particles"] == 4
+    assert (result.localizations.groupby("particle")["role"].first() == "unassigned").sum() == 5
+    summary = result.summary
+    assert summary["step_mean_scale_uncertainty_nm"] == pytest.approx(0.01 * summary["step_mean_nm"])
+    steps = result.steps[result.steps["kind"] == "step"]["distance_nm"]
+    assert summary["step_first_n_mean_nm"] == pytest.approx(steps.iloc[:10].mean())
+    full = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=device_roi, reference_rois=[reference_roi])
+    assert full.summary["n_device_particles"] == 10
+    from napari_mems_kin import compare_devices
+
+    same = compare_devices(full.steps, result.steps, first_n=20)
+    assert same["n_a"] == same["n_b"] == 20 and same["p_value"] > 0.05
+    shorter = full.steps.copy()
+    shorter["distance_nm"] *= 0.7
+    assert compare_devices(full.steps, shorter)["p_value"] < 1e-3
