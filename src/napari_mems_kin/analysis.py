@@ -18,7 +18,7 @@ from scipy import stats
 from .errors import InputError
 
 __all__ = ["STEP_COLUMNS", "classify_pairs", "compare_devices", "curvature", "find_phase", "pooled_sd",
-           "check_frames_per_position", "steps_table", "summarize", "transients", "uncertainty"]
+           "check_frames_per_position", "path_length_nm", "steps_table", "summarize", "transients", "uncertainty"]
 
 STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm",
                 "dtheta_urad"]
@@ -96,10 +96,15 @@ def check_frames_per_position(poses: pd.DataFrame, frames_per_position: int, pha
     mismatch = _mismatch(distance, classify_pairs(frames, frames_per_position, phase))
     if mismatch is None or mismatch <= 0.15:
         return
+    fits = {ph: _mismatch(distance, classify_pairs(frames, frames_per_position, ph)) for ph in range(frames_per_position)}
+    right_phase = [ph for ph, f in fits.items() if f is not None and f <= 0.15]
+    if right_phase:  # the count is right, the phase is not
+        raise InputError(f"--phase {phase} does not match the data: its rests move like steps; the data look like "
+                         f"--phase {right_phase[0]} (or use --phase auto)")
     hint = None
     for n in range(1, 9):
-        fits = [_mismatch(distance, classify_pairs(frames, n, ph)) for ph in range(n)]
-        if min(f for f in fits if f is not None) <= 0.15:
+        fits_n = [_mismatch(distance, classify_pairs(frames, n, ph)) for ph in range(n)]
+        if min((f for f in fits_n if f is not None), default=1.0) <= 0.15:
             hint = n
             break
     raise InputError(
@@ -151,16 +156,29 @@ def uncertainty(sigma_x_nm: float, sigma_y_nm: float, orientation_sd_urad: float
     return math.sqrt(2 * sigma_x_nm**2 + 2 * sigma_y_nm**2), math.sqrt(2) * orientation_sd_urad
 
 
-def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
-    """Slope of orientation on path length, rad/mm, and its standard error (linear regression).
+def path_length_nm(poses: pd.DataFrame, steps: pd.DataFrame) -> np.ndarray:
+    """Distance travelled along the path up to each frame, nm (NaN where the pose is missing).
 
-    Path length is the running sum of step distances; each frame takes the path length of its
-    position.
+    Successive frames with a pose add their displacement when a step lies between them; a frame
+    without a pose is bridged, so a missing frame does not drop its step from the path.
     """
-    step = (steps["kind"] == "step").to_numpy()
-    travelled = np.concatenate([[0.0], np.cumsum(np.where(step, np.nan_to_num(steps["distance_nm"].to_numpy()), 0.0))])
+    xy = poses[["x_nm", "y_nm"]].to_numpy()
+    position = np.concatenate([[0], np.cumsum((steps["kind"] == "step").to_numpy())])
+    valid = np.flatnonzero(np.isfinite(xy).all(axis=1))
+    travelled = np.full(len(xy), np.nan)
+    if not len(valid):
+        return travelled
+    moved = position[valid[1:]] != position[valid[:-1]]
+    hops = np.hypot(*np.diff(xy[valid], axis=0).T) * moved
+    travelled[valid] = np.concatenate([[0.0], np.cumsum(hops)])
+    return travelled
+
+
+def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
+    """Slope of orientation on path length, rad/mm, and its standard error (linear regression)."""
+    travelled = path_length_nm(poses, steps)
     theta = poses["theta_urad"].to_numpy()
-    ok = np.isfinite(theta) & np.isfinite(poses["x_nm"].to_numpy())
+    ok = np.isfinite(theta) & np.isfinite(travelled)
     if ok.sum() < 3 or np.ptp(travelled[ok]) == 0:
         return float("nan"), float("nan")
     fit = stats.linregress(travelled[ok] * 1e-6, theta[ok] * 1e-6)  # mm, rad

@@ -26,13 +26,14 @@ from .kinematics import (POSE_COLUMNS, assign_roles, link_tracks, register, remo
                          track_array)
 from .localize import LOCALIZATION_COLUMNS, LocalizeParameters, _frame_range, as_frames, localize
 
-__all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze"]
+__all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze", "check_output_folder"]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
 FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
 #: localizations.csv: the contract's columns, then ours.
-RESULT_LOCALIZATION_COLUMNS = LOCALIZATION_COLUMNS[:15] + ["particle", "role"] + LOCALIZATION_COLUMNS[15:]
+_ROI_AT = LOCALIZATION_COLUMNS.index("roi_x0")
+RESULT_LOCALIZATION_COLUMNS = LOCALIZATION_COLUMNS[:_ROI_AT] + ["particle", "role"] + LOCALIZATION_COLUMNS[_ROI_AT:]
 
 
 @dataclass(frozen=True)
@@ -73,10 +74,16 @@ class AnalysisParameters:
     transient_min_steps: int = 2
 
     def __post_init__(self) -> None:
-        if int(self.frames_per_position) < 1:
+        for name in ("frames_per_position", "first_n", "transient_min_steps"):  # 2.0 from JSON is 2
+            object.__setattr__(self, name, _whole_number(name, getattr(self, name)))
+        if self.phase != "auto":
+            object.__setattr__(self, "phase", _whole_number("phase", self.phase))
+        if self.first_n < 1:
+            raise InputError(f"--first-n {self.first_n}: give 1 or more steps")
+        if self.frames_per_position < 1:
             raise InputError(f"--frames-per-position {self.frames_per_position}: give 1 or more images per position")
         if self.phase != "auto":
-            if not (isinstance(self.phase, (int, np.integer)) and 0 <= self.phase < self.frames_per_position):
+            if not 0 <= self.phase < self.frames_per_position:
                 raise InputError(f"--phase {self.phase}: give auto or a frame index from 0 to {self.frames_per_position - 1}")
         if not self.max_link_distance_nm > 0:
             raise InputError(f"--max-link-distance {self.max_link_distance_nm}: give a positive distance in nm")
@@ -85,6 +92,12 @@ class AnalysisParameters:
         for rectangle in ([self.device_roi] if self.device_roi is not None else []) + list(self.reference_rois):
             if len(rectangle) != 4:
                 raise InputError(f"ROI {rectangle}: give X0,Y0,X1,Y1 in pixels")
+
+
+def _whole_number(name: str, value) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)) or not float(value).is_integer():
+        raise InputError(f"{name} = {value!r}: give a whole number")
+    return int(value)
 
 
 def _split(options: dict) -> tuple[dict, AnalysisParameters]:
@@ -120,12 +133,7 @@ class Result:
         InputError
             If ``folder`` already holds results and ``force`` is false, or is a file.
         """
-        out = Path(folder)
-        if out.exists() and not out.is_dir():
-            raise InputError(f"{out} is a file; give a folder for --out")
-        existing = [name for name in RESULT_FILES if (out / name).exists()]
-        if existing and not force:
-            raise InputError(f"{out} already holds {existing[0]}; choose another --out folder or pass --force to replace it")
+        out = check_output_folder(folder, force)
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "localizations.csv", self.localizations.to_csv(index=False))
         atomic_write_text(out / "poses.csv", self.poses.to_csv(index=False))
@@ -136,6 +144,23 @@ class Result:
 
             save_figures(self, out / "figures")
         return out
+
+
+def check_output_folder(folder: str | Path, force: bool) -> Path:
+    """``folder`` as a Path, if results may be written there.
+
+    Raises
+    ------
+    InputError
+        If it is a file, or already holds results and ``force`` is false.
+    """
+    out = Path(folder)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} is a file; give a folder for --out")
+    existing = [name for name in RESULT_FILES if (out / name).exists()]
+    if existing and not force:
+        raise InputError(f"{out} already holds {existing[0]}; choose another --out folder or pass --force to replace it")
+    return out
 
 
 def _jsonable(value):
@@ -176,6 +201,11 @@ def _poses(localizations: pd.DataFrame, frame_index: np.ndarray, settings: Analy
     reference = usable[usable["role"] == "reference"]
     device_ids = np.unique(device["particle"].to_numpy())
     if len(device_ids) == 0:
+        seen = usable.groupby("particle")["frame"].nunique()
+        if len(seen):
+            raise InputError(
+                f"no particle track lasts long enough to be the device: the longest is found in {seen.max()} of "
+                f"{len(frame_index)} frames (half are needed); restrict --frames or give --device-roi")
         raise InputError("no device particles were found; check the threshold (--k, --min-area) or give --device-roi")
     positions = track_array(device["frame"].to_numpy(), device["particle"].to_numpy(), device["x_nm"].to_numpy(),
                             device["y_nm"].to_numpy(), frame_index, device_ids)
@@ -188,14 +218,16 @@ def _poses(localizations: pd.DataFrame, frame_index: np.ndarray, settings: Analy
                                      reference_ids))
         if len(reference_ids) < 2:
             messages.append("one reference particle: drift is corrected in translation only")
-        positions = remove_motion(positions, stage)
-        device_start = np.nanmean(positions[np.isfinite(positions).all(axis=2).any(axis=1)][0], axis=0)
+        positions = remove_motion(positions, stage)  # NaN where the stage motion is unknown
+        found = np.isfinite(positions).all(axis=2).any(axis=1)
+        if not found.any():
+            raise InputError("the device and the reference particles are never found in the same frame; "
+                             "check --device-roi and --reference-roi")
+        device_start = np.nanmean(positions[np.flatnonzero(found)[0]], axis=0)
         drift_xy, drift_theta = stage_motion_at(device_start, stage)
-        drift_theta = np.where(np.isfinite(stage.theta), drift_theta, 0.0)
         missing = ~np.isfinite(stage.translation).all(axis=1)
         if missing.any():
             messages.append(f"{int(missing.sum())} frame(s) without reference particles: no pose there")
-            positions[missing] = np.nan
     motion = register(positions)
     if len(device_ids) < 2:
         messages.append("one device particle: translation only, rotation is unavailable")
@@ -249,7 +281,7 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     particle = np.full(len(table), -1, np.int64)
     particle[usable] = link_tracks(table["frame"].to_numpy()[usable], table["x_nm"].to_numpy()[usable],
                                    table["y_nm"].to_numpy()[usable], settings.max_link_distance_nm)
-    table.insert(len(LOCALIZATION_COLUMNS), "particle", particle)
+    table["particle"] = particle
     channel = localize_options.get("channel", "auto")
     frames = localize_options.get("frames")
     frame_index = np.asarray(_frame_range(as_frames(stack, channel).shape[0], None if frames is None else tuple(frames)))
@@ -263,6 +295,18 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
         phase = int(settings.phase)
         check_frames_per_position(poses, settings.frames_per_position, phase)
     steps = steps_table(poses, settings.frames_per_position, phase)[STEP_COLUMNS]
+    scale = settings.pixel_size_uncertainty_nm / float(pixel_size_nm)
+    steps["distance_scale_uncertainty_nm"] = steps["distance_nm"] * scale  # the pitch's share, per pair
+    if not (steps["kind"] == "rest").any():
+        messages.append(f"no rest pairs ({settings.frames_per_position} frame(s) per position): the measured "
+                        "uncertainties need 2 or more images at each position and are left empty")
+    if not (steps["kind"] == "step").any():
+        messages.append("no steps between the frames analysed: step statistics are left empty")
+    roles_seen = table.loc[usable].groupby("particle").agg(role=("role", "first"), frames=("frame", "nunique"))
+    loose = int(((roles_seen["role"] == "unassigned") & (roles_seen["frames"] >= 0.5 * len(frame_index))).sum())
+    if loose:
+        messages.append(f"{loose} particle track(s) present in most frames move neither with the device nor with the "
+                        "substrate and are left out; give --device-roi / --reference-roi to decide")
     localizations = table[RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]]
     parameters = {"pixel_size_nm": float(pixel_size_nm), **{k: v for k, v in localize_options.items()},
                   **{f.name: getattr(settings, f.name) for f in fields(AnalysisParameters)}, "phase_used": phase}

@@ -7,6 +7,7 @@ traceback for a bad flag, a bad value or an unreadable file.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from collections.abc import Sequence
@@ -200,15 +201,10 @@ def _analyze_options(args: argparse.Namespace, argv: Sequence[str]) -> dict:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from .analyze import RESULT_FILES, analyze, file_sha256
+    from .analyze import analyze, check_output_folder, file_sha256
     from .io import open_stack
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} is a file; give a folder for --out")
-    existing = [name for name in RESULT_FILES if (out / name).exists()]
-    if existing and not args.force:  # checked before the work, not after
-        raise InputError(f"{out} already holds {existing[0]}; choose another --out folder or pass --force to replace it")
+    out = check_output_folder(args.out, args.force)  # before the work, not after
     options = _analyze_options(args, args.argv)
     stack, metadata_pixel_nm = open_stack(args.stack)
     pixel_size_nm = args.pixel_size if args.pixel_size is not None else metadata_pixel_nm
@@ -232,12 +228,20 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     from .analysis import compare_devices
 
+    if args.first_n is not None and args.first_n < 1:
+        raise InputError(f"--first-n {args.first_n}: give 1 or more steps")
     tables = []
     for folder in (args.a, args.b):
         path = Path(folder) / "steps.csv"
         if not path.is_file():
             raise InputError(f"{folder} holds no steps.csv; give two folders written by 'analyze'")
-        tables.append(pd.read_csv(path))
+        try:
+            table = pd.read_csv(path)
+        except (pd.errors.EmptyDataError, pd.errors.ParserError) as error:
+            raise InputError(f"{path}: not a steps table ({error}); give folders written by 'analyze'") from None
+        if not {"kind", "distance_nm"} <= set(table.columns):
+            raise InputError(f"{path} lacks the kind and distance_nm columns; give folders written by 'analyze'")
+        tables.append(table)
     result = compare_devices(*tables, first_n=args.first_n)
     print(json.dumps(result, indent=2))
     return 0
@@ -276,11 +280,13 @@ def _add_localize_options(sub: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
+        allow_abbrev=False,  # --params must know which flags were given
         prog="napari-mems-kin",
         description="MEMS kinematics by super-resolution fluorescence microscopy (headless).",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    commands.add_parser = functools.partial(commands.add_parser, allow_abbrev=False)
 
     sim = commands.add_parser("simulate", help="write a simulated stack and its ground truth")
     sim.add_argument("--preset", choices=["paper", "small"], default="paper")

@@ -14,7 +14,6 @@ from typing import TextIO
 import numpy as np
 
 from .analysis import uncertainty
-from .errors import InputError
 from .precision import displacement_precision, localization_precision
 from .simulate import simulate, write_simulation
 
@@ -68,15 +67,13 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
     The true uncertainties are the pooled SDs of the simulated (observed) poses, without
     localization error; the recovered ones include it, so they sit slightly above.
     """
-    from .analyze import RESULT_FILES, analyze
+    from .analyze import analyze, check_output_folder
 
     started = time.perf_counter()
     stack, truth = simulate("paper", **DEMO_OVERRIDES)
     params = truth.parameters
     if out is not None:
-        existing = [name for name in RESULT_FILES if (Path(out) / "analysis" / name).exists()]
-        if existing and not force:
-            raise InputError(f"{Path(out) / 'analysis'} already holds {existing[0]}; choose another --out or pass --force")
+        check_output_folder(Path(out) / "analysis", force)
         write_simulation(truth, out, force=force)
     result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source="demo (simulated)")
     if out is not None:

@@ -8,6 +8,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .analysis import path_length_nm
 from .io import atomic_write_bytes
 
 __all__ = ["draw_figures", "save_figures"]
@@ -35,13 +36,12 @@ def trajectory(result) -> Figure:
 def orientation(result) -> Figure:
     figure, axes = _figure()
     poses, steps, summary = result.poses, result.steps, result.summary
-    is_step = (steps["kind"] == "step").to_numpy()
-    path_um = np.concatenate([[0.0], np.cumsum(np.where(is_step, np.nan_to_num(steps["distance_nm"]), 0.0))]) / 1000
+    path_um = path_length_nm(poses, steps) / 1000
     axes.plot(path_um, poses["theta_urad"], ".", ms=3, label="θ per frame")
     slope = summary.get("curvature_rad_per_mm")
     if slope is not None and np.isfinite(slope):
         theta = poses["theta_urad"].to_numpy()
-        ok = np.isfinite(theta)
+        ok = np.isfinite(theta) & np.isfinite(path_um)
         intercept = np.mean(theta[ok] - slope * 1e3 * path_um[ok])  # rad/mm x um -> urad: x 1e3
         se = summary.get("curvature_se_rad_per_mm", np.nan)
         axes.plot(path_um, intercept + slope * 1e3 * path_um, "r-",

@@ -85,6 +85,15 @@ def _profiles(n, centre, sigma, psf, e, de_dc, de_ds):
             de_ds[i] = (lo * gl - up * gu) / (_SQRT_PI * sigma)
 
 
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _psf_norm(sigma, psf):
+    """Factor between the amplitude A and the model's peak, and its derivative in sigma:
+    1 for the Gaussian, 2 pi sigma^2 for the pixel-integrated one (whose profiles integrate to 1)."""
+    if psf == 0:
+        return 1.0, 0.0
+    return 2.0 * math.pi * sigma * sigma, 4.0 * math.pi * sigma
+
+
 # Reassociation and contraction let LLVM vectorize the pixel sums; NaN/inf semantics are kept
 # because the LM loop tests the objective for finiteness.
 _FAST = {"nsz", "arcp", "contract", "reassoc"}
@@ -101,12 +110,7 @@ def _accumulate(z, h, w, p, estimator, psf, ex, dex, dsx, ey, dey, dsy, jtj, jtr
     amplitude, sigma, x0, y0, offset = p[0], p[1], p[2], p[3], p[4]
     _profiles(w, x0, sigma, psf, ex, dex, dsx)
     _profiles(h, y0, sigma, psf, ey, dey, dsy)
-    if psf == 0:
-        norm = 1.0
-        dnorm = 0.0
-    else:
-        norm = 2.0 * math.pi * sigma * sigma
-        dnorm = 4.0 * math.pi * sigma
+    norm, dnorm = _psf_norm(sigma, psf)
     k = norm * amplitude
     s00 = s10 = s11 = s20 = s21 = s22 = s30 = s31 = s32 = s33 = 0.0
     s40 = s41 = s42 = s43 = s44 = 0.0
@@ -240,12 +244,7 @@ def _accumulate_lsq(z, h, w, p, psf, level, sum_squares, ex, dex, dsx, ey, dey, 
     offset = p[4] - level
     _profiles(w, x0, sigma, psf, ex, dex, dsx)
     _profiles(h, y0, sigma, psf, ey, dey, dsy)
-    if psf == 0:
-        norm = 1.0
-        dnorm = 0.0
-    else:
-        norm = 2.0 * math.pi * sigma * sigma
-        dnorm = 4.0 * math.pi * sigma
+    norm, dnorm = _psf_norm(sigma, psf)
     k = norm * amplitude
     gx = grams[0]
     gy = grams[1]

@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError
 
-__all__ = ["POSE_COLUMNS", "assign_roles", "link_tracks", "register", "rigid_icp", "track_array"]
+__all__ = ["POSE_COLUMNS", "assign_roles", "link_tracks", "register", "rigid_groups", "rigid_icp", "track_array"]
 
 POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
                 "drift_y_nm", "drift_theta_urad"]
@@ -80,9 +80,69 @@ def _in_rectangle(x_px: np.ndarray, y_px: np.ndarray, rectangle) -> np.ndarray:
     return (x_px >= min(x0, x1)) & (x_px < max(x0, x1)) & (y_px >= min(y0, y1)) & (y_px < max(y0, y1))
 
 
+def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3) -> np.ndarray:
+    """Group tracks that keep their mutual distances: the particles of one rigid body.
+
+    Parameters
+    ----------
+    positions : ndarray, (T, P, 2)
+        Track positions, NaN where a track is missing.
+    tolerance : float
+        Two tracks are rigidly linked if their separation varies (5th to 95th percentile over
+        the frames they share) by less than this; groups are the connected components.
+    min_common : int
+        Tracks sharing fewer frames are not linked.
+
+    Returns
+    -------
+    ndarray, (P,) int64
+        Group label of each track, 0, 1, ... in order of first track.
+    """
+    n = positions.shape[1]
+    parent = np.arange(n)
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            separation = np.hypot(*(positions[:, i] - positions[:, j]).T)
+            separation = separation[np.isfinite(separation)]
+            if len(separation) >= min_common:
+                low, high = np.percentile(separation, [5, 95])
+                if high - low < tolerance:
+                    parent[root(j)] = root(i)
+    roots = np.array([root(i) for i in range(n)])
+    _, labels = np.unique(roots, return_inverse=True)
+    order = {label: k for k, label in enumerate(dict.fromkeys(labels))}
+    return np.array([order[label] for label in labels], np.int64)
+
+
+def _net_motion(positions: np.ndarray) -> np.ndarray:
+    """Distance (P,) each track moves between the medians of the first and last tenth of its frames."""
+    out = np.zeros(positions.shape[1])
+    for k in range(positions.shape[1]):
+        track = positions[:, k][np.isfinite(positions[:, k]).all(axis=1)]
+        if len(track):
+            m = max(1, len(track) // 10)
+            out[k] = np.hypot(*(np.median(track[-m:], axis=0) - np.median(track[:m], axis=0)))
+    return out
+
+
 def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, device_roi=None,
                  reference_rois=(), min_presence: float = 0.5, still_nm: float = 50.0) -> pd.Series:
     """The role of each track: ``device``, ``reference`` or ``unassigned``.
+
+    Automatically, tracks present in at least ``min_presence`` of the frames are grouped into
+    rigid bodies (:func:`rigid_groups`, tolerance ``still_nm``): the device's particles keep their
+    mutual distances, and so do the reference particles on the substrate, while device-to-
+    substrate distances change as the device moves. The group that moves furthest is the device;
+    groups that move less than half as far are references (stage drift moves them alike). If no
+    track moves more than ``still_nm``, all are device particles: a device at rest cannot be told
+    from the substrate.
 
     Parameters
     ----------
@@ -92,15 +152,10 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
         Frames analysed (for the presence fraction).
     pixel_size_nm : float
     device_roi, reference_rois : (x0, y0, x1, y1) px, optional
-        Rectangles on the first frame: a track whose first position lies in one takes its role.
-        Without them roles are automatic.
+        Rectangles on the first frame: a track whose first position lies in one takes its role;
+        what the rectangles leave open is decided automatically.
     min_presence : float
-        Tracks present in fewer than this fraction of frames stay ``unassigned``.
     still_nm : float
-        Automatic roles compare each track's net motion over the run with the furthest-moving
-        track's: more than half as far is the device, less than a tenth is a reference (stage
-        drift moves both alike). If no track moves more than ``still_nm``, all are device
-        particles: a device at rest cannot be told from the substrate.
 
     Returns
     -------
@@ -108,9 +163,10 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     """
     if tracks.empty:
         return pd.Series(dtype=object)
-    grouped = tracks.sort_values("frame").groupby("particle")
-    first = grouped[["x_px", "y_px"]].first()
-    eligible = grouped["frame"].nunique() / max(n_frames, 1) >= min_presence
+    ordered = tracks.sort_values("frame")
+    first = ordered.groupby("particle")[["x_px", "y_px"]].first()
+    ids = first.index.to_numpy()
+    eligible = (ordered.groupby("particle")["frame"].nunique() / max(n_frames, 1) >= min_presence).to_numpy()
     roles = pd.Series("unassigned", index=first.index, dtype=object)
     if device_roi is not None:
         roles[_in_rectangle(first["x_px"], first["y_px"], device_roi)] = "device"
@@ -118,21 +174,34 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
         roles[_in_rectangle(first["x_px"], first["y_px"], rectangle) & (roles == "unassigned")] = "reference"
     if device_roi is not None and len(reference_rois):
         return roles
-
-    def net_motion_nm(group: pd.DataFrame) -> float:
-        # median positions over the first and the last tenth of the track's frames
-        k = max(1, len(group) // 10)
-        head = group[["x_px", "y_px"]].iloc[:k].median()
-        tail = group[["x_px", "y_px"]].iloc[-k:].median()
-        return float(np.hypot(*(tail - head)) * pixel_size_nm)
-
-    motion = grouped.apply(net_motion_nm, include_groups=False)
-    free = eligible & (roles == "unassigned")
-    furthest = float(motion[eligible].max()) if eligible.any() else 0.0
+    frame_index = np.unique(ordered["frame"].to_numpy())
+    positions = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
+                            ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
+                            frame_index, ids)
+    motion = _net_motion(positions)
+    free = eligible & (roles == "unassigned").to_numpy()
+    if not eligible.any():
+        return roles
+    if motion[eligible].max() <= still_nm:  # nothing moves: everything is the device
+        if device_roi is None:
+            roles[free] = "device"
+        return roles
+    groups = np.full(len(ids), -1)
+    groups[eligible] = rigid_groups(positions[:, eligible], still_nm)
+    group_motion = {g: float(np.median(motion[groups == g])) for g in np.unique(groups[eligible])}
     if device_roi is None:
-        roles[free & ((motion > 0.5 * furthest) | (furthest <= still_nm))] = "device"
-    if not len(reference_rois) and furthest > still_nm:
-        roles[free & (roles == "unassigned") & (motion < 0.1 * furthest)] = "reference"
+        candidates = {g: m for g, m in group_motion.items() if (free & (groups == g)).any()}
+        if not candidates:
+            return roles
+        device_group = max(candidates, key=lambda g: (candidates[g], (groups == g).sum()))
+        roles[free & (groups == device_group)] = "device"
+        device_motion = candidates[device_group]
+    else:
+        device_motion = float(np.median(motion[(roles == "device").to_numpy()])) if (roles == "device").any() else 0.0
+    if not len(reference_rois):
+        for g, m in group_motion.items():
+            if m < 0.5 * device_motion:
+                roles[free & (groups == g) & (roles == "unassigned").to_numpy()] = "reference"
     return roles
 
 

@@ -245,9 +245,11 @@ def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: Detecti
     initial = np.empty((n, 5))
     saturated = np.empty(n, bool)
     nonfinite = np.empty(n, bool)
-    _cut_rois(raw, float(settings.camera_offset_adu), float(settings.camera_gain_adu_per_photon), rois,
-              found.background, found.threshold, float(saturation), np.issubdtype(raw.dtype, np.integer),
-              found.maximum * settings.camera_gain_adu_per_photon + settings.camera_offset_adu - 0.5, pixel_offsets, pixels, initial, saturated, nonfinite)
+    offset, gain = float(settings.camera_offset_adu), float(settings.camera_gain_adu_per_photon)
+    frame_peak_adu = found.maximum * gain + offset - 0.5  # back to raw units, with room for rounding
+    _cut_rois(raw, offset, gain, rois, found.background, found.threshold, float(saturation),
+              np.issubdtype(raw.dtype, np.integer), frame_peak_adu, pixel_offsets, pixels, initial, saturated,
+              nonfinite)
     rows = np.empty((n, 11))
     rows[:, 0] = frame_index
     rows[:, 1:5] = rois

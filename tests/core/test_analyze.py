@@ -144,6 +144,37 @@ def test_inconsistent_frames_per_position_and_bad_options():
         analyze(stack, pixel_size_nm=PIXEL_NM, phase=5)
     with pytest.raises(InputError, match="unknown analyze option"):
         analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_positon=2)
+    with pytest.raises(InputError, match="--phase 1 does not match.*--phase 0"):
+        analyze(stack, pixel_size_nm=PIXEL_NM, phase=1)
+    with pytest.raises(InputError, match="whole number"):
+        analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.5)
+    assert analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.0, phase=0.0).summary["n_steps"] == 29
+    one_each = analyze(stack[::2], pixel_size_nm=PIXEL_NM, frames_per_position=1)
+    assert one_each.summary["n_rests"] == 0 and any("no rest pairs" in m for m in one_each.messages)
+    late = stack.copy()
+    late[10:] = np.median(stack[0]).astype(stack.dtype)
+    with pytest.raises(InputError, match="found in 10 of 60 frames"):
+        analyze(late, pixel_size_nm=PIXEL_NM)
+
+
+def test_automatic_roles_survive_drift():
+    """References move with the stage drift too: roles come from rigid co-motion, not distance moved."""
+    stack, truth = simulate("small", n_positions=30, seed=2, n_reference=4, drift_nm_per_frame=(3, -2))
+    result = analyze(stack, pixel_size_nm=PIXEL_NM)
+    assert result.summary["n_device_particles"] == 6 and result.summary["n_reference_particles"] == 4
+    true_mean = truth.steps.loc[truth.steps["kind"] == "step", "distance_nm"].mean()
+    assert result.summary["step_mean_nm"] == pytest.approx(true_mean, abs=1.0)
+
+
+def test_compare_command_refuses_what_is_not_a_steps_table(tmp_path, capsys):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "a" / "steps.csv").write_text("")
+    (tmp_path / "b" / "steps.csv").write_text("x,y\n1,2\n")
+    for folders in (["a", "b"], ["b", "b"]):
+        assert main(["compare", *(str(tmp_path / f) for f in folders)]) == 2
+        assert capsys.readouterr().err.count("\n") == 1
+    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--first-n", "0"]) == 2
 
 
 def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_path, capsys):
@@ -156,7 +187,7 @@ def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_
     steps = pd.read_csv(out / "steps.csv")
     summary = json.loads((out / "summary.json").read_text())
     assert list(localizations.columns[: len(RESULT_LOCALIZATION_COLUMNS)]) == RESULT_LOCALIZATION_COLUMNS
-    assert list(poses.columns) == POSE_COLUMNS and list(steps.columns) == STEP_COLUMNS
+    assert list(poses.columns) == POSE_COLUMNS and list(steps.columns[: len(STEP_COLUMNS)]) == STEP_COLUMNS
     for key in ("version", "input", "input_sha256", "parameters", "pixel_size_nm", "n_frames", "n_device_particles",
                 "n_reference_particles", "drift_corrected", "n_steps", "n_rests", "sigma_x_nm", "sigma_y_nm",
                 "displacement_uncertainty_nm", "orientation_sd_urad", "rotation_uncertainty_urad",
