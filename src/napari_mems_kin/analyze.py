@@ -26,7 +26,7 @@ from .kinematics import (POSE_COLUMNS, assign_roles, link_tracks, register, remo
                          track_array)
 from .localize import LOCALIZATION_COLUMNS, LocalizeParameters, _frame_range, as_frames, localize
 
-__all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze", "check_output_folder"]
+__all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze", "analyze_localizations", "check_output_folder"]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
@@ -274,17 +274,44 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
         raise InputError("the pixel size is unknown; give --pixel-size NM (the camera pixel pitch in the object plane)")
     localize_options, settings = _split(options)
     table = localize(stack, pixel_size_nm=pixel_size_nm, progress=progress, **localize_options)
+    frames = localize_options.get("frames")
+    n_stack_frames = as_frames(stack, localize_options.get("channel", "auto")).shape[0]
+    frame_index = np.asarray(_frame_range(n_stack_frames, None if frames is None else tuple(frames)))
+    return analyze_localizations(
+        table, pixel_size_nm, frame_index, source=source if source is not None else "<array>",
+        source_sha256=source_sha256 if source_sha256 is not None else stack_sha256(stack), **options)
+
+
+def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index: np.ndarray, source: str = "<table>",
+                          source_sha256: str = "", **options) -> Result:
+    """Everything after localization: links, roles, poses, steps, uncertainties and the summary.
+
+    Parameters
+    ----------
+    table : DataFrame
+        A localization table as :func:`localize` returns it (fits to leave out can be given a
+        status other than ``converged``).
+    pixel_size_nm : float
+    frame_index : ndarray, (T,) int
+        The frames analysed (frames without fits keep a NaN pose).
+    source, source_sha256 : str
+        The input's name and SHA-256 for the summary.
+    **options
+        As :func:`analyze`; the localization options are recorded in the summary's parameters.
+    """
+    if pixel_size_nm is None or not pixel_size_nm > 0:
+        raise InputError("the pixel size is unknown; give --pixel-size NM (the camera pixel pitch in the object plane)")
+    localize_options, settings = _split(options)
+    table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns])
     messages: list[str] = []
     if table.empty:
         raise InputError("no particles were found in any frame; lower --k or --min-area, or check the stack")
+    frame_index = np.asarray(frame_index)
     usable = (table["status"] == "converged").to_numpy()
     particle = np.full(len(table), -1, np.int64)
     particle[usable] = link_tracks(table["frame"].to_numpy()[usable], table["x_nm"].to_numpy()[usable],
                                    table["y_nm"].to_numpy()[usable], settings.max_link_distance_nm)
     table["particle"] = particle
-    channel = localize_options.get("channel", "auto")
-    frames = localize_options.get("frames")
-    frame_index = np.asarray(_frame_range(as_frames(stack, channel).shape[0], None if frames is None else tuple(frames)))
     roles = assign_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], len(frame_index), pixel_size_nm,
                          settings.device_roi, settings.reference_rois)
     table["role"] = table["particle"].map(roles).fillna("unassigned").astype(object)
@@ -313,8 +340,8 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     summary_settings = {**parameters, "phase": phase}
     summary = {
         "version": __version__,
-        "input": source if source is not None else "<array>",
-        "input_sha256": source_sha256 if source_sha256 is not None else stack_sha256(stack),
+        "input": source,
+        "input_sha256": source_sha256,
         "parameters": _jsonable(parameters),
         "pixel_size_nm": float(pixel_size_nm),
         **summarize(localizations, poses, steps, summary_settings),
