@@ -8,6 +8,15 @@ contributions:
     - id: napari-mems-kin.make_scratch_drive_sample
       python_name: napari_mems_kin._sample_data:make_scratch_drive_sample
       title: Simulated scratch drive
+    - id: napari-mems-kin.detect
+      python_name: napari_mems_kin._widgets:DetectWidget
+      title: Detect (threshold and ROIs, live preview)
+    - id: napari-mems-kin.fit
+      python_name: napari_mems_kin._widgets:FitWidget
+      title: Fit (Gaussian localization of every frame)
+    - id: napari-mems-kin.trajectory
+      python_name: napari_mems_kin._widgets:TrajectoryWidget
+      title: Trajectory (registration, steps, uncertainties, export)
   readers:
     - command: napari-mems-kin.get_reader
       accepts_directories: false
@@ -16,3 +25,10 @@ contributions:
     - command: napari-mems-kin.make_scratch_drive_sample
       display_name: Simulated scratch drive
       key: scratch_drive
+  widgets:
+    - command: napari-mems-kin.detect
+      display_name: Detect
+    - command: napari-mems-kin.fit
+      display_name: Fit
+    - command: napari-mems-kin.trajectory
+      display_name: Trajectory

@@ -1,0 +1,68 @@
+"""What the dock widgets share: picking the image layer, its pixel size, and error reporting."""
+
+from __future__ import annotations
+
+import numpy as np
+from magicgui.widgets import ComboBox, Label
+
+from ..errors import InputError
+from ..localize import as_frames
+
+
+def image_layers(viewer) -> list:
+    from napari.layers import Image
+
+    return [layer for layer in viewer.layers if isinstance(layer, Image)]
+
+
+def layer_chooser(viewer, label: str = "image") -> ComboBox:
+    """A combo box of the viewer's image layers (by name), kept in step with the layer list."""
+    box = ComboBox(label=label, choices=lambda _: [layer.name for layer in image_layers(viewer)])
+    for event in (viewer.layers.events.inserted, viewer.layers.events.removed, viewer.layers.events.moved):
+        event.connect(lambda *_: box.reset_choices())
+    return box
+
+
+def chosen_layer(viewer, box: ComboBox):
+    """The chosen image layer, or an InputError that says what to do."""
+    if not image_layers(viewer):
+        raise InputError("there is no image layer: open a stack (File > Open) or the sample data first")
+    name = box.value
+    if name is None or name not in viewer.layers:
+        raise InputError("the chosen image layer is gone; pick another one")
+    return viewer.layers[name]
+
+
+def layer_frames(layer, channel: str) -> np.ndarray:
+    """The layer's pixels as (T, Y, X) frames of the chosen channel (a view, not a copy)."""
+    data = layer.data
+    if isinstance(data, (list, tuple)):  # multiscale: the full resolution
+        data = data[0]
+    if layer.rgb and data.ndim == 3:
+        data = data[None]
+    return as_frames(data, channel)
+
+
+def layer_pixel_size_nm(layer) -> float | None:
+    """Pixel pitch from the layer's metadata, else from its scale if that is not 1."""
+    size = layer.metadata.get("pixel_size_nm") if isinstance(layer.metadata, dict) else None
+    if size:
+        return float(size)
+    scale = float(layer.scale[-1])
+    return scale if scale != 1.0 else None
+
+
+def current_frame(viewer, layer) -> int:
+    """Index of the frame the viewer shows for a (T, Y, X) layer."""
+    spatial = 3 if layer.rgb else 2
+    if layer.data.ndim <= spatial:
+        return 0
+    return int(viewer.dims.current_step[0])
+
+
+def report(status: Label, message: str, error: bool = True) -> None:
+    """Show ``message`` in the widget's status line and as a napari notification."""
+    from napari.utils.notifications import show_error, show_info
+
+    status.value = message
+    (show_error if error else show_info)(message)

@@ -1,0 +1,121 @@
+"""The analysis state one viewer's widgets share: parameters, localizations, exclusions, result.
+
+Widgets observe ``changed`` (emitted with the part that changed: ``"parameters"``,
+``"localizations"``, ``"exclusions"`` or ``"result"``). Parameters use the names of
+``napari-mems-kin analyze --params``, so a saved file re-runs the session headless.
+"""
+
+from __future__ import annotations
+
+import json
+import weakref
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from psygnal import Signal
+
+from ..errors import InputError
+
+_MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+class AnalysisModel:
+    """Shared state of the measurement in one viewer.
+
+    Attributes
+    ----------
+    parameters : dict
+        Localization and analysis options by their Python names (see ``analyze``).
+    pixel_size_nm : float or None
+    image_layer : str or None
+        Name of the image layer analysed.
+    n_frames : int
+        Frames of that layer.
+    localizations : DataFrame or None
+        The localization table of the last fit.
+    excluded : set of int
+        Row labels of ``localizations`` the user excluded.
+    result : Result or None
+        The last analysis.
+    """
+
+    changed = Signal(str)
+
+    def __init__(self) -> None:
+        self.parameters: dict = {}
+        self.pixel_size_nm: float | None = None
+        self.image_layer: str | None = None
+        self.n_frames: int = 0
+        self.localizations: pd.DataFrame | None = None
+        self.excluded: set[int] = set()
+        self.result = None
+
+    def update_parameters(self, **values) -> None:
+        self.parameters.update(values)
+        self.changed.emit("parameters")
+
+    def set_localizations(self, table: pd.DataFrame, image_layer: str, n_frames: int) -> None:
+        self.localizations = table.reset_index(drop=True)
+        self.image_layer = image_layer
+        self.n_frames = n_frames
+        self.excluded = set()
+        self.result = None
+        self.changed.emit("localizations")
+
+    def set_excluded(self, row: int, excluded: bool) -> None:
+        (self.excluded.add if excluded else self.excluded.discard)(int(row))
+        self.changed.emit("exclusions")
+
+    def table_for_analysis(self) -> pd.DataFrame:
+        """The localizations with excluded fits marked ``excluded`` (kept, never dropped)."""
+        if self.localizations is None:
+            raise InputError("no localizations yet: run the Fit widget first")
+        table = self.localizations.copy()
+        if self.excluded:
+            rows = table.index.isin(list(self.excluded))
+            table.loc[rows, "status"] = "excluded"
+        return table
+
+    def set_result(self, result) -> None:
+        self.result = result
+        self.changed.emit("result")
+
+    def save_parameters(self, path: str | Path) -> None:
+        """Write the parameters as JSON for ``napari-mems-kin analyze --params``."""
+        values = {**self.parameters}
+        if self.pixel_size_nm:
+            values["pixel_size_nm"] = self.pixel_size_nm
+        Path(path).write_text(json.dumps(_plain(values), indent=2) + "\n")
+
+    def load_parameters(self, path: str | Path) -> None:
+        try:
+            values = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise InputError(f"{path}: not a readable JSON parameter file ({error})") from None
+        if not isinstance(values, dict):
+            raise InputError(f"{path}: give a JSON object of parameter names and values")
+        values = values.get("parameters", values) if isinstance(values.get("parameters"), dict) else values
+        pixel = values.pop("pixel_size_nm", None)
+        if pixel:
+            self.pixel_size_nm = float(pixel)
+        values.pop("phase_used", None)
+        self.update_parameters(**values)
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def get_model(viewer) -> AnalysisModel:
+    """The model of ``viewer``, made on first use."""
+    model = _MODELS.get(viewer)
+    if model is None:
+        model = _MODELS[viewer] = AnalysisModel()
+    return model

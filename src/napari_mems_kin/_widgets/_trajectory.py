@@ -1,0 +1,163 @@
+"""Trajectory: registration and kinematics on the fits, plotted in the dock, exported as files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from magicgui.widgets import CheckBox, ComboBox, Container, FileEdit, FloatSpinBox, Label, PushButton, SpinBox
+from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
+from matplotlib.figure import Figure
+from qtpy.QtWidgets import QVBoxLayout, QWidget
+
+from ..analysis import path_length_nm
+from ..analyze import analyze_localizations, check_output_folder
+from ..errors import InputError
+from ._common import report
+from ._model import get_model
+
+TRACKS_LAYER = "tracks"
+SUMMARY_LINES = [
+    ("sigma_x_nm", "σx", "nm"), ("sigma_y_nm", "σy", "nm"), ("displacement_uncertainty_nm", "displacement unc.", "nm"),
+    ("rotation_uncertainty_urad", "rotation unc.", "µrad"), ("localization_precision_nm", "localization precision", "nm"),
+    ("displacement_precision_nm", "displacement precision", "nm"), ("curvature_rad_per_mm", "curvature", "rad/mm"),
+    ("step_mean_nm", "step mean", "nm"), ("step_sd_nm", "step SD", "nm"), ("n_steps", "steps", ""),
+]
+
+
+def _napari_colours() -> tuple[str, str]:
+    try:
+        from napari.utils.theme import get_theme
+
+        theme = get_theme("dark")
+        return theme.canvas.as_hex(), theme.text.as_hex()
+    except Exception:  # a theme API change must not break the plots
+        return "#262930", "#f0f1f2"
+
+
+class TrajectoryWidget(QWidget):
+    """Runs the kinematics of ``analyze`` on the Fit widget's table; plots, summary and export."""
+
+    def __init__(self, napari_viewer) -> None:
+        super().__init__()
+        self.viewer = napari_viewer
+        self.model = get_model(napari_viewer)
+        self.frames_per_position = SpinBox(label="frames per position", value=2, min=1, max=100)
+        self.phase = ComboBox(label="phase", choices=["auto", "0", "1", "2", "3"], value="auto")
+        self.max_link = FloatSpinBox(label="max link distance (nm)", value=500.0, min=1.0, max=1e5)
+        self.run_button = PushButton(text="Analyze")
+        self.folder = FileEdit(label="export to", mode="d")
+        self.overwrite = CheckBox(text="replace earlier results there", value=False)
+        self.export_button = PushButton(text="Export CSVs, summary and figures")
+        self.summary = Label(value="")
+        self.status = Label(value="")
+        self.controls = Container(widgets=[self.frames_per_position, self.phase, self.max_link, self.run_button,
+                                           self.summary, self.folder, self.overwrite, self.export_button, self.status])
+        background, text = _napari_colours()
+        self.figure = Figure(figsize=(5, 6), facecolor=background, layout="constrained")
+        self.canvas = FigureCanvasQTAgg(self.figure)
+        self.axes = self.figure.subplots(2, 2)
+        for axes in self.axes.flat:
+            axes.set_facecolor(background)
+            axes.tick_params(colors=text)
+            for spine in axes.spines.values():
+                spine.set_color(text)
+            axes.xaxis.label.set_color(text)
+            axes.yaxis.label.set_color(text)
+            axes.title.set_color(text)
+        layout = QVBoxLayout(self)
+        layout.addWidget(self.controls.native)
+        layout.addWidget(self.canvas)
+        self.run_button.changed.connect(self.run)
+        self.export_button.changed.connect(self.export)
+
+    def options(self) -> dict:
+        phase = self.phase.value
+        analysis = {"frames_per_position": self.frames_per_position.value,
+                    "phase": "auto" if phase == "auto" else int(phase), "max_link_distance_nm": self.max_link.value}
+        known = {"k", "background", "min_area", "connectivity", "margin_px", "channel", "estimator", "psf", "frames",
+                 "absolute_threshold", "exclude_edge", "camera_offset_adu", "camera_gain_adu_per_photon",
+                 "device_roi", "reference_rois", "pixel_size_uncertainty_nm", "first_n"}
+        return {**{k: v for k, v in self.model.parameters.items() if k in known}, **analysis}
+
+    def run(self, *_) -> None:
+        try:
+            table = self.model.table_for_analysis()
+            if not self.model.pixel_size_nm:
+                raise InputError("the pixel size is unknown: set it in the Detect widget")
+            options = self.options()
+            frames = options.get("frames") or (0, self.model.n_frames)
+            result = analyze_localizations(table, self.model.pixel_size_nm, np.arange(*frames),
+                                           source=self.model.image_layer or "<layer>", **options)
+        except InputError as error:
+            report(self.status, str(error))
+            return
+        self.model.update_parameters(**{k: v for k, v in options.items() if k != "frames"})
+        self.model.set_result(result)
+        for message in result.messages:
+            report(self.status, message, error=False)
+        self.show(result)
+
+    def show(self, result) -> None:
+        summary = result.summary
+        self.summary.value = "\n".join(
+            f"{label}: {summary[key]:.4g} {unit}" if isinstance(summary.get(key), float) else f"{label}: {summary.get(key)}"
+            for key, label, unit in SUMMARY_LINES)
+        self.plot(result)
+        self.show_tracks(result)
+
+    def plot(self, result) -> None:
+        poses, steps = result.poses, result.steps
+        step, rest = steps[steps["kind"] == "step"], steps[steps["kind"] == "rest"]
+        trajectory, orientation, histogram, series = self.axes.flat
+        for axes in self.axes.flat:
+            axes.clear()
+        at_step = np.isin(poses["frame"], step["frame_b"])
+        trajectory.plot(poses["x_nm"] / 1000, poses["y_nm"] / 1000, "-", lw=0.5, color="0.6")
+        trajectory.plot(poses["x_nm"][at_step] / 1000, poses["y_nm"][at_step] / 1000, ".", ms=3, label="after a step")
+        trajectory.plot(poses["x_nm"][~at_step] / 1000, poses["y_nm"][~at_step] / 1000, ".", ms=2, label="rest")
+        trajectory.invert_yaxis()
+        trajectory.set(xlabel="x (µm)", ylabel="y (µm)", title="trajectory")
+        orientation.plot(path_length_nm(poses, steps) / 1000, poses["theta_urad"], ".", ms=2)
+        orientation.set(xlabel="path (µm)", ylabel="θ (µrad)", title="orientation")
+        histogram.hist(step["distance_nm"].dropna(), bins=30)
+        histogram.set(xlabel="step (nm)", ylabel="count", title="step sizes")
+        series.plot(step["interval"], step["distance_nm"], ".", ms=2, label="steps")
+        series.plot(rest["interval"], rest["distance_nm"], ".", ms=2, color="0.6", label="rests")
+        band = result.summary.get("displacement_uncertainty_nm")
+        if band is not None and np.isfinite(band):
+            series.axhspan(0, band, alpha=0.3, color="tab:orange")
+        series.set(xlabel="interval", ylabel="displacement (nm)", title="step series")
+        self.canvas.draw_idle()
+
+    def show_tracks(self, result) -> None:
+        table = result.localizations
+        linked = table[table["particle"] >= 0]
+        if TRACKS_LAYER in self.viewer.layers:
+            self.viewer.layers.remove(TRACKS_LAYER)
+        if linked.empty:
+            return
+        data = linked[["particle", "frame", "y_px", "x_px"]].to_numpy(np.float64)
+        roles = linked["role"].map({"device": 0.0, "reference": 1.0, "unassigned": 2.0}).to_numpy()
+        layer = self.viewer.layers[self.model.image_layer] if self.model.image_layer in self.viewer.layers else None
+        scale = (1.0, *tuple(layer.scale[-2:])) if layer is not None and not layer.rgb else (1.0, 1.0, 1.0)
+        self.viewer.add_tracks(data, features={"role": roles}, color_by="role", name=TRACKS_LAYER, scale=scale,
+                               tail_length=10)
+
+    def export(self, *_) -> None:
+        """Write the contract's files and figures into the chosen folder (never over results unasked)."""
+        result = self.model.result
+        if result is None:
+            report(self.status, "nothing to export yet: press Analyze first")
+            return
+        folder = Path(self.folder.value) if self.folder.value else None
+        if folder is None or str(folder) in ("", "."):
+            report(self.status, "choose a folder to export to first")
+            return
+        try:
+            check_output_folder(folder, self.overwrite.value)
+            result.save(folder, force=self.overwrite.value)
+        except (InputError, OSError) as error:
+            report(self.status, str(error))
+            return
+        report(self.status, f"exported to {folder}", error=False)
