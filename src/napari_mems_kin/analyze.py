@@ -47,10 +47,10 @@ class AnalysisParameters:
     phase : "auto" or int
         Index of the first frame of the first position; ``auto`` picks the phase whose rest
         pairs move least.
-    device_roi : (x0, y0, x1, y1) px or None
-        Rectangle on the first frame holding the device constellation (automatic if None).
-    reference_rois : tuple of rectangles
-        Rectangles holding stationary reference particles.
+    device_roi : (x0, y0, x1, y1) px, polygon [(x, y), ...] or None
+        Region of the first frame holding the device constellation (automatic if None).
+    reference_rois : tuple of regions
+        Regions holding stationary reference particles.
     max_link_distance_nm : float
         Furthest a particle may move between frames and still be linked.
     pixel_size_uncertainty_nm : float
@@ -89,9 +89,14 @@ class AnalysisParameters:
             raise InputError(f"--max-link-distance {self.max_link_distance_nm}: give a positive distance in nm")
         if self.pixel_size_uncertainty_nm < 0:
             raise InputError("--pixel-size-uncertainty must be 0 or more nm")
-        for rectangle in ([self.device_roi] if self.device_roi is not None else []) + list(self.reference_rois):
-            if len(rectangle) != 4:
-                raise InputError(f"ROI {rectangle}: give X0,Y0,X1,Y1 in pixels")
+        for region in ([self.device_roi] if self.device_roi is not None else []) + list(self.reference_rois):
+            if not (len(region) == 4 and np.ndim(region[0]) == 0) and not (np.ndim(region) == 2 and len(region) >= 3):
+                raise InputError(f"ROI {region}: give X0,Y0,X1,Y1 in pixels, or a polygon of (x, y) vertices")
+
+
+def _region(region) -> tuple:
+    """A rectangle or polygon as nested tuples (hashable, and as JSON writes it back)."""
+    return tuple(tuple(float(v) for v in vertex) if np.ndim(vertex) else float(vertex) for vertex in region)
 
 
 def _whole_number(name: str, value) -> int:
@@ -109,9 +114,9 @@ def _split(options: dict) -> tuple[dict, AnalysisParameters]:
                          f"{', '.join(sorted(names | localize_names))}")
     kinematic = {k: v for k, v in options.items() if k in names}
     if "reference_rois" in kinematic:
-        kinematic["reference_rois"] = tuple(tuple(r) for r in kinematic["reference_rois"] or ())
+        kinematic["reference_rois"] = tuple(_region(r) for r in kinematic["reference_rois"] or ())
     if kinematic.get("device_roi") is not None:
-        kinematic["device_roi"] = tuple(kinematic["device_roi"])
+        kinematic["device_roi"] = _region(kinematic["device_roi"])
     return {k: v for k, v in options.items() if k in localize_names}, AnalysisParameters(**kinematic)
 
 

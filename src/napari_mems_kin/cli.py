@@ -194,6 +194,8 @@ def _analyze_options(args: argparse.Namespace, argv: Sequence[str]) -> dict:
     if not isinstance(loaded, dict):
         raise InputError(f"--params {args.params}: give a JSON object of parameter names and values")
     flags = {**_ANALYZE_OPTIONS, **_LOCALIZE_FLAGS}
+    if loaded.get("pixel_size_nm") and args.pixel_size is None:  # the session's pitch, unless --pixel-size
+        args.pixel_size = float(loaded["pixel_size_nm"])
     for name, value in loaded.items():
         if name in flags and not _given(flags[name], argv):
             options[name] = value

@@ -34,7 +34,7 @@ import pandas as pd
 
 from .errors import InputError
 
-__all__ = ["STATUS_NAMES", "fit_rois", "fit_ragged", "initial_estimate"]
+__all__ = ["STATUS_NAMES", "fit_rois", "fit_ragged", "initial_estimate", "model_image"]
 
 STATUS_NAMES = np.array(["converged", "max_iterations", "singular", "diverged"], dtype=object)
 _ESTIMATORS = {"lsq": 0, "mle": 1, "wlsq": 2}
@@ -692,6 +692,34 @@ def _default_initial(rois: np.ndarray, k: float = 4.0) -> np.ndarray:
     if len(stack):
         _border_seeds(stack, float(k), out, numba.get_num_threads())
     return out
+
+
+def model_image(params, shape: tuple[int, int], psf: str = "gaussian") -> np.ndarray:
+    """Eq. (3) (or its pixel-integrated form) evaluated on an ROI.
+
+    Parameters
+    ----------
+    params : sequence
+        ``(A, sigma, x0, y0, C)`` in ROI-local pixels.
+    shape : (h, w)
+
+    Returns
+    -------
+    ndarray, (h, w) float64
+    """
+    from scipy.special import erf
+
+    amplitude, sigma, x0, y0, offset = (float(v) for v in params)
+    h, w = shape
+    if psf == "gaussian":
+        ex = np.exp(-((np.arange(w) - x0) ** 2) / (2 * sigma**2))
+        ey = np.exp(-((np.arange(h) - y0) ** 2) / (2 * sigma**2))
+        return amplitude * np.outer(ey, ex) + offset
+    _codes("lsq", psf)
+    scale = 1.0 / (np.sqrt(2.0) * sigma)
+    ex = 0.5 * (erf((np.arange(w) - x0 + 0.5) * scale) - erf((np.arange(w) - x0 - 0.5) * scale))
+    ey = 0.5 * (erf((np.arange(h) - y0 + 0.5) * scale) - erf((np.arange(h) - y0 - 0.5) * scale))
+    return 2 * np.pi * sigma**2 * amplitude * np.outer(ey, ex) + offset
 
 
 def fit_rois(

@@ -75,9 +75,19 @@ def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: 
     return ids
 
 
-def _in_rectangle(x_px: np.ndarray, y_px: np.ndarray, rectangle) -> np.ndarray:
-    x0, y0, x1, y1 = rectangle
-    return (x_px >= min(x0, x1)) & (x_px < max(x0, x1)) & (y_px >= min(y0, y1)) & (y_px < max(y0, y1))
+def _in_region(x_px: np.ndarray, y_px: np.ndarray, region) -> np.ndarray:
+    """Whether points lie in a region: a rectangle ``(x0, y0, x1, y1)`` or a polygon
+    ``[(x, y), ...]`` of three or more vertices (pixels of the first frame)."""
+    x_px, y_px = np.asarray(x_px, np.float64), np.asarray(y_px, np.float64)
+    if len(region) == 4 and np.ndim(region[0]) == 0:
+        x0, y0, x1, y1 = region
+        return (x_px >= min(x0, x1)) & (x_px < max(x0, x1)) & (y_px >= min(y0, y1)) & (y_px < max(y0, y1))
+    from matplotlib.path import Path
+
+    vertices = np.asarray(region, np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 2 or len(vertices) < 3:
+        raise InputError(f"region {region!r}: give X0,Y0,X1,Y1 or a polygon of three or more (x, y) vertices")
+    return Path(vertices).contains_points(np.column_stack([x_px, y_px]))
 
 
 def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3) -> np.ndarray:
@@ -151,9 +161,10 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     n_frames : int
         Frames analysed (for the presence fraction).
     pixel_size_nm : float
-    device_roi, reference_rois : (x0, y0, x1, y1) px, optional
-        Rectangles on the first frame: a track whose first position lies in one takes its role;
-        what the rectangles leave open is decided automatically.
+    device_roi, reference_rois : region, optional
+        Rectangles ``(x0, y0, x1, y1)`` or polygons ``[(x, y), ...]`` in pixels of the first
+        frame: a track whose first position lies in one takes its role; what the regions leave
+        open is decided automatically.
     min_presence : float
     still_nm : float
 
@@ -169,9 +180,9 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     eligible = (ordered.groupby("particle")["frame"].nunique() / max(n_frames, 1) >= min_presence).to_numpy()
     roles = pd.Series("unassigned", index=first.index, dtype=object)
     if device_roi is not None:
-        roles[_in_rectangle(first["x_px"], first["y_px"], device_roi)] = "device"
+        roles[_in_region(first["x_px"], first["y_px"], device_roi)] = "device"
     for rectangle in reference_rois:
-        roles[_in_rectangle(first["x_px"], first["y_px"], rectangle) & (roles == "unassigned")] = "reference"
+        roles[_in_region(first["x_px"], first["y_px"], rectangle) & (roles == "unassigned")] = "reference"
     if device_roi is not None and len(reference_rois):
         return roles
     frame_index = np.unique(ordered["frame"].to_numpy())

@@ -14,6 +14,12 @@ contributions:
     - id: napari-mems-kin.fit
       python_name: napari_mems_kin._widgets:FitWidget
       title: Fit (Gaussian localization of every frame)
+    - id: napari-mems-kin.constellation
+      python_name: napari_mems_kin._widgets:ConstellationWidget
+      title: Constellation (device and reference particles)
+    - id: napari-mems-kin.inspector
+      python_name: napari_mems_kin._widgets:InspectorWidget
+      title: Fit inspector (flagged fits, data, model, residual)
     - id: napari-mems-kin.trajectory
       python_name: napari_mems_kin._widgets:TrajectoryWidget
       title: Trajectory (registration, steps, uncertainties, export)
@@ -30,5 +36,9 @@ contributions:
       display_name: Detect
     - command: napari-mems-kin.fit
       display_name: Fit
+    - command: napari-mems-kin.constellation
+      display_name: Constellation
+    - command: napari-mems-kin.inspector
+      display_name: Fit inspector
     - command: napari-mems-kin.trajectory
       display_name: Trajectory

@@ -153,3 +153,14 @@ def test_quickselect_median_is_numpy_median():
         for trial in range(50):
             values = rng.integers(0, 5, n).astype(float) if trial % 2 else rng.random(n)
             assert _median_in_place(values.copy()) == np.median(values)
+
+
+@pytest.mark.parametrize("psf", ["gaussian", "integrated"])
+def test_model_image_is_what_the_fit_minimised(psf):
+    from napari_mems_kin.fit import model_image
+
+    rois, _, _ = spots(n_positions=2)
+    fitted = fit_rois(rois[:3], psf=psf)
+    for roi, row in zip(rois[:3], fitted.itertuples()):
+        model = model_image((row.amplitude, row.sigma_px, row.x_px, row.y_px, row.offset), roi.shape, psf)
+        assert ((roi - model) ** 2).sum() == pytest.approx(row.ssr, rel=1e-9)

@@ -1,11 +1,15 @@
 """The dock widgets driven as a user would, in a real napari viewer under Xvfb."""
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
+import tifffile
 
 from napari_mems_kin import analyze, localize, simulate
-from napari_mems_kin._widgets import DetectWidget, FitWidget, TrajectoryWidget, get_model
+from napari_mems_kin._widgets import (ConstellationWidget, DetectWidget, FitWidget, InspectorWidget, TrajectoryWidget,
+                                      get_model)
 from napari_mems_kin.detect import detect_frame
 
 PIXEL_NM = 46.82
@@ -132,3 +136,89 @@ def test_bad_input_is_a_notification_not_a_traceback(qtbot, make_napari_viewer):
     viewer.layers.remove("rgb frame")
     detect.update_preview()
     assert "no image layer" in detect.status.value or "gone" in detect.status.value
+
+
+def run_fit(qtbot, viewer, layer="stack"):
+    fit = FitWidget(viewer)
+    qtbot.addWidget(fit)
+    fit.layer.value = layer
+    with qtbot.waitSignal(fit.model.changed, timeout=60000, check_params_cb=lambda part: part == "localizations"):
+        fit.run_button.native.click()
+    return fit
+
+
+def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_napari_viewer, tmp_path):
+    stack, truth = simulate("small", n_positions=12, seed=5, n_reference=3, **QUIET)
+    viewer = make_napari_viewer()
+    viewer.add_image(stack, name="stack", metadata={"pixel_size_nm": PIXEL_NM})
+    run_fit(qtbot, viewer)
+    widget = ConstellationWidget(viewer)
+    qtbot.addWidget(widget)
+    first = truth.particles[truth.particles["frame"] == 0]
+    device = first[first["role"] == "device"]
+    corners = np.array([[device["y_px"].min() - 8, device["x_px"].min() - 8],
+                        [device["y_px"].max() + 8, device["x_px"].max() + 8]])
+    widget.selection_layer().add_rectangles(corners)
+    widget.device_button.native.click()
+    region = widget.model.parameters["device_roi"]
+    assert len(region) == 4 and widget.model.result.summary["n_device_particles"] == 6
+    assert len(widget.selection_layer().data) == 0
+    # references: the fits of frame 0 that are not in the device, selected as points
+    fits = viewer.layers["fits"]
+    features = fits.features
+    in_frame = features.index[(features["frame"] == 0)].to_numpy()
+    references = [i for i in in_frame if not (corners[0, 1] <= features.loc[i, "x_px"] <= corners[1, 1]
+                                              and corners[0, 0] <= features.loc[i, "y_px"] <= corners[1, 0])]
+    assert len(references) == 3
+    fits.selected_data = set(references)
+    widget.reference_button.native.click()
+    summary = widget.model.result.summary
+    assert summary["n_reference_particles"] == 3 and summary["drift_corrected"]
+    assert "tracks" in viewer.layers
+    roles = set(viewer.layers["tracks"].features["role"])
+    assert roles == {0.0, 1.0}
+    headless = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=region,
+                       reference_rois=widget.model.parameters["reference_rois"])
+    pd.testing.assert_frame_equal(widget.model.result.poses, headless.poses)
+    # the parameters saved for a headless re-run give the same numbers through the CLI
+    from napari_mems_kin.cli import main
+
+    widget.model.save_parameters(tmp_path / "params.json")
+    tifffile.imwrite(tmp_path / "stack.tif", stack)  # a plain TIFF: the pitch comes from the parameters
+    assert main(["analyze", str(tmp_path / "stack.tif"), "--out", str(tmp_path / "out"),
+                 "--params", str(tmp_path / "params.json"), "--no-figures"]) == 0
+    rerun = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert rerun["n_reference_particles"] == 3
+    assert rerun["step_mean_nm"] == pytest.approx(summary["step_mean_nm"])
+
+
+def test_inspector_shows_a_flagged_fit_and_excluding_it_updates_the_analysis(qtbot, viewer_with_stack):
+    viewer, stack, truth = viewer_with_stack
+    row = truth.particles.iloc[20]
+    data = stack.astype(np.float64)
+    data[row.frame, int(round(row.y_px)), int(round(row.x_px))] = np.inf  # one fit is flagged nonfinite
+    viewer.layers["stack"].data = data
+    run_fit(qtbot, viewer)
+    trajectory = TrajectoryWidget(viewer)
+    qtbot.addWidget(trajectory)
+    trajectory.run_button.native.click()
+    inspector = InspectorWidget(viewer)
+    qtbot.addWidget(inspector)
+    assert inspector.table.rowCount() == 1
+    inspector.table.selectRow(0)
+    assert viewer.dims.current_step[0] == row.frame
+    assert set(inspector.images) == {"data", "model", "residual"}
+    np.testing.assert_allclose(inspector.images["residual"], inspector.images["data"] - inspector.images["model"])
+    inspector.flagged_only.value = False
+    assert inspector.table.rowCount() == len(truth.particles)
+    # exclude a converged fit: the analysis reruns without it
+    inspector.table.sortItems(0)
+    inspector.table.selectRow(0)
+    label = inspector.selected_label()
+    inspector.exclude_button.native.click()
+    assert label in get_model(viewer).excluded
+    assert trajectory.model.result.localizations.loc[label, "status"] == "excluded"
+    assert inspector.select_fit(label)
+    inspector.exclude_button.native.click()  # and included again
+    assert label not in get_model(viewer).excluded
+    assert trajectory.model.result.localizations.loc[label, "status"] == "converged"

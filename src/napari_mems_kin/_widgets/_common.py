@@ -66,3 +66,29 @@ def report(status: Label, message: str, error: bool = True) -> None:
 
     status.value = message
     (show_error if error else show_info)(message)
+
+
+TRACKS_LAYER = "tracks"
+ROLE_CODES = {"device": 0.0, "reference": 1.0, "unassigned": 2.0}
+
+
+def image_scale(viewer, name: str | None) -> tuple[float, float]:
+    """(y, x) scale of the named image layer, (1, 1) if it is gone."""
+    if name is None or name not in viewer.layers:
+        return (1.0, 1.0)
+    layer = viewer.layers[name]
+    return tuple(layer.scale[-3:-1]) if layer.rgb else tuple(layer.scale[-2:])
+
+
+def show_tracks(viewer, result, image_layer: str | None) -> None:
+    """The linked particle tracks as a Tracks layer coloured by role (replacing an earlier one)."""
+    table = result.localizations
+    linked = table[table["particle"] >= 0]
+    if TRACKS_LAYER in viewer.layers:
+        viewer.layers.remove(TRACKS_LAYER)
+    if linked.empty:
+        return
+    data = linked[["particle", "frame", "y_px", "x_px"]].to_numpy(np.float64)
+    roles = linked["role"].map(ROLE_CODES).to_numpy()
+    viewer.add_tracks(data, features={"role": roles}, color_by="role", name=TRACKS_LAYER,
+                      scale=(1.0, *image_scale(viewer, image_layer)), tail_length=10)

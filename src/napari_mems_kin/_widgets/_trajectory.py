@@ -13,10 +13,9 @@ from qtpy.QtWidgets import QVBoxLayout, QWidget
 from ..analysis import path_length_nm
 from ..analyze import analyze_localizations, check_output_folder
 from ..errors import InputError
-from ._common import report
+from ._common import report, show_tracks
 from ._model import get_model
 
-TRACKS_LAYER = "tracks"
 SUMMARY_LINES = [
     ("sigma_x_nm", "σx", "nm"), ("sigma_y_nm", "σy", "nm"), ("displacement_uncertainty_nm", "displacement unc.", "nm"),
     ("rotation_uncertainty_urad", "rotation unc.", "µrad"), ("localization_precision_nm", "localization precision", "nm"),
@@ -70,6 +69,13 @@ class TrajectoryWidget(QWidget):
         layout.addWidget(self.canvas)
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
+        self.model.changed.connect(self._model_changed)
+
+    def _model_changed(self, part: str) -> None:
+        if part == "exclusions" and self.model.result is not None:
+            self.run()  # an excluded or re-included fit updates the analysis
+        elif part == "result" and self.model.result is not None:
+            self.show(self.model.result)
 
     def options(self) -> dict:
         phase = self.phase.value
@@ -93,10 +99,9 @@ class TrajectoryWidget(QWidget):
             report(self.status, str(error))
             return
         self.model.update_parameters(**{k: v for k, v in options.items() if k != "frames"})
-        self.model.set_result(result)
         for message in result.messages:
             report(self.status, message, error=False)
-        self.show(result)
+        self.model.set_result(result)  # shown by _model_changed, here and in every other widget
 
     def show(self, result) -> None:
         summary = result.summary
@@ -104,7 +109,7 @@ class TrajectoryWidget(QWidget):
             f"{label}: {summary[key]:.4g} {unit}" if isinstance(summary.get(key), float) else f"{label}: {summary.get(key)}"
             for key, label, unit in SUMMARY_LINES)
         self.plot(result)
-        self.show_tracks(result)
+        show_tracks(self.viewer, result, self.model.image_layer)
 
     def plot(self, result) -> None:
         poses, steps = result.poses, result.steps
@@ -129,20 +134,6 @@ class TrajectoryWidget(QWidget):
             series.axhspan(0, band, alpha=0.3, color="tab:orange")
         series.set(xlabel="interval", ylabel="displacement (nm)", title="step series")
         self.canvas.draw_idle()
-
-    def show_tracks(self, result) -> None:
-        table = result.localizations
-        linked = table[table["particle"] >= 0]
-        if TRACKS_LAYER in self.viewer.layers:
-            self.viewer.layers.remove(TRACKS_LAYER)
-        if linked.empty:
-            return
-        data = linked[["particle", "frame", "y_px", "x_px"]].to_numpy(np.float64)
-        roles = linked["role"].map({"device": 0.0, "reference": 1.0, "unassigned": 2.0}).to_numpy()
-        layer = self.viewer.layers[self.model.image_layer] if self.model.image_layer in self.viewer.layers else None
-        scale = (1.0, *tuple(layer.scale[-2:])) if layer is not None and not layer.rgb else (1.0, 1.0, 1.0)
-        self.viewer.add_tracks(data, features={"role": roles}, color_by="role", name=TRACKS_LAYER, scale=scale,
-                               tail_length=10)
 
     def export(self, *_) -> None:
         """Write the contract's files and figures into the chosen folder (never over results unasked)."""
