@@ -23,10 +23,18 @@ contributions:
     - id: napari-mems-kin.trajectory
       python_name: napari_mems_kin._widgets:TrajectoryWidget
       title: Trajectory (registration, steps, uncertainties, export)
+    - id: napari-mems-kin.write_localizations
+      python_name: napari_mems_kin._writer:write_localizations
+      title: Save localizations (Points layer) as CSV
   readers:
     - command: napari-mems-kin.get_reader
       accepts_directories: false
       filename_patterns: ["*.tif", "*.tiff", "*.ome.tif", "*.ome.tiff"]
+  writers:
+    - command: napari-mems-kin.write_localizations
+      layer_types: ["points"]
+      filename_extensions: [".csv"]
+      display_name: Localizations CSV
   sample_data:
     - command: napari-mems-kin.make_scratch_drive_sample
       display_name: Simulated scratch drive

@@ -54,6 +54,12 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     assert len(points.data) == len(expected) == len(truth.particles)
     pd.testing.assert_frame_equal(points.features.reset_index(drop=True), expected, check_dtype=False)
     np.testing.assert_allclose(points.data[:, 1:], expected[["y_px", "x_px"]].to_numpy())
+    viewer.dims.set_current_step(0, 3)
+    rois = viewer.layers["fit ROIs"].data
+    assert len(rois) == (expected["frame"] == 3).sum()
+    # the writer saves the Points layer with every fit column
+    saved = points.save(str(tmp_path / "fits.csv"), plugin="napari-mems-kin")
+    pd.testing.assert_frame_equal(pd.read_csv(saved[0]), pd.read_csv(pd.io.common.StringIO(expected.to_csv(index=False))))
 
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
@@ -80,6 +86,14 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
         pd.testing.assert_frame_equal(pd.read_csv(out / name), pd.read_csv(tmp_path / "headless" / name))
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
         p.name for p in (tmp_path / "headless" / "figures").iterdir())
+    # parameters round-trip through a file
+    trajectory.parameter_file.value = tmp_path / "session.json"
+    trajectory.save_button.native.click()
+    saved_parameters = json.loads((tmp_path / "session.json").read_text())
+    assert saved_parameters["frames_per_position"] == 2 and saved_parameters["pixel_size_nm"] == PIXEL_NM
+    trajectory.frames_per_position.value = 5
+    trajectory.load_button.native.click()
+    assert trajectory.frames_per_position.value == 2
     # a second export does not overwrite without the box ticked
     before = (out / "summary.json").stat().st_mtime_ns
     trajectory.export_button.native.click()

@@ -9,10 +9,13 @@ from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..errors import InputError
 from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, _split_options, iter_batches
-from ._common import chosen_layer, layer_chooser, layer_frames, layer_pixel_size_nm, report
+from ._common import (chosen_layer, current_frame, image_scale, layer_chooser, layer_frames,
+                      layer_pixel_size_nm, report)
+from ._detect import roi_rectangles
 from ._model import get_model
 
 POINTS_LAYER = "fits"
+FIT_ROI_LAYER = "fit ROIs"
 STATUS_COLOURS = {"converged": (0.2, 0.9, 0.3, 1.0), "flagged": (1.0, 0.65, 0.0, 1.0), "failed": (1.0, 0.2, 0.2, 1.0)}
 
 
@@ -51,6 +54,7 @@ class FitWidget(QWidget):
         self._tables: list[pd.DataFrame] = []
         self.run_button.changed.connect(self.start)
         self.cancel_button.changed.connect(self.cancel)
+        napari_viewer.dims.events.current_step.connect(self.show_frame_rois)
 
     def _options(self, n_frames: int) -> dict:
         options = {key: value for key, value in self.model.parameters.items()
@@ -119,3 +123,23 @@ class FitWidget(QWidget):
         self.viewer.add_points(points_data(table), features=table.reset_index(drop=True), name=POINTS_LAYER,
                                scale=scale, size=3, face_color=status_colours(table["status"]),
                                border_width=0)
+        self.show_frame_rois()
+
+    def show_frame_rois(self, *_) -> None:
+        """The ROIs of the fits in the shown frame, as a Shapes layer of rectangles."""
+        table = self.model.localizations
+        if table is None or self.model.image_layer not in self.viewer.layers:
+            return
+        layer = self.viewer.layers[self.model.image_layer]
+        frame = current_frame(self.viewer, layer)
+        rois = table.loc[table["frame"] == frame, ["roi_x0", "roi_y0", "roi_x1", "roi_y1"]].to_numpy()
+        rectangles = roi_rectangles(rois)
+        if FIT_ROI_LAYER in self.viewer.layers:
+            shapes = self.viewer.layers[FIT_ROI_LAYER]
+            shapes.data = []
+            if rectangles:
+                shapes.add_rectangles(rectangles, edge_color="magenta", face_color="transparent", edge_width=0.5)
+        else:
+            self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=FIT_ROI_LAYER,
+                                   scale=image_scale(self.viewer, self.model.image_layer), edge_color="magenta",
+                                   face_color="transparent", edge_width=0.5)

@@ -48,27 +48,27 @@ class TrajectoryWidget(QWidget):
         self.folder = FileEdit(label="export to", mode="d")
         self.overwrite = CheckBox(text="replace earlier results there", value=False)
         self.export_button = PushButton(text="Export CSVs, summary and figures")
+        self.parameter_file = FileEdit(label="parameters", mode="w", filter="*.json")
+        self.save_button = PushButton(text="Save parameters")
+        self.load_button = PushButton(text="Load parameters")
         self.summary = Label(value="")
         self.status = Label(value="")
         self.controls = Container(widgets=[self.frames_per_position, self.phase, self.max_link, self.run_button,
-                                           self.summary, self.folder, self.overwrite, self.export_button, self.status])
-        background, text = _napari_colours()
-        self.figure = Figure(figsize=(5, 6), facecolor=background, layout="constrained")
+                                           self.summary, self.folder, self.overwrite, self.export_button,
+                                           self.parameter_file, self.save_button, self.load_button, self.status])
+        self.colours = _napari_colours()
+        self.figure = Figure(figsize=(5, 6), facecolor=self.colours[0], layout="constrained")
         self.canvas = FigureCanvasQTAgg(self.figure)
+        self.canvas.setMinimumHeight(420)
         self.axes = self.figure.subplots(2, 2)
-        for axes in self.axes.flat:
-            axes.set_facecolor(background)
-            axes.tick_params(colors=text)
-            for spine in axes.spines.values():
-                spine.set_color(text)
-            axes.xaxis.label.set_color(text)
-            axes.yaxis.label.set_color(text)
-            axes.title.set_color(text)
+        self._style()
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addWidget(self.canvas)
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
+        self.save_button.changed.connect(self.save_parameters)
+        self.load_button.changed.connect(self.load_parameters)
         self.model.changed.connect(self._model_changed)
 
     def _model_changed(self, part: str) -> None:
@@ -76,6 +76,18 @@ class TrajectoryWidget(QWidget):
             self.run()  # an excluded or re-included fit updates the analysis
         elif part == "result" and self.model.result is not None:
             self.show(self.model.result)
+
+    def _style(self) -> None:
+        """napari's canvas and text colours on every plot (``clear`` resets them)."""
+        background, text = self.colours
+        for axes in self.axes.flat:
+            axes.set_facecolor(background)
+            axes.tick_params(colors=text, labelsize=7)
+            for spine in axes.spines.values():
+                spine.set_color(text)
+            axes.xaxis.label.set_color(text)
+            axes.yaxis.label.set_color(text)
+            axes.title.set_color(text)
 
     def options(self) -> dict:
         phase = self.phase.value
@@ -117,6 +129,7 @@ class TrajectoryWidget(QWidget):
         trajectory, orientation, histogram, series = self.axes.flat
         for axes in self.axes.flat:
             axes.clear()
+        self._style()
         at_step = np.isin(poses["frame"], step["frame_b"])
         trajectory.plot(poses["x_nm"] / 1000, poses["y_nm"] / 1000, "-", lw=0.5, color="0.6")
         trajectory.plot(poses["x_nm"][at_step] / 1000, poses["y_nm"][at_step] / 1000, ".", ms=3, label="after a step")
@@ -133,6 +146,10 @@ class TrajectoryWidget(QWidget):
         if band is not None and np.isfinite(band):
             series.axhspan(0, band, alpha=0.3, color="tab:orange")
         series.set(xlabel="interval", ylabel="displacement (nm)", title="step series")
+        for axes in self.axes.flat:
+            axes.title.set_fontsize(8)
+            axes.xaxis.label.set_fontsize(7)
+            axes.yaxis.label.set_fontsize(7)
         self.canvas.draw_idle()
 
     def export(self, *_) -> None:
@@ -152,3 +169,42 @@ class TrajectoryWidget(QWidget):
             report(self.status, str(error))
             return
         report(self.status, f"exported to {folder}", error=False)
+
+    def _parameter_path(self) -> Path | None:
+        path = Path(self.parameter_file.value) if self.parameter_file.value else None
+        if path is None or str(path) in ("", ".") or path.is_dir():
+            report(self.status, "choose a parameter file (.json) first")
+            return None
+        return path
+
+    def save_parameters(self, *_) -> None:
+        """Write the session's parameters for ``napari-mems-kin analyze --params FILE``."""
+        path = self._parameter_path()
+        if path is None:
+            return
+        if path.exists() and not self.overwrite.value:
+            report(self.status, f"{path} exists; tick 'replace earlier results' to overwrite it")
+            return
+        self.model.update_parameters(**{k: v for k, v in self.options().items() if k != "frames"})
+        try:
+            self.model.save_parameters(path)
+        except OSError as error:
+            report(self.status, f"{path}: {error.strerror or error}")
+            return
+        report(self.status, f"parameters saved to {path}; re-run headless with "
+                            f"napari-mems-kin analyze STACK --params {path}", error=False)
+
+    def load_parameters(self, *_) -> None:
+        path = self._parameter_path()
+        if path is None:
+            return
+        try:
+            self.model.load_parameters(path)
+        except InputError as error:
+            report(self.status, str(error))
+            return
+        values = self.model.parameters
+        self.frames_per_position.value = int(values.get("frames_per_position", self.frames_per_position.value))
+        self.phase.value = str(values.get("phase", "auto"))
+        self.max_link.value = float(values.get("max_link_distance_nm", self.max_link.value))
+        report(self.status, f"parameters loaded from {path}", error=False)
