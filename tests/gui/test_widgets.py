@@ -236,3 +236,28 @@ def test_inspector_shows_a_flagged_fit_and_excluding_it_updates_the_analysis(qtb
     inspector.exclude_button.native.click()  # and included again
     assert label not in get_model(viewer).excluded
     assert trajectory.model.result.localizations.loc[label, "status"] == "converged"
+
+
+def test_single_frame_rgb_stack_and_a_layer_removed_mid_fit(qtbot, make_napari_viewer):
+    viewer = make_napari_viewer()
+    stack, truth = simulate("small", n_positions=3, seed=7, rgb=True, **QUIET)
+    viewer.add_image(stack, name="rgb", rgb=True, metadata={"pixel_size_nm": PIXEL_NM})
+    fit = run_fit(qtbot, viewer, "rgb")
+    assert len(viewer.layers["fits"].data) == len(truth.particles)  # green channel by default
+    # a single grey frame
+    viewer.add_image(stack[0, ..., 1], name="frame")
+    fit = run_fit(qtbot, viewer, "frame")
+    assert set(viewer.layers["fits"].features["frame"]) == {0}
+    # the image layer removed while the fit runs: the fit finishes on its data, nothing breaks
+    long_stack, _ = simulate("small", n_positions=60, seed=8, **QUIET)
+    viewer.add_image(long_stack, name="long", metadata={"pixel_size_nm": PIXEL_NM})
+    fit.layer.value = "long"
+    fit.run_button.native.click()
+    viewer.layers.remove("long")
+    qtbot.waitUntil(lambda: fit.worker is None, timeout=60000)
+    assert len(viewer.layers["fits"].data) == len(long_stack) * 6
+    inspector = InspectorWidget(viewer)
+    qtbot.addWidget(inspector)
+    inspector.flagged_only.value = False
+    inspector.table.selectRow(0)
+    assert "gone" in inspector.status.value
