@@ -99,13 +99,13 @@ def _localize_options(args: argparse.Namespace) -> dict:
     }
 
 
-def _progress_bar(label: str):
+def _progress_bar(label: str, unit: str = "frames"):
     """A terminal progress bar on stderr (drawn only when stderr is a terminal)."""
     def progress(done: int, total: int) -> None:
         if sys.stderr.isatty():
             width = 30
             filled = int(width * done / total)
-            print(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames",
+            print(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {unit}",
                   end="" if done < total else "\n", file=sys.stderr)
 
     return progress
@@ -225,6 +225,21 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import BATCH_SUMMARY, batch
+
+    options = _analyze_options(args, args.argv)
+    table = batch(args.stacks, args.out, scheduler=args.scheduler, workers=args.workers,
+                  pixel_size_nm=args.pixel_size, force=args.force, progress=_progress_bar("batch", "stacks"),
+                  **options)
+    counts = table["status"].value_counts()
+    for row in table[table["status"] == "failed"].itertuples():
+        print(f"failed: {row.input}: {row.error}", file=sys.stderr)
+    print(f"wrote {Path(args.out) / BATCH_SUMMARY}: {counts.get('done', 0)} analysed, {counts.get('skipped', 0)} "
+          f"current and skipped, {counts.get('failed', 0)} failed")
+    return 0 if not counts.get("failed", 0) else 1
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     import pandas as pd
 
@@ -255,14 +270,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(out=args.out, force=args.force, stream=sys.stdout)
 
 
-def _not_yet(name: str):
-    def run(args: argparse.Namespace) -> int:
-        raise InputError(f"'{name}' is not yet available in napari-mems-kin {__version__}; "
-                         "use 'analyze' on each stack for now")
-
-    return run
-
-
 def _add_localize_options(sub: argparse.ArgumentParser) -> None:
     """The options the contract shares between localize, analyze and batch."""
     sub.add_argument("--pixel-size", type=float, metavar="NM", help="pixel pitch, nm (default: from the file)")
@@ -278,6 +285,18 @@ def _add_localize_options(sub: argparse.ArgumentParser) -> None:
     sub.add_argument("--margin", type=int, default=0, metavar="PX", help="pixels added around each ROI")
     sub.add_argument("--exclude-edge", action="store_true", help="drop ROIs touching the frame edge")
     sub.add_argument("--absolute-threshold", type=float, metavar="VALUE", help="threshold instead of b + (m-b)/k")
+
+
+def _add_analyze_options(sub: argparse.ArgumentParser) -> None:
+    """The options the contract gives analyze and batch."""
+    sub.add_argument("--frames-per-position", type=int, default=2, metavar="N")
+    sub.add_argument("--phase", default="auto", help="auto, or the index of the first frame of the first position")
+    sub.add_argument("--device-roi", metavar="X0,Y0,X1,Y1", help="rectangle holding the device (first frame, px)")
+    sub.add_argument("--reference-roi", action="append", metavar="X0,Y0,X1,Y1",
+                     help="rectangle holding stationary reference particles (repeatable)")
+    sub.add_argument("--max-link-distance", type=float, default=500.0, metavar="NM")
+    sub.add_argument("--first-n", type=int, default=100, metavar="N", help="also report step statistics of the first N steps")
+    sub.add_argument("--params", type=Path, metavar="FILE", help="JSON parameters (flags on the command line win)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -327,14 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     ana.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
     ana.add_argument("--out", required=True, type=Path, metavar="DIR")
     _add_localize_options(ana)
-    ana.add_argument("--frames-per-position", type=int, default=2, metavar="N")
-    ana.add_argument("--phase", default="auto", help="auto, or the index of the first frame of the first position")
-    ana.add_argument("--device-roi", metavar="X0,Y0,X1,Y1", help="rectangle holding the device (first frame, px)")
-    ana.add_argument("--reference-roi", action="append", metavar="X0,Y0,X1,Y1",
-                     help="rectangle holding stationary reference particles (repeatable)")
-    ana.add_argument("--max-link-distance", type=float, default=500.0, metavar="NM")
-    ana.add_argument("--first-n", type=int, default=100, metavar="N", help="also report step statistics of the first N steps")
-    ana.add_argument("--params", type=Path, metavar="FILE", help="JSON parameters (flags on the command line win)")
+    _add_analyze_options(ana)
     ana.add_argument("--no-figures", action="store_true", help="skip the figures")
     ana.add_argument("--force", action="store_true", help="write into a folder that already holds results")
     ana.set_defaults(run=_cmd_analyze)
@@ -345,9 +357,15 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--first-n", type=int, default=None, metavar="N", help="compare the first N steps of each")
     cmp.set_defaults(run=_cmd_compare)
 
-    sub = commands.add_parser("batch", help="analyze many stacks on a dask cluster (not yet available)")
-    sub.add_argument("args", nargs=argparse.REMAINDER)
-    sub.set_defaults(run=_not_yet("batch"))
+    bat = commands.add_parser("batch", help="analyze many stacks on a dask cluster, one sub-folder each")
+    bat.add_argument("stacks", nargs="+", type=Path, metavar="STACK")
+    bat.add_argument("--out", required=True, type=Path, metavar="DIR")
+    bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786")
+    bat.add_argument("--workers", type=int, default=2, metavar="N", help="local cluster processes (default 2)")
+    _add_localize_options(bat)
+    _add_analyze_options(bat)
+    bat.add_argument("--force", action="store_true", help="re-analyze current results and replace others")
+    bat.set_defaults(run=_cmd_batch)
     return parser
 
 

@@ -8,6 +8,7 @@ batches of many frames (Step 3). Fits that go wrong are kept and flagged, never 
 from __future__ import annotations
 
 import math
+import mmap
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields
 
@@ -363,11 +364,26 @@ def iter_batches(frames: np.ndarray, indices: range, detection: DetectionParamet
     for count, index in enumerate(indices, start=1):
         _gather(batch, index, frames[index], detection, settings, saturation)
         if count % settings.batch_frames == 0 or count == len(indices):
+            _release_mapped_pages(frames)
             if batch.rows:
                 yield _flag(_fit_gathered(batch, settings, pixel_size_nm), settings)
             batch = _Batch.empty()
             if progress is not None:
                 progress(count, len(indices))
+
+
+def _release_mapped_pages(frames: np.ndarray) -> None:
+    """Let the kernel drop the pages of a memory-mapped stack read so far.
+
+    Pages of a read-only file mapping count as resident until the kernel reclaims them; without
+    this, resident memory would grow with the stack (the data stay in the page cache).
+    """
+    mapping = getattr(frames, "_mmap", None)
+    if mapping is not None and hasattr(mapping, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
+        try:
+            mapping.madvise(mmap.MADV_DONTNEED)
+        except (OSError, ValueError):  # not every platform or mapping allows it
+            pass
 
 
 def localize(stack: np.ndarray, pixel_size_nm: float | None = None,

@@ -1,0 +1,190 @@
+"""``analyze`` on many stacks as dask tasks: a local cluster, or an existing scheduler.
+
+Each stack gets a sub-folder with the files of ``analyze``; ``batch_summary.csv`` has one row
+per stack (its summary's scalar keys, a ``status`` of ``done``, ``skipped`` or ``failed``, and
+the ``error`` of a failed one). A stack whose sub-folder already holds a summary of the same
+input (SHA-256) analysed with the same request is skipped. A stack that fails is reported in the
+table while the others complete.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from . import __version__
+from .errors import InputError
+from .io import atomic_write_text
+
+__all__ = ["BATCH_SUMMARY", "batch", "request_sha256"]
+
+BATCH_SUMMARY = "batch_summary.csv"
+
+
+def request_sha256(options: dict, pixel_size_nm: float | None) -> str:
+    """A digest of what was asked of ``analyze`` (options, pixel size, package version)."""
+    text = json.dumps({"options": options, "pixel_size_nm": pixel_size_nm, "version": __version__},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _folder_names(stacks: Sequence[Path]) -> list[str]:
+    """One sub-folder name per stack: its name without the TIFF suffixes, made unique."""
+    names, seen = [], {}
+    for path in stacks:
+        stem = re.sub(r"(\.ome)?\.tiff?$", "", path.name, flags=re.IGNORECASE) or "stack"
+        count = seen.get(stem, 0)
+        seen[stem] = count + 1
+        names.append(stem if count == 0 else f"{stem}-{count + 1}")
+    return names
+
+
+def _current(folder: Path, input_sha256: str, request: str) -> dict | None:
+    """The summary in ``folder`` if it is complete and of this input and request, else None."""
+    from .analyze import RESULT_FILES
+
+    if not all((folder / name).is_file() for name in RESULT_FILES):
+        return None
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if summary.get("input_sha256") == input_sha256 and summary.get("request_sha256") == request:
+        return summary
+    return None
+
+
+def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: float | None, force: bool) -> dict:
+    """One batch task: analyze a stack into its folder. Never raises; returns a summary row.
+
+    Runs in a dask worker; numba uses one thread there, the cluster provides the parallelism.
+    """
+    import numba
+
+    from .analyze import analyze, check_output_folder, file_sha256
+    from .io import open_stack
+
+    numba.set_num_threads(1)
+    row = {"input": stack_path, "folder": folder, "status": "failed", "error": ""}
+    try:
+        out = Path(folder)
+        input_sha256 = file_sha256(stack_path)
+        request = request_sha256(options, pixel_size_nm)
+        current = _current(out, input_sha256, request)
+        if current is not None and not force:
+            return {**_scalars(current), **row, "status": "skipped"}
+        check_output_folder(out, force)  # results of other parameters are replaced only with --force
+        stack, metadata_pixel_nm = open_stack(stack_path)
+        pixel = pixel_size_nm if pixel_size_nm is not None else metadata_pixel_nm
+        if pixel is None:
+            raise InputError(f"{stack_path} has no pixel size in its metadata; give it with --pixel-size NM")
+        result = analyze(stack, pixel_size_nm=pixel, source=stack_path, source_sha256=input_sha256, **options)
+        result.summary["request_sha256"] = request
+        result.save(out, force=force)
+        return {**_scalars(result.summary), **row, "status": "done"}
+    except InputError as error:
+        return {**row, "error": str(error)}
+    except Exception as error:  # a task must report, not take the batch down
+        return {**row, "error": f"{type(error).__name__}: {error}"}
+
+
+def _start_method() -> str:
+    """How local workers start: forked (they inherit the imports, ~2 s sooner) unless numba's
+    OpenMP threads already run in this process, which a fork would not carry over safely."""
+    import multiprocessing
+
+    try:
+        from numba.np.ufunc import parallel
+
+        threads_started = bool(getattr(parallel, "_is_initialized", True))
+    except ImportError:
+        threads_started = True
+    return "fork" if "fork" in multiprocessing.get_all_start_methods() and not threads_started else "spawn"
+
+
+def _scalars(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if not isinstance(v, (dict, list))}
+
+
+def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None = None, workers: int = 2,
+          pixel_size_nm: float | None = None, force: bool = False,
+          progress: Callable[[int, int], None] | None = None, **options) -> pd.DataFrame:
+    """Analyze many stacks on a dask cluster; writes ``out/<stack>/`` and ``out/batch_summary.csv``.
+
+    Parameters
+    ----------
+    stacks : sequence of paths
+        TIFF or OME-TIFF stacks.
+    out : path
+        The batch folder.
+    scheduler : str, optional
+        Address of a running ``dask.distributed`` scheduler (``tcp://host:port``); a
+        ``LocalCluster`` of ``workers`` processes otherwise.
+    workers : int
+    pixel_size_nm : float, optional
+        Overrides every file's metadata.
+    force : bool
+        Re-analyze stacks whose results are current, and replace results of other requests.
+        Without it, a stack whose sub-folder holds results of another input or request fails
+        with that message (its results are kept) while the others run.
+    progress : callable(done, total), optional
+    **options
+        As for :func:`~napari_mems_kin.analyze.analyze`.
+
+    Returns
+    -------
+    DataFrame
+        The rows of ``batch_summary.csv``, in the order of ``stacks``.
+    """
+    from distributed import Client, LocalCluster, as_completed
+
+    from .analyze import _split
+
+    paths = [Path(p) for p in stacks]
+    if not paths:
+        raise InputError("give one or more stacks to analyze")
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise InputError(f"{missing[0]}: no such file; give the paths of TIFF or OME-TIFF stacks")
+    if workers < 1:
+        raise InputError(f"--workers {workers}: give 1 or more")
+    _split(dict(options))  # refuse bad options before any task starts
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} is a file; give a folder for --out")
+    out.mkdir(parents=True, exist_ok=True)
+    folders = [out / name for name in _folder_names(paths)]
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as error:
+            raise InputError(f"cannot reach the dask scheduler at {scheduler} ({error}); check the address") from None
+        cluster = None
+    else:
+        import dask
+
+        with dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = {client.submit(analyze_one, str(path), str(folder), options, pixel_size_nm, force, pure=False): i
+                   for i, (path, folder) in enumerate(zip(paths, folders))}
+        rows: list[dict | None] = [None] * len(paths)
+        for done, future in enumerate(as_completed(futures), start=1):
+            rows[futures[future]] = future.result()
+            if progress is not None:
+                progress(done, len(paths))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    table = pd.DataFrame(rows)
+    front = ["input", "folder", "status", "error"]
+    table = table[front + [c for c in table.columns if c not in front]]
+    atomic_write_text(out / BATCH_SUMMARY, table.to_csv(index=False))
+    return table
