@@ -73,7 +73,7 @@ def test_existing_results_are_not_overwritten_without_force(tmp_path, capsys):
         (["analyze", "stack.tif", "--out", "x"], "no such file"),
         (["analyze", "stack.tif", "--out", "x", "--device-roi", "1,2,3"], "X0,Y0,X1,Y1"),
         (["analyze", "stack.tif", "--out", "x", "--phase", "first"], "--phase"),
-        (["batch", "stack.tif"], "not yet available"),
+        (["batch", "stack.tif"], "--out"),
         (["localize", "missing.tif", "--out", "x.csv"], "no such file"),
         (["frobnicate"], "invalid choice"),
     ],

@@ -261,3 +261,55 @@ def test_single_frame_rgb_stack_and_a_layer_removed_mid_fit(qtbot, make_napari_v
     inspector.flagged_only.value = False
     inspector.table.selectRow(0)
     assert "gone" in inspector.status.value
+
+
+def test_empty_and_failing_fits_keep_the_earlier_fits(qtbot, viewer_with_stack, tmp_path):
+    viewer, stack, truth = viewer_with_stack
+    fit = run_fit(qtbot, viewer)
+    before = get_model(viewer).localizations
+    viewer.add_image(np.full((3, 40, 40), 100, np.uint16), name="blank")
+    fit.layer.value = "blank"
+    fit.run_button.native.click()
+    qtbot.waitUntil(lambda: fit.worker is None, timeout=30000)
+    assert "no particles were found" in fit.status.value
+    assert get_model(viewer).localizations is before and len(viewer.layers["fits"].data) == len(before)
+    # a stack whose pages fail to read half way (as a truncated, lazily read file does)
+    import dask
+    import dask.array as da
+
+    def page(index):
+        if index == 70:
+            raise OSError("page 70 is truncated")
+        return stack[index % len(stack)]
+
+    lazy = da.stack([da.from_delayed(dask.delayed(page)(i), stack.shape[1:], stack.dtype) for i in range(100)])
+    viewer.add_image(lazy, name="truncated", metadata={"pixel_size_nm": PIXEL_NM})
+    fit.layer.value = "truncated"
+    fit.run_button.native.click()
+    qtbot.waitUntil(lambda: fit.worker is None, timeout=60000)
+    assert "the fit failed" in fit.status.value and "truncated" in fit.status.value
+    assert get_model(viewer).localizations is before and fit.run_button.enabled
+    # a parameter file with nonsense in it is refused whole
+    trajectory = TrajectoryWidget(viewer)
+    qtbot.addWidget(trajectory)
+    (tmp_path / "bad.json").write_text(json.dumps({"frames_per_position": "x", "k": 3.0}))
+    trajectory.parameter_file.value = tmp_path / "bad.json"
+    trajectory.load_button.native.click()
+    assert "whole number" in trajectory.status.value and get_model(viewer).parameters.get("k") != 3.0
+
+
+def test_overlays_follow_the_image_scale_and_translate_also_for_rgb(qtbot, make_napari_viewer):
+    stack, truth = simulate("small", n_positions=2, seed=2, rgb=True, **QUIET)
+    viewer = make_napari_viewer()
+    viewer.add_image(stack, name="rgb", rgb=True, scale=(1, 2, 3), translate=(0, 10, 20))
+    detect = DetectWidget(viewer)
+    qtbot.addWidget(detect)
+    detect.layer.value = "rgb"
+    detect.update_preview()
+    for name in ("detection mask", "detection ROIs"):
+        np.testing.assert_allclose(viewer.layers[name].scale, (2, 3))
+        np.testing.assert_allclose(viewer.layers[name].translate, (10, 20))
+    detect.pixel_size.value = PIXEL_NM
+    run_fit(qtbot, viewer, "rgb")
+    np.testing.assert_allclose(viewer.layers["fits"].scale, (1, 2, 3))
+    np.testing.assert_allclose(viewer.layers["fits"].translate, (0, 10, 20))

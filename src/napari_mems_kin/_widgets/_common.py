@@ -19,7 +19,7 @@ def layer_chooser(viewer, label: str = "image") -> ComboBox:
     """A combo box of the viewer's image layers (by name), kept in step with the layer list."""
     box = ComboBox(label=label, choices=lambda _: [layer.name for layer in image_layers(viewer)])
     for event in (viewer.layers.events.inserted, viewer.layers.events.removed, viewer.layers.events.moved):
-        event.connect(lambda *_: box.reset_choices())
+        event.connect(box.reset_choices)  # a bound method: napari holds it weakly
     return box
 
 
@@ -44,20 +44,24 @@ def layer_frames(layer, channel: str) -> np.ndarray:
 
 
 def layer_pixel_size_nm(layer) -> float | None:
-    """Pixel pitch from the layer's metadata, else from its scale if that is not 1."""
+    """Pixel pitch from the layer's metadata, else from its scale when that reads as nm.
+
+    A scale below 1 (e.g. 0.065 for µm) is not taken for nm; the user sets the pitch then.
+    """
     size = layer.metadata.get("pixel_size_nm") if isinstance(layer.metadata, dict) else None
     if size:
         return float(size)
     scale = float(layer.scale[-1])
-    return scale if scale != 1.0 else None
+    return scale if scale > 1.0 else None
 
 
 def current_frame(viewer, layer) -> int:
-    """Index of the frame the viewer shows for a (T, Y, X) layer."""
+    """Index of the frame the viewer shows for a (T, Y, X) layer (through its scale and translate)."""
     spatial = 3 if layer.rgb else 2
     if layer.data.ndim <= spatial:
         return 0
-    return int(viewer.dims.current_step[0])
+    position = layer.world_to_data(viewer.dims.point[-layer.ndim:])
+    return int(min(max(round(position[0]), 0), layer.data.shape[0] - 1))
 
 
 def report(status: Label, message: str, error: bool = True) -> None:
@@ -72,23 +76,33 @@ TRACKS_LAYER = "tracks"
 ROLE_CODES = {"device": 0.0, "reference": 1.0, "unassigned": 2.0}
 
 
-def image_scale(viewer, name: str | None) -> tuple[float, float]:
-    """(y, x) scale of the named image layer, (1, 1) if it is gone."""
+def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:
+    """``scale`` and ``translate`` for an overlay of the named image layer: its (y, x) axes
+    (napari leaves an RGB layer's colour axis out of both), with its time axis in front if
+    ``with_time``; unit placement if the layer is gone."""
     if name is None or name not in viewer.layers:
-        return (1.0, 1.0)
+        n = 3 if with_time else 2
+        return {"scale": (1.0,) * n, "translate": (0.0,) * n}
     layer = viewer.layers[name]
-    return tuple(layer.scale[-3:-1]) if layer.rgb else tuple(layer.scale[-2:])
+    scale, translate = tuple(layer.scale[-2:]), tuple(layer.translate[-2:])
+    if with_time:
+        has_time = layer.ndim >= 3
+        scale = (float(layer.scale[0]) if has_time else 1.0, *scale)
+        translate = (float(layer.translate[0]) if has_time else 0.0, *translate)
+    return {"scale": scale, "translate": translate}
 
 
 def show_tracks(viewer, result, image_layer: str | None) -> None:
     """The linked particle tracks as a Tracks layer coloured by role (replacing an earlier one)."""
     table = result.localizations
     linked = table[table["particle"] >= 0]
-    if TRACKS_LAYER in viewer.layers:
+    from napari.layers import Tracks
+
+    if TRACKS_LAYER in viewer.layers and isinstance(viewer.layers[TRACKS_LAYER], Tracks):  # ours: replace it
         viewer.layers.remove(TRACKS_LAYER)
     if linked.empty:
         return
     data = linked[["particle", "frame", "y_px", "x_px"]].to_numpy(np.float64)
     roles = linked["role"].map(ROLE_CODES).to_numpy()
-    viewer.add_tracks(data, features={"role": roles}, color_by="role", name=TRACKS_LAYER,
-                      scale=(1.0, *image_scale(viewer, image_layer)), tail_length=10)
+    viewer.add_tracks(data, features={"role": roles}, color_by="role", name=TRACKS_LAYER, tail_length=10,
+                      **image_placement(viewer, image_layer, with_time=True))

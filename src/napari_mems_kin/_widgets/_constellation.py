@@ -9,7 +9,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from ..analyze import analyze_localizations
 from ..errors import InputError
-from ._common import image_scale, report, show_tracks
+from ._common import image_placement, report, show_tracks
 from ._model import get_model
 
 SELECTION_LAYER = "constellation selection"
@@ -55,11 +55,20 @@ class ConstellationWidget(QWidget):
         self.device_button.changed.connect(lambda *_: self.mark("device"))
         self.reference_button.changed.connect(lambda *_: self.mark("reference"))
         self.automatic_button.changed.connect(self.automatic)
+        self.model.changed.connect(self._model_changed)
+        self.selection_layer()
+
+    def _model_changed(self, part: str) -> None:
+        if part == "localizations":  # draw in the pixels of the image that was fitted
+            layer = self.selection_layer()
+            placement = image_placement(self.viewer, self.model.image_layer)
+            layer.scale, layer.translate = placement["scale"], placement["translate"]
 
     def selection_layer(self):
+        """The Shapes layer to draw in (made, with the fitted image's placement, if missing)."""
         if SELECTION_LAYER not in self.viewer.layers:
-            self.viewer.add_shapes(name=SELECTION_LAYER, ndim=2, scale=image_scale(self.viewer, self.model.image_layer),
-                                   edge_color="cyan", face_color="transparent", edge_width=1)
+            self.viewer.add_shapes(name=SELECTION_LAYER, ndim=2, edge_color="cyan", face_color="transparent",
+                                   edge_width=1, **image_placement(self.viewer, self.model.image_layer))
         return self.viewer.layers[SELECTION_LAYER]
 
     def selected_regions(self) -> list:
@@ -80,22 +89,23 @@ class ConstellationWidget(QWidget):
         except InputError as error:
             report(self.status, str(error))
             return
+        previous = {key: self.model.parameters.get(key) for key in ("device_roi", "reference_rois")}
         if role == "device":
             if len(regions) > 1:
                 report(self.status, "draw one region for the device; the first one is used", error=False)
             self.model.update_parameters(device_roi=regions[0])
         else:
             self.model.update_parameters(reference_rois=regions)
-        self.selection_layer().data = []
-        self.apply()
+        if self.apply():
+            self.selection_layer().data = []  # used: clear it for the next selection
+        else:  # keep the drawing and the earlier choice
+            self.model.update_parameters(**previous)
 
     def automatic(self, *_) -> None:
-        self.model.parameters.pop("device_roi", None)
-        self.model.parameters.pop("reference_rois", None)
-        self.model.changed.emit("parameters")
+        self.model.update_parameters(device_roi=None, reference_rois=())
         self.apply()
 
-    def apply(self) -> None:
+    def apply(self) -> bool:
         """Link and assign roles as the analysis will, and show the tracks coloured by role."""
         try:
             table = self.model.table_for_analysis()
@@ -108,9 +118,10 @@ class ConstellationWidget(QWidget):
                                            source=self.model.image_layer or "<layer>", **options)
         except InputError as error:
             report(self.status, str(error))
-            return
+            return False
         self.model.set_result(result)
         show_tracks(self.viewer, result, self.model.image_layer)
         summary = result.summary
         self.status.value = (f"{summary['n_device_particles']} device and {summary['n_reference_particles']} "
                              "reference particles")
+        return True

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 from magicgui.widgets import ComboBox, Container, FloatSpinBox, Label, SpinBox
+from napari.layers import Labels, Shapes
 from qtpy.QtCore import QTimer
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..detect import DetectionParameters, detect_frame
 from ..errors import InputError
-from ._common import chosen_layer, current_frame, layer_chooser, layer_frames, layer_pixel_size_nm, report
+from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
+                      layer_pixel_size_nm, report)
 from ._model import get_model
 
 MASK_LAYER = "detection mask"
@@ -51,7 +53,20 @@ class DetectWidget(QWidget):
         self.layer.changed.connect(self._layer_changed)
         self.pixel_size.changed.connect(lambda value: setattr(self.model, "pixel_size_nm", value or None))
         napari_viewer.dims.events.current_step.connect(self.schedule_preview)
+        self.model.changed.connect(self._model_changed)
         self._layer_changed()
+
+    def _model_changed(self, part: str) -> None:
+        """Loaded parameters show in the controls (and are not written back over)."""
+        if part != "loaded":
+            return
+        values = self.model.parameters
+        for name, widget in (("k", self.k), ("background", self.background), ("min_area", self.min_area),
+                             ("connectivity", self.connectivity), ("margin_px", self.margin), ("channel", self.channel)):
+            if name in values:
+                widget.value = values[name]
+        if self.model.pixel_size_nm:
+            self.pixel_size.value = self.model.pixel_size_nm
 
     def parameters(self) -> dict:
         return {"k": self.k.value, "background": self.background.value, "min_area": self.min_area.value,
@@ -84,19 +99,23 @@ class DetectWidget(QWidget):
             report(self.status, str(error))
             return
         self.model.update_parameters(**options, channel=channel)
-        scale = tuple(layer.scale[-2:]) if not layer.rgb else tuple(layer.scale[-3:-1])
-        if MASK_LAYER in self.viewer.layers:
-            self.viewer.layers[MASK_LAYER].data = found.mask.astype(np.uint8)
+        placement = image_placement(self.viewer, layer.name)
+        mask = found.mask.astype(np.uint8)
+        existing = self.viewer.layers[MASK_LAYER] if MASK_LAYER in self.viewer.layers else None
+        if isinstance(existing, Labels):
+            existing.data = mask
+            existing.scale, existing.translate = placement["scale"], placement["translate"]
         else:
-            self.viewer.add_labels(found.mask.astype(np.uint8), name=MASK_LAYER, scale=scale, opacity=0.4)
+            self.viewer.add_labels(mask, name=MASK_LAYER, opacity=0.4, **placement)
         rectangles = roi_rectangles(found.rois)
-        if ROI_LAYER in self.viewer.layers:
-            shapes = self.viewer.layers[ROI_LAYER]
-            shapes.data = []
+        existing = self.viewer.layers[ROI_LAYER] if ROI_LAYER in self.viewer.layers else None
+        if isinstance(existing, Shapes):
+            existing.data = []
+            existing.scale, existing.translate = placement["scale"], placement["translate"]
             if rectangles:
-                shapes.add_rectangles(rectangles, edge_color="yellow", face_color="transparent", edge_width=0.5)
+                existing.add_rectangles(rectangles, edge_color="yellow", face_color="transparent", edge_width=0.5)
         else:
-            self.viewer.add_shapes(rectangles, shape_type="rectangle", name=ROI_LAYER, scale=scale,
-                                   edge_color="yellow", face_color="transparent", edge_width=0.5)
+            self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=ROI_LAYER, edge_color="yellow",
+                                   face_color="transparent", edge_width=0.5, **placement)
         self.status.value = (f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
                              f"{found.n_rois} ROI(s)")

@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from magicgui.widgets import ComboBox, Container, Label, PushButton, SpinBox
+from napari.layers import Points, Shapes
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..errors import InputError
 from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, _split_options, iter_batches
-from ._common import (chosen_layer, current_frame, image_scale, layer_chooser, layer_frames,
+from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
                       layer_pixel_size_nm, report)
 from ._detect import roi_rectangles
 from ._model import get_model
@@ -23,6 +24,15 @@ def status_colours(status: pd.Series) -> np.ndarray:
     """RGBA per fit: green converged, orange flagged, red not converged or excluded."""
     kind = np.where(status == "converged", "converged", np.where(status.str.startswith("flagged"), "flagged", "failed"))
     return np.array([STATUS_COLOURS[k] for k in kind]).reshape(-1, 4)
+
+
+def _batches(*args):
+    """``iter_batches`` for a worker: a RuntimeError would be taken by the worker for its own
+    deletion and swallowed (the widget would wait for ever), so it travels as another type."""
+    try:
+        yield from iter_batches(*args)
+    except RuntimeError as error:
+        raise ValueError(str(error)) from error
 
 
 def points_data(table: pd.DataFrame) -> np.ndarray:
@@ -55,6 +65,13 @@ class FitWidget(QWidget):
         self.run_button.changed.connect(self.start)
         self.cancel_button.changed.connect(self.cancel)
         napari_viewer.dims.events.current_step.connect(self.show_frame_rois)
+        self.model.changed.connect(self._model_changed)
+
+    def _model_changed(self, part: str) -> None:
+        if part == "loaded":  # loaded parameters show in the controls
+            values = self.model.parameters
+            self.estimator.value = values.get("estimator", self.estimator.value)
+            self.psf.value = values.get("psf", self.psf.value)
 
     def _options(self, n_frames: int) -> dict:
         options = {key: value for key, value in self.model.parameters.items()
@@ -86,43 +103,47 @@ class FitWidget(QWidget):
         self._tables = []
         self._layer_name, self._n_frames = layer.name, frames.shape[0]
         self.model.update_parameters(estimator=settings.estimator, psf=settings.psf, frames=list(options["frames"]))
-        self.worker = create_worker(iter_batches, frames, indices, detection, settings, pixel,
-                                    _progress={"total": n_batches, "desc": "fitting"})
-        self.worker.yielded.connect(self._tables.append)
-        self.worker.finished.connect(self._finished)
-        self.worker.errored.connect(lambda error: report(self.status, f"the fit failed: {error}"))
+        self._failed = False
+        self.worker = create_worker(_batches, frames, indices, detection, settings, pixel,
+                                    _progress={"total": n_batches, "desc": "fitting"},
+                                    _connect={"yielded": self._tables.append, "errored": self._errored,
+                                              "finished": self._finished})
         self.run_button.enabled, self.cancel_button.enabled = False, True
         self.status.value = f"fitting {len(indices)} frames..."
-        self.worker.start()
 
     def cancel(self, *_) -> None:
         if self.worker is not None:
             self.worker.quit()
 
+    def _errored(self, error: Exception) -> None:
+        self._failed = True
+        report(self.status, f"the fit failed ({error}); the previous fits are kept")
+
     def _finished(self) -> None:
         cancelled = self.worker is not None and self.worker.abort_requested
         self.worker = None
         self.run_button.enabled, self.cancel_button.enabled = True, False
+        if self._failed:
+            return
         if cancelled:
             report(self.status, "fit cancelled: nothing was changed; the previous fits are kept", error=False)
             return
         columns = LOCALIZATION_COLUMNS + EXTRA_COLUMNS
-        table = pd.concat(self._tables, ignore_index=True)[columns] if self._tables else pd.DataFrame(columns=columns)
+        if not self._tables:
+            report(self.status, "no particles were found in these frames; lower k or the minimum area (Detect)")
+            return
+        table = pd.concat(self._tables, ignore_index=True)[columns]
         self.model.set_localizations(table, self._layer_name, self._n_frames)
         self.show_points(table)
         flagged = int((table["status"] != "converged").sum())
         self.status.value = f"{len(table)} fits in {table['frame'].nunique()} frames ({flagged} flagged or failed)"
 
     def show_points(self, table: pd.DataFrame) -> None:
-        layer = self.viewer.layers[self._layer_name] if self._layer_name in self.viewer.layers else None
-        scale = (1.0, *tuple(layer.scale[-2:])) if layer is not None and not layer.rgb else (1.0, 1.0, 1.0)
-        if layer is not None and layer.rgb:
-            scale = (1.0, *tuple(layer.scale[-3:-1]))
-        if POINTS_LAYER in self.viewer.layers:
-            self.viewer.layers.remove(POINTS_LAYER)
+        if POINTS_LAYER in self.viewer.layers and isinstance(self.viewer.layers[POINTS_LAYER], Points):
+            self.viewer.layers.remove(POINTS_LAYER)  # our earlier fits; the model holds the new ones
         self.viewer.add_points(points_data(table), features=table.reset_index(drop=True), name=POINTS_LAYER,
-                               scale=scale, size=3, face_color=status_colours(table["status"]),
-                               border_width=0)
+                               size=3, face_color=status_colours(table["status"]), border_width=0,
+                               **image_placement(self.viewer, self._layer_name, with_time=True))
         self.show_frame_rois()
 
     def show_frame_rois(self, *_) -> None:
@@ -134,12 +155,12 @@ class FitWidget(QWidget):
         frame = current_frame(self.viewer, layer)
         rois = table.loc[table["frame"] == frame, ["roi_x0", "roi_y0", "roi_x1", "roi_y1"]].to_numpy()
         rectangles = roi_rectangles(rois)
-        if FIT_ROI_LAYER in self.viewer.layers:
-            shapes = self.viewer.layers[FIT_ROI_LAYER]
-            shapes.data = []
+        existing = self.viewer.layers[FIT_ROI_LAYER] if FIT_ROI_LAYER in self.viewer.layers else None
+        if isinstance(existing, Shapes):
+            existing.data = []
             if rectangles:
-                shapes.add_rectangles(rectangles, edge_color="magenta", face_color="transparent", edge_width=0.5)
+                existing.add_rectangles(rectangles, edge_color="magenta", face_color="transparent", edge_width=0.5)
         else:
             self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=FIT_ROI_LAYER,
-                                   scale=image_scale(self.viewer, self.model.image_layer), edge_color="magenta",
-                                   face_color="transparent", edge_width=0.5)
+                                   edge_color="magenta", face_color="transparent", edge_width=0.5,
+                                   **image_placement(self.viewer, self.model.image_layer))

@@ -10,7 +10,7 @@ from qtpy.QtCore import Qt
 from qtpy.QtWidgets import QAbstractItemView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
 from ..fit import model_image
-from ._common import image_scale, layer_frames, report
+from ._common import image_placement, layer_frames, report
 from ._model import get_model
 
 COLUMNS = ["frame", "x_px", "y_px", "sigma_px", "photons", "rms", "iterations", "status"]
@@ -108,10 +108,11 @@ class InspectorWidget(QWidget):
         frame = int(fit["frame"])
         if layer.data.ndim > (3 if layer.rgb else 2):
             self.viewer.dims.set_current_step(0, frame)
-        sy, sx = image_scale(self.viewer, name)
+        placement = image_placement(self.viewer, name)
+        (sy, sx), (ty, tx) = placement["scale"], placement["translate"]
         camera = self.viewer.scene.camera if hasattr(self.viewer, "scene") else self.viewer.camera
-        camera.center = (0.0, (fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * sy,
-                                     (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * sx)
+        camera.center = (0.0, (fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * sy + ty,
+                         (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * sx + tx)
         raw = np.asarray(frames[frame][int(fit["roi_y0"]):int(fit["roi_y1"]), int(fit["roi_x0"]):int(fit["roi_x1"])])
         offset = self.model.parameters.get("camera_offset_adu", 0.0)
         gain = self.model.parameters.get("camera_gain_adu_per_photon", 1.0)
@@ -136,3 +137,4 @@ class InspectorWidget(QWidget):
             report(self.status, "select a fit in the table first")
             return
         self.model.set_excluded(label, label not in self.model.excluded)
+        self.select_fit(label)  # the table was refilled: keep the fit selected

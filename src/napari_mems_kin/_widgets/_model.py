@@ -1,7 +1,7 @@
 """The analysis state one viewer's widgets share: parameters, localizations, exclusions, result.
 
 Widgets observe ``changed`` (emitted with the part that changed: ``"parameters"``,
-``"localizations"``, ``"exclusions"`` or ``"result"``). Parameters use the names of
+``"loaded"`` (parameters read from a file), ``"localizations"``, ``"exclusions"`` or ``"result"``). Parameters use the names of
 ``napari-mems-kin analyze --params``, so a saved file re-runs the session headless.
 """
 
@@ -89,18 +89,41 @@ class AnalysisModel:
         Path(path).write_text(json.dumps(_plain(values), indent=2) + "\n")
 
     def load_parameters(self, path: str | Path) -> None:
+        """Read parameters saved by :meth:`save_parameters` (or a ``summary.json``).
+
+        Everything is checked as ``analyze`` checks it before anything is taken over.
+
+        Raises
+        ------
+        InputError
+            For an unreadable file or a value ``analyze`` would refuse.
+        """
+        from ..analyze import _split
+
         try:
             values = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as error:
             raise InputError(f"{path}: not a readable JSON parameter file ({error})") from None
+        if isinstance(values, dict) and isinstance(values.get("parameters"), dict):
+            values = values["parameters"]  # a summary.json
         if not isinstance(values, dict):
             raise InputError(f"{path}: give a JSON object of parameter names and values")
-        values = values.get("parameters", values) if isinstance(values.get("parameters"), dict) else values
+        values = {k: v for k, v in values.items() if k != "phase_used"}
         pixel = values.pop("pixel_size_nm", None)
+        try:
+            pixel = None if pixel is None else float(pixel)
+        except (TypeError, ValueError):
+            raise InputError(f"{path}: pixel_size_nm {pixel!r} is not a number") from None
+        if pixel is not None and not pixel > 0:
+            raise InputError(f"{path}: pixel_size_nm must be a positive number of nm")
+        try:
+            _split(dict(values))
+        except (TypeError, ValueError) as error:  # InputError is a ValueError
+            raise InputError(f"{path}: {error}") from None
         if pixel:
-            self.pixel_size_nm = float(pixel)
-        values.pop("phase_used", None)
-        self.update_parameters(**values)
+            self.pixel_size_nm = pixel
+        self.parameters.update(values)
+        self.changed.emit("loaded")
 
 
 def _plain(value):

@@ -48,7 +48,7 @@ class TrajectoryWidget(QWidget):
         self.folder = FileEdit(label="export to", mode="d")
         self.overwrite = CheckBox(text="replace earlier results there", value=False)
         self.export_button = PushButton(text="Export CSVs, summary and figures")
-        self.parameter_file = FileEdit(label="parameters", mode="w", filter="*.json")
+        self.parameter_file = FileEdit(label="parameters", mode="w", filter="*.json")  # "w": a new file is allowed
         self.save_button = PushButton(text="Save parameters")
         self.load_button = PushButton(text="Load parameters")
         self.summary = Label(value="")
@@ -72,7 +72,13 @@ class TrajectoryWidget(QWidget):
         self.model.changed.connect(self._model_changed)
 
     def _model_changed(self, part: str) -> None:
-        if part == "exclusions" and self.model.result is not None:
+        if part == "loaded":
+            values = self.model.parameters
+            self.frames_per_position.value = int(values.get("frames_per_position", self.frames_per_position.value))
+            phase = str(values.get("phase", "auto"))
+            self.phase.value = phase if phase in self.phase.choices else "auto"
+            self.max_link.value = float(values.get("max_link_distance_nm", self.max_link.value))
+        elif part == "exclusions" and self.model.result is not None:
             self.run()  # an excluded or re-included fit updates the analysis
         elif part == "result" and self.model.result is not None:
             self.show(self.model.result)
@@ -203,8 +209,4 @@ class TrajectoryWidget(QWidget):
         except InputError as error:
             report(self.status, str(error))
             return
-        values = self.model.parameters
-        self.frames_per_position.value = int(values.get("frames_per_position", self.frames_per_position.value))
-        self.phase.value = str(values.get("phase", "auto"))
-        self.max_link.value = float(values.get("max_link_distance_nm", self.max_link.value))
         report(self.status, f"parameters loaded from {path}", error=False)
