@@ -207,6 +207,11 @@ def _poses(localizations: pd.DataFrame, frame_index: np.ndarray, settings: Analy
     device_ids = np.unique(device["particle"].to_numpy())
     if len(device_ids) == 0:
         seen = usable.groupby("particle")["frame"].nunique()
+        saturated = localizations["flags"].str.contains("saturated", na=False) if "flags" in localizations else None
+        if saturated is not None and saturated.any() and saturated.groupby(localizations["frame"]).all().mean() > 0.5:
+            raise InputError(
+                "in most frames the only particles found are saturated: a clipped particle sets the maximum, "
+                "so t = b + (m - b)/k lies above the others; lower the exposure or give --absolute-threshold")
         if len(seen):
             raise InputError(
                 f"no particle track lasts long enough to be the device: the longest is found in {seen.max()} of "

@@ -42,6 +42,11 @@ class DetectionParameters:
         Pixels added around each bounding box (clipped at the frame edge).
     exclude_edge : bool
         Drop ROIs whose component touches the frame edge (otherwise they are kept and flagged).
+    hot_pixel_factor : float or None
+        A pixel that stands more than this many times higher above ``b`` than the brightest of
+        its 8 neighbours is a hot pixel (a camera defect, not a PSF, whose neighbours are at
+        least ~60 % of its peak even at sigma = 1 px): it does not set the maximum ``m``, which
+        would otherwise lift the threshold above every particle. None keeps the plain maximum.
     """
 
     k: float = 4.0
@@ -51,6 +56,7 @@ class DetectionParameters:
     absolute_threshold: float | None = None
     margin_px: int = 0
     exclude_edge: bool = False
+    hot_pixel_factor: float | None = 4.0
 
     def __post_init__(self) -> None:
         if not self.k > 0:
@@ -63,6 +69,8 @@ class DetectionParameters:
             raise InputError(f"background = {self.background!r}: choose median, mean or mode")
         if self.margin_px < 0:
             raise InputError(f"margin_px = {self.margin_px}: must be 0 or more")
+        if self.hot_pixel_factor is not None and not self.hot_pixel_factor > 1:
+            raise InputError(f"hot_pixel_factor = {self.hot_pixel_factor}: give a factor above 1, or None")
 
 
 @dataclass(frozen=True)
@@ -241,6 +249,30 @@ def _histogram_median_max(raw, lowest, n_bins):
     return 0.5 * (low + high) + lowest, float(top + lowest)
 
 
+@numba.njit(nogil=True, cache=True)
+def _maximum_without_hot_pixels(raw, offset, gain, background, factor):
+    """The frame's maximum (converted units) over pixels that are not hot (see
+    ``DetectionParameters.hot_pixel_factor``); one pass, checking neighbours only of pixels
+    above the running maximum."""
+    h, w = raw.shape
+    best = -np.inf
+    for y in range(h):
+        for x in range(w):
+            value = (raw[y, x] - offset) / gain
+            if not (value > best):
+                continue
+            neighbour = -np.inf
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    yy, xx = y + dy, x + dx
+                    if (dy or dx) and 0 <= yy < h and 0 <= xx < w:
+                        neighbour = max(neighbour, (raw[yy, xx] - offset) / gain)
+            if value - background > factor * max(neighbour - background, 0.0) and neighbour < value:
+                continue  # hot pixel
+            best = value
+    return best
+
+
 def _kernel_frame(raw: np.ndarray) -> np.ndarray:
     """``raw`` as an array numba compiles for: native byte order, no bool or float16."""
     frame = np.asarray(raw)
@@ -293,6 +325,11 @@ def detect_frame(frame: np.ndarray, params: DetectionParameters = DetectionParam
         raise InputError(f"detect_frame takes one frame (Y, X); this array has shape {raw.shape}")
     offset, gain = float(offset_adu), float(gain_adu_per_photon)
     b, m, t = _raw_levels(raw, offset, gain, params)
+    if params.hot_pixel_factor is not None and np.isfinite(m) and m > b:
+        m_clean = _maximum_without_hot_pixels(raw, offset, gain, b, params.hot_pixel_factor)
+        if m_clean < m:
+            m = m_clean
+            t = float(params.absolute_threshold) if params.absolute_threshold is not None else b + (m - b) / params.k
     height, width = raw.shape
     empty_labels = np.zeros(raw.shape, np.int32)
     empty = FrameDetection(b, m, t, np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0, bool),

@@ -337,7 +337,10 @@ def _flag(table: pd.DataFrame, settings: LocalizeParameters) -> pd.DataFrame:
         "nonfinite": table["_nonfinite"],
         "saturated": table["_saturated"],
         "edge": table["_edge"],
-        "merged": (count >= 3) & (table["area_px"] > settings.merged_area_factor * median_area),
+        # two PSFs in one component: much larger than the frame's others, or an elongated box
+        # (a single PSF's box is round; boxes under 5 px are too coarse to tell)
+        "merged": ((count >= 3) & (table["area_px"] > settings.merged_area_factor * median_area))
+                  | (_elongated(table) & ~table["_edge"]),
         "outside_roi": ~(
             (table["x_px"] >= table["roi_x0"] - 0.5) & (table["x_px"] <= table["roi_x1"] - 0.5)
             & (table["y_px"] >= table["roi_y0"] - 0.5) & (table["y_px"] <= table["roi_y1"] - 0.5)
@@ -353,6 +356,13 @@ def _flag(table: pd.DataFrame, settings: LocalizeParameters) -> pd.DataFrame:
     flagged = (table["status"] == "converged") & (labels != "")
     table.loc[flagged, "status"] = "flagged:" + labels[flagged]
     return table.drop(columns=["_edge", "_saturated", "_nonfinite"])
+
+
+def _elongated(table: pd.DataFrame, aspect: float = 1.3, min_side_px: int = 5) -> pd.Series:
+    width = table["roi_x1"] - table["roi_x0"]
+    height = table["roi_y1"] - table["roi_y0"]
+    long, short = np.maximum(width, height), np.minimum(width, height)
+    return (short >= min_side_px) & (long >= aspect * short)
 
 
 def iter_batches(frames: np.ndarray, indices: range, detection: DetectionParameters,

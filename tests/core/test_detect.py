@@ -48,7 +48,8 @@ def test_histogram_median_is_numpy_median(shape):
     rng = np.random.default_rng(3)
     for dtype, high in [(np.uint8, 255), (np.uint16, 65535), (np.int16, 3000)]:
         frame = rng.integers(-3000 if dtype == np.int16 else 0, high, size=shape).astype(dtype)
-        found = detect_frame(frame, DetectionParameters(), offset_adu=100.0, gain_adu_per_photon=2.5)
+        found = detect_frame(frame, DetectionParameters(hot_pixel_factor=None), offset_adu=100.0,
+                             gain_adu_per_photon=2.5)
         b, m, t = frame_levels((frame.astype(np.float64) - 100.0) / 2.5)
         assert (found.background, found.maximum, found.threshold) == pytest.approx((b, m, t), abs=1e-9)
 
@@ -94,3 +95,15 @@ def test_constant_nan_and_wrong_shapes():
         detect_frame(np.zeros((2, 5, 5)))
     # a big-endian frame as TIFF readers may give
     assert detect_frame(frame[None].astype(">f8")[0]).n_rois == 1
+
+
+def test_a_hot_pixel_does_not_set_the_maximum():
+    y, x = np.mgrid[0:40, 0:40]
+    frame = 15 + 3000 * np.exp(-((x - 20) ** 2 + (y - 20) ** 2) / (2 * 3.4**2))
+    frame[5, 5] = 60000.0  # a hot pixel
+    found = detect_frame(frame)
+    assert found.maximum == pytest.approx(frame[20, 20]) and found.n_rois == 1
+    assert detect_frame(frame, DetectionParameters(hot_pixel_factor=None)).n_rois == 0  # the paper's plain max
+    # a real PSF's peak is never taken for a hot pixel, even at sigma = 1 px
+    narrow = 15 + 3000 * np.exp(-((x - 20) ** 2 + (y - 20) ** 2) / 2.0)
+    assert detect_frame(narrow, DetectionParameters(min_area=4)).maximum == narrow.max()
