@@ -26,7 +26,8 @@ from .kinematics import (POSE_COLUMNS, assign_roles, link_tracks, register, remo
                          track_array)
 from .localize import LOCALIZATION_COLUMNS, LocalizeParameters, _frame_range, as_frames, localize
 
-__all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze", "analyze_localizations", "check_output_folder"]
+__all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze", "analyze_localizations", "check_output_folder",
+           "read_parameter_file"]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
@@ -97,6 +98,25 @@ class AnalysisParameters:
 def _region(region) -> tuple:
     """A rectangle or polygon as nested tuples (hashable, and as JSON writes it back)."""
     return tuple(tuple(float(v) for v in vertex) if np.ndim(vertex) else float(vertex) for vertex in region)
+
+
+def read_parameter_file(path: str | Path) -> dict:
+    """Parameters saved by the GUI, or the ``parameters`` of a ``summary.json``, as a dict.
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read or is not a JSON object.
+    """
+    try:
+        values = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise InputError(f"{path}: not a readable JSON parameter file ({error})") from None
+    if isinstance(values, dict) and isinstance(values.get("parameters"), dict):
+        values = values["parameters"]  # a summary.json
+    if not isinstance(values, dict):
+        raise InputError(f"{path}: give a JSON object of parameter names and values")
+    return {k: v for k, v in values.items() if k != "phase_used"}
 
 
 def _whole_number(name: str, value) -> int:
@@ -324,7 +344,7 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
     table["particle"] = particle
     roles = assign_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], len(frame_index), pixel_size_nm,
                          settings.device_roi, settings.reference_rois)
-    table["role"] = table["particle"].map(roles).fillna("unassigned").astype(object)
+    table["role"] = table["particle"].map(roles).astype(object).fillna("unassigned")
     poses = _poses(table, frame_index, settings, messages)
     if settings.phase == "auto":
         phase = find_phase(poses, settings.frames_per_position)

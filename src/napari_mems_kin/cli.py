@@ -185,14 +185,9 @@ def _analyze_options(args: argparse.Namespace, argv: Sequence[str]) -> dict:
     }
     if args.params is None:
         return options
-    try:
-        loaded = json.loads(Path(args.params).read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise InputError(f"--params {args.params}: not a readable JSON file ({error})") from None
-    if isinstance(loaded, dict) and isinstance(loaded.get("parameters"), dict):
-        loaded = loaded["parameters"]  # a summary.json
-    if not isinstance(loaded, dict):
-        raise InputError(f"--params {args.params}: give a JSON object of parameter names and values")
+    from .analyze import read_parameter_file
+
+    loaded = read_parameter_file(args.params)
     flags = {**_ANALYZE_OPTIONS, **_LOCALIZE_FLAGS}
     if loaded.get("pixel_size_nm") and args.pixel_size is None:  # the session's pitch, unless --pixel-size
         args.pixel_size = float(loaded["pixel_size_nm"])

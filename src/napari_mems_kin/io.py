@@ -13,7 +13,8 @@ import os
 import re
 import threading
 import xml.etree.ElementTree as ET
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -87,8 +88,7 @@ def write_ome_tiff(
         data = frames
     else:
         data = iter(frames)
-    tmp = path.with_name(path.name + ".partial")
-    try:
+    with atomic_path(path) as tmp:
         tifffile.imwrite(
             tmp,
             data,
@@ -99,27 +99,28 @@ def write_ome_tiff(
             metadata=metadata,
             bigtiff=int(np.prod(shape)) * np.dtype(dtype).itemsize > 2**31,
         )
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to a temporary name beside ``path`` and rename it into place.
-
-    An interrupted write leaves no half file under ``path``.
-    """
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary name beside ``path`` to write to; renamed onto ``path`` when the block ends
+    without error, removed otherwise, so an interrupted write leaves no half file under ``path``."""
     path = Path(path)
     tmp = path.with_name(path.name + ".partial")
     try:
-        tmp.write_bytes(data)
+        yield tmp
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
-    return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through :func:`atomic_path`."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

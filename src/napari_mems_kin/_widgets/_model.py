@@ -98,17 +98,9 @@ class AnalysisModel:
         InputError
             For an unreadable file or a value ``analyze`` would refuse.
         """
-        from ..analyze import _split
+        from ..analyze import _split, read_parameter_file
 
-        try:
-            values = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise InputError(f"{path}: not a readable JSON parameter file ({error})") from None
-        if isinstance(values, dict) and isinstance(values.get("parameters"), dict):
-            values = values["parameters"]  # a summary.json
-        if not isinstance(values, dict):
-            raise InputError(f"{path}: give a JSON object of parameter names and values")
-        values = {k: v for k, v in values.items() if k != "phase_used"}
+        values = read_parameter_file(path)
         pixel = values.pop("pixel_size_nm", None)
         try:
             pixel = None if pixel is None else float(pixel)
