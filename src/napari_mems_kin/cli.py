@@ -232,7 +232,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         print(f"failed: {row.input}: {row.error}", file=sys.stderr)
     print(f"wrote {Path(args.out) / BATCH_SUMMARY}: {counts.get('done', 0)} analysed, {counts.get('skipped', 0)} "
           f"current and skipped, {counts.get('failed', 0)} failed")
-    return 0 if not counts.get("failed", 0) else 1
+    return 0 if not counts.get("failed", 0) else EXIT_USAGE  # the contract's status for unreadable input
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
