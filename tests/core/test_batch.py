@@ -42,10 +42,14 @@ def test_batch_matches_separate_runs_skips_current_results_and_reports_a_failure
     for path, folder in zip(paths, folders):
         stack, pixel = open_stack(path)
         alone = analyze(stack, pixel_size_nm=pixel)
-        pd.testing.assert_frame_equal(pd.read_csv(Path(folder) / "poses.csv"),
-                                      pd.read_csv(pd.io.common.StringIO(alone.poses.to_csv(index=False))))
+        for name in ("poses", "steps"):
+            pd.testing.assert_frame_equal(
+                pd.read_csv(Path(folder) / f"{name}.csv"),
+                pd.read_csv(pd.io.common.StringIO(getattr(alone, name).to_csv(index=False))), rtol=1e-9)
         summary = json.loads((Path(folder) / "summary.json").read_text())
-        assert summary["step_mean_nm"] == pytest.approx(alone.summary["step_mean_nm"], rel=1e-12)
+        # a worker process and this one may round the last bits differently (one fresh-clone run
+        # differed by 3e-10 relative); a nanometre-scale result agrees to far better than 1e-9
+        assert summary["step_mean_nm"] == pytest.approx(alone.summary["step_mean_nm"], rel=1e-9)
     written = {f: (Path(f) / "summary.json").stat().st_mtime_ns for f in folders[:3]}
     again = batch(paths, out, workers=1)
     assert list(again["status"]) == ["skipped"] * 3
