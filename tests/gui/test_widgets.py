@@ -71,10 +71,10 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     series = trajectory.axes.flat[3].lines[0]
     assert len(series.get_xdata()) == result.summary["n_steps"]
     headless = analyze(stack, pixel_size_nm=PIXEL_NM)
-    for name in ("poses", "steps"):
-        pd.testing.assert_frame_equal(getattr(result, name), getattr(headless, name))
+    for name in ("poses", "steps"):  # to the fit's tolerance (see test_batch), in nm and urad
+        pd.testing.assert_frame_equal(getattr(result, name), getattr(headless, name), rtol=1e-6, atol=1e-3)
     for key in ("step_mean_nm", "sigma_x_nm", "curvature_rad_per_mm", "displacement_uncertainty_nm"):
-        assert result.summary[key] == pytest.approx(headless.summary[key], rel=1e-12)
+        assert result.summary[key] == pytest.approx(headless.summary[key], rel=1e-6)
 
     out = tmp_path / "export"
     trajectory.folder.value = out
@@ -83,7 +83,8 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
         assert (out / name).is_file()
     headless.save(tmp_path / "headless")
     for name in ("localizations.csv", "poses.csv", "steps.csv"):
-        pd.testing.assert_frame_equal(pd.read_csv(out / name), pd.read_csv(tmp_path / "headless" / name))
+        pd.testing.assert_frame_equal(pd.read_csv(out / name), pd.read_csv(tmp_path / "headless" / name),
+                                      rtol=1e-6, atol=1e-6)
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
         p.name for p in (tmp_path / "headless" / "figures").iterdir())
     # parameters round-trip through a file
@@ -193,7 +194,7 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
     assert roles == {0.0, 1.0}
     headless = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=region,
                        reference_rois=widget.model.parameters["reference_rois"])
-    pd.testing.assert_frame_equal(widget.model.result.poses, headless.poses)
+    pd.testing.assert_frame_equal(widget.model.result.poses, headless.poses, rtol=1e-6, atol=1e-3)
     # the parameters saved for a headless re-run give the same numbers through the CLI
     from napari_mems_kin.cli import main
 
