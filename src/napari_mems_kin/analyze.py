@@ -27,7 +27,7 @@ from .kinematics import (POSE_COLUMNS, assign_roles, link_tracks, register, remo
 from .localize import LOCALIZATION_COLUMNS, LocalizeParameters, _frame_range, as_frames, localize
 
 __all__ = ["AnalysisParameters", "RESULT_FILES", "Result", "analyze", "analyze_localizations", "check_output_folder",
-           "read_parameter_file"]
+           "option_names", "read_parameter_file"]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
@@ -125,9 +125,14 @@ def _whole_number(name: str, value) -> int:
     return int(value)
 
 
+def option_names() -> set[str]:
+    """Every option ``analyze`` takes: the fields of the detection, localization and analysis parameters."""
+    return {f.name for cls in (DetectionParameters, LocalizeParameters, AnalysisParameters) for f in fields(cls)}
+
+
 def _split(options: dict) -> tuple[dict, AnalysisParameters]:
     names = {f.name for f in fields(AnalysisParameters)}
-    localize_names = {f.name for f in fields(DetectionParameters)} | {f.name for f in fields(LocalizeParameters)}
+    localize_names = option_names() - names
     unknown = sorted(set(options) - names - localize_names)
     if unknown:
         raise InputError(f"unknown analyze option {unknown[0]!r}; known ones are "

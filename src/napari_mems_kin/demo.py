@@ -13,22 +13,11 @@ from typing import TextIO
 
 import numpy as np
 
-from .analysis import uncertainty
+from .analysis import pooled_sd, uncertainty
 from .precision import displacement_precision, localization_precision
 from .simulate import simulate, write_simulation
 
 DEMO_OVERRIDES = dict(n_positions=60, seed=2012)
-
-
-def _pooled_sd(values: np.ndarray, groups: np.ndarray) -> float:
-    """Pooled standard deviation of ``values`` over the groups (equal-weight ANOVA form)."""
-    total, dof = 0.0, 0
-    for g in np.unique(groups):
-        v = values[groups == g]
-        if len(v) > 1:
-            total += ((v - v.mean()) ** 2).sum()
-            dof += len(v) - 1
-    return float(np.sqrt(total / dof)) if dof else float("nan")
 
 
 def truth_summary(truth) -> dict[str, float]:
@@ -39,9 +28,9 @@ def truth_summary(truth) -> dict[str, float]:
     path_nm = np.concatenate([[0.0], np.cumsum(step_rows["distance_nm"].to_numpy())])
     theta_by_position = poses.groupby("position")["theta_urad"].first().to_numpy()
     slope = np.polyfit(path_nm[: len(theta_by_position)] * 1e-6, theta_by_position * 1e-6, 1)[0]
-    sigma_x = _pooled_sd(poses["observed_x_nm"].to_numpy(), poses["position"].to_numpy())
-    sigma_y = _pooled_sd(poses["observed_y_nm"].to_numpy(), poses["position"].to_numpy())
-    sigma_theta = _pooled_sd(poses["observed_theta_urad"].to_numpy(), poses["position"].to_numpy())
+    sigma_x = pooled_sd(poses["observed_x_nm"].to_numpy(), poses["position"].to_numpy())
+    sigma_y = pooled_sd(poses["observed_y_nm"].to_numpy(), poses["position"].to_numpy())
+    sigma_theta = pooled_sd(poses["observed_theta_urad"].to_numpy(), poses["position"].to_numpy())
     displacement_u, rotation_u = uncertainty(sigma_x, sigma_y, sigma_theta)
     return {
         "n_steps": float(len(step_rows)),

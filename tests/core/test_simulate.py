@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from napari_mems_kin import InputError, simulate
-from napari_mems_kin.demo import _pooled_sd
+from napari_mems_kin.analysis import pooled_sd
 from napari_mems_kin.precision import localization_precision
 from napari_mems_kin.simulate import _rotation, simulate_truth, simulation_parameters
 
@@ -151,7 +151,7 @@ def test_paper_preset_size_and_uncertainty_near_the_paper():
     positions = truth.poses["position"].to_numpy()
     centroid = localization_precision(p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles)
     for axis in ("observed_x_nm", "observed_y_nm"):
-        pooled = math.hypot(_pooled_sd(truth.poses[axis].to_numpy(), positions), centroid)
+        pooled = math.hypot(pooled_sd(truth.poses[axis].to_numpy(), positions), centroid)
         assert pooled == pytest.approx(0.9, rel=0.1)
 
 

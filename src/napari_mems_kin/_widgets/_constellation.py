@@ -7,7 +7,6 @@ from magicgui.widgets import Container, Label, PushButton
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 from scipy.spatial import ConvexHull, QhullError
 
-from ..analyze import analyze_localizations
 from ..errors import InputError
 from ._common import image_placement, report, show_tracks
 from ._model import get_model
@@ -108,14 +107,7 @@ class ConstellationWidget(QWidget):
     def apply(self) -> bool:
         """Link and assign roles as the analysis will, and show the tracks coloured by role."""
         try:
-            table = self.model.table_for_analysis()
-            if not self.model.pixel_size_nm:
-                raise InputError("the pixel size is unknown: set it in the Detect widget")
-            options = {k: v for k, v in self.model.parameters.items()
-                       if k in ("device_roi", "reference_rois", "max_link_distance_nm", "frames_per_position", "phase")}
-            frames = self.model.parameters.get("frames") or (0, self.model.n_frames)
-            result = analyze_localizations(table, self.model.pixel_size_nm, np.arange(*frames),
-                                           source=self.model.image_layer or "<layer>", **options)
+            result, _ = self.model.analyze()
         except InputError as error:
             report(self.status, str(error))
             return False

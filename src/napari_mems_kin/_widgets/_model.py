@@ -77,6 +77,24 @@ class AnalysisModel:
             table.loc[rows, "status"] = "excluded"
         return table
 
+    def analyze(self, **overrides):
+        """The kinematics of ``analyze`` on the fits, with the model's parameters and ``overrides``.
+
+        Returns the Result and the options used. Raises InputError for missing fits or pixel
+        size, or for what ``analyze`` refuses.
+        """
+        from ..analyze import analyze_localizations, option_names
+
+        table = self.table_for_analysis()
+        if not self.pixel_size_nm:
+            raise InputError("the pixel size is unknown: set it in the Detect widget")
+        known = option_names()
+        options = {k: v for k, v in {**self.parameters, **overrides}.items() if k in known}
+        frames = options.get("frames") or (0, self.n_frames)
+        result = analyze_localizations(table, self.pixel_size_nm, np.arange(*frames),
+                                       source=self.image_layer or "<layer>", **options)
+        return result, options
+
     def set_result(self, result) -> None:
         self.result = result
         self.changed.emit("result")

@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..analysis import path_length_nm
-from ..analyze import analyze_localizations, check_output_folder
+from ..analyze import check_output_folder
 from ..errors import InputError
 from ._common import report, show_tracks
 from ._model import get_model
@@ -96,27 +96,18 @@ class TrajectoryWidget(QWidget):
             axes.title.set_color(text)
 
     def options(self) -> dict:
+        """The analysis settings of this widget's controls."""
         phase = self.phase.value
-        analysis = {"frames_per_position": self.frames_per_position.value,
-                    "phase": "auto" if phase == "auto" else int(phase), "max_link_distance_nm": self.max_link.value}
-        known = {"k", "background", "min_area", "connectivity", "margin_px", "channel", "estimator", "psf", "frames",
-                 "absolute_threshold", "exclude_edge", "camera_offset_adu", "camera_gain_adu_per_photon",
-                 "device_roi", "reference_rois", "pixel_size_uncertainty_nm", "first_n"}
-        return {**{k: v for k, v in self.model.parameters.items() if k in known}, **analysis}
+        return {"frames_per_position": self.frames_per_position.value,
+                "phase": "auto" if phase == "auto" else int(phase), "max_link_distance_nm": self.max_link.value}
 
     def run(self, *_) -> None:
         try:
-            table = self.model.table_for_analysis()
-            if not self.model.pixel_size_nm:
-                raise InputError("the pixel size is unknown: set it in the Detect widget")
-            options = self.options()
-            frames = options.get("frames") or (0, self.model.n_frames)
-            result = analyze_localizations(table, self.model.pixel_size_nm, np.arange(*frames),
-                                           source=self.model.image_layer or "<layer>", **options)
+            result, _ = self.model.analyze(**self.options())
         except InputError as error:
             report(self.status, str(error))
             return
-        self.model.update_parameters(**{k: v for k, v in options.items() if k != "frames"})
+        self.model.update_parameters(**self.options())
         for message in result.messages:
             report(self.status, message, error=False)
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
@@ -191,7 +182,7 @@ class TrajectoryWidget(QWidget):
         if path.exists() and not self.overwrite.value:
             report(self.status, f"{path} exists; tick 'replace earlier results' to overwrite it")
             return
-        self.model.update_parameters(**{k: v for k, v in self.options().items() if k != "frames"})
+        self.model.update_parameters(**self.options())
         try:
             self.model.save_parameters(path)
         except OSError as error:
