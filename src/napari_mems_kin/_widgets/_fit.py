@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 import pandas as pd
 from magicgui.widgets import ComboBox, Container, Label, PushButton, SpinBox
@@ -9,7 +11,8 @@ from napari.layers import Points, Shapes
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..errors import InputError
-from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, _split_options, iter_batches
+from ..detect import DetectionParameters
+from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, LocalizeParameters, _split_options, iter_batches
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
                       layer_pixel_size_nm, report)
 from ._detect import roi_rectangles
@@ -74,9 +77,8 @@ class FitWidget(QWidget):
             self.psf.value = values.get("psf", self.psf.value)
 
     def _options(self, n_frames: int) -> dict:
-        options = {key: value for key, value in self.model.parameters.items()
-                   if key in ("k", "background", "min_area", "connectivity", "margin_px", "channel",
-                              "absolute_threshold", "exclude_edge", "camera_offset_adu", "camera_gain_adu_per_photon")}
+        localize_names = {f.name for cls in (DetectionParameters, LocalizeParameters) for f in fields(cls)}
+        options = {key: value for key, value in self.model.parameters.items() if key in localize_names}
         last = self.last.value or n_frames
         if not 0 <= self.first.value < last <= n_frames:
             raise InputError(f"frames {self.first.value} to {last}: give 0 <= first < last <= {n_frames}")
