@@ -345,56 +345,138 @@ class SimulationTruth:
         return getattr(self, name.removeprefix("truth_"))
 
 
-def simulate_truth(params: SimulationParameters) -> SimulationTruth:
-    """The scene, motion and camera-frame motion of an experiment, without rendering pixels."""
-    p = params
-    geometry_rng, motion_rng, stage_rng, _ = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(p.seed).spawn(4)
+def _actuator_path(
+    p: SimulationParameters, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, pd.DataFrame]:
+    """Where the actuator dwells: its centroid and orientation at each position.
+
+    Parameters
+    ----------
+    p : SimulationParameters
+    rng : Generator
+        The motion generator; draws the step lengths and the transients' gaps.
+
+    Returns
+    -------
+    centre_nm : (n_positions, 2) array
+        Device centroid, nm, relative to position 0 and before placing the scene in the field.
+    theta_rad : (n_positions,) array
+        Orientation relative to position 0, rad.
+    fraction : (n_positions - 1,) array
+        Each step's transient multiplier (1 outside transients).
+    transients : DataFrame
+        The planted transients, as in :attr:`SimulationTruth.transients`.
+    """
+    steps_nm, fraction, transients = _step_sizes(p, rng)
+    turn_rad = p.curvature_rad_per_mm * steps_nm * 1e-6
+    theta_rad = np.concatenate([[0.0], np.cumsum(turn_rad)])
+    # Each step goes along the heading halfway through its turn (an arc's chord).
+    heading_mid_rad = p.heading_rad + theta_rad[:-1] + turn_rad / 2
+    centre_nm = np.zeros((p.n_positions, 2))
+    centre_nm[1:] = np.cumsum(
+        steps_nm[:, None] * np.column_stack([np.cos(heading_mid_rad), np.sin(heading_mid_rad)]), axis=0
     )
-    body = _place_in_disk(geometry_rng, p.n_particles, p.constellation_diameter_nm, p.min_separation_nm)
+    return centre_nm, theta_rad, fraction, transients
 
-    # Actuator path, one entry per position.
-    steps_nm, fraction, transients = _step_sizes(p, motion_rng)
-    turn = p.curvature_rad_per_mm * steps_nm * 1e-6
-    theta_pos = np.concatenate([[0.0], np.cumsum(turn)])
-    heading_mid = p.heading_rad + theta_pos[:-1] + turn / 2
-    centre_pos = np.zeros((p.n_positions, 2))
-    centre_pos[1:] = np.cumsum(steps_nm[:, None] * np.column_stack([np.cos(heading_mid), np.sin(heading_mid)]), axis=0)
 
-    frame = np.arange(p.n_frames)
-    position = frame // p.frames_per_position
-    centre = centre_pos[position]
-    theta = theta_pos[position]
+def _stage_motion(
+    p: SimulationParameters, rng: np.random.Generator, frame: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The stage's rigid motion of the whole scene in each frame.
 
-    # Stage motion per frame.
-    jitter = stage_rng.normal(0.0, p.jitter_nm, (p.n_frames, 2)) if p.jitter_nm else np.zeros((p.n_frames, 2))
-    walk = (
-        np.cumsum(stage_rng.normal(0.0, p.drift_random_walk_nm, (p.n_frames, 2)), axis=0)
+    Parameters
+    ----------
+    p : SimulationParameters
+    rng : Generator
+        The stage generator; draws the jitter, then the drift's random walk, then the rotation
+        jitter (each only if its SD is non-zero).
+    frame : (T,) int array
+        Frame indices 0 .. T-1.
+
+    Returns
+    -------
+    shift_nm : (T, 2) array
+        Translation, nm: jitter plus linear drift plus the drift's random walk.
+    theta_rad : (T,) array
+        Rotation about the device centroid, rad.
+    """
+    shape = (p.n_frames, 2)
+    jitter_nm = rng.normal(0.0, p.jitter_nm, shape) if p.jitter_nm else np.zeros(shape)
+    walk_nm = (
+        np.cumsum(rng.normal(0.0, p.drift_random_walk_nm, shape), axis=0)
         if p.drift_random_walk_nm
-        else np.zeros((p.n_frames, 2))
+        else np.zeros(shape)
     )
-    camera_shift = jitter + walk + frame[:, None] * np.asarray(p.drift_nm_per_frame, float)[None, :]
-    camera_theta = (
-        stage_rng.normal(0.0, p.rotation_jitter_urad * 1e-6, p.n_frames)
+    shift_nm = jitter_nm + walk_nm + frame[:, None] * np.asarray(p.drift_nm_per_frame, float)[None, :]
+    theta_rad = (
+        rng.normal(0.0, p.rotation_jitter_urad * 1e-6, p.n_frames)
         if p.rotation_jitter_urad
         else np.zeros(p.n_frames)
     )
+    return shift_nm, theta_rad
 
-    # Observed device particles before placing the scene in the field: (T, n, 2).
-    device_obs = (
-        centre[:, None, :]
-        + np.einsum("tij,nj->tni", _rotation(theta + camera_theta), body)
-        + camera_shift[:, None, :]
+
+def _observed_device(
+    body_nm: np.ndarray, centre_nm: np.ndarray, theta_rad: np.ndarray,
+    camera_shift_nm: np.ndarray, camera_theta_rad: np.ndarray,
+) -> np.ndarray:
+    """Where the camera sees each device particle in each frame.
+
+    Parameters
+    ----------
+    body_nm : (n, 2) array
+        The constellation relative to its centroid, nm.
+    centre_nm, theta_rad : (T, 2), (T,) arrays
+        The device's pose per frame, nm and rad.
+    camera_shift_nm, camera_theta_rad : (T, 2), (T,) arrays
+        The stage motion per frame, nm and rad (rotation about the device centroid).
+
+    Returns
+    -------
+    (T, n, 2) array
+        Particle positions, nm, in the same coordinates as ``centre_nm``.
+    """
+    return (
+        centre_nm[:, None, :]
+        + np.einsum("tij,nj->tni", _rotation(theta_rad + camera_theta_rad), body_nm)
+        + camera_shift_nm[:, None, :]
     )
 
-    # Place the scene so that everything is at least the margin inside the field.
-    # The field holds the constellation's whole disk along the path, as the paper's camera ROI
-    # held its 15 um constellation.
+
+def _place_scene(
+    p: SimulationParameters, device_obs_nm: np.ndarray, observed_centre_nm: np.ndarray
+) -> tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]:
+    """Size the field (or check the given one) and where the scene's origin goes in it.
+
+    The field holds the constellation's whole disk along the path, as the paper's camera ROI
+    held its 15 um constellation, plus the reference band below it: sized to leave the margin
+    at each edge, or, if ``p.field_shape_px`` is given, centred in it.
+
+    Parameters
+    ----------
+    p : SimulationParameters
+    device_obs_nm : (T, n, 2) array
+        Observed device particles, nm, before placing.
+    observed_centre_nm : (T, 2) array
+        Observed device centroid (pose plus stage shift), nm, before placing.
+
+    Returns
+    -------
+    field_shape_px : (height, width)
+    origin_nm : (2,) array
+        Shift, nm, that places the scene in the field.
+    low_nm, high_nm : (2,) arrays
+        The device's bounding box along the path (x, y), nm, after placing.
+
+    Raises
+    ------
+    InputError
+        If ``p.field_shape_px`` is too small for the path.
+    """
     margin = p.margin
     radius = p.constellation_diameter_nm / 2
-    observed_centre = centre + camera_shift
-    low = np.minimum(device_obs.reshape(-1, 2).min(axis=0), observed_centre.min(axis=0) - radius)
-    high = np.maximum(device_obs.reshape(-1, 2).max(axis=0), observed_centre.max(axis=0) + radius)
+    low = np.minimum(device_obs_nm.reshape(-1, 2).min(axis=0), observed_centre_nm.min(axis=0) - radius)
+    high = np.maximum(device_obs_nm.reshape(-1, 2).max(axis=0), observed_centre_nm.max(axis=0) + radius)
     reference_band = p.reference_band_nm if p.n_reference else 0.0
     span = high - low + np.array([0.0, reference_band])
     if p.field_shape_px is None:
@@ -413,57 +495,123 @@ def simulate_truth(params: SimulationParameters) -> SimulationTruth:
                 "or reduce constellation_diameter_nm, n_positions or the step size"
             )
         origin = (field_nm - span) / 2 - low
-    device_obs = device_obs + origin
-    centre = centre + origin
+    return (height_px, width_px), origin, low + origin, high + origin
 
-    # Stationary references in a band below the device's path, under the same stage motion.
-    if p.n_reference:
-        y0 = high[1] + origin[1] + p.min_separation_nm / 2
-        y1 = high[1] + origin[1] + reference_band
-        x0, x1 = low[0] + origin[0], high[0] + origin[0]
-        reference = _place_in_band(geometry_rng, p.n_reference, (x0, x1), (y0, y1), p.min_separation_nm)
-        reference_obs = (
-            centre[:, None, :]
-            + np.einsum("tij,tnj->tni", _rotation(camera_theta), reference[None, :, :] - centre[:, None, :])
-            + camera_shift[:, None, :]
-        )
-    else:
-        reference = np.zeros((0, 2))
-        reference_obs = np.zeros((p.n_frames, 0, 2))
 
-    # Photons per particle per frame, with bleaching.
-    n_all = p.n_particles + p.n_reference
-    photons = np.full((p.n_frames, n_all), float(p.photons))
+def _reference_particles(
+    p: SimulationParameters, rng: np.random.Generator, low_nm: np.ndarray, high_nm: np.ndarray,
+    centre_nm: np.ndarray, camera_shift_nm: np.ndarray, camera_theta_rad: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stationary references in a band below the device's path, under the same stage motion.
+
+    Parameters
+    ----------
+    p : SimulationParameters
+    rng : Generator
+        The geometry generator, after it placed the constellation.
+    low_nm, high_nm : (2,) arrays
+        The device's placed bounding box, nm.
+    centre_nm : (T, 2) array
+        The device's placed centroid per frame, nm (the stage rotates about it).
+    camera_shift_nm, camera_theta_rad : (T, 2), (T,) arrays
+        The stage motion per frame, nm and rad.
+
+    Returns
+    -------
+    reference_nm : (n_reference, 2) array
+        Where the references sit without stage motion, nm.
+    reference_obs_nm : (T, n_reference, 2) array
+        Where the camera sees them, nm.
+    """
+    if not p.n_reference:
+        return np.zeros((0, 2)), np.zeros((p.n_frames, 0, 2))
+    y0 = high_nm[1] + p.min_separation_nm / 2
+    y1 = high_nm[1] + p.reference_band_nm
+    reference = _place_in_band(rng, p.n_reference, (low_nm[0], high_nm[0]), (y0, y1), p.min_separation_nm)
+    reference_obs = (
+        centre_nm[:, None, :]
+        + np.einsum("tij,tnj->tni", _rotation(camera_theta_rad), reference[None, :, :] - centre_nm[:, None, :])
+        + camera_shift_nm[:, None, :]
+    )
+    return reference, reference_obs
+
+
+def _photons(p: SimulationParameters, frame: np.ndarray) -> np.ndarray:
+    """Photons per particle per frame, (T, n_particles + n_reference), with bleaching.
+
+    ``frame`` is the (T,) array of frame indices.
+    """
+    photons = np.full((p.n_frames, p.n_particles + p.n_reference), float(p.photons))
     if p.bleach_particles:
         start = p.n_frames // 2 if p.bleach_start_frame is None else p.bleach_start_frame
         decay = np.exp(-np.clip(frame - start, 0, None) / p.bleach_time_constant_frames)
         photons[:, list(p.bleach_particles)] *= decay[:, None]
+    return photons
 
-    poses = pd.DataFrame(
+
+def _poses_table(
+    frame: np.ndarray, position: np.ndarray, centre_nm: np.ndarray, theta_rad: np.ndarray,
+    camera_shift_nm: np.ndarray, camera_theta_rad: np.ndarray,
+) -> pd.DataFrame:
+    """The truth's ``poses`` table (see :class:`SimulationTruth`).
+
+    Parameters
+    ----------
+    frame, position : (T,) int arrays
+        Frame index and the actuator position it shows.
+    centre_nm, theta_rad : (T, 2), (T,) arrays
+        The device's placed pose per frame, nm and rad.
+    camera_shift_nm, camera_theta_rad : (T, 2), (T,) arrays
+        The stage motion per frame, nm and rad.
+    """
+    return pd.DataFrame(
         {
             "frame": frame,
             "position": position,
-            "x_nm": centre[:, 0],
-            "y_nm": centre[:, 1],
-            "theta_urad": theta * 1e6,
-            "camera_dx_nm": camera_shift[:, 0],
-            "camera_dy_nm": camera_shift[:, 1],
-            "camera_dtheta_urad": camera_theta * 1e6,
-            "observed_x_nm": centre[:, 0] + camera_shift[:, 0],
-            "observed_y_nm": centre[:, 1] + camera_shift[:, 1],
-            "observed_theta_urad": (theta + camera_theta) * 1e6,
+            "x_nm": centre_nm[:, 0],
+            "y_nm": centre_nm[:, 1],
+            "theta_urad": theta_rad * 1e6,
+            "camera_dx_nm": camera_shift_nm[:, 0],
+            "camera_dy_nm": camera_shift_nm[:, 1],
+            "camera_dtheta_urad": camera_theta_rad * 1e6,
+            "observed_x_nm": centre_nm[:, 0] + camera_shift_nm[:, 0],
+            "observed_y_nm": centre_nm[:, 1] + camera_shift_nm[:, 1],
+            "observed_theta_urad": (theta_rad + camera_theta_rad) * 1e6,
         }
     )
 
-    dx = np.diff(centre[:, 0])
-    dy = np.diff(centre[:, 1])
-    total = centre[-1] - centre[0]
+
+def _steps_table(
+    p: SimulationParameters, frame: np.ndarray, position: np.ndarray, centre_nm: np.ndarray,
+    theta_rad: np.ndarray, fraction: np.ndarray,
+) -> pd.DataFrame:
+    """The truth's ``steps`` table: differences of successive frames' poses.
+
+    Parameters
+    ----------
+    p : SimulationParameters
+    frame, position : (T,) int arrays
+        Frame index and the actuator position it shows.
+    centre_nm, theta_rad : (T, 2), (T,) arrays
+        The device's placed pose per frame, nm and rad.
+    fraction : (n_positions - 1,) array
+        Each actuator step's transient multiplier.
+
+    Returns
+    -------
+    DataFrame, T - 1 rows
+        ``along_nm`` is along the straight line from the first to the last pose (along the
+        heading if they coincide); ``transient_fraction`` is NaN for rests.
+    """
+    dx = np.diff(centre_nm[:, 0])
+    dy = np.diff(centre_nm[:, 1])
+    total = centre_nm[-1] - centre_nm[0]
     norm = np.hypot(*total)
     direction = total / norm if norm > 0 else np.array([math.cos(p.heading_rad), math.sin(p.heading_rad)])
     is_step = np.diff(position) > 0
     step_fraction = np.full(p.n_frames - 1, np.nan)
     step_fraction[is_step] = fraction[position[1:][is_step] - 1]
-    steps = pd.DataFrame(
+    return pd.DataFrame(
         {
             "interval": np.arange(p.n_frames - 1),
             "frame_a": frame[:-1],
@@ -473,31 +621,72 @@ def simulate_truth(params: SimulationParameters) -> SimulationTruth:
             "dy_nm": dy,
             "distance_nm": np.hypot(dx, dy),
             "along_nm": dx * direction[0] + dy * direction[1],
-            "dtheta_urad": np.diff(theta) * 1e6,
+            "dtheta_urad": np.diff(theta_rad) * 1e6,
             "transient_fraction": step_fraction,
         }
     )
 
-    all_obs = np.concatenate([device_obs, reference_obs], axis=1)  # (T, n_all, 2)
-    particles = pd.DataFrame(
+
+def _particles_table(
+    p: SimulationParameters, frame: np.ndarray, all_obs_nm: np.ndarray, photons: np.ndarray
+) -> pd.DataFrame:
+    """The truth's ``particles`` table: one row per particle per frame, frame-major.
+
+    Parameters
+    ----------
+    p : SimulationParameters
+    frame : (T,) int array
+    all_obs_nm : (T, n_particles + n_reference, 2) array
+        Observed positions, nm, placed in the field; device particles first, then references.
+    photons : (T, n_particles + n_reference) array
+        Photons per particle per frame.
+    """
+    n_all = p.n_particles + p.n_reference
+    roles = np.array(["device"] * p.n_particles + ["reference"] * p.n_reference, dtype=object)
+    return pd.DataFrame(
         {
             "frame": np.repeat(frame, n_all),
             "particle": np.tile(np.arange(n_all), p.n_frames),
-            "role": np.tile(np.array(["device"] * p.n_particles + ["reference"] * p.n_reference, dtype=object), p.n_frames),
-            "x_nm": all_obs[:, :, 0].ravel(),
-            "y_nm": all_obs[:, :, 1].ravel(),
-            "x_px": all_obs[:, :, 0].ravel() / p.pixel_size_nm,
-            "y_px": all_obs[:, :, 1].ravel() / p.pixel_size_nm,
+            "role": np.tile(roles, p.n_frames),
+            "x_nm": all_obs_nm[:, :, 0].ravel(),
+            "y_nm": all_obs_nm[:, :, 1].ravel(),
+            "x_px": all_obs_nm[:, :, 0].ravel() / p.pixel_size_nm,
+            "y_px": all_obs_nm[:, :, 1].ravel() / p.pixel_size_nm,
             "photons": photons.ravel(),
         }
     )
+
+
+def simulate_truth(params: SimulationParameters) -> SimulationTruth:
+    """The scene, motion and camera-frame motion of an experiment, without rendering pixels."""
+    p = params
+    geometry_rng, motion_rng, stage_rng, _ = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(p.seed).spawn(4)
+    )
+    body = _place_in_disk(geometry_rng, p.n_particles, p.constellation_diameter_nm, p.min_separation_nm)
+    centre_pos, theta_pos, fraction, transients = _actuator_path(p, motion_rng)
+
+    frame = np.arange(p.n_frames)
+    position = frame // p.frames_per_position
+    theta = theta_pos[position]
+    camera_shift, camera_theta = _stage_motion(p, stage_rng, frame)
+
+    device_obs = _observed_device(body, centre_pos[position], theta, camera_shift, camera_theta)
+    field_shape_px, origin, low, high = _place_scene(p, device_obs, centre_pos[position] + camera_shift)
+    device_obs = device_obs + origin
+    centre = centre_pos[position] + origin
+    reference, reference_obs = _reference_particles(
+        p, geometry_rng, low, high, centre, camera_shift, camera_theta
+    )
+
+    all_obs = np.concatenate([device_obs, reference_obs], axis=1)
     return SimulationTruth(
-        poses=poses,
-        steps=steps,
-        particles=particles,
+        poses=_poses_table(frame, position, centre, theta, camera_shift, camera_theta),
+        steps=_steps_table(p, frame, position, centre, theta, fraction),
+        particles=_particles_table(p, frame, all_obs, _photons(p, frame)),
         transients=transients,
         parameters=p,
-        field_shape_px=(height_px, width_px),
+        field_shape_px=field_shape_px,
         body_nm=body,
         reference_nm=reference + 0.0,
     )
