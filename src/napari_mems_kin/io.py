@@ -13,7 +13,7 @@ import os
 import re
 import threading
 import xml.etree.ElementTree as ET
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -126,6 +126,37 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """:func:`atomic_write_bytes` of ``text`` encoded as UTF-8."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def check_output_folder(folder: str | os.PathLike, names: Sequence[str], force: bool) -> Path:
+    """``folder`` as a Path, if results named ``names`` may be written there.
+
+    Raises
+    ------
+    InputError
+        If ``folder`` is a file, or already holds one of ``names`` and ``force`` is false.
+    """
+    out = Path(folder)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} is a file; give a folder for --out")
+    existing = [name for name in names if (out / name).exists()]
+    if existing and not force:
+        raise InputError(f"{out} already holds {existing[0]}; choose another --out folder or pass --force to replace it")
+    return out
+
+
+def pixel_size_for(source: str | os.PathLike, given_nm: float | None, metadata_nm: float | None) -> float:
+    """The pixel pitch to use: the one given, else the file's.
+
+    Raises
+    ------
+    InputError
+        If neither is known.
+    """
+    pixel = given_nm if given_nm is not None else metadata_nm
+    if pixel is None:
+        raise InputError(f"{source} has no pixel size in its metadata; give it with --pixel-size NM")
+    return float(pixel)
 
 
 def _ome_pixel_size_nm(ome_xml: str) -> float | None:

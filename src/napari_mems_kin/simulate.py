@@ -45,7 +45,7 @@ import pandas as pd
 from scipy.special import erf
 
 from .errors import InputError
-from .io import atomic_write_text, write_ome_tiff
+from .io import atomic_write_text, check_output_folder, write_ome_tiff
 
 __all__ = [
     "PRESETS",
@@ -808,14 +808,7 @@ def write_simulation(truth: SimulationTruth, out_dir: str | os.PathLike, force: 
     InputError
         If ``out_dir`` already holds any of these files and ``force`` is false.
     """
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} is a file; give a folder for --out")
-    existing = [name for name in SIMULATION_FILES if (out / name).exists()]
-    if existing and not force:
-        raise InputError(
-            f"{out} already holds {existing[0]}; choose another --out folder or pass --force to replace it"
-        )
+    out = check_output_folder(out_dir, SIMULATION_FILES, force)
     out.mkdir(parents=True, exist_ok=True)
     p = truth.parameters
     write_ome_tiff(out / "stack.ome.tif", render_frames(truth), stack_shape(truth), stack_dtype(p), p.pixel_size_nm)
