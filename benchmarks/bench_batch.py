@@ -20,7 +20,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from napari_mems_kin.analyze import analyze, file_sha256
+from napari_mems_kin.pipeline import analyze
+from napari_mems_kin.results import file_sha256
 from napari_mems_kin.io import open_stack
 from napari_mems_kin.simulate import simulate_truth, simulation_parameters, write_simulation
 

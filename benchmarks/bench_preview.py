@@ -14,7 +14,7 @@ import numpy as np
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import DetectWidget
-from napari_mems_kin.detect import detect_frame
+from napari_mems_kin.detection import detect_frame
 
 
 def main() -> None:

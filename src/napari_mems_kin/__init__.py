@@ -2,7 +2,7 @@
 
 The public API (see the project's interface contract): :func:`simulate`, :func:`localize`,
 :func:`fit_rois`, :func:`analyze` (returning a :class:`Result`), :func:`compare_devices` and
-:func:`localization_precision`.
+:func:`localization_precision`; every option is a field of :class:`Parameters`.
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -12,16 +12,19 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
 
-from .analysis import compare_devices
-from .analyze import Result, analyze
 from .errors import InputError
 from .fit import fit_rois
 from .localize import localize
+from .parameters import Parameters
+from .pipeline import analyze
 from .precision import displacement_precision, localization_precision
+from .results import Result
 from .simulate import simulate
+from .uncertainty import compare_devices
 
 __all__ = [
     "InputError",
+    "Parameters",
     "Result",
     "analyze",
     "compare_devices",

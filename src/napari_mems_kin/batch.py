@@ -12,14 +12,15 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import pandas as pd
 
 from . import __version__
 from .errors import InputError
-from .io import atomic_write_text
+from .io import atomic_write_text, check_output_folder
 
 __all__ = ["BATCH_SUMMARY", "batch", "request_sha256"]
 
@@ -46,7 +47,7 @@ def _folder_names(stacks: Sequence[Path]) -> list[str]:
 
 def _current(folder: Path, input_sha256: str, request: str) -> dict | None:
     """The summary in ``folder`` if it is complete and of this input and request, else None."""
-    from .analyze import RESULT_FILES
+    from .results import RESULT_FILES
 
     if not all((folder / name).is_file() for name in RESULT_FILES):
         return None
@@ -66,8 +67,9 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
     """
     import numba
 
-    from .analyze import analyze, check_output_folder, file_sha256
-    from .io import open_stack
+    from .io import open_stack, pixel_size_for
+    from .pipeline import analyze
+    from .results import RESULT_FILES, file_sha256
 
     numba.set_num_threads(1)
     row = {"input": stack_path, "folder": folder, "status": "failed", "error": ""}
@@ -78,11 +80,9 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
         current = _current(out, input_sha256, request)
         if current is not None and not force:
             return {**_scalars(current), **row, "status": "skipped"}
-        check_output_folder(out, force)  # results of other parameters are replaced only with --force
+        check_output_folder(out, RESULT_FILES, force)  # results of other parameters are replaced only with --force
         stack, metadata_pixel_nm = open_stack(stack_path)
-        pixel = pixel_size_nm if pixel_size_nm is not None else metadata_pixel_nm
-        if pixel is None:
-            raise InputError(f"{stack_path} has no pixel size in its metadata; give it with --pixel-size NM")
+        pixel = pixel_size_for(stack_path, pixel_size_nm, metadata_pixel_nm)
         result = analyze(stack, pixel_size_nm=pixel, source=stack_path, source_sha256=input_sha256, **options)
         result.summary["request_sha256"] = request
         result.save(out, force=force)
@@ -134,16 +134,36 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
         with that message (its results are kept) while the others run.
     progress : callable(done, total), optional
     **options
-        As for :func:`~napari_mems_kin.analyze.analyze`.
+        As for :func:`~napari_mems_kin.pipeline.analyze`.
 
     Returns
     -------
     DataFrame
         The rows of ``batch_summary.csv``, in the order of ``stacks``.
     """
-    from distributed import Client, LocalCluster, as_completed
+    paths = _checked_stacks(stacks, workers, pixel_size_nm, options)
+    out = check_output_folder(out, (), force)
+    out.mkdir(parents=True, exist_ok=True)
+    folders = [out / name for name in _folder_names(paths)]
+    with _dask_client(scheduler, workers) as client:
+        rows = _run_tasks(client, paths, folders, options, pixel_size_nm, force, progress)
+    table = pd.DataFrame(rows)
+    front = ["input", "folder", "status", "error"]
+    table = table[front + [c for c in table.columns if c not in front]]
+    atomic_write_text(out / BATCH_SUMMARY, table.to_csv(index=False))
+    return table
 
-    from .analyze import _split
+
+def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: float | None,
+                    options: dict) -> list[Path]:
+    """The stacks as paths, once they exist and the options make sense (before any task starts).
+
+    Raises
+    ------
+    InputError
+        For no stacks, a missing file, fewer than one worker or a bad option.
+    """
+    from .parameters import Parameters
 
     paths = [Path(p) for p in stacks]
     if not paths:
@@ -153,18 +173,22 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
         raise InputError(f"{missing[0]}: no such file; give the paths of TIFF or OME-TIFF stacks")
     if workers < 1:
         raise InputError(f"--workers {workers}: give 1 or more")
-    _split(dict(options))  # refuse bad options before any task starts
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} is a file; give a folder for --out")
-    out.mkdir(parents=True, exist_ok=True)
-    folders = [out / name for name in _folder_names(paths)]
+    Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
+    return paths
+
+
+@contextmanager
+def _dask_client(scheduler: str | None, workers: int) -> Iterator:
+    """A client of the scheduler at ``scheduler``, or of a LocalCluster of ``workers`` processes;
+    closed (with the local cluster) when the block ends."""
+    from distributed import Client, LocalCluster
+
+    cluster = None
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as error:
             raise InputError(f"cannot reach the dask scheduler at {scheduler} ({error}); check the address") from None
-        cluster = None
     else:
         import dask
 
@@ -172,19 +196,23 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
     try:
-        futures = {client.submit(analyze_one, str(path), str(folder), options, pixel_size_nm, force, pure=False): i
-                   for i, (path, folder) in enumerate(zip(paths, folders))}
-        rows: list[dict | None] = [None] * len(paths)
-        for done, future in enumerate(as_completed(futures), start=1):
-            rows[futures[future]] = future.result()
-            if progress is not None:
-                progress(done, len(paths))
+        yield client
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    table = pd.DataFrame(rows)
-    front = ["input", "folder", "status", "error"]
-    table = table[front + [c for c in table.columns if c not in front]]
-    atomic_write_text(out / BATCH_SUMMARY, table.to_csv(index=False))
-    return table
+
+
+def _run_tasks(client, paths: list[Path], folders: list[Path], options: dict, pixel_size_nm: float | None,
+               force: bool, progress: Callable[[int, int], None] | None) -> list[dict]:
+    """One :func:`analyze_one` task per stack; the summary rows in the order of ``paths``."""
+    from distributed import as_completed
+
+    futures = {client.submit(analyze_one, str(path), str(folder), options, pixel_size_nm, force, pure=False): i
+               for i, (path, folder) in enumerate(zip(paths, folders))}
+    rows: list[dict | None] = [None] * len(paths)
+    for done, future in enumerate(as_completed(futures), start=1):
+        rows[futures[future]] = future.result()
+        if progress is not None:
+            progress(done, len(paths))
+    return rows

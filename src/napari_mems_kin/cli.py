@@ -7,6 +7,7 @@ traceback for a bad flag, a bad value or an unreadable file.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import sys
@@ -15,6 +16,8 @@ from pathlib import Path
 
 from . import __version__
 from .errors import InputError
+from .io import check_output_folder, pixel_size_for
+from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, read_parameter_file, spec_of
 
 EXIT_USAGE = 2
 
@@ -72,31 +75,70 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _frames_option(text: str | None) -> tuple[int, int] | None:
-    if text is None:
-        return None
-    first, sep, last = text.partition(":")
-    try:
-        return (int(first) if first else 0, int(last) if last else None)
-    except ValueError:
-        raise InputError(f"--frames {text!r}: write FIRST:LAST with frame numbers, e.g. --frames 0:100") from None
+def _flag_type(name: str):
+    """An argparse ``type`` that reads and checks one value of the parameter ``name``."""
+    spec = spec_of(name)
+
+    def convert(text: str):
+        try:
+            if spec.kind == "fits":  # one fit per flag
+                return spec.from_text(name, text)[0]
+            if spec.kind == "regions":  # one region per flag
+                return dataclasses.replace(spec, kind="region").from_text(name, text)
+            return spec.from_text(name, text)
+        except InputError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+
+    convert.__name__ = name
+    return convert
 
 
-def _localize_options(args: argparse.Namespace) -> dict:
-    channel = args.channel
-    return {
-        "k": args.k,
-        "min_area": args.min_area,
-        "estimator": args.estimator,
-        "psf": args.psf,
-        "camera_offset_adu": args.camera_offset,
-        "camera_gain_adu_per_photon": args.camera_gain,
-        "channel": channel,
-        "frames": _frames_option(args.frames),
-        "margin_px": args.margin,
-        "exclude_edge": args.exclude_edge,
-        "absolute_threshold": args.absolute_threshold,
-    }
+def _add_parameter_flags(sub: argparse.ArgumentParser, groups: tuple[str, ...]) -> None:
+    """One flag per field of the parameter model in ``groups`` (its unit, range and default in the
+    help), and ``--params FILE``.
+
+    Flags left out of the command line are absent from the parsed namespace (``SUPPRESS``), so
+    a ``--params`` file's values win over the defaults and the flags given win over the file.
+    """
+    for f in dataclasses.fields(Parameters):
+        spec = f.metadata["spec"]
+        if spec.group not in groups:
+            continue
+        default = spec.to_text(f.default) if f.default not in ((), None) else "none"
+        extra = "; ".join(p for p in (spec.range_text(), f"default {default}") if p)
+        options = dict(dest=f.name, default=argparse.SUPPRESS, help=f"{spec.help} [{extra}]")
+        if spec.kind == "bool":
+            sub.add_argument(spec.flag, action=argparse.BooleanOptionalAction, **options)
+            continue
+        metavar = {"region": "X0,Y0,X1,Y1", "regions": "X0,Y0,X1,Y1", "fits": "FRAME,X0,Y0,X1,Y1",
+                   "frames": "FIRST:LAST", "phase": "{auto,0,1,...}", "int": "N"}.get(spec.kind, spec.unit.upper() or "VALUE")
+        if spec.kind == "choice":
+            metavar = "{" + ",".join(str(c) for c in spec.choices) + "}"
+        action = "append" if spec.kind in ("regions", "fits") else "store"
+        sub.add_argument(spec.flag, type=_flag_type(f.name), action=action, metavar=metavar.replace("/", "_"),
+                         **options)
+    sub.add_argument("--params", type=Path, metavar="FILE",
+                     help="JSON parameters, as the GUI saves them or a summary.json (flags given here win)")
+
+
+def _parameters(args: argparse.Namespace, groups: tuple[str, ...], metadata_pixel_nm: float | None = None,
+                source: str = "") -> Parameters:
+    """The parameters of a command: defaults, then the ``--params`` file, then the flags given."""
+    values: dict = {}
+    if getattr(args, "params", None) is not None:
+        values.update(read_parameter_file(args.params))
+        if set(values) - set(Parameters.names(groups)):
+            values = {k: v for k, v in values.items() if k in Parameters.names(groups)}
+    given = {name: getattr(args, name) for name in Parameters.names(groups) if hasattr(args, name)}
+    values.update(given)
+    if metadata_pixel_nm is not None or source:
+        values["pixel_size_nm"] = pixel_size_for(source, values.get("pixel_size_nm"), metadata_pixel_nm)
+    return Parameters.from_mapping(values, groups)
+
+
+def _options(params: Parameters, groups: tuple[str, ...]) -> dict:
+    """The keyword options of the API for ``params``: every field of ``groups`` but the pixel size."""
+    return {name: getattr(params, name) for name in params.names(groups) if name != "pixel_size_nm"}
 
 
 def _progress_bar(label: str, unit: str = "frames"):
@@ -120,13 +162,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
     if out.is_dir():
         raise InputError(f"{out} is a folder; give a .csv file for --out")
+    _parameters(args, LOCALIZE_GROUPS)  # bad values are refused before the stack is opened
     stack, metadata_pixel_nm = open_stack(args.stack)
-    pixel_size_nm = args.pixel_size if args.pixel_size is not None else metadata_pixel_nm
-    if pixel_size_nm is None:
-        raise InputError(f"{args.stack} has no pixel size in its metadata; give it with --pixel-size NM")
-    options = _localize_options(args)
-
-    table = localize(stack, pixel_size_nm=pixel_size_nm, progress=_progress_bar("localize"), **options)
+    params = _parameters(args, LOCALIZE_GROUPS, metadata_pixel_nm, str(args.stack))
+    table = localize(stack, pixel_size_nm=params.pixel_size_nm, progress=_progress_bar("localize"),
+                     **_options(params, LOCALIZE_GROUPS))
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, table.to_csv(index=False))
     n_frames = table["frame"].nunique() if len(table) else 0
@@ -135,80 +175,18 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     return 0
 
 
-def _rectangle(text: str) -> tuple[float, float, float, float]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4:
-        raise InputError(f"ROI {text!r}: write X0,Y0,X1,Y1 in pixels of the first frame, e.g. 100,50,400,300")
-    return values
-
-
-def _phase(text: str):
-    if text == "auto":
-        return "auto"
-    try:
-        return int(text)
-    except ValueError:
-        raise InputError(f"--phase {text!r}: give auto or a frame index 0, 1, ...") from None
-
-
-#: analyze options that a --params file may set, by their Python names
-_ANALYZE_OPTIONS = {
-    "frames_per_position": "--frames-per-position", "phase": "--phase", "device_roi": "--device-roi",
-    "reference_rois": "--reference-roi", "max_link_distance_nm": "--max-link-distance", "first_n": "--first-n",
-    "pixel_size_uncertainty_nm": "--pixel-size-uncertainty",
-}
-_LOCALIZE_FLAGS = {
-    "k": "--k", "min_area": "--min-area", "estimator": "--estimator", "psf": "--psf",
-    "camera_offset_adu": "--camera-offset", "camera_gain_adu_per_photon": "--camera-gain", "channel": "--channel",
-    "frames": "--frames", "margin_px": "--margin", "exclude_edge": "--exclude-edge",
-    "absolute_threshold": "--absolute-threshold",
-}
-
-
-def _given(flag: str, argv: Sequence[str]) -> bool:
-    return any(token == flag or token.startswith(flag + "=") for token in argv)
-
-
-def _analyze_options(args: argparse.Namespace, argv: Sequence[str]) -> dict:
-    options = {
-        **_localize_options(args),
-        "frames_per_position": args.frames_per_position,
-        "phase": _phase(args.phase),
-        "device_roi": _rectangle(args.device_roi) if args.device_roi else None,
-        "reference_rois": tuple(_rectangle(r) for r in args.reference_roi or ()),
-        "max_link_distance_nm": args.max_link_distance,
-        "first_n": args.first_n,
-        "pixel_size_uncertainty_nm": args.pixel_size_uncertainty,
-    }
-    if args.params is None:
-        return options
-    from .analyze import read_parameter_file
-
-    loaded = read_parameter_file(args.params)
-    flags = {**_ANALYZE_OPTIONS, **_LOCALIZE_FLAGS}
-    if loaded.get("pixel_size_nm") and args.pixel_size is None:  # the session's pitch, unless --pixel-size
-        args.pixel_size = float(loaded["pixel_size_nm"])
-    for name, value in loaded.items():
-        if name in flags and not _given(flags[name], argv):
-            options[name] = value
-    return options
-
-
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from .analyze import analyze, check_output_folder, file_sha256
     from .io import open_stack
+    from .pipeline import analyze
+    from .results import RESULT_FILES, file_sha256
 
-    out = check_output_folder(args.out, args.force)  # before the work, not after
-    options = _analyze_options(args, args.argv)
+    out = check_output_folder(args.out, RESULT_FILES, args.force)  # before the work, not after
+    _parameters(args, GROUPS)  # bad values are refused before the stack is opened
     stack, metadata_pixel_nm = open_stack(args.stack)
-    pixel_size_nm = args.pixel_size if args.pixel_size is not None else metadata_pixel_nm
-    if pixel_size_nm is None:
-        raise InputError(f"{args.stack} has no pixel size in its metadata; give it with --pixel-size NM")
-    result = analyze(stack, pixel_size_nm=pixel_size_nm, source=str(args.stack),
-                     source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"), **options)
+    params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
+    result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source=str(args.stack),
+                     source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
+                     **_options(params, GROUPS))
     result.save(out, force=args.force, figures=not args.no_figures)
     summary = result.summary
     for message in result.messages:
@@ -223,10 +201,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 def _cmd_batch(args: argparse.Namespace) -> int:
     from .batch import BATCH_SUMMARY, batch
 
-    options = _analyze_options(args, args.argv)
+    params = _parameters(args, GROUPS)
     table = batch(args.stacks, args.out, scheduler=args.scheduler, workers=args.workers,
-                  pixel_size_nm=args.pixel_size, force=args.force, progress=_progress_bar("batch", "stacks"),
-                  **options)
+                  pixel_size_nm=params.pixel_size_nm, force=args.force, progress=_progress_bar("batch", "stacks"),
+                  **_options(params, GROUPS))
     counts = table["status"].value_counts()
     for row in table[table["status"] == "failed"].itertuples():
         print(f"failed: {row.input}: {row.error}", file=sys.stderr)
@@ -238,7 +216,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from .analysis import compare_devices
+    from .uncertainty import compare_devices
 
     if args.first_n is not None and args.first_n < 1:
         raise InputError(f"--first-n {args.first_n}: give 1 or more steps")
@@ -263,35 +241,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
     return run_demo(out=args.out, force=args.force, stream=sys.stdout)
-
-
-def _add_localize_options(sub: argparse.ArgumentParser) -> None:
-    """The options the contract shares between localize, analyze and batch."""
-    sub.add_argument("--pixel-size", type=float, metavar="NM", help="pixel pitch, nm (default: from the file)")
-    sub.add_argument("--pixel-size-uncertainty", type=float, default=0.0, metavar="NM")
-    sub.add_argument("--channel", choices=["auto", "gray", "red", "green", "blue"], default="auto")
-    sub.add_argument("--k", type=float, default=4.0, help="threshold constant: t = b + (m - b) / k")
-    sub.add_argument("--min-area", type=int, default=9, metavar="N", help="area opening, pixels (8-connected)")
-    sub.add_argument("--estimator", choices=["lsq", "wlsq", "mle"], default="lsq")
-    sub.add_argument("--psf", choices=["gaussian", "integrated"], default="gaussian")
-    sub.add_argument("--camera-offset", type=float, default=0.0, metavar="ADU")
-    sub.add_argument("--camera-gain", type=float, default=1.0, metavar="ADU_PER_PHOTON")
-    sub.add_argument("--frames", metavar="FIRST:LAST", help="frame range (default: all)")
-    sub.add_argument("--margin", type=int, default=0, metavar="PX", help="pixels added around each ROI")
-    sub.add_argument("--exclude-edge", action="store_true", help="drop ROIs touching the frame edge")
-    sub.add_argument("--absolute-threshold", type=float, metavar="VALUE", help="threshold instead of b + (m-b)/k")
-
-
-def _add_analyze_options(sub: argparse.ArgumentParser) -> None:
-    """The options the contract gives analyze and batch."""
-    sub.add_argument("--frames-per-position", type=int, default=2, metavar="N")
-    sub.add_argument("--phase", default="auto", help="auto, or the index of the first frame of the first position")
-    sub.add_argument("--device-roi", metavar="X0,Y0,X1,Y1", help="rectangle holding the device (first frame, px)")
-    sub.add_argument("--reference-roi", action="append", metavar="X0,Y0,X1,Y1",
-                     help="rectangle holding stationary reference particles (repeatable)")
-    sub.add_argument("--max-link-distance", type=float, default=500.0, metavar="NM")
-    sub.add_argument("--first-n", type=int, default=100, metavar="N", help="also report step statistics of the first N steps")
-    sub.add_argument("--params", type=Path, metavar="FILE", help="JSON parameters (flags on the command line win)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -333,15 +282,14 @@ def build_parser() -> argparse.ArgumentParser:
     loc = commands.add_parser("localize", help="Steps 1-3 of the method on every frame: the localization table")
     loc.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
     loc.add_argument("--out", required=True, type=Path, metavar="FILE.csv")
-    _add_localize_options(loc)
+    _add_parameter_flags(loc, LOCALIZE_GROUPS)
     loc.add_argument("--force", action="store_true", help="replace FILE.csv if it exists")
     loc.set_defaults(run=_cmd_localize)
 
     ana = commands.add_parser("analyze", help="the whole measurement: localize, register, steps, uncertainties")
     ana.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
     ana.add_argument("--out", required=True, type=Path, metavar="DIR")
-    _add_localize_options(ana)
-    _add_analyze_options(ana)
+    _add_parameter_flags(ana, GROUPS)
     ana.add_argument("--no-figures", action="store_true", help="skip the figures")
     ana.add_argument("--force", action="store_true", help="write into a folder that already holds results")
     ana.set_defaults(run=_cmd_analyze)
@@ -357,8 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     bat.add_argument("--out", required=True, type=Path, metavar="DIR")
     bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786")
     bat.add_argument("--workers", type=int, default=2, metavar="N", help="local cluster processes (default 2)")
-    _add_localize_options(bat)
-    _add_analyze_options(bat)
+    _add_parameter_flags(bat, GROUPS)
     bat.add_argument("--force", action="store_true", help="re-analyze current results and replace others")
     bat.set_defaults(run=_cmd_batch)
     return parser
@@ -369,7 +316,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        args.argv = list(sys.argv[1:] if argv is None else argv)
         if args.command is None:
             parser.print_help()
             return EXIT_USAGE

@@ -13,7 +13,7 @@ from typing import TextIO
 
 import numpy as np
 
-from .analysis import pooled_sd, uncertainty
+from .uncertainty import pooled_sd, uncertainty
 from .precision import displacement_precision, localization_precision
 from .simulate import simulate, write_simulation
 
@@ -56,13 +56,15 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
     The true uncertainties are the pooled SDs of the simulated (observed) poses, without
     localization error; the recovered ones include it, so they sit slightly above.
     """
-    from .analyze import analyze, check_output_folder
+    from .io import check_output_folder
+    from .pipeline import analyze
+    from .results import RESULT_FILES
 
     started = time.perf_counter()
     stack, truth = simulate("paper", **DEMO_OVERRIDES)
     params = truth.parameters
     if out is not None:
-        check_output_folder(Path(out) / "analysis", force)
+        check_output_folder(Path(out) / "analysis", RESULT_FILES, force)
         write_simulation(truth, out, force=force)
     result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source="demo (simulated)")
     if out is not None:

@@ -1,4 +1,8 @@
-"""The figures of an analysis, drawn with matplotlib's object API (no pyplot state, no GUI)."""
+"""The figures of an analysis, drawn with matplotlib's object API (no pyplot state, no GUI).
+
+Each ``draw_*(axes, result)`` draws one figure's content on a given ``axes``: the saved figures
+(:func:`save_figures`) and the Trajectory widget's plots draw with the same functions.
+"""
 
 from __future__ import annotations
 
@@ -8,20 +12,16 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .analysis import path_length_nm
 from .io import atomic_write_bytes
+from .steps import path_length_nm
 
-__all__ = ["draw_figures", "save_figures"]
-
-
-def _figure() -> tuple[Figure, object]:
-    figure = Figure(figsize=(6.4, 4.4), dpi=120, layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure, figure.add_subplot()
+__all__ = ["DRAWERS", "draw_figures", "draw_orientation", "draw_step_histogram", "draw_step_scatter",
+           "draw_step_series", "draw_trajectory", "save_figures"]
 
 
-def trajectory(result) -> Figure:
-    figure, axes = _figure()
+def draw_trajectory(axes, result) -> object:
+    """The centroid's path in µm (y downwards, as the image), coloured by frame; returns the
+    scatter (for a colour bar)."""
     poses = result.poses
     x_um, y_um = poses["x_nm"] / 1000, poses["y_nm"] / 1000
     points = axes.scatter(x_um, y_um, c=poses["frame"], s=6, cmap="viridis")
@@ -29,12 +29,11 @@ def trajectory(result) -> Figure:
     axes.set(xlabel="x (µm)", ylabel="y (µm)", title="Device trajectory (centroid)")
     axes.invert_yaxis()  # image convention: y downwards
     axes.set_aspect("equal", adjustable="datalim")
-    figure.colorbar(points, ax=axes, label="frame")
-    return figure
+    return points
 
 
-def orientation(result) -> Figure:
-    figure, axes = _figure()
+def draw_orientation(axes, result) -> None:
+    """θ (µrad) against path length (µm), with the curvature fit."""
     poses, steps, summary = result.poses, result.steps, result.summary
     path_um = path_length_nm(poses, steps) / 1000
     axes.plot(path_um, poses["theta_urad"], ".", ms=3, label="θ per frame")
@@ -48,11 +47,10 @@ def orientation(result) -> Figure:
                   label=f"fit: {slope:.3g} ± {se:.2g} rad/mm")
     axes.set(xlabel="path length (µm)", ylabel="orientation θ (µrad)", title="Orientation along the path")
     axes.legend(loc="best")
-    return figure
 
 
-def step_histogram(result) -> Figure:
-    figure, axes = _figure()
+def draw_step_histogram(axes, result) -> None:
+    """The distribution of step sizes (nm), with the mean."""
     steps, summary = result.steps, result.summary
     sizes = steps.loc[steps["kind"] == "step", "distance_nm"].dropna()
     axes.hist(sizes, bins=max(10, min(60, len(sizes) // 8)), color="tab:blue", alpha=0.8)
@@ -61,11 +59,10 @@ def step_histogram(result) -> Figure:
         axes.axvline(mean, color="k", ls="--", label=f"mean {mean:.1f} nm, SD {summary.get('step_sd_nm', np.nan):.1f} nm")
         axes.legend(loc="best")
     axes.set(xlabel="step size (nm)", ylabel="steps", title=f"Step sizes ({len(sizes)} steps)")
-    return figure
 
 
-def step_series(result) -> Figure:
-    figure, axes = _figure()
+def draw_step_series(axes, result) -> None:
+    """Displacement (nm) per frame pair: steps, rests, the uncertainty band and the transient threshold."""
     steps, summary = result.steps, result.summary
     step, rest = steps[steps["kind"] == "step"], steps[steps["kind"] == "rest"]
     band = summary.get("displacement_uncertainty_nm", np.nan)
@@ -78,11 +75,10 @@ def step_series(result) -> Figure:
         axes.axhline(threshold, color="tab:red", lw=0.8, ls=":", label="transient threshold")
     axes.set(xlabel="frame pair (interval)", ylabel="displacement (nm)", title="Step series")
     axes.legend(loc="best", fontsize="small")
-    return figure
 
 
-def step_scatter(result) -> Figure:
-    figure, axes = _figure()
+def draw_step_scatter(axes, result) -> None:
+    """Single-step displacements dx, dy (nm), steps and rests."""
     steps = result.steps
     step = steps[steps["kind"] == "step"]
     rest = steps[steps["kind"] == "rest"]
@@ -91,19 +87,31 @@ def step_scatter(result) -> Figure:
     axes.set(xlabel="dx (nm)", ylabel="dy (nm)", title="Single-step displacements")
     axes.set_aspect("equal", adjustable="datalim")
     axes.legend(loc="best")
+
+
+#: file name -> drawing function, in the contract's order
+DRAWERS = {"trajectory.png": draw_trajectory, "orientation.png": draw_orientation,
+           "step_histogram.png": draw_step_histogram, "step_series.png": draw_step_series,
+           "step_scatter.png": draw_step_scatter}
+
+
+def _figure(name: str, result) -> Figure:
+    figure = Figure(figsize=(6.4, 4.4), dpi=120, layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    drawn = DRAWERS[name](axes, result)
+    if name == "trajectory.png":
+        figure.colorbar(drawn, ax=axes, label="frame")
     return figure
-
-
-DRAWERS = {"trajectory.png": trajectory, "orientation.png": orientation, "step_histogram.png": step_histogram,
-           "step_series.png": step_series, "step_scatter.png": step_scatter}
 
 
 def draw_figures(result) -> dict[str, Figure]:
     """The five figures of the contract, by file name."""
-    return {name: draw(result) for name, draw in DRAWERS.items()}
+    return {name: _figure(name, result) for name in DRAWERS}
 
 
 def save_figures(result, folder: Path) -> None:
+    """Write the five figures as PNG into ``folder``."""
     import io
 
     folder.mkdir(parents=True, exist_ok=True)

@@ -10,18 +10,20 @@ from __future__ import annotations
 import math
 import mmap
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numba
 import numpy as np
 import pandas as pd
 
-from .detect import DetectionParameters, _kernel_frame, detect_frame
+from .detection import detect_frame, native_frame
 from .errors import InputError
-from .fit import STATUS_NAMES, _eq4_sigma, fit_ragged
+from .parameters import LOCALIZE_GROUPS, Parameters
+from .fit import STATUS_NAMES, _eq4_sigma, fit_ragged, model_image
 from .precision import localization_precision
 
-__all__ = ["LOCALIZATION_COLUMNS", "LocalizeParameters", "as_frames", "localize"]
+__all__ = ["EXTRA_COLUMNS", "LOCALIZATION_COLUMNS", "as_frames", "fit_images", "frame_range", "iter_batches", "localize",
+           "localize_parameters"]
 
 #: The columns of ``localizations.csv`` that exist before linking, in the contract's order.
 LOCALIZATION_COLUMNS = [
@@ -31,74 +33,6 @@ LOCALIZATION_COLUMNS = [
 #: Further columns of ours, after the contract's.
 EXTRA_COLUMNS = ["x_se_px", "y_se_px", "x_se_nm", "y_se_nm", "sigma_nm", "frame_background", "frame_threshold",
                  "area_px", "flags"]
-
-
-@dataclass(frozen=True)
-class LocalizeParameters:
-    """Parameters of :func:`localize` beyond detection (see :class:`DetectionParameters`).
-
-    Attributes
-    ----------
-    estimator : {"lsq", "wlsq", "mle"}
-    psf : {"gaussian", "integrated"}
-    camera_offset_adu, camera_gain_adu_per_photon : float
-        ``photons = (ADU - offset) / gain``.
-    xtol, ftol : float
-        LM termination tolerances (the paper's 1e-6).
-    max_iterations : int
-    channel : {"auto", "gray", "red", "green", "blue"}
-        Channel of an RGB stack (auto: green).
-    frames : (first, last) or None
-        Inclusive-exclusive frame range, Python-style; None for all frames.
-    saturation_adu : float or None
-        Pixels at or above this are saturated; by default the integer type's maximum, and
-        a flat top at any full scale 2^bits - 1 (8 to 16 bits) is caught as well.
-    sigma_tolerance : float
-        Flag fits whose sigma differs from the frame's median sigma by more than this fraction.
-    merged_area_factor : float
-        Flag ROIs whose component is this many times the frame's median component area.
-    batch_frames : int
-        Frames whose ROIs are fitted in one batch.
-    """
-
-    estimator: str = "lsq"
-    psf: str = "gaussian"
-    camera_offset_adu: float = 0.0
-    camera_gain_adu_per_photon: float = 1.0
-    xtol: float = 1e-6
-    ftol: float = 1e-6
-    max_iterations: int = 100
-    channel: str = "auto"
-    frames: tuple[int, int] | None = None
-    saturation_adu: float | None = None
-    sigma_tolerance: float = 0.5
-    merged_area_factor: float = 2.0
-    batch_frames: int = 64
-
-    def __post_init__(self) -> None:
-        if self.camera_gain_adu_per_photon <= 0:
-            raise InputError(f"camera gain {self.camera_gain_adu_per_photon}: must be positive (ADU per photon)")
-        if self.channel not in ("auto", "gray", "red", "green", "blue"):
-            raise InputError(f"channel {self.channel!r}: choose auto, gray, red, green or blue")
-        if self.max_iterations < 1:
-            raise InputError("max_iterations must be at least 1")
-        if not (self.xtol > 0 and self.ftol > 0):
-            raise InputError("xtol and ftol must be positive")
-
-
-def _split_options(options: dict) -> tuple[DetectionParameters, LocalizeParameters]:
-    detection_names = {f.name for f in fields(DetectionParameters)}
-    localize_names = {f.name for f in fields(LocalizeParameters)}
-    unknown = sorted(set(options) - detection_names - localize_names)
-    if unknown:
-        raise InputError(
-            f"unknown localize option {unknown[0]!r}; known ones are {', '.join(sorted(detection_names | localize_names))}"
-        )
-    detection = DetectionParameters(**{k: v for k, v in options.items() if k in detection_names})
-    rest = {k: v for k, v in options.items() if k in localize_names}
-    if rest.get("frames") is not None:
-        rest["frames"] = tuple(rest["frames"])
-    return detection, LocalizeParameters(**rest)
 
 
 _CHANNELS = {"red": 0, "green": 1, "blue": 2}
@@ -207,7 +141,14 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
         nonfinite[r] = bad
 
 
-def _frame_range(n_frames: int, frames: tuple[int, int] | None) -> range:
+def frame_range(n_frames: int, frames: tuple[int, int | None] | None) -> range:
+    """The frames ``frames = (first, last)`` selects (Python-style, negative from the end; None: all).
+
+    Raises
+    ------
+    InputError
+        If the range is empty or outside the stack's ``n_frames`` frames.
+    """
     if frames is None:
         return range(n_frames)
     first, last = frames
@@ -232,10 +173,9 @@ class _Batch:
         return cls([], [], [])
 
 
-def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: DetectionParameters,
-            settings: LocalizeParameters, saturation: float) -> None:
-    raw = _kernel_frame(raw)
-    found = detect_frame(raw, detection, settings.camera_offset_adu, settings.camera_gain_adu_per_photon)
+def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, settings: Parameters, saturation: float) -> None:
+    raw = native_frame(raw)
+    found = detect_frame(raw, settings)
     n = found.n_rois
     if not n:
         return
@@ -265,7 +205,7 @@ def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, detection: Detecti
     batch.rows.append(rows)
 
 
-def _fit_gathered(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: float | None) -> pd.DataFrame:
+def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     rows = np.concatenate(batch.rows)
     heights = (rows[:, 4] - rows[:, 2]).astype(np.int64)
     widths = (rows[:, 3] - rows[:, 1]).astype(np.int64)
@@ -277,7 +217,9 @@ def _fit_gathered(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: fl
     params = result["params"]
     se = np.sqrt(np.clip(np.diagonal(result["covariance"], axis1=1, axis2=2), 0, None))
     amplitude, sigma, x_local, y_local, offset = params.T
+    x_px, y_px = x_local + rows[:, 1], y_local + rows[:, 2]  # ROI-local to frame pixels
     ssr = result["ssr"]
+    pixel_size_nm = settings.pixel_size_nm
     a = np.nan if pixel_size_nm is None else float(pixel_size_nm)
     photons = 2 * np.pi * amplitude * sigma**2
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -288,8 +230,8 @@ def _fit_gathered(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: fl
     table = pd.DataFrame(
         {
             "frame": rows[:, 0].astype(np.int64),
-            "x_px": x_local + rows[:, 1],
-            "y_px": y_local + rows[:, 2],
+            "x_px": x_px,
+            "y_px": y_px,
             "amplitude": amplitude,
             "sigma_px": sigma,
             "offset": offset,
@@ -297,8 +239,8 @@ def _fit_gathered(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: fl
             "rms": np.sqrt(ssr / sizes),
             "iterations": result["iterations"],
             "status": STATUS_NAMES[result["status"]],
-            "x_nm": (x_local + rows[:, 1]) * a,
-            "y_nm": (y_local + rows[:, 2]) * a,
+            "x_nm": x_px * a,
+            "y_nm": y_px * a,
             "photons": photons,
             "background_photons": offset,
             "precision_nm": precision,
@@ -322,7 +264,7 @@ def _fit_gathered(batch: _Batch, settings: LocalizeParameters, pixel_size_nm: fl
     return table
 
 
-def _flag(table: pd.DataFrame, settings: LocalizeParameters) -> pd.DataFrame:
+def _flag(table: pd.DataFrame, settings: Parameters) -> pd.DataFrame:
     """Turn ``converged`` into ``flagged:<reasons>`` for fits that cannot be trusted.
 
     Every fit's reasons, whatever its status, also go into the ``flags`` column.
@@ -365,18 +307,21 @@ def _elongated(table: pd.DataFrame, aspect: float = 1.3, min_side_px: int = 5) -
     return (short >= min_side_px) & (long >= aspect * short)
 
 
-def iter_batches(frames: np.ndarray, indices: range, detection: DetectionParameters,
-                 settings: LocalizeParameters, pixel_size_nm: float | None,
+def iter_batches(frames: np.ndarray, indices: range, settings: Parameters,
                  progress: Callable[[int, int], None] | None = None) -> Iterator[pd.DataFrame]:
-    """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames."""
+    """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames.
+
+    ``frames`` is (T, Y, X) as :func:`as_frames` gives it; the ``_nm`` columns are NaN when
+    ``settings.pixel_size_nm`` is None.
+    """
     saturation = _saturation_level(frames.dtype, settings.saturation_adu)
     batch = _Batch.empty()
     for count, index in enumerate(indices, start=1):
-        _gather(batch, index, frames[index], detection, settings, saturation)
+        _gather(batch, index, frames[index], settings, saturation)
         if count % settings.batch_frames == 0 or count == len(indices):
             _release_mapped_pages(frames)
             if batch.rows:
-                yield _flag(_fit_gathered(batch, settings, pixel_size_nm), settings)
+                yield _flag(_fit_gathered(batch, settings), settings)
             batch = _Batch.empty()
             if progress is not None:
                 progress(count, len(indices))
@@ -396,6 +341,17 @@ def _release_mapped_pages(frames: np.ndarray) -> None:
             pass
 
 
+def localize_parameters(pixel_size_nm: float | None, options: dict) -> Parameters:
+    """The :class:`Parameters` of a ``localize`` call: its pixel size and its keyword options.
+
+    Raises
+    ------
+    InputError
+        For an option that is not a localization parameter, or a value out of its range.
+    """
+    return Parameters.from_mapping({"pixel_size_nm": pixel_size_nm, **options}, LOCALIZE_GROUPS)
+
+
 def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
              progress: Callable[[int, int], None] | None = None, **options) -> pd.DataFrame:
     """Steps 1–3 of the method on every frame.
@@ -411,10 +367,9 @@ def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
     progress : callable(done, total), optional
         Called after each batch of frames.
     **options
-        Fields of :class:`DetectionParameters` (``k``, ``min_area``, ``connectivity``,
-        ``background``, ``absolute_threshold``, ``margin_px``, ``exclude_edge``) and of
-        :class:`LocalizeParameters` (``estimator``, ``psf``, ``camera_offset_adu``,
-        ``camera_gain_adu_per_photon``, ``channel``, ``frames`` ...).
+        Fields of :class:`~napari_mems_kin.parameters.Parameters` in its calibration,
+        detection and fit groups (``k``, ``min_area``, ``connectivity``, ``background``,
+        ``margin_px``, ``estimator``, ``psf``, ``camera_offset_adu``, ``frames`` ...).
 
     Returns
     -------
@@ -423,19 +378,44 @@ def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
         ``amplitude``, ``offset`` and ``photons`` in photons (ADU if gain and offset are left
         at 1 and 0). A frame with no ROI adds no row.
     """
-    detection, settings = _split_options(options)
-    if pixel_size_nm is not None and not pixel_size_nm > 0:
-        raise InputError(f"pixel size {pixel_size_nm}: must be a positive number of nm")
+    settings = localize_parameters(pixel_size_nm, options)
     # arrays that read frames lazily (dask, zarr) are indexed frame by frame, never made whole
     lazy = all(hasattr(stack, name) for name in ("shape", "dtype", "ndim", "__getitem__"))
     array = stack if isinstance(stack, np.ndarray) or lazy else np.asarray(stack)
     if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool) or np.iscomplexobj(array):
         raise InputError(f"pixels of type {array.dtype} cannot be localized; give integer or float pixels")
     frames = as_frames(array, settings.channel)
-    indices = _frame_range(frames.shape[0], settings.frames)
-    tables = list(iter_batches(frames, indices, detection, settings, pixel_size_nm, progress))
+    indices = frame_range(frames.shape[0], settings.frames)
+    tables = list(iter_batches(frames, indices, settings, progress))
     if not tables:
         empty = pd.DataFrame({name: pd.Series(dtype=float) for name in LOCALIZATION_COLUMNS + EXTRA_COLUMNS})
         empty["status"] = empty["status"].astype(object)
         return empty
     return pd.concat(tables, ignore_index=True)[LOCALIZATION_COLUMNS + EXTRA_COLUMNS]
+
+
+def fit_images(frame: np.ndarray, fit: pd.Series, settings: Parameters) -> dict[str, np.ndarray]:
+    """What one fit saw and made: its ROI's pixels, the fitted model and the residual.
+
+    Parameters
+    ----------
+    frame : ndarray, (Y, X)
+        The fit's frame, raw (ADU).
+    fit : Series
+        A row of the localization table (``roi_*``, ``amplitude``, ``sigma_px``, ``x_px``,
+        ``y_px``, ``offset``).
+    settings : Parameters
+        The camera offset and gain, and the PSF model.
+
+    Returns
+    -------
+    dict of (h, w) float64 arrays
+        ``data`` (photons), ``model`` (NaN if the fit has no finite parameters) and
+        ``residual`` = data - model.
+    """
+    x0, y0, x1, y1 = (int(fit[name]) for name in ("roi_x0", "roi_y0", "roi_x1", "roi_y1"))
+    raw = np.asarray(frame[y0:y1, x0:x1], dtype=np.float64)
+    data = (raw - settings.camera_offset_adu) / settings.camera_gain_adu_per_photon
+    params = (fit["amplitude"], fit["sigma_px"], fit["x_px"] - x0, fit["y_px"] - y0, fit["offset"])
+    fitted = model_image(params, data.shape, settings.psf) if np.all(np.isfinite(params)) else np.full(data.shape, np.nan)
+    return {"data": data, "model": fitted, "residual": data - fitted}

@@ -104,9 +104,11 @@ def test_wrong_dimensions_are_clear_errors(shape):
 
 
 def test_nonsense_options():
-    with pytest.raises(InputError, match="unknown localize option"):
+    with pytest.raises(InputError, match="unknown parameter 'kk' here; did you mean 'k'"):
         localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, kk=3)
-    with pytest.raises(InputError, match="threshold constant"):
+    with pytest.raises(InputError, match="unknown parameter 'first_n' here"):  # an analysis option
+        localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, first_n=3)
+    with pytest.raises(InputError, match=r"k = 0: expected a number, 1 < value <= 1000"):
         localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, k=0)
     with pytest.raises(InputError, match="outside the stack"):
         localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, frames=(1, 9))

@@ -147,10 +147,10 @@ def test_rgb_with_the_signal_in_another_channel(run):
 
 
 @pytest.mark.parametrize("options, words", [
-    (dict(k=0), "threshold constant"), (dict(min_area=0), "min_area"), (dict(connectivity=6), "connectivity"),
-    (dict(estimator="bayes"), "estimator"), (dict(frames_per_position=0), "frames-per-position"),
-    (dict(max_link_distance_nm=-5), "max-link-distance"), (dict(camera_gain_adu_per_photon=0), "gain"),
-    (dict(frames=(30, 10)), "frames"), (dict(margin_px=-1), "margin"), (dict(first_n=0), "first-n"),
+    (dict(k=0), "k = 0"), (dict(min_area=0), "min_area"), (dict(connectivity=6), "connectivity"),
+    (dict(estimator="bayes"), "estimator"), (dict(frames_per_position=0), "frames_per_position"),
+    (dict(max_link_distance_nm=-5), "max_link_distance_nm"), (dict(camera_gain_adu_per_photon=0), "gain"),
+    (dict(frames=(30, 10)), "frames"), (dict(margin_px=-1), "margin"), (dict(first_n=0), "first_n"),
 ])
 def test_nonsense_parameters(run, options, words):
     stack, _ = run

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from napari_mems_kin import InputError, simulate
-from napari_mems_kin.analysis import pooled_sd
+from napari_mems_kin.uncertainty import pooled_sd
 from napari_mems_kin.precision import localization_precision
 from napari_mems_kin.simulate import _rotation, simulate_truth, simulation_parameters
 

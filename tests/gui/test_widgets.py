@@ -10,7 +10,7 @@ import tifffile
 from napari_mems_kin import analyze, localize, simulate
 from napari_mems_kin._widgets import (ConstellationWidget, DetectWidget, FitWidget, InspectorWidget, TrajectoryWidget,
                                       get_model)
-from napari_mems_kin.detect import detect_frame
+from napari_mems_kin.detection import detect_frame
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
@@ -28,7 +28,8 @@ def test_detect_previews_mask_and_rois_of_the_shown_frame(qtbot, viewer_with_sta
     viewer, stack, truth = viewer_with_stack
     widget = DetectWidget(viewer)
     qtbot.addWidget(widget)
-    assert widget.pixel_size.value == pytest.approx(PIXEL_NM)
+    assert float(widget.parameters["pixel_size_nm"].value) == pytest.approx(PIXEL_NM)
+    assert widget.model.parameters.pixel_size_nm == pytest.approx(PIXEL_NM)
     viewer.dims.set_current_step(0, 5)
     qtbot.waitUntil(lambda: "detection ROIs" in viewer.layers and len(viewer.layers["detection ROIs"].data) > 0,
                     timeout=5000)
@@ -37,9 +38,9 @@ def test_detect_previews_mask_and_rois_of_the_shown_frame(qtbot, viewer_with_sta
     np.testing.assert_array_equal(viewer.layers["detection mask"].data > 0, found.mask)
     assert f"{found.n_rois} ROI(s)" in widget.status.value
     # a parameter change re-runs the preview: a huge minimum area leaves no ROI
-    widget.min_area.value = 5000
+    widget.parameters.set("min_area", 5000)
     qtbot.waitUntil(lambda: len(viewer.layers["detection ROIs"].data) == 0, timeout=5000)
-    assert widget.model.parameters["min_area"] == 5000
+    assert widget.model.parameters.min_area == 5000
 
 
 def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_with_stack, tmp_path):
@@ -92,9 +93,10 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     trajectory.save_button.native.click()
     saved_parameters = json.loads((tmp_path / "session.json").read_text())
     assert saved_parameters["frames_per_position"] == 2 and saved_parameters["pixel_size_nm"] == PIXEL_NM
-    trajectory.frames_per_position.value = 5
+    trajectory.parameters.set("frames_per_position", 5)
+    assert trajectory.model.parameters.frames_per_position == 5
     trajectory.load_button.native.click()
-    assert trajectory.frames_per_position.value == 2
+    assert trajectory.parameters["frames_per_position"].value == 2 == trajectory.model.parameters.frames_per_position
     # a second export does not overwrite without the box ticked
     before = (out / "summary.json").stat().st_mtime_ns
     trajectory.export_button.native.click()
@@ -175,7 +177,7 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
                         [device["y_px"].max() + 8, device["x_px"].max() + 8]])
     widget.selection_layer().add_rectangles(corners)
     widget.device_button.native.click()
-    region = widget.model.parameters["device_roi"]
+    region = widget.model.parameters.device_roi
     assert len(region) == 4 and widget.model.result.summary["n_device_particles"] == 6
     assert len(widget.selection_layer().data) == 0
     # references: the fits of frame 0 that are not in the device, selected as points
@@ -193,7 +195,7 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
     roles = set(viewer.layers["tracks"].features["role"])
     assert roles == {0.0, 1.0}
     headless = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=region,
-                       reference_rois=widget.model.parameters["reference_rois"])
+                       reference_rois=widget.model.parameters.reference_rois)
     pd.testing.assert_frame_equal(widget.model.result.poses, headless.poses, rtol=1e-6, atol=1e-3)
     # the parameters saved for a headless re-run give the same numbers through the CLI
     from napari_mems_kin.cli import main
@@ -296,7 +298,7 @@ def test_empty_and_failing_fits_keep_the_earlier_fits(qtbot, viewer_with_stack, 
     (tmp_path / "bad.json").write_text(json.dumps({"frames_per_position": "x", "k": 3.0}))
     trajectory.parameter_file.value = tmp_path / "bad.json"
     trajectory.load_button.native.click()
-    assert "whole number" in trajectory.status.value and get_model(viewer).parameters.get("k") != 3.0
+    assert "whole number" in trajectory.status.value and get_model(viewer).parameters.k != 3.0
 
 
 def test_overlays_follow_the_image_scale_and_translate_also_for_rgb(qtbot, make_napari_viewer):
@@ -310,7 +312,7 @@ def test_overlays_follow_the_image_scale_and_translate_also_for_rgb(qtbot, make_
     for name in ("detection mask", "detection ROIs"):
         np.testing.assert_allclose(viewer.layers[name].scale, (2, 3))
         np.testing.assert_allclose(viewer.layers[name].translate, (10, 20))
-    detect.pixel_size.value = PIXEL_NM
+    detect.parameters.set("pixel_size_nm", PIXEL_NM)
     run_fit(qtbot, viewer, "rgb")
     np.testing.assert_allclose(viewer.layers["fits"].scale, (1, 2, 3))
     np.testing.assert_allclose(viewer.layers["fits"].translate, (0, 10, 20))

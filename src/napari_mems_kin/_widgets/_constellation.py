@@ -8,10 +8,14 @@ from qtpy.QtWidgets import QVBoxLayout, QWidget
 from scipy.spatial import ConvexHull, QhullError
 
 from ..errors import InputError
+from ..parameters import Parameters
 from ._common import image_placement, report, show_tracks
+from ._controls import ParameterControls
 from ._model import get_model
 
 SELECTION_LAYER = "constellation selection"
+#: the parameters this widget shows and sets: the device and reference regions
+PARAMETER_NAMES = tuple(Parameters.names_for_widget("constellation"))
 
 
 def shape_regions(layer) -> list[list[tuple[float, float]]]:
@@ -46,8 +50,9 @@ class ConstellationWidget(QWidget):
         self.reference_button = PushButton(text="Selection holds references")
         self.automatic_button = PushButton(text="Automatic roles")
         self.status = Label(value="")
+        self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.controls = Container(widgets=[self.help, self.device_button, self.reference_button,
-                                           self.automatic_button, self.status])
+                                           self.automatic_button, self.parameters.container, self.status])
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addStretch()
@@ -88,13 +93,17 @@ class ConstellationWidget(QWidget):
         except InputError as error:
             report(self.status, str(error))
             return
-        previous = {key: self.model.parameters.get(key) for key in ("device_roi", "reference_rois")}
-        if role == "device":
-            if len(regions) > 1:
-                report(self.status, "draw one region for the device; the first one is used", error=False)
-            self.model.update_parameters(device_roi=regions[0])
-        else:
-            self.model.update_parameters(reference_rois=regions)
+        previous = {key: getattr(self.model.parameters, key) for key in ("device_roi", "reference_rois")}
+        try:
+            if role == "device":
+                if len(regions) > 1:
+                    report(self.status, "draw one region for the device; the first one is used", error=False)
+                self.model.update_parameters(device_roi=regions[0])
+            else:
+                self.model.update_parameters(reference_rois=regions)
+        except InputError as error:
+            report(self.status, str(error))
+            return
         if self.apply():
             self.selection_layer().data = []  # used: clear it for the next selection
         else:  # keep the drawing and the earlier choice
@@ -107,7 +116,7 @@ class ConstellationWidget(QWidget):
     def apply(self) -> bool:
         """Link and assign roles as the analysis will, and show the tracks coloured by role."""
         try:
-            result, _ = self.model.analyze()
+            result = self.model.analyze()
         except InputError as error:
             report(self.status, str(error))
             return False

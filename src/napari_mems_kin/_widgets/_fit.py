@@ -2,24 +2,25 @@
 
 from __future__ import annotations
 
-from dataclasses import fields
-
 import numpy as np
 import pandas as pd
-from magicgui.widgets import ComboBox, Container, Label, PushButton, SpinBox
+from magicgui.widgets import Container, Label, PushButton
 from napari.layers import Points, Shapes
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..errors import InputError
-from ..detect import DetectionParameters
-from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, LocalizeParameters, _split_options, iter_batches
+from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, frame_range, iter_batches
+from ..parameters import Parameters
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
                       layer_pixel_size_nm, report)
 from ._detect import roi_rectangles
+from ._controls import ParameterControls
 from ._model import get_model
 
 POINTS_LAYER = "fits"
 FIT_ROI_LAYER = "fit ROIs"
+#: the parameters this widget shows: Steps 2-3
+PARAMETER_NAMES = tuple(Parameters.names_for_widget("fit"))
 STATUS_COLOURS = {"converged": (0.2, 0.9, 0.3, 1.0), "flagged": (1.0, 0.65, 0.0, 1.0), "failed": (1.0, 0.2, 0.2, 1.0)}
 
 
@@ -51,15 +52,12 @@ class FitWidget(QWidget):
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
         self.layer = layer_chooser(napari_viewer)
-        self.estimator = ComboBox(label="estimator", choices=["lsq", "wlsq", "mle"], value="lsq")
-        self.psf = ComboBox(label="PSF", choices=["gaussian", "integrated"], value="gaussian")
-        self.first = SpinBox(label="first frame", value=0, min=0, max=10**7)
-        self.last = SpinBox(label="last frame (0: all)", value=0, min=0, max=10**7)
+        self.status = Label(value="")
+        self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.run_button = PushButton(text="Fit")
         self.cancel_button = PushButton(text="Cancel", enabled=False)
-        self.status = Label(value="")
-        self.controls = Container(widgets=[self.layer, self.estimator, self.psf, self.first, self.last,
-                                           self.run_button, self.cancel_button, self.status])
+        self.controls = Container(widgets=[self.layer, self.parameters.container, self.run_button,
+                                           self.cancel_button, self.status])
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addStretch()
@@ -68,21 +66,6 @@ class FitWidget(QWidget):
         self.run_button.changed.connect(self.start)
         self.cancel_button.changed.connect(self.cancel)
         napari_viewer.dims.events.current_step.connect(self.show_frame_rois)
-        self.model.changed.connect(self._model_changed)
-
-    def _model_changed(self, part: str) -> None:
-        if part == "loaded":  # loaded parameters show in the controls
-            values = self.model.parameters
-            self.estimator.value = values.get("estimator", self.estimator.value)
-            self.psf.value = values.get("psf", self.psf.value)
-
-    def _options(self, n_frames: int) -> dict:
-        localize_names = {f.name for cls in (DetectionParameters, LocalizeParameters) for f in fields(cls)}
-        options = {key: value for key, value in self.model.parameters.items() if key in localize_names}
-        last = self.last.value or n_frames
-        if not 0 <= self.first.value < last <= n_frames:
-            raise InputError(f"frames {self.first.value} to {last}: give 0 <= first < last <= {n_frames}")
-        return {**options, "estimator": self.estimator.value, "psf": self.psf.value, "frames": (self.first.value, last)}
 
     def start(self, *_) -> None:
         """Start the fit in a worker thread; layers are touched only when it reports back."""
@@ -92,21 +75,20 @@ class FitWidget(QWidget):
             return
         try:
             layer = chosen_layer(self.viewer, self.layer)
-            frames = layer_frames(layer, self.model.parameters.get("channel", "auto"))
-            options = self._options(frames.shape[0])
-            detection, settings = _split_options(options)
+            params = self.model.parameters
+            if params.pixel_size_nm is None and layer_pixel_size_nm(layer):
+                self.model.update_parameters(pixel_size_nm=layer_pixel_size_nm(layer))
+                params = self.model.parameters
+            frames = layer_frames(layer, params.channel)
+            indices = frame_range(frames.shape[0], params.frames)
         except InputError as error:
             report(self.status, str(error))
             return
-        pixel = self.model.pixel_size_nm or layer_pixel_size_nm(layer)
-        self.model.pixel_size_nm = pixel
-        indices = range(*options["frames"])
-        n_batches = -(-len(indices) // settings.batch_frames)
+        n_batches = -(-len(indices) // params.batch_frames)
         self._tables = []
         self._layer_name, self._n_frames = layer.name, frames.shape[0]
-        self.model.update_parameters(estimator=settings.estimator, psf=settings.psf, frames=list(options["frames"]))
         self._failed = False
-        self.worker = create_worker(_batches, frames, indices, detection, settings, pixel,
+        self.worker = create_worker(_batches, frames, indices, params,
                                     _progress={"total": n_batches, "desc": "fitting"},
                                     _connect={"yielded": self._tables.append, "errored": self._errored,
                                               "finished": self._finished})

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
 from magicgui.widgets import CheckBox, Container, Label, PushButton
 from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
 from matplotlib.figure import Figure
 from qtpy.QtCore import Qt
 from qtpy.QtWidgets import QAbstractItemView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
-from ..fit import model_image
+from ..localize import fit_images
 from ._common import image_placement, layer_frames, report
 from ._model import get_model
 
@@ -24,7 +23,14 @@ class _NumberItem(QTableWidgetItem):
 
 
 class InspectorWidget(QWidget):
-    """Browse fits (flagged ones by default), look at one, exclude it or include it again."""
+    """Browse fits (flagged ones by default), look at one, exclude it or include it again.
+
+    The excluded fits are the parameter ``excluded_fits`` (by frame and ROI), saved with the
+    others and re-applied by ``analyze --params``.
+    """
+
+    #: the parameters this widget sets
+    parameter_names = ("excluded_fits",)
 
     def __init__(self, napari_viewer) -> None:
         super().__init__()
@@ -104,7 +110,7 @@ class InspectorWidget(QWidget):
             report(self.status, "the image layer of these fits is gone; its ROIs cannot be shown")
             return
         layer = self.viewer.layers[name]
-        frames = layer_frames(layer, self.model.parameters.get("channel", "auto"))
+        frames = layer_frames(layer, self.model.parameters.channel)
         frame = int(fit["frame"])
         if layer.data.ndim > (3 if layer.rgb else 2):
             self.viewer.dims.set_current_step(0, frame)
@@ -113,15 +119,7 @@ class InspectorWidget(QWidget):
         camera = self.viewer.scene.camera if hasattr(self.viewer, "scene") else self.viewer.camera
         camera.center = (0.0, (fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * sy + ty,
                          (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * sx + tx)
-        raw = np.asarray(frames[frame][int(fit["roi_y0"]):int(fit["roi_y1"]), int(fit["roi_x0"]):int(fit["roi_x1"])])
-        offset = self.model.parameters.get("camera_offset_adu", 0.0)
-        gain = self.model.parameters.get("camera_gain_adu_per_photon", 1.0)
-        data = (raw.astype(np.float64) - offset) / gain
-        params = (fit["amplitude"], fit["sigma_px"], fit["x_px"] - fit["roi_x0"], fit["y_px"] - fit["roi_y0"],
-                  fit["offset"])
-        fitted = model_image(params, data.shape, self.model.parameters.get("psf", "gaussian")) \
-            if np.all(np.isfinite(params)) else np.full(data.shape, np.nan)
-        self.images = {"data": data, "model": fitted, "residual": data - fitted}
+        self.images = fit_images(frames[frame], fit, self.model.parameters)
         for axes, (title, image) in zip(self.axes, self.images.items()):
             axes.clear()
             axes.imshow(image, cmap="gray" if title != "residual" else "RdBu_r")

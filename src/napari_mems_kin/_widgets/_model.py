@@ -1,12 +1,15 @@
-"""The analysis state one viewer's widgets share: parameters, localizations, exclusions, result.
+"""The analysis state one viewer's widgets share: parameters, localizations, result.
 
 Widgets observe ``changed`` (emitted with the part that changed: ``"parameters"``,
-``"loaded"`` (parameters read from a file), ``"localizations"``, ``"exclusions"`` or ``"result"``). Parameters use the names of
-``napari-mems-kin analyze --params``, so a saved file re-runs the session headless.
+``"loaded"`` (parameters read from a file), ``"localizations"``, ``"exclusions"`` or
+``"result"``). The parameters are one :class:`~napari_mems_kin.parameters.Parameters`, the
+same object ``napari-mems-kin analyze --params`` reads, so a saved file re-runs the session
+headless; the fits excluded in the inspector are its ``excluded_fits``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import weakref
 from pathlib import Path
@@ -16,6 +19,10 @@ import pandas as pd
 from psygnal import Signal
 
 from ..errors import InputError
+from ..io import atomic_write_text
+from ..localize import frame_range
+from ..parameters import Parameters, read_parameter_file
+from ..pipeline import analyze_localizations, fit_key
 
 _MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -25,17 +32,14 @@ class AnalysisModel:
 
     Attributes
     ----------
-    parameters : dict
-        Localization and analysis options by their Python names (see ``analyze``).
-    pixel_size_nm : float or None
+    parameters : Parameters
+        Every parameter of the measurement (replaced, never mutated).
     image_layer : str or None
         Name of the image layer analysed.
     n_frames : int
         Frames of that layer.
     localizations : DataFrame or None
         The localization table of the last fit.
-    excluded : set of int
-        Row labels of ``localizations`` the user excluded.
     result : Result or None
         The last analysis.
     """
@@ -43,107 +47,84 @@ class AnalysisModel:
     changed = Signal(str)
 
     def __init__(self) -> None:
-        self.parameters: dict = {}
-        self.pixel_size_nm: float | None = None
+        self.parameters = Parameters()
         self.image_layer: str | None = None
         self.n_frames: int = 0
         self.localizations: pd.DataFrame | None = None
-        self.excluded: set[int] = set()
         self.result = None
 
-    def update_parameters(self, **values) -> None:
-        self.parameters.update(values)
+    @property
+    def pixel_size_nm(self) -> float | None:
+        return self.parameters.pixel_size_nm
+
+    def update_parameters(self, **changes) -> None:
+        """Replace some parameters (checked; an InputError leaves the model as it was)."""
+        self.parameters = dataclasses.replace(self.parameters, **changes)
         self.changed.emit("parameters")
 
     def set_localizations(self, table: pd.DataFrame, image_layer: str, n_frames: int) -> None:
         self.localizations = table.reset_index(drop=True)
         self.image_layer = image_layer
         self.n_frames = n_frames
-        self.excluded = set()
         self.result = None
         self.changed.emit("localizations")
 
-    def set_excluded(self, row: int, excluded: bool) -> None:
-        (self.excluded.add if excluded else self.excluded.discard)(int(row))
-        self.changed.emit("exclusions")
+    @property
+    def excluded(self) -> set[int]:
+        """Row labels of ``localizations`` whose fit is among the excluded fits."""
+        if self.localizations is None or not self.parameters.excluded_fits:
+            return set()
+        wanted = set(self.parameters.excluded_fits)
+        return {label for label, key in zip(self.localizations.index, fit_key(self.localizations)) if key in wanted}
 
-    def table_for_analysis(self) -> pd.DataFrame:
-        """The localizations with excluded fits marked ``excluded`` (kept, never dropped)."""
-        if self.localizations is None:
-            raise InputError("no localizations yet: run the Fit widget first")
-        table = self.localizations.copy()
-        if self.excluded:
-            rows = table.index.isin(list(self.excluded))
-            table.loc[rows, "status"] = "excluded"
-        return table
+    def set_excluded(self, row: int, excluded: bool) -> None:
+        """Exclude the fit in row ``row`` of ``localizations`` (or include it again)."""
+        key = fit_key(self.localizations.loc[[row]])[0]
+        keys = set(self.parameters.excluded_fits)
+        (keys.add if excluded else keys.discard)(key)
+        self.parameters = dataclasses.replace(self.parameters, excluded_fits=tuple(keys))
+        self.changed.emit("exclusions")
 
     def analyze(self, **overrides):
         """The kinematics of ``analyze`` on the fits, with the model's parameters and ``overrides``.
 
-        Returns the Result and the options used. Raises InputError for missing fits or pixel
-        size, or for what ``analyze`` refuses.
+        Returns the Result. Raises InputError for missing fits or pixel size, or for what
+        ``analyze`` refuses.
         """
-        from ..analyze import analyze_localizations, option_names
-
-        table = self.table_for_analysis()
-        if not self.pixel_size_nm:
+        if self.localizations is None:
+            raise InputError("no localizations yet: run the Fit widget first")
+        params = dataclasses.replace(self.parameters, **overrides)
+        if params.pixel_size_nm is None:
             raise InputError("the pixel size is unknown: set it in the Detect widget")
-        known = option_names()
-        options = {k: v for k, v in {**self.parameters, **overrides}.items() if k in known}
-        frames = options.get("frames") or (0, self.n_frames)
-        result = analyze_localizations(table, self.pixel_size_nm, np.arange(*frames),
-                                       source=self.image_layer or "<layer>", **options)
-        return result, options
+        frame_index = np.asarray(frame_range(self.n_frames, params.frames))
+        options = {k: v for k, v in dataclasses.asdict(params).items() if k != "pixel_size_nm"}
+        return analyze_localizations(self.localizations, params.pixel_size_nm, frame_index,
+                                     source=self.image_layer or "<layer>", **options)
 
     def set_result(self, result) -> None:
         self.result = result
         self.changed.emit("result")
 
     def save_parameters(self, path: str | Path) -> None:
-        """Write the parameters as JSON for ``napari-mems-kin analyze --params``."""
-        values = {**self.parameters}
-        if self.pixel_size_nm:
-            values["pixel_size_nm"] = self.pixel_size_nm
-        Path(path).write_text(json.dumps(_plain(values), indent=2) + "\n")
+        """Write every parameter as JSON for ``napari-mems-kin analyze --params`` (atomically)."""
+        atomic_write_text(path, json.dumps(self.parameters.to_dict(), indent=2) + "\n")
 
     def load_parameters(self, path: str | Path) -> None:
         """Read parameters saved by :meth:`save_parameters` (or a ``summary.json``).
 
-        Everything is checked as ``analyze`` checks it before anything is taken over.
+        As ``--params`` does, the file's values replace the defaults; a file without a pixel
+        size keeps the one in use. Everything is checked before anything is taken over.
 
         Raises
         ------
         InputError
-            For an unreadable file or a value ``analyze`` would refuse.
+            For an unreadable file, an unknown key, or a value of the wrong type or range.
         """
-        from ..analyze import _split, read_parameter_file
-
         values = read_parameter_file(path)
-        pixel = values.pop("pixel_size_nm", None)
-        try:
-            pixel = None if pixel is None else float(pixel)
-        except (TypeError, ValueError):
-            raise InputError(f"{path}: pixel_size_nm {pixel!r} is not a number") from None
-        if pixel is not None and not pixel > 0:
-            raise InputError(f"{path}: pixel_size_nm must be a positive number of nm")
-        try:
-            _split(dict(values))
-        except (TypeError, ValueError) as error:  # InputError is a ValueError
-            raise InputError(f"{path}: {error}") from None
-        if pixel:
-            self.pixel_size_nm = pixel
-        self.parameters.update(values)
+        if values.get("pixel_size_nm") is None:
+            values["pixel_size_nm"] = self.parameters.pixel_size_nm
+        self.parameters = Parameters.from_mapping(values, where=str(path))
         self.changed.emit("loaded")
-
-
-def _plain(value):
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 def get_model(viewer) -> AnalysisModel:

@@ -4,17 +4,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-from magicgui.widgets import CheckBox, ComboBox, Container, FileEdit, FloatSpinBox, Label, PushButton, SpinBox
+from magicgui.widgets import CheckBox, Container, FileEdit, Label, PushButton
 from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
 from matplotlib.figure import Figure
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
-from ..analysis import path_length_nm
-from ..analyze import check_output_folder
 from ..errors import InputError
+from ..figures import draw_orientation, draw_step_histogram, draw_step_series, draw_trajectory
+from ..parameters import Parameters
 from ._common import report, show_tracks
+from ._controls import ParameterControls
 from ._model import get_model
+
+#: the parameters this widget shows: tracks, steps and statistics
+PARAMETER_NAMES = tuple(Parameters.names_for_widget("trajectory"))
 
 SUMMARY_LINES = [
     ("sigma_x_nm", "σx", "nm"), ("sigma_y_nm", "σy", "nm"), ("displacement_uncertainty_nm", "displacement unc.", "nm"),
@@ -41,9 +44,8 @@ class TrajectoryWidget(QWidget):
         super().__init__()
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
-        self.frames_per_position = SpinBox(label="frames per position", value=2, min=1, max=100)
-        self.phase = ComboBox(label="phase", choices=["auto", "0", "1", "2", "3"], value="auto")
-        self.max_link = FloatSpinBox(label="max link distance (nm)", value=500.0, min=1.0, max=1e5)
+        self.status = Label(value="")
+        self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.run_button = PushButton(text="Analyze")
         self.folder = FileEdit(label="export to", mode="d")
         self.overwrite = CheckBox(text="replace earlier results there", value=False)
@@ -52,8 +54,7 @@ class TrajectoryWidget(QWidget):
         self.save_button = PushButton(text="Save parameters")
         self.load_button = PushButton(text="Load parameters")
         self.summary = Label(value="")
-        self.status = Label(value="")
-        self.controls = Container(widgets=[self.frames_per_position, self.phase, self.max_link, self.run_button,
+        self.controls = Container(widgets=[self.parameters.container, self.run_button,
                                            self.summary, self.folder, self.overwrite, self.export_button,
                                            self.parameter_file, self.save_button, self.load_button, self.status])
         self.colours = _napari_colours()
@@ -72,13 +73,7 @@ class TrajectoryWidget(QWidget):
         self.model.changed.connect(self._model_changed)
 
     def _model_changed(self, part: str) -> None:
-        if part == "loaded":
-            values = self.model.parameters
-            self.frames_per_position.value = int(values.get("frames_per_position", self.frames_per_position.value))
-            phase = str(values.get("phase", "auto"))
-            self.phase.value = phase if phase in self.phase.choices else "auto"
-            self.max_link.value = float(values.get("max_link_distance_nm", self.max_link.value))
-        elif part == "exclusions" and self.model.result is not None:
+        if part == "exclusions" and self.model.result is not None:
             self.run()  # an excluded or re-included fit updates the analysis
         elif part == "result" and self.model.result is not None:
             self.show(self.model.result)
@@ -95,19 +90,12 @@ class TrajectoryWidget(QWidget):
             axes.yaxis.label.set_color(text)
             axes.title.set_color(text)
 
-    def options(self) -> dict:
-        """The analysis settings of this widget's controls."""
-        phase = self.phase.value
-        return {"frames_per_position": self.frames_per_position.value,
-                "phase": "auto" if phase == "auto" else int(phase), "max_link_distance_nm": self.max_link.value}
-
     def run(self, *_) -> None:
         try:
-            result, _ = self.model.analyze(**self.options())
+            result = self.model.analyze()
         except InputError as error:
             report(self.status, str(error))
             return
-        self.model.update_parameters(**self.options())
         for message in result.messages:
             report(self.status, message, error=False)
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
@@ -121,32 +109,18 @@ class TrajectoryWidget(QWidget):
         show_tracks(self.viewer, result, self.model.image_layer)
 
     def plot(self, result) -> None:
-        poses, steps = result.poses, result.steps
-        step, rest = steps[steps["kind"] == "step"], steps[steps["kind"] == "rest"]
-        trajectory, orientation, histogram, series = self.axes.flat
+        """The trajectory, orientation, step sizes and step series, drawn as the saved figures are."""
         for axes in self.axes.flat:
             axes.clear()
         self._style()
-        at_step = np.isin(poses["frame"], step["frame_b"])
-        trajectory.plot(poses["x_nm"] / 1000, poses["y_nm"] / 1000, "-", lw=0.5, color="0.6")
-        trajectory.plot(poses["x_nm"][at_step] / 1000, poses["y_nm"][at_step] / 1000, ".", ms=3, label="after a step")
-        trajectory.plot(poses["x_nm"][~at_step] / 1000, poses["y_nm"][~at_step] / 1000, ".", ms=2, label="rest")
-        trajectory.invert_yaxis()
-        trajectory.set(xlabel="x (µm)", ylabel="y (µm)", title="trajectory")
-        orientation.plot(path_length_nm(poses, steps) / 1000, poses["theta_urad"], ".", ms=2)
-        orientation.set(xlabel="path (µm)", ylabel="θ (µrad)", title="orientation")
-        histogram.hist(step["distance_nm"].dropna(), bins=30)
-        histogram.set(xlabel="step (nm)", ylabel="count", title="step sizes")
-        series.plot(step["interval"], step["distance_nm"], ".", ms=2, label="steps")
-        series.plot(rest["interval"], rest["distance_nm"], ".", ms=2, color="0.6", label="rests")
-        band = result.summary.get("displacement_uncertainty_nm")
-        if band is not None and np.isfinite(band):
-            series.axhspan(0, band, alpha=0.3, color="tab:orange")
-        series.set(xlabel="interval", ylabel="displacement (nm)", title="step series")
-        for axes in self.axes.flat:
+        for axes, draw in zip(self.axes.flat, (draw_trajectory, draw_orientation, draw_step_histogram,
+                                               draw_step_series)):
+            draw(axes, result)
             axes.title.set_fontsize(8)
             axes.xaxis.label.set_fontsize(7)
             axes.yaxis.label.set_fontsize(7)
+            if axes.get_legend() is not None:
+                axes.legend(fontsize=6, loc="best")
         self.canvas.draw_idle()
 
     def export(self, *_) -> None:
@@ -160,7 +134,6 @@ class TrajectoryWidget(QWidget):
             report(self.status, "choose a folder to export to first")
             return
         try:
-            check_output_folder(folder, self.overwrite.value)
             result.save(folder, force=self.overwrite.value)
         except (InputError, OSError) as error:
             report(self.status, str(error))
@@ -182,7 +155,6 @@ class TrajectoryWidget(QWidget):
         if path.exists() and not self.overwrite.value:
             report(self.status, f"{path} exists; tick 'replace earlier results' to overwrite it")
             return
-        self.model.update_parameters(**self.options())
         try:
             self.model.save_parameters(path)
         except OSError as error:

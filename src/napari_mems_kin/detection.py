@@ -18,59 +18,11 @@ import numpy as np
 import numba
 
 from .errors import InputError
+from .parameters import Parameters
 
-__all__ = ["DetectionParameters", "FrameDetection", "detect_frame", "frame_levels"]
+__all__ = ["FrameDetection", "detect_frame", "frame_levels", "native_frame", "threshold"]
 
-
-@dataclass(frozen=True)
-class DetectionParameters:
-    """Parameters of Step 1.
-
-    Attributes
-    ----------
-    k : float
-        Threshold constant, ``t = b + (m - b) / k`` (the paper's k = 4).
-    min_area : int
-        Area opening: keep connected components of at least this many pixels.
-    connectivity : {4, 8}
-        Neighbourhood of the connected components.
-    background : {"median", "mean", "mode"}
-        How the background ``b`` of a frame is estimated.
-    absolute_threshold : float or None
-        Use this threshold (in the frame's units) instead of ``b + (m - b) / k``.
-    margin_px : int
-        Pixels added around each bounding box (clipped at the frame edge).
-    exclude_edge : bool
-        Drop ROIs whose component touches the frame edge (otherwise they are kept and flagged).
-    hot_pixel_factor : float or None
-        A pixel that stands more than this many times higher above ``b`` than the brightest of
-        its 8 neighbours is a hot pixel (a camera defect, not a PSF, whose neighbours are at
-        least ~60 % of its peak even at sigma = 1 px): it does not set the maximum ``m``, which
-        would otherwise lift the threshold above every particle. None keeps the plain maximum.
-    """
-
-    k: float = 4.0
-    min_area: int = 9
-    connectivity: int = 8
-    background: str = "median"
-    absolute_threshold: float | None = None
-    margin_px: int = 0
-    exclude_edge: bool = False
-    hot_pixel_factor: float | None = 4.0
-
-    def __post_init__(self) -> None:
-        if not self.k > 0:
-            raise InputError(f"k = {self.k}: the threshold constant must be positive (the paper uses 4)")
-        if self.min_area < 1:
-            raise InputError(f"min_area = {self.min_area}: keep components of at least 1 pixel")
-        if self.connectivity not in (4, 8):
-            raise InputError(f"connectivity = {self.connectivity}: choose 4 or 8")
-        if self.background not in ("median", "mean", "mode"):
-            raise InputError(f"background = {self.background!r}: choose median, mean or mode")
-        if self.margin_px < 0:
-            raise InputError(f"margin_px = {self.margin_px}: must be 0 or more")
-        if self.hot_pixel_factor is not None and not self.hot_pixel_factor > 1:
-            raise InputError(f"hot_pixel_factor = {self.hot_pixel_factor}: give a factor above 1, or None")
+DEFAULTS = Parameters()
 
 
 @dataclass(frozen=True)
@@ -122,7 +74,18 @@ def _mode(frame: np.ndarray) -> float:
     return float(0.5 * (edges[peak] + edges[peak + 1]))
 
 
-def frame_levels(frame: np.ndarray, params: DetectionParameters = DetectionParameters()) -> tuple[float, float, float]:
+def threshold(background: float, maximum: float, params: Parameters) -> float:
+    """The threshold ``t = b + (m - b) / k`` (or the absolute threshold, when one is given).
+
+    The paper prints ``t = k(m - b) + b`` with k = 4, which lies above the image maximum; we read
+    it as a quarter of the way from the background ``b`` to the peak ``m``.
+    """
+    if params.absolute_threshold is not None:
+        return float(params.absolute_threshold)
+    return background + (maximum - background) / params.k
+
+
+def frame_levels(frame: np.ndarray, params: Parameters = DEFAULTS) -> tuple[float, float, float]:
     """Background ``b``, maximum ``m`` and threshold ``t`` of a frame (Y, X), float64."""
     finite = frame[np.isfinite(frame)] if not np.all(np.isfinite(frame)) else frame
     if finite.size == 0:
@@ -134,8 +97,7 @@ def frame_levels(frame: np.ndarray, params: DetectionParameters = DetectionParam
     else:
         b = _mode(finite)
     m = float(np.max(finite))
-    t = float(params.absolute_threshold) if params.absolute_threshold is not None else b + (m - b) / params.k
-    return b, m, t
+    return b, m, threshold(b, m, params)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -252,7 +214,7 @@ def _histogram_median_max(raw, lowest, n_bins):
 @numba.njit(nogil=True, cache=True)
 def _maximum_without_hot_pixels(raw, offset, gain, background, factor):
     """The frame's maximum (converted units) over pixels that are not hot (see
-    ``DetectionParameters.hot_pixel_factor``); one pass, checking neighbours only of pixels
+    ``Parameters.hot_pixel_factor``); one pass, checking neighbours only of pixels
     above the running maximum."""
     h, w = raw.shape
     best = -np.inf
@@ -273,7 +235,7 @@ def _maximum_without_hot_pixels(raw, offset, gain, background, factor):
     return best
 
 
-def _kernel_frame(raw: np.ndarray) -> np.ndarray:
+def native_frame(raw: np.ndarray) -> np.ndarray:
     """``raw`` as an array numba compiles for: native byte order, no bool or float16."""
     frame = np.asarray(raw)
     if frame.dtype == bool:
@@ -286,7 +248,7 @@ def _kernel_frame(raw: np.ndarray) -> np.ndarray:
 
 
 def _raw_levels(raw: np.ndarray, offset: float, gain: float,
-                params: DetectionParameters) -> tuple[float, float, float]:
+                params: Parameters) -> tuple[float, float, float]:
     """``frame_levels`` of ``(raw - offset) / gain`` without converting the whole frame.
 
     The median of an integer frame of modest range comes from a histogram (exact, and several
@@ -297,39 +259,37 @@ def _raw_levels(raw: np.ndarray, offset: float, gain: float,
         if highest - lowest < 1 << 20:
             b_raw, m_raw = _histogram_median_max(raw, lowest, highest - lowest + 1)
             b, m = (b_raw - offset) / gain, (m_raw - offset) / gain
-            t = float(params.absolute_threshold) if params.absolute_threshold is not None else b + (m - b) / params.k
-            return b, m, t
+            return b, m, threshold(b, m, params)
     return frame_levels((np.asarray(raw, dtype=np.float64) - offset) / gain, params)
 
 
-def detect_frame(frame: np.ndarray, params: DetectionParameters = DetectionParameters(),
-                 offset_adu: float = 0.0, gain_adu_per_photon: float = 1.0) -> FrameDetection:
+def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetection:
     """Step 1 on one frame.
 
     Parameters
     ----------
     frame : ndarray, (Y, X)
-        Pixel values, any numeric dtype; detection runs on ``(frame - offset_adu) /
-        gain_adu_per_photon`` in float64. Non-finite pixels never enter the mask.
-    params : DetectionParameters
-    offset_adu, gain_adu_per_photon : float
-        Camera offset and gain; the levels ``b, m, t`` are reported in the converted units.
+        Pixel values, any numeric dtype; detection runs on the frame in photons, float64.
+        Non-finite pixels never enter the mask.
+    params : Parameters
+        Its detection fields, and the camera offset and gain: the levels ``b, m, t`` are
+        reported in photons, ``(ADU - camera_offset_adu) / camera_gain_adu_per_photon``.
 
     Returns
     -------
     FrameDetection
         An all-constant frame, or one with nothing above threshold, gives no ROIs.
     """
-    raw = _kernel_frame(frame)
+    raw = native_frame(frame)
     if raw.ndim != 2:
         raise InputError(f"detect_frame takes one frame (Y, X); this array has shape {raw.shape}")
-    offset, gain = float(offset_adu), float(gain_adu_per_photon)
+    offset, gain = params.camera_offset_adu, params.camera_gain_adu_per_photon
     b, m, t = _raw_levels(raw, offset, gain, params)
     if params.hot_pixel_factor is not None and np.isfinite(m) and m > b:
         m_clean = _maximum_without_hot_pixels(raw, offset, gain, b, params.hot_pixel_factor)
         if m_clean < m:
             m = m_clean
-            t = float(params.absolute_threshold) if params.absolute_threshold is not None else b + (m - b) / params.k
+            t = threshold(b, m, params)
     height, width = raw.shape
     empty_labels = np.zeros(raw.shape, np.int32)
     empty = FrameDetection(b, m, t, np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0, bool),

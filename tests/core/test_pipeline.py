@@ -1,4 +1,4 @@
-"""The whole measurement against the simulator's truth: registration, steps, uncertainties."""
+"""The pipeline end to end against the simulator's truth: registration, steps, uncertainties."""
 
 import json
 
@@ -6,12 +6,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from napari_mems_kin import InputError, localization_precision, simulate
-from napari_mems_kin.analysis import STEP_COLUMNS, summarize, uncertainty
+from napari_mems_kin import localization_precision, simulate
+from napari_mems_kin.steps import STEP_COLUMNS
+from napari_mems_kin.uncertainty import summarize
 from napari_mems_kin import analyze
-from napari_mems_kin.analyze import RESULT_LOCALIZATION_COLUMNS
+from napari_mems_kin.results import RESULT_LOCALIZATION_COLUMNS
 from napari_mems_kin.cli import main
-from napari_mems_kin.kinematics import POSE_COLUMNS, rigid_icp
+from napari_mems_kin.registration import POSE_COLUMNS
 
 PIXEL_NM = 46.82
 SIGMA_LOC = localization_precision(160.0, PIXEL_NM, 257000.0, 15.0)
@@ -28,31 +29,17 @@ def step_errors(result, truth):
     return d.to_numpy()
 
 
+
 def r_rms_nm(truth):
     return float(np.sqrt(np.mean(np.sum(truth.body_nm**2, axis=1))))
 
-
-def test_paper_uncertainty_numbers():
-    displacement, rotation = uncertainty(0.91, 0.94, 70.7)
-    assert displacement == pytest.approx(1.85, abs=0.005)
-    assert rotation == pytest.approx(100.0, abs=0.05)
-
-
-def test_icp_recovers_a_rotation_with_shuffled_points():
-    rng = np.random.default_rng(0)
-    source = rng.normal(size=(10, 2)) * 5000
-    source -= source.mean(axis=0)
-    angle = 1234e-6
-    c, s = np.cos(angle), np.sin(angle)
-    target = source @ np.array([[c, s], [-s, c]])
-    theta, residual = rigid_icp(source, target[rng.permutation(10)])
-    assert theta == pytest.approx(angle, abs=1e-12) and residual < 1e-9
 
 
 @pytest.fixture(scope="module")
 def quiet_run():
     stack, truth = simulate("paper", n_positions=150, seed=21, **QUIET)
     return analyze(stack, pixel_size_nm=PIXEL_NM, margin_px=4), truth
+
 
 
 def test_registration_adds_no_error_of_its_own(quiet_run):
@@ -72,6 +59,7 @@ def test_registration_adds_no_error_of_its_own(quiet_run):
     assert result.poses["residual_nm"].max() < 5 * SIGMA_LOC
 
 
+
 def test_paper_preset_with_jitter_and_transients():
     stack, truth = simulate("paper", n_positions=200, seed=5)
     result = analyze(stack, pixel_size_nm=PIXEL_NM)
@@ -86,6 +74,7 @@ def test_paper_preset_with_jitter_and_transients():
     found = pd.DataFrame(result.summary["transients"])
     for planted in truth.transients.itertuples():
         assert (np.abs(found["start_step"] - planted.start_interval_step) <= 2).any(), (planted, found)
+
 
 
 def test_drift_is_removed_with_reference_particles():
@@ -105,6 +94,7 @@ def test_drift_is_removed_with_reference_particles():
     assert np.sqrt(np.mean((drift - (camera - camera[0])) ** 2)) < 1.0
 
 
+
 def test_bleaching_particle_and_rgb_input():
     stack, truth = simulate("paper", n_positions=60, seed=3, bleach_particles=(2,), bleach_start_frame=30,
                             bleach_time_constant_frames=3.0, rgb=True, **QUIET)
@@ -114,6 +104,7 @@ def test_bleaching_particle_and_rgb_input():
     errors = step_errors(result, truth)
     predicted = SIGMA_LOC * np.sqrt(2 / 9) * 1.18  # nine particles left; literal ROIs are ~18 % above eq. (1)
     assert np.sqrt(np.mean(errors[:, :2] ** 2)) < 1.2 * predicted
+
 
 
 def test_one_device_particle_and_frames_without_device():
@@ -133,48 +124,6 @@ def test_one_device_particle_and_frames_without_device():
     assert result.summary["n_frames_without_pose"] == 2
     assert np.isfinite(result.summary["sigma_x_nm"]) and np.isfinite(result.summary["curvature_rad_per_mm"])
 
-
-def test_inconsistent_frames_per_position_and_bad_options():
-    stack, _ = simulate("paper", n_positions=30, seed=6, **QUIET)
-    with pytest.raises(InputError, match="frames-per-position 3 does not match.*2 frames per position"):
-        analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=3)
-    with pytest.raises(InputError, match="pixel size"):
-        analyze(stack)
-    with pytest.raises(InputError, match="--phase"):
-        analyze(stack, pixel_size_nm=PIXEL_NM, phase=5)
-    with pytest.raises(InputError, match="unknown analyze option"):
-        analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_positon=2)
-    with pytest.raises(InputError, match="--phase 1 does not match.*--phase 0"):
-        analyze(stack, pixel_size_nm=PIXEL_NM, phase=1)
-    with pytest.raises(InputError, match="whole number"):
-        analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.5)
-    assert analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.0, phase=0.0).summary["n_steps"] == 29
-    one_each = analyze(stack[::2], pixel_size_nm=PIXEL_NM, frames_per_position=1)
-    assert one_each.summary["n_rests"] == 0 and any("no rest pairs" in m for m in one_each.messages)
-    late = stack.copy()
-    late[10:] = np.median(stack[0]).astype(stack.dtype)
-    with pytest.raises(InputError, match="found in 10 of 60 frames"):
-        analyze(late, pixel_size_nm=PIXEL_NM)
-
-
-def test_automatic_roles_survive_drift():
-    """References move with the stage drift too: roles come from rigid co-motion, not distance moved."""
-    stack, truth = simulate("small", n_positions=30, seed=2, n_reference=4, drift_nm_per_frame=(3, -2))
-    result = analyze(stack, pixel_size_nm=PIXEL_NM)
-    assert result.summary["n_device_particles"] == 6 and result.summary["n_reference_particles"] == 4
-    true_mean = truth.steps.loc[truth.steps["kind"] == "step", "distance_nm"].mean()
-    assert result.summary["step_mean_nm"] == pytest.approx(true_mean, abs=1.0)
-
-
-def test_compare_command_refuses_what_is_not_a_steps_table(tmp_path, capsys):
-    (tmp_path / "a").mkdir()
-    (tmp_path / "b").mkdir()
-    (tmp_path / "a" / "steps.csv").write_text("")
-    (tmp_path / "b" / "steps.csv").write_text("x,y\n1,2\n")
-    for folders in (["a", "b"], ["b", "b"]):
-        assert main(["compare", *(str(tmp_path / f) for f in folders)]) == 2
-        assert capsys.readouterr().err.count("\n") == 1
-    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--first-n", "0"]) == 2
 
 
 def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_path, capsys):
@@ -211,6 +160,7 @@ def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_
                  "--params", str(out / "summary.json"), "--first-n", "5", "--no-figures"]) == 0
     rerun = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert rerun["first_n"] == 5 and rerun["step_mean_nm"] == pytest.approx(summary["step_mean_nm"])
+
 
 
 def test_roles_from_rectangles_compare_and_pixel_size_uncertainty():

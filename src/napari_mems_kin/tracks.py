@@ -1,31 +1,21 @@
-"""From localizations to the device's trajectory: tracks, roles and registration (section II-C).
+"""Tracks and roles: localizations linked frame to frame, and which tracks are the device.
 
 Localizations are linked into particle tracks frame to frame (the motion between frames is far
 below the particle spacing). Tracks that move together are the ``device`` constellation; tracks
-that stay put are ``reference`` particles on the substrate. Per frame, the device pose relative
-to its first frame is the centroid (translation) and an ICP rotation of the centred point
-clouds, using only particles present in both frames so that a missing particle does not shift
-the centroid. Reference particles, when there are any, are registered the same way and their
-rigid motion (stage drift and vibration) is removed from the device's positions first.
+that stay put are ``reference`` particles on the substrate.
 
-Positions are in nm throughout; angles in radians inside, micro-radians in the tables.
+Positions are in nm throughout (pixels where a name says ``_px``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
 
 from .errors import InputError
 
-__all__ = ["POSE_COLUMNS", "assign_roles", "link_tracks", "register", "rigid_groups", "rigid_icp", "track_array"]
-
-POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
-                "drift_y_nm", "drift_theta_urad"]
+__all__ = ["assign_roles", "in_region", "link_tracks", "rigid_groups", "track_array"]
 
 
 def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: float) -> np.ndarray:
@@ -75,7 +65,7 @@ def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: 
     return ids
 
 
-def _in_region(x_px: np.ndarray, y_px: np.ndarray, region) -> np.ndarray:
+def in_region(x_px: np.ndarray, y_px: np.ndarray, region) -> np.ndarray:
     """Whether points lie in a region: a rectangle ``(x0, y0, x1, y1)`` or a polygon
     ``[(x, y), ...]`` of three or more vertices (pixels of the first frame)."""
     x_px, y_px = np.asarray(x_px, np.float64), np.asarray(y_px, np.float64)
@@ -142,6 +132,24 @@ def _net_motion(positions: np.ndarray) -> np.ndarray:
     return out
 
 
+def _roles_from_regions(first: pd.DataFrame, device_roi, reference_rois) -> pd.Series:
+    """Roles of the tracks whose first position lies in a drawn region; ``unassigned`` elsewhere."""
+    roles = pd.Series("unassigned", index=first.index, dtype=object)
+    if device_roi is not None:
+        roles[in_region(first["x_px"], first["y_px"], device_roi)] = "device"
+    for rectangle in reference_rois:
+        roles[in_region(first["x_px"], first["y_px"], rectangle) & (roles == "unassigned")] = "reference"
+    return roles
+
+
+def _device_group(groups: np.ndarray, group_motion: dict, free: np.ndarray) -> int | None:
+    """The rigid group that moves furthest among those with free tracks (ties: the larger group)."""
+    candidates = {g: m for g, m in group_motion.items() if (free & (groups == g)).any()}
+    if not candidates:
+        return None
+    return max(candidates, key=lambda g: (candidates[g], (groups == g).sum()))
+
+
 def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, device_roi=None,
                  reference_rois=(), min_presence: float = 0.5, still_nm: float = 50.0) -> pd.Series:
     """The role of each track: ``device``, ``reference`` or ``unassigned``.
@@ -178,11 +186,7 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     first = ordered.groupby("particle")[["x_px", "y_px"]].first()
     ids = first.index.to_numpy()
     eligible = (ordered.groupby("particle")["frame"].nunique() / max(n_frames, 1) >= min_presence).to_numpy()
-    roles = pd.Series("unassigned", index=first.index, dtype=object)
-    if device_roi is not None:
-        roles[_in_region(first["x_px"], first["y_px"], device_roi)] = "device"
-    for rectangle in reference_rois:
-        roles[_in_region(first["x_px"], first["y_px"], rectangle) & (roles == "unassigned")] = "reference"
+    roles = _roles_from_regions(first, device_roi, reference_rois)
     if device_roi is not None and len(reference_rois):
         return roles
     frame_index = np.unique(ordered["frame"].to_numpy())
@@ -201,12 +205,11 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     groups[eligible] = rigid_groups(positions[:, eligible], still_nm)
     group_motion = {g: float(np.median(motion[groups == g])) for g in np.unique(groups[eligible])}
     if device_roi is None:
-        candidates = {g: m for g, m in group_motion.items() if (free & (groups == g)).any()}
-        if not candidates:
+        device_group = _device_group(groups, group_motion, free)
+        if device_group is None:
             return roles
-        device_group = max(candidates, key=lambda g: (candidates[g], (groups == g).sum()))
         roles[free & (groups == device_group)] = "device"
-        device_motion = candidates[device_group]
+        device_motion = group_motion[device_group]
     else:
         device_motion = float(np.median(motion[(roles == "device").to_numpy()])) if (roles == "device").any() else 0.0
     if not len(reference_rois):
@@ -225,141 +228,3 @@ def track_array(frames: np.ndarray, particles: np.ndarray, x: np.ndarray, y: np.
     out[row, col, 0] = x
     out[row, col, 1] = y
     return out
-
-
-def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_iterations: int = 50,
-              tolerance: float = 1e-12) -> tuple[float, float]:
-    """Rotation of the centred point cloud ``source`` onto the centred ``target`` by ICP.
-
-    Nearest-neighbour correspondences (target point to rotated source point), the closed-form
-    2-D rotation ``atan2(sum a x b, sum a . b)`` of the matched pairs, iterated until the
-    rotation changes by less than ``tolerance``.
-
-    Parameters
-    ----------
-    source, target : ndarray, (n, 2)
-        Centred clouds (their means subtracted), nm.
-    theta0 : float
-        Starting rotation, rad (the previous frame's, when tracking).
-
-    Returns
-    -------
-    theta : float
-        Rotation taking ``source`` onto ``target``, rad, counter-clockwise as ``atan2(dy, dx)``.
-    residual : float
-        RMS distance between matched pairs after the rotation, nm.
-    """
-    theta = float(theta0)
-    matched = np.arange(len(target))
-    for _ in range(max_iterations):
-        c, s = np.cos(theta), np.sin(theta)
-        rotated = source @ np.array([[c, s], [-s, c]])
-        matched = cKDTree(rotated).query(target)[1]
-        a, b = rotated[matched], target
-        step = np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b))
-        theta += step
-        if abs(step) < tolerance:
-            break
-    c, s = np.cos(theta), np.sin(theta)
-    residual = np.sqrt(np.mean(np.sum((source[matched] @ np.array([[c, s], [-s, c]]) - target) ** 2, axis=1)))
-    return theta, float(residual)
-
-
-@dataclass(frozen=True)
-class Registration:
-    """Rigid motion of a constellation relative to its reference frame.
-
-    Attributes
-    ----------
-    theta : ndarray, (T,)
-        Rotation about the reference centroid, rad (NaN where unavailable).
-    translation : ndarray, (T, 2)
-        Translation of the reference centroid, nm.
-    centroid : ndarray, (T, 2)
-        Where the full constellation's centroid is in each frame, nm.
-    reference_centroid : ndarray, (2,)
-        Centroid of the constellation in its reference frame, nm.
-    n_particles : ndarray, (T,)
-        Particles used (present in both frames).
-    residual : ndarray, (T,)
-        ICP RMS residual, nm.
-    reference_frame : int
-        Row of the reference frame.
-    """
-
-    theta: np.ndarray
-    translation: np.ndarray
-    centroid: np.ndarray
-    reference_centroid: np.ndarray
-    n_particles: np.ndarray
-    residual: np.ndarray
-    reference_frame: int
-
-
-def register(positions: np.ndarray) -> Registration:
-    """Register a constellation, frame by frame, against its first well-populated frame.
-
-    Parameters
-    ----------
-    positions : ndarray, (T, P, 2)
-        Particle positions in nm, NaN where a particle is missing.
-
-    Returns
-    -------
-    Registration
-        With one particle only, rotation is NaN (translation only); frames sharing no particle
-        with the reference frame are NaN throughout.
-    """
-    n_frames, n_particles, _ = positions.shape
-    present = np.isfinite(positions).all(axis=2)
-    counts = present.sum(axis=1)
-    theta = np.full(n_frames, np.nan)
-    translation = np.full((n_frames, 2), np.nan)
-    used = np.zeros(n_frames, np.int64)
-    residual = np.full(n_frames, np.nan)
-    if n_particles == 0 or counts.max() == 0:
-        return Registration(theta, translation, translation.copy(), np.full(2, np.nan), used, residual, 0)
-    # the first frame holding at least half of the most any frame holds
-    reference = int(np.flatnonzero(counts >= max(1, (counts.max() + 1) // 2))[0])
-    c0 = positions[reference, present[reference]].mean(axis=0)
-    previous = 0.0
-    for f in range(n_frames):
-        common = present[reference] & present[f]
-        n = int(common.sum())
-        used[f] = n
-        if n == 0:
-            continue
-        mean_r = positions[reference, common].mean(axis=0)
-        mean_f = positions[f, common].mean(axis=0)
-        if n >= 2:
-            angle, residual[f] = rigid_icp(positions[reference, common] - mean_r, positions[f, common] - mean_f,
-                                           previous)
-            previous = angle
-            theta[f] = angle
-        else:
-            angle, residual[f] = 0.0, 0.0
-        c, s = np.cos(angle), np.sin(angle)
-        rotation = np.array([[c, -s], [s, c]])
-        translation[f] = mean_f - rotation @ (mean_r - c0) - c0
-    return Registration(theta, translation, c0 + translation, c0, used, residual, reference)
-
-
-def remove_motion(positions: np.ndarray, motion: Registration) -> np.ndarray:
-    """Positions (T, P, 2) with a registered rigid motion (e.g. of the references) undone."""
-    theta = np.nan_to_num(motion.theta, nan=0.0)
-    c, s = np.cos(theta), np.sin(theta)
-    centred = positions - (motion.reference_centroid + motion.translation)[:, None, :]
-    # inverse rotation, frame by frame
-    x = c[:, None] * centred[..., 0] + s[:, None] * centred[..., 1]
-    y = -s[:, None] * centred[..., 0] + c[:, None] * centred[..., 1]
-    return np.stack([x, y], axis=-1) + motion.reference_centroid
-
-
-def stage_motion_at(point: np.ndarray, motion: Registration) -> tuple[np.ndarray, np.ndarray]:
-    """Displacement (T, 2) nm that the registered rigid motion gives a fixed ``point``, and its
-    rotation (T,) rad."""
-    theta = np.nan_to_num(motion.theta, nan=0.0)
-    c, s = np.cos(theta), np.sin(theta)
-    d = point - motion.reference_centroid
-    moved = np.column_stack([c * d[0] - s * d[1], s * d[0] + c * d[1]]) + motion.reference_centroid + motion.translation
-    return moved - point, theta

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from napari_mems_kin.detect import DetectionParameters, detect_frame, frame_levels
+from napari_mems_kin.detection import detect_frame, frame_levels
+from napari_mems_kin.parameters import Parameters
 from napari_mems_kin.errors import InputError
 
 
@@ -29,7 +30,7 @@ def test_components_and_boxes_match_scipy(connectivity, dtype):
     # blobs of every shape: smoothed noise thresholded at a quarter of the way to its peak
     frame = ndimage.gaussian_filter(rng.random((97, 131)), 1.5) * 200
     frame = frame.astype(dtype)
-    params = DetectionParameters(connectivity=connectivity, min_area=4)
+    params = Parameters(connectivity=connectivity, min_area=4)
     found = detect_frame(frame, params)
     b, t, boxes = reference_detection(frame.astype(np.float64), params)
     assert found.background == pytest.approx(b, abs=1e-9)
@@ -48,8 +49,8 @@ def test_histogram_median_is_numpy_median(shape):
     rng = np.random.default_rng(3)
     for dtype, high in [(np.uint8, 255), (np.uint16, 65535), (np.int16, 3000)]:
         frame = rng.integers(-3000 if dtype == np.int16 else 0, high, size=shape).astype(dtype)
-        found = detect_frame(frame, DetectionParameters(hot_pixel_factor=None), offset_adu=100.0,
-                             gain_adu_per_photon=2.5)
+        found = detect_frame(frame, Parameters(hot_pixel_factor=None, camera_offset_adu=100.0,
+                                               camera_gain_adu_per_photon=2.5))
         b, m, t = frame_levels((frame.astype(np.float64) - 100.0) / 2.5)
         assert (found.background, found.maximum, found.threshold) == pytest.approx((b, m, t), abs=1e-9)
 
@@ -67,19 +68,19 @@ def test_threshold_is_a_quarter_of_the_way_to_the_peak_and_area_opening_keeps_ni
     chain = np.zeros((20, 20))
     chain[np.arange(9) + 2, np.arange(9) + 2] = 100.0
     assert detect_frame(chain).n_rois == 1
-    assert detect_frame(chain, DetectionParameters(connectivity=4)).n_rois == 0
+    assert detect_frame(chain, Parameters(connectivity=4)).n_rois == 0
 
 
 def test_margin_edge_and_absolute_threshold():
     frame = np.zeros((30, 30))
     frame[0:3, 10:13] = 100.0  # touches the top edge
     frame[14:17, 14:17] = 100.0
-    found = detect_frame(frame, DetectionParameters(margin_px=4))
+    found = detect_frame(frame, Parameters(margin_px=4))
     np.testing.assert_array_equal(found.rois, [[6, 0, 17, 7], [10, 10, 21, 21]])
     np.testing.assert_array_equal(found.touches_edge, [True, False])
-    kept = detect_frame(frame, DetectionParameters(exclude_edge=True))
+    kept = detect_frame(frame, Parameters(exclude_edge=True))
     np.testing.assert_array_equal(kept.rois, [[14, 14, 17, 17]])
-    assert detect_frame(frame, DetectionParameters(absolute_threshold=150.0)).n_rois == 0
+    assert detect_frame(frame, Parameters(absolute_threshold=150.0)).n_rois == 0
 
 
 def test_constant_nan_and_wrong_shapes():
@@ -103,7 +104,7 @@ def test_a_hot_pixel_does_not_set_the_maximum():
     frame[5, 5] = 60000.0  # a hot pixel
     found = detect_frame(frame)
     assert found.maximum == pytest.approx(frame[20, 20]) and found.n_rois == 1
-    assert detect_frame(frame, DetectionParameters(hot_pixel_factor=None)).n_rois == 0  # the paper's plain max
+    assert detect_frame(frame, Parameters(hot_pixel_factor=None)).n_rois == 0  # the paper's plain max
     # a real PSF's peak is never taken for a hot pixel, even at sigma = 1 px
     narrow = 15 + 3000 * np.exp(-((x - 20) ** 2 + (y - 20) ** 2) / 2.0)
-    assert detect_frame(narrow, DetectionParameters(min_area=4)).maximum == narrow.max()
+    assert detect_frame(narrow, Parameters(min_area=4)).maximum == narrow.max()

@@ -1,0 +1,168 @@
+"""The whole measurement, step by step: localize, link, roles, register, steps, uncertainties.
+
+``analyze(stack, pixel_size_nm, **options)`` runs Steps 1-3 on every frame and then
+:func:`analyze_localizations`, which the GUI calls on its own fits. Both take the fields of
+:class:`~napari_mems_kin.parameters.Parameters` as keywords and return a
+:class:`~napari_mems_kin.results.Result`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .localize import as_frames, frame_range, localize
+from .parameters import LOCALIZE_GROUPS, Parameters
+from .registration import device_poses
+from .results import RESULT_LOCALIZATION_COLUMNS, Result, build_summary, stack_sha256
+from .steps import STEP_COLUMNS, check_frames_per_position, find_phase, steps_table
+from .tracks import assign_roles, link_tracks
+
+__all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "fit_key"]
+
+#: The columns that identify a fit: its frame and its ROI.
+FIT_KEY_COLUMNS = ["frame", "roi_x0", "roi_y0", "roi_x1", "roi_y1"]
+
+
+def analysis_parameters(pixel_size_nm: float | None, options: dict) -> Parameters:
+    """The :class:`Parameters` of an ``analyze`` call, its pixel size required.
+
+    Raises
+    ------
+    InputError
+        For an unknown option, a value out of range, or no pixel size.
+    """
+    if pixel_size_nm is None:
+        raise InputError("the pixel size is unknown; give --pixel-size NM (the camera pixel pitch in the object plane)")
+    return Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
+
+
+def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str | None = None,
+            source_sha256: str | None = None, progress: Callable[[int, int], None] | None = None,
+            **options) -> Result:
+    """The whole measurement on one stack.
+
+    Parameters
+    ----------
+    stack : ndarray
+        ``(T, Y, X)`` or RGB ``(T, Y, X, 3)``, any numeric dtype; read frame by frame.
+    pixel_size_nm : float
+        Pixel pitch in the object plane, nm (required).
+    source, source_sha256 : str, optional
+        The input's name and SHA-256 for the summary (the pixels' SHA-256 if not given).
+    progress : callable(done, total), optional
+        Called as frames are localized.
+    **options
+        Fields of :class:`~napari_mems_kin.parameters.Parameters`.
+
+    Returns
+    -------
+    Result
+    """
+    params = analysis_parameters(pixel_size_nm, options)
+    localize_options = {k: v for k, v in params.to_dict(LOCALIZE_GROUPS).items() if k != "pixel_size_nm"}
+    table = localize(stack, pixel_size_nm=params.pixel_size_nm, progress=progress, **localize_options)
+    n_stack_frames = as_frames(stack, params.channel).shape[0]
+    frame_index = np.asarray(frame_range(n_stack_frames, params.frames))
+    return analyze_localizations(
+        table, params.pixel_size_nm, frame_index, source=source if source is not None else "<array>",
+        source_sha256=source_sha256 if source_sha256 is not None else stack_sha256(stack), **options)
+
+
+def fit_key(table: pd.DataFrame) -> list[tuple[int, int, int, int, int]]:
+    """Each fit's key ``(frame, roi_x0, roi_y0, roi_x1, roi_y1)``, as ``excluded_fits`` names it."""
+    return [tuple(int(v) for v in row) for row in table[FIT_KEY_COLUMNS].to_numpy()]
+
+
+def apply_exclusions(table: pd.DataFrame, excluded_fits: tuple, messages: list[str]) -> pd.DataFrame:
+    """``table`` with the excluded fits' status set to ``excluded`` (kept, never dropped).
+
+    A key that matches no fit is noted in ``messages``.
+    """
+    if not excluded_fits:
+        return table
+    keys = pd.MultiIndex.from_frame(table[FIT_KEY_COLUMNS].astype(np.int64))
+    wanted = pd.MultiIndex.from_tuples(list(excluded_fits), names=FIT_KEY_COLUMNS)
+    hit = keys.isin(wanted)
+    table.loc[hit, "status"] = "excluded"
+    unmatched = len(set(excluded_fits) - set(keys[hit]))
+    if unmatched:
+        messages.append(f"{unmatched} excluded fit(s) match no fit of this analysis (frame and ROI) and are ignored")
+    return table
+
+
+def _link_and_assign_roles(table: pd.DataFrame, params: Parameters, n_frames: int) -> pd.DataFrame:
+    """``table`` with ``particle`` (track id, -1 if unlinked) and ``role`` columns."""
+    usable = (table["status"] == "converged").to_numpy()
+    particle = np.full(len(table), -1, np.int64)
+    particle[usable] = link_tracks(table["frame"].to_numpy()[usable], table["x_nm"].to_numpy()[usable],
+                                   table["y_nm"].to_numpy()[usable], params.max_link_distance_nm)
+    table["particle"] = particle
+    roles = assign_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], n_frames, params.pixel_size_nm,
+                         params.device_roi, params.reference_rois)
+    table["role"] = table["particle"].map(roles).astype(object).fillna("unassigned")
+    return table
+
+
+def _label_steps(poses: pd.DataFrame, params: Parameters, messages: list[str]) -> tuple[pd.DataFrame, int]:
+    """The steps table and the phase used (found when ``params.phase`` is ``auto``)."""
+    if params.phase == "auto":
+        phase = find_phase(poses, params.frames_per_position)
+    else:
+        phase = int(params.phase)
+        check_frames_per_position(poses, params.frames_per_position, phase)
+    steps = steps_table(poses, params.frames_per_position, phase)[STEP_COLUMNS]
+    scale = params.pixel_size_uncertainty_nm / params.pixel_size_nm
+    steps["distance_scale_uncertainty_nm"] = steps["distance_nm"] * scale  # the pitch's share, per pair
+    if not (steps["kind"] == "rest").any():
+        messages.append(f"no rest pairs ({params.frames_per_position} frame(s) per position): the measured "
+                        "uncertainties need 2 or more images at each position and are left empty")
+    if not (steps["kind"] == "step").any():
+        messages.append("no steps between the frames analysed: step statistics are left empty")
+    return steps, phase
+
+
+def _note_loose_tracks(table: pd.DataFrame, n_frames: int, messages: list[str]) -> None:
+    """Note tracks present in most frames that got no role."""
+    usable = table["status"] == "converged"
+    roles_seen = table.loc[usable].groupby("particle").agg(role=("role", "first"), frames=("frame", "nunique"))
+    loose = int(((roles_seen["role"] == "unassigned") & (roles_seen["frames"] >= 0.5 * n_frames)).sum())
+    if loose:
+        messages.append(f"{loose} particle track(s) present in most frames move neither with the device nor with the "
+                        "substrate and are left out; give --device-roi / --reference-roi to decide")
+
+
+def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index: np.ndarray, source: str = "<table>",
+                          source_sha256: str = "", **options) -> Result:
+    """Everything after localization: exclusions, links, roles, poses, steps, uncertainties, summary.
+
+    Parameters
+    ----------
+    table : DataFrame
+        A localization table as :func:`~napari_mems_kin.localize.localize` returns it.
+    pixel_size_nm : float
+    frame_index : ndarray, (T,) int
+        The frames analysed (frames without fits keep a NaN pose).
+    source, source_sha256 : str
+        The input's name and SHA-256 for the summary.
+    **options
+        Fields of :class:`~napari_mems_kin.parameters.Parameters` (all are recorded in the
+        summary; ``excluded_fits`` are marked ``excluded`` and left out).
+    """
+    params = analysis_parameters(pixel_size_nm, options)
+    messages: list[str] = []
+    if table.empty:
+        raise InputError("no particles were found in any frame; lower --k or --min-area, or check the stack")
+    table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
+    frame_index = np.asarray(frame_index)
+    table = apply_exclusions(table, params.excluded_fits, messages)
+    table = _link_and_assign_roles(table, params, len(frame_index))
+    poses = device_poses(table, frame_index, messages)
+    steps, phase = _label_steps(poses, params, messages)
+    _note_loose_tracks(table, len(frame_index), messages)
+    localizations = table[RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]]
+    summary = build_summary(localizations, poses, steps, params, phase, source, source_sha256, messages)
+    return Result(localizations, poses, steps, summary, messages, params)

@@ -1,0 +1,124 @@
+"""Results: the contract's tables, ``summary.json``, and saving them.
+
+:class:`Result` holds what ``analyze`` measured; :meth:`Result.save` writes
+``localizations.csv``, ``poses.csv``, ``steps.csv``, ``summary.json`` and the figures.
+:func:`build_summary` assembles the summary from the three tables and the parameters, so the
+CSVs alone reproduce it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .io import atomic_write_text, check_output_folder
+from .localize import LOCALIZATION_COLUMNS
+from .parameters import Parameters, jsonable
+from .uncertainty import summarize
+
+__all__ = ["FIGURES", "RESULT_FILES", "RESULT_LOCALIZATION_COLUMNS", "Result", "build_summary", "file_sha256",
+           "stack_sha256"]
+
+#: Files that ``Result.save`` writes (figures under ``figures/``).
+RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
+FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
+#: localizations.csv: the contract's columns, then ours.
+_ROI_AT = LOCALIZATION_COLUMNS.index("roi_x0")
+RESULT_LOCALIZATION_COLUMNS = LOCALIZATION_COLUMNS[:_ROI_AT] + ["particle", "role"] + LOCALIZATION_COLUMNS[_ROI_AT:]
+
+
+@dataclass
+class Result:
+    """What ``analyze`` measured: the contract's tables, the summary and the analysis's notes.
+
+    Attributes
+    ----------
+    localizations, poses, steps : DataFrame
+        The tables of ``localizations.csv``, ``poses.csv`` and ``steps.csv``.
+    summary : dict
+        ``summary.json``.
+    messages : list of str
+        What the analysis noted on the way (left-out tracks, missing frames, ...).
+    parameters : Parameters or None
+        The parameters it ran with.
+    """
+
+    localizations: pd.DataFrame
+    poses: pd.DataFrame
+    steps: pd.DataFrame
+    summary: dict
+    messages: list = field(default_factory=list)
+    parameters: Parameters | None = None
+
+    def save(self, folder: str | Path, force: bool = False, figures: bool = True) -> Path:
+        """Write the tables, ``summary.json`` and the figures into ``folder``.
+
+        Raises
+        ------
+        InputError
+            If ``folder`` already holds results and ``force`` is false, or is a file.
+        """
+        out = check_output_folder(folder, RESULT_FILES, force)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "localizations.csv", self.localizations.to_csv(index=False))
+        atomic_write_text(out / "poses.csv", self.poses.to_csv(index=False))
+        atomic_write_text(out / "steps.csv", self.steps.to_csv(index=False))
+        atomic_write_text(out / "summary.json", json.dumps(jsonable(self.summary), indent=2) + "\n")
+        if figures:
+            from .figures import save_figures
+
+            save_figures(self, out / "figures")
+        return out
+
+
+def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFrame, params: Parameters,
+                  phase: int, source: str, source_sha256: str, messages: list[str]) -> dict:
+    """``summary.json``: provenance, every parameter (and the phase used), the measured numbers.
+
+    Parameters
+    ----------
+    localizations, poses, steps : DataFrame
+        The result's tables.
+    params : Parameters
+        What the analysis ran with (its pixel size set).
+    phase : int
+        The phase used (found, when ``params.phase`` is ``auto``).
+    source, source_sha256 : str
+        The input's name and SHA-256.
+    messages : list of str
+    """
+    parameters = {**params.to_dict(), "phase_used": phase}
+    settings = {**parameters, "phase": phase}
+    return {
+        "version": __version__,
+        "input": source,
+        "input_sha256": source_sha256,
+        "parameters": jsonable(parameters),
+        "pixel_size_nm": float(params.pixel_size_nm),
+        **summarize(localizations, poses, steps, settings),
+        "messages": messages,
+    }
+
+
+def stack_sha256(stack: np.ndarray) -> str:
+    """SHA-256 of a stack's pixels, read frame by frame (works on memory maps and dask arrays)."""
+    digest = hashlib.sha256()
+    for index in range(stack.shape[0] if stack.ndim > 2 else 1):
+        frame = np.ascontiguousarray(np.asarray(stack[index] if stack.ndim > 2 else stack))
+        digest.update(frame.tobytes())
+    return digest.hexdigest()
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes, read in 4 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
