@@ -3,14 +3,22 @@
 The scene
     A rigid constellation of ``n_particles`` fluorescent nanoparticles, placed at random in a
     disk of ``constellation_diameter_nm`` (at least ``min_separation_nm`` apart), rides on the
-    actuator; ``n_reference`` stationary particles sit on the substrate in a band beside the path.
+    actuator; ``n_reference`` stationary particles sit on the substrate, in a band of
+    ``reference_band_nm`` beside the path (``reference_layout = "band"``) or in a disk of
+    ``reference_cluster_diameter_nm`` whose centre is ``reference_distance_nm`` to the right of
+    the heading from the device's starting centroid (``"cluster"``; the separation relaxes to
+    fit a tight cluster). The particles may be unequal: their photons are multiplied by factors
+    spanning ``photon_ratio`` (log-spaced, in a random order) and each PSF's sigma by a factor
+    uniform in [1 - ``sigma_spread``, 1 + ``sigma_spread``].
 The motion
     The actuator dwells at ``n_positions`` positions and the camera takes
     ``frames_per_position`` frames at each. Between positions it steps forward along its heading
     by a step drawn from N(``step_mean_nm``, ``step_sd_nm``) (negative draws clipped to 0), and
     turns by ``curvature_rad_per_mm`` times the step length. Optional transients: at
     ``n_transients`` aperiodic places the step drops to ``transient_depth`` of nominal and
-    recovers linearly over ``transient_length_steps`` steps.
+    recovers linearly over ``transient_length_steps`` steps. In each frame the device alone
+    also rocks about its centroid by N(0, ``device_rocking_urad``): real motion, in the truth's
+    orientation.
 The camera frame
     Each frame the whole scene is moved rigidly by the stage: a rotation by
     N(0, ``rotation_jitter_urad``) about the device centroid, then a translation by the
@@ -19,8 +27,10 @@ The camera frame
     same motion, which is what lets them correct it.
 The optics and camera
     A Gaussian PSF of ``sigma_nm`` integrated over square pixels of pitch ``pixel_size_nm``
-    (erf photon fractions), ``photons`` photons per particle per frame, ``background_photons``
-    (the paper's b²) per pixel, Poisson shot noise, Gaussian read noise, ``gain_adu_per_photon``,
+    (erf photon fractions), ``photons`` photons per particle per frame (times
+    1 + ``illumination_gradient`` (2 x / W - 1) at its place x in a field W wide),
+    ``background_photons`` (the paper's b²) per pixel (times 1 + ``background_gradient``
+    (2 y / H - 1) in a field H high), Poisson shot noise, Gaussian read noise, ``gain_adu_per_photon``,
     ``offset_adu``, rounding and clipping at ``bit_depth`` bits. RGB output puts the signal in
     green and background noise alone in red and blue. Bleaching particles lose their photons as
     exp(-(frame - start) / tau) from ``bleach_start_frame`` on.
@@ -68,7 +78,13 @@ class SimulationParameters:
     constellation_diameter_nm: float = 15000.0
     min_separation_nm: float = 1500.0
     n_reference: int = 0
+    reference_layout: str = "band"
+    """Where the references sit: ``"band"`` beside the path or ``"cluster"`` far from it."""
     reference_band_nm: float = 4000.0
+    reference_cluster_diameter_nm: float = 2000.0
+    """Diameter of the disk that holds a ``"cluster"`` of references, nm."""
+    reference_distance_nm: float = 13000.0
+    """From the device's starting centroid to the cluster's centre, to the right of the heading, nm."""
     # motion
     n_positions: int = 500
     frames_per_position: int = 2
@@ -79,9 +95,12 @@ class SimulationParameters:
     n_transients: int = 0
     transient_depth: float = 0.35
     transient_length_steps: int = 6
+    device_rocking_urad: float = 0.0
+    """SD of the device's own turn about its centroid in each frame (real motion: in the truth), urad."""
     # camera-frame motion
     jitter_nm: float = 0.0
     rotation_jitter_urad: float = 0.0
+    """SD of the stage's rotation of the whole scene about the device centroid per frame, urad."""
     drift_nm_per_frame: tuple[float, float] = (0.0, 0.0)
     drift_random_walk_nm: float = 0.0
     # optics
@@ -89,6 +108,14 @@ class SimulationParameters:
     pixel_size_nm: float = 46.82
     photons: float = 257000.0
     background_photons: float = 15.0
+    photon_ratio: float = 1.0
+    """Brightest to dimmest particle's photons (log-spaced factors in a random order), >= 1."""
+    sigma_spread: float = 0.0
+    """Each particle's PSF sigma is ``sigma_nm`` times a factor uniform in [1 - s, 1 + s]."""
+    illumination_gradient: float = 0.0
+    """Photons times ``1 + g (2 x / W - 1)`` along x of the field (g = 0.3: +-30 %)."""
+    background_gradient: float = 0.0
+    """Background photons per pixel times ``1 + g (2 y / H - 1)`` along y of the field."""
     # camera
     gain_adu_per_photon: float = 1.0
     offset_adu: float = 0.0
@@ -120,17 +147,21 @@ class SimulationParameters:
         }
 
 
+#: The values of ``SimulationParameters.reference_layout``.
+REFERENCE_LAYOUTS = ("band", "cluster")
+
 #: Named starting points; ``simulate(preset, **overrides)`` changes any field.
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's optics and constellation; 500 positions x 2 frames; translation jitter so
-    # the pooled centroid uncertainty is ~0.9 nm per axis (sqrt(0.89^2 + 0.13^2)) and rotation
-    # jitter so the orientation SD is near the paper's 70.7 urad.
+    # the pooled centroid uncertainty is ~0.9 nm per axis (sqrt(0.89^2 + 0.13^2)) and device
+    # rocking so the orientation SD is near the paper's 70.7 urad. The stage does not turn.
     "paper": dict(
         n_particles=10,
         constellation_diameter_nm=15000.0,
         n_positions=500,
         jitter_nm=0.89,
-        rotation_jitter_urad=66.0,
+        rotation_jitter_urad=0.0,
+        device_rocking_urad=66.0,
         n_transients=3,
     ),
     # Same optics, fewer particles and positions: tests and napari's sample data.
@@ -139,7 +170,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         constellation_diameter_nm=8000.0,
         n_positions=40,
         jitter_nm=0.89,
-        rotation_jitter_urad=66.0,
+        rotation_jitter_urad=0.0,
+        device_rocking_urad=66.0,
         n_transients=0,
     ),
 }
@@ -194,8 +226,9 @@ def _check(p: SimulationParameters) -> None:
         f"{p.n_transients} transients of {p.transient_length_steps} steps do not fit in "
         f"{p.n_positions - 1} steps; use fewer or shorter transients or more positions",
     )
-    need(p.jitter_nm >= 0 and p.rotation_jitter_urad >= 0 and p.drift_random_walk_nm >= 0,
-         "jitter, rotation jitter and drift random walk are standard deviations: 0 or more")
+    need(p.jitter_nm >= 0 and p.rotation_jitter_urad >= 0 and p.drift_random_walk_nm >= 0
+         and p.device_rocking_urad >= 0,
+         "jitter, rotation jitter, device rocking and drift random walk are standard deviations: 0 or more")
     need(len(p.drift_nm_per_frame) == 2, "drift_nm_per_frame is a pair (dx, dy)")
     need(p.gain_adu_per_photon > 0, "gain_adu_per_photon must be positive")
     need(p.read_noise_e >= 0, "read_noise_e must be 0 or more")
@@ -209,6 +242,33 @@ def _check(p: SimulationParameters) -> None:
     if p.field_shape_px is not None:
         need(len(p.field_shape_px) == 2 and min(p.field_shape_px) >= 1,
              "field_shape_px is (height, width) in pixels, both at least 1")
+    _check_particles(p, need)
+    _check_references(p, need)
+
+
+def _check_particles(p: SimulationParameters, need: Any) -> None:
+    """The particles' spread of photons and widths, and the field's gradients."""
+    need(math.isfinite(p.photon_ratio) and p.photon_ratio >= 1,
+         f"photon_ratio = {p.photon_ratio}: the brightest to dimmest particle's photons, 1 or more")
+    need(0 <= p.sigma_spread < 1,
+         f"sigma_spread = {p.sigma_spread}: a fraction of sigma_nm, 0 <= s < 1 (widths stay positive)")
+    for name in ("illumination_gradient", "background_gradient"):
+        g = getattr(p, name)
+        need(-1 <= g <= 1, f"{name} = {g}: a relative change at the field's edges, -1 to 1 "
+                           "(photons stay 0 or more)")
+
+
+def _check_references(p: SimulationParameters, need: Any) -> None:
+    """The references' layout."""
+    need(p.reference_layout in REFERENCE_LAYOUTS,
+         f"reference_layout = {p.reference_layout!r}: choose one of {', '.join(REFERENCE_LAYOUTS)}")
+    need(p.reference_band_nm >= 0, "reference_band_nm must be 0 or more")
+    need(p.reference_cluster_diameter_nm >= 0, "reference_cluster_diameter_nm must be 0 or more")
+    if p.reference_layout == "cluster" and p.n_reference:
+        clearance = (p.constellation_diameter_nm + p.reference_cluster_diameter_nm) / 2
+        need(p.reference_distance_nm >= clearance,
+             f"reference_distance_nm = {p.reference_distance_nm:g}: the cluster would overlap the "
+             f"constellation; give at least {clearance:g} nm (the two disks' radii)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -217,11 +277,12 @@ def _check(p: SimulationParameters) -> None:
 
 
 def _place_in_disk(
-    rng: np.random.Generator, n: int, diameter_nm: float, min_separation_nm: float
+    rng: np.random.Generator, n: int, diameter_nm: float, min_separation_nm: float,
+    centred: bool = True, what: str = "particles", diameter_name: str = "constellation_diameter_nm",
 ) -> np.ndarray:
     """``n`` points uniform in a disk, pairwise at least ``min_separation_nm`` apart.
 
-    Returns (n, 2) nm relative to the points' centroid.
+    Returns (n, 2) nm relative to the points' centroid (``centred``) or to the disk's centre.
     """
     radius = diameter_nm / 2.0
     for _ in range(50):
@@ -234,11 +295,22 @@ def _place_in_disk(
                 points.append(candidate)
                 if len(points) == n:
                     out = np.array(points)
-                    return out - out.mean(axis=0)
+                    return out - out.mean(axis=0) if centred else out
     raise InputError(
-        f"cannot place {n} particles at least {min_separation_nm:g} nm apart in a "
-        f"{diameter_nm:g} nm disk; lower min_separation_nm or enlarge constellation_diameter_nm"
+        f"cannot place {n} {what} at least {min_separation_nm:g} nm apart in a "
+        f"{diameter_nm:g} nm disk; lower min_separation_nm or enlarge {diameter_name}"
     )
+
+
+def _cluster_separation(p: SimulationParameters) -> float:
+    """The references' separation in a cluster, nm: ``min_separation_nm`` if they fit.
+
+    A disk of diameter D holds n points about 0.6 D / sqrt(n) apart at random without a long
+    search (a covering of at most 0.36 of the disk, well below random packing's 0.55), so a
+    tighter cluster relaxes the separation to that: 3 references in 2 um are 693 nm apart.
+    """
+    n = max(p.n_reference, 1)
+    return min(p.min_separation_nm, 0.6 * p.reference_cluster_diameter_nm / math.sqrt(n))
 
 
 def _place_in_band(
@@ -303,7 +375,8 @@ class SimulationTruth:
     ----------
     poses : DataFrame, one row per frame
         ``frame, position`` (actuator position index), ``x_nm, y_nm`` (device centroid in image
-        coordinates without stage motion), ``theta_urad`` (orientation relative to frame 0),
+        coordinates without stage motion), ``theta_urad`` (orientation relative to the path's
+        start: the path's turns plus the device's rocking),
         ``camera_dx_nm, camera_dy_nm, camera_dtheta_urad`` (the stage motion of that frame:
         jitter plus drift; the rotation is about the device centroid), and
         ``observed_x_nm, observed_y_nm, observed_theta_urad`` (pose plus stage motion: what the
@@ -312,14 +385,18 @@ class SimulationTruth:
         The columns of the contract's ``steps.csv`` (true values: differences of the poses) and
         ``transient_fraction`` (the step's multiplier, 1 outside transients, NaN for rests).
     particles : DataFrame, one row per particle per frame
-        ``frame, particle, role, x_nm, y_nm, x_px, y_px, photons``: where each PSF is drawn.
+        ``frame, particle, role, x_nm, y_nm, x_px, y_px, photons, sigma_nm``: where each PSF is
+        drawn, with the photons it has in that frame and its width.
     transients : DataFrame
         ``start_interval_step`` (index of the first affected step), ``length_steps``,
         ``depth_fraction``.
     parameters : SimulationParameters
     field_shape_px : (height, width)
     body_nm : (n_particles, 2) array
-        The constellation in its own frame, relative to its centroid, at frame 0's orientation.
+        The constellation in its own frame, relative to its centroid, at orientation 0
+        (``theta_urad = 0``), nm.
+    reference_nm : (n_reference, 2) array
+        Where the references sit in the field without stage motion, nm.
     """
 
     poses: pd.DataFrame
@@ -379,17 +456,15 @@ def _actuator_path(
     return centre_nm, theta_rad, fraction, transients
 
 
-def _stage_motion(
-    p: SimulationParameters, rng: np.random.Generator, frame: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The stage's rigid motion of the whole scene in each frame.
+def _stage_shift(p: SimulationParameters, rng: np.random.Generator, frame: np.ndarray) -> np.ndarray:
+    """The stage's translation of the whole scene in each frame.
 
     Parameters
     ----------
     p : SimulationParameters
     rng : Generator
-        The stage generator; draws the jitter, then the drift's random walk, then the rotation
-        jitter (each only if its SD is non-zero).
+        The stage generator; draws the jitter, then the drift's random walk (each only if its SD
+        is non-zero).
     frame : (T,) int array
         Frame indices 0 .. T-1.
 
@@ -397,8 +472,6 @@ def _stage_motion(
     -------
     shift_nm : (T, 2) array
         Translation, nm: jitter plus linear drift plus the drift's random walk.
-    theta_rad : (T,) array
-        Rotation about the device centroid, rad.
     """
     shape = (p.n_frames, 2)
     jitter_nm = rng.normal(0.0, p.jitter_nm, shape) if p.jitter_nm else np.zeros(shape)
@@ -407,13 +480,28 @@ def _stage_motion(
         if p.drift_random_walk_nm
         else np.zeros(shape)
     )
-    shift_nm = jitter_nm + walk_nm + frame[:, None] * np.asarray(p.drift_nm_per_frame, float)[None, :]
-    theta_rad = (
-        rng.normal(0.0, p.rotation_jitter_urad * 1e-6, p.n_frames)
-        if p.rotation_jitter_urad
-        else np.zeros(p.n_frames)
-    )
-    return shift_nm, theta_rad
+    return jitter_nm + walk_nm + frame[:, None] * np.asarray(p.drift_nm_per_frame, float)[None, :]
+
+
+def _device_rocking(p: SimulationParameters, rng: np.random.Generator) -> np.ndarray:
+    """The device's own turn about its centroid in each frame, (T,) rad, N(0, device_rocking_urad).
+
+    Drawn from the stage generator right after the stage's shift (where the stage's rotation
+    jitter was drawn before the device rocked), and only if its SD is non-zero.
+    """
+    if not p.device_rocking_urad:
+        return np.zeros(p.n_frames)
+    return rng.normal(0.0, p.device_rocking_urad * 1e-6, p.n_frames)
+
+
+def _stage_rotation(p: SimulationParameters, rng: np.random.Generator) -> np.ndarray:
+    """The stage's rotation of the whole scene about the device centroid per frame, (T,) rad.
+
+    Drawn from the stage generator after the device's rocking, and only if its SD is non-zero.
+    """
+    if not p.rotation_jitter_urad:
+        return np.zeros(p.n_frames)
+    return rng.normal(0.0, p.rotation_jitter_urad * 1e-6, p.n_frames)
 
 
 def _observed_device(
@@ -443,30 +531,93 @@ def _observed_device(
     )
 
 
-def _place_scene(
-    p: SimulationParameters, device_obs_nm: np.ndarray, observed_centre_nm: np.ndarray
-) -> tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]:
-    """Size the field (or check the given one) and where the scene's origin goes in it.
+def _stage_moved(
+    points_nm: np.ndarray, centre_nm: np.ndarray, camera_shift_nm: np.ndarray, camera_theta_rad: np.ndarray
+) -> np.ndarray:
+    """Where the camera sees points fixed to the substrate: the stage's motion of each frame.
 
-    The field holds the constellation's whole disk along the path, as the paper's camera ROI
-    held its 15 um constellation, plus the reference band below it: sized to leave the margin
-    at each edge, or, if ``p.field_shape_px`` is given, centred in it.
+    Parameters
+    ----------
+    points_nm : (n, 2) array
+        The points without stage motion, nm.
+    centre_nm : (T, 2) array
+        The device's centroid per frame, nm (the stage rotates about it).
+    camera_shift_nm, camera_theta_rad : (T, 2), (T,) arrays
+        The stage motion per frame, nm and rad.
+
+    Returns
+    -------
+    (T, n, 2) array, nm
+    """
+    return (
+        centre_nm[:, None, :]
+        + np.einsum("tij,tnj->tni", _rotation(camera_theta_rad), points_nm[None, :, :] - centre_nm[:, None, :])
+        + camera_shift_nm[:, None, :]
+    )
+
+
+def _device_box(
+    p: SimulationParameters, device_obs_nm: np.ndarray, observed_centre_nm: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The device's bounding box along the path, ``(low, high)`` (x, y) nm.
+
+    It holds the constellation's whole disk along the path, as the paper's camera ROI held its
+    15 um constellation, and every observed device particle.
 
     Parameters
     ----------
     p : SimulationParameters
     device_obs_nm : (T, n, 2) array
-        Observed device particles, nm, before placing.
+        Observed device particles, nm.
     observed_centre_nm : (T, 2) array
-        Observed device centroid (pose plus stage shift), nm, before placing.
+        Observed device centroid (pose plus stage shift), nm.
+    """
+    radius = p.constellation_diameter_nm / 2
+    low = np.minimum(device_obs_nm.reshape(-1, 2).min(axis=0), observed_centre_nm.min(axis=0) - radius)
+    high = np.maximum(device_obs_nm.reshape(-1, 2).max(axis=0), observed_centre_nm.max(axis=0) + radius)
+    return low, high
+
+
+def _reference_reach(
+    p: SimulationParameters, low_nm: np.ndarray, high_nm: np.ndarray, cluster_obs_nm: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """How far the references reach beyond the device's box, ``(below, above)``, (2,) nm each.
+
+    ``below`` extends the box towards smaller x and y, ``above`` towards larger ones, both 0
+    or more: the band reaches ``reference_band_nm`` beyond the box's larger y; a cluster, its
+    observed particles ``cluster_obs_nm`` (T, n_reference, 2), wherever they are.
+    """
+    zero = np.zeros(2)
+    if not p.n_reference:
+        return zero, zero
+    if cluster_obs_nm is None:
+        return zero, np.array([0.0, p.reference_band_nm])
+    points = cluster_obs_nm.reshape(-1, 2)
+    return np.maximum(low_nm - points.min(axis=0), 0.0), np.maximum(points.max(axis=0) - high_nm, 0.0)
+
+
+def _place_scene(
+    p: SimulationParameters, low_nm: np.ndarray, high_nm: np.ndarray,
+    below_nm: np.ndarray, above_nm: np.ndarray,
+) -> tuple[tuple[int, int], np.ndarray]:
+    """Size the field (or check the given one) and where the scene's origin goes in it.
+
+    The field holds the device's box along the path and the references beyond it: sized to
+    leave the margin at each edge, or, if ``p.field_shape_px`` is given, centred in it.
+
+    Parameters
+    ----------
+    p : SimulationParameters
+    low_nm, high_nm : (2,) arrays
+        The device's box (see :func:`_device_box`), nm, before placing.
+    below_nm, above_nm : (2,) arrays
+        How far the references reach beyond it (see :func:`_reference_reach`), nm.
 
     Returns
     -------
     field_shape_px : (height, width)
     origin_nm : (2,) array
         Shift, nm, that places the scene in the field.
-    low_nm, high_nm : (2,) arrays
-        The device's bounding box along the path (x, y), nm, after placing.
 
     Raises
     ------
@@ -474,79 +625,103 @@ def _place_scene(
         If ``p.field_shape_px`` is too small for the path.
     """
     margin = p.margin
-    radius = p.constellation_diameter_nm / 2
-    low = np.minimum(device_obs_nm.reshape(-1, 2).min(axis=0), observed_centre_nm.min(axis=0) - radius)
-    high = np.maximum(device_obs_nm.reshape(-1, 2).max(axis=0), observed_centre_nm.max(axis=0) + radius)
-    reference_band = p.reference_band_nm if p.n_reference else 0.0
-    span = high - low + np.array([0.0, reference_band])
+    low = low_nm - below_nm
+    span = high_nm - low_nm + below_nm + above_nm
     if p.field_shape_px is None:
         height_px = int(math.ceil((span[1] + 2 * margin) / p.pixel_size_nm)) + 1
         width_px = int(math.ceil((span[0] + 2 * margin) / p.pixel_size_nm)) + 1
-        origin = margin - low
-    else:
-        height_px, width_px = (int(v) for v in p.field_shape_px)
-        field_nm = (np.array([width_px, height_px]) - 1) * p.pixel_size_nm
-        need = span + 2 * 4.0 * p.sigma_nm
-        if np.any(need > field_nm):
-            raise InputError(
-                f"the constellation and its path ({span[0] / 1000:.1f} x {span[1] / 1000:.1f} um, "
-                f"plus 4 sigma each side) do not fit in the {height_px} x {width_px} px field "
-                f"({field_nm[0] / 1000:.1f} x {field_nm[1] / 1000:.1f} um); enlarge field_shape_px "
-                "or reduce constellation_diameter_nm, n_positions or the step size"
-            )
-        origin = (field_nm - span) / 2 - low
-    return (height_px, width_px), origin, low + origin, high + origin
+        return (height_px, width_px), margin - low
+    height_px, width_px = (int(v) for v in p.field_shape_px)
+    field_nm = (np.array([width_px, height_px]) - 1) * p.pixel_size_nm
+    need = span + 2 * 4.0 * p.sigma_nm
+    if np.any(need > field_nm):
+        raise InputError(
+            f"the constellation, its path and the references ({span[0] / 1000:.1f} x "
+            f"{span[1] / 1000:.1f} um, plus 4 sigma each side) do not fit in the {height_px} x "
+            f"{width_px} px field ({field_nm[0] / 1000:.1f} x {field_nm[1] / 1000:.1f} um); enlarge "
+            "field_shape_px or reduce constellation_diameter_nm, n_positions or the step size"
+        )
+    return (height_px, width_px), (field_nm - span) / 2 - low
 
 
-def _reference_particles(
-    p: SimulationParameters, rng: np.random.Generator, low_nm: np.ndarray, high_nm: np.ndarray,
-    centre_nm: np.ndarray, camera_shift_nm: np.ndarray, camera_theta_rad: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Stationary references in a band below the device's path, under the same stage motion.
+def _reference_cluster(p: SimulationParameters, rng: np.random.Generator, start_nm: np.ndarray) -> np.ndarray:
+    """A ``"cluster"`` of references, (n_reference, 2) nm, before placing.
+
+    Uniform in a disk of ``reference_cluster_diameter_nm`` whose centre is
+    ``reference_distance_nm`` from the device's starting centroid ``start_nm`` (2,), to the right
+    of the heading; at least :func:`_cluster_separation` apart.
+    """
+    right = np.array([-math.sin(p.heading_rad), math.cos(p.heading_rad)])
+    centre = start_nm + p.reference_distance_nm * right
+    points = _place_in_disk(rng, p.n_reference, p.reference_cluster_diameter_nm, _cluster_separation(p),
+                            centred=False, what="reference particles",
+                            diameter_name="reference_cluster_diameter_nm")
+    return centre + points
+
+
+def _reference_band(
+    p: SimulationParameters, rng: np.random.Generator, low_nm: np.ndarray, high_nm: np.ndarray
+) -> np.ndarray:
+    """A ``"band"`` of references beside the device's placed box, (n_reference, 2) nm.
+
+    Uniform in ``reference_band_nm`` beyond the box's larger y (a gap of half the minimum
+    separation), over the box's x, at least ``min_separation_nm`` apart.
+    """
+    y0 = high_nm[1] + p.min_separation_nm / 2
+    y1 = high_nm[1] + p.reference_band_nm
+    return _place_in_band(rng, p.n_reference, (low_nm[0], high_nm[0]), (y0, y1), p.min_separation_nm)
+
+
+def _particle_spread(p: SimulationParameters, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Each particle's photon factor and PSF sigma: how unequal the particles are.
 
     Parameters
     ----------
     p : SimulationParameters
     rng : Generator
-        The geometry generator, after it placed the constellation.
-    low_nm, high_nm : (2,) arrays
-        The device's placed bounding box, nm.
-    centre_nm : (T, 2) array
-        The device's placed centroid per frame, nm (the stage rotates about it).
-    camera_shift_nm, camera_theta_rad : (T, 2), (T,) arrays
-        The stage motion per frame, nm and rad.
+        The particle generator (its own, so that the other draws do not depend on it).
 
     Returns
     -------
-    reference_nm : (n_reference, 2) array
-        Where the references sit without stage motion, nm.
-    reference_obs_nm : (T, n_reference, 2) array
-        Where the camera sees them, nm.
+    photon_factor : (n_particles + n_reference,) array
+        ``photon_ratio ** linspace(-1/2, 1/2, n)`` in a random order: the brightest over the
+        dimmest is exactly ``photon_ratio`` and their geometric mean is 1 (1 for a lone particle).
+    sigma_nm : (n_particles + n_reference,) array
+        ``sigma_nm`` times factors uniform in [1 - sigma_spread, 1 + sigma_spread].
     """
-    if not p.n_reference:
-        return np.zeros((0, 2)), np.zeros((p.n_frames, 0, 2))
-    y0 = high_nm[1] + p.min_separation_nm / 2
-    y1 = high_nm[1] + p.reference_band_nm
-    reference = _place_in_band(rng, p.n_reference, (low_nm[0], high_nm[0]), (y0, y1), p.min_separation_nm)
-    reference_obs = (
-        centre_nm[:, None, :]
-        + np.einsum("tij,tnj->tni", _rotation(camera_theta_rad), reference[None, :, :] - centre_nm[:, None, :])
-        + camera_shift_nm[:, None, :]
-    )
-    return reference, reference_obs
+    n_all = p.n_particles + p.n_reference
+    exponent = np.linspace(-0.5, 0.5, n_all) if n_all > 1 else np.zeros(n_all)
+    photon_factor = rng.permutation(p.photon_ratio ** exponent)
+    sigma_nm = p.sigma_nm * rng.uniform(1.0 - p.sigma_spread, 1.0 + p.sigma_spread, n_all)
+    return photon_factor, sigma_nm
 
 
-def _photons(p: SimulationParameters, frame: np.ndarray) -> np.ndarray:
-    """Photons per particle per frame, (T, n_particles + n_reference), with bleaching.
+def _photons(
+    p: SimulationParameters, frame: np.ndarray, photon_factor: np.ndarray, x_px: np.ndarray, width_px: int
+) -> np.ndarray:
+    """Photons per particle per frame, (T, n_particles + n_reference), as drawn.
 
+    ``photons`` times each particle's factor, times the illumination ``1 + g (2 x / W - 1)`` at
+    its position ``x_px`` (T, n_all) in the field of ``width_px`` W, times the bleaching decay.
     ``frame`` is the (T,) array of frame indices.
     """
-    photons = np.full((p.n_frames, p.n_particles + p.n_reference), float(p.photons))
+    illumination = 1.0 + p.illumination_gradient * (2.0 * x_px / width_px - 1.0)
+    photons = float(p.photons) * photon_factor[None, :] * illumination
     if p.bleach_particles:
         start = p.n_frames // 2 if p.bleach_start_frame is None else p.bleach_start_frame
         decay = np.exp(-np.clip(frame - start, 0, None) / p.bleach_time_constant_frames)
         photons[:, list(p.bleach_particles)] *= decay[:, None]
     return photons
+
+
+def background_photons(params: SimulationParameters, height_px: int) -> np.ndarray:
+    """Expected background photons per pixel in each row of the field, (height_px,).
+
+    ``background_photons`` times ``1 + g (2 y / H - 1)``, y the row (pixel centre) and H the
+    field's height in pixels, g the ``background_gradient``.
+    """
+    y_px = np.arange(height_px, dtype=np.float64)
+    return float(params.background_photons) * (1.0 + params.background_gradient * (2.0 * y_px / height_px - 1.0))
 
 
 def _poses_table(
@@ -628,7 +803,8 @@ def _steps_table(
 
 
 def _particles_table(
-    p: SimulationParameters, frame: np.ndarray, all_obs_nm: np.ndarray, photons: np.ndarray
+    p: SimulationParameters, frame: np.ndarray, all_obs_nm: np.ndarray, photons: np.ndarray,
+    sigma_nm: np.ndarray,
 ) -> pd.DataFrame:
     """The truth's ``particles`` table: one row per particle per frame, frame-major.
 
@@ -640,6 +816,8 @@ def _particles_table(
         Observed positions, nm, placed in the field; device particles first, then references.
     photons : (T, n_particles + n_reference) array
         Photons per particle per frame.
+    sigma_nm : (n_particles + n_reference,) array
+        Each particle's PSF sigma, nm.
     """
     n_all = p.n_particles + p.n_reference
     roles = np.array(["device"] * p.n_particles + ["reference"] * p.n_reference, dtype=object)
@@ -653,6 +831,7 @@ def _particles_table(
             "x_px": all_obs_nm[:, :, 0].ravel() / p.pixel_size_nm,
             "y_px": all_obs_nm[:, :, 1].ravel() / p.pixel_size_nm,
             "photons": photons.ravel(),
+            "sigma_nm": np.tile(sigma_nm, p.n_frames),
         }
     )
 
@@ -660,30 +839,45 @@ def _particles_table(
 def simulate_truth(params: SimulationParameters) -> SimulationTruth:
     """The scene, motion and camera-frame motion of an experiment, without rendering pixels."""
     p = params
-    geometry_rng, motion_rng, stage_rng, _ = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(p.seed).spawn(4)
+    # Child 3 draws the noise in render_frames; child 4 came later, so that the others keep
+    # their draws (spawn(n) gives the same first children whatever n).
+    geometry_rng, motion_rng, stage_rng, _, particle_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(p.seed).spawn(5)
     )
     body = _place_in_disk(geometry_rng, p.n_particles, p.constellation_diameter_nm, p.min_separation_nm)
     centre_pos, theta_pos, fraction, transients = _actuator_path(p, motion_rng)
 
     frame = np.arange(p.n_frames)
     position = frame // p.frames_per_position
-    theta = theta_pos[position]
-    camera_shift, camera_theta = _stage_motion(p, stage_rng, frame)
+    camera_shift = _stage_shift(p, stage_rng, frame)
+    theta = theta_pos[position] + _device_rocking(p, stage_rng)
+    camera_theta = _stage_rotation(p, stage_rng)
 
     device_obs = _observed_device(body, centre_pos[position], theta, camera_shift, camera_theta)
-    field_shape_px, origin, low, high = _place_scene(p, device_obs, centre_pos[position] + camera_shift)
+    cluster = (
+        _reference_cluster(p, geometry_rng, centre_pos[0])
+        if p.n_reference and p.reference_layout == "cluster" else None
+    )
+    cluster_obs = None if cluster is None else _stage_moved(cluster, centre_pos[position], camera_shift, camera_theta)
+    low, high = _device_box(p, device_obs, centre_pos[position] + camera_shift)
+    field_shape_px, origin = _place_scene(p, low, high, *_reference_reach(p, low, high, cluster_obs))
     device_obs = device_obs + origin
     centre = centre_pos[position] + origin
-    reference, reference_obs = _reference_particles(
-        p, geometry_rng, low, high, centre, camera_shift, camera_theta
-    )
+    if cluster is not None:
+        reference = cluster + origin
+    elif p.n_reference:
+        reference = _reference_band(p, geometry_rng, low + origin, high + origin)
+    else:
+        reference = np.zeros((0, 2))
+    reference_obs = _stage_moved(reference, centre, camera_shift, camera_theta)
 
     all_obs = np.concatenate([device_obs, reference_obs], axis=1)
+    photon_factor, sigma_nm = _particle_spread(p, particle_rng)
+    photons = _photons(p, frame, photon_factor, all_obs[:, :, 0] / p.pixel_size_nm, field_shape_px[1])
     return SimulationTruth(
         poses=_poses_table(frame, position, centre, theta, camera_shift, camera_theta),
         steps=_steps_table(p, frame, position, centre, theta, fraction),
-        particles=_particles_table(p, frame, all_obs, _photons(p, frame)),
+        particles=_particles_table(p, frame, all_obs, photons, sigma_nm),
         transients=transients,
         parameters=p,
         field_shape_px=field_shape_px,
@@ -707,12 +901,13 @@ def _pixel_fractions(centre_px: float, sigma_px: float, first: int, count: int) 
 def _expected_photons(truth: SimulationTruth, frame: int, image: np.ndarray) -> None:
     """Add each particle's expected photon counts to ``image`` (Y, X), in place."""
     p = truth.parameters
-    sigma_px = p.sigma_nm / p.pixel_size_nm
-    half = int(math.ceil(7.0 * sigma_px)) + 1
     height, width = image.shape
     n_all = p.n_particles + p.n_reference
     rows = truth.particles.iloc[frame * n_all : (frame + 1) * n_all]
-    for x_px, y_px, n_photons in zip(rows["x_px"].to_numpy(), rows["y_px"].to_numpy(), rows["photons"].to_numpy()):
+    columns = (rows[name].to_numpy() for name in ("x_px", "y_px", "photons", "sigma_nm"))
+    for x_px, y_px, n_photons, sigma_nm in zip(*columns):
+        sigma_px = sigma_nm / p.pixel_size_nm
+        half = int(math.ceil(7.0 * sigma_px)) + 1
         x0 = max(int(round(x_px)) - half, 0)
         x1 = min(int(round(x_px)) + half + 1, width)
         y0 = max(int(round(y_px)) - half, 0)
@@ -757,15 +952,15 @@ def render_frames(truth: SimulationTruth) -> Iterator[np.ndarray]:
     noise_rng = np.random.default_rng(np.random.SeedSequence(p.seed).spawn(4)[3])
     dtype = stack_dtype(p)
     height, width = truth.field_shape_px
+    background = np.repeat(background_photons(p, height)[:, None], width, axis=1)
     for frame in range(p.n_frames):
-        expected = np.full((height, width), float(p.background_photons))
+        expected = background.copy()
         _expected_photons(truth, frame, expected)
         green = _to_adu(noise_rng.poisson(expected), p, noise_rng, dtype)
         if not p.rgb:
             yield green
             continue
-        background = np.full((2, height, width), float(p.background_photons))
-        red, blue = _to_adu(noise_rng.poisson(background), p, noise_rng, dtype)
+        red, blue = _to_adu(noise_rng.poisson(np.stack([background, background])), p, noise_rng, dtype)
         yield np.stack([red, green, blue], axis=-1)
 
 

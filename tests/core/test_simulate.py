@@ -1,5 +1,6 @@
 """The simulator against its own physics and bookkeeping."""
 
+import hashlib
 import math
 
 import numpy as np
@@ -8,9 +9,10 @@ import pytest
 from napari_mems_kin import InputError, simulate
 from napari_mems_kin.uncertainty import pooled_sd
 from napari_mems_kin.precision import localization_precision
-from napari_mems_kin.simulate import _rotation, simulate_truth, simulation_parameters
+from napari_mems_kin.simulate import PRESETS, _rotation, background_photons, simulate_truth, simulation_parameters
 
-QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0)
+#: no random motion: no stage jitter or rotation, no device rocking
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0)
 
 
 def _windows(stack, truth, half_px):
@@ -53,7 +55,9 @@ def test_psf_width_from_image_moments_within_2_percent():
 
 
 def test_steps_are_differences_of_poses():
-    truth = simulate_truth(simulation_parameters("small", n_transients=2, drift_nm_per_frame=(0.3, -0.1)))
+    truth = simulate_truth(
+        simulation_parameters("small", n_transients=2, drift_nm_per_frame=(0.3, -0.1), device_rocking_urad=0.0)
+    )
     poses, steps = truth.poses, truth.steps
     assert len(steps) == len(poses) - 1
     np.testing.assert_allclose(steps["dx_nm"], np.diff(poses["x_nm"]), atol=1e-9)
@@ -105,7 +109,9 @@ def test_same_seed_same_stack_and_other_seed_other_stack():
 
 
 def test_curvature_heading_and_step_distribution():
-    truth = simulate_truth(simulation_parameters("paper", n_positions=3000, n_transients=0, heading_rad=0.5))
+    truth = simulate_truth(
+        simulation_parameters("paper", n_positions=3000, n_transients=0, heading_rad=0.5, device_rocking_urad=0.0)
+    )
     steps = truth.steps[truth.steps["kind"] == "step"]
     # rotation per path length: urad per nm equals rad per mm
     np.testing.assert_allclose(steps["dtheta_urad"] / steps["distance_nm"], -1.91, rtol=1e-9)
@@ -187,6 +193,14 @@ def test_camera_gain_offset_and_read_noise():
         (dict(min_separation_nm=20000.0), "cannot place"),
         (dict(sigma_nm=0.0), "sigma"),
         (dict(no_such_thing=1), "unknown simulation parameter"),
+        (dict(photon_ratio=0.5), "photon_ratio"),
+        (dict(sigma_spread=1.0), "sigma_spread"),
+        (dict(illumination_gradient=1.5), "illumination_gradient"),
+        (dict(background_gradient=-2.0), "background_gradient"),
+        (dict(reference_layout="ring"), "reference_layout"),
+        (dict(device_rocking_urad=-1.0), "standard deviations"),
+        (dict(n_reference=3, reference_layout="cluster", reference_distance_nm=4000.0), "overlap"),
+        (dict(n_reference=3, reference_layout="cluster", field_shape_px=(230, 270)), "do not fit"),
     ],
 )
 def test_nonsense_parameters_are_clear_errors(overrides, words):
@@ -197,3 +211,164 @@ def test_nonsense_parameters_are_clear_errors(overrides, words):
 def test_unknown_preset():
     with pytest.raises(InputError, match="unknown preset"):
         simulate("huge")
+
+
+# ---------------------------------------------------------------------------------------------
+# Unequal particles, gradients, reference clusters, device rocking
+# ---------------------------------------------------------------------------------------------
+
+
+def _per_particle(truth, column):
+    """(T, n_all) array of a column of the truth's particles table."""
+    p = truth.parameters
+    return truth.particles[column].to_numpy().reshape(p.n_frames, p.n_particles + p.n_reference)
+
+
+def test_photon_ratio_spans_the_particles_log_spaced_in_a_random_order():
+    truth = simulate_truth(simulation_parameters("small", n_positions=3, n_reference=3, photon_ratio=4.0))
+    p = truth.parameters
+    photons = _per_particle(truth, "photons")
+    assert np.all(photons == photons[0])  # each particle keeps its brightness
+    factor = photons[0] / p.photons
+    np.testing.assert_allclose(np.sort(factor), 4.0 ** np.linspace(-0.5, 0.5, 9), rtol=1e-12)
+    assert factor.max() / factor.min() == pytest.approx(4.0, rel=1e-12)
+    assert not np.all(np.diff(factor) > 0) and not np.all(np.diff(factor) < 0)  # shuffled
+    # a lone particle keeps the photons
+    lone = simulate_truth(simulation_parameters("small", n_positions=1, n_particles=1, photon_ratio=4.0))
+    np.testing.assert_allclose(lone.particles["photons"], p.photons)
+
+
+def test_sigma_spread_is_a_column_and_the_renderer_draws_each_particle_with_its_own_sigma():
+    # particles 3 um apart, so that a bright neighbour's tail stays out of a window
+    stack, truth = simulate("small", n_positions=2, sigma_spread=0.25, photon_ratio=3.0, background_photons=0.0,
+                            min_separation_nm=3000.0, constellation_diameter_nm=12000.0, **QUIET)
+    p = truth.parameters
+    assert list(truth.particles.columns)[-1] == "sigma_nm"
+    sigma = _per_particle(truth, "sigma_nm")
+    assert np.all(sigma == sigma[0])
+    assert np.all(np.abs(sigma / p.sigma_nm - 1) <= 0.25) and np.ptp(sigma[0]) > 0.1 * p.sigma_nm
+    half = int(math.ceil(6 * 1.25 * p.sigma_nm / p.pixel_size_nm))
+    for row, w, xs, ys in _windows(stack, truth, half):
+        total = w.sum()
+        assert total == pytest.approx(row.photons, abs=5 * math.sqrt(row.photons))
+        mx = (w * xs).sum() / total
+        var_x = (w * (xs - mx) ** 2).sum() / total
+        assert math.sqrt(var_x - 1 / 12) == pytest.approx(row.sigma_nm / p.pixel_size_nm, rel=0.02)
+
+
+def test_defaults_give_equal_particles():
+    truth = simulate_truth(simulation_parameters("small", n_positions=2, n_reference=2))
+    assert np.all(truth.particles["photons"] == 257000.0)
+    assert np.all(truth.particles["sigma_nm"] == 160.0)
+
+
+def test_illumination_gradient_on_the_photons_and_in_the_rendered_stack():
+    g = 0.3
+    stack, truth = simulate("small", n_positions=3, n_reference=4, illumination_gradient=g,
+                            background_photons=0.0, **QUIET)
+    p = truth.parameters
+    width = truth.field_shape_px[1]
+    x = truth.particles["x_px"].to_numpy()
+    np.testing.assert_allclose(truth.particles["photons"], p.photons * (1 + g * (2 * x / width - 1)), rtol=1e-12)
+    half = int(math.ceil(7 * p.sigma_nm / p.pixel_size_nm))
+    sums = np.array([w.sum() for _, w, _, _ in _windows(stack, truth, half)])
+    slope, intercept = np.polyfit(x, sums, 1)
+    assert slope == pytest.approx(2 * g * p.photons / width, rel=0.02)
+    assert intercept == pytest.approx(p.photons * (1 - g), rel=0.005)
+
+
+def test_background_gradient_in_the_rendered_stack():
+    g = 0.5
+    stack, truth = simulate("small", n_positions=5, background_gradient=g, photons=1.0, **QUIET)
+    p = truth.parameters
+    height = truth.field_shape_px[0]
+    y = np.arange(height)
+    np.testing.assert_allclose(background_photons(p, height), p.background_photons * (1 + g * (2 * y / height - 1)))
+    rows = stack.astype(np.float64).mean(axis=(0, 2))
+    slope, intercept = np.polyfit(y, rows, 1)
+    assert slope == pytest.approx(2 * g * p.background_photons / height, rel=0.02)
+    assert intercept == pytest.approx(p.background_photons * (1 - g), rel=0.02)
+    # along x the background is flat
+    columns = stack.astype(np.float64).mean(axis=(0, 1))
+    assert abs(np.polyfit(np.arange(columns.size), columns, 1)[0]) < 0.02 * slope
+
+
+@pytest.mark.parametrize("heading", [0.0, 0.5])
+def test_reference_cluster_geometry_and_distance(heading):
+    truth = simulate_truth(simulation_parameters(
+        "small", n_reference=3, reference_layout="cluster", heading_rad=heading, **QUIET))
+    p = truth.parameters
+    start = truth.poses[["x_nm", "y_nm"]].to_numpy()[0]
+    reference = truth.reference_nm
+    # centred 13 um from the device's starting centroid, perpendicular to the heading
+    normal = np.array([math.sin(heading), -math.cos(heading)])
+    for centre in (start + p.reference_distance_nm * normal, start - p.reference_distance_nm * normal):
+        if np.all(np.hypot(*(reference - centre).T) <= p.reference_cluster_diameter_nm / 2):
+            break
+    else:
+        raise AssertionError("the references are not in a 2 um disk 13 um beside the start")
+    distance = np.hypot(*(reference[:, None] - reference[None, :]).transpose(2, 0, 1))
+    assert distance[np.triu_indices(3, 1)].min() >= 600.0  # relaxed from 1500 nm to fit in 2 um
+    # the field holds them
+    height, width = truth.field_shape_px
+    ref = truth.particles[truth.particles["role"] == "reference"]
+    margin = 4 * p.sigma_nm / p.pixel_size_nm
+    assert ref["x_px"].min() > margin and ref["x_px"].max() < width - 1 - margin
+    assert ref["y_px"].min() > margin and ref["y_px"].max() < height - 1 - margin
+    # and without stage motion they stay put
+    np.testing.assert_allclose(ref[["x_nm", "y_nm"]].to_numpy().reshape(p.n_frames, 3, 2) - reference, 0, atol=1e-9)
+
+
+def test_a_cluster_keeps_the_minimum_separation_when_it_fits():
+    truth = simulate_truth(simulation_parameters(
+        "small", n_reference=4, reference_layout="cluster", reference_cluster_diameter_nm=8000.0,
+        reference_distance_nm=9000.0, **QUIET))
+    reference = truth.reference_nm
+    distance = np.hypot(*(reference[:, None] - reference[None, :]).transpose(2, 0, 1))
+    assert distance[np.triu_indices(4, 1)].min() >= truth.parameters.min_separation_nm
+
+
+def test_device_rocking_turns_only_the_device_and_is_in_the_truth():
+    assert all(PRESETS[name]["rotation_jitter_urad"] == 0 and PRESETS[name]["device_rocking_urad"] == 66.0
+               for name in ("paper", "small"))
+    truth = simulate_truth(simulation_parameters("small", n_positions=400, n_reference=3, jitter_nm=0.0))
+    p, poses, steps = truth.parameters, truth.poses, truth.steps
+    assert np.all(poses["camera_dtheta_urad"] == 0)
+    np.testing.assert_allclose(poses["observed_theta_urad"], poses["theta_urad"])
+    rests = steps[steps["kind"] == "rest"]
+    assert np.all(rests["distance_nm"] == 0)
+    assert rests["dtheta_urad"].std() == pytest.approx(66.0 * math.sqrt(2), rel=0.12)
+    np.testing.assert_allclose(steps["dtheta_urad"], np.diff(poses["theta_urad"]), atol=1e-9)
+    xy = truth.particles[["x_nm", "y_nm"]].to_numpy().reshape(p.n_frames, p.n_particles + 3, 2)
+    # the references do not move; the device turns about its centroid by the truth's theta
+    assert np.all(xy[:, p.n_particles:] == xy[0, p.n_particles:])
+    centre = poses[["x_nm", "y_nm"]].to_numpy()
+    theta = poses["theta_urad"].to_numpy() * 1e-6
+    expected = centre[:, None] + np.einsum("tij,nj->tni", _rotation(theta), truth.body_nm)
+    np.testing.assert_allclose(xy[:, : p.n_particles], expected, atol=1e-6)
+
+
+#: sha256 of stacks made by the simulator before the unequal particles, gradients, clusters and
+#: device rocking existed: with those at their defaults each stack stays bit-identical (the
+#: preset's device rocking draws what its stage rotation drew). numpy's generators are stable
+#: across its versions; a new numpy that changed a stream would change these.
+PINNED_STACKS = {
+    "small": (dict(), "1de3e5783ad5598ace817f4e0e0afd6d2e96bdad35c402b9cf98033004869dfd"),
+    "paper_short": (dict(preset="paper", n_positions=20, seed=3, n_transients=1),
+                    "51db5fba86ae499e43367366f2500efdfe093f0110cb65bdf6f3a71cf6c06bf1"),
+    "options": (dict(n_positions=12, device_rocking_urad=0.0, rotation_jitter_urad=500.0, rgb=True,
+                     bleach_particles=(1,), bleach_start_frame=4, drift_nm_per_frame=(0.4, -0.3),
+                     drift_random_walk_nm=0.5, read_noise_e=2.0, gain_adu_per_photon=1.7, offset_adu=100.0,
+                     bit_depth=12, n_transients=1, transient_length_steps=3, field_shape_px=(260, 300),
+                     heading_rad=0.4, curvature_rad_per_mm=30.0, seed=9),
+                "a4ae86df8c937b5e2a1719791a52318338f06bbdd2cdfabf7fa1f0ce9bdc069d"),
+    "references": (dict(n_reference=3, device_rocking_urad=0.0, rotation_jitter_urad=66.0, seed=2),
+                   "c1d32be5b24f14d52e91500a1a0bf389e0a418112c111583cc760c9109135a76"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PINNED_STACKS))
+def test_stacks_with_the_new_features_at_their_defaults_are_bit_identical(case):
+    overrides, digest = PINNED_STACKS[case]
+    stack, _ = simulate(**{"preset": "small", **overrides})
+    assert hashlib.sha256(np.ascontiguousarray(stack).tobytes()).hexdigest() == digest
