@@ -4,12 +4,13 @@ The scene
     A rigid constellation of ``n_particles`` fluorescent nanoparticles, placed at random in a
     disk of ``constellation_diameter_nm`` (at least ``min_separation_nm`` apart), rides on the
     actuator; ``n_reference`` stationary particles sit on the substrate, in a band of
-    ``reference_band_nm`` beside the path (``reference_layout = "band"``) or in a disk of
-    ``reference_cluster_diameter_nm`` whose centre is ``reference_distance_nm`` to the right of
-    the heading from the device's starting centroid (``"cluster"``; the separation relaxes to
-    fit a tight cluster). The particles may be unequal: their photons are multiplied by factors
-    spanning ``photon_ratio`` (log-spaced, in a random order) and each PSF's sigma by a factor
-    uniform in [1 - ``sigma_spread``, 1 + ``sigma_spread``].
+    ``reference_band_nm`` below the path on screen (``reference_layout = "band"``) or in a disk
+    of ``reference_cluster_diameter_nm`` whose centre is ``reference_distance_nm`` from the
+    device's starting centroid, to the right of the heading (below the path for heading 0;
+    ``"cluster"``, whose separation relaxes to fit a tight cluster). The particles may be
+    unequal: their photons are multiplied by factors spanning ``photon_ratio`` (log-spaced, in a
+    random order) and each PSF's sigma by a factor uniform in [1 - ``sigma_spread``,
+    1 + ``sigma_spread``].
 The motion
     The actuator dwells at ``n_positions`` positions and the camera takes
     ``frames_per_position`` frames at each. Between positions it steps forward along its heading
@@ -30,13 +31,22 @@ The optics and camera
     (erf photon fractions), ``photons`` photons per particle per frame (times
     1 + ``illumination_gradient`` (2 x / W - 1) at its place x in a field W wide),
     ``background_photons`` (the paper's b²) per pixel (times 1 + ``background_gradient``
-    (2 y / H - 1) in a field H high), Poisson shot noise, Gaussian read noise, ``gain_adu_per_photon``,
-    ``offset_adu``, rounding and clipping at ``bit_depth`` bits. RGB output puts the signal in
+    (2 y / H - 1) in a field H high), Poisson shot noise, Gaussian read noise,
+    ``gain_adu_per_photon``, ``offset_adu``, rounding and clipping at ``bit_depth`` bits. RGB output puts the signal in
     green and background noise alone in red and blue. Bleaching particles lose their photons as
     exp(-(frame - start) / tau) from ``bleach_start_frame`` on.
 
-Coordinates follow the contract: pixel centres at integer coordinates, ``x_nm = x_px *
-pixel_size_nm``, angles counter-clockwise in (x, y) with y downwards (``atan2(dy, dx)``).
+Coordinates and angles
+    The truth follows the contract: pixel centres at integer coordinates, x the column and y the
+    row (downwards on screen), ``x_nm = x_px * pixel_size_nm``. Every angle (the heading, the
+    curvature's turns, the rocking, the stage's rotation and the truth's ``theta_urad``,
+    ``dtheta_urad`` and ``camera_dtheta_urad``) is counter-clockwise as seen on screen, where y
+    points down: a positive angle turns a particle right of the centroid upwards, and a heading
+    θ moves along (cos θ, -sin θ) in (x_px, y_px), so ``atan2(-dy, dx)``. A negative curvature,
+    the paper's -1.91 rad/mm, turns the path clockwise on screen: to the right of its direction
+    of travel, downwards for heading 0. The scene is built in coordinates with y up (the math
+    convention is then counter-clockwise on screen) from the field's bottom row, and turned into
+    the image's coordinates by ``y_px = (height - 1) - y_up_px`` once placed in the field.
 """
 
 from __future__ import annotations
@@ -84,14 +94,17 @@ class SimulationParameters:
     reference_cluster_diameter_nm: float = 2000.0
     """Diameter of the disk that holds a ``"cluster"`` of references, nm."""
     reference_distance_nm: float = 13000.0
-    """From the device's starting centroid to the cluster's centre, to the right of the heading, nm."""
+    """From the device's starting centroid to the cluster's centre, to the right of the heading
+    (below the path on screen for heading 0), nm."""
     # motion
     n_positions: int = 500
     frames_per_position: int = 2
     step_mean_nm: float = 47.3
     step_sd_nm: float = 10.6
     heading_rad: float = 0.0
+    """Direction of the first step, counter-clockwise on screen from +x, rad."""
     curvature_rad_per_mm: float = -1.91
+    """Turn per path length, counter-clockwise on screen: negative turns right (the paper's)."""
     n_transients: int = 0
     transient_depth: float = 0.35
     transient_length_steps: int = 6
@@ -102,6 +115,7 @@ class SimulationParameters:
     rotation_jitter_urad: float = 0.0
     """SD of the stage's rotation of the whole scene about the device centroid per frame, urad."""
     drift_nm_per_frame: tuple[float, float] = (0.0, 0.0)
+    """The stage's linear drift (dx, dy) per frame in the image's coordinates (y down), nm."""
     drift_random_walk_nm: float = 0.0
     # optics
     sigma_nm: float = 160.0
@@ -362,9 +376,26 @@ def _step_sizes(p: SimulationParameters, rng: np.random.Generator) -> tuple[np.n
 
 
 def _rotation(theta: np.ndarray) -> np.ndarray:
-    """Rotation matrices of shape (..., 2, 2) for angles in rad (counter-clockwise in x, y)."""
+    """Rotation matrices of shape (..., 2, 2) for angles in rad.
+
+    Counter-clockwise in (x, y) with y up, the scene's coordinates: counter-clockwise on screen.
+    In the image's coordinates (y down) the same turn is ``_rotation(-theta)``.
+    """
     c, s = np.cos(theta), np.sin(theta)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+#: Turns a vector of the scene's coordinates (y up) into the image's (y down), and back.
+_FLIP = np.array([1.0, -1.0])
+
+
+def _to_image(points_nm: np.ndarray, height_px: int, pixel_size_nm: float) -> np.ndarray:
+    """Placed points (..., 2) nm, scene coordinates, in the image's coordinates.
+
+    The scene's y is up from the centre of the field's bottom row, the image's y down from the
+    centre of its top row: ``y = (height_px - 1) * pixel_size_nm - y_up``; x stays.
+    """
+    return points_nm * _FLIP + np.array([0.0, (height_px - 1) * pixel_size_nm])
 
 
 @dataclass
@@ -436,9 +467,10 @@ def _actuator_path(
     Returns
     -------
     centre_nm : (n_positions, 2) array
-        Device centroid, nm, relative to position 0 and before placing the scene in the field.
+        Device centroid, nm, relative to position 0 and before placing the scene in the field
+        (the scene's coordinates: y up).
     theta_rad : (n_positions,) array
-        Orientation relative to position 0, rad.
+        Orientation relative to position 0, rad, counter-clockwise on screen.
     fraction : (n_positions - 1,) array
         Each step's transient multiplier (1 outside transients).
     transients : DataFrame
@@ -471,7 +503,8 @@ def _stage_shift(p: SimulationParameters, rng: np.random.Generator, frame: np.nd
     Returns
     -------
     shift_nm : (T, 2) array
-        Translation, nm: jitter plus linear drift plus the drift's random walk.
+        Translation, nm, in the scene's coordinates (y up): jitter plus linear drift plus the
+        drift's random walk.
     """
     shape = (p.n_frames, 2)
     jitter_nm = rng.normal(0.0, p.jitter_nm, shape) if p.jitter_nm else np.zeros(shape)
@@ -480,7 +513,8 @@ def _stage_shift(p: SimulationParameters, rng: np.random.Generator, frame: np.nd
         if p.drift_random_walk_nm
         else np.zeros(shape)
     )
-    return jitter_nm + walk_nm + frame[:, None] * np.asarray(p.drift_nm_per_frame, float)[None, :]
+    drift_nm = np.asarray(p.drift_nm_per_frame, float) * _FLIP  # given with y down
+    return jitter_nm + walk_nm + frame[:, None] * drift_nm[None, :]
 
 
 def _device_rocking(p: SimulationParameters, rng: np.random.Generator) -> np.ndarray:
@@ -583,15 +617,16 @@ def _reference_reach(
 ) -> tuple[np.ndarray, np.ndarray]:
     """How far the references reach beyond the device's box, ``(below, above)``, (2,) nm each.
 
-    ``below`` extends the box towards smaller x and y, ``above`` towards larger ones, both 0
-    or more: the band reaches ``reference_band_nm`` beyond the box's larger y; a cluster, its
-    observed particles ``cluster_obs_nm`` (T, n_reference, 2), wherever they are.
+    ``below`` extends the box towards smaller x and y (the scene's y is up), ``above`` towards
+    larger ones, both 0 or more: the band reaches ``reference_band_nm`` below the box's smaller
+    y; a cluster, its observed particles ``cluster_obs_nm`` (T, n_reference, 2), wherever they
+    are.
     """
     zero = np.zeros(2)
     if not p.n_reference:
         return zero, zero
     if cluster_obs_nm is None:
-        return zero, np.array([0.0, p.reference_band_nm])
+        return np.array([0.0, p.reference_band_nm]), zero
     points = cluster_obs_nm.reshape(-1, 2)
     return np.maximum(low_nm - points.min(axis=0), 0.0), np.maximum(points.max(axis=0) - high_nm, 0.0)
 
@@ -644,14 +679,18 @@ def _place_scene(
     return (height_px, width_px), (field_nm - span) / 2 - low
 
 
-def _reference_cluster(p: SimulationParameters, rng: np.random.Generator, start_nm: np.ndarray) -> np.ndarray:
-    """A ``"cluster"`` of references, (n_reference, 2) nm, before placing.
+def _reference_cluster(
+    p: SimulationParameters, rng: np.random.Generator, start_nm: np.ndarray
+) -> np.ndarray | None:
+    """A ``"cluster"`` of references, (n_reference, 2) nm, before placing; None for a band.
 
     Uniform in a disk of ``reference_cluster_diameter_nm`` whose centre is
     ``reference_distance_nm`` from the device's starting centroid ``start_nm`` (2,), to the right
     of the heading; at least :func:`_cluster_separation` apart.
     """
-    right = np.array([-math.sin(p.heading_rad), math.cos(p.heading_rad)])
+    if not p.n_reference or p.reference_layout != "cluster":
+        return None
+    right = np.array([math.sin(p.heading_rad), -math.cos(p.heading_rad)])  # y up
     centre = start_nm + p.reference_distance_nm * right
     points = _place_in_disk(rng, p.n_reference, p.reference_cluster_diameter_nm, _cluster_separation(p),
                             centred=False, what="reference particles",
@@ -662,13 +701,13 @@ def _reference_cluster(p: SimulationParameters, rng: np.random.Generator, start_
 def _reference_band(
     p: SimulationParameters, rng: np.random.Generator, low_nm: np.ndarray, high_nm: np.ndarray
 ) -> np.ndarray:
-    """A ``"band"`` of references beside the device's placed box, (n_reference, 2) nm.
+    """A ``"band"`` of references below the device's placed box on screen, (n_reference, 2) nm.
 
-    Uniform in ``reference_band_nm`` beyond the box's larger y (a gap of half the minimum
-    separation), over the box's x, at least ``min_separation_nm`` apart.
+    Uniform in ``reference_band_nm`` below the box's smaller y (the scene's y is up; a gap of
+    half the minimum separation), over the box's x, at least ``min_separation_nm`` apart.
     """
-    y0 = high_nm[1] + p.min_separation_nm / 2
-    y1 = high_nm[1] + p.reference_band_nm
+    y0 = low_nm[1] - p.reference_band_nm
+    y1 = low_nm[1] - p.min_separation_nm / 2
     return _place_in_band(rng, p.n_reference, (low_nm[0], high_nm[0]), (y0, y1), p.min_separation_nm)
 
 
@@ -694,6 +733,31 @@ def _particle_spread(p: SimulationParameters, rng: np.random.Generator) -> tuple
     photon_factor = rng.permutation(p.photon_ratio ** exponent)
     sigma_nm = p.sigma_nm * rng.uniform(1.0 - p.sigma_spread, 1.0 + p.sigma_spread, n_all)
     return photon_factor, sigma_nm
+
+
+def _placed_references(
+    p: SimulationParameters, rng: np.random.Generator, cluster_nm: np.ndarray | None,
+    origin_nm: np.ndarray, low_nm: np.ndarray, high_nm: np.ndarray,
+) -> np.ndarray:
+    """The references placed in the field without stage motion, (n_reference, 2) nm.
+
+    Parameters
+    ----------
+    p : SimulationParameters
+    rng : Generator
+        The geometry generator, after it placed the constellation; draws a band.
+    cluster_nm : (n_reference, 2) array or None
+        A cluster before placing (see :func:`_reference_cluster`), or None for a band.
+    origin_nm : (2,) array
+        The shift that places the scene in the field.
+    low_nm, high_nm : (2,) arrays
+        The device's placed box, nm, beside which a band lies.
+    """
+    if cluster_nm is not None:
+        return cluster_nm + origin_nm
+    if p.n_reference:
+        return _reference_band(p, rng, low_nm, high_nm)
+    return np.zeros((0, 2))
 
 
 def _photons(
@@ -735,9 +799,9 @@ def _poses_table(
     frame, position : (T,) int arrays
         Frame index and the actuator position it shows.
     centre_nm, theta_rad : (T, 2), (T,) arrays
-        The device's placed pose per frame, nm and rad.
+        The device's placed pose per frame in the image's coordinates (y down), nm and rad.
     camera_shift_nm, camera_theta_rad : (T, 2), (T,) arrays
-        The stage motion per frame, nm and rad.
+        The stage motion per frame in the image's coordinates, nm and rad.
     """
     return pd.DataFrame(
         {
@@ -768,7 +832,7 @@ def _steps_table(
     frame, position : (T,) int arrays
         Frame index and the actuator position it shows.
     centre_nm, theta_rad : (T, 2), (T,) arrays
-        The device's placed pose per frame, nm and rad.
+        The device's placed pose per frame in the image's coordinates (y down), nm and rad.
     fraction : (n_positions - 1,) array
         Each actuator step's transient multiplier.
 
@@ -782,7 +846,8 @@ def _steps_table(
     dy = np.diff(centre_nm[:, 1])
     total = centre_nm[-1] - centre_nm[0]
     norm = np.hypot(*total)
-    direction = total / norm if norm > 0 else np.array([math.cos(p.heading_rad), math.sin(p.heading_rad)])
+    heading = np.array([math.cos(p.heading_rad), -math.sin(p.heading_rad)])  # y down
+    direction = total / norm if norm > 0 else heading
     is_step = np.diff(position) > 0
     step_fraction = np.full(p.n_frames - 1, np.nan)
     step_fraction[is_step] = fraction[position[1:][is_step] - 1]
@@ -813,7 +878,8 @@ def _particles_table(
     p : SimulationParameters
     frame : (T,) int array
     all_obs_nm : (T, n_particles + n_reference, 2) array
-        Observed positions, nm, placed in the field; device particles first, then references.
+        Observed positions in the image's coordinates (y down), nm; device particles first, then
+        references.
     photons : (T, n_particles + n_reference) array
         Photons per particle per frame.
     sigma_nm : (n_particles + n_reference,) array
@@ -837,7 +903,11 @@ def _particles_table(
 
 
 def simulate_truth(params: SimulationParameters) -> SimulationTruth:
-    """The scene, motion and camera-frame motion of an experiment, without rendering pixels."""
+    """The scene, motion and camera-frame motion of an experiment, without rendering pixels.
+
+    The scene is built in coordinates with y up, where the angles are counter-clockwise on
+    screen, placed in the field and then turned into the image's coordinates (y down).
+    """
     p = params
     # Child 3 draws the noise in render_frames; child 4 came later, so that the others keep
     # their draws (spawn(n) gives the same first children whatever n).
@@ -854,23 +924,20 @@ def simulate_truth(params: SimulationParameters) -> SimulationTruth:
     camera_theta = _stage_rotation(p, stage_rng)
 
     device_obs = _observed_device(body, centre_pos[position], theta, camera_shift, camera_theta)
-    cluster = (
-        _reference_cluster(p, geometry_rng, centre_pos[0])
-        if p.n_reference and p.reference_layout == "cluster" else None
-    )
+    cluster = _reference_cluster(p, geometry_rng, centre_pos[0])
     cluster_obs = None if cluster is None else _stage_moved(cluster, centre_pos[position], camera_shift, camera_theta)
     low, high = _device_box(p, device_obs, centre_pos[position] + camera_shift)
     field_shape_px, origin = _place_scene(p, low, high, *_reference_reach(p, low, high, cluster_obs))
-    device_obs = device_obs + origin
-    centre = centre_pos[position] + origin
-    if cluster is not None:
-        reference = cluster + origin
-    elif p.n_reference:
-        reference = _reference_band(p, geometry_rng, low + origin, high + origin)
-    else:
-        reference = np.zeros((0, 2))
+    device_obs, centre = device_obs + origin, centre_pos[position] + origin
+    reference = _placed_references(p, geometry_rng, cluster, origin, low + origin, high + origin)
     reference_obs = _stage_moved(reference, centre, camera_shift, camera_theta)
 
+    # From the scene's coordinates (y up) to the image's (y down); the angles stay as they are.
+    height_px = field_shape_px[0]
+    device_obs, centre, reference, reference_obs = (
+        _to_image(points, height_px, p.pixel_size_nm) for points in (device_obs, centre, reference, reference_obs)
+    )
+    camera_shift, body = camera_shift * _FLIP, body * _FLIP
     all_obs = np.concatenate([device_obs, reference_obs], axis=1)
     photon_factor, sigma_nm = _particle_spread(p, particle_rng)
     photons = _photons(p, frame, photon_factor, all_obs[:, :, 0] / p.pixel_size_nm, field_shape_px[1])
@@ -919,6 +986,19 @@ def _expected_photons(truth: SimulationTruth, frame: int, image: np.ndarray) -> 
         image[y0:y1, x0:x1] += n_photons * np.outer(fy, fx)
 
 
+def _camera_readout(
+    expected: np.ndarray, p: SimulationParameters, rng: np.random.Generator, dtype: np.dtype
+) -> np.ndarray:
+    """What the camera reads of expected photons (..., Y, X): shot noise, then :func:`_to_adu`.
+
+    The noise is drawn from the field's bottom row up, the raster of the scene's y-up
+    coordinates, as the simulator drew it when its image was the scene unflipped: a stack is
+    bit for bit the upside-down image of the one drawn then for the mirrored scene.
+    """
+    bottom_up = expected[..., ::-1, :]
+    return np.ascontiguousarray(_to_adu(rng.poisson(bottom_up), p, rng, dtype)[..., ::-1, :])
+
+
 def _to_adu(photo_electrons: np.ndarray, p: SimulationParameters, rng: np.random.Generator, dtype: np.dtype) -> np.ndarray:
     signal = photo_electrons.astype(np.float64)
     if p.read_noise_e:
@@ -956,11 +1036,11 @@ def render_frames(truth: SimulationTruth) -> Iterator[np.ndarray]:
     for frame in range(p.n_frames):
         expected = background.copy()
         _expected_photons(truth, frame, expected)
-        green = _to_adu(noise_rng.poisson(expected), p, noise_rng, dtype)
+        green = _camera_readout(expected, p, noise_rng, dtype)
         if not p.rgb:
             yield green
             continue
-        red, blue = _to_adu(noise_rng.poisson(np.stack([background, background])), p, noise_rng, dtype)
+        red, blue = _camera_readout(np.stack([background, background]), p, noise_rng, dtype)
         yield np.stack([red, green, blue], axis=-1)
 
 

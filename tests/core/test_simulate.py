@@ -80,10 +80,12 @@ def test_particles_are_the_rigid_body_moved_by_pose_plus_camera_offset():
     shift = poses[["camera_dx_nm", "camera_dy_nm"]].to_numpy()
     theta = poses["theta_urad"].to_numpy() * 1e-6
     phi = poses["camera_dtheta_urad"].to_numpy() * 1e-6
-    expected_device = centre[:, None] + np.einsum("tij,nj->tni", _rotation(theta + phi), truth.body_nm) + shift[:, None]
+    # counter-clockwise on screen is clockwise in the image's (x, y down): _rotation(-angle)
+    turned = np.einsum("tij,nj->tni", _rotation(-(theta + phi)), truth.body_nm)
+    expected_device = centre[:, None] + turned + shift[:, None]
     expected_reference = (
         centre[:, None]
-        + np.einsum("tij,tnj->tni", _rotation(phi), truth.reference_nm[None] - centre[:, None])
+        + np.einsum("tij,tnj->tni", _rotation(-phi), truth.reference_nm[None] - centre[:, None])
         + shift[:, None]
     )
     expected = np.concatenate([expected_device, expected_reference], axis=1)
@@ -119,7 +121,8 @@ def test_curvature_heading_and_step_distribution():
     assert abs(steps["distance_nm"].mean() - 47.3) < 4 * se
     assert steps["distance_nm"].std() == pytest.approx(10.6, rel=0.06)
     first = steps.iloc[0]
-    assert math.atan2(first["dy_nm"], first["dx_nm"]) == pytest.approx(0.5, abs=1e-3)
+    # counter-clockwise on screen, where y points down
+    assert math.atan2(-first["dy_nm"], first["dx_nm"]) == pytest.approx(0.5, abs=1e-3)
 
 
 def test_transients_are_planted_aperiodically():
@@ -300,13 +303,11 @@ def test_reference_cluster_geometry_and_distance(heading):
     p = truth.parameters
     start = truth.poses[["x_nm", "y_nm"]].to_numpy()[0]
     reference = truth.reference_nm
-    # centred 13 um from the device's starting centroid, perpendicular to the heading
-    normal = np.array([math.sin(heading), -math.cos(heading)])
-    for centre in (start + p.reference_distance_nm * normal, start - p.reference_distance_nm * normal):
-        if np.all(np.hypot(*(reference - centre).T) <= p.reference_cluster_diameter_nm / 2):
-            break
-    else:
-        raise AssertionError("the references are not in a 2 um disk 13 um beside the start")
+    # in a 2 um disk centred 13 um from the device's starting centroid, to the right of the
+    # heading as seen on screen (y down): below the path for heading 0
+    right = np.array([math.sin(heading), math.cos(heading)])
+    centre = start + p.reference_distance_nm * right
+    assert np.all(np.hypot(*(reference - centre).T) <= p.reference_cluster_diameter_nm / 2)
     distance = np.hypot(*(reference[:, None] - reference[None, :]).transpose(2, 0, 1))
     assert distance[np.triu_indices(3, 1)].min() >= 600.0  # relaxed from 1500 nm to fit in 2 um
     # the field holds them
@@ -344,31 +345,103 @@ def test_device_rocking_turns_only_the_device_and_is_in_the_truth():
     assert np.all(xy[:, p.n_particles:] == xy[0, p.n_particles:])
     centre = poses[["x_nm", "y_nm"]].to_numpy()
     theta = poses["theta_urad"].to_numpy() * 1e-6
-    expected = centre[:, None] + np.einsum("tij,nj->tni", _rotation(theta), truth.body_nm)
+    expected = centre[:, None] + np.einsum("tij,nj->tni", _rotation(-theta), truth.body_nm)
     np.testing.assert_allclose(xy[:, : p.n_particles], expected, atol=1e-6)
 
 
 #: sha256 of stacks made by the simulator before the unequal particles, gradients, clusters and
-#: device rocking existed: with those at their defaults each stack stays bit-identical (the
-#: preset's device rocking draws what its stage rotation drew). numpy's generators are stable
-#: across its versions; a new numpy that changed a stream would change these.
+#: device rocking existed, and before its image's y pointed down (issue 11): with the new
+#: features at their defaults each stack is that one upside down, bit for bit (the presets'
+#: device rocking draws what their stage rotation drew, and the mirrored scene has the same
+#: angles, counter-clockwise on screen now, and the drift's dy reversed). Stacks with references
+#: are not pinned: the references no longer turn with the device, and the band stays below the
+#: path on screen. numpy's generators are stable across its versions; a new numpy that changed
+#: a stream would change these.
 PINNED_STACKS = {
     "small": (dict(), "1de3e5783ad5598ace817f4e0e0afd6d2e96bdad35c402b9cf98033004869dfd"),
     "paper_short": (dict(preset="paper", n_positions=20, seed=3, n_transients=1),
                     "51db5fba86ae499e43367366f2500efdfe093f0110cb65bdf6f3a71cf6c06bf1"),
     "options": (dict(n_positions=12, device_rocking_urad=0.0, rotation_jitter_urad=500.0, rgb=True,
-                     bleach_particles=(1,), bleach_start_frame=4, drift_nm_per_frame=(0.4, -0.3),
+                     bleach_particles=(1,), bleach_start_frame=4, drift_nm_per_frame=(0.4, 0.3),
                      drift_random_walk_nm=0.5, read_noise_e=2.0, gain_adu_per_photon=1.7, offset_adu=100.0,
                      bit_depth=12, n_transients=1, transient_length_steps=3, field_shape_px=(260, 300),
                      heading_rad=0.4, curvature_rad_per_mm=30.0, seed=9),
                 "a4ae86df8c937b5e2a1719791a52318338f06bbdd2cdfabf7fa1f0ce9bdc069d"),
-    "references": (dict(n_reference=3, device_rocking_urad=0.0, rotation_jitter_urad=66.0, seed=2),
-                   "c1d32be5b24f14d52e91500a1a0bf389e0a418112c111583cc760c9109135a76"),
 }
 
 
 @pytest.mark.parametrize("case", sorted(PINNED_STACKS))
-def test_stacks_with_the_new_features_at_their_defaults_are_bit_identical(case):
+def test_stacks_are_the_pinned_ones_upside_down(case):
     overrides, digest = PINNED_STACKS[case]
     stack, _ = simulate(**{"preset": "small", **overrides})
-    assert hashlib.sha256(np.ascontiguousarray(stack).tobytes()).hexdigest() == digest
+    upside_down = np.ascontiguousarray(stack[:, ::-1])
+    assert hashlib.sha256(upside_down.tobytes()).hexdigest() == digest
+
+
+# ---------------------------------------------------------------------------------------------
+# Orientation: counter-clockwise as seen on screen, where y points down (issue 11)
+# ---------------------------------------------------------------------------------------------
+
+
+def _centroids_px(truth):
+    """(T, 2) device centroid per frame, from the particles' pixel positions."""
+    p = truth.parameters
+    xy = truth.particles[["x_px", "y_px"]].to_numpy().reshape(p.n_frames, p.n_particles + p.n_reference, 2)
+    return xy[:, : p.n_particles].mean(axis=1)
+
+
+def test_a_negative_curvature_curves_the_path_down_the_screen_to_the_right_of_travel():
+    truth = simulate_truth(simulation_parameters(
+        "paper", n_positions=300, n_transients=0, step_sd_nm=0.0, curvature_rad_per_mm=-100.0, **QUIET))
+    centroid = _centroids_px(truth)[:: truth.parameters.frames_per_position]
+    step = np.diff(centroid, axis=0)
+    assert np.all(step[:, 0] > 0)  # heading 0: forward is +x
+    assert np.all(step[:, 1] > 0) and np.all(np.diff(step[:, 1]) > 0)  # turning down, ever more
+    assert truth.poses["theta_urad"].iloc[-1] < 0  # clockwise on screen is negative
+    # and the paper's own curvature does the same, slightly
+    paper = simulate_truth(simulation_parameters("paper", n_transients=0, **QUIET))
+    centroid = _centroids_px(paper)
+    assert centroid[-1, 1] - centroid[0, 1] > 5  # ~0.5 um down over its 23.6 um path
+    bend = np.polyfit(centroid[:, 0], centroid[:, 1], 2)[0]
+    # y_px(x_px) bends by -kappa a per px (y down): 1.91e-6 rad/nm times the pitch
+    assert bend == pytest.approx(1.91e-6 / 2 * paper.parameters.pixel_size_nm, rel=0.05)
+
+
+def test_a_positive_heading_moves_up_the_screen():
+    truth = simulate_truth(simulation_parameters(
+        "small", n_positions=10, heading_rad=math.pi / 2, curvature_rad_per_mm=0.0, step_sd_nm=0.0, **QUIET))
+    step = np.diff(_centroids_px(truth)[::2], axis=0)
+    np.testing.assert_allclose(step, [[0.0, -47.3 / truth.parameters.pixel_size_nm]] * 9, atol=1e-9)
+
+
+@pytest.mark.parametrize("turn", [
+    dict(step_sd_nm=0.0, curvature_rad_per_mm=1000.0),  # the path's turn: +47 mrad per step
+    dict(step_mean_nm=0.0, step_sd_nm=0.0, device_rocking_urad=20000.0),  # the device's rocking
+    dict(step_mean_nm=0.0, step_sd_nm=0.0, device_rocking_urad=0.0, rotation_jitter_urad=20000.0),  # the stage
+])
+def test_a_positive_rotation_turns_a_particle_right_of_the_centroid_up_the_screen(turn):
+    truth = simulate_truth(simulation_parameters("small", n_positions=8, **{**QUIET, **turn}))
+    p, poses = truth.parameters, truth.poses
+    xy = truth.particles[["x_px", "y_px"]].to_numpy().reshape(p.n_frames, p.n_particles, 2)
+    rel = xy - xy.mean(axis=1, keepdims=True)
+    right = np.argmax(rel[0, :, 0])
+    dtheta = np.diff(poses["observed_theta_urad"].to_numpy())
+    dy = np.diff(rel[:, right, 1])
+    moved = np.abs(dtheta) > 1000
+    assert moved.sum() >= 3 and np.any(dtheta[moved] > 0)
+    assert np.all(np.sign(dy[moved]) == -np.sign(dtheta[moved]))  # positive: up (y_px decreases)
+    # the exact turn, counter-clockwise on screen: x' = x cos + y sin, y' = -x sin + y cos
+    theta = (poses["observed_theta_urad"].to_numpy() - poses["observed_theta_urad"].iloc[0]) * 1e-6
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    x0, y0 = rel[0, :, 0][None], rel[0, :, 1][None]
+    np.testing.assert_allclose(rel[..., 0], x0 * c + y0 * s, atol=1e-9)
+    np.testing.assert_allclose(rel[..., 1], -x0 * s + y0 * c, atol=1e-9)
+
+
+def test_the_reference_band_lies_below_the_path_on_screen():
+    truth = simulate_truth(simulation_parameters("small", n_reference=4, **QUIET))
+    p, particles = truth.parameters, truth.particles
+    device = particles[particles["role"] == "device"]
+    reference = particles[particles["role"] == "reference"]
+    assert reference["y_px"].min() > device["y_px"].max()
+    assert truth.field_shape_px[0] - 1 - reference["y_px"].max() > 4 * p.sigma_nm / p.pixel_size_nm
