@@ -35,7 +35,7 @@ def make_spots(case: str, n_spots: int, seed: int = 1) -> tuple[np.ndarray, np.n
     """(n, box, box) float64 photons centred near simulated particles, and their true offsets."""
     spec = CASES[case]
     positions = max(2, n_spots // (2 * 10) + 1)
-    stack, truth = simulate("paper", n_positions=positions, seed=seed, jitter_nm=0.0, rotation_jitter_urad=0.0,
+    stack, truth = simulate("paper", n_positions=positions, seed=seed, jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0,
                             n_transients=0, **spec["overrides"])
     half = spec["box"] // 2
     spots, true_xy = [], []

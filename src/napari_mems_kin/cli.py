@@ -171,6 +171,10 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     atomic_write_text(out, table.to_csv(index=False))
     n_frames = table["frame"].nunique() if len(table) else 0
     flagged = int((table["status"] != "converged").sum()) if len(table) else 0
+    if not params.calibrated:
+        from .pipeline import UNCALIBRATED
+
+        print(f"warning: {UNCALIBRATED}", file=sys.stderr)
     print(f"wrote {out}: {len(table)} fits in {n_frames} frames ({flagged} not converged or flagged)")
     return 0
 
@@ -190,7 +194,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     result.save(out, force=args.force, figures=not args.no_figures)
     summary = result.summary
     for message in result.messages:
-        print(f"note: {message}", file=sys.stderr)
+        print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {message}", file=sys.stderr)
     print(f"wrote {out}: {summary['n_frames']} frames, {summary['n_device_particles']} device and "
           f"{summary['n_reference_particles']} reference particles, {summary['n_steps']} steps of "
           f"{summary['step_mean_nm']:.2f} ± {summary['step_sd_nm']:.2f} nm; displacement uncertainty "

@@ -12,6 +12,7 @@ box is ``w = x1 - x0`` by ``h = y1 - y0`` pixels.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,7 @@ import numba
 
 from .errors import InputError
 from .parameters import Parameters
+from .seed import median_in_place
 
 __all__ = ["FrameDetection", "detect_frame", "frame_levels", "native_frame", "threshold"]
 
@@ -43,6 +45,14 @@ class FrameDetection:
         Connected components of the thresholded frame, numbered from 1 (0: below threshold).
     opened_labels : ndarray, (k,) int32
         The labels that survive the area opening.
+    roi_background, roi_threshold : ndarray, (n,) float64
+        Each ROI's ``b`` and ``t`` (the frame's with the global threshold; the local background
+        at its peak and ``b + (peak - b) / k`` with the local one).
+    noise : float
+        The background noise SD (median over the frame), in the frame's units; NaN with the
+        global threshold.
+    boxes : ndarray, (n, 4) int64
+        The components' own boxes, before the margin (``rois`` without the margin).
     """
 
     background: float
@@ -53,6 +63,14 @@ class FrameDetection:
     touches_edge: np.ndarray
     labels: np.ndarray
     opened_labels: np.ndarray
+    roi_background: np.ndarray
+    roi_threshold: np.ndarray
+    noise: float = float("nan")
+    boxes: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.boxes is None:
+            object.__setattr__(self, "boxes", self.rois)
 
     @property
     def n_rois(self) -> int:
@@ -263,6 +281,256 @@ def _raw_levels(raw: np.ndarray, offset: float, gain: float,
     return frame_levels((np.asarray(raw, dtype=np.float64) - offset) / gain, params)
 
 
+@numba.njit(nogil=True, cache=True)
+def _clipped_median_sd(values, n):
+    """Median and SD of ``values[:n]`` clipped to within 3 SD of the median (a particle's tail
+    in a tile lifts neither); reorders ``values``.
+
+    The clipping window comes from the MAD; the SD is that of the clipped values (divided by
+    0.9866, a clipped Gaussian's), not the MAD itself, which for integer counts of a few photons
+    takes only a few discrete values (1.48, 2.97, 4.45 ...).
+    """
+    median = median_in_place(values[:n])
+    deviations = np.empty(n)
+    for i in range(n):
+        deviations[i] = abs(values[i] - median)
+    window = 3 * max(1.4826 * median_in_place(deviations), 1.0)
+    m = 0
+    total = 0.0
+    for i in range(n):
+        if abs(values[i] - median) <= window:
+            values[m] = values[i]
+            total += values[i]
+            m += 1
+    if m < 2:
+        return median, 0.0
+    mean = total / m
+    squares = 0.0
+    for i in range(m):
+        squares += (values[i] - mean) ** 2
+    return median_in_place(values[:m]), np.sqrt(squares / (m - 1)) / 0.9866
+
+
+@numba.njit(nogil=True, cache=True)
+def _interpolation(n_pixels, n_tiles):
+    """Lower tile index, upper tile index and weight of the upper one, per pixel along one axis,
+    for bilinear interpolation between the tiles' centres (constant beyond the outer centres)."""
+    low = np.empty(n_pixels, np.int64)
+    high = np.empty(n_pixels, np.int64)
+    weight = np.empty(n_pixels)
+    for i in range(n_pixels):
+        f = (i + 0.5) * n_tiles / n_pixels - 0.5
+        j = min(max(int(np.floor(f)), 0), n_tiles - 1)
+        low[i] = j
+        high[i] = min(j + 1, n_tiles - 1)
+        weight[i] = min(max(f - j, 0.0), 1.0)
+    return low, high, weight
+
+
+@numba.njit(nogil=True, cache=True)
+def _tile_levels(photons, tile):
+    """Background and noise maps (Y, X) of a frame, and the tiles' medians and SDs: the clipped
+    median and MAD-based SD of each ``tile`` x ``tile`` tile, interpolated bilinearly between the
+    tiles' centres.
+
+    Sparse particles leave a tile's median on the background, so a gradient of illumination or
+    background across the frame is followed tile by tile. A tile is sampled on a grid of at most
+    16 x 16 pixels: the median of 256 background pixels is within ~2 % of the noise SD of the
+    full tile's, and it only seeds the fit and sets the candidates' threshold.
+    """
+    h, w = photons.shape
+    ny, nx = max(1, h // tile), max(1, w // tile)
+    medians = np.empty((ny, nx))
+    sds = np.empty((ny, nx))
+    scratch = np.empty(((h // ny) + 1) * ((w // nx) + 1))
+    step = max(1, tile // 16)
+    for ty in range(ny):
+        ya, yb = ty * h // ny, (ty + 1) * h // ny
+        for tx in range(nx):
+            xa, xb = tx * w // nx, (tx + 1) * w // nx
+            n = 0
+            for y in range(ya, yb, step):
+                for x in range(xa, xb, step):
+                    value = photons[y, x]
+                    if np.isfinite(value):
+                        scratch[n] = value
+                        n += 1
+            if n == 0:
+                medians[ty, tx] = np.nan
+                sds[ty, tx] = np.nan
+            else:
+                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n)
+    y_low, y_high, y_weight = _interpolation(h, ny)
+    x_low, x_high, x_weight = _interpolation(w, nx)
+    background = np.empty((h, w))
+    noise = np.empty((h, w))
+    for y in range(h):
+        a, b, ay = y_low[y], y_high[y], y_weight[y]
+        for x in range(w):
+            c, d, ax = x_low[x], x_high[x], x_weight[x]
+            background[y, x] = ((1 - ay) * ((1 - ax) * medians[a, c] + ax * medians[a, d])
+                                + ay * ((1 - ax) * medians[b, c] + ax * medians[b, d]))
+            noise[y, x] = ((1 - ay) * ((1 - ax) * sds[a, c] + ax * sds[a, d])
+                           + ay * ((1 - ax) * sds[b, c] + ax * sds[b, d]))
+    return background, noise, medians, sds
+
+
+@numba.njit(nogil=True, cache=True)
+def _significance(excess, noise):
+    """(Y, X): the 3 x 3 mean of ``excess`` in units of its noise SD (``noise / 3`` for a 3 x 3
+    mean of independent pixels; fewer pixels at the edges); NaN pixels count as 0."""
+    h, w = excess.shape
+    rows = np.zeros((h, w))  # 3-wide sums along x
+    for y in range(h):
+        for x in range(w):
+            total = 0.0
+            for xx in range(max(x - 1, 0), min(x + 2, w)):
+                value = excess[y, xx]
+                if np.isfinite(value):
+                    total += value
+            rows[y, x] = total
+    out = np.zeros((h, w))
+    for y in range(h):
+        ny = min(y + 2, h) - max(y - 1, 0)
+        for x in range(w):
+            total = 0.0
+            for yy in range(max(y - 1, 0), min(y + 2, h)):
+                total += rows[yy, x]
+            count = ny * (min(x + 2, w) - max(x - 1, 0))
+            sd = noise[y, x] * np.sqrt(count)  # SD of the sum of count pixels
+            out[y, x] = total / sd if sd > 0 else 0.0
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def _quarter_height_regions(excess, noise, score, components, component_areas, order, z, k, min_area, eight,
+                            claimed, stack):
+    """Each particle's own region: from the highest unclaimed pixel of each significant component
+    of at least ``min_area`` pixels, the pixels connected to it whose excess exceeds ``peak / k``
+    (and the noise SD, so that a faint region does not spread through the noise).
+
+    A further maximum in a component (significant, a 3 x 3 maximum of ``score``) starts another
+    particle unless its region runs into one already claimed (then it is the same blob).
+    ``order`` lists the flat indices of the components' pixels, highest excess first.
+
+    Returns, per region kept (area >= ``min_area``): peak row and column, peak excess, area,
+    x0, y0, x1, y1 (half-open), in an (n, 8) float64 array; ``claimed`` (Y, X) int32 holds the
+    region number (from 1) of each pixel, -1 for pixels of dropped regions.
+    """
+    h, w = excess.shape
+    n_components = component_areas.size
+    found = np.zeros((4 * n_components + 8, 8))
+    n_found = 0
+    done = np.zeros(n_components + 1, np.int64)  # regions started per component
+    for flat in order:
+        y, x = flat // w, flat % w
+        c = components[y, x]
+        if c == 0 or claimed[y, x] != 0 or not (score[y, x] > z) or component_areas[c - 1] < min_area:
+            continue
+        peak = excess[y, x]
+        if not (peak > 0):
+            continue
+        if done[c] > 0:  # a further particle in this component must be a local maximum
+            local_max = True
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    yy, xx = y + dy, x + dx
+                    if (dy or dx) and 0 <= yy < h and 0 <= xx < w and score[yy, xx] > score[y, x]:
+                        local_max = False
+            if not local_max:
+                continue
+        level = max(peak / k, noise[y, x])
+        label = n_found + 1
+        top = 0
+        stack[0] = flat
+        top = 1
+        claimed[y, x] = label
+        area = 0
+        x0, y0, x1, y1 = x, y, x + 1, y + 1
+        touches_other = False
+        while top > 0:
+            top -= 1
+            here = stack[top]
+            cy, cx = here // w, here % w
+            area += 1
+            x0, y0 = min(x0, cx), min(y0, cy)
+            x1, y1 = max(x1, cx + 1), max(y1, cy + 1)
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    if not (dy or dx) or (not eight and dy and dx):
+                        continue
+                    yy, xx = cy + dy, cx + dx
+                    if not (0 <= yy < h and 0 <= xx < w) or not (excess[yy, xx] > level):
+                        continue
+                    other = claimed[yy, xx]
+                    if other == 0:
+                        claimed[yy, xx] = label
+                        stack[top] = yy * w + xx
+                        top += 1
+                    elif other != label:
+                        touches_other = True
+        done[c] += 1
+        if (touches_other and done[c] > 1) or area < min_area:
+            for yy in range(y0, y1):  # not a particle of its own: release its number
+                for xx in range(x0, x1):
+                    if claimed[yy, xx] == label:
+                        claimed[yy, xx] = -1
+            continue
+        if n_found == found.shape[0]:
+            grown = np.zeros((2 * found.shape[0], 8))
+            grown[:n_found] = found
+            found = grown
+        row = found[n_found]
+        row[0], row[1], row[2], row[3] = y, x, peak, area
+        row[4], row[5], row[6], row[7] = x0, y0, x1, y1
+        n_found += 1
+    return found[:n_found]
+
+
+def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
+    """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
+    photons = (np.asarray(raw, dtype=np.float64) - params.offset_adu) / params.gain_adu_per_photon
+    height, width = photons.shape
+    background, noise, tile_medians, tile_sds = _tile_levels(photons, int(params.background_tile_px))
+    excess = np.where(np.isfinite(photons), photons - background, np.nan)  # a bad pixel is a hole
+    score = _significance(excess, noise)
+    components, areas, *_ = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8)
+    claimed = np.zeros((height, width), np.int32)
+    stack = np.empty(height * width, np.int64)
+    candidates = np.flatnonzero(components.ravel() > 0)
+    order = candidates[np.argsort(-excess.ravel()[candidates], kind="stable")]
+    found = _quarter_height_regions(excess, noise, score, components, areas, order, float(params.significance),
+                                    float(params.k), int(params.min_area), params.connectivity == 8, claimed, stack)
+    peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
+    x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
+    touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
+    keep = ~touches if params.exclude_edge else np.ones(len(found), bool)
+    roi_background = background[peak_y, peak_x]
+    roi_threshold = roi_background + found[:, 2] / params.k
+    rois = _grown_boxes(x0, y0, x1, y1, found[:, 3], params, width, height)
+    labels = np.where(claimed > 0, claimed, 0).astype(np.int32)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN frame: NaN levels, no ROIs
+        level, noise_sd, peak = np.nanmedian(tile_medians), np.nanmedian(tile_sds), np.nanmax(photons)
+    boxes = np.column_stack([x0, y0, x1, y1]).reshape(-1, 4)
+    return FrameDetection(float(level), float(peak), float("nan"), rois[keep], found[keep, 3].astype(np.int64),
+                          touches[keep], labels, (np.flatnonzero(keep) + 1).astype(np.int32), roi_background[keep],
+                          roi_threshold[keep], float(noise_sd), boxes[keep])
+
+
+def _grown_boxes(x0, y0, x1, y1, areas, params: Parameters, width: int, height: int) -> np.ndarray:
+    """The boxes grown by the margin, clipped at the frame: ``margin_px`` pixels, or (None) a
+    margin of 1.2 sigma, with sigma from each region's area (a Gaussian's ``peak / k`` contour
+    encloses ``pi sigma^2 2 ln k``), which takes the box from about +-1.7 sigma to +-2.9 sigma."""
+    if params.margin_px is not None:
+        g = np.full(len(x0), params.margin_px, np.int64)
+    else:
+        sigma_px = np.sqrt(np.asarray(areas, np.float64) / (np.pi * 2 * np.log(params.k)))
+        g = np.maximum(np.rint(1.2 * sigma_px), 1).astype(np.int64)
+    return np.column_stack([np.maximum(x0 - g, 0), np.maximum(y0 - g, 0), np.minimum(x1 + g, width),
+                            np.minimum(y1 + g, height)]).astype(np.int64).reshape(-1, 4)
+
+
 def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetection:
     """Step 1 on one frame.
 
@@ -279,11 +547,23 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
     -------
     FrameDetection
         An all-constant frame, or one with nothing above threshold, gives no ROIs.
+
+    Notes
+    -----
+    ``params.threshold = "local"`` (the default) gives each particle its own quarter-height ROI:
+    the background and its noise are followed tile by tile (``background_tile_px``), candidates
+    are pixels whose 3 x 3 mean stands ``significance`` noise SDs above the local background,
+    and each particle's ROI is the box of the pixels connected to its peak above
+    ``b + (peak - b) / k``, with ``b`` the local background. ``"global"`` (or an absolute
+    threshold) is the paper's: one ``t = b + (m - b) / k`` for the whole frame. The boxes grow by
+    ``margin_px``, or by a margin scaled to the PSF when it is None.
     """
     raw = native_frame(frame)
     if raw.ndim != 2:
         raise InputError(f"detect_frame takes one frame (Y, X); this array has shape {raw.shape}")
-    offset, gain = params.camera_offset_adu, params.camera_gain_adu_per_photon
+    if params.threshold == "local" and params.absolute_threshold is None:
+        return _local_detection(raw, params)
+    offset, gain = params.offset_adu, params.gain_adu_per_photon
     b, m, t = _raw_levels(raw, offset, gain, params)
     if params.hot_pixel_factor is not None and np.isfinite(m) and m > b:
         m_clean = _maximum_without_hot_pixels(raw, offset, gain, b, params.hot_pixel_factor)
@@ -293,7 +573,7 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
     height, width = raw.shape
     empty_labels = np.zeros(raw.shape, np.int32)
     empty = FrameDetection(b, m, t, np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0, bool),
-                           empty_labels, np.zeros(0, np.int32))
+                           empty_labels, np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
     if not np.isfinite(t) or (params.absolute_threshold is None and m <= b):
         return empty
     labels, areas, x0, y0, x1, y1 = _label_above(raw, offset, gain, t, params.connectivity == 8)
@@ -302,8 +582,8 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
     touches = (x0[keep] == 0) | (y0[keep] == 0) | (x1[keep] == width) | (y1[keep] == height)
     if params.exclude_edge:
         keep, touches = keep[~touches], touches[~touches]
-    g = params.margin_px
-    rois = np.column_stack([np.maximum(x0[keep] - g, 0), np.maximum(y0[keep] - g, 0),
-                            np.minimum(x1[keep] + g, width), np.minimum(y1[keep] + g, height)]).astype(np.int64)
-    return FrameDetection(b, m, t, rois.reshape(-1, 4), areas[keep].astype(np.int64), touches.astype(bool),
-                          labels, opened_labels)
+    rois = _grown_boxes(x0[keep], y0[keep], x1[keep], y1[keep], areas[keep], params, width, height)
+    n = len(rois)
+    boxes = np.column_stack([x0[keep], y0[keep], x1[keep], y1[keep]]).astype(np.int64).reshape(-1, 4)
+    return FrameDetection(b, m, t, rois, areas[keep].astype(np.int64), touches.astype(bool), labels, opened_labels,
+                          np.full(n, b), np.full(n, t), boxes=boxes)

@@ -19,7 +19,8 @@ import pandas as pd
 from .detection import detect_frame, native_frame
 from .errors import InputError
 from .parameters import LOCALIZE_GROUPS, Parameters
-from .fit import STATUS_NAMES, _eq4_sigma, fit_ragged, model_image
+from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
+from .seed import eq4
 from .precision import localization_precision
 
 __all__ = ["EXTRA_COLUMNS", "LOCALIZATION_COLUMNS", "as_frames", "fit_images", "frame_range", "iter_batches", "localize",
@@ -89,10 +90,11 @@ def _full_scale(value):
 
 
 @numba.njit(nogil=True, cache=True)
-def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, integer, frame_peak, pixel_offsets,
+def _cut_rois(raw, offset, gain, rois, backgrounds, thresholds, saturation, integer, frame_peak, pixel_offsets,
               pixels, initial, saturated, nonfinite):
     """Cut each ROI out of a raw frame as float64 ``(raw - offset) / gain`` (non-finite pixels
-    replaced by the background), seed it by eq. (4), and note saturation and non-finite pixels.
+    replaced by the background), seed it by eq. (4) with its own ``backgrounds[r]`` and
+    ``thresholds[r]``, and note saturation and non-finite pixels.
 
     A ROI is saturated if a pixel reaches ``saturation`` or, for integer data, if two or more
     pixels sit on a flat top at a full scale 2^bits - 1 (8 to 16 bits) that is also the frame's
@@ -103,12 +105,11 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
         x0, y0, x1, y1 = rois[r, 0], rois[r, 1], rois[r, 2], rois[r, 3]
         w = x1 - x0
         at = pixel_offsets[r]
-        peak = -np.inf
-        peak_index = 0
         raw_peak = raw[y0, x0]
         raw_peak_count = 0
         hit = False
         bad = False
+        background = backgrounds[r]
         for y in range(y0, y1):
             for x in range(x0, x1):
                 value = raw[y, x]
@@ -118,9 +119,6 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
                     converted = background
                 elif value >= saturation:
                     hit = True
-                if converted > peak:
-                    peak = converted
-                    peak_index = (y - y0) * w + (x - x0)
                 if integer:
                     if value > raw_peak:
                         raw_peak = value
@@ -131,12 +129,7 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
                 at += 1
         if integer and raw_peak_count >= 2 and raw_peak >= frame_peak and _full_scale(raw_peak):
             hit = True
-        a1 = peak - background
-        initial[r, 0] = a1
-        initial[r, 1] = _eq4_sigma(a1, background, threshold, w, y1 - y0)
-        initial[r, 2] = peak_index % w
-        initial[r, 3] = peak_index // w
-        initial[r, 4] = background
+        eq4(pixels[pixel_offsets[r] : at], y1 - y0, w, background, thresholds[r], initial[r])
         saturated[r] = hit
         nonfinite[r] = bad
 
@@ -165,7 +158,8 @@ class _Batch:
     """ROIs gathered from several frames, waiting to be fitted; one array of each per frame."""
 
     pixels: list
-    rows: list  # (n, 11) per frame: frame, x0, y0, x1, y1, area, touches_edge, saturated, nonfinite, b, t
+    rows: list  # (n, 13) per frame: frame, x0, y0, x1, y1, area, touches_edge, saturated, nonfinite, b, t,
+    # box width, box height
     initial: list
 
     @classmethod
@@ -186,20 +180,22 @@ def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, settings: Paramete
     initial = np.empty((n, 5))
     saturated = np.empty(n, bool)
     nonfinite = np.empty(n, bool)
-    offset, gain = float(settings.camera_offset_adu), float(settings.camera_gain_adu_per_photon)
+    offset, gain = settings.offset_adu, settings.gain_adu_per_photon
     frame_peak_adu = found.maximum * gain + offset - 0.5  # back to raw units, with room for rounding
-    _cut_rois(raw, offset, gain, rois, found.background, found.threshold, float(saturation),
+    _cut_rois(raw, offset, gain, rois, found.roi_background, found.roi_threshold, float(saturation),
               np.issubdtype(raw.dtype, np.integer), frame_peak_adu, pixel_offsets, pixels, initial, saturated,
               nonfinite)
-    rows = np.empty((n, 11))
+    rows = np.empty((n, 13))
     rows[:, 0] = frame_index
     rows[:, 1:5] = rois
     rows[:, 5] = found.areas
     rows[:, 6] = found.touches_edge
     rows[:, 7] = saturated
     rows[:, 8] = nonfinite
-    rows[:, 9] = found.background
-    rows[:, 10] = found.threshold
+    rows[:, 9] = found.roi_background
+    rows[:, 10] = found.roi_threshold
+    rows[:, 11] = found.boxes[:, 2] - found.boxes[:, 0]  # the component's box, before the margin
+    rows[:, 12] = found.boxes[:, 3] - found.boxes[:, 1]
     batch.pixels.append(pixels)
     batch.initial.append(initial)
     batch.rows.append(rows)
@@ -215,18 +211,18 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     result = fit_ragged(data, offsets, heights, widths, np.concatenate(batch.initial),
                         settings.estimator, settings.psf, settings.xtol, settings.ftol, settings.max_iterations)
     params = result["params"]
-    se = np.sqrt(np.clip(np.diagonal(result["covariance"], axis1=1, axis2=2), 0, None))
+    se = standard_errors(result["covariance"])
     amplitude, sigma, x_local, y_local, offset = params.T
     x_px, y_px = x_local + rows[:, 1], y_local + rows[:, 2]  # ROI-local to frame pixels
     ssr = result["ssr"]
-    pixel_size_nm = settings.pixel_size_nm
-    a = np.nan if pixel_size_nm is None else float(pixel_size_nm)
+    a = np.nan if settings.pixel_size_nm is None else float(settings.pixel_size_nm)
     photons = 2 * np.pi * amplitude * sigma**2
+    # eq. (1) needs photons: in ADU it would be wrong by the gain, so uncalibrated is NaN
     with np.errstate(invalid="ignore", divide="ignore"):
         precision = localization_precision(
             np.abs(sigma) * a, a, np.where(photons > 0, photons, np.nan), np.clip(offset, 0, None),
             estimator="mle" if settings.estimator == "mle" else "lsq",
-        ) if pixel_size_nm is not None and len(sigma) else np.full(len(sigma), np.nan)
+        ) if np.isfinite(a) and settings.calibrated and len(sigma) else np.full(len(sigma), np.nan)
     table = pd.DataFrame(
         {
             "frame": rows[:, 0].astype(np.int64),
@@ -261,6 +257,8 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     table["_edge"] = rows[:, 6].astype(bool)
     table["_saturated"] = rows[:, 7].astype(bool)
     table["_nonfinite"] = rows[:, 8].astype(bool)
+    table["_box_width"] = rows[:, 11].astype(np.int64)
+    table["_box_height"] = rows[:, 12].astype(np.int64)
     return table
 
 
@@ -297,12 +295,12 @@ def _flag(table: pd.DataFrame, settings: Parameters) -> pd.DataFrame:
     table["flags"] = labels
     flagged = (table["status"] == "converged") & (labels != "")
     table.loc[flagged, "status"] = "flagged:" + labels[flagged]
-    return table.drop(columns=["_edge", "_saturated", "_nonfinite"])
+    return table.drop(columns=["_edge", "_saturated", "_nonfinite", "_box_width", "_box_height"])
 
 
 def _elongated(table: pd.DataFrame, aspect: float = 1.3, min_side_px: int = 5) -> pd.Series:
-    width = table["roi_x1"] - table["roi_x0"]
-    height = table["roi_y1"] - table["roi_y0"]
+    """Whether a component's box (before the margin) is elongated: two PSFs side by side."""
+    width, height = table["_box_width"], table["_box_height"]
     long, short = np.maximum(width, height), np.minimum(width, height)
     return (short >= min_side_px) & (long >= aspect * short)
 
@@ -415,7 +413,7 @@ def fit_images(frame: np.ndarray, fit: pd.Series, settings: Parameters) -> dict[
     """
     x0, y0, x1, y1 = (int(fit[name]) for name in ("roi_x0", "roi_y0", "roi_x1", "roi_y1"))
     raw = np.asarray(frame[y0:y1, x0:x1], dtype=np.float64)
-    data = (raw - settings.camera_offset_adu) / settings.camera_gain_adu_per_photon
+    data = (raw - settings.offset_adu) / settings.gain_adu_per_photon
     params = (fit["amplitude"], fit["sigma_px"], fit["x_px"] - x0, fit["y_px"] - y0, fit["offset"])
     fitted = model_image(params, data.shape, settings.psf) if np.all(np.isfinite(params)) else np.full(data.shape, np.nan)
     return {"data": data, "model": fitted, "residual": data - fitted}

@@ -36,7 +36,7 @@ GROUPS = ("calibration", "detection", "fit", "analysis")
 LOCALIZE_GROUPS = ("calibration", "detection", "fit")
 
 #: Keys of a ``summary.json``'s parameters that record what was found, not what was asked.
-RECORDED_KEYS = ("phase_used",)
+RECORDED_KEYS = ("phase_used", "reference_correction_used")
 
 _NONE_WORDS = ("", "none", "null", "off")
 
@@ -324,17 +324,32 @@ class Parameters:
     pixel_size_uncertainty_nm: float = parameter(
         0.0, "float", "calibration", "--pixel-size-uncertainty", "pixel size unc. (nm)", "detect",
         "standard uncertainty of the pixel pitch, propagated into displacements", unit="nm", low=0.0, high=1e4)
-    camera_offset_adu: float = parameter(
-        0.0, "float", "calibration", "--camera-offset", "camera offset (ADU)", "detect",
-        "camera offset: photons = (ADU - offset) / gain", unit="ADU", low=-1e9, high=1e9)
-    camera_gain_adu_per_photon: float = parameter(
-        1.0, "float", "calibration", "--camera-gain", "camera gain (ADU/photon)", "detect",
-        "camera gain: photons = (ADU - offset) / gain", unit="ADU/photon", low=0.0, high=1e6, low_open=True)
+    camera_offset_adu: float | None = parameter(
+        None, "float", "calibration", "--camera-offset", "camera offset (ADU)", "detect",
+        "camera offset: photons = (ADU - offset) / gain (none: uncalibrated, 0)", unit="ADU", low=-1e9, high=1e9,
+        optional=True)
+    camera_gain_adu_per_photon: float | None = parameter(
+        None, "float", "calibration", "--camera-gain", "camera gain (ADU/photon)", "detect",
+        "camera gain: photons = (ADU - offset) / gain (none: uncalibrated, 1; photons and precision are then "
+        "in ADU and the precision is not reported)", unit="ADU/photon", low=0.0, high=1e6, low_open=True,
+        optional=True)
     channel: str = parameter(
         "auto", "choice", "calibration", "--channel", "channel", "detect",
         "channel of an RGB stack (auto: green)", choices=("auto", "gray", "red", "green", "blue"))
 
     # detection (Step 1) ----------------------------------------------------------------------
+    threshold: str = parameter(
+        "local", "choice", "detection", "--threshold", "threshold", "detect",
+        "local: each particle's own quarter height above the local background, candidates by significance; "
+        "global: the paper's one t = b + (m - b) / k per frame", choices=("local", "global"))
+    significance: float = parameter(
+        6.0, "float", "detection", "--significance", "significance (SD)", "detect",
+        "local threshold: candidates stand this many noise SDs above the local background (3 x 3 mean)",
+        low=1.0, high=1e3)
+    background_tile_px: int = parameter(
+        32, "int", "detection", "--background-tile", "background tile (px)", "detect",
+        "local threshold: the background and its noise are medians over tiles of this size", unit="px",
+        low=4, high=4096)
     k: float = parameter(
         4.0, "float", "detection", "--k", "k", "detect",
         "threshold constant: t = b + (m - b) / k (the paper's 4)", low=1.0, high=1e3, low_open=True)
@@ -349,11 +364,13 @@ class Parameters:
         "how the frame's background b is estimated", choices=("median", "mean", "mode"))
     absolute_threshold: float | None = parameter(
         None, "float", "detection", "--absolute-threshold", "absolute threshold", "detect",
-        "threshold in the frame's units instead of b + (m - b) / k (none: use k)", low=-1e12, high=1e12,
+        "one threshold in the frame's units for the whole frame instead of k (none: use k)", low=-1e12, high=1e12,
         optional=True)
-    margin_px: int = parameter(
-        0, "int", "detection", "--margin", "margin (px)", "detect",
-        "pixels added around each ROI (clipped at the frame edge)", unit="px", low=0, high=1000)
+    margin_px: int | None = parameter(
+        None, "int", "detection", "--margin", "margin (px)", "detect",
+        "pixels added around each ROI, clipped at the frame edge (none: 1.2 sigma of each particle, which "
+        "takes the box to about +-2.9 sigma; the paper's tight box is 0)", unit="px", low=0, high=1000,
+        optional=True)
     exclude_edge: bool = parameter(
         False, "bool", "detection", "--exclude-edge", "exclude edge ROIs", "detect",
         "drop ROIs whose component touches the frame edge (otherwise kept and flagged)")
@@ -413,6 +430,14 @@ class Parameters:
     reference_rois: tuple = parameter(
         (), "regions", "analysis", "--reference-roi", "reference regions (px)", "constellation",
         "rectangles (or polygons) holding stationary reference particles (repeatable)", unit="px")
+    reference_correction: str = parameter(
+        "auto", "choice", "analysis", "--reference-correction", "reference correction", "trajectory",
+        "remove the references' translation only, or their rotation too (rigid); auto: rigid only when their "
+        "rotation is significant against its own noise", choices=("auto", "translation", "rigid"))
+    weighting: str = parameter(
+        "inverse_variance", "choice", "analysis", "--weighting", "weighting", "trajectory",
+        "registration weights: each particle by its track's precision (inverse variance), or none (the "
+        "paper's plain centroid)", choices=("inverse_variance", "none"))
     max_link_distance_nm: float = parameter(
         500.0, "float", "analysis", "--max-link-distance", "max link distance (nm)", "trajectory",
         "furthest a particle may move between frames and still be linked", unit="nm", low=0.0, high=1e6,
@@ -439,6 +464,21 @@ class Parameters:
                              f"{self.frames_per_position - 1} (frames_per_position = {self.frames_per_position})")
 
     # -- views -------------------------------------------------------------------------------
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the camera's gain and offset are given, so that amplitudes are in photons."""
+        return self.camera_gain_adu_per_photon is not None and self.camera_offset_adu is not None
+
+    @property
+    def offset_adu(self) -> float:
+        """The camera offset in use (0 when not given)."""
+        return 0.0 if self.camera_offset_adu is None else self.camera_offset_adu
+
+    @property
+    def gain_adu_per_photon(self) -> float:
+        """The camera gain in use (1 when not given: amplitudes stay in ADU)."""
+        return 1.0 if self.camera_gain_adu_per_photon is None else self.camera_gain_adu_per_photon
 
     @classmethod
     def names(cls, groups: Iterable[str] = GROUPS) -> list[str]:

@@ -23,6 +23,10 @@ from .tracks import assign_roles, link_tracks
 
 __all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "fit_key"]
 
+#: What the summary, the CLI and the GUI say when the camera's gain and offset are not given.
+UNCALIBRATED = ("uncalibrated camera: no gain and offset given, so photons and backgrounds are in ADU and the "
+                "precision of eq. (1) is not reported (NaN); give the camera gain and offset")
+
 #: The columns that identify a fit: its frame and its ROI.
 FIT_KEY_COLUMNS = ["frame", "roi_x0", "roi_y0", "roi_x1", "roi_y1"]
 
@@ -154,15 +158,17 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
     """
     params = analysis_parameters(pixel_size_nm, options)
     messages: list[str] = []
+    if not params.calibrated:
+        messages.append(UNCALIBRATED)
     if table.empty:
         raise InputError("no particles were found in any frame; lower --k or --min-area, or check the stack")
     table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
     frame_index = np.asarray(frame_index)
     table = apply_exclusions(table, params.excluded_fits, messages)
     table = _link_and_assign_roles(table, params, len(frame_index))
-    poses = device_poses(table, frame_index, messages)
+    poses, _, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting)
     steps, phase = _label_steps(poses, params, messages)
     _note_loose_tracks(table, len(frame_index), messages)
     localizations = table[RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]]
-    summary = build_summary(localizations, poses, steps, params, phase, source, source_sha256, messages)
+    summary = build_summary(localizations, poses, steps, params, phase, correction, source, source_sha256, messages)
     return Result(localizations, poses, steps, summary, messages, params)

@@ -20,34 +20,38 @@ from scipy.spatial import cKDTree
 from .errors import InputError
 from .tracks import track_array
 
-__all__ = ["POSE_COLUMNS", "Registration", "correct_with_references", "device_poses", "register", "remove_motion",
-           "rigid_icp", "stage_motion_at"]
+__all__ = ["POSE_COLUMNS", "Correction", "Registration", "correct_with_references", "device_poses", "particle_weights",
+           "register", "remove_motion", "rigid_icp", "stage_motion_at"]
 
 POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
                 "drift_y_nm", "drift_theta_urad"]
 
 def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_iterations: int = 50,
-              tolerance: float = 1e-12) -> tuple[float, float]:
+              tolerance: float = 1e-12, weights: np.ndarray | None = None) -> tuple[float, float]:
     """Rotation of the centred point cloud ``source`` onto the centred ``target`` by ICP.
 
     Nearest-neighbour correspondences (target point to rotated source point), the closed-form
-    2-D rotation ``atan2(sum a x b, sum a . b)`` of the matched pairs, iterated until the
+    2-D rotation ``atan2(sum w a x b, sum w a . b)`` of the matched pairs, iterated until the
     rotation changes by less than ``tolerance``.
 
     Parameters
     ----------
     source, target : ndarray, (n, 2)
-        Centred clouds (their means subtracted), nm.
+        Centred clouds (their (weighted) means subtracted), nm.
     theta0 : float
         Starting rotation, rad (the previous frame's, when tracking).
+    weights : ndarray, (n,), optional
+        Weight of each target point (inverse variance); equal if None.
 
     Returns
     -------
     theta : float
-        Rotation taking ``source`` onto ``target``, rad, counter-clockwise as ``atan2(dy, dx)``.
+        Rotation taking ``source`` onto ``target``, rad, the sign of ``atan2(dy, dx)`` in the
+        clouds' coordinates.
     residual : float
         RMS distance between matched pairs after the rotation, nm.
     """
+    w = np.ones(len(target)) if weights is None else np.asarray(weights, np.float64)
     theta = float(theta0)
     matched = np.arange(len(target))
     for _ in range(max_iterations):
@@ -55,7 +59,7 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_i
         rotated = source @ np.array([[c, s], [-s, c]])
         matched = cKDTree(rotated).query(target)[1]
         a, b = rotated[matched], target
-        step = np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b))
+        step = np.arctan2(np.sum(w * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])), np.sum(w[:, None] * a * b))
         theta += step
         if abs(step) < tolerance:
             break
@@ -66,24 +70,31 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_i
 
 @dataclass(frozen=True)
 class Registration:
-    """Rigid motion of a constellation relative to its reference frame.
+    """Rigid motion of a constellation: frame ``f`` shows model point ``m`` at
+    ``R(theta[f]) (m - reference_centroid) + reference_centroid + translation[f]``.
 
     Attributes
     ----------
     theta : ndarray, (T,)
-        Rotation about the reference centroid, rad (NaN where unavailable).
+        Rotation about the model's centroid relative to the reference frame, rad, the sign of
+        ``atan2`` in image coordinates (NaN where unavailable: one particle, or none).
     translation : ndarray, (T, 2)
-        Translation of the reference centroid, nm.
+        Translation of the model's centroid, nm.
     centroid : ndarray, (T, 2)
-        Where the full constellation's centroid is in each frame, nm.
+        Where the full constellation's plain (unweighted) centroid is in each frame, nm: the same
+        point of the body whatever the weights.
     reference_centroid : ndarray, (2,)
-        Centroid of the constellation in its reference frame, nm.
+        The model's weighted centroid (the centre of rotation), nm.
     n_particles : ndarray, (T,)
-        Particles used (present in both frames).
+        Particles used in each frame.
     residual : ndarray, (T,)
-        ICP RMS residual, nm.
+        RMS distance of the used particles from the registered model, nm.
     reference_frame : int
-        Row of the reference frame.
+        Row of the frame the model starts from (its rotation is 0).
+    model : ndarray, (P, 2)
+        Each particle's position in the model (the reference frame's coordinates), nm.
+    weights : ndarray, (P,)
+        Each particle's weight (inverse variance, 1/nm^2; relative if equal).
     """
 
     theta: np.ndarray
@@ -93,58 +104,139 @@ class Registration:
     n_particles: np.ndarray
     residual: np.ndarray
     reference_frame: int
+    model: np.ndarray
+    weights: np.ndarray
 
 
-def register(positions: np.ndarray) -> Registration:
-    """Register a constellation, frame by frame, against its first well-populated frame.
+def _fit_pose(model: np.ndarray, observed: np.ndarray, weights: np.ndarray, centre: np.ndarray,
+              theta0: float) -> tuple[float, np.ndarray, float]:
+    """The weighted rigid pose taking ``model`` points (k, 2) onto ``observed`` (k, 2): rotation
+    about ``centre`` (rad, NaN for one point), translation of ``centre`` (2,) and the RMS residual."""
+    w = weights / weights.sum()
+    mean_model = w @ model
+    mean_observed = w @ observed
+    if len(model) >= 2:
+        theta, _ = rigid_icp(model - mean_model, observed - mean_observed, theta0, weights=weights)
+        rotation = _rotation(theta)
+    else:
+        theta, rotation = np.nan, _rotation(0.0 if not np.isfinite(theta0) else theta0)
+    translation = mean_observed - rotation @ (mean_model - centre) - centre
+    fitted = (model - centre) @ rotation.T + centre + translation
+    residual = float(np.sqrt(np.mean(np.sum((fitted - observed) ** 2, axis=1))))
+    return theta, translation, residual
+
+
+def _rotation(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def _model_from_poses(positions: np.ndarray, present: np.ndarray, theta: np.ndarray, translation: np.ndarray,
+                      centre: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Each particle's model position: its positions with each frame's pose undone, averaged over
+    the frames where both are known (``fallback`` for a particle never seen in such a frame)."""
+    model = fallback.copy()
+    known = np.isfinite(translation).all(axis=1)
+    angle = np.where(np.isfinite(theta), theta, 0.0)
+    c, s = np.cos(angle), np.sin(angle)
+    for p in range(positions.shape[1]):
+        rows = np.flatnonzero(present[:, p] & known)
+        if not len(rows):
+            continue
+        d = positions[rows, p] - centre - translation[rows]
+        undone = np.column_stack([c[rows] * d[:, 0] + s[rows] * d[:, 1], -s[rows] * d[:, 0] + c[rows] * d[:, 1]])
+        model[p] = undone.mean(axis=0) + centre
+    return model
+
+
+def register(positions: np.ndarray, weights: np.ndarray | None = None, iterations: int = 2) -> Registration:
+    """Register a constellation in every frame against a model of it built from all frames.
+
+    The model starts as the first well-populated frame (the reference frame). Every frame is
+    registered on the particles it shares with the model (weighted centroid and weighted ICP
+    rotation), each particle's model position is then the mean of its positions with the poses
+    undone, over every frame it is found in, and the frames are registered again. So every
+    particle counts in the frames where it is found, and a particle that leaves (bleaches,
+    blinks) neither shifts the pose nor takes its information from the other frames.
 
     Parameters
     ----------
     positions : ndarray, (T, P, 2)
         Particle positions in nm, NaN where a particle is missing.
+    weights : ndarray, (P,), optional
+        Inverse-variance weight of each particle (from its track's typical precision); equal
+        weights (the paper's unweighted centroid) if None.
+    iterations : int
+        Model refinements after the first registration.
 
     Returns
     -------
     Registration
-        With one particle only, rotation is NaN (translation only); frames sharing no particle
-        with the reference frame are NaN throughout.
+        With one particle only, rotation is NaN (translation only); frames without a particle
+        are NaN throughout.
     """
     n_frames, n_particles, _ = positions.shape
     present = np.isfinite(positions).all(axis=2)
     counts = present.sum(axis=1)
+    w = np.ones(n_particles) if weights is None else np.where(np.isfinite(weights) & (weights > 0), weights, 0.0)
+    if n_particles and not (w > 0).any():
+        w = np.ones(n_particles)
     theta = np.full(n_frames, np.nan)
     translation = np.full((n_frames, 2), np.nan)
     used = np.zeros(n_frames, np.int64)
     residual = np.full(n_frames, np.nan)
     if n_particles == 0 or counts.max() == 0:
-        return Registration(theta, translation, translation.copy(), np.full(2, np.nan), used, residual, 0)
+        return Registration(theta, translation, translation.copy(), np.full(2, np.nan), used, residual, 0,
+                            np.full((n_particles, 2), np.nan), w)
     # the first frame holding at least half of the most any frame holds
     reference = int(np.flatnonzero(counts >= max(1, (counts.max() + 1) // 2))[0])
-    c0 = positions[reference, present[reference]].mean(axis=0)
-    previous = 0.0
-    for f in range(n_frames):
-        common = present[reference] & present[f]
-        n = int(common.sum())
-        used[f] = n
-        if n == 0:
-            continue
-        mean_r = positions[reference, common].mean(axis=0)
-        mean_f = positions[f, common].mean(axis=0)
-        if n >= 2:
-            angle, residual[f] = rigid_icp(positions[reference, common] - mean_r, positions[f, common] - mean_f,
-                                           previous)
-            previous = angle
-            theta[f] = angle
-        else:
-            angle, residual[f] = 0.0, 0.0
-        c, s = np.cos(angle), np.sin(angle)
-        rotation = np.array([[c, -s], [s, c]])
-        translation[f] = mean_f - rotation @ (mean_r - c0) - c0
-    return Registration(theta, translation, c0 + translation, c0, used, residual, reference)
+    model = np.where(present[reference][:, None], positions[reference], np.nan)
+    first_seen = np.argmax(present, axis=0)
+    fallback = positions[first_seen, np.arange(n_particles)]
+    for iteration in range(iterations + 1):
+        known = np.isfinite(model).all(axis=1)
+        centre = (w[known] @ model[known]) / w[known].sum()
+        previous = 0.0
+        for f in range(n_frames):
+            usable = present[f] & known & (w > 0)
+            used[f] = int(usable.sum())
+            if not usable.any():
+                theta[f], translation[f], residual[f] = np.nan, np.nan, np.nan
+                continue
+            theta[f], translation[f], residual[f] = _fit_pose(model[usable], positions[f, usable], w[usable],
+                                                              centre, previous)
+            if np.isfinite(theta[f]):
+                previous = theta[f]
+        if iteration < iterations:
+            model = _model_from_poses(positions, present, theta, translation, centre,
+                                      np.where(known[:, None], model, fallback))
+    if np.isfinite(theta[reference]):  # the reference frame's rotation is 0: turn the model to it
+        model = (model - centre) @ _rotation(theta[reference]).T + centre
+        theta = theta - theta[reference]
+    return Registration(theta, translation, _centroid_track(model, centre, theta, translation), centre, used,
+                        residual, reference, model, w)
 
 
-def remove_motion(positions: np.ndarray, motion: Registration) -> np.ndarray:
-    """Positions (T, P, 2) with a registered rigid motion (e.g. of the references) undone."""
+def _centroid_track(model: np.ndarray, centre: np.ndarray, theta: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(T, 2) nm: where the constellation's plain centroid is in each frame.
+
+    The same point of the body whatever the weights (the weighted centroid ``centre``, about
+    which the pose turns, moves with the weights): the model's unweighted centroid carried by
+    each frame's pose.
+    """
+    known = np.isfinite(model).all(axis=1)
+    lever = model[known].mean(axis=0) - centre
+    angle = np.where(np.isfinite(theta), theta, 0.0)
+    c, s = np.cos(angle), np.sin(angle)
+    turned = np.column_stack([c * lever[0] - s * lever[1], s * lever[0] + c * lever[1]])
+    return centre + translation + turned
+
+
+def remove_motion(positions: np.ndarray, motion: Registration, rotation: bool = True) -> np.ndarray:
+    """Positions (T, P, 2) with a registered rigid motion (e.g. of the references) undone:
+    translation and rotation, or the translation of the constellation's centroid only."""
+    if not rotation:
+        return positions - motion.translation[:, None, :]
     theta = np.nan_to_num(motion.theta, nan=0.0)
     c, s = np.cos(theta), np.sin(theta)
     centred = positions - (motion.reference_centroid + motion.translation)[:, None, :]
@@ -154,9 +246,11 @@ def remove_motion(positions: np.ndarray, motion: Registration) -> np.ndarray:
     return np.stack([x, y], axis=-1) + motion.reference_centroid
 
 
-def stage_motion_at(point: np.ndarray, motion: Registration) -> tuple[np.ndarray, np.ndarray]:
+def stage_motion_at(point: np.ndarray, motion: Registration, rotation: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Displacement (T, 2) nm that the registered rigid motion gives a fixed ``point``, and its
-    rotation (T,) rad."""
+    rotation (T,) rad (0 with ``rotation`` false: the translation of the centroid only)."""
+    if not rotation:
+        return motion.translation.copy(), np.zeros(len(motion.theta))
     theta = np.nan_to_num(motion.theta, nan=0.0)
     c, s = np.cos(theta), np.sin(theta)
     d = point - motion.reference_centroid
@@ -192,17 +286,84 @@ def _positions(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
                        fits["y_nm"].to_numpy(), frame_index, ids)
 
 
+def particle_weights(fits: pd.DataFrame, ids: np.ndarray) -> np.ndarray | None:
+    """Inverse-variance weight (1/nm^2) of each particle ``ids`` from its track's typical
+    precision: the median over its fits of ``(x_se_nm^2 + y_se_nm^2) / 2``.
+
+    A track's typical precision, not each frame's own noisy standard error, so that a frame's
+    weights do not follow its noise. None if the fits carry no standard errors.
+    """
+    if not {"x_se_nm", "y_se_nm"} <= set(fits.columns):
+        return None
+    variance = ((fits["x_se_nm"] ** 2 + fits["y_se_nm"] ** 2) / 2).groupby(fits["particle"]).median()
+    values = variance.reindex(ids).to_numpy(np.float64)
+    if not np.isfinite(values).any() or not (values > 0).any():
+        return None
+    typical = np.nanmedian(values[values > 0])
+    values = np.where(np.isfinite(values) & (values > 0), values, typical)
+    return 1.0 / values
+
+
+@dataclass(frozen=True)
+class Correction:
+    """How the references' motion was removed from the device.
+
+    Attributes
+    ----------
+    mode : str
+        ``none`` (no references), ``translation`` or ``rigid``.
+    drift_xy_nm : ndarray, (T, 2)
+        The stage motion at the device's first position, nm.
+    drift_theta_rad : ndarray, (T,)
+        The stage rotation removed, rad (0 for translation only).
+    rotation_chi2_ratio : float
+        chi^2 / dof of the references' rotation against its own expected noise (NaN without
+        standard errors or with fewer than two references); far above 1 when the stage turns.
+    translation_sd_nm : float
+        Expected SD per axis of the references' centroid, nm (what the correction adds to a
+        device position): ``1 / sqrt(sum w)``; NaN without standard errors.
+    """
+
+    mode: str
+    drift_xy_nm: np.ndarray
+    drift_theta_rad: np.ndarray
+    rotation_chi2_ratio: float = float("nan")
+    translation_sd_nm: float = float("nan")
+
+
+def _rotation_chi2_ratio(stage: Registration, absolute: bool) -> float:
+    """chi^2 / dof of the references' rotation series about its mean, against the rotation noise
+    of a weighted fit, ``1 / sum w r^2``; NaN when the weights are not absolute."""
+    theta = stage.theta[np.isfinite(stage.theta)]
+    known = np.isfinite(stage.model).all(axis=1)
+    if not absolute or len(theta) < 3 or known.sum() < 2:
+        return float("nan")
+    r2 = np.sum((stage.model[known] - stage.reference_centroid) ** 2, axis=1)
+    variance = 1.0 / np.sum(stage.weights[known] * r2)
+    return float(np.sum((theta - theta.mean()) ** 2) / variance / (len(theta) - 1))
+
+
 def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, frame_index: np.ndarray,
-                            messages: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The device's positions with the references' rigid motion removed.
+                            mode: str, weighted: bool, messages: list[str]) -> tuple[np.ndarray, Correction]:
+    """The device's positions with the references' motion removed.
+
+    By default (``mode="auto"``) only the translation of the references' (weighted) centroid:
+    their rotation comes from a few points a few um apart, and its lever arm to a distant device
+    would carry its noise onto the device, while a stage barely turns. The rotation is removed
+    too with ``mode="rigid"``, or under ``auto`` when the references' rotation is significant
+    against its own noise (chi^2 / dof above ``1 + 5 sqrt(2 / dof)``).
 
     Parameters
     ----------
     positions : ndarray, (T, P, 2)
         Device particle positions, nm.
     reference : DataFrame
-        The reference particles' usable fits (``frame, particle, x_nm, y_nm``).
+        The reference particles' usable fits (``frame, particle, x_nm, y_nm``, and ``x_se_nm,
+        y_se_nm`` for the weights).
     frame_index : ndarray, (T,)
+    mode : {"auto", "translation", "rigid"}
+    weighted : bool
+        Inverse-variance weights from the tracks' precision (else equal weights).
     messages : list of str
         Notes are appended.
 
@@ -210,32 +371,46 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     -------
     positions : ndarray, (T, P, 2)
         Corrected, NaN where the stage motion is unknown.
-    drift_xy_nm : ndarray, (T, 2)
-        The stage motion at the device's first position.
-    drift_theta_rad : ndarray, (T,)
+    correction : Correction
 
     Raises
     ------
     InputError
         If the device and the references never share a frame.
     """
-    stage = register(_positions(reference, frame_index))
-    if reference["particle"].nunique() < 2:
+    ids = np.unique(reference["particle"].to_numpy())
+    weights = particle_weights(reference, ids)
+    reference_positions = _positions(reference, frame_index)
+    stage = register(reference_positions, weights if weighted else None)
+    # the test needs the weighted fit's rotation, whose noise the weights give
+    tested = register(reference_positions, weights) if not weighted and weights is not None else stage
+    chi2_ratio = _rotation_chi2_ratio(tested, weights is not None)
+    dof = max(int(np.isfinite(stage.theta).sum()) - 1, 1)
+    significant = np.isfinite(chi2_ratio) and chi2_ratio > 1 + 5 * np.sqrt(2 / dof)
+    rigid = len(ids) >= 2 and (mode == "rigid" or (mode == "auto" and significant))
+    if mode == "rigid" and len(ids) < 2:
         messages.append("one reference particle: drift is corrected in translation only")
-    positions = remove_motion(positions, stage)  # NaN where the stage motion is unknown
-    found = np.isfinite(positions).all(axis=2).any(axis=1)
+    if rigid and mode == "auto":
+        messages.append(f"the references turn significantly (chi2/dof {chi2_ratio:.3g} of their rotation noise): "
+                        "their rotation is removed too (rigid correction)")
+    corrected = remove_motion(positions, stage, rotation=rigid)  # NaN where the stage motion is unknown
+    found = np.isfinite(corrected).all(axis=2).any(axis=1)
     if not found.any():
         raise InputError("the device and the reference particles are never found in the same frame; "
                          "check --device-roi and --reference-roi")
-    device_start = np.nanmean(positions[np.flatnonzero(found)[0]], axis=0)
-    drift_xy, drift_theta = stage_motion_at(device_start, stage)
+    device_start = np.nanmean(corrected[np.flatnonzero(found)[0]], axis=0)
+    drift_xy, drift_theta = stage_motion_at(device_start, stage, rotation=rigid)
     missing = ~np.isfinite(stage.translation).all(axis=1)
     if missing.any():
         messages.append(f"{int(missing.sum())} frame(s) without reference particles: no pose there")
-    return positions, drift_xy, drift_theta
+    translation_sd = float(1 / np.sqrt(np.sum(weights))) if weights is not None else float("nan")
+    return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio,
+                                 translation_sd)
 
 
-def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str]) -> pd.DataFrame:
+def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str],
+                 reference_correction: str = "auto", weighting: str = "inverse_variance"
+                 ) -> tuple[pd.DataFrame, Registration, Correction]:
     """The device constellation's pose per frame (the table of ``poses.csv``).
 
     Parameters
@@ -246,11 +421,20 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
         The frames analysed (a frame without the device keeps a NaN pose).
     messages : list of str
         Notes are appended.
+    reference_correction : {"auto", "translation", "rigid"}
+        See :func:`correct_with_references`.
+    weighting : {"inverse_variance", "none"}
+        Each particle weighted by its track's precision (Cohen, Kim & Ober 2015), or equally
+        (the paper's centroid).
 
     Returns
     -------
-    DataFrame
-        :data:`POSE_COLUMNS`, one row per frame of ``frame_index``.
+    poses : DataFrame
+        :data:`POSE_COLUMNS`, one row per frame of ``frame_index``; ``theta_urad`` and
+        ``drift_theta_urad`` counter-clockwise as seen on screen (y down).
+    motion : Registration
+        The device's registration.
+    correction : Correction
 
     Raises
     ------
@@ -263,26 +447,29 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     n_device = device["particle"].nunique()
     if n_device == 0:
         _refuse_missing_device(usable, localizations, len(frame_index))
+    weighted = weighting == "inverse_variance"
     positions = _positions(device, frame_index)
-    drift_xy = np.zeros((len(frame_index), 2))
-    drift_theta = np.zeros(len(frame_index))
+    correction = Correction("none", np.zeros((len(frame_index), 2)), np.zeros(len(frame_index)))
     if len(reference):
-        positions, drift_xy, drift_theta = correct_with_references(positions, reference, frame_index, messages)
-    motion = register(positions)
+        positions, correction = correct_with_references(positions, reference, frame_index, reference_correction,
+                                                        weighted, messages)
+    weights = particle_weights(device, np.unique(device["particle"].to_numpy())) if weighted else None
+    motion = register(positions, weights)
     if n_device < 2:
         messages.append("one device particle: translation only, rotation is unavailable")
+    # image coordinates have y down: atan2's sign there turns clockwise on screen
     poses = pd.DataFrame({
         "frame": frame_index,
         "x_nm": motion.centroid[:, 0],
         "y_nm": motion.centroid[:, 1],
-        "theta_urad": motion.theta * 1e6,
+        "theta_urad": -motion.theta * 1e6,
         "n_particles": motion.n_particles,
         "residual_nm": motion.residual,
-        "drift_x_nm": drift_xy[:, 0],
-        "drift_y_nm": drift_xy[:, 1],
-        "drift_theta_urad": drift_theta * 1e6,
+        "drift_x_nm": correction.drift_xy_nm[:, 0],
+        "drift_y_nm": correction.drift_xy_nm[:, 1],
+        "drift_theta_urad": -correction.drift_theta_rad * 1e6,
     })
     lost = int(poses["x_nm"].isna().sum())
     if lost:
         messages.append(f"{lost} frame(s) where the device was not found: their pose is NaN, the rest is analysed")
-    return poses[POSE_COLUMNS]
+    return poses[POSE_COLUMNS], motion, correction

@@ -78,7 +78,7 @@ class Result:
 
 
 def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFrame, params: Parameters,
-                  phase: int, source: str, source_sha256: str, messages: list[str]) -> dict:
+                  phase: int, correction, source: str, source_sha256: str, messages: list[str]) -> dict:
     """``summary.json``: provenance, every parameter (and the phase used), the measured numbers.
 
     Parameters
@@ -89,11 +89,13 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
         What the analysis ran with (its pixel size set).
     phase : int
         The phase used (found, when ``params.phase`` is ``auto``).
+    correction : Correction
+        How the references' motion was removed (``registration.Correction``).
     source, source_sha256 : str
         The input's name and SHA-256.
     messages : list of str
     """
-    parameters = {**params.to_dict(), "phase_used": phase}
+    parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
     settings = {**parameters, "phase": phase}
     return {
         "version": __version__,
@@ -101,7 +103,11 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
         "input_sha256": source_sha256,
         "parameters": jsonable(parameters),
         "pixel_size_nm": float(params.pixel_size_nm),
+        "camera_calibrated": params.calibrated,
         **summarize(localizations, poses, steps, settings),
+        "reference_correction": correction.mode,
+        "reference_rotation_chi2_ratio": correction.rotation_chi2_ratio,
+        "weighting": params.weighting,
         "messages": messages,
     }
 

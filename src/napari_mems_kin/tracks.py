@@ -150,8 +150,39 @@ def _device_group(groups: np.ndarray, group_motion: dict, free: np.ndarray) -> i
     return max(candidates, key=lambda g: (candidates[g], (groups == g).sum()))
 
 
+def _separation_spread(positions: np.ndarray, i: int, j: int, min_common: int = 3) -> float:
+    """How much the distance between tracks ``i`` and ``j`` varies (5th to 95th percentile over
+    their common frames), nm; inf with fewer than ``min_common`` common frames."""
+    separation = np.hypot(*(positions[:, i] - positions[:, j]).T)
+    separation = separation[np.isfinite(separation)]
+    if len(separation) < min_common:
+        return float("inf")
+    low, high = np.percentile(separation, [5, 95])
+    return float(high - low)
+
+
+def _join_partial_tracks(roles: pd.Series, positions: np.ndarray, partial: np.ndarray, tolerance: float) -> None:
+    """Give each partial track (present in too few frames to found a body: bleached, blinking,
+    arriving late) the role of the body it moves rigidly with, in place.
+
+    A partial track joins the role whose members keep their distance to it best (the median of
+    :func:`_separation_spread` over the members), if that is within ``tolerance``.
+    """
+    members = {role: np.flatnonzero((roles == role).to_numpy()) for role in ("device", "reference")}
+    for k in np.flatnonzero(partial):
+        best, best_spread = None, tolerance
+        for role, ids in members.items():
+            spreads = [_separation_spread(positions, k, j) for j in ids]
+            spread = float(np.median(spreads)) if spreads else float("inf")
+            if spread < best_spread:
+                best, best_spread = role, spread
+        if best is not None:
+            roles.iloc[k] = best
+
+
 def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, device_roi=None,
-                 reference_rois=(), min_presence: float = 0.5, still_nm: float = 50.0) -> pd.Series:
+                 reference_rois=(), min_presence: float = 0.5, still_nm: float = 50.0,
+                 min_track_frames: int = 5) -> pd.Series:
     """The role of each track: ``device``, ``reference`` or ``unassigned``.
 
     Automatically, tracks present in at least ``min_presence`` of the frames are grouped into
@@ -160,7 +191,8 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     substrate distances change as the device moves. The group that moves furthest is the device;
     groups that move less than half as far are references (stage drift moves them alike). If no
     track moves more than ``still_nm``, all are device particles: a device at rest cannot be told
-    from the substrate.
+    from the substrate. Tracks present in fewer frames (at least ``min_track_frames``) then join
+    the body they move rigidly with, so that a particle that bleaches half way still counts.
 
     Parameters
     ----------
@@ -175,6 +207,7 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
         open is decided automatically.
     min_presence : float
     still_nm : float
+    min_track_frames : int
 
     Returns
     -------
@@ -185,7 +218,8 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     ordered = tracks.sort_values("frame")
     first = ordered.groupby("particle")[["x_px", "y_px"]].first()
     ids = first.index.to_numpy()
-    eligible = (ordered.groupby("particle")["frame"].nunique() / max(n_frames, 1) >= min_presence).to_numpy()
+    seen = ordered.groupby("particle")["frame"].nunique().to_numpy()
+    eligible = seen / max(n_frames, 1) >= min_presence
     roles = _roles_from_regions(first, device_roi, reference_rois)
     if device_roi is not None and len(reference_rois):
         return roles
@@ -193,30 +227,38 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     positions = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
                             ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
                             frame_index, ids)
+    _automatic_roles(roles, positions, eligible, device_roi is None, len(reference_rois) == 0, still_nm)
+    partial = ~eligible & (seen >= min_track_frames) & (roles == "unassigned").to_numpy()
+    _join_partial_tracks(roles, positions, partial, still_nm)
+    return roles
+
+
+def _automatic_roles(roles: pd.Series, positions: np.ndarray, eligible: np.ndarray, find_device: bool,
+                     find_references: bool, still_nm: float) -> None:
+    """The roles the regions left open, from the eligible tracks' rigid co-motion, in place."""
     motion = _net_motion(positions)
     free = eligible & (roles == "unassigned").to_numpy()
     if not eligible.any():
-        return roles
+        return
     if motion[eligible].max() <= still_nm:  # nothing moves: everything is the device
-        if device_roi is None:
+        if find_device:
             roles[free] = "device"
-        return roles
-    groups = np.full(len(ids), -1)
+        return
+    groups = np.full(len(roles), -1)
     groups[eligible] = rigid_groups(positions[:, eligible], still_nm)
     group_motion = {g: float(np.median(motion[groups == g])) for g in np.unique(groups[eligible])}
-    if device_roi is None:
+    if find_device:
         device_group = _device_group(groups, group_motion, free)
         if device_group is None:
-            return roles
+            return
         roles[free & (groups == device_group)] = "device"
         device_motion = group_motion[device_group]
     else:
         device_motion = float(np.median(motion[(roles == "device").to_numpy()])) if (roles == "device").any() else 0.0
-    if not len(reference_rois):
+    if find_references:
         for g, m in group_motion.items():
             if m < 0.5 * device_motion:
                 roles[free & (groups == g) & (roles == "unassigned").to_numpy()] = "reference"
-    return roles
 
 
 def track_array(frames: np.ndarray, particles: np.ndarray, x: np.ndarray, y: np.ndarray,

@@ -69,14 +69,45 @@ def _rest_uncertainties(poses: pd.DataFrame, settings: dict) -> dict:
             "orientation_sd_urad": sigma_theta, "rotation_uncertainty_urad": rotation_u}
 
 
-def _precision_limits(localizations: pd.DataFrame, n_device: int) -> dict:
-    """Eq. (1)-(2): the precision the localizations allow, per particle, centroid, displacement, rotation."""
+def _centroid_variance(sigma_nm: np.ndarray, weighted: bool) -> float:
+    """Variance per axis (nm^2) of a centroid of particles of precisions ``sigma_nm``: inverse-
+    variance weighted, ``1 / sum(1 / sigma^2)``, or plain, ``sum(sigma^2) / n^2``."""
+    sigma_nm = sigma_nm[np.isfinite(sigma_nm) & (sigma_nm > 0)]
+    if not len(sigma_nm):
+        return float("nan")
+    if weighted:
+        return float(1.0 / np.sum(1.0 / sigma_nm**2))
+    return float(np.sum(sigma_nm**2) / len(sigma_nm) ** 2)
+
+
+def _particle_precisions(localizations: pd.DataFrame, role: str) -> pd.DataFrame:
+    """Per particle of ``role``: the median eq. (1) precision of its converged fits (nm) and its
+    first position (nm)."""
+    fits = localizations[(localizations["role"] == role) & (localizations["status"] == "converged")
+                         & (localizations["particle"] >= 0)].sort_values("frame")
+    grouped = fits.groupby("particle")
+    return pd.DataFrame({"sigma_nm": grouped["precision_nm"].median(), "x_nm": grouped["x_nm"].first(),
+                         "y_nm": grouped["y_nm"].first()})
+
+
+def _precision_limits(localizations: pd.DataFrame, settings: dict) -> dict:
+    """Eq. (1)-(2): the precision the localizations allow, per particle, centroid, displacement,
+    rotation; with the registration's weighting, and with what the references' correction adds
+    (their centroid's noise) so that it compares like with like with the measured uncertainty."""
+    weighted = settings.get("weighting", "none") == "inverse_variance"
     device_fits = localizations[(localizations["role"] == "device") & (localizations["status"] == "converged")]
     loc_precision = float(np.nanmedian(device_fits["precision_nm"])) if len(device_fits) else float("nan")
-    centroid = loc_precision / math.sqrt(n_device) if n_device else float("nan")
+    device = _particle_precisions(localizations, "device")
+    variance = _centroid_variance(device["sigma_nm"].to_numpy(), weighted)
+    if weighted:  # the plain centroid is reached through the rotation, over the weighted one
+        variance += _lever(device) ** 2 * (_rotation_precision(device, weighted) * 1e-6) ** 2
+    if settings.get("reference_correction_used", "none") != "none":
+        variance += _centroid_variance(_particle_precisions(localizations, "reference")["sigma_nm"].to_numpy(),
+                                       weighted)
+    centroid = math.sqrt(variance) if np.isfinite(variance) else float("nan")
     return {"localization_precision_nm": loc_precision, "centroid_precision_nm": centroid,
             "displacement_precision_nm": centroid * math.sqrt(2),
-            "rotation_precision_urad": _rotation_precision(localizations, loc_precision, n_device)}
+            "rotation_precision_urad": _rotation_precision(device, weighted)}
 
 
 def _step_statistics(steps: pd.DataFrame, settings: dict) -> dict:
@@ -132,7 +163,7 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
         "n_rests": int((~is_step).sum()),
         "n_frames_without_pose": int(poses["x_nm"].isna().sum()),
         **_rest_uncertainties(poses, settings),
-        **_precision_limits(localizations, n_device),
+        **_precision_limits(localizations, settings),
         **_step_statistics(steps, settings),
         "curvature_rad_per_mm": slope,
         "curvature_se_rad_per_mm": slope_se,
@@ -141,15 +172,32 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
     return summary
 
 
-def _rotation_precision(localizations: pd.DataFrame, loc_precision: float, n_device: int) -> float:
-    """sigma_loc / (sqrt(eta) r_rms): the orientation precision the localizations allow, urad."""
-    device = localizations[localizations["role"] == "device"]
-    if n_device < 2 or device.empty:
+def _lever(device: pd.DataFrame) -> float:
+    """Distance (nm) from the weighted centroid (1 / sigma^2) to the plain centroid of the particles."""
+    device = device[np.isfinite(device["sigma_nm"]) & (device["sigma_nm"] > 0)]
+    if len(device) < 2:
+        return 0.0
+    xy = device[["x_nm", "y_nm"]].to_numpy()
+    w = 1 / device["sigma_nm"].to_numpy() ** 2
+    return float(np.hypot(*((w @ xy) / w.sum() - xy.mean(axis=0))))
+
+
+def _rotation_precision(device: pd.DataFrame, weighted: bool) -> float:
+    """The orientation precision the localizations allow, urad: ``1 / sqrt(sum r^2 / sigma^2)``
+    (weighted) or ``sqrt(sum sigma^2 r^2) / sum r^2`` (plain), r from the centroid; with equal
+    precisions both are ``sigma / (sqrt(eta) r_rms)``."""
+    device = device[np.isfinite(device["sigma_nm"]) & (device["sigma_nm"] > 0)]
+    if len(device) < 2:
         return float("nan")
-    first = device[device["frame"] == device["frame"].min()]
-    xy = first[["x_nm", "y_nm"]].to_numpy()
-    r_rms = float(np.sqrt(np.mean(np.sum((xy - xy.mean(axis=0)) ** 2, axis=1))))
-    return loc_precision / (math.sqrt(len(xy)) * r_rms) * 1e6 if r_rms > 0 else float("nan")
+    sigma = device["sigma_nm"].to_numpy()
+    xy = device[["x_nm", "y_nm"]].to_numpy()
+    w = 1 / sigma**2 if weighted else np.ones(len(sigma))
+    r2 = np.sum((xy - (w @ xy) / w.sum()) ** 2, axis=1)
+    if not r2.sum() > 0:
+        return float("nan")
+    if weighted:
+        return float(1e6 / np.sqrt(np.sum(r2 / sigma**2)))
+    return float(1e6 * np.sqrt(np.sum(sigma**2 * r2)) / np.sum(r2))
 
 
 def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int | None = None) -> dict:

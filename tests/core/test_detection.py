@@ -6,6 +6,13 @@ from scipy import ndimage
 
 from napari_mems_kin.detection import detect_frame, frame_levels
 from napari_mems_kin.parameters import Parameters
+
+#: the paper's Step 1: one global threshold and its tight quarter-height boxes
+PAPER = dict(threshold="global", margin_px=0)
+
+
+def paper(**changes) -> Parameters:
+    return Parameters(**{**PAPER, **changes})
 from napari_mems_kin.errors import InputError
 
 
@@ -30,7 +37,7 @@ def test_components_and_boxes_match_scipy(connectivity, dtype):
     # blobs of every shape: smoothed noise thresholded at a quarter of the way to its peak
     frame = ndimage.gaussian_filter(rng.random((97, 131)), 1.5) * 200
     frame = frame.astype(dtype)
-    params = Parameters(connectivity=connectivity, min_area=4)
+    params = paper(connectivity=connectivity, min_area=4)
     found = detect_frame(frame, params)
     b, t, boxes = reference_detection(frame.astype(np.float64), params)
     assert found.background == pytest.approx(b, abs=1e-9)
@@ -49,7 +56,7 @@ def test_histogram_median_is_numpy_median(shape):
     rng = np.random.default_rng(3)
     for dtype, high in [(np.uint8, 255), (np.uint16, 65535), (np.int16, 3000)]:
         frame = rng.integers(-3000 if dtype == np.int16 else 0, high, size=shape).astype(dtype)
-        found = detect_frame(frame, Parameters(hot_pixel_factor=None, camera_offset_adu=100.0,
+        found = detect_frame(frame, paper(hot_pixel_factor=None, camera_offset_adu=100.0,
                                                camera_gain_adu_per_photon=2.5))
         b, m, t = frame_levels((frame.astype(np.float64) - 100.0) / 2.5)
         assert (found.background, found.maximum, found.threshold) == pytest.approx((b, m, t), abs=1e-9)
@@ -60,51 +67,110 @@ def test_threshold_is_a_quarter_of_the_way_to_the_peak_and_area_opening_keeps_ni
     frame[5:8, 5:8] = 100.0   # 9 px: kept
     frame[20:22, 20:24] = 100.0  # 8 px: opened away
     frame[30, 30] = 26.0  # above t = 0 + 100 / 4 = 25 but alone
-    found = detect_frame(frame)
+    found = detect_frame(frame, paper())
     assert found.threshold == 25.0
     np.testing.assert_array_equal(found.rois, [[5, 5, 8, 8]])
     assert found.mask.sum() == 9
     # 8-connected: a diagonal chain of 9 pixels is one component, 4-connected it is nine
     chain = np.zeros((20, 20))
     chain[np.arange(9) + 2, np.arange(9) + 2] = 100.0
-    assert detect_frame(chain).n_rois == 1
-    assert detect_frame(chain, Parameters(connectivity=4)).n_rois == 0
+    assert detect_frame(chain, paper()).n_rois == 1
+    assert detect_frame(chain, paper(connectivity=4)).n_rois == 0
 
 
 def test_margin_edge_and_absolute_threshold():
     frame = np.zeros((30, 30))
     frame[0:3, 10:13] = 100.0  # touches the top edge
     frame[14:17, 14:17] = 100.0
-    found = detect_frame(frame, Parameters(margin_px=4))
+    found = detect_frame(frame, paper(margin_px=4))
     np.testing.assert_array_equal(found.rois, [[6, 0, 17, 7], [10, 10, 21, 21]])
     np.testing.assert_array_equal(found.touches_edge, [True, False])
-    kept = detect_frame(frame, Parameters(exclude_edge=True))
+    kept = detect_frame(frame, paper(exclude_edge=True))
     np.testing.assert_array_equal(kept.rois, [[14, 14, 17, 17]])
-    assert detect_frame(frame, Parameters(absolute_threshold=150.0)).n_rois == 0
+    assert detect_frame(frame, paper(absolute_threshold=150.0)).n_rois == 0
 
 
 def test_constant_nan_and_wrong_shapes():
-    assert detect_frame(np.full((20, 20), 7, np.uint16)).n_rois == 0
+    assert detect_frame(np.full((20, 20), 7, np.uint16), paper()).n_rois == 0
     frame = np.zeros((20, 20))
     frame[5:8, 5:8] = 100.0
     frame[0, 0] = np.nan
     frame[15, 15] = np.inf
-    found = detect_frame(frame)
+    found = detect_frame(frame, paper())
     np.testing.assert_array_equal(found.rois, [[5, 5, 8, 8]])
-    assert detect_frame(np.full((5, 5), np.nan)).n_rois == 0
+    assert detect_frame(np.full((5, 5), np.nan), paper()).n_rois == 0
     with pytest.raises(InputError, match="one frame"):
-        detect_frame(np.zeros((2, 5, 5)))
+        detect_frame(np.zeros((2, 5, 5)), paper())
     # a big-endian frame as TIFF readers may give
-    assert detect_frame(frame[None].astype(">f8")[0]).n_rois == 1
+    assert detect_frame(frame[None].astype(">f8")[0], paper()).n_rois == 1
 
 
 def test_a_hot_pixel_does_not_set_the_maximum():
     y, x = np.mgrid[0:40, 0:40]
     frame = 15 + 3000 * np.exp(-((x - 20) ** 2 + (y - 20) ** 2) / (2 * 3.4**2))
     frame[5, 5] = 60000.0  # a hot pixel
-    found = detect_frame(frame)
+    found = detect_frame(frame, paper())
     assert found.maximum == pytest.approx(frame[20, 20]) and found.n_rois == 1
-    assert detect_frame(frame, Parameters(hot_pixel_factor=None)).n_rois == 0  # the paper's plain max
+    assert detect_frame(frame, paper(hot_pixel_factor=None)).n_rois == 0  # the paper's plain max
     # a real PSF's peak is never taken for a hot pixel, even at sigma = 1 px
     narrow = 15 + 3000 * np.exp(-((x - 20) ** 2 + (y - 20) ** 2) / 2.0)
-    assert detect_frame(narrow, Parameters(min_area=4)).maximum == narrow.max()
+    assert detect_frame(narrow, paper(min_area=4)).maximum == narrow.max()
+
+
+def gaussian_frame(particles, shape=(200, 260), background=None, sigma_px=3.4, seed=0):
+    """A Poisson frame of Gaussian spots: particles is [(x, y, photons)], background (Y, X) or a number."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    expected = np.full(shape, 15.0) if background is None else np.broadcast_to(background, shape).astype(float)
+    expected = expected.copy()
+    for x, y, photons in particles:
+        expected += photons / (2 * np.pi * sigma_px**2) * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma_px**2))
+    return rng.poisson(expected).astype(np.uint16), expected
+
+
+def test_local_threshold_finds_unequal_particles_under_gradients():
+    """Brightness over 20x, illumination +-30 % and background +-50 % across the frame: every
+    particle gets its own quarter-height ROI, while the paper's global threshold loses the dim ones."""
+    shape = (200, 260)
+    xs = np.linspace(30, 230, 8)
+    photons = 257000 * 20.0 ** np.linspace(-1, 0, 8)  # 12 850 to 257 000 photons
+    illumination = 1 + 0.3 * (2 * xs / shape[1] - 1)
+    particles = [(x, 60 + 80 * (i % 2), n * g) for i, (x, n, g) in enumerate(zip(xs, photons, illumination))]
+    yy = np.mgrid[: shape[0], : shape[1]][0]
+    background = 15.0 * (1 + 0.5 * (2 * yy / shape[0] - 1))
+    frame, expected = gaussian_frame(particles, shape, background)
+    found = detect_frame(frame, Parameters(margin_px=0))
+    assert found.n_rois == len(particles)
+    centres = np.column_stack([(found.rois[:, 0] + found.rois[:, 2] - 1) / 2, (found.rois[:, 1] + found.rois[:, 3] - 1) / 2])
+    for x, y, _ in particles:
+        assert np.min(np.hypot(centres[:, 0] - x, centres[:, 1] - y)) < 1.5
+    # each box is the particle's own quarter-height contour: the same size for dim and bright
+    sizes = found.rois[:, 2] - found.rois[:, 0]
+    assert sizes.max() - sizes.min() <= 2
+    # the local background at each peak follows the gradient
+    for (x0, y0, x1, y1), b in zip(found.rois, found.roi_background):
+        y = (y0 + y1) // 2
+        assert b == pytest.approx(background[y, 0], abs=1.5)
+    assert detect_frame(frame, paper()).n_rois < len(particles)  # the global threshold loses the dim ones
+
+
+def test_local_threshold_on_noise_only_and_bad_pixels():
+    rng = np.random.default_rng(1)
+    blank = rng.poisson(15, (50, 400, 400)).astype(np.uint16)
+    assert sum(detect_frame(f).n_rois for f in blank) == 0  # no false particle in 8 Mpx of noise
+    frame, _ = gaussian_frame([(60, 50, 50000.0), (150, 120, 50000.0)])
+    bad = frame.astype(np.float64)
+    bad[50, 60] = np.nan  # a bad pixel at a peak: the particle is still found
+    bad[10, 10] = 1e6  # a hot pixel is too small to be a particle
+    found = detect_frame(bad)
+    assert found.n_rois == 2
+    assert detect_frame(np.full((40, 40), 7, np.uint16)).n_rois == 0
+    assert detect_frame(np.full((40, 40), np.nan)).n_rois == 0
+
+
+def test_margin_scales_with_the_psf():
+    for sigma_px in (1.0, 3.4):
+        frame, _ = gaussian_frame([(100, 100, 100000.0)], sigma_px=sigma_px)
+        found = detect_frame(frame)
+        half_width = (found.rois[0, 2] - found.rois[0, 0]) / 2
+        assert 2.4 * sigma_px <= half_width <= 3.6 * sigma_px + 1

@@ -10,7 +10,7 @@ from napari_mems_kin import InputError, localization_precision, localize, simula
 from napari_mems_kin.cli import main
 from napari_mems_kin.localize import LOCALIZATION_COLUMNS
 
-QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 
 
 def errors_nm(table, truth):

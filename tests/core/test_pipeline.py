@@ -16,7 +16,7 @@ from napari_mems_kin.registration import POSE_COLUMNS
 
 PIXEL_NM = 46.82
 SIGMA_LOC = localization_precision(160.0, PIXEL_NM, 257000.0, 15.0)
-QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 
 
 def step_errors(result, truth):
@@ -78,7 +78,7 @@ def test_paper_preset_with_jitter_and_transients():
 
 
 def test_drift_is_removed_with_reference_particles():
-    common = dict(n_positions=120, seed=8, rotation_jitter_urad=0.0, n_transients=0)
+    common = dict(n_positions=120, seed=8, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
     stack, truth = simulate("paper", n_reference=8, drift_nm_per_frame=(0.4, -0.3), drift_random_walk_nm=0.5, **common)
     corrected = analyze(stack, pixel_size_nm=PIXEL_NM)
     assert corrected.summary["n_reference_particles"] == 8 and corrected.summary["n_device_particles"] == 10

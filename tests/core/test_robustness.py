@@ -17,7 +17,7 @@ def write_stack(path, stack):
     write_ome_tiff(path, stack, stack.shape, stack.dtype, PIXEL_NM)
 
 PIXEL_NM = 46.82
-QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 
 
 @pytest.fixture(scope="module")

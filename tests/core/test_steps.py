@@ -6,7 +6,7 @@ import pytest
 from napari_mems_kin import InputError, analyze, simulate
 
 PIXEL_NM = 46.82
-QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 
 
 def test_inconsistent_frames_per_position_and_bad_options():

@@ -32,7 +32,7 @@ def test_every_field_of_the_model_has_a_widget(qtbot, make_napari_viewer):
 
 def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make_napari_viewer, tmp_path):
     stack, truth = simulate("small", n_positions=20, seed=9, frames_per_position=3, n_reference=3, jitter_nm=0.0,
-                            rotation_jitter_urad=0.0, n_transients=0)
+                            rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
     viewer = make_napari_viewer()
     viewer.add_image(stack, name="stack", metadata={"pixel_size_nm": PIXEL_NM})
     first = truth.particles[truth.particles["frame"] == 3]
@@ -45,7 +45,8 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
     values = {
         # Detect: calibration and Step 1
         "pixel_size_nm": 46.8, "pixel_size_uncertainty_nm": 0.2, "camera_offset_adu": 1.5,
-        "camera_gain_adu_per_photon": 1.1, "channel": "gray", "k": 4.5, "min_area": 8, "connectivity": 4,
+        "camera_gain_adu_per_photon": 1.1, "channel": "gray", "threshold": "global", "significance": 7.0,
+        "background_tile_px": 24, "k": 4.5, "min_area": 8, "connectivity": 4,
         "background": "mean", "absolute_threshold": 700.0, "margin_px": 3, "exclude_edge": True,
         "hot_pixel_factor": None,
         # Fit: Steps 2-3
@@ -55,7 +56,8 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
         # Constellation
         "device_roi": box(device), "reference_rois": (box(reference, pad=4),),
         # Trajectory
-        "frames_per_position": 3, "phase": 0, "max_link_distance_nm": 450.0, "first_n": 12,
+        "frames_per_position": 3, "phase": 0, "reference_correction": "rigid", "weighting": "none",
+        "max_link_distance_nm": 450.0, "first_n": 12,
         "transient_fraction": 0.4, "transient_min_steps": 3,
     }
     detect = DetectWidget(viewer)

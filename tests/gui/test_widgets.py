@@ -13,7 +13,7 @@ from napari_mems_kin._widgets import (ConstellationWidget, DetectWidget, FitWidg
 from napari_mems_kin.detection import detect_frame
 
 PIXEL_NM = 46.82
-QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 
 
 @pytest.fixture

@@ -39,8 +39,9 @@ class DetectWidget(QWidget):
         self.model = get_model(napari_viewer)
         self.layer = layer_chooser(napari_viewer)
         self.status = Label(value="")
+        self.calibration = Label(value="")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
-        self.controls = Container(widgets=[self.layer, self.parameters.container, self.status])
+        self.controls = Container(widgets=[self.layer, self.calibration, self.parameters.container, self.status])
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addStretch()
@@ -51,11 +52,18 @@ class DetectWidget(QWidget):
         self.layer.changed.connect(self._layer_changed)
         napari_viewer.dims.events.current_step.connect(self.schedule_preview)
         self.model.changed.connect(self._model_changed)
+        self.show_calibration()
         self._layer_changed()
 
     def _model_changed(self, part: str) -> None:
         if part in ("parameters", "loaded"):
+            self.show_calibration()
             self.schedule_preview()
+
+    def show_calibration(self) -> None:
+        """Say, until gain and offset are given, that photons and precision are uncalibrated."""
+        self.calibration.value = "" if self.model.parameters.calibrated else \
+            "uncalibrated: photons and precision in ADU (give camera gain and offset)"
 
     def _layer_changed(self, *_) -> None:
         name = self.layer.value
@@ -101,5 +109,9 @@ class DetectWidget(QWidget):
         else:
             self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=ROI_LAYER, edge_color="yellow",
                                    face_color="transparent", edge_width=0.5, **placement)
-        self.status.value = (f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
-                             f"{found.n_rois} ROI(s)")
+        if np.isfinite(found.threshold):  # the paper's one threshold
+            self.status.value = (f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
+                                 f"{found.n_rois} ROI(s)")
+        else:
+            self.status.value = (f"local threshold: b ~ {found.background:.4g}, noise {found.noise:.3g}, "
+                                 f"each ROI at a quarter of its own peak: {found.n_rois} ROI(s)")
