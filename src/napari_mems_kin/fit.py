@@ -1,4 +1,4 @@
-"""Steps 2 and 3 of the method: the analytic estimate (eq. 4) and the batched fit of eq. (3).
+"""Step 3 of the method: the batched fit of eq. (3), seeded by eq. (4) (:mod:`.seed`).
 
 The model of a ROI is ``G = A exp(-((x - x0)^2 + (y - y0)^2) / (2 sigma^2)) + C`` (eq. 3;
 ``psf="gaussian"``) or the same Gaussian integrated over each pixel (``psf="integrated"``, with
@@ -33,8 +33,12 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
+from .seed import default_initial
 
-__all__ = ["STATUS_NAMES", "fit_rois", "fit_ragged", "initial_estimate", "model_image"]
+__all__ = ["STATUS_NAMES", "fit_rois", "fit_ragged", "model_image", "standard_errors"]
+
+# benchmarks/bench_fit.py imports this old name; drop it once the benchmark imports seed.default_initial.
+_default_initial = default_initial
 
 STATUS_NAMES = np.array(["converged", "max_iterations", "singular", "diverged"], dtype=object)
 _ESTIMATORS = {"lsq": 0, "mle": 1, "wlsq": 2}
@@ -368,9 +372,197 @@ def _objective(z, h, w, p, estimator, psf, level, sum_squares, profiles, grams, 
                        profiles[4], profiles[5], jtj, jtr, grad)
 
 
+# The steps of _fit_one below are inlined into it by numba (inline="always"), before LLVM: called
+# as functions, every array argument is reference-counted on each call (13 atomic increments an
+# LM iteration for a trial-step function), and the kernel ran 7-16 % slower. None of them uses
+# fastmath, so the inlining cannot change a result. The steps take the scratch views _fit_one
+# makes once per fit rather than slicing their own, for the same reason; and the loop measures a
+# step (predicted reduction, size) before taking it but tests convergence after the divergence
+# check, as the single kernel did: testing before the step cost 2 % on 7 x 7 ROIs.
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _centre(z, n):
+    """Mean ``level`` of the ``n`` pixels of ``z`` and their sum of squares about it.
+
+    Returns ``(level, sum (z - level)^2)``, data units and squared data units; the separable
+    ``lsq`` sums take the data relative to ``level``.
+    """
+    level = 0.0
+    for i in range(n):
+        level += z[i]
+    level /= n
+    sum_squares = 0.0
+    for i in range(n):
+        sum_squares += (z[i] - level) ** 2
+    return level, sum_squares
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _damp(jtj, lam, damped):
+    """Marquardt's scaled damping: ``damped = J^T J + lam diag(J^T J)`` (5x5).
+
+    A tiny 1e-300 on the diagonal keeps a zero curvature from giving a zero pivot exactly.
+    """
+    for a in range(5):
+        for b in range(5):
+            damped[a, b] = jtj[a, b]
+        damped[a, a] = jtj[a, a] * (1.0 + lam) + 1e-300
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _trial_point(p, delta, trial):
+    """``trial = p + delta``, with sigma halved instead where the step would make it <= 0.
+
+    ``delta`` is then set to the step actually taken, ``trial - p``; all (5,).
+    """
+    for a in range(5):
+        trial[a] = p[a] + delta[a]
+    if not trial[1] > 0.0:
+        trial[1] = 0.5 * p[1]
+        for a in range(5):
+            delta[a] = trial[a] - p[a]
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _predicted_reduction(jtj, jtr, delta):
+    """Reduction of the objective the quadratic model predicts for the step ``delta``.
+
+    ``delta . (2 J^T r - J^T J delta)`` with ``jtj`` (5, 5) and ``jtr`` (5,) at the point the
+    step starts from; in the objective's units.
+    """
+    predicted = 0.0
+    for a in range(5):
+        quad = 0.0
+        for b in range(5):
+            quad += jtj[a, b] * delta[b]
+        predicted += delta[a] * (2.0 * jtr[a] - quad)
+    return predicted
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _small_step(delta, p, xtol):
+    """MINPACK's ``xtol`` test: every parameter changes by ``|delta_a| <= xtol (|p_a| + xtol)``."""
+    small = True
+    for a in range(5):
+        if abs(delta[a]) > xtol * (abs(p[a]) + xtol):
+            small = False
+    return small
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _converged(small_step, actual, predicted, previous, ftol):
+    """MINPACK's termination test for an accepted step.
+
+    True for a small step (:func:`_small_step`), or when both the actual reduction of the
+    objective and the predicted one (:func:`_predicted_reduction`) are at most ``ftol`` times
+    the objective before the step, ``previous`` (times 1 if that is not positive).
+    """
+    scale = previous if previous > 0.0 else 1.0
+    return small_step or (actual <= ftol * scale and abs(predicted) <= ftol * scale)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _take_step(p, trial, jtj, jtj_new, jtr, jtr_new):
+    """Make the trial point current: ``p = trial``, ``jtj = jtj_new``, ``jtr = jtr_new``."""
+    for a in range(5):
+        p[a] = trial[a]
+        jtr[a] = jtr_new[a]
+        for b in range(5):
+            jtj[a, b] = jtj_new[a, b]
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _diverged(p, h, w):
+    """Whether ``p`` has left where a spot of an ``h x w`` ROI can be (NaN counts as left).
+
+    Diverged means sigma outside ``(0, 10 max(h, w))`` px, or the centre ``(x0, y0)`` more
+    than ``2 max(h, w)`` px from the ROI's centre along either axis.
+    """
+    size = max(h, w)
+    return not (p[1] > 0.0 and p[1] < 10.0 * size and abs(p[2] - 0.5 * (w - 1)) < 2.0 * size
+                and abs(p[3] - 0.5 * (h - 1)) < 2.0 * size)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _fill_nan(m):
+    """Set every entry of the 5x5 matrix ``m`` to NaN."""
+    for a in range(5):
+        for b in range(5):
+            m[a, b] = np.nan
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy, meat, product, out, jtr_scratch,
+              grad):
+    """The ``lsq`` covariance under shot noise, in place of ``covariance = (J^T J)^-1``.
+
+    The pixel variance follows the model, ``c mu``, not a constant: the covariance is the
+    sandwich ``c A^-1 (sum mu g g^T) A^-1`` with ``A^-1`` the given ``covariance`` and ``c =
+    SSR / sum(mu) * n / (n - 5)`` fitted from the residuals (1 when the data are photons; NaN
+    if ``n <= 5``). ``ex ... dsy`` are the profile scratch rows, (w,) and (h,); ``meat``,
+    ``product`` and ``out`` (5, 5), ``jtr_scratch`` and ``grad`` (5,) are scratch too.
+    """
+    _accumulate(z, h, w, p, 3, psf, ex, dex, dsx, ey, dey, dsy, meat, jtr_scratch, grad)
+    dof = h * w - 5
+    total_mu = meat[4, 4]
+    c = objective / total_mu * (h * w) / dof if (dof > 0 and total_mu > 0.0) else np.nan
+    for a in range(5):  # product = covariance @ meat, then covariance = c product @ covariance
+        for b in range(5):
+            acc = 0.0
+            for i in range(5):
+                acc += covariance[a, i] * meat[i, b]
+            product[a, b] = acc
+    for a in range(5):
+        for b in range(5):
+            acc = 0.0
+            for i in range(5):
+                acc += product[a, i] * covariance[i, b]
+            out[a, b] = c * acc
+    for a in range(5):
+        for b in range(5):
+            covariance[a, b] = out[a, b]
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex, dsx, ey, dey, dsy, meat, product,
+                factor, jtr_scratch, grad, column, unit):
+    """Covariance of the fitted ``p`` into ``covariance`` (5, 5), squared parameter units.
+
+    ``(J^T J)^-1`` from the curvature ``jtj`` at the optimum, then: for ``lsq`` the
+    shot-noise sandwich (:func:`_sandwich`); for ``wlsq`` times ``chi2_red = objective /
+    (n - 5)``; for ``mle`` as it is (the Cramér–Rao bound ``F^-1``). Returns False, with
+    ``covariance`` all NaN, if ``jtj`` is not positive definite. ``ex ... dsy`` are the profile
+    scratch rows, (w,) and (h,); ``meat``, ``product``, ``factor`` (5, 5) and ``jtr_scratch``,
+    ``grad``, ``column``, ``unit`` (5,) are scratch.
+    """
+    if not _invert_spd(jtj, covariance, factor, column, unit):
+        _fill_nan(covariance)
+        return False
+    if estimator == 2:
+        dof = h * w - 5
+        chi2_red = objective / dof if dof > 0 else np.nan
+        for a in range(5):
+            for b in range(5):
+                covariance[a, b] *= chi2_red
+    elif estimator == 0:
+        _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy, meat, product, factor,
+                  jtr_scratch, grad)
+    return True
+
+
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors, grams):
     """Fit one ROI in place. Returns (objective, iterations, status code).
+
+    Levenberg–Marquardt from the seed in ``p``: solve the damped system (:func:`_damp`) for a
+    step to a trial point (:func:`_trial_point`), damping raised tenfold until the objective does
+    not rise there and lowered tenfold after each accepted step. Stops when :func:`_converged`
+    or when no damping up to 1e16 lowers the objective (status 0, converged), after
+    ``max_iter`` steps (1), when no damping makes the system solvable (2, singular) or when
+    :func:`_diverged` (3); then the covariance (:func:`_covariance`; NaN for status 2 and 3).
+    ``z`` is the ROI row-major, (h * w,); ``p`` (5,) and ``covariance`` (5, 5) are written in
+    place.
 
     ``profiles`` (6, >= max(h, w)), ``matrices`` (4, 5, 5), ``vectors`` (7, 5) and ``grams``
     (2, 4, 4) are scratch space, allocated once per thread rather than once per fit.
@@ -392,14 +584,7 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
     trial = vectors[4]
     column = vectors[5]
     unit = vectors[6]
-    size = max(h, w)
-    level = 0.0
-    for i in range(h * w):
-        level += z[i]
-    level /= h * w
-    sum_squares = 0.0
-    for i in range(h * w):
-        sum_squares += (z[i] - level) ** 2
+    level, sum_squares = _centre(z, h * w)
 
     objective = _objective(z, h, w, p, estimator, psf, level, sum_squares, profiles, grams, jtj, jtr, grad)
     if not math.isfinite(objective):
@@ -409,24 +594,17 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
     iterations = 0
     while iterations < max_iter:
         iterations += 1
+        # damping raised tenfold until a step does not raise the objective
         accepted = False
         while not accepted:
-            for a in range(5):
-                for b in range(5):
-                    damped[a, b] = jtj[a, b]
-                damped[a, a] = jtj[a, a] * (1.0 + lam) + 1e-300
+            _damp(jtj, lam, damped)
             if not _cholesky_solve(damped, jtr, delta, factor):
                 lam *= 10.0
                 if lam > 1e16:
-                    status = 2
+                    status = 2  # no damping makes the system positive definite
                     break
                 continue
-            for a in range(5):
-                trial[a] = p[a] + delta[a]
-            if not trial[1] > 0.0:
-                trial[1] = 0.5 * p[1]
-                for a in range(5):
-                    delta[a] = trial[a] - p[a]
+            _trial_point(p, delta, trial)
             new_objective = _objective(z, h, w, trial, estimator, psf, level, sum_squares, profiles, grams,
                                        jtj_new, jtr_new, grad)
             if math.isfinite(new_objective) and new_objective <= objective:
@@ -434,77 +612,28 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
             else:
                 lam *= 10.0
                 if lam > 1e16:
-                    # No step lowers the objective: it is at its minimum to working precision.
-                    status = 0
+                    status = 0  # no step lowers the objective: at its minimum to working precision
                     break
         if not accepted:
             break
-        # predicted reduction of the quadratic model, relative
-        predicted = 0.0
-        for a in range(5):
-            quad = 0.0
-            for b in range(5):
-                quad += jtj[a, b] * delta[b]
-            predicted += delta[a] * (2.0 * jtr[a] - quad)
-        actual = objective - new_objective
-        small_step = True
-        for a in range(5):
-            if abs(delta[a]) > xtol * (abs(p[a]) + xtol):
-                small_step = False
-        for a in range(5):
-            p[a] = trial[a]
-            jtr[a] = jtr_new[a]
-            for b in range(5):
-                jtj[a, b] = jtj_new[a, b]
+        predicted = _predicted_reduction(jtj, jtr, delta)
+        small_step = _small_step(delta, p, xtol)
+        _take_step(p, trial, jtj, jtj_new, jtr, jtr_new)
         previous = objective
         objective = new_objective
         lam = max(lam * 0.1, 1e-12)
-        if not (p[1] > 0.0 and p[1] < 10.0 * size and abs(p[2] - 0.5 * (w - 1)) < 2.0 * size
-                and abs(p[3] - 0.5 * (h - 1)) < 2.0 * size):
+        if _diverged(p, h, w):
             status = 3
             break
-        scale = previous if previous > 0.0 else 1.0
-        if small_step or (actual <= ftol * scale and abs(predicted) <= ftol * scale):
+        if _converged(small_step, previous - objective, predicted, previous, ftol):
             status = 0
             break
     if status == 3 or status == 2:
-        for a in range(5):
-            for b in range(5):
-                covariance[a, b] = np.nan
+        _fill_nan(covariance)
         return objective, iterations, status
-    if not _invert_spd(jtj, covariance, factor, column, unit):
-        for a in range(5):
-            for b in range(5):
-                covariance[a, b] = np.nan
+    if not _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex, dsx, ey, dey, dsy, jtj_new,
+                       damped, factor, jtr_new, grad, column, unit):
         return objective, iterations, 2
-    dof = h * w - 5
-    if estimator == 2:
-        chi2_red = objective / dof if dof > 0 else np.nan
-        for a in range(5):
-            for b in range(5):
-                covariance[a, b] *= chi2_red
-    elif estimator == 0:
-        # Shot noise makes the pixel variance follow the model, not a constant: the sandwich
-        # A^-1 (sum c mu g g^T) A^-1 with c fitted from the residuals (c = 1 in photons).
-        meat = jtj_new
-        _accumulate(z, h, w, p, 3, psf, ex, dex, dsx, ey, dey, dsy, meat, jtr_new, grad)
-        total_mu = meat[4, 4]
-        c = objective / total_mu * (h * w) / dof if (dof > 0 and total_mu > 0.0) else np.nan
-        for a in range(5):  # damped = covariance @ meat, then covariance = c damped @ covariance
-            for b in range(5):
-                acc = 0.0
-                for i in range(5):
-                    acc += covariance[a, i] * meat[i, b]
-                damped[a, b] = acc
-        for a in range(5):
-            for b in range(5):
-                acc = 0.0
-                for i in range(5):
-                    acc += damped[a, i] * covariance[i, b]
-                factor[a, b] = c * acc
-        for a in range(5):
-            for b in range(5):
-                covariance[a, b] = factor[a, b]
     return objective, iterations, status
 
 
@@ -594,106 +723,6 @@ def fit_ragged(
             "iterations": iterations, "status": status, "ssr": ssr}
 
 
-@numba.njit(nogil=True, cache=True)
-def _eq4_sigma(a1, background, threshold, w, h):
-    """sigma1 of eq. (4); a box-size guess when the log is undefined (threshold at or below b)."""
-    if threshold > background:
-        ratio = (a1 + background) / (threshold - background)
-        if ratio > 1.0:
-            return (w + h + 2) / (4.0 * math.sqrt(4.0 * math.log(ratio)))
-    return (w + h + 2) / 8.0
-
-
-def initial_estimate(roi: np.ndarray, background: float, threshold: float) -> np.ndarray:
-    """Eq. (4): the analytic estimate ``(A1, sigma1, x1, y1, C1)`` of one ROI.
-
-    ``A1`` is the ROI's maximum minus the frame background ``b``, ``(x1, y1)`` a maximum pixel
-    (ROI-local, the first in raster order), ``C1 = b``, and
-    ``sigma1 = (w + h + 2) / (4 sqrt(4 ln((A1 + C1) / (t - C1))))`` with ``w x h`` the ROI box
-    and ``t`` the frame's threshold.
-    """
-    h, w = roi.shape
-    flat = int(np.nanargmax(roi))
-    a1 = float(roi.flat[flat]) - background
-    return np.array([a1, _eq4_sigma(a1, background, threshold, w, h), float(flat % w), float(flat // w), background])
-
-
-@numba.njit(nogil=True, cache=True)
-def _median_in_place(values):
-    """Median of a 1-D float array by quickselect (reorders ``values``; no allocation)."""
-    n = values.size
-    target = (n - 1) // 2
-    low, high = 0, n - 1
-    while low < high:
-        pivot = values[(low + high) // 2]
-        i, j = low, high
-        while i <= j:
-            while values[i] < pivot:
-                i += 1
-            while values[j] > pivot:
-                j -= 1
-            if i <= j:
-                values[i], values[j] = values[j], values[i]
-                i += 1
-                j -= 1
-        if target <= j:
-            high = j
-        elif target >= i:
-            low = i
-        else:
-            break
-    lower = values[target]
-    if n % 2:
-        return lower
-    upper = values[target + 1]
-    for m in range(target + 2, n):  # the next order statistic: the least value above the target
-        upper = min(upper, values[m])
-    return 0.5 * (lower + upper)
-
-
-@numba.njit(parallel=True, nogil=True, cache=True)
-def _border_seeds(rois, k, out, n_threads):
-    n, h, w = rois.shape
-    n_chunks = min(n, 8 * n_threads)
-    n_border = h * w if (h < 3 or w < 3) else 2 * w + 2 * (h - 2)
-    for chunk in numba.prange(n_chunks):
-        border = np.empty(n_border)  # scratch, once per chunk
-        for i in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
-            m = 0
-            for y in range(h):
-                for x in range(w):
-                    if y == 0 or y == h - 1 or x == 0 or x == w - 1 or h < 3 or w < 3:
-                        border[m] = rois[i, y, x]
-                        m += 1
-            b = _median_in_place(border)
-            peak = rois[i, 0, 0]
-            at = 0
-            for y in range(h):
-                for x in range(w):
-                    if rois[i, y, x] > peak:
-                        peak = rois[i, y, x]
-                        at = y * w + x
-            a1 = peak - b
-            out[i, 0] = a1
-            out[i, 1] = _eq4_sigma(a1, b, b + a1 / k, w, h)
-            out[i, 2] = at % w
-            out[i, 3] = at // w
-            out[i, 4] = b
-
-
-def _default_initial(rois: np.ndarray, k: float = 4.0) -> np.ndarray:
-    """Eq. (4) seeds for equal-sized ROIs (n, h, w) given without a frame; (n, 5) float64.
-
-    ``b`` is the median of each ROI's border pixels and ``t = b + (max - b) / k``; the box is
-    the whole ROI.
-    """
-    stack = np.ascontiguousarray(rois, dtype=np.float64)
-    out = np.empty((stack.shape[0], 5))
-    if len(stack):
-        _border_seeds(stack, float(k), out, numba.get_num_threads())
-    return out
-
-
 def model_image(params, shape: tuple[int, int], psf: str = "gaussian") -> np.ndarray:
     """Eq. (3) (or its pixel-integrated form) evaluated on an ROI.
 
@@ -763,7 +792,7 @@ def fit_rois(
     if h * w <= 5:
         raise InputError(f"ROIs of {h} x {w} pixels cannot constrain 5 parameters; use larger ROIs")
     if initial is None:
-        initial = _default_initial(stack) if n else np.zeros((0, 5))
+        initial = default_initial(stack) if n else np.zeros((0, 5))
     initial = np.asarray(initial, dtype=np.float64)
     if initial.shape != (n, 5):
         raise InputError(f"initial has shape {initial.shape}; give (n, 5) = ({n}, 5) values (A, sigma, x0, y0, C)")
@@ -774,9 +803,27 @@ def fit_rois(
     return _result_table(result)
 
 
+def standard_errors(covariance: np.ndarray) -> np.ndarray:
+    """Standard errors of fitted parameters: the square roots of the covariances' diagonals.
+
+    Parameters
+    ----------
+    covariance : ndarray, (n, 5, 5) float64
+        One covariance a fit (as :func:`fit_ragged` gives), of ``(A, sigma, x0, y0, C)``:
+        squared data units, px^2 and their products.
+
+    Returns
+    -------
+    ndarray, (n, 5) float64
+        Standard errors of ``(A, sigma, x0, y0, C)``: data units, px, px, px, data units. A
+        negative variance (round-off) gives 0; NaN (a failed fit) stays NaN.
+    """
+    return np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0, None))
+
+
 def _result_table(result: dict[str, np.ndarray]) -> pd.DataFrame:
-    params, covariance = result["params"], result["covariance"]
-    se = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0, None))
+    params = result["params"]
+    se = standard_errors(result["covariance"])
     return pd.DataFrame(
         {
             "x_px": params[:, 2],

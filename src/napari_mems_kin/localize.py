@@ -19,7 +19,8 @@ import pandas as pd
 from .detection import detect_frame, native_frame
 from .errors import InputError
 from .parameters import LOCALIZE_GROUPS, Parameters
-from .fit import STATUS_NAMES, _eq4_sigma, fit_ragged, model_image
+from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
+from .seed import eq4
 from .precision import localization_precision
 
 __all__ = ["EXTRA_COLUMNS", "LOCALIZATION_COLUMNS", "as_frames", "fit_images", "frame_range", "iter_batches", "localize",
@@ -103,8 +104,6 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
         x0, y0, x1, y1 = rois[r, 0], rois[r, 1], rois[r, 2], rois[r, 3]
         w = x1 - x0
         at = pixel_offsets[r]
-        peak = -np.inf
-        peak_index = 0
         raw_peak = raw[y0, x0]
         raw_peak_count = 0
         hit = False
@@ -118,9 +117,6 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
                     converted = background
                 elif value >= saturation:
                     hit = True
-                if converted > peak:
-                    peak = converted
-                    peak_index = (y - y0) * w + (x - x0)
                 if integer:
                     if value > raw_peak:
                         raw_peak = value
@@ -131,12 +127,7 @@ def _cut_rois(raw, offset, gain, rois, background, threshold, saturation, intege
                 at += 1
         if integer and raw_peak_count >= 2 and raw_peak >= frame_peak and _full_scale(raw_peak):
             hit = True
-        a1 = peak - background
-        initial[r, 0] = a1
-        initial[r, 1] = _eq4_sigma(a1, background, threshold, w, y1 - y0)
-        initial[r, 2] = peak_index % w
-        initial[r, 3] = peak_index // w
-        initial[r, 4] = background
+        eq4(pixels[pixel_offsets[r] : at], y1 - y0, w, background, threshold, initial[r])
         saturated[r] = hit
         nonfinite[r] = bad
 
@@ -215,7 +206,7 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     result = fit_ragged(data, offsets, heights, widths, np.concatenate(batch.initial),
                         settings.estimator, settings.psf, settings.xtol, settings.ftol, settings.max_iterations)
     params = result["params"]
-    se = np.sqrt(np.clip(np.diagonal(result["covariance"], axis1=1, axis2=2), 0, None))
+    se = standard_errors(result["covariance"])
     amplitude, sigma, x_local, y_local, offset = params.T
     x_px, y_px = x_local + rows[:, 1], y_local + rows[:, 2]  # ROI-local to frame pixels
     ssr = result["ssr"]

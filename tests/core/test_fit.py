@@ -5,7 +5,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from napari_mems_kin import InputError, fit_rois, localization_precision, simulate
-from napari_mems_kin.fit import _default_initial, initial_estimate
+from napari_mems_kin.seed import default_initial
 
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
 
@@ -23,7 +23,7 @@ def spots(n_positions=6, box=15, **overrides):
 
 def test_agrees_with_scipy_least_squares_lm_to_1e_4_px():
     rois, _, _ = spots()
-    initial = _default_initial(rois)
+    initial = default_initial(rois)
     ours = fit_rois(rois, initial)
     ys, xs = np.mgrid[0:15, 0:15].astype(float)
 
@@ -43,36 +43,6 @@ def test_agrees_with_scipy_least_squares_lm_to_1e_4_px():
     # reported SSR is the sum of squared residuals at the optimum
     ssr = np.array([(residual(reference[i], rois[i]) ** 2).sum() for i in range(len(rois))])
     np.testing.assert_allclose(ours["ssr"], ssr, rtol=1e-6)
-
-
-def test_initial_estimate_is_eq_4():
-    roi = np.full((9, 11), 10.0)
-    roi[4, 6] = 110.0
-    a1, sigma1, x1, y1, c1 = initial_estimate(roi, background=10.0, threshold=35.0)
-    assert (a1, x1, y1, c1) == (100.0, 6.0, 4.0, 10.0)
-    assert sigma1 == pytest.approx((11 + 9 + 2) / (4 * np.sqrt(4 * np.log(110.0 / 25.0))))
-
-
-def test_compiled_seeds_are_eq_4():
-    """The numba seeds (of ``fit_rois`` and of ``localize``) equal ``initial_estimate`` ROI by ROI."""
-    from napari_mems_kin.localize import _cut_rois
-
-    rois, _, _ = spots(n_positions=3)
-    for roi, seed in zip(rois, _default_initial(rois)):
-        border = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])
-        b = np.median(border)
-        np.testing.assert_allclose(seed, initial_estimate(roi, b, b + (roi.max() - b) / 4), rtol=1e-12)
-    frame = np.zeros((40, 50), np.uint16)
-    frame[3:18, 5:20] = rois[0]
-    frame[20:35, 30:45] = rois[1]
-    boxes = np.array([[5, 3, 20, 18], [30, 20, 45, 35]], np.int64)
-    seeds, pixels = np.empty((2, 5)), np.empty(450)
-    flags = np.empty(2, bool), np.empty(2, bool)
-    _cut_rois(frame, 100.0, 2.0, boxes, 3.0, 40.0, np.inf, True, 65535.0, np.array([0, 225, 450]), pixels, seeds, *flags)
-    for k, (x0, y0, x1, y1) in enumerate(boxes):
-        photons = (frame[y0:y1, x0:x1] - 100.0) / 2.0
-        np.testing.assert_allclose(seeds[k], initial_estimate(photons, 3.0, 40.0), rtol=1e-12)
-        np.testing.assert_array_equal(pixels[225 * k : 225 * (k + 1)], photons.ravel())
 
 
 @pytest.mark.parametrize("estimator, psf", [("lsq", "gaussian"), ("lsq", "integrated"), ("wlsq", "gaussian"),
@@ -145,14 +115,25 @@ def test_gaussian_profile_recurrence_matches_exp():
         np.testing.assert_allclose(de_ds, exact * d**2 / sigma**3, rtol=1e-12, atol=1e-300)
 
 
-def test_quickselect_median_is_numpy_median():
-    from napari_mems_kin.fit import _median_in_place
+def test_standard_errors_are_the_roots_of_the_covariance_diagonal():
+    from napari_mems_kin.fit import fit_ragged, standard_errors
 
-    rng = np.random.default_rng(0)
-    for n in [*range(1, 40), 56, 101]:
-        for trial in range(50):
-            values = rng.integers(0, 5, n).astype(float) if trial % 2 else rng.random(n)
-            assert _median_in_place(values.copy()) == np.median(values)
+    covariance = np.zeros((3, 5, 5))
+    covariance[0] = np.diag([4.0, 1.0, 0.25, 9.0, 16.0])
+    covariance[1, 2, 2] = -1e-20  # round-off below zero
+    covariance[2] = np.nan  # a failed fit
+    se = standard_errors(covariance)
+    assert se.shape == (3, 5)
+    np.testing.assert_array_equal(se[0], [2.0, 1.0, 0.5, 3.0, 4.0])
+    assert se[1, 2] == 0.0
+    assert np.isnan(se[2]).all()
+    rois, _, _ = spots(n_positions=2)
+    n, h, w = rois.shape
+    result = fit_ragged(rois.reshape(-1), np.arange(n + 1) * h * w, np.full(n, h), np.full(n, w),
+                        default_initial(rois))
+    table = fit_rois(rois)
+    np.testing.assert_array_equal(table[["amplitude_se", "sigma_se_px", "x_se_px", "y_se_px", "offset_se"]],
+                                  standard_errors(result["covariance"]))
 
 
 @pytest.mark.parametrize("psf", ["gaussian", "integrated"])
