@@ -23,7 +23,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from napari_mems_kin import fit_rois, simulate
-from napari_mems_kin.fit import _default_initial
+from napari_mems_kin.seed import default_initial
 
 CASES = {
     "paper": dict(overrides=dict(), box=15),
@@ -107,7 +107,7 @@ def interleaved_best_rates(functions: dict, n_items: int, rounds: int) -> dict:
 
 def run(case: str, n_spots: int, n_scipy: int, repeats: int) -> None:
     spots, true_xy = make_spots(case, n_spots)
-    initial = _default_initial(spots)
+    initial = default_initial(spots)
     fit_rois(spots[:4], initial[:4])  # compile / load the numba cache
     functions = {"ours": lambda: fit_rois(spots, initial), "ours_with_seeds": lambda: fit_rois(spots)}
     fitters = picasso_fitters()
