@@ -94,7 +94,8 @@ class Registration:
     model : ndarray, (P, 2)
         Each particle's position in the model (the reference frame's coordinates), nm.
     weights : ndarray, (P,)
-        Each particle's weight (inverse variance, 1/nm^2; relative if equal).
+        Each particle's weight for the model (its median weight where seen; inverse variance,
+        1/nm^2, or 1 if equal).
     """
 
     theta: np.ndarray
@@ -163,9 +164,9 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
     ----------
     positions : ndarray, (T, P, 2)
         Particle positions in nm, NaN where a particle is missing.
-    weights : ndarray, (P,), optional
-        Inverse-variance weight of each particle (from its track's typical precision); equal
-        weights (the paper's unweighted centroid) if None.
+    weights : ndarray, (P,) or (T, P), optional
+        Inverse-variance weight of each particle (from its track's precision), or of each
+        particle in each frame; equal weights (the paper's unweighted centroid) if None.
     iterations : int
         Model refinements after the first registration.
 
@@ -178,9 +179,13 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
     n_frames, n_particles, _ = positions.shape
     present = np.isfinite(positions).all(axis=2)
     counts = present.sum(axis=1)
-    w = np.ones(n_particles) if weights is None else np.where(np.isfinite(weights) & (weights > 0), weights, 0.0)
-    if n_particles and not (w > 0).any():
-        w = np.ones(n_particles)
+    per_frame = np.ones((n_frames, n_particles)) if weights is None else \
+        np.broadcast_to(np.where(np.isfinite(weights) & (weights > 0), weights, 0.0), (n_frames, n_particles))
+    if n_particles and not (per_frame > 0).any():
+        per_frame = np.ones((n_frames, n_particles))
+    with np.errstate(all="ignore"):  # a particle's weight for the model: its median where it is seen
+        w = np.nan_to_num(np.nanmedian(np.where(present & (per_frame > 0), per_frame, np.nan), axis=0)) \
+            if n_particles else np.zeros(0)
     theta = np.full(n_frames, np.nan)
     translation = np.full((n_frames, 2), np.nan)
     used = np.zeros(n_frames, np.int64)
@@ -198,13 +203,13 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
         centre = (w[known] @ model[known]) / w[known].sum()
         previous = 0.0
         for f in range(n_frames):
-            usable = present[f] & known & (w > 0)
+            usable = present[f] & known & (per_frame[f] > 0)
             used[f] = int(usable.sum())
             if not usable.any():
                 theta[f], translation[f], residual[f] = np.nan, np.nan, np.nan
                 continue
-            theta[f], translation[f], residual[f] = _fit_pose(model[usable], positions[f, usable], w[usable],
-                                                              centre, previous)
+            theta[f], translation[f], residual[f] = _fit_pose(model[usable], positions[f, usable],
+                                                              per_frame[f, usable], centre, previous)
             if np.isfinite(theta[f]):
                 previous = theta[f]
         if iteration < iterations:
@@ -286,22 +291,29 @@ def _positions(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
                        fits["y_nm"].to_numpy(), frame_index, ids)
 
 
-def particle_weights(fits: pd.DataFrame, ids: np.ndarray) -> np.ndarray | None:
-    """Inverse-variance weight (1/nm^2) of each particle ``ids`` from its track's typical
-    precision: the median over its fits of ``(x_se_nm^2 + y_se_nm^2) / 2``.
+def particle_weights(fits: pd.DataFrame, frame_index: np.ndarray, ids: np.ndarray,
+                     window_frames: int = 9) -> np.ndarray | None:
+    """Inverse-variance weights (T, P), 1/nm^2, of the particles ``ids`` in the frames
+    ``frame_index``, from their tracks' precision: ``(x_se_nm^2 + y_se_nm^2) / 2`` smoothed along
+    each track by a running median over ``window_frames`` frames.
 
     A track's typical precision, not each frame's own noisy standard error, so that a frame's
-    weights do not follow its noise. None if the fits carry no standard errors.
+    weights do not follow its noise; but a running one, so that a particle that bleaches loses
+    its weight as it dims. None if the fits carry no standard errors.
     """
-    if not {"x_se_nm", "y_se_nm"} <= set(fits.columns):
+    if not {"x_se_nm", "y_se_nm"} <= set(fits.columns) or fits.empty:
         return None
-    variance = ((fits["x_se_nm"] ** 2 + fits["y_se_nm"] ** 2) / 2).groupby(fits["particle"]).median()
-    values = variance.reindex(ids).to_numpy(np.float64)
-    if not np.isfinite(values).any() or not (values > 0).any():
+    ordered = fits.sort_values(["particle", "frame"])
+    variance = (ordered["x_se_nm"] ** 2 + ordered["y_se_nm"] ** 2) / 2
+    variance = variance.where(variance > 0)
+    smoothed = variance.groupby(ordered["particle"]).transform(
+        lambda v: v.rolling(window_frames, center=True, min_periods=1).median())
+    if not np.isfinite(smoothed).any():
         return None
-    typical = np.nanmedian(values[values > 0])
-    values = np.where(np.isfinite(values) & (values > 0), values, typical)
-    return 1.0 / values
+    smoothed = smoothed.fillna(float(np.nanmedian(smoothed)))
+    weights = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(), 1.0 / smoothed.to_numpy(),
+                          np.zeros(len(ordered)), frame_index, ids)[..., 0]
+    return weights
 
 
 @dataclass(frozen=True)
@@ -379,7 +391,7 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
         If the device and the references never share a frame.
     """
     ids = np.unique(reference["particle"].to_numpy())
-    weights = particle_weights(reference, ids)
+    weights = particle_weights(reference, frame_index, ids)
     reference_positions = _positions(reference, frame_index)
     stage = register(reference_positions, weights if weighted else None)
     # the test needs the weighted fit's rotation, whose noise the weights give
@@ -403,7 +415,7 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     missing = ~np.isfinite(stage.translation).all(axis=1)
     if missing.any():
         messages.append(f"{int(missing.sum())} frame(s) without reference particles: no pose there")
-    translation_sd = float(1 / np.sqrt(np.sum(weights))) if weights is not None else float("nan")
+    translation_sd = float(1 / np.sqrt(np.sum(tested.weights))) if weights is not None else float("nan")
     return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio,
                                  translation_sd)
 
@@ -453,7 +465,7 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     if len(reference):
         positions, correction = correct_with_references(positions, reference, frame_index, reference_correction,
                                                         weighted, messages)
-    weights = particle_weights(device, np.unique(device["particle"].to_numpy())) if weighted else None
+    weights = particle_weights(device, frame_index, np.unique(device["particle"].to_numpy())) if weighted else None
     motion = register(positions, weights)
     if n_device < 2:
         messages.append("one device particle: translation only, rotation is unavailable")
