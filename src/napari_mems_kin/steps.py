@@ -3,9 +3,16 @@
 Successive frames form pairs; a pair is a ``step`` if the actuator was pulsed between them and a
 ``rest`` otherwise, from the frames per position and the phase. Steps give the step sizes and
 their time series, the path travelled and the transients.
+
+The frames per position is the user's statement of how the data were recorded and is trusted:
+it is refused only when another count explains the pair distances decisively better, judged
+against the noise of the rest pairs (never against the step sizes, which the paper reports from
+66 nm down to 1.6 nm in one run). See :func:`check_frames_per_position` for the rules.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -17,6 +24,25 @@ __all__ = ["STEP_COLUMNS", "check_frames_per_position", "classify_pairs", "find_
 
 STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm",
                 "dtheta_urad"]
+
+#: Counts tried as alternatives to the user's frames per position.
+ALTERNATIVE_COUNTS = range(1, 9)
+#: Finite rest (and step) pairs an alternative labelling needs before it can win.
+MIN_PAIRS = 8
+#: How many times stiller an alternative's rests must be (upper quartile against upper quartile).
+STILLER = 3.0
+#: A pair "does not move" when its distance is at most this many times the upper-quartile rest
+#: distance of the labelling it is judged by.
+STILL_FACTOR = 3.0
+#: Share of the given count's steps that must not move, and how much more than the alternative's.
+STILL_STEPS = 0.25
+STILL_STEPS_EXCESS = 0.2
+#: An alternative whose steps move may have rests at most this much less still than the given's.
+AS_STILL = 1.5
+#: One frame a position fits when the given count's rests (lower quartile) are above this fraction
+#: of its median step and this many times the label-free noise.
+REST_LIKE_STEP = 0.5
+ABOVE_NOISE = 3.0
 
 
 def classify_pairs(frames: np.ndarray, frames_per_position: int, phase: int) -> np.ndarray:
@@ -30,13 +56,154 @@ def classify_pairs(frames: np.ndarray, frames_per_position: int, phase: int) -> 
 
 
 def _pair_distances(poses: pd.DataFrame) -> np.ndarray:
-    xy = poses[["x_nm", "y_nm"]].to_numpy()
+    """Distance between successive poses, nm (NaN where either pose is missing)."""
+    xy = poses[["x_nm", "y_nm"]].to_numpy(dtype=float)
     return np.hypot(*np.diff(xy, axis=0).T)
 
 
+def _quantile(values: np.ndarray, q: float, minimum: int = 1) -> float:
+    """The ``q`` quantile of ``values`` (finite ones already), NaN with fewer than ``minimum``."""
+    return float(np.quantile(values, q)) if len(values) >= max(minimum, 1) else np.nan
+
+
+@dataclass(frozen=True)
+class _Labelling:
+    """Pair distances (nm) split into rests and steps by one frames-per-position and phase.
+
+    ``rests`` and ``steps`` hold the finite distances only, so missing poses drop out.
+    """
+
+    count: int
+    phase: int
+    rests: np.ndarray
+    steps: np.ndarray
+
+    @classmethod
+    def of(cls, distance: np.ndarray, frames: np.ndarray, count: int, phase: int) -> _Labelling:
+        step = classify_pairs(frames, count, phase)
+        finite = np.isfinite(distance)
+        return cls(count, phase, distance[~step & finite], distance[step & finite])
+
+    @property
+    def step_upper(self) -> float:
+        """Upper quartile of the step distances, nm (``-inf`` without steps: phases are ranked by it)."""
+        return _quantile(self.steps, 0.75) if len(self.steps) else -np.inf
+
+    def rest_upper(self, minimum: int = 1) -> float:
+        """Upper quartile of the rest distances, nm: how far the moving quarter of the rests goes."""
+        return _quantile(self.rests, 0.75, minimum)
+
+    def still_share(self, threshold_nm: float) -> float:
+        """Share of the steps that move no more than ``threshold_nm``."""
+        return float(np.mean(self.steps <= threshold_nm)) if len(self.steps) else np.nan
+
+
+def _best_phase(distance: np.ndarray, frames: np.ndarray, count: int) -> _Labelling:
+    """The labelling of ``count`` frames a position whose rests move least.
+
+    Each phase calls the pairs at one place in the position (first pair, second, ...) steps and
+    the other places rests; the phase chosen puts the step at the place whose pairs move most, so
+    that every place it calls rest moves less. How much a place moves is the upper quartile of its
+    pair distances: a robust statistic, blind to odd poses in up to a quarter of the pairs and
+    still sharp when transients bring up to three quarters of the steps down to the noise (a
+    median is not, past half). Judging place by place keeps the choice sharp with many frames a
+    position, where a phase one frame off turns only one rest in ``count - 1`` into a step.
+    First phase on ties.
+    """
+    labellings = [_Labelling.of(distance, frames, count, phase) for phase in range(count)]
+    return max(labellings, key=lambda labelling: labelling.step_upper)
+
+
+def _noise_nm(poses: pd.DataFrame) -> float:
+    """Label-free noise of a pair distance, nm: what a pair that did not move typically shows.
+
+    The pair displacements' scatter across the direction of motion (their principal axis; the
+    device steps along it, so steps and rests scatter alike across it), as a robust standard
+    deviation per axis (1.4826 MAD) times ``sqrt(2 ln 2)``, the median distance of an isotropic
+    Gaussian displacement with that deviation. NaN with fewer than 4 pairs. A path that curves
+    much within the run inflates it, which only makes :func:`_one_frame_fits` more trusting.
+    """
+    xy = poses[["x_nm", "y_nm"]].to_numpy(dtype=float)
+    d = np.diff(xy, axis=0)
+    d = d[np.isfinite(d).all(axis=1)]
+    if len(d) < 4:
+        return np.nan
+    along = np.linalg.svd(d, full_matrices=False)[2][0]
+    across = d @ np.array([-along[1], along[0]])
+    sd = 1.4826 * np.median(np.abs(across - np.median(across)))
+    return float(sd * np.sqrt(2 * np.log(2)))
+
+
+def _count_text(count: int) -> str:
+    return f"{count} frame{'' if count == 1 else 's'} per position"
+
+
+def _beats(alternative: _Labelling, given: _Labelling, name: str) -> str | None:
+    """Why ``alternative`` (called ``name`` in the reason) explains the pair distances decisively
+    better than ``given``, or None.
+
+    Both rules judge against the alternative's rest noise (the upper quartile of its rest
+    distances, which must come from at least :data:`MIN_PAIRS` pairs):
+
+    1. its rests are :data:`STILLER` times stiller than the given labelling's (upper quartile
+       against upper quartile: at least a quarter of the given 'rests' move beyond that);
+    2. its rests are about as still (within :data:`AS_STILL`) but at least :data:`STILL_STEPS`
+       of the given labelling's steps do not move beyond :data:`STILL_FACTOR` times its rest noise,
+       :data:`STILL_STEPS_EXCESS` more than of its own steps (the given count is too small, e.g.
+       2 on 4-frame data, or 1 on data that have rests).
+    """
+    noise = alternative.rest_upper(MIN_PAIRS)
+    if not np.isfinite(noise) or len(alternative.steps) < MIN_PAIRS:
+        return None
+    given_rest = given.rest_upper(4)
+    if np.isfinite(given_rest) and given_rest > STILLER * noise:
+        ratio = given_rest / noise if noise > 0 else np.inf
+        return (f"a quarter of the pairs it calls rests move {given_rest:.1f} nm or more, {ratio:.0f}x the "
+                f"{noise:.1f} nm of the rests at {name}")
+    if np.isfinite(given_rest) and noise > AS_STILL * given_rest:
+        return None
+    if len(given.steps) < 4:
+        return None
+    threshold = STILL_FACTOR * noise
+    given_still, alternative_still = given.still_share(threshold), alternative.still_share(threshold)
+    if given_still >= STILL_STEPS and given_still - alternative_still >= STILL_STEPS_EXCESS:
+        return (f"{given_still:.0%} of the pairs it calls steps move no more than {threshold:.1f} nm "
+                f"({STILL_FACTOR:g}x the rest noise), against {alternative_still:.0%} at {name}")
+    return None
+
+
+def _one_frame_fits(given: _Labelling, noise_nm: float) -> str | None:
+    """Why one frame a position explains the data better than ``given``, or None.
+
+    One frame a position has no rests to compare, so the given labelling is judged on its own:
+    its 'rests' must move like its steps (even their lower quartile above :data:`REST_LIKE_STEP`
+    of the median step distance, so that 'rests' half of which are steps do not count) and far
+    above the label-free noise (:data:`ABOVE_NOISE` times :func:`_noise_nm`), so that a device
+    that barely moves is never sent to one frame a position.
+    """
+    if given.count == 1 or len(given.rests) < 4 or len(given.steps) < 4 or not np.isfinite(noise_nm):
+        return None
+    rest, step = _quantile(given.rests, 0.25), float(np.median(given.steps))
+    if rest > REST_LIKE_STEP * step and rest > ABOVE_NOISE * noise_nm:
+        return (f"the pairs it calls rests move like its steps (three quarters of them {rest:.1f} nm or more, "
+                f"against a median step of {step:.1f} nm; the noise is {noise_nm:.1f} nm)")
+    return None
+
+
 def find_phase(poses: pd.DataFrame, frames_per_position: int) -> int:
-    """The phase whose rest pairs move least (mean of the smaller-moving pairs); 0 with one frame a
-    position.
+    """The phase whose rest pairs move least (see :func:`_best_phase`); 0 with one frame a position.
+
+    Parameters
+    ----------
+    poses : DataFrame
+        ``frame``, ``x_nm`` and ``y_nm`` (nm; NaN where the device was not found), one row a frame.
+    frames_per_position : int
+        Images taken at each actuator position, as recorded.
+
+    Returns
+    -------
+    int
+        The index of the first frame of the first whole position, 0 to ``frames_per_position - 1``.
 
     Raises
     ------
@@ -46,68 +213,72 @@ def find_phase(poses: pd.DataFrame, frames_per_position: int) -> int:
     if frames_per_position == 1:
         check_frames_per_position(poses, 1, 0)
         return 0
-    distance = _pair_distances(poses)
-    frames = poses["frame"].to_numpy()
-    best, best_score = 0, np.inf
-    for phase in range(frames_per_position):
-        rest = ~classify_pairs(frames, frames_per_position, phase)
-        score = np.nanmean(distance[rest]) if rest.any() else np.inf
-        if score < best_score:
-            best, best_score = phase, score
-    check_frames_per_position(poses, frames_per_position, best)
-    return best
-
-
-def _mismatch(distance: np.ndarray, step: np.ndarray) -> float | None:
-    """How badly a step/rest labelling fits bimodal pair distances, or None if they are not bimodal.
-
-    The split between rests and steps lies halfway between the 10th and 90th percentiles; the
-    mismatch is the larger of the fraction of rests above it and (less strictly, for transients
-    of short steps) half the fraction of steps below it.
-    """
-    finite = np.isfinite(distance)
-    if finite.sum() < 4:
-        return None
-    low, high = np.percentile(distance[finite], [10, 90])
-    if not high > 3 * low:
-        return None  # not bimodal: the device barely moves, nothing to check
-    split = 0.5 * (low + high)
-    rest, step = ~step & finite, step & finite
-    rest_above = np.mean(distance[rest] > split) if rest.any() else 0.0
-    step_below = np.mean(distance[step] < split) if step.any() else 0.0
-    return max(rest_above, 0.5 * step_below)
+    best = _best_phase(_pair_distances(poses), poses["frame"].to_numpy(), frames_per_position)
+    check_frames_per_position(poses, frames_per_position, best.phase)
+    return best.phase
 
 
 def check_frames_per_position(poses: pd.DataFrame, frames_per_position: int, phase: int) -> None:
-    """Refuse a frames-per-position under which many 'rests' move like steps (or 'steps' like rests).
+    """Refuse a frames per position (or phase) only when another explains the data decisively better.
+
+    The given count is judged at its best phase (see :func:`find_phase`) against every count of
+    :data:`ALTERNATIVE_COUNTS` at its own best phase. Another count with rests wins when
+    (see :func:`_beats`) its rests are 3x stiller than the given count's, at the upper quartile,
+    or when they are as still but a quarter of the given count's steps do not move; one frame a
+    position wins when the given count's rests move like its steps, far above the noise (see
+    :func:`_one_frame_fits`). Of several winners the one with the stillest rests is named. The
+    count passing (at the best phase, or at the given one), the given phase is refused when the
+    best phase beats it by the same rules.
+    Missing poses (NaN) drop out of every comparison; with too few pairs nothing is refused.
+
+    Parameters
+    ----------
+    poses : DataFrame
+        ``frame``, ``x_nm`` and ``y_nm`` (nm; NaN where the device was not found), one row a frame.
+    frames_per_position : int
+        Images taken at each actuator position, as the user states it.
+    phase : int
+        Index of the first frame of the first whole position.
 
     Raises
     ------
     InputError
-        Naming the frames per position the data look like, when one fits.
+        Naming the frames per position (or the phase) the data look like.
     """
     distance = _pair_distances(poses)
     frames = poses["frame"].to_numpy()
-    mismatch = _mismatch(distance, classify_pairs(frames, frames_per_position, phase))
-    if mismatch is None or mismatch <= 0.15:
-        return
-    fits = {ph: _mismatch(distance, classify_pairs(frames, frames_per_position, ph)) for ph in range(frames_per_position)}
-    right_phase = [ph for ph, f in fits.items() if f is not None and f <= 0.15]
-    if right_phase:  # the count is right, the phase is not
-        raise InputError(f"--phase {phase} does not match the data: its rests move like steps; the data look like "
-                         f"--phase {right_phase[0]} (or use --phase auto)")
-    hint = None
-    for n in range(1, 9):
-        fits_n = [_mismatch(distance, classify_pairs(frames, n, ph)) for ph in range(n)]
-        if min((f for f in fits_n if f is not None), default=1.0) <= 0.15:
-            hint = n
-            break
-    raise InputError(
-        f"--frames-per-position {frames_per_position} does not match the data: {mismatch:.0%} of the pairs it "
-        "calls rests move like steps (or steps like rests)"
-        + (f"; the data look like {hint} frames per position" if hint else "")
-        + "; give the number of images taken at each actuator position"
-    )
+    given = _best_phase(distance, frames, frames_per_position)
+    stated = _Labelling.of(distance, frames, frames_per_position, phase)
+    refusal = _count_refusal(distance, frames, given, poses)
+    if refusal and phase != given.phase and _count_refusal(distance, frames, stated, poses) is None:
+        refusal = None  # the count fits at the phase given: the phase is for the next check
+    if refusal:
+        count, reason = refusal
+        raise InputError(f"--frames-per-position {frames_per_position} does not match the data: {reason}; the data "
+                         f"look like {_count_text(count)}; give the number of images taken at each actuator position")
+    if phase != given.phase:
+        reason = _beats(given, stated, f"--phase {given.phase}")
+        if reason:
+            raise InputError(f"--phase {phase} does not match the data: {reason}; the data look like "
+                             f"--phase {given.phase} (or use --phase auto)")
+
+
+def _count_refusal(distance: np.ndarray, frames: np.ndarray, given: _Labelling,
+                   poses: pd.DataFrame) -> tuple[int, str] | None:
+    """The count that explains the data decisively better than ``given``, and why; or None."""
+    winners, reasons = [], {}
+    for count in ALTERNATIVE_COUNTS:
+        if count in (1, given.count):
+            continue
+        alternative = _best_phase(distance, frames, count)
+        reasons[count] = _beats(alternative, given, _count_text(count))
+        if reasons[count]:
+            winners.append(alternative)
+    if winners:  # the stillest rests; the smaller count on ties
+        count = min(winners, key=lambda labelling: (labelling.rest_upper(), labelling.count)).count
+        return count, reasons[count]
+    reason = _one_frame_fits(given, _noise_nm(poses))
+    return (1, reason) if reason else None
 
 
 def steps_table(poses: pd.DataFrame, frames_per_position: int, phase: int) -> pd.DataFrame:
