@@ -66,7 +66,8 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
     if out is not None:
         check_output_folder(Path(out) / "analysis", RESULT_FILES, force)
         write_simulation(truth, out, force=force)
-    result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source="demo (simulated)")
+    result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source="demo (simulated)",
+                     camera_gain_adu_per_photon=params.gain_adu_per_photon, camera_offset_adu=params.offset_adu)
     if out is not None:
         result.save(Path(out) / "analysis", force=force)
     expected = truth_summary(truth)

@@ -80,7 +80,25 @@ def in_region(x_px: np.ndarray, y_px: np.ndarray, region) -> np.ndarray:
     return Path(vertices).contains_points(np.column_stack([x_px, y_px]))
 
 
-def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3) -> np.ndarray:
+def _distance(positions: np.ndarray, i: int, j: int) -> float:
+    """Median distance between tracks ``i`` and ``j`` over their common frames, nm."""
+    separation = np.hypot(*(positions[:, i] - positions[:, j]).T)
+    separation = separation[np.isfinite(separation)]
+    return float(np.median(separation)) if len(separation) else float("inf")
+
+
+def _offset_spread(positions: np.ndarray, i: int, j: int, min_common: int = 3) -> float:
+    """How much the vector from track ``j`` to track ``i`` varies (the 5th to 95th percentile
+    range of each component, combined), nm; inf with fewer than ``min_common`` common frames."""
+    offset = positions[:, i] - positions[:, j]
+    offset = offset[np.isfinite(offset).all(axis=1)]
+    if len(offset) < min_common:
+        return float("inf")
+    low, high = np.percentile(offset, [5, 95], axis=0)
+    return float(np.hypot(*(high - low)))
+
+
+def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3, max_turn_rad: float = 0.1) -> np.ndarray:
     """Group tracks that keep their mutual distances: the particles of one rigid body.
 
     Parameters
@@ -89,7 +107,13 @@ def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3) -
         Track positions, NaN where a track is missing.
     tolerance : float
         Two tracks are rigidly linked if their separation varies (5th to 95th percentile over
-        the frames they share) by less than this; groups are the connected components.
+        the frames they share) by less than this, and the vector between them by less than
+        this plus ``max_turn_rad`` times their distance; groups are the connected components.
+        The second test tells a device passing close by a reference (their distance barely
+        changes, its direction does) from a body that turns.
+    max_turn_rad : float
+        The most a body may turn over the run and still be grouped (a scratch drive turns
+        ~0.05 rad over 500 steps); give the regions by hand for a device that turns more.
     min_common : int
         Tracks sharing fewer frames are not linked.
 
@@ -109,12 +133,9 @@ def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3) -
 
     for i in range(n):
         for j in range(i + 1, n):
-            separation = np.hypot(*(positions[:, i] - positions[:, j]).T)
-            separation = separation[np.isfinite(separation)]
-            if len(separation) >= min_common:
-                low, high = np.percentile(separation, [5, 95])
-                if high - low < tolerance:
-                    parent[root(j)] = root(i)
+            if _separation_spread(positions, i, j, min_common) < tolerance and \
+                    _offset_spread(positions, i, j, min_common) < tolerance + max_turn_rad * _distance(positions, i, j):
+                parent[root(j)] = root(i)
     roots = np.array([root(i) for i in range(n)])
     _, labels = np.unique(roots, return_inverse=True)
     order = {label: k for k, label in enumerate(dict.fromkeys(labels))}

@@ -96,11 +96,13 @@ def _precision_limits(localizations: pd.DataFrame, settings: dict) -> dict:
     (their centroid's noise) so that it compares like with like with the measured uncertainty."""
     weighted = settings.get("weighting", "none") == "inverse_variance"
     device_fits = localizations[(localizations["role"] == "device") & (localizations["status"] == "converged")]
-    loc_precision = float(np.nanmedian(device_fits["precision_nm"])) if len(device_fits) else float("nan")
+    precisions = device_fits["precision_nm"].to_numpy(np.float64)
+    loc_precision = float(np.median(precisions[np.isfinite(precisions)])) if np.isfinite(precisions).any() \
+        else float("nan")  # none: an uncalibrated camera
     device = _particle_precisions(localizations, "device")
     variance = _centroid_variance(device["sigma_nm"].to_numpy(), weighted)
-    if weighted:  # the plain centroid is reached through the rotation, over the weighted one
-        variance += _lever(device) ** 2 * (_rotation_precision(device, weighted) * 1e-6) ** 2
+    if weighted:  # the plain centroid is reached through the rotation, over the lever (half on each axis)
+        variance += _lever(device) ** 2 / 2 * (_rotation_precision(device, weighted) * 1e-6) ** 2
     if settings.get("reference_correction_used", "none") != "none":
         variance += _centroid_variance(_particle_precisions(localizations, "reference")["sigma_nm"].to_numpy(),
                                        weighted)

@@ -40,7 +40,8 @@ def test_columns_and_every_particle_found(paper_stack):
 @pytest.mark.parametrize("estimator", ["lsq", "mle"])
 def test_precision_at_the_limit_with_a_margin(paper_stack, estimator):
     stack, truth = paper_stack
-    table = localize(stack, pixel_size_nm=46.82, margin_px=4, estimator=estimator)
+    table = localize(stack, pixel_size_nm=46.82, margin_px=4, estimator=estimator, camera_gain_adu_per_photon=1.0,
+                     camera_offset_adu=0.0)
     error = errors_nm(table, truth)
     limit = localization_precision(160.0, 46.82, 257000.0, 15.0, estimator=estimator)
     assert np.std(error) == pytest.approx(limit, rel=0.10)

@@ -45,9 +45,9 @@ def optimum_centroid_sd(sigma_nm: np.ndarray) -> float:
 
 
 def optimum_point_sd(result) -> float:
-    """The SD per axis (nm) with which a weighted rigid fit places the constellation's plain
-    centroid: the weighted centroid's, plus its rotation's over the lever between the two
-    (the inverse-variance optimum for that point of the body)."""
+    """The SD per axis (nm, averaged over the axes) with which a weighted rigid fit places the
+    constellation's plain centroid: the weighted centroid's, plus its rotation's over the lever
+    between the two, half on each axis (the inverse-variance optimum for that point of the body)."""
     fits = result.localizations
     fits = fits[(fits["role"] == "device") & (fits["status"] == "converged")].sort_values("frame")
     grouped = fits.groupby("particle")
@@ -57,7 +57,7 @@ def optimum_point_sd(result) -> float:
     weighted = (w @ xy) / w.sum()
     r2 = np.sum((xy - weighted) ** 2, axis=1)
     lever2 = np.sum((xy.mean(axis=0) - weighted) ** 2)
-    return float(np.sqrt(1 / w.sum() + lever2 / np.sum(w * r2)))
+    return float(np.sqrt(1 / w.sum() + lever2 / 2 / np.sum(w * r2)))
 
 
 def test_unequal_particles_under_gradients_are_all_found_and_measured():
@@ -179,13 +179,13 @@ def rendered_stack(angles_rad, shifts_px, shape=(160, 160)):
 
 
 def test_orientation_is_counter_clockwise_as_seen_on_screen():
-    angles = np.repeat(np.arange(8) * 20e-3, 2)  # turning counter-clockwise on screen, 2 frames a position
+    angles = np.repeat(np.arange(8) * 10e-3, 2)  # turning counter-clockwise on screen, 2 frames a position
     shifts = np.repeat(np.column_stack([np.arange(8) * 0.5, np.zeros(8)]), 2, axis=0)
     result = analyze(rendered_stack(angles, shifts), pixel_size_nm=PIXEL_NM, **CALIBRATED)
     theta = result.poses["theta_urad"].to_numpy()
     np.testing.assert_allclose(theta, angles * 1e6, atol=1000)  # ~300 urad of noise on a 1.4 um body
     # a path that turns right on screen (clockwise, going +x) has a negative curvature
-    turn = -np.repeat(np.arange(8) * 20e-3, 2)
+    turn = -np.repeat(np.arange(8) * 10e-3, 2)
     right = analyze(rendered_stack(turn, shifts), pixel_size_nm=PIXEL_NM, **CALIBRATED)
     assert right.summary["curvature_rad_per_mm"] < 0
 

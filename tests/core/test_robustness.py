@@ -86,14 +86,15 @@ def test_saturated_particle_is_flagged_and_left_out(run):
     for row in first.itertuples():  # one particle clipped at the 16-bit top in every frame
         y, x = int(round(row.y_px)), int(round(row.x_px))
         data[row.frame, y - 2 : y + 3, x - 2 : x + 3] = 65535
-    # the clipped peak sets m, so the paper's threshold hides the others: said, with the way out
+    # the clipped peak sets m, so the paper's global threshold hides the others: said, with the way out
     with pytest.raises(InputError, match="saturated.*--absolute-threshold"):
-        analyze(data, pixel_size_nm=PIXEL_NM)
-    result = analyze(data, pixel_size_nm=PIXEL_NM, absolute_threshold=15 + 3500 / 4)
-    flagged = result.localizations[result.localizations["flags"].str.contains("saturated")]
-    assert len(flagged) == stack.shape[0] and (flagged["particle"] == -1).all()
-    assert result.summary["n_device_particles"] == truth.parameters.n_particles - 1
-    assert result.summary["step_mean_nm"] == pytest.approx(true_step_mean(truth), abs=1.0)
+        analyze(data, pixel_size_nm=PIXEL_NM, threshold="global")
+    for options in (dict(absolute_threshold=15 + 3500 / 4), {}):  # the local threshold finds them as they are
+        result = analyze(data, pixel_size_nm=PIXEL_NM, **options)
+        flagged = result.localizations[result.localizations["flags"].str.contains("saturated")]
+        assert len(flagged) == stack.shape[0] and (flagged["particle"] == -1).all()
+        assert result.summary["n_device_particles"] == truth.parameters.n_particles - 1
+        assert result.summary["step_mean_nm"] == pytest.approx(true_step_mean(truth), abs=1.0)
 
 
 def test_a_particle_that_bleaches_and_one_that_leaves_the_field():

@@ -35,7 +35,8 @@ def cut_seeds(frame, boxes, background, threshold, offset=0.0, gain=1.0):
     seeds, pixels = np.empty((n, 5)), np.empty(pixel_offsets[-1])
     saturated, nonfinite = np.empty(n, bool), np.empty(n, bool)
     integer = np.issubdtype(frame.dtype, np.integer)
-    localize_module._cut_rois(frame, offset, gain, boxes, background, threshold, np.inf, integer, np.inf,
+    backgrounds, thresholds = np.full(len(boxes), float(background)), np.full(len(boxes), float(threshold))
+    localize_module._cut_rois(frame, offset, gain, boxes, backgrounds, thresholds, np.inf, integer, np.inf,
                               pixel_offsets, pixels, seeds, saturated, nonfinite)
     return seeds, pixels, pixel_offsets
 
