@@ -1,8 +1,11 @@
 """The simulator cases whose analysis tables are pinned in ``tests/data/regression``.
 
-The refactoring of the package into modules named after the method must not change a single
-result. ``python tests/core/regression_cases.py`` writes the pinned tables with the code as it is;
-``tests/core/test_regression.py`` checks the code against them to the fit's tolerance.
+A change that is not meant to change results must not change a single one.
+``python tests/core/regression_cases.py`` writes the pinned tables with the code as it is;
+``tests/core/test_regression.py`` checks the code against them to the fit's tolerance. Pinned
+first before the reorganisation of issue 10; pinned again by issue 11, whose defaults change the
+results on purpose (local threshold, ROIs to the limit, weighted registration, translation-only
+reference correction, angles counter-clockwise on screen).
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ HERE = Path(__file__).parents[1] / "data" / "regression"
 CASES = {
     "small_defaults": ("small", {"seed": 11}, {}),
     "paper_short": ("paper", {"n_positions": 24, "seed": 3, "n_transients": 1}, {}),
+    # the paper's literal method: one global threshold, its tight boxes, a plain centroid
+    "paper_literal": ("paper", {"n_positions": 24, "seed": 3, "n_transients": 1},
+                      {"threshold": "global", "margin_px": 0, "weighting": "none", "reference_correction": "rigid"}),
     "small_references_options": (
         "small",
         {"seed": 2, "n_reference": 4, "drift_nm_per_frame": (3, -2), "n_positions": 30},
