@@ -44,9 +44,13 @@ def best_seconds(function, repeats: int) -> tuple[float, object]:
     return best, result
 
 
-def ours(path: Path):
+#: the paper's literal Step 1: one global threshold, tight quarter-height boxes
+LITERAL = dict(threshold="global", margin_px=0)
+
+
+def ours(path: Path, **options):
     stack, _ = open_stack(path)
-    return localize(stack, pixel_size_nm=PIXEL_SIZE_NM)
+    return localize(stack, pixel_size_nm=PIXEL_SIZE_NM, **options)
 
 
 def picasso_runner(path: Path, min_net_gradient: float):
@@ -84,6 +88,11 @@ def main() -> None:
         our_fps = n_frames / seconds
         print(f"napari-mems-kin localize: {our_fps:8.1f} frames/s  ({len(table)} fits, "
               f"{(table['status'] == 'converged').mean():.1%} converged)")
+        ours(path, **LITERAL)
+        seconds, literal = best_seconds(lambda: ours(path, **LITERAL), args.repeats)
+        print(f"napari-mems-kin localize, the paper's literal Step 1 (--threshold global --margin 0): "
+              f"{n_frames / seconds:8.1f} frames/s  ({len(literal)} fits); default / literal "
+              f"{our_fps / (n_frames / seconds):.2f}x")
 
         picasso = picasso_runner(path, args.min_net_gradient)
         if picasso is None:

@@ -283,8 +283,8 @@ def _raw_levels(raw: np.ndarray, offset: float, gain: float,
 
 @numba.njit(nogil=True, cache=True)
 def _clipped_median_sd(values, n):
-    """Median and SD of ``values[:n]`` clipped to within 3 SD of the median (a particle's tail
-    in a tile lifts neither); reorders ``values``.
+    """Median of ``values[:n]`` and their SD clipped to within 3 SD of the median (a particle's
+    tail in a tile lifts neither); reorders ``values``.
 
     The clipping window comes from the MAD; the SD is that of the clipped values (divided by
     0.9866, a clipped Gaussian's), not the MAD itself, which for integer counts of a few photons
@@ -308,7 +308,7 @@ def _clipped_median_sd(values, n):
     squares = 0.0
     for i in range(m):
         squares += (values[i] - mean) ** 2
-    return median_in_place(values[:m]), np.sqrt(squares / (m - 1)) / 0.9866
+    return median, np.sqrt(squares / (m - 1)) / 0.9866
 
 
 @numba.njit(nogil=True, cache=True)
@@ -328,17 +328,16 @@ def _interpolation(n_pixels, n_tiles):
 
 
 @numba.njit(nogil=True, cache=True)
-def _tile_levels(photons, tile):
-    """Background and noise maps (Y, X) of a frame, and the tiles' medians and SDs: the clipped
-    median and MAD-based SD of each ``tile`` x ``tile`` tile, interpolated bilinearly between the
-    tiles' centres.
+def _tile_levels(raw, offset, gain, tile):
+    """The clipped median and SD (photons) of each ``tile`` x ``tile`` tile of a raw frame,
+    (ny, nx) each.
 
     Sparse particles leave a tile's median on the background, so a gradient of illumination or
     background across the frame is followed tile by tile. A tile is sampled on a grid of at most
     16 x 16 pixels: the median of 256 background pixels is within ~2 % of the noise SD of the
     full tile's, and it only seeds the fit and sets the candidates' threshold.
     """
-    h, w = photons.shape
+    h, w = raw.shape
     ny, nx = max(1, h // tile), max(1, w // tile)
     medians = np.empty((ny, nx))
     sds = np.empty((ny, nx))
@@ -351,7 +350,7 @@ def _tile_levels(photons, tile):
             n = 0
             for y in range(ya, yb, step):
                 for x in range(xa, xb, step):
-                    value = photons[y, x]
+                    value = (raw[y, x] - offset) / gain
                     if np.isfinite(value):
                         scratch[n] = value
                         n += 1
@@ -360,44 +359,69 @@ def _tile_levels(photons, tile):
                 sds[ty, tx] = np.nan
             else:
                 medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n)
+    return medians, sds
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _local_maps(raw, offset, gain, medians, sds):
+    """The excess over the background (NaN where a pixel is not finite: a hole) and the noise
+    SD map (Y, X), photons, the tiles' levels interpolated bilinearly between their centres."""
+    h, w = raw.shape
+    ny, nx = medians.shape
     y_low, y_high, y_weight = _interpolation(h, ny)
     x_low, x_high, x_weight = _interpolation(w, nx)
-    background = np.empty((h, w))
     noise = np.empty((h, w))
+    excess = np.empty((h, w))
     for y in range(h):
         a, b, ay = y_low[y], y_high[y], y_weight[y]
         for x in range(w):
             c, d, ax = x_low[x], x_high[x], x_weight[x]
-            background[y, x] = ((1 - ay) * ((1 - ax) * medians[a, c] + ax * medians[a, d])
-                                + ay * ((1 - ax) * medians[b, c] + ax * medians[b, d]))
+            level = ((1 - ay) * ((1 - ax) * medians[a, c] + ax * medians[a, d])
+                     + ay * ((1 - ax) * medians[b, c] + ax * medians[b, d]))
             noise[y, x] = ((1 - ay) * ((1 - ax) * sds[a, c] + ax * sds[a, d])
                            + ay * ((1 - ax) * sds[b, c] + ax * sds[b, d]))
-    return background, noise, medians, sds
+            value = (raw[y, x] - offset) / gain
+            excess[y, x] = value - level if np.isfinite(value) else np.nan
+    return excess, noise
 
 
-@numba.njit(nogil=True, cache=True)
+def _background_at(medians: np.ndarray, y: np.ndarray, x: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The interpolated background (photons) at pixels ``(y, x)`` (as in :func:`_local_maps`)."""
+    h, w = shape
+    ny, nx = medians.shape
+    y_low, y_high, y_weight = _interpolation(h, ny)
+    x_low, x_high, x_weight = _interpolation(w, nx)
+    a, b, ay = y_low[y], y_high[y], y_weight[y]
+    c, d, ax = x_low[x], x_high[x], x_weight[x]
+    return ((1 - ay) * ((1 - ax) * medians[a, c] + ax * medians[a, d])
+            + ay * ((1 - ax) * medians[b, c] + ax * medians[b, d]))
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _significance(excess, noise):
     """(Y, X): the 3 x 3 mean of ``excess`` in units of its noise SD (``noise / 3`` for a 3 x 3
     mean of independent pixels; fewer pixels at the edges); NaN pixels count as 0."""
     h, w = excess.shape
-    rows = np.zeros((h, w))  # 3-wide sums along x
+    rows = np.empty((h, w))  # 3-wide sums along x, NaN as 0
     for y in range(h):
+        left = 0.0
+        here = excess[y, 0] if np.isfinite(excess[y, 0]) else 0.0
+        for x in range(w):
+            right = 0.0
+            if x + 1 < w and np.isfinite(excess[y, x + 1]):
+                right = excess[y, x + 1]
+            rows[y, x] = left + here + right
+            left, here = here, right
+    out = np.empty((h, w))
+    for y in range(h):
+        y0, y1 = max(y - 1, 0), min(y + 2, h)
+        ny = y1 - y0
         for x in range(w):
             total = 0.0
-            for xx in range(max(x - 1, 0), min(x + 2, w)):
-                value = excess[y, xx]
-                if np.isfinite(value):
-                    total += value
-            rows[y, x] = total
-    out = np.zeros((h, w))
-    for y in range(h):
-        ny = min(y + 2, h) - max(y - 1, 0)
-        for x in range(w):
-            total = 0.0
-            for yy in range(max(y - 1, 0), min(y + 2, h)):
+            for yy in range(y0, y1):
                 total += rows[yy, x]
-            count = ny * (min(x + 2, w) - max(x - 1, 0))
-            sd = noise[y, x] * np.sqrt(count)  # SD of the sum of count pixels
+            nx = (2 if x == 0 or x == w - 1 else 3) if w > 1 else 1
+            sd = noise[y, x] * np.sqrt(ny * nx)  # SD of the sum of ny * nx pixels
             out[y, x] = total / sd if sd > 0 else 0.0
     return out
 
@@ -489,10 +513,10 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
 
 def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
-    photons = (np.asarray(raw, dtype=np.float64) - params.offset_adu) / params.gain_adu_per_photon
-    height, width = photons.shape
-    background, noise, tile_medians, tile_sds = _tile_levels(photons, int(params.background_tile_px))
-    excess = np.where(np.isfinite(photons), photons - background, np.nan)  # a bad pixel is a hole
+    height, width = raw.shape
+    offset, gain = params.offset_adu, params.gain_adu_per_photon
+    tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px))
+    excess, noise = _local_maps(raw, offset, gain, tile_medians, tile_sds)
     score = _significance(excess, noise)
     components, areas, *_ = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8)
     claimed = np.zeros((height, width), np.int32)
@@ -505,13 +529,14 @@ def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
     touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
     keep = ~touches if params.exclude_edge else np.ones(len(found), bool)
-    roi_background = background[peak_y, peak_x]
+    roi_background = _background_at(tile_medians, peak_y, peak_x, (height, width))
     roi_threshold = roi_background + found[:, 2] / params.k
     rois = _grown_boxes(x0, y0, x1, y1, found[:, 3], params, width, height)
     labels = np.where(claimed > 0, claimed, 0).astype(np.int32)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN frame: NaN levels, no ROIs
-        level, noise_sd, peak = np.nanmedian(tile_medians), np.nanmedian(tile_sds), np.nanmax(photons)
+        level, noise_sd = np.nanmedian(tile_medians), np.nanmedian(tile_sds)
+        peak = (np.nanmax(raw) - offset) / gain if np.isfinite(excess).any() else np.nan
     boxes = np.column_stack([x0, y0, x1, y1]).reshape(-1, 4)
     return FrameDetection(float(level), float(peak), float("nan"), rois[keep], found[keep, 3].astype(np.int64),
                           touches[keep], labels, (np.flatnonzero(keep) + 1).astype(np.int32), roi_background[keep],
