@@ -316,3 +316,14 @@ def test_overlays_follow_the_image_scale_and_translate_also_for_rgb(qtbot, make_
     run_fit(qtbot, viewer, "rgb")
     np.testing.assert_allclose(viewer.layers["fits"].scale, (1, 2, 3))
     np.testing.assert_allclose(viewer.layers["fits"].translate, (0, 10, 20))
+
+
+def test_detect_says_uncalibrated_until_gain_and_offset_are_given(qtbot, viewer_with_stack):
+    viewer, stack, truth = viewer_with_stack
+    widget = DetectWidget(viewer)
+    qtbot.addWidget(widget)
+    assert "uncalibrated" in widget.calibration.value
+    widget.parameters.set("camera_gain_adu_per_photon", 1.0)
+    assert "uncalibrated" in widget.calibration.value  # the offset is still unknown
+    widget.parameters.set("camera_offset_adu", 0.0)
+    assert widget.calibration.value == "" and get_model(viewer).parameters.calibrated
