@@ -1,10 +1,18 @@
-"""Step 1 of the method: threshold, area opening and bounding boxes (section IV-F).
+"""Step 1 of the method: each particle's region of interest (section IV-F).
 
-Per frame: the background ``b`` (the median by default: the frames are sparse), the maximum
-``m``, the threshold ``t = b + (m - b) / k``. The paper prints ``t = k(m - b) + b`` with k = 4,
-which lies above the image maximum; we read it as a quarter of the way from background to peak.
-Pixels above ``t`` form a mask; an area opening keeps connected components (8-connected by
-default) of at least ``min_area`` pixels; their bounding boxes are the ROIs.
+By default (``threshold="local"``) each particle gets its own threshold: the background and its
+noise are followed tile by tile, candidates are pixels whose 3 x 3 mean stands ``significance``
+noise SDs above the local background, and a particle's ROI is the box of the pixels connected to
+its peak above ``b + (peak - b) / k``, with ``b`` the local background: the paper's quarter-
+height box, relative to its own peak, so that particles of unequal brightness under uneven
+illumination are all found. The boxes grow by a margin scaled to the PSF (``margin_px`` None).
+
+The paper's own Step 1 (``threshold="global"``): per frame the background ``b`` (the median by
+default: the frames are sparse), the maximum ``m``, the threshold ``t = b + (m - b) / k``. The
+paper prints ``t = k(m - b) + b`` with k = 4, which lies above the image maximum; we read it as a
+quarter of the way from background to peak. Pixels above ``t`` form a mask; an area opening
+keeps connected components (8-connected by default) of at least ``min_area`` pixels; their
+bounding boxes are the ROIs.
 
 ROIs are half-open pixel rectangles ``[x0, x1) x [y0, y1)`` in full-frame pixel indices, so the
 box is ``w = x1 - x0`` by ``h = y1 - y0`` pixels.
@@ -294,7 +302,9 @@ def _clipped_median_sd(values, n):
     deviations = np.empty(n)
     for i in range(n):
         deviations[i] = abs(values[i] - median)
-    window = 3 * max(1.4826 * median_in_place(deviations), 1.0)
+    window = 3 * 1.4826 * median_in_place(deviations)
+    if not window > 0:  # more than half the values equal: no clipping (the SD of them all)
+        window = np.inf
     m = 0
     total = 0.0
     for i in range(n):
@@ -342,7 +352,7 @@ def _tile_levels(raw, offset, gain, tile):
     medians = np.empty((ny, nx))
     sds = np.empty((ny, nx))
     scratch = np.empty(((h // ny) + 1) * ((w // nx) + 1))
-    step = max(1, tile // 16)
+    step = max(1, min(h // ny, w // nx) // 16)  # the tiles' real size: a tile may exceed the frame
     for ty in range(ny):
         ya, yb = ty * h // ny, (ty + 1) * h // ny
         for tx in range(nx):
@@ -439,13 +449,14 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
 
     Returns, per region kept (area >= ``min_area``): peak row and column, peak excess, area,
     x0, y0, x1, y1 (half-open), in an (n, 8) float64 array; ``claimed`` (Y, X) int32 holds the
-    region number (from 1) of each pixel, -1 for pixels of dropped regions.
+    region number (from 1) of each pixel (0 for none; a dropped region's pixels are released, so
+    that a particle beside a hot pixel still claims them). Each pixel starts a region at most once.
     """
     h, w = excess.shape
     n_components = component_areas.size
     found = np.zeros((4 * n_components + 8, 8))
     n_found = 0
-    done = np.zeros(n_components + 1, np.int64)  # regions started per component
+    done = np.zeros(n_components + 1, np.int64)  # regions kept per component
     for flat in order:
         y, x = flat // w, flat % w
         c = components[y, x]
@@ -493,13 +504,13 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
                         top += 1
                     elif other != label:
                         touches_other = True
-        done[c] += 1
-        if (touches_other and done[c] > 1) or area < min_area:
-            for yy in range(y0, y1):  # not a particle of its own: release its number
+        if (touches_other and done[c] > 0) or area < min_area:
+            for yy in range(y0, y1):  # not a particle of its own (a hot pixel, a tail): release it
                 for xx in range(x0, x1):
                     if claimed[yy, xx] == label:
-                        claimed[yy, xx] = -1
+                        claimed[yy, xx] = 0
             continue
+        done[c] += 1
         if n_found == found.shape[0]:
             grown = np.zeros((2 * found.shape[0], 8))
             grown[:n_found] = found

@@ -361,7 +361,8 @@ class Parameters:
         "neighbourhood of the connected components", choices=(8, 4))
     background: str = parameter(
         "median", "choice", "detection", "--background", "background", "detect",
-        "how the frame's background b is estimated", choices=("median", "mean", "mode"))
+        "how the frame's background b is estimated (global threshold; the local one takes tile medians)",
+        choices=("median", "mean", "mode"))
     absolute_threshold: float | None = parameter(
         None, "float", "detection", "--absolute-threshold", "absolute threshold", "detect",
         "one threshold in the frame's units for the whole frame instead of k (none: use k)", low=-1e12, high=1e12,
@@ -376,8 +377,9 @@ class Parameters:
         "drop ROIs whose component touches the frame edge (otherwise kept and flagged)")
     hot_pixel_factor: float | None = parameter(
         4.0, "float", "detection", "--hot-pixel-factor", "hot pixel factor", "detect",
-        "a pixel this many times higher above b than its brightest neighbour is hot and does not set m "
-        "(none: the plain maximum)", low=1.0, high=1e6, low_open=True, optional=True)
+        "global threshold: a pixel this many times higher above b than its brightest neighbour is hot and "
+        "does not set m (none: the plain maximum); the local threshold has no m to lift",
+        low=1.0, high=1e6, low_open=True, optional=True)
 
     # fit (Steps 2-3) -------------------------------------------------------------------------
     estimator: str = parameter(

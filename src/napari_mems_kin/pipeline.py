@@ -24,8 +24,8 @@ from .tracks import assign_roles, link_tracks
 __all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "fit_key"]
 
 #: What the summary, the CLI and the GUI say when the camera's gain and offset are not given.
-UNCALIBRATED = ("uncalibrated camera: no gain and offset given, so photons and backgrounds are in ADU and the "
-                "precision of eq. (1) is not reported (NaN); give the camera gain and offset")
+UNCALIBRATED = ("uncalibrated camera: the camera gain and offset are not both given, so photons and backgrounds "
+                "are in ADU and the precision of eq. (1) is not reported (NaN); give both")
 
 #: The columns that identify a fit: its frame and its ROI.
 FIT_KEY_COLUMNS = ["frame", "roi_x0", "roi_y0", "roi_x1", "roi_y1"]

@@ -1,12 +1,15 @@
 """Registration (section II-C): the constellation's pose per frame, and the references' correction.
 
-Per frame, the device pose relative to its first frame is the centroid (translation) and an ICP
-rotation of the centred point clouds, using only particles present in both frames so that a
-missing particle does not shift the centroid. Reference particles, when there are any, are
-registered the same way and their rigid motion (stage drift and vibration) is removed from the
-device's positions first.
+Each frame's pose is the weighted centroid and weighted ICP rotation of the particles it holds
+against a model of the constellation built from all frames (each particle's position in the
+body), so that every particle counts in the frames where it is found and a particle that leaves
+does not shift the pose. Each particle is weighted by the inverse variance of its track's
+precision (Cohen, Kim & Ober 2015), or equally (the paper's centroid). Reference particles are
+registered the same way; by default only the translation of their centroid is removed from the
+device, their rotation too when asked or when it is significant against its own noise.
 
-Positions are in nm throughout; angles in radians inside, micro-radians in the tables.
+Positions are in nm throughout; angles in radians inside, with the sign of ``atan2`` in image
+coordinates (y down); the tables have micro-radians counter-clockwise as seen on screen.
 """
 
 from __future__ import annotations
@@ -135,11 +138,11 @@ def _rotation(theta: float) -> np.ndarray:
 def _model_from_poses(positions: np.ndarray, present: np.ndarray, theta: np.ndarray, translation: np.ndarray,
                       centre: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     """Each particle's model position: its positions with each frame's pose undone, averaged over
-    the frames where both are known (``fallback`` for a particle never seen in such a frame)."""
+    the frames where both are known and the frame's rotation was measured (two or more particles;
+    ``fallback`` for a particle never seen in such a frame)."""
     model = fallback.copy()
-    known = np.isfinite(translation).all(axis=1)
-    angle = np.where(np.isfinite(theta), theta, 0.0)
-    c, s = np.cos(angle), np.sin(angle)
+    known = np.isfinite(translation).all(axis=1) & np.isfinite(theta)  # frames with a rotation of their own
+    c, s = np.cos(np.where(known, theta, 0.0)), np.sin(np.where(known, theta, 0.0))
     for p in range(positions.shape[1]):
         rows = np.flatnonzero(present[:, p] & known)
         if not len(rows):
@@ -187,6 +190,7 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
         w = np.nan_to_num(np.nanmedian(np.where(present & (per_frame > 0), per_frame, np.nan), axis=0)) \
             if n_particles else np.zeros(0)
     theta = np.full(n_frames, np.nan)
+    applied = np.full(n_frames, np.nan)  # the rotation each frame's translation was computed with
     translation = np.full((n_frames, 2), np.nan)
     used = np.zeros(n_frames, np.int64)
     residual = np.full(n_frames, np.nan)
@@ -206,19 +210,21 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
             usable = present[f] & known & (per_frame[f] > 0)
             used[f] = int(usable.sum())
             if not usable.any():
-                theta[f], translation[f], residual[f] = np.nan, np.nan, np.nan
+                theta[f], translation[f], residual[f], applied[f] = np.nan, np.nan, np.nan, np.nan
                 continue
             theta[f], translation[f], residual[f] = _fit_pose(model[usable], positions[f, usable],
                                                               per_frame[f, usable], centre, previous)
             if np.isfinite(theta[f]):
                 previous = theta[f]
+            applied[f] = previous  # one particle: translation under the last measured rotation
         if iteration < iterations:
             model = _model_from_poses(positions, present, theta, translation, centre,
                                       np.where(known[:, None], model, fallback))
     if np.isfinite(theta[reference]):  # the reference frame's rotation is 0: turn the model to it
         model = (model - centre) @ _rotation(theta[reference]).T + centre
+        applied = applied - theta[reference]
         theta = theta - theta[reference]
-    return Registration(theta, translation, _centroid_track(model, centre, theta, translation), centre, used,
+    return Registration(theta, translation, _centroid_track(model, centre, applied, translation), centre, used,
                         residual, reference, model, w)
 
 
@@ -294,17 +300,23 @@ def _positions(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
 def particle_weights(fits: pd.DataFrame, frame_index: np.ndarray, ids: np.ndarray,
                      window_frames: int = 9) -> np.ndarray | None:
     """Inverse-variance weights (T, P), 1/nm^2, of the particles ``ids`` in the frames
-    ``frame_index``, from their tracks' precision: ``(x_se_nm^2 + y_se_nm^2) / 2`` smoothed along
-    each track by a running median over ``window_frames`` frames.
+    ``frame_index``, from their tracks' precision: eq. (1)'s ``precision_nm^2`` (or, for an
+    uncalibrated camera, the fits' ``(x_se_nm^2 + y_se_nm^2) / 2``) smoothed along each track by a
+    running median over ``window_frames`` frames.
 
     A track's typical precision, not each frame's own noisy standard error, so that a frame's
     weights do not follow its noise; but a running one, so that a particle that bleaches loses
-    its weight as it dims. None if the fits carry no standard errors.
+    its weight as it dims. Eq. (1) before the sandwich standard error, which the tail of a
+    neighbour inside a ROI inflates. None if the fits carry neither.
     """
-    if not {"x_se_nm", "y_se_nm"} <= set(fits.columns) or fits.empty:
+    if fits.empty or not ({"x_se_nm", "y_se_nm"} <= set(fits.columns) or "precision_nm" in fits.columns):
         return None
     ordered = fits.sort_values(["particle", "frame"])
-    variance = (ordered["x_se_nm"] ** 2 + ordered["y_se_nm"] ** 2) / 2
+    variance = pd.Series(np.nan, index=ordered.index)
+    if "precision_nm" in ordered.columns:  # eq. (1): not lifted by a neighbour's tail in the ROI
+        variance = ordered["precision_nm"] ** 2
+    if {"x_se_nm", "y_se_nm"} <= set(ordered.columns):  # uncalibrated: the fits' standard errors
+        variance = variance.fillna((ordered["x_se_nm"] ** 2 + ordered["y_se_nm"] ** 2) / 2)
     variance = variance.where(variance > 0)
     smoothed = variance.groupby(ordered["particle"]).transform(
         lambda v: v.rolling(window_frames, center=True, min_periods=1).median())
@@ -330,17 +342,13 @@ class Correction:
         The stage rotation removed, rad (0 for translation only).
     rotation_chi2_ratio : float
         chi^2 / dof of the references' rotation against its own expected noise (NaN without
-        standard errors or with fewer than two references); far above 1 when the stage turns.
-    translation_sd_nm : float
-        Expected SD per axis of the references' centroid, nm (what the correction adds to a
-        device position): ``1 / sqrt(sum w)``; NaN without standard errors.
+        precisions or with fewer than two references); far above 1 when the stage turns.
     """
 
     mode: str
     drift_xy_nm: np.ndarray
     drift_theta_rad: np.ndarray
     rotation_chi2_ratio: float = float("nan")
-    translation_sd_nm: float = float("nan")
 
 
 def _rotation_chi2_ratio(stage: Registration, absolute: bool) -> float:
@@ -415,9 +423,7 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     missing = ~np.isfinite(stage.translation).all(axis=1)
     if missing.any():
         messages.append(f"{int(missing.sum())} frame(s) without reference particles: no pose there")
-    translation_sd = float(1 / np.sqrt(np.sum(tested.weights))) if weights is not None else float("nan")
-    return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio,
-                                 translation_sd)
+    return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio)
 
 
 def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str],
@@ -474,12 +480,12 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
         "frame": frame_index,
         "x_nm": motion.centroid[:, 0],
         "y_nm": motion.centroid[:, 1],
-        "theta_urad": -motion.theta * 1e6,
+        "theta_urad": 0.0 - motion.theta * 1e6,
         "n_particles": motion.n_particles,
         "residual_nm": motion.residual,
         "drift_x_nm": correction.drift_xy_nm[:, 0],
         "drift_y_nm": correction.drift_xy_nm[:, 1],
-        "drift_theta_urad": -correction.drift_theta_rad * 1e6,
+        "drift_theta_urad": 0.0 - correction.drift_theta_rad * 1e6,
     })
     lost = int(poses["x_nm"].isna().sum())
     if lost:

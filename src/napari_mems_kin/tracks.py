@@ -138,8 +138,51 @@ def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3, m
                 parent[root(j)] = root(i)
     roots = np.array([root(i) for i in range(n)])
     _, labels = np.unique(roots, return_inverse=True)
+    labels = _split_by_motion(positions, labels, tolerance)
     order = {label: k for k, label in enumerate(dict.fromkeys(labels))}
     return np.array([order[label] for label in labels], np.int64)
+
+
+def _move_difference(positions: np.ndarray, a: int, b: int) -> float:
+    """How far apart tracks ``a`` and ``b`` moved over their common frames, nm: the change of the
+    vector between them from the first to the last tenth of those frames (medians)."""
+    offset = positions[:, a] - positions[:, b]
+    offset = offset[np.isfinite(offset).all(axis=1)]
+    if not len(offset):
+        return float("inf")
+    m = max(1, len(offset) // 10)
+    return float(np.hypot(*(np.median(offset[-m:], axis=0) - np.median(offset[:m], axis=0))))
+
+
+def _split_by_motion(positions: np.ndarray, labels: np.ndarray, tolerance: float) -> np.ndarray:
+    """Split groups whose members moved apart by more than 4 ``tolerance`` over their common
+    frames: pairs linked by a distance that barely changed (a device passing by a reference in a
+    short run) do not make one body of tracks that moved apart. Members are chained (single
+    linkage), so a body that turns, whose nearby members move alike, stays whole."""
+    labels = np.asarray(labels).copy()
+    next_label = labels.max() + 1 if len(labels) else 0
+    for label in np.unique(labels):
+        members = np.flatnonzero(labels == label)
+        if len(members) < 2:
+            continue
+        parent = {int(m): int(m) for m in members}
+
+        def root(i: int) -> int:
+            while parent[i] != i:
+                i = parent[i]
+            return i
+
+        for a in members:
+            for b in members:
+                if a < b and _move_difference(positions, int(a), int(b)) < 4 * tolerance:
+                    parent[root(int(b))] = root(int(a))
+        clusters = {}
+        for m in members:
+            clusters.setdefault(root(int(m)), []).append(m)
+        for extra in list(clusters.values())[1:]:
+            labels[extra] = next_label
+            next_label += 1
+    return labels
 
 
 def _net_motion(positions: np.ndarray) -> np.ndarray:
@@ -187,13 +230,15 @@ def _join_partial_tracks(roles: pd.Series, positions: np.ndarray, partial: np.nd
     arriving late) the role of the body it moves rigidly with, in place.
 
     A partial track joins the role whose members keep their distance to it best (the median of
-    :func:`_separation_spread` over the members), if that is within ``tolerance``.
+    :func:`_separation_spread` over the members whose vector to it also stays within
+    ``tolerance``: over a part of the run a body barely turns), if that is within ``tolerance``.
     """
     members = {role: np.flatnonzero((roles == role).to_numpy()) for role in ("device", "reference")}
     for k in np.flatnonzero(partial):
         best, best_spread = None, tolerance
         for role, ids in members.items():
-            spreads = [_separation_spread(positions, k, j) for j in ids]
+            spreads = [_separation_spread(positions, k, j) if _offset_spread(positions, k, j) < tolerance
+                       else float("inf") for j in ids]
             spread = float(np.median(spreads)) if spreads else float("inf")
             if spread < best_spread:
                 best, best_spread = role, spread

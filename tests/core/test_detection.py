@@ -174,3 +174,23 @@ def test_margin_scales_with_the_psf():
         found = detect_frame(frame)
         half_width = (found.rois[0, 2] - found.rois[0, 0]) / 2
         assert 2.4 * sigma_px <= half_width <= 3.6 * sigma_px + 1
+
+
+def test_a_hot_pixel_beside_a_particle_does_not_hide_it():
+    for offset_px in (0, 1, 3, 5):
+        frame, _ = gaussian_frame([(30, 30, 100000.0)], shape=(60, 60))
+        frame = frame.astype(np.float64)
+        frame[30, 30 + offset_px] += 5000  # a hot pixel or a cosmic ray, on or beside the peak
+        found = detect_frame(frame)
+        assert found.n_rois == 1, offset_px
+        x0, y0, x1, y1 = found.rois[0]
+        assert x0 < 30 < x1 and y0 < 30 < y1
+
+
+def test_tiles_larger_than_the_frame_and_frames_in_any_units():
+    frame, _ = gaussian_frame([(30, 30, 100000.0)], shape=(64, 64))
+    for tile in (32, 1024):
+        assert detect_frame(frame, Parameters(background_tile_px=tile)).n_rois == 1, tile
+    scaled = frame / 65535.0  # a float frame in [0, 1]: the noise and the threshold scale along
+    found = detect_frame(scaled)
+    assert found.n_rois == 1 and found.noise == pytest.approx(detect_frame(frame).noise / 65535.0, rel=1e-6)

@@ -14,3 +14,36 @@ def test_automatic_roles_survive_drift():
     assert result.summary["n_device_particles"] == 6 and result.summary["n_reference_particles"] == 4
     true_mean = truth.steps.loc[truth.steps["kind"] == "step", "distance_nm"].mean()
     assert result.summary["step_mean_nm"] == pytest.approx(true_mean, abs=1.0)
+
+
+def test_a_short_run_passing_by_references_keeps_them_apart():
+    """In a short run a device barely changes its distance to a reference it passes: the roles
+    must come from moving together, not from a distance that happened to stay put."""
+    for positions in (12, 20):
+        stack, truth = simulate("small", n_positions=positions, seed=2, n_reference=3)
+        result = analyze(stack, pixel_size_nm=PIXEL_NM)
+        assert result.summary["n_device_particles"] == 6 and result.summary["n_reference_particles"] == 3
+        true_mean = truth.steps.loc[truth.steps["kind"] == "step", "distance_nm"].mean()
+        assert result.summary["step_mean_nm"] == pytest.approx(true_mean, abs=1.0)
+
+
+def test_partial_tracks_join_the_body_they_move_with_and_only_that():
+    import numpy as np
+    import pandas as pd
+
+    from napari_mems_kin.tracks import assign_roles
+
+    rng = np.random.default_rng(0)
+    n_frames, body = 80, rng.uniform(-4000, 4000, (6, 2))
+    rows = []
+    for f in range(n_frames):
+        shift = np.array([47.0 * (f // 2), 0.0])
+        for k, b in enumerate(body):
+            rows.append((k, f, *((b + shift + 10000 + rng.normal(0, 1, 2)) / PIXEL_NM)))
+    for f in range(30, 36):  # stationary dirt seen in 6 frames while the device moves 140 nm
+        rows.append((6, f, *((np.array([10705.0, 16000.0]) + rng.normal(0, 1, 2)) / PIXEL_NM)))
+    for f in range(60, 80):  # a device particle arriving late
+        rows.append((7, f, *((np.array([12000 + 47.0 * (f // 2), 9000.0]) + rng.normal(0, 1, 2)) / PIXEL_NM)))
+    tracks = pd.DataFrame(rows, columns=["particle", "frame", "x_px", "y_px"])
+    roles = assign_roles(tracks, n_frames, PIXEL_NM)
+    assert (roles[:6] == "device").all() and roles[7] == "device" and roles[6] == "unassigned"
