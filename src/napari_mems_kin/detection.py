@@ -395,18 +395,6 @@ def _local_maps(raw, offset, gain, medians, sds):
     return excess, noise
 
 
-def _background_at(medians: np.ndarray, y: np.ndarray, x: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """The interpolated background (photons) at pixels ``(y, x)`` (as in :func:`_local_maps`)."""
-    h, w = shape
-    ny, nx = medians.shape
-    y_low, y_high, y_weight = _interpolation(h, ny)
-    x_low, x_high, x_weight = _interpolation(w, nx)
-    a, b, ay = y_low[y], y_high[y], y_weight[y]
-    c, d, ax = x_low[x], x_high[x], x_weight[x]
-    return ((1 - ay) * ((1 - ax) * medians[a, c] + ax * medians[a, d])
-            + ay * ((1 - ax) * medians[b, c] + ax * medians[b, d]))
-
-
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _significance(excess, noise):
     """(Y, X): the 3 x 3 mean of ``excess`` in units of its noise SD (``noise / 3`` for a 3 x 3
@@ -540,7 +528,8 @@ def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
     touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
     keep = ~touches if params.exclude_edge else np.ones(len(found), bool)
-    roi_background = _background_at(tile_medians, peak_y, peak_x, (height, width))
+    # the background at each peak, as _local_maps interpolated it: the pixel less its excess
+    roi_background = (raw[peak_y, peak_x] - offset) / gain - excess[peak_y, peak_x]
     roi_threshold = roi_background + found[:, 2] / params.k
     rois = _grown_boxes(x0, y0, x1, y1, found[:, 3], params, width, height)
     labels = np.where(claimed > 0, claimed, 0).astype(np.int32)

@@ -166,7 +166,7 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
     frame_index = np.asarray(frame_index)
     table = apply_exclusions(table, params.excluded_fits, messages)
     table = _link_and_assign_roles(table, params, len(frame_index))
-    poses, _, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting)
+    poses, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting)
     steps, phase = _label_steps(poses, params, messages)
     _note_loose_tracks(table, len(frame_index), messages)
     localizations = table[RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]]

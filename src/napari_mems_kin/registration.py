@@ -428,7 +428,7 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
 
 def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str],
                  reference_correction: str = "auto", weighting: str = "inverse_variance"
-                 ) -> tuple[pd.DataFrame, Registration, Correction]:
+                 ) -> tuple[pd.DataFrame, Correction]:
     """The device constellation's pose per frame (the table of ``poses.csv``).
 
     Parameters
@@ -450,8 +450,6 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     poses : DataFrame
         :data:`POSE_COLUMNS`, one row per frame of ``frame_index``; ``theta_urad`` and
         ``drift_theta_urad`` counter-clockwise as seen on screen (y down).
-    motion : Registration
-        The device's registration.
     correction : Correction
 
     Raises
@@ -490,4 +488,4 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     lost = int(poses["x_nm"].isna().sum())
     if lost:
         messages.append(f"{lost} frame(s) where the device was not found: their pose is NaN, the rest is analysed")
-    return poses[POSE_COLUMNS], motion, correction
+    return poses[POSE_COLUMNS], correction
