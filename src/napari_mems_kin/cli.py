@@ -17,7 +17,7 @@ from pathlib import Path
 from . import __version__
 from .errors import InputError
 from .io import check_output_folder, pixel_size_for
-from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, read_parameter_file, spec_of
+from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
 
 EXIT_USAGE = 2
 
@@ -196,9 +196,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     for message in result.messages:
         print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {message}", file=sys.stderr)
     print(f"wrote {out}: {summary['n_frames']} frames, {summary['n_device_particles']} device and "
-          f"{summary['n_reference_particles']} reference particles, {summary['n_steps']} steps of "
-          f"{summary['step_mean_nm']:.2f} ± {summary['step_sd_nm']:.2f} nm; displacement uncertainty "
-          f"{summary['displacement_uncertainty_nm']:.2f} nm (precision limit {summary['displacement_precision_nm']:.2f} nm)")
+          f"{summary['n_reference_particles']} reference particles, {summary['n_steps']} steps: mean "
+          f"{summary['step_mean_nm']:.2f} nm (standard uncertainty {summary['step_mean_combined_uncertainty_nm']:.2f} "
+          f"nm), SD {summary['step_sd_nm']:.2f} nm; step error {summary['displacement_uncertainty_nm']:.2f} nm 2-D "
+          f"(precision limit {summary['displacement_precision_nm']:.2f} nm)")
     return 0
 
 
@@ -237,7 +238,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             raise InputError(f"{path} lacks the kind and distance_nm columns; give folders written by 'analyze'")
         tables.append(table)
     result = compare_devices(*tables, first_n=args.first_n)
-    print(json.dumps(result, indent=2))
+    print(json.dumps(jsonable(result), indent=2))
     return 0
 
 

@@ -18,6 +18,9 @@ from .precision import displacement_precision, localization_precision
 from .simulate import simulate, write_simulation
 
 DEMO_OVERRIDES = dict(n_positions=60, seed=2012)
+#: The summary's standard uncertainty of each statistic the demo prints.
+STANDARD_UNCERTAINTY = {"step_mean_nm": "step_mean_combined_uncertainty_nm", "step_sd_nm": "step_sd_se_nm",
+                        "curvature_rad_per_mm": "curvature_se_rad_per_mm"}
 
 
 def truth_summary(truth) -> dict[str, float]:
@@ -25,9 +28,8 @@ def truth_summary(truth) -> dict[str, float]:
     p = truth.parameters
     poses, steps = truth.poses, truth.steps
     step_rows = steps[steps["kind"] == "step"]
-    path_nm = np.concatenate([[0.0], np.cumsum(step_rows["distance_nm"].to_numpy())])
-    theta_by_position = poses.groupby("position")["theta_urad"].first().to_numpy()
-    slope = np.polyfit(path_nm[: len(theta_by_position)] * 1e-6, theta_by_position * 1e-6, 1)[0]
+    # the path's turn over its length (the true turns include the device's rocking in each frame)
+    slope = step_rows["dtheta_urad"].sum() / step_rows["distance_nm"].sum()  # urad/nm = rad/mm
     sigma_x = pooled_sd(poses["observed_x_nm"].to_numpy(), poses["position"].to_numpy())
     sigma_y = pooled_sd(poses["observed_y_nm"].to_numpy(), poses["position"].to_numpy())
     sigma_theta = pooled_sd(poses["observed_theta_urad"].to_numpy(), poses["position"].to_numpy())
@@ -45,7 +47,8 @@ def truth_summary(truth) -> dict[str, float]:
         "localization_precision_nm": localization_precision(p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons),
         "centroid_precision_nm": localization_precision(
             p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles),
-        "displacement_precision_nm": displacement_precision(
+        # the 2-D error of a step, like displacement_uncertainty_nm: sqrt(2) axes of eq. (2)'s sqrt(2) sigma
+        "displacement_precision_nm": np.sqrt(2) * displacement_precision(
             p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles),
     }
 
@@ -77,13 +80,16 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
         f"{params.constellation_diameter_nm / 1000:g} um constellation, {params.n_positions} positions x "
         f"{params.frames_per_position} frames, {truth.field_shape_px[1]} x {truth.field_shape_px[0]} px "
         f"at {params.pixel_size_nm:g} nm",
-        f"{'quantity':<30}{'true':>12}{'recovered':>12}",
+        f"{'quantity':<30}{'true':>12}{'recovered':>12}{'u(recovered)':>14}",
     ]
     for key, value in expected.items():
-        lines.append(f"{key:<30}{value:>12.4g}{recovered.get(key, float('nan')):>12.4g}")
+        u = recovered.get(STANDARD_UNCERTAINTY.get(key, ""), float("nan"))
+        lines.append(f"{key:<30}{value:>12.4g}{recovered.get(key, float('nan')):>12.4g}"
+                     + (f"{u:>14.3g}" if np.isfinite(u) else ""))
     lines.append(
         "uncertainties: 'true' is the pooled SD of the simulated poses (jitter only); 'recovered' adds the "
-        "localization error, as the measurement must"
+        "localization error, as the measurement must; u(recovered): standard uncertainty (HAC, with the pixel "
+        "size's share), see summary.json's uncertainty_budget"
     )
     if out is not None:
         lines.append(f"stack and truth in {out}, analysis in {Path(out) / 'analysis'}")

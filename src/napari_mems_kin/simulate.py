@@ -14,8 +14,11 @@ The scene
 The motion
     The actuator dwells at ``n_positions`` positions and the camera takes
     ``frames_per_position`` frames at each. Between positions it steps forward along its heading
-    by a step drawn from N(``step_mean_nm``, ``step_sd_nm``) (negative draws clipped to 0), and
-    turns by ``curvature_rad_per_mm`` times the step length. Optional transients: at
+    by a step drawn from N(``step_mean_nm``, ``step_sd_nm``) (negative draws clipped to 0;
+    successive steps correlated as an AR(1) process of coefficient ``step_autocorrelation``,
+    the marginal SD kept), and turns by ``curvature_rad_per_mm`` times the step length plus
+    N(0, ``rotation_walk_urad``): the orientation random-walks about the curvature's trend, as
+    real scratch drives do. Optional transients: at
     ``n_transients`` aperiodic places the step drops to ``transient_depth`` of nominal and
     recovers linearly over ``transient_length_steps`` steps. In each frame the device alone
     also rocks about its centroid by N(0, ``device_rocking_urad``): real motion, in the truth's
@@ -101,10 +104,14 @@ class SimulationParameters:
     frames_per_position: int = 2
     step_mean_nm: float = 47.3
     step_sd_nm: float = 10.6
+    step_autocorrelation: float = 0.0
+    """AR(1) coefficient of successive step sizes (0: independent), -1 < phi < 1."""
     heading_rad: float = 0.0
     """Direction of the first step, counter-clockwise on screen from +x, rad."""
     curvature_rad_per_mm: float = -1.91
     """Turn per path length, counter-clockwise on screen: negative turns right (the paper's)."""
+    rotation_walk_urad: float = 0.0
+    """SD of each step's turn about the curvature's trend (a random walk of orientation), urad."""
     n_transients: int = 0
     transient_depth: float = 0.35
     transient_length_steps: int = 6
@@ -232,6 +239,8 @@ def _check(p: SimulationParameters) -> None:
     need(p.n_positions >= 1, f"n_positions = {p.n_positions}: simulate at least 1 position")
     need(p.frames_per_position >= 1, "frames_per_position must be at least 1")
     need(p.step_mean_nm >= 0 and p.step_sd_nm >= 0, "step_mean_nm and step_sd_nm must be 0 or more")
+    need(-1 < p.step_autocorrelation < 1, "step_autocorrelation is an AR(1) coefficient: between -1 and 1")
+    need(p.rotation_walk_urad >= 0, "rotation_walk_urad is a standard deviation: 0 or more")
     need(0 <= p.transient_depth <= 1, "transient_depth is a fraction of the nominal step, 0 to 1")
     need(p.n_transients >= 0, "n_transients must be 0 or more")
     need(p.transient_length_steps >= 1, "transient_length_steps must be at least 1")
@@ -350,7 +359,16 @@ def _place_in_band(
 def _step_sizes(p: SimulationParameters, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, pd.DataFrame]:
     """Step lengths (nm), their transient multipliers, and the table of planted transients."""
     n_steps = p.n_positions - 1
-    nominal = np.clip(rng.normal(p.step_mean_nm, p.step_sd_nm, n_steps), 0.0, None)
+    if p.step_autocorrelation:  # AR(1) innovations scaled so that the marginal SD is step_sd_nm
+        phi = p.step_autocorrelation
+        shocks = rng.normal(0.0, p.step_sd_nm, n_steps)
+        deviation = np.empty(n_steps)
+        for index in range(n_steps):
+            deviation[index] = shocks[index] if index == 0 else \
+                phi * deviation[index - 1] + math.sqrt(1 - phi**2) * shocks[index]
+        nominal = np.clip(p.step_mean_nm + deviation, 0.0, None)
+    else:
+        nominal = np.clip(rng.normal(p.step_mean_nm, p.step_sd_nm, n_steps), 0.0, None)
     fraction = np.ones(n_steps)
     starts: list[int] = []
     if p.n_transients:
@@ -478,6 +496,8 @@ def _actuator_path(
     """
     steps_nm, fraction, transients = _step_sizes(p, rng)
     turn_rad = p.curvature_rad_per_mm * steps_nm * 1e-6
+    if p.rotation_walk_urad:  # drawn after the steps, so that the steps keep their draws
+        turn_rad = turn_rad + rng.normal(0.0, p.rotation_walk_urad * 1e-6, len(turn_rad))
     theta_rad = np.concatenate([[0.0], np.cumsum(turn_rad)])
     # Each step goes along the heading halfway through its turn (an arc's chord).
     heading_mid_rad = p.heading_rad + theta_rad[:-1] + turn_rad / 2

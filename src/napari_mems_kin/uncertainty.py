@@ -13,10 +13,13 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from .budget import Component, gum_budget
 from .errors import InputError
-from .steps import path_length_nm, transients
+from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
+from .steps import transients
 
-__all__ = ["compare_devices", "curvature", "pooled_sd", "summarize", "uncertainty"]
+__all__ = ["compare_devices", "curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty",
+           "uncertainty_budget"]
 
 
 def pooled_sd(values: np.ndarray, groups: np.ndarray) -> float:
@@ -34,39 +37,155 @@ def uncertainty(sigma_x_nm: float, sigma_y_nm: float, orientation_sd_urad: float
     return math.sqrt(2 * sigma_x_nm**2 + 2 * sigma_y_nm**2), math.sqrt(2) * orientation_sd_urad
 
 
-def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
-    """Slope of orientation on path length, rad/mm, and its standard error (linear regression)."""
-    travelled = path_length_nm(poses, steps)
-    theta = poses["theta_urad"].to_numpy()
-    ok = np.isfinite(theta) & np.isfinite(travelled)
-    if ok.sum() < 3 or np.ptp(travelled[ok]) == 0:
-        return float("nan"), float("nan")
-    fit = stats.linregress(travelled[ok] * 1e-6, theta[ok] * 1e-6)  # mm, rad
-    return float(fit.slope), float(fit.stderr)
-
-
 def _stats(values: np.ndarray, prefix: str) -> dict[str, float]:
+    """Mean, SD, min and max of ``values`` with the mean's and the SD's standard errors (HAC)."""
     values = values[np.isfinite(values)]
-    if not len(values):
-        return {f"{prefix}_{k}_nm": float("nan") for k in ("mean", "sd", "min", "max")}
+    mean, sd = mean_estimate(values), sd_estimate(values)
     return {
-        f"{prefix}_mean_nm": float(values.mean()),
-        f"{prefix}_sd_nm": float(values.std(ddof=1)) if len(values) > 1 else float("nan"),
-        f"{prefix}_min_nm": float(values.min()),
-        f"{prefix}_max_nm": float(values.max()),
+        f"{prefix}_mean_nm": mean.value,
+        f"{prefix}_mean_se_nm": mean.se,
+        f"{prefix}_sd_nm": sd.value,
+        f"{prefix}_sd_se_nm": sd.se,
+        f"{prefix}_min_nm": float(values.min()) if len(values) else float("nan"),
+        f"{prefix}_max_nm": float(values.max()) if len(values) else float("nan"),
+        f"{prefix}_n_effective": mean.n_effective,
+        f"{prefix}_autocorrelation": mean.autocorrelation,
     }
 
 
-def _rest_uncertainties(poses: pd.DataFrame, settings: dict) -> dict:
-    """Section III-B: pooled SDs over the frames at each position and the step uncertainties."""
+def _position_of(poses: pd.DataFrame, settings: dict) -> np.ndarray:
+    """The actuator position (T,) of each frame, from the frames per position and the phase."""
     fpp = int(settings["frames_per_position"])
-    position = np.floor_divide(poses["frame"].to_numpy() - int(settings["phase"]), fpp)
-    sigma_x = pooled_sd(poses["x_nm"].to_numpy(), position)
-    sigma_y = pooled_sd(poses["y_nm"].to_numpy(), position)
-    sigma_theta = pooled_sd(poses["theta_urad"].to_numpy(), position)
+    return np.floor_divide(poses["frame"].to_numpy() - int(settings["phase"]), fpp)
+
+
+def pooled_covariance(values: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pooled within-group covariance of the columns of ``values``, pairwise over finite rows.
+
+    Parameters
+    ----------
+    values : ndarray, (n, k)
+    groups : ndarray, (n,)
+
+    Returns
+    -------
+    covariance : ndarray, (k, k)
+        ``sum_groups sum (v - mean_g)(w - mean_g) / sum_groups (n_g - 1)`` for each pair of
+        columns, over the rows where both are finite (NaN without a group of two).
+    dof : ndarray, (k, k) int
+        The pooled degrees of freedom of each entry.
+    """
+    values = np.asarray(values, np.float64)
+    k = values.shape[1]
+    covariance, dof = np.full((k, k), np.nan), np.zeros((k, k), np.int64)
+    for i in range(k):
+        for j in range(i, k):
+            ok = np.isfinite(values[:, i]) & np.isfinite(values[:, j])
+            frame = pd.DataFrame({"a": values[ok, i], "b": values[ok, j], "g": np.asarray(groups)[ok]})
+            grouped = frame.groupby("g")
+            count = grouped["a"].transform("count")
+            keep = count > 1
+            da = frame["a"] - grouped["a"].transform("mean")
+            db = frame["b"] - grouped["b"].transform("mean")
+            total = int((grouped["a"].count() - 1).clip(lower=0).sum())
+            dof[i, j] = dof[j, i] = total
+            if total > 0:
+                covariance[i, j] = covariance[j, i] = float((da * db)[keep].sum() / total)
+    return covariance, dof
+
+
+def _travel_direction(poses: pd.DataFrame, position: np.ndarray, reach: int = 5) -> np.ndarray:
+    """Unit vector (T, 2) of the local direction of travel at each frame's position: the chord
+    between the mean poses ``reach`` positions before and after (clipped at the ends), so that a
+    curved path keeps along and across apart; the overall direction where that is undefined."""
+    frame = pd.DataFrame({"p": position, "x": poses["x_nm"].to_numpy(), "y": poses["y_nm"].to_numpy()})
+    means = frame.groupby("p")[["x", "y"]].mean().dropna()
+    unit = np.tile([1.0, 0.0], (len(poses), 1))
+    if len(means) < 2:
+        return unit
+    xy = means.to_numpy()
+    index = np.arange(len(xy))
+    chord = xy[np.minimum(index + reach, len(xy) - 1)] - xy[np.maximum(index - reach, 0)]
+    overall = xy[-1] - xy[0]
+    norm = np.hypot(*chord.T)
+    overall_norm = np.hypot(*overall)
+    fallback = overall / overall_norm if overall_norm > 0 else np.array([1.0, 0.0])
+    direction = np.where((norm > 0)[:, None], chord / np.where(norm > 0, norm, 1.0)[:, None], fallback)
+    lookup = pd.DataFrame(direction, index=means.index, columns=["ux", "uy"])
+    found = lookup.reindex(position).to_numpy()
+    return np.where(np.isfinite(found), found, fallback)
+
+
+def _rest_uncertainties(poses: pd.DataFrame, settings: dict) -> dict:
+    """Section III-B: pooled SDs over the frames at each position, the step uncertainties
+    (the paper's 2-D figure, per axis, along and across the path) and the covariance of a
+    rest pair's difference in (x, y, theta)."""
+    position = _position_of(poses, settings)
+    x, y, theta = (poses[c].to_numpy(np.float64) for c in ("x_nm", "y_nm", "theta_urad"))
+    sigma_x, sigma_y, sigma_theta = (pooled_sd(v, position) for v in (x, y, theta))
     displacement_u, rotation_u = uncertainty(sigma_x, sigma_y, sigma_theta)
-    return {"sigma_x_nm": sigma_x, "sigma_y_nm": sigma_y, "displacement_uncertainty_nm": displacement_u,
-            "orientation_sd_urad": sigma_theta, "rotation_uncertainty_urad": rotation_u}
+    direction = _travel_direction(poses, position)
+    along = x * direction[:, 0] + y * direction[:, 1]
+    across = -x * direction[:, 1] + y * direction[:, 0]
+    sigma_along, sigma_across = pooled_sd(along, position), pooled_sd(across, position)
+    covariance, dof = pooled_covariance(np.column_stack([x, y, theta]), position)
+    pair_covariance = 2 * covariance  # the difference of two frames at one position
+    sd = np.sqrt(np.diag(pair_covariance))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correlation = pair_covariance / np.outer(sd, sd)
+    return {
+        "sigma_x_nm": sigma_x, "sigma_y_nm": sigma_y,
+        "displacement_uncertainty_nm": displacement_u,
+        "step_uncertainty_x_nm": math.sqrt(2) * sigma_x, "step_uncertainty_y_nm": math.sqrt(2) * sigma_y,
+        "sigma_along_nm": sigma_along, "sigma_across_nm": sigma_across,
+        "step_distance_uncertainty_nm": math.sqrt(2) * sigma_along,
+        "step_across_uncertainty_nm": math.sqrt(2) * sigma_across,
+        "orientation_sd_urad": sigma_theta, "rotation_uncertainty_urad": rotation_u,
+        "rest_dof": int(dof[0, 0]),
+        "rest_pair_covariance": {
+            "components": ["dx_nm", "dy_nm", "dtheta_urad"],
+            "covariance": pair_covariance.tolist(),
+            "correlation": correlation.tolist(),
+            "dof": int(dof[0, 0]),
+        },
+        **_rest_chi2(poses, position),
+    }
+
+
+#: Rest-pair chi^2 / dof above ``1 + CHI2_SIGMAS sqrt(2 / dof)`` says the scatter exceeds the
+#: localization error.
+CHI2_SIGMAS = 3.0
+
+
+def _rest_chi2(poses: pd.DataFrame, position: np.ndarray) -> dict:
+    """chi^2 / dof of the frames at each position about their weighted mean, against the poses'
+    propagated standard errors, per component (x, y, theta); for two frames a position, each
+    rest pair's ``d^2 / (se_a^2 + se_b^2)``. Near 1 when the fits' errors explain the scatter."""
+    ratios, dofs = {}, {}
+    for name, value, se in (("x", "x_nm", "x_se_nm"), ("y", "y_nm", "y_se_nm"), ("theta", "theta_urad", "theta_se_urad")):
+        if se not in poses.columns:
+            ratios[name], dofs[name] = float("nan"), 0
+            continue
+        v, s = poses[value].to_numpy(np.float64), poses[se].to_numpy(np.float64)
+        ok = np.isfinite(v) & np.isfinite(s) & (s > 0)
+        frame = pd.DataFrame({"v": v[ok], "w": 1 / s[ok] ** 2, "g": position[ok]})
+        grouped = frame.groupby("g")
+        mean = (frame["v"] * frame["w"]).groupby(frame["g"]).transform("sum") / grouped["w"].transform("sum")
+        chi2 = float((frame["w"] * (frame["v"] - mean) ** 2).sum())
+        dof = int((grouped["v"].count() - 1).sum())
+        ratios[name], dofs[name] = (chi2 / dof if dof else float("nan")), dof
+    finite = [r for r in ratios.values() if np.isfinite(r)]
+    excess = [name for name, r in ratios.items()
+              if np.isfinite(r) and dofs[name] and r > 1 + CHI2_SIGMAS * math.sqrt(2 / dofs[name])]
+    if not finite:
+        verdict = "not evaluated: the poses carry no standard errors"
+    elif excess:
+        verdict = ("the rest-pair scatter exceeds the localization error in " + ", ".join(excess) + " (chi2/dof "
+                   + ", ".join(f"{ratios[n]:.3g}" for n in excess) + "): something moves between frames at one "
+                   "position (stage jitter, vibration, rocking) beyond what the fits' errors explain")
+    else:
+        verdict = "consistent: the fits' standard errors explain the rest-pair scatter"
+    return {"rest_pair_chi2_ratio": ratios, "rest_pair_chi2_dof": dofs, "rest_pair_consistency": verdict}
 
 
 def _centroid_variance(sigma_nm: np.ndarray, weighted: bool) -> float:
@@ -80,55 +199,161 @@ def _centroid_variance(sigma_nm: np.ndarray, weighted: bool) -> float:
     return float(np.sum(sigma_nm**2) / len(sigma_nm) ** 2)
 
 
-def _particle_precisions(localizations: pd.DataFrame, role: str) -> pd.DataFrame:
+def _particle_precisions(localizations: pd.DataFrame, poses: pd.DataFrame, role: str) -> pd.DataFrame:
     """Per particle of ``role``: the median eq. (1) precision of its converged fits (nm) and its
-    first position (nm)."""
+    position in the body (nm): each fit with its frame's pose undone (drift, centroid, rotation),
+    the median over frames; so that particles first seen in different frames share one geometry.
+    For references (which do not move with the device) their median position."""
     fits = localizations[(localizations["role"] == role) & (localizations["status"] == "converged")
-                         & (localizations["particle"] >= 0)].sort_values("frame")
-    grouped = fits.groupby("particle")
-    return pd.DataFrame({"sigma_nm": grouped["precision_nm"].median(), "x_nm": grouped["x_nm"].first(),
-                         "y_nm": grouped["y_nm"].first()})
+                         & (localizations["particle"] >= 0)]
+    xy = fits[["x_nm", "y_nm"]].to_numpy(np.float64)
+    if role == "device" and len(fits) and len(poses):
+        pose = poses.set_index("frame").reindex(fits["frame"].to_numpy())
+        drift = np.column_stack([pose.get("drift_x_nm", 0.0 * pose["x_nm"]).to_numpy(),
+                                 pose.get("drift_y_nm", 0.0 * pose["x_nm"]).to_numpy()])
+        relative = xy - np.nan_to_num(drift) - pose[["x_nm", "y_nm"]].to_numpy()
+        turn = pose["theta_urad"].fillna(0.0).to_numpy() * 1e-6  # counter-clockwise on screen: undo it
+        c, s = np.cos(turn), np.sin(turn)
+        xy = np.column_stack([c * relative[:, 0] - s * relative[:, 1], s * relative[:, 0] + c * relative[:, 1]])
+    body = pd.DataFrame({"particle": fits["particle"].to_numpy(), "x_nm": xy[:, 0], "y_nm": xy[:, 1],
+                         "precision_nm": fits["precision_nm"].to_numpy()})
+    grouped = body.groupby("particle")
+    return pd.DataFrame({"sigma_nm": grouped["precision_nm"].median(), "x_nm": grouped["x_nm"].median(),
+                         "y_nm": grouped["y_nm"].median()})
 
 
-def _precision_limits(localizations: pd.DataFrame, settings: dict) -> dict:
-    """Eq. (1)-(2): the precision the localizations allow, per particle, centroid, displacement,
-    rotation; with the registration's weighting, and with what the references' correction adds
-    (their centroid's noise) so that it compares like with like with the measured uncertainty."""
+def _precision_limits(localizations: pd.DataFrame, poses: pd.DataFrame, settings: dict) -> dict:
+    """Eq. (1)-(2): the precision the localizations allow, stated in the same quantities as the
+    measured uncertainties (per axis per frame, per axis per step, the 2-D step error, along the
+    path, orientation per frame and rotation per step), with the registration's weighting and
+    what the references' correction adds (their centroid's noise; their rotation's, carried over
+    the lever to the device, when it is removed too)."""
     weighted = settings.get("weighting", "none") == "inverse_variance"
+    correction = settings.get("reference_correction_used", "none")
     device_fits = localizations[(localizations["role"] == "device") & (localizations["status"] == "converged")]
     precisions = device_fits["precision_nm"].to_numpy(np.float64)
     loc_precision = float(np.median(precisions[np.isfinite(precisions)])) if np.isfinite(precisions).any() \
         else float("nan")  # none: an uncalibrated camera
-    device = _particle_precisions(localizations, "device")
-    variance = _centroid_variance(device["sigma_nm"].to_numpy(), weighted)
-    if weighted:  # the plain centroid is reached through the rotation, over the lever (half on each axis)
-        variance += _lever(device) ** 2 / 2 * (_rotation_precision(device, weighted) * 1e-6) ** 2
-    if settings.get("reference_correction_used", "none") != "none":
-        variance += _centroid_variance(_particle_precisions(localizations, "reference")["sigma_nm"].to_numpy(),
-                                       weighted)
-    centroid = math.sqrt(variance) if np.isfinite(variance) else float("nan")
-    return {"localization_precision_nm": loc_precision, "centroid_precision_nm": centroid,
-            "displacement_precision_nm": centroid * math.sqrt(2),
-            "rotation_precision_urad": _rotation_precision(device, weighted)}
+    device = _particle_precisions(localizations, poses, "device")
+    orientation = _rotation_precision(device, weighted)  # urad
+    isotropic = _centroid_variance(device["sigma_nm"].to_numpy(), weighted)
+    lever = np.zeros(2)
+    if weighted:  # the plain centroid is reached through the rotation, over the lever
+        lever = _lever(device)
+    covariance = isotropic * np.eye(2) + _turn_covariance(lever, orientation)
+    orientation_variance = orientation**2
+    if correction != "none":
+        reference = _particle_precisions(localizations, poses, "reference")
+        covariance = covariance + _centroid_variance(reference["sigma_nm"].to_numpy(), weighted) * np.eye(2)
+        if correction == "rigid" and len(reference) >= 2:
+            reference_rotation = _rotation_precision(reference, weighted)
+            w = _weights(reference, weighted)
+            centre = (w @ reference[["x_nm", "y_nm"]].to_numpy()) / w.sum()
+            device_start = _first_centroid(poses)
+            covariance = covariance + _turn_covariance(device_start - centre, reference_rotation)
+            orientation_variance = orientation_variance + reference_rotation**2
+    per_axis = np.sqrt(np.diag(covariance))
+    direction = _mean_direction(poses)
+    along = float(np.sqrt(direction @ covariance @ direction))
+    orientation_total = math.sqrt(orientation_variance) if np.isfinite(orientation_variance) else float("nan")
+    return {
+        "localization_precision_nm": loc_precision,
+        "centroid_precision_nm": float(np.sqrt(np.trace(covariance) / 2)),
+        "centroid_precision_x_nm": float(per_axis[0]), "centroid_precision_y_nm": float(per_axis[1]),
+        "step_precision_x_nm": math.sqrt(2) * float(per_axis[0]),
+        "step_precision_y_nm": math.sqrt(2) * float(per_axis[1]),
+        "displacement_precision_nm": float(np.sqrt(2 * np.trace(covariance))),
+        "step_distance_precision_nm": math.sqrt(2) * along,
+        "orientation_precision_urad": orientation_total,
+        "rotation_precision_urad": math.sqrt(2) * orientation_total,
+    }
+
+
+def _turn_covariance(lever_nm: np.ndarray, rotation_sd_urad: float) -> np.ndarray:
+    """(2, 2) nm^2: what a rotation error of SD ``rotation_sd_urad`` about a point does to a
+    point ``lever_nm`` away from it (a shift perpendicular to the lever)."""
+    if not np.isfinite(rotation_sd_urad):
+        return np.zeros((2, 2))
+    perpendicular = np.array([-lever_nm[1], lever_nm[0]])
+    return np.outer(perpendicular, perpendicular) * (rotation_sd_urad * 1e-6) ** 2
+
+
+def _first_centroid(poses: pd.DataFrame) -> np.ndarray:
+    """The device's first measured centroid plus the drift there (its place in the raw frame), nm."""
+    found = poses.dropna(subset=["x_nm", "y_nm"])
+    if not len(found):
+        return np.zeros(2)
+    row = found.iloc[0]
+    return np.array([row["x_nm"] + row.get("drift_x_nm", 0.0), row["y_nm"] + row.get("drift_y_nm", 0.0)])
+
+
+def _mean_direction(poses: pd.DataFrame) -> np.ndarray:
+    """Unit vector from the first to the last measured centroid ((1, 0) if they coincide)."""
+    found = poses.dropna(subset=["x_nm", "y_nm"])[["x_nm", "y_nm"]].to_numpy()
+    if len(found) < 2:
+        return np.array([1.0, 0.0])
+    chord = found[-1] - found[0]
+    norm = np.hypot(*chord)
+    return chord / norm if norm > 0 else np.array([1.0, 0.0])
+
+
+def _measured_over_theory(summary: dict) -> dict:
+    """Each measured uncertainty over its theoretical counterpart (the same quantity): 1 when
+    registration and the instrument add nothing to the localizations' shot noise."""
+    pairs = {"sigma_x_nm": "centroid_precision_x_nm", "sigma_y_nm": "centroid_precision_y_nm",
+             "displacement_uncertainty_nm": "displacement_precision_nm",
+             "step_distance_uncertainty_nm": "step_distance_precision_nm",
+             "rotation_uncertainty_urad": "rotation_precision_urad"}
+    ratios = {}
+    for measured, theory in pairs.items():
+        m, t = summary.get(measured, float("nan")), summary.get(theory, float("nan"))
+        ratios[measured] = float(m / t) if np.isfinite(m) and np.isfinite(t) and t > 0 else float("nan")
+    return ratios
 
 
 def _step_statistics(steps: pd.DataFrame, settings: dict) -> dict:
-    """Section III-A: step sizes (all and the first N), their scale uncertainty, rotation per step."""
+    """Section III-A: step sizes (all and the first N), rotation per step and the curvature, each
+    with a standard error that accounts for the steps' autocorrelation (:mod:`.hac`)."""
     is_step = (steps["kind"] == "step").to_numpy()
     step_distance = steps["distance_nm"].to_numpy()[is_step]
     first_n = int(settings["first_n"])
     relative_scale = float(settings.get("pixel_size_uncertainty_nm", 0.0)) / float(settings["pixel_size_nm"])
     finite_steps = step_distance[np.isfinite(step_distance)]
     rotations = steps["dtheta_urad"].to_numpy()[is_step]
-    rotations = rotations[np.isfinite(rotations)]
+    rotation_mean, rotation_sd = mean_estimate(rotations), sd_estimate(rotations)
+    curvature_estimate = _curvature_estimate(steps)
     return {
         **_stats(step_distance, "step"),
         "first_n": first_n,
         **_stats(step_distance[:first_n], "step_first_n"),
         "step_mean_scale_uncertainty_nm": float(finite_steps.mean() * relative_scale) if len(finite_steps) else float("nan"),
-        "rotation_per_step_mean_urad": float(rotations.mean()) if len(rotations) else float("nan"),
-        "rotation_per_step_sd_urad": float(rotations.std(ddof=1)) if len(rotations) > 1 else float("nan"),
+        "rotation_per_step_mean_urad": rotation_mean.value,
+        "rotation_per_step_mean_se_urad": rotation_mean.se,
+        "rotation_per_step_sd_urad": rotation_sd.value,
+        "rotation_per_step_sd_se_urad": rotation_sd.se,
+        "curvature_rad_per_mm": curvature_estimate.value,
+        "curvature_se_rad_per_mm": curvature_estimate.se,
+        "curvature_n_effective": curvature_estimate.n_effective,
+        "statistics_method": METHOD,
     }
+
+
+def _curvature_estimate(steps: pd.DataFrame) -> SeriesEstimate:
+    """Curvature from the per-step increments, ``sum dtheta / sum distance`` over the steps, rad/mm,
+    with the HAC standard error of a ratio (the orientation's random walk and the steps'
+    autocorrelation included; frames at rest, pseudo-replicates, left out)."""
+    is_step = (steps["kind"] == "step").to_numpy()
+    return ratio_estimate(steps["dtheta_urad"].to_numpy()[is_step] * 1e-6, steps["distance_nm"].to_numpy()[is_step] * 1e-6)
+
+
+def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
+    """Curvature of the path, rad/mm, and its standard error: the ratio of the steps' summed
+    rotation to their summed length, with HAC errors (see :func:`_curvature_estimate`).
+
+    ``poses`` is accepted for the older signature and not needed: the steps hold the increments.
+    """
+    estimate = _curvature_estimate(steps)
+    return estimate.value, estimate.se
 
 
 def _transient_summary(steps: pd.DataFrame, settings: dict) -> dict:
@@ -149,13 +374,13 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
     """The numbers of ``summary.json`` from the three tables and the analysis settings.
 
     ``settings`` holds ``pixel_size_nm``, ``pixel_size_uncertainty_nm``, ``frames_per_position``,
-    ``phase``, ``first_n``, ``transient_fraction``, ``transient_min_steps``.
+    ``phase``, ``first_n``, ``transient_fraction``, ``transient_min_steps``, and optionally
+    ``weighting`` and ``reference_correction_used``.
     """
     role = localizations.groupby("particle")["role"].first() if len(localizations) else pd.Series(dtype=object)
     n_device = int((role == "device").sum())
     n_reference = int((role == "reference").sum())
     is_step = (steps["kind"] == "step").to_numpy()
-    slope, slope_se = curvature(poses, steps)
     summary = {
         "n_frames": int(len(poses)),
         "n_device_particles": n_device,
@@ -165,23 +390,95 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
         "n_rests": int((~is_step).sum()),
         "n_frames_without_pose": int(poses["x_nm"].isna().sum()),
         **_rest_uncertainties(poses, settings),
-        **_precision_limits(localizations, settings),
+        **_precision_limits(localizations, poses, settings),
         **_step_statistics(steps, settings),
-        "curvature_rad_per_mm": slope,
-        "curvature_se_rad_per_mm": slope_se,
         **_transient_summary(steps, settings),
     }
+    summary["measured_over_theory"] = _measured_over_theory(summary)
+    summary["uncertainty_budget"] = uncertainty_budget(summary, steps, settings)
+    summary["step_mean_combined_uncertainty_nm"] = \
+        summary["uncertainty_budget"]["step_mean"]["combined_standard_uncertainty"]
     return summary
 
 
-def _lever(device: pd.DataFrame) -> float:
-    """Distance (nm) from the weighted centroid (1 / sigma^2) to the plain centroid of the particles."""
+def _split_type_a(total_se: float, noise_se: float) -> float:
+    """The part of a Type A standard error beyond the measurement noise it holds:
+    ``sqrt(max(total^2 - noise^2, 0))`` (the noise is listed as its own component)."""
+    if not np.isfinite(noise_se):
+        return total_se
+    return math.sqrt(max(total_se**2 - noise_se**2, 0.0))
+
+
+def uncertainty_budget(summary: dict, steps: pd.DataFrame, settings: dict) -> dict:
+    """GUM budgets (JCGM 100) of the mean step, the curvature and one step's distance.
+
+    Type A: the rest-pair scatter (the measurement noise every step carries, from the frames
+    at rest) and the step-to-step variability (the actuator's own scatter beyond that noise,
+    from the HAC standard error of the statistic less the noise's share, with the effective
+    degrees of freedom ``n_eff - 1``). Type B: the pixel size, whose standard uncertainty
+    (``pixel_size_uncertainty_nm``) scales every distance: sensitivity ``d/p`` for a distance
+    ``d`` and ``-kappa/p`` for the curvature. The camera's gain enters only the theoretical
+    precision (the photon counts), not any measured distance or angle, so it has no row here.
+
+    Returns
+    -------
+    dict
+        ``step_mean``, ``curvature``, ``step_distance``: each a :func:`.budget.gum_budget`.
+    """
+    pixel_nm = float(settings["pixel_size_nm"])
+    u_pixel = float(settings.get("pixel_size_uncertainty_nm", 0.0) or 0.0)
+    is_step = (steps["kind"] == "step").to_numpy()
+    distance = steps["distance_nm"].to_numpy()[is_step]
+    n_steps = int(np.isfinite(distance).sum())
+    rest_dof = float(summary.get("rest_dof", 0)) or math.nan
+    mean_nm, mean_se = summary["step_mean_nm"], summary["step_mean_se_nm"]
+    mean_dof = max(summary["step_n_effective"] - 1, 1.0) if np.isfinite(summary["step_n_effective"]) else math.nan
+    step_noise = summary["step_distance_uncertainty_nm"]
+    pixel_note = "pixel pitch's calibration (--pixel-size-uncertainty); scales every distance"
+    mean_noise = step_noise / math.sqrt(n_steps) if n_steps else math.nan
+    step_mean = gum_budget("mean step size", mean_nm, "nm", [
+        Component("rest-pair scatter", "A", mean_noise, "nm", dof=rest_dof,
+                  note=f"each step's measurement noise along the path, sqrt(2) sigma_along / sqrt({n_steps})"),
+        Component("step-to-step variability", "A", _split_type_a(mean_se, mean_noise), "nm", dof=mean_dof,
+                  note="the actuator's scatter of step sizes beyond the noise: HAC standard error of the mean "
+                       "less the noise's share"),
+        Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
+    ])
+    kappa, kappa_se = summary["curvature_rad_per_mm"], summary["curvature_se_rad_per_mm"]
+    kappa_dof = max(summary["curvature_n_effective"] - 1, 1.0) if np.isfinite(summary["curvature_n_effective"]) \
+        else math.nan
+    path_mm = float(np.nansum(distance)) * 1e-6
+    rotation_noise = summary["rotation_uncertainty_urad"] * 1e-6 * math.sqrt(n_steps) / path_mm \
+        if path_mm > 0 else math.nan
+    curvature_budget = gum_budget("curvature", kappa, "rad/mm", [
+        Component("rest-pair scatter", "A", rotation_noise, "rad/mm", dof=rest_dof,
+                  note="each step's orientation noise, sqrt(2) sigma_theta sqrt(n) / path length"),
+        Component("orientation random walk and step variability", "A", _split_type_a(kappa_se, rotation_noise),
+                  "rad/mm", dof=kappa_dof,
+                  note="HAC standard error of sum(dtheta) / sum(distance) over the steps less the noise's share"),
+        Component("pixel size", "B", u_pixel, "nm", -kappa / pixel_nm, "rad/mm per nm", note=pixel_note),
+    ])
+    step_distance = gum_budget("distance of one step (of the mean size)", mean_nm, "nm", [
+        Component("rest-pair scatter", "A", step_noise, "nm", dof=rest_dof,
+                  note="sqrt(2) times the pooled SD along the path of the frames at rest"),
+        Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
+    ])
+    return {"step_mean": step_mean, "curvature": curvature_budget, "step_distance": step_distance}
+
+
+def _weights(particles: pd.DataFrame, weighted: bool) -> np.ndarray:
+    """Each particle's registration weight: ``1 / sigma^2`` or 1."""
+    return 1 / particles["sigma_nm"].to_numpy() ** 2 if weighted else np.ones(len(particles))
+
+
+def _lever(device: pd.DataFrame) -> np.ndarray:
+    """Vector (2,) nm from the weighted centroid (1 / sigma^2) to the plain centroid of the particles."""
     device = device[np.isfinite(device["sigma_nm"]) & (device["sigma_nm"] > 0)]
     if len(device) < 2:
-        return 0.0
+        return np.zeros(2)
     xy = device[["x_nm", "y_nm"]].to_numpy()
-    w = 1 / device["sigma_nm"].to_numpy() ** 2
-    return float(np.hypot(*((w @ xy) / w.sum() - xy.mean(axis=0))))
+    w = _weights(device, True)
+    return xy.mean(axis=0) - (w @ xy) / w.sum()
 
 
 def _rotation_precision(device: pd.DataFrame, weighted: bool) -> float:
@@ -193,7 +490,7 @@ def _rotation_precision(device: pd.DataFrame, weighted: bool) -> float:
         return float("nan")
     sigma = device["sigma_nm"].to_numpy()
     xy = device[["x_nm", "y_nm"]].to_numpy()
-    w = 1 / sigma**2 if weighted else np.ones(len(sigma))
+    w = _weights(device, weighted)
     r2 = np.sum((xy - (w @ xy) / w.sum()) ** 2, axis=1)
     if not r2.sum() > 0:
         return float("nan")
@@ -202,8 +499,26 @@ def _rotation_precision(device: pd.DataFrame, weighted: bool) -> float:
     return float(1e6 * np.sqrt(np.sum(sigma**2 * r2)) / np.sum(r2))
 
 
+#: How ``compare_devices`` tests, as its output names it.
+COMPARE_METHOD = ("difference of means with HAC standard errors (" + METHOD + "); t test with Welch-Satterthwaite "
+                  "degrees of freedom from the effective sample sizes")
+
+
 def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int | None = None) -> dict:
-    """Two devices' step sizes over their first ``first_n`` steps: means, SDs and Welch's t-test."""
+    """Two devices' step sizes over their first ``first_n`` steps: the difference of their means,
+    its standard uncertainty and a test that accounts for the steps' autocorrelation.
+
+    Each mean's standard error is a HAC estimate (:mod:`.hac`); the difference's is their root sum
+    of squares (the devices are independent); the t statistic is referred to Student's t with
+    the Welch-Satterthwaite degrees of freedom of the two effective sample sizes. Welch's t-test
+    is kept beside it (``welch_*``), labelled as assuming independent steps: with persistent
+    steps it rejects equal means far more often than its nominal rate.
+
+    Raises
+    ------
+    InputError
+        If either device has fewer than 2 steps.
+    """
     def sizes(steps: pd.DataFrame) -> np.ndarray:
         values = steps.loc[steps["kind"] == "step", "distance_nm"].to_numpy()
         values = values[:first_n] if first_n else values
@@ -212,11 +527,29 @@ def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int |
     a, b = sizes(steps_a), sizes(steps_b)
     if len(a) < 2 or len(b) < 2:
         raise InputError("each device needs at least 2 steps to compare; check the steps tables")
-    test = stats.ttest_ind(a, b, equal_var=False)
+    mean_a, mean_b = mean_estimate(a), mean_estimate(b)
+    difference = mean_a.value - mean_b.value
+    se = math.hypot(mean_a.se, mean_b.se)
+    denominator = (mean_a.se**4 / mean_a.dof if mean_a.se > 0 else 0) + (mean_b.se**4 / mean_b.dof if mean_b.se > 0 else 0)
+    dof = se**4 / denominator if denominator > 0 else float("inf")
+    t_statistic = difference / se if se > 0 else (0.0 if difference == 0 else math.copysign(math.inf, difference))
+    p_value = float(2 * stats.t.sf(abs(t_statistic), dof))
+    welch = stats.ttest_ind(a, b, equal_var=False)
     return {
         "n_a": int(len(a)), "n_b": int(len(b)),
-        "mean_a_nm": float(a.mean()), "mean_b_nm": float(b.mean()),
+        "mean_a_nm": mean_a.value, "mean_b_nm": mean_b.value,
+        "mean_a_se_nm": mean_a.se, "mean_b_se_nm": mean_b.se,
         "sd_a_nm": float(a.std(ddof=1)), "sd_b_nm": float(b.std(ddof=1)),
-        "difference_nm": float(a.mean() - b.mean()),
-        "t_statistic": float(test.statistic), "p_value": float(test.pvalue),
+        "n_effective_a": mean_a.n_effective, "n_effective_b": mean_b.n_effective,
+        "autocorrelation_a": mean_a.autocorrelation, "autocorrelation_b": mean_b.autocorrelation,
+        "difference_nm": float(difference),
+        "difference_se_nm": float(se),
+        "difference_expanded_uncertainty_nm": float(stats.t.ppf(0.975, dof) * se),
+        "dof": float(dof),
+        "t_statistic": float(t_statistic),
+        "p_value": p_value,
+        "method": COMPARE_METHOD,
+        "welch_t_statistic": float(welch.statistic),
+        "welch_p_value": float(welch.pvalue),
+        "welch_assumes": "independent steps (no autocorrelation); kept for reference",
     }

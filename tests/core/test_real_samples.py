@@ -84,7 +84,8 @@ def test_weighted_registration_reaches_the_inverse_variance_optimum():
     rms_plain = np.sqrt(np.mean(step_errors(plain, truth) ** 2))
     assert rms_weighted == pytest.approx(optimum, rel=0.10)
     assert rms_plain == pytest.approx(plain_theory, rel=0.15) and rms_plain > 1.3 * rms_weighted
-    assert weighted.summary["displacement_precision_nm"] == pytest.approx(optimum, rel=0.02)
+    # per axis the optimum; the summary's displacement precision is the 2-D error, like the measured one
+    assert weighted.summary["displacement_precision_nm"] == pytest.approx(np.sqrt(2) * optimum, rel=0.02)
 
 
 def test_a_tight_cluster_of_references_far_away_corrects_drift_in_translation():
@@ -100,7 +101,7 @@ def test_a_tight_cluster_of_references_far_away_corrects_drift_in_translation():
     predicted = np.sqrt(2 * (optimum_centroid_sd(device) ** 2 + optimum_centroid_sd(reference) ** 2))
     rms = np.sqrt(np.mean(step_errors(result, truth) ** 2))
     assert rms == pytest.approx(predicted, rel=0.20)
-    assert summary["displacement_precision_nm"] == pytest.approx(predicted, rel=0.05)
+    assert summary["displacement_precision_nm"] == pytest.approx(np.sqrt(2) * predicted, rel=0.05)
     rigid = analyze(stack, pixel_size_nm=PIXEL_NM, reference_correction="rigid", **CALIBRATED)
     assert rigid.summary["reference_correction"] == "rigid"
     assert np.sqrt(np.mean(step_errors(rigid, truth) ** 2)) > 3 * rms  # the lever arm carries the noise
