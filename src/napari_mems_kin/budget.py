@@ -18,9 +18,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import pandas as pd
 from scipy import stats
 
-__all__ = ["COVERAGE_PROBABILITY", "Component", "gum_budget"]
+__all__ = ["COVERAGE_PROBABILITY", "Component", "budget_table", "gum_budget"]
 
 COVERAGE_PROBABILITY = 0.95
 
@@ -111,3 +112,25 @@ def gum_budget(measurand: str, value: float, unit: str, components: list[Compone
         "coverage_probability": COVERAGE_PROBABILITY,
         "expanded_uncertainty": k * combined,
     }
+
+
+def budget_table(budgets: dict) -> pd.DataFrame:
+    """The budgets of ``summary["uncertainty_budget"]`` as one table, a row per component and a
+    combined row per measurand (``u`` the combined standard uncertainty, ``U`` the expanded).
+
+    Columns: ``measurand, component, type, u, unit, sensitivity, contribution, dof``; on the
+    combined rows ``component`` is ``combined (k = ...)``, ``u`` is u_c, ``contribution`` is U.
+    """
+    rows = []
+    for budget in budgets.values():
+        for c in budget["components"]:
+            rows.append({"measurand": budget["measurand"], "component": c["quantity"], "type": c["type"],
+                         "u": c["standard_uncertainty"], "unit": c["unit"],
+                         "sensitivity": c["sensitivity_coefficient"], "contribution": c["contribution"],
+                         "dof": c["dof"]})
+        rows.append({"measurand": budget["measurand"],
+                     "component": f"combined; U at k = {budget['coverage_factor']:.3g}", "type": "",
+                     "u": budget["combined_standard_uncertainty"], "unit": budget["unit"], "sensitivity": math.nan,
+                     "contribution": budget["expanded_uncertainty"], "dof": budget["effective_dof"]})
+    return pd.DataFrame(rows, columns=["measurand", "component", "type", "u", "unit", "sensitivity", "contribution",
+                                       "dof"])

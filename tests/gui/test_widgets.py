@@ -67,6 +67,14 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     trajectory.run_button.native.click()
     result = trajectory.model.result
     assert result is not None and "step mean" in trajectory.summary.value
+    # the uncertainty budget: a row per component and a combined row per measurand
+    budgets = result.summary["uncertainty_budget"]
+    assert trajectory.budget.rowCount() == sum(len(b["components"]) + 1 for b in budgets.values())
+    combined = [r for r in range(trajectory.budget.rowCount()) if "combined" in trajectory.budget.item(r, 1).text()]
+    assert len(combined) == 3
+    u_c = budgets["step_mean"]["combined_standard_uncertainty"]
+    assert trajectory.budget.item(combined[0], 3).text() == f"{u_c:.3g}"
+    assert f"± {result.summary['step_mean_combined_uncertainty_nm']:.2g}" in trajectory.summary.value
     assert "tracks" in viewer.layers
     # the plots hold the data: the step series shows every step
     series = trajectory.axes.flat[3].lines[0]

@@ -7,8 +7,9 @@ from pathlib import Path
 from magicgui.widgets import CheckBox, Container, FileEdit, Label, PushButton
 from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
 from matplotlib.figure import Figure
-from qtpy.QtWidgets import QVBoxLayout, QWidget
+from qtpy.QtWidgets import QAbstractItemView, QHeaderView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
+from ..budget import budget_table
 from ..errors import InputError
 from ..figures import draw_orientation, draw_step_histogram, draw_step_series, draw_trajectory
 from ..parameters import Parameters
@@ -19,12 +20,44 @@ from ._model import get_model
 #: the parameters this widget shows: tracks, steps and statistics
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("trajectory"))
 
+#: (key, label, unit, key of its standard uncertainty or of its theoretical counterpart)
 SUMMARY_LINES = [
-    ("sigma_x_nm", "σx", "nm"), ("sigma_y_nm", "σy", "nm"), ("displacement_uncertainty_nm", "displacement unc.", "nm"),
-    ("rotation_uncertainty_urad", "rotation unc.", "µrad"), ("localization_precision_nm", "localization precision", "nm"),
-    ("displacement_precision_nm", "displacement precision", "nm"), ("curvature_rad_per_mm", "curvature", "rad/mm"),
-    ("step_mean_nm", "step mean", "nm"), ("step_sd_nm", "step SD", "nm"), ("n_steps", "steps", ""),
+    ("step_mean_nm", "step mean", "nm", "step_mean_combined_uncertainty_nm"),
+    ("step_sd_nm", "step SD", "nm", "step_sd_se_nm"),
+    ("curvature_rad_per_mm", "curvature", "rad/mm", "curvature_se_rad_per_mm"),
+    ("rotation_per_step_mean_urad", "rotation per step", "µrad", "rotation_per_step_mean_se_urad"),
+    ("n_steps", "steps", "", None),
+    ("sigma_x_nm", "σx per frame (theory)", "nm", "centroid_precision_x_nm"),
+    ("sigma_y_nm", "σy per frame (theory)", "nm", "centroid_precision_y_nm"),
+    ("displacement_uncertainty_nm", "2-D step error (theory)", "nm", "displacement_precision_nm"),
+    ("step_distance_uncertainty_nm", "step distance unc. (theory)", "nm", "step_distance_precision_nm"),
+    ("rotation_uncertainty_urad", "rotation unc. per step (theory)", "µrad", "rotation_precision_urad"),
 ]
+BUDGET_COLUMNS = ["measurand", "component", "type", "u", "unit", "sensitivity", "contribution", "dof"]
+
+
+def summary_text(summary: dict) -> str:
+    """The Trajectory widget's summary: each statistic with its standard uncertainty (±) or its
+    theoretical counterpart (in brackets), the rest pairs' chi^2 verdict."""
+    lines = []
+    for key, label, unit, partner in SUMMARY_LINES:
+        value = summary.get(key)
+        if not isinstance(value, float):
+            lines.append(f"{label}: {value}")
+            continue
+        other = summary.get(partner, float("nan")) if partner else float("nan")
+        if partner and partner.endswith(("_se_nm", "_se_urad", "_se_rad_per_mm", "uncertainty_nm")):
+            lines.append(f"{label}: {value:.4g} ± {other:.2g} {unit}")
+        elif partner:
+            lines.append(f"{label}: {value:.4g} ({other:.3g}) {unit}")
+        else:
+            lines.append(f"{label}: {value:.4g} {unit}")
+    chi2 = summary.get("rest_pair_chi2_ratio") or {}
+    if any(isinstance(v, float) and v == v for v in chi2.values()):
+        lines.append("rest-pair χ²/dof: " + ", ".join(f"{k} {v:.3g}" for k, v in chi2.items()))
+    if summary.get("rest_pair_consistency"):
+        lines.append(summary["rest_pair_consistency"])
+    return "\n".join(lines)
 
 
 def _napari_colours() -> tuple[str, str]:
@@ -54,6 +87,13 @@ class TrajectoryWidget(QWidget):
         self.save_button = PushButton(text="Save parameters")
         self.load_button = PushButton(text="Load parameters")
         self.summary = Label(value="")
+        self.budget = QTableWidget(0, len(BUDGET_COLUMNS))
+        self.budget.setHorizontalHeaderLabels(BUDGET_COLUMNS)
+        self.budget.setEditTriggers(QAbstractItemView.NoEditTriggers)
+        self.budget.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeToContents)
+        self.budget.setMaximumHeight(220)
+        self.budget.setToolTip("uncertainty budget (GUM): u standard uncertainty, sensitivity coefficient, "
+                               "contribution |c| u, degrees of freedom; the combined row gives u_c and U (95 %)")
         self.controls = Container(widgets=[self.parameters.container, self.run_button,
                                            self.summary, self.folder, self.overwrite, self.export_button,
                                            self.parameter_file, self.save_button, self.load_button, self.status])
@@ -65,6 +105,7 @@ class TrajectoryWidget(QWidget):
         self._style()
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
+        layout.addWidget(self.budget)
         layout.addWidget(self.canvas)
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
@@ -101,12 +142,20 @@ class TrajectoryWidget(QWidget):
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
 
     def show(self, result) -> None:
-        summary = result.summary
-        self.summary.value = "\n".join(
-            f"{label}: {summary[key]:.4g} {unit}" if isinstance(summary.get(key), float) else f"{label}: {summary.get(key)}"
-            for key, label, unit in SUMMARY_LINES)
+        self.summary.value = summary_text(result.summary)
+        self.show_budget(result.summary.get("uncertainty_budget", {}))
         self.plot(result)
         show_tracks(self.viewer, result, self.model.image_layer)
+
+    def show_budget(self, budgets: dict) -> None:
+        """The GUM budgets of the mean step, the curvature and one step's distance, as a table."""
+        table = budget_table(budgets)
+        self.budget.setRowCount(len(table))
+        for row, values in enumerate(table.itertuples(index=False)):
+            for column, value in enumerate(values):
+                text = f"{value:.3g}" if isinstance(value, float) else str(value)
+                self.budget.setItem(row, column, QTableWidgetItem("∞" if text == "inf" else
+                                                                  "" if text == "nan" else text))
 
     def plot(self, result) -> None:
         """The trajectory, orientation, step sizes and step series, drawn as the saved figures are."""
