@@ -33,7 +33,8 @@ def draw_trajectory(axes, result) -> object:
 
 
 def draw_orientation(axes, result) -> None:
-    """θ (µrad) against path length (µm), with the curvature fit."""
+    """θ (µrad) against path length (µm), with the curvature (sum of the steps' turns over their
+    length) and its standard uncertainty."""
     poses, steps, summary = result.poses, result.steps, result.summary
     path_um = path_length_nm(poses, steps) / 1000
     axes.plot(path_um, poses["theta_urad"], ".", ms=3, label="θ per frame")
@@ -44,7 +45,7 @@ def draw_orientation(axes, result) -> None:
         intercept = np.mean(theta[ok] - slope * 1e3 * path_um[ok])  # rad/mm x um -> urad: x 1e3
         se = summary.get("curvature_se_rad_per_mm", np.nan)
         axes.plot(path_um, intercept + slope * 1e3 * path_um, "r-",
-                  label=f"fit: {slope:.3g} ± {se:.2g} rad/mm")
+                  label=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm")
     axes.set(xlabel="path length (µm)", ylabel="orientation θ (µrad)", title="Orientation along the path")
     axes.legend(loc="best")
 
@@ -56,7 +57,9 @@ def draw_step_histogram(axes, result) -> None:
     axes.hist(sizes, bins=max(10, min(60, len(sizes) // 8)), color="tab:blue", alpha=0.8)
     mean = summary.get("step_mean_nm")
     if mean is not None and np.isfinite(mean):
-        axes.axvline(mean, color="k", ls="--", label=f"mean {mean:.1f} nm, SD {summary.get('step_sd_nm', np.nan):.1f} nm")
+        u = summary.get("step_mean_combined_uncertainty_nm", np.nan)
+        axes.axvline(mean, color="k", ls="--",
+                     label=f"mean {mean:.1f} ± {u:.1f} nm, SD {summary.get('step_sd_nm', np.nan):.1f} nm")
         axes.legend(loc="best")
     axes.set(xlabel="step size (nm)", ylabel="steps", title=f"Step sizes ({len(sizes)} steps)")
 
