@@ -99,6 +99,9 @@ class Registration:
     weights : ndarray, (P,)
         Each particle's weight for the model (its median weight where seen; inverse variance,
         1/nm^2, or 1 if equal).
+    used_weights : ndarray, (T, P)
+        Each particle's weight in each frame's fit (1/nm^2, or 1 if equal), 0 where it was not
+        used (missing, or without a weight or a model position).
     """
 
     theta: np.ndarray
@@ -110,6 +113,7 @@ class Registration:
     reference_frame: int
     model: np.ndarray
     weights: np.ndarray
+    used_weights: np.ndarray
 
 
 def _fit_pose(model: np.ndarray, observed: np.ndarray, weights: np.ndarray, centre: np.ndarray,
@@ -193,10 +197,11 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
     applied = np.full(n_frames, np.nan)  # the rotation each frame's translation was computed with
     translation = np.full((n_frames, 2), np.nan)
     used = np.zeros(n_frames, np.int64)
+    used_weights = np.zeros((n_frames, n_particles))
     residual = np.full(n_frames, np.nan)
     if n_particles == 0 or counts.max() == 0:
         return Registration(theta, translation, translation.copy(), np.full(2, np.nan), used, residual, 0,
-                            np.full((n_particles, 2), np.nan), w)
+                            np.full((n_particles, 2), np.nan), w, used_weights)
     # the first frame holding at least half of the most any frame holds
     reference = int(np.flatnonzero(counts >= max(1, (counts.max() + 1) // 2))[0])
     model = np.where(present[reference][:, None], positions[reference], np.nan)
@@ -209,6 +214,7 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
         for f in range(n_frames):
             usable = present[f] & known & (per_frame[f] > 0)
             used[f] = int(usable.sum())
+            used_weights[f] = np.where(usable, per_frame[f], 0.0)
             if not usable.any():
                 theta[f], translation[f], residual[f], applied[f] = np.nan, np.nan, np.nan, np.nan
                 continue
@@ -225,7 +231,7 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
         applied = applied - theta[reference]
         theta = theta - theta[reference]
     return Registration(theta, translation, _centroid_track(model, centre, applied, translation), centre, used,
-                        residual, reference, model, w)
+                        residual, reference, model, w, used_weights)
 
 
 def _centroid_track(model: np.ndarray, centre: np.ndarray, theta: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -343,12 +349,15 @@ class Correction:
     rotation_chi2_ratio : float
         chi^2 / dof of the references' rotation against its own expected noise (NaN without
         precisions or with fewer than two references); far above 1 when the stage turns.
+    stage : Registration, optional
+        The references' registration whose motion was removed (None without references).
     """
 
     mode: str
     drift_xy_nm: np.ndarray
     drift_theta_rad: np.ndarray
     rotation_chi2_ratio: float = float("nan")
+    stage: Registration | None = None
 
 
 def _rotation_chi2_ratio(stage: Registration, absolute: bool) -> float:
@@ -423,7 +432,7 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     missing = ~np.isfinite(stage.translation).all(axis=1)
     if missing.any():
         messages.append(f"{int(missing.sum())} frame(s) without reference particles: no pose there")
-    return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio)
+    return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio, stage)
 
 
 def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str],
