@@ -6,7 +6,9 @@ body), so that every particle counts in the frames where it is found and a parti
 does not shift the pose. Each particle is weighted by the inverse variance of its track's
 precision (Cohen, Kim & Ober 2015), or equally (the paper's centroid). Reference particles are
 registered the same way; by default only the translation of their centroid is removed from the
-device, their rotation too when asked or when it is significant against its own noise.
+device, their rotation too when asked or when it is significant against its own noise. Each
+frame's pose carries its standard uncertainty, the fits' standard errors propagated to first
+order through the same estimator, the references' correction included.
 
 Positions are in nm throughout; angles in radians inside, with the sign of ``atan2`` in image
 coordinates (y down); the tables have micro-radians counter-clockwise as seen on screen.
@@ -27,7 +29,7 @@ __all__ = ["POSE_COLUMNS", "Correction", "Registration", "correct_with_reference
            "register", "remove_motion", "rigid_icp", "stage_motion_at"]
 
 POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
-                "drift_y_nm", "drift_theta_urad"]
+                "drift_y_nm", "drift_theta_urad", "x_se_nm", "y_se_nm", "theta_se_urad"]
 
 def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_iterations: int = 50,
               tolerance: float = 1e-12, weights: np.ndarray | None = None) -> tuple[float, float]:
@@ -249,6 +251,68 @@ def _centroid_track(model: np.ndarray, centre: np.ndarray, theta: np.ndarray, tr
     return centre + translation + turned
 
 
+def _pose_covariance(positions: np.ndarray, weights: np.ndarray, point: np.ndarray,
+                     se_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Covariance of each frame's weighted rigid fit at ``point``: of the point's position (x, y)
+    carried by the pose and of the rotation, to first order in independent position errors.
+
+    The fit (:func:`_fit_pose`) is the weighted mean ``o_bar = sum w o / W`` of the observed
+    positions and the weighted ICP rotation about it; with ``a_p = o_p - o_bar``,
+    ``S = sum w |a|^2`` and ``L = point - o_bar``, an error ``d o_p`` of each position moves
+
+        d theta = sum_p (w_p / S) (a_x,p d o_y,p - a_y,p d o_x,p)
+        d point = sum_p (w_p / W) d o_p + d theta (-L_y, L_x)
+
+    (a point of the body at ``L`` from the centre turns with the rotation). A frame with one
+    particle has no rotation of its own: its point moves with the particle only.
+
+    Parameters
+    ----------
+    positions : ndarray, (T, P, 2)
+        The positions the fits used, nm (anything where the weight is 0).
+    weights : ndarray, (T, P)
+        Each particle's weight in each frame's fit (:attr:`Registration.used_weights`), 0 where
+        it was not used; any scale.
+    point : ndarray, (T, 2)
+        The point of the body whose position is wanted, in each frame's coordinates, nm.
+    se_nm : ndarray, (T, P, 2)
+        Standard errors of the positions' x and y, nm; independent (NaN where a used particle
+        has none gives a NaN covariance).
+
+    Returns
+    -------
+    covariance : ndarray, (T, 3, 3)
+        Of (x nm, y nm, theta rad) in the image's coordinates and ``atan2``'s sign; NaN in a
+        frame without a fit, the theta row and column 0 but the theta variance NaN where the
+        rotation is not measured (fewer than two particles).
+    rotated : ndarray, (T,) bool
+        Frames whose rotation is measured.
+    """
+    w = np.where(weights > 0, weights, 0.0)
+    used = w > 0
+    rotated = used.sum(axis=1) >= 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total = w.sum(axis=1)
+        centred = np.where(used[..., None], positions, 0.0)
+        mean = np.einsum("tp,tpk->tk", w, centred) / total[:, None]
+        a = np.where(used[..., None], positions - mean[:, None, :], 0.0)
+        s = np.einsum("tp,tpk,tpk->t", w, a, a)
+        turn = np.where(rotated[:, None, None], w[..., None] * np.stack([-a[..., 1], a[..., 0]], axis=-1)
+                        / s[:, None, None], 0.0)  # d theta / d o_p, (T, P, 2)
+        shift = w / total[:, None]  # d o_bar / d o_p, each axis
+    lever = point - mean
+    coefficients = np.empty(w.shape + (3, 2))  # d (x, y, theta) / d (o_x, o_y) of each particle
+    coefficients[..., 0, 0] = shift - lever[:, None, 1] * turn[..., 0]
+    coefficients[..., 0, 1] = -lever[:, None, 1] * turn[..., 1]
+    coefficients[..., 1, 0] = lever[:, None, 0] * turn[..., 0]
+    coefficients[..., 1, 1] = shift + lever[:, None, 0] * turn[..., 1]
+    coefficients[..., 2, :] = turn
+    variance = np.where(used[..., None], np.asarray(se_nm, np.float64) ** 2, 0.0)
+    covariance = np.einsum("tpik,tpk,tpjk->tij", coefficients, variance, coefficients)
+    covariance[~rotated, 2, 2] = np.nan
+    return covariance, rotated
+
+
 def remove_motion(positions: np.ndarray, motion: Registration, rotation: bool = True) -> np.ndarray:
     """Positions (T, P, 2) with a registered rigid motion (e.g. of the references) undone:
     translation and rotation, or the translation of the constellation's centroid only."""
@@ -301,6 +365,16 @@ def _positions(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
     ids = np.unique(fits["particle"].to_numpy())
     return track_array(fits["frame"].to_numpy(), fits["particle"].to_numpy(), fits["x_nm"].to_numpy(),
                        fits["y_nm"].to_numpy(), frame_index, ids)
+
+
+def _standard_errors(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
+    """(T, P, 2) nm: the fits' standard errors ``x_se_nm, y_se_nm`` laid out as :func:`_positions`
+    lays out the positions; NaN where a track is not found, or throughout if the fits lack them."""
+    ids = np.unique(fits["particle"].to_numpy())
+    if not {"x_se_nm", "y_se_nm"} <= set(fits.columns):
+        return np.full((len(frame_index), len(ids), 2), np.nan)
+    return track_array(fits["frame"].to_numpy(), fits["particle"].to_numpy(), fits["x_se_nm"].to_numpy(float),
+                       fits["y_se_nm"].to_numpy(float), frame_index, ids)
 
 
 def particle_weights(fits: pd.DataFrame, frame_index: np.ndarray, ids: np.ndarray,
@@ -435,6 +509,41 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio, stage)
 
 
+def _stage_covariance(correction: Correction, reference: pd.DataFrame, frame_index: np.ndarray,
+                      point: np.ndarray) -> np.ndarray:
+    """Covariance (T, 3, 3) of (x nm, y nm, theta rad) that removing the references' motion adds to
+    the device's ``point`` (T, 2) nm (in the corrected coordinates) and rotation.
+
+    The references' fit errs by a rigid motion (``d t``, ``d theta_ref``) and removing it moves
+    every device position by its inverse: with the translation only, the device point by
+    ``-d t`` (the references' centre's translation, to which their rotation contributes in a
+    frame missing a reference) and the rotation not at all; with the rotation too, the device
+    turns by ``-d theta_ref`` about the references' centre, so its point moves by the error of
+    the references' pose at that point, lever and all. The references' particles are not the
+    device's: the two fits' errors are independent and their covariances add.
+    """
+    stage = correction.stage
+    positions = _positions(reference, frame_index)
+    if correction.mode == "rigid":
+        theta = np.nan_to_num(stage.theta, nan=0.0)  # as remove_motion turns
+        c, s = np.cos(theta), np.sin(theta)
+        d = point - stage.reference_centroid
+        where = np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]]) \
+            + stage.reference_centroid + stage.translation  # the device point in the image
+    else:
+        where = stage.reference_centroid + stage.translation
+    covariance, rotated = _pose_covariance(positions, stage.used_weights, where, _standard_errors(reference, frame_index))
+    covariance[~rotated, 2, 2] = 0.0  # a frame whose rotation is not measured turns by none
+    if correction.mode != "rigid":
+        covariance[:, 2, :] = covariance[:, :, 2] = 0.0
+        return covariance
+    undo = np.zeros((len(theta), 3, 3))  # back to the corrected coordinates (the sign drops out)
+    undo[:, 0, 0] = undo[:, 1, 1] = c
+    undo[:, 0, 1], undo[:, 1, 0] = s, -s
+    undo[:, 2, 2] = 1.0
+    return undo @ covariance @ undo.transpose(0, 2, 1)
+
+
 def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str],
                  reference_correction: str = "auto", weighting: str = "inverse_variance"
                  ) -> tuple[pd.DataFrame, Correction]:
@@ -458,7 +567,12 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     -------
     poses : DataFrame
         :data:`POSE_COLUMNS`, one row per frame of ``frame_index``; ``theta_urad`` and
-        ``drift_theta_urad`` counter-clockwise as seen on screen (y down).
+        ``drift_theta_urad`` counter-clockwise as seen on screen (y down). ``x_se_nm, y_se_nm,
+        theta_se_urad`` are the pose's standard uncertainties, the fits' standard errors
+        (``x_se_nm, y_se_nm`` of the localizations) propagated to first order through the
+        weighted registration and the references' correction (see :func:`_pose_covariance`);
+        NaN where the fits carry none, and ``theta_se_urad`` NaN where the rotation is not
+        measured (one device particle).
     correction : Correction
 
     Raises
@@ -480,6 +594,10 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
                                                         weighted, messages)
     weights = particle_weights(device, frame_index, np.unique(device["particle"].to_numpy())) if weighted else None
     motion = register(positions, weights)
+    covariance, _ = _pose_covariance(positions, motion.used_weights, motion.centroid,
+                                     _standard_errors(device, frame_index))
+    if correction.stage is not None:
+        covariance = covariance + _stage_covariance(correction, reference, frame_index, motion.centroid)
     if n_device < 2:
         messages.append("one device particle: translation only, rotation is unavailable")
     # image coordinates have y down: atan2's sign there turns clockwise on screen
@@ -493,6 +611,9 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
         "drift_x_nm": correction.drift_xy_nm[:, 0],
         "drift_y_nm": correction.drift_xy_nm[:, 1],
         "drift_theta_urad": 0.0 - correction.drift_theta_rad * 1e6,
+        "x_se_nm": np.sqrt(covariance[:, 0, 0]),
+        "y_se_nm": np.sqrt(covariance[:, 1, 1]),
+        "theta_se_urad": np.sqrt(covariance[:, 2, 2]) * 1e6,
     })
     lost = int(poses["x_nm"].isna().sum())
     if lost:
