@@ -4,6 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from napari_mems_kin import analyze, simulate
 from napari_mems_kin.registration import device_poses, rigid_icp
 
 
@@ -148,3 +149,30 @@ def test_pose_standard_errors_are_nan_without_the_fits_errors_or_a_pose():
     bare, _ = device_poses(fits.drop(columns=["x_se_nm", "y_se_nm"]), np.arange(6), [])
     assert bare[list(POSE_SE.values())].isna().all().all()
     np.testing.assert_allclose(bare["x_nm"], poses["x_nm"])  # the poses themselves do not depend on it
+
+
+def _rest_pair_chi2(result) -> dict[str, float]:
+    """chi^2 / dof of the rest pairs' differences (x, y, theta) against ``se_a^2 + se_b^2``."""
+    poses = result.poses.set_index("frame")
+    rest = result.steps[result.steps["kind"] == "rest"]
+    a, b = poses.loc[rest["frame_a"]], poses.loc[rest["frame_b"]]
+    ratios = {}
+    for value, se in POSE_SE.items():
+        difference = b[value].to_numpy() - a[value].to_numpy()
+        variance = a[se].to_numpy() ** 2 + b[se].to_numpy() ** 2
+        assert np.isfinite(difference).all() and np.isfinite(variance).all()
+        ratios[value] = float(np.mean(difference**2 / variance))
+    return ratios
+
+
+def test_pose_standard_errors_match_the_rest_pairs_of_a_shot_noise_simulation():
+    # shot noise only: the rest pairs' differences are the poses' noise, nothing else. 6 frames
+    # per position give 1500 rest pairs, so chi^2 / dof is known to ~4.5 % (2 frames' 300 pairs
+    # would leave it 8 % noisy: a 10 % test would be a coin toss)
+    stack, truth = simulate("small", n_positions=300, frames_per_position=6, jitter_nm=0.0, device_rocking_urad=0.0,
+                            rotation_jitter_urad=0.0, seed=1)
+    result = analyze(stack, pixel_size_nm=truth.parameters.pixel_size_nm, frames_per_position=6,
+                     camera_gain_adu_per_photon=1.0, camera_offset_adu=0.0)
+    assert (result.steps["kind"] == "rest").sum() == 1500
+    for component, ratio in _rest_pair_chi2(result).items():
+        assert ratio == pytest.approx(1.0, abs=0.10), (component, ratio)
