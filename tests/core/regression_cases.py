@@ -5,7 +5,8 @@ A change that is not meant to change results must not change a single one.
 ``tests/core/test_regression.py`` checks the code against them to the fit's tolerance. Pinned
 first before the reorganisation of issue 10; pinned again by issue 11, whose defaults change the
 results on purpose (local threshold, ROIs to the limit, weighted registration, translation-only
-reference correction, angles counter-clockwise on screen).
+reference correction, angles counter-clockwise on screen). The poses then gained their standard
+errors (``x_se_nm, y_se_nm, theta_se_urad``): columns added, every other value as pinned.
 """
 
 from __future__ import annotations
