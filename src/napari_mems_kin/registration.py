@@ -264,7 +264,10 @@ def _pose_covariance(positions: np.ndarray, weights: np.ndarray, point: np.ndarr
         d point = sum_p (w_p / W) d o_p + d theta (-L_y, L_x)
 
     (a point of the body at ``L`` from the centre turns with the rotation). A frame with one
-    particle has no rotation of its own: its point moves with the particle only.
+    particle has no rotation of its own: its point moves with the particle only. Left out, as
+    common to many frames rather than scatter between them: the model's own noise (each
+    particle's position averaged over all frames) and, in a one-particle frame, the error of the
+    rotation carried over from the last frame that measured one.
 
     Parameters
     ----------
@@ -521,6 +524,16 @@ def _stage_covariance(correction: Correction, reference: pd.DataFrame, frame_ind
     turns by ``-d theta_ref`` about the references' centre, so its point moves by the error of
     the references' pose at that point, lever and all. The references' particles are not the
     device's: the two fits' errors are independent and their covariances add.
+
+    Parameters
+    ----------
+    correction : Correction
+        With its ``stage`` (the references' registration) and ``mode``.
+    reference : DataFrame
+        The references' usable fits, as :func:`correct_with_references` registered them.
+    frame_index : ndarray, (T,) int
+    point : ndarray, (T, 2)
+        The device's point (its plain centroid) in the corrected coordinates, nm.
     """
     stage = correction.stage
     positions = _positions(reference, frame_index)
