@@ -97,6 +97,9 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
     settings = {**parameters, "phase": phase}
+    measured = summarize(localizations, poses, steps, settings)
+    if "exceeds" in measured["rest_pair_consistency"]:
+        messages.append(measured["rest_pair_consistency"])
     return {
         "version": __version__,
         "input": source,
@@ -104,7 +107,7 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
         "parameters": jsonable(parameters),
         "pixel_size_nm": float(params.pixel_size_nm),
         "camera_calibrated": params.calibrated,
-        **summarize(localizations, poses, steps, settings),
+        **measured,
         "reference_correction": correction.mode,
         "reference_rotation_chi2_ratio": correction.rotation_chi2_ratio,
         "weighting": params.weighting,

@@ -112,10 +112,14 @@ def test_demo_runs_and_prints_side_by_side(tmp_path, capsys):
     code, stdout, stderr = run(["demo", "--out", tmp_path / "demo"], capsys)
     assert code == 0, stderr
     assert "true" in stdout and "recovered" in stdout
-    rows = {line.split()[0]: line.split()[1:] for line in stdout.splitlines() if len(line.split()) == 3}
-    for key, tolerance in [("step_mean_nm", 0.01), ("curvature_rad_per_mm", 0.05), ("displacement_uncertainty_nm", 0.1),
+    rows = {line.split()[0]: line.split()[1:] for line in stdout.splitlines() if len(line.split()) in (3, 4)}
+    for key, tolerance in [("step_mean_nm", 0.01), ("displacement_uncertainty_nm", 0.1),
                            ("localization_precision_nm", 0.05)]:
-        true, recovered = map(float, rows[key])
+        true, recovered = map(float, rows[key][:2])
         assert recovered == pytest.approx(true, rel=tolerance), key
+    # the curvature within its printed standard uncertainty's 95 % interval (its SE is ~15 %: a
+    # 60-position path is short, the device rocks)
+    true, recovered, u = map(float, rows["curvature_rad_per_mm"])
+    assert abs(recovered - true) <= 2 * u and u < 0.3 * abs(true)
     assert (tmp_path / "demo" / "stack.ome.tif").is_file()
     assert (tmp_path / "demo" / "analysis" / "summary.json").is_file()

@@ -176,3 +176,24 @@ def test_pose_standard_errors_match_the_rest_pairs_of_a_shot_noise_simulation():
     assert (result.steps["kind"] == "rest").sum() == 1500
     for component, ratio in _rest_pair_chi2(result).items():
         assert ratio == pytest.approx(1.0, abs=0.10), (component, ratio)
+    # the summary's chi^2 (frames about their position's weighted mean) says the same
+    summary = result.summary
+    for component, ratio in summary["rest_pair_chi2_ratio"].items():
+        assert ratio == pytest.approx(1.0, abs=0.10), (component, ratio)
+    assert summary["rest_pair_consistency"].startswith("consistent")
+    # and every measured uncertainty is its theoretical counterpart, in the same quantity
+    for measured, ratio in summary["measured_over_theory"].items():
+        assert ratio == pytest.approx(1.0, abs=0.10), (measured, ratio)
+
+
+def test_rest_pair_chi2_rises_with_stage_jitter_and_the_summary_says_so():
+    stack, truth = simulate("small", n_positions=100, frames_per_position=6, jitter_nm=0.89, device_rocking_urad=66.0,
+                            rotation_jitter_urad=0.0, seed=1)
+    result = analyze(stack, pixel_size_nm=truth.parameters.pixel_size_nm, frames_per_position=6,
+                     camera_gain_adu_per_photon=1.0, camera_offset_adu=0.0)
+    chi2 = result.summary["rest_pair_chi2_ratio"]
+    assert chi2["x"] > 5 and chi2["y"] > 5 and chi2["theta"] > 1.5
+    assert "exceeds the localization error" in result.summary["rest_pair_consistency"]
+    assert any("exceeds the localization error" in m for m in result.messages)
+    # the pooled SDs, not the fits' errors, are what the steps carry: measured above theory
+    assert result.summary["measured_over_theory"]["displacement_uncertainty_nm"] > 3
