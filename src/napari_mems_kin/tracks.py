@@ -143,42 +143,53 @@ def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3, m
     return np.array([order[label] for label in labels], np.int64)
 
 
-def _move_difference(positions: np.ndarray, a: int, b: int) -> float:
-    """How far apart tracks ``a`` and ``b`` moved over their common frames, nm: the change of the
-    vector between them from the first to the last tenth of those frames (medians)."""
+def _end_offsets(positions: np.ndarray, a: int, b: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The vector from track ``b`` to ``a`` (nm) in the first and in the last tenth of their
+    common frames (medians), or None without common frames."""
     offset = positions[:, a] - positions[:, b]
     offset = offset[np.isfinite(offset).all(axis=1)]
     if not len(offset):
-        return float("inf")
+        return None
     m = max(1, len(offset) // 10)
-    return float(np.hypot(*(np.median(offset[-m:], axis=0) - np.median(offset[:m], axis=0))))
+    return np.median(offset[:m], axis=0), np.median(offset[-m:], axis=0)
+
+
+def _turn(first: np.ndarray, last: np.ndarray) -> float:
+    """Angle (rad) from vector ``first`` to ``last``."""
+    return float(np.arctan2(first[0] * last[1] - first[1] * last[0], first @ last))
 
 
 def _split_by_motion(positions: np.ndarray, labels: np.ndarray, tolerance: float) -> np.ndarray:
     """Split groups whose members moved apart by more than 4 ``tolerance`` over their common
-    frames: pairs linked by a distance that barely changed (a device passing by a reference in a
-    short run) do not make one body of tracks that moved apart. Members are chained (single
-    linkage), so a body that turns, whose nearby members move alike, stays whole."""
+    frames, once the group's own turn is allowed for: pairs linked by a distance that barely
+    changed (a device passing by a reference in a short run) do not make one body of tracks
+    that moved apart, while a body that turns keeps every pair. A rigid body turns every vector
+    between its members by the same angle, so the group's turn is the median of its pairs'
+    turns from the first to the last tenth of their common frames, and each pair must end where
+    that turn takes it. Members are chained (single linkage)."""
     labels = np.asarray(labels).copy()
     next_label = labels.max() + 1 if len(labels) else 0
     for label in np.unique(labels):
-        members = np.flatnonzero(labels == label)
+        members = [int(m) for m in np.flatnonzero(labels == label)]
         if len(members) < 2:
             continue
-        parent = {int(m): int(m) for m in members}
+        ends = {(a, b): _end_offsets(positions, a, b) for a in members for b in members if a < b}
+        turns = [_turn(*pair) for pair in ends.values() if pair is not None and np.hypot(*pair[0]) > 0]
+        turn = float(np.median(turns)) if turns else 0.0
+        rotation = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+        parent = {m: m for m in members}
 
         def root(i: int) -> int:
             while parent[i] != i:
                 i = parent[i]
             return i
 
-        for a in members:
-            for b in members:
-                if a < b and _move_difference(positions, int(a), int(b)) < 4 * tolerance:
-                    parent[root(int(b))] = root(int(a))
+        for (a, b), pair in ends.items():
+            if pair is not None and np.hypot(*(pair[1] - rotation @ pair[0])) < 4 * tolerance:
+                parent[root(b)] = root(a)
         clusters = {}
         for m in members:
-            clusters.setdefault(root(int(m)), []).append(m)
+            clusters.setdefault(root(m), []).append(m)
         for extra in list(clusters.values())[1:]:
             labels[extra] = next_label
             next_label += 1

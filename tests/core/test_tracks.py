@@ -47,3 +47,16 @@ def test_partial_tracks_join_the_body_they_move_with_and_only_that():
     tracks = pd.DataFrame(rows, columns=["particle", "frame", "x_px", "y_px"])
     roles = assign_roles(tracks, n_frames, PIXEL_NM)
     assert (roles[:6] == "device").all() and roles[7] == "device" and roles[6] == "unassigned"
+
+
+def test_a_long_run_that_turns_stays_one_body():
+    """The paper's run: 500 positions along 23 um turning ~45 mrad. The vectors between particles
+    15 um apart turn by ~700 nm over the run, all by the same angle: one body, not ten."""
+    from napari_mems_kin.simulate import simulate_truth, simulation_parameters
+    from napari_mems_kin.tracks import assign_roles
+
+    truth = simulate_truth(simulation_parameters("paper", n_transients=0, seed=0))
+    particles = truth.particles
+    tracks = particles.assign(x_px=particles["x_nm"] / PIXEL_NM, y_px=particles["y_nm"] / PIXEL_NM)
+    roles = assign_roles(tracks[["particle", "frame", "x_px", "y_px"]], truth.parameters.n_frames, PIXEL_NM)
+    assert (roles == "device").sum() == truth.parameters.n_particles
