@@ -11,9 +11,11 @@ rocking as the paper preset has them) and runs ``analyze`` on it.
 
 Printed side by side, in one run: the coverage of the 95 % intervals of the mean step and of
 the curvature, the median reported SE against the true scatter of the estimates, and the
-rejection rate of ``compare`` on devices of equal mean; each for this code's estimates and for
+rejection rate of ``compare`` on devices of equal mean, and the coverage of the step SD's
+interval; each for this code's estimates and for
 the reference methods it replaced (linear regression of theta on path length over the frames,
-treating each as independent; no SE for the mean step, i.e. sd / sqrt(n); Welch's t-test).
+treating each as independent; no SE for the mean step, i.e. sd / sqrt(n); Welch's t-test;
+sd / sqrt(2 (n - 1)) for the SD).
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ from napari_mems_kin.steps import path_length_nm, steps_table  # noqa: E402
 from napari_mems_kin.uncertainty import compare_devices, summarize  # noqa: E402
 from test_uncertainty_coverage import (CURVATURE_RAD_PER_MM, MOTION, NO_FITS, SETTINGS,  # noqa: E402
                                        STEP_MEAN_NM, measured_poses)
+
+
+#: The simulated actuator's step SD (the presets' 10.6 nm).
+MOTION_SD_NM = 10.6
 
 
 def regression_curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
@@ -87,6 +93,11 @@ def report(results: list[dict]) -> None:
          np.median([s["curvature_se_rad_per_mm"] for s in summaries]) / kappa.std(ddof=1),
          np.median(old[:, 1]) / old[:, 0].std(ddof=1)),
     ]
+    sd = np.array([s["step_sd_nm"] for s in summaries])
+    rows.append(("step SD: coverage of 95 % interval",
+                 coverage(sd, [s["step_sd_se_nm"] for s in summaries], MOTION_SD_NM,
+                          [s["step_n_effective"] - 1 for s in summaries]),
+                 coverage(sd, sd / np.sqrt(2 * (np.array([s["n_steps"] for s in summaries]) - 1)), MOTION_SD_NM)))
     pairs = [(results[i]["steps"], results[i + 1]["steps"]) for i in range(0, len(results) - 1, 2)]
     compared = [compare_devices(a, b) for a, b in pairs]
     rows.append(("compare, equal means: rejection rate at 0.05",

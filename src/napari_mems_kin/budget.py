@@ -47,6 +47,9 @@ class Component:
         Degrees of freedom of ``u(x_i)`` (``inf`` when exactly known).
     note : str
         How it was evaluated.
+    required : bool
+        Whether the budget cannot be combined without it; False for a component whose share is
+        otherwise held by another (a noise that the step-to-step scatter also contains).
     """
 
     quantity: str
@@ -57,6 +60,7 @@ class Component:
     sensitivity_unit: str = "1"
     dof: float = math.inf
     note: str = ""
+    required: bool = True
 
     @property
     def contribution(self) -> float:
@@ -67,17 +71,18 @@ class Component:
 def _welch_satterthwaite(contributions: list[float], dofs: list[float]) -> float:
     """Effective degrees of freedom of the combination (``inf`` when every input is exact)."""
     combined4 = sum(c**2 for c in contributions) ** 2
+    if combined4 == 0 or any(math.isnan(nu) for c, nu in zip(contributions, dofs) if c > 0):
+        return math.nan  # a contribution whose reliability is unknown
     denominator = sum(c**4 / nu for c, nu in zip(contributions, dofs) if math.isfinite(nu) and nu > 0)
-    if combined4 == 0:
-        return math.nan
     return combined4 / denominator if denominator > 0 else math.inf
 
 
 def gum_budget(measurand: str, value: float, unit: str, components: list[Component]) -> dict:
     """The budget of one measurand as a JSON-ready dict.
 
-    Components whose standard uncertainty is not finite are listed and left out of the
-    combination (with a note); a budget with no usable component has NaN results.
+    A component whose standard uncertainty is not finite is listed with a note; if it is
+    ``required`` the combined uncertainty is NaN (a budget missing its main term must not look
+    complete), otherwise it is left out of the combination.
 
     Returns
     -------
@@ -88,9 +93,10 @@ def gum_budget(measurand: str, value: float, unit: str, components: list[Compone
         coverage_probability, expanded_uncertainty``.
     """
     usable = [c for c in components if math.isfinite(c.standard_uncertainty) and math.isfinite(c.sensitivity)]
+    complete = bool(usable) and all(c in usable or not c.required for c in components)
     contributions = [c.contribution for c in usable]
-    combined = math.sqrt(sum(x**2 for x in contributions)) if usable else math.nan
-    nu = _welch_satterthwaite(contributions, [c.dof for c in usable]) if usable else math.nan
+    combined = math.sqrt(sum(x**2 for x in contributions)) if complete else math.nan
+    nu = _welch_satterthwaite(contributions, [c.dof for c in usable]) if complete else math.nan
     if math.isnan(nu):
         k = math.nan
     else:

@@ -109,7 +109,9 @@ def long_run_variance(residuals: np.ndarray) -> tuple[float, float, int]:
     n = len(e)
     if n < 2:
         return float("nan"), float("nan"), 0
-    rho = _ar1(e) if n >= 4 else 0.0
+    if n < 4:  # too short to estimate an autocorrelation: the terms are taken as independent
+        return _autocovariance(e, 0), 0.0, 0
+    rho = _ar1(e)
     if not np.isfinite(rho):
         return 0.0, 0.0, 0
     rho = float(np.clip(rho + (1 + 3 * rho) / n, -MAX_AUTOCORRELATION, MAX_AUTOCORRELATION))  # Kendall's bias
@@ -134,6 +136,9 @@ def _estimate(value: float, residuals: np.ndarray, scale: float) -> SeriesEstima
         return SeriesEstimate(value, float("nan"), n, float("nan"), float("nan"), float("nan"), 0, float("nan"))
     omega, rho, bandwidth = long_run_variance(residuals)
     variance = float(np.dot(residuals, residuals) / (n - 1))
+    # never more independent information than terms: a negative autocorrelation estimated from
+    # a short series would otherwise shrink the SE below the independent one (and the dof past n)
+    omega = max(omega, variance)
     se = abs(scale) * math.sqrt(omega / n)
     naive = abs(scale) * math.sqrt(variance / n)
     n_effective = n * variance / omega if omega > 0 else float(n)
@@ -164,15 +169,26 @@ def ratio_estimate(numerator: np.ndarray, denominator: np.ndarray) -> SeriesEsti
 
 
 def sd_estimate(values: np.ndarray) -> SeriesEstimate:
-    """The sample standard deviation of a series and its HAC standard error (delta method:
-    ``se(s) = se(s^2) / (2 s)``, with ``se(s^2)`` from the series of squared deviations)."""
+    """The standard deviation of the process behind a series and its HAC standard error.
+
+    The squared deviations from the sample mean fall short of ``n sigma^2`` by ``n var(mean)``,
+    the long-run variance ``omega``: ``sigma^2 = (sum (x - mean)^2 + omega) / n``, which is the
+    sample variance (``ddof=1``) for independent terms and corrects the sample SD's downward bias
+    for persistent ones. Its standard error by the delta method, ``se(s) = se(s^2) / (2 s)``, with
+    ``se(s^2)`` from the HAC error of the series of squared deviations.
+    """
     x = np.asarray(values, np.float64)
     x = x[np.isfinite(x)]
     if len(x) < 3:
         return SeriesEstimate(float(x.std(ddof=1)) if len(x) == 2 else float("nan"), float("nan"), len(x),
                               float("nan"), float("nan"), float("nan"), 0, float("nan"))
     squares = (x - x.mean()) ** 2
-    variance = float(squares.sum() / (len(x) - 1))
+    # n var(mean), at least the independent terms' and at most a quarter of the sum (an effective
+    # sample of 4): in a short series the long-run variance is too noisy to correct by more
+    omega_mean, _, _ = long_run_variance(x - x.mean())
+    total = float(squares.sum())
+    correction = min(max(omega_mean, total / (len(x) - 1)), max(total / 4, total / (len(x) - 1)))
+    variance = (total + correction) / len(x)
     sd = math.sqrt(variance)
     if sd == 0:
         return SeriesEstimate(0.0, 0.0, len(x), float(len(x)), float(len(x) - 1), float("nan"), 0, 0.0)

@@ -216,7 +216,7 @@ def _particle_precisions(localizations: pd.DataFrame, poses: pd.DataFrame, role:
         c, s = np.cos(turn), np.sin(turn)
         xy = np.column_stack([c * relative[:, 0] - s * relative[:, 1], s * relative[:, 0] + c * relative[:, 1]])
     body = pd.DataFrame({"particle": fits["particle"].to_numpy(), "x_nm": xy[:, 0], "y_nm": xy[:, 1],
-                         "precision_nm": fits["precision_nm"].to_numpy()})
+                         "precision_nm": fits.get("precision_nm", pd.Series(np.nan, index=fits.index)).to_numpy()})
     grouped = body.groupby("particle")
     return pd.DataFrame({"sigma_nm": grouped["precision_nm"].median(), "x_nm": grouped["x_nm"].median(),
                          "y_nm": grouped["y_nm"].median()})
@@ -231,7 +231,7 @@ def _precision_limits(localizations: pd.DataFrame, poses: pd.DataFrame, settings
     weighted = settings.get("weighting", "none") == "inverse_variance"
     correction = settings.get("reference_correction_used", "none")
     device_fits = localizations[(localizations["role"] == "device") & (localizations["status"] == "converged")]
-    precisions = device_fits["precision_nm"].to_numpy(np.float64)
+    precisions = device_fits.get("precision_nm", pd.Series(np.nan, index=device_fits.index)).to_numpy(np.float64)
     loc_precision = float(np.median(precisions[np.isfinite(precisions)])) if np.isfinite(precisions).any() \
         else float("nan")  # none: an uncalibrated camera
     device = _particle_precisions(localizations, poses, "device")
@@ -404,6 +404,8 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
 def _split_type_a(total_se: float, noise_se: float) -> float:
     """The part of a Type A standard error beyond the measurement noise it holds:
     ``sqrt(max(total^2 - noise^2, 0))`` (the noise is listed as its own component)."""
+    if not np.isfinite(total_se):
+        return float("nan")
     if not np.isfinite(noise_se):
         return total_se
     return math.sqrt(max(total_se**2 - noise_se**2, 0.0))
@@ -437,8 +439,9 @@ def uncertainty_budget(summary: dict, steps: pd.DataFrame, settings: dict) -> di
     pixel_note = "pixel pitch's calibration (--pixel-size-uncertainty); scales every distance"
     mean_noise = step_noise / math.sqrt(n_steps) if n_steps else math.nan
     step_mean = gum_budget("mean step size", mean_nm, "nm", [
-        Component("rest-pair scatter", "A", mean_noise, "nm", dof=rest_dof,
-                  note=f"each step's measurement noise along the path, sqrt(2) sigma_along / sqrt({n_steps})"),
+        Component("rest-pair scatter", "A", mean_noise, "nm", dof=rest_dof, required=False,
+                  note=f"each step's measurement noise along the path, sqrt(2) sigma_along / sqrt({n_steps}); "
+                       "without rests it stays inside the step-to-step variability"),
         Component("step-to-step variability", "A", _split_type_a(mean_se, mean_noise), "nm", dof=mean_dof,
                   note="the actuator's scatter of step sizes beyond the noise: HAC standard error of the mean "
                        "less the noise's share"),
@@ -451,8 +454,9 @@ def uncertainty_budget(summary: dict, steps: pd.DataFrame, settings: dict) -> di
     rotation_noise = summary["rotation_uncertainty_urad"] * 1e-6 * math.sqrt(n_steps) / path_mm \
         if path_mm > 0 else math.nan
     curvature_budget = gum_budget("curvature", kappa, "rad/mm", [
-        Component("rest-pair scatter", "A", rotation_noise, "rad/mm", dof=rest_dof,
-                  note="each step's orientation noise, sqrt(2) sigma_theta sqrt(n) / path length"),
+        Component("rest-pair scatter", "A", rotation_noise, "rad/mm", dof=rest_dof, required=False,
+                  note="each step's orientation noise, sqrt(2) sigma_theta sqrt(n) / path length; without rests "
+                       "it stays inside the variability"),
         Component("orientation random walk and step variability", "A", _split_type_a(kappa_se, rotation_noise),
                   "rad/mm", dof=kappa_dof,
                   note="HAC standard error of sum(dtheta) / sum(distance) over the steps less the noise's share"),

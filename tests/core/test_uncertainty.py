@@ -9,7 +9,7 @@ import pytest
 from napari_mems_kin.budget import Component, gum_budget
 from napari_mems_kin.cli import main
 from napari_mems_kin.hac import mean_estimate, ratio_estimate
-from napari_mems_kin.uncertainty import compare_devices, uncertainty
+from napari_mems_kin.uncertainty import compare_devices, uncertainty, uncertainty_budget
 
 
 def test_paper_uncertainty_numbers():
@@ -83,3 +83,45 @@ def test_compare_reports_the_difference_its_uncertainty_and_welch_labelled():
     assert result["p_value"] < 1e-5 and result["welch_p_value"] < 1e-5
     assert "independent" in result["welch_assumes"] and "HAC" in result["method"]
     assert 100 < result["n_effective_a"] < 300
+
+
+def test_the_budgets_are_assembled_as_worked_by_hand():
+    """Four steps of 40, 50, 45, 45 nm (a path of 180 nm = 1.8e-4 mm), pixel 46.82 +- 0.2 nm.
+    Mean step 45 nm, HAC SE 2.0 nm (n_eff 4); one step's distance uncertainty 1.2 nm (100 rest
+    dof): the noise in the mean is 1.2 / sqrt(4) = 0.6 nm, the variability sqrt(2.0^2 - 0.6^2) =
+    1.9079 nm, the pixel's c = 45 / 46.82 = 0.96113, contribution 0.19223 nm; u_c =
+    sqrt(2.0^2 + 0.19223^2) = 2.0092 nm, nu_eff = 2.0092^4 / (0.6^4 / 100 + 1.9079^4 / 3) = 3.689.
+    Curvature -2.0 rad/mm, SE 0.5 (n_eff 3); rotation per step 20 urad: noise 20e-6 sqrt(4) /
+    1.8e-4 = 0.2222 rad/mm, variability 0.4479; pixel c = 2.0 / 46.82 = 0.042717 rad/mm per nm;
+    u_c = 0.50007. One step: sqrt(1.2^2 + 0.19223^2) = 1.2153 nm."""
+    steps = pd.DataFrame({"kind": ["rest", "step"] * 4, "distance_nm": [0.5, 40, 0.5, 50, 0.5, 45, 0.5, 45]})
+    summary = {"step_mean_nm": 45.0, "step_mean_se_nm": 2.0, "step_n_effective": 4.0, "rest_dof": 100,
+               "step_distance_uncertainty_nm": 1.2, "curvature_rad_per_mm": -2.0, "curvature_se_rad_per_mm": 0.5,
+               "curvature_n_effective": 3.0, "rotation_uncertainty_urad": 20.0}
+    budgets = uncertainty_budget(summary, steps, {"pixel_size_nm": 46.82, "pixel_size_uncertainty_nm": 0.2})
+    mean = budgets["step_mean"]
+    noise, variability, pixel = mean["components"]
+    assert noise["standard_uncertainty"] == pytest.approx(0.6) and noise["dof"] == 100
+    assert variability["standard_uncertainty"] == pytest.approx(1.90788, abs=1e-5) and variability["dof"] == 3
+    assert pixel["sensitivity_coefficient"] == pytest.approx(0.96113, abs=1e-5)
+    assert pixel["contribution"] == pytest.approx(0.19223, abs=1e-5)
+    assert mean["combined_standard_uncertainty"] == pytest.approx(2.00922, abs=1e-5)
+    assert mean["effective_dof"] == pytest.approx(3.689, abs=1e-3)
+    kappa = budgets["curvature"]
+    noise, variability, pixel = kappa["components"]
+    assert noise["standard_uncertainty"] == pytest.approx(0.22222, abs=1e-5)
+    assert variability["standard_uncertainty"] == pytest.approx(0.44790, abs=1e-5)
+    assert pixel["sensitivity_coefficient"] == pytest.approx(0.042717, abs=1e-6)
+    assert kappa["combined_standard_uncertainty"] == pytest.approx(0.50007, abs=1e-5)
+    assert budgets["step_distance"]["combined_standard_uncertainty"] == pytest.approx(1.21530, abs=1e-5)
+    # without the mean's own scatter (one step) there is no combined uncertainty to claim
+    lone = uncertainty_budget({**summary, "step_mean_se_nm": float("nan"), "step_n_effective": float("nan")},
+                              steps, {"pixel_size_nm": 46.82, "pixel_size_uncertainty_nm": 0.2})
+    assert math.isnan(lone["step_mean"]["combined_standard_uncertainty"])
+
+
+def test_hac_never_claims_more_independent_steps_than_it_has():
+    short = mean_estimate(np.array([47.0, 48.0, 50.0, 44.0]))
+    assert short.n_effective <= 4 and short.se >= short.naive_se
+    two = mean_estimate(np.array([46.0, 48.0]))
+    assert two.se == pytest.approx(two.naive_se)
