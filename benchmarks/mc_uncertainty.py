@@ -93,7 +93,7 @@ def report(results: list[dict]) -> None:
          np.median([s["curvature_se_rad_per_mm"] for s in summaries]) / kappa.std(ddof=1),
          np.median(old[:, 1]) / old[:, 0].std(ddof=1)),
     ]
-    sd = np.array([s["step_sd_nm"] for s in summaries])
+    sd = np.array([s["step_sd_corrected_nm"] for s in summaries])
     rows.append(("step SD: coverage of 95 % interval",
                  coverage(sd, [s["step_sd_se_nm"] for s in summaries], MOTION_SD_NM,
                           [s["step_n_effective"] - 1 for s in summaries]),

@@ -38,14 +38,20 @@ def uncertainty(sigma_x_nm: float, sigma_y_nm: float, orientation_sd_urad: float
 
 
 def _stats(values: np.ndarray, prefix: str) -> dict[str, float]:
-    """Mean, SD, min and max of ``values`` with the mean's and the SD's standard errors (HAC)."""
+    """Mean, SD, min and max of ``values`` with the mean's and the SD's standard errors (HAC).
+
+    ``_sd_nm`` is the sample SD (the histogram's, the paper's); ``_sd_corrected_nm`` corrects it
+    for the downward bias that autocorrelated steps give it (:func:`.hac.sd_estimate`), the
+    estimate of the actuator's SD that ``_sd_se_nm`` goes with.
+    """
     values = values[np.isfinite(values)]
     mean, sd = mean_estimate(values), sd_estimate(values)
     return {
         f"{prefix}_mean_nm": mean.value,
         f"{prefix}_mean_se_nm": mean.se,
-        f"{prefix}_sd_nm": sd.value,
+        f"{prefix}_sd_nm": float(values.std(ddof=1)) if len(values) > 1 else float("nan"),
         f"{prefix}_sd_se_nm": sd.se,
+        f"{prefix}_sd_corrected_nm": sd.value,
         f"{prefix}_min_nm": float(values.min()) if len(values) else float("nan"),
         f"{prefix}_max_nm": float(values.max()) if len(values) else float("nan"),
         f"{prefix}_n_effective": mean.n_effective,
