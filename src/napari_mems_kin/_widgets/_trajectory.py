@@ -48,7 +48,7 @@ def summary_text(summary: dict) -> str:
         other = summary.get(partner, float("nan")) if partner else float("nan")
         if partner and partner.endswith(("_se_nm", "_se_urad", "_se_rad_per_mm", "uncertainty_nm")):
             lines.append(f"{label}: {value:.4g} ± {other:.2g} {unit}")
-        elif partner:
+        elif partner and other == other:
             lines.append(f"{label}: {value:.4g} ({other:.3g}) {unit}")
         else:
             lines.append(f"{label}: {value:.4g} {unit}")
@@ -91,7 +91,8 @@ class TrajectoryWidget(QWidget):
         self.budget.setHorizontalHeaderLabels(BUDGET_COLUMNS)
         self.budget.setEditTriggers(QAbstractItemView.NoEditTriggers)
         self.budget.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeToContents)
-        self.budget.setMaximumHeight(220)
+        self.budget.setMinimumHeight(160)
+        self.budget.setMaximumHeight(260)
         self.budget.setToolTip("uncertainty budget (GUM): u standard uncertainty, sensitivity coefficient, "
                                "contribution |c| u, degrees of freedom; the combined row gives u_c and U (95 %)")
         self.controls = Container(widgets=[self.parameters.container, self.run_button,
