@@ -1,8 +1,10 @@
 """``analyze`` on many stacks as dask tasks: a local cluster, or an existing scheduler.
 
-Each stack gets a sub-folder with the files of ``analyze``; ``batch_summary.csv`` has one row
-per stack (its summary's scalar keys, a ``status`` of ``done``, ``skipped`` or ``failed``, and
-the ``error`` of a failed one). A stack whose sub-folder already holds a summary of the same
+Each stack gets a sub-folder with the files of ``analyze``, named after the stack's file name,
+sanitized and made unique (``stack``, ``stack-2``, ...); ``batch_summary.csv`` has one row per
+stack (its ``subfolder``, its summary's scalar keys, a ``status`` of ``done``, ``skipped`` or
+``failed``, and the ``error`` of a failed one; text cells that a spreadsheet would read as a
+formula are prefixed with ``'``). A stack whose sub-folder already holds a summary of the same
 input (SHA-256) analysed with the same request is skipped. A stack that fails is reported in the
 table while the others complete.
 """
@@ -11,7 +13,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
+import unicodedata
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,7 +24,7 @@ import pandas as pd
 
 from . import __version__
 from .errors import InputError
-from .io import atomic_write_text, check_output_folder
+from .io import atomic_write_text, check_output_folder, output_lock
 
 __all__ = ["BATCH_SUMMARY", "batch", "request_sha256"]
 
@@ -34,15 +38,61 @@ def request_sha256(options: dict, pixel_size_nm: float | None) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+#: Characters a spreadsheet reads as the start of a formula.
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def _stem(path: Path) -> str:
+    return re.sub(r"(\.ome)?\.tiff?$", "", path.name, flags=re.IGNORECASE)
+
+
+def _safe_name(path: Path) -> str:
+    """A sub-folder name from a stack's file name: the TIFF suffixes dropped, no path separators,
+    control characters or undecodable bytes, no leading dots, dashes or spaces; ``stack`` if
+    nothing is left."""
+    name = os.fsencode(_stem(path)).decode("utf-8", "replace")
+    name = "".join(c for c in name if unicodedata.category(c)[0] != "C")  # control, format, surrogate
+    name = re.sub(r"[/\\:\ufffd]", "_", name)
+    name = name.lstrip(" .-").rstrip(" .")[:100].rstrip(" .")
+    return name or "stack"
+
+
 def _folder_names(stacks: Sequence[Path]) -> list[str]:
-    """One sub-folder name per stack: its name without the TIFF suffixes, made unique."""
-    names, seen = [], {}
-    for path in stacks:
-        stem = re.sub(r"(\.ome)?\.tiff?$", "", path.name, flags=re.IGNORECASE) or "stack"
-        count = seen.get(stem, 0)
-        seen[stem] = count + 1
-        names.append(stem if count == 0 else f"{stem}-{count + 1}")
+    """One sub-folder name per stack, sanitized (:func:`_safe_name`) and unique.
+
+    A name that several stacks share is kept by the first of them whose file name gave it
+    unchanged, in the order of their resolved paths; the others get ``NAME-2``, ``NAME-3``, ... skipping every name another stack has as its
+    own (and ``batch_summary.csv``), compared without case. The same stacks get the same
+    sub-folders in every run, so current results are found and skipped.
+    """
+    reserved = BATCH_SUMMARY.casefold()
+    bases = [f"{b}_" if b.casefold() == reserved else b for b in map(_safe_name, stacks)]
+    taken = {base.casefold() for base in bases} | {BATCH_SUMMARY.casefold()}
+    names: list[str | None] = [None] * len(stacks)
+    groups: dict[str, list[int]] = {}
+    for index, base in enumerate(bases):
+        groups.setdefault(base.casefold(), []).append(index)
+    for members in groups.values():
+        members.sort(key=lambda i: (_stem(stacks[i]) != bases[i], os.path.realpath(stacks[i]), i))
+        first, *others = members
+        names[first] = bases[first]
+        for index in others:
+            count = 2
+            while f"{bases[index]}-{count}".casefold() in taken:
+                count += 1
+            names[index] = f"{bases[index]}-{count}"
+            taken.add(names[index].casefold())
     return names
+
+
+def _escape_formulas(table: pd.DataFrame) -> pd.DataFrame:
+    """Text cells that a spreadsheet would run as a formula, prefixed with a single quote."""
+    table = table.copy()
+    for column in table.columns:
+        if table[column].dtype == object:
+            table[column] = [f"'{v}" if isinstance(v, str) and v.startswith(_FORMULA_START) else v
+                             for v in table[column]]
+    return table
 
 
 def _current(folder: Path, input_sha256: str, request: str) -> dict | None:
@@ -80,7 +130,7 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
         current = _current(out, input_sha256, request)
         if current is not None and not force:
             return {**_scalars(current), **row, "status": "skipped"}
-        check_output_folder(out, RESULT_FILES, force)  # results of other parameters are replaced only with --force
+        check_output_folder(out, RESULT_FILES, force, inputs=[stack_path])  # others replaced only with --force
         stack, metadata_pixel_nm = open_stack(stack_path)
         pixel = pixel_size_for(stack_path, pixel_size_nm, metadata_pixel_nm)
         result = analyze(stack, pixel_size_nm=pixel, source=stack_path, source_sha256=input_sha256, **options)
@@ -142,15 +192,20 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
         The rows of ``batch_summary.csv``, in the order of ``stacks``.
     """
     paths = _checked_stacks(stacks, workers, pixel_size_nm, options)
-    out = check_output_folder(out, (), force)
-    out.mkdir(parents=True, exist_ok=True)
-    folders = [out / name for name in _folder_names(paths)]
-    with _dask_client(scheduler, workers) as client:
-        rows = _run_tasks(client, paths, folders, options, pixel_size_nm, force, progress)
-    table = pd.DataFrame(rows)
-    front = ["input", "folder", "status", "error"]
-    table = table[front + [c for c in table.columns if c not in front]]
-    atomic_write_text(out / BATCH_SUMMARY, table.to_csv(index=False))
+    out = check_output_folder(out, (), force, inputs=paths, may_hold_inputs=True)
+    if any(os.path.realpath(p) == str(out / BATCH_SUMMARY) for p in paths):
+        raise InputError(f"{out / BATCH_SUMMARY} is one of the stacks; give another --out")
+    names = _folder_names(paths)
+    folders = [out / name for name in names]
+    with output_lock(out):  # one batch at a time on this folder
+        out.mkdir(parents=True, exist_ok=True)
+        with _dask_client(scheduler, workers) as client:
+            rows = _run_tasks(client, paths, folders, options, pixel_size_nm, force, progress)
+        table = pd.DataFrame(rows)
+        table.insert(2, "subfolder", names)
+        front = ["input", "folder", "subfolder", "status", "error"]
+        table = table[front + [c for c in table.columns if c not in front]]
+        atomic_write_text(out / BATCH_SUMMARY, _escape_formulas(table).to_csv(index=False))
     return table
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import InputError
-from .io import check_output_folder, pixel_size_for
+from .io import check_output_folder, output_lock, output_path, pixel_size_for
 from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
 
 EXIT_USAGE = 2
@@ -27,6 +27,13 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse's API
         raise InputError(f"{message} (see '{self.prog} --help')")
+
+
+def _out_argument(text: str) -> Path:
+    """An argparse ``type`` for ``--out``: refuses an empty path (``Path("")`` would be ``.``)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("--out is empty; give the path to write to")
+    return Path(text)
 
 
 def _parse_value(text: str):
@@ -64,9 +71,14 @@ def _simulation_overrides(args: argparse.Namespace) -> dict:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .simulate import simulate_truth, simulation_parameters, stack_shape, write_simulation
 
+    from .simulate import SIMULATION_FILES
+
     params = simulation_parameters(args.preset, **_simulation_overrides(args))
-    truth = simulate_truth(params)
-    out = write_simulation(truth, args.out, force=args.force)
+    out = check_output_folder(args.out, SIMULATION_FILES, args.force)
+    with output_lock(out):  # a concurrent run on the same --out is refused now, not after the work
+        check_output_folder(out, SIMULATION_FILES, args.force)
+        truth = simulate_truth(params)
+        write_simulation(truth, out, force=args.force)
     shape = "x".join(str(v) for v in stack_shape(truth))
     print(
         f"wrote {out / 'stack.ome.tif'} ({shape}, pixel {params.pixel_size_nm:g} nm) and the truth "
@@ -157,7 +169,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     from .io import atomic_write_text, open_stack
     from .localize import localize
 
-    out = Path(args.out)
+    out = output_path(args.out, inputs=[args.stack], kind="file")
     if out.exists() and not args.force:
         raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
     if out.is_dir():
@@ -184,14 +196,16 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from .pipeline import analyze
     from .results import RESULT_FILES, file_sha256
 
-    out = check_output_folder(args.out, RESULT_FILES, args.force)  # before the work, not after
+    out = check_output_folder(args.out, RESULT_FILES, args.force, inputs=[args.stack])  # before the work
     _parameters(args, GROUPS)  # bad values are refused before the stack is opened
-    stack, metadata_pixel_nm = open_stack(args.stack)
-    params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
-    result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source=str(args.stack),
-                     source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
-                     **_options(params, GROUPS))
-    result.save(out, force=args.force, figures=not args.no_figures)
+    with output_lock(out):  # held to the end: a second run on this --out is refused at once
+        check_output_folder(out, RESULT_FILES, args.force)  # under the lock: check and write do not race
+        stack, metadata_pixel_nm = open_stack(args.stack)
+        params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
+        result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source=str(args.stack),
+                         source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
+                         **_options(params, GROUPS))
+        result.save(out, force=args.force, figures=not args.no_figures)
     summary = result.summary
     for message in result.messages:
         print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {message}", file=sys.stderr)
@@ -262,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--preset", choices=["paper", "small"], default="paper")
     sim.add_argument("--positions", type=int, help="actuator positions (frames = positions x frames per position)")
     sim.add_argument("--seed", type=int)
-    sim.add_argument("--out", required=True, type=Path, metavar="DIR")
+    sim.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
     sim.add_argument("--particles", type=int, help="device particles, eta")
     sim.add_argument("--references", type=int, help="stationary reference particles")
     sim.add_argument("--photons", type=float, help="detected photons per particle per frame, N")
@@ -279,21 +293,21 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(run=_cmd_simulate)
 
     demo = commands.add_parser("demo", help="simulate a small paper-like experiment and report it")
-    demo.add_argument("--out", type=Path, metavar="DIR", default=None,
+    demo.add_argument("--out", type=_out_argument, metavar="DIR", default=None,
                       help="keep the simulated files and results here (default: a temporary folder)")
     demo.add_argument("--force", action="store_true", help="replace earlier results in DIR")
     demo.set_defaults(run=_cmd_demo)
 
     loc = commands.add_parser("localize", help="Steps 1-3 of the method on every frame: the localization table")
     loc.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
-    loc.add_argument("--out", required=True, type=Path, metavar="FILE.csv")
+    loc.add_argument("--out", required=True, type=_out_argument, metavar="FILE.csv")
     _add_parameter_flags(loc, LOCALIZE_GROUPS)
     loc.add_argument("--force", action="store_true", help="replace FILE.csv if it exists")
     loc.set_defaults(run=_cmd_localize)
 
     ana = commands.add_parser("analyze", help="the whole measurement: localize, register, steps, uncertainties")
     ana.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
-    ana.add_argument("--out", required=True, type=Path, metavar="DIR")
+    ana.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
     _add_parameter_flags(ana, GROUPS)
     ana.add_argument("--no-figures", action="store_true", help="skip the figures")
     ana.add_argument("--force", action="store_true", help="write into a folder that already holds results")
@@ -307,7 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bat = commands.add_parser("batch", help="analyze many stacks on a dask cluster, one sub-folder each")
     bat.add_argument("stacks", nargs="+", type=Path, metavar="STACK")
-    bat.add_argument("--out", required=True, type=Path, metavar="DIR")
+    bat.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
     bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786")
     bat.add_argument("--workers", type=int, default=2, metavar="N", help="local cluster processes (default 2)")
     _add_parameter_flags(bat, GROUPS)

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
-from .io import atomic_write_text, check_output_folder
+from .io import atomic_write_text, check_output_folder, folder_transaction, output_lock
 from .localize import LOCALIZATION_COLUMNS
 from .parameters import Parameters, jsonable
 from .uncertainty import summarize
@@ -57,23 +57,30 @@ class Result:
     parameters: Parameters | None = None
 
     def save(self, folder: str | Path, force: bool = False, figures: bool = True) -> Path:
-        """Write the tables, ``summary.json`` and the figures into ``folder``.
+        """Write the tables, ``summary.json`` and the figures into ``folder``, as one transaction.
+
+        The set is written into a fresh temporary sibling folder and swapped in whole
+        (:func:`~napari_mems_kin.io.folder_transaction`): an interrupted save leaves the earlier
+        set, a finished one the new set, never a mix. Other files in ``folder`` are kept.
 
         Raises
         ------
         InputError
-            If ``folder`` already holds results and ``force`` is false, or is a file.
+            If ``folder`` already holds results and ``force`` is false, is a file, or another run
+            is writing it.
         """
         out = check_output_folder(folder, RESULT_FILES, force)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "localizations.csv", self.localizations.to_csv(index=False))
-        atomic_write_text(out / "poses.csv", self.poses.to_csv(index=False))
-        atomic_write_text(out / "steps.csv", self.steps.to_csv(index=False))
-        atomic_write_text(out / "summary.json", json.dumps(jsonable(self.summary), indent=2) + "\n")
-        if figures:
-            from .figures import save_figures
+        with output_lock(out):
+            check_output_folder(out, RESULT_FILES, force)  # again, under the lock: no race
+            with folder_transaction(out, (*RESULT_FILES, "figures")) as tmp:
+                atomic_write_text(tmp / "localizations.csv", self.localizations.to_csv(index=False))
+                atomic_write_text(tmp / "poses.csv", self.poses.to_csv(index=False))
+                atomic_write_text(tmp / "steps.csv", self.steps.to_csv(index=False))
+                atomic_write_text(tmp / "summary.json", json.dumps(jsonable(self.summary), indent=2) + "\n")
+                if figures:
+                    from .figures import save_figures
 
-            save_figures(self, out / "figures")
+                    save_figures(self, tmp / "figures")
         return out
 
 

@@ -68,7 +68,7 @@ import pandas as pd
 from scipy.special import erf
 
 from .errors import InputError
-from .io import atomic_write_text, check_output_folder, write_ome_tiff
+from .io import atomic_write_text, check_output_folder, folder_transaction, output_lock, write_ome_tiff
 
 __all__ = [
     "PRESETS",
@@ -1101,15 +1101,19 @@ def write_simulation(truth: SimulationTruth, out_dir: str | os.PathLike, force: 
     Raises
     ------
     InputError
-        If ``out_dir`` already holds any of these files and ``force`` is false.
+        If ``out_dir`` already holds any of these files and ``force`` is false, or another run
+        is writing it. The files are written as one transaction (see ``Result.save``).
     """
     out = check_output_folder(out_dir, SIMULATION_FILES, force)
-    out.mkdir(parents=True, exist_ok=True)
-    p = truth.parameters
-    write_ome_tiff(out / "stack.ome.tif", render_frames(truth), stack_shape(truth), stack_dtype(p), p.pixel_size_nm)
-    for stem, table in truth.tables().items():
-        atomic_write_text(out / f"{stem}.csv", table.to_csv(index=False))
-    meta = {"parameters": p.to_dict(), "field_shape_px": list(truth.field_shape_px),
-            "n_frames": p.n_frames, "pixel_size_nm": p.pixel_size_nm}
-    atomic_write_text(out / "truth_parameters.json", json.dumps(meta, indent=2))
+    with output_lock(out):
+        check_output_folder(out, SIMULATION_FILES, force)  # again, under the lock: no race
+        p = truth.parameters
+        with folder_transaction(out, SIMULATION_FILES) as tmp:  # the stack and its truth swapped in together
+            write_ome_tiff(tmp / "stack.ome.tif", render_frames(truth), stack_shape(truth), stack_dtype(p),
+                           p.pixel_size_nm)
+            for stem, table in truth.tables().items():
+                atomic_write_text(tmp / f"{stem}.csv", table.to_csv(index=False))
+            meta = {"parameters": p.to_dict(), "field_shape_px": list(truth.field_shape_px),
+                    "n_frames": p.n_frames, "pixel_size_nm": p.pixel_size_nm}
+            atomic_write_text(tmp / "truth_parameters.json", json.dumps(meta, indent=2))
     return out
