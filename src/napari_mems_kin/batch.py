@@ -89,7 +89,7 @@ def _escape_formulas(table: pd.DataFrame) -> pd.DataFrame:
     """Text cells that a spreadsheet would run as a formula, prefixed with a single quote."""
     table = table.copy()
     for column in table.columns:
-        if table[column].dtype == object:
+        if not pd.api.types.is_numeric_dtype(table[column]):  # object or pandas' str dtype
             table[column] = [f"'{v}" if isinstance(v, str) and v.startswith(_FORMULA_START) else v
                              for v in table[column]]
     return table

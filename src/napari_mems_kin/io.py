@@ -126,7 +126,8 @@ def write_ome_tiff(
 # caught between the two renames is put back, files carried over are put back, the rest deleted.
 #
 # Test-only hook: with the environment variable NAPARI_MEMS_KIN_TEST_PAUSE set to
-# ``after-first-file``, ``before-swap`` or ``after-swap``, the writer prints
+# ``after-first-file``, ``before-swap``, ``after-carry`` (other files moved into the new set) or
+# ``after-swap``, the writer prints
 # ``test-pause: <moment> <pid>`` on stderr at that moment and sleeps for a minute, so a test can
 # interrupt it there (SIGINT, SIGKILL). Never set it outside the test suite.
 
@@ -505,6 +506,7 @@ def folder_transaction(folder: str | os.PathLike, ours: Sequence[str]) -> Iterat
             for entry in os.scandir(out):  # carried over: what is not ours stays with the folder
                 if entry.name not in ours and entry.name != _OURS_MARKER and not os.path.lexists(tmp / entry.name):
                     os.rename(entry.path, tmp / entry.name)
+            _test_pause("after-carry")
             if _exchange(tmp, out):
                 old, tmp = tmp, None  # the old set now sits under the temporary name
             else:
