@@ -116,7 +116,10 @@ def write_ome_tiff(
 # that call is missing (other systems, file systems without it) with two renames, and between
 # them, for the time of one rename, the folder's name is absent (still never a mix). The old set
 # is then deleted. Files in the folder that are not ours (not among the result's names) are
-# carried over into the new set, never deleted.
+# carried over into the new set, never deleted: they are moved just before the swap, so for that
+# moment they are in the new set only (a run killed there has them put back by the next run).
+# Refusing such folders instead would break ``demo``, whose ``analysis/`` lives in the
+# simulation's folder, and users who keep notes beside their results.
 #
 # A lock file beside the folder (``.NAME.lock``, created with O_CREAT|O_EXCL and holding the
 # pid, kept under ``flock`` while the run lasts) decides between concurrent runs: the second is
@@ -127,8 +130,7 @@ def write_ome_tiff(
 #
 # Test-only hook: with the environment variable NAPARI_MEMS_KIN_TEST_PAUSE set to
 # ``after-first-file``, ``before-swap``, ``after-carry`` (other files moved into the new set) or
-# ``after-swap``, the writer prints
-# ``test-pause: <moment> <pid>`` on stderr at that moment and sleeps for a minute, so a test can
+# ``after-swap``, the writer prints ``test-pause: <moment> <pid>`` on stderr at that moment and sleeps for a minute, so a test can
 # interrupt it there (SIGINT, SIGKILL). Never set it outside the test suite.
 
 TEST_PAUSE_VARIABLE = "NAPARI_MEMS_KIN_TEST_PAUSE"
@@ -157,6 +159,9 @@ _UMASK = _umask()
 
 
 def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (on Windows, where ``os.kill`` would end it, assumed so)."""
+    if os.name == "nt":
+        return True
     if pid <= 0:
         return False
     try:
@@ -281,6 +286,8 @@ def check_output_folder(folder: str | os.PathLike, names: Sequence[str], force: 
     return out
 
 
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
 # Locks held by this process: (lock path, thread) -> [fd, depth]. A thread may nest holds.
 _held: dict[tuple[str, int], list[int]] = {}
 
@@ -291,7 +298,7 @@ def _lock_path(folder: Path) -> Path:
 
 def _read_pid(path: Path) -> int | None:
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+        fd = os.open(path, os.O_RDONLY | _NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
     except OSError:
         return None
     try:
@@ -302,15 +309,21 @@ def _read_pid(path: Path) -> int | None:
 
 
 def _acquire(lock: Path, folder: Path) -> int:
-    """The fd of ``lock``, created or taken over from a dead run and held under flock."""
-    import fcntl
+    """The fd of ``lock``, created or taken over from a dead run and held under flock.
 
+    Without ``fcntl`` (Windows) the exclusive create alone decides; a lock whose pid is gone is
+    then removed before trying again.
+    """
+    try:
+        import fcntl
+    except ImportError:
+        fcntl = None
     for _ in range(20):
         try:
-            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_EXCL | _NOFOLLOW, 0o644)
         except FileExistsError:
             try:
-                fd = os.open(lock, os.O_RDWR | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+                fd = os.open(lock, os.O_RDWR | _NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
             except FileNotFoundError:
                 continue  # released meanwhile
             except OSError:
@@ -318,6 +331,19 @@ def _acquire(lock: Path, folder: Path) -> int:
             if not stat.S_ISREG(os.fstat(fd).st_mode):
                 os.close(fd)
                 raise InputError(f"{lock} is not a lock file of napari-mems-kin; remove it and run again")
+        else:
+            if fcntl is None:
+                os.write(fd, f"{os.getpid()}\n".encode())
+                return fd
+        if fcntl is None:
+            os.close(fd)
+            pid = _read_pid(lock)
+            if pid is not None and not _pid_alive(pid):
+                os.unlink(lock)
+                continue
+            who = f"pid {pid}" if pid is not None else "another process"
+            raise InputError(f"another run ({who}) is writing {folder}; wait for it to end, or remove {lock} if it "
+                             "has gone")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -370,11 +396,14 @@ def output_lock(folder: str | os.PathLike) -> Iterator[Path]:
         yield out
     finally:
         del _held[key]
+        if os.name == "nt":  # an open file cannot be removed there
+            os.close(fd)
         try:
-            os.unlink(lock)
+            os.unlink(lock)  # still under flock: a run that opened it meanwhile sees it gone and retries
         except OSError:
             pass
-        os.close(fd)
+        if os.name != "nt":
+            os.close(fd)
 
 
 def _leftovers(folder: Path) -> tuple[list[Path], list[Path]]:
@@ -511,6 +540,8 @@ def folder_transaction(folder: str | os.PathLike, ours: Sequence[str]) -> Iterat
                 old, tmp = tmp, None  # the old set now sits under the temporary name
             else:
                 reserved = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.old.", dir=out.parent))
+                if os.name == "nt":  # Windows renames onto no existing folder
+                    os.rmdir(reserved)
                 os.rename(out, reserved)  # onto the empty folder mkdtemp reserved
                 old = reserved
                 os.rename(tmp, out)
