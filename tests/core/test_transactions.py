@@ -367,3 +367,52 @@ def test_outputs_never_an_input_a_special_file_or_empty(tmp_path, stacks, case):
     code, _, err = cli(args, cwd=tmp_path)
     one_line_refusal(code, err)
     assert hashes(tmp_path) == before
+
+
+# --- the pieces, in process ----------------------------------------------------------------------
+
+def test_sub_folder_names_are_safe_unique_and_independent_of_the_order():
+    from napari_mems_kin.batch import _escape_formulas, _folder_names
+
+    stacks = [Path(p) for p in ["x/stack.tif", "y/stack.tif", "stack-2.tif", "...tif", "-x.tif", "=cmd.tif",
+                                "a/b\x01\x1bc.ome.tiff", "batch_summary.csv.tif", "z/STACK.TIF", " .-.tif"]]
+    names = _folder_names(stacks)
+    assert len({n.casefold() for n in names}) == len(names)
+    assert all(n and "/" not in n and not n.startswith((".", "-", " ")) and n.isprintable() for n in names)
+    assert names[6] == "bc" and names[7] == "batch_summary.csv_"
+    by_path = dict(zip(stacks, names))
+    assert dict(zip(stacks[::-1], _folder_names(stacks[::-1]))) == by_path
+    table = pd.DataFrame({"input": ["=1+1", "+a", "-b", "@c", "\tt", "\rr", "ok"], "n": [-1, 2, 3, 4, 5, 6, 7]})
+    escaped = _escape_formulas(table)
+    assert list(escaped["input"]) == ["'=1+1", "'+a", "'-b", "'@c", "'\tt", "'\rr", "ok"]
+    assert list(escaped["n"]) == list(table["n"])
+
+
+def test_a_lock_no_run_holds_is_taken_over_and_a_planted_one_refused(tmp_path):
+    out = tmp_path / "res"
+    (tmp_path / ".res.lock").write_text(f"{os.getpid()}\n")  # a pid alive, but nothing holds the lock
+    with io.output_lock(out):
+        assert (tmp_path / ".res.lock").read_text() == f"{os.getpid()}\n"
+        with io.output_lock(out):  # the same thread may nest
+            pass
+    assert not (tmp_path / ".res.lock").exists()
+    os.mkfifo(tmp_path / ".res.lock")
+    with pytest.raises(napari_mems_kin.InputError, match="not a lock file"):
+        with io.output_lock(out):
+            pass
+
+
+def test_cleanup_touches_only_this_folders_leftovers_of_dead_runs(tmp_path):
+    pid = dead_pid()
+    keep = [tmp_path / f".res.2.{pid}.new.abcd1234",  # another folder's (res.2)
+            tmp_path / f".res.{os.getpid()}.new.abcd1234",  # a live run's
+            tmp_path / ".res.new.abcd1234"]  # not ours at all
+    for path in keep:
+        path.mkdir()
+    (tmp_path / f".res.{pid}.new.efgh5678").mkdir()
+    (tmp_path / "res.csv").write_text("x\n")
+    (tmp_path / f".res.csv.{pid}.abcd1234.partial").write_text("half\n")
+    with io.output_lock(tmp_path / "res"):
+        pass
+    io.atomic_write_text(tmp_path / "res.csv", "y\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([*(p.name for p in keep), "res.csv"])
