@@ -61,9 +61,10 @@ def _folder_names(stacks: Sequence[Path]) -> list[str]:
     """One sub-folder name per stack, sanitized (:func:`_safe_name`) and unique.
 
     A name that several stacks share is kept by the first of them whose file name gave it
-    unchanged, in the order of their resolved paths; the others get ``NAME-2``, ``NAME-3``, ... skipping every name another stack has as its
-    own (and ``batch_summary.csv``), compared without case. The same stacks get the same
-    sub-folders in every run, so current results are found and skipped.
+    unchanged, in the order of their resolved paths; the others get ``NAME-2``, ``NAME-3``, ...,
+    skipping every name another stack has as its own (and ``batch_summary.csv``), compared
+    without case. The same stacks get the same sub-folders in every run, so current results are
+    found and skipped.
     """
     reserved = BATCH_SUMMARY.casefold()
     bases = [f"{b}_" if b.casefold() == reserved else b for b in map(_safe_name, stacks)]
