@@ -50,7 +50,9 @@ class Spec:
     kind : str
         ``float``, ``int``, ``bool``, ``choice``, ``frames`` (a ``FIRST:LAST`` range), ``phase``
         (``auto`` or a frame index), ``region`` (a rectangle ``X0,Y0,X1,Y1`` or a polygon),
-        ``regions`` (several) or ``fits`` (fits identified by frame and ROI).
+        ``regions`` (several) or ``fits`` (fits identified by frame and ROI); the simulator's
+        parameters also use ``pair`` (two numbers), ``shape`` (two whole numbers) and
+        ``indices`` (a list of whole numbers), each element in the range.
     group : str
         One of :data:`GROUPS`.
     help : str
@@ -95,8 +97,8 @@ class Spec:
         unit = f" {self.unit}" if self.unit else ""
         if self.low is None and self.high is None:
             return f"any finite value{unit}" if self.kind == "float" else ""
-        low = "" if self.low is None else f"{self.low:g} {'<' if self.low_open else '<='} "
-        high = "" if self.high is None else f" {'<' if self.high_open else '<='} {self.high:g}"
+        low = "" if self.low is None else f"{_shown(self.low)} {'<' if self.low_open else '<='} "
+        high = "" if self.high is None else f" {'<' if self.high_open else '<='} {_shown(self.high)}"
         return f"{low}value{high}{unit}"
 
     def expected(self) -> str:
@@ -108,6 +110,8 @@ class Spec:
             "region": "a rectangle X0,Y0,X1,Y1 in pixels of the first frame, or a polygon [[x, y], ...]",
             "regions": "a list of rectangles [X0, Y0, X1, Y1] or polygons [[x, y], ...] in pixels",
             "fits": "a list of fits [frame, roi_x0, roi_y0, roi_x1, roi_y1]",
+            "pair": "a pair [a, b] of numbers, each", "shape": "a pair [height, width] of whole numbers, each",
+            "indices": "a list of whole numbers, each",
         }[self.kind]
         parts = [p for p in (base, self.range_text()) if p]
         text = ", ".join(parts)
@@ -133,7 +137,7 @@ class Spec:
             self._refuse(name, value)
 
     def _refuse(self, name: str, value: Any, why: str = "") -> None:
-        shown = repr(value) if not isinstance(value, (list, tuple, dict)) or len(repr(value)) < 80 else \
+        shown = "null" if value is None else repr(value) if not isinstance(value, (list, tuple, dict)) or len(repr(value)) < 80 else \
             f"{type(value).__name__} of {len(value)}"
         raise InputError(f"{name} = {shown}: expected {self.expected()}{'; ' + why if why else ''}")
 
@@ -156,7 +160,7 @@ class Spec:
         number = self._number(name, value)
         if not number.is_integer():
             self._refuse(name, value)
-        return int(number)
+        return int(value) if isinstance(value, (int, np.integer)) else int(number)  # exact beyond 2^53
 
     def _check_bool(self, name: str, value: Any) -> bool:
         if not isinstance(value, (bool, np.bool_)):
@@ -218,6 +222,21 @@ class Spec:
                 self._refuse(name, value, "each fit is [frame, roi_x0, roi_y0, roi_x1, roi_y1]")
             keys.append(tuple(index.check(name, v) for v in fit))
         return tuple(sorted(set(keys)))
+
+    def _check_pair(self, name: str, value: Any) -> tuple[float, float]:
+        if isinstance(value, (str, bytes, Mapping)) or len(value) != 2:
+            self._refuse(name, value)
+        return tuple(self._number(name, v) for v in value)
+
+    def _check_shape(self, name: str, value: Any) -> tuple[int, int]:
+        if isinstance(value, (str, bytes, Mapping)) or len(value) != 2:
+            self._refuse(name, value)
+        return tuple(self._check_int(name, v) for v in value)
+
+    def _check_indices(self, name: str, value: Any) -> tuple[int, ...]:
+        if isinstance(value, (str, bytes, Mapping)) or np.ndim(value) != 1:
+            self._refuse(name, value)
+        return tuple(self._check_int(name, v) for v in value)
 
     # -- text (command line and the widgets' text fields) -------------------------------------
 
@@ -283,6 +302,13 @@ class Spec:
         if self.kind == "float":
             return repr(float(value))
         return str(value).lower() if self.kind == "bool" else str(value)
+
+
+def _shown(number: float) -> str:
+    """A range's end as a user reads it: ``%g``, or in full a whole number that ``%g`` would round."""
+    if float(number).is_integer() and float(f"{number:g}") != number:
+        return str(int(number))
+    return f"{number:g}"
 
 
 def jsonable(value: Any) -> Any:

@@ -55,9 +55,11 @@ Coordinates and angles
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import os
+import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,6 +71,7 @@ from scipy.special import erf
 
 from .errors import InputError
 from .io import atomic_write_text, check_output_folder, write_ome_tiff
+from .parameters import Spec
 
 __all__ = [
     "PRESETS",
@@ -152,6 +155,12 @@ class SimulationParameters:
     margin_nm: float | None = None
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        """Every field checked against its :data:`SIMULATION_SPECS` entry, then for sense together."""
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, SIMULATION_SPECS[f.name].check(f.name, getattr(self, f.name)))
+        _check(self)
+
     @property
     def n_frames(self) -> int:
         return self.n_positions * self.frames_per_position
@@ -170,6 +179,61 @@ class SimulationParameters:
 
 #: The values of ``SimulationParameters.reference_layout``.
 REFERENCE_LAYOUTS = ("band", "cluster")
+
+
+def _spec(kind: str, low: float | None = None, high: float | None = None, unit: str = "", **extra: Any) -> Spec:
+    return Spec(kind, "simulation", "", "", "", "", unit=unit, low=low, high=high, **extra)
+
+
+#: The kind, unit and physical range of every field of :class:`SimulationParameters`: the same
+#: :class:`~napari_mems_kin.parameters.Spec` checks as the analysis's parameters (finite, in
+#: range, of the right type: no strings for numbers, no bool for a whole number, no null unless
+#: optional), whether a value comes from ``simulate(**overrides)``, a flag or ``--set``.
+SIMULATION_SPECS: dict[str, Spec] = {
+    "n_particles": _spec("int", 1, 10_000),
+    "constellation_diameter_nm": _spec("float", 0, 1e7, "nm"),
+    "min_separation_nm": _spec("float", 0, 1e6, "nm"),
+    "n_reference": _spec("int", 0, 10_000),
+    "reference_layout": _spec("choice", choices=REFERENCE_LAYOUTS),
+    "reference_band_nm": _spec("float", 0, 1e7, "nm"),
+    "reference_cluster_diameter_nm": _spec("float", 0, 1e7, "nm"),
+    "reference_distance_nm": _spec("float", 0, 1e7, "nm"),
+    "n_positions": _spec("int", 1, 1e9),
+    "frames_per_position": _spec("int", 1, 1000),
+    "step_mean_nm": _spec("float", 0, 1e6, "nm"),
+    "step_sd_nm": _spec("float", 0, 1e6, "nm"),
+    "step_autocorrelation": _spec("float", -1, 1, low_open=True, high_open=True),
+    "heading_rad": _spec("float", -2 * math.pi, 2 * math.pi, "rad"),
+    "curvature_rad_per_mm": _spec("float", -1e4, 1e4, "rad/mm"),
+    "rotation_walk_urad": _spec("float", 0, 1e6, "urad"),
+    "n_transients": _spec("int", 0, 1e6),
+    "transient_depth": _spec("float", 0, 1),
+    "transient_length_steps": _spec("int", 1, 1e6),
+    "device_rocking_urad": _spec("float", 0, 1e6, "urad"),
+    "jitter_nm": _spec("float", 0, 1e6, "nm"),
+    "rotation_jitter_urad": _spec("float", 0, 1e6, "urad"),
+    "drift_nm_per_frame": _spec("pair", -1e6, 1e6, "nm"),
+    "drift_random_walk_nm": _spec("float", 0, 1e6, "nm"),
+    "sigma_nm": _spec("float", 1, 1e5, "nm"),
+    "pixel_size_nm": _spec("float", 0.1, 1e5, "nm"),
+    "photons": _spec("float", 0, 1e12, low_open=True),
+    "background_photons": _spec("float", 0, 1e9),
+    "photon_ratio": _spec("float", 1, 1e6),
+    "sigma_spread": _spec("float", 0, 1, high_open=True),
+    "illumination_gradient": _spec("float", -1, 1),
+    "background_gradient": _spec("float", -1, 1),
+    "gain_adu_per_photon": _spec("float", 0, 1e6, "ADU/photon", low_open=True),
+    "offset_adu": _spec("float", -1e6, 1e6, "ADU"),
+    "read_noise_e": _spec("float", 0, 1e6, "e-"),
+    "bit_depth": _spec("int", 1, 16),
+    "rgb": _spec("bool"),
+    "bleach_particles": _spec("indices", 0, 20_000),
+    "bleach_start_frame": _spec("int", 0, 1e12, optional=True),
+    "bleach_time_constant_frames": _spec("float", 0, 1e12, "frames", low_open=True),
+    "field_shape_px": _spec("shape", 1, 1e6, "px", optional=True),
+    "margin_nm": _spec("float", 0, 1e7, "nm", optional=True),
+    "seed": _spec("int", 0, 2**32 - 1),
+}
 
 #: Named starting points; ``simulate(preset, **overrides)`` changes any field.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -211,16 +275,10 @@ def simulation_parameters(preset: str = "paper", **overrides: Any) -> Simulation
     known = {f.name for f in dataclasses.fields(SimulationParameters)}
     unknown = sorted(set(overrides) - known)
     if unknown:
-        raise InputError(
-            f"unknown simulation parameter {unknown[0]!r}; known ones are {', '.join(sorted(known))}"
-        )
-    values = {**PRESETS[preset], **overrides}
-    for name in ("drift_nm_per_frame", "bleach_particles", "field_shape_px"):
-        if values.get(name) is not None and not isinstance(values[name], tuple):
-            values[name] = tuple(values[name])
-    params = SimulationParameters(**values)
-    _check(params)
-    return params
+        near = difflib.get_close_matches(str(unknown[0]), sorted(known), n=1)
+        hint = f"did you mean {near[0]!r}?" if near else f"known ones are {', '.join(sorted(known))}"
+        raise InputError(f"unknown simulation parameter {unknown[0]!r}; {hint}")
+    return SimulationParameters(**{**PRESETS[preset], **overrides})  # checked on construction
 
 
 def _check(p: SimulationParameters) -> None:
@@ -922,6 +980,84 @@ def _particles_table(
     )
 
 
+# ---------------------------------------------------------------------------------------------
+# Memory and disk, estimated before they are allocated
+# ---------------------------------------------------------------------------------------------
+
+#: Bytes the truth takes per particle and frame at its peak (its arrays and tables: about 200
+#: measured) and when written (about 130 of CSV text), with room to spare.
+TRUTH_BYTES_PER_PARTICLE_FRAME = 512
+#: Bytes one frame takes per pixel while it is rendered (float64 expected counts, their copy,
+#: the Poisson draw and the signal), times 3 for RGB.
+RENDER_BYTES_PER_PIXEL = 32
+
+
+def _gb(n_bytes: float) -> str:
+    return f"{n_bytes / 1e9:.3g} GB" if n_bytes >= 1e8 else f"{n_bytes / 1e6:.3g} MB"
+
+
+def available_memory_bytes() -> int | None:
+    """The memory the machine can give now (Linux's MemAvailable, else free pages), or None."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _refuse_above(needed: float, limit: int | None, what: str, where: str, fix: str) -> None:
+    if limit is not None and needed > limit:
+        raise InputError(f"{what} needs about {_gb(needed)} of {where}, more than the {_gb(limit)} available; {fix}")
+
+
+def truth_bytes(p: SimulationParameters) -> int:
+    """An upper estimate of the memory the truth of ``p`` takes, bytes."""
+    return p.n_frames * (p.n_particles + p.n_reference + 1) * TRUTH_BYTES_PER_PARTICLE_FRAME
+
+
+def stack_bytes(truth: SimulationTruth) -> int:
+    """The rendered stack's size, bytes."""
+    return math.prod(stack_shape(truth)) * stack_dtype(truth.parameters).itemsize
+
+
+def check_truth_fits(p: SimulationParameters) -> None:
+    """Refuse, before anything is drawn, a truth larger than the memory available."""
+    _refuse_above(truth_bytes(p), available_memory_bytes(),
+                  f"the truth of {p.n_positions} positions x {p.frames_per_position} frames of "
+                  f"{p.n_particles + p.n_reference} particles", "memory", "simulate fewer positions or particles")
+
+
+def check_stack_fits(truth: SimulationTruth, out_dir: str | os.PathLike | None = None) -> None:
+    """Refuse a stack that will not fit: in memory (``out_dir`` None: :func:`simulate` holds the
+    whole stack) or on the disk of ``out_dir`` (:func:`write_simulation` streams frames, so only
+    a few frames are in memory at once).
+    """
+    shape = "x".join(str(v) for v in stack_shape(truth))
+    what = f"the {shape} px stack ({stack_dtype(truth.parameters).name})"
+    fix = "simulate fewer positions, a smaller field (field_shape_px) or a coarser pixel (pixel_size_nm)"
+    height, width = truth.field_shape_px
+    frame = height * width * RENDER_BYTES_PER_PIXEL * (3 if truth.parameters.rgb else 1)
+    if out_dir is None:
+        _refuse_above(stack_bytes(truth) + frame, available_memory_bytes(), what, "memory",
+                      fix + ", or write it to disk frame by frame (write_simulation, the CLI's simulate)")
+        return
+    _refuse_above(frame, available_memory_bytes(), f"rendering one {height}x{width} px frame", "memory", fix)
+    folder = Path(out_dir).absolute()
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        free = None
+    _refuse_above(stack_bytes(truth), free, what, f"disk in {folder}", fix)
+
+
 def simulate_truth(params: SimulationParameters) -> SimulationTruth:
     """The scene, motion and camera-frame motion of an experiment, without rendering pixels.
 
@@ -929,6 +1065,7 @@ def simulate_truth(params: SimulationParameters) -> SimulationTruth:
     screen, placed in the field and then turned into the image's coordinates (y down).
     """
     p = params
+    check_truth_fits(p)
     # Child 3 draws the noise in render_frames; child 4 came later, so that the others keep
     # their draws (spawn(n) gives the same first children whatever n).
     geometry_rng, motion_rng, stage_rng, _, particle_rng = (
@@ -1081,6 +1218,7 @@ def simulate(preset: str = "paper", **overrides: Any) -> tuple[np.ndarray, Simul
         ``poses``, ``steps``, ``particles`` and ``transients`` tables (see its docstring).
     """
     truth = simulate_truth(simulation_parameters(preset, **overrides))
+    check_stack_fits(truth)
     stack = np.empty(stack_shape(truth), dtype=stack_dtype(truth.parameters))
     for index, frame in enumerate(render_frames(truth)):
         stack[index] = frame
@@ -1104,6 +1242,7 @@ def write_simulation(truth: SimulationTruth, out_dir: str | os.PathLike, force: 
         If ``out_dir`` already holds any of these files and ``force`` is false.
     """
     out = check_output_folder(out_dir, SIMULATION_FILES, force)
+    check_stack_fits(truth, out)
     out.mkdir(parents=True, exist_ok=True)
     p = truth.parameters
     write_ome_tiff(out / "stack.ome.tif", render_frames(truth), stack_shape(truth), stack_dtype(p), p.pixel_size_nm)

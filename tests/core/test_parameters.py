@@ -71,7 +71,7 @@ def test_non_default_values_are_all_accepted_and_differ():
     ({"min_area": 2.5}, "min_area = 2.5: expected a whole number"),
     ({"k": 0.5}, "k = 0.5: expected a number, 1 < value"),
     ({"pixel_size_nm": 1e308}, "pixel_size_nm = 1e\\+308: expected a number, 0.1 <= value <= 100000 nm, or null"),
-    ({"k": None}, "k = None: expected a number"),
+    ({"k": None}, "k = null: expected a number"),
     ({"connectivity": 6}, "connectivity = 6: expected one of 8, 4"),
     ({"exclude_edge": "yes"}, "exclude_edge = 'yes': expected true or false"),
     ({"frames": 5}, "frames = 5: expected a frame range"),

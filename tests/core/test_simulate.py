@@ -1,6 +1,7 @@
 """The simulator against its own physics and bookkeeping."""
 
 import hashlib
+import importlib
 import math
 
 import numpy as np
@@ -9,7 +10,8 @@ import pytest
 from napari_mems_kin import InputError, simulate
 from napari_mems_kin.uncertainty import pooled_sd
 from napari_mems_kin.precision import localization_precision
-from napari_mems_kin.simulate import PRESETS, _rotation, background_photons, simulate_truth, simulation_parameters
+from napari_mems_kin.simulate import (PRESETS, _rotation, background_photons, simulate_truth, simulation_parameters,
+                                      write_simulation)
 
 #: no random motion: no stage jitter or rotation, no device rocking
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0)
@@ -201,7 +203,25 @@ def test_camera_gain_offset_and_read_noise():
         (dict(illumination_gradient=1.5), "illumination_gradient"),
         (dict(background_gradient=-2.0), "background_gradient"),
         (dict(reference_layout="ring"), "reference_layout"),
-        (dict(device_rocking_urad=-1.0), "standard deviations"),
+        (dict(device_rocking_urad=-1.0), "device_rocking_urad = -1.0: expected a number, 0 <= value <= 1e\\+06 urad"),
+        # issue 13: every field is checked finite, in range and of its type, with its name and unit
+        (dict(photons=math.inf), "photons = inf: expected a number"),
+        (dict(sigma_nm=math.inf), "sigma_nm = inf: expected a number, 1 <= value <= 100000 nm"),
+        (dict(pixel_size_nm=math.inf), "pixel_size_nm = inf: .* nm"),
+        (dict(pixel_size_nm=1e-300), "pixel_size_nm = 1e-300"),
+        (dict(jitter_nm=math.nan), "jitter_nm = nan"),
+        (dict(seed=-1), "seed = -1: expected a whole number, 0 <= value <= 4294967295"),
+        (dict(photons="abc"), "photons = 'abc': expected a number"),
+        (dict(photons=None), "photons = null: expected a number"),
+        (dict(n_particles="6"), "n_particles = '6': expected a whole number"),
+        (dict(n_particles=True), "n_particles = True: expected a whole number"),
+        (dict(n_particles=2.5), "n_particles = 2.5"),
+        (dict(drift_nm_per_frame=5), "drift_nm_per_frame = 5: expected a pair"),
+        (dict(drift_nm_per_frame=(1.0, math.inf)), "drift_nm_per_frame = inf"),
+        (dict(field_shape_px="abc"), "field_shape_px = 'abc'"),
+        (dict(bleach_particles=5), "bleach_particles = 5: expected a list of whole numbers"),
+        (dict(rgb=5), "rgb = 5: expected true or false"),
+        (dict(photns=5), "unknown simulation parameter 'photns'; did you mean 'photons'"),
         (dict(n_reference=3, reference_layout="cluster", reference_distance_nm=4000.0), "overlap"),
         (dict(n_reference=3, reference_layout="cluster", field_shape_px=(230, 270)), "do not fit"),
     ],
@@ -445,3 +465,50 @@ def test_the_reference_band_lies_below_the_path_on_screen():
     reference = particles[particles["role"] == "reference"]
     assert reference["y_px"].min() > device["y_px"].max()
     assert truth.field_shape_px[0] - 1 - reference["y_px"].max() > 4 * p.sigma_nm / p.pixel_size_nm
+
+
+# -- memory and disk are estimated before they are allocated (issue 13) -------------------------
+
+
+def test_a_truth_larger_than_memory_is_refused_before_it_is_drawn(monkeypatch):
+    sim = importlib.import_module("napari_mems_kin.simulate")
+
+    with pytest.raises(InputError, match=r"truth of 100000000 positions x 2 frames .* GB of memory, more than"):
+        simulate("small", n_positions=100_000_000)  # ~0.7 TB: refused at once, not after minutes
+    monkeypatch.setattr(sim, "available_memory_bytes", lambda: 10**4)
+    with pytest.raises(InputError, match=r"needs about 0.0717 MB of memory, more than the 0.01 MB available"):
+        simulate("small", n_positions=10)
+
+
+def test_a_stack_larger_than_memory_or_disk_is_refused(monkeypatch, tmp_path):
+    import collections
+
+    sim = importlib.import_module("napari_mems_kin.simulate")
+
+    truth = simulate_truth(simulation_parameters("small", n_positions=3))
+    needed = sim.stack_bytes(truth)
+    assert needed == 6 * truth.field_shape_px[0] * truth.field_shape_px[1] * 2
+    frame = truth.field_shape_px[0] * truth.field_shape_px[1] * sim.RENDER_BYTES_PER_PIXEL
+    monkeypatch.setattr(sim, "available_memory_bytes", lambda: frame + needed // 2)
+    with pytest.raises(InputError, match=r"6x227x229 px stack \(uint16\) needs about 2.29 MB of memory"):
+        simulate("small", n_positions=3)
+    write_simulation(truth, tmp_path / "streamed")  # frame by frame: a few frames in memory suffice
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(sim.shutil, "disk_usage", lambda path: usage(needed, needed, needed // 3))
+    with pytest.raises(InputError, match=r"px stack \(uint16\) needs about 0.624 MB of disk in .*, more than the 0.208 MB"):
+        write_simulation(truth, tmp_path / "full")
+    assert not (tmp_path / "full").exists()
+
+
+def test_cli_simulate_refuses_bad_values_in_one_line(tmp_path, capsys):
+    from napari_mems_kin.cli import main
+
+    cases = [["--photons", "inf"], ["--sigma-nm", "inf"], ["--seed", "-1"], ["--pixel-size", "inf"],
+             ["--set", "photons=abc"], ["--set", "photons=null"], ["--set", "drift_nm_per_frame=5"],
+             ["--set", "n_positions=1e9"], ["--positions", "100000000"], ["--set", "photons=NaN"],
+             ["--set", "rgb=5"], ["--set", "photns=5"], ["--set", "photons"]]
+    for case in cases:
+        assert main(["simulate", "--preset", "small", "--out", str(tmp_path / "out"), *case]) == 2, case
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and "Traceback" not in err, (case, err)
+        assert not (tmp_path / "out").exists()
