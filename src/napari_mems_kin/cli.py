@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import io
 import json
 import sys
 from collections.abc import Sequence
@@ -132,6 +133,12 @@ def _parameters(args: argparse.Namespace, groups: tuple[str, ...], metadata_pixe
     given = {name: getattr(args, name) for name in Parameters.names(groups) if hasattr(args, name)}
     values.update(given)
     if metadata_pixel_nm is not None or source:
+        if values.get("pixel_size_nm") is None and metadata_pixel_nm is not None:
+            try:  # the file's own pixel size meets the same check as --pixel-size
+                dataclasses.replace(spec_of("pixel_size_nm"), optional=False).check("pixel_size_nm", metadata_pixel_nm)
+            except InputError as error:
+                raise InputError(f"{source}: its metadata gives {error}; give the pixel size with "
+                                 "--pixel-size NM") from None
         values["pixel_size_nm"] = pixel_size_for(source, values.get("pixel_size_nm"), metadata_pixel_nm)
     return Parameters.from_mapping(values, groups)
 
@@ -218,25 +225,55 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     return 0 if not counts.get("failed", 0) else EXIT_USAGE  # the contract's status for unreadable input
 
 
-def _cmd_compare(args: argparse.Namespace) -> int:
+#: The largest step a steps table may hold, nm (1 m): beyond it the table is not one of ours.
+MAX_STEP_NM = 1e9
+
+
+def _read_steps_table(folder: Path):
+    """The ``steps.csv`` of an ``analyze`` folder, checked: text, the kind and distance_nm
+    columns, and every distance a number (empty for a missing pose) within +-1 m."""
+    import numpy as np
     import pandas as pd
 
+    path = folder / "steps.csv"
+    fix = "give two folders written by 'analyze'"
+    if not path.is_file():
+        raise InputError(f"{folder} holds no steps.csv; {fix}")
+    data = path.read_bytes()
+    try:
+        if b"\0" in data:
+            raise UnicodeDecodeError("utf-8", data, 0, 1, "NUL byte")
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (binary, or not UTF-8); {fix}") from None
+    try:
+        table = pd.read_csv(io.StringIO(text), dtype={"kind": str})
+    except pd.errors.EmptyDataError:
+        raise InputError(f"{path} is empty; {fix}") from None
+    except (pd.errors.ParserError, ValueError) as error:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise InputError(f"{path}: not a steps table ({reason}); {fix}") from None
+    if not {"kind", "distance_nm"} <= set(table.columns):
+        raise InputError(f"{path} lacks the kind and distance_nm columns; {fix}")
+    distance = pd.to_numeric(table["distance_nm"], errors="coerce")
+    text = distance.isna() & table["distance_nm"].notna()
+    if text.any():
+        row = int(np.flatnonzero(text.to_numpy())[0])
+        raise InputError(f"{path}: distance_nm {table['distance_nm'].iloc[row]!r} in data row {row + 1} is not a "
+                         f"number; {fix}")
+    values = distance.to_numpy(dtype=np.float64)
+    bad = ~np.isnan(values) & ~(np.abs(values) <= MAX_STEP_NM)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: distance_nm {float(values[row])!r} nm in data row {row + 1} is not a step (finite, "
+                         f"at most {MAX_STEP_NM:g} nm); {fix}")
+    return table.assign(distance_nm=values, kind=table["kind"].astype(str))
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
     from .uncertainty import compare_devices
 
-    if args.first_n is not None and args.first_n < 1:
-        raise InputError(f"--first-n {args.first_n}: give 1 or more steps")
-    tables = []
-    for folder in (args.a, args.b):
-        path = Path(folder) / "steps.csv"
-        if not path.is_file():
-            raise InputError(f"{folder} holds no steps.csv; give two folders written by 'analyze'")
-        try:
-            table = pd.read_csv(path)
-        except (pd.errors.EmptyDataError, pd.errors.ParserError) as error:
-            raise InputError(f"{path}: not a steps table ({error}); give folders written by 'analyze'") from None
-        if not {"kind", "distance_nm"} <= set(table.columns):
-            raise InputError(f"{path} lacks the kind and distance_nm columns; give folders written by 'analyze'")
-        tables.append(table)
+    tables = [_read_steps_table(Path(folder)) for folder in (args.a, args.b)]
     result = compare_devices(*tables, first_n=args.first_n)
     print(json.dumps(jsonable(result), indent=2))
     return 0
@@ -302,7 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp = commands.add_parser("compare", help="compare two devices' steps (folders written by analyze)")
     cmp.add_argument("a", type=Path, metavar="DIR_A")
     cmp.add_argument("b", type=Path, metavar="DIR_B")
-    cmp.add_argument("--first-n", type=int, default=None, metavar="N", help="compare the first N steps of each")
+    cmp.add_argument("--first-n", type=_flag_type("first_n"), default=None, metavar="N",
+                     help=f"compare the first N steps of each [{spec_of('first_n').range_text()}; default all]")
     cmp.set_defaults(run=_cmd_compare)
 
     bat = commands.add_parser("batch", help="analyze many stacks on a dask cluster, one sub-folder each")

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
+from .parameters import spec_of
 from .seed import default_initial
 
 __all__ = ["STATUS_NAMES", "fit_rois", "fit_ragged", "model_image", "standard_errors"]
@@ -748,6 +749,19 @@ def model_image(params, shape: tuple[int, int], psf: str = "gaussian") -> np.nda
     return 2 * np.pi * sigma**2 * amplitude * np.outer(ey, ex) + offset
 
 
+def _real_array(name: str, value) -> np.ndarray:
+    """``value`` as float64, refused if it is not real numbers (complex, text, bool, objects)."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} is not an array of numbers; give real pixel values") from None
+    if array.dtype.kind not in "iuf":
+        what = {"c": "complex", "b": "boolean", "U": "text", "S": "bytes"}.get(array.dtype.kind, str(array.dtype))
+        hint = " (a complex image's magnitude or real part, as you mean it)" if array.dtype.kind == "c" else ""
+        raise InputError(f"{name} holds {what} values ({array.dtype}); give real numbers{hint}")
+    return array.astype(np.float64, copy=False)
+
+
 def fit_rois(
     rois: np.ndarray,
     initial: np.ndarray | None = None,
@@ -779,8 +793,17 @@ def fit_rois(
         ``x_px, y_px`` (ROI-local), ``amplitude, sigma_px, offset, ssr, iterations, status``,
         the standard errors ``x_se_px, y_se_px, amplitude_se, sigma_se_px, offset_se``, and
         ``objective`` (equal to ``ssr`` for ``lsq``; weighted SSR or deviance otherwise).
+
+    Raises
+    ------
+    InputError
+        For ROIs that are not real numbers (complex data is refused, not cut to its real part),
+        of the wrong shape, or options outside the ranges of :class:`~napari_mems_kin.Parameters`.
     """
-    stack = np.asarray(rois, dtype=np.float64)
+    for name, value in (("estimator", estimator), ("psf", psf), ("xtol", xtol), ("ftol", ftol),
+                        ("max_iterations", max_iterations)):
+        spec_of(name).check(name, value)  # the parameter model's checks: finite, in range, typed
+    stack = _real_array("rois", rois)
     if stack.ndim == 2:
         stack = stack[None]
     if stack.ndim != 3:
@@ -790,7 +813,9 @@ def fit_rois(
         raise InputError(f"ROIs of {h} x {w} pixels cannot constrain 5 parameters; use larger ROIs")
     if initial is None:
         initial = default_initial(stack) if n else np.zeros((0, 5))
-    initial = np.asarray(initial, dtype=np.float64)
+    initial = _real_array("initial", initial)
+    if not np.isfinite(initial).all():
+        raise InputError("initial holds NaN or infinite values; give finite starting (A, sigma, x0, y0, C)")
     if initial.shape != (n, 5):
         raise InputError(f"initial has shape {initial.shape}; give (n, 5) = ({n}, 5) values (A, sigma, x0, y0, C)")
     result = fit_ragged(

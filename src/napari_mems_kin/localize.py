@@ -21,7 +21,7 @@ from .errors import InputError
 from .parameters import LOCALIZE_GROUPS, Parameters
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
 from .seed import eq4
-from .precision import localization_precision
+from .precision import _precision
 
 __all__ = ["EXTRA_COLUMNS", "LOCALIZATION_COLUMNS", "as_frames", "fit_images", "frame_range", "iter_batches", "localize",
            "localize_parameters"]
@@ -219,7 +219,7 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     photons = 2 * np.pi * amplitude * sigma**2
     # eq. (1) needs photons: in ADU it would be wrong by the gain, so uncalibrated is NaN
     with np.errstate(invalid="ignore", divide="ignore"):
-        precision = localization_precision(
+        precision = _precision(  # unchecked: NaN marks the fits without photons
             np.abs(sigma) * a, a, np.where(photons > 0, photons, np.nan), np.clip(offset, 0, None),
             estimator="mle" if settings.estimator == "mle" else "lsq",
         ) if np.isfinite(a) and settings.calibrated and len(sigma) else np.full(len(sigma), np.nan)

@@ -593,10 +593,15 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
     except json.JSONDecodeError as error:
         raise InputError(f"{path}: not valid JSON ({error.msg} at line {error.lineno}); "
                          "give a JSON object of parameter names and values") from None
-    if isinstance(values, dict) and isinstance(values.get("parameters"), dict):
+    summary = isinstance(values, dict) and isinstance(values.get("parameters"), dict)
+    if summary:
         values = values["parameters"]  # a summary.json
     if not isinstance(values, dict):
         raise InputError(f"{path}: give a JSON object of parameter names and values")
     values = {k: v for k, v in values.items() if k not in RECORDED_KEYS}
+    for key, value in values.items():  # a summary writes NaN as null
+        if summary and value is None and key in Parameters.names() and not spec_of(key).optional:
+            raise InputError(f"{path}: {key} is null in this summary's parameters (a value that was not a "
+                             f"number when it was written); give {key} {spec_of(key).expected()} or remove it")
     Parameters.from_mapping(values, where=str(path))  # every key and value checked
     return values

@@ -21,6 +21,8 @@ import math
 import numpy as np
 from scipy import integrate
 
+from .errors import InputError
+
 __all__ = ["localization_precision", "displacement_precision"]
 
 
@@ -61,7 +63,54 @@ def localization_precision(
     -------
     float or ndarray
         Standard deviation per axis, nm (same shape as the broadcast inputs).
+
+    Raises
+    ------
+    InputError
+        For a value that is not a finite number in its range (named, with its unit), or inputs
+        whose shapes do not broadcast.
     """
+    values = []
+    for name, value, low, open_low, unit in _inputs(sigma_nm, pixel_nm, photons, background_photons, n_particles):
+        values.append(_checked(name, value, low, open_low, unit))
+    if estimator not in ("lsq", "mle"):
+        raise InputError(f"estimator = {estimator!r}: choose 'lsq' or 'mle'")
+    try:
+        np.broadcast_shapes(*(v.shape for v in values))
+    except ValueError:
+        raise InputError("sigma_nm, pixel_nm, photons, background_photons and n_particles have shapes "
+                         f"{', '.join(str(v.shape) for v in values)} that do not broadcast") from None
+    return _precision(*values, estimator=estimator)
+
+
+def _inputs(sigma_nm, pixel_nm, photons, background_photons, n_particles):
+    """Each input of eq. (1) and (2) with its name, lower bound, whether it is open, and unit."""
+    return (("sigma_nm", sigma_nm, 0.0, True, "nm"), ("pixel_nm", pixel_nm, 0.0, True, "nm"),
+            ("photons", photons, 0.0, True, "photons"), ("background_photons", background_photons, 0.0, False,
+                                                          "photons per pixel"),
+            ("n_particles", n_particles, 1.0, False, "particles"))
+
+
+def _checked(name: str, value, low: float, open_low: bool, unit: str) -> np.ndarray:
+    """``value`` as a float64 array, every element finite and above ``low``, or an InputError."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError, OverflowError):
+        raw = np.asarray(None)
+    if raw.dtype.kind not in "iuf":  # no strings, bools, complex numbers or ragged lists
+        shown = repr(value) if len(repr(value)) < 60 else type(value).__name__
+        raise InputError(f"{name} = {shown}: expected a real number or an array of them ({unit})")
+    array = raw.astype(np.float64)
+    bad = ~np.isfinite(array) | (array <= low if open_low else array < low)
+    if np.any(bad):
+        first = float(array[bad].flat[0])
+        relation = ">" if open_low else ">="
+        raise InputError(f"{name} = {first!r}: expected a finite number {relation} {low:g} {unit}")
+    return array
+
+
+def _precision(sigma_nm, pixel_nm, photons, background_photons, n_particles=1, estimator: str = "lsq"):
+    """:func:`localization_precision` without its checks: NaN in, NaN out (the pipeline's missing fits)."""
     sigma, a, n, b2, eta = np.broadcast_arrays(
         *(np.asarray(v, dtype=np.float64) for v in (sigma_nm, pixel_nm, photons, background_photons, n_particles))
     )
@@ -71,7 +120,7 @@ def localization_precision(
     elif estimator == "mle":
         variance = np.vectorize(_mle_variance, otypes=[float])(s2, a, n, b2)
     else:
-        raise ValueError(f"estimator {estimator!r}: choose 'lsq' or 'mle'")
+        raise InputError(f"estimator = {estimator!r}: choose 'lsq' or 'mle'")
     result = np.sqrt(variance / eta)
     return float(result) if result.ndim == 0 else result
 

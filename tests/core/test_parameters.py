@@ -159,3 +159,31 @@ def test_excluded_fits_are_left_out_and_recorded():
 def test_localize_takes_no_analysis_options():
     with pytest.raises(InputError, match="unknown parameter 'frames_per_position' here"):
         localize(np.zeros((2, 20, 20)), pixel_size_nm=46.82, frames_per_position=2)
+
+
+def test_a_summary_read_back_works_and_its_nulls_are_explained(tmp_path, capsys):
+    stack, _ = simulate("small", n_positions=3, seed=1)
+    path = tmp_path / "stack.ome.tif"
+    write_ome_tiff(path, stack, stack.shape, stack.dtype, 46.82)
+    assert main(["analyze", str(path), "--out", str(tmp_path / "a"), "--no-figures", "--k", "5"]) == 0
+    summary = tmp_path / "a" / "summary.json"
+    assert read_parameter_file(summary)["k"] == 5.0  # the tool's own summary reads back
+    data = json.loads(summary.read_text())
+    data["parameters"]["pixel_size_uncertainty_nm"] = None  # what an older run wrote for a NaN
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(["analyze", str(path), "--out", str(tmp_path / "b"), "--params", str(tmp_path / "old.json")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1, err
+    assert "pixel_size_uncertainty_nm is null in this summary's parameters" in err and "remove it" in err
+
+
+@pytest.mark.parametrize("pixel_nm", [1e-300, 1e308])
+def test_a_metadata_pixel_size_out_of_range_is_refused_naming_the_file(tmp_path, capsys, pixel_nm):
+    stack, _ = simulate("small", n_positions=3, seed=1)
+    path = tmp_path / "stack.ome.tif"
+    write_ome_tiff(path, stack, stack.shape, stack.dtype, pixel_nm)
+    assert main(["analyze", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "its metadata gives pixel_size_nm = " in err and "--pixel-size" in err, err
+    assert main(["analyze", str(path), "--out", str(tmp_path / "o"), "--pixel-size", "46.82", "--no-figures"]) == 0

@@ -2,13 +2,14 @@
 correct result, and nothing the user made is modified."""
 
 import hashlib
+import re
 
 import numpy as np
 import pandas as pd
 import pytest
 import tifffile
 
-from napari_mems_kin import InputError, analyze, localize, simulate
+from napari_mems_kin import InputError, analyze, displacement_precision, fit_rois, localization_precision, localize, simulate
 from napari_mems_kin.cli import main
 from napari_mems_kin.io import atomic_write_text, write_ome_tiff
 
@@ -188,3 +189,73 @@ def test_the_input_file_is_never_modified(tmp_path, run, capsys):
     assert cli(["localize", path, "--out", tmp_path / "loc.csv"], capsys)[0] == 0
     assert digest(path) == before
     assert tifffile.imread(path).shape == stack.shape
+
+
+# -- issue 13: every number checked at the door, in the API too -----------------------------------
+
+ROIS = np.random.default_rng(0).poisson(10.0, (3, 9, 9)).astype(np.float64)
+
+
+@pytest.mark.parametrize("call, words", [
+    (lambda: fit_rois(ROIS, max_iterations=0), "max_iterations = 0: expected a whole number, 1 <="),
+    (lambda: fit_rois(ROIS, xtol=float("nan")), "xtol = nan: expected a number"),
+    (lambda: fit_rois(ROIS, ftol=float("inf")), "ftol = inf"),
+    (lambda: fit_rois(ROIS, max_iterations=True), "max_iterations = True"),
+    (lambda: fit_rois(ROIS, max_iterations="9"), "max_iterations = '9'"),
+    (lambda: fit_rois(ROIS, estimator="bayes"), "estimator = 'bayes'"),
+    (lambda: fit_rois(ROIS.astype(np.complex128)), "rois holds complex values .* real part"),
+    (lambda: fit_rois(ROIS.astype(bool)), "rois holds boolean values"),
+    (lambda: fit_rois(ROIS.astype("U5")), "rois holds text values"),
+    (lambda: fit_rois(ROIS, initial=np.full((3, 5), np.nan)), "initial holds NaN"),
+    (lambda: localization_precision(160, 46.82, -100, 15), "photons = -100.0: expected a finite number > 0"),
+    (lambda: localization_precision(160, 46.82, [1e4, np.nan], 15), "photons = nan"),
+    (lambda: localization_precision(np.inf, 46.82, 1e4, 15), "sigma_nm = inf"),
+    (lambda: localization_precision(160, 0.0, 1e4, 15), "pixel_nm = 0.0: expected a finite number > 0 nm"),
+    (lambda: localization_precision(160, 46.82, 1e4, -1), "background_photons = -1.0"),
+    (lambda: localization_precision(160, 46.82, 1e4, 15, n_particles=0), "n_particles = 0.0"),
+    (lambda: localization_precision("160", 46.82, 1e4, 15), "sigma_nm = '160': expected a real number"),
+    (lambda: localization_precision(160 + 1j, 46.82, 1e4, 15), "sigma_nm = .*expected a real number"),
+    (lambda: localization_precision(160, 46.82, 1e4, 15, estimator="x"), "estimator = 'x'"),
+    (lambda: localization_precision([1, 2], 46.82, [1, 2, 3], 15), "do not broadcast"),
+    (lambda: displacement_precision(160, 46.82, -5, 15), "photons = -5.0"),
+])
+def test_the_api_refuses_nonsense_numbers(call, words):
+    with pytest.raises(InputError, match=words):
+        call()
+
+
+def test_the_api_still_takes_good_numbers():
+    assert fit_rois(ROIS)["status"].notna().all()
+    assert localization_precision(160, 46.82, 257000, 15) == pytest.approx(0.42, abs=0.01)
+    assert localization_precision(160, 46.82, [257000, 1e4], 15, n_particles=10).shape == (2,)
+
+
+@pytest.mark.parametrize("content, words", [
+    (b"kind,distance_nm\nstep,abc\nstep,def\n", "distance_nm 'abc' in data row 1 is not a number"),
+    (b"kind,distance_nm\n", "at least 2 steps"),
+    (b"", "is empty"),
+    (bytes(range(256)) * 8, "not a text file"),
+    (b"\xff\xfe\x00k", "not a text file"),
+    (b"kind,distance_nm\nstep,inf\nstep,5\nstep,6\n", "distance_nm inf nm in data row 1 is not a step"),
+    (b"kind,distance_nm\nstep,5\nstep,1e308\nstep,6\n", "distance_nm 1e\\+308 nm in data row 2"),
+    (b"a,b\n1,2\n", "lacks the kind and distance_nm columns"),
+    (b'kind,distance_nm\n"open\n', "not a steps table"),
+])
+def test_compare_refuses_a_bad_steps_table_in_one_line(tmp_path, capsys, content, words):
+    good, bad = tmp_path / "a", tmp_path / "b"
+    good.mkdir(), bad.mkdir()
+    (good / "steps.csv").write_text("kind,distance_nm\n" + "".join(f"step,{47 + i % 3}\n" for i in range(20)))
+    (bad / "steps.csv").write_bytes(content)
+    code, out, err = cli(["compare", good, bad], capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err and out == "", err
+    assert re.search(words, err), err
+
+
+def test_compare_checks_first_n_like_analyze(tmp_path, capsys):
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "steps.csv").write_text("kind,distance_nm\n" + "step,47\nstep,48\n" * 5)
+    for value in ("99999999999999999999", "0", "-1", "nan", "abc"):
+        code, _, err = cli(["compare", tmp_path / "a", tmp_path / "b", "--first-n", value], capsys)
+        assert code == 2 and len(err.splitlines()) == 1 and "--first-n" in err and "Traceback" not in err, err
+    assert cli(["compare", tmp_path / "a", tmp_path / "b", "--first-n", "3"], capsys)[0] == 0
