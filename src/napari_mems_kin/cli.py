@@ -83,7 +83,11 @@ def _flag_type(name: str):
     def convert(text: str):
         try:
             if spec.kind == "fits":  # one fit per flag
-                return spec.from_text(name, text)[0]
+                fits = spec.from_text(name, text)
+                if len(fits) != 1:
+                    raise InputError(f"{name} = {text!r}: expected one fit FRAME,ROI_X0,ROI_Y0,ROI_X1,ROI_Y1 per "
+                                     f"{spec.flag} (repeat the flag for more)")
+                return fits[0]
             if spec.kind == "regions":  # one region per flag
                 return dataclasses.replace(spec, kind="region").from_text(name, text)
             return spec.from_text(name, text)
@@ -354,6 +358,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: What ``str.splitlines`` breaks a line at, escaped in messages.
+_LINE_BREAKS = {ord(c): c.encode("unicode_escape").decode() for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
+
+
+def _one_line(message: object) -> str:
+    """``message`` on one line: a user's text quoted in it may hold line breaks."""
+    return str(message).translate(_LINE_BREAKS)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     parser = build_parser()
@@ -364,12 +377,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_USAGE
         return args.run(args)
     except InputError as error:
-        print(f"napari-mems-kin: error: {error}", file=sys.stderr)
+        print(f"napari-mems-kin: error: {_one_line(error)}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as error:
         where = f"{error.filename}: " if error.filename else ""
-        print(f"napari-mems-kin: error: {where}{error.strerror or error}; check the path and its permissions",
-              file=sys.stderr)
+        print(_one_line(f"napari-mems-kin: error: {where}{error.strerror or error}; check the path and its "
+                        "permissions"), file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("napari-mems-kin: interrupted", file=sys.stderr)

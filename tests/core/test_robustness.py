@@ -1,7 +1,10 @@
 """The inputs real users produce, fed to the whole pipeline: a clear message or a flagged, still
 correct result, and nothing the user made is modified."""
 
+import dataclasses
 import hashlib
+import json
+import math
 import re
 
 import numpy as np
@@ -259,3 +262,186 @@ def test_compare_checks_first_n_like_analyze(tmp_path, capsys):
         code, _, err = cli(["compare", tmp_path / "a", tmp_path / "b", "--first-n", value], capsys)
         assert code == 2 and len(err.splitlines()) == 1 and "--first-n" in err and "Traceback" not in err, err
     assert cli(["compare", tmp_path / "a", tmp_path / "b", "--first-n", "3"], capsys)[0] == 0
+
+
+# -- fuzz: parameter files, flag values and simulation settings (issue 13) ------------------------
+# Every call either succeeds with finite parameters or is refused: InputError in-process, exit 2
+# and exactly one stderr line without a traceback from the command line.
+
+from hypothesis import HealthCheck, event, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from napari_mems_kin.cli import _parameters, _simulation_overrides, build_parser  # noqa: E402
+from napari_mems_kin.parameters import GROUPS, Parameters, read_parameter_file, spec_of  # noqa: E402
+from napari_mems_kin.simulate import SIMULATION_SPECS, SimulationParameters, simulation_parameters  # noqa: E402
+
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+NAMES = Parameters.names()
+HOSTILE_WORDS = ["nan", "NaN", "inf", "-inf", "Infinity", "1e308", "-1e308", "1e-300", "1e999", "9", "abc", "",
+                 "auto", "none", "null", "true", "0", "-1", "99999999999999999999", "0x10", "1_000", " 5 ",
+                 "[1,2]", "[[1,2],[3,4],[5,6]]", "1,2,3,4", "4,4,1,1", "0:", ":5", "5:2", "a\nb", "\u2028",
+                 "[" * 50, "{}", "[nan, 1]"]
+HOSTILE = st.recursive(
+    st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**70, 2**70), st.booleans(),
+              st.none(), st.text(max_size=8), st.sampled_from(HOSTILE_WORDS)),
+    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=4), inner, max_size=3),
+    max_leaves=12)
+
+
+def plausible(spec):
+    """Values of the kind and range of ``spec`` (or near it), so that successes are drawn too."""
+    low = -1e6 if spec.low is None else spec.low
+    high = 1e6 if spec.high is None else spec.high
+    if spec.kind in ("float", "pair"):
+        number = st.floats(low, high, exclude_min=spec.low_open, exclude_max=spec.high_open)
+        return number if spec.kind == "float" else st.tuples(number, number)
+    if spec.kind in ("int", "shape", "indices"):
+        whole = st.integers(int(math.ceil(low)), int(min(high, 10**6)))
+        return {"int": whole, "shape": st.tuples(whole, whole), "indices": st.lists(whole, max_size=3)}[spec.kind]
+    if spec.kind == "choice":
+        return st.sampled_from(spec.choices)
+    if spec.kind == "bool":
+        return st.booleans()
+    if spec.kind == "frames":
+        return st.tuples(st.integers(-5, 50), st.none() | st.integers(-5, 50))
+    if spec.kind == "phase":
+        return st.sampled_from(["auto", 0, 1, 2])
+    if spec.kind == "fits":
+        return st.lists(st.tuples(*[st.integers(0, 300)] * 5), max_size=3)
+    return RECTANGLE if spec.kind == "region" else st.lists(RECTANGLE, max_size=3)
+
+
+RECTANGLE = st.tuples(*[st.floats(-10, 300)] * 4)
+
+
+def is_finite(value):
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, (tuple, list)):
+        return all(is_finite(v) for v in value)
+    return True
+
+
+def assert_all_finite(params):
+    for f in dataclasses.fields(params):
+        assert is_finite(getattr(params, f.name)), (f.name, getattr(params, f.name))
+
+
+def assert_one_line(message):
+    assert len(message.splitlines()) == 1 and "Traceback" not in message, message
+
+
+@st.composite
+def parameter_files(draw):
+    if draw(st.integers(0, 9)) == 0:  # now and then not JSON at all
+        return draw(st.binary(max_size=64))
+    keys = draw(st.lists(st.sampled_from(NAMES + ["frames_per_postion", "pixel_size", "K", "", "phase_used"]),
+                         max_size=6, unique=True))
+    values = {key: draw(plausible(spec_of(key)) if key in NAMES and draw(st.booleans()) else HOSTILE)
+              for key in keys}
+    document = {"version": "0", "parameters": values} if draw(st.booleans()) else values
+    return json.dumps(document, allow_nan=True).encode()
+
+
+@FUZZ
+@given(data=parameter_files())
+def test_fuzz_parameter_files(tmp_path_factory, data):
+    path = tmp_path_factory.mktemp("fuzz") / "params.json"
+    path.write_bytes(data)
+    try:
+        values = read_parameter_file(path)
+    except InputError as error:
+        event("refused")
+        assert_one_line(str(error))
+        return
+    event("accepted")
+    assert_all_finite(Parameters.from_mapping(values))  # what was read is accepted, and finite
+
+
+@st.composite
+def flag_values(draw):
+    name = draw(st.sampled_from(NAMES))
+    spec = spec_of(name)
+    if draw(st.booleans()):  # of its kind and range (or near it)
+        if spec.kind == "regions":  # one region per flag
+            text = ",".join(repr(v) for v in draw(RECTANGLE))
+        elif spec.kind == "fits":  # one fit per flag
+            text = ",".join(str(v) for v in draw(st.tuples(*[st.integers(0, 300)] * 5)))
+        else:
+            text = spec.to_text(draw(plausible(spec)))
+    else:
+        text = draw(st.sampled_from(HOSTILE_WORDS) | st.text(max_size=10) | st.floats().map(repr))
+    return spec.flag, text
+
+
+@FUZZ
+@given(flags=st.lists(flag_values(), min_size=1, max_size=3))
+def test_fuzz_flag_values(tmp_path_factory, capsys, flags):
+    out = tmp_path_factory.mktemp("fuzz") / "out"
+    argv = ["analyze", "missing.tif", "--out", str(out), *(f"{flag}={text}" for flag, text in flags)]
+    try:  # the parse and check layer: a refusal or finite parameters
+        params = _parameters(build_parser().parse_args(argv), GROUPS)
+    except InputError as error:
+        event("refused")
+        assert_one_line(str(error))
+    else:
+        event("accepted")
+        assert_all_finite(params)
+    capsys.readouterr()
+    assert main(argv) == 2  # and from the command line: the stack is missing, so always refused
+    captured = capsys.readouterr()
+    assert_one_line(captured.err)
+    assert captured.out == "" and not out.exists()
+
+
+SIM_NAMES = sorted(SIMULATION_SPECS)
+
+
+@st.composite
+def simulation_settings(draw):
+    name = draw(st.sampled_from(SIM_NAMES + ["photns", "n_position"]))
+    if name in SIMULATION_SPECS and draw(st.booleans()):
+        value = draw(plausible(SIMULATION_SPECS[name]))
+        text = json.dumps(list(value) if isinstance(value, tuple) else value)
+    else:
+        text = draw(st.sampled_from(HOSTILE_WORDS) | st.text(max_size=10) | HOSTILE.map(json.dumps))
+    return f"{name}={text}"
+
+
+@FUZZ
+@given(items=st.lists(simulation_settings(), min_size=1, max_size=3))
+def test_fuzz_simulation_settings(tmp_path_factory, items):
+    argv = ["simulate", "--preset", "small", "--out", str(tmp_path_factory.mktemp("fuzz") / "out")]
+    for item in items:
+        argv += ["--set", item]
+    try:  # the check layer only: an accepted setting may legitimately take minutes to render
+        params = simulation_parameters("small", **_simulation_overrides(build_parser().parse_args(argv)))
+    except InputError as error:
+        event("refused")
+        assert_one_line(str(error))
+    else:
+        event("accepted")
+        assert isinstance(params, SimulationParameters)
+        assert_all_finite(params)
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(k=st.floats(1.5, 8.0), significance=st.floats(3.0, 12.0), uncertainty=st.floats(0.0, 2.0),
+       gain=st.none() | st.floats(0.5, 5.0))
+def test_fuzz_end_to_end_good_values_give_finite_results(tmp_path_factory, run, capsys, k, significance,
+                                                         uncertainty, gain):
+    folder = tmp_path_factory.mktemp("e2e")
+    stack, _ = run
+    write_stack(folder / "stack.tif", stack[:12])
+    flags = [f"--k={k!r}", f"--significance={significance!r}", f"--pixel-size-uncertainty={uncertainty!r}"]
+    if gain is not None:
+        flags += [f"--camera-gain={gain!r}", "--camera-offset=100"]
+    code, _, err = cli(["analyze", folder / "stack.tif", "--out", folder / "out", "--no-figures", *flags], capsys)
+    event(f"exit {code}")
+    if code != 0:
+        assert code == 2
+        assert_one_line(err)
+        return
+    summary = json.loads((folder / "out" / "summary.json").read_text())
+    assert all(is_finite(v) for v in summary["parameters"].values())
+    assert math.isfinite(summary["pixel_size_nm"]) and summary["parameters"]["k"] == pytest.approx(k)
