@@ -9,6 +9,7 @@ that reads one page per frame when asked, so a stack larger than memory is never
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import threading
@@ -194,23 +195,186 @@ def _imagej_pixel_size_nm(tif: tifffile.TiffFile) -> float | None:
     return units_per_pixel * scale
 
 
+def _pixel_size_of(tif: tifffile.TiffFile) -> float | None:
+    if tif.is_ome and tif.ome_metadata:
+        size = _ome_pixel_size_nm(tif.ome_metadata)
+        if size is not None:
+            return size
+    if tif.is_imagej:
+        return _imagej_pixel_size_nm(tif)
+    return None
+
+
 def read_pixel_size_nm(path: str | os.PathLike) -> float | None:
     """The pixel pitch stored in a TIFF's metadata, in nm, or ``None`` if it has none.
 
     OME ``PhysicalSizeX`` (unit default µm as in the OME schema) wins over ImageJ resolution tags.
     """
-    with tifffile.TiffFile(path) as tif:
-        if tif.is_ome and tif.ome_metadata:
-            size = _ome_pixel_size_nm(tif.ome_metadata)
-            if size is not None:
-                return size
-        if tif.is_imagej:
-            return _imagej_pixel_size_nm(tif)
+    with _tifffile_log(), tifffile.TiffFile(path) as tif:
+        return _pixel_size_of(tif)
+
+
+#: Float64 working images a frame needs while it is detected and fitted (the frame, its
+#: smoothed copy, the threshold mask, labels ...): a frame needs this many times its pixel count
+#: in 8-byte words of free memory.
+FRAME_WORKING_COPIES = 6
+
+#: Axes tifffile names for the one axis along which frames follow each other (time, focus, image
+#: index, unknown); a channel ``C`` or a samples axis ``S`` is never one of them.
+_FRAME_AXES = "TZIQRHEVLMPAJKNOUWFG"
+
+
+class _TifffileLog(logging.Handler):
+    """Collects what tifffile logs (damaged tags, invalid page offsets) instead of printing it."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.levelno >= logging.WARNING:
+            message = re.sub(r"<[^<>]*> (raised )?", "", record.getMessage())  # tifffile's object names
+            self.messages.append(re.sub(r"\s+", " ", message).strip())
+
+
+@contextmanager
+def _tifffile_log() -> Iterator[_TifffileLog]:
+    """tifffile's log messages, gathered while the block runs and kept off stderr."""
+    logger = logging.getLogger("tifffile")
+    handler = _TifffileLog()
+    propagate = logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        yield handler
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+
+
+def available_memory_bytes() -> int:
+    """Memory this process can still use, in bytes (psutil's "available"; the free physical
+    pages where psutil is missing)."""
+    try:
+        import psutil
+
+        return int(psutil.virtual_memory().available)
+    except ImportError:  # pragma: no cover - psutil comes with distributed
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes in binary units, e.g. ``4.0 GiB``."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n} B"  # pragma: no cover
+
+
+def _dims(shape: Sequence[int]) -> str:
+    return "×".join(str(int(v)) for v in shape) or "()"
+
+
+def _layout(path: Path, tif: tifffile.TiffFile, log: _TifffileLog) -> tuple[tuple[int, ...], str, np.dtype]:
+    """The shape, axes and pixel type of the one series of ``tif``, once the file has been checked
+    to hold what its header declares: every page, each of the same shape, its data inside the file,
+    and axes that are frames of one grey or RGB channel.
+
+    Raises
+    ------
+    InputError
+        Naming what was found and what is expected.
+    """
+    n_pages = len(tif.pages)  # walks the chain of page headers: a cut file logs where it breaks
+    all_series = tif.series
+    if not all_series:
+        raise InputError(f"{path}: no image in this TIFF ({n_pages} page(s)); expected a stack of frames")
+    series = all_series[0]
+    shape, axes, dtype = tuple(int(v) for v in series.shape), str(series.axes), np.dtype(series.dtype)
+    # the header's sizes are checked before any pixel is read, so a header declaring a huge
+    # image is refused with its size instead of failing in an allocation
+    frame_axes = [i for i, a in enumerate(axes) if a in "YXS"]
+    frame_px = int(np.prod([shape[i] for i in frame_axes], dtype=object)) if frame_axes else 1
+    need = frame_px * 8 * FRAME_WORKING_COPIES
+    available = available_memory_bytes()
+    if need > available:
+        raise InputError(
+            f"{path}: the header declares frames of {_dims([shape[i] for i in frame_axes])} px "
+            f"({format_bytes(frame_px * dtype.itemsize)} of {dtype} each; about {format_bytes(need)} of "
+            f"working memory to analyse one); expected frames that fit in the {format_bytes(available)} "
+            "available here - check the file or crop the frames"
+        )
+    size = tif.filehandle.size
+    damaged = [m for m in log.messages if "shape does not match" not in m]
+    if damaged:
+        raise InputError(
+            f"{path}: truncated or damaged TIFF ({damaged[0]}; {n_pages} page(s) readable of "
+            f"{_dims(shape)} {axes} declared); expected a complete file - copy it again from its source"
+        )
+    if len(all_series) > 1 or len(series.pages) != n_pages:
+        from collections import Counter
+
+        counts = Counter(_dims(page.shape) for page in tif.pages)
+        found = ", ".join(f"{n} page(s) of {dims}" for dims, n in counts.items())
+        what = "pages of different shapes" if len(counts) > 1 else f"{len(all_series)} image series"
+        raise InputError(f"{path}: {what} ({found}); expected one stack whose pages all have one shape")
+    if series.dataoffset is not None:
+        extents = [(series.dataoffset, series.nbytes)]
+    else:
+        first = series.pages[0].shape
+        extents = []
+        for index, page in enumerate(series.pages):
+            if page is None:
+                raise InputError(f"{path}: page {index} of {n_pages} is missing; expected a complete file")
+            if tuple(page.shape) != tuple(first):
+                raise InputError(f"{path}: pages of different shapes (page 0 is {_dims(first)}, page {index} "
+                                 f"is {_dims(page.shape)}); expected one stack whose pages all have one shape")
+            extents.extend(zip(page.dataoffsets, page.databytecounts))
+    end = max((offset + count for offset, count in extents), default=0)
+    if end > size or any(count > 0 and offset <= 0 for offset, count in extents):
+        raise InputError(
+            f"{path}: truncated TIFF: the header declares {_dims(shape)} {axes} pixels up to byte {end}, "
+            f"the file has {size} bytes; expected a complete file - copy it again from its source"
+        )
+    return shape, axes, dtype
+
+
+def _frame_axes_checked(path: Path, shape: tuple[int, ...], axes: str) -> tuple[int, ...] | None:
+    """Where the samples axis of an RGB file must move for ``(T, Y, X, S)``, or None if it is
+    already there; refuses channel axes, other sample counts and more than one frame axis."""
+    described = f"axes {axes}, shape {_dims(shape)}"
+    if "C" in axes:
+        n = shape[axes.index("C")]
+        raise InputError(
+            f"{path}: a channel axis C of {n} ({described}); expected one channel: frames Y×X along time "
+            "(TYX) or RGB (TYXS) - save each channel as its own stack"
+        )
+    if "S" in axes and shape[axes.index("S")] not in (3, 4):
+        raise InputError(
+            f"{path}: {shape[axes.index('S')]} samples per pixel ({described}); expected grey pixels "
+            "or RGB(A) with 3 or 4 samples"
+        )
+    rest = axes.replace("S", "")
+    if not rest.endswith("YX") or len(rest) > 3 or (len(rest) == 3 and rest[0] not in _FRAME_AXES):
+        raise InputError(
+            f"{path}: {described}; expected frames Y×X, a stack T×Y×X or an RGB stack T×Y×X×3"
+        )
+    if "S" in axes and not axes.endswith("S"):
+        order = [i for i, a in enumerate(axes) if a != "S"] + [axes.index("S")]
+        return tuple(order)
     return None
 
 
 def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
     """Open a TIFF stack without copying it into memory where the file allows.
+
+    The file is checked against its header first: every page it declares is there, all of one
+    shape and with its data inside the file, and its axes (tifffile's reading of the OME
+    ``DimensionOrder``, the ImageJ ``hyperstack`` keys or its own shape metadata) are frames of
+    one channel: ``YX``, one frame axis (``T``, ``Z``, ``I`` ...) then ``YX``, or RGB with the
+    samples ``S`` last. A channel axis ``C`` or a samples axis is never taken for time. A frame too
+    large for the memory available is refused before any pixel is read.
 
     Parameters
     ----------
@@ -220,27 +384,41 @@ def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
     Returns
     -------
     stack
-        The pixels as stored: ``(T, Y, X)``, ``(T, Y, X, 3)`` or ``(Y, X)``; a read-only memory
-        map for uncompressed contiguous files, else a dask array with one chunk per frame (each
-        read from its page on demand), or an in-memory array for a single frame.
+        The pixels: ``(T, Y, X)``, ``(T, Y, X, 3)``, ``(Y, X)`` or ``(Y, X, 3)``; a read-only
+        memory map for uncompressed contiguous files, else a dask array with one chunk per frame
+        (each read from its page on demand), or an in-memory array for a single frame.
     pixel_size_nm
         From the metadata, or ``None``.
 
     Raises
     ------
     InputError
-        If the file does not exist or is not a readable TIFF.
+        If the file does not exist, is not a readable TIFF, or does not hold what its header
+        declares, or holds another kind of image (channels, a stack of stacks).
     """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file; give the path of a TIFF or OME-TIFF stack")
     try:
-        pixel_size_nm = read_pixel_size_nm(path)
-        try:
-            stack = tifffile.memmap(path, mode="r")
-        except (ValueError, OSError):
-            stack = _lazy_frames(path)
-    except (tifffile.TiffFileError, ValueError, OSError, KeyError, IndexError) as error:
+        with _tifffile_log() as log:
+            with tifffile.TiffFile(path) as tif:
+                shape, axes, dtype = _layout(path, tif, log)
+                pixel_size_nm = _pixel_size_of(tif)
+            order = _frame_axes_checked(path, shape, axes)
+            try:
+                stack = tifffile.memmap(path, mode="r")
+            except (ValueError, OSError):
+                stack = _lazy_frames(path, shape)
+            if tuple(stack.shape) != shape:
+                if int(np.prod(stack.shape)) != int(np.prod(shape)):
+                    raise InputError(f"{path}: read {_dims(stack.shape)} pixels where the header declares "
+                                     f"{_dims(shape)} {axes}; expected the declared shape")
+                stack = stack.reshape(shape)
+            if order is not None:
+                stack = stack.transpose(order)
+    except (tifffile.TiffFileError, ValueError, OSError, KeyError, IndexError, MemoryError) as error:
+        if isinstance(error, InputError):
+            raise
         reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
         raise InputError(
             f"{path}: not a readable TIFF ({reason}); check the file is complete and is a TIFF"
@@ -248,7 +426,7 @@ def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
     return stack, pixel_size_nm
 
 
-def _lazy_frames(path: Path):
+def _lazy_frames(path: Path, shape: tuple[int, ...]):
     """A TIFF whose pages cannot be memory-mapped as a dask array of one chunk per page.
 
     A single page, or pages that do not map one-to-one onto frames, is read whole instead.
@@ -256,9 +434,13 @@ def _lazy_frames(path: Path):
     tif = tifffile.TiffFile(path)
     series = tif.series[0]
     pages = series.pages
-    shape, dtype = tuple(series.shape), series.dtype
+    dtype = series.dtype
     if len(pages) < 2 or shape[0] != len(pages) or tuple(pages[0].shape) != shape[1:]:
         tif.close()
+        if int(np.prod(shape)) * np.dtype(dtype).itemsize > available_memory_bytes() // 2:
+            raise InputError(f"{path}: {_dims(shape)} pixels of {dtype} must be read whole from this file "
+                             f"({format_bytes(int(np.prod(shape)) * np.dtype(dtype).itemsize)}), more than half "
+                             "the memory available; expected a stack of one frame per page")
         return tifffile.imread(path)
     import dask
     import dask.array as da
