@@ -7,6 +7,7 @@ traceback for a bad flag, a bad value or an unreadable file.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import json
@@ -20,6 +21,7 @@ from .io import check_output_folder, pixel_size_for
 from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -316,8 +318,63 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupted_by(error: BaseException) -> bool:
+    """Whether ``error`` is, or was caused by, a Ctrl-C (numba turns one into a SystemError)."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
+
+
+def _verbose(argv: Sequence[str] | None) -> bool:
+    return "--verbose" in (sys.argv[1:] if argv is None else list(argv))
+
+
+@contextlib.contextmanager
+def _library_warnings(verbose: bool):
+    """Library warnings (numpy, scipy, pandas, matplotlib, dask) and their log messages kept off
+    stderr: the command's own lines say what matters. ``--verbose`` shows them."""
+    import logging
+    import warnings
+
+    if verbose:
+        yield
+        return
+    disabled = logging.root.manager.disable
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        logging.disable(logging.WARNING)
+        try:
+            yield
+        finally:
+            logging.disable(disabled)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status.
+
+    Every outcome but success is one line on stderr: a user mistake (exit 2), or a Ctrl-C
+    ("interrupted", exit 130; taken between batches of frames, see :mod:`.interrupt`).
+    """
+    from . import interrupt
+
+    with interrupt.sigint_handler(), _library_warnings(_verbose(argv)):
+        try:
+            code = _run(argv)
+        except BaseException as error:
+            if not (interrupt.received() or _interrupted_by(error)) or isinstance(error, SystemExit):
+                raise
+            code = None
+        if code is None or interrupt.received():  # also a Ctrl-C some library caught and went on
+            print("napari-mems-kin: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        return code
+
+
+def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -333,9 +390,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"napari-mems-kin: error: {where}{error.strerror or error}; check the path and its permissions",
               file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("napari-mems-kin: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

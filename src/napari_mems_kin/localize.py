@@ -16,6 +16,7 @@ import numba
 import numpy as np
 import pandas as pd
 
+from . import interrupt
 from .detection import detect_frame, native_frame
 from .errors import InputError
 from .parameters import LOCALIZE_GROUPS, Parameters
@@ -315,11 +316,14 @@ def iter_batches(frames: np.ndarray, indices: range, settings: Parameters,
     saturation = _saturation_level(frames.dtype, settings.saturation_adu)
     batch = _Batch.empty()
     for count, index in enumerate(indices, start=1):
-        _gather(batch, index, frames[index], settings, saturation)
+        with interrupt.deferred():  # a Ctrl-C is taken between frames, never inside a kernel
+            _gather(batch, index, frames[index], settings, saturation)
         if count % settings.batch_frames == 0 or count == len(indices):
             _release_mapped_pages(frames)
             if batch.rows:
-                yield _flag(_fit_gathered(batch, settings), settings)
+                with interrupt.deferred():
+                    table = _flag(_fit_gathered(batch, settings), settings)
+                yield table
             batch = _Batch.empty()
             if progress is not None:
                 progress(count, len(indices))
