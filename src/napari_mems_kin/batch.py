@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -124,7 +125,9 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
         The batch folder.
     scheduler : str, optional
         Address of a running ``dask.distributed`` scheduler (``tcp://host:port``); a
-        ``LocalCluster`` of ``workers`` processes otherwise.
+        ``LocalCluster`` of ``workers`` processes otherwise. dask sends pickles to and from the
+        scheduler, which runs them: connect only to a scheduler you trust, and use ``tls://``
+        across machines.
     workers : int
     pixel_size_nm : float, optional
         Overrides every file's metadata.
@@ -168,6 +171,13 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
     paths = [Path(p) for p in stacks]
     if not paths:
         raise InputError("give one or more stacks to analyze")
+    for path in paths:
+        try:
+            str(path).encode("utf-8")
+        except UnicodeEncodeError:
+            shown = os.fsencode(path).decode("utf-8", "backslashreplace")
+            raise InputError(f"{shown}: the file name is not valid UTF-8 text, so it cannot be written in "
+                             f"{BATCH_SUMMARY}; rename the file") from None
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise InputError(f"{missing[0]}: no such file; give the paths of TIFF or OME-TIFF stacks")
@@ -187,8 +197,10 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as error:
-            raise InputError(f"cannot reach the dask scheduler at {scheduler} ({error}); check the address") from None
+        except (OSError, TimeoutError, ValueError, TypeError) as error:
+            reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
+            raise InputError(f"--scheduler {scheduler!r}: cannot reach a dask scheduler there ({reason}); give "
+                             "the address of a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
     else:
         import dask
 

@@ -310,7 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     bat = commands.add_parser("batch", help="analyze many stacks on a dask cluster, one sub-folder each")
     bat.add_argument("stacks", nargs="+", type=Path, metavar="STACK")
     bat.add_argument("--out", required=True, type=Path, metavar="DIR")
-    bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786")
+    bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786 or tls://...; dask speaks "
+                     "pickle on the wire, which runs code: only connect to a scheduler you trust, and use "
+                     "TLS across machines")
     bat.add_argument("--workers", type=int, default=2, metavar="N", help="local cluster processes (default 2)")
     _add_parameter_flags(bat, GROUPS)
     bat.add_argument("--force", action="store_true", help="re-analyze current results and replace others")
