@@ -188,6 +188,24 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
 
 
 @contextmanager
+def _workers_ignore_sigint() -> Iterator[None]:
+    """Worker processes started in the block ignore SIGINT (they inherit it): a Ctrl-C in the
+    terminal reaches the whole process group, and only this process should answer it, by closing
+    the cluster, rather than every worker printing its traceback."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
 def _dask_client(scheduler: str | None, workers: int) -> Iterator:
     """A client of the scheduler at ``scheduler``, or of a LocalCluster of ``workers`` processes;
     closed (with the local cluster) when the block ends."""
@@ -204,7 +222,7 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
     else:
         import dask
 
-        with dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}):
+        with dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}), _workers_ignore_sigint():
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
     try:
