@@ -67,6 +67,8 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     Result
     """
     params = analysis_parameters(pixel_size_nm, options)
+    if hasattr(stack, "ndim"):  # the frames' shape, before any is read
+        check_regions_in_image(params, tuple(as_frames(stack, params.channel).shape[1:]))
     localize_options = {k: v for k, v in params.to_dict(LOCALIZE_GROUPS).items() if k != "pixel_size_nm"}
     table = localize(stack, pixel_size_nm=params.pixel_size_nm, progress=progress, **localize_options)
     n_stack_frames = as_frames(stack, params.channel).shape[0]
@@ -74,6 +76,52 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     return analyze_localizations(
         table, params.pixel_size_nm, frame_index, source=source if source is not None else "<array>",
         source_sha256=source_sha256 if source_sha256 is not None else stack_sha256(stack), **options)
+
+
+def _region_text(region) -> str:
+    if len(region) == 4 and np.ndim(region[0]) == 0:
+        return ",".join(f"{float(v):g}" for v in region)
+    return " ".join(f"({float(x):g},{float(y):g})" for x, y in region)
+
+
+def _region_box(region) -> tuple[float, float, float, float]:
+    if len(region) == 4 and np.ndim(region[0]) == 0:
+        x0, y0, x1, y1 = (float(v) for v in region)
+        return min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)
+    vertices = np.asarray(region, np.float64).reshape(-1, 2)
+    return (*vertices.min(axis=0), *vertices.max(axis=0))
+
+
+def check_regions_in_image(params: Parameters, frame_shape: tuple[int, int]) -> None:
+    """Refuse a ``--device-roi`` or ``--reference-roi`` that lies outside the frames.
+
+    Raises
+    ------
+    InputError
+        Naming the region and the image size.
+    """
+    height, width = frame_shape
+    named = [("--device-roi", params.device_roi)] if params.device_roi is not None else []
+    named += [("--reference-roi", region) for region in params.reference_rois]
+    for flag, region in named:
+        x0, y0, x1, y1 = _region_box(region)
+        if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height or x1 <= x0 or y1 <= y0:
+            raise InputError(
+                f"{flag} {_region_text(region)} lies outside the image, which is {width}×{height} px (x from 0 "
+                f"to {width}, y from 0 to {height}); draw it over the particles in pixels of the first frame")
+
+
+def _refuse_empty_device_region(table: pd.DataFrame, params: Parameters) -> None:
+    """A ``--device-roi`` in which no track starts is refused, saying where the tracks are."""
+    if params.device_roi is None or (table["role"] == "device").any():
+        return
+    usable = table[table["particle"] >= 0]
+    first = usable.sort_values("frame").groupby("particle")[["x_px", "y_px"]].first()
+    where = (f"the {len(first)} particle tracks found start within x {first['x_px'].min():.0f} to "
+             f"{first['x_px'].max():.0f}, y {first['y_px'].min():.0f} to {first['y_px'].max():.0f} px"
+             if len(first) else "no particle track was found")
+    raise InputError(f"--device-roi {_region_text(params.device_roi)} holds no particle: {where}; draw it over "
+                     "the device's particles in pixels of the first frame")
 
 
 def fit_key(table: pd.DataFrame) -> list[tuple[int, int, int, int, int]]:
@@ -108,6 +156,7 @@ def _link_and_assign_roles(table: pd.DataFrame, params: Parameters, n_frames: in
     roles = assign_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], n_frames, params.pixel_size_nm,
                          params.device_roi, params.reference_rois)
     table["role"] = table["particle"].map(roles).astype(object).fillna("unassigned")
+    _refuse_empty_device_region(table, params)
     return table
 
 
