@@ -317,6 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_parameter_flags(bat, GROUPS)
     bat.add_argument("--force", action="store_true", help="re-analyze current results and replace others")
     bat.set_defaults(run=_cmd_batch)
+    verbose = "also show the warnings and log messages of the libraries used (numpy, scipy, tifffile, dask ...)"
+    parser.add_argument("--verbose", action="store_true", help=verbose)
+    for sub in commands.choices.values():
+        sub.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=verbose)
     return parser
 
 

@@ -242,12 +242,14 @@ def _tifffile_log() -> Iterator[_TifffileLog]:
     """tifffile's log messages, gathered while the block runs and kept off stderr."""
     logger = logging.getLogger("tifffile")
     handler = _TifffileLog()
-    propagate = logger.propagate
+    propagate, disabled = logger.propagate, logging.root.manager.disable
     logger.addHandler(handler)
     logger.propagate = False
+    logging.disable(logging.NOTSET)  # the command line's quiet mode must not hide them from us
     try:
         yield handler
     finally:
+        logging.disable(disabled)
         logger.removeHandler(handler)
         logger.propagate = propagate
 
@@ -306,7 +308,13 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: _TifffileLog) -> tuple[tupl
             "available here - check the file or crop the frames"
         )
     size = tif.filehandle.size
-    damaged = [m for m in log.messages if "shape does not match" not in m]
+    unread = [m for m in log.messages if re.search(r"series (raised|failed)", m)]
+    if unread:
+        raise InputError(
+            f"{path}: its metadata cannot be read ({unread[0]}), so its axes are unknown; expected valid "
+            "OME-XML, ImageJ or tifffile metadata - save the stack again"
+        )
+    damaged = log.messages
     if damaged:
         raise InputError(
             f"{path}: truncated or damaged TIFF ({damaged[0]}; {n_pages} page(s) readable of "
@@ -416,9 +424,9 @@ def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
                 stack = stack.reshape(shape)
             if order is not None:
                 stack = stack.transpose(order)
-    except (tifffile.TiffFileError, ValueError, OSError, KeyError, IndexError, MemoryError) as error:
-        if isinstance(error, InputError):
-            raise
+    except InputError:
+        raise
+    except Exception as error:  # whatever a damaged file makes tifffile raise (TypeError, struct.error ...)
         reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
         raise InputError(
             f"{path}: not a readable TIFF ({reason}); check the file is complete and is a TIFF"
