@@ -347,7 +347,18 @@ def _library_warnings(verbose: bool):
     import warnings
 
     if verbose:
-        yield
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setLevel(logging.WARNING)
+        handler.setFormatter(logging.Formatter("%(name)s: %(levelname)s: %(message)s"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: print(
+                warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr)
+            logging.root.addHandler(handler)
+            try:
+                yield
+            finally:
+                logging.root.removeHandler(handler)
         return
     disabled = logging.root.manager.disable
     with warnings.catch_warnings():

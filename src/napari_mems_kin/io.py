@@ -289,7 +289,15 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: _TifffileLog) -> tuple[tupl
         Naming what was found and what is expected.
     """
     n_pages = len(tif.pages)  # walks the chain of page headers: a cut file logs where it breaks
-    all_series = tif.series
+    try:
+        all_series = tif.series
+    except RuntimeError as error:  # "incompatible keyframe": a page unlike the first among them
+        shapes = _page_shapes(path)
+        if len(shapes) > 1:
+            found = ", ".join(f"{n} page(s) of {dims}" for dims, n in shapes.items())
+            raise InputError(f"{path}: pages of different shapes ({found}); expected one stack whose pages all "
+                             "have one shape") from None
+        raise InputError(f"{path}: not a readable TIFF ({error}); check the file is complete and is a TIFF") from None
     if not all_series:
         raise InputError(f"{path}: no image in this TIFF ({n_pages} page(s)); expected a stack of frames")
     series = all_series[0]
@@ -321,9 +329,7 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: _TifffileLog) -> tuple[tupl
             f"{_dims(shape)} {axes} declared); expected a complete file - copy it again from its source"
         )
     if len(all_series) > 1 or len(series.pages) != n_pages:
-        from collections import Counter
-
-        counts = Counter(_dims(page.shape) for page in tif.pages)
+        counts = _page_shapes(path)
         found = ", ".join(f"{n} page(s) of {dims}" for dims, n in counts.items())
         what = "pages of different shapes" if len(counts) > 1 else f"{len(all_series)} image series"
         raise InputError(f"{path}: {what} ({found}); expected one stack whose pages all have one shape")
@@ -346,6 +352,15 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: _TifffileLog) -> tuple[tupl
             f"the file has {size} bytes; expected a complete file - copy it again from its source"
         )
     return shape, axes, dtype
+
+
+def _page_shapes(path: Path) -> dict[str, int]:
+    """How many pages of each shape the file holds (every page read as a full page)."""
+    from collections import Counter
+
+    with tifffile.TiffFile(path) as tif:
+        tif.pages.useframes = False
+        return dict(Counter(_dims(tif.pages[i].shape) for i in range(len(tif.pages))))
 
 
 def _frame_axes_checked(path: Path, shape: tuple[int, ...], axes: str) -> tuple[int, ...] | None:
