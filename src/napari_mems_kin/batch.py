@@ -217,7 +217,7 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError, ValueError, TypeError) as error:
             reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
-            raise InputError(f"--scheduler {scheduler!r}: cannot reach a dask scheduler there ({reason}); give "
+            raise InputError(f"--scheduler {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
                              "the address of a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
     else:
         import dask

@@ -341,8 +341,9 @@ def test_the_api_keeps_its_names():
 
 @pytest.fixture(scope="module")
 def long_stack(tmp_path_factory):
-    """A stack that takes several seconds to analyze (300 frames)."""
-    data, _ = simulate("small", n_positions=150, seed=3, **QUIET)
+    """A stack that takes several seconds to analyze (500 frames, ~8 s here), so that every delay
+    below falls while it runs: the later ones while its frames are fitted."""
+    data, _ = simulate("small", n_positions=250, seed=3, **QUIET)
     path = tmp_path_factory.mktemp("long") / "stack.ome.tif"
     write_ome_tiff(path, data, data.shape, data.dtype, PIXEL_NM)
     return path
