@@ -397,3 +397,13 @@ def test_ctrl_c_in_a_kernel_loop_is_taken_between_frames(stack, monkeypatch):
             localize(stack, pixel_size_nm=PIXEL_NM)
         assert interrupt.received()
     assert len(calls) == 3  # the frame in progress ended; no other began
+
+
+@pytest.mark.parametrize("command", ["simulate", "localize", "demo"])
+def test_ctrl_c_ends_every_command(tmp_path, long_stack, command):
+    argv = {"simulate": ["simulate", "--preset", "small", "--positions", "400", "--out", tmp_path / "sim"],
+            "localize": ["localize", long_stack, "--out", tmp_path / "loc.csv"],
+            "demo": ["demo", "--out", tmp_path / "demo"]}[command]
+    code, err = interrupted(argv, 1.5, group=True)
+    assert code == 130 and err == "napari-mems-kin: interrupted\n", err[-2000:]
+    assert not (tmp_path / "loc.csv").exists()
