@@ -188,21 +188,30 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
 
 
 @contextmanager
-def _workers_ignore_sigint() -> Iterator[None]:
-    """Worker processes started in the block ignore SIGINT (they inherit it): a Ctrl-C in the
-    terminal reaches the whole process group, and only this process should answer it, by closing
-    the cluster, rather than every worker printing its traceback."""
+def _workers_ignore_sigint(method: str) -> Iterator[None]:
+    """Worker processes started in the block ignore SIGINT: a Ctrl-C in the terminal reaches the
+    whole process group, and only this process should answer it, by closing the cluster, rather
+    than every worker printing its traceback.
+
+    Forked workers inherit a handler that only notes the press (in the worker, where nobody reads
+    it); this process raises the KeyboardInterrupt of a press noted during the start when the block
+    ends. Spawned workers inherit only an ignored signal, so a press while they start is lost.
+    """
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    pressed = []
+    handler = (lambda signum, frame: pressed.append(signum)) if method == "fork" else signal.SIG_IGN
+    previous = signal.signal(signal.SIGINT, handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt
 
 
 @contextmanager
@@ -222,8 +231,16 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
     else:
         import dask
 
-        with dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}), _workers_ignore_sigint():
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        method = _start_method()
+        with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            try:
+                with _workers_ignore_sigint(method):
+                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                           dashboard_address=None)
+            except KeyboardInterrupt:
+                if cluster is not None:
+                    cluster.close()
+                raise
         client = Client(cluster)
     try:
         yield client

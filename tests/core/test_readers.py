@@ -370,9 +370,10 @@ def test_ctrl_c_during_analyze(tmp_path, long_stack, delay):
     assert not (out / "summary.json").exists()
 
 
-def test_ctrl_c_during_batch(tmp_path, long_stack):
+@pytest.mark.parametrize("delay", [1.5, 5.0])  # while the local cluster starts; while the stack is analysed
+def test_ctrl_c_during_batch(tmp_path, long_stack, delay):
     out = tmp_path / "out"
-    code, err = interrupted(["batch", long_stack, "--out", out, "--workers", "1"], 5.0, group=True)
+    code, err = interrupted(["batch", long_stack, "--out", out, "--workers", "1"], delay, group=True)
     assert code == 130 and err == "napari-mems-kin: interrupted\n", err[-2000:]
 
 
