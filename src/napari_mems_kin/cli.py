@@ -387,8 +387,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             code = None
         if code is None or interrupt.received():  # also a Ctrl-C some library caught and went on
             print("napari-mems-kin: interrupted", file=sys.stderr)
+            if argv is None:  # the console script: end here, with this status
+                _exit_now(EXIT_INTERRUPTED)
             return EXIT_INTERRUPTED
         return code
+
+
+def _exit_now(code: int) -> None:
+    """End the process with ``code`` once stdout and stderr are flushed.
+
+    A KeyboardInterrupt that passed through code run by ``PyRun_String`` (some C extensions
+    import that way) makes the interpreter kill itself with SIGINT at exit even though it was
+    caught, which would end an interrupted command with -2 instead of 130. Every ``finally`` and
+    context manager has run by now; only the interpreter's own clean-up is skipped.
+    """
+    import os
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 def _run(argv: Sequence[str] | None) -> int:

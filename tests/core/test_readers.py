@@ -341,12 +341,15 @@ def test_the_api_keeps_its_names():
 
 @pytest.fixture(scope="module")
 def long_stack(tmp_path_factory):
-    """A stack that takes several seconds to analyze (500 frames, ~8 s here), so that every delay
-    below falls while it runs: the later ones while its frames are fitted."""
-    data, _ = simulate("small", n_positions=250, seed=3, **QUIET)
-    path = tmp_path_factory.mktemp("long") / "stack.ome.tif"
-    write_ome_tiff(path, data, data.shape, data.dtype, PIXEL_NM)
-    return path
+    """A stack that takes several seconds to analyze (800 frames, ~7 s on 2 cores), so that every
+    delay below falls while it runs, the later ones while its frames are fitted; and a copy of it."""
+    import shutil
+
+    data, _ = simulate("small", n_positions=400, seed=3, **QUIET)
+    folder = tmp_path_factory.mktemp("long")
+    write_ome_tiff(folder / "stack.ome.tif", data, data.shape, data.dtype, PIXEL_NM)
+    shutil.copyfile(folder / "stack.ome.tif", folder / "copy.ome.tif")
+    return folder / "stack.ome.tif"
 
 
 def interrupted(argv, delay, group=False):
@@ -362,7 +365,7 @@ def interrupted(argv, delay, group=False):
     return process.returncode, err.decode()
 
 
-@pytest.mark.parametrize("delay", [0.4, 1.2, 1.8, 2.4, 3.0])
+@pytest.mark.parametrize("delay", [0.4, 1.0, 1.5, 2.0, 2.6])
 def test_ctrl_c_during_analyze(tmp_path, long_stack, delay):
     out = tmp_path / "out"
     code, err = interrupted(["analyze", long_stack, "--out", out], delay, group=delay > 2)
@@ -370,10 +373,11 @@ def test_ctrl_c_during_analyze(tmp_path, long_stack, delay):
     assert not (out / "summary.json").exists()
 
 
-@pytest.mark.parametrize("delay", [1.5, 5.0])  # while the local cluster starts; while the stack is analysed
+@pytest.mark.parametrize("delay", [1.5, 4.5])  # while the local cluster starts; while a stack is analysed
 def test_ctrl_c_during_batch(tmp_path, long_stack, delay):
     out = tmp_path / "out"
-    code, err = interrupted(["batch", long_stack, "--out", out, "--workers", "1"], delay, group=True)
+    stacks = [long_stack, long_stack.with_name("copy.ome.tif")]  # one after the other, ~12 s
+    code, err = interrupted(["batch", *stacks, "--out", out, "--workers", "1"], delay, group=True)
     assert code == 130 and err == "napari-mems-kin: interrupted\n", err[-2000:]
 
 
