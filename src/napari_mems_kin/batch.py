@@ -175,7 +175,9 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
         The batch folder.
     scheduler : str, optional
         Address of a running ``dask.distributed`` scheduler (``tcp://host:port``); a
-        ``LocalCluster`` of ``workers`` processes otherwise.
+        ``LocalCluster`` of ``workers`` processes otherwise. dask sends pickles to and from the
+        scheduler, which runs them: connect only to a scheduler you trust, and use ``tls://``
+        across machines.
     workers : int
     pixel_size_nm : float, optional
         Overrides every file's metadata.
@@ -224,6 +226,13 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
     paths = [Path(p) for p in stacks]
     if not paths:
         raise InputError("give one or more stacks to analyze")
+    for path in paths:
+        try:
+            str(path).encode("utf-8")
+        except UnicodeEncodeError:
+            shown = os.fsencode(path).decode("utf-8", "backslashreplace")
+            raise InputError(f"{shown}: the file name is not valid UTF-8 text, so it cannot be written in "
+                             f"{BATCH_SUMMARY}; rename the file") from None
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise InputError(f"{missing[0]}: no such file; give the paths of TIFF or OME-TIFF stacks")
@@ -231,6 +240,33 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
         raise InputError(f"--workers {workers}: give 1 or more")
     Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
     return paths
+
+
+@contextmanager
+def _workers_ignore_sigint(method: str) -> Iterator[None]:
+    """Worker processes started in the block ignore SIGINT: a Ctrl-C in the terminal reaches the
+    whole process group, and only this process should answer it, by closing the cluster, rather
+    than every worker printing its traceback.
+
+    Forked workers inherit a handler that only notes the press (in the worker, where nobody reads
+    it); this process raises the KeyboardInterrupt of a press noted during the start when the block
+    ends. Spawned workers inherit only an ignored signal, so a press while they start is lost.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pressed = []
+    handler = (lambda signum, frame: pressed.append(signum)) if method == "fork" else signal.SIG_IGN
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt
 
 
 @contextmanager
@@ -243,13 +279,23 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as error:
-            raise InputError(f"cannot reach the dask scheduler at {scheduler} ({error}); check the address") from None
+        except (OSError, TimeoutError, ValueError, TypeError) as error:
+            reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
+            raise InputError(f"--scheduler {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
+                             "the address of a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
     else:
         import dask
 
-        with dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}):
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        method = _start_method()
+        with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            try:
+                with _workers_ignore_sigint(method):
+                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                           dashboard_address=None)
+            except KeyboardInterrupt:
+                if cluster is not None:
+                    cluster.close()
+                raise
         client = Client(cluster)
     try:
         yield client

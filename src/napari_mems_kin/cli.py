@@ -7,6 +7,7 @@ traceback for a bad flag, a bad value or an unreadable file.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import io
@@ -21,6 +22,7 @@ from .io import check_output_folder, output_lock, output_path, pixel_size_for
 from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -364,11 +366,17 @@ def build_parser() -> argparse.ArgumentParser:
     bat = commands.add_parser("batch", help="analyze many stacks on a dask cluster, one sub-folder each")
     bat.add_argument("stacks", nargs="+", type=Path, metavar="STACK")
     bat.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
-    bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786")
+    bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786 or tls://...; dask speaks "
+                     "pickle on the wire, which runs code: only connect to a scheduler you trust, and use "
+                     "TLS across machines")
     bat.add_argument("--workers", type=int, default=2, metavar="N", help="local cluster processes (default 2)")
     _add_parameter_flags(bat, GROUPS)
     bat.add_argument("--force", action="store_true", help="re-analyze current results and replace others")
     bat.set_defaults(run=_cmd_batch)
+    verbose = "also show the warnings and log messages of the libraries used (numpy, scipy, tifffile, dask ...)"
+    parser.add_argument("--verbose", action="store_true", help=verbose)
+    for sub in commands.choices.values():
+        sub.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=verbose)
     return parser
 
 
@@ -381,8 +389,94 @@ def _one_line(message: object) -> str:
     return str(message).translate(_LINE_BREAKS)
 
 
+def _interrupted_by(error: BaseException) -> bool:
+    """Whether ``error`` is, or was caused by, a Ctrl-C (numba turns one into a SystemError)."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
+
+
+def _verbose(argv: Sequence[str] | None) -> bool:
+    return "--verbose" in (sys.argv[1:] if argv is None else list(argv))
+
+
+@contextlib.contextmanager
+def _library_warnings(verbose: bool):
+    """Library warnings (numpy, scipy, pandas, matplotlib, dask) and their log messages kept off
+    stderr: the command's own lines say what matters. ``--verbose`` shows them."""
+    import logging
+    import warnings
+
+    if verbose:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setLevel(logging.WARNING)
+        handler.setFormatter(logging.Formatter("%(name)s: %(levelname)s: %(message)s"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: print(
+                warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr)
+            logging.root.addHandler(handler)
+            try:
+                yield
+            finally:
+                logging.root.removeHandler(handler)
+        return
+    disabled = logging.root.manager.disable
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        logging.disable(logging.WARNING)
+        try:
+            yield
+        finally:
+            logging.disable(disabled)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status.
+
+    Every outcome but success is one line on stderr: a user mistake (exit 2), or a Ctrl-C
+    ("interrupted", exit 130; taken between batches of frames, see :mod:`.interrupt`).
+    """
+    from . import interrupt
+
+    with interrupt.sigint_handler(), _library_warnings(_verbose(argv)):
+        try:
+            code = _run(argv)
+        except BaseException as error:
+            if not (interrupt.received() or _interrupted_by(error)) or isinstance(error, SystemExit):
+                raise
+            code = None
+        if code is None or interrupt.received():  # also a Ctrl-C some library caught and went on
+            print("napari-mems-kin: interrupted", file=sys.stderr)
+            if argv is None:  # the console script: end here, with this status
+                _exit_now(EXIT_INTERRUPTED)
+            return EXIT_INTERRUPTED
+        return code
+
+
+def _exit_now(code: int) -> None:
+    """End the process with ``code`` once stdout and stderr are flushed.
+
+    A KeyboardInterrupt that passed through code run by ``PyRun_String`` (some C extensions
+    import that way) makes the interpreter kill itself with SIGINT at exit even though it was
+    caught, which would end an interrupted command with -2 instead of 130. Every ``finally`` and
+    context manager has run by now; only the interpreter's own clean-up is skipped.
+    """
+    import os
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
+def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -398,9 +492,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(_one_line(f"napari-mems-kin: error: {where}{error.strerror or error}; check the path and its "
                         "permissions"), file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("napari-mems-kin: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover
