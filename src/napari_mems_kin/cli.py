@@ -207,18 +207,18 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from .io import open_stack
     from .pipeline import analyze
-    from .results import RESULT_FILES, file_sha256
+    from .results import REFUSED_FILES, file_sha256
 
-    out = check_output_folder(args.out, RESULT_FILES, args.force, inputs=[args.stack])  # before the work
+    out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.stack])  # before the work
     _parameters(args, GROUPS)  # bad values are refused before the stack is opened
     with output_lock(out):  # held to the end: a second run on this --out is refused at once
-        check_output_folder(out, RESULT_FILES, args.force)  # under the lock: check and write do not race
+        check_output_folder(out, REFUSED_FILES, args.force)  # under the lock: check and write do not race
         stack, metadata_pixel_nm = open_stack(args.stack)
         params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
         result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source=str(args.stack),
                          source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
                          **_options(params, GROUPS))
-        result.save(out, force=args.force, figures=not args.no_figures)
+        result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
     summary = result.summary
     for message in result.messages:
         print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {message}", file=sys.stderr)
@@ -353,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     ana.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
     _add_parameter_flags(ana, GROUPS)
     ana.add_argument("--no-figures", action="store_true", help="skip the figures")
+    ana.add_argument("--report", action="store_true",
+                     help="also write report.html: the summary, uncertainty budget, parameters and figures in one file")
     ana.add_argument("--force", action="store_true", help="write into a folder that already holds results")
     ana.set_defaults(run=_cmd_analyze)
 

@@ -16,7 +16,7 @@ from .io import atomic_write_bytes
 from .steps import path_length_nm
 
 __all__ = ["DRAWERS", "draw_figures", "draw_orientation", "draw_step_histogram", "draw_step_scatter",
-           "draw_step_series", "draw_trajectory", "save_figures"]
+           "draw_step_series", "draw_trajectory", "figure_pngs", "save_figures"]
 
 
 def draw_trajectory(axes, result) -> object:
@@ -113,12 +113,20 @@ def draw_figures(result) -> dict[str, Figure]:
     return {name: _figure(name, result) for name in DRAWERS}
 
 
-def save_figures(result, folder: Path) -> None:
-    """Write the five figures as PNG into ``folder``."""
+def figure_pngs(result) -> dict[str, bytes]:
+    """The five figures of the contract as PNG bytes, by file name (drawn with Agg, in memory)."""
     import io
 
-    folder.mkdir(parents=True, exist_ok=True)
+    pngs = {}
     for name, figure in draw_figures(result).items():
         buffer = io.BytesIO()
         figure.savefig(buffer, format="png")
-        atomic_write_bytes(folder / name, buffer.getvalue())
+        pngs[name] = buffer.getvalue()
+    return pngs
+
+
+def save_figures(result, folder: Path, pngs: dict[str, bytes] | None = None) -> None:
+    """Write the five figures as PNG into ``folder`` (``pngs``: already drawn by :func:`figure_pngs`)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, data in (figure_pngs(result) if pngs is None else pngs).items():
+        atomic_write_bytes(folder / name, data)

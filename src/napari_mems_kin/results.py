@@ -1,7 +1,8 @@
 """Results: the contract's tables, ``summary.json``, and saving them.
 
 :class:`Result` holds what ``analyze`` measured; :meth:`Result.save` writes
-``localizations.csv``, ``poses.csv``, ``steps.csv``, ``summary.json`` and the figures.
+``localizations.csv``, ``poses.csv``, ``steps.csv``, ``summary.json``, the figures and, when
+asked, ``report.html``.
 :func:`build_summary` assembles the summary from the three tables and the parameters, so the
 CSVs alone reproduce it.
 """
@@ -22,11 +23,15 @@ from .localize import LOCALIZATION_COLUMNS
 from .parameters import Parameters, jsonable
 from .uncertainty import summarize
 
-__all__ = ["FIGURES", "RESULT_FILES", "RESULT_LOCALIZATION_COLUMNS", "Result", "build_summary", "file_sha256",
-           "stack_sha256"]
+__all__ = ["FIGURES", "OPTIONAL_RESULT_FILES", "REFUSED_FILES", "RESULT_FILES", "RESULT_LOCALIZATION_COLUMNS", "Result",
+           "build_summary", "file_sha256", "stack_sha256"]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
+#: Written by ``Result.save`` when asked; ours all the same (replaced, or removed, by a later save).
+OPTIONAL_RESULT_FILES = ("figures", "report.html")
+#: Files whose presence makes ``Result.save`` refuse a folder without ``force``.
+REFUSED_FILES = (*RESULT_FILES, "report.html")
 FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
 #: localizations.csv: the contract's columns, then ours.
 _ROI_AT = LOCALIZATION_COLUMNS.index("roi_x0")
@@ -56,8 +61,9 @@ class Result:
     messages: list = field(default_factory=list)
     parameters: Parameters | None = None
 
-    def save(self, folder: str | Path, force: bool = False, figures: bool = True) -> Path:
-        """Write the tables, ``summary.json`` and the figures into ``folder``, as one transaction.
+    def save(self, folder: str | Path, force: bool = False, figures: bool = True, report: bool = False) -> Path:
+        """Write the tables, ``summary.json``, the figures and (``report``) ``report.html`` into
+        ``folder``, as one transaction.
 
         The set is written into a fresh temporary sibling folder and swapped in whole
         (:func:`~napari_mems_kin.io.folder_transaction`): an interrupted save leaves the earlier
@@ -69,18 +75,24 @@ class Result:
             If ``folder`` already holds results and ``force`` is false, is a file, or another run
             is writing it.
         """
-        out = check_output_folder(folder, RESULT_FILES, force)
+        out = check_output_folder(folder, REFUSED_FILES, force)
         with output_lock(out):
-            check_output_folder(out, RESULT_FILES, force)  # again, under the lock: no race
-            with folder_transaction(out, (*RESULT_FILES, "figures")) as tmp:
+            check_output_folder(out, REFUSED_FILES, force)  # again, under the lock: no race
+            with folder_transaction(out, (*RESULT_FILES, *OPTIONAL_RESULT_FILES)) as tmp:
                 atomic_write_text(tmp / "localizations.csv", self.localizations.to_csv(index=False))
                 atomic_write_text(tmp / "poses.csv", self.poses.to_csv(index=False))
                 atomic_write_text(tmp / "steps.csv", self.steps.to_csv(index=False))
                 atomic_write_text(tmp / "summary.json", json.dumps(jsonable(self.summary), indent=2) + "\n")
-                if figures:
-                    from .figures import save_figures
+                if figures or report:
+                    from .figures import figure_pngs, save_figures
 
-                    save_figures(self, tmp / "figures")
+                    pngs = figure_pngs(self)
+                    if figures:
+                        save_figures(self, tmp / "figures", pngs)
+                    if report:
+                        from .report import report_html
+
+                        atomic_write_text(tmp / "report.html", report_html(self, pngs))
         return out
 
 
