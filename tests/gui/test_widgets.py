@@ -110,6 +110,19 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     trajectory.export_button.native.click()
     assert "already holds" in trajectory.status.value
     assert (out / "summary.json").stat().st_mtime_ns == before
+    # the report: report.html in the export folder, never over an earlier one without the box
+    trajectory.report_button.native.click()
+    assert "report written" in trajectory.status.value, trajectory.status.value
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert "<title>" in text and text.count("data:image/png;base64,") == 5
+    written = (out / "report.html").stat().st_mtime_ns
+    trajectory.report_button.native.click()
+    assert "already holds report.html" in trajectory.status.value and "--force" not in trajectory.status.value
+    assert (out / "report.html").stat().st_mtime_ns == written
+    trajectory.overwrite.value = True
+    trajectory.report_button.native.click()
+    assert "report written" in trajectory.status.value
+    assert (out / "report.html").stat().st_mtime_ns != written and (out / "summary.json").stat().st_mtime_ns == before
 
 
 def test_cancel_keeps_the_gui_responsive_and_changes_nothing(qtbot, make_napari_viewer):

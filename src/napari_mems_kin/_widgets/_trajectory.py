@@ -83,6 +83,9 @@ class TrajectoryWidget(QWidget):
         self.folder = FileEdit(label="export to", mode="d")
         self.overwrite = CheckBox(text="replace earlier results there", value=False)
         self.export_button = PushButton(text="Export CSVs, summary and figures")
+        self.report_button = PushButton(text="Export report")
+        self.report_button.tooltip = ("write report.html into the export folder: summary, uncertainty budget, "
+                                      "parameters and figures in one self-contained file")
         self.parameter_file = FileEdit(label="parameters", mode="w", filter="*.json")  # "w": a new file is allowed
         self.save_button = PushButton(text="Save parameters")
         self.load_button = PushButton(text="Load parameters")
@@ -96,7 +99,9 @@ class TrajectoryWidget(QWidget):
         self.budget.setToolTip("uncertainty budget (GUM): u standard uncertainty, sensitivity coefficient, "
                                "contribution |c| u, degrees of freedom; the combined row gives u_c and U (95 %)")
         self.controls = Container(widgets=[self.parameters.container, self.run_button,
-                                           self.summary, self.folder, self.overwrite, self.export_button,
+                                           self.summary, self.folder, self.overwrite,
+                                           Container(widgets=[self.export_button, self.report_button],
+                                                     layout="horizontal", labels=False),
                                            self.parameter_file, self.save_button, self.load_button, self.status])
         self.colours = _napari_colours()
         self.figure = Figure(figsize=(5, 6), facecolor=self.colours[0], layout="constrained")
@@ -110,6 +115,7 @@ class TrajectoryWidget(QWidget):
         layout.addWidget(self.canvas)
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
+        self.report_button.changed.connect(self.export_report)
         self.save_button.changed.connect(self.save_parameters)
         self.load_button.changed.connect(self.load_parameters)
         self.model.changed.connect(self._model_changed)
@@ -173,15 +179,22 @@ class TrajectoryWidget(QWidget):
                 axes.legend(fontsize=6, loc="best")
         self.canvas.draw_idle()
 
-    def export(self, *_) -> None:
-        """Write the contract's files and figures into the chosen folder (never over results unasked)."""
-        result = self.model.result
-        if result is None:
+    def _export_folder(self) -> Path | None:
+        """The chosen export folder, once there is a result to export; None (with a status) otherwise."""
+        if self.model.result is None:
             report(self.status, "nothing to export yet: press Analyze first")
-            return
+            return None
         folder = Path(self.folder.value) if self.folder.value else None
         if folder is None or str(folder) in ("", "."):
             report(self.status, "choose a folder to export to first")
+            return None
+        return folder
+
+    def export(self, *_) -> None:
+        """Write the contract's files and figures into the chosen folder (never over results unasked)."""
+        result = self.model.result
+        folder = self._export_folder()
+        if folder is None:
             return
         try:
             result.save(folder, force=self.overwrite.value)
@@ -189,6 +202,24 @@ class TrajectoryWidget(QWidget):
             report(self.status, str(error))
             return
         report(self.status, f"exported to {folder}", error=False)
+
+    def export_report(self, *_) -> None:
+        """Write ``report.html`` into the chosen folder (never over an earlier report unasked)."""
+        from ..report import write_report
+
+        folder = self._export_folder()
+        if folder is None:
+            return
+        try:
+            path = write_report(self.model.result, folder, force=self.overwrite.value)
+        except InputError as error:
+            report(self.status, str(error).replace("choose another --out folder or pass --force to replace it",
+                                                   "choose another folder or tick 'replace earlier results there'"))
+            return
+        except OSError as error:
+            report(self.status, f"{folder}: {error.strerror or error}")
+            return
+        report(self.status, f"report written to {path}", error=False)
 
     def _parameter_path(self) -> Path | None:
         path = Path(self.parameter_file.value) if self.parameter_file.value else None
