@@ -156,7 +156,7 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
     body = [
         f"<h1>{escape(title)}</h1>",
         "<h2>Provenance</h2>",
-        _table(["", ""], provenance),
+        _table(["item", "value"], provenance),
         "<h2>Summary</h2>",
         _summary_section(summary),
         "<h2>Uncertainty budget</h2>",
