@@ -273,25 +273,29 @@ def _workers_ignore_sigint(method: str) -> Iterator[None]:
 def _dask_client(scheduler: str | None, workers: int) -> Iterator:
     """A client of the scheduler at ``scheduler``, or of a LocalCluster of ``workers`` processes;
     closed (with the local cluster) when the block ends."""
+    import logging
+
+    import dask
     from distributed import Client, LocalCluster
 
     cluster = None
+    saved_scheduler = dask.config.get("scheduler", None)
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError, ValueError, TypeError) as error:
+            _restore_scheduler(saved_scheduler)  # a Client that failed to connect stays the default
             reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
             raise InputError(f"--scheduler {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
                              "the address of a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
     else:
-        import dask
-
         method = _start_method()
         with dask.config.set({"distributed.worker.multiprocessing-method": method}):
             try:
                 with _workers_ignore_sigint(method):
+                    # the workers' own log lines (a task cancelled by a Ctrl-C ...) stay off stderr
                     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address=None)
+                                           dashboard_address=None, silence_logs=logging.CRITICAL)
             except KeyboardInterrupt:
                 if cluster is not None:
                     cluster.close()
@@ -303,6 +307,18 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
         client.close()
         if cluster is not None:
             cluster.close()
+        _restore_scheduler(saved_scheduler)
+
+
+def _restore_scheduler(saved: object) -> None:
+    """Put back dask's default scheduler as it was before a Client made itself the default, so
+    that later dask work in the same process (the GUI's lazy stacks) does not look for it."""
+    import dask
+
+    if saved is None:
+        dask.config.config.pop("scheduler", None)
+    else:
+        dask.config.set(scheduler=saved)
 
 
 def _run_tasks(client, paths: list[Path], folders: list[Path], options: dict, pixel_size_nm: float | None,
