@@ -64,16 +64,53 @@ def current_frame(viewer, layer) -> int:
     return int(min(max(round(position[0]), 0), layer.data.shape[0] - 1))
 
 
+def wrapping_label(value: str = "") -> Label:
+    """A Label whose text wraps and whose width follows the dock, not the text: no message,
+    however long, widens the window."""
+    from qtpy.QtWidgets import QSizePolicy
+
+    label = Label(value=value)
+    label.native.setWordWrap(True)
+    label.native.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+    label.native.setMinimumWidth(40)
+    return label
+
+
 def report(status: Label, message: str, error: bool = True) -> None:
     """Show ``message`` in the widget's status line and as a napari notification."""
     from napari.utils.notifications import show_error, show_info
 
     status.value = message
+    status.native.setProperty("reported_error", message if error else "")
     (show_error if error else show_info)(message)
+
+
+def succeeded(status: Label, message: str = "") -> None:
+    """A newer action went well: its message, or none, replaces whatever the status line said."""
+    status.value = message
+    status.native.setProperty("reported_error", "")
+
+
+def clear_error(status: Label) -> None:
+    """Clear the status line if it still shows the error last reported there (a later action succeeded)."""
+    error = status.native.property("reported_error")
+    if error and status.value == error:
+        succeeded(status)
+
+
+def announce(messages) -> None:
+    """The analysis's own messages as napari warnings (never silent)."""
+    from napari.utils.notifications import show_warning
+
+    for message in messages:
+        show_warning(message)
 
 
 TRACKS_LAYER = "tracks"
 ROLE_CODES = {"device": 0.0, "reference": 1.0, "unassigned": 2.0}
+#: each role's track colour (by code), named as the legend names it
+ROLE_COLOURS = {"device": ("orange", "#ff9f1c"), "reference": ("cyan", "#2ee6e6"), "unassigned": ("grey", "#8c8c8c")}
+TRACKS_LEGEND = "tracks: " + ", ".join(f"{role} {name}" for role, (name, _) in ROLE_COLOURS.items())
 
 
 def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:
@@ -100,9 +137,19 @@ def show_tracks(viewer, result, image_layer: str | None) -> None:
 
     if TRACKS_LAYER in viewer.layers and isinstance(viewer.layers[TRACKS_LAYER], Tracks):  # ours: replace it
         viewer.layers.remove(TRACKS_LAYER)
+    legend = viewer.canvas.overlays.text  # napari has no legend for tracks: the canvas's text overlay
     if linked.empty:
+        if legend.text == TRACKS_LEGEND:
+            legend.visible = False
         return
+    from napari.utils.colormaps import Colormap
+
     data = linked[["particle", "frame", "y_px", "x_px"]].to_numpy(np.float64)
     roles = linked["role"].map(ROLE_CODES).to_numpy()
-    viewer.add_tracks(data, features={"role": roles}, color_by="role", name=TRACKS_LAYER, tail_length=10,
-                      **image_placement(viewer, image_layer, with_time=True))
+    # one colour per role: the codes 0, 1, 2 at the colormap's controls 0, 0.5, 1
+    colours = Colormap([colour for _, colour in ROLE_COLOURS.values()], controls=[0.0, 0.5, 1.0], name="roles")
+    n_frames = int(table["frame"].max() - table["frame"].min()) + 1 if len(table) else 1
+    viewer.add_tracks(data, features={"role": roles, "role_colour": roles / 2.0}, color_by="role_colour",
+                      colormaps_dict={"role_colour": colours}, name=TRACKS_LAYER, tail_length=n_frames,
+                      head_length=n_frames, tail_width=3, **image_placement(viewer, image_layer, with_time=True))
+    legend.text, legend.visible, legend.position = TRACKS_LEGEND, True, "top_left"

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from magicgui.widgets import Container, Label, PushButton
+from magicgui.widgets import Container, PushButton
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 from scipy.spatial import ConvexHull, QhullError
 
 from ..errors import InputError
 from ..parameters import Parameters
-from ._common import image_placement, report, show_tracks
+from ._common import announce, image_placement, report, show_tracks, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -45,11 +45,11 @@ class ConstellationWidget(QWidget):
         super().__init__()
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
-        self.help = Label(value="Draw on the first frame in 'constellation selection',\nor select points of 'fits'.")
+        self.help = wrapping_label("Draw on the first frame in 'constellation selection',\nor select points of 'fits'.")
         self.device_button = PushButton(text="Selection is the device")
         self.reference_button = PushButton(text="Selection holds references")
         self.automatic_button = PushButton(text="Automatic roles")
-        self.status = Label(value="")
+        self.status = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.controls = Container(widgets=[self.help, self.device_button, self.reference_button,
                                            self.automatic_button, self.parameters.container, self.status])
@@ -120,6 +120,7 @@ class ConstellationWidget(QWidget):
         except InputError as error:
             report(self.status, str(error))
             return False
+        announce(result.messages)
         self.model.set_result(result)
         show_tracks(self.viewer, result, self.model.image_layer)
         summary = result.summary

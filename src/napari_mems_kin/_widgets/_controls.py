@@ -15,7 +15,7 @@ from magicgui.widgets import CheckBox, ComboBox, Container, LineEdit, SpinBox
 
 from ..errors import InputError
 from ..parameters import Parameters, spec_of
-from ._common import report
+from ._common import clear_error, report
 
 _INT_LIMIT = 2**31 - 1  # Qt's spin boxes hold C ints
 
@@ -98,6 +98,7 @@ class ParameterControls:
             value = self.value(name)
             if value != getattr(self.model.parameters, name):
                 self.model.update_parameters(**{name: value})
+                clear_error(self.status)  # taken: an earlier refusal no longer holds
         except InputError as error:
             report(self.status, f"{spec_of(name).label}: {error}")
             self.show(self.model.parameters)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from magicgui.widgets import Container, Label
+from magicgui.widgets import Container
 from napari.layers import Labels, Shapes
 from qtpy.QtCore import QTimer
 from qtpy.QtWidgets import QVBoxLayout, QWidget
@@ -12,7 +12,7 @@ from ..detection import detect_frame
 from ..errors import InputError
 from ..parameters import Parameters
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
-                      layer_pixel_size_nm, report)
+                      layer_pixel_size_nm, report, wrapping_label)
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -38,8 +38,8 @@ class DetectWidget(QWidget):
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
         self.layer = layer_chooser(napari_viewer)
-        self.status = Label(value="")
-        self.calibration = Label(value="")
+        self.status = wrapping_label("")
+        self.calibration = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.controls = Container(widgets=[self.layer, self.calibration, self.parameters.container, self.status])
         layout = QVBoxLayout(self)

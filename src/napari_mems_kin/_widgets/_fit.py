@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from magicgui.widgets import Container, Label, PushButton
+from magicgui.widgets import Container, PushButton
 from napari.layers import Points, Shapes
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
@@ -12,7 +12,7 @@ from ..errors import InputError
 from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, frame_range, iter_batches
 from ..parameters import Parameters
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
-                      layer_pixel_size_nm, report)
+                      layer_pixel_size_nm, report, wrapping_label)
 from ._detect import roi_rectangles
 from ._controls import ParameterControls
 from ._model import get_model
@@ -52,7 +52,7 @@ class FitWidget(QWidget):
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
         self.layer = layer_chooser(napari_viewer)
-        self.status = Label(value="")
+        self.status = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.run_button = PushButton(text="Fit")
         self.cancel_button = PushButton(text="Cancel", enabled=False)

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from magicgui.widgets import CheckBox, Container, Label, PushButton
+from magicgui.widgets import CheckBox, Container, PushButton
 from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
 from matplotlib.figure import Figure
 from qtpy.QtCore import Qt
 from qtpy.QtWidgets import QAbstractItemView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
 from ..localize import fit_images
-from ._common import image_placement, layer_frames, report
+from ._common import image_placement, layer_frames, report, wrapping_label
 from ._model import get_model
 
 COLUMNS = ["frame", "x_px", "y_px", "sigma_px", "photons", "rms", "iterations", "status"]
@@ -38,7 +38,7 @@ class InspectorWidget(QWidget):
         self.model = get_model(napari_viewer)
         self.flagged_only = CheckBox(text="flagged and failed fits only", value=True)
         self.exclude_button = PushButton(text="Exclude / include the selected fit")
-        self.status = Label(value="")
+        self.status = wrapping_label("")
         self.controls = Container(widgets=[self.flagged_only, self.exclude_button, self.status])
         self.table = QTableWidget(0, len(COLUMNS) + 1)
         self.table.setHorizontalHeaderLabels(COLUMNS + ["excluded"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from magicgui.widgets import CheckBox, Container, FileEdit, Label, PushButton
+from magicgui.widgets import CheckBox, Container, FileEdit, PushButton
 from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
 from matplotlib.figure import Figure
 from qtpy.QtWidgets import QAbstractItemView, QHeaderView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
@@ -13,7 +13,7 @@ from ..budget import budget_table
 from ..errors import InputError
 from ..figures import draw_orientation, draw_step_histogram, draw_step_series, draw_trajectory
 from ..parameters import Parameters
-from ._common import report, show_tracks
+from ._common import announce, report, show_tracks, succeeded, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -36,9 +36,9 @@ SUMMARY_LINES = [
 BUDGET_COLUMNS = ["measurand", "component", "type", "u", "unit", "sensitivity", "contribution", "dof"]
 
 
-def summary_text(summary: dict) -> str:
+def summary_text(summary: dict, messages=()) -> str:
     """The Trajectory widget's summary: each statistic with its standard uncertainty (±) or its
-    theoretical counterpart (in brackets), the rest pairs' chi^2 verdict."""
+    theoretical counterpart (in brackets), the rest pairs' chi^2 verdict, then the analysis's messages."""
     lines = []
     for key, label, unit, partner in SUMMARY_LINES:
         value = summary.get(key)
@@ -57,6 +57,7 @@ def summary_text(summary: dict) -> str:
         lines.append("rest-pair χ²/dof: " + ", ".join(f"{k} {v:.3g}" for k, v in chi2.items()))
     if summary.get("rest_pair_consistency"):
         lines.append(summary["rest_pair_consistency"])
+    lines.extend(f"⚠ {message}" for message in messages)
     return "\n".join(lines)
 
 
@@ -77,7 +78,7 @@ class TrajectoryWidget(QWidget):
         super().__init__()
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
-        self.status = Label(value="")
+        self.status = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.run_button = PushButton(text="Analyze")
         self.folder = FileEdit(label="export to", mode="d")
@@ -86,7 +87,7 @@ class TrajectoryWidget(QWidget):
         self.parameter_file = FileEdit(label="parameters", mode="w", filter="*.json")  # "w": a new file is allowed
         self.save_button = PushButton(text="Save parameters")
         self.load_button = PushButton(text="Load parameters")
-        self.summary = Label(value="")
+        self.summary = wrapping_label("")
         self.budget = QTableWidget(0, len(BUDGET_COLUMNS))
         self.budget.setHorizontalHeaderLabels(BUDGET_COLUMNS)
         self.budget.setEditTriggers(QAbstractItemView.NoEditTriggers)
@@ -138,12 +139,14 @@ class TrajectoryWidget(QWidget):
         except InputError as error:
             report(self.status, str(error))
             return
-        for message in result.messages:
-            report(self.status, message, error=False)
+        announce(result.messages)
+        notes = len(result.messages)
+        succeeded(self.status, f"analysed: {result.summary.get('n_steps')} steps"
+                               + (f"; {notes} message(s), see the summary" if notes else ""))
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
 
     def show(self, result) -> None:
-        self.summary.value = summary_text(result.summary)
+        self.summary.value = summary_text(result.summary, result.messages)
         self.show_budget(result.summary.get("uncertainty_budget", {}))
         self.plot(result)
         show_tracks(self.viewer, result, self.model.image_layer)
