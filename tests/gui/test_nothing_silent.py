@@ -6,7 +6,7 @@ from napari.utils.notifications import NotificationSeverity, notification_manage
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget, TrajectoryWidget
-from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, report
+from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, report, text_overlay
 from napari_mems_kin.parameters import spec_of
 
 PIXEL_NM = 46.82
@@ -103,6 +103,6 @@ def test_tracks_show_the_whole_path_coloured_by_role_with_a_legend(qtbot, viewer
     by_role = {role: np.unique(colours[roles == role].round(4), axis=0) for role in set(roles)}
     assert all(len(unique) == 1 for unique in by_role.values())  # one colour per role
     assert not np.allclose(by_role[ROLE_CODES["device"]], by_role[ROLE_CODES["reference"]])
-    legend = viewer.canvas.overlays.text
+    legend = text_overlay(viewer)
     assert legend.visible and legend.text == TRACKS_LEGEND
     assert "device" in legend.text and "reference" in legend.text

@@ -129,15 +129,24 @@ def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:
     return {"scale": scale, "translate": translate}
 
 
+def text_overlay(viewer):
+    """The canvas's text overlay (``viewer.canvas.overlays.text`` from napari 0.9, before it
+    ``viewer.text_overlay``)."""
+    canvas = getattr(viewer, "canvas", None)
+    overlays = getattr(canvas, "overlays", None)
+    return overlays.text if overlays is not None else viewer.text_overlay
+
+
 def show_tracks(viewer, result, image_layer: str | None) -> None:
-    """The linked particle tracks as a Tracks layer coloured by role (replacing an earlier one)."""
+    """The linked particle tracks as a Tracks layer coloured by role (replacing an earlier one), each
+    track's whole path shown at every frame, and the colours' legend in the canvas."""
     table = result.localizations
     linked = table[table["particle"] >= 0]
     from napari.layers import Tracks
 
     if TRACKS_LAYER in viewer.layers and isinstance(viewer.layers[TRACKS_LAYER], Tracks):  # ours: replace it
         viewer.layers.remove(TRACKS_LAYER)
-    legend = viewer.canvas.overlays.text  # napari has no legend for tracks: the canvas's text overlay
+    legend = text_overlay(viewer)  # napari has no legend for tracks: the canvas's text overlay says it
     if linked.empty:
         if legend.text == TRACKS_LEGEND:
             legend.visible = False

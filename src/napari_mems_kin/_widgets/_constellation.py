@@ -9,7 +9,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from ..errors import InputError
 from ..parameters import Parameters
-from ._common import announce, image_placement, report, show_tracks, wrapping_label
+from ._common import TRACKS_LEGEND, announce, image_placement, report, show_tracks, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -125,5 +125,5 @@ class ConstellationWidget(QWidget):
         show_tracks(self.viewer, result, self.model.image_layer)
         summary = result.summary
         self.status.value = (f"{summary['n_device_particles']} device and {summary['n_reference_particles']} "
-                             "reference particles")
+                             f"reference particles; {TRACKS_LEGEND}")
         return True
