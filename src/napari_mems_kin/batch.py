@@ -281,9 +281,10 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
     cluster = None
     saved_scheduler = dask.config.get("scheduler", None)
     if scheduler is not None:
+        _check_scheduler_address(scheduler)
         try:
             client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError, ValueError, TypeError) as error:
+        except Exception as error:  # distributed raises many kinds (even an AssertionError from its IO loop)
             _restore_scheduler(saved_scheduler)  # a Client that failed to connect stays the default
             reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
             raise InputError(f"--scheduler {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
@@ -308,6 +309,26 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
         if cluster is not None:
             cluster.close()
         _restore_scheduler(saved_scheduler)
+
+
+def _check_scheduler_address(scheduler: str) -> None:
+    """Refuse an address that cannot name a scheduler before a Client is made of it: a Client
+    that fails half-built lingers, and its clean-up can block the next one.
+
+    Raises
+    ------
+    InputError
+        If ``scheduler`` is not ``scheme://host:port`` of a scheme dask knows.
+    """
+    from distributed.comm.addressing import get_address_host_port, parse_address
+
+    try:
+        parse_address(scheduler, strict=True)
+        get_address_host_port(scheduler)
+    except (ValueError, TypeError) as error:
+        reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
+        raise InputError(f"--scheduler {scheduler!r}: not a dask scheduler address ({reason}); give the address of "
+                         "a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
 
 
 def _restore_scheduler(saved: object) -> None:
