@@ -19,7 +19,7 @@ import pandas as pd
 
 from .errors import InputError
 
-__all__ = ["STEP_COLUMNS", "check_frames_per_position", "classify_pairs", "find_phase", "path_length_nm",
+__all__ = ["STEP_COLUMNS", "check_frames_per_position", "classify_pairs", "find_phase", "path_length_nm", "position_of",
            "steps_table", "transients"]
 
 STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm",
@@ -51,8 +51,13 @@ def classify_pairs(frames: np.ndarray, frames_per_position: int, phase: int) -> 
     Frame ``f`` belongs to position ``floor((f - phase) / frames_per_position)``; frames before
     ``phase`` form a partial first position.
     """
-    position = np.floor_divide(np.asarray(frames) - phase, frames_per_position)
-    return np.diff(position) != 0
+    return np.diff(position_of(frames, frames_per_position, phase)) != 0
+
+
+def position_of(frames: np.ndarray, frames_per_position: int, phase: int) -> np.ndarray:
+    """The actuator position (same shape as ``frames``) each frame shows:
+    ``floor((f - phase) / frames_per_position)``; frames before ``phase`` form position -1."""
+    return np.floor_divide(np.asarray(frames) - phase, frames_per_position)
 
 
 def _pair_distances(poses: pd.DataFrame) -> np.ndarray:

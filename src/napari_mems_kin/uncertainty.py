@@ -16,7 +16,7 @@ from scipy import stats
 from .budget import Component, gum_budget
 from .errors import InputError
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
-from .steps import transients
+from .steps import position_of, transients
 
 __all__ = ["compare_devices", "curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty",
            "uncertainty_budget"]
@@ -61,8 +61,7 @@ def _stats(values: np.ndarray, prefix: str) -> dict[str, float]:
 
 def _position_of(poses: pd.DataFrame, settings: dict) -> np.ndarray:
     """The actuator position (T,) of each frame, from the frames per position and the phase."""
-    fpp = int(settings["frames_per_position"])
-    return np.floor_divide(poses["frame"].to_numpy() - int(settings["phase"]), fpp)
+    return position_of(poses["frame"].to_numpy(), int(settings["frames_per_position"]), int(settings["phase"]))
 
 
 def pooled_covariance(values: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
