@@ -8,21 +8,12 @@ contributions:
     - id: napari-mems-kin.make_scratch_drive_sample
       python_name: napari_mems_kin._sample_data:make_scratch_drive_sample
       title: Simulated scratch drive
-    - id: napari-mems-kin.detect
-      python_name: napari_mems_kin._widgets:DetectWidget
-      title: Detect (threshold and ROIs, live preview)
-    - id: napari-mems-kin.fit
-      python_name: napari_mems_kin._widgets:FitWidget
-      title: Fit (Gaussian localization of every frame)
-    - id: napari-mems-kin.constellation
-      python_name: napari_mems_kin._widgets:ConstellationWidget
-      title: Constellation (device and reference particles)
-    - id: napari-mems-kin.inspector
-      python_name: napari_mems_kin._widgets:InspectorWidget
-      title: Fit inspector (flagged fits, data, model, residual)
-    - id: napari-mems-kin.trajectory
-      python_name: napari_mems_kin._widgets:TrajectoryWidget
-      title: Trajectory (registration, steps, uncertainties, export)
+    - id: napari-mems-kin.workspace
+      python_name: napari_mems_kin._widgets:WorkspaceWidget
+      title: MEMS Kinematics (calibration, detect, fit, constellation, inspect, trajectory)
+    - id: napari-mems-kin.plots
+      python_name: napari_mems_kin._widgets:PlotsWidget
+      title: Kinematics plots (steps, rests, trajectory, orientation, step sizes; linked to the viewer)
     - id: napari-mems-kin.write_localizations
       python_name: napari_mems_kin._writer:write_localizations
       title: Save localizations (Points layer) as CSV
@@ -40,13 +31,7 @@ contributions:
       display_name: Simulated scratch drive
       key: scratch_drive
   widgets:
-    - command: napari-mems-kin.detect
-      display_name: Detect
-    - command: napari-mems-kin.fit
-      display_name: Fit
-    - command: napari-mems-kin.constellation
-      display_name: Constellation
-    - command: napari-mems-kin.inspector
-      display_name: Fit inspector
-    - command: napari-mems-kin.trajectory
-      display_name: Trajectory
+    - command: napari-mems-kin.workspace
+      display_name: MEMS Kinematics
+    - command: napari-mems-kin.plots
+      display_name: Kinematics plots

@@ -62,8 +62,8 @@ class Spec:
     label : str
         The widget's label.
     widget : str
-        The dock widget that shows it: ``detect``, ``fit``, ``constellation``, ``inspector`` or
-        ``trajectory``.
+        The part of the workspace that shows it: ``calibration``, ``detect``, ``fit``,
+        ``constellation``, ``inspector`` or ``trajectory``.
     unit : str
         ``nm``, ``px``, ``ADU``, ... (empty for pure numbers).
     low, high : float or None
@@ -344,23 +344,23 @@ class Parameters:
 
     # calibration ---------------------------------------------------------------------------
     pixel_size_nm: float | None = parameter(
-        None, "float", "calibration", "--pixel-size", "pixel size (nm)", "detect",
+        None, "float", "calibration", "--pixel-size", "pixel size (nm)", "calibration",
         "camera pixel pitch in the object plane (default: from the file's metadata)",
         unit="nm", low=0.1, high=1e5, optional=True)
     pixel_size_uncertainty_nm: float = parameter(
-        0.0, "float", "calibration", "--pixel-size-uncertainty", "pixel size unc. (nm)", "detect",
+        0.0, "float", "calibration", "--pixel-size-uncertainty", "pixel size unc. (nm)", "calibration",
         "standard uncertainty of the pixel pitch, propagated into displacements", unit="nm", low=0.0, high=1e4)
     camera_offset_adu: float | None = parameter(
-        None, "float", "calibration", "--camera-offset", "camera offset (ADU)", "detect",
+        None, "float", "calibration", "--camera-offset", "camera offset (ADU)", "calibration",
         "camera offset: photons = (ADU - offset) / gain (none: uncalibrated, 0)", unit="ADU", low=-1e9, high=1e9,
         optional=True)
     camera_gain_adu_per_photon: float | None = parameter(
-        None, "float", "calibration", "--camera-gain", "camera gain (ADU/photon)", "detect",
+        None, "float", "calibration", "--camera-gain", "camera gain (ADU/photon)", "calibration",
         "camera gain: photons = (ADU - offset) / gain (none: uncalibrated, 1; photons and precision are then "
         "in ADU and the precision is not reported)", unit="ADU/photon", low=0.0, high=1e6, low_open=True,
         optional=True)
     channel: str = parameter(
-        "auto", "choice", "calibration", "--channel", "channel", "detect",
+        "auto", "choice", "calibration", "--channel", "channel", "calibration",
         "channel of an RGB stack (auto: green)", choices=("auto", "gray", "red", "green", "blue"))
 
     # detection (Step 1) ----------------------------------------------------------------------

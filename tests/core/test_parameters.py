@@ -13,7 +13,7 @@ from napari_mems_kin.io import write_ome_tiff
 from napari_mems_kin.parameters import GROUPS, read_parameter_file, spec_of
 
 FIELDS = [f.name for f in dataclasses.fields(Parameters)]
-WIDGETS = {"detect", "fit", "constellation", "inspector", "trajectory"}
+WIDGETS = {"calibration", "detect", "fit", "constellation", "inspector", "trajectory"}
 
 #: a value other than the default for every field, valid on a 3-frames-per-position stack
 NON_DEFAULT = dict(

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from functools import lru_cache
+
 import numpy as np
 from magicgui.widgets import ComboBox, Label
 
@@ -76,10 +79,53 @@ def wrapping_label(value: str = "") -> Label:
     return label
 
 
+#: the command line's phrases and own flags, as the GUI says them (phrases first)
+_GUI_PHRASES = (("choose another --out folder or pass --force to replace it",
+                 "choose another export folder or tick 'replace earlier results there'"),
+                ("pass --force", "tick 'replace earlier results there'"))
+_GUI_WORDS = {"--force": "'replace earlier results there'", "--out": "the export folder",
+              "--params": "'Load parameters'", "--report": "'Export report'", "--help": "the tooltips"}
+_FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+
+
+@lru_cache(maxsize=1)
+def _flag_labels() -> dict[str, str]:
+    from ..parameters import Parameters, spec_of
+
+    labels = dict(_GUI_WORDS)
+    for name in Parameters.names():
+        spec = spec_of(name)
+        labels[spec.flag] = f"'{spec.label}'"
+    return labels
+
+
+def gui_text(message: str) -> str:
+    """``message`` as the GUI says it: each command-line flag (``--device-roi``) replaced by the
+    name of its control (``'device region (px)'``)."""
+    for phrase, words in _GUI_PHRASES:
+        message = message.replace(phrase, words)
+    labels = _flag_labels()
+    return _FLAG.sub(lambda match: labels.get(match.group(0), match.group(0)), message)
+
+
+def napari_colours() -> tuple[str, str]:
+    """napari's canvas and text colours (hex) in the theme in use (dark if it cannot be told)."""
+    try:
+        from napari.settings import get_settings
+        from napari.utils.theme import available_themes, get_theme
+
+        name = get_settings().appearance.theme
+        theme = get_theme(name if name in available_themes() else "dark")
+        return theme.canvas.as_hex(), theme.text.as_hex()
+    except Exception:  # a theme API change must not break the plots
+        return "#262930", "#f0f1f2"
+
+
 def report(status: Label, message: str, error: bool = True) -> None:
-    """Show ``message`` in the widget's status line and as a napari notification."""
+    """Show ``message`` in the widget's status line and as a napari notification (in the GUI's words)."""
     from napari.utils.notifications import show_error, show_info
 
+    message = gui_text(message)
     status.value = message
     status.native.setProperty("reported_error", message if error else "")
     (show_error if error else show_info)(message)
@@ -103,7 +149,7 @@ def announce(messages) -> None:
     from napari.utils.notifications import show_warning
 
     for message in messages:
-        show_warning(message)
+        show_warning(gui_text(message))
 
 
 TRACKS_LAYER = "tracks"
@@ -127,6 +173,19 @@ def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:
         scale = (float(layer.scale[0]) if has_time else 1.0, *scale)
         translate = (float(layer.translate[0]) if has_time else 0.0, *translate)
     return {"scale": scale, "translate": translate}
+
+
+#: the layers this plugin draws over the image, placed as the image is
+OVERLAY_LAYERS = ("detection mask", "detection ROIs", "fits", "fit ROIs", TRACKS_LAYER, "constellation selection",
+                  "selected fit", "selected step")
+
+
+def place_overlays(viewer, image_name: str | None) -> None:
+    """Place the plugin's layers as the named image is (after its pixel size, hence scale, changed)."""
+    for layer in viewer.layers:
+        if layer.name in OVERLAY_LAYERS:
+            placement = image_placement(viewer, image_name, with_time=layer.ndim >= 3)
+            layer.scale, layer.translate = placement["scale"], placement["translate"]
 
 
 def text_overlay(viewer):

@@ -11,14 +11,13 @@ from qtpy.QtWidgets import QVBoxLayout, QWidget
 from ..detection import detect_frame
 from ..errors import InputError
 from ..parameters import Parameters
-from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
-                      layer_pixel_size_nm, report, wrapping_label)
+from ._common import chosen_layer, current_frame, image_placement, layer_chooser, layer_frames, report, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 
 MASK_LAYER = "detection mask"
 ROI_LAYER = "detection ROIs"
-#: the parameters this widget shows: calibration and Step 1
+#: the parameters this widget shows: Step 1 (the calibration is the Calibration widget's)
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("detect"))
 
 
@@ -30,7 +29,8 @@ def roi_rectangles(rois: np.ndarray) -> list[np.ndarray]:
 class DetectWidget(QWidget):
     """Threshold ``t = b + (m - b) / k``, area opening and bounding boxes, previewed live.
 
-    Holds the calibration (pixel size, camera offset and gain) and the detection parameters.
+    The preview follows the shown frame and every change of a parameter while ``previewing``
+    (the workspace turns it off while another step's tab is shown).
     """
 
     def __init__(self, napari_viewer) -> None:
@@ -39,9 +39,9 @@ class DetectWidget(QWidget):
         self.model = get_model(napari_viewer)
         self.layer = layer_chooser(napari_viewer)
         self.status = wrapping_label("")
-        self.calibration = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
-        self.controls = Container(widgets=[self.layer, self.calibration, self.parameters.container, self.status])
+        self.controls = Container(widgets=[self.layer, self.parameters.container, self.status])
+        self.previewing = True
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addStretch()
@@ -52,34 +52,19 @@ class DetectWidget(QWidget):
         self.layer.changed.connect(self._layer_changed)
         napari_viewer.dims.events.current_step.connect(self.schedule_preview)
         self.model.changed.connect(self._model_changed)
-        self.show_calibration()
+        self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
         self._layer_changed()
 
     def _model_changed(self, part: str) -> None:
         if part in ("parameters", "loaded"):
-            self.show_calibration()
             self.schedule_preview()
 
-    def show_calibration(self) -> None:
-        """Say, until gain and offset are given, that photons and precision are uncalibrated."""
-        self.calibration.value = "" if self.model.parameters.calibrated else \
-            "uncalibrated: photons and precision in ADU (give camera gain and offset)"
-
     def _layer_changed(self, *_) -> None:
-        name = self.layer.value
-        if name is not None and name in self.viewer.layers:
-            size = layer_pixel_size_nm(self.viewer.layers[name])
-            changes = {"channel": "auto"}
-            if size:
-                changes["pixel_size_nm"] = size
-            try:
-                self.model.update_parameters(**changes)
-            except InputError as error:
-                report(self.status, str(error))
         self.schedule_preview()
 
     def schedule_preview(self, *_) -> None:
-        self._timer.start()
+        if self.previewing:
+            self._timer.start()
 
     def update_preview(self) -> None:
         """Detect on the shown frame and draw the mask and the ROIs."""

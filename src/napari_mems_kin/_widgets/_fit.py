@@ -12,7 +12,7 @@ from ..errors import InputError
 from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, frame_range, iter_batches
 from ..parameters import Parameters
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
-                      layer_pixel_size_nm, report, wrapping_label)
+                      layer_pixel_size_nm, report, succeeded, wrapping_label)
 from ._detect import roi_rectangles
 from ._controls import ParameterControls
 from ._model import get_model
@@ -37,6 +37,12 @@ def _batches(*args):
         yield from iter_batches(*args)
     except RuntimeError as error:
         raise ValueError(str(error)) from error
+
+
+def fits_text(table: pd.DataFrame) -> str:
+    """How many fits, in how many frames, and how many of them are flagged or failed."""
+    flagged = int((table["status"] != "converged").sum())
+    return f"{len(table)} fits in {table['frame'].nunique()} frames ({flagged} flagged or failed)"
 
 
 def points_data(table: pd.DataFrame) -> np.ndarray:
@@ -66,6 +72,8 @@ class FitWidget(QWidget):
         self.run_button.changed.connect(self.start)
         self.cancel_button.changed.connect(self.cancel)
         napari_viewer.dims.events.current_step.connect(self.show_frame_rois)
+        if self.model.localizations is not None:  # reopened: the fits in use
+            self.status.value = fits_text(self.model.localizations)
 
     def start(self, *_) -> None:
         """Start the fit in a worker thread; layers are touched only when it reports back."""
@@ -119,8 +127,8 @@ class FitWidget(QWidget):
         table = pd.concat(self._tables, ignore_index=True)[columns]
         self.model.set_localizations(table, self._layer_name, self._n_frames)
         self.show_points(table)
-        flagged = int((table["status"] != "converged").sum())
-        self.status.value = f"{len(table)} fits in {table['frame'].nunique()} frames ({flagged} flagged or failed)"
+        stale = "; the analysis is stale now: press Analyze (Trajectory)" if self.model.stale else ""
+        succeeded(self.status, fits_text(table) + stale)
 
     def show_points(self, table: pd.DataFrame) -> None:
         if POINTS_LAYER in self.viewer.layers and isinstance(self.viewer.layers[POINTS_LAYER], Points):

@@ -2,7 +2,8 @@
 
 Widgets observe ``changed`` (emitted with the part that changed: ``"parameters"``,
 ``"loaded"`` (parameters read from a file), ``"localizations"``, ``"exclusions"`` or
-``"result"``). The parameters are one :class:`~napari_mems_kin.parameters.Parameters`, the
+``"result"``). A result stays until the next analysis replaces it; after a refit or a change of
+parameters it is :attr:`AnalysisModel.stale` (shown so, never exported as if current). The parameters are one :class:`~napari_mems_kin.parameters.Parameters`, the
 same object ``napari-mems-kin analyze --params`` reads, so a saved file re-runs the session
 headless; the fits excluded in the inspector are its ``excluded_fits``.
 """
@@ -41,7 +42,7 @@ class AnalysisModel:
     localizations : DataFrame or None
         The localization table of the last fit.
     result : Result or None
-        The last analysis.
+        The last analysis (see :attr:`stale`).
     """
 
     changed = Signal(str)
@@ -52,6 +53,7 @@ class AnalysisModel:
         self.n_frames: int = 0
         self.localizations: pd.DataFrame | None = None
         self.result = None
+        self._result_inputs: tuple = (None, None)  # the fits and parameters the result was made from
 
     @property
     def pixel_size_nm(self) -> float | None:
@@ -66,7 +68,6 @@ class AnalysisModel:
         self.localizations = table.reset_index(drop=True)
         self.image_layer = image_layer
         self.n_frames = n_frames
-        self.result = None
         self.changed.emit("localizations")
 
     @property
@@ -92,18 +93,36 @@ class AnalysisModel:
         ``analyze`` refuses.
         """
         if self.localizations is None:
-            raise InputError("no localizations yet: run the Fit widget first")
+            raise InputError("no fits yet: press Fit first")
         params = dataclasses.replace(self.parameters, **overrides)
         if params.pixel_size_nm is None:
-            raise InputError("the pixel size is unknown: set it in the Detect widget")
+            raise InputError("the pixel size is unknown: enter it under Calibration")
         frame_index = np.asarray(frame_range(self.n_frames, params.frames))
         options = {k: v for k, v in dataclasses.asdict(params).items() if k != "pixel_size_nm"}
         return analyze_localizations(self.localizations, params.pixel_size_nm, frame_index,
                                      source=self.image_layer or "<layer>", **options)
 
     def set_result(self, result) -> None:
+        """The analysis of the current fits with the current parameters."""
         self.result = result
+        self._result_inputs = (self.localizations, self.parameters)
         self.changed.emit("result")
+
+    @property
+    def stale(self) -> bool:
+        """Whether the fits or the parameters changed since the result was analysed."""
+        if self.result is None:
+            return False
+        fits, parameters = self._result_inputs
+        return fits is not self.localizations or parameters != self.parameters
+
+    def current_result(self):
+        """The result, if it is of the current fits and parameters; else an InputError saying what to do."""
+        if self.result is None:
+            raise InputError("nothing to export yet: press Analyze first")
+        if self.stale:
+            raise InputError("the fits or parameters changed since the last analysis: press Analyze first")
+        return self.result
 
     def save_parameters(self, path: str | Path) -> None:
         """Write every parameter as JSON for ``napari-mems-kin analyze --params`` (atomically)."""

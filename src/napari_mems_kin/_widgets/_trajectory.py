@@ -1,19 +1,19 @@
-"""Trajectory: registration and kinematics on the fits, plotted in the dock, exported as files."""
+"""Trajectory: registration and kinematics on the fits, summarised with their uncertainties, exported as files.
+
+The plots of the analysis are the Kinematics plots dock's (:mod:`._plots`).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from magicgui.widgets import CheckBox, Container, FileEdit, PushButton
-from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
-from matplotlib.figure import Figure
 from qtpy.QtWidgets import QAbstractItemView, QHeaderView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
 from ..budget import budget_table
 from ..errors import InputError
-from ..figures import draw_orientation, draw_step_histogram, draw_step_series, draw_trajectory
 from ..parameters import Parameters
-from ._common import announce, report, show_tracks, succeeded, wrapping_label
+from ._common import announce, gui_text, report, show_tracks, succeeded, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -61,18 +61,11 @@ def summary_text(summary: dict, messages=()) -> str:
     return "\n".join(lines)
 
 
-def _napari_colours() -> tuple[str, str]:
-    try:
-        from napari.utils.theme import get_theme
-
-        theme = get_theme("dark")
-        return theme.canvas.as_hex(), theme.text.as_hex()
-    except Exception:  # a theme API change must not break the plots
-        return "#262930", "#f0f1f2"
+STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 
 
 class TrajectoryWidget(QWidget):
-    """Runs the kinematics of ``analyze`` on the Fit widget's table; plots, summary and export."""
+    """Runs the kinematics of ``analyze`` on the Fit widget's table; summary, budget and export."""
 
     def __init__(self, napari_viewer) -> None:
         super().__init__()
@@ -104,40 +97,27 @@ class TrajectoryWidget(QWidget):
                                            Container(widgets=[self.export_button, self.report_button],
                                                      layout="horizontal", labels=False),
                                            self.parameter_file, self.save_button, self.load_button, self.status])
-        self.colours = _napari_colours()
-        self.figure = Figure(figsize=(5, 6), facecolor=self.colours[0], layout="constrained")
-        self.canvas = FigureCanvasQTAgg(self.figure)
-        self.canvas.setMinimumHeight(420)
-        self.axes = self.figure.subplots(2, 2)
-        self._style()
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addWidget(self.budget)
-        layout.addWidget(self.canvas)
+        layout.addStretch()
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
         self.report_button.changed.connect(self.export_report)
         self.save_button.changed.connect(self.save_parameters)
         self.load_button.changed.connect(self.load_parameters)
         self.model.changed.connect(self._model_changed)
+        self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
+        if self.model.result is not None:  # reopened: the current analysis
+            self.show(self.model.result)
 
     def _model_changed(self, part: str) -> None:
         if part == "exclusions" and self.model.result is not None:
             self.run()  # an excluded or re-included fit updates the analysis
         elif part == "result" and self.model.result is not None:
             self.show(self.model.result)
-
-    def _style(self) -> None:
-        """napari's canvas and text colours on every plot (``clear`` resets them)."""
-        background, text = self.colours
-        for axes in self.axes.flat:
-            axes.set_facecolor(background)
-            axes.tick_params(colors=text, labelsize=7)
-            for spine in axes.spines.values():
-                spine.set_color(text)
-            axes.xaxis.label.set_color(text)
-            axes.yaxis.label.set_color(text)
-            axes.title.set_color(text)
+        elif self.model.result is not None:
+            self.show_summary(self.model.result)
 
     def run(self, *_) -> None:
         try:
@@ -152,10 +132,14 @@ class TrajectoryWidget(QWidget):
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
 
     def show(self, result) -> None:
-        self.summary.value = summary_text(result.summary, result.messages)
+        self.show_summary(result)
         self.show_budget(result.summary.get("uncertainty_budget", {}))
-        self.plot(result)
         show_tracks(self.viewer, result, self.model.image_layer)
+
+    def show_summary(self, result) -> None:
+        """The summary with its uncertainties and messages, marked stale after a refit or a change."""
+        text = summary_text(result.summary, [gui_text(m) for m in result.messages])
+        self.summary.value = f"⚠ {STALE}\n{text}" if self.model.stale else text
 
     def show_budget(self, budgets: dict) -> None:
         """The GUM budgets of the mean step, the curvature and one step's distance, as a table."""
@@ -167,25 +151,12 @@ class TrajectoryWidget(QWidget):
                 self.budget.setItem(row, column, QTableWidgetItem("∞" if text == "inf" else
                                                                   "" if text == "nan" else text))
 
-    def plot(self, result) -> None:
-        """The trajectory, orientation, step sizes and step series, drawn as the saved figures are."""
-        for axes in self.axes.flat:
-            axes.clear()
-        self._style()
-        for axes, draw in zip(self.axes.flat, (draw_trajectory, draw_orientation, draw_step_histogram,
-                                               draw_step_series)):
-            draw(axes, result)
-            axes.title.set_fontsize(8)
-            axes.xaxis.label.set_fontsize(7)
-            axes.yaxis.label.set_fontsize(7)
-            if axes.get_legend() is not None:
-                axes.legend(fontsize=6, loc="best")
-        self.canvas.draw_idle()
-
     def _export_folder(self) -> Path | None:
         """The chosen export folder, once there is a result to export; None (with a status) otherwise."""
-        if self.model.result is None:
-            report(self.status, "nothing to export yet: press Analyze first")
+        try:
+            self.model.current_result()
+        except InputError as error:
+            report(self.status, str(error))
             return None
         folder = Path(self.folder.value) if self.folder.value else None
         if folder is None or str(folder) in ("", "."):
@@ -216,8 +187,7 @@ class TrajectoryWidget(QWidget):
         try:
             path = write_report(self.model.result, folder, force=self.overwrite.value)
         except InputError as error:
-            report(self.status, str(error).replace("choose another --out folder or pass --force to replace it",
-                                                   "choose another folder or tick 'replace earlier results there'"))
+            report(self.status, str(error))
             return
         except OSError as error:
             report(self.status, f"{folder}: {error.strerror or error}")

@@ -1,0 +1,344 @@
+"""Kinematics plots: the analysis drawn with pyqtgraph, linked to the viewer.
+
+pyqtgraph rather than napari-matplotlib's ``NapariMPLWidget``: its plots pan and zoom with the
+mouse (a right click offers "View All" and "Export..." to PNG, SVG or CSV), its scatter items
+report the clicked and hovered point natively, and it redraws a thousand points in
+milliseconds, which the live analysis of a running acquisition needs. Its colours are set from
+napari's theme here.
+
+A click on a step or a rest (in the step series, the rest pairs, the trajectory or the
+orientation plot) takes the viewer to that frame pair, rings both frames' fits in a
+``selected step`` Points layer and shows the step's numbers; hovering shows a point's values.
+After a refit or a change of parameters the plots say "stale" until the next analysis.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pyqtgraph as pg
+from qtpy.QtWidgets import QPushButton, QTabWidget, QVBoxLayout, QWidget
+
+from ..steps import path_length_nm
+from ._common import image_placement, napari_colours, wrapping_label
+from ._model import get_model
+
+STEP_LAYER = "selected step"
+STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
+#: the colours of steps, rests, transients, the selection and the uncertainty bands
+COLOURS = {"step": "#4f9dff", "rest": "#b0b0b0", "dx": "#ff9f1c", "dy": "#2ee6e6", "transient": "#ff4d4d",
+           "selected": "#ffffff", "fit": "#9be564"}
+_SYMBOL_SIZE = 7
+
+
+def _band_brush(colour: str, alpha: int = 60):
+    brush = pg.mkColor(colour)
+    brush.setAlpha(alpha)
+    return pg.mkBrush(brush)
+
+
+def step_text(row: pd.Series, summary: dict) -> str:
+    """One frame pair's numbers: kind, frames, distance, components, rotation and the 1-sigma
+    uncertainties of a single step (the rest pairs' pooled SD)."""
+    u_x, u_y = summary.get("step_uncertainty_x_nm", math.nan), summary.get("step_uncertainty_y_nm", math.nan)
+    u_theta = summary.get("rotation_uncertainty_urad", math.nan)
+    kind = "step" if row["kind"] == "step" else "rest (no pulse)"
+    return (f"{kind} at frame pair {int(row['interval'])}: frames {int(row['frame_a'])} → {int(row['frame_b'])}; "
+            f"distance {row['distance_nm']:.3f} nm (dx {row['dx_nm']:.3f} ± {u_x:.2g}, dy {row['dy_nm']:.3f} ± "
+            f"{u_y:.2g} nm), dθ {row['dtheta_urad']:.1f} ± {u_theta:.2g} µrad")
+
+
+class PlotsWidget(QWidget):
+    """Steps, rests, trajectory, orientation and step sizes of the shared analysis, interactive.
+
+    Attributes
+    ----------
+    plots : dict of str to pyqtgraph PlotItem
+        ``steps``, ``rests``, ``trajectory``, ``orientation``, ``histogram``.
+    scatters : dict of str to ScatterPlotItem
+        The clickable points; each spot's data is its row of the steps table (a frame pair).
+    selected : int or None
+        Row of the steps table last selected.
+    """
+
+    def __init__(self, napari_viewer) -> None:
+        super().__init__()
+        self.viewer = napari_viewer
+        self.model = get_model(napari_viewer)
+        self.background, self.foreground = napari_colours()
+        self.banner = wrapping_label("no analysis yet: press Analyze (Trajectory)")
+        self.banner.native.setStyleSheet("color: #ffb347;")
+        self.info = wrapping_label("click a step or a rest to see its frames and numbers; drag to pan, wheel to "
+                                   "zoom, right click to export")
+        self.tabs = QTabWidget()
+        self.plots: dict[str, pg.PlotItem] = {}
+        self.scatters: dict[str, pg.ScatterPlotItem] = {}
+        self.selected: int | None = None
+        self.result = None
+        self._layout("Steps and rests", ("steps", "rests"))
+        self.plots["rests"].setXLink(self.plots["steps"])
+        self._layout("Trajectory", ("trajectory",))
+        self._layout("Orientation", ("orientation",))
+        self._layout("Step sizes", ("histogram",))
+        self.view_all = QPushButton("View all")
+        self.view_all.setToolTip("fit every plot to its data again after zooming")
+        self.view_all.clicked.connect(lambda *_: [plot.autoRange() for plot in self.plots.values()])
+        layout = QVBoxLayout(self)
+        layout.addWidget(self.banner.native)
+        layout.addWidget(self.tabs, stretch=1)
+        layout.addWidget(self.info.native)
+        layout.addWidget(self.view_all)
+        self.setMinimumSize(320, 260)
+        self.model.changed.connect(self._model_changed)
+        self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
+        if self.model.result is not None:  # reopened: the current analysis
+            self.draw(self.model.result)
+
+    # -- layout --------------------------------------------------------------------------------
+
+    def _layout(self, title: str, names) -> pg.GraphicsLayoutWidget:
+        view = pg.GraphicsLayoutWidget()
+        view.setBackground(self.background)
+        view.setMinimumSize(200, 160)
+        for row, name in enumerate(names):
+            plot = view.addPlot(row=row, col=0)
+            for side in ("left", "bottom"):
+                axis = plot.getAxis(side)
+                axis.setPen(self.foreground)
+                axis.setTextPen(self.foreground)
+                axis.enableAutoSIPrefix(False)
+            plot.showGrid(x=True, y=True, alpha=0.15)
+            plot.addLegend(offset=(-8, 8), labelTextColor=self.foreground, brush=_band_brush(self.background, 180))
+            self.plots[name] = plot
+        self.tabs.addTab(view, title)
+        return view
+
+    def _scatter(self, plot_name: str, key: str, x, y, rows, colour, tip: str, symbol="o", size=_SYMBOL_SIZE,
+                 brushes=None, name=None) -> pg.ScatterPlotItem:
+        """A clickable, hoverable scatter whose spots carry their steps-table rows."""
+        scatter = pg.ScatterPlotItem(x=np.asarray(x, float), y=np.asarray(y, float), data=np.asarray(rows),
+                                     pen=None, brush=brushes if brushes is not None else pg.mkBrush(colour),
+                                     symbol=symbol, size=size, hoverable=True, hoverSize=size + 4,
+                                     hoverPen=pg.mkPen(COLOURS["selected"], width=1.5), name=name,
+                                     tip=lambda x, y, data: tip.format(x=x, y=y, row=data, frames=self._frames(data)))
+        scatter.sigClicked.connect(self._clicked)
+        self.plots[plot_name].addItem(scatter)
+        self.scatters[key] = scatter
+        return scatter
+
+    def _frames(self, row) -> str:
+        steps = self.result.steps if self.result is not None else None
+        if steps is None or row is None or not 0 <= int(row) < len(steps):
+            return ""
+        return f"frames {int(steps['frame_a'].iloc[int(row)])} → {int(steps['frame_b'].iloc[int(row)])}"
+
+    # -- drawing -------------------------------------------------------------------------------
+
+    def _model_changed(self, part: str) -> None:
+        if part == "result" and self.model.result is not None:
+            self.draw(self.model.result)
+        else:
+            self.show_stale()
+
+    def show_stale(self) -> None:
+        """Say "stale" (and dim the plots) while the result is not of the current fits and parameters."""
+        if self.model.result is None:
+            self.banner.value = "no analysis yet: press Analyze (Trajectory)"
+        else:
+            self.banner.value = STALE if self.model.stale else ""
+        self.banner.native.setVisible(bool(self.banner.value))
+        for plot in self.plots.values():
+            plot.setOpacity(0.35 if self.model.stale else 1.0)
+
+    @property
+    def stale(self) -> bool:
+        return self.banner.value == STALE
+
+    def draw(self, result) -> None:
+        """Draw every plot from ``result`` (replacing what was drawn)."""
+        self.result = result
+        self.selected = None
+        self.scatters = {}
+        for plot in self.plots.values():
+            plot.clear()
+            if plot.legend is not None:
+                plot.legend.clear()
+        steps = result.steps.reset_index(drop=True)
+        summary = result.summary
+        self._draw_steps(steps, summary)
+        self._draw_rests(steps, summary)
+        self._draw_trajectory(result.poses, steps)
+        self._draw_orientation(result, steps)
+        self._draw_histogram(steps, summary)
+        self.show_stale()
+
+    def _draw_steps(self, steps: pd.DataFrame, summary: dict) -> None:
+        plot = self.plots["steps"]
+        plot.setTitle("Steps: distance per frame pair", color=self.foreground)
+        plot.setLabel("left", "step distance (nm)")
+        plot.setLabel("bottom", "frame pair (interval)")
+        step = steps[steps["kind"] == "step"]
+        transient = np.zeros(len(step), bool)
+        for run in summary.get("transients") or []:
+            transient[int(run["start_step"]):int(run["start_step"]) + int(run["length_steps"])] = True
+        brushes = [pg.mkBrush(COLOURS["transient"] if t else COLOURS["step"]) for t in transient]
+        self._scatter("steps", "steps", step["interval"], step["distance_nm"], step.index, COLOURS["step"],
+                      "step {x:.0f} ({frames}): {y:.3f} nm", brushes=brushes, name="steps")
+        threshold = summary.get("transient_threshold_nm")
+        if threshold is not None and np.isfinite(threshold):
+            line = pg.InfiniteLine(pos=threshold, angle=0, pen=pg.mkPen(COLOURS["transient"], width=1,
+                                                                          style=pg.QtCore.Qt.PenStyle.DashLine))
+            plot.addItem(line)
+            plot.legend.addItem(pg.PlotDataItem(pen=pg.mkPen(COLOURS["transient"], width=1,
+                                                             style=pg.QtCore.Qt.PenStyle.DashLine)),
+                                f"transient threshold {threshold:.3g} nm")
+        if transient.any():
+            plot.legend.addItem(pg.ScatterPlotItem(brush=pg.mkBrush(COLOURS["transient"]), pen=None, size=_SYMBOL_SIZE),
+                                f"transient steps ({len(summary.get('transients') or [])} runs)")
+
+    def _draw_rests(self, steps: pd.DataFrame, summary: dict) -> None:
+        """The rest pairs' dx and dy against the ±1 sigma band of a single step's error, per axis."""
+        plot = self.plots["rests"]
+        plot.setTitle("Rests (no pulse): displacement against ± uncertainty", color=self.foreground)
+        plot.setLabel("left", "rest displacement (nm)")
+        plot.setLabel("bottom", "frame pair (interval)")
+        rest = steps[steps["kind"] == "rest"]
+        for axis in ("x", "y"):
+            u = summary.get(f"step_uncertainty_{axis}_nm", math.nan)
+            colour = COLOURS[f"d{axis}"]
+            if u is not None and np.isfinite(u):
+                band = pg.LinearRegionItem(values=(-u, u), orientation="horizontal", movable=False,
+                                           brush=_band_brush(colour, 45), pen=pg.mkPen(None))
+                band.setZValue(-10)
+                plot.addItem(band)
+                plot.legend.addItem(pg.ScatterPlotItem(symbol="s", brush=_band_brush(colour, 90), pen=None, size=10),
+                                    f"± u_{axis} = {u:.3g} nm (1σ)")
+            self._scatter("rests", f"rests_d{axis}", rest["interval"], rest[f"d{axis}_nm"], rest.index, colour,
+                          f"rest {{x:.0f}} ({{frames}}): d{axis} {{y:.3f}} nm", symbol="o" if axis == "x" else "t",
+                          name=f"rest d{axis}")
+
+    def _draw_trajectory(self, poses: pd.DataFrame, steps: pd.DataFrame) -> None:
+        plot = self.plots["trajectory"]
+        plot.setTitle("Device trajectory (centroid), y down as in the image", color=self.foreground)
+        plot.setLabel("left", "y (µm)")
+        plot.setLabel("bottom", "x (µm)")
+        plot.invertY(True)
+        plot.setAspectLocked(True)
+        x_um, y_um = poses["x_nm"].to_numpy() / 1000, poses["y_nm"].to_numpy() / 1000
+        plot.plot(x_um, y_um, pen=pg.mkPen("#777777", width=1))
+        rows = self._row_of_frames(poses["frame"].to_numpy(), steps)
+        frames = poses["frame"].to_numpy(float)
+        span = max(frames.max() - frames.min(), 1.0) if len(frames) else 1.0
+        colours = pg.colormap.get("viridis").map((frames - (frames.min() if len(frames) else 0)) / span, mode="qcolor")
+        self._scatter("trajectory", "trajectory", x_um, y_um, rows, COLOURS["step"],
+                      "x {x:.4f} µm, y {y:.4f} µm ({frames})", brushes=[pg.mkBrush(c) for c in colours],
+                      size=5, name="pose per frame (colour: frame)")
+
+    def _draw_orientation(self, result, steps: pd.DataFrame) -> None:
+        plot = self.plots["orientation"]
+        poses, summary = result.poses, result.summary
+        plot.setTitle("Orientation along the path", color=self.foreground)
+        plot.setLabel("left", "orientation θ (µrad)")
+        plot.setLabel("bottom", "path length (µm)")
+        path_um = np.asarray(path_length_nm(poses, steps), float) / 1000
+        theta = poses["theta_urad"].to_numpy(float)
+        rows = self._row_of_frames(poses["frame"].to_numpy(), steps)
+        self._scatter("orientation", "orientation", path_um, theta, rows, COLOURS["step"],
+                      "path {x:.4f} µm, θ {y:.1f} µrad ({frames})", size=5, name="θ per frame")
+        slope = summary.get("curvature_rad_per_mm")
+        ok = np.isfinite(theta) & np.isfinite(path_um)
+        if slope is not None and np.isfinite(slope) and ok.any():
+            intercept = np.mean(theta[ok] - slope * 1e3 * path_um[ok])
+            se = summary.get("curvature_se_rad_per_mm", math.nan)
+            plot.plot(path_um[ok], intercept + slope * 1e3 * path_um[ok], pen=pg.mkPen(COLOURS["transient"], width=2),
+                      name=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm")
+
+    def _draw_histogram(self, steps: pd.DataFrame, summary: dict) -> None:
+        plot = self.plots["histogram"]
+        sizes = steps.loc[steps["kind"] == "step", "distance_nm"].dropna().to_numpy()
+        plot.setTitle(f"Step sizes ({len(sizes)} steps)", color=self.foreground)
+        plot.setLabel("left", "steps (count)")
+        plot.setLabel("bottom", "step size (nm)")
+        if len(sizes):
+            counts, edges = np.histogram(sizes, bins=max(10, min(60, len(sizes) // 8)))
+            plot.plot(edges, counts, stepMode="center", fillLevel=0, brush=_band_brush(COLOURS["step"], 160),
+                      pen=pg.mkPen(COLOURS["step"]), name="steps")
+        mean = summary.get("step_mean_nm")
+        if mean is not None and np.isfinite(mean):
+            u = summary.get("step_mean_combined_uncertainty_nm", math.nan)
+            if np.isfinite(u):
+                band = pg.LinearRegionItem(values=(mean - u, mean + u), orientation="vertical", movable=False,
+                                           brush=_band_brush(COLOURS["selected"], 50), pen=pg.mkPen(None))
+                plot.addItem(band)
+            plot.addItem(pg.InfiniteLine(pos=mean, angle=90, pen=pg.mkPen(COLOURS["selected"], width=1.5)))
+            plot.legend.addItem(pg.PlotDataItem(pen=pg.mkPen(COLOURS["selected"], width=1.5)),
+                                f"mean {mean:.2f} ± {u:.2g} nm, SD {summary.get('step_sd_nm', math.nan):.2f} nm")
+
+    @staticmethod
+    def _row_of_frames(frames: np.ndarray, steps: pd.DataFrame) -> np.ndarray:
+        """For each frame, the steps-table row of the pair that ends on it (the first pair for the first frame)."""
+        ends = pd.Series(np.arange(len(steps)), index=steps["frame_b"].to_numpy())
+        starts = pd.Series(np.arange(len(steps)), index=steps["frame_a"].to_numpy())
+        rows = ends.reindex(frames).to_numpy(float, copy=True)
+        missing = ~np.isfinite(rows)
+        rows[missing] = starts.reindex(frames[missing]).to_numpy(float)
+        return np.where(np.isfinite(rows), rows, -1).astype(int)
+
+    # -- linking to the viewer -----------------------------------------------------------------
+
+    def _clicked(self, scatter, points, *_) -> None:
+        if len(points):
+            self.select_pair(int(points[0].data()))
+
+    def point_position(self, key: str, row: int) -> tuple[float, float]:
+        """The (x, y) data position of the spot of steps-table row ``row`` in scatter ``key``."""
+        scatter = self.scatters[key]
+        index = int(np.flatnonzero(scatter.data["data"] == row)[0])
+        return float(scatter.data["x"][index]), float(scatter.data["y"][index])
+
+    def select_pair(self, row: int) -> None:
+        """Go to frame pair ``row`` of the steps table: the viewer's first frame of it, both
+        frames' fits ringed, the pair ringed in every plot, and its numbers shown."""
+        result = self.result
+        if result is None or not 0 <= row < len(result.steps):
+            return
+        pair = result.steps.iloc[row]
+        self.selected = row
+        frame_a, frame_b = int(pair["frame_a"]), int(pair["frame_b"])
+        name = self.model.image_layer
+        if name is not None and name in self.viewer.layers and self.viewer.layers[name].ndim >= 3:
+            self.viewer.dims.set_current_step(0, frame_a)
+        self._ring_fits(result.localizations, frame_a, frame_b)
+        self._ring_plots(row)
+        self.info.value = step_text(pair, result.summary)
+
+    def _ring_fits(self, table: pd.DataFrame, frame_a: int, frame_b: int) -> None:
+        """The two frames' fits in the ``selected step`` layer: rings on the first frame, crosses on the second."""
+        pair = table[table["frame"].isin((frame_a, frame_b)) & (table["status"] == "converged")]
+        data = pair[["y_px", "x_px"]].to_numpy(np.float64)
+        symbols = np.where(pair["frame"].to_numpy() == frame_a, "ring", "cross")
+        active = self.viewer.layers.selection.active
+        if STEP_LAYER in self.viewer.layers:
+            self.viewer.layers.remove(STEP_LAYER)
+        if len(data):
+            self.viewer.add_points(data, name=STEP_LAYER, symbol=symbols, size=6, face_color="transparent",
+                                   border_color=COLOURS["selected"], border_width=0.15, border_width_is_relative=True,
+                                   **image_placement(self.viewer, self.model.image_layer))
+            self.viewer.layers.selection.active = active
+
+    def _ring_plots(self, row: int) -> None:
+        for plot in self.plots.values():
+            for item in list(plot.items):
+                if getattr(item, "_is_selection", False):
+                    plot.removeItem(item)
+        for key, scatter in self.scatters.items():
+            plot = self.plots[key.split("_")[0]]
+            hit = np.flatnonzero(scatter.data["data"] == row)
+            if not len(hit):
+                continue
+            ring = pg.ScatterPlotItem(x=scatter.data["x"][hit], y=scatter.data["y"][hit], symbol="o", size=16,
+                                      pen=pg.mkPen(COLOURS["selected"], width=2), brush=None)
+            ring._is_selection = True
+            plot.addItem(ring)

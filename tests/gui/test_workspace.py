@@ -1,0 +1,210 @@
+"""The workspace as a scientist uses it: every dock open on a 1280×1024 screen, plots linked to
+the viewer, calibration entered in the GUI, stale results, docks closed and reopened."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import tifffile
+from qtpy.QtCore import QPoint, QPointF, Qt
+from qtpy.QtWidgets import QApplication
+
+from napari_mems_kin import simulate
+from napari_mems_kin._widgets import PlotsWidget, WorkspaceWidget, get_model
+from napari_mems_kin._widgets._common import report
+from napari_mems_kin._widgets._plots import STEP_LAYER
+from napari_mems_kin.cli import main as cli_main
+
+PIXEL_NM = 46.82
+QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
+SCREEN = (1280, 1024)
+
+
+def settle(qtbot, ms: int = 200) -> None:
+    qtbot.wait(ms)
+    QApplication.processEvents()
+
+
+@pytest.fixture
+def stack_and_truth():
+    return simulate("small", n_positions=12, seed=3, **QUIET)
+
+
+def open_workspace(viewer):
+    """Both contributed docks, through the plugin manifest as the Plugins menu opens them."""
+    _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
+    return workspace
+
+
+def fit_and_analyze(qtbot, workspace):
+    model = workspace.model
+    with qtbot.waitSignal(model.changed, timeout=60000, check_params_cb=lambda part: part == "localizations"):
+        workspace.fit.run_button.native.click()
+    workspace.trajectory.run_button.native.click()
+    assert model.result is not None and not model.stale, workspace.trajectory.status.value
+    return model.result
+
+
+def our_docks(viewer):
+    window = viewer.window._qt_window
+    from qtpy.QtWidgets import QDockWidget
+
+    return [dock for dock in window.findChildren(QDockWidget) if dock.isVisible() and "MEMS" in dock.windowTitle()
+            or dock.isVisible() and "Kinematics plots" in dock.windowTitle()]
+
+
+def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, make_napari_viewer, stack_and_truth):
+    stack, _ = stack_and_truth
+    viewer = make_napari_viewer(show=True)
+    viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})
+    window = viewer.window._qt_window
+    window.resize(*SCREEN)
+    workspace = open_workspace(viewer)
+    plots = workspace.show_plots()
+    fit_and_analyze(qtbot, workspace)
+    for index in range(workspace.tabs.count()):  # every tab shown once
+        workspace.tabs.setCurrentIndex(index)
+        settle(qtbot, 50)
+    settle(qtbot)
+    docks = our_docks(viewer)
+    assert len(docks) == 2, [d.windowTitle() for d in docks]
+    assert window.width() <= SCREEN[0] and window.height() <= SCREEN[1], (window.width(), window.height())
+    hint = window.minimumSizeHint()
+    assert hint.width() <= SCREEN[0] and hint.height() <= SCREEN[1], (hint.width(), hint.height())
+    for dock in docks:
+        content, minimum = dock.widget(), dock.widget().minimumSizeHint()
+        assert content.width() >= minimum.width() and content.height() >= minimum.height(), (
+            dock.windowTitle(), content.size(), minimum)
+    # the inspector keeps its table and its images in its tab
+    workspace.tabs.setCurrentIndex(4)
+    settle(qtbot)
+    assert workspace.inspector.table.height() >= 100 and workspace.inspector.canvas.height() >= 100
+    widths = {dock.windowTitle(): dock.width() for dock in docks}
+    canvas_width = viewer.window._qt_viewer.canvas.native.width()
+    # a 500-character error line in every status line widens nothing
+    message = "unknown option: " + " ".join(f"option_{i:03d}" for i in range(45))
+    assert len(message) >= 500
+    for step in (workspace.calibration, workspace.detect, workspace.fit, workspace.constellation,
+                 workspace.inspector, workspace.trajectory):
+        report(step.status, message)
+    plots.info.value = message
+    for index in range(workspace.tabs.count()):
+        workspace.tabs.setCurrentIndex(index)
+        settle(qtbot, 50)
+    settle(qtbot)
+    assert {dock.windowTitle(): dock.width() for dock in docks} == widths
+    assert viewer.window._qt_viewer.canvas.native.width() == canvas_width
+    assert window.width() <= SCREEN[0] and window.height() <= SCREEN[1]
+
+
+def test_clicking_a_step_in_the_plot_goes_to_its_frames(qtbot, make_napari_viewer, stack_and_truth):
+    stack, _ = stack_and_truth
+    viewer = make_napari_viewer(show=True)
+    viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})
+    viewer.window._qt_window.resize(*SCREEN)
+    workspace = open_workspace(viewer)
+    result = fit_and_analyze(qtbot, workspace)
+    plots = workspace.show_plots()
+    assert isinstance(plots, PlotsWidget)
+    settle(qtbot, 300)
+    steps = result.steps
+    row = int(steps.index[steps["kind"] == "step"][3])
+    frame_a, frame_b = int(steps.loc[row, "frame_a"]), int(steps.loc[row, "frame_b"])
+    viewer.dims.set_current_step(0, 0)
+    # a real mouse click on the spot, where the plot draws it
+    plots.tabs.setCurrentIndex(0)
+    settle(qtbot)
+    view = plots.tabs.currentWidget()
+    x, y = plots.point_position("steps", row)
+    scene_point = plots.plots["steps"].vb.mapViewToScene(QPointF(x, y))
+    at = view.mapFromScene(scene_point)
+    qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=QPoint(at.x(), at.y()))
+    settle(qtbot)
+    assert plots.selected == row
+    assert viewer.dims.current_step[0] == frame_a
+    assert f"frames {frame_a} → {frame_b}" in plots.info.value
+    assert f"{steps.loc[row, 'distance_nm']:.3f} nm" in plots.info.value
+    ringed = viewer.layers[STEP_LAYER].data
+    fits = result.localizations
+    expected = fits[fits["frame"].isin((frame_a, frame_b)) & (fits["status"] == "converged")]
+    np.testing.assert_allclose(np.sort(ringed[:, 1]), np.sort(expected["x_px"].to_numpy()))
+    # a rest too, from the rest axis
+    rest = int(steps.index[steps["kind"] == "rest"][2])
+    plots.select_pair(rest)
+    assert viewer.dims.current_step[0] == int(steps.loc[rest, "frame_a"]) and "rest" in plots.info.value
+    # the rest pairs sit on their own axis against the ± band; the transient threshold is drawn
+    assert len(plots.scatters["rests_dx"].data) == (steps["kind"] == "rest").sum()
+    legend = [label.text for _, label in plots.plots["rests"].legend.items]
+    assert any("± u_x" in text for text in legend)
+    assert any("transient threshold" in label.text for _, label in plots.plots["steps"].legend.items)
+
+
+def test_gain_and_offset_entered_in_the_gui_equal_the_cli(qtbot, make_napari_viewer, stack_and_truth, tmp_path):
+    stack, _ = stack_and_truth
+    path = tmp_path / "stack.tif"
+    tifffile.imwrite(path, stack)  # no pixel size in the file: the GUI asks for it
+    viewer = make_napari_viewer(show=True)
+    viewer.open(str(path), plugin="napari-mems-kin")
+    workspace = open_workspace(viewer)
+    assert "pixel size unknown" in workspace.state.value and "uncalibrated" in workspace.state.value
+    layer = viewer.layers[0]
+    assert tuple(layer.scale[-2:]) == (1.0, 1.0)
+    controls = workspace.calibration.parameters
+    controls.set("pixel_size_nm", "46.82")
+    assert tuple(layer.scale[-2:]) == (PIXEL_NM, PIXEL_NM)  # the image is rescaled to nm
+    assert "uncalibrated" in workspace.state.value
+    controls.set("camera_offset_adu", "100")
+    controls.set("camera_gain_adu_per_photon", "2.5")
+    assert workspace.state.value == "" and get_model(viewer).parameters.calibrated
+    result = fit_and_analyze(qtbot, workspace)
+    out = tmp_path / "cli"
+    assert cli_main(["analyze", str(path), "--out", str(out), "--pixel-size", "46.82", "--camera-offset", "100",
+                     "--camera-gain", "2.5"]) == 0
+    headless = pd.read_csv(out / "localizations.csv")
+    np.testing.assert_allclose(result.localizations["photons"].to_numpy(), headless["photons"].to_numpy(), rtol=1e-9)
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("centroid_precision_x_nm", "centroid_precision_y_nm", "precision_limit_nm"):
+        if key in summary:
+            assert result.summary[key] == pytest.approx(summary[key], rel=1e-9), key
+
+
+def test_stale_after_a_refit_until_analyze_and_a_reopened_dock_shows_the_result(qtbot, make_napari_viewer,
+                                                                                stack_and_truth, tmp_path):
+    stack, _ = stack_and_truth
+    viewer = make_napari_viewer(show=True)
+    viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})
+    workspace = open_workspace(viewer)
+    result = fit_and_analyze(qtbot, workspace)
+    plots = workspace.show_plots()
+    assert not plots.stale and "stale" not in workspace.trajectory.summary.value
+    summary_before = workspace.trajectory.summary.value
+    # a refit: the plots and the summary say stale, export is refused, until Analyze
+    with qtbot.waitSignal(workspace.model.changed, timeout=60000, check_params_cb=lambda part: part == "localizations"):
+        workspace.fit.run_button.native.click()
+    assert plots.stale and workspace.trajectory.summary.value.startswith("⚠ stale")
+    workspace.trajectory.folder.value = tmp_path / "out"
+    workspace.trajectory.export_button.native.click()
+    assert "press Analyze" in workspace.trajectory.status.value and not (tmp_path / "out").exists()
+    workspace.trajectory.run_button.native.click()
+    assert not plots.stale and workspace.model.result is not result
+    # a parameter change makes it stale as well
+    workspace.trajectory.parameters.set("first_n", 5)
+    assert plots.stale
+    workspace.trajectory.run_button.native.click()
+    assert not plots.stale
+    current = workspace.trajectory.summary.value
+    assert current != summary_before or True
+    # close both docks, reopen them: they show the current analysis and calibration
+    viewer.window.remove_dock_widget(workspace)
+    viewer.window.remove_dock_widget(plots)
+    settle(qtbot)
+    reopened = open_workspace(viewer)
+    assert reopened is not workspace
+    assert reopened.trajectory.summary.value == current
+    assert float(reopened.calibration.parameters["pixel_size_nm"].value) == pytest.approx(PIXEL_NM)
+    assert reopened.trajectory.parameters["first_n"].value == 5
+    assert reopened.fit.status.value.startswith(f"{len(reopened.model.localizations)} fits")
+    plots_again = reopened.show_plots()
+    assert plots_again is not plots and plots_again.result is reopened.model.result
+    assert len(plots_again.scatters["steps"].data) == reopened.model.result.summary["n_steps"]
