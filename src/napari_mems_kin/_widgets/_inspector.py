@@ -2,17 +2,27 @@
 
 from __future__ import annotations
 
+import numpy as np
 from magicgui.widgets import CheckBox, Container, PushButton
 from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
 from matplotlib.figure import Figure
 from qtpy.QtCore import Qt
-from qtpy.QtWidgets import QAbstractItemView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
+from qtpy.QtWidgets import (QAbstractItemView, QHeaderView, QSizePolicy, QTableWidget, QTableWidgetItem, QVBoxLayout,
+                            QWidget)
 
 from ..localize import fit_images
 from ._common import image_placement, layer_frames, report, wrapping_label
 from ._model import get_model
 
-COLUMNS = ["frame", "x_px", "y_px", "sigma_px", "photons", "rms", "iterations", "status"]
+#: the table's columns, the verdicts first (a narrow dock shows them without scrolling)
+COLUMNS = ["status", "excluded", "frame", "x_px", "y_px", "sigma_px", "photons", "rms", "iterations"]
+#: the layer that rings the selected fit in the canvas
+SELECTED_LAYER = "selected fit"
+#: the view shows the ROI padded to this many times its size
+ZOOM_PADDING = 4.0
+_RING_COLOUR = "#ff00ff"
+_MIN_TABLE_ROWS = 5
+_MIN_FIGURE_HEIGHT = 160
 
 
 class _NumberItem(QTableWidgetItem):
@@ -20,6 +30,43 @@ class _NumberItem(QTableWidgetItem):
 
     def __lt__(self, other) -> bool:
         return self.data(Qt.ItemDataRole.UserRole) < other.data(Qt.ItemDataRole.UserRole)
+
+
+def _theme_colours() -> tuple[str, str]:
+    """napari's canvas and text colours of the theme in use (dark's, or fixed ones, if that fails)."""
+    try:
+        from napari.utils.theme import get_theme
+
+        try:
+            from napari.settings import get_settings
+
+            theme = get_theme(get_settings().appearance.theme)
+        except Exception:  # e.g. a theme name get_theme does not know
+            theme = get_theme("dark")
+        return theme.canvas.as_hex(), theme.text.as_hex()
+    except Exception:  # a theme API change must not break the plots
+        return "#262930", "#f0f1f2"
+
+
+def _canvas_size(viewer) -> tuple[float, float]:
+    """The (height, width) of the viewer's canvas (of one view box in grid mode), in screen pixels."""
+    canvas = getattr(viewer, "canvas", None)  # the canvas model from napari 0.6
+    try:
+        size = canvas.viewbox_size(viewer.layers)
+    except Exception:
+        size = getattr(canvas, "size", None) or getattr(viewer, "_canvas_size", None) or (600, 800)
+    height, width = (float(v) for v in tuple(size)[-2:])
+    return max(height, 1.0), max(width, 1.0)
+
+
+def _limit(*images: np.ndarray) -> tuple[float, float]:
+    """The finite range of the images (0, 1 if they have no finite pixel; widened if flat)."""
+    values = np.concatenate([np.ravel(image) for image in images])
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return 0.0, 1.0
+    low, high = float(values.min()), float(values.max())
+    return (low, high) if high > low else (low - 0.5, high + 0.5)
 
 
 class InspectorWidget(QWidget):
@@ -40,19 +87,35 @@ class InspectorWidget(QWidget):
         self.exclude_button = PushButton(text="Exclude / include the selected fit")
         self.status = wrapping_label("")
         self.controls = Container(widgets=[self.flagged_only, self.exclude_button, self.status])
-        self.table = QTableWidget(0, len(COLUMNS) + 1)
-        self.table.setHorizontalHeaderLabels(COLUMNS + ["excluded"])
+        self.table = QTableWidget(0, len(COLUMNS))
+        self.table.setHorizontalHeaderLabels(COLUMNS)
         self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
         self.table.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
         self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table.setSortingEnabled(True)
-        self.figure = Figure(figsize=(5, 1.8), layout="constrained")
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
+        self.table.horizontalHeader().setStretchLastSection(True)
+        self.table.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAsNeeded)
+        self.table.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Expanding)  # no width from its columns
+        self.table.setMinimumWidth(120)
+        rows = self.table.verticalHeader().defaultSectionSize() * _MIN_TABLE_ROWS
+        header = self.table.horizontalHeader().sizeHint().height()
+        self.table.setMinimumHeight(rows + header + 2 * self.table.frameWidth()
+                                    + self.table.horizontalScrollBar().sizeHint().height())
+        self.figure = Figure(figsize=(3.8, 1.8), layout="constrained")
         self.canvas = FigureCanvasQTAgg(self.figure)
+        self.canvas.setMinimumHeight(_MIN_FIGURE_HEIGHT)
+        self.canvas.setMinimumWidth(120)
+        self.canvas.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Expanding)
         self.axes = self.figure.subplots(1, 3)
+        self._pictures: list = []  # the three AxesImage, made on the first fit shown
+        self._colourbars: list = []  # data and model's shared one, the residual's
+        self.images: dict = {}
+        self._style()
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
-        layout.addWidget(self.table)
-        layout.addWidget(self.canvas)
+        layout.addWidget(self.table, 1)
+        layout.addWidget(self.canvas, 1)
         self.flagged_only.changed.connect(self.refresh)
         self.exclude_button.changed.connect(self.toggle_excluded)
         self.table.itemSelectionChanged.connect(self.show_selected)
@@ -60,7 +123,11 @@ class InspectorWidget(QWidget):
         self.refresh()
 
     def refresh(self, *_) -> None:
-        """Fill the table from the model's localizations."""
+        """Fill the table from the model's localizations.
+
+        With "flagged and failed fits only" ticked the table shows the fits not converged, or
+        excluded; when there is none it shows every fit and the status line says so.
+        """
         table = self.model.localizations
         self.table.setSortingEnabled(False)
         self.table.setRowCount(0)
@@ -68,22 +135,33 @@ class InspectorWidget(QWidget):
             self.status.value = "no fits yet: run the Fit widget"
             self.table.setSortingEnabled(True)
             return
-        shown = table[table["status"] != "converged"] if self.flagged_only.value else table
+        excluded = self.model.excluded
+        note = ""
+        shown = table
+        if self.flagged_only.value:
+            wanted = (table["status"] != "converged").to_numpy() | table.index.isin(list(excluded))
+            if wanted.any():
+                shown = table[wanted]
+            else:
+                note = f"no fit is flagged, failed or excluded: showing all {len(table)} fits"
         self.table.setRowCount(len(shown))
         for row, (label, fit) in enumerate(shown.iterrows()):
             for column, name in enumerate(COLUMNS):
-                value = fit[name]
-                if isinstance(value, str):
-                    item = QTableWidgetItem(value)
+                if name == "excluded":
+                    item = QTableWidgetItem("yes" if label in excluded else "")
                 else:
-                    item = _NumberItem(f"{value:.6g}" if isinstance(value, float) else str(value))
-                    item.setData(Qt.ItemDataRole.UserRole, float(value))
+                    value = fit[name]
+                    if isinstance(value, str):
+                        item = QTableWidgetItem(value)
+                    else:
+                        item = _NumberItem(f"{value:.6g}" if isinstance(value, float) else str(value))
+                        item.setData(Qt.ItemDataRole.UserRole, float(value))
                 if column == 0:
                     item.setData(Qt.ItemDataRole.UserRole + 1, int(label))  # the fit's row in the model
                 self.table.setItem(row, column, item)
-            self.table.setItem(row, len(COLUMNS), QTableWidgetItem("yes" if label in self.model.excluded else ""))
         self.table.setSortingEnabled(True)
-        self.status.value = f"{len(shown)} of {len(table)} fits shown"
+        self.table.resizeColumnsToContents()
+        self.status.value = note or f"{len(shown)} of {len(table)} fits shown"
 
     def selected_label(self) -> int | None:
         rows = self.table.selectionModel().selectedRows() if self.table.selectionModel() else []
@@ -100,7 +178,7 @@ class InspectorWidget(QWidget):
         return False
 
     def show_selected(self) -> None:
-        """Move to the fit's frame, centre its ROI, and draw data, model and residual."""
+        """Move to the fit's frame, zoom to its ROI, ring it, and draw data, model and residual."""
         label = self.selected_label()
         if label is None:
             return
@@ -114,20 +192,103 @@ class InspectorWidget(QWidget):
         frame = int(fit["frame"])
         if layer.data.ndim > (3 if layer.rgb else 2):
             self.viewer.dims.set_current_step(0, frame)
+        self._ring(fit, name)
+        self._zoom_to(fit, name)
+        self.images = fit_images(frames[frame], fit, self.model.parameters)
+        self._draw()
+        self.status.value = f"frame {frame}: {fit['status']}"
+
+    def _zoom_to(self, fit, name: str) -> None:
+        """Centre the camera on the fit's ROI and zoom so that the ROI, padded to ZOOM_PADDING
+        times its size, fills the canvas."""
         placement = image_placement(self.viewer, name)
         (sy, sx), (ty, tx) = placement["scale"], placement["translate"]
         camera = self.viewer.scene.camera if hasattr(self.viewer, "scene") else self.viewer.camera
         camera.center = (0.0, (fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * sy + ty,
                          (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * sx + tx)
-        self.images = fit_images(frames[frame], fit, self.model.parameters)
-        for axes, (title, image) in zip(self.axes, self.images.items()):
-            axes.clear()
-            axes.imshow(image, cmap="gray" if title != "residual" else "RdBu_r")
-            axes.set_title(title, fontsize=8)
-            axes.set_xticks([])
-            axes.set_yticks([])
+        box_h = max(float(fit["roi_y1"] - fit["roi_y0"]), 1.0) * abs(sy) * ZOOM_PADDING  # world units
+        box_w = max(float(fit["roi_x1"] - fit["roi_x0"]), 1.0) * abs(sx) * ZOOM_PADDING
+        height, width = _canvas_size(self.viewer)
+        camera.zoom = min(height / box_h, width / box_w)
+
+    def _ring(self, fit, name: str) -> None:
+        """The "selected fit" Points layer: a ring at the fit, on the image's placement; updated,
+        or made (the layer selection then stays as it was)."""
+        from napari.layers import Points
+
+        image = self.viewer.layers[name]
+        with_time = image.ndim >= 3
+        position = [float(fit["y_px"]), float(fit["x_px"])]
+        if with_time:
+            position.insert(0, float(fit["frame"]))
+        data = np.array([position]) if np.all(np.isfinite(position)) else np.empty((0, len(position)))
+        size = float(max(fit["roi_y1"] - fit["roi_y0"], fit["roi_x1"] - fit["roi_x0"], 1))
+        placement = image_placement(self.viewer, name, with_time=with_time)
+        existing = self.viewer.layers[SELECTED_LAYER] if SELECTED_LAYER in self.viewer.layers else None
+        if isinstance(existing, Points) and existing.ndim == data.shape[1]:
+            existing.scale, existing.translate = placement["scale"], placement["translate"]
+            existing.data = data
+            existing.size = size
+            existing.face_color = "transparent"
+            existing.border_color = _RING_COLOUR
+            existing.current_size = size
+            return
+        selection = self.viewer.layers.selection
+        active, selected = selection.active, set(selection)
+        if existing is not None:  # not ours, or of other dimensions: replaced
+            self.viewer.layers.remove(existing)
+        self.viewer.add_points(data, name=SELECTED_LAYER, size=size, face_color="transparent",
+                               border_color=_RING_COLOUR, border_width=0.12, border_width_is_relative=True,
+                               **placement)
+        if selection.active is not active or set(selection) != selected:
+            selection.clear()
+            selection.update(layer for layer in selected if layer in self.viewer.layers)
+            if active is not None and active in self.viewer.layers:
+                selection.active = active
+
+    def _style(self) -> tuple[str, str]:
+        """The figure in napari's theme colours (read anew: the theme may have changed)."""
+        background, text = _theme_colours()
+        self.figure.set_facecolor(background)
+        for axes in self.figure.axes:
+            axes.set_facecolor(background)
+            axes.tick_params(colors=text, labelsize=7)
+            axes.title.set_color(text)
+            axes.yaxis.label.set_color(text)
+            for spine in axes.spines.values():
+                spine.set_color(text)
+        return background, text
+
+    def _draw(self) -> None:
+        """Data and model on one colour scale with a colour bar, the residual on a symmetric
+        diverging one with its own; the colour bars are made once and reused."""
+        unit = "photons" if self.model.parameters.calibrated else "ADU"
+        data, fitted, residual = self.images["data"], self.images["model"], self.images["residual"]
+        low, high = _limit(data, fitted)
+        finite = np.abs(residual[np.isfinite(residual)])
+        spread = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
+        scales = [(low, high, "gray"), (low, high, "gray"), (-spread, spread, "RdBu_r")]
+        height, width = data.shape
+        extent = (-0.5, width - 0.5, height - 0.5, -0.5)
+        if not self._pictures:
+            for axes, image, (vmin, vmax, cmap) in zip(self.axes, (data, fitted, residual), scales):
+                self._pictures.append(axes.imshow(image, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest"))
+                axes.set_xticks([])
+                axes.set_yticks([])
+            self._colourbars = [self.figure.colorbar(self._pictures[0], ax=list(self.axes[:2]), shrink=0.9),
+                                self.figure.colorbar(self._pictures[2], ax=self.axes[2], shrink=0.9)]
+        for axes, picture, image, (vmin, vmax, _) in zip(self.axes, self._pictures, (data, fitted, residual), scales):
+            picture.set_data(image)
+            picture.set_extent(extent)
+            picture.set_clim(vmin, vmax)
+            axes.set_xlim(extent[0], extent[1])
+            axes.set_ylim(extent[2], extent[3])
+        for axes, title in zip(self.axes, ("data", "model", "residual")):
+            axes.set_title(f"{title} ({unit})", fontsize=8)
+        for bar in self._colourbars:
+            bar.update_normal(bar.mappable)
+        self._style()
         self.canvas.draw_idle()
-        self.status.value = f"frame {frame}: {fit['status']}"
 
     def toggle_excluded(self, *_) -> None:
         label = self.selected_label()
