@@ -92,7 +92,12 @@ def test_a_row_goes_to_its_frame_zooms_to_its_roi_and_rings_the_fit(fitted):
 
 def test_the_figure_follows_the_theme_and_keeps_its_colour_bars(fitted):
     viewer, inspector = fitted
-    background, text = _theme_colours()
+    from napari.settings import get_settings
+    from napari.utils.theme import get_theme
+
+    theme = get_theme(get_settings().appearance.theme)
+    background, text = theme.canvas.as_hex(), theme.text.as_hex()
+    assert (background, text) == _theme_colours()
     assert to_rgba(inspector.figure.get_facecolor()) == to_rgba(background)
     for row in range(3):
         inspector.table.selectRow(row)

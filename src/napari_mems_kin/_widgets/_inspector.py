@@ -6,6 +6,7 @@ import numpy as np
 from magicgui.widgets import CheckBox, Container, PushButton
 from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from qtpy.QtCore import Qt
 from qtpy.QtWidgets import (QAbstractItemView, QHeaderView, QSizePolicy, QTableWidget, QTableWidgetItem, QVBoxLayout,
                             QWidget)
@@ -93,6 +94,7 @@ class InspectorWidget(QWidget):
         self.table.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
         self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table.setSortingEnabled(True)
+        self.table.sortItems(COLUMNS.index("frame"))  # at first by frame, not by the status in column 0
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
         self.table.horizontalHeader().setStretchLastSection(True)
         self.table.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAsNeeded)
@@ -275,8 +277,13 @@ class InspectorWidget(QWidget):
                 self._pictures.append(axes.imshow(image, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest"))
                 axes.set_xticks([])
                 axes.set_yticks([])
-            self._colourbars = [self.figure.colorbar(self._pictures[0], ax=list(self.axes[:2]), shrink=0.9),
-                                self.figure.colorbar(self._pictures[2], ax=self.axes[2], shrink=0.9)]
+            # below the images: a narrow dock keeps its width for them
+            self._colourbars = [self.figure.colorbar(self._pictures[0], ax=list(self.axes[:2]), location="bottom",
+                                                     shrink=0.9, aspect=25),
+                                self.figure.colorbar(self._pictures[2], ax=self.axes[2], location="bottom",
+                                                     shrink=0.9, aspect=12)]
+            for bar in self._colourbars:
+                bar.locator = MaxNLocator(nbins=4)
         for axes, picture, image, (vmin, vmax, _) in zip(self.axes, self._pictures, (data, fitted, residual), scales):
             picture.set_data(image)
             picture.set_extent(extent)
