@@ -88,6 +88,9 @@ def test_a_row_goes_to_its_frame_zooms_to_its_roi_and_rings_the_fit(fitted):
         assert ring.face_color[0, 3] == 0  # a ring: transparent inside
         assert viewer.layers.selection.active is active  # the ring took no layer selection
     assert [layer.name for layer in viewer.layers].count(SELECTED_LAYER) == 1
+    # new fits: the ring of an old one goes
+    inspector.model.set_localizations(table, "stack", inspector.model.n_frames)
+    assert len(viewer.layers[SELECTED_LAYER].data) == 0
 
 
 def test_the_figure_follows_the_theme_and_keeps_its_colour_bars(fitted):

@@ -121,8 +121,16 @@ class InspectorWidget(QWidget):
         self.flagged_only.changed.connect(self.refresh)
         self.exclude_button.changed.connect(self.toggle_excluded)
         self.table.itemSelectionChanged.connect(self.show_selected)
-        self.model.changed.connect(lambda part: self.refresh() if part in ("localizations", "exclusions") else None)
+        self.model.changed.connect(lambda part: self._model_changed(part))
         self.refresh()
+
+    def _model_changed(self, part: str) -> None:
+        if part == "localizations":  # new fits: the ring of an old one would mislead
+            ring = self.viewer.layers[SELECTED_LAYER] if SELECTED_LAYER in self.viewer.layers else None
+            if ring is not None and len(ring.data):
+                ring.data = np.empty((0, ring.ndim))
+        if part in ("localizations", "exclusions"):
+            self.refresh()
 
     def refresh(self, *_) -> None:
         """Fill the table from the model's localizations.
@@ -233,7 +241,6 @@ class InspectorWidget(QWidget):
             existing.size = size
             existing.face_color = "transparent"
             existing.border_color = _RING_COLOUR
-            existing.current_size = size
             return
         selection = self.viewer.layers.selection
         active, selected = selection.active, set(selection)
@@ -264,7 +271,8 @@ class InspectorWidget(QWidget):
     def _draw(self) -> None:
         """Data and model on one colour scale with a colour bar, the residual on a symmetric
         diverging one with its own; the colour bars are made once and reused."""
-        unit = "photons" if self.model.parameters.calibrated else "ADU"
+        # fit_images divides by the camera gain, when there is one: then photons (above the offset, if given)
+        unit = "ADU" if self.model.parameters.camera_gain_adu_per_photon is None else "photons"
         data, fitted, residual = self.images["data"], self.images["model"], self.images["residual"]
         low, high = _limit(data, fitted)
         finite = np.abs(residual[np.isfinite(residual)])
@@ -292,8 +300,6 @@ class InspectorWidget(QWidget):
             axes.set_ylim(extent[2], extent[3])
         for axes, title in zip(self.axes, ("data", "model", "residual")):
             axes.set_title(f"{title} ({unit})", fontsize=8)
-        for bar in self._colourbars:
-            bar.update_normal(bar.mappable)
         self._style()
         self.canvas.draw_idle()
 
