@@ -107,7 +107,8 @@ class Spec:
             "float": "a number", "int": "a whole number", "bool": "true or false", "choice": "",
             "frames": "a frame range FIRST:LAST (JSON [first, last])",
             "phase": "auto or a frame index 0, 1, ... below frames_per_position",
-            "region": "a rectangle X0,Y0,X1,Y1 in pixels of the first frame, or a polygon [[x, y], ...]",
+            "region": "a rectangle X0,Y0,X1,Y1 in pixels of the frame roi_frame names (none: each track's first "
+                      "position), or a polygon [[x, y], ...]",
             "regions": "a list of rectangles [X0, Y0, X1, Y1] or polygons [[x, y], ...] in pixels",
             "fits": "a list of fits [frame, roi_x0, roi_y0, roi_x1, roi_y1]",
             "pair": "a pair [a, b] of numbers, each", "shape": "a pair [height, width] of whole numbers, each",
@@ -453,11 +454,17 @@ class Parameters:
         "index of the first frame of the first position (auto: the phase whose rests move least)")
     device_roi: tuple | None = parameter(
         None, "region", "analysis", "--device-roi", "device region (px)", "constellation",
-        "rectangle X0,Y0,X1,Y1 (or polygon) on the first frame holding the device (none: automatic)",
+        "rectangle X0,Y0,X1,Y1 (or polygon) holding the device, on the frame of --roi-frame (none: automatic)",
         unit="px", optional=True)
     reference_rois: tuple = parameter(
         (), "regions", "analysis", "--reference-roi", "reference regions (px)", "constellation",
-        "rectangles (or polygons) holding stationary reference particles (repeatable)", unit="px")
+        "rectangles (or polygons) holding stationary reference particles, on the frame of --roi-frame "
+        "(repeatable)", unit="px")
+    roi_frame: int | None = parameter(
+        None, "int", "analysis", "--roi-frame", "regions drawn on frame", "constellation",
+        "frame whose particle positions the device and reference regions are drawn on (none: each track's "
+        "first position); a track not found on it is taken where it is on its nearest frame",
+        low=0, optional=True)
     reference_correction: str = parameter(
         "auto", "choice", "analysis", "--reference-correction", "reference correction", "trajectory",
         "remove the references' translation only, or their rotation too (rigid); auto: rigid only when their "

@@ -19,9 +19,9 @@ from .parameters import LOCALIZE_GROUPS, Parameters
 from .registration import device_poses
 from .results import RESULT_LOCALIZATION_COLUMNS, Result, build_summary, stack_sha256
 from .steps import STEP_COLUMNS, check_frames_per_position, find_phase, steps_table
-from .tracks import assign_roles, link_tracks
+from .tracks import assign_roles, link_tracks, region_positions
 
-__all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "fit_key"]
+__all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "check_roi_frame", "fit_key"]
 
 #: What the summary, the CLI and the GUI say when the camera's gain and offset are not given.
 UNCALIBRATED = ("uncalibrated camera: the camera gain and offset are not both given, so photons and backgrounds "
@@ -68,7 +68,9 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     """
     params = analysis_parameters(pixel_size_nm, options)
     if hasattr(stack, "ndim"):  # the frames' shape, before any is read
-        check_regions_in_image(params, tuple(as_frames(stack, params.channel).shape[1:]))
+        frames = as_frames(stack, params.channel)
+        check_regions_in_image(params, tuple(frames.shape[1:]))
+        check_roi_frame(params, np.asarray(frame_range(frames.shape[0], params.frames)))
     localize_options = {k: v for k, v in params.to_dict(LOCALIZE_GROUPS).items() if k != "pixel_size_nm"}
     table = localize(stack, pixel_size_nm=params.pixel_size_nm, progress=progress, **localize_options)
     n_stack_frames = as_frames(stack, params.channel).shape[0]
@@ -92,6 +94,30 @@ def _region_box(region) -> tuple[float, float, float, float]:
     return (*vertices.min(axis=0), *vertices.max(axis=0))
 
 
+def _frame_words(params: Parameters) -> str:
+    """The frame the regions are in, for messages: ``frame 40``, or the first frame."""
+    return "the first frame" if params.roi_frame is None else f"frame {params.roi_frame}"
+
+
+def check_roi_frame(params: Parameters, frame_index: np.ndarray) -> None:
+    """Refuse a ``--roi-frame`` outside the frames analysed.
+
+    Raises
+    ------
+    InputError
+        Naming the frame and the range of the frames analysed.
+    """
+    if params.roi_frame is None:
+        return
+    frame_index = np.asarray(frame_index)
+    if not len(frame_index):
+        raise InputError(f"--roi-frame {params.roi_frame}: no frame is analysed; check --frames")
+    first, last = int(frame_index.min()), int(frame_index.max())
+    if not first <= params.roi_frame <= last:
+        raise InputError(f"--roi-frame {params.roi_frame} is beyond the frames analysed ({first} to {last}); "
+                         f"give a frame from {first} to {last}, the one the regions were drawn on, or widen --frames")
+
+
 def check_regions_in_image(params: Parameters, frame_shape: tuple[int, int]) -> None:
     """Refuse a ``--device-roi`` or ``--reference-roi`` that lies outside the frames.
 
@@ -108,20 +134,26 @@ def check_regions_in_image(params: Parameters, frame_shape: tuple[int, int]) -> 
         if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height or x1 <= x0 or y1 <= y0:
             raise InputError(
                 f"{flag} {_region_text(region)} lies outside the image, which is {width}×{height} px (x from 0 "
-                f"to {width}, y from 0 to {height}); draw it over the particles in pixels of the first frame")
+                f"to {width}, y from 0 to {height}); draw it over the particles in pixels of {_frame_words(params)}")
 
 
 def _refuse_empty_device_region(table: pd.DataFrame, params: Parameters) -> None:
-    """A ``--device-roi`` in which no track starts is refused, saying where the tracks are."""
+    """A ``--device-roi`` that holds no track's position (on ``--roi-frame``, or its first) is
+    refused, saying where the tracks are."""
     if params.device_roi is None or (table["role"] == "device").any():
         return
     usable = table[table["particle"] >= 0]
-    first = usable.sort_values("frame").groupby("particle")[["x_px", "y_px"]].first()
-    where = (f"the {len(first)} particle tracks found start within x {first['x_px'].min():.0f} to "
-             f"{first['x_px'].max():.0f}, y {first['y_px'].min():.0f} to {first['y_px'].max():.0f} px"
-             if len(first) else "no particle track was found")
+    first = region_positions(usable[["particle", "frame", "x_px", "y_px"]], params.roi_frame)
+    span = (f"x {first['x_px'].min():.0f} to {first['x_px'].max():.0f}, y {first['y_px'].min():.0f} to "
+            f"{first['y_px'].max():.0f} px") if len(first) else ""
+    if not len(first):
+        where = "no particle track was found"
+    elif params.roi_frame is None:
+        where = f"the {len(first)} particle tracks found start within {span}"
+    else:
+        where = f"the {len(first)} particle tracks found lie within {span} on frame {params.roi_frame}"
     raise InputError(f"--device-roi {_region_text(params.device_roi)} holds no particle: {where}; draw it over "
-                     "the device's particles in pixels of the first frame")
+                     f"the device's particles in pixels of {_frame_words(params)}")
 
 
 def fit_key(table: pd.DataFrame) -> list[tuple[int, int, int, int, int]]:
@@ -154,7 +186,7 @@ def _link_and_assign_roles(table: pd.DataFrame, params: Parameters, n_frames: in
                                    table["y_nm"].to_numpy()[usable], params.max_link_distance_nm)
     table["particle"] = particle
     roles = assign_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], n_frames, params.pixel_size_nm,
-                         params.device_roi, params.reference_rois)
+                         params.device_roi, params.reference_rois, roi_frame=params.roi_frame)
     table["role"] = table["particle"].map(roles).astype(object).fillna("unassigned")
     _refuse_empty_device_region(table, params)
     return table
@@ -213,6 +245,7 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
         raise InputError("no particles were found in any frame; lower --k or --min-area, or check the stack")
     table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
     frame_index = np.asarray(frame_index)
+    check_roi_frame(params, frame_index)
     table = apply_exclusions(table, params.excluded_fits, messages)
     table = _link_and_assign_roles(table, params, len(frame_index))
     poses, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting)

@@ -15,7 +15,7 @@ from scipy.optimize import linear_sum_assignment
 
 from .errors import InputError
 
-__all__ = ["assign_roles", "in_region", "link_tracks", "rigid_groups", "track_array"]
+__all__ = ["assign_roles", "in_region", "link_tracks", "region_positions", "rigid_groups", "track_array"]
 
 
 def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: float) -> np.ndarray:
@@ -67,7 +67,7 @@ def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: 
 
 def in_region(x_px: np.ndarray, y_px: np.ndarray, region) -> np.ndarray:
     """Whether points lie in a region: a rectangle ``(x0, y0, x1, y1)`` or a polygon
-    ``[(x, y), ...]`` of three or more vertices (pixels of the first frame)."""
+    ``[(x, y), ...]`` of three or more vertices, in pixels."""
     x_px, y_px = np.asarray(x_px, np.float64), np.asarray(y_px, np.float64)
     if len(region) == 4 and np.ndim(region[0]) == 0:
         x0, y0, x1, y1 = region
@@ -207,8 +207,23 @@ def _net_motion(positions: np.ndarray) -> np.ndarray:
     return out
 
 
+def region_positions(tracks: pd.DataFrame, roi_frame: int | None = None) -> pd.DataFrame:
+    """Each track's position for the drawn regions: ``x_px, y_px`` indexed by particle.
+
+    With ``roi_frame`` None, its first position; otherwise its localization on frame
+    ``roi_frame`` or, for a track not found there, on its nearest frame (ties: the earlier).
+    """
+    ordered = tracks.sort_values("frame")
+    if roi_frame is None:
+        return ordered.groupby("particle")[["x_px", "y_px"]].first()
+    distance = (ordered["frame"] - roi_frame).abs()
+    nearest = ordered.assign(_distance=distance).sort_values(["_distance", "frame"], kind="stable")
+    return nearest.groupby("particle")[["x_px", "y_px"]].first().sort_index()
+
+
 def _roles_from_regions(first: pd.DataFrame, device_roi, reference_rois) -> pd.Series:
-    """Roles of the tracks whose first position lies in a drawn region; ``unassigned`` elsewhere."""
+    """Roles of the tracks whose position (:func:`region_positions`) lies in a drawn region;
+    ``unassigned`` elsewhere."""
     roles = pd.Series("unassigned", index=first.index, dtype=object)
     if device_roi is not None:
         roles[in_region(first["x_px"], first["y_px"], device_roi)] = "device"
@@ -259,7 +274,7 @@ def _join_partial_tracks(roles: pd.Series, positions: np.ndarray, partial: np.nd
 
 def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, device_roi=None,
                  reference_rois=(), min_presence: float = 0.5, still_nm: float = 50.0,
-                 min_track_frames: int = 5) -> pd.Series:
+                 min_track_frames: int = 5, roi_frame: int | None = None) -> pd.Series:
     """The role of each track: ``device``, ``reference`` or ``unassigned``.
 
     Automatically, tracks present in at least ``min_presence`` of the frames are grouped into
@@ -279,12 +294,16 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
         Frames analysed (for the presence fraction).
     pixel_size_nm : float
     device_roi, reference_rois : region, optional
-        Rectangles ``(x0, y0, x1, y1)`` or polygons ``[(x, y), ...]`` in pixels of the first
-        frame: a track whose first position lies in one takes its role; what the regions leave
-        open is decided automatically.
+        Rectangles ``(x0, y0, x1, y1)`` or polygons ``[(x, y), ...]`` in pixels of frame
+        ``roi_frame``: a track whose position there lies in one takes its role; what the regions
+        leave open is decided automatically.
     min_presence : float
     still_nm : float
     min_track_frames : int
+    roi_frame : int, optional
+        The frame the regions are drawn on: a track's position for them is its localization on
+        that frame, or on its nearest frame (ties: the earlier) if it was not found there. None:
+        each track's first position.
 
     Returns
     -------
@@ -293,7 +312,7 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     if tracks.empty:
         return pd.Series(dtype=object)
     ordered = tracks.sort_values("frame")
-    first = ordered.groupby("particle")[["x_px", "y_px"]].first()
+    first = region_positions(ordered, roi_frame)
     ids = first.index.to_numpy()
     seen = ordered.groupby("particle")["frame"].nunique().to_numpy()
     eligible = seen / max(n_frames, 1) >= min_presence

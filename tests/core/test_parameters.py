@@ -21,7 +21,7 @@ NON_DEFAULT = dict(
     channel="gray", threshold="global", significance=7.0, background_tile_px=24, k=4.5, min_area=8, connectivity=4, background="mean", absolute_threshold=None,
     margin_px=3, exclude_edge=True, hot_pixel_factor=None, estimator="wlsq", psf="integrated", xtol=2e-6,
     ftol=2e-6, max_iterations=80, frames=(3, 57), saturation_adu=60000.0, sigma_tolerance=0.6,
-    merged_area_factor=2.5, batch_frames=7, frames_per_position=3, phase=0, device_roi=None,
+    merged_area_factor=2.5, batch_frames=7, frames_per_position=3, phase=0, device_roi=None, roi_frame=5,
     reference_rois=(), reference_correction="rigid", weighting="none", max_link_distance_nm=450.0, first_n=12, transient_fraction=0.4, transient_min_steps=3,
     excluded_fits=((9, 1, 2, 3, 4),),
 )

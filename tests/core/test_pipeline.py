@@ -190,3 +190,50 @@ def test_roles_from_rectangles_compare_and_pixel_size_uncertainty():
     shorter = full.steps.copy()
     shorter["distance_nm"] *= 0.7
     assert compare_devices(full.steps, shorter)["p_value"] < 1e-3
+
+
+def test_regions_drawn_on_a_later_frame_with_roi_frame():
+    """A device rectangle drawn on frame 40 holds the device there and nothing on frame 0: read on
+    the first positions it is refused, on roi_frame 40 it is the whole device."""
+    from napari_mems_kin import InputError, localize
+    from napari_mems_kin.pipeline import analyze_localizations
+
+    stack, truth = simulate("small", n_positions=21, seed=3, step_mean_nm=300.0, constellation_diameter_nm=3000.0,
+                            min_separation_nm=800.0, **QUIET)
+    table = localize(stack, pixel_size_nm=PIXEL_NM)
+    frames = np.arange(stack.shape[0])
+    on = truth.particles[truth.particles["role"] == "device"]
+    d40, d0 = on[on["frame"] == 40], on[on["frame"] == 0]
+    roi = (d40["x_px"].min() - 5, d40["y_px"].min() - 5, d40["x_px"].max() + 5, d40["y_px"].max() + 5)
+    assert not (d0["x_px"] >= roi[0]).any()  # the device has left the rectangle's place by frame 40
+    with pytest.raises(InputError, match="start within"):
+        analyze_localizations(table, PIXEL_NM, frames, device_roi=roi)
+    result = analyze_localizations(table, PIXEL_NM, frames, device_roi=roi, roi_frame=40)
+    summary = result.summary
+    assert summary["n_device_particles"] == 6 and summary["parameters"]["roi_frame"] == 40
+    assert np.isfinite(summary["rotation_per_step_mean_urad"]) and np.isfinite(summary["curvature_rad_per_mm"])
+    # roi_frame 0 with a rectangle of frame 0 is what no roi_frame gives
+    roi0 = (d0["x_px"].min() - 5, d0["y_px"].min() - 5, d0["x_px"].max() + 5, d0["y_px"].max() + 5)
+    pd.testing.assert_frame_equal(analyze_localizations(table, PIXEL_NM, frames, device_roi=roi0, roi_frame=0).poses,
+                                  analyze_localizations(table, PIXEL_NM, frames, device_roi=roi0).poses)
+    # the messages say which frame
+    with pytest.raises(InputError) as error:
+        analyze_localizations(table, PIXEL_NM, frames, device_roi=(0, 0, 5, 5), roi_frame=40)
+    assert "lie within x" in str(error.value) and "on frame 40" in str(error.value)
+    assert "in pixels of frame 40" in str(error.value)
+    with pytest.raises(InputError, match="outside the image.*in pixels of frame 40"):
+        analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=(1000, 1000, 1100, 1100), roi_frame=40)
+
+
+@pytest.mark.parametrize("options, words", [
+    (dict(roi_frame=42), "--roi-frame 42 is beyond the frames analysed (0 to 41); give a frame from 0 to 41"),
+    (dict(roi_frame=5, frames=(10, 20)), "--roi-frame 5 is beyond the frames analysed (10 to 19)"),
+])
+def test_a_roi_frame_beyond_the_frames_analysed_is_refused_before_anything_is_fitted(options, words, monkeypatch):
+    from napari_mems_kin import InputError, pipeline
+
+    stack, _ = simulate("small", n_positions=21, seed=3, **QUIET)
+    monkeypatch.setattr(pipeline, "localize", lambda *a, **k: pytest.fail("localized before the check"))
+    with pytest.raises(InputError) as error:
+        analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=(0, 0, 50, 50), **options)
+    assert words in str(error.value) and "widen --frames" in str(error.value)

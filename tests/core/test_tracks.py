@@ -60,3 +60,58 @@ def test_a_long_run_that_turns_stays_one_body():
     tracks = particles.assign(x_px=particles["x_nm"] / PIXEL_NM, y_px=particles["y_nm"] / PIXEL_NM)
     roles = assign_roles(tracks[["particle", "frame", "x_px", "y_px"]], truth.parameters.n_frames, PIXEL_NM)
     assert (roles == "device").sum() == truth.parameters.n_particles
+
+
+def _moving_and_still_tracks():
+    """Three device tracks moving 2 px per frame along x from x = 10 (x = 90 on frame 40), a
+    stationary track where the device starts, and a stationary one further down."""
+    import pandas as pd
+
+    rows = [(k, f, 10.0 + 2 * f, 20.0 + 5 * k) for k in range(3) for f in range(51)]
+    rows += [(3, f, 10.0, 25.0) for f in range(51)]
+    rows += [(4, f, 12.0, 60.0) for f in range(51)]
+    return pd.DataFrame(rows, columns=["particle", "frame", "x_px", "y_px"])
+
+
+FAR_AWAY = [(500.0, 500.0, 510.0, 510.0)]  # a reference region holding nothing: no automatic roles
+
+
+def test_regions_on_a_later_frame_take_the_tracks_where_they_are_on_that_frame():
+    from napari_mems_kin.tracks import assign_roles
+
+    tracks = _moving_and_still_tracks()
+    on_40 = (85.0, 10.0, 95.0, 40.0)  # around the device on frame 40
+    roles = assign_roles(tracks, 51, PIXEL_NM, device_roi=on_40, reference_rois=[(0.0, 50.0, 20.0, 80.0)],
+                         roi_frame=40)
+    assert list(roles) == ["device"] * 3 + ["unassigned", "reference"]
+    # the same rectangle read on the first positions holds nothing of the device
+    roles = assign_roles(tracks, 51, PIXEL_NM, device_roi=on_40, reference_rois=FAR_AWAY)
+    assert not (roles == "device").any()
+    # and roi_frame None is each track's first position, as before: the start holds the device and the dirt
+    on_0 = (5.0, 10.0, 15.0, 40.0)
+    roles = assign_roles(tracks, 51, PIXEL_NM, device_roi=on_0, reference_rois=FAR_AWAY)
+    assert list(roles) == ["device"] * 4 + ["unassigned"]
+    assert roles.equals(assign_roles(tracks, 51, PIXEL_NM, device_roi=on_0, reference_rois=FAR_AWAY, roi_frame=0))
+
+
+def test_a_track_absent_on_the_regions_frame_is_taken_on_its_nearest_frame():
+    import pandas as pd
+
+    from napari_mems_kin.tracks import assign_roles, region_positions
+
+    rows = [(0, f, 10.0 + 2 * f, 20.0) for f in range(51) if not 39 <= f <= 41]  # x 86 on 38, 94 on 42
+    rows += [(1, f, 10.0 + 2 * f, 30.0) for f in range(31)]  # ends on frame 30 at x 70
+    rows += [(2, f, 10.0 + 2 * f, 40.0) for f in range(45, 51)]  # starts on frame 45 at x 100
+    tracks = pd.DataFrame(rows, columns=["particle", "frame", "x_px", "y_px"]).sample(frac=1.0, random_state=0)
+    positions = region_positions(tracks, 40)
+    assert positions["x_px"].tolist() == [86.0, 70.0, 100.0]  # a tie (38 and 42) takes the earlier frame
+    assert region_positions(tracks)["x_px"].tolist() == [10.0, 10.0, 100.0]
+
+    def device(region):
+        roles = assign_roles(tracks, 51, PIXEL_NM, device_roi=region, reference_rois=FAR_AWAY, roi_frame=40)
+        return sorted(roles.index[roles == "device"])
+
+    assert device((80.0, 0.0, 90.0, 100.0)) == [0]
+    assert device((90.0, 0.0, 99.0, 100.0)) == []
+    assert device((65.0, 0.0, 75.0, 100.0)) == [1]
+    assert device((95.0, 0.0, 105.0, 100.0)) == [2]
