@@ -54,7 +54,7 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
         "frames": (3, 57), "saturation_adu": 60000.0, "sigma_tolerance": 0.6, "merged_area_factor": 2.5,
         "batch_frames": 7,
         # Constellation
-        "device_roi": box(device), "reference_rois": (box(reference, pad=4),),
+        "device_roi": box(device), "reference_rois": (box(reference, pad=4),), "roi_frame": 3,
         # Trajectory
         "frames_per_position": 3, "phase": 0, "reference_correction": "rigid", "weighting": "none",
         "max_link_distance_nm": 450.0, "first_n": 12,

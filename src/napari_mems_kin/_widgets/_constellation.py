@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 from magicgui.widgets import Container, PushButton
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 from scipy.spatial import ConvexHull, QhullError
 
 from ..errors import InputError
-from ..parameters import Parameters
-from ._common import TRACKS_LEGEND, announce, image_placement, report, show_tracks, wrapping_label
+from ..parameters import Parameters, spec_of
+from ._common import TRACKS_LEGEND, announce, current_frame, image_placement, report, show_tracks, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -18,9 +20,42 @@ SELECTION_LAYER = "constellation selection"
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("constellation"))
 
 
+#: the parameters' flags as the controls name them, for messages shown in the GUI
+_LABELS = {spec_of(name).flag: f"'{spec_of(name).label}'" for name in Parameters.names()}
+_LABELS["--frames"] = f"'{spec_of('frames').label}' (Fit)"
+
+
+def in_gui_words(message: str) -> str:
+    """A message of the analysis with its command-line flags named as the controls label them."""
+    return re.sub(r"--[a-z][a-z0-9-]*", lambda m: _LABELS.get(m.group(0), m.group(0)), message)
+
+
 def shape_regions(layer) -> list[list[tuple[float, float]]]:
     """The shapes of a Shapes layer as polygons of (x, y) pixel vertices (their last two axes)."""
     return [[(float(v[-1]), float(v[-2])) for v in shape] for shape in layer.data]
+
+
+def _frames_text(frames) -> str:
+    frames = [str(f) for f in sorted(frames)]
+    return frames[0] if len(frames) == 1 else ", ".join(frames[:-1]) + " and " + frames[-1]
+
+
+def shape_frame(layer) -> int | None:
+    """The frame the shapes of a (frame, y, x) Shapes layer were drawn on (their vertices' first
+    data coordinate, rounded); None for a 2-D layer.
+
+    Raises
+    ------
+    InputError
+        If the shapes lie on several frames.
+    """
+    if layer.ndim < 3 or not len(layer.data):
+        return None
+    frames = {int(round(float(v[0]))) for shape in layer.data for v in shape}
+    if len(frames) > 1:
+        raise InputError(f"the shapes were drawn on frames {_frames_text(frames)}: draw the device and reference "
+                         "regions on one frame (or delete the others from 'constellation selection')")
+    return frames.pop()
 
 
 def points_region(xy_px: np.ndarray, pad_px: float = 3.0) -> list[tuple[float, float]]:
@@ -39,13 +74,18 @@ def points_region(xy_px: np.ndarray, pad_px: float = 3.0) -> list[tuple[float, f
 
 
 class ConstellationWidget(QWidget):
-    """Draw (rectangle or polygon) or select fit points, then mark them device or reference."""
+    """Draw (rectangle or polygon) or select fit points, then mark them device or reference.
+
+    The selection layer has the fitted image's time axis when it has one, so a shape keeps the
+    frame it was drawn on; the regions are then read on that frame (``roi_frame``).
+    """
 
     def __init__(self, napari_viewer) -> None:
         super().__init__()
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
-        self.help = wrapping_label("Draw on the first frame in 'constellation selection',\nor select points of 'fits'.")
+        self.help = wrapping_label("Draw on any frame in 'constellation selection' (the regions are read on the "
+                                   "frame they are drawn on),\nor select points of 'fits'.")
         self.device_button = PushButton(text="Selection is the device")
         self.reference_button = PushButton(text="Selection holds references")
         self.automatic_button = PushButton(text="Automatic roles")
@@ -62,47 +102,116 @@ class ConstellationWidget(QWidget):
         self.model.changed.connect(self._model_changed)
         self.selection_layer()
 
+    def _has_time(self) -> bool:
+        """Whether the fitted image has a time axis (frame, y, x)."""
+        name = self.model.image_layer
+        return name is not None and name in self.viewer.layers and self.viewer.layers[name].ndim >= 3
+
     def _model_changed(self, part: str) -> None:
-        if part == "localizations":  # draw in the pixels of the image that was fitted
+        if part == "localizations":  # draw in the pixels (and frames) of the image that was fitted
             layer = self.selection_layer()
-            placement = image_placement(self.viewer, self.model.image_layer)
+            with_time = self._has_time()
+            if layer.ndim != (3 if with_time else 2):
+                layer = self._remake_selection_layer(layer, with_time)
+            placement = image_placement(self.viewer, self.model.image_layer, with_time=with_time)
             layer.scale, layer.translate = placement["scale"], placement["translate"]
 
+    def _remake_selection_layer(self, layer, with_time: bool):
+        """The selection layer made again with (or without) the time axis, its shapes kept: a 2-D
+        shape goes on the frame shown, a 3-D one loses its frame."""
+        data, types = [np.asarray(shape, np.float64) for shape in layer.data], list(layer.shape_type)
+        if with_time:
+            image = self.viewer.layers[self.model.image_layer]
+            frame = current_frame(self.viewer, image)
+            data = [np.column_stack([np.full(len(shape), float(frame)), shape[:, -2:]]) for shape in data]
+        else:
+            data = [shape[:, -2:] for shape in data]
+        self.viewer.layers.remove(layer)
+        return self._add_selection_layer(with_time, data, types)
+
+    def _add_selection_layer(self, with_time: bool, data=None, shape_type=None):
+        placement = image_placement(self.viewer, self.model.image_layer, with_time=with_time)
+        options = dict(data=data, shape_type=shape_type) if data else {}
+        return self.viewer.add_shapes(name=SELECTION_LAYER, ndim=3 if with_time else 2, edge_color="cyan",
+                                      face_color="transparent", edge_width=1, **options, **placement)
+
     def selection_layer(self):
-        """The Shapes layer to draw in (made, with the fitted image's placement, if missing)."""
+        """The Shapes layer to draw in (made, with the fitted image's placement and its time axis if it
+        has one, if missing)."""
         if SELECTION_LAYER not in self.viewer.layers:
-            self.viewer.add_shapes(name=SELECTION_LAYER, ndim=2, edge_color="cyan", face_color="transparent",
-                                   edge_width=1, **image_placement(self.viewer, self.model.image_layer))
+            self._add_selection_layer(self._has_time())
         return self.viewer.layers[SELECTION_LAYER]
 
-    def selected_regions(self) -> list:
-        """Drawn shapes, else the selected fit points, as polygons in pixels."""
+    def selected_regions(self) -> tuple[list, int | None]:
+        """Drawn shapes, else the selected fit points, as polygons in pixels, and the frame they are on
+        (None without a time axis).
+
+        Raises
+        ------
+        InputError
+            For nothing selected, or a selection on several frames.
+        """
         shapes = self.selection_layer()
         if len(shapes.data):
-            return shape_regions(shapes)
+            return shape_regions(shapes), shape_frame(shapes)
         if "fits" in self.viewer.layers and self.viewer.layers["fits"].selected_data:
             points = self.viewer.layers["fits"]
             chosen = np.array(sorted(points.selected_data))
-            return [points_region(points.features.iloc[chosen][["x_px", "y_px"]].to_numpy())]
+            features = points.features.iloc[chosen]
+            frame = None
+            if self._has_time():
+                on = features["frame"].to_numpy() if "frame" in features else np.asarray(points.data)[chosen, 0]
+                frames = {int(round(float(f))) for f in on}
+                if len(frames) > 1:
+                    raise InputError(f"the selected points are on frames {_frames_text(frames)}: select the points "
+                                     "of one frame (the regions are read on the frame they are drawn on)")
+                frame = frames.pop()
+            return [points_region(features[["x_px", "y_px"]].to_numpy())], frame
         raise InputError("nothing selected: draw a rectangle or polygon in 'constellation selection', "
                          "or select points of 'fits'")
 
+    def _check_one_frame(self, role: str, frame: int | None) -> None:
+        """Refuse a selection on another frame than the regions of the other role already set."""
+        params = self.model.parameters
+        if role == "device":
+            other = spec_of("reference_rois").label if params.reference_rois else None
+        else:
+            other = spec_of("device_roi").label if params.device_roi is not None else None
+        if other is None or params.roi_frame == frame:
+            return
+        what = "device region" if role == "device" else "reference regions"
+        label = spec_of("roi_frame").label
+        if frame is None:
+            fix = f"set '{label}' to none if the '{other}' is in pixels of this image"
+        elif params.roi_frame is None:
+            fix = f"set '{label}' to {frame} if the '{other}' is in pixels of frame {frame}"
+        else:
+            fix = f"draw the {what} on frame {params.roi_frame}"
+
+        def on(f):
+            return "each track's first position" if f is None else f"frame {f}"
+
+        raise InputError(f"the '{other}' is on {on(params.roi_frame)} and this selection is on {on(frame)}: the "
+                         f"device and the references are read on one frame; {fix}, or press Automatic roles to "
+                         "start over")
+
     def mark(self, role: str) -> None:
         try:
-            regions = self.selected_regions()
+            regions, frame = self.selected_regions()
+            self._check_one_frame(role, frame)
         except InputError as error:
             report(self.status, str(error))
             return
-        previous = {key: getattr(self.model.parameters, key) for key in ("device_roi", "reference_rois")}
+        previous = {key: getattr(self.model.parameters, key) for key in ("device_roi", "reference_rois", "roi_frame")}
         try:
             if role == "device":
                 if len(regions) > 1:
                     report(self.status, "draw one region for the device; the first one is used", error=False)
-                self.model.update_parameters(device_roi=regions[0])
+                self.model.update_parameters(device_roi=regions[0], roi_frame=frame)
             else:
-                self.model.update_parameters(reference_rois=regions)
+                self.model.update_parameters(reference_rois=regions, roi_frame=frame)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, in_gui_words(str(error)))
             return
         if self.apply():
             self.selection_layer().data = []  # used: clear it for the next selection
@@ -110,7 +219,7 @@ class ConstellationWidget(QWidget):
             self.model.update_parameters(**previous)
 
     def automatic(self, *_) -> None:
-        self.model.update_parameters(device_roi=None, reference_rois=())
+        self.model.update_parameters(device_roi=None, reference_rois=(), roi_frame=None)
         self.apply()
 
     def apply(self) -> bool:
@@ -118,7 +227,7 @@ class ConstellationWidget(QWidget):
         try:
             result = self.model.analyze()
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, in_gui_words(str(error)))
             return False
         announce(result.messages)
         self.model.set_result(result)
