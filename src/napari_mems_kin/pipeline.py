@@ -70,7 +70,8 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     if hasattr(stack, "ndim"):  # the frames' shape, before any is read
         frames = as_frames(stack, params.channel)
         check_regions_in_image(params, tuple(frames.shape[1:]))
-        check_roi_frame(params, np.asarray(frame_range(frames.shape[0], params.frames)))
+        if params.roi_frame is not None:  # refused before any frame is fitted
+            check_roi_frame(params, np.asarray(frame_range(frames.shape[0], params.frames)))
     localize_options = {k: v for k, v in params.to_dict(LOCALIZE_GROUPS).items() if k != "pixel_size_nm"}
     table = localize(stack, pixel_size_nm=params.pixel_size_nm, progress=progress, **localize_options)
     n_stack_frames = as_frames(stack, params.channel).shape[0]
