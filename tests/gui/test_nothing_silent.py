@@ -59,11 +59,11 @@ def test_an_error_is_cleared_by_a_later_success(qtbot, viewer_with_references):
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
     trajectory.run_button.native.click()
-    assert "run the Fit widget first" in trajectory.status.value
+    assert "press Fit first" in trajectory.status.value
     run_fit(qtbot, viewer)
     trajectory.run_button.native.click()
     assert trajectory.model.result is not None
-    assert "Fit widget" not in trajectory.status.value and "analysed" in trajectory.status.value
+    assert "press Fit" not in trajectory.status.value and "analysed" in trajectory.status.value
     # a refused parameter, then one taken: the refusal goes
     trajectory.parameters.set("max_link_distance_nm", "far")
     refusal = trajectory.status.value

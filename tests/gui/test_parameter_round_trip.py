@@ -9,8 +9,8 @@ import pytest
 import tifffile
 
 from napari_mems_kin import Parameters, simulate
-from napari_mems_kin._widgets import (ConstellationWidget, DetectWidget, FitWidget, InspectorWidget, TrajectoryWidget,
-                                      get_model)
+from napari_mems_kin._widgets import (CalibrationWidget, ConstellationWidget, DetectWidget, FitWidget, InspectorWidget,
+                                      TrajectoryWidget, get_model)
 from napari_mems_kin.cli import main
 
 PIXEL_NM = 46.82
@@ -19,7 +19,7 @@ FIELDS = [f.name for f in dataclasses.fields(Parameters)]
 
 def test_every_field_of_the_model_has_a_widget(qtbot, make_napari_viewer):
     viewer = make_napari_viewer()
-    widgets = [cls(viewer) for cls in (DetectWidget, FitWidget, ConstellationWidget, InspectorWidget,
+    widgets = [cls(viewer) for cls in (CalibrationWidget, DetectWidget, FitWidget, ConstellationWidget, InspectorWidget,
                                        TrajectoryWidget)]
     shown = []
     for widget in widgets:
@@ -43,7 +43,7 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
                 float(np.ceil(points["x_px"].max() + pad)), float(np.ceil(points["y_px"].max() + pad)))
 
     values = {
-        # Detect: calibration and Step 1
+        # Calibration, and Detect: Step 1
         "pixel_size_nm": 46.8, "pixel_size_uncertainty_nm": 0.2, "camera_offset_adu": 1.5,
         "camera_gain_adu_per_photon": 1.1, "channel": "gray", "threshold": "global", "significance": 7.0,
         "background_tile_px": 24, "k": 4.5, "min_area": 8, "connectivity": 4,
@@ -60,15 +60,16 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
         "max_link_distance_nm": 450.0, "first_n": 12,
         "transient_fraction": 0.4, "transient_min_steps": 3,
     }
+    calibration = CalibrationWidget(viewer)
     detect = DetectWidget(viewer)
     fit = FitWidget(viewer)
     constellation = ConstellationWidget(viewer)
     trajectory = TrajectoryWidget(viewer)
     inspector = InspectorWidget(viewer)
-    for widget in (detect, fit, constellation, trajectory, inspector):
+    for widget in (calibration, detect, fit, constellation, trajectory, inspector):
         qtbot.addWidget(widget)
-    detect.layer.value = fit.layer.value = "stack"
-    for widget in (detect, fit, constellation, trajectory):
+    calibration.layer.value = detect.layer.value = fit.layer.value = "stack"
+    for widget in (calibration, detect, fit, constellation, trajectory):
         for name in widget.parameters.widgets:
             widget.parameters.set(name, values[name])
     model = get_model(viewer)

@@ -8,8 +8,8 @@ import pytest
 import tifffile
 
 from napari_mems_kin import analyze, localize, simulate
-from napari_mems_kin._widgets import (ConstellationWidget, DetectWidget, FitWidget, InspectorWidget, TrajectoryWidget,
-                                      get_model)
+from napari_mems_kin._widgets import (CalibrationWidget, ConstellationWidget, DetectWidget, FitWidget, InspectorWidget,
+                                      PlotsWidget, TrajectoryWidget, get_model)
 from napari_mems_kin.detection import detect_frame
 
 PIXEL_NM = 46.82
@@ -26,10 +26,13 @@ def viewer_with_stack(make_napari_viewer):
 
 def test_detect_previews_mask_and_rois_of_the_shown_frame(qtbot, viewer_with_stack):
     viewer, stack, truth = viewer_with_stack
+    calibration = CalibrationWidget(viewer)
+    qtbot.addWidget(calibration)
+    assert float(calibration.parameters["pixel_size_nm"].value) == pytest.approx(PIXEL_NM)
+    assert calibration.model.parameters.pixel_size_nm == pytest.approx(PIXEL_NM)
+    assert "read from the file" in calibration.state.value
     widget = DetectWidget(viewer)
     qtbot.addWidget(widget)
-    assert float(widget.parameters["pixel_size_nm"].value) == pytest.approx(PIXEL_NM)
-    assert widget.model.parameters.pixel_size_nm == pytest.approx(PIXEL_NM)
     viewer.dims.set_current_step(0, 5)
     qtbot.waitUntil(lambda: "detection ROIs" in viewer.layers and len(viewer.layers["detection ROIs"].data) > 0,
                     timeout=5000)
@@ -77,8 +80,9 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     assert f"± {result.summary['step_mean_combined_uncertainty_nm']:.2g}" in trajectory.summary.value
     assert "tracks" in viewer.layers
     # the plots hold the data: the step series shows every step
-    series = trajectory.axes.flat[3].lines[0]
-    assert len(series.get_xdata()) == result.summary["n_steps"]
+    plots = PlotsWidget(viewer)
+    qtbot.addWidget(plots)
+    assert len(plots.scatters["steps"].data) == result.summary["n_steps"]
     headless = analyze(stack, pixel_size_nm=PIXEL_NM)
     for name in ("poses", "steps"):  # to the fit's tolerance (see test_batch), in nm and urad
         pd.testing.assert_frame_equal(getattr(result, name), getattr(headless, name), rtol=1e-6, atol=1e-3)
@@ -158,7 +162,7 @@ def test_bad_input_is_a_notification_not_a_traceback(qtbot, make_napari_viewer):
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
     trajectory.run_button.native.click()
-    assert "run the Fit widget first" in trajectory.status.value
+    assert "press Fit first" in trajectory.status.value
     trajectory.export_button.native.click()
     assert "nothing to export" in trajectory.status.value
     detect = DetectWidget(viewer)
@@ -333,18 +337,19 @@ def test_overlays_follow_the_image_scale_and_translate_also_for_rgb(qtbot, make_
     for name in ("detection mask", "detection ROIs"):
         np.testing.assert_allclose(viewer.layers[name].scale, (2, 3))
         np.testing.assert_allclose(viewer.layers[name].translate, (10, 20))
-    detect.parameters.set("pixel_size_nm", PIXEL_NM)
+    get_model(viewer).update_parameters(pixel_size_nm=PIXEL_NM)
     run_fit(qtbot, viewer, "rgb")
     np.testing.assert_allclose(viewer.layers["fits"].scale, (1, 2, 3))
     np.testing.assert_allclose(viewer.layers["fits"].translate, (0, 10, 20))
 
 
-def test_detect_says_uncalibrated_until_gain_and_offset_are_given(qtbot, viewer_with_stack):
+def test_calibration_says_uncalibrated_until_gain_and_offset_are_given(qtbot, viewer_with_stack):
     viewer, stack, truth = viewer_with_stack
-    widget = DetectWidget(viewer)
+    widget = CalibrationWidget(viewer)
     qtbot.addWidget(widget)
-    assert "uncalibrated" in widget.calibration.value
+    assert "uncalibrated" in widget.state.value
     widget.parameters.set("camera_gain_adu_per_photon", 1.0)
-    assert "uncalibrated" in widget.calibration.value  # the offset is still unknown
+    assert "uncalibrated" in widget.state.value  # the offset is still unknown
     widget.parameters.set("camera_offset_adu", 0.0)
-    assert widget.calibration.value == "" and get_model(viewer).parameters.calibrated
+    assert "uncalibrated" not in widget.state.value and get_model(viewer).parameters.calibrated
+    assert "gain 1 ADU/photon" in widget.state.value

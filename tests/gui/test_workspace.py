@@ -11,7 +11,7 @@ from qtpy.QtCore import QPoint, QPointF, Qt
 from qtpy.QtWidgets import QApplication
 
 from napari_mems_kin import simulate
-from napari_mems_kin._widgets import PlotsWidget, WorkspaceWidget, get_model
+from napari_mems_kin._widgets import PlotsWidget, get_model
 from napari_mems_kin._widgets._common import report
 from napari_mems_kin._widgets._plots import STEP_LAYER
 from napari_mems_kin.cli import main as cli_main

@@ -67,8 +67,7 @@ class WorkspaceWidget(QWidget):
         self.tabs.setUsesScrollButtons(True)
         for title, widget in zip(TABS, (self.calibration, self.detect, self.fit, self.constellation,
                                         self.inspector, self.trajectory)):
-            # the inspector fills its tab with its own table and images; the others scroll
-            self.tabs.addTab(widget if widget is self.inspector else _scrolling(widget), title)
+            self.tabs.addTab(_scrolling(widget), title)
         self.plots_button = QPushButton("Show plots")
         self.plots_button.setToolTip("open the Kinematics plots dock (it can be undocked and enlarged)")
         self.plots_button.clicked.connect(lambda *_: self.show_plots())
