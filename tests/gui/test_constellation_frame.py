@@ -6,7 +6,8 @@ import pytest
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget
-from napari_mems_kin._widgets._constellation import SELECTION_LAYER, in_gui_words
+from napari_mems_kin._widgets._common import gui_text
+from napari_mems_kin._widgets._constellation import SELECTION_LAYER
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
@@ -138,5 +139,6 @@ def test_a_2d_image_keeps_a_2d_layer_and_no_frame(qtbot, make_napari_viewer):
 
 
 def test_messages_in_the_gui_name_the_controls():
-    assert in_gui_words("--device-roi 0,0,5,5 holds no particle; or widen --frames") == \
-        "'device region (px)' 0,0,5,5 holds no particle; or widen 'frames (first:last)' (Fit)"
+    assert gui_text("--device-roi 0,0,5,5 holds no particle; or widen --frames; pass --force") == \
+        ("'device region (px)' (Constellation) 0,0,5,5 holds no particle; or widen 'frames (first:last)' (Fit); "
+         "tick 'replace earlier results there'")

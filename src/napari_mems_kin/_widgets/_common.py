@@ -88,6 +88,11 @@ _GUI_WORDS = {"--force": "'replace earlier results there'", "--out": "the export
 _FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
 
 
+#: the workspace's tab that shows a parameter's control (see Spec.widget)
+_TAB_OF_WIDGET = {"calibration": "Calibration", "detect": "Detect", "fit": "Fit", "constellation": "Constellation",
+                  "inspector": "Inspect", "trajectory": "Trajectory"}
+
+
 @lru_cache(maxsize=1)
 def _flag_labels() -> dict[str, str]:
     from ..parameters import Parameters, spec_of
@@ -95,7 +100,7 @@ def _flag_labels() -> dict[str, str]:
     labels = dict(_GUI_WORDS)
     for name in Parameters.names():
         spec = spec_of(name)
-        labels[spec.flag] = f"'{spec.label}'"
+        labels[spec.flag] = f"'{spec.label}' ({_TAB_OF_WIDGET.get(spec.widget, spec.widget)})"
     return labels
 
 
@@ -144,12 +149,17 @@ def clear_error(status: Label) -> None:
         succeeded(status)
 
 
-def announce(messages) -> None:
-    """The analysis's own messages as napari warnings (never silent)."""
+def announce(messages, model=None) -> None:
+    """The analysis's own messages as napari warnings (never silent); with ``model``, a message
+    already shown for the analysis before this one is not shown again (it stays in the summary)."""
     from napari.utils.notifications import show_warning
 
+    shown = getattr(model, "announced", frozenset())
     for message in messages:
-        show_warning(gui_text(message))
+        if message not in shown:
+            show_warning(gui_text(message))
+    if model is not None:
+        model.announced = frozenset(messages)
 
 
 TRACKS_LAYER = "tracks"

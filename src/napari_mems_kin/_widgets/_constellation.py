@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 
 import numpy as np
 from magicgui.widgets import Container, PushButton
@@ -18,16 +17,6 @@ from ._model import get_model
 SELECTION_LAYER = "constellation selection"
 #: the parameters this widget shows and sets: the device and reference regions
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("constellation"))
-
-
-#: the parameters' flags as the controls name them, for messages shown in the GUI
-_LABELS = {spec_of(name).flag: f"'{spec_of(name).label}'" for name in Parameters.names()}
-_LABELS["--frames"] = f"'{spec_of('frames').label}' (Fit)"
-
-
-def in_gui_words(message: str) -> str:
-    """A message of the analysis with its command-line flags named as the controls label them."""
-    return re.sub(r"--[a-z][a-z0-9-]*", lambda m: _LABELS.get(m.group(0), m.group(0)), message)
 
 
 def shape_regions(layer) -> list[list[tuple[float, float]]]:
@@ -211,7 +200,7 @@ class ConstellationWidget(QWidget):
             else:
                 self.model.update_parameters(reference_rois=regions, roi_frame=frame)
         except InputError as error:
-            report(self.status, in_gui_words(str(error)))
+            report(self.status, str(error))
             return
         if self.apply():
             self.selection_layer().data = []  # used: clear it for the next selection
@@ -227,9 +216,9 @@ class ConstellationWidget(QWidget):
         try:
             result = self.model.analyze()
         except InputError as error:
-            report(self.status, in_gui_words(str(error)))
+            report(self.status, str(error))
             return False
-        announce(result.messages)
+        announce(result.messages, self.model)
         self.model.set_result(result)
         show_tracks(self.viewer, result, self.model.image_layer)
         summary = result.summary

@@ -54,6 +54,7 @@ class AnalysisModel:
         self.localizations: pd.DataFrame | None = None
         self.result = None
         self._result_inputs: tuple = (None, None)  # the fits and parameters the result was made from
+        self.announced: frozenset = frozenset()  # the messages of the last analysis, shown as notifications
 
     @property
     def pixel_size_nm(self) -> float | None:

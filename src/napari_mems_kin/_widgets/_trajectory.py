@@ -125,7 +125,7 @@ class TrajectoryWidget(QWidget):
         except InputError as error:
             report(self.status, str(error))
             return
-        announce(result.messages)
+        announce(result.messages, self.model)
         notes = len(result.messages)
         succeeded(self.status, f"analysed: {result.summary.get('n_steps')} steps"
                                + (f"; {notes} message(s), see the summary" if notes else ""))
