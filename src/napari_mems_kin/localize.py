@@ -233,7 +233,7 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
             "sigma_px": sigma,
             "offset": offset,
             "ssr": ssr,
-            "rms": np.sqrt(ssr / sizes),
+            "rms": np.sqrt(np.clip(ssr, 0.0, None) / sizes),  # an exact fit's SSR can round below 0
             "iterations": result["iterations"],
             "status": STATUS_NAMES[result["status"]],
             "x_nm": x_px * a,
@@ -421,3 +421,4 @@ def fit_images(frame: np.ndarray, fit: pd.Series, settings: Parameters) -> dict[
     params = (fit["amplitude"], fit["sigma_px"], fit["x_px"] - x0, fit["y_px"] - y0, fit["offset"])
     fitted = model_image(params, data.shape, settings.psf) if np.all(np.isfinite(params)) else np.full(data.shape, np.nan)
     return {"data": data, "model": fitted, "residual": data - fitted}
+

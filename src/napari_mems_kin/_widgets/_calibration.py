@@ -121,13 +121,6 @@ class CalibrationWidget(QWidget):
         layer.scale = scale
         if isinstance(layer.metadata, dict):
             layer.metadata["pixel_size_nm"] = size
-        if hasattr(layer, "units"):  # napari 0.6+: the scale bar takes its unit from the layers
-            try:
-                layer.units = (*tuple(layer.units)[:-2], "nm", "nm")
-            except (ValueError, TypeError):
-                pass
-        else:
-            self.viewer.scale_bar.unit = "nm"
         place_overlays(self.viewer, layer.name)
         canvas_overlays = getattr(getattr(self.viewer, "canvas", None), "overlays", None)
         (canvas_overlays.scale_bar if canvas_overlays is not None else self.viewer.scale_bar).visible = True

@@ -9,13 +9,13 @@ import numpy as np
 from magicgui.widgets import ComboBox, Label
 
 from ..errors import InputError
-from ..localize import as_frames
 
 
 def image_layers(viewer) -> list:
+    """The viewer's image layers, without the plugin's own (the detection mask)."""
     from napari.layers import Image
 
-    return [layer for layer in viewer.layers if isinstance(layer, Image)]
+    return [layer for layer in viewer.layers if isinstance(layer, Image) and layer.name not in OVERLAY_LAYERS]
 
 
 def layer_chooser(viewer, label: str = "image") -> ComboBox:
@@ -38,6 +38,8 @@ def chosen_layer(viewer, box: ComboBox):
 
 def layer_frames(layer, channel: str) -> np.ndarray:
     """The layer's pixels as (T, Y, X) frames of the chosen channel (a view, not a copy)."""
+    from ..localize import as_frames  # here: opening a dock must not wait for the fit engine's imports
+
     data = layer.data
     if isinstance(data, (list, tuple)):  # multiscale: the full resolution
         data = data[0]

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 from magicgui.widgets import Container
-from napari.layers import Labels, Shapes
+from napari.layers import Image, Shapes
+from napari.utils.colormaps import Colormap
 from qtpy.QtCore import QTimer
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..detection import detect_frame
 from ..errors import InputError
 from ..parameters import Parameters
-from ._common import chosen_layer, current_frame, image_placement, layer_chooser, layer_frames, report, wrapping_label
+from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames, report, succeeded,
+                      wrapping_label)
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -19,6 +21,8 @@ MASK_LAYER = "detection mask"
 ROI_LAYER = "detection ROIs"
 #: the parameters this widget shows: Step 1 (the calibration is the Calibration widget's)
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("detect"))
+#: the mask's colours: transparent outside, yellow inside
+MASK_COLOURS = Colormap([[0.0, 0.0, 0.0, 0.0], [1.0, 0.85, 0.0, 1.0]], name="detection mask")
 
 
 def roi_rectangles(rois: np.ndarray) -> list[np.ndarray]:
@@ -48,7 +52,9 @@ class DetectWidget(QWidget):
         self._timer = QTimer(self)
         self._timer.setSingleShot(True)
         self._timer.setInterval(80)  # debounce slider drags and typing
-        self._timer.timeout.connect(self.update_preview)
+        self._timer.timeout.connect(self._preview_in_worker)
+        self._worker = None
+        self._pending = False
         self.layer.changed.connect(self._layer_changed)
         napari_viewer.dims.events.current_step.connect(self.schedule_preview)
         self.model.changed.connect(self._model_changed)
@@ -66,24 +72,82 @@ class DetectWidget(QWidget):
         if self.previewing:
             self._timer.start()
 
-    def update_preview(self) -> None:
-        """Detect on the shown frame and draw the mask and the ROIs."""
+    def _preview_inputs(self):
+        """(layer, frames, frame index, parameters) of the preview, or None after reporting why not."""
         try:
             layer = chosen_layer(self.viewer, self.layer)
             params = self.model.parameters
             frames = layer_frames(layer, params.channel)
-            found = detect_frame(np.asarray(frames[min(current_frame(self.viewer, layer), len(frames) - 1)]), params)
+        except InputError as error:
+            report(self.status, str(error))
+            return None
+        return layer, frames, min(current_frame(self.viewer, layer), len(frames) - 1), params
+
+    def update_preview(self) -> None:
+        """Detect on the shown frame and draw the mask and the ROIs (here, on the calling thread)."""
+        inputs = self._preview_inputs()
+        if inputs is None:
+            return
+        layer, frames, index, params = inputs
+        try:
+            found = detect_frame(np.asarray(frames[index]), params)
         except InputError as error:
             report(self.status, str(error))
             return
-        placement = image_placement(self.viewer, layer.name)
+        self.show_mask(found, layer.name)
+        self.show_rois(found, layer.name)
+
+    def _preview_in_worker(self) -> None:
+        """The debounced preview: detection in a worker thread (the GUI never waits for it, even on
+        a 2048 x 2048 frame or while numba loads its kernels), the layers drawn when it is done;
+        a request while one runs is taken up when it ends."""
+        from napari.qt.threading import create_worker
+
+        if self._worker is not None:
+            self._pending = True
+            return
+        inputs = self._preview_inputs()
+        if inputs is None:
+            return
+        layer, frames, index, params = inputs
+        self._pending = False
+        name = layer.name
+        self._worker = create_worker(_detect, frames, index, params,
+                                     _connect={"returned": lambda found: self._show_found(found, name),
+                                               "errored": self._preview_failed, "finished": self._preview_done})
+
+    def _show_found(self, found, name: str) -> None:
+        self.show_mask(found, name)
+        QTimer.singleShot(0, lambda: self.show_rois(found, name))  # two shorter pauses than one long
+
+    def _preview_failed(self, error: Exception) -> None:
+        report(self.status, str(error))
+
+    def _preview_done(self) -> None:
+        self._worker = None
+        if self._pending:
+            self._pending = False
+            self._timer.start()
+
+    def show_mask(self, found, name: str) -> None:
+        """The detection mask as an Image layer over the image ``name`` (transparent where 0)."""
+        if name not in self.viewer.layers:
+            return
+        placement = image_placement(self.viewer, name)
         mask = found.mask.astype(np.uint8)
         existing = self.viewer.layers[MASK_LAYER] if MASK_LAYER in self.viewer.layers else None
-        if isinstance(existing, Labels):
+        if isinstance(existing, Image):
             existing.data = mask
             existing.scale, existing.translate = placement["scale"], placement["translate"]
         else:
-            self.viewer.add_labels(mask, name=MASK_LAYER, opacity=0.4, **placement)
+            self.viewer.add_image(mask, name=MASK_LAYER, opacity=0.45, colormap=MASK_COLOURS, contrast_limits=(0, 1),
+                                  interpolation2d="nearest", **placement)
+
+    def show_rois(self, found, name: str) -> None:
+        """The ROIs as rectangles, and the threshold's numbers in the status line."""
+        if name not in self.viewer.layers:
+            return
+        placement = image_placement(self.viewer, name)
         rectangles = roi_rectangles(found.rois)
         existing = self.viewer.layers[ROI_LAYER] if ROI_LAYER in self.viewer.layers else None
         if isinstance(existing, Shapes):
@@ -95,8 +159,13 @@ class DetectWidget(QWidget):
             self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=ROI_LAYER, edge_color="yellow",
                                    face_color="transparent", edge_width=0.5, **placement)
         if np.isfinite(found.threshold):  # the paper's one threshold
-            self.status.value = (f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
-                                 f"{found.n_rois} ROI(s)")
+            succeeded(self.status, f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
+                                   f"{found.n_rois} ROI(s)")
         else:
-            self.status.value = (f"local threshold: b ~ {found.background:.4g}, noise {found.noise:.3g}, "
-                                 f"each ROI at a quarter of its own peak: {found.n_rois} ROI(s)")
+            succeeded(self.status, f"local threshold: b ~ {found.background:.4g}, noise {found.noise:.3g}, "
+                                   f"each ROI at a quarter of its own peak: {found.n_rois} ROI(s)")
+
+
+def _detect(frames, index: int, params):
+    """Step 1 on frame ``index`` (read here: a lazy stack's frame is read in the worker too)."""
+    return detect_frame(np.asarray(frames[index]), params)

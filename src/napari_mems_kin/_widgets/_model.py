@@ -21,9 +21,9 @@ from psygnal import Signal
 
 from ..errors import InputError
 from ..io import atomic_write_text
-from ..localize import frame_range
 from ..parameters import Parameters, read_parameter_file
-from ..pipeline import analyze_localizations, fit_key
+
+# the analysis (pipeline, localize) is imported where it is used: opening a dock stays quick
 
 _MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -76,11 +76,15 @@ class AnalysisModel:
         """Row labels of ``localizations`` whose fit is among the excluded fits."""
         if self.localizations is None or not self.parameters.excluded_fits:
             return set()
+        from ..pipeline import fit_key
+
         wanted = set(self.parameters.excluded_fits)
         return {label for label, key in zip(self.localizations.index, fit_key(self.localizations)) if key in wanted}
 
     def set_excluded(self, row: int, excluded: bool) -> None:
         """Exclude the fit in row ``row`` of ``localizations`` (or include it again)."""
+        from ..pipeline import fit_key
+
         key = fit_key(self.localizations.loc[[row]])[0]
         keys = set(self.parameters.excluded_fits)
         (keys.add if excluded else keys.discard)(key)
@@ -93,6 +97,9 @@ class AnalysisModel:
         Returns the Result. Raises InputError for missing fits or pixel size, or for what
         ``analyze`` refuses.
         """
+        from ..localize import frame_range
+        from ..pipeline import analyze_localizations
+
         if self.localizations is None:
             raise InputError("no fits yet: press Fit first")
         params = dataclasses.replace(self.parameters, **overrides)

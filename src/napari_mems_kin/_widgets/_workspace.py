@@ -4,26 +4,32 @@ Calibration → Detect → Fit → Constellation → Inspect → Trajectory, eac
 so that the dock never asks for more height than the screen has; the calibration's state sits
 above the tabs, always in sight. The plots are their own dock (:class:`PlotsWidget`), opened at
 the bottom of the window with the first analysis, and can be undocked and enlarged.
+
+Opening is quick: a tab's widget is made when the tab is first shown (each shows the shared
+analysis when made), and what loads numba's kernels (the Detect preview, the fit) runs in a
+worker thread. (Warming the kernels in a worker as soon as the dock opens was tried: imports
+and numba's cache loading hold the GIL, and the GUI froze for a second instead.)
 """
 
 from __future__ import annotations
 
+import importlib
+
 from qtpy.QtCore import Qt
 from qtpy.QtWidgets import QFrame, QPushButton, QScrollArea, QTabWidget, QVBoxLayout, QWidget
 
-from ._calibration import CalibrationWidget, calibration_state
-from ._constellation import ConstellationWidget
-from ._detect import MASK_LAYER, ROI_LAYER, DetectWidget
-from ._fit import FitWidget
-from ._inspector import InspectorWidget
-from ._model import get_model
+from ._calibration import calibration_state
 from ._common import wrapping_label
-from ._trajectory import TrajectoryWidget
+from ._model import get_model
 
 PLUGIN = "napari-mems-kin"
 PLOTS_WIDGET = "Kinematics plots"
-#: the tabs, in the method's order
-TABS = ("Calibration", "Detect", "Fit", "Constellation", "Inspect", "Trajectory")
+#: the tabs, in the method's order, and the widget (module, class) each holds
+TABS = {"Calibration": ("._calibration", "CalibrationWidget"), "Detect": ("._detect", "DetectWidget"),
+        "Fit": ("._fit", "FitWidget"), "Constellation": ("._constellation", "ConstellationWidget"),
+        "Inspect": ("._inspector", "InspectorWidget"), "Trajectory": ("._trajectory", "TrajectoryWidget")}
+#: the preview's layers (see _detect), shown only on the Detect tab
+PREVIEW_LAYERS = ("detection mask", "detection ROIs")
 
 
 def _scrolling(widget: QWidget) -> QScrollArea:
@@ -42,32 +48,25 @@ class WorkspaceWidget(QWidget):
     Attributes
     ----------
     calibration, detect, fit, constellation, inspector, trajectory : QWidget
-        The steps' widgets, one per tab.
+        The steps' widgets, one per tab (made on first use).
     tabs : QTabWidget
     state : magicgui Label
-        The calibration's state (pixel size, uncalibrated camera), above the tabs.
+        What the calibration still lacks (pixel size, camera gain and offset), above the tabs.
     """
 
     def __init__(self, napari_viewer) -> None:
         super().__init__()
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
-        self.calibration = CalibrationWidget(napari_viewer)
-        self.detect = DetectWidget(napari_viewer)
-        self.fit = FitWidget(napari_viewer)
-        self.constellation = ConstellationWidget(napari_viewer)
-        self.inspector = InspectorWidget(napari_viewer)
-        self.trajectory = TrajectoryWidget(napari_viewer)
-        for step in (self.detect, self.fit):  # one image for every step: the Calibration tab's
-            step.layer.visible = False
-        self.calibration.layer.changed.connect(self._image_chosen)
-        self._image_chosen()
+        self._steps: dict[str, QWidget] = {}
+        self._plots_opened = False
         self.state = wrapping_label("")
         self.tabs = QTabWidget()
         self.tabs.setUsesScrollButtons(True)
-        for title, widget in zip(TABS, (self.calibration, self.detect, self.fit, self.constellation,
-                                        self.inspector, self.trajectory)):
-            self.tabs.addTab(_scrolling(widget), title)
+        for title in TABS:
+            page = QWidget()
+            QVBoxLayout(page).setContentsMargins(0, 0, 0, 0)
+            self.tabs.addTab(page, title)
         self.plots_button = QPushButton("Show plots")
         self.plots_button.setToolTip("open the Kinematics plots dock (it can be undocked and enlarged)")
         self.plots_button.clicked.connect(lambda *_: self.show_plots())
@@ -80,34 +79,66 @@ class WorkspaceWidget(QWidget):
         self.tabs.currentChanged.connect(self._tab_changed)
         self.model.changed.connect(self._model_changed)
         self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
-        self._plots_opened = False
+        self.step("Calibration").layer.changed.connect(self._image_chosen)
         self._tab_changed(self.tabs.currentIndex())
         self.show_state()
 
+    # -- the steps' widgets, made on first use -------------------------------------------------
+
+    def step(self, title: str) -> QWidget:
+        """The widget of tab ``title``, made (in a scroll area on its tab) if it is not yet."""
+        widget = self._steps.get(title)
+        if widget is None:
+            module, name = TABS[title]
+            widget = getattr(importlib.import_module(module, __package__), name)(self.viewer)
+            self._steps[title] = widget
+            if title in ("Detect", "Fit"):  # one image for every step: the Calibration tab's
+                widget.layer.visible = False
+                self._image_chosen()
+            if title == "Detect":
+                widget.previewing = TABS_ORDER[self.tabs.currentIndex()] == "Detect"
+            self.tabs.widget(TABS_ORDER.index(title)).layout().addWidget(_scrolling(widget))
+        return widget
+
+    calibration = property(lambda self: self.step("Calibration"))
+    detect = property(lambda self: self.step("Detect"))
+    fit = property(lambda self: self.step("Fit"))
+    constellation = property(lambda self: self.step("Constellation"))
+    inspector = property(lambda self: self.step("Inspect"))
+    trajectory = property(lambda self: self.step("Trajectory"))
+
     def _image_chosen(self, *_) -> None:
-        name = self.calibration.layer.value
-        for step in (self.detect, self.fit):
-            step.layer.reset_choices()
-            if name is not None and step.layer.value != name:
-                step.layer.value = name
+        name = self._steps["Calibration"].layer.value if "Calibration" in self._steps else None
+        for title in ("Detect", "Fit"):
+            if title in self._steps:
+                chooser = self._steps[title].layer
+                chooser.reset_choices()
+                if name is not None and chooser.value != name:
+                    chooser.value = name
 
     def _tab_changed(self, index: int) -> None:
-        """The live preview and its layers only while the Detect tab is shown."""
-        detecting = TABS[index] == "Detect"
-        self.detect.previewing = detecting
-        for name in (MASK_LAYER, ROI_LAYER):
+        """Make the tab's widget; the live preview and its layers only while the Detect tab is shown."""
+        title = TABS_ORDER[index]
+        self.step(title)
+        detecting = title == "Detect"
+        if "Detect" in self._steps:
+            self._steps["Detect"].previewing = detecting
+            if detecting:
+                self._steps["Detect"].schedule_preview()
+        for name in PREVIEW_LAYERS:
             if name in self.viewer.layers:
                 self.viewer.layers[name].visible = detecting
-        if detecting:
-            self.detect.schedule_preview()
 
     def _model_changed(self, part: str) -> None:
         self.show_state()
+        if part == "exclusions" and self.model.result is not None and "Trajectory" not in self._steps:
+            self.trajectory.run()  # the Trajectory tab re-analyses on an exclusion once it exists
         if part == "result" and not self._plots_opened:
             self.show_plots()
 
     def show_state(self) -> None:
-        text, warning = calibration_state(self.model.parameters, self.calibration._pixel_source)
+        source = self._steps["Calibration"]._pixel_source if "Calibration" in self._steps else ""
+        text, warning = calibration_state(self.model.parameters, source)
         shown = text if warning else ""
         self.state.value = shown
         self.state.native.setStyleSheet("color: #ffb347;")
@@ -123,7 +154,7 @@ class WorkspaceWidget(QWidget):
             from ._plots import PlotsWidget
 
             widget = PlotsWidget(self.viewer)
-            dock = window.add_dock_widget(widget, name=PLOTS_WIDGET, area="bottom")
+            window.add_dock_widget(widget, name=PLOTS_WIDGET, area="bottom")
             return widget
         main_window = dock.parentWidget()  # the QMainWindow the dock sits in
         if hasattr(main_window, "dockWidgetArea") and \
@@ -132,3 +163,6 @@ class WorkspaceWidget(QWidget):
         dock.show()
         dock.raise_()
         return widget
+
+
+TABS_ORDER = tuple(TABS)
