@@ -1,76 +1,93 @@
-"""Screenshots of each dock widget beside the sample data, from a real viewer.
+"""Screenshots of the workspace at 1280 x 1024, from a real viewer on the sample data.
 
-Run: ``xvfb-run -a .venv/bin/python docs/make_screenshots.py`` (writes ``docs/images/*.png``).
+Run: ``xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python docs/make_screenshots.py``
+(writes ``docs/images/*.png``):
+
+- ``workspace.png``: the whole window, both docks open, after an analysis;
+- ``plots_step_selected.png``: the plots with a step clicked, the viewer on its frames;
+- ``inspector_flagged.png``: the inspector showing a flagged fit, zoomed and ringed;
+- ``report.png``: the measurement report (``report.html``), as Qt's rich text draws it.
 """
 
 from __future__ import annotations
 
+import tempfile
+import time
 from pathlib import Path
 
 import napari
 from qtpy.QtWidgets import QApplication
 
-from napari_mems_kin._widgets import (ConstellationWidget, DetectWidget, FitWidget, InspectorWidget,
-                                      TrajectoryWidget)
-
 IMAGES = Path(__file__).parent / "images"
+SCREEN = (1280, 1024)
 
 
 def settle(seconds: float = 0.5) -> None:
-    import time
-
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
         QApplication.processEvents()
 
 
+def window_shot(viewer, name: str) -> None:
+    settle(0.8)
+    viewer.window._qt_window.grab().save(str(IMAGES / name))
+    print(f"wrote {IMAGES / name}")
+
+
+def report_shot(result, name: str) -> None:
+    """The report rendered by a QTextBrowser (no web engine needed) at the screen's size."""
+    from qtpy.QtWidgets import QTextBrowser
+
+    from napari_mems_kin.report import write_report
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = write_report(result, folder)
+        browser = QTextBrowser()
+        browser.resize(*SCREEN)
+        browser.setHtml(path.read_text(encoding="utf-8"))
+        browser.show()
+        settle(0.8)
+        browser.grab().save(str(IMAGES / name))
+        browser.close()
+    print(f"wrote {IMAGES / name}")
+
+
 def main() -> None:
     IMAGES.mkdir(parents=True, exist_ok=True)
+    for old in ("detect.png", "fit.png", "constellation.png", "inspector.png", "trajectory.png"):
+        (IMAGES / old).unlink(missing_ok=True)  # the five separate docks are one workspace now
     viewer = napari.Viewer(show=True)
-    viewer.window.resize(1500, 950)
+    viewer.window._qt_window.resize(*SCREEN)
     viewer.open_sample("napari-mems-kin", "scratch_drive")
-    name = viewer.layers[0].name
-    shots = []
-
-    detect = DetectWidget(viewer)
-    detect.layer.value = name
-    viewer.window.add_dock_widget(detect, name="Detect", area="right")
-    viewer.dims.set_current_step(0, 10)
-    detect.update_preview()
-    shots.append(("detect", "Detect"))
-
-    fit = FitWidget(viewer)
-    fit.layer.value = name
-    dock = viewer.window.add_dock_widget(fit, name="Fit", area="right")
-    fit.start()
-    while fit.worker is not None:
+    _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
+    workspace.tabs.setCurrentIndex(1)  # Detect: the live preview
+    settle(1.5)
+    # a tight merged-area factor flags the larger ROIs as merged, for the inspector's picture
+    workspace.fit.parameters.set("merged_area_factor", 1.02)
+    workspace.tabs.setCurrentIndex(2)
+    workspace.fit.start()
+    while workspace.fit.worker is not None:
         settle(0.1)
-    shots.append(("fit", "Fit"))
+    workspace.tabs.setCurrentIndex(3)
+    workspace.constellation.automatic()
+    workspace.tabs.setCurrentIndex(5)
+    workspace.trajectory.run()
+    plots = workspace.show_plots()
+    window_shot(viewer, "workspace.png")
 
-    constellation = ConstellationWidget(viewer)
-    viewer.window.add_dock_widget(constellation, name="Constellation", area="right")
-    constellation.automatic()
-    shots.append(("constellation", "Constellation"))
+    steps = workspace.model.result.steps
+    row = int(steps.index[steps["kind"] == "step"][len(steps) // 4])
+    plots.tabs.setCurrentIndex(0)
+    plots.select_pair(row)
+    window_shot(viewer, "plots_step_selected.png")
 
-    inspector = InspectorWidget(viewer)
-    viewer.window.add_dock_widget(inspector, name="Fit inspector", area="right")
-    inspector.flagged_only.value = False
+    workspace.tabs.setCurrentIndex(4)
+    inspector = workspace.inspector
+    inspector.flagged_only.value = True
     inspector.table.selectRow(0)
-    shots.append(("inspector", "Fit inspector"))
+    window_shot(viewer, "inspector_flagged.png")
 
-    trajectory = TrajectoryWidget(viewer)
-    viewer.window.add_dock_widget(trajectory, name="Trajectory", area="right")
-    trajectory.run()
-    shots.append(("trajectory", "Trajectory"))
-    del dock
-
-    docks = {name: widget.parent() for name, widget in viewer.window.dock_widgets.items()}
-    for shot, dock_name in shots:
-        for name, dock_widget in docks.items():  # one widget docked at a time, beside the data
-            dock_widget.setVisible(name == dock_name)
-        settle(0.8)
-        viewer.screenshot(str(IMAGES / f"{shot}.png"), canvas_only=False)
-        print(f"wrote {IMAGES / f'{shot}.png'}")
+    report_shot(workspace.model.result, "report.png")
     viewer.close()
 
 

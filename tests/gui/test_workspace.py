@@ -128,7 +128,8 @@ def test_clicking_a_step_in_the_plot_goes_to_its_frames(qtbot, make_napari_viewe
     ringed = viewer.layers[STEP_LAYER].data
     fits = result.localizations
     expected = fits[fits["frame"].isin((frame_a, frame_b)) & (fits["status"] == "converged")]
-    np.testing.assert_allclose(np.sort(ringed[:, 1]), np.sort(expected["x_px"].to_numpy()))
+    np.testing.assert_allclose(np.sort(ringed[:, 2]), np.sort(expected["x_px"].to_numpy()))
+    assert set(ringed[:, 0]) == {frame_a, frame_b}  # each frame's fits on their own frame
     # a rest too, from the rest axis
     rest = int(steps.index[steps["kind"] == "rest"][2])
     plots.select_pair(rest)
@@ -136,7 +137,7 @@ def test_clicking_a_step_in_the_plot_goes_to_its_frames(qtbot, make_napari_viewe
     # the rest pairs sit on their own axis against the ± band; the transient threshold is drawn
     assert len(plots.scatters["rests_dx"].data) == (steps["kind"] == "rest").sum()
     legend = [label.text for _, label in plots.plots["rests"].legend.items]
-    assert any("± u_x" in text for text in legend)
+    assert any("± u_x" in text and "u_y" in text for text in legend)
     assert any("transient threshold" in label.text for _, label in plots.plots["steps"].legend.items)
 
 

@@ -8,7 +8,7 @@ napari's theme here.
 
 A click on a step or a rest (in the step series, the rest pairs, the trajectory or the
 orientation plot) takes the viewer to that frame pair, rings both frames' fits in a
-``selected step`` Points layer and shows the step's numbers; hovering shows a point's values.
+``selected step`` Points layer (white on the first frame, magenta on the second) and shows the step's numbers; hovering shows a point's values.
 After a refit or a change of parameters the plots say "stale" until the next analysis.
 """
 
@@ -29,7 +29,7 @@ STEP_LAYER = "selected step"
 STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 #: the colours of steps, rests, transients, the selection and the uncertainty bands
 COLOURS = {"step": "#4f9dff", "rest": "#b0b0b0", "dx": "#ff9f1c", "dy": "#2ee6e6", "transient": "#ff4d4d",
-           "selected": "#ffffff", "fit": "#9be564"}
+           "selected": "#ffffff", "second": "#ff5cf4"}
 _SYMBOL_SIZE = 7
 
 
@@ -206,18 +206,21 @@ class PlotsWidget(QWidget):
         plot.setLabel("bottom", "frame pair (interval)")
         rest = steps[steps["kind"] == "rest"]
         for axis in ("x", "y"):
+            self._scatter("rests", f"rests_d{axis}", rest["interval"], rest[f"d{axis}_nm"], rest.index,
+                          COLOURS[f"d{axis}"], f"rest {{x:.0f}} ({{frames}}): d{axis} {{y:.3f}} nm",
+                          symbol="o" if axis == "x" else "t", name=f"rest d{axis}")
+        bands = []
+        for axis in ("x", "y"):
             u = summary.get(f"step_uncertainty_{axis}_nm", math.nan)
-            colour = COLOURS[f"d{axis}"]
             if u is not None and np.isfinite(u):
                 band = pg.LinearRegionItem(values=(-u, u), orientation="horizontal", movable=False,
-                                           brush=_band_brush(colour, 45), pen=pg.mkPen(None))
+                                           brush=_band_brush(COLOURS[f"d{axis}"], 45), pen=pg.mkPen(None))
                 band.setZValue(-10)
                 plot.addItem(band)
-                plot.legend.addItem(pg.ScatterPlotItem(symbol="s", brush=_band_brush(colour, 90), pen=None, size=10),
-                                    f"± u_{axis} = {u:.3g} nm (1σ)")
-            self._scatter("rests", f"rests_d{axis}", rest["interval"], rest[f"d{axis}_nm"], rest.index, colour,
-                          f"rest {{x:.0f}} ({{frames}}): d{axis} {{y:.3f}} nm", symbol="o" if axis == "x" else "t",
-                          name=f"rest d{axis}")
+                bands.append(f"u_{axis} {u:.3g}")
+        if bands:  # one legend line for both bands: the plot is short
+            plot.legend.addItem(pg.ScatterPlotItem(symbol="s", brush=_band_brush(COLOURS["dx"], 90), pen=None, size=10),
+                                f"± {', '.join(bands)} nm (1σ of a pair)")
 
     def _draw_trajectory(self, poses: pd.DataFrame, steps: pd.DataFrame) -> None:
         plot = self.plots["trajectory"]
@@ -315,17 +318,19 @@ class PlotsWidget(QWidget):
         self.info.value = step_text(pair, result.summary)
 
     def _ring_fits(self, table: pd.DataFrame, frame_a: int, frame_b: int) -> None:
-        """The two frames' fits in the ``selected step`` layer: rings on the first frame, crosses on the second."""
+        """The two frames' fits in the ``selected step`` layer, each on its own frame: white rings
+        on the first, magenta on the second."""
         pair = table[table["frame"].isin((frame_a, frame_b)) & (table["status"] == "converged")]
-        data = pair[["y_px", "x_px"]].to_numpy(np.float64)
-        symbols = np.where(pair["frame"].to_numpy() == frame_a, "ring", "cross")
+        data = pair[["frame", "y_px", "x_px"]].to_numpy(np.float64)
+        colours = np.where((pair["frame"].to_numpy() == frame_a)[:, None], pg.mkColor(COLOURS["selected"]).getRgbF(),
+                           pg.mkColor(COLOURS["second"]).getRgbF())
         active = self.viewer.layers.selection.active
         if STEP_LAYER in self.viewer.layers:
             self.viewer.layers.remove(STEP_LAYER)
         if len(data):
-            self.viewer.add_points(data, name=STEP_LAYER, symbol=symbols, size=6, face_color="transparent",
-                                   border_color=COLOURS["selected"], border_width=0.15, border_width_is_relative=True,
-                                   **image_placement(self.viewer, self.model.image_layer))
+            self.viewer.add_points(data, name=STEP_LAYER, symbol="ring", size=7, face_color=colours,
+                                   border_width=0, **image_placement(self.viewer, self.model.image_layer,
+                                                                     with_time=True))
             self.viewer.layers.selection.active = active
 
     def _ring_plots(self, row: int) -> None:

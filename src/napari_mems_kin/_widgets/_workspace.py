@@ -62,11 +62,13 @@ class WorkspaceWidget(QWidget):
         self._plots_opened = False
         self.state = wrapping_label("")
         self.tabs = QTabWidget()
-        self.tabs.setUsesScrollButtons(True)
-        for title in TABS:
+        self.tabs.setUsesScrollButtons(False)  # every step in sight: a narrow dock shortens the titles
+        self.tabs.setElideMode(Qt.TextElideMode.ElideRight)
+        for index, title in enumerate(TABS):
             page = QWidget()
             QVBoxLayout(page).setContentsMargins(0, 0, 0, 0)
             self.tabs.addTab(page, title)
+            self.tabs.setTabToolTip(index, f"step {index}: {title}")
         self.plots_button = QPushButton("Show plots")
         self.plots_button.setToolTip("open the Kinematics plots dock (it can be undocked and enlarged)")
         self.plots_button.clicked.connect(lambda *_: self.show_plots())
