@@ -1,8 +1,8 @@
 """The Fit inspector: what the table shows, where a row takes the canvas, and the figure's look."""
 
 import numpy as np
+import pyqtgraph as pg
 import pytest
-from matplotlib.colors import to_rgba
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import FitWidget, InspectorWidget
@@ -101,23 +101,22 @@ def test_the_figure_follows_the_theme_and_keeps_its_colour_bars(fitted):
     theme = get_theme(get_settings().appearance.theme)
     background, text = theme.canvas.as_hex(), theme.text.as_hex()
     assert (background, text) == _theme_colours()
-    assert to_rgba(inspector.figure.get_facecolor()) == to_rgba(background)
+    assert inspector.canvas.backgroundBrush().color() == pg.mkColor(background)
+    items = None
     for row in range(3):
         inspector.table.selectRow(row)
-        if row == 0:
-            n_axes = len(inspector.figure.axes)
-            assert n_axes == 5  # three images, two colour bars
-        assert len(inspector.figure.axes) == n_axes
+        now = len(inspector.canvas.ci.items)
+        items = now if items is None else items
+        assert now == items == 8  # three titles, three images, two colour bars: none added on reselection
     data, fitted_model, residual = inspector._pictures
-    assert data.get_clim() == fitted_model.get_clim()  # one scale for data and model
-    low, high = residual.get_clim()
+    assert tuple(data.levels) == tuple(fitted_model.levels)  # one scale for data and model
+    assert tuple(inspector._colourbars[0].levels()) == tuple(data.levels)
+    low, high = residual.levels
     assert low == -high == pytest.approx(-np.nanmax(np.abs(inspector.images["residual"])))
-    assert residual.get_cmap().name == "RdBu_r"
-    for axes in inspector.figure.axes:
-        assert to_rgba(axes.get_facecolor()) == to_rgba(background)
-    assert [axes.get_title() for axes in inspector.axes] == ["data (ADU)", "model (ADU)", "residual (ADU)"]
-    assert to_rgba(inspector.axes[0].title.get_color()) == to_rgba(text)
+    assert inspector._colourbars[1].colorMap().name == "RdBu_r"
+    np.testing.assert_array_equal(residual.image, inspector.images["residual"])
+    assert [label.text for label in inspector.titles] == ["data (ADU)", "model (ADU)", "residual (ADU)"]
     inspector.model.update_parameters(camera_gain_adu_per_photon=2.0, camera_offset_adu=100.0)
     inspector.table.selectRow(3)
-    assert inspector.axes[2].get_title() == "residual (photons)"
-    assert len(inspector.figure.axes) == n_axes
+    assert inspector.titles[2].text == "residual (photons)"
+    assert len(inspector.canvas.ci.items) == items

@@ -1,17 +1,18 @@
-"""Fit inspector: the fits in a sortable table; a row shows its ROI, the fitted model and the residual."""
+"""Fit inspector: the fits in a sortable table; a row shows its ROI, the fitted model and the residual.
+
+The images are pyqtgraph's (as the plots dock's): it is imported in a few tens of milliseconds
+where matplotlib's first import froze the GUI for about half a second on the tab's first showing.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from magicgui.widgets import CheckBox, Container, PushButton
-from matplotlib.backends.backend_qtagg import FigureCanvasQTAgg
-from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+import pyqtgraph as pg
 from qtpy.QtCore import Qt
 from qtpy.QtWidgets import (QAbstractItemView, QHeaderView, QSizePolicy, QTableWidget, QTableWidgetItem, QVBoxLayout,
                             QWidget)
 
-from ..localize import fit_images
 from ._common import image_placement, layer_frames, report, wrapping_label
 from ._model import get_model
 
@@ -24,6 +25,10 @@ ZOOM_PADDING = 4.0
 _RING_COLOUR = "#ff00ff"
 _MIN_TABLE_ROWS = 5
 _MIN_FIGURE_HEIGHT = 160
+#: data and model: grey; the residual: blue - white - red (matplotlib's RdBu_r), 0 white
+GREYS = pg.ColorMap([0.0, 1.0], [(0, 0, 0), (255, 255, 255)], name="gray")
+RESIDUAL = pg.ColorMap([0.0, 0.5, 1.0], [(33, 102, 172), (247, 247, 247), (178, 24, 43)], name="RdBu_r")
+TITLES = ("data", "model", "residual")
 
 
 class _NumberItem(QTableWidgetItem):
@@ -104,16 +109,32 @@ class InspectorWidget(QWidget):
         header = self.table.horizontalHeader().sizeHint().height()
         self.table.setMinimumHeight(rows + header + 2 * self.table.frameWidth()
                                     + self.table.horizontalScrollBar().sizeHint().height())
-        self.figure = Figure(figsize=(3.8, 1.8), layout="constrained")
-        self.canvas = FigureCanvasQTAgg(self.figure)
+        background, self._text = _theme_colours()
+        self.canvas = pg.GraphicsLayoutWidget()
+        self.canvas.setBackground(background)
         self.canvas.setMinimumHeight(_MIN_FIGURE_HEIGHT)
         self.canvas.setMinimumWidth(120)
         self.canvas.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Expanding)
-        self.axes = self.figure.subplots(1, 3)
-        self._pictures: list = []  # the three AxesImage, made on the first fit shown
-        self._colourbars: list = []  # data and model's shared one, the residual's
+        self.titles, self.views, self._pictures = [], [], []
+        for column, title in enumerate(TITLES):
+            self.titles.append(self.canvas.addLabel(title, row=0, col=column, color=self._text, size="8pt"))
+            view = self.canvas.addViewBox(row=1, col=column, lockAspect=True, enableMouse=False, invertY=True)
+            picture = pg.ImageItem(axisOrder="row-major")
+            view.addItem(picture)
+            self.views.append(view)
+            self._pictures.append(picture)
+        # below the images: a narrow dock keeps its width for them; data and model share one bar
+        self._colourbars = [pg.ColorBarItem(colorMap=GREYS, interactive=False, orientation="horizontal", width=10),
+                            pg.ColorBarItem(colorMap=RESIDUAL, interactive=False, orientation="horizontal", width=10)]
+        self._colourbars[0].setImageItem(self._pictures[:2])
+        self._colourbars[1].setImageItem(self._pictures[2])
+        self.canvas.addItem(self._colourbars[0], row=2, col=0, colspan=2)
+        self.canvas.addItem(self._colourbars[1], row=2, col=2)
+        for bar in self._colourbars:
+            for axis in bar.axis if isinstance(bar.axis, (list, tuple)) else [bar.axis]:
+                axis.setTextPen(self._text)
+                axis.setPen(self._text)
         self.images: dict = {}
-        self._style()
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addWidget(self.table, 1)
@@ -204,6 +225,8 @@ class InspectorWidget(QWidget):
             self.viewer.dims.set_current_step(0, frame)
         self._ring(fit, name)
         self._zoom_to(fit, name)
+        from ..localize import fit_images
+
         self.images = fit_images(frames[frame], fit, self.model.parameters)
         self._draw()
         self.status.value = f"frame {frame}: {fit['status']}"
@@ -255,53 +278,23 @@ class InspectorWidget(QWidget):
             if active is not None and active in self.viewer.layers:
                 selection.active = active
 
-    def _style(self) -> tuple[str, str]:
-        """The figure in napari's theme colours (read anew: the theme may have changed)."""
-        background, text = _theme_colours()
-        self.figure.set_facecolor(background)
-        for axes in self.figure.axes:
-            axes.set_facecolor(background)
-            axes.tick_params(colors=text, labelsize=7)
-            axes.title.set_color(text)
-            axes.yaxis.label.set_color(text)
-            for spine in axes.spines.values():
-                spine.set_color(text)
-        return background, text
-
     def _draw(self) -> None:
         """Data and model on one colour scale with a colour bar, the residual on a symmetric
-        diverging one with its own; the colour bars are made once and reused."""
+        diverging one with its own."""
         # fit_images divides by the camera gain, when there is one: then photons (above the offset, if given)
         unit = "ADU" if self.model.parameters.camera_gain_adu_per_photon is None else "photons"
         data, fitted, residual = self.images["data"], self.images["model"], self.images["residual"]
         low, high = _limit(data, fitted)
         finite = np.abs(residual[np.isfinite(residual)])
         spread = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
-        scales = [(low, high, "gray"), (low, high, "gray"), (-spread, spread, "RdBu_r")]
-        height, width = data.shape
-        extent = (-0.5, width - 0.5, height - 0.5, -0.5)
-        if not self._pictures:
-            for axes, image, (vmin, vmax, cmap) in zip(self.axes, (data, fitted, residual), scales):
-                self._pictures.append(axes.imshow(image, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest"))
-                axes.set_xticks([])
-                axes.set_yticks([])
-            # below the images: a narrow dock keeps its width for them
-            self._colourbars = [self.figure.colorbar(self._pictures[0], ax=list(self.axes[:2]), location="bottom",
-                                                     shrink=0.9, aspect=25),
-                                self.figure.colorbar(self._pictures[2], ax=self.axes[2], location="bottom",
-                                                     shrink=0.9, aspect=12)]
-            for bar in self._colourbars:
-                bar.locator = MaxNLocator(nbins=4)
-        for axes, picture, image, (vmin, vmax, _) in zip(self.axes, self._pictures, (data, fitted, residual), scales):
-            picture.set_data(image)
-            picture.set_extent(extent)
-            picture.set_clim(vmin, vmax)
-            axes.set_xlim(extent[0], extent[1])
-            axes.set_ylim(extent[2], extent[3])
-        for axes, title in zip(self.axes, ("data", "model", "residual")):
-            axes.set_title(f"{title} ({unit})", fontsize=8)
-        self._style()
-        self.canvas.draw_idle()
+        for picture, image in zip(self._pictures, (data, fitted, residual)):
+            picture.setImage(np.nan_to_num(np.asarray(image, np.float64), nan=low), autoLevels=False)
+        self._colourbars[0].setLevels((low, high))
+        self._colourbars[1].setLevels((-spread, spread))
+        for view in self.views:
+            view.autoRange(padding=0)
+        for label, title in zip(self.titles, TITLES):
+            label.setText(f"{title} ({unit})", color=self._text, size="8pt")
 
     def toggle_excluded(self, *_) -> None:
         label = self.selected_label()
