@@ -6,7 +6,8 @@ import pytest
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import FitWidget, InspectorWidget
-from napari_mems_kin._widgets._inspector import COLUMNS, SELECTED_LAYER, ZOOM_PADDING, _canvas_size, _theme_colours
+from napari_mems_kin._widgets._common import napari_colours
+from napari_mems_kin._widgets._inspector import COLUMNS, SELECTED_LAYER, ZOOM_PADDING, _canvas_size
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
@@ -100,7 +101,7 @@ def test_the_figure_follows_the_theme_and_keeps_its_colour_bars(fitted):
 
     theme = get_theme(get_settings().appearance.theme)
     background, text = theme.canvas.as_hex(), theme.text.as_hex()
-    assert (background, text) == _theme_colours()
+    assert (background, text) == napari_colours()
     assert inspector.canvas.backgroundBrush().color() == pg.mkColor(background)
     items = None
     for row in range(3):

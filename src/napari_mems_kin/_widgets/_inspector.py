@@ -13,7 +13,7 @@ from qtpy.QtCore import Qt
 from qtpy.QtWidgets import (QAbstractItemView, QHeaderView, QSizePolicy, QTableWidget, QTableWidgetItem, QVBoxLayout,
                             QWidget)
 
-from ._common import image_placement, layer_frames, report, wrapping_label
+from ._common import image_placement, layer_frames, napari_colours, report, wrapping_label
 from ._model import get_model
 
 #: the table's columns, the verdicts first (a narrow dock shows them without scrolling)
@@ -36,22 +36,6 @@ class _NumberItem(QTableWidgetItem):
 
     def __lt__(self, other) -> bool:
         return self.data(Qt.ItemDataRole.UserRole) < other.data(Qt.ItemDataRole.UserRole)
-
-
-def _theme_colours() -> tuple[str, str]:
-    """napari's canvas and text colours of the theme in use (dark's, or fixed ones, if that fails)."""
-    try:
-        from napari.utils.theme import get_theme
-
-        try:
-            from napari.settings import get_settings
-
-            theme = get_theme(get_settings().appearance.theme)
-        except Exception:  # e.g. a theme name get_theme does not know
-            theme = get_theme("dark")
-        return theme.canvas.as_hex(), theme.text.as_hex()
-    except Exception:  # a theme API change must not break the plots
-        return "#262930", "#f0f1f2"
 
 
 def _canvas_size(viewer) -> tuple[float, float]:
@@ -109,7 +93,7 @@ class InspectorWidget(QWidget):
         header = self.table.horizontalHeader().sizeHint().height()
         self.table.setMinimumHeight(rows + header + 2 * self.table.frameWidth()
                                     + self.table.horizontalScrollBar().sizeHint().height())
-        background, self._text = _theme_colours()
+        background, self._text = napari_colours()
         self.canvas = pg.GraphicsLayoutWidget()
         self.canvas.setBackground(background)
         self.canvas.setMinimumHeight(_MIN_FIGURE_HEIGHT)
