@@ -18,7 +18,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import InputError
-from .io import check_output_folder, output_lock, output_path, pixel_size_for
+from .io import check_output_folder, output_lock, output_path, resolve_pixel_size
 from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
 
 EXIT_USAGE = 2
@@ -151,13 +151,7 @@ def _parameters(args: argparse.Namespace, groups: tuple[str, ...], metadata_pixe
     given = {name: getattr(args, name) for name in Parameters.names(groups) if hasattr(args, name)}
     values.update(given)
     if metadata_pixel_nm is not None or source:
-        if values.get("pixel_size_nm") is None and metadata_pixel_nm is not None:
-            try:  # the file's own pixel size meets the same check as --pixel-size
-                dataclasses.replace(spec_of("pixel_size_nm"), optional=False).check("pixel_size_nm", metadata_pixel_nm)
-            except InputError as error:
-                raise InputError(f"{source}: its metadata gives {error}; give the pixel size with "
-                                 "--pixel-size NM") from None
-        values["pixel_size_nm"] = pixel_size_for(source, values.get("pixel_size_nm"), metadata_pixel_nm)
+        values["pixel_size_nm"] = resolve_pixel_size(source, values.get("pixel_size_nm"), metadata_pixel_nm)
     return Parameters.from_mapping(values, groups)
 
 
@@ -219,6 +213,13 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
                          source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
                          **_options(params, GROUPS))
         result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
+    _print_result(out, result)
+    return 0
+
+
+def _print_result(out: Path, result) -> None:
+    """What ``analyze`` (and ``watch``) print once the result is saved: its notes on stderr, one
+    line of what was measured on stdout."""
     summary = result.summary
     for message in result.messages:
         print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {message}", file=sys.stderr)
@@ -227,6 +228,41 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
           f"{summary['step_mean_nm']:.2f} nm (standard uncertainty {summary['step_mean_combined_uncertainty_nm']:.2f} "
           f"nm), SD {summary['step_sd_nm']:.2f} nm; step error {summary['displacement_uncertainty_nm']:.2f} nm 2-D "
           f"(precision limit {summary['displacement_precision_nm']:.2f} nm)")
+
+
+def _cmd_watch(args: argparse.Namespace) -> int:
+    from .results import REFUSED_FILES
+    from .watch import LiveAnalysis, frame_source, status_line
+
+    source = frame_source(args.path)  # a missing path is refused before anything else
+    out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.path])
+    params = _parameters(args, GROUPS)  # bad values are refused before the first frame is read
+    for flag, value in (("--poll", args.poll), ("--idle-timeout", args.idle_timeout)):
+        if not 0 < value <= 3600:
+            raise InputError(f"{flag} {value:g}: expected seconds, 0 < value <= 3600")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames {args.max_frames}: expected a whole number of frames >= 1")
+    with output_lock(out):  # held to the end: a second run on this --out is refused at once
+        check_output_folder(out, REFUSED_FILES, args.force)
+        options = _options(params, GROUPS)
+        live = LiveAnalysis(source, pixel_size_nm=params.pixel_size_nm, **options)
+        print(f"following {source.name} (poll {args.poll:g} s; ends after {args.idle_timeout:g} s without a new "
+              "frame, or Ctrl-C)", flush=True)
+        why = live.follow(poll_s=args.poll, idle_timeout_s=args.idle_timeout, max_frames=args.max_frames,
+                          update_interval_s=1.0, on_update=lambda lv, r: print(status_line(lv, r), flush=True))
+        ended = {"idle": f"no new frame for {args.idle_timeout:g} s", "max_frames": f"{args.max_frames} frames read",
+                 "complete": "the last frame of --frames read", "interrupted": "interrupted (Ctrl-C)",
+                 "stopped": "stopped"}[why]
+        print(f"stopped following: {ended}; analysing the {live.n_frames} frames localized", flush=True)
+        result = live.finish()  # after a Ctrl-C too: what was analysed is saved (a second one ends at once)
+        result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
+    _print_result(out, result)
+    latency = live.latency_s()
+    print(f"latency from a frame readable to its pose known: median {latency['median']:.3f} s, max "
+          f"{latency['max']:.3f} s over {latency['n']} frames")
+    if why == "interrupted":  # main() adds the one line "napari-mems-kin: interrupted" on stderr
+        print(f"interrupted: saved the {live.n_frames} frames analysed before Ctrl-C in {out}")
+        return EXIT_INTERRUPTED
     return 0
 
 
@@ -357,6 +393,20 @@ def build_parser() -> argparse.ArgumentParser:
                      help="also write report.html: the summary, uncertainty budget, parameters and figures in one file")
     ana.add_argument("--force", action="store_true", help="write into a folder that already holds results")
     ana.set_defaults(run=_cmd_analyze)
+
+    wat = commands.add_parser("watch", help="follow an acquisition: a TIFF being written, or a folder receiving TIFFs")
+    wat.add_argument("path", type=Path, metavar="PATH",
+                     help="a TIFF to which pages are appended, or a folder receiving one TIFF per frame")
+    wat.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
+    _add_parameter_flags(wat, GROUPS)
+    wat.add_argument("--poll", type=float, default=0.2, metavar="S", help="seconds between looks at PATH (default 0.2)")
+    wat.add_argument("--idle-timeout", type=float, default=10.0, metavar="S",
+                     help="stop following when no new frame arrives for this long, s (default 10)")
+    wat.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames (default: no limit)")
+    wat.add_argument("--no-figures", action="store_true", help="skip the figures")
+    wat.add_argument("--report", action="store_true", help="also write report.html (as analyze --report)")
+    wat.add_argument("--force", action="store_true", help="write into a folder that already holds results")
+    wat.set_defaults(run=_cmd_watch)
 
     cmp = commands.add_parser("compare", help="compare two devices' steps (folders written by analyze)")
     cmp.add_argument("a", type=Path, metavar="DIR_A")

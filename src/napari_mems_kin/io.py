@@ -574,6 +574,27 @@ def pixel_size_for(source: str | os.PathLike, given_nm: float | None, metadata_n
     return float(pixel)
 
 
+def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metadata_nm: float | None) -> float:
+    """:func:`pixel_size_for`, with a pixel size from the metadata checked against the range of
+    ``--pixel-size`` (the same check as a value given).
+
+    Raises
+    ------
+    InputError
+        If neither is known, or the metadata's is out of range (saying to give ``--pixel-size``).
+    """
+    import dataclasses
+
+    from .parameters import spec_of
+
+    if given_nm is None and metadata_nm is not None:
+        try:  # the file's own pixel size meets the same check as --pixel-size
+            dataclasses.replace(spec_of("pixel_size_nm"), optional=False).check("pixel_size_nm", metadata_nm)
+        except InputError as error:
+            raise InputError(f"{source}: its metadata gives {error}; give the pixel size with --pixel-size NM") from None
+    return pixel_size_for(source, given_nm, metadata_nm)
+
+
 def _ome_pixel_size_nm(ome_xml: str) -> float | None:
     try:
         root = ET.fromstring(ome_xml)

@@ -1,0 +1,282 @@
+"""Live mode: ``watch`` follows a TIFF being written, or a folder receiving TIFFs, and ends with
+exactly ``analyze``'s result on the finished stack."""
+
+import io
+import json
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import tifffile
+
+from napari_mems_kin import analyze, simulate
+from napari_mems_kin.cli import main
+from napari_mems_kin.io import open_stack
+from napari_mems_kin.results import file_sha256
+from napari_mems_kin.watch import GrowingTiff, LiveAnalysis, TiffFolder, status_line
+
+PIXEL_NM = 46.82  # the small preset's pixel
+POLL = 0.02
+
+
+@pytest.fixture(scope="module")
+def stack():
+    frames, _ = simulate("small", n_positions=15, seed=3)
+    return frames  # 30 frames of 227x246 uint16
+
+
+def tiff_bytes(frames) -> bytes:
+    """A TIFF of one page per frame, as an acquisition appends them (no shaped metadata)."""
+    buffer = io.BytesIO()
+    with tifffile.TiffWriter(buffer) as tw:
+        for frame in frames:
+            tw.write(frame, contiguous=False, metadata=None)
+    return buffer.getvalue()
+
+
+class Writer(threading.Thread):
+    """Appends the frames to ``path`` one page at a time, flushed, at ``fps``; records when each
+    page was complete on disk."""
+
+    def __init__(self, path, frames, fps=100.0, after=None):
+        super().__init__(daemon=True)
+        self.path, self.frames, self.period, self.after = path, frames, 1.0 / fps, after
+        self.written = []
+
+    def run(self):
+        with tifffile.TiffWriter(self.path) as tw:
+            for index, frame in enumerate(self.frames):
+                tw.write(frame, contiguous=False, metadata=None)
+                tw.filehandle.flush()
+                self.written.append(time.monotonic())
+                if self.after is not None:
+                    self.after(index)
+                time.sleep(self.period)
+
+
+def assert_same_result(live, batch, ignore=()):
+    for name in ("localizations", "poses", "steps"):
+        pd.testing.assert_frame_equal(getattr(live, name), getattr(batch, name))
+    ours = {k: v for k, v in live.summary.items() if k not in ignore}
+    theirs = {k: v for k, v in batch.summary.items() if k not in ignore}
+    assert json.dumps(ours, sort_keys=True, default=str) == json.dumps(theirs, sort_keys=True, default=str)
+
+
+def batch_analyze(path):
+    pixels, _ = open_stack(path)
+    return analyze(pixels, pixel_size_nm=PIXEL_NM, source=str(path), source_sha256=file_sha256(path))
+
+
+def test_growing_tiff_is_followed_and_ends_as_analyze(tmp_path, stack):
+    path = tmp_path / "acquisition.tif"
+    path.touch()  # the acquisition has opened its file
+    writer = Writer(path, stack, fps=100)
+    live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+    updates = []
+    writer.start()
+    why = live.follow(poll_s=POLL, idle_timeout_s=0.5, update_interval_s=0.05,
+                      on_update=lambda lv, result: updates.append((lv.n_frames, status_line(lv, result))))
+    writer.join()
+    assert why == "idle"
+    result = live.finish()
+    assert_same_result(result, batch_analyze(path))
+    assert len(updates) >= 2 and updates[0][0] < len(stack)  # provisional results while it was written
+    assert "steps: mean" in updates[-1][1] and "sigma_x" in updates[-1][1]
+    # latency from page written (the writer's clock) to pose known, and from page seen complete
+    timing = live.timing
+    assert len(timing) == len(stack)
+    from_written = timing["pose_s"].to_numpy() - np.asarray(writer.written)
+    latency = live.latency_s()
+    assert np.isfinite(from_written).all() and (from_written >= 0).all()
+    assert latency["n"] == len(stack) and 0 <= latency["median"] <= latency["max"] < 10
+    print(f"\nlatency page written -> pose known: median {np.median(from_written):.3f} s, max "
+          f"{from_written.max():.3f} s; seen complete -> pose known: median {latency['median']:.3f} s")
+
+
+def test_cli_watch_follows_a_growing_tiff(tmp_path, stack, capsys):
+    path = tmp_path / "acquisition.tif"
+    path.touch()
+    writer = Writer(path, stack, fps=60)
+    writer.start()
+    code = main(["watch", str(path), "--out", str(tmp_path / "live"), "--pixel-size", str(PIXEL_NM), "--poll",
+                 str(POLL), "--idle-timeout", "0.5", "--no-figures"])
+    writer.join()
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "frames" in captured.out and "latency" in captured.out and "median" in captured.out
+    assert main(["analyze", str(path), "--out", str(tmp_path / "batch"), "--pixel-size", str(PIXEL_NM),
+                 "--no-figures"]) == 0
+    for name in ("steps.csv", "poses.csv", "localizations.csv", "summary.json"):
+        assert (tmp_path / "live" / name).read_bytes() == (tmp_path / "batch" / name).read_bytes(), name
+    steps = pd.read_csv(tmp_path / "live" / "steps.csv")
+    pd.testing.assert_frame_equal(steps, pd.read_csv(tmp_path / "batch" / "steps.csv"))
+    assert len(steps) == len(stack) - 1
+
+
+@pytest.mark.parametrize("where", ["in the IFD", "after the IFD", "in the pixels", "one byte short"])
+def test_a_half_written_last_page_is_waited_for(tmp_path, stack, where):
+    frames = stack[:4]
+    data = tiff_bytes(frames)
+    with tifffile.TiffFile(io.BytesIO(data)) as tif:
+        last = tif.pages[3]
+        ifd, start, count = last.offset, last.dataoffsets[0], last.databytecounts[0]
+    cut = {"in the IFD": ifd + 20, "after the IFD": start, "in the pixels": start + count // 2,
+           "one byte short": start + count - 1}[where]
+    path = tmp_path / "growing.tif"
+    path.write_bytes(data[:cut])
+    source = GrowingTiff(path)
+    got = source.poll()
+    assert len(got) == 3 and all(np.array_equal(a, b) for a, b in zip(got, frames))
+    assert source.poll() == [] and source.poll() == []  # still incomplete: never read half-written
+    with open(path, "ab") as handle:
+        handle.write(data[cut:])
+    (page,) = source.poll()
+    assert np.array_equal(page, frames[3])
+    assert source.poll() == []
+
+
+def test_a_truncated_first_page_and_an_empty_file_give_nothing_yet(tmp_path, stack):
+    data = tiff_bytes(stack[:1])
+    path = tmp_path / "growing.tif"
+    path.write_bytes(b"")
+    source = GrowingTiff(path)
+    assert source.poll() == []
+    path.write_bytes(data[:100])
+    assert source.poll() == []
+    path.write_bytes(data)
+    (frame,) = source.poll()
+    assert np.array_equal(frame, stack[0])
+
+
+class FolderWriter(threading.Thread):
+    """Writes one TIFF per frame into ``folder``: via a hidden temporary name and a rename, or
+    (``chunks``) straight to its name in two chunks with a pause between them."""
+
+    def __init__(self, folder, frames, period=0.01, chunks=False, pause=0.08):
+        super().__init__(daemon=True)
+        self.folder, self.frames, self.period, self.chunks, self.pause = folder, frames, period, chunks, pause
+
+    def run(self):
+        for index, frame in enumerate(self.frames):
+            name = f"img_{index}.tif"  # unpadded: natural order puts img_10 after img_9
+            data = tiff_bytes([frame])
+            if self.chunks:
+                with open(self.folder / name, "wb") as handle:
+                    handle.write(data[: len(data) // 2])
+                    handle.flush()
+                    time.sleep(self.pause)  # several polls see the half file, its size unchanged
+                    handle.write(data[len(data) // 2:])
+            else:
+                temporary = self.folder / f".{name}.part"
+                temporary.write_bytes(data)
+                os.replace(temporary, self.folder / name)
+            time.sleep(self.period)
+
+
+@pytest.mark.parametrize("chunks", [False, True], ids=["rename", "two-chunks"])
+def test_folder_of_one_tiff_per_frame(tmp_path, stack, chunks):
+    frames = stack[:24] if chunks else stack
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    source = TiffFolder(folder)
+    incomplete = []
+    read = source._read
+
+    def spy(path, size):
+        frame = read(path, size)
+        if frame is None:
+            incomplete.append(path.name)
+        return frame
+
+    source._read = spy
+    writer = FolderWriter(folder, frames, chunks=chunks)
+    live = LiveAnalysis(source, pixel_size_nm=PIXEL_NM)
+    writer.start()
+    why = live.follow(poll_s=POLL, idle_timeout_s=0.5, update_interval_s=0.1)
+    writer.join()
+    assert why == "idle"
+    result = live.finish()
+    assert_same_result(result, analyze(np.asarray(frames), pixel_size_nm=PIXEL_NM), ignore=("input",))
+    assert result.summary["input"] == str(folder)
+    if chunks:
+        assert incomplete  # half-written files were seen and left for later
+    assert np.isfinite(live.latency_s()["median"])
+
+
+def test_folder_refuses_a_file_of_another_shape_and_of_many_pages(tmp_path, stack, capsys):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    (folder / "a_1.tif").write_bytes(tiff_bytes(stack[:1]))
+    (folder / "a_2.tif").write_bytes(tiff_bytes([stack[1][:100]]))
+    source = TiffFolder(folder)
+    source.poll()  # sizes first seen
+    with pytest.raises(Exception, match="one shape"):
+        source.poll()
+    (folder / "a_2.tif").write_bytes(tiff_bytes(stack[1:3]))
+    code = main(["watch", str(folder), "--out", str(tmp_path / "out"), "--pixel-size", str(PIXEL_NM), "--poll",
+                 str(POLL), "--idle-timeout", "0.3"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "more than one page" in err
+
+
+def test_max_frames_and_idle_timeout(tmp_path, stack):
+    path = tmp_path / "done.tif"
+    path.write_bytes(tiff_bytes(stack))
+    live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+    assert live.follow(poll_s=POLL, idle_timeout_s=5, max_frames=12) == "max_frames"
+    assert live.n_frames == 12
+    result = live.finish()
+    assert_same_result(result, analyze(stack[:12], pixel_size_nm=PIXEL_NM), ignore=("input", "input_sha256"))
+
+    empty = tmp_path / "empty.tif"
+    empty.touch()
+    live = LiveAnalysis(empty, pixel_size_nm=PIXEL_NM)
+    start = time.monotonic()
+    assert live.follow(poll_s=POLL, idle_timeout_s=0.2) == "idle"
+    assert 0.2 <= time.monotonic() - start < 3
+    with pytest.raises(Exception, match="no frame arrived"):
+        live.finish()
+
+
+def test_cli_watch_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    for argv, words in [
+        (["watch", str(tmp_path / "missing.tif"), "--out", str(tmp_path / "o")], "no such file or folder"),
+        (["watch", str(tmp_path), "--out", str(tmp_path / "o"), "--poll", "0"], "--poll"),
+        (["watch", str(tmp_path), "--out", str(tmp_path / "o"), "--k", "abc"], "k"),
+    ]:
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1 and words in err and "Traceback" not in err, err
+    empty = tmp_path / "empty.tif"
+    empty.touch()
+    code = main(["watch", str(empty), "--out", str(tmp_path / "o"), "--pixel-size", str(PIXEL_NM), "--poll",
+                 str(POLL), "--idle-timeout", "0.2"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "no frame arrived" in err
+    assert not (tmp_path / "o" / "steps.csv").exists()
+
+
+def test_cli_watch_ctrl_c_saves_what_was_analysed(tmp_path, stack, capsys):
+    path = tmp_path / "acquisition.tif"
+    path.touch()
+
+    def interrupt_half_way(index):
+        if index == 20:
+            time.sleep(0.3)  # frames 0-20 analysed by now
+            os.kill(os.getpid(), signal.SIGINT)
+
+    writer = Writer(path, stack, fps=50, after=interrupt_half_way)
+    writer.start()
+    code = main(["watch", str(path), "--out", str(tmp_path / "live"), "--pixel-size", str(PIXEL_NM), "--poll",
+                 str(POLL), "--idle-timeout", "5", "--no-figures"])
+    writer.join()
+    captured = capsys.readouterr()
+    assert code == 130, captured.err
+    assert captured.err.strip().splitlines()[-1] == "napari-mems-kin: interrupted"
+    assert "interrupted: saved the" in captured.out
+    summary = json.loads((tmp_path / "live" / "summary.json").read_text())
+    assert 10 <= summary["n_frames"] < len(stack)
