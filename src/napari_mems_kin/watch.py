@@ -201,11 +201,13 @@ class GrowingTiff(_Frames):
                     (pointer,) = struct.unpack(tiff.offsetformat, _read_at(tif.filehandle, self._pointer,
                                                                            tiff.offsetsize))
                     self._next_ifd = int(pointer) if pointer < size else 0
-                if self._next_ifd is None:
-                    first = tif.pages.first
+                if self._next_ifd is None:  # the metadata is read once the first page is complete
+                    first = int(tif.pages.first.offset)
+                    if _page_complete(tif, first, size) is None:
+                        return frames
                     _refuse_channels(tif, self.name)
                     self.pixel_size_nm = _pixel_size_of(tif)
-                    self._next_ifd = int(first.offset)
+                    self._next_ifd = first
                 while self._next_ifd and (limit is None or len(frames) < limit):
                     complete = _page_complete(tif, self._next_ifd, size)
                     if complete is None:

@@ -280,3 +280,32 @@ def test_cli_watch_ctrl_c_saves_what_was_analysed(tmp_path, stack, capsys):
     assert "interrupted: saved the" in captured.out
     summary = json.loads((tmp_path / "live" / "summary.json").read_text())
     assert 10 <= summary["n_frames"] < len(stack)
+
+
+def test_a_frame_range_is_taken_as_it_arrives(tmp_path, stack):
+    path = tmp_path / "done.tif"
+    path.write_bytes(tiff_bytes(stack))
+    live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM, frames=(4, 26))
+    assert live.follow(poll_s=POLL, idle_timeout_s=5) == "complete"
+    assert live.n_frames == 22 and live.localizations["frame"].min() >= 4
+    assert_same_result(live.finish(), analyze(stack, pixel_size_nm=PIXEL_NM, frames=(4, 26)),
+                       ignore=("input", "input_sha256"))
+    with pytest.raises(Exception, match="counted from the end"):
+        LiveAnalysis(path, pixel_size_nm=PIXEL_NM, frames=(0, -2))
+
+
+def test_every_provisional_update_works_and_the_rest_uncertainty_grows_with_the_rests(tmp_path, stack):
+    path = tmp_path / "done.tif"
+    path.write_bytes(tiff_bytes(stack[:20]))
+    live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+    rests = []
+    while live.poll(limit=1):  # one frame at a time: an update after each
+        result = live.update()
+        assert result is not None or live.waiting, live.n_frames
+        if result is not None:
+            rests.append((result.summary["n_rests"], result.summary["sigma_x_nm"]))
+    assert live.n_frames == 20
+    counts = [n for n, _ in rests]
+    assert counts == sorted(counts) and counts[-1] == 10
+    assert all(np.isfinite(sigma) for n, sigma in rests if n >= 2)
+    assert live.latency_s()["n"] == 20

@@ -1,0 +1,100 @@
+"""Live mode: what one kinematics update costs as the fits accumulate, and the latency from a
+page written to its pose known while a writer appends pages to a TIFF.
+
+Run: ``.venv/bin/python benchmarks/bench_watch.py [--positions 500] [--fps 50]``
+
+The stack is the ``paper`` preset (388 x 882 px, 6 device particles), 2 frames per position.
+1. Kinematics: :func:`~napari_mems_kin.pipeline.analyze_localizations` (linking, roles,
+   registration, steps, uncertainties) on the fits of the first 100, 250, 500 and all frames:
+   the cost of :meth:`LiveAnalysis.update`, recomputed on the accumulated table, against the
+   cost of localizing those frames (done once per frame, as they arrive).
+2. Following: a writer thread appends the pages to a TIFF at ``--fps`` (one ``TiffWriter``,
+   flushed after each page) while :meth:`LiveAnalysis.follow` follows it with the command
+   line's settings (poll 0.2 s, an update at most once a second); the latency from each page
+   written (the writer's clock) to its pose known, and the final result against ``analyze``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import tifffile
+
+from napari_mems_kin import analyze, localize, simulate
+from napari_mems_kin.io import open_stack
+from napari_mems_kin.pipeline import analyze_localizations
+from napari_mems_kin.results import file_sha256
+from napari_mems_kin.watch import LiveAnalysis
+
+PIXEL_NM = 46.82
+
+
+def best_seconds(function, repeats: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--positions", type=int, default=500, help="actuator positions (frames = 2 x positions)")
+    parser.add_argument("--fps", type=float, default=50.0, help="pages the writer appends per second")
+    args = parser.parse_args()
+    stack, _ = simulate("paper", n_positions=args.positions, seed=7)
+    n = len(stack)
+    localize(stack[:4], pixel_size_nm=PIXEL_NM)  # numba's first use
+    start = time.perf_counter()
+    table = localize(stack, pixel_size_nm=PIXEL_NM)
+    per_frame = (time.perf_counter() - start) / n
+    print(f"{n} frames of {stack.shape[1]}x{stack.shape[2]} px: localization {per_frame * 1e3:.2f} ms a frame, once")
+    analyze_localizations(table[table["frame"] < 100], PIXEL_NM, np.arange(100))  # warm-up
+    for count in sorted({100, 250, 500, n} & set(range(1, n + 1))):
+        part = table[table["frame"] < count]
+        seconds = best_seconds(lambda: analyze_localizations(part, PIXEL_NM, np.arange(count)))
+        print(f"  kinematics update on {count:5d} frames: {seconds * 1e3:7.1f} ms "
+              f"({seconds / (count * per_frame):.2f}x localizing them)")
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "acquisition.tif"
+        path.touch()
+        written: list[float] = []
+
+        def write() -> None:
+            with tifffile.TiffWriter(path) as tw:
+                for frame in stack:
+                    tw.write(frame, contiguous=False, metadata=None)
+                    tw.filehandle.flush()
+                    written.append(time.monotonic())
+                    time.sleep(1.0 / args.fps)
+
+        writer = threading.Thread(target=write)
+        live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+        updates: list[float] = []
+        writer.start()
+        live.follow(poll_s=0.2, idle_timeout_s=2.0, update_interval_s=1.0,
+                    on_update=lambda lv, result: updates.append(time.monotonic()))
+        writer.join()
+        result = live.finish()
+        latency = live.timing["pose_s"].to_numpy() - np.asarray(written)
+        gaps = np.diff(updates)
+        print(f"following {n} pages written at {args.fps:g} frames/s: {len(updates)} updates, at most "
+              f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart; latency page written -> pose known "
+              f"median {np.median(latency):.3f} s, max {latency.max():.3f} s")
+        pixels, _ = open_stack(path)
+        batch = analyze(pixels, pixel_size_nm=PIXEL_NM, source=str(path), source_sha256=file_sha256(path))
+        pd.testing.assert_frame_equal(result.steps, batch.steps)
+        pd.testing.assert_frame_equal(result.poses, batch.poses)
+        print("final steps and poses identical to analyze on the finished file")
+
+
+if __name__ == "__main__":
+    main()
