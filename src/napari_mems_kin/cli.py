@@ -237,9 +237,9 @@ def _cmd_watch(args: argparse.Namespace) -> int:
     source = frame_source(args.path)  # a missing path is refused before anything else
     out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.path])
     params = _parameters(args, GROUPS)  # bad values are refused before the first frame is read
-    for flag, value in (("--poll", args.poll), ("--idle-timeout", args.idle_timeout)):
-        if not 0 < value <= 3600:
-            raise InputError(f"{flag} {value:g}: expected seconds, 0 < value <= 3600")
+    for flag, value, most in (("--poll", args.poll, 3600), ("--idle-timeout", args.idle_timeout, 86400)):
+        if not 0 < value <= most:
+            raise InputError(f"{flag} {value:g}: expected seconds, 0 < value <= {most}")
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames {args.max_frames}: expected a whole number of frames >= 1")
     with output_lock(out):  # held to the end: a second run on this --out is refused at once
