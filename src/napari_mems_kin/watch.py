@@ -533,7 +533,10 @@ class LiveAnalysis:
         try:
             while True:
                 limit = None if max_frames is None else max_frames - self.n_seen
-                got = self.poll(limit) if limit is None or limit > 0 else 0
+                seen = self.n_seen
+                if limit is None or limit > 0:
+                    self.poll(limit)
+                got = self.n_seen - seen  # frames read (also those before --frames' first, not fitted)
                 now = self.clock()
                 if got:
                     last_new = now
