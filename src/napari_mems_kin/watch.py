@@ -355,6 +355,9 @@ class LiveAnalysis:
         The pixel pitch; from the first frame's metadata if not given.
     clock : callable, optional
         Wall time in seconds (``time.monotonic``), for the latencies.
+    on_frames : callable, optional
+        Called with each poll's new frames (a list of arrays, as the source gives them) before
+        they are localized: how a viewer shows the stack growing without reading it twice.
     **options
         Fields of :class:`~napari_mems_kin.parameters.Parameters`, as ``analyze`` takes them.
         A ``frames`` range is taken as it arrives and must count from the start (no negative
@@ -373,8 +376,9 @@ class LiveAnalysis:
     """
 
     def __init__(self, source, pixel_size_nm: float | None = None, clock: Callable[[], float] = time.monotonic,
-                 **options) -> None:
+                 on_frames: Callable[[list], None] | None = None, **options) -> None:
         self.source = source if isinstance(source, _Frames) else frame_source(source)
+        self.on_frames = on_frames
         self._given_pixel_nm = pixel_size_nm
         self._options = dict(options)
         Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})  # bad values refused now
@@ -420,6 +424,8 @@ class LiveAnalysis:
         seen_at = self.clock()
         if not frames:
             return 0
+        if self.on_frames is not None:
+            self.on_frames(frames)
         start = self.n_seen
         self.n_seen += len(frames)
         skip = max(0, self._first - start)  # frames before --frames' first are read, never fitted

@@ -213,3 +213,54 @@ def test_stale_after_a_refit_until_analyze_and_a_reopened_dock_shows_the_result(
     plots_again = reopened.show_plots()
     assert plots_again is not plots and plots_again.result is reopened.model.result
     assert len(plots_again.scatters["steps"].data) == reopened.model.result.summary["n_steps"]
+
+
+def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, make_napari_viewer, tmp_path):
+    import threading
+    import time
+
+    from napari_mems_kin import analyze
+    from napari_mems_kin.io import open_stack
+
+    stack, _ = simulate("small", n_positions=15, seed=3)
+    path = tmp_path / "acquisition.tif"
+    path.touch()  # the acquisition has opened its file
+
+    def write():
+        with tifffile.TiffWriter(path) as tw:
+            for frame in stack:
+                tw.write(frame, contiguous=False, metadata=None)
+                tw.filehandle.flush()
+                time.sleep(0.12)
+
+    viewer = make_napari_viewer(show=True)
+    workspace = open_workspace(viewer)
+    workspace.calibration.parameters.set("pixel_size_nm", str(PIXEL_NM))
+    workspace.tabs.setCurrentIndex(2)
+    follow = workspace.fit.follow
+    follow.path.value = path
+    writer = threading.Thread(target=write, daemon=True)
+    writer.start()
+    follow.toggle.native.click()
+    assert follow.following
+    live = "live: acquisition.tif"
+    qtbot.waitUntil(lambda: live in viewer.layers and viewer.layers[live].data.shape[0] >= 5, timeout=20000)
+    sizes = [viewer.layers[live].data.shape[0]]
+    assert sizes[0] < len(stack)
+    plots = workspace.show_plots()
+    # the plots update while the stack grows
+    qtbot.waitUntil(lambda: plots.result is not None and len(plots.result.poses) < len(stack), timeout=20000)
+    drawn = len(plots.result.poses)
+    qtbot.waitUntil(lambda: plots.result is not None and len(plots.result.poses) > drawn, timeout=20000)
+    sizes.append(viewer.layers[live].data.shape[0])
+    assert sizes[1] > sizes[0]
+    writer.join(timeout=30)
+    qtbot.waitUntil(lambda: viewer.layers[live].data.shape[0] == len(stack), timeout=20000)
+    follow.toggle.native.click()  # stop: the frames read are analysed as analyze would the file
+    qtbot.waitUntil(lambda: not follow.following, timeout=60000)
+    final = workspace.model.result
+    pixels, _ = open_stack(path)
+    batch = analyze(pixels, pixel_size_nm=PIXEL_NM)
+    pd.testing.assert_frame_equal(final.steps, batch.steps)
+    np.testing.assert_array_equal(viewer.layers[live].data, stack)
+    assert plots.result is final and "latency" in follow.status.value

@@ -62,8 +62,11 @@ class FitWidget(QWidget):
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.run_button = PushButton(text="Fit")
         self.cancel_button = PushButton(text="Cancel", enabled=False)
+        from ._live import FollowControls
+
+        self.follow = FollowControls(napari_viewer, self.model, self)
         self.controls = Container(widgets=[self.layer, self.parameters.container, self.run_button,
-                                           self.cancel_button, self.status])
+                                           self.cancel_button, self.status, self.follow.container])
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addStretch()

@@ -1,0 +1,199 @@
+"""Follow acquisition: a TIFF being written, or a folder receiving TIFFs, analysed as frames arrive.
+
+The GUI's side of :class:`~napari_mems_kin.watch.LiveAnalysis` (``napari-mems-kin watch``): a
+worker thread polls the source, localizes each new frame once and recomputes the kinematics at
+most once a second; the main thread grows a ``live: NAME`` image layer with the frames read,
+shows the fits so far and hands each provisional result to the shared model, so that the
+Trajectory summary and the plots follow the run. Stopping (the toggle again) analyses the frames
+read, as ``analyze`` would the finished stack, and that result replaces the provisional one.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from magicgui.widgets import Container, FileEdit, PushButton
+
+from ..errors import InputError
+from ._common import report, succeeded, wrapping_label
+
+LIVE_PREFIX = "live: "
+#: seconds between the kinematics' updates, and between polls of a source with nothing new
+UPDATE_INTERVAL_S = 1.0
+POLL_S = 0.1
+
+
+def _follow(live, stop, update_interval_s: float = UPDATE_INTERVAL_S, poll_s: float = POLL_S):
+    """The worker: poll, localize, update; yields ``(frames, result or None, status)``; returns
+    the final result (:meth:`LiveAnalysis.finish`) once ``stop()`` is true. Only this thread
+    touches ``live`` until it returns; the main thread gets copies and results."""
+    try:
+        return (yield from _follow_loop(live, stop, update_interval_s, poll_s))
+    except RuntimeError as error:  # a worker takes a RuntimeError for its own deletion and swallows it
+        raise ValueError(str(error)) from error
+
+
+def _follow_loop(live, stop, update_interval_s: float, poll_s: float):
+    from ..watch import status_line
+
+    arrived: list = []
+    live.on_frames = arrived.extend
+    last_update, updated_frames = -np.inf, 0
+    while not stop():
+        got = live.poll()
+        result = None
+        now = time.monotonic()
+        if live.n_frames != updated_frames and now - last_update >= update_interval_s:
+            result = live.update()
+            last_update, updated_frames = time.monotonic(), live.n_frames
+        frames, arrived[:] = list(arrived), []
+        yield frames, result, status_line(live, live.result)
+        if not got:
+            time.sleep(poll_s)
+    return live.finish()
+
+
+class FollowControls:
+    """The "Follow acquisition" toggle, the path it follows, and its status line.
+
+    Parameters
+    ----------
+    viewer : napari Viewer
+    model : AnalysisModel
+    fit_widget : FitWidget
+        Draws the fits (its ``show_points``).
+    """
+
+    def __init__(self, viewer, model, fit_widget) -> None:
+        self.viewer = viewer
+        self.model = model
+        self.fit_widget = fit_widget
+        self.path = FileEdit(label="acquisition", mode="r")
+        self.path.tooltip = ("a TIFF that is being written (pages appended) or a folder receiving one TIFF per "
+                             "frame: type or paste a folder's path")
+        self.toggle = PushButton(text="Follow acquisition")
+        self.toggle.native.setCheckable(True)
+        self.toggle.tooltip = ("analyse the acquisition as its frames arrive (the plots update about once a "
+                               "second); press again to stop and analyse all the frames read")
+        self.status = wrapping_label("")
+        self.container = Container(widgets=[self.path, self.toggle, self.status])
+        self.worker = None
+        self.live = None
+        self._stop = False
+        self._frames: np.ndarray | None = None
+        self._n = 0
+        self.layer_name: str | None = None
+        self.toggle.native.toggled.connect(self._toggled)
+        self._closed = False
+        self.container.native.destroyed.connect(self._close)
+
+    def _close(self, *_) -> None:
+        """The dock is gone: the worker stops (its result is dropped) and nothing is shown any more."""
+        self._closed, self._stop = True, True
+
+    @property
+    def following(self) -> bool:
+        return self.worker is not None
+
+    def _toggled(self, on: bool) -> None:
+        if on and self.worker is None:
+            self.start()
+        elif not on and self.worker is not None:
+            self.stop()
+
+    def _set_toggle(self, on: bool) -> None:
+        self.toggle.native.blockSignals(True)
+        self.toggle.native.setChecked(on)
+        self.toggle.native.blockSignals(False)
+
+    def start(self) -> None:
+        """Start following the path (refused, with a message, when it cannot be)."""
+        from napari.qt.threading import create_worker
+
+        from ..watch import LiveAnalysis
+
+        text = str(self.path.value) if self.path.value else ""
+        try:
+            if text in ("", "."):
+                raise InputError("choose the acquisition to follow first: a TIFF being written or a folder")
+            params = self.model.parameters
+            options = {k: v for k, v in params.to_dict().items() if k not in ("pixel_size_nm", "frames")}
+            self.live = LiveAnalysis(text, pixel_size_nm=params.pixel_size_nm, **options)
+        except InputError as error:
+            self._set_toggle(False)
+            report(self.status, str(error))
+            return
+        self._stop, self._frames, self._n = False, None, 0
+        self.layer_name = LIVE_PREFIX + Path(text).name
+        self.worker = create_worker(_follow, self.live, lambda: self._stop,
+                                    _connect={"yielded": self._arrived, "returned": self._finished,
+                                              "errored": self._errored})
+        self._set_toggle(True)
+        succeeded(self.status, f"following {text}: waiting for frames...")
+
+    def stop(self) -> None:
+        """Stop following: the worker analyses the frames read and returns the final result."""
+        self._stop = True
+        succeeded(self.status, "stopping: analysing the frames read...")
+
+    def _arrived(self, update) -> None:
+        if self._closed:
+            return
+        frames, result, status = update
+        if frames:
+            self._append(frames)
+        if result is not None:
+            self._show(result, final=False)
+        self.status.value = status
+
+    def _append(self, frames: list) -> None:
+        """Grow the live layer by ``frames`` (a buffer that doubles, so growing stays cheap)."""
+        new = np.stack(frames)
+        if self._frames is None:
+            self._frames = np.empty((max(64, len(new)), *new.shape[1:]), new.dtype)
+        if self._n + len(new) > len(self._frames):
+            grown = np.empty((max(2 * len(self._frames), self._n + len(new)), *self._frames.shape[1:]),
+                             self._frames.dtype)
+            grown[: self._n] = self._frames[: self._n]
+            self._frames = grown
+        self._frames[self._n : self._n + len(new)] = new
+        self._n += len(new)
+        data = self._frames[: self._n]
+        if self.layer_name in self.viewer.layers:
+            self.viewer.layers[self.layer_name].data = data
+        else:
+            size = self.live.params.pixel_size_nm if self.live.params is not None else None
+            scale = (1.0, size, size) if size and data.ndim == 3 else None
+            self.viewer.add_image(data, name=self.layer_name, scale=scale,
+                                  metadata={"pixel_size_nm": size})
+        if data.ndim >= 3:
+            self.viewer.dims.set_current_step(0, self._n - 1)  # the newest frame
+
+    def _show(self, result, final: bool) -> None:
+        model = self.model
+        model.image_layer, model.n_frames = self.layer_name, self._n
+        if final:  # the worker is done: its table is ours to read
+            model.set_localizations(self.live.localizations, self.layer_name, self._n)
+        self.fit_widget._layer_name = self.layer_name
+        self.fit_widget.show_points(result.localizations)
+        model.set_result(result)
+
+    def _finished(self, result) -> None:
+        self.worker = None
+        if self._closed:
+            return
+        self._set_toggle(False)
+        self._show(result, final=True)
+        latency = self.live.latency_s()
+        succeeded(self.status, f"stopped after {self.live.n_frames} frames: analysed as analyze would the finished "
+                               f"stack; latency frame → pose median {latency['median']:.2f} s, max "
+                               f"{latency['max']:.2f} s")
+
+    def _errored(self, error: Exception) -> None:
+        self.worker = None
+        if self._closed:
+            return
+        self._set_toggle(False)
+        report(self.status, f"following stopped: {error}")
