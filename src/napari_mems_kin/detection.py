@@ -147,16 +147,15 @@ def _join(parent, a, b):
 
 
 @numba.njit(nogil=True, cache=True)
-def _label_above(raw, offset, gain, threshold, eight):
+def _label_above(raw, offset, gain, threshold, eight, labels):
     """Connected components of ``(raw - offset) / gain > threshold``: one raster pass with
     union-find, then a pass that numbers the components in raster order of their first pixel
     (as ``scipy.ndimage.label`` does) and gathers their areas and bounding boxes.
 
-    Returns labels (Y, X) int32 (0 = background) and, per component, area, x0, y0, x1, y1
-    (half-open boxes).
+    Fills ``labels`` (Y, X) int32, zeros on entry (0 = background); returns, per component, area,
+    x0, y0, x1, y1 (half-open boxes).
     """
     h, w = raw.shape
-    labels = np.zeros((h, w), np.int32)
     parent = np.empty(h * w // 2 + 2, np.int32)
     parent[0] = 0
     n = 0
@@ -207,7 +206,7 @@ def _label_above(raw, offset, gain, threshold, eight):
             y0[c] = min(y0[c], y)
             x1[c] = max(x1[c], x + 1)
             y1[c] = max(y1[c], y + 1)
-    return labels, area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1]
+    return area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -373,55 +372,104 @@ def _tile_levels(raw, offset, gain, tile):
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _local_maps(raw, offset, gain, medians, sds):
-    """The excess over the background (NaN where a pixel is not finite: a hole) and the noise
-    SD map (Y, X), photons, the tiles' levels interpolated bilinearly between their centres."""
+def _row_sums(cleaned, out):
+    """``out[x] = cleaned[x - 1] + cleaned[x] + cleaned[x + 1]`` (0 beyond the ends), summed left
+    to right."""
+    w = cleaned.size
+    if w == 1:
+        out[0] = (0.0 + cleaned[0]) + 0.0
+        return
+    out[0] = (0.0 + cleaned[0]) + cleaned[1]
+    for x in range(1, w - 1):
+        out[x] = (cleaned[x - 1] + cleaned[x]) + cleaned[x + 1]
+    out[w - 1] = (cleaned[w - 2] + cleaned[w - 1]) + 0.0
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _score_row(above, here, below, n_rows, noise, out):
+    """One row of :func:`_local_maps`' score from the row sums of its ``n_rows`` (1 to 3) rows
+    (``above``, ``here``, ``below``, the first ``n_rows`` of them used), summed top to bottom."""
+    w = out.size
+    if n_rows == 3:
+        for x in range(w):
+            out[x] = ((0.0 + above[x]) + here[x]) + below[x]
+    elif n_rows == 2:
+        for x in range(w):
+            out[x] = (0.0 + above[x]) + here[x]
+    else:
+        for x in range(w):
+            out[x] = 0.0 + above[x]
+    if w == 1:
+        root = np.sqrt(n_rows * 1)
+        sd = noise[0] * root
+        out[0] = out[0] / sd if sd > 0 else 0.0
+        return
+    inner, edge = np.sqrt(n_rows * 3), np.sqrt(n_rows * 2)  # SD of the sum of n_rows * 3 (2) pixels
+    sd = noise[0] * edge
+    out[0] = out[0] / sd if sd > 0 else 0.0
+    for x in range(1, w - 1):
+        sd = noise[x] * inner
+        out[x] = out[x] / sd if sd > 0 else 0.0
+    sd = noise[w - 1] * edge
+    out[w - 1] = out[w - 1] / sd if sd > 0 else 0.0
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _local_maps(raw, offset, gain, medians, sds, excess, noise, score):
+    """Fills, (Y, X) each: ``excess``, the excess over the background (NaN where a pixel is not
+    finite: a hole), ``noise``, the noise SD, photons, the tiles' levels interpolated bilinearly
+    between their centres, and ``score``, the 3 x 3 mean of the excess in units of its noise SD
+    (``noise / 3`` for a 3 x 3 mean of independent pixels; fewer pixels at the edges; NaN pixels
+    count as 0). One pass over the rows; returns whether any excess is finite.
+    """
     h, w = raw.shape
     ny, nx = medians.shape
     y_low, y_high, y_weight = _interpolation(h, ny)
     x_low, x_high, x_weight = _interpolation(w, nx)
-    noise = np.empty((h, w))
-    excess = np.empty((h, w))
+    # the interpolation along x within the rows of tiles a and b, for the rows between their centres
+    level_a, level_b, sd_a, sd_b = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
+    cleaned = np.empty(w)  # the excess of a row, NaN as 0
+    sums = np.empty((3, w))  # 3-wide sums along x of the last three rows (row y in sums[y % 3])
+    any_finite = False
+    a_row = b_row = -1
     for y in range(h):
         a, b, ay = y_low[y], y_high[y], y_weight[y]
+        if a != a_row or b != b_row:
+            a_row, b_row = a, b
+            for x in range(w):
+                c, d, ax = x_low[x], x_high[x], x_weight[x]
+                level_a[x] = (1 - ax) * medians[a, c] + ax * medians[a, d]
+                level_b[x] = (1 - ax) * medians[b, c] + ax * medians[b, d]
+                sd_a[x] = (1 - ax) * sds[a, c] + ax * sds[a, d]
+                sd_b[x] = (1 - ax) * sds[b, c] + ax * sds[b, d]
+        wa = 1 - ay
+        excess_row, noise_row = excess[y], noise[y]
         for x in range(w):
-            c, d, ax = x_low[x], x_high[x], x_weight[x]
-            level = ((1 - ay) * ((1 - ax) * medians[a, c] + ax * medians[a, d])
-                     + ay * ((1 - ax) * medians[b, c] + ax * medians[b, d]))
-            noise[y, x] = ((1 - ay) * ((1 - ax) * sds[a, c] + ax * sds[a, d])
-                           + ay * ((1 - ax) * sds[b, c] + ax * sds[b, d]))
+            level = wa * level_a[x] + ay * level_b[x]
+            noise_row[x] = wa * sd_a[x] + ay * sd_b[x]
             value = (raw[y, x] - offset) / gain
-            excess[y, x] = value - level if np.isfinite(value) else np.nan
-    return excess, noise
-
-
-@numba.njit(nogil=True, cache=True, error_model="numpy")
-def _significance(excess, noise):
-    """(Y, X): the 3 x 3 mean of ``excess`` in units of its noise SD (``noise / 3`` for a 3 x 3
-    mean of independent pixels; fewer pixels at the edges); NaN pixels count as 0."""
-    h, w = excess.shape
-    rows = np.empty((h, w))  # 3-wide sums along x, NaN as 0
-    for y in range(h):
-        left = 0.0
-        here = excess[y, 0] if np.isfinite(excess[y, 0]) else 0.0
-        for x in range(w):
-            right = 0.0
-            if x + 1 < w and np.isfinite(excess[y, x + 1]):
-                right = excess[y, x + 1]
-            rows[y, x] = left + here + right
-            left, here = here, right
-    out = np.empty((h, w))
-    for y in range(h):
-        y0, y1 = max(y - 1, 0), min(y + 2, h)
-        ny = y1 - y0
-        for x in range(w):
-            total = 0.0
-            for yy in range(y0, y1):
-                total += rows[yy, x]
-            nx = (2 if x == 0 or x == w - 1 else 3) if w > 1 else 1
-            sd = noise[y, x] * np.sqrt(ny * nx)  # SD of the sum of ny * nx pixels
-            out[y, x] = total / sd if sd > 0 else 0.0
-    return out
+            e = value - level if np.isfinite(value) else np.nan
+            excess_row[x] = e
+            cleaned[x] = e if np.isfinite(e) else 0.0
+        if not any_finite:
+            for x in range(w):
+                if np.isfinite(excess_row[x]):
+                    any_finite = True
+                    break
+        if w == 0:
+            continue
+        _row_sums(cleaned, sums[y % 3])
+        if y >= 1:  # row y - 1's score: rows y - 2 (if any), y - 1 and y
+            if y >= 2:
+                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[y - 1], score[y - 1])
+            else:
+                _score_row(sums[0], sums[1], sums[1], 2, noise[0], score[0])
+    if h >= 1 and w >= 1:  # the last row: rows h - 2 (if any) and h - 1
+        if h >= 2:
+            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[h - 1], score[h - 1])
+        else:
+            _score_row(sums[0], sums[0], sums[0], 1, noise[0], score[0])
+    return any_finite
 
 
 @numba.njit(nogil=True, cache=True)
@@ -515,9 +563,11 @@ def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     height, width = raw.shape
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px))
-    excess, noise = _local_maps(raw, offset, gain, tile_medians, tile_sds)
-    score = _significance(excess, noise)
-    components, areas, *_ = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8)
+    # the big maps are allocated by NumPy (huge pages where the system gives them: fewer page faults)
+    excess, noise, score = np.empty((height, width)), np.empty((height, width)), np.empty((height, width))
+    any_finite = _local_maps(raw, offset, gain, tile_medians, tile_sds, excess, noise, score)
+    components = np.zeros((height, width), np.int32)
+    areas = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8, components)[0]
     claimed = np.zeros((height, width), np.int32)
     stack = np.empty(height * width, np.int64)
     candidates = np.flatnonzero(components.ravel() > 0)
@@ -532,11 +582,11 @@ def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     roi_background = (raw[peak_y, peak_x] - offset) / gain - excess[peak_y, peak_x]
     roi_threshold = roi_background + found[:, 2] / params.k
     rois = _grown_boxes(x0, y0, x1, y1, found[:, 3], params, width, height)
-    labels = np.where(claimed > 0, claimed, 0).astype(np.int32)
+    labels = claimed  # >= 0, int32
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN frame: NaN levels, no ROIs
         level, noise_sd = np.nanmedian(tile_medians), np.nanmedian(tile_sds)
-        peak = (np.nanmax(raw) - offset) / gain if np.isfinite(excess).any() else np.nan
+        peak = (np.nanmax(raw) - offset) / gain if any_finite else np.nan
     boxes = np.column_stack([x0, y0, x1, y1]).reshape(-1, 4)
     return FrameDetection(float(level), float(peak), float("nan"), rois[keep], found[keep, 3].astype(np.int64),
                           touches[keep], labels, (np.flatnonzero(keep) + 1).astype(np.int32), roi_background[keep],
@@ -601,7 +651,8 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
                            empty_labels, np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
     if not np.isfinite(t) or (params.absolute_threshold is None and m <= b):
         return empty
-    labels, areas, x0, y0, x1, y1 = _label_above(raw, offset, gain, t, params.connectivity == 8)
+    labels = np.zeros(raw.shape, np.int32)
+    areas, x0, y0, x1, y1 = _label_above(raw, offset, gain, t, params.connectivity == 8, labels)
     keep = np.flatnonzero(areas >= params.min_area)
     opened_labels = (keep + 1).astype(np.int32)
     touches = (x0[keep] == 0) | (y0[keep] == 0) | (x1[keep] == width) | (y1[keep] == height)
