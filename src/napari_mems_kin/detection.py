@@ -289,6 +289,56 @@ def _raw_levels(raw: np.ndarray, offset: float, gain: float,
 
 
 @numba.njit(nogil=True, cache=True)
+def _median_in_place(values, ups, downs):
+    """:func:`median_in_place`, the same median and the same reordering of ``values``, with its
+    scans made branch-free: each partition lists, in one pass, the positions where the scan up
+    stops (not below the pivot) and where the scan down stops (not above it); the partition's
+    swaps pair them in order until they cross, as the scans would. ``ups`` and ``downs``: int64
+    scratch of at least ``values.size`` each.
+    """
+    n = values.size
+    target = (n - 1) // 2
+    low, high = 0, n - 1
+    while low < high:
+        pivot = values[(low + high) // 2]
+        n_up = n_down = 0
+        for t in range(high - low + 1):
+            up, down = low + t, high - t
+            ups[n_up] = up
+            n_up += not (values[up] < pivot)
+            downs[n_down] = down
+            n_down += not (values[down] > pivot)
+        p = 0
+        while True:
+            if p == 0:  # the pivot stops both scans: both lists hold it
+                i, j = ups[0], downs[0]
+            else:  # a scan also stops at the other's last swap
+                i = ups[p] if p < n_up and ups[p] < downs[p - 1] else downs[p - 1]
+                j = downs[p] if p < n_down and downs[p] > ups[p - 1] else ups[p - 1]
+            if i > j:
+                break
+            values[i], values[j] = values[j], values[i]
+            i += 1
+            j -= 1
+            p += 1
+            if i > j:
+                break
+        if target <= j:
+            high = j
+        elif target >= i:
+            low = i
+        else:
+            break
+    lower = values[target]
+    if n % 2:
+        return lower
+    upper = values[target + 1]
+    for m in range(target + 2, n):  # the next order statistic: the least value above the target
+        upper = min(upper, values[m])
+    return 0.5 * (lower + upper)
+
+
+@numba.njit(nogil=True, cache=True)
 def _median_of(values, spare):
     """Median of a 1-D float array without NaN, equal to :func:`median_in_place`'s (the same order
     statistics), by a selection that partitions out of place, between ``values`` and ``spare`` (as
@@ -335,18 +385,19 @@ def _median_of(values, spare):
 
 
 @numba.njit(nogil=True, cache=True)
-def _clipped_median_sd(values, n, deviations, spare):
+def _clipped_median_sd(values, n, deviations, spare, ups, downs):
     """Median of ``values[:n]`` and their SD clipped to within 3 SD of the median (a particle's
     tail in a tile lifts neither); reorders ``values``.
 
     The clipping window comes from the MAD; the SD is that of the clipped values (divided by
     0.9866, a clipped Gaussian's), not the MAD itself, which for integer counts of a few photons
-    takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` and ``spare`` are
-    scratch space of at least ``n`` values each.
+    takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` and ``spare`` (float64),
+    ``ups`` and ``downs`` (int64) are scratch space of at least ``n`` values each.
 
-    The SD sums the clipped values in the order in which :func:`median_in_place` leaves them.
+    The SD sums the clipped values in the order in which :func:`median_in_place` leaves them
+    (:func:`_median_in_place` leaves the same).
     """
-    median = median_in_place(values[:n])
+    median = _median_in_place(values[:n], ups, downs)
     for i in range(n):
         deviations[i] = abs(values[i] - median)
     window = 3 * 1.4826 * _median_of(deviations[:n], spare[:n])
@@ -400,6 +451,7 @@ def _tile_levels(raw, offset, gain, tile):
     sds = np.empty((ny, nx))
     scratch = np.empty(((h // ny) + 1) * ((w // nx) + 1))
     deviations, spare = np.empty(scratch.size), np.empty(scratch.size)
+    ups, downs = np.empty(scratch.size, np.int64), np.empty(scratch.size, np.int64)
     step = max(1, min(h // ny, w // nx) // 16)  # the tiles' real size: a tile may exceed the frame
     for ty in range(ny):
         ya, yb = ty * h // ny, (ty + 1) * h // ny
@@ -416,7 +468,7 @@ def _tile_levels(raw, offset, gain, tile):
                 medians[ty, tx] = np.nan
                 sds[ty, tx] = np.nan
             else:
-                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n, deviations, spare)
+                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n, deviations, spare, ups, downs)
     return medians, sds
 
 
