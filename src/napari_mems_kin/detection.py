@@ -516,22 +516,55 @@ def _score_row(above, here, below, n_rows, noise, out):
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _local_maps(raw, offset, gain, medians, sds, excess, noise, score):
-    """Fills, (Y, X) each: ``excess``, the excess over the background (NaN where a pixel is not
-    finite: a hole), ``noise``, the noise SD, photons, the tiles' levels interpolated bilinearly
-    between their centres, and ``score``, the 3 x 3 mean of the excess in units of its noise SD
-    (``noise / 3`` for a 3 x 3 mean of independent pixels; fewer pixels at the edges; NaN pixels
-    count as 0). One pass over the rows; returns whether any excess is finite.
+def _interpolated(levels, y, x, y_axis, x_axis):
+    """The tiles' ``levels`` (ny, nx) at pixel (y, x), interpolated bilinearly between the tiles'
+    centres (``y_axis``, ``x_axis``: :func:`_interpolation`'s, per axis) with the operations of
+    :func:`_local_maps`, in its order: the same value, to the bit."""
+    a, b, ay = y_axis[0][y], y_axis[1][y], y_axis[2][y]
+    c, d, ax = x_axis[0][x], x_axis[1][x], x_axis[2][x]
+    along_a = (1 - ax) * levels[a, c] + ax * levels[a, d]
+    along_b = (1 - ax) * levels[b, c] + ax * levels[b, d]
+    return (1 - ay) * along_a + ay * along_b
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _excess_at(raw, offset, gain, medians, y, x, y_axis, x_axis):
+    """The excess over the background of pixel (y, x), photons (NaN where it is not finite), as
+    :func:`_local_maps` computes it."""
+    value = (raw[y, x] - offset) / gain
+    level = _interpolated(medians, y, x, y_axis, x_axis)
+    return value - level if np.isfinite(value) else np.nan
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat):
+    """:func:`_excess_at` of the pixels of flat indices ``flat``."""
+    w = raw.shape[1]
+    out = np.empty(flat.size)
+    for i in range(flat.size):
+        out[i] = _excess_at(raw, offset, gain, medians, flat[i] // w, flat[i] % w, y_axis, x_axis)
+    return out
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
+    """Fills ``score`` (Y, X): the 3 x 3 mean of the excess over the background in units of its
+    noise SD (``noise / 3`` for a 3 x 3 mean of independent pixels; fewer pixels at the edges;
+    pixels that are not finite, holes, count as 0), the background and its noise SD (photons)
+    the tiles' levels interpolated bilinearly between their centres (see :func:`_interpolated`).
+    One pass over the rows, which keeps only the last three rows' excess; returns whether any
+    excess is finite.
     """
     h, w = raw.shape
-    ny, nx = medians.shape
-    y_low, y_high, y_weight = _interpolation(h, ny)
-    x_low, x_high, x_weight = _interpolation(w, nx)
+    y_low, y_high, y_weight = y_axis
+    x_low, x_high, x_weight = x_axis
     # the interpolation along x within the rows of tiles a and b, for the rows between their centres
     level_a, level_b, sd_a, sd_b = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
-    cleaned = np.empty(w)  # the excess of a row, NaN as 0
+    cleaned = np.empty(w)  # the excess of a row, non-finite as 0
+    noise = np.empty((2, w))  # the noise SD of the last two rows (row y in noise[y % 2])
     sums = np.empty((3, w))  # 3-wide sums along x of the last three rows (row y in sums[y % 3])
     any_finite = False
+    unit = gain == 1.0  # x / 1.0 is x: skip the division
     a_row = b_row = -1
     for y in range(h):
         a, b, ay = y_low[y], y_high[y], y_weight[y]
@@ -544,52 +577,52 @@ def _local_maps(raw, offset, gain, medians, sds, excess, noise, score):
                 sd_a[x] = (1 - ax) * sds[a, c] + ax * sds[a, d]
                 sd_b[x] = (1 - ax) * sds[b, c] + ax * sds[b, d]
         wa = 1 - ay
-        excess_row, noise_row = excess[y], noise[y]
+        noise_row = noise[y % 2]
+        row_finite = False
         for x in range(w):
             level = wa * level_a[x] + ay * level_b[x]
             noise_row[x] = wa * sd_a[x] + ay * sd_b[x]
-            value = (raw[y, x] - offset) / gain
+            value = raw[y, x] - offset if unit else (raw[y, x] - offset) / gain
             e = value - level if np.isfinite(value) else np.nan
-            excess_row[x] = e
-            cleaned[x] = e if np.isfinite(e) else 0.0
-        if not any_finite:
-            for x in range(w):
-                if np.isfinite(excess_row[x]):
-                    any_finite = True
-                    break
+            finite = np.isfinite(e)
+            row_finite |= finite
+            cleaned[x] = e if finite else 0.0
+        any_finite |= row_finite
         if w == 0:
             continue
         _row_sums(cleaned, sums[y % 3])
         if y >= 1:  # row y - 1's score: rows y - 2 (if any), y - 1 and y
             if y >= 2:
-                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[y - 1], score[y - 1])
+                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[(y - 1) % 2], score[y - 1])
             else:
                 _score_row(sums[0], sums[1], sums[1], 2, noise[0], score[0])
     if h >= 1 and w >= 1:  # the last row: rows h - 2 (if any) and h - 1
         if h >= 2:
-            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[h - 1], score[h - 1])
+            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[(h - 1) % 2], score[h - 1])
         else:
             _score_row(sums[0], sums[0], sums[0], 1, noise[0], score[0])
     return any_finite
 
 
 @numba.njit(nogil=True, cache=True)
-def _quarter_height_regions(excess, noise, score, components, component_areas, order, z, k, min_area, eight,
-                            claimed, stack):
+def _quarter_height_regions(raw, offset, gain, medians, sds, y_axis, x_axis, score, components, component_areas,
+                            order, z, k, min_area, eight, claimed, stack):
     """Each particle's own region: from the highest unclaimed pixel of each significant component
     of at least ``min_area`` pixels, the pixels connected to it whose excess exceeds ``peak / k``
     (and the noise SD, so that a faint region does not spread through the noise).
 
     A further maximum in a component (significant, a 3 x 3 maximum of ``score``) starts another
     particle unless its region runs into one already claimed (then it is the same blob).
-    ``order`` lists the flat indices of the components' pixels, highest excess first.
+    ``order`` lists the flat indices of the components' pixels, highest excess first. The excess
+    and the noise SD come from the raw frame and the tiles' levels (``medians``, ``sds``), as
+    :func:`_local_maps` computes them (:func:`_excess_at`, :func:`_interpolated`).
 
     Returns, per region kept (area >= ``min_area``): peak row and column, peak excess, area,
     x0, y0, x1, y1 (half-open), in an (n, 8) float64 array; ``claimed`` (Y, X) int32 holds the
     region number (from 1) of each pixel (0 for none; a dropped region's pixels are released, so
     that a particle beside a hot pixel still claims them). Each pixel starts a region at most once.
     """
-    h, w = excess.shape
+    h, w = score.shape
     n_components = component_areas.size
     found = np.zeros((4 * n_components + 8, 8))
     n_found = 0
@@ -599,7 +632,7 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
         c = components[y, x]
         if c == 0 or claimed[y, x] != 0 or not (score[y, x] > z) or component_areas[c - 1] < min_area:
             continue
-        peak = excess[y, x]
+        peak = _excess_at(raw, offset, gain, medians, y, x, y_axis, x_axis)
         if not (peak > 0):
             continue
         if done[c] > 0:  # a further particle in this component must be a local maximum
@@ -611,7 +644,7 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
                         local_max = False
             if not local_max:
                 continue
-        level = max(peak / k, noise[y, x])
+        level = max(peak / k, _interpolated(sds, y, x, y_axis, x_axis))
         label = n_found + 1
         top = 0
         stack[0] = flat
@@ -632,7 +665,9 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
                     if not (dy or dx) or (not eight and dy and dx):
                         continue
                     yy, xx = cy + dy, cx + dx
-                    if not (0 <= yy < h and 0 <= xx < w) or not (excess[yy, xx] > level):
+                    if not (0 <= yy < h and 0 <= xx < w) or claimed[yy, xx] == label:
+                        continue
+                    if not (_excess_at(raw, offset, gain, medians, yy, xx, y_axis, x_axis) > level):
                         continue
                     other = claimed[yy, xx]
                     if other == 0:
@@ -664,23 +699,26 @@ def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     height, width = raw.shape
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px))
-    # the big maps are allocated by NumPy (huge pages where the system gives them: fewer page faults)
-    excess, noise, score = np.empty((height, width)), np.empty((height, width)), np.empty((height, width))
-    any_finite = _local_maps(raw, offset, gain, tile_medians, tile_sds, excess, noise, score)
+    y_axis, x_axis = _interpolation(height, tile_medians.shape[0]), _interpolation(width, tile_medians.shape[1])
+    # the big arrays are allocated by NumPy (huge pages where the system gives them: fewer page faults)
+    score = np.empty((height, width))
+    any_finite = _local_maps(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score)
     components = np.zeros((height, width), np.int32)
     areas = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8, components)[0]
     claimed = np.zeros((height, width), np.int32)
     stack = np.empty(height * width, np.int64)
     candidates = np.flatnonzero(components.ravel() > 0)
-    order = candidates[np.argsort(-excess.ravel()[candidates], kind="stable")]
-    found = _quarter_height_regions(excess, noise, score, components, areas, order, float(params.significance),
+    excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
+    order = candidates[np.argsort(-excess, kind="stable")]
+    found = _quarter_height_regions(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, components,
+                                    areas, order, float(params.significance),
                                     float(params.k), int(params.min_area), params.connectivity == 8, claimed, stack)
     peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
     x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
     touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
     keep = ~touches if params.exclude_edge else np.ones(len(found), bool)
     # the background at each peak, as _local_maps interpolated it: the pixel less its excess
-    roi_background = (raw[peak_y, peak_x] - offset) / gain - excess[peak_y, peak_x]
+    roi_background = (raw[peak_y, peak_x] - offset) / gain - found[:, 2]
     roi_threshold = roi_background + found[:, 2] / params.k
     rois = _grown_boxes(x0, y0, x1, y1, found[:, 3], params, width, height)
     labels = claimed  # >= 0, int32
