@@ -153,16 +153,25 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
     (as ``scipy.ndimage.label`` does) and gathers their areas and bounding boxes.
 
     Fills ``labels`` (Y, X) int32, zeros on entry (0 = background); returns, per component, area,
-    x0, y0, x1, y1 (half-open boxes).
+    x0, y0, x1, y1 (half-open boxes), and the flat indices of the components' pixels in raster
+    order (``np.flatnonzero(labels)``).
     """
     h, w = raw.shape
     parent = np.empty(h * w // 2 + 2, np.int32)
     parent[0] = 0
     n = 0
+    unit = gain == 1.0  # x / 1.0 is x: skip the division
+    first = np.full(h, w, np.int64)  # each row's first and last pixel above the threshold
+    last = np.full(h, -1, np.int64)
+    n_above = 0
     for y in range(h):
         for x in range(w):
-            if not ((raw[y, x] - offset) / gain > threshold):
+            value = raw[y, x] - offset if unit else (raw[y, x] - offset) / gain
+            if not (value > threshold):
                 continue
+            n_above += 1
+            first[y] = min(first[y], x)
+            last[y] = x
             label = 0
             if x > 0 and labels[y, x - 1] > 0:
                 label = labels[y, x - 1]
@@ -190,11 +199,15 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
     x1 = np.zeros(n + 1, np.int64)
     y1 = np.zeros(n + 1, np.int64)
     count = 0
+    flat = np.empty(n_above, np.int64)
+    n_above = 0
     for y in range(h):
-        for x in range(w):
+        for x in range(first[y], last[y] + 1):
             label = labels[y, x]
             if label == 0:
                 continue
+            flat[n_above] = y * w + x
+            n_above += 1
             root = _root(parent, label)
             if compact[root] == 0:
                 count += 1
@@ -206,7 +219,8 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
             y0[c] = min(y0[c], y)
             x1[c] = max(x1[c], x + 1)
             y1[c] = max(y1[c], y + 1)
-    return area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1]
+    return (area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1],
+            flat)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -704,10 +718,10 @@ def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     score = np.empty((height, width))
     any_finite = _local_maps(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score)
     components = np.zeros((height, width), np.int32)
-    areas = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8, components)[0]
+    areas, *_, candidates = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8,
+                                         components)
     claimed = np.zeros((height, width), np.int32)
     stack = np.empty(height * width, np.int64)
-    candidates = np.flatnonzero(components.ravel() > 0)
     excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
     order = candidates[np.argsort(-excess, kind="stable")]
     found = _quarter_height_regions(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, components,
@@ -791,7 +805,7 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
     if not np.isfinite(t) or (params.absolute_threshold is None and m <= b):
         return empty
     labels = np.zeros(raw.shape, np.int32)
-    areas, x0, y0, x1, y1 = _label_above(raw, offset, gain, t, params.connectivity == 8, labels)
+    areas, x0, y0, x1, y1, _ = _label_above(raw, offset, gain, t, params.connectivity == 8, labels)
     keep = np.flatnonzero(areas >= params.min_area)
     opened_labels = (keep + 1).astype(np.int32)
     touches = (x0[keep] == 0) | (y0[keep] == 0) | (x1[keep] == width) | (y1[keep] == height)
