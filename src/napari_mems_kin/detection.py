@@ -353,60 +353,63 @@ def _median_in_place(values, ups, downs):
 
 
 @numba.njit(nogil=True, cache=True)
-def _median_of(values, spare):
+def _median_of(values):
     """Median of a 1-D float array without NaN, equal to :func:`median_in_place`'s (the same order
-    statistics), by a selection that partitions out of place, between ``values`` and ``spare`` (as
-    long), without branching on the data: faster on the many ties of integer counts. Overwrites
-    ``values``, so only for values whose order no longer matters.
+    statistics), without moving the values: a pivot's rank comes from counting the values below
+    it and equal to it (a pass that does not branch on the data), which narrows the interval that
+    holds the median until a pivot is it. Fast on the many ties of integer counts.
     """
     n = values.size
-    rank = (n - 1) // 2  # of the median (the lower one for n even) within source[low:low + m]
-    source, target = values, spare
-    m = n
-    above = np.inf  # the least value above the current ones, once one has been set aside
-    while m > 1:
-        pivot = source[m // 2]
-        n_less = n_greater = 0
-        for i in range(m):  # less to the front of target, greater to its back
-            v = source[i]
-            target[n_less] = v
-            target[m - 1 - n_greater] = v
-            n_less += v < pivot
-            n_greater += v > pivot
-        n_equal = m - n_less - n_greater
-        if n_equal <= 0:  # the pivot equals nothing, itself included: a NaN (never, from finite values)
-            return np.nan
-        if rank < n_less:
-            above = pivot
-            m = n_less
-        elif rank < n_less + n_equal:
-            lower = pivot
-            if rank + 1 < n_less + n_equal:
-                upper = pivot
-            else:
-                upper = above
-                for i in range(m - n_greater, m):
-                    upper = min(upper, target[i])
-            return lower if n % 2 else 0.5 * (lower + upper)
+    rank = (n - 1) // 2  # of the median (the lower one for n even)
+    low = high = 0.0  # the median lies in (low, high), bounds that are set once has_low, has_high
+    has_low = has_high = False
+    stride = max(1, (n * 5) // 8) | 1  # the pivots' search starts hop through the values
+    start = 0
+    while True:
+        i = start
+        for _ in range(n):  # a pivot within the interval (the median itself is there)
+            v = values[i]
+            if (not has_low or v > low) and (not has_high or v < high):
+                break
+            i += 1
+            if i == n:
+                i = 0
         else:
-            rank -= n_less + n_equal
-            for i in range(n_greater):  # the greater values to the front
-                target[i] = target[m - n_greater + i]
-            m = n_greater
-        source, target = target, source
-    lower = source[0]
-    return lower if n % 2 else 0.5 * (lower + above)
+            return np.nan  # none: NaN (never, from deviations of finite values)
+        pivot = values[i]
+        start = (i + stride) % n
+        n_less = n_equal = 0
+        for j in range(n):
+            v = values[j]
+            n_less += v < pivot
+            n_equal += v == pivot
+        if rank < n_less:
+            high, has_high = pivot, True
+        elif rank < n_less + n_equal:
+            break
+        else:
+            low, has_low = pivot, True
+    lower = pivot
+    if n % 2:
+        return lower
+    if rank + 1 < n_less + n_equal:
+        return lower
+    upper = np.inf  # the next order statistic: the least value above the median
+    for j in range(n):
+        v = values[j]
+        upper = min(upper, v) if v > lower else upper
+    return 0.5 * (lower + upper)
 
 
 @numba.njit(nogil=True, cache=True)
-def _clipped_median_sd(values, n, deviations, spare, ups, downs):
+def _clipped_median_sd(values, n, deviations, ups, downs):
     """Median of ``values[:n]`` and their SD clipped to within 3 SD of the median (a particle's
     tail in a tile lifts neither); reorders ``values``.
 
     The clipping window comes from the MAD; the SD is that of the clipped values (divided by
     0.9866, a clipped Gaussian's), not the MAD itself, which for integer counts of a few photons
-    takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` and ``spare`` (float64),
-    ``ups`` and ``downs`` (int64) are scratch space of at least ``n`` values each.
+    takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` (float64), ``ups`` and
+    ``downs`` (int64) are scratch space of at least ``n`` values each.
 
     The SD sums the clipped values in the order in which :func:`median_in_place` leaves them
     (:func:`_median_in_place` leaves the same).
@@ -414,7 +417,7 @@ def _clipped_median_sd(values, n, deviations, spare, ups, downs):
     median = _median_in_place(values[:n], ups, downs)
     for i in range(n):
         deviations[i] = abs(values[i] - median)
-    window = 3 * 1.4826 * _median_of(deviations[:n], spare[:n])
+    window = 3 * 1.4826 * _median_of(deviations[:n])
     if not window > 0:  # more than half the values equal: no clipping (the SD of them all)
         window = np.inf
     m = 0
@@ -464,7 +467,7 @@ def _tile_levels(raw, offset, gain, tile):
     medians = np.empty((ny, nx))
     sds = np.empty((ny, nx))
     scratch = np.empty(((h // ny) + 1) * ((w // nx) + 1))
-    deviations, spare = np.empty(scratch.size), np.empty(scratch.size)
+    deviations = np.empty(scratch.size)
     ups, downs = np.empty(scratch.size, np.int64), np.empty(scratch.size, np.int64)
     step = max(1, min(h // ny, w // nx) // 16)  # the tiles' real size: a tile may exceed the frame
     for ty in range(ny):
@@ -482,7 +485,7 @@ def _tile_levels(raw, offset, gain, tile):
                 medians[ty, tx] = np.nan
                 sds[ty, tx] = np.nan
             else:
-                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n, deviations, spare, ups, downs)
+                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n, deviations, ups, downs)
     return medians, sds
 
 
