@@ -357,7 +357,9 @@ def _median_of(values):
     """Median of a 1-D float array without NaN, equal to :func:`median_in_place`'s (the same order
     statistics), without moving the values: a pivot's rank comes from counting the values below
     it and equal to it (a pass that does not branch on the data), which narrows the interval that
-    holds the median until a pivot is it. Fast on the many ties of integer counts.
+    holds the median until a pivot is it. Fast on the many ties of integer counts; after 16 pivots
+    (values in an order that keeps giving poor ones, sorted say) it leaves them to
+    :func:`median_in_place`. Reorders ``values`` only then.
     """
     n = values.size
     rank = (n - 1) // 2  # of the median (the lower one for n even)
@@ -365,7 +367,9 @@ def _median_of(values):
     has_low = has_high = False
     stride = max(1, (n * 5) // 8) | 1  # the pivots' search starts hop through the values
     start = 0
-    while True:
+    for attempt in range(17):
+        if attempt == 16:
+            return median_in_place(values)
         i = start
         for _ in range(n):  # a pivot within the interval (the median itself is there)
             v = values[i]
