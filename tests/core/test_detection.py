@@ -194,3 +194,69 @@ def test_tiles_larger_than_the_frame_and_frames_in_any_units():
     scaled = frame / 65535.0  # a float frame in [0, 1]: the noise and the threshold scale along
     found = detect_frame(scaled)
     assert found.n_rois == 1 and found.noise == pytest.approx(detect_frame(frame).noise / 65535.0, rel=1e-6)
+
+
+def _plain_score(raw, offset, gain, medians, sds):
+    """The local threshold's score written the plain NumPy way: the tiles' levels interpolated
+    bilinearly, the excess, its 3 x 3 sums (non-finite as 0) over the noise of the sum."""
+    from napari_mems_kin.detection import _interpolation
+
+    h, w = raw.shape
+    a, b, ay = _interpolation(h, medians.shape[0])
+    c, d, ax = _interpolation(w, medians.shape[1])
+    ay = ay[:, None]
+
+    def interpolated(m):
+        return (1 - ay) * ((1 - ax) * m[a][:, c] + ax * m[a][:, d]) + ay * ((1 - ax) * m[b][:, c] + ax * m[b][:, d])
+
+    value = (raw - offset) / gain
+    with np.errstate(invalid="ignore", divide="ignore"):
+        excess = np.where(np.isfinite(value), value - interpolated(medians), np.nan)
+        padded = np.pad(np.where(np.isfinite(excess), excess, 0.0), 1)
+        rows = padded[:, :-2] + padded[:, 1:-1] + padded[:, 2:]
+        total = 0.0 + rows[:-2] + rows[1:-1] + rows[2:]  # the sums start from +0.0, as the kernel's
+        counts = np.minimum(np.arange(h) + 2, h) - np.maximum(np.arange(h) - 1, 0)
+        widths = np.minimum(np.arange(w) + 2, w) - np.maximum(np.arange(w) - 1, 0)
+        sd = interpolated(sds) * np.sqrt(counts[:, None] * widths[None, :])
+        return excess, np.where(sd > 0, total / sd, 0.0)
+
+
+@pytest.mark.parametrize("shape", [(70, 90), (1, 40), (40, 1), (3, 3), (2, 2)])
+def test_local_score_is_the_plain_computation_to_the_bit(shape):
+    """The one-pass score kernel and the excess it takes at the candidates reproduce the plain
+    computation exactly (the regression pins rest on this)."""
+    from napari_mems_kin.detection import _excess_of, _interpolation, _local_maps, _tile_levels
+
+    rng = np.random.default_rng(sum(shape))
+    raw = rng.poisson(20 + 30 * np.linspace(0, 1, shape[1]), shape).astype(np.float64)
+    raw[rng.random(shape) < 0.05] = np.nan
+    raw.flat[rng.integers(0, raw.size)] += 500.0
+    for offset, gain in ((0.0, 1.0), (3.5, 2.3)):
+        medians, sds = _tile_levels(raw, offset, gain, 16)
+        excess, expected = _plain_score(raw, offset, gain, medians, sds)
+        y_axis, x_axis = _interpolation(shape[0], medians.shape[0]), _interpolation(shape[1], medians.shape[1])
+        score = np.empty(shape)
+        assert _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score) == bool(np.isfinite(excess).any())
+        assert np.array_equal(score.view(np.int64), expected.view(np.int64))
+        flat = np.arange(raw.size)
+        mine = _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat)
+        assert np.array_equal(mine, excess.ravel(), equal_nan=True)
+
+
+def test_tile_medians_are_median_in_place_to_the_bit():
+    """The tile levels' selections give median_in_place's medians, and the values' median leaves
+    them in its order (the clipped SD sums in that order)."""
+    from napari_mems_kin.detection import _median_in_place, _median_of
+    from napari_mems_kin.seed import median_in_place
+
+    rng = np.random.default_rng(5)
+    for t in range(600):
+        n = int(rng.integers(1, 300))
+        values = [rng.normal(size=n), rng.poisson(4, n) + 1000.0 * (rng.random(n) < 0.05),
+                  rng.integers(0, 3, n).astype(float), np.sort(rng.poisson(9, n)).astype(float)][t % 4]
+        expected = values.copy()
+        median = median_in_place(expected)
+        mine = values.copy()
+        assert _median_in_place(mine, np.empty(n, np.int64), np.empty(n, np.int64)) == median
+        np.testing.assert_array_equal(mine, expected)
+        assert _median_of(values.copy()) == median
