@@ -507,33 +507,38 @@ def _row_sums(cleaned, out):
     out[w - 1] = (cleaned[w - 2] + cleaned[w - 1]) + 0.0
 
 
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _scored(total, noise, root):
+    sd = noise * root  # the SD of the sum of root**2 pixels
+    return total / sd if sd > 0 else 0.0
+
+
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _score_row(above, here, below, n_rows, noise, out):
     """One row of :func:`_local_maps`' score from the row sums of its ``n_rows`` (1 to 3) rows
     (``above``, ``here``, ``below``, the first ``n_rows`` of them used), summed top to bottom."""
     w = out.size
-    if n_rows == 3:
-        for x in range(w):
-            out[x] = ((0.0 + above[x]) + here[x]) + below[x]
-    elif n_rows == 2:
-        for x in range(w):
-            out[x] = (0.0 + above[x]) + here[x]
-    else:
-        for x in range(w):
-            out[x] = 0.0 + above[x]
     if w == 1:
-        root = np.sqrt(n_rows * 1)
-        sd = noise[0] * root
-        out[0] = out[0] / sd if sd > 0 else 0.0
+        total = ((0.0 + above[0]) + here[0]) + below[0] if n_rows == 3 else (
+            (0.0 + above[0]) + here[0] if n_rows == 2 else 0.0 + above[0])
+        out[0] = _scored(total, noise[0], np.sqrt(n_rows * 1))
         return
-    inner, edge = np.sqrt(n_rows * 3), np.sqrt(n_rows * 2)  # SD of the sum of n_rows * 3 (2) pixels
-    sd = noise[0] * edge
-    out[0] = out[0] / sd if sd > 0 else 0.0
-    for x in range(1, w - 1):
-        sd = noise[x] * inner
-        out[x] = out[x] / sd if sd > 0 else 0.0
-    sd = noise[w - 1] * edge
-    out[w - 1] = out[w - 1] / sd if sd > 0 else 0.0
+    inner, edge = np.sqrt(n_rows * 3), np.sqrt(n_rows * 2)  # 3 pixels a row, 2 at its ends
+    if n_rows == 3:
+        out[0] = _scored(((0.0 + above[0]) + here[0]) + below[0], noise[0], edge)
+        for x in range(1, w - 1):
+            out[x] = _scored(((0.0 + above[x]) + here[x]) + below[x], noise[x], inner)
+        out[w - 1] = _scored(((0.0 + above[w - 1]) + here[w - 1]) + below[w - 1], noise[w - 1], edge)
+    elif n_rows == 2:
+        out[0] = _scored((0.0 + above[0]) + here[0], noise[0], edge)
+        for x in range(1, w - 1):
+            out[x] = _scored((0.0 + above[x]) + here[x], noise[x], inner)
+        out[w - 1] = _scored((0.0 + above[w - 1]) + here[w - 1], noise[w - 1], edge)
+    else:
+        out[0] = _scored(0.0 + above[0], noise[0], edge)
+        for x in range(1, w - 1):
+            out[x] = _scored(0.0 + above[x], noise[x], inner)
+        out[w - 1] = _scored(0.0 + above[w - 1], noise[w - 1], edge)
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
@@ -599,16 +604,25 @@ def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
                 sd_b[x] = (1 - ax) * sds[b, c] + ax * sds[b, d]
         wa = 1 - ay
         noise_row = noise[y % 2]
-        row_finite = False
         for x in range(w):
-            level = wa * level_a[x] + ay * level_b[x]
             noise_row[x] = wa * sd_a[x] + ay * sd_b[x]
-            value = raw[y, x] - offset if unit else (raw[y, x] - offset) / gain
-            e = value - level if np.isfinite(value) else np.nan
-            finite = np.isfinite(e)
-            row_finite |= finite
-            cleaned[x] = e if finite else 0.0
-        any_finite |= row_finite
+        if unit:
+            for x in range(w):
+                value = raw[y, x] - offset
+                e = value - (wa * level_a[x] + ay * level_b[x]) if np.isfinite(value) else np.nan
+                cleaned[x] = e if np.isfinite(e) else 0.0
+        else:
+            for x in range(w):
+                value = (raw[y, x] - offset) / gain
+                e = value - (wa * level_a[x] + ay * level_b[x]) if np.isfinite(value) else np.nan
+                cleaned[x] = e if np.isfinite(e) else 0.0
+        if not any_finite:  # (until a finite excess turns up: the first row, as a rule)
+            for x in range(w):
+                value = (raw[y, x] - offset) / gain
+                e = value - (wa * level_a[x] + ay * level_b[x]) if np.isfinite(value) else np.nan
+                if np.isfinite(e):
+                    any_finite = True
+                    break
         if w == 0:
             continue
         _row_sums(cleaned, sums[y % 3])
