@@ -509,6 +509,7 @@ def _row_sums(cleaned, out):
 
 @numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
 def _scored(total, noise, root):
+    """``total`` in units of the SD of a sum of ``root ** 2`` pixels of SD ``noise`` (0 without one)."""
     sd = noise * root  # the SD of the sum of root**2 pixels
     return total / sd if sd > 0 else 0.0
 
@@ -576,10 +577,11 @@ def _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat):
 def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
     """Fills ``score`` (Y, X): the 3 x 3 mean of the excess over the background in units of its
     noise SD (``noise / 3`` for a 3 x 3 mean of independent pixels; fewer pixels at the edges;
-    pixels that are not finite, holes, count as 0), the background and its noise SD (photons)
+    pixels that are not finite, holes, count as 0); the background and its noise SD (photons) are
     the tiles' levels interpolated bilinearly between their centres (see :func:`_interpolated`).
-    One pass over the rows, which keeps only the last three rows' excess; returns whether any
-    excess is finite.
+    One pass over the rows that keeps only the last rows' excess sums and noise (no full-frame map
+    but ``score``); returns whether any excess is finite. The sums run in a fixed order, left to
+    right, then top to bottom from +0.0, so each value is the plain computation's to the bit.
     """
     h, w = raw.shape
     y_low, y_high, y_weight = y_axis
