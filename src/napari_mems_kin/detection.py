@@ -147,23 +147,31 @@ def _join(parent, a, b):
 
 
 @numba.njit(nogil=True, cache=True)
-def _label_above(raw, offset, gain, threshold, eight):
+def _label_above(raw, offset, gain, threshold, eight, labels):
     """Connected components of ``(raw - offset) / gain > threshold``: one raster pass with
     union-find, then a pass that numbers the components in raster order of their first pixel
     (as ``scipy.ndimage.label`` does) and gathers their areas and bounding boxes.
 
-    Returns labels (Y, X) int32 (0 = background) and, per component, area, x0, y0, x1, y1
-    (half-open boxes).
+    Fills ``labels`` (Y, X) int32, zeros on entry (0 = background); returns, per component, area,
+    x0, y0, x1, y1 (half-open boxes), and the flat indices of the components' pixels in raster
+    order (``np.flatnonzero(labels)``).
     """
     h, w = raw.shape
-    labels = np.zeros((h, w), np.int32)
     parent = np.empty(h * w // 2 + 2, np.int32)
     parent[0] = 0
     n = 0
+    unit = gain == 1.0  # x / 1.0 is x: skip the division
+    first = np.full(h, w, np.int64)  # each row's first and last pixel above the threshold
+    last = np.full(h, -1, np.int64)
+    n_above = 0
     for y in range(h):
         for x in range(w):
-            if not ((raw[y, x] - offset) / gain > threshold):
+            value = raw[y, x] - offset if unit else (raw[y, x] - offset) / gain
+            if not (value > threshold):
                 continue
+            n_above += 1
+            first[y] = min(first[y], x)
+            last[y] = x
             label = 0
             if x > 0 and labels[y, x - 1] > 0:
                 label = labels[y, x - 1]
@@ -191,11 +199,15 @@ def _label_above(raw, offset, gain, threshold, eight):
     x1 = np.zeros(n + 1, np.int64)
     y1 = np.zeros(n + 1, np.int64)
     count = 0
+    flat = np.empty(n_above, np.int64)
+    n_above = 0
     for y in range(h):
-        for x in range(w):
+        for x in range(first[y], last[y] + 1):
             label = labels[y, x]
             if label == 0:
                 continue
+            flat[n_above] = y * w + x
+            n_above += 1
             root = _root(parent, label)
             if compact[root] == 0:
                 count += 1
@@ -207,7 +219,8 @@ def _label_above(raw, offset, gain, threshold, eight):
             y0[c] = min(y0[c], y)
             x1[c] = max(x1[c], x + 1)
             y1[c] = max(y1[c], y + 1)
-    return labels, area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1]
+    return (area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1],
+            flat)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -290,19 +303,125 @@ def _raw_levels(raw: np.ndarray, offset: float, gain: float,
 
 
 @numba.njit(nogil=True, cache=True)
-def _clipped_median_sd(values, n):
+def _median_in_place(values, ups, downs):
+    """:func:`median_in_place`, the same median and the same reordering of ``values``, with its
+    scans made branch-free: each partition lists, in one pass, the positions where the scan up
+    stops (not below the pivot) and where the scan down stops (not above it); the partition's
+    swaps pair them in order until they cross, as the scans would. ``ups`` and ``downs``: int64
+    scratch of at least ``values.size`` each.
+    """
+    n = values.size
+    target = (n - 1) // 2
+    low, high = 0, n - 1
+    while low < high:
+        pivot = values[(low + high) // 2]
+        n_up = n_down = 0
+        for t in range(high - low + 1):
+            up, down = low + t, high - t
+            ups[n_up] = up
+            n_up += not (values[up] < pivot)
+            downs[n_down] = down
+            n_down += not (values[down] > pivot)
+        p = 0
+        while True:
+            if p == 0:  # the pivot stops both scans: both lists hold it
+                i, j = ups[0], downs[0]
+            else:  # a scan also stops at the other's last swap
+                i = ups[p] if p < n_up and ups[p] < downs[p - 1] else downs[p - 1]
+                j = downs[p] if p < n_down and downs[p] > ups[p - 1] else ups[p - 1]
+            if i > j:
+                break
+            values[i], values[j] = values[j], values[i]
+            i += 1
+            j -= 1
+            p += 1
+            if i > j:
+                break
+        if target <= j:
+            high = j
+        elif target >= i:
+            low = i
+        else:
+            break
+    lower = values[target]
+    if n % 2:
+        return lower
+    upper = values[target + 1]
+    for m in range(target + 2, n):  # the next order statistic: the least value above the target
+        upper = min(upper, values[m])
+    return 0.5 * (lower + upper)
+
+
+@numba.njit(nogil=True, cache=True)
+def _median_of(values):
+    """Median of a 1-D float array without NaN, equal to :func:`median_in_place`'s (the same order
+    statistics), without moving the values: a pivot's rank comes from counting the values below
+    it and equal to it (a pass that does not branch on the data), which narrows the interval that
+    holds the median until a pivot is it. Fast on the many ties of integer counts; after 16 pivots
+    (values in an order that keeps giving poor ones, sorted say) it leaves them to
+    :func:`median_in_place`. Reorders ``values`` only then.
+    """
+    n = values.size
+    rank = (n - 1) // 2  # of the median (the lower one for n even)
+    low = high = 0.0  # the median lies in (low, high), bounds that are set once has_low, has_high
+    has_low = has_high = False
+    stride = max(1, (n * 5) // 8) | 1  # the pivots' search starts hop through the values
+    start = 0
+    for attempt in range(17):
+        if attempt == 16:
+            return median_in_place(values)
+        i = start
+        for _ in range(n):  # a pivot within the interval (the median itself is there)
+            v = values[i]
+            if (not has_low or v > low) and (not has_high or v < high):
+                break
+            i += 1
+            if i == n:
+                i = 0
+        else:
+            return np.nan  # none: NaN (never, from deviations of finite values)
+        pivot = values[i]
+        start = (i + stride) % n
+        n_less = n_equal = 0
+        for j in range(n):
+            v = values[j]
+            n_less += v < pivot
+            n_equal += v == pivot
+        if rank < n_less:
+            high, has_high = pivot, True
+        elif rank < n_less + n_equal:
+            break
+        else:
+            low, has_low = pivot, True
+    lower = pivot
+    if n % 2:
+        return lower
+    if rank + 1 < n_less + n_equal:
+        return lower
+    upper = np.inf  # the next order statistic: the least value above the median
+    for j in range(n):
+        v = values[j]
+        upper = min(upper, v) if v > lower else upper
+    return 0.5 * (lower + upper)
+
+
+@numba.njit(nogil=True, cache=True)
+def _clipped_median_sd(values, n, deviations, ups, downs):
     """Median of ``values[:n]`` and their SD clipped to within 3 SD of the median (a particle's
     tail in a tile lifts neither); reorders ``values``.
 
     The clipping window comes from the MAD; the SD is that of the clipped values (divided by
     0.9866, a clipped Gaussian's), not the MAD itself, which for integer counts of a few photons
-    takes only a few discrete values (1.48, 2.97, 4.45 ...).
+    takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` (float64), ``ups`` and
+    ``downs`` (int64) are scratch space of at least ``n`` values each.
+
+    The SD sums the clipped values in the order in which :func:`median_in_place` leaves them
+    (:func:`_median_in_place` leaves the same).
     """
-    median = median_in_place(values[:n])
-    deviations = np.empty(n)
+    median = _median_in_place(values[:n], ups, downs)
     for i in range(n):
         deviations[i] = abs(values[i] - median)
-    window = 3 * 1.4826 * median_in_place(deviations)
+    window = 3 * 1.4826 * _median_of(deviations[:n])
     if not window > 0:  # more than half the values equal: no clipping (the SD of them all)
         window = np.inf
     m = 0
@@ -352,6 +471,8 @@ def _tile_levels(raw, offset, gain, tile):
     medians = np.empty((ny, nx))
     sds = np.empty((ny, nx))
     scratch = np.empty(((h // ny) + 1) * ((w // nx) + 1))
+    deviations = np.empty(scratch.size)
+    ups, downs = np.empty(scratch.size, np.int64), np.empty(scratch.size, np.int64)
     step = max(1, min(h // ny, w // nx) // 16)  # the tiles' real size: a tile may exceed the frame
     for ty in range(ny):
         ya, yb = ty * h // ny, (ty + 1) * h // ny
@@ -368,79 +489,177 @@ def _tile_levels(raw, offset, gain, tile):
                 medians[ty, tx] = np.nan
                 sds[ty, tx] = np.nan
             else:
-                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n)
+                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n, deviations, ups, downs)
     return medians, sds
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _local_maps(raw, offset, gain, medians, sds):
-    """The excess over the background (NaN where a pixel is not finite: a hole) and the noise
-    SD map (Y, X), photons, the tiles' levels interpolated bilinearly between their centres."""
-    h, w = raw.shape
-    ny, nx = medians.shape
-    y_low, y_high, y_weight = _interpolation(h, ny)
-    x_low, x_high, x_weight = _interpolation(w, nx)
-    noise = np.empty((h, w))
-    excess = np.empty((h, w))
-    for y in range(h):
-        a, b, ay = y_low[y], y_high[y], y_weight[y]
-        for x in range(w):
-            c, d, ax = x_low[x], x_high[x], x_weight[x]
-            level = ((1 - ay) * ((1 - ax) * medians[a, c] + ax * medians[a, d])
-                     + ay * ((1 - ax) * medians[b, c] + ax * medians[b, d]))
-            noise[y, x] = ((1 - ay) * ((1 - ax) * sds[a, c] + ax * sds[a, d])
-                           + ay * ((1 - ax) * sds[b, c] + ax * sds[b, d]))
-            value = (raw[y, x] - offset) / gain
-            excess[y, x] = value - level if np.isfinite(value) else np.nan
-    return excess, noise
+def _row_sums(cleaned, out):
+    """``out[x] = cleaned[x - 1] + cleaned[x] + cleaned[x + 1]`` (0 beyond the ends), summed left
+    to right."""
+    w = cleaned.size
+    if w == 1:
+        out[0] = (0.0 + cleaned[0]) + 0.0
+        return
+    out[0] = (0.0 + cleaned[0]) + cleaned[1]
+    for x in range(1, w - 1):
+        out[x] = (cleaned[x - 1] + cleaned[x]) + cleaned[x + 1]
+    out[w - 1] = (cleaned[w - 2] + cleaned[w - 1]) + 0.0
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _scored(total, noise, root):
+    """``total`` in units of the SD of a sum of ``root ** 2`` pixels of SD ``noise`` (0 without one)."""
+    sd = noise * root  # the SD of the sum of root**2 pixels
+    return total / sd if sd > 0 else 0.0
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _significance(excess, noise):
-    """(Y, X): the 3 x 3 mean of ``excess`` in units of its noise SD (``noise / 3`` for a 3 x 3
-    mean of independent pixels; fewer pixels at the edges); NaN pixels count as 0."""
-    h, w = excess.shape
-    rows = np.empty((h, w))  # 3-wide sums along x, NaN as 0
-    for y in range(h):
-        left = 0.0
-        here = excess[y, 0] if np.isfinite(excess[y, 0]) else 0.0
-        for x in range(w):
-            right = 0.0
-            if x + 1 < w and np.isfinite(excess[y, x + 1]):
-                right = excess[y, x + 1]
-            rows[y, x] = left + here + right
-            left, here = here, right
-    out = np.empty((h, w))
-    for y in range(h):
-        y0, y1 = max(y - 1, 0), min(y + 2, h)
-        ny = y1 - y0
-        for x in range(w):
-            total = 0.0
-            for yy in range(y0, y1):
-                total += rows[yy, x]
-            nx = (2 if x == 0 or x == w - 1 else 3) if w > 1 else 1
-            sd = noise[y, x] * np.sqrt(ny * nx)  # SD of the sum of ny * nx pixels
-            out[y, x] = total / sd if sd > 0 else 0.0
+def _score_row(above, here, below, n_rows, noise, out):
+    """One row of :func:`_local_maps`' score from the row sums of its ``n_rows`` (1 to 3) rows
+    (``above``, ``here``, ``below``, the first ``n_rows`` of them used), summed top to bottom."""
+    w = out.size
+    if w == 1:
+        total = ((0.0 + above[0]) + here[0]) + below[0] if n_rows == 3 else (
+            (0.0 + above[0]) + here[0] if n_rows == 2 else 0.0 + above[0])
+        out[0] = _scored(total, noise[0], np.sqrt(n_rows * 1))
+        return
+    inner, edge = np.sqrt(n_rows * 3), np.sqrt(n_rows * 2)  # 3 pixels a row, 2 at its ends
+    if n_rows == 3:
+        out[0] = _scored(((0.0 + above[0]) + here[0]) + below[0], noise[0], edge)
+        for x in range(1, w - 1):
+            out[x] = _scored(((0.0 + above[x]) + here[x]) + below[x], noise[x], inner)
+        out[w - 1] = _scored(((0.0 + above[w - 1]) + here[w - 1]) + below[w - 1], noise[w - 1], edge)
+    elif n_rows == 2:
+        out[0] = _scored((0.0 + above[0]) + here[0], noise[0], edge)
+        for x in range(1, w - 1):
+            out[x] = _scored((0.0 + above[x]) + here[x], noise[x], inner)
+        out[w - 1] = _scored((0.0 + above[w - 1]) + here[w - 1], noise[w - 1], edge)
+    else:
+        out[0] = _scored(0.0 + above[0], noise[0], edge)
+        for x in range(1, w - 1):
+            out[x] = _scored(0.0 + above[x], noise[x], inner)
+        out[w - 1] = _scored(0.0 + above[w - 1], noise[w - 1], edge)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _interpolated(levels, y, x, y_axis, x_axis):
+    """The tiles' ``levels`` (ny, nx) at pixel (y, x), interpolated bilinearly between the tiles'
+    centres (``y_axis``, ``x_axis``: :func:`_interpolation`'s, per axis) with the operations of
+    :func:`_local_maps`, in its order: the same value, to the bit."""
+    a, b, ay = y_axis[0][y], y_axis[1][y], y_axis[2][y]
+    c, d, ax = x_axis[0][x], x_axis[1][x], x_axis[2][x]
+    along_a = (1 - ax) * levels[a, c] + ax * levels[a, d]
+    along_b = (1 - ax) * levels[b, c] + ax * levels[b, d]
+    return (1 - ay) * along_a + ay * along_b
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _excess_at(raw, offset, gain, medians, y, x, y_axis, x_axis):
+    """The excess over the background of pixel (y, x), photons (NaN where it is not finite), as
+    :func:`_local_maps` computes it."""
+    value = (raw[y, x] - offset) / gain
+    level = _interpolated(medians, y, x, y_axis, x_axis)
+    return value - level if np.isfinite(value) else np.nan
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat):
+    """:func:`_excess_at` of the pixels of flat indices ``flat``."""
+    w = raw.shape[1]
+    out = np.empty(flat.size)
+    for i in range(flat.size):
+        out[i] = _excess_at(raw, offset, gain, medians, flat[i] // w, flat[i] % w, y_axis, x_axis)
     return out
 
 
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
+    """Fills ``score`` (Y, X): the 3 x 3 mean of the excess over the background in units of its
+    noise SD (``noise / 3`` for a 3 x 3 mean of independent pixels; fewer pixels at the edges;
+    pixels that are not finite, holes, count as 0); the background and its noise SD (photons) are
+    the tiles' levels interpolated bilinearly between their centres (see :func:`_interpolated`).
+    One pass over the rows that keeps only the last rows' excess sums and noise (no full-frame map
+    but ``score``); returns whether any excess is finite. The sums run in a fixed order, left to
+    right, then top to bottom from +0.0, so each value is the plain computation's to the bit.
+    """
+    h, w = raw.shape
+    y_low, y_high, y_weight = y_axis
+    x_low, x_high, x_weight = x_axis
+    # the interpolation along x within the rows of tiles a and b, for the rows between their centres
+    level_a, level_b, sd_a, sd_b = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
+    cleaned = np.empty(w)  # the excess of a row, non-finite as 0
+    noise = np.empty((2, w))  # the noise SD of the last two rows (row y in noise[y % 2])
+    sums = np.empty((3, w))  # 3-wide sums along x of the last three rows (row y in sums[y % 3])
+    any_finite = False
+    unit = gain == 1.0  # x / 1.0 is x: skip the division
+    a_row = b_row = -1
+    for y in range(h):
+        a, b, ay = y_low[y], y_high[y], y_weight[y]
+        if a != a_row or b != b_row:
+            a_row, b_row = a, b
+            for x in range(w):
+                c, d, ax = x_low[x], x_high[x], x_weight[x]
+                level_a[x] = (1 - ax) * medians[a, c] + ax * medians[a, d]
+                level_b[x] = (1 - ax) * medians[b, c] + ax * medians[b, d]
+                sd_a[x] = (1 - ax) * sds[a, c] + ax * sds[a, d]
+                sd_b[x] = (1 - ax) * sds[b, c] + ax * sds[b, d]
+        wa = 1 - ay
+        noise_row = noise[y % 2]
+        for x in range(w):
+            noise_row[x] = wa * sd_a[x] + ay * sd_b[x]
+        if unit:
+            for x in range(w):
+                value = raw[y, x] - offset
+                e = value - (wa * level_a[x] + ay * level_b[x]) if np.isfinite(value) else np.nan
+                cleaned[x] = e if np.isfinite(e) else 0.0
+        else:
+            for x in range(w):
+                value = (raw[y, x] - offset) / gain
+                e = value - (wa * level_a[x] + ay * level_b[x]) if np.isfinite(value) else np.nan
+                cleaned[x] = e if np.isfinite(e) else 0.0
+        if not any_finite:  # (until a finite excess turns up: the first row, as a rule)
+            for x in range(w):
+                value = (raw[y, x] - offset) / gain
+                e = value - (wa * level_a[x] + ay * level_b[x]) if np.isfinite(value) else np.nan
+                if np.isfinite(e):
+                    any_finite = True
+                    break
+        if w == 0:
+            continue
+        _row_sums(cleaned, sums[y % 3])
+        if y >= 1:  # row y - 1's score: rows y - 2 (if any), y - 1 and y
+            if y >= 2:
+                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[(y - 1) % 2], score[y - 1])
+            else:
+                _score_row(sums[0], sums[1], sums[1], 2, noise[0], score[0])
+    if h >= 1 and w >= 1:  # the last row: rows h - 2 (if any) and h - 1
+        if h >= 2:
+            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[(h - 1) % 2], score[h - 1])
+        else:
+            _score_row(sums[0], sums[0], sums[0], 1, noise[0], score[0])
+    return any_finite
+
+
 @numba.njit(nogil=True, cache=True)
-def _quarter_height_regions(excess, noise, score, components, component_areas, order, z, k, min_area, eight,
-                            claimed, stack):
+def _quarter_height_regions(raw, offset, gain, medians, sds, y_axis, x_axis, score, components, component_areas,
+                            order, z, k, min_area, eight, claimed, stack):
     """Each particle's own region: from the highest unclaimed pixel of each significant component
     of at least ``min_area`` pixels, the pixels connected to it whose excess exceeds ``peak / k``
     (and the noise SD, so that a faint region does not spread through the noise).
 
     A further maximum in a component (significant, a 3 x 3 maximum of ``score``) starts another
     particle unless its region runs into one already claimed (then it is the same blob).
-    ``order`` lists the flat indices of the components' pixels, highest excess first.
+    ``order`` lists the flat indices of the components' pixels, highest excess first. The excess
+    and the noise SD come from the raw frame and the tiles' levels (``medians``, ``sds``), as
+    :func:`_local_maps` computes them (:func:`_excess_at`, :func:`_interpolated`).
 
     Returns, per region kept (area >= ``min_area``): peak row and column, peak excess, area,
     x0, y0, x1, y1 (half-open), in an (n, 8) float64 array; ``claimed`` (Y, X) int32 holds the
     region number (from 1) of each pixel (0 for none; a dropped region's pixels are released, so
     that a particle beside a hot pixel still claims them). Each pixel starts a region at most once.
     """
-    h, w = excess.shape
+    h, w = score.shape
     n_components = component_areas.size
     found = np.zeros((4 * n_components + 8, 8))
     n_found = 0
@@ -450,7 +669,7 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
         c = components[y, x]
         if c == 0 or claimed[y, x] != 0 or not (score[y, x] > z) or component_areas[c - 1] < min_area:
             continue
-        peak = excess[y, x]
+        peak = _excess_at(raw, offset, gain, medians, y, x, y_axis, x_axis)
         if not (peak > 0):
             continue
         if done[c] > 0:  # a further particle in this component must be a local maximum
@@ -462,7 +681,7 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
                         local_max = False
             if not local_max:
                 continue
-        level = max(peak / k, noise[y, x])
+        level = max(peak / k, _interpolated(sds, y, x, y_axis, x_axis))
         label = n_found + 1
         top = 0
         stack[0] = flat
@@ -483,7 +702,9 @@ def _quarter_height_regions(excess, noise, score, components, component_areas, o
                     if not (dy or dx) or (not eight and dy and dx):
                         continue
                     yy, xx = cy + dy, cx + dx
-                    if not (0 <= yy < h and 0 <= xx < w) or not (excess[yy, xx] > level):
+                    if not (0 <= yy < h and 0 <= xx < w) or claimed[yy, xx] == label:
+                        continue
+                    if not (_excess_at(raw, offset, gain, medians, yy, xx, y_axis, x_axis) > level):
                         continue
                     other = claimed[yy, xx]
                     if other == 0:
@@ -515,28 +736,33 @@ def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
     height, width = raw.shape
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px))
-    excess, noise = _local_maps(raw, offset, gain, tile_medians, tile_sds)
-    score = _significance(excess, noise)
-    components, areas, *_ = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8)
+    y_axis, x_axis = _interpolation(height, tile_medians.shape[0]), _interpolation(width, tile_medians.shape[1])
+    # the big arrays are allocated by NumPy (huge pages where the system gives them: fewer page faults)
+    score = np.empty((height, width))
+    any_finite = _local_maps(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score)
+    components = np.zeros((height, width), np.int32)
+    areas, *_, candidates = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8,
+                                         components)
     claimed = np.zeros((height, width), np.int32)
     stack = np.empty(height * width, np.int64)
-    candidates = np.flatnonzero(components.ravel() > 0)
-    order = candidates[np.argsort(-excess.ravel()[candidates], kind="stable")]
-    found = _quarter_height_regions(excess, noise, score, components, areas, order, float(params.significance),
+    excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
+    order = candidates[np.argsort(-excess, kind="stable")]
+    found = _quarter_height_regions(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, components,
+                                    areas, order, float(params.significance),
                                     float(params.k), int(params.min_area), params.connectivity == 8, claimed, stack)
     peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
     x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
     touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
     keep = ~touches if params.exclude_edge else np.ones(len(found), bool)
     # the background at each peak, as _local_maps interpolated it: the pixel less its excess
-    roi_background = (raw[peak_y, peak_x] - offset) / gain - excess[peak_y, peak_x]
+    roi_background = (raw[peak_y, peak_x] - offset) / gain - found[:, 2]
     roi_threshold = roi_background + found[:, 2] / params.k
     rois = _grown_boxes(x0, y0, x1, y1, found[:, 3], params, width, height)
-    labels = np.where(claimed > 0, claimed, 0).astype(np.int32)
+    labels = claimed  # >= 0, int32
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN frame: NaN levels, no ROIs
         level, noise_sd = np.nanmedian(tile_medians), np.nanmedian(tile_sds)
-        peak = (np.nanmax(raw) - offset) / gain if np.isfinite(excess).any() else np.nan
+        peak = (np.nanmax(raw) - offset) / gain if any_finite else np.nan
     boxes = np.column_stack([x0, y0, x1, y1]).reshape(-1, 4)
     return FrameDetection(float(level), float(peak), float("nan"), rois[keep], found[keep, 3].astype(np.int64),
                           touches[keep], labels, (np.flatnonzero(keep) + 1).astype(np.int32), roi_background[keep],
@@ -601,7 +827,8 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
                            empty_labels, np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
     if not np.isfinite(t) or (params.absolute_threshold is None and m <= b):
         return empty
-    labels, areas, x0, y0, x1, y1 = _label_above(raw, offset, gain, t, params.connectivity == 8)
+    labels = np.zeros(raw.shape, np.int32)
+    areas, x0, y0, x1, y1, _ = _label_above(raw, offset, gain, t, params.connectivity == 8, labels)
     keep = np.flatnonzero(areas >= params.min_area)
     opened_labels = (keep + 1).astype(np.int32)
     touches = (x0[keep] == 0) | (y0[keep] == 0) | (x1[keep] == width) | (y1[keep] == height)
