@@ -192,12 +192,19 @@ OVERLAY_LAYERS = ("detection mask", "detection ROIs", "fits", "fit ROIs", TRACKS
                   "selected fit", "selected step")
 
 
+def place_layer(layer, placement: dict) -> None:
+    """Give ``layer`` the ``scale`` and ``translate`` of ``placement``, only where they differ (each
+    assignment makes napari recompute the viewer's dims, some 8 ms)."""
+    for name in ("scale", "translate"):
+        if not np.array_equal(np.asarray(getattr(layer, name), float), np.asarray(placement[name], float)):
+            setattr(layer, name, placement[name])
+
+
 def place_overlays(viewer, image_name: str | None) -> None:
     """Place the plugin's layers as the named image is (after its pixel size, hence scale, changed)."""
     for layer in viewer.layers:
         if layer.name in OVERLAY_LAYERS:
-            placement = image_placement(viewer, image_name, with_time=layer.ndim >= 3)
-            layer.scale, layer.translate = placement["scale"], placement["translate"]
+            place_layer(layer, image_placement(viewer, image_name, with_time=layer.ndim >= 3))
 
 
 def text_overlay(viewer):

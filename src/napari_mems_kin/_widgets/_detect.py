@@ -12,8 +12,8 @@ from qtpy.QtWidgets import QVBoxLayout, QWidget
 from ..detection import detect_frame
 from ..errors import InputError
 from ..parameters import Parameters
-from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames, report, succeeded,
-                      wrapping_label)
+from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames, place_layer, report,
+                      succeeded, wrapping_label)
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -136,10 +136,13 @@ class DetectWidget(QWidget):
         placement = image_placement(self.viewer, name)
         mask = found.mask.astype(np.uint8)
         existing = self.viewer.layers[MASK_LAYER] if MASK_LAYER in self.viewer.layers else None
-        if isinstance(existing, Image):
-            existing.data = mask
-            existing.scale, existing.translate = placement["scale"], placement["translate"]
+        if isinstance(existing, Image) and existing.data.shape == mask.shape:
+            existing.data[...] = mask  # in place: no new contrast range to compute, one refresh
+            place_layer(existing, placement)
+            existing.refresh()
         else:
+            if existing is not None:
+                self.viewer.layers.remove(existing)  # another frame size
             self.viewer.add_image(mask, name=MASK_LAYER, opacity=0.45, colormap=MASK_COLOURS, contrast_limits=(0, 1),
                                   interpolation2d="nearest", **placement)
 
@@ -151,13 +154,13 @@ class DetectWidget(QWidget):
         rectangles = roi_rectangles(found.rois)
         existing = self.viewer.layers[ROI_LAYER] if ROI_LAYER in self.viewer.layers else None
         if isinstance(existing, Shapes):
-            existing.data = []
-            existing.scale, existing.translate = placement["scale"], placement["translate"]
-            if rectangles:
-                existing.add_rectangles(rectangles, edge_color="yellow", face_color="transparent", edge_width=0.5)
+            place_layer(existing, placement)
+            # one assignment, one refresh (clearing and adding would draw twice); new shapes take the
+            # layer's current colours and an edge width of 1
+            existing.data = [(rectangle, "rectangle") for rectangle in rectangles]
         else:
             self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=ROI_LAYER, edge_color="yellow",
-                                   face_color="transparent", edge_width=0.5, **placement)
+                                   face_color="transparent", edge_width=1, **placement)
         if np.isfinite(found.threshold):  # the paper's one threshold
             succeeded(self.status, f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
                                    f"{found.n_rois} ROI(s)")
