@@ -18,9 +18,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pandas as pd
-from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .tracks import track_array
@@ -31,13 +31,59 @@ __all__ = ["POSE_COLUMNS", "Correction", "Registration", "correct_with_reference
 POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
                 "drift_y_nm", "drift_theta_urad", "x_se_nm", "y_se_nm", "theta_se_urad"]
 
+@numba.njit(nogil=True, cache=True)
+def _nearest(rotated: np.ndarray, target: np.ndarray, matched: np.ndarray) -> None:
+    """``matched[j]``: the row of ``rotated`` (n, 2) nearest to ``target[j]`` (n, 2), by brute force
+    (the lowest row of equally near ones); a constellation has a few tens of points at most, for
+    which this beats building a k-d tree."""
+    n = target.shape[0]
+    for j in range(n):
+        best = np.inf
+        best_i = 0
+        for i in range(rotated.shape[0]):
+            dx = rotated[i, 0] - target[j, 0]
+            dy = rotated[i, 1] - target[j, 1]
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best = d2
+                best_i = i
+        matched[j] = best_i
+
+
+@numba.njit(nogil=True, cache=True)
+def _icp(source: np.ndarray, target: np.ndarray, w: np.ndarray, theta0: float, max_iterations: int,
+         tolerance: float, matched: np.ndarray, rotated: np.ndarray) -> float:
+    """The ICP rotation (rad) of the centred ``source`` (n, 2) onto the centred ``target`` (n, 2)
+    with the target points' weights ``w`` (n,), from ``theta0``; ``matched`` (n,) int64 holds the
+    last correspondences on return, ``rotated`` (n, 2) is scratch. See :func:`rigid_icp`."""
+    n = target.shape[0]
+    theta = theta0
+    for _ in range(max_iterations):
+        c, s = np.cos(theta), np.sin(theta)
+        for i in range(n):  # source @ [[c, s], [-s, c]]
+            rotated[i, 0] = source[i, 0] * c - source[i, 1] * s
+            rotated[i, 1] = source[i, 0] * s + source[i, 1] * c
+        _nearest(rotated, target, matched)
+        cross = 0.0
+        dot = 0.0
+        for j in range(n):
+            ax, ay = rotated[matched[j], 0], rotated[matched[j], 1]
+            cross += w[j] * (ax * target[j, 1] - ay * target[j, 0])
+            dot += w[j] * ax * target[j, 0] + w[j] * ay * target[j, 1]
+        step = np.arctan2(cross, dot)
+        theta += step
+        if abs(step) < tolerance:
+            break
+    return theta
+
+
 def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_iterations: int = 50,
               tolerance: float = 1e-12, weights: np.ndarray | None = None) -> tuple[float, float]:
     """Rotation of the centred point cloud ``source`` onto the centred ``target`` by ICP.
 
-    Nearest-neighbour correspondences (target point to rotated source point), the closed-form
-    2-D rotation ``atan2(sum w a x b, sum w a . b)`` of the matched pairs, iterated until the
-    rotation changes by less than ``tolerance``.
+    Nearest-neighbour correspondences (to each target point the nearest rotated source point,
+    the first of equally near ones), the closed-form 2-D rotation ``atan2(sum w a x b, sum w a . b)``
+    of the matched pairs, iterated until the rotation changes by less than ``tolerance``.
 
     Parameters
     ----------
@@ -56,18 +102,12 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_i
     residual : float
         RMS distance between matched pairs after the rotation, nm.
     """
-    w = np.ones(len(target)) if weights is None else np.asarray(weights, np.float64)
-    theta = float(theta0)
+    source = np.ascontiguousarray(source, np.float64)
+    target = np.ascontiguousarray(target, np.float64)
+    w = np.ones(len(target)) if weights is None else np.ascontiguousarray(weights, np.float64)
     matched = np.arange(len(target))
-    for _ in range(max_iterations):
-        c, s = np.cos(theta), np.sin(theta)
-        rotated = source @ np.array([[c, s], [-s, c]])
-        matched = cKDTree(rotated).query(target)[1]
-        a, b = rotated[matched], target
-        step = np.arctan2(np.sum(w * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])), np.sum(w[:, None] * a * b))
-        theta += step
-        if abs(step) < tolerance:
-            break
+    theta = _icp(source, target, w, float(theta0), int(max_iterations), float(tolerance), matched,
+                 np.empty_like(source))
     c, s = np.cos(theta), np.sin(theta)
     residual = np.sqrt(np.mean(np.sum((source[matched] @ np.array([[c, s], [-s, c]]) - target) ** 2, axis=1)))
     return theta, float(residual)
@@ -118,22 +158,81 @@ class Registration:
     used_weights: np.ndarray
 
 
-def _fit_pose(model: np.ndarray, observed: np.ndarray, weights: np.ndarray, centre: np.ndarray,
-              theta0: float) -> tuple[float, np.ndarray, float]:
-    """The weighted rigid pose taking ``model`` points (k, 2) onto ``observed`` (k, 2): rotation
-    about ``centre`` (rad, NaN for one point), translation of ``centre`` (2,) and the RMS residual."""
-    w = weights / weights.sum()
-    mean_model = w @ model
-    mean_observed = w @ observed
-    if len(model) >= 2:
-        theta, _ = rigid_icp(model - mean_model, observed - mean_observed, theta0, weights=weights)
-        rotation = _rotation(theta)
-    else:
-        theta, rotation = np.nan, _rotation(0.0 if not np.isfinite(theta0) else theta0)
-    translation = mean_observed - rotation @ (mean_model - centre) - centre
-    fitted = (model - centre) @ rotation.T + centre + translation
-    residual = float(np.sqrt(np.mean(np.sum((fitted - observed) ** 2, axis=1))))
-    return theta, translation, residual
+@numba.njit(nogil=True, cache=True)
+def _register_frames(model: np.ndarray, positions: np.ndarray, weights: np.ndarray, usable: np.ndarray,
+                     centre: np.ndarray, theta: np.ndarray, translation: np.ndarray, residual: np.ndarray,
+                     applied: np.ndarray, max_iterations: int = 50, tolerance: float = 1e-12) -> None:
+    """Each frame's weighted rigid pose taking the ``model`` (P, 2) nm onto its ``positions``
+    (T, P, 2) nm, on the particles ``usable`` (T, P) bool with their ``weights`` (T, P).
+
+    The weighted centroids of the frame's particles and of their model positions, and the ICP
+    rotation (:func:`rigid_icp`) of the centred clouds about them, started from the last
+    rotation measured (0 at first). Fills, per frame: ``theta`` (T,) the rotation about
+    ``centre`` (2,) rad, NaN with one particle; ``translation`` (T, 2) of ``centre``, nm;
+    ``residual`` (T,) the RMS distance of the particles from the posed model, nm; ``applied``
+    (T,) the rotation the translation was computed with (the last measured one for a single
+    particle). A frame without a usable particle is NaN throughout.
+    """
+    n_frames, n_particles = usable.shape
+    source = np.empty((n_particles, 2))
+    target = np.empty((n_particles, 2))
+    w = np.empty(n_particles)
+    matched = np.empty(n_particles, np.int64)
+    rotated = np.empty((n_particles, 2))
+    previous = 0.0
+    for f in range(n_frames):
+        k = 0
+        total = 0.0
+        for p in range(n_particles):
+            if usable[f, p]:
+                source[k, 0], source[k, 1] = model[p, 0], model[p, 1]
+                target[k, 0], target[k, 1] = positions[f, p, 0], positions[f, p, 1]
+                w[k] = weights[f, p]
+                total += w[k]
+                k += 1
+        if k == 0:
+            theta[f] = applied[f] = residual[f] = np.nan
+            translation[f, 0] = translation[f, 1] = np.nan
+            continue
+        mx = my = ox = oy = 0.0  # the weighted means of the model and of the observed points
+        for i in range(k):
+            mx += w[i] / total * source[i, 0]
+            my += w[i] / total * source[i, 1]
+            ox += w[i] / total * target[i, 0]
+            oy += w[i] / total * target[i, 1]
+        if k >= 2:
+            for i in range(k):
+                source[i, 0] -= mx
+                source[i, 1] -= my
+                target[i, 0] -= ox
+                target[i, 1] -= oy
+            angle = _icp(source[:k], target[:k], w[:k], previous, max_iterations, tolerance, matched[:k],
+                         rotated[:k])
+            for i in range(k):  # back to the clouds as given
+                source[i, 0] += mx
+                source[i, 1] += my
+                target[i, 0] += ox
+                target[i, 1] += oy
+            theta[f] = angle
+        else:
+            theta[f] = np.nan
+            angle = previous
+        c, s = np.cos(angle), np.sin(angle)
+        # translation = mean_observed - R (mean_model - centre) - centre
+        dx, dy = mx - centre[0], my - centre[1]
+        tx = ox - (c * dx - s * dy) - centre[0]
+        ty = oy - (s * dx + c * dy) - centre[1]
+        translation[f, 0], translation[f, 1] = tx, ty
+        squares = 0.0
+        for i in range(k):
+            dx, dy = source[i, 0] - centre[0], source[i, 1] - centre[1]
+            ex = c * dx - s * dy + centre[0] + tx - target[i, 0]
+            ey = s * dx + c * dy + centre[1] + ty - target[i, 1]
+            squares += ex * ex + ey * ey
+        residual[f] = np.sqrt(squares / k)
+        if k >= 2:
+            previous = angle
+        applied[f] = previous  # one particle: translation under the last measured rotation
 
 
 def _rotation(theta: float) -> np.ndarray:
@@ -200,6 +299,8 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
     translation = np.full((n_frames, 2), np.nan)
     used = np.zeros(n_frames, np.int64)
     used_weights = np.zeros((n_frames, n_particles))
+    positions = np.ascontiguousarray(positions, np.float64)
+    per_frame = np.ascontiguousarray(per_frame, np.float64)
     residual = np.full(n_frames, np.nan)
     if n_particles == 0 or counts.max() == 0:
         return Registration(theta, translation, translation.copy(), np.full(2, np.nan), used, residual, 0,
@@ -212,19 +313,10 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
     for iteration in range(iterations + 1):
         known = np.isfinite(model).all(axis=1)
         centre = (w[known] @ model[known]) / w[known].sum()
-        previous = 0.0
-        for f in range(n_frames):
-            usable = present[f] & known & (per_frame[f] > 0)
-            used[f] = int(usable.sum())
-            used_weights[f] = np.where(usable, per_frame[f], 0.0)
-            if not usable.any():
-                theta[f], translation[f], residual[f], applied[f] = np.nan, np.nan, np.nan, np.nan
-                continue
-            theta[f], translation[f], residual[f] = _fit_pose(model[usable], positions[f, usable],
-                                                              per_frame[f, usable], centre, previous)
-            if np.isfinite(theta[f]):
-                previous = theta[f]
-            applied[f] = previous  # one particle: translation under the last measured rotation
+        usable = present & known & (per_frame > 0)
+        used = usable.sum(axis=1)
+        used_weights = np.where(usable, per_frame, 0.0)
+        _register_frames(model, positions, per_frame, usable, centre, theta, translation, residual, applied)
         if iteration < iterations:
             model = _model_from_poses(positions, present, theta, translation, centre,
                                       np.where(known[:, None], model, fallback))
@@ -256,7 +348,7 @@ def _pose_covariance(positions: np.ndarray, weights: np.ndarray, point: np.ndarr
     """Covariance of each frame's weighted rigid fit at ``point``: of the point's position (x, y)
     carried by the pose and of the rotation, to first order in independent position errors.
 
-    The fit (:func:`_fit_pose`) is the weighted mean ``o_bar = sum w o / W`` of the observed
+    The fit (:func:`_register_frames`) is the weighted mean ``o_bar = sum w o / W`` of the observed
     positions and the weighted ICP rotation about it; with ``a_p = o_p - o_bar``,
     ``S = sum w |a|^2`` and ``L = point - o_bar``, an error ``d o_p`` of each position moves
 
