@@ -1,0 +1,177 @@
+"""``analyze`` on the ``paper`` preset with a stage breakdown, and the kinematics alone.
+
+Run: ``.venv/bin/python benchmarks/bench_analyze.py [--positions 500] [--compare OTHER/src]``
+
+1. ``analyze(stack, pixel_size_nm=46.82)`` on the ``paper`` preset (2 frames per position,
+   388 x 882 px), numba's cache warm (a first run on a few frames), the best of ``--repeats``;
+   the time of each stage (detection, fitting and flagging inside localization; the stack's
+   SHA-256; linking and roles; registration; steps; uncertainties and summary), measured by
+   wrapping the pipeline's own functions with timers, and the peak resident memory that analyze
+   adds above the stack (``ru_maxrss`` of a fresh process that holds only the stack).
+2. :func:`~napari_mems_kin.pipeline.analyze_localizations` alone (what the live mode's
+   :meth:`~napari_mems_kin.watch.LiveAnalysis.update` recomputes once a second) on the fits of
+   the first 100, 250, 500 and all frames, and ``device_poses`` (the registration) alone.
+
+With ``--compare OTHER/src`` every measurement runs once with this checkout's code and once
+with the other's (e.g. ``main``'s ``src``), each in its own process on the same stack, and the
+two are printed side by side with their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+PIXEL_NM = 46.82
+HERE = Path(__file__).resolve().parents[1] / "src"
+
+#: (label, module, function) wrapped with a timer; nested stages are indented under theirs
+STAGES = [
+    ("localize", "pipeline", "localize"),
+    ("  detection", "localize", "detect_frame"),
+    ("  fit", "localize", "_fit_gathered"),
+    ("  flag", "localize", "_flag"),
+    ("stack SHA-256", "pipeline", "stack_sha256"),
+    ("link + roles", "pipeline", "_link_and_assign_roles"),
+    ("registration", "pipeline", "device_poses"),
+    ("steps", "pipeline", "_label_steps"),
+    ("uncertainty + summary", "pipeline", "build_summary"),
+]
+
+
+def best_seconds(function, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+@contextlib.contextmanager
+def stage_timers(totals: dict[str, float]):
+    """Wrap the functions of :data:`STAGES` where the pipeline calls them, adding their seconds to
+    ``totals``; restored on exit."""
+    import importlib
+
+    saved = []
+    for label, module_name, name in STAGES:
+        module = importlib.import_module(f"napari_mems_kin.{module_name}")
+        original = getattr(module, name)
+
+        def timed(*args, _original=original, _label=label, **kwargs):
+            start = time.perf_counter()
+            try:
+                return _original(*args, **kwargs)
+            finally:
+                totals[_label] = totals.get(_label, 0.0) + time.perf_counter() - start
+
+        saved.append((module, name, original))
+        setattr(module, name, timed)
+    try:
+        yield totals
+    finally:
+        for module, name, original in saved:
+            setattr(module, name, original)
+
+
+def measure(stack_path: str, repeats: int) -> dict:
+    """Every measurement with the code on ``sys.path``, on the stack saved at ``stack_path``."""
+    stack = np.load(stack_path)
+    from napari_mems_kin import analyze, localize
+    from napari_mems_kin.pipeline import analyze_localizations
+    from napari_mems_kin.registration import device_poses
+
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    analyze(stack[:20], pixel_size_nm=PIXEL_NM)  # numba's first use
+    seconds = best_seconds(lambda: analyze(stack, pixel_size_nm=PIXEL_NM), repeats)
+    added_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before
+    totals: dict[str, float] = {}
+    with stage_timers(totals):
+        analyze(stack, pixel_size_nm=PIXEL_NM)
+    out = {"frames": len(stack), "analyze_s": seconds, "stages_s": totals, "analyze_peak_added_mib": added_kib / 1024}
+
+    table = localize(stack, pixel_size_nm=PIXEL_NM)
+    kinematics = {}
+    for count in sorted({100, 250, 500, len(stack)} & set(range(1, len(stack) + 1))):
+        part = table[table["frame"] < count]
+        kinematics[count] = best_seconds(lambda: analyze_localizations(part, PIXEL_NM, np.arange(count)),
+                                         max(repeats, 5))
+    out["analyze_localizations_s"] = kinematics
+    linked = analyze_localizations(table, PIXEL_NM, np.arange(len(stack))).localizations
+    out["device_poses_s"] = best_seconds(lambda: device_poses(linked, np.arange(len(stack)), []), max(repeats, 5))
+    return out
+
+
+def run(src: Path, stack_path: str, repeats: int) -> dict:
+    """:func:`measure` in a fresh process with ``src`` first on the path."""
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    done = subprocess.run([sys.executable, __file__, "--measure", stack_path, "--repeats", str(repeats)], env=env,
+                          check=True, capture_output=True, text=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def report(results: dict[str, dict]) -> None:
+    names = list(results)
+    first = results[names[0]]
+    header = "".join(f"{name:>14s}" for name in names) + ("     ratio" if len(names) == 2 else "")
+
+    def row(label: str, values: list[float], unit: str = "s") -> None:
+        scale = 1e3 if unit == "ms" else 1.0
+        text = "".join(f"{v * scale:12.3f}{unit:>2s}" if np.isfinite(v) else f"{'-':>14s}" for v in values)
+        ratio = f"  {values[1] / values[0]:7.2f}x" if len(values) == 2 and values[0] > 0 else ""
+        print(f"  {label:30s}{text}{ratio}")
+
+    print(f"analyze, paper preset, {first['frames']} frames (best of the repeats)\n  {'':30s}{header}")
+    row("analyze", [r["analyze_s"] for r in results.values()])
+    print("  stages (one run):")
+    for label, *_ in STAGES:
+        row("  " + label, [r["stages_s"].get(label, np.nan) for r in results.values()])
+    row("peak RSS added by analyze (MiB)", [r["analyze_peak_added_mib"] for r in results.values()], "")
+    print(f"analyze_localizations (the live update) and device_poses alone\n  {'':30s}{header}")
+    for count in first["analyze_localizations_s"]:
+        row(f"analyze_localizations {int(count):5d} fr", [r["analyze_localizations_s"][count] for r in results.values()],
+            "ms")
+    row(f"device_poses {first['frames']} frames", [r["device_poses_s"] for r in results.values()], "ms")
+    if len(names) == 2:
+        print(f"  (ratio = {names[1]} / {names[0]})")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--positions", type=int, default=None, help="actuator positions (the preset's 500 if not given)")
+    parser.add_argument("--repeats", type=int, default=2, help="runs of analyze, the best is kept")
+    parser.add_argument("--compare", type=Path, default=None, help="another checkout's src, measured the same way")
+    parser.add_argument("--measure", help=argparse.SUPPRESS)  # the worker: a saved stack's path
+    args = parser.parse_args()
+    if args.measure:
+        print(json.dumps(measure(args.measure, args.repeats)))
+        return
+    sys.path.insert(0, str(HERE))
+    from napari_mems_kin import simulate
+
+    overrides = {} if args.positions is None else {"n_positions": args.positions}
+    stack, _ = simulate("paper", **overrides)
+    with tempfile.TemporaryDirectory() as folder:
+        stack_path = str(Path(folder) / "paper.npy")
+        np.save(stack_path, stack)
+        del stack
+        results = {}
+        if args.compare is not None:
+            results["compared"] = run(args.compare.resolve(), stack_path, args.repeats)
+        results["this"] = run(HERE, stack_path, args.repeats)
+    report(results)
+
+
+if __name__ == "__main__":
+    main()
