@@ -7,7 +7,7 @@ Run: ``.venv/bin/python benchmarks/bench_analyze.py [--positions 500] [--compare
    the time of each stage (detection, fitting and flagging inside localization; the stack's
    SHA-256; linking and roles; registration; steps; uncertainties and summary), measured by
    wrapping the pipeline's own functions with timers, and the peak resident memory that analyze
-   adds above the stack (``ru_maxrss`` of a fresh process that holds only the stack).
+   adds above the stack (Linux's ``VmHWM``, reset after the warm-up, less ``VmRSS`` then).
 2. :func:`~napari_mems_kin.pipeline.analyze_localizations` alone (what the live mode's
    :meth:`~napari_mems_kin.watch.LiveAnalysis.update` recomputes once a second) on the fits of
    the first 100, 250, 500 and all frames, and ``device_poses`` (the registration) alone.
@@ -47,6 +47,30 @@ STAGES = [
     ("steps", "pipeline", "_label_steps"),
     ("uncertainty + summary", "pipeline", "build_summary"),
 ]
+
+
+def _status_kib(field: str) -> int:
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith(field + ":"))
+
+
+def reset_peak_rss() -> int:
+    """Reset the peak resident memory to the current one (Linux: ``clear_refs`` 5); returns the
+    current resident memory, KiB (``ru_maxrss`` when the peak cannot be reset)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as clear:
+            clear.write("5")
+        return _status_kib("VmRSS")
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
+def peak_rss_kib() -> int:
+    """The peak resident memory since :func:`reset_peak_rss`, KiB."""
+    try:
+        return _status_kib("VmHWM")
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
 
 def best_seconds(function, repeats: int) -> float:
@@ -92,10 +116,10 @@ def measure(stack_path: str, repeats: int) -> dict:
     from napari_mems_kin.pipeline import analyze_localizations
     from napari_mems_kin.registration import device_poses
 
-    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    analyze(stack[:20], pixel_size_nm=PIXEL_NM)  # numba's first use
+    analyze(stack[:20], pixel_size_nm=PIXEL_NM)  # numba's first use (a compilation's memory is not counted)
+    rss_before = reset_peak_rss()
     seconds = best_seconds(lambda: analyze(stack, pixel_size_nm=PIXEL_NM), repeats)
-    added_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before
+    added_kib = peak_rss_kib() - rss_before
     totals: dict[str, float] = {}
     with stage_timers(totals):
         analyze(stack, pixel_size_nm=PIXEL_NM)

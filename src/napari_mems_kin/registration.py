@@ -31,6 +31,7 @@ __all__ = ["POSE_COLUMNS", "Correction", "Registration", "correct_with_reference
 POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
                 "drift_y_nm", "drift_theta_urad", "x_se_nm", "y_se_nm", "theta_se_urad"]
 
+
 @numba.njit(nogil=True, cache=True)
 def _nearest(rotated: np.ndarray, target: np.ndarray, matched: np.ndarray) -> None:
     """``matched[j]``: the row of ``rotated`` (n, 2) nearest to ``target[j]`` (n, 2), by brute force

@@ -19,6 +19,45 @@ def test_icp_recovers_a_rotation_with_shuffled_points():
     assert theta == pytest.approx(angle, abs=1e-12) and residual < 1e-9
 
 
+def _reference_icp(source, target, theta0, weights, max_iterations=50, tolerance=1e-12):
+    """The ICP as it was written with a k-d tree, numpy step by step: the kernel's reference."""
+    from scipy.spatial import cKDTree
+
+    theta = theta0
+    for _ in range(max_iterations):
+        c, s = np.cos(theta), np.sin(theta)
+        rotated = source @ np.array([[c, s], [-s, c]])
+        matched = cKDTree(rotated).query(target)[1]
+        a, b = rotated[matched], target
+        step = np.arctan2(np.sum(weights * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])), np.sum(weights[:, None] * a * b))
+        theta += step
+        if abs(step) < tolerance:
+            break
+    return theta, matched
+
+
+def test_icp_kernel_matches_the_k_d_tree_reference():
+    """Brute-force nearest neighbours give the k-d tree's correspondences and the closed form the
+    same rotation, to rounding, on noisy, shuffled, partly mismatched clouds of 2 to 40 points."""
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 6, 10, 40):
+        for _ in range(20):
+            source = rng.normal(size=(n, 2)) * 3000
+            source -= source.mean(axis=0)
+            angle = rng.normal() * 0.05
+            c, s = np.cos(angle), np.sin(angle)
+            target = (source @ np.array([[c, s], [-s, c]]) + rng.normal(size=(n, 2)) * 200)[rng.permutation(n)]
+            target -= target.mean(axis=0)
+            weights = rng.uniform(0.5, 2.0, n)
+            theta0 = rng.normal() * 0.01
+            expected, matched = _reference_icp(source, target, theta0, weights)
+            theta, residual = rigid_icp(source, target, theta0, weights=weights)
+            assert theta == pytest.approx(expected, rel=1e-12, abs=1e-15)
+            rotated = source @ np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
+            assert residual == pytest.approx(np.sqrt(np.mean(np.sum((rotated[matched] - target) ** 2, axis=1))),
+                                             rel=1e-12)
+
+
 # --- the poses' standard errors against the scatter they predict ------------------------------
 
 #: frames of a fixed true pose in each Monte Carlo: the SD over them is known to ~1.6 %
