@@ -164,8 +164,8 @@ def report(results: dict[str, dict]) -> None:
     row("peak RSS added by analyze (MiB)", [r["analyze_peak_added_mib"] for r in results.values()], "")
     print(f"analyze_localizations (the live update) and device_poses alone\n  {'':30s}{header}")
     for count in first["analyze_localizations_s"]:
-        row(f"analyze_localizations {int(count):5d} fr", [r["analyze_localizations_s"][count] for r in results.values()],
-            "ms")
+        seconds = [r["analyze_localizations_s"][count] for r in results.values()]
+        row(f"analyze_localizations {int(count):5d} fr", seconds, "ms")
     row(f"device_poses {first['frames']} frames", [r["device_poses_s"] for r in results.values()], "ms")
     if len(names) == 2:
         print(f"  (ratio = {names[1]} / {names[0]})")
@@ -173,7 +173,7 @@ def report(results: dict[str, dict]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--positions", type=int, default=None, help="actuator positions (the preset's 500 if not given)")
+    parser.add_argument("--positions", type=int, default=None, help="actuator positions (the preset's 500)")
     parser.add_argument("--repeats", type=int, default=2, help="runs of analyze, the best is kept")
     parser.add_argument("--compare", type=Path, default=None, help="another checkout's src, measured the same way")
     parser.add_argument("--measure", help=argparse.SUPPRESS)  # the worker: a saved stack's path

@@ -34,7 +34,7 @@ POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_
 
 @numba.njit(nogil=True, cache=True)
 def _nearest(rotated: np.ndarray, target: np.ndarray, matched: np.ndarray) -> None:
-    """``matched[j]``: the row of ``rotated`` (n, 2) nearest to ``target[j]`` (n, 2), by brute force
+    """``matched[j]``: the row of ``rotated`` (m, 2) nearest to ``target[j]`` (n, 2), by brute force
     (the lowest row of equally near ones); a constellation has a few tens of points at most, for
     which this beats building a k-d tree."""
     n = target.shape[0]
@@ -54,14 +54,15 @@ def _nearest(rotated: np.ndarray, target: np.ndarray, matched: np.ndarray) -> No
 @numba.njit(nogil=True, cache=True)
 def _icp(source: np.ndarray, target: np.ndarray, w: np.ndarray, theta0: float, max_iterations: int,
          tolerance: float, matched: np.ndarray, rotated: np.ndarray) -> float:
-    """The ICP rotation (rad) of the centred ``source`` (n, 2) onto the centred ``target`` (n, 2)
+    """The ICP rotation (rad) of the centred ``source`` (m, 2) onto the centred ``target`` (n, 2)
     with the target points' weights ``w`` (n,), from ``theta0``; ``matched`` (n,) int64 holds the
-    last correspondences on return, ``rotated`` (n, 2) is scratch. See :func:`rigid_icp`."""
+    last correspondences (rows of ``source``) on return, ``rotated`` (m, 2) is scratch. See
+    :func:`rigid_icp`."""
     n = target.shape[0]
     theta = theta0
     for _ in range(max_iterations):
         c, s = np.cos(theta), np.sin(theta)
-        for i in range(n):  # source @ [[c, s], [-s, c]]
+        for i in range(source.shape[0]):  # source @ [[c, s], [-s, c]]
             rotated[i, 0] = source[i, 0] * c - source[i, 1] * s
             rotated[i, 1] = source[i, 0] * s + source[i, 1] * c
         _nearest(rotated, target, matched)

@@ -56,6 +56,12 @@ def test_icp_kernel_matches_the_k_d_tree_reference():
             rotated = source @ np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
             assert residual == pytest.approx(np.sqrt(np.mean(np.sum((rotated[matched] - target) ** 2, axis=1))),
                                              rel=1e-12)
+    # a source with more points than the target (a particle the frame lacks): each target point's nearest
+    source = rng.normal(size=(8, 2)) * 3000
+    target = source[[5, 1, 6]] @ np.array([[np.cos(0.01), np.sin(0.01)], [-np.sin(0.01), np.cos(0.01)]])
+    weights = np.ones(3)
+    expected = _reference_icp(source, target, 0.0, weights)[0]
+    assert rigid_icp(source, target, weights=weights)[0] == pytest.approx(expected, rel=1e-12, abs=1e-15)
 
 
 # --- the poses' standard errors against the scatter they predict ------------------------------
