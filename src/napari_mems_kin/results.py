@@ -139,7 +139,7 @@ def stack_sha256(stack: np.ndarray) -> str:
     digest = hashlib.sha256()
     for index in range(stack.shape[0] if stack.ndim > 2 else 1):
         frame = np.ascontiguousarray(np.asarray(stack[index] if stack.ndim > 2 else stack))
-        digest.update(frame.tobytes())
+        digest.update(memoryview(frame).cast("B"))  # the same bytes as tobytes(), without the copy
     return digest.hexdigest()
 
 
