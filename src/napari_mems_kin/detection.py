@@ -30,7 +30,7 @@ from .errors import InputError
 from .parameters import Parameters
 from .seed import median_in_place
 
-__all__ = ["FrameDetection", "detect_frame", "frame_levels", "native_frame", "threshold"]
+__all__ = ["FrameDetection", "Workspace", "detect_frame", "frame_levels", "native_frame", "threshold"]
 
 DEFAULTS = Parameters()
 
@@ -157,6 +157,16 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
     order (``np.flatnonzero(labels)``).
     """
     h, w = raw.shape
+    return _label_spans(raw, offset, gain, threshold, eight, labels, np.zeros(h, np.int64),
+                        np.full(h, w - 1, np.int64))
+
+
+@numba.njit(nogil=True, cache=True)
+def _label_spans(raw, offset, gain, threshold, eight, labels, span_first, span_last):
+    """:func:`_label_above`, told that each row ``y``'s pixels above the threshold lie in
+    ``span_first[y] .. span_last[y]`` (none if ``span_last[y] < span_first[y]``): only those are
+    visited, the same pixels in the same order, so the same components, numbers and lists."""
+    h, w = raw.shape
     parent = np.empty(h * w // 2 + 2, np.int32)
     parent[0] = 0
     n = 0
@@ -165,7 +175,7 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
     last = np.full(h, -1, np.int64)
     n_above = 0
     for y in range(h):
-        for x in range(w):
+        for x in range(max(span_first[y], 0), min(span_last[y], w - 1) + 1):
             value = raw[y, x] - offset if unit else (raw[y, x] - offset) / gain
             if not (value > threshold):
                 continue
@@ -575,6 +585,31 @@ def _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat):
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
+    """:func:`_local_maps_spans` without the spans."""
+    h = raw.shape[0]
+    return _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, np.inf, np.empty(h, np.int64),
+                             np.empty(h, np.int64))
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _span(row, z, first, last, y):
+    """The first and last index of ``row`` above ``z`` into ``first[y]``, ``last[y]`` (w, -1 for none)."""
+    w = row.size
+    lo, hi = w, -1
+    for x in range(w):
+        if row[x] > z:
+            lo = x
+            break
+    if lo < w:
+        for x in range(w - 1, lo - 1, -1):
+            if row[x] > z:
+                hi = x
+                break
+    first[y], last[y] = lo, hi
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last):
     """Fills ``score`` (Y, X): the 3 x 3 mean of the excess over the background in units of its
     noise SD (``noise / 3`` for a 3 x 3 mean of independent pixels; fewer pixels at the edges;
     pixels that are not finite, holes, count as 0); the background and its noise SD (photons) are
@@ -582,6 +617,8 @@ def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
     One pass over the rows that keeps only the last rows' excess sums and noise (no full-frame map
     but ``score``); returns whether any excess is finite. The sums run in a fixed order, left to
     right, then top to bottom from +0.0, so each value is the plain computation's to the bit.
+    Each row's first and last pixel of score above ``z`` go into ``first`` and ``last`` (h,)
+    (w and -1 for none: :func:`_label_spans`' spans).
     """
     h, w = raw.shape
     y_low, y_high, y_weight = y_axis
@@ -626,6 +663,7 @@ def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
                     any_finite = True
                     break
         if w == 0:
+            first[y], last[y] = 0, -1
             continue
         _row_sums(cleaned, sums[y % 3])
         if y >= 1:  # row y - 1's score: rows y - 2 (if any), y - 1 and y
@@ -633,11 +671,13 @@ def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
                 _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[(y - 1) % 2], score[y - 1])
             else:
                 _score_row(sums[0], sums[1], sums[1], 2, noise[0], score[0])
+            _span(score[y - 1], z, first, last, y - 1)
     if h >= 1 and w >= 1:  # the last row: rows h - 2 (if any) and h - 1
         if h >= 2:
             _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[(h - 1) % 2], score[h - 1])
         else:
             _score_row(sums[0], sums[0], sums[0], 1, noise[0], score[0])
+        _span(score[h - 1], z, first, last, h - 1)
     return any_finite
 
 
@@ -731,25 +771,68 @@ def _quarter_height_regions(raw, offset, gain, medians, sds, y_axis, x_axis, sco
     return found[:n_found]
 
 
-def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
+class Workspace:
+    """The full-frame scratch arrays of :func:`detect_frame`'s local threshold, kept from frame to
+    frame of one shape (a 2048 x 2048 frame's cost 80 MB of fresh pages each time, faulted in at
+    several ms). One per thread. The maps that must start at zero are cleared where the last frame
+    wrote them (its candidates, its regions' boxes) when the next frame takes them, so that the
+    last frame's ``labels`` stay valid until then.
+    """
+
+    def __init__(self) -> None:
+        self.shape = None
+
+    def take(self, shape: tuple[int, int]):
+        """score, components (zeros), claimed (zeros), stack for a frame of ``shape``."""
+        if self.shape != shape:
+            height, width = shape
+            # allocated by NumPy (huge pages where the system gives them: fewer page faults)
+            self.score = np.empty((height, width))
+            self.components = np.zeros((height, width), np.int32)
+            self.claimed = np.zeros((height, width), np.int32)
+            self.stack = np.empty(height * width, np.int64)
+            self.shape = shape
+        else:
+            _clear_used(self.components, self.candidates, self.claimed, self.boxes)
+        self.candidates = np.zeros(0, np.int64)
+        self.boxes = np.zeros((0, 8))
+        return self.score, self.components, self.claimed, self.stack
+
+
+@numba.njit(nogil=True, cache=True)
+def _clear_used(components, candidates, claimed, found):
+    """Zero ``components`` at the flat indices ``candidates`` and ``claimed`` in the boxes of
+    ``found`` (:func:`_quarter_height_regions`' rows): all that a frame set in them."""
+    w = components.shape[1]
+    for i in range(candidates.size):
+        components[candidates[i] // w, candidates[i] % w] = 0
+    for r in range(found.shape[0]):
+        for y in range(int(found[r, 5]), int(found[r, 7])):
+            for x in range(int(found[r, 4]), int(found[r, 6])):
+                claimed[y, x] = 0
+
+
+def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace | None = None) -> FrameDetection:
     """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
     height, width = raw.shape
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px))
     y_axis, x_axis = _interpolation(height, tile_medians.shape[0]), _interpolation(width, tile_medians.shape[1])
-    # the big arrays are allocated by NumPy (huge pages where the system gives them: fewer page faults)
-    score = np.empty((height, width))
-    any_finite = _local_maps(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score)
-    components = np.zeros((height, width), np.int32)
-    areas, *_, candidates = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8,
-                                         components)
-    claimed = np.zeros((height, width), np.int32)
-    stack = np.empty(height * width, np.int64)
+    if workspace is None:
+        workspace = Workspace()
+    score, components, claimed, stack = workspace.take((height, width))
+    z = float(params.significance)
+    first, last = np.empty(height, np.int64), np.empty(height, np.int64)
+    any_finite = _local_maps_spans(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, z, first, last)
+    # only the rows' spans above z are labelled (a few pixels around each particle), not the frame
+    areas, *_, candidates = _label_spans(score, 0.0, 1.0, z, params.connectivity == 8, components, first, last)
+    workspace.candidates = candidates
     excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
     order = candidates[np.argsort(-excess, kind="stable")]
     found = _quarter_height_regions(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, components,
                                     areas, order, float(params.significance),
                                     float(params.k), int(params.min_area), params.connectivity == 8, claimed, stack)
+    workspace.boxes = found
     peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
     x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
     touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
@@ -782,7 +865,7 @@ def _grown_boxes(x0, y0, x1, y1, areas, params: Parameters, width: int, height: 
                             np.minimum(y1 + g, height)]).astype(np.int64).reshape(-1, 4)
 
 
-def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetection:
+def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS, workspace: Workspace | None = None) -> FrameDetection:
     """Step 1 on one frame.
 
     Parameters
@@ -808,12 +891,16 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
     ``b + (peak - b) / k``, with ``b`` the local background. ``"global"`` (or an absolute
     threshold) is the paper's: one ``t = b + (m - b) / k`` for the whole frame. The boxes grow by
     ``margin_px``, or by a margin scaled to the PSF when it is None.
+
+    A :class:`Workspace` (one per thread) keeps the local threshold's full-frame scratch arrays
+    from one call to the next; the ``labels`` of a detection made with it are valid only until
+    the workspace's next frame.
     """
     raw = native_frame(frame)
     if raw.ndim != 2:
         raise InputError(f"detect_frame takes one frame (Y, X); this array has shape {raw.shape}")
     if params.threshold == "local" and params.absolute_threshold is None:
-        return _local_detection(raw, params)
+        return _local_detection(raw, params, workspace)
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     b, m, t = _raw_levels(raw, offset, gain, params)
     if params.hot_pixel_factor is not None and np.isfinite(m) and m > b:

@@ -7,9 +7,13 @@ batches of many frames (Step 3). Fits that go wrong are kept and flagged, never 
 
 from __future__ import annotations
 
+import itertools
 import math
 import mmap
+import threading
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -17,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from . import interrupt
-from .detection import detect_frame, native_frame
+from .detection import Workspace, detect_frame, native_frame
 from .errors import InputError
 from .parameters import LOCALIZE_GROUPS, Parameters
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
@@ -168,12 +172,28 @@ class _Batch:
         return cls([], [], [])
 
 
-def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, settings: Parameters, saturation: float) -> None:
+def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, settings: Parameters, saturation: float,
+            workspace: Workspace | None = None) -> None:
+    _add(batch, _cut(frame_index, raw, settings, saturation, workspace))
+
+
+def _add(batch: _Batch, cut) -> None:
+    if cut is not None:
+        pixels, initial, rows = cut
+        batch.pixels.append(pixels)
+        batch.initial.append(initial)
+        batch.rows.append(rows)
+
+
+def _cut(frame_index: int, raw: np.ndarray, settings: Parameters, saturation: float,
+         workspace: Workspace | None = None):
+    """Steps 1 and 2 on one frame: its ROIs' pixels, seeds and rows (see :class:`_Batch`), or
+    None without a ROI. Runs in any thread (the kernels release the GIL)."""
     raw = native_frame(raw)
-    found = detect_frame(raw, settings)
+    found = detect_frame(raw, settings, workspace)
     n = found.n_rois
     if not n:
-        return
+        return None
     rois = found.rois
     sizes = (rois[:, 2] - rois[:, 0]) * (rois[:, 3] - rois[:, 1])
     pixel_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
@@ -197,9 +217,7 @@ def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, settings: Paramete
     rows[:, 10] = found.roi_threshold
     rows[:, 11] = found.boxes[:, 2] - found.boxes[:, 0]  # the component's box, before the margin
     rows[:, 12] = found.boxes[:, 3] - found.boxes[:, 1]
-    batch.pixels.append(pixels)
-    batch.initial.append(initial)
-    batch.rows.append(rows)
+    return pixels, initial, rows
 
 
 def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
@@ -315,9 +333,8 @@ def iter_batches(frames: np.ndarray, indices: range, settings: Parameters,
     """
     saturation = _saturation_level(frames.dtype, settings.saturation_adu)
     batch = _Batch.empty()
-    for count, index in enumerate(indices, start=1):
-        with interrupt.deferred():  # a Ctrl-C is taken between frames, never inside a kernel
-            _gather(batch, index, frames[index], settings, saturation)
+    for count, cut in enumerate(_cuts(frames, indices, settings, saturation), start=1):
+        _add(batch, cut)
         if count % settings.batch_frames == 0 or count == len(indices):
             _release_mapped_pages(frames)
             if batch.rows:
@@ -327,6 +344,51 @@ def iter_batches(frames: np.ndarray, indices: range, settings: Parameters,
             batch = _Batch.empty()
             if progress is not None:
                 progress(count, len(indices))
+
+
+def _cuts(frames: np.ndarray, indices: range, settings: Parameters, saturation: float) -> Iterator:
+    """:func:`_cut` of ``frames[indices]``, in their order.
+
+    Frames are detected in a pool of ``numba.get_num_threads()`` threads (the kernels release the
+    GIL), each with its own :class:`~napari_mems_kin.detection.Workspace`, a few frames ahead of
+    the one handed on; with one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread.
+    Lazy frames (dask) are read here, memory-mapped ones in the threads (page faults in the kernels).
+    """
+    n_threads = min(numba.get_num_threads(), len(indices))
+    if n_threads <= 1:
+        workspace = Workspace()
+        for index in indices:
+            with interrupt.deferred():  # a Ctrl-C is taken between frames, never inside a kernel
+                cut = _cut(index, frames[index], settings, saturation, workspace)
+            yield cut
+        return
+    local = threading.local()
+
+    def work(index, raw):
+        workspace = getattr(local, "workspace", None)
+        if workspace is None:
+            workspace = local.workspace = Workspace()
+        return _cut(index, raw, settings, saturation, workspace)
+
+    def frame(index):
+        raw = frames[index]
+        return raw if isinstance(raw, np.ndarray) else np.asarray(raw)
+
+    ahead = 2 * n_threads  # frames in flight: a thread never waits for the next
+    pool = ThreadPoolExecutor(n_threads, thread_name_prefix="localize")
+    try:
+        pending = deque()
+        queued = iter(indices)
+        for index in itertools.islice(queued, ahead):
+            pending.append(pool.submit(work, index, frame(index)))
+        while pending:
+            with interrupt.deferred():  # a Ctrl-C is taken between frames
+                cut = pending.popleft().result()
+                for index in itertools.islice(queued, 1):
+                    pending.append(pool.submit(work, index, frame(index)))
+            yield cut
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _release_mapped_pages(frames: np.ndarray) -> None:
