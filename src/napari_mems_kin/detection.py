@@ -425,10 +425,13 @@ def _clipped_median_sd(values, n, deviations, ups, downs):
     takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` (float64), ``ups`` and
     ``downs`` (int64) are scratch space of at least ``n`` values each.
 
-    The SD sums the clipped values in the order in which :func:`median_in_place` leaves them
-    (:func:`_median_in_place` leaves the same).
+    The median is :func:`_median_of`'s (:func:`median_in_place`'s, by counting ranks: on the many
+    ties of integer counts a few passes, ~10x faster than the selection that moves the values),
+    and the SD sums the clipped values in the order it leaves them (as a rule, as sampled). The
+    medians are :func:`median_in_place`'s to the bit; the SD, a sum in another order than the
+    quickselect's, may differ from it in the last bits. ``ups`` and ``downs`` are not used.
     """
-    median = _median_in_place(values[:n], ups, downs)
+    median = _median_of(values[:n])
     for i in range(n):
         deviations[i] = abs(values[i] - median)
     window = 3 * 1.4826 * _median_of(deviations[:n])
