@@ -590,24 +590,31 @@ def _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat):
 def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
     """:func:`_local_maps_spans` without the spans."""
     h = raw.shape[0]
-    return _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, np.inf, np.empty(h, np.int64),
-                             np.empty(h, np.int64))
+    return _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, -np.inf,
+                             np.empty(h, np.int64), np.empty(h, np.int64))
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _span(row, z, first, last, y):
-    """The first and last index of ``row`` above ``z`` into ``first[y]``, ``last[y]`` (w, -1 for none)."""
+def _span(row, z, first, last, y, score):
+    """The first and last index of ``row`` above ``z`` into ``first[y]``, ``last[y]`` (w, -1 for
+    none), and that span of ``row`` into ``score[y]``."""
     w = row.size
+    above = 0
+    for x in range(w):  # a count that vectorizes: most rows have no pixel above z
+        above += row[x] > z
     lo, hi = w, -1
-    for x in range(w):
-        if row[x] > z:
-            lo = x
-            break
-    if lo < w:
+    if above:
+        for x in range(w):
+            if row[x] > z:
+                lo = x
+                break
         for x in range(w - 1, lo - 1, -1):
             if row[x] > z:
                 hi = x
                 break
+        out = score[y]
+        for x in range(lo, hi + 1):
+            out[x] = row[x]
     first[y], last[y] = lo, hi
 
 
@@ -621,7 +628,9 @@ def _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z,
     but ``score``); returns whether any excess is finite. The sums run in a fixed order, left to
     right, then top to bottom from +0.0, so each value is the plain computation's to the bit.
     Each row's first and last pixel of score above ``z`` go into ``first`` and ``last`` (h,)
-    (w and -1 for none: :func:`_label_spans`' spans).
+    (w and -1 for none: :func:`_label_spans`' spans), and only those spans into ``score`` (the
+    rest left as it was: zeros, for a workspace's; ``z = -inf`` fills it whole). The regions need
+    no more: a pixel they start from is above ``z`` and they compare it only with higher ones.
     """
     h, w = raw.shape
     y_low, y_high, y_weight = y_axis
@@ -631,6 +640,7 @@ def _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z,
     cleaned = np.empty(w)  # the excess of a row, non-finite as 0
     noise = np.empty((2, w))  # the noise SD of the last two rows (row y in noise[y % 2])
     sums = np.empty((3, w))  # 3-wide sums along x of the last three rows (row y in sums[y % 3])
+    row = np.empty(w)  # a row of score, before its span is kept
     any_finite = False
     unit = gain == 1.0  # x / 1.0 is x: skip the division
     a_row = b_row = -1
@@ -671,16 +681,16 @@ def _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z,
         _row_sums(cleaned, sums[y % 3])
         if y >= 1:  # row y - 1's score: rows y - 2 (if any), y - 1 and y
             if y >= 2:
-                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[(y - 1) % 2], score[y - 1])
+                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[(y - 1) % 2], row)
             else:
-                _score_row(sums[0], sums[1], sums[1], 2, noise[0], score[0])
-            _span(score[y - 1], z, first, last, y - 1)
+                _score_row(sums[0], sums[1], sums[1], 2, noise[0], row)
+            _span(row, z, first, last, y - 1, score)
     if h >= 1 and w >= 1:  # the last row: rows h - 2 (if any) and h - 1
         if h >= 2:
-            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[(h - 1) % 2], score[h - 1])
+            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[(h - 1) % 2], row)
         else:
-            _score_row(sums[0], sums[0], sums[0], 1, noise[0], score[0])
-        _span(score[h - 1], z, first, last, h - 1)
+            _score_row(sums[0], sums[0], sums[0], 1, noise[0], row)
+        _span(row, z, first, last, h - 1, score)
     return any_finite
 
 
@@ -784,29 +794,38 @@ class Workspace:
 
     def __init__(self) -> None:
         self.shape = None
+        self.done = False
 
     def take(self, shape: tuple[int, int]):
-        """score, components (zeros), claimed (zeros), stack for a frame of ``shape``."""
-        if self.shape != shape:
+        """score (zeros), components (zeros), claimed (zeros), stack, and the rows' spans (first,
+        last) for a frame of ``shape``."""
+        if self.shape != shape or not self.done:  # (a frame left unfinished: fresh arrays)
             height, width = shape
             # allocated by NumPy (huge pages where the system gives them: fewer page faults)
-            self.score = np.empty((height, width))
+            self.score = np.zeros((height, width))  # only the spans above z are written
             self.components = np.zeros((height, width), np.int32)
             self.claimed = np.zeros((height, width), np.int32)
             self.stack = np.empty(height * width, np.int64)
             self.shape = shape
         else:
-            _clear_used(self.components, self.candidates, self.claimed, self.boxes)
+            _clear_used(self.components, self.candidates, self.claimed, self.boxes, self.score, self.first,
+                        self.last)
         self.candidates = np.zeros(0, np.int64)
         self.boxes = np.zeros((0, 8))
-        return self.score, self.components, self.claimed, self.stack
+        self.first, self.last = np.full(shape[0], shape[1], np.int64), np.full(shape[0], -1, np.int64)
+        self.done = False  # until the frame's detection has noted all it wrote
+        return self.score, self.components, self.claimed, self.stack, self.first, self.last
 
 
 @numba.njit(nogil=True, cache=True)
-def _clear_used(components, candidates, claimed, found):
-    """Zero ``components`` at the flat indices ``candidates`` and ``claimed`` in the boxes of
-    ``found`` (:func:`_quarter_height_regions`' rows): all that a frame set in them."""
+def _clear_used(components, candidates, claimed, found, score, first, last):
+    """Zero ``components`` at the flat indices ``candidates``, ``claimed`` in the boxes of
+    ``found`` (:func:`_quarter_height_regions`' rows) and ``score`` in the rows' spans
+    ``first[y] .. last[y]``: all that a frame set in them."""
     w = components.shape[1]
+    for y in range(first.size):
+        for x in range(first[y], last[y] + 1):
+            score[y, x] = 0.0
     for i in range(candidates.size):
         components[candidates[i] // w, candidates[i] % w] = 0
     for r in range(found.shape[0]):
@@ -823,9 +842,8 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
     y_axis, x_axis = _interpolation(height, tile_medians.shape[0]), _interpolation(width, tile_medians.shape[1])
     if workspace is None:
         workspace = Workspace()
-    score, components, claimed, stack = workspace.take((height, width))
+    score, components, claimed, stack, first, last = workspace.take((height, width))
     z = float(params.significance)
-    first, last = np.empty(height, np.int64), np.empty(height, np.int64)
     any_finite = _local_maps_spans(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, z, first, last)
     # only the rows' spans above z are labelled (a few pixels around each particle), not the frame
     areas, *_, candidates = _label_spans(score, 0.0, 1.0, z, params.connectivity == 8, components, first, last)
@@ -836,6 +854,7 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
                                     areas, order, float(params.significance),
                                     float(params.k), int(params.min_area), params.connectivity == 8, claimed, stack)
     workspace.boxes = found
+    workspace.done = True
     peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
     x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
     touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
