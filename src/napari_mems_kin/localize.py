@@ -1,8 +1,9 @@
 """Steps 1–3 on every frame of a stack: the localization table.
 
 Frames are read one at a time (from a memory map where the file allows), converted to float64
-photons (``(ADU - offset) / gain``), detected (Step 1), seeded by eq. (4) (Step 2) and fitted in
-batches of many frames (Step 3). Fits that go wrong are kept and flagged, never dropped.
+photons (``(ADU - offset) / gain``), detected (Step 1) and seeded by eq. (4) (Step 2) in a pool of
+``numba.get_num_threads()`` threads, frame by frame in order, and fitted in batches of many frames
+(Step 3). Fits that go wrong are kept and flagged, never dropped.
 """
 
 from __future__ import annotations
@@ -329,7 +330,8 @@ def iter_batches(frames: np.ndarray, indices: range, settings: Parameters,
     """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames.
 
     ``frames`` is (T, Y, X) as :func:`as_frames` gives it; the ``_nm`` columns are NaN when
-    ``settings.pixel_size_nm`` is None.
+    ``settings.pixel_size_nm`` is None. Frames are detected a few ahead in threads (see
+    :func:`_cuts`); the tables are those of a frame-by-frame loop.
     """
     saturation = _saturation_level(frames.dtype, settings.saturation_adu)
     batch = _Batch.empty()
