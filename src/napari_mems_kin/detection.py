@@ -30,7 +30,7 @@ from .errors import InputError
 from .parameters import Parameters
 from .seed import median_in_place
 
-__all__ = ["FrameDetection", "detect_frame", "frame_levels", "native_frame", "threshold"]
+__all__ = ["FrameDetection", "Workspace", "detect_frame", "frame_levels", "native_frame", "threshold"]
 
 DEFAULTS = Parameters()
 
@@ -157,6 +157,16 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
     order (``np.flatnonzero(labels)``).
     """
     h, w = raw.shape
+    return _label_spans(raw, offset, gain, threshold, eight, labels, np.zeros(h, np.int64),
+                        np.full(h, w - 1, np.int64))
+
+
+@numba.njit(nogil=True, cache=True)
+def _label_spans(raw, offset, gain, threshold, eight, labels, span_first, span_last):
+    """:func:`_label_above`, told that each row ``y``'s pixels above the threshold lie in
+    ``span_first[y] .. span_last[y]`` (none if ``span_last[y] < span_first[y]``): only those are
+    visited, the same pixels in the same order, so the same components, numbers and lists."""
+    h, w = raw.shape
     parent = np.empty(h * w // 2 + 2, np.int32)
     parent[0] = 0
     n = 0
@@ -165,7 +175,7 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
     last = np.full(h, -1, np.int64)
     n_above = 0
     for y in range(h):
-        for x in range(w):
+        for x in range(max(span_first[y], 0), min(span_last[y], w - 1) + 1):
             value = raw[y, x] - offset if unit else (raw[y, x] - offset) / gain
             if not (value > threshold):
                 continue
@@ -415,10 +425,13 @@ def _clipped_median_sd(values, n, deviations, ups, downs):
     takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` (float64), ``ups`` and
     ``downs`` (int64) are scratch space of at least ``n`` values each.
 
-    The SD sums the clipped values in the order in which :func:`median_in_place` leaves them
-    (:func:`_median_in_place` leaves the same).
+    The median is :func:`_median_of`'s (:func:`median_in_place`'s, by counting ranks: on the many
+    ties of integer counts a few passes, ~10x faster than the selection that moves the values),
+    and the SD sums the clipped values in the order it leaves them (as a rule, as sampled). The
+    medians are :func:`median_in_place`'s to the bit; the SD, a sum in another order than the
+    quickselect's, may differ from it in the last bits. ``ups`` and ``downs`` are not used.
     """
-    median = _median_in_place(values[:n], ups, downs)
+    median = _median_of(values[:n])
     for i in range(n):
         deviations[i] = abs(values[i] - median)
     window = 3 * 1.4826 * _median_of(deviations[:n])
@@ -575,6 +588,38 @@ def _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat):
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
+    """:func:`_local_maps_spans` without the spans."""
+    h = raw.shape[0]
+    return _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, -np.inf,
+                             np.empty(h, np.int64), np.empty(h, np.int64))
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _span(row, z, first, last, y, score):
+    """The first and last index of ``row`` above ``z`` into ``first[y]``, ``last[y]`` (w, -1 for
+    none), and that span of ``row`` into ``score[y]``."""
+    w = row.size
+    above = 0
+    for x in range(w):  # a count that vectorizes: most rows have no pixel above z
+        above += row[x] > z
+    lo, hi = w, -1
+    if above:
+        for x in range(w):
+            if row[x] > z:
+                lo = x
+                break
+        for x in range(w - 1, lo - 1, -1):
+            if row[x] > z:
+                hi = x
+                break
+        out = score[y]
+        for x in range(lo, hi + 1):
+            out[x] = row[x]
+    first[y], last[y] = lo, hi
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last):
     """Fills ``score`` (Y, X): the 3 x 3 mean of the excess over the background in units of its
     noise SD (``noise / 3`` for a 3 x 3 mean of independent pixels; fewer pixels at the edges;
     pixels that are not finite, holes, count as 0); the background and its noise SD (photons) are
@@ -582,6 +627,10 @@ def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
     One pass over the rows that keeps only the last rows' excess sums and noise (no full-frame map
     but ``score``); returns whether any excess is finite. The sums run in a fixed order, left to
     right, then top to bottom from +0.0, so each value is the plain computation's to the bit.
+    Each row's first and last pixel of score above ``z`` go into ``first`` and ``last`` (h,)
+    (w and -1 for none: :func:`_label_spans`' spans), and only those spans into ``score`` (the
+    rest left as it was: zeros, for a workspace's; ``z = -inf`` fills it whole). The regions need
+    no more: a pixel they start from is above ``z`` and they compare it only with higher ones.
     """
     h, w = raw.shape
     y_low, y_high, y_weight = y_axis
@@ -591,6 +640,7 @@ def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
     cleaned = np.empty(w)  # the excess of a row, non-finite as 0
     noise = np.empty((2, w))  # the noise SD of the last two rows (row y in noise[y % 2])
     sums = np.empty((3, w))  # 3-wide sums along x of the last three rows (row y in sums[y % 3])
+    row = np.empty(w)  # a row of score, before its span is kept
     any_finite = False
     unit = gain == 1.0  # x / 1.0 is x: skip the division
     a_row = b_row = -1
@@ -626,18 +676,21 @@ def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
                     any_finite = True
                     break
         if w == 0:
+            first[y], last[y] = 0, -1
             continue
         _row_sums(cleaned, sums[y % 3])
         if y >= 1:  # row y - 1's score: rows y - 2 (if any), y - 1 and y
             if y >= 2:
-                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[(y - 1) % 2], score[y - 1])
+                _score_row(sums[(y - 2) % 3], sums[(y - 1) % 3], sums[y % 3], 3, noise[(y - 1) % 2], row)
             else:
-                _score_row(sums[0], sums[1], sums[1], 2, noise[0], score[0])
+                _score_row(sums[0], sums[1], sums[1], 2, noise[0], row)
+            _span(row, z, first, last, y - 1, score)
     if h >= 1 and w >= 1:  # the last row: rows h - 2 (if any) and h - 1
         if h >= 2:
-            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[(h - 1) % 2], score[h - 1])
+            _score_row(sums[(h - 2) % 3], sums[(h - 1) % 3], sums[(h - 1) % 3], 2, noise[(h - 1) % 2], row)
         else:
-            _score_row(sums[0], sums[0], sums[0], 1, noise[0], score[0])
+            _score_row(sums[0], sums[0], sums[0], 1, noise[0], row)
+        _span(row, z, first, last, h - 1, score)
     return any_finite
 
 
@@ -731,25 +784,77 @@ def _quarter_height_regions(raw, offset, gain, medians, sds, y_axis, x_axis, sco
     return found[:n_found]
 
 
-def _local_detection(raw: np.ndarray, params: Parameters) -> FrameDetection:
+class Workspace:
+    """The full-frame scratch arrays of :func:`detect_frame`'s local threshold, kept from frame to
+    frame of one shape (a 2048 x 2048 frame's cost 80 MB of fresh pages each time, faulted in at
+    several ms). One per thread. The maps that must start at zero are cleared where the last frame
+    wrote them (its candidates, its regions' boxes) when the next frame takes them, so that the
+    last frame's ``labels`` stay valid until then.
+    """
+
+    def __init__(self) -> None:
+        self.shape = None
+        self.done = False
+
+    def take(self, shape: tuple[int, int]):
+        """score (zeros), components (zeros), claimed (zeros), stack, and the rows' spans (first,
+        last) for a frame of ``shape``."""
+        if self.shape != shape or not self.done:  # (a frame left unfinished: fresh arrays)
+            height, width = shape
+            # allocated by NumPy (huge pages where the system gives them: fewer page faults)
+            self.score = np.zeros((height, width))  # only the spans above z are written
+            self.components = np.zeros((height, width), np.int32)
+            self.claimed = np.zeros((height, width), np.int32)
+            self.stack = np.empty(height * width, np.int64)
+            self.shape = shape
+        else:
+            _clear_used(self.components, self.candidates, self.claimed, self.boxes, self.score, self.first,
+                        self.last)
+        self.candidates = np.zeros(0, np.int64)
+        self.boxes = np.zeros((0, 8))
+        self.first, self.last = np.full(shape[0], shape[1], np.int64), np.full(shape[0], -1, np.int64)
+        self.done = False  # until the frame's detection has noted all it wrote
+        return self.score, self.components, self.claimed, self.stack, self.first, self.last
+
+
+@numba.njit(nogil=True, cache=True)
+def _clear_used(components, candidates, claimed, found, score, first, last):
+    """Zero ``components`` at the flat indices ``candidates``, ``claimed`` in the boxes of
+    ``found`` (:func:`_quarter_height_regions`' rows) and ``score`` in the rows' spans
+    ``first[y] .. last[y]``: all that a frame set in them."""
+    w = components.shape[1]
+    for y in range(first.size):
+        for x in range(first[y], last[y] + 1):
+            score[y, x] = 0.0
+    for i in range(candidates.size):
+        components[candidates[i] // w, candidates[i] % w] = 0
+    for r in range(found.shape[0]):
+        for y in range(int(found[r, 5]), int(found[r, 7])):
+            for x in range(int(found[r, 4]), int(found[r, 6])):
+                claimed[y, x] = 0
+
+
+def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace | None = None) -> FrameDetection:
     """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
     height, width = raw.shape
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px))
     y_axis, x_axis = _interpolation(height, tile_medians.shape[0]), _interpolation(width, tile_medians.shape[1])
-    # the big arrays are allocated by NumPy (huge pages where the system gives them: fewer page faults)
-    score = np.empty((height, width))
-    any_finite = _local_maps(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score)
-    components = np.zeros((height, width), np.int32)
-    areas, *_, candidates = _label_above(score, 0.0, 1.0, float(params.significance), params.connectivity == 8,
-                                         components)
-    claimed = np.zeros((height, width), np.int32)
-    stack = np.empty(height * width, np.int64)
+    if workspace is None:
+        workspace = Workspace()
+    score, components, claimed, stack, first, last = workspace.take((height, width))
+    z = float(params.significance)
+    any_finite = _local_maps_spans(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, z, first, last)
+    # only the rows' spans above z are labelled (a few pixels around each particle), not the frame
+    areas, *_, candidates = _label_spans(score, 0.0, 1.0, z, params.connectivity == 8, components, first, last)
+    workspace.candidates = candidates
     excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
     order = candidates[np.argsort(-excess, kind="stable")]
     found = _quarter_height_regions(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, components,
                                     areas, order, float(params.significance),
                                     float(params.k), int(params.min_area), params.connectivity == 8, claimed, stack)
+    workspace.boxes = found
+    workspace.done = True
     peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
     x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
     touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
@@ -782,7 +887,7 @@ def _grown_boxes(x0, y0, x1, y1, areas, params: Parameters, width: int, height: 
                             np.minimum(y1 + g, height)]).astype(np.int64).reshape(-1, 4)
 
 
-def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetection:
+def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS, workspace: Workspace | None = None) -> FrameDetection:
     """Step 1 on one frame.
 
     Parameters
@@ -808,12 +913,16 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS) -> FrameDetec
     ``b + (peak - b) / k``, with ``b`` the local background. ``"global"`` (or an absolute
     threshold) is the paper's: one ``t = b + (m - b) / k`` for the whole frame. The boxes grow by
     ``margin_px``, or by a margin scaled to the PSF when it is None.
+
+    A :class:`Workspace` (one per thread) keeps the local threshold's full-frame scratch arrays
+    from one call to the next; the ``labels`` of a detection made with it are valid only until
+    the workspace's next frame.
     """
     raw = native_frame(frame)
     if raw.ndim != 2:
         raise InputError(f"detect_frame takes one frame (Y, X); this array has shape {raw.shape}")
     if params.threshold == "local" and params.absolute_threshold is None:
-        return _local_detection(raw, params)
+        return _local_detection(raw, params, workspace)
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     b, m, t = _raw_levels(raw, offset, gain, params)
     if params.hot_pixel_factor is not None and np.isfinite(m) and m > b:
