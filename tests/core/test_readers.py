@@ -383,25 +383,40 @@ def test_ctrl_c_during_batch(tmp_path, long_stack, delay):
 
 def test_ctrl_c_in_a_kernel_loop_is_taken_between_frames(stack, monkeypatch):
     """Inside the frame loop a Ctrl-C only sets a flag; the KeyboardInterrupt comes between
-    frames, never out of a numba kernel as a SystemError."""
+    frames, never out of a numba kernel as a SystemError: in one thread, the frame in progress
+    ends and no other begins; with the detection pool, the frames already in flight end and no
+    other is queued."""
+    import numba
+
     from napari_mems_kin import interrupt, localize
 
     module = sys.modules["napari_mems_kin.localize"]
-    gather = module._gather
+    cut = module._cut
     calls = []
 
-    def gather_and_press(*args):
+    def cut_and_press(*args):
         calls.append(1)
         if len(calls) == 3:
             os.kill(os.getpid(), signal.SIGINT)  # arrives while a frame is being detected
-        return gather(*args)
+        return cut(*args)
 
-    monkeypatch.setattr(module, "_gather", gather_and_press)
-    with interrupt.sigint_handler():
-        with pytest.raises(KeyboardInterrupt):
-            localize(stack, pixel_size_nm=PIXEL_NM)
-        assert interrupt.received()
-    assert len(calls) == 3  # the frame in progress ended; no other began
+    monkeypatch.setattr(module, "_cut", cut_and_press)
+    threads = numba.get_num_threads()
+    assert stack.shape[0] > 3 + 2 * threads
+    try:
+        for n_threads in sorted({1, threads}):
+            numba.set_num_threads(n_threads)
+            calls.clear()
+            with interrupt.sigint_handler():
+                with pytest.raises(KeyboardInterrupt):
+                    localize(stack, pixel_size_nm=PIXEL_NM)
+                assert interrupt.received()
+            if n_threads == 1:
+                assert len(calls) == 3  # the frame in progress ended; no other began
+            else:
+                assert 3 <= len(calls) <= 3 + 2 * n_threads  # only the frames in flight
+    finally:
+        numba.set_num_threads(threads)
 
 
 @pytest.mark.parametrize("command", ["simulate", "localize", "demo"])
