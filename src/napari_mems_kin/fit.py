@@ -48,25 +48,33 @@ _SQRT_PI = math.sqrt(math.pi)
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _profiles(n, centre, sigma, psf, e, de_dc, de_ds):
     """1-D factors of the separable model along one axis, and their derivatives."""
+    _profiles_step(n, centre, sigma, psf, math.exp(-1.0 / (sigma * sigma)) if psf == 0 else 0.0, e, de_dc, de_ds)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _profiles_step(n, centre, sigma, psf, step, e, de_dc, de_ds):
+    """:func:`_profiles` given ``step = exp(-1 / sigma^2)`` (the Gaussian's; one exp serves both axes)."""
     if psf == 0:
         # exp(-d^2 / 2s^2) by recurrence outwards from the pixel nearest the centre: successive
-        # ratios differ by the constant factor exp(-1 / s^2), so four exps serve the whole row.
+        # ratios differ by the constant factor step = exp(-1 / s^2), and the first ratios
+        # downwards and upwards multiply to step, so two exps an axis serve the whole row.
         inv2s2 = 1.0 / (2.0 * sigma * sigma)
         inv_s2 = 2.0 * inv2s2
         inv_s3 = inv_s2 / sigma
         start = min(max(int(round(centre)), 0), n - 1) if math.isfinite(centre) else 0
         d = start - centre
         v = math.exp(-d * d * inv2s2)
-        step = math.exp(-inv_s2)
         e[start] = v
         up = v
-        ratio = math.exp(-(2.0 * d + 1.0) * inv2s2)
+        ratio_up = math.exp(-(2.0 * d + 1.0) * inv2s2)
+        ratio = ratio_up
         for i in range(start + 1, n):
             up *= ratio
             ratio *= step
             e[i] = up
         down = v
-        ratio = math.exp((2.0 * d - 1.0) * inv2s2)
+        # exp((2d - 1) / 2s^2); by its own exp where the product underflowed (sigma < 0.04 px)
+        ratio = step / ratio_up if ratio_up > 0.0 else math.exp((2.0 * d - 1.0) * inv2s2)
         for i in range(start - 1, -1, -1):
             down *= ratio
             ratio *= step
@@ -234,46 +242,39 @@ def _gram(n, e, de, ds, out):
 
 
 @numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
-def _accumulate_lsq(z, h, w, p, psf, level, sum_squares, ex, dex, dsx, ey, dey, dsy, grams, jtj, jtr):
-    """What :func:`_accumulate` gives for ``lsq``, from separable sums: the SSR, J^T J and J^T r.
+def _centred(z, n, out):
+    """The ``n`` pixels of ``z`` less their mean ``level``, into ``out``.
 
-    J^T J needs only the 1-D Gram matrices of the factors; the data enter through three
-    weighted sums along each row (3 multiply-adds a pixel, not ~45). The data are taken relative
-    to ``level`` (their mean), with ``sum_squares`` = sum (z - level)^2, so that the SSR is a
-    difference of numbers of its own size rather than of sum z^2.
+    Returns ``(level, sum (z - level)^2, sum (z - level))``: data units, squared data units and
+    data units (the last zero but for rounding). The separable ``lsq`` sums take the data relative to their
+    mean ``level`` so that the SSR is a difference of numbers of its own size rather than of
+    sum z^2.
     """
-    amplitude, sigma, x0, y0 = p[0], p[1], p[2], p[3]
-    offset = p[4] - level
-    _profiles(w, x0, sigma, psf, ex, dex, dsx)
-    _profiles(h, y0, sigma, psf, ey, dey, dsy)
-    norm, dnorm = _psf_norm(sigma, psf)
-    k = norm * amplitude
-    gx = grams[0]
-    gy = grams[1]
-    _gram(w, ex, dex, dsx, gx)
-    _gram(h, ey, dey, dsy, gy)
-    m00 = m01 = m02 = m10 = m20 = m33 = 0.0
-    for i in range(h):
-        s0 = s1 = s2 = s3 = 0.0
-        row = i * w
-        for j in range(w):
-            d = z[row + j] - level
-            s0 += ex[j] * d
-            s1 += dex[j] * d
-            s2 += dsx[j] * d
-            s3 += d
-        m00 += ey[i] * s0
-        m01 += dey[i] * s0
-        m02 += dsy[i] * s0
-        m10 += ey[i] * s1
-        m20 += ey[i] * s2
-        m33 += s3
-    alpha = k
-    beta = dnorm * amplitude
+    level = 0.0
+    for i in range(n):
+        level += z[i]
+    level /= n
+    sum_squares = 0.0
+    total = 0.0
+    for i in range(n):
+        d = z[i] - level
+        out[i] = d
+        sum_squares += d * d
+        total += d
+    return level, sum_squares, total
+
+
+@numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
+def _jtj_from_grams(gx, gy, norm, alpha, beta, k, jtj):
+    """sum over the ROI of g g^T, g the five gradients (see above), from the axes' Gram matrices.
+
+    With ``gx``, ``gy`` the plain Gram matrices this is J^T J; with Gram matrices weighted by the
+    profiles (``gx[a, c] = sum ex X_a X_c``) it is sum e g g^T, e = ex ey the model's shape.
+    """
     x00, x01, x02, x03 = gx[0, 0], gx[0, 1], gx[0, 2], gx[0, 3]
-    x11, x12, x13, x22, x23 = gx[1, 1], gx[1, 2], gx[1, 3], gx[2, 2], gx[2, 3]
+    x11, x12, x13, x22, x23, x33 = gx[1, 1], gx[1, 2], gx[1, 3], gx[2, 2], gx[2, 3], gx[3, 3]
     y00, y01, y02, y03 = gy[0, 0], gy[0, 1], gy[0, 2], gy[0, 3]
-    y11, y12, y13, y22, y23 = gy[1, 1], gy[1, 2], gy[1, 3], gy[2, 2], gy[2, 3]
+    y11, y12, y13, y22, y23, y33 = gy[1, 1], gy[1, 2], gy[1, 3], gy[2, 2], gy[2, 3], gy[3, 3]
     jtj[0, 0] = norm * norm * x00 * y00
     jtj[1, 0] = jtj[0, 1] = norm * (alpha * (x02 * y00 + x00 * y02) + beta * x00 * y00)
     jtj[1, 1] = (alpha * alpha * (x22 * y00 + 2.0 * x02 * y02 + x00 * y22)
@@ -289,7 +290,85 @@ def _accumulate_lsq(z, h, w, p, psf, level, sum_squares, ex, dex, dsx, ey, dey, 
     jtj[4, 1] = jtj[1, 4] = alpha * (x23 * y03 + x03 * y23) + beta * x03 * y03
     jtj[4, 2] = jtj[2, 4] = k * x13 * y03
     jtj[4, 3] = jtj[3, 4] = k * x03 * y13
-    jtj[4, 4] = h * w
+    jtj[4, 4] = x33 * y33
+
+
+@numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
+def _weighted_gram(n, e, de, ds, out):
+    """4x4 Gram matrix of the factors (e, de, ds, 1) of one axis weighted by ``e``."""
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    g03 = g13 = g23 = g33 = 0.0
+    for i in range(n):
+        a, b, c = e[i], de[i], ds[i]
+        ea, eb, ec = a * a, a * b, a * c
+        g00 += ea * a
+        g01 += ea * b
+        g02 += ea * c
+        g11 += eb * b
+        g12 += eb * c
+        g22 += ec * c
+        g03 += ea
+        g13 += eb
+        g23 += ec
+        g33 += a
+    out[0, 0] = g00
+    out[0, 1] = out[1, 0] = g01
+    out[0, 2] = out[2, 0] = g02
+    out[0, 3] = out[3, 0] = g03
+    out[1, 1] = g11
+    out[1, 2] = out[2, 1] = g12
+    out[1, 3] = out[3, 1] = g13
+    out[2, 2] = g22
+    out[2, 3] = out[3, 2] = g23
+    out[3, 3] = g33
+
+
+@numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
+def _accumulate_lsq(zc, h, w, p, psf, level, sum_squares, total, ex, dex, dsx, ey, dey, dsy, u, grams, jtj, jtr):
+    """What :func:`_accumulate` gives for ``lsq``, from separable sums: the SSR, J^T J and J^T r.
+
+    J^T J needs only the 1-D Gram matrices of the factors; the data enter through two
+    contractions, ``u = ey^T D`` (along x) and ``D ex`` (along y), 2 multiply-adds a pixel, not
+    ~45. ``zc`` are the data less their mean ``level`` (:func:`_centred`), with ``sum_squares``
+    = sum zc^2 and ``total`` = sum zc; ``u`` is (>= w,) scratch.
+    """
+    amplitude, sigma, x0, y0 = p[0], p[1], p[2], p[3]
+    offset = p[4] - level
+    step = math.exp(-1.0 / (sigma * sigma)) if psf == 0 else 0.0
+    _profiles_step(w, x0, sigma, psf, step, ex, dex, dsx)
+    _profiles_step(h, y0, sigma, psf, step, ey, dey, dsy)
+    norm, dnorm = _psf_norm(sigma, psf)
+    k = norm * amplitude
+    gx = grams[0]
+    gy = grams[1]
+    _gram(w, ex, dex, dsx, gx)
+    _gram(h, ey, dey, dsy, gy)
+    for j in range(w):
+        u[j] = 0.0
+    m01 = m02 = 0.0
+    for i in range(h):
+        eyi = ey[i]
+        row = i * w
+        v = 0.0
+        for j in range(w):
+            d = zc[row + j]
+            u[j] += eyi * d
+            v += ex[j] * d
+        m01 += dey[i] * v
+        m02 += dsy[i] * v
+    m00 = m10 = m20 = 0.0
+    for j in range(w):
+        m00 += u[j] * ex[j]
+        m10 += u[j] * dex[j]
+        m20 += u[j] * dsx[j]
+    m33 = total
+    alpha = k
+    beta = dnorm * amplitude
+    _jtj_from_grams(gx, gy, norm, alpha, beta, k, jtj)
+    x00, x01, x02, x03 = gx[0, 0], gx[0, 1], gx[0, 2], gx[0, 3]
+    x13, x23 = gx[1, 3], gx[2, 3]
+    y00, y01, y02, y03 = gy[0, 0], gy[0, 1], gy[0, 2], gy[0, 3]
+    y13, y23 = gy[1, 3], gy[2, 3]
     # residual moments: sum X_a Y_b (z - mu), with mu - level = k X0Y0 + offset X3Y3
     q00 = m00 - k * x00 * y00 - offset * x03 * y03
     q20 = m20 - k * x02 * y00 - offset * x23 * y03
@@ -304,6 +383,36 @@ def _accumulate_lsq(z, h, w, p, psf, level, sum_squares, ex, dex, dsx, ey, dey, 
     jtr[4] = q33
     return (sum_squares - 2.0 * (k * m00 + offset * m33)
             + k * k * x00 * y00 + 2.0 * k * offset * x03 * y03 + offset * offset * h * w)
+
+
+@numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
+def _meat_separable(h, w, p, psf, ex, dex, dsx, ey, dey, dsy, grams, meat, scratch):
+    """The sandwich's meat ``sum max(mu, 0) g g^T`` at ``p`` from separable sums, into ``meat``.
+
+    With ``mu = k e + C`` (e = ex ey, the model's shape) it is ``k sum e g g^T + C J^T J``: the
+    first term from the axes' Gram matrices weighted by the profiles. That is the clipped sum
+    only where no ``mu`` is negative, so False (``meat`` unset) unless ``A >= 0`` and ``C >= 0``.
+    ``grams`` is (4, 4, 4) scratch, ``scratch`` (5, 5).
+    """
+    amplitude, sigma, offset = p[0], p[1], p[4]
+    if not (amplitude >= 0.0 and offset >= 0.0):
+        return False
+    step = math.exp(-1.0 / (sigma * sigma)) if psf == 0 else 0.0
+    _profiles_step(w, p[2], sigma, psf, step, ex, dex, dsx)
+    _profiles_step(h, p[3], sigma, psf, step, ey, dey, dsy)
+    norm, dnorm = _psf_norm(sigma, psf)
+    k = norm * amplitude
+    beta = dnorm * amplitude
+    _gram(w, ex, dex, dsx, grams[0])
+    _gram(h, ey, dey, dsy, grams[1])
+    _weighted_gram(w, ex, dex, dsx, grams[2])
+    _weighted_gram(h, ey, dey, dsy, grams[3])
+    _jtj_from_grams(grams[0], grams[1], norm, k, beta, k, scratch)
+    _jtj_from_grams(grams[2], grams[3], norm, k, beta, k, meat)
+    for a in range(5):
+        for b in range(5):
+            meat[a, b] = k * meat[a, b] + offset * scratch[a, b]
+    return True
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
@@ -361,11 +470,12 @@ def _invert_spd(m, inverse, factor, column, unit):
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _objective(z, h, w, p, estimator, psf, level, sum_squares, profiles, grams, jtj, jtr, grad):
-    """Objective, curvature and half gradient at ``p``: separable sums for ``lsq``, else per pixel."""
+def _objective(z, zc, h, w, p, estimator, psf, level, sum_squares, total, profiles, grams, jtj, jtr, grad):
+    """Objective, curvature and half gradient at ``p``: separable sums for ``lsq`` (from the
+    centred data ``zc``, :func:`_centred`), else per pixel."""
     if estimator == 0:
-        return _accumulate_lsq(z, h, w, p, psf, level, sum_squares, profiles[0], profiles[1], profiles[2],
-                               profiles[3], profiles[4], profiles[5], grams, jtj, jtr)
+        return _accumulate_lsq(zc, h, w, p, psf, level, sum_squares, total, profiles[0], profiles[1],
+                               profiles[2], profiles[3], profiles[4], profiles[5], profiles[6], grams, jtj, jtr)
     return _accumulate(z, h, w, p, estimator, psf, profiles[0], profiles[1], profiles[2], profiles[3],
                        profiles[4], profiles[5], jtj, jtr, grad)
 
@@ -377,23 +487,6 @@ def _objective(z, h, w, p, estimator, psf, level, sum_squares, profiles, grams, 
 # makes once per fit rather than slicing their own, for the same reason; and the loop measures a
 # step (predicted reduction, size) before taking it but tests convergence after the divergence
 # check, as the single kernel did: testing before the step cost 2 % on 7 x 7 ROIs.
-
-
-@numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
-def _centre(z, n):
-    """Mean ``level`` of the ``n`` pixels of ``z`` and their sum of squares about it.
-
-    Returns ``(level, sum (z - level)^2)``, data units and squared data units; the separable
-    ``lsq`` sums take the data relative to ``level``.
-    """
-    level = 0.0
-    for i in range(n):
-        level += z[i]
-    level /= n
-    sum_squares = 0.0
-    for i in range(n):
-        sum_squares += (z[i] - level) ** 2
-    return level, sum_squares
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
@@ -492,16 +585,19 @@ def _fill_nan(m):
 
 @numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
 def _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy, meat, product, out, jtr_scratch,
-              grad):
+              grad, grams):
     """The ``lsq`` covariance under shot noise, in place of ``covariance = (J^T J)^-1``.
 
     The pixel variance follows the model, ``c mu``, not a constant: the covariance is the
     sandwich ``c A^-1 (sum mu g g^T) A^-1`` with ``A^-1`` the given ``covariance`` and ``c =
     SSR / sum(mu) * n / (n - 5)`` fitted from the residuals (1 when the data are photons; NaN
     if ``n <= 5``). ``ex ... dsy`` are the profile scratch rows, (w,) and (h,); ``meat``,
-    ``product`` and ``out`` (5, 5), ``jtr_scratch`` and ``grad`` (5,) are scratch too.
+    ``product`` and ``out`` (5, 5), ``jtr_scratch`` and ``grad`` (5,), ``grams`` (4, 4, 4) are
+    scratch too. The meat ``sum mu g g^T`` comes from separable sums where no ``mu`` is negative
+    (:func:`_meat_separable`), else pixel by pixel.
     """
-    _accumulate(z, h, w, p, 3, psf, ex, dex, dsx, ey, dey, dsy, meat, jtr_scratch, grad)
+    if not _meat_separable(h, w, p, psf, ex, dex, dsx, ey, dey, dsy, grams, meat, out):
+        _accumulate(z, h, w, p, 3, psf, ex, dex, dsx, ey, dey, dsy, meat, jtr_scratch, grad)
     dof = h * w - 5
     total_mu = meat[4, 4]
     c = objective / total_mu * (h * w) / dof if (dof > 0 and total_mu > 0.0) else np.nan
@@ -524,7 +620,7 @@ def _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy
 
 @numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
 def _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex, dsx, ey, dey, dsy, meat, product,
-                factor, jtr_scratch, grad, column, unit):
+                factor, jtr_scratch, grad, column, unit, grams):
     """Covariance of the fitted ``p`` into ``covariance`` (5, 5), squared parameter units.
 
     ``(J^T J)^-1`` from the curvature ``jtj`` at the optimum, then: for ``lsq`` the
@@ -532,7 +628,7 @@ def _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex,
     (n - 5)``; for ``mle`` as it is (the Cramér–Rao bound ``F^-1``). Returns False, with
     ``covariance`` all NaN, if ``jtj`` is not positive definite. ``ex ... dsy`` are the profile
     scratch rows, (w,) and (h,); ``meat``, ``product``, ``factor`` (5, 5) and ``jtr_scratch``,
-    ``grad``, ``column``, ``unit`` (5,) are scratch.
+    ``grad``, ``column``, ``unit`` (5,) and ``grams`` (4, 4, 4) are scratch.
     """
     if not _invert_spd(jtj, covariance, factor, column, unit):
         _fill_nan(covariance)
@@ -545,12 +641,13 @@ def _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex,
                 covariance[a, b] *= chi2_red
     elif estimator == 0:
         _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy, meat, product, factor,
-                  jtr_scratch, grad)
+                  jtr_scratch, grad, grams)
     return True
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors, grams):
+def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors, grams,
+             centred):
     """Fit one ROI in place. Returns (objective, iterations, status code).
 
     Levenberg–Marquardt from the seed in ``p``: solve the damped system (:func:`_damp`) for a
@@ -562,8 +659,9 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
     ``z`` is the ROI row-major, (h * w,); ``p`` (5,) and ``covariance`` (5, 5) are written in
     place.
 
-    ``profiles`` (6, >= max(h, w)), ``matrices`` (4, 5, 5), ``vectors`` (7, 5) and ``grams``
-    (2, 4, 4) are scratch space, allocated once per thread rather than once per fit.
+    ``profiles`` (7, >= max(h, w)), ``matrices`` (4, 5, 5), ``vectors`` (7, 5), ``grams``
+    (4, 4, 4) and ``centred`` (>= h * w,) are scratch space, allocated once per thread rather than
+    once per fit; ``centred`` receives the data less their mean for ``lsq`` (:func:`_centred`).
     """
     ex = profiles[0, :w]
     dex = profiles[1, :w]
@@ -582,9 +680,13 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
     trial = vectors[4]
     column = vectors[5]
     unit = vectors[6]
-    level, sum_squares = _centre(z, h * w)
+    zc = centred[: h * w]
+    level = sum_squares = total = 0.0
+    if estimator == 0:
+        level, sum_squares, total = _centred(z, h * w, zc)
 
-    objective = _objective(z, h, w, p, estimator, psf, level, sum_squares, profiles, grams, jtj, jtr, grad)
+    objective = _objective(z, zc, h, w, p, estimator, psf, level, sum_squares, total, profiles, grams, jtj, jtr,
+                           grad)
     if not math.isfinite(objective):
         return objective, 0, 3
     lam = 1e-3
@@ -603,8 +705,8 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
                     break
                 continue
             _trial_point(p, delta, trial)
-            new_objective = _objective(z, h, w, trial, estimator, psf, level, sum_squares, profiles, grams,
-                                       jtj_new, jtr_new, grad)
+            new_objective = _objective(z, zc, h, w, trial, estimator, psf, level, sum_squares, total, profiles,
+                                       grams, jtj_new, jtr_new, grad)
             if math.isfinite(new_objective) and new_objective <= objective:
                 accepted = True
             else:
@@ -630,7 +732,7 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
         _fill_nan(covariance)
         return objective, iterations, status
     if not _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex, dsx, ey, dey, dsy, jtj_new,
-                       damped, factor, jtr_new, grad, column, unit):
+                       damped, factor, jtr_new, grad, column, unit, grams):
         return objective, iterations, 2
     return objective, iterations, status
 
@@ -640,19 +742,22 @@ def _fit_batch(data, offsets, heights, widths, params, xtol, ftol, max_iter, est
                objective_out, iterations_out, status_out, covariance_out, ssr_out, n_threads):
     n = heights.shape[0]
     side = 1
+    area = 1
     for k in range(n):
         side = max(side, heights[k], widths[k])
+        area = max(area, heights[k] * widths[k])
     n_chunks = min(n, 8 * n_threads)
     for chunk in numba.prange(n_chunks):
-        profiles = np.empty((6, side))
+        profiles = np.empty((7, side))
         matrices = np.zeros((4, 5, 5))
         vectors = np.empty((7, 5))
-        grams = np.empty((2, 4, 4))
+        grams = np.empty((4, 4, 4))
+        centred = np.empty(area)
         for k in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
             z = data[offsets[k] : offsets[k + 1]]
             objective, iterations, status = _fit_one(
                 z, heights[k], widths[k], params[k], xtol, ftol, max_iter, estimator, psf, covariance_out[k],
-                profiles, matrices, vectors, grams,
+                profiles, matrices, vectors, grams, centred,
             )
             objective_out[k] = objective
             iterations_out[k] = iterations
