@@ -417,7 +417,12 @@ def _meat_separable(h, w, p, psf, ex, dex, dsx, ey, dey, dsy, grams, meat, scrat
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _cholesky(m, factor):
-    """Lower Cholesky factor of the 5x5 matrix ``m``; False if it is not positive definite."""
+    """Lower Cholesky factor ``L`` of the 5x5 matrix ``m``; False if it is not positive definite.
+
+    The diagonal of ``factor`` holds the reciprocals ``1 / L_ii``, so that the factorization and
+    :func:`_substitute` multiply rather than divide (5 divisions a solve, not 25: a chain of
+    long-latency operations on each LM trial).
+    """
     for i in range(5):
         for j in range(i + 1):
             s = m[i, j]
@@ -426,25 +431,25 @@ def _cholesky(m, factor):
             if i == j:
                 if not s > 0.0:
                     return False
-                factor[i, i] = math.sqrt(s)
+                factor[i, i] = 1.0 / math.sqrt(s)
             else:
-                factor[i, j] = s / factor[j, j]
+                factor[i, j] = s * factor[j, j]
     return True
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _substitute(factor, rhs, out):
-    """Solve ``L L^T out = rhs`` given the Cholesky factor ``L``."""
+    """Solve ``L L^T out = rhs`` given the Cholesky factor ``L`` (reciprocal diagonal, :func:`_cholesky`)."""
     for i in range(5):
         s = rhs[i]
         for k in range(i):
             s -= factor[i, k] * out[k]
-        out[i] = s / factor[i, i]
+        out[i] = s * factor[i, i]
     for i in range(4, -1, -1):
         s = out[i]
         for k in range(i + 1, 5):
             s -= factor[k, i] * out[k]
-        out[i] = s / factor[i, i]
+        out[i] = s * factor[i, i]
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")

@@ -94,12 +94,32 @@ def test_separable_lsq_sums_equal_the_per_pixel_sums(psf):
         profiles, jtj, jtr = np.empty((6, side)), np.empty((5, 5)), np.empty(5)
         reference = engine._accumulate(z, h, w, p, 0, psf, *profiles, jtj, jtr, np.empty(5))
         jtj_ref, jtr_ref = jtj.copy(), jtr.copy()
-        level = z.mean()
-        ssr = engine._accumulate_lsq(z, h, w, p, psf, level, ((z - level) ** 2).sum(), *profiles,
+        centred = np.empty(h * w)
+        level, sum_squares, total = engine._centred(z, h * w, centred)
+        np.testing.assert_allclose(centred, z - z.mean(), atol=1e-12 * z.max())
+        ssr = engine._accumulate_lsq(centred, h, w, p, psf, level, sum_squares, total, *profiles, np.empty(side),
                                      np.empty((2, 4, 4)), jtj, jtr)
         assert ssr == pytest.approx(reference, rel=1e-10)
         np.testing.assert_allclose(jtj, jtj_ref, rtol=1e-10, atol=1e-12 * np.abs(jtj_ref).max())
         np.testing.assert_allclose(jtr, jtr_ref, rtol=1e-8, atol=1e-10 * np.abs(jtr_ref).max())
+
+
+@pytest.mark.parametrize("psf", [0, 1])
+def test_separable_meat_equals_the_per_pixel_sum(psf):
+    """The sandwich's meat sum mu g g^T from weighted Gram matrices equals the pixel-by-pixel sum."""
+    from napari_mems_kin import fit as engine
+
+    rng = np.random.default_rng(10 + psf)
+    for h, w in [(7, 7), (15, 15), (9, 13), (3, 40)]:
+        z = np.zeros(h * w)
+        p = np.array([300.0, 1.0 + 3 * rng.random(), rng.uniform(0, w - 1), rng.uniform(0, h - 1), 15.0])
+        side = max(h, w)
+        profiles, meat_ref, meat = np.empty((6, side)), np.empty((5, 5)), np.empty((5, 5))
+        engine._accumulate(z, h, w, p, 3, psf, *profiles, meat_ref, np.empty(5), np.empty(5))
+        assert engine._meat_separable(h, w, p, psf, *profiles, np.empty((4, 4, 4)), meat, np.empty((5, 5)))
+        np.testing.assert_allclose(meat, meat_ref, rtol=1e-10, atol=1e-12 * np.abs(meat_ref).max())
+        p[4] = -1.0  # a negative offset may make mu < 0: the clipped sum is left to the pixel loop
+        assert not engine._meat_separable(h, w, p, psf, *profiles, np.empty((4, 4, 4)), meat, np.empty((5, 5)))
 
 
 def test_gaussian_profile_recurrence_matches_exp():
