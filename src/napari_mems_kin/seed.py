@@ -85,6 +85,12 @@ def eq4(z, h, w, background, threshold, out):
         data units.
     """
     peak, at = _first_maximum(z)
+    _eq4_at(peak, at, h, w, background, threshold, out)
+
+
+@numba.njit(nogil=True, cache=True)
+def _eq4_at(peak, at, h, w, background, threshold, out):
+    """:func:`eq4` given the ROI's first maximum ``peak`` at raster index ``at``."""
     a1 = peak - background
     out[0] = a1
     out[1] = eq4_sigma(a1, background, threshold, w, h)
@@ -188,15 +194,22 @@ def _border_seeds(rois, h, w, k, out, n_threads):
         border = np.empty(n_border)  # scratch, once per chunk
         for i in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
             z = rois[i]
-            m = 0
-            for y in range(h):
+            if h < 3 or w < 3:
+                for m in range(h * w):
+                    border[m] = z[m]
+            else:  # the top and bottom rows, then the first and last pixels of the rows between
+                last = (h - 1) * w
                 for x in range(w):
-                    if y == 0 or y == h - 1 or x == 0 or x == w - 1 or h < 3 or w < 3:
-                        border[m] = z[y * w + x]
-                        m += 1
+                    border[x] = z[x]
+                    border[w + x] = z[last + x]
+                m = 2 * w
+                for y in range(1, h - 1):
+                    border[m] = z[y * w]
+                    border[m + 1] = z[y * w + w - 1]
+                    m += 2
             b = median_in_place(border)
-            peak, _ = _first_maximum(z)
-            eq4(z, h, w, b, b + (peak - b) / k, out[i])
+            peak, at = _first_maximum(z)
+            _eq4_at(peak, at, h, w, b, b + (peak - b) / k, out[i])
 
 
 def default_initial(rois: np.ndarray, k: float = 4.0) -> np.ndarray:
