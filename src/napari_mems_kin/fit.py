@@ -751,7 +751,10 @@ def _fit_batch(data, offsets, heights, widths, params, xtol, ftol, max_iter, est
     for k in range(n):
         side = max(side, heights[k], widths[k])
         area = max(area, heights[k] * widths[k])
-    n_chunks = min(n, 8 * n_threads)
+    # 32 chunks a thread, handed out one at a time as threads free up (fit_ragged sets the
+    # parallel chunk size to 1), so that a thread slowed by another process on its core does not
+    # hold up the batch
+    n_chunks = min(n, 32 * n_threads)
     for chunk in numba.prange(n_chunks):
         profiles = np.empty((7, side))
         matrices = np.zeros((4, 5, 5))
@@ -823,10 +826,14 @@ def fit_ragged(
     covariance = np.empty((n, 5, 5))
     ssr = np.empty(n)
     if n:
-        _fit_batch(np.ascontiguousarray(data, np.float64), np.asarray(offsets, np.int64),
-                   np.asarray(heights, np.int64), np.asarray(widths, np.int64), params,
-                   float(xtol), float(ftol), int(max_iterations), estimator_code, psf_code,
-                   objective, iterations, status, covariance, ssr, numba.get_num_threads())
+        previous_chunksize = numba.set_parallel_chunksize(1)  # dynamic scheduling of the chunks
+        try:
+            _fit_batch(np.ascontiguousarray(data, np.float64), np.asarray(offsets, np.int64),
+                       np.asarray(heights, np.int64), np.asarray(widths, np.int64), params,
+                       float(xtol), float(ftol), int(max_iterations), estimator_code, psf_code,
+                       objective, iterations, status, covariance, ssr, numba.get_num_threads())
+        finally:
+            numba.set_parallel_chunksize(previous_chunksize)
     return {"params": params, "covariance": covariance, "objective": objective,
             "iterations": iterations, "status": status, "ssr": ssr}
 
