@@ -246,9 +246,9 @@ def _centred(z, n, out):
     """The ``n`` pixels of ``z`` less their mean ``level``, into ``out``.
 
     Returns ``(level, sum (z - level)^2, sum (z - level))``: data units, squared data units and
-    data units (the last zero but for rounding). The separable ``lsq`` sums take the data relative to their
-    mean ``level`` so that the SSR is a difference of numbers of its own size rather than of
-    sum z^2.
+    data units (the last zero but for rounding). The separable ``lsq`` sums take the data
+    relative to their mean ``level`` so that the SSR is a difference of numbers of its own size
+    rather than of sum z^2.
     """
     level = 0.0
     for i in range(n):
