@@ -477,6 +477,15 @@ class Parameters:
         500.0, "float", "analysis", "--max-link-distance", "max link distance (nm)", "trajectory",
         "furthest a particle may move between frames and still be linked", unit="nm", low=0.0, high=1e6,
         low_open=True)
+    mode: str = parameter(
+        "auto", "choice", "analysis", "--mode", "mode", "trajectory",
+        "actuator: label steps and rests of a device; stability: no device, the stage's drift, jitter and Allan "
+        "deviation from the still sample; auto: stability when no region is drawn and nothing moves as a device",
+        choices=("auto", "actuator", "stability"))
+    frame_interval_s: float | None = parameter(
+        None, "float", "analysis", "--frame-interval", "frame interval (s)", "trajectory",
+        "time between frames, for drift rates per minute and the Allan deviation's time axis (none: frames only)",
+        unit="s", low=0.0, high=1e6, low_open=True, optional=True)
     first_n: int = parameter(
         100, "int", "analysis", "--first-n", "first N steps", "trajectory",
         "also report step statistics of the first N steps", low=1, high=1e9)

@@ -60,7 +60,7 @@ from .localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, as_frames, iter_batch
 from .parameters import LOCALIZE_GROUPS, Parameters
 from .results import Result, file_sha256
 
-__all__ = ["GrowingTiff", "LiveAnalysis", "TiffFolder", "frame_source", "status_line"]
+__all__ = ["GrowingTiff", "LiveAnalysis", "TiffFolder", "UpdateSchedule", "frame_source", "status_line"]
 
 #: What tifffile (or the struct module under it) raises on a file cut short while it is parsed.
 _PARSE_ERRORS = (tifffile.TiffFileError, struct.error, ValueError, OSError, IndexError, KeyError, TypeError,
@@ -343,6 +343,51 @@ class _GlobalFrames:
         return self._frames[index - self._start]
 
 
+class UpdateSchedule:
+    """When the next kinematics update is due, so that updates come at most ``interval_s`` apart.
+
+    An update is due ``interval_s`` after the previous one ended, less the time the previous one
+    took and a tenth of the interval for the poll in between: the next result is then known within
+    ``interval_s`` of the last (while updates take the same time, give or take that tenth).
+    :meth:`sleep_s` caps a poll's sleep at the time left until the next update is due.
+
+    Parameters
+    ----------
+    interval_s : float
+        The longest wanted time between two results known, s.
+    clock : callable, optional
+        Seconds (``time.monotonic`` by default).
+    """
+
+    def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.interval_s = float(interval_s)
+        self.clock = clock
+        self._ended = -np.inf
+        self._took = 0.0
+
+    @property
+    def next_due(self) -> float:
+        """The clock time the next update is due at."""
+        return self._ended + self.interval_s - self._took - 0.1 * self.interval_s
+
+    def due(self, now: float | None = None) -> bool:
+        """Whether an update is due now."""
+        return (self.clock() if now is None else now) >= self.next_due
+
+    def run(self, update: Callable[[], object]) -> object:
+        """Call ``update()``, timing it; returns what it returns."""
+        started = self.clock()
+        out = update()
+        self._ended = self.clock()
+        self._took = self._ended - started
+        return out
+
+    def sleep_s(self, poll_s: float, now: float | None = None) -> float:
+        """How long to sleep before the next poll: ``poll_s``, or less if an update falls due."""
+        now = self.clock() if now is None else now
+        return float(min(poll_s, max(0.0, self.next_due - now)))
+
+
 class LiveAnalysis:
     """Follow a source of frames: localize each frame once, as it arrives; recompute the
     kinematics on the fits so far on :meth:`update`; :meth:`finish` is ``analyze``'s result.
@@ -530,12 +575,12 @@ class LiveAnalysis:
                update_interval_s: float = 1.0, on_update: Callable[[LiveAnalysis, Result | None], None] | None = None,
                stop: Callable[[], bool] | None = None, sleep: Callable[[float], None] = time.sleep) -> str:
         """Poll the source until it is idle, ``max_frames`` are localized, ``stop()`` is true or
-        Ctrl-C; update the kinematics at most once per ``update_interval_s`` while frames arrive
-        (``on_update(self, result)`` after each). Returns why it stopped: ``"idle"``,
+        Ctrl-C; while frames arrive, update the kinematics so that results come at most
+        ``update_interval_s`` apart (:class:`UpdateSchedule`; ``on_update(self, result)`` after each). Returns why it stopped: ``"idle"``,
         ``"max_frames"``, ``"stopped"``, ``"interrupted"`` (Ctrl-C; the frames localized so far
         are kept) or ``"complete"`` (``frames``' last frame reached). Call :meth:`finish` next."""
         last_new = self.clock()
-        last_update = -np.inf
+        schedule = UpdateSchedule(update_interval_s, self.clock)
         try:
             while True:
                 limit = None if max_frames is None else max_frames - self.n_seen
@@ -547,9 +592,8 @@ class LiveAnalysis:
                 if got:
                     last_new = now
                 pending = self.n_frames > self._result_frames
-                if pending and now - last_update >= update_interval_s:
-                    result = self.update()
-                    last_update = self.clock()
+                if pending and schedule.due(now):
+                    result = schedule.run(self.update)
                     if on_update is not None:
                         on_update(self, result)
                 if max_frames is not None and self.n_seen >= max_frames:
@@ -562,7 +606,7 @@ class LiveAnalysis:
                     continue  # more may be waiting: read on before sleeping
                 if now - last_new >= idle_timeout_s:
                     return "idle"
-                sleep(poll_s)
+                sleep(schedule.sleep_s(poll_s) if self.n_frames > self._result_frames else poll_s)
         except KeyboardInterrupt:
             return "interrupted"
         except SystemError:  # numba's wrapping of a Ctrl-C inside a kernel

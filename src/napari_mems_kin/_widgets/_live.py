@@ -36,22 +36,21 @@ def _follow(live, stop, update_interval_s: float = UPDATE_INTERVAL_S, poll_s: fl
 
 
 def _follow_loop(live, stop, update_interval_s: float, poll_s: float):
-    from ..watch import status_line
+    from ..watch import UpdateSchedule, status_line
 
     arrived: list = []
     live.on_frames = arrived.extend
-    last_update, updated_frames = -np.inf, 0
+    schedule, updated_frames = UpdateSchedule(update_interval_s), 0
     while not stop():
         got = live.poll()
         result = None
-        now = time.monotonic()
-        if live.n_frames != updated_frames and now - last_update >= update_interval_s:
-            result = live.update()
-            last_update, updated_frames = time.monotonic(), live.n_frames
+        if live.n_frames != updated_frames and schedule.due():
+            result = schedule.run(live.update)
+            updated_frames = live.n_frames
         frames, arrived[:] = list(arrived), []
         yield frames, result, status_line(live, live.result)
         if not got:
-            time.sleep(poll_s)
+            time.sleep(schedule.sleep_s(poll_s) if live.n_frames != updated_frames else poll_s)
     return live.finish()
 
 
