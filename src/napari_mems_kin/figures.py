@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from .io import atomic_write_bytes
 from .steps import path_length_nm
 
-__all__ = ["DRAWERS", "draw_figures", "draw_orientation", "draw_step_histogram", "draw_step_scatter",
+__all__ = ["DRAWERS", "STAGE_DRAWERS", "draw_figures", "drawers_of", "draw_orientation", "draw_step_histogram", "draw_step_scatter",
            "draw_step_series", "draw_trajectory", "figure_pngs", "save_figures"]
 
 
@@ -98,19 +98,46 @@ DRAWERS = {"trajectory.png": draw_trajectory, "orientation.png": draw_orientatio
            "step_scatter.png": draw_step_scatter}
 
 
+def _stage_drift(axes, result) -> None:
+    from .stability import draw_stage_drift
+
+    draw_stage_drift(axes, result.stage, result.parameters.frame_interval_s if result.parameters else None)
+
+
+def _stage_path(axes, result) -> None:
+    from .stability import draw_stage_path
+
+    draw_stage_path(axes, result.stage)
+
+
+def _stage_allan(axes, result) -> None:
+    from .stability import draw_allan_deviation
+
+    draw_allan_deviation(axes, result.summary.get("stage_allan_deviation", []))
+
+
+#: Stability mode's figures: the stage's drift against time, its path, its Allan deviation.
+STAGE_DRAWERS = {"stage_drift.png": _stage_drift, "stage_path.png": _stage_path, "stage_allan.png": _stage_allan}
+
+
+def drawers_of(result) -> dict:
+    """The figures of ``result``: :data:`DRAWERS`, or :data:`STAGE_DRAWERS` in stability mode."""
+    return STAGE_DRAWERS if getattr(result, "stage", None) is not None else DRAWERS
+
+
 def _figure(name: str, result) -> Figure:
     figure = Figure(figsize=(6.4, 4.4), dpi=120, layout="constrained")
     FigureCanvasAgg(figure)
     axes = figure.add_subplot()
-    drawn = DRAWERS[name](axes, result)
+    drawn = drawers_of(result)[name](axes, result)
     if name == "trajectory.png":
         figure.colorbar(drawn, ax=axes, label="frame")
     return figure
 
 
 def draw_figures(result) -> dict[str, Figure]:
-    """The five figures of the contract, by file name."""
-    return {name: _figure(name, result) for name in DRAWERS}
+    """The five figures of the contract (stability mode: the stage's three), by file name."""
+    return {name: _figure(name, result) for name in drawers_of(result)}
 
 
 def figure_pngs(result) -> dict[str, bytes]:

@@ -18,8 +18,8 @@ from .localize import as_frames, frame_range, localize
 from .parameters import LOCALIZE_GROUPS, Parameters
 from .registration import device_poses
 from .results import RESULT_LOCALIZATION_COLUMNS, Result, build_summary, stack_sha256
-from .steps import STEP_COLUMNS, check_frames_per_position, find_phase, steps_table
-from .tracks import assign_roles, link_tracks, region_positions
+from .steps import STEP_COLUMNS, actuation_evidence, check_frames_per_position, find_phase, steps_table
+from .tracks import assign_roles, link_tracks, region_positions, stage_roles
 
 __all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "check_roi_frame", "fit_key"]
 
@@ -211,6 +211,46 @@ def _label_steps(poses: pd.DataFrame, params: Parameters, messages: list[str]) -
     return steps, phase
 
 
+#: What stability mode says when ``--mode auto`` chose it.
+STABILITY_CHOSEN = ("stability mode: nothing moves as a device (the tracks form one rigid body and its frame pairs show "
+                    "no actuator steps), so the stage's drift, jitter and Allan deviation are reported (stage.csv) and "
+                    "no step or rest is labelled; give --mode actuator to label steps and rests all the same")
+#: Added to a refused step labelling when the tracks form one body: the sample may be still.
+STABILITY_HINT = "; if nothing was actuated (a still sample, beads for stage stability), give --mode stability"
+
+
+def _single_body(table: pd.DataFrame, params: Parameters) -> bool:
+    """Whether ``--mode auto`` may choose stability: no region drawn, no reference found (every
+    track with a role moves with one body), and a device found."""
+    roles = table["role"]
+    return (params.device_roi is None and not params.reference_rois and not (roles == "reference").any()
+            and (roles == "device").any())
+
+
+def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, messages: list[str]):
+    """Stability mode: the table with ``stage`` roles, the stage's poses, no steps, the stage table."""
+    from .stability import stage_table
+
+    usable = (table["status"] == "converged").to_numpy() & (table["particle"] >= 0).to_numpy()
+    regions = ([params.device_roi] if params.device_roi is not None else []) + list(params.reference_rois)
+    roles = stage_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], len(frame_index),
+                        params.pixel_size_nm, regions, roi_frame=params.roi_frame)
+    table["role"] = table["particle"].map(roles).astype(object).fillna("unassigned")
+    if not (table["role"] == "stage").any():
+        seen = table.loc[usable].groupby("particle")["frame"].nunique()
+        longest = int(seen.max()) if len(seen) else 0
+        where = "in the regions drawn" if regions else f"(the longest is found in {longest} of {len(frame_index)} frames)"
+        raise InputError(f"stability mode: no particle track lasts long enough to register the stage {where}; half "
+                         "of the frames are needed: restrict --frames, or lower --k to find more beads")
+    poses, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting,
+                                     role="stage")
+    steps = pd.DataFrame({c: pd.Series(dtype=object if c == "kind" else float) for c in STEP_COLUMNS})
+    steps["distance_scale_uncertainty_nm"] = pd.Series(dtype=float)
+    for c in ("interval", "frame_a", "frame_b"):
+        steps[c] = steps[c].astype(np.int64)
+    return table, poses, correction, steps, stage_table(poses)
+
+
 def _note_loose_tracks(table: pd.DataFrame, n_frames: int, messages: list[str]) -> None:
     """Note tracks present in most frames that got no role."""
     usable = table["status"] == "converged"
@@ -249,9 +289,31 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
     check_roi_frame(params, frame_index)
     table = apply_exclusions(table, params.excluded_fits, messages)
     table = _link_and_assign_roles(table, params, len(frame_index))
-    poses, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting)
-    steps, phase = _label_steps(poses, params, messages)
-    _note_loose_tracks(table, len(frame_index), messages)
+    mode, stage, single = params.mode, None, _single_body(table, params)
+    poses = correction = None
+    if mode == "auto":
+        mode = "actuator"
+        if single:
+            poses, correction = device_poses(table, frame_index, messages, params.reference_correction,
+                                             params.weighting)
+            if actuation_evidence(poses, params.frames_per_position) is None:
+                mode = "stability"
+                messages.append(STABILITY_CHOSEN)
+    if mode == "stability":
+        table, poses, correction, steps, stage = _stage_result(table, params, frame_index, messages)
+        phase = None
+    else:
+        if poses is None:
+            poses, correction = device_poses(table, frame_index, messages, params.reference_correction,
+                                             params.weighting)
+        try:
+            steps, phase = _label_steps(poses, params, messages)
+        except InputError as error:
+            if not single or params.mode != "auto":
+                raise
+            raise InputError(f"{error}{STABILITY_HINT}") from None
+        _note_loose_tracks(table, len(frame_index), messages)
     localizations = table[RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]]
-    summary = build_summary(localizations, poses, steps, params, phase, correction, source, source_sha256, messages)
-    return Result(localizations, poses, steps, summary, messages, params)
+    summary = build_summary(localizations, poses, steps, params, phase, correction, source, source_sha256, messages,
+                            mode=mode, stage=stage)
+    return Result(localizations, poses, steps, summary, messages, params, stage=stage)

@@ -652,7 +652,7 @@ def _stage_covariance(correction: Correction, reference: pd.DataFrame, frame_ind
 
 
 def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str],
-                 reference_correction: str = "auto", weighting: str = "inverse_variance"
+                 reference_correction: str = "auto", weighting: str = "inverse_variance", role: str = "device"
                  ) -> tuple[pd.DataFrame, Correction]:
     """The device constellation's pose per frame (the table of ``poses.csv``).
 
@@ -669,6 +669,8 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     weighting : {"inverse_variance", "none"}
         Each particle weighted by its track's precision (Cohen, Kim & Ober 2015), or equally
         (the paper's centroid).
+    role : str
+        The body registered: ``device``, or ``stage`` (stability mode: the still sample itself).
 
     Returns
     -------
@@ -688,7 +690,7 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
         If there is no device, saying why.
     """
     usable = localizations[(localizations["particle"] >= 0) & (localizations["status"] == "converged")]
-    device = usable[usable["role"] == "device"]
+    device = usable[usable["role"] == role]
     reference = usable[usable["role"] == "reference"]
     n_device = device["particle"].nunique()
     if n_device == 0:
@@ -706,7 +708,7 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     if correction.stage is not None:
         covariance = covariance + _stage_covariance(correction, reference, frame_index, motion.centroid)
     if n_device < 2:
-        messages.append("one device particle: translation only, rotation is unavailable")
+        messages.append(f"one {role} particle: translation only, rotation is unavailable")
     # image coordinates have y down: atan2's sign there turns clockwise on screen
     poses = pd.DataFrame({
         "frame": frame_index,
@@ -724,5 +726,5 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     })
     lost = int(poses["x_nm"].isna().sum())
     if lost:
-        messages.append(f"{lost} frame(s) where the device was not found: their pose is NaN, the rest is analysed")
+        messages.append(f"{lost} frame(s) where the {role} was not found: their pose is NaN, the rest is analysed")
     return poses[POSE_COLUMNS], correction

@@ -28,10 +28,11 @@ __all__ = ["FIGURES", "OPTIONAL_RESULT_FILES", "REFUSED_FILES", "RESULT_FILES", 
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
-#: Written by ``Result.save`` when asked; ours all the same (replaced, or removed, by a later save).
-OPTIONAL_RESULT_FILES = ("figures", "report.html")
+#: Written by ``Result.save`` when asked (``stage.csv``: in stability mode); ours all the same
+#: (replaced, or removed, by a later save).
+OPTIONAL_RESULT_FILES = ("figures", "report.html", "stage.csv")
 #: Files whose presence makes ``Result.save`` refuse a folder without ``force``.
-REFUSED_FILES = (*RESULT_FILES, "report.html")
+REFUSED_FILES = (*RESULT_FILES, "report.html", "stage.csv")
 FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
 #: localizations.csv: the contract's columns, then ours.
 _ROI_AT = LOCALIZATION_COLUMNS.index("roi_x0")
@@ -52,6 +53,9 @@ class Result:
         What the analysis noted on the way (left-out tracks, missing frames, ...).
     parameters : Parameters or None
         The parameters it ran with.
+    stage : DataFrame or None
+        Stability mode: the stage's motion (``stage.csv``, :data:`~napari_mems_kin.stability.STAGE_COLUMNS`);
+        None in actuator mode.
     """
 
     localizations: pd.DataFrame
@@ -60,6 +64,12 @@ class Result:
     summary: dict
     messages: list = field(default_factory=list)
     parameters: Parameters | None = None
+    stage: pd.DataFrame | None = None
+
+    @property
+    def mode(self) -> str:
+        """``actuator`` or ``stability``: what the analysis measured."""
+        return "stability" if self.stage is not None else "actuator"
 
     def save(self, folder: str | Path, force: bool = False, figures: bool = True, report: bool = False) -> Path:
         """Write the tables, ``summary.json``, the figures and (``report``) ``report.html`` into
@@ -82,6 +92,8 @@ class Result:
                 atomic_write_text(tmp / "localizations.csv", self.localizations.to_csv(index=False))
                 atomic_write_text(tmp / "poses.csv", self.poses.to_csv(index=False))
                 atomic_write_text(tmp / "steps.csv", self.steps.to_csv(index=False))
+                if self.stage is not None:
+                    atomic_write_text(tmp / "stage.csv", self.stage.to_csv(index=False))
                 atomic_write_text(tmp / "summary.json", json.dumps(jsonable(self.summary), indent=2) + "\n")
                 if figures or report:
                     from .figures import figure_pngs, save_figures
@@ -97,7 +109,8 @@ class Result:
 
 
 def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFrame, params: Parameters,
-                  phase: int, correction, source: str, source_sha256: str, messages: list[str]) -> dict:
+                  phase: int | None, correction, source: str, source_sha256: str, messages: list[str],
+                  mode: str = "actuator", stage: pd.DataFrame | None = None) -> dict:
     """``summary.json``: provenance, every parameter (and the phase used), the measured numbers.
 
     Parameters
@@ -113,16 +126,25 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
     source, source_sha256 : str
         The input's name and SHA-256.
     messages : list of str
+    mode : {"actuator", "stability"}
+        What was measured (``params.mode`` resolved); stability mode has no phase.
+    stage : DataFrame, optional
+        Stability mode: the stage's motion, summarized by :func:`~napari_mems_kin.stability.stability_summary`.
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
-    settings = {**parameters, "phase": phase}
+    settings = {**parameters, "phase": 0 if phase is None else phase}
     measured = summarize(localizations, poses, steps, settings)
+    if stage is not None:
+        from .stability import stability_summary
+
+        measured.update(stability_summary(stage, params.frame_interval_s))
     if "exceeds" in measured["rest_pair_consistency"]:
         messages.append(measured["rest_pair_consistency"])
     return {
         "version": __version__,
         "input": source,
         "input_sha256": source_sha256,
+        "mode": mode,
         "parameters": jsonable(parameters),
         "pixel_size_nm": float(params.pixel_size_nm),
         "camera_calibrated": params.calibrated,

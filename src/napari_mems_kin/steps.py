@@ -19,8 +19,8 @@ import pandas as pd
 
 from .errors import InputError
 
-__all__ = ["STEP_COLUMNS", "check_frames_per_position", "classify_pairs", "find_phase", "path_length_nm", "position_of",
-           "steps_table", "transients"]
+__all__ = ["STEP_COLUMNS", "actuation_evidence", "check_frames_per_position", "classify_pairs", "find_phase",
+           "path_length_nm", "position_of", "steps_table", "transients"]
 
 STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm",
                 "dtheta_urad"]
@@ -43,6 +43,11 @@ AS_STILL = 1.5
 #: of its median step and this many times the label-free noise.
 REST_LIKE_STEP = 0.5
 ABOVE_NOISE = 3.0
+#: A body is actuated when its steps' upper quartile is this many times its rests' ...
+STEPS_ABOVE_RESTS = 2.0
+#: ... or when the 90th percentile of its pair displacements along their principal axis is this
+#: many times their robust SD across it (a drift of frame-to-frame jitter is isotropic).
+ALONG_ABOVE_ACROSS = 4.0
 
 
 def classify_pairs(frames: np.ndarray, frames_per_position: int, phase: int) -> np.ndarray:
@@ -192,6 +197,44 @@ def _one_frame_fits(given: _Labelling, noise_nm: float) -> str | None:
     if rest > REST_LIKE_STEP * step and rest > ABOVE_NOISE * noise_nm:
         return (f"the pairs it calls rests move like its steps (three quarters of them {rest:.1f} nm or more, "
                 f"against a median step of {step:.1f} nm; the noise is {noise_nm:.1f} nm)")
+    return None
+
+
+def actuation_evidence(poses: pd.DataFrame, frames_per_position: int) -> str | None:
+    """Why a body's poses look actuated, or None when they look like a still sample's.
+
+    A body moved by an actuator either steps between positions and rests within them (with two or
+    more frames a position, the upper quartile of its step distances at the best phase is
+    :data:`STEPS_ABOVE_RESTS` times that of its rests) or moves along a direction far more than
+    across it (the 90th percentile of its pair displacements along their principal axis is
+    :data:`ALONG_ABOVE_ACROSS` times their robust SD across it; also with one frame a position,
+    and when the frames per position given is wrong). A stage that only drifts and jitters does
+    neither: its pair displacements are the same at every place of a position and about as wide
+    along as across. A fast, steady drift (several times the jitter per frame) looks actuated:
+    give ``--mode stability`` then. With fewer than :data:`MIN_PAIRS` pairs the body counts as
+    actuated (the default), saying so.
+    """
+    distance = _pair_distances(poses)
+    frames = poses["frame"].to_numpy()
+    xy = poses[["x_nm", "y_nm"]].to_numpy(dtype=float)
+    d = np.diff(xy, axis=0)
+    d = d[np.isfinite(d).all(axis=1)]
+    if len(d) < MIN_PAIRS:
+        return f"too few frame pairs ({len(d)}) to tell a still sample from an actuated device"
+    if frames_per_position > 1:
+        best = _best_phase(distance, frames, frames_per_position)
+        rest = best.rest_upper(4)
+        if np.isfinite(rest) and best.step_upper > STEPS_ABOVE_RESTS * rest:
+            return (f"its steps (upper quartile {best.step_upper:.2f} nm) move more than "
+                    f"{STEPS_ABOVE_RESTS:g}x its rests ({rest:.2f} nm)")
+    along_axis = np.linalg.svd(d, full_matrices=False)[2][0]  # uncentred: a steady step sets the axis
+    along = np.abs(d @ along_axis)
+    across = d @ np.array([-along_axis[1], along_axis[0]])
+    across_sd = 1.4826 * np.median(np.abs(across - np.median(across)))
+    high = float(np.quantile(along, 0.9))
+    if high > ALONG_ABOVE_ACROSS * across_sd:
+        return (f"its frame-to-frame motion is directed: 90 % of the pairs move up to {high:.2f} nm along one "
+                f"direction, {high / across_sd if across_sd > 0 else np.inf:.0f}x their {across_sd:.2f} nm SD across it")
     return None
 
 

@@ -15,7 +15,15 @@ from scipy.optimize import linear_sum_assignment
 
 from .errors import InputError
 
-__all__ = ["assign_roles", "in_region", "link_tracks", "region_positions", "rigid_groups", "track_array"]
+__all__ = ["assign_roles", "in_region", "link_tracks", "region_positions", "rigid_groups", "stage_roles", "track_array",
+           "unlink_outliers"]
+
+#: A point leaves its track when both of its links (to the track's points before and after it) are
+#: this many times longer than the link that skips it, and than the track's median link.
+OUTLIER_SKIP_RATIO = 4.0
+OUTLIER_MEDIAN_RATIO = 6.0
+#: Links a track needs before its ends are judged.
+MIN_END_LINKS = 5
 
 
 def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: float) -> np.ndarray:
@@ -62,6 +70,55 @@ def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: 
         last = np.concatenate([last, points[new]]) if new.any() else last
         last[assigned] = points
         ids[rows] = assigned
+    return unlink_outliers(ids, frames, x, y)
+
+
+def unlink_outliers(ids: np.ndarray, frames: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Take out of their tracks the points that a track took while its own particle was missing.
+
+    When a particle is missed in a frame (or blinks off), a spurious detection near it joins its
+    track, and the track comes back to the particle in the next frame it is found: the track
+    jumps out and back. Such a point lies far from both its neighbours along the track while
+    they lie close to each other: both its links are :data:`OUTLIER_SKIP_RATIO` times the link
+    that skips it and :data:`OUTLIER_MEDIAN_RATIO` times the track's median link. A device that
+    steps keeps its points: one of the two links of a point is a rest, or both are steps that
+    the skipping link adds up. A track's first or last point, with one link only, leaves if that
+    link is :data:`OUTLIER_MEDIAN_RATIO` times the track's 90th percentile link (of at least
+    :data:`MIN_END_LINKS` links): longer than anything the track does elsewhere, steps included.
+
+    Parameters
+    ----------
+    ids : ndarray, (n,) int64
+        Track of each point (-1: none).
+    frames, x, y : ndarray, (n,)
+
+    Returns
+    -------
+    ndarray, (n,) int64
+        ``ids`` with the outliers set to -1; the tracks keep their numbers.
+    """
+    ids = np.asarray(ids, np.int64).copy()
+    linked = np.flatnonzero(ids >= 0)
+    if len(linked) < 3:
+        return ids
+    order = linked[np.lexsort((np.asarray(frames)[linked], ids[linked]))]
+    track = ids[order]
+    xy = np.column_stack([np.asarray(x, np.float64)[order], np.asarray(y, np.float64)[order]])
+    same = track[1:] == track[:-1]
+    link = np.hypot(*(xy[1:] - xy[:-1]).T)  # link k joins points k and k + 1 (of one track where same)
+    links = pd.Series(link[same]).groupby(track[1:][same])
+    median = links.median().reindex(track).to_numpy()
+    high = links.quantile(0.9).where(links.size() >= MIN_END_LINKS).reindex(track).to_numpy()
+    before = np.concatenate([[np.nan], np.where(same, link, np.nan)])  # the link into each point
+    after = np.concatenate([np.where(same, link, np.nan), [np.nan]])  # the link out of it
+    skip = np.full(len(order), np.nan)
+    skip[1:-1] = np.where(same[:-1] & same[1:], np.hypot(*(xy[2:] - xy[:-2]).T), np.nan)
+    with np.errstate(invalid="ignore"):
+        shortest = np.fmin(before, after)
+        interior = (shortest > OUTLIER_SKIP_RATIO * skip) & (shortest > OUTLIER_MEDIAN_RATIO * median)
+        only = np.isfinite(before) != np.isfinite(after)
+        end = only & (np.fmax(before, after) > OUTLIER_MEDIAN_RATIO * high)
+    ids[order[interior | end]] = -1
     return ids
 
 
@@ -259,7 +316,7 @@ def _join_partial_tracks(roles: pd.Series, positions: np.ndarray, partial: np.nd
     :func:`_separation_spread` over the members whose vector to it also stays within
     ``tolerance``: over a part of the run a body barely turns), if that is within ``tolerance``.
     """
-    members = {role: np.flatnonzero((roles == role).to_numpy()) for role in ("device", "reference")}
+    members = {role: np.flatnonzero((roles == role).to_numpy()) for role in ("device", "reference", "stage")}
     for k in np.flatnonzero(partial):
         best, best_spread = None, tolerance
         for role, ids in members.items():
@@ -325,6 +382,54 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
                             frame_index, ids)
     _automatic_roles(roles, positions, eligible, device_roi is None, len(reference_rois) == 0, still_nm)
     partial = ~eligible & (seen >= min_track_frames) & (roles == "unassigned").to_numpy()
+    _join_partial_tracks(roles, positions, partial, still_nm)
+    return roles
+
+
+def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regions=(), min_presence: float = 0.5,
+                still_nm: float = 50.0, min_track_frames: int = 5, roi_frame: int | None = None) -> pd.Series:
+    """The roles of a still sample's tracks (stability mode): ``stage`` or ``unassigned``.
+
+    The stage is the sample itself: with ``regions`` drawn, the tracks whose position
+    (:func:`region_positions`) lies in one; otherwise the largest rigid body (:func:`rigid_groups`,
+    tolerance ``still_nm``) among the tracks present in at least ``min_presence`` of the frames,
+    so that a particle floating in the medium does not move the stage. Shorter tracks (at least
+    ``min_track_frames``) then join it if they move rigidly with it, as in :func:`assign_roles`.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``particle, frame, x_px, y_px`` of the usable localizations.
+    n_frames : int
+    pixel_size_nm : float
+    regions : sequence of regions
+        Rectangles ``(x0, y0, x1, y1)`` or polygons in pixels of frame ``roi_frame``.
+
+    Returns
+    -------
+    Series indexed by particle id, of role names.
+    """
+    if tracks.empty:
+        return pd.Series(dtype=object)
+    ordered = tracks.sort_values("frame")
+    first = region_positions(ordered, roi_frame)
+    roles = pd.Series("unassigned", index=first.index, dtype=object)
+    if len(regions):
+        for region in regions:
+            roles[in_region(first["x_px"], first["y_px"], region)] = "stage"
+        return roles
+    ids = first.index.to_numpy()
+    seen = ordered.groupby("particle")["frame"].nunique().to_numpy()
+    eligible = seen / max(n_frames, 1) >= min_presence
+    frame_index = np.unique(ordered["frame"].to_numpy())
+    positions = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
+                            ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
+                            frame_index, ids)
+    if eligible.any():
+        groups = rigid_groups(positions[:, eligible], still_nm)
+        largest = np.bincount(groups).argmax()
+        roles.iloc[np.flatnonzero(eligible)[groups == largest]] = "stage"
+    partial = ~eligible & (seen >= min_track_frames)
     _join_partial_tracks(roles, positions, partial, still_nm)
     return roles
 

@@ -22,7 +22,8 @@ NON_DEFAULT = dict(
     margin_px=3, exclude_edge=True, hot_pixel_factor=None, estimator="wlsq", psf="integrated", xtol=2e-6,
     ftol=2e-6, max_iterations=80, frames=(3, 57), saturation_adu=60000.0, sigma_tolerance=0.6,
     merged_area_factor=2.5, batch_frames=7, frames_per_position=3, phase=0, device_roi=None, roi_frame=5,
-    reference_rois=(), reference_correction="rigid", weighting="none", max_link_distance_nm=450.0, first_n=12, transient_fraction=0.4, transient_min_steps=3,
+    reference_rois=(), reference_correction="rigid", weighting="none", max_link_distance_nm=450.0, mode="actuator",
+    frame_interval_s=0.25, first_n=12, transient_fraction=0.4, transient_min_steps=3,
     excluded_fits=((9, 1, 2, 3, 4),),
 )
 
