@@ -34,8 +34,9 @@ import pandas as pd
 from .errors import InputError
 from .localize import LOCALIZATION_COLUMNS
 
-__all__ = ["PICASSO", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable", "analyze_table", "is_localization_table",
-           "read_localization_table", "write_picasso_hdf5", "write_thunderstorm_csv"]
+__all__ = ["PICASSO", "PICASSO_DTYPE", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable", "analyze_table",
+           "is_localization_table", "read_localization_table", "thunderstorm_protocol_path",
+           "thunderstorm_protocol_pixel_size", "write_picasso_hdf5", "write_thunderstorm_csv"]
 
 THUNDERSTORM = "thunderstorm"
 PICASSO = "picasso"
@@ -254,6 +255,29 @@ def _check_finite(values: np.ndarray, name: str, where: str, line_of) -> None:
                          "position: correct or remove it")
 
 
+def thunderstorm_protocol_path(path) -> Path:
+    """The measurement protocol ThunderSTORM saves beside an exported table: ``<stem>-protocol.txt``
+    (``ImportExportPlugIn.getProtocolFilePath``)."""
+    path = Path(path)
+    return path.with_name(path.stem + "-protocol.txt")
+
+
+def thunderstorm_protocol_pixel_size(path) -> float | None:
+    """The pixel size, nm, of ThunderSTORM's camera setup in the protocol beside the table at
+    ``path`` (its JSON's ``cameraSettings.pixelSize``), or None if there is none or it cannot be
+    read. Never raises."""
+    import json
+
+    protocol = thunderstorm_protocol_path(path)
+    try:
+        text = protocol.read_text(encoding="utf-8", errors="replace")
+        settings = json.loads(text[text.index("{"):]).get("cameraSettings", {})
+        value = float(settings["pixelSize"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return value if math.isfinite(value) and value > 0 else None
+
+
 def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
     where = str(path)
     labels = _thunderstorm_header(path)
@@ -265,11 +289,18 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     duplicated = sorted({name for name in names if names.count(name) > 1})
     if duplicated:
         raise InputError(f"{where}: the header names {', '.join(duplicated)} more than once; keep one of each")
-    if pixel_size_nm is None:
-        raise InputError(f"{where}: a ThunderSTORM table carries no pixel size, and its positions need one to "
-                         "become pixels; give --pixel-size NM (the camera pixel pitch in the object plane, as set "
-                         "in ThunderSTORM's camera setup)")
-    a = _check_pixel_size(pixel_size_nm, "--pixel-size")
+    protocol = thunderstorm_protocol_path(path)
+    protocol_nm = thunderstorm_protocol_pixel_size(path)
+    if pixel_size_nm is not None:
+        a = _check_pixel_size(pixel_size_nm, "--pixel-size")
+        source = "given (--pixel-size)" + (f", over {protocol.name}'s" if protocol_nm is not None else "")
+    elif protocol_nm is not None:
+        a = _check_pixel_size(protocol_nm, f"{protocol}: its cameraSettings.pixelSize")
+        source = f"{protocol.name}: cameraSettings.pixelSize"
+    else:
+        raise InputError(f"{where}: a ThunderSTORM table carries no pixel size (and no {protocol.name} beside it "
+                         "gives one), and its positions need one to become pixels; give --pixel-size NM (the camera "
+                         "pixel pitch in the object plane, as set in ThunderSTORM's camera setup)")
     try:
         raw = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True, header=0,
                           names=labels, encoding="utf-8", encoding_errors="replace", index_col=False)
@@ -351,11 +382,13 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
         "conversions": conversions,
         "frame_offset": -1,
         "pixel_size_nm": a,
-        "pixel_size_source": "given (--pixel-size)",
+        "pixel_size_source": source,
         "n_frames_source": "the last frame of the table (ThunderSTORM does not record the stack's length)",
         "yaml_keys": {},
         "sha256": {str(path): _sha256([path])},
     }
+    if protocol_nm is not None:
+        provenance["protocol"] = str(protocol)
     return LocalizationTable(table, a, n_frames, np.arange(n_frames, dtype=np.int64), THUNDERSTORM, provenance,
                              _sha256([path]), str(path))
 
@@ -502,8 +535,9 @@ def read_localization_table(path, pixel_size_nm: float | None = None) -> Localiz
         A ThunderSTORM ``.csv`` (recognised by its header) or a Picasso ``.hdf5``/``.h5``
         (``locs`` dataset, the ``.yaml`` of the same stem beside it).
     pixel_size_nm : float, optional
-        Pixel pitch in the object plane, nm. Required for ThunderSTORM (its tables carry none);
-        for Picasso it wins over the YAML's ``Pixelsize``.
+        Pixel pitch in the object plane, nm; wins over the file's own. ThunderSTORM's tables
+        carry none: it is required unless the ``<stem>-protocol.txt`` ThunderSTORM saves beside
+        the table gives ``cameraSettings.pixelSize``. Picasso's is the YAML's ``Pixelsize``.
 
     Returns
     -------
@@ -668,11 +702,15 @@ def analyze_table(loc_table: LocalizationTable, **options):
     -------
     Result
     """
-    from .pipeline import analyze_localizations
+    from .pipeline import UNCALIBRATED, analyze_localizations
 
     options.pop("pixel_size_nm", None)
     result = analyze_localizations(loc_table.table, loc_table.pixel_size_nm, loc_table.frame_index,
                                    source=str(loc_table.path), source_sha256=loc_table.sha256, **options)
+    for i, message in enumerate(result.messages):  # the same list as the summary's
+        if message == UNCALIBRATED:
+            result.messages[i] = (f"camera calibration: photons, backgrounds and uncertainties are {loc_table.format}'s "
+                                  "own, as its camera was set up (no pixels are converted here)")
     result.summary["input_format"] = loc_table.format
     result.summary["input_provenance"] = loc_table.provenance
     return result
