@@ -1,8 +1,12 @@
-"""napari reader: TIFF and OME-TIFF stacks, with the layer scale set from the pixel size."""
+"""napari reader: TIFF and OME-TIFF stacks, with the layer scale set from the pixel size; localization
+tables of ThunderSTORM (CSV) and Picasso (HDF5) as Points layers that overlay them."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import numpy as np
+import pandas as pd
 
 from .errors import InputError
 from .io import open_stack
@@ -10,15 +14,114 @@ from .io import open_stack
 _SUFFIXES = (".tif", ".tiff")
 
 
+_TABLE_SUFFIXES = (".csv", ".hdf5", ".h5")
+
+
 def napari_get_reader(path):
-    """Return :func:`read_stack` for a single TIFF path, else ``None`` (not ours)."""
+    """Return :func:`read_stack` for a single TIFF path, :func:`read_localizations` for a
+    ThunderSTORM CSV (recognised by its header) or a Picasso HDF5 (with a ``locs`` dataset),
+    else ``None`` (not ours: other CSVs and HDF5 files are left to other readers)."""
     if isinstance(path, list):
         if len(path) != 1:
             return None
         path = path[0]
-    if not str(path).lower().endswith(_SUFFIXES):
-        return None
-    return read_stack
+    name = str(path).lower()
+    if name.endswith(_SUFFIXES):
+        return read_stack
+    if name.endswith(_TABLE_SUFFIXES):
+        from .tables import is_localization_table
+
+        return read_localizations if is_localization_table(path) else None
+    return None
+
+
+def read_localizations(path):
+    """Read a ThunderSTORM CSV or a Picasso HDF5 as one Points layer.
+
+    The points are ``(frame, y_px, x_px)`` of our table (frames 0-based, pixel centres at
+    integers) with scale ``(1, a, a)``, ``a`` the pixel size in nm, so that they overlay the
+    stack opened by :func:`read_stack` (same scale); ``features`` are the table's columns
+    (:data:`~napari_mems_kin.tables.TABLE_COLUMNS`), ``metadata`` holds ``pixel_size_nm``,
+    ``path``, ``localization_table`` (the :class:`~napari_mems_kin.tables.LocalizationTable`),
+    ``format`` and ``n_frames``. The pixel size is Picasso's YAML ``Pixelsize``, or for
+    ThunderSTORM the ``<stem>-protocol.txt`` beside the table.
+
+    A ThunderSTORM table without a protocol has no pixel size: it opens with the positions as
+    the file gives them (``(frame - 1, y, x)`` in nm, or in px less 0.5 for a table in pixels),
+    scale ``(1, 1, 1)``, the file's columns as ``features``, ``pixel_size_nm`` and
+    ``localization_table`` None, and a warning saying to analyze it with ``--pixel-size NM``.
+    A file that cannot be read shows an error notification and opens nothing.
+    """
+    from napari.utils.notifications import show_error, show_warning
+
+    from .tables import read_localization_table, read_thunderstorm_values, thunderstorm_protocol_path
+
+    if isinstance(path, list):
+        path = path[0]
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".csv" and not _has_pixel_size(path):
+            values, units, _ = read_thunderstorm_values(path)
+            layer = _thunderstorm_without_pixel_size(path, values, units)
+            show_warning(f"{path.name}: a ThunderSTORM table carries no pixel size (no "
+                         f"{thunderstorm_protocol_path(path).name} beside it): its positions are shown as written, "
+                         f"in {layer[1]['metadata']['units']}, not on the image's pixels; analyze it with "
+                         "napari-mems-kin analyze TABLE --pixel-size NM")
+            return [layer]
+        table = read_localization_table(path)
+    except InputError as error:
+        show_error(str(error))
+        return [(None,)]
+    frame = table.table["frame"].to_numpy(np.float64)
+    data = np.column_stack([frame, table.table["y_px"].to_numpy(np.float64), table.table["x_px"].to_numpy(np.float64)])
+    a = float(table.pixel_size_nm)
+    kwargs = {
+        "name": path.name,
+        "scale": (1.0, a, a),
+        "features": table.table.reset_index(drop=True),
+        "size": 4.0,
+        "metadata": {"pixel_size_nm": a, "path": str(path), "localization_table": table, "format": table.format,
+                     "n_frames": int(table.n_frames)},
+    }
+    return [(data, kwargs, "points")]
+
+
+def _has_pixel_size(path: Path) -> bool:
+    from .tables import thunderstorm_protocol_pixel_size
+
+    return thunderstorm_protocol_pixel_size(path) is not None
+
+
+def _thunderstorm_without_pixel_size(path: Path, values: dict, units: dict) -> tuple:
+    """The Points layer of a ThunderSTORM table without a pixel size: positions as written."""
+    from .tables import THUNDERSTORM, _LENGTH_NM, _check_frames, _check_finite
+
+    where = str(path)
+
+    def line_of(i: int) -> str:
+        return f"row {i + 1} (line {i + 2})"
+
+    frame = _check_frames(values["frame"], 1, where, line_of).astype(np.float64)
+    unit = units["x"] if units["x"] == units["y"] else None
+    if unit is None:
+        raise InputError(f"{where}: x is in [{units['x']}] but y in [{units['y']}]; export both in nm")
+    scale = _LENGTH_NM[unit]
+    shown = "px" if scale is None else "nm"
+    position = {}
+    for axis in ("x", "y"):
+        _check_finite(values[axis], axis, where, line_of)
+        position[axis] = values[axis] - 0.5 if scale is None else values[axis] * scale
+    features = pd.DataFrame({("frame" if name == "frame" else name): column for name, column in values.items()})
+    features["frame"] = frame.astype(np.int64)
+    kwargs = {
+        "name": path.name,
+        "scale": (1.0, 1.0, 1.0),
+        "features": features,
+        "size": 4.0 if scale is None else 100.0,
+        "metadata": {"pixel_size_nm": None, "path": str(path), "localization_table": None, "format": THUNDERSTORM,
+                     "n_frames": int(frame.max()) + 1, "units": shown},
+    }
+    return (np.column_stack([frame, position["y"], position["x"]]), kwargs, "points")
 
 
 def read_stack(path):

@@ -203,15 +203,22 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from .pipeline import analyze
     from .results import REFUSED_FILES, file_sha256
 
+    from .tables import analyze_table, is_localization_table, read_localization_table
+
     out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.stack])  # before the work
-    _parameters(args, GROUPS)  # bad values are refused before the stack is opened
+    given = _parameters(args, GROUPS)  # bad values are refused before the stack is opened
     with output_lock(out):  # held to the end: a second run on this --out is refused at once
         check_output_folder(out, REFUSED_FILES, args.force)  # under the lock: check and write do not race
-        stack, metadata_pixel_nm = open_stack(args.stack)
-        params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
-        result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source=str(args.stack),
-                         source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
-                         **_options(params, GROUPS))
+        if is_localization_table(args.stack):  # a ThunderSTORM CSV or a Picasso HDF5: no localization here
+            table = read_localization_table(args.stack, pixel_size_nm=given.pixel_size_nm)  # --pixel-size wins
+            params = _parameters(args, GROUPS, table.pixel_size_nm, str(args.stack))
+            result = analyze_table(table, **_options(params, GROUPS))
+        else:
+            stack, metadata_pixel_nm = open_stack(args.stack)
+            params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
+            result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source=str(args.stack),
+                             source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
+                             **_options(params, GROUPS))
         result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
     _print_result(out, result)
     return 0
@@ -384,8 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--force", action="store_true", help="replace FILE.csv if it exists")
     loc.set_defaults(run=_cmd_localize)
 
-    ana = commands.add_parser("analyze", help="the whole measurement: localize, register, steps, uncertainties")
-    ana.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack")
+    ana = commands.add_parser("analyze", help="the whole measurement: localize, register, steps, uncertainties "
+                              "(of a stack, or of a ThunderSTORM or Picasso localization table)")
+    ana.add_argument("stack", type=Path, metavar="STACK|TABLE",
+                     help="a TIFF or OME-TIFF stack, or a localization table: a ThunderSTORM CSV (recognised by its "
+                          "header; give --pixel-size NM unless its -protocol.txt is beside it) or a Picasso "
+                          ".hdf5 with its .yaml beside it (pixel size from the YAML's Pixelsize; --pixel-size "
+                          "wins); a table is analysed from its localizations, the detection and fit options unused")
     ana.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
     _add_parameter_flags(ana, GROUPS)
     ana.add_argument("--no-figures", action="store_true", help="skip the figures")

@@ -4,7 +4,7 @@ contributions:
   commands:
     - id: napari-mems-kin.get_reader
       python_name: napari_mems_kin._reader:napari_get_reader
-      title: Open a TIFF/OME-TIFF stack with its pixel size
+      title: Open a TIFF/OME-TIFF stack with its pixel size, or a ThunderSTORM/Picasso localization table as points
     - id: napari-mems-kin.make_scratch_drive_sample
       python_name: napari_mems_kin._sample_data:make_scratch_drive_sample
       title: Simulated scratch drive
@@ -20,7 +20,7 @@ contributions:
   readers:
     - command: napari-mems-kin.get_reader
       accepts_directories: false
-      filename_patterns: ["*.tif", "*.tiff", "*.ome.tif", "*.ome.tiff"]
+      filename_patterns: ["*.tif", "*.tiff", "*.ome.tif", "*.ome.tiff", "*.csv", "*.hdf5", "*.h5"]
   writers:
     - command: napari-mems-kin.write_localizations
       layer_types: ["points"]

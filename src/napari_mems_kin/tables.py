@@ -35,7 +35,7 @@ from .errors import InputError
 from .localize import LOCALIZATION_COLUMNS
 
 __all__ = ["PICASSO", "PICASSO_DTYPE", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable", "analyze_table",
-           "is_localization_table", "read_localization_table", "thunderstorm_protocol_path",
+           "is_localization_table", "read_localization_table", "read_thunderstorm_values", "thunderstorm_protocol_path",
            "thunderstorm_protocol_pixel_size", "write_picasso_hdf5", "write_thunderstorm_csv"]
 
 THUNDERSTORM = "thunderstorm"
@@ -278,7 +278,25 @@ def thunderstorm_protocol_pixel_size(path) -> float | None:
     return value if math.isfinite(value) and value > 0 else None
 
 
-def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
+def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str | None], list[str]]:
+    """A ThunderSTORM CSV's columns as float64, as the file gives them (no unit converted).
+
+    Returns
+    -------
+    values : dict of str to ndarray, (N,) float64
+        By the column's name without its unit (``"x"`` for ``"x [nm]"``); NaN where empty.
+    units : dict of str to str or None
+        Each name's unit (``"nm"``), None for unitless columns.
+    labels : list of str
+        The header's labels as written.
+
+    Raises
+    ------
+    InputError
+        For a header that is not ThunderSTORM's, a repeated column, a malformed or empty table,
+        or a value that is not a number (naming its row and column).
+    """
+    path = Path(path)
     where = str(path)
     labels = _thunderstorm_header(path)
     if labels is None:
@@ -289,18 +307,6 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     duplicated = sorted({name for name in names if names.count(name) > 1})
     if duplicated:
         raise InputError(f"{where}: the header names {', '.join(duplicated)} more than once; keep one of each")
-    protocol = thunderstorm_protocol_path(path)
-    protocol_nm = thunderstorm_protocol_pixel_size(path)
-    if pixel_size_nm is not None:
-        a = _check_pixel_size(pixel_size_nm, "--pixel-size")
-        source = "given (--pixel-size)" + (f", over {protocol.name}'s" if protocol_nm is not None else "")
-    elif protocol_nm is not None:
-        a = _check_pixel_size(protocol_nm, f"{protocol}: its cameraSettings.pixelSize")
-        source = f"{protocol.name}: cameraSettings.pixelSize"
-    else:
-        raise InputError(f"{where}: a ThunderSTORM table carries no pixel size (and no {protocol.name} beside it "
-                         "gives one), and its positions need one to become pixels; give --pixel-size NM (the camera "
-                         "pixel pitch in the object plane, as set in ThunderSTORM's camera setup)")
     try:
         raw = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True, header=0,
                           names=labels, encoding="utf-8", encoding_errors="replace", index_col=False)
@@ -327,7 +333,29 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
             raise InputError(f"{where}: {line_of(i)} has {text.iloc[i]!r} in column {label!r}, not a number; "
                              "correct or remove that row")
         values[name] = number
-    units = {name: unit for name, unit in parsed}
+    return values, {name: unit for name, unit in parsed}, labels
+
+
+def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
+    where = str(path)
+    values, units, labels = read_thunderstorm_values(path)
+    parsed = [_parse_label(label) for label in labels]
+
+    def line_of(i: int) -> str:
+        return f"row {i + 1} (line {i + 2})"
+
+    protocol = thunderstorm_protocol_path(path)
+    protocol_nm = thunderstorm_protocol_pixel_size(path)
+    if pixel_size_nm is not None:
+        a = _check_pixel_size(pixel_size_nm, "--pixel-size")
+        source = "given (--pixel-size)" + (f", over {protocol.name}'s" if protocol_nm is not None else "")
+    elif protocol_nm is not None:
+        a = _check_pixel_size(protocol_nm, f"{protocol}: its cameraSettings.pixelSize")
+        source = f"{protocol.name}: cameraSettings.pixelSize"
+    else:
+        raise InputError(f"{where}: a ThunderSTORM table carries no pixel size (and no {protocol.name} beside it "
+                         "gives one), and its positions need one to become pixels; give --pixel-size NM (the camera "
+                         "pixel pitch in the object plane, as set in ThunderSTORM's camera setup)")
 
     def length_nm(name: str) -> float:
         """nm per unit of column ``name`` (``px``: the pixel size)."""
