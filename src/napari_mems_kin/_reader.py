@@ -61,8 +61,8 @@ def read_localizations(path):
     path = Path(path)
     try:
         if path.suffix.lower() == ".csv" and not _has_pixel_size(path):
-            values, units, _ = read_thunderstorm_values(path)
-            layer = _thunderstorm_without_pixel_size(path, values, units)
+            values, units, _, lines = read_thunderstorm_values(path)
+            layer = _thunderstorm_without_pixel_size(path, values, units, lines)
             show_warning(f"{path.name}: a ThunderSTORM table carries no pixel size (no "
                          f"{thunderstorm_protocol_path(path).name} beside it): its positions are shown as written, "
                          f"in {layer[1]['metadata']['units']}, not on the image's pixels; analyze it with "
@@ -92,14 +92,14 @@ def _has_pixel_size(path: Path) -> bool:
     return thunderstorm_protocol_pixel_size(path) is not None
 
 
-def _thunderstorm_without_pixel_size(path: Path, values: dict, units: dict) -> tuple:
+def _thunderstorm_without_pixel_size(path: Path, values: dict, units: dict, lines: np.ndarray) -> tuple:
     """The Points layer of a ThunderSTORM table without a pixel size: positions as written."""
     from .tables import THUNDERSTORM, _LENGTH_NM, _check_frames, _check_finite
 
     where = str(path)
 
     def line_of(i: int) -> str:
-        return f"row {i + 1} (line {i + 2})"
+        return f"row {i + 1} (line {lines[i]})"
 
     frame = _check_frames(values["frame"], 1, where, line_of).astype(np.float64)
     unit = units["x"] if units["x"] == units["y"] else None

@@ -22,6 +22,7 @@ Pure: no Qt, no napari.
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import math
 import re
@@ -201,8 +202,10 @@ def _roi_boxes(x_px: np.ndarray, y_px: np.ndarray, sigma_px: np.ndarray) -> dict
 
 def _our_table(frame: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, sigma_px: np.ndarray, photons: np.ndarray,
                background: np.ndarray, x_se_px: np.ndarray, y_se_px: np.ndarray, precision_nm: np.ndarray,
-               pixel_size_nm: float, iterations: np.ndarray | None = None) -> pd.DataFrame:
-    """Our localization table from the tool's values (all float64 but ``frame``)."""
+               pixel_size_nm: float, iterations: np.ndarray | None = None,
+               se_nm: tuple[np.ndarray, np.ndarray] | None = None) -> pd.DataFrame:
+    """Our localization table from the tool's values (all float64 but ``frame``); ``se_nm``, if
+    the tool gives the standard errors in nm, is taken as it is (not ``x_se_px * a``)."""
     n = len(frame)
     nan = np.full(n, np.nan)
     a = float(pixel_size_nm)
@@ -223,7 +226,7 @@ def _our_table(frame: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, sigma_px: 
         "precision_nm": precision_nm,
         **_roi_boxes(x_px, y_px, sigma_px),
         "x_se_px": x_se_px, "y_se_px": y_se_px,
-        "x_se_nm": x_se_px * a, "y_se_nm": y_se_px * a,
+        "x_se_nm": x_se_px * a if se_nm is None else se_nm[0], "y_se_nm": y_se_px * a if se_nm is None else se_nm[1],
         "sigma_nm": sigma_px * a,
     })
     for name in TABLE_COLUMNS:
@@ -278,7 +281,7 @@ def thunderstorm_protocol_pixel_size(path) -> float | None:
     return value if math.isfinite(value) and value > 0 else None
 
 
-def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str | None], list[str]]:
+def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str | None], list[str], np.ndarray]:
     """A ThunderSTORM CSV's columns as float64, as the file gives them (no unit converted).
 
     Returns
@@ -289,6 +292,8 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
         Each name's unit (``"nm"``), None for unitless columns.
     labels : list of str
         The header's labels as written.
+    lines : ndarray, (N,) int64
+        Each row's line in the file (1 is the header; blank lines are skipped).
 
     Raises
     ------
@@ -307,24 +312,34 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
     duplicated = sorted({name for name in names if names.count(name) > 1})
     if duplicated:
         raise InputError(f"{where}: the header names {', '.join(duplicated)} more than once; keep one of each")
+    rows: list[list[str]] = []
+    lines: list[int] = []
     try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True, header=0,
-                          names=labels, encoding="utf-8", encoding_errors="replace", index_col=False)
-    except pd.errors.ParserError as error:
-        detail = str(error).strip().splitlines()[-1] if str(error).strip() else "unreadable"
-        raise InputError(f"{where}: not a well-formed CSV ({detail}); every row needs as many fields as the "
-                         "header") from None
-    except (UnicodeError, OSError, ValueError) as error:
-        raise InputError(f"{where}: cannot be read as a CSV ({error}); export it again from ThunderSTORM") from None
-    if raw.empty:
+        with open(path, newline="", encoding="utf-8", errors="replace") as handle:
+            reader = csv.reader(handle, skipinitialspace=True)
+            next(reader, None)  # the header, read above
+            for row in reader:
+                if not row or (len(row) == 1 and not row[0].strip()):
+                    continue  # a blank line
+                if len(row) != len(labels):
+                    raise InputError(f"{where}: not a well-formed CSV: line {reader.line_num} has {len(row)} fields, "
+                                     f"the header {len(labels)}; every row needs one value per column")
+                rows.append(row)
+                lines.append(reader.line_num)
+    except csv.Error as error:
+        raise InputError(f"{where}: not a well-formed CSV ({error}); export it again from ThunderSTORM") from None
+    except OSError as error:
+        raise InputError(f"{where}: cannot be read ({error.strerror or error}); check the path") from None
+    if not rows:
         raise InputError(f"{where}: the table has a header but no localizations; export a table with rows")
+    line_numbers = np.asarray(lines, dtype=np.int64)
 
     def line_of(i: int) -> str:
-        return f"row {i + 1} (line {i + 2})"
+        return f"row {i + 1} (line {line_numbers[i]})"
 
     values: dict[str, np.ndarray] = {}
-    for label, (name, _) in zip(labels, parsed):
-        text = raw[label].astype(str).str.strip()
+    for j, (label, (name, _)) in enumerate(zip(labels, parsed)):
+        text = pd.Series([row[j] for row in rows], dtype=object).astype(str).str.strip()
         missing = text.isin(_NAN_TOKENS)
         number = pd.to_numeric(text.where(~missing, "nan"), errors="coerce").to_numpy(np.float64)
         wrong = np.isnan(number) & ~missing.to_numpy()
@@ -333,16 +348,16 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
             raise InputError(f"{where}: {line_of(i)} has {text.iloc[i]!r} in column {label!r}, not a number; "
                              "correct or remove that row")
         values[name] = number
-    return values, {name: unit for name, unit in parsed}, labels
+    return values, {name: unit for name, unit in parsed}, labels, line_numbers
 
 
 def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
     where = str(path)
-    values, units, labels = read_thunderstorm_values(path)
+    values, units, labels, lines = read_thunderstorm_values(path)
     parsed = [_parse_label(label) for label in labels]
 
     def line_of(i: int) -> str:
-        return f"row {i + 1} (line {i + 2})"
+        return f"row {i + 1} (line {lines[i]})"
 
     protocol = thunderstorm_protocol_path(path)
     protocol_nm = thunderstorm_protocol_pixel_size(path)
@@ -400,7 +415,7 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     else:
         uncertainty_nm = nan.copy()
     table = _our_table(frame, centre["x"], centre["y"], sigma_px, photons, background, uncertainty_nm / a,
-                       uncertainty_nm / a, uncertainty_nm, a)
+                       uncertainty_nm / a, uncertainty_nm, a, se_nm=(uncertainty_nm, uncertainty_nm.copy()))
     n_frames = int(frame.max()) + 1
     provenance = {
         "file": str(path),
