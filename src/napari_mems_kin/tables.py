@@ -739,17 +739,23 @@ def analyze_table(loc_table: LocalizationTable, **options):
     loc_table : LocalizationTable
     **options
         Fields of :class:`~napari_mems_kin.parameters.Parameters` (``pixel_size_nm`` excepted:
-        it is the table's).
+        it is the table's); ``frames=(first, last)`` analyses those frames only, as for a stack.
+        The calibration, detection and fit options are recorded but have nothing to act on.
 
     Returns
     -------
     Result
     """
+    from .localize import frame_range
     from .pipeline import UNCALIBRATED, analyze_localizations
 
     options.pop("pixel_size_nm", None)
-    result = analyze_localizations(loc_table.table, loc_table.pixel_size_nm, loc_table.frame_index,
-                                   source=str(loc_table.path), source_sha256=loc_table.sha256, **options)
+    table, frame_index = loc_table.table, loc_table.frame_index
+    if options.get("frames") is not None:  # --frames FIRST:LAST: those frames only, as for a stack
+        frame_index = np.asarray(frame_range(loc_table.n_frames, tuple(options["frames"])), dtype=np.int64)
+        table = table[table["frame"].isin(frame_index)].reset_index(drop=True)
+    result = analyze_localizations(table, loc_table.pixel_size_nm, frame_index, source=str(loc_table.path),
+                                   source_sha256=loc_table.sha256, **options)
     for i, message in enumerate(result.messages):  # the same list as the summary's
         if message == UNCALIBRATED:
             result.messages[i] = (f"camera calibration: photons, backgrounds and uncertainties are {loc_table.format}'s "

@@ -238,6 +238,12 @@ def test_round_trip_both_formats_same_steps(simulated, tmp_path):
         assert back.summary["input_provenance"] == loc.provenance
         assert back.summary["input_sha256"] == loc.sha256 and back.summary["input"] == str(path)
         assert not any(m.startswith("uncalibrated") for m in back.messages)
+    # --frames: the same frames of the table as of the stack
+    part = analyze(stack, pixel_size_nm=PIXEL_NM, frames=(4, 30))
+    back = analyze_table(read_localization_table(csv, pixel_size_nm=PIXEL_NM), frames=(4, 30))
+    assert back.poses["frame"].tolist() == list(range(4, 30))
+    np.testing.assert_allclose(back.steps[STEP_COLUMNS[:2]].to_numpy(), part.steps[STEP_COLUMNS[:2]].to_numpy(),
+                               atol=1e-6)
 
 
 def test_cli_analyze_table_and_broken_table(simulated, tmp_path, capsys):
