@@ -758,8 +758,9 @@ def analyze_table(loc_table: LocalizationTable, **options):
                                    source_sha256=loc_table.sha256, **options)
     for i, message in enumerate(result.messages):  # the same list as the summary's
         if message == UNCALIBRATED:
-            result.messages[i] = (f"camera calibration: photons, backgrounds and uncertainties are {loc_table.format}'s "
-                                  "own, as its camera was set up (no pixels are converted here)")
+            tool = {THUNDERSTORM: "ThunderSTORM", PICASSO: "Picasso"}.get(loc_table.format, loc_table.format)
+            result.messages[i] = (f"camera calibration: photons, backgrounds and uncertainties are {tool}'s own, as "
+                                  "its camera was set up (no pixels are converted here)")
     result.summary["input_format"] = loc_table.format
     result.summary["input_provenance"] = loc_table.provenance
     return result
