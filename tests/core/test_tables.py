@@ -205,8 +205,8 @@ def test_real_picasso_file_matches_our_localizations(simulated):
     ours = result.localizations[result.localizations["status"] == "converged"]
     distance = nearest_distance_nm(ours, loc.table)
     assert len(distance) == len(ours)
-    assert distance.max() < 3.0  # ~0.05 nm in fact; half a pixel (23 nm) if the convention were off
-    assert np.median(distance) < 0.5
+    assert distance.max() < 1.0  # 0.11 nm in fact; half a pixel (23 nm) if the convention were off
+    assert np.median(distance) < 0.2
     # Picasso's lpx (px) against our standard errors (nm): the same fits' precision
     assert np.median(loc.table["x_se_nm"]) == pytest.approx(np.median(ours["x_se_nm"]), rel=0.2)
 
