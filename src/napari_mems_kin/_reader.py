@@ -102,22 +102,23 @@ def _thunderstorm_without_pixel_size(path: Path, values: dict, units: dict, line
         return f"row {i + 1} (line {lines[i]})"
 
     frame = _check_frames(values["frame"], 1, where, line_of).astype(np.float64)
-    unit = units["x"] if units["x"] == units["y"] else None
-    if unit is None:
+    in_px = [_LENGTH_NM[units[axis]] is None for axis in ("x", "y")]
+    if in_px[0] != in_px[1]:
         raise InputError(f"{where}: x is in [{units['x']}] but y in [{units['y']}]; export both in nm")
-    scale = _LENGTH_NM[unit]
-    shown = "px" if scale is None else "nm"
+    scale = 1.0 if in_px[0] else None
     position = {}
     for axis in ("x", "y"):
         _check_finite(values[axis], axis, where, line_of)
-        position[axis] = values[axis] - 0.5 if scale is None else values[axis] * scale
-    features = pd.DataFrame({("frame" if name == "frame" else name): column for name, column in values.items()})
+        # px: our pixel centres (less 0.5); nm, um: nm as written
+        position[axis] = values[axis] - 0.5 if scale else values[axis] * _LENGTH_NM[units[axis]]
+    shown = "px" if scale else "nm"
+    features = pd.DataFrame(values)
     features["frame"] = frame.astype(np.int64)
     kwargs = {
         "name": path.name,
         "scale": (1.0, 1.0, 1.0),
         "features": features,
-        "size": 4.0 if scale is None else 100.0,
+        "size": 4.0 if scale else 100.0,
         "metadata": {"pixel_size_nm": None, "path": str(path), "localization_table": None, "format": THUNDERSTORM,
                      "n_frames": int(frame.max()) + 1, "units": shown},
     }
