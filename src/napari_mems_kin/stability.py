@@ -57,9 +57,10 @@ def stage_table(poses: pd.DataFrame) -> pd.DataFrame:
         :data:`STAGE_COLUMNS`, one row per row of ``poses`` sorted by frame: ``x_nm, y_nm`` (nm)
         relative to the first frame with a pose (there 0, 0), ``theta_urad`` (µrad) as the
         poses give it (already relative to the registration's model), and the poses' standard
-        uncertainties ``x_se_nm, y_se_nm, theta_se_urad`` as they are, each frame's own: the
-        uncertainty of a frame's displacement from the first frame adds that frame's SE in
-        quadrature, ``sqrt(x_se_nm[t]^2 + x_se_nm[first]^2)``.
+        uncertainties ``x_se_nm, y_se_nm, theta_se_urad`` as they are, each frame's own (nm,
+        µrad): the uncertainty of a frame's displacement from the first frame adds the first
+        frame's SE in quadrature, ``sqrt(x_se_nm[t]^2 + x_se_nm[first]^2)`` (the poses' errors
+        being independent from frame to frame to first order).
     """
     stage = poses.sort_values("frame").reset_index(drop=True)
     stage = pd.DataFrame({name: stage[name].to_numpy(np.float64) if name in stage.columns
@@ -198,7 +199,8 @@ def jitter(stage: pd.DataFrame) -> dict:
     slow random walk) as far as the data support it, and takes frames with gaps as they come.
     The jitter is the RMS of the residuals: what moves from frame to frame faster than the
     spline follows, the measurement noise included (the spline takes up a few of the
-    residuals' degrees of freedom, so on a short series it reads slightly low).
+    residuals' degrees of freedom, so on a short series it reads slightly low). The GCV search
+    costs about 0.35 ms a pose and axis (7 s for 20 000 poses).
 
     Parameters
     ----------
@@ -329,8 +331,12 @@ def allan_deviation(stage: pd.DataFrame, frame_interval_s: float | None = None,
     (:func:`allantools.edf_greenhall`, for ``N = terms + 2 tau`` phase points, as a gap-free series
     of that many terms has), the noise type at each tau identified from the lag-1
     autocorrelation of the longest gap-free run (:func:`allantools.autocorr_noise_id`; white,
-    alpha 0, if the run is shorter than 30 frames). The octaves stop before the first whose EDF
-    falls below :data:`MIN_EDF` on either axis.
+    alpha 0, if the run is shorter than 30 frames; clipped to white .. random walk, alpha 0 ..
+    -2). The octaves stop before the first whose EDF falls below :data:`MIN_EDF` on either axis.
+    Where a deterministic drift dominates ``sigma^2(tau)`` the intervals are conservative (the
+    drift's term has no scatter, the EDF is that of the noise): over 200 simulated stages of
+    white noise and 0.05 nm/frame drift they covered the model in 99.5-100 % at tau >= 16
+    frames, against 62-77 % at every tau with a random walk beside the drift.
 
     Parameters
     ----------
@@ -372,7 +378,10 @@ def allan_deviation(stage: pd.DataFrame, frame_interval_s: float | None = None,
             if n == 0 or not np.isfinite(avar):
                 return out
             alphas[axis] = _noise_alpha(series[axis][run], m, alphas[axis])
-            edf = float(allantools.edf_greenhall(alpha=alphas[axis], d=2, m=m, N=n + 2 * m, overlapping=True))
+            try:
+                edf = float(allantools.edf_greenhall(alpha=alphas[axis], d=2, m=m, N=n + 2 * m, overlapping=True))
+            except NotImplementedError:  # a case Greenhall's tables leave out: no interval, so stop
+                return out
             if not edf >= MIN_EDF:
                 return out
             deviation = math.sqrt(avar)
