@@ -63,9 +63,9 @@ def stage_table(poses: pd.DataFrame) -> pd.DataFrame:
         being independent from frame to frame to first order).
     """
     stage = poses.sort_values("frame").reset_index(drop=True)
-    stage = pd.DataFrame({name: stage[name].to_numpy(np.float64) if name in stage.columns
+    stage = pd.DataFrame({name: (stage[name].to_numpy() if name in ("frame", "n_particles")
+                                 else stage[name].to_numpy(np.float64)) if name in stage.columns
                           else np.full(len(stage), np.nan) for name in STAGE_COLUMNS})
-    stage["frame"] = poses.sort_values("frame")["frame"].to_numpy(np.int64)
     found = np.flatnonzero(np.isfinite(stage["x_nm"].to_numpy()) & np.isfinite(stage["y_nm"].to_numpy()))
     if len(found):
         stage["x_nm"] -= stage.at[found[0], "x_nm"]
@@ -309,9 +309,13 @@ def _noise_alpha(run: np.ndarray, m: int, last: int) -> int:
     -2 .. 0."""
     import allantools
 
-    if len(run) // m < 30:
+    if len(run) // m < 30 or not np.ptp(run) > 0:
         return last
-    alpha, _, _, _ = allantools.autocorr_noise_id(run, m, data_type="freq", dmin=0, dmax=2)
+    try:
+        with np.errstate(all="ignore"):
+            alpha, _, _, _ = allantools.autocorr_noise_id(run, m, data_type="freq", dmin=0, dmax=2)
+    except (ValueError, NotImplementedError):  # an autocorrelation of a series without scatter: 0 / 0
+        return last
     # a stage's positions are no bluer than white (alpha 0) nor redder than a random walk
     # (alpha -2, as far as the Allan variance converges): the identification's noise past that is clipped
     return int(np.clip(alpha, -2, 0))
@@ -461,8 +465,8 @@ def draw_stage_drift(axes, stage: pd.DataFrame, frame_interval_s: float | None =
     for axis, colour in (("x", "tab:blue"), ("y", "tab:orange")):
         value = rows[f"{axis}_nm"].to_numpy(np.float64)
         se = rows[f"{axis}_se_nm"].to_numpy(np.float64)
-        band = np.sqrt(se**2 + se[0] ** 2) if len(se) else se
-        band[:1] = 0.0
+        band = np.sqrt(se**2 + se[0] ** 2) if len(se) else np.zeros(0)
+        band[:1] = 0.0  # the first pose is the origin
         axes.plot(t, value, lw=0.8, color=colour, label=f"{axis}")
         axes.fill_between(t, value - band, value + band, color=colour, alpha=0.25, lw=0)
         slope, slope_se = rate[f"{axis}_nm_per_frame"], rate[f"{axis}_se_nm_per_frame"]
@@ -507,7 +511,7 @@ def draw_allan_deviation(axes, allan: list[dict]) -> None:
                       color=colour, label=f"{axis}")
         if frames[0] == 1:
             axes.plot(tau, value[0] / np.sqrt(frames), ls=":", lw=0.8, color=colour,
-                      label=f"{axis} white noise, τ^-1/2")
+                      label=f"{axis} white noise, τ$^{{-1/2}}$ from τ = 1 frame")
     axes.set_xscale("log")
     axes.set_yscale("log")
     axes.set(xlabel="τ (s)" if seconds else "τ (frames)", ylabel="Allan deviation (nm)",
