@@ -314,3 +314,26 @@ def test_figures_draw_on_agg(interval):
         buffer = io.BytesIO()
         drawn.savefig(buffer, format="png")
         assert buffer.getvalue()[:4] == b"\x89PNG"
+
+
+def test_degenerate_stages():
+    """An empty poses table, poses without standard errors and an axis without any scatter."""
+    empty = stage_table(pd.DataFrame({name: pd.Series(dtype=float) for name in STAGE_COLUMNS}))
+    summary = stability_summary(empty, frame_interval_s=1.0)
+    assert summary["stage_n_frames"] == 0 and summary["stage_allan_deviation"] == []
+    bare = stage_table(pd.DataFrame({"frame": np.arange(60), "x_nm": np.random.default_rng(1).normal(0, 1, 60),
+                                     "y_nm": 3.0, "n_particles": 5}))
+    assert list(bare.columns) == STAGE_COLUMNS and bare["n_particles"].dtype == np.int64
+    summary = stability_summary(bare)
+    assert math.isnan(summary["stage_precision_nm"]) and np.isfinite(summary["stage_jitter_x_nm"])
+    assert summary["stage_jitter_y_nm"] == pytest.approx(0, abs=1e-9)
+    allan = summary["stage_allan_deviation"]
+    assert allan and all(entry["y_nm"] == 0 and entry["x_nm"] > 0 for entry in allan)
+    figure = Figure()
+    FigureCanvasAgg(figure)
+    for stage in (empty, bare):
+        drift_axes, path_axes = figure.subplots(1, 2)
+        draw_stage_drift(drift_axes, stage)
+        draw_stage_path(path_axes, stage)
+        figure.savefig(io.BytesIO(), format="png")
+        figure.clear()
