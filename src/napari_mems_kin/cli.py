@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import io
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -230,6 +231,14 @@ def _print_result(out: Path, result) -> None:
     summary = result.summary
     for message in result.messages:
         print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {message}", file=sys.stderr)
+    if result.stage is not None:
+        per_min = summary.get("stage_drift_nm_per_min")
+        rate = f" = {per_min:.2f} nm/min" if per_min is not None and math.isfinite(per_min) else ""
+        print(f"wrote {out}: stability, {summary['n_frames']} frames, {summary['n_stage_particles']} stage particles: "
+              f"drift {summary['stage_drift_nm_per_frame']:.3f} ± {summary['stage_drift_se_nm_per_frame']:.3f} nm/frame"
+              f"{rate} (net {summary['stage_net_drift_nm']:.1f} nm), jitter {summary['stage_jitter_nm']:.2f} nm 2-D "
+              f"(precision {summary['stage_precision_nm']:.2f} nm)")
+        return
     print(f"wrote {out}: {summary['n_frames']} frames, {summary['n_device_particles']} device and "
           f"{summary['n_reference_particles']} reference particles, {summary['n_steps']} steps: mean "
           f"{summary['step_mean_nm']:.2f} nm (standard uncertainty {summary['step_mean_combined_uncertainty_nm']:.2f} "

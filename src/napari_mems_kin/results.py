@@ -133,10 +133,14 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
     settings = {**parameters, "phase": 0 if phase is None else phase}
+    if stage is not None:  # no positions, no rests: the stage's jitter takes their place
+        settings["frames_per_position"] = 1
     measured = summarize(localizations, poses, steps, settings)
     if stage is not None:
         from .stability import stability_summary
 
+        role = localizations.groupby("particle")["role"].first() if len(localizations) else pd.Series(dtype=object)
+        measured["n_stage_particles"] = int((role == "stage").sum())
         measured.update(stability_summary(stage, params.frame_interval_s))
     if "exceeds" in measured["rest_pair_consistency"]:
         messages.append(measured["rest_pair_consistency"])

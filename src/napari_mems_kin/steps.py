@@ -43,8 +43,9 @@ AS_STILL = 1.5
 #: of its median step and this many times the label-free noise.
 REST_LIKE_STEP = 0.5
 ABOVE_NOISE = 3.0
-#: A body is actuated when its steps' upper quartile is this many times its rests' ...
-STEPS_ABOVE_RESTS = 2.0
+#: A body is actuated when its pairs across a position change differ from those within one at
+#: this p-value (divided by the frames per position) ...
+ACTUATED_P = 1e-3
 #: ... or when the 90th percentile of its pair displacements along their principal axis is this
 #: many times their robust SD across it (a drift of frame-to-frame jitter is isotropic).
 ALONG_ABOVE_ACROSS = 4.0
@@ -200,33 +201,75 @@ def _one_frame_fits(given: _Labelling, noise_nm: float) -> str | None:
     return None
 
 
+def _place_mean_p(pairs: np.ndarray, step: np.ndarray, lags: int) -> float:
+    """p-value that the pairs at the step place (``step``) and at the rest places have the same mean
+    displacement vector.
+
+    The statistic is the difference of the two means, D = sum c_t d_t (c = 1/n at a step place,
+    -1/m at a rest place): a stage's drift and random walk, the same at every place, cancel. Its
+    covariance is sum_s sum_t c_s c_t gamma(t - s), with the autocovariance gamma of the pairs
+    about their place's mean up to ``lags`` (a frame's jitter enters two successive pairs with
+    opposite signs: gamma(1) = -sigma^2, which an independent-pairs test misses and so calls a still
+    stage actuated several times as often as it says). T² = D' V^-1 D is taken as Hotelling's, an F
+    with 2 and k - 2 degrees of freedom for k pairs at the sparser place (V is estimated). 1 when it
+    cannot be computed.
+    """
+    from scipy.stats import f as f_distribution
+
+    ok = np.isfinite(pairs).all(axis=1)
+    n, m = int((step & ok).sum()), int((~step & ok).sum())
+    if n < 3 or m < 3:
+        return 1.0
+    d = np.where(ok[:, None], pairs, 0.0)
+    c = np.where(ok, np.where(step, 1.0 / n, -1.0 / m), 0.0)
+    difference = c @ d
+    means = np.where(step[:, None], d[step & ok].mean(axis=0), d[~step & ok].mean(axis=0))
+    r = np.where(ok[:, None], d - means, 0.0)
+    covariance = np.zeros((2, 2))
+    for lag in range(min(lags, len(d) - 1) + 1):
+        gamma = r[: len(r) - lag].T @ r[lag:] / ok.sum()
+        weight = float(c[: len(c) - lag] @ c[lag:])
+        covariance += weight * (gamma if lag == 0 else gamma + gamma.T)
+    try:
+        t2 = float(difference @ np.linalg.solve(covariance, difference))
+    except np.linalg.LinAlgError:
+        return 1.0
+    dof = min(n, m) - 1  # the covariance is estimated: Hotelling's F, with the smaller place's pairs
+    if not (np.isfinite(t2) and t2 >= 0) or dof < 2:
+        return 1.0
+    return float(f_distribution.sf(t2 * (dof - 1) / (2 * dof), 2, dof - 1))
+
+
 def actuation_evidence(poses: pd.DataFrame, frames_per_position: int) -> str | None:
     """Why a body's poses look actuated, or None when they look like a still sample's.
 
-    A body moved by an actuator either steps between positions and rests within them (with two or
-    more frames a position, the upper quartile of its step distances at the best phase is
-    :data:`STEPS_ABOVE_RESTS` times that of its rests) or moves along a direction far more than
-    across it (the 90th percentile of its pair displacements along their principal axis is
-    :data:`ALONG_ABOVE_ACROSS` times their robust SD across it; also with one frame a position,
-    and when the frames per position given is wrong). A stage that only drifts and jitters does
-    neither: its pair displacements are the same at every place of a position and about as wide
-    along as across. A fast, steady drift (several times the jitter per frame) looks actuated:
-    give ``--mode stability`` then. With fewer than :data:`MIN_PAIRS` pairs the body counts as
+    An actuated body steps between positions and rests within them, or at least moves along a
+    direction far more than across it. With two or more frames a position, the pairs at the step
+    place of each phase are tested against those at the rest places: their mean displacement
+    vectors differ (:func:`_place_mean_p`, blind to a drift or random walk of the stage, which
+    every place shares) at p < :data:`ACTUATED_P` divided by the frames per position (the phase
+    with the smallest p counts).
+    With any count, the 90th percentile of the pair displacements along their principal axis is
+    :data:`ALONG_ABOVE_ACROSS` times their robust SD across it (a steady actuator, or a frames per
+    position given wrong). A stage that only drifts and jitters does neither; but with one frame a
+    position a fast, steady drift (several times the jitter per frame) looks actuated: give
+    ``--mode stability`` then. With fewer than :data:`MIN_PAIRS` pairs the body counts as
     actuated (the default), saying so.
     """
-    distance = _pair_distances(poses)
     frames = poses["frame"].to_numpy()
     xy = poses[["x_nm", "y_nm"]].to_numpy(dtype=float)
-    d = np.diff(xy, axis=0)
-    d = d[np.isfinite(d).all(axis=1)]
+    pairs = np.diff(xy, axis=0)
+    finite = np.isfinite(pairs).all(axis=1)
+    d = pairs[finite]
     if len(d) < MIN_PAIRS:
         return f"too few frame pairs ({len(d)}) to tell a still sample from an actuated device"
     if frames_per_position > 1:
-        best = _best_phase(distance, frames, frames_per_position)
-        rest = best.rest_upper(4)
-        if np.isfinite(rest) and best.step_upper > STEPS_ABOVE_RESTS * rest:
-            return (f"its steps (upper quartile {best.step_upper:.2f} nm) move more than "
-                    f"{STEPS_ABOVE_RESTS:g}x its rests ({rest:.2f} nm)")
+        p_values = [_place_mean_p(pairs, classify_pairs(frames, frames_per_position, phase), frames_per_position + 1)
+                    for phase in range(frames_per_position)]
+        p_mean = min(p_values)
+        if p_mean < ACTUATED_P / frames_per_position:
+            return (f"its pairs across a position change move on average otherwise than those within one "
+                    f"(p = {p_mean:.1e} at --phase {int(np.argmin(p_values))})")
     along_axis = np.linalg.svd(d, full_matrices=False)[2][0]  # uncentred: a steady step sets the axis
     along = np.abs(d @ along_axis)
     across = d @ np.array([-along_axis[1], along_axis[0]])
