@@ -43,6 +43,24 @@ _SUMMARY_ROWS = [
     ("rest_pair_consistency", "rest pairs", "", None),
 ]
 
+#: the same in stability mode: the stage's drift, jitter and precision
+_STAGE_ROWS = [
+    ("mode", "mode", "", None),
+    ("n_frames", "frames", "", None),
+    ("n_stage_particles", "stage particles", "", None),
+    ("stage_drift_x_nm_per_frame", "drift x", "nm/frame", "stage_drift_x_se_nm_per_frame"),
+    ("stage_drift_y_nm_per_frame", "drift y", "nm/frame", "stage_drift_y_se_nm_per_frame"),
+    ("stage_drift_nm_per_frame", "drift", "nm/frame", "stage_drift_se_nm_per_frame"),
+    ("stage_drift_nm_per_min", "drift", "nm/min", "stage_drift_se_nm_per_min"),
+    ("stage_net_drift_nm", "net drift, first to last pose", "nm", None),
+    ("stage_jitter_x_nm", "jitter x (about a smooth drift)", "nm", None),
+    ("stage_jitter_y_nm", "jitter y (about a smooth drift)", "nm", None),
+    ("stage_precision_nm", "stage precision (propagated)", "nm", None),
+    ("frame_interval_s", "frame interval", "s", None),
+    ("pixel_size_nm", "pixel size", "nm", None),
+    ("weighting", "weighting", "", None),
+]
+
 _STYLE = """
 body { font-family: sans-serif; margin: 2em auto; max-width: 68em; color: #222; line-height: 1.35; }
 h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 1.6em; border-bottom: 1px solid #ccc; }
@@ -89,7 +107,7 @@ def _table(header: list[str], rows: list[list], row_class=None) -> str:
 
 def _summary_section(summary: dict) -> str:
     rows = []
-    for key, label, unit, partner in _SUMMARY_ROWS:
+    for key, label, unit, partner in _STAGE_ROWS if summary.get("mode") == "stability" else _SUMMARY_ROWS:
         if key not in summary:
             continue
         rows.append([label, summary[key], summary.get(partner) if partner else "", unit])

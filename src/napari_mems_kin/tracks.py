@@ -61,7 +61,9 @@ def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: 
         assigned = np.full(len(rows), -1, np.int64)
         if len(last):
             distance = np.hypot(points[:, None, 0] - last[None, :, 0], points[:, None, 1] - last[None, :, 1])
-            cost = np.where(distance <= max_distance, distance, 1e6 * max_distance + distance)
+            # one cost for every pair beyond reach: which track a point out of reach is given must
+            # not matter, or the assignment trades a near point's track for a far point's distance
+            cost = np.where(distance <= max_distance, distance, 1e6 * max_distance)
             point_index, track_index = linear_sum_assignment(cost)
             ok = distance[point_index, track_index] <= max_distance
             assigned[point_index[ok]] = track_index[ok]
@@ -390,10 +392,10 @@ def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regio
                 still_nm: float = 50.0, min_track_frames: int = 5, roi_frame: int | None = None) -> pd.Series:
     """The roles of a still sample's tracks (stability mode): ``stage`` or ``unassigned``.
 
-    The stage is the sample itself: with ``regions`` drawn, the tracks whose position
-    (:func:`region_positions`) lies in one; otherwise the largest rigid body (:func:`rigid_groups`,
-    tolerance ``still_nm``) among the tracks present in at least ``min_presence`` of the frames,
-    so that a particle floating in the medium does not move the stage. Shorter tracks (at least
+    The stage is the sample itself: the largest rigid body (:func:`rigid_groups`, tolerance
+    ``still_nm``) among the tracks present in at least ``min_presence`` of the frames (with
+    ``regions`` drawn, among those whose position, :func:`region_positions`, lies in one), so that
+    a particle floating in the medium, or a spurious detection, does not move the stage. Shorter tracks (at least
     ``min_track_frames``) then join it if they move rigidly with it, as in :func:`assign_roles`.
 
     Parameters
@@ -414,13 +416,14 @@ def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regio
     ordered = tracks.sort_values("frame")
     first = region_positions(ordered, roi_frame)
     roles = pd.Series("unassigned", index=first.index, dtype=object)
+    candidate = np.ones(len(first), bool)
     if len(regions):
+        candidate = np.zeros(len(first), bool)
         for region in regions:
-            roles[in_region(first["x_px"], first["y_px"], region)] = "stage"
-        return roles
+            candidate |= np.asarray(in_region(first["x_px"], first["y_px"], region))
     ids = first.index.to_numpy()
     seen = ordered.groupby("particle")["frame"].nunique().to_numpy()
-    eligible = seen / max(n_frames, 1) >= min_presence
+    eligible = (seen / max(n_frames, 1) >= min_presence) & candidate
     frame_index = np.unique(ordered["frame"].to_numpy())
     positions = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
                             ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
@@ -429,7 +432,7 @@ def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regio
         groups = rigid_groups(positions[:, eligible], still_nm)
         largest = np.bincount(groups).argmax()
         roles.iloc[np.flatnonzero(eligible)[groups == largest]] = "stage"
-    partial = ~eligible & (seen >= min_track_frames)
+    partial = ~eligible & candidate & (seen >= min_track_frames)
     _join_partial_tracks(roles, positions, partial, still_nm)
     return roles
 

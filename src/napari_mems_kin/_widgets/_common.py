@@ -61,7 +61,12 @@ def layer_pixel_size_nm(layer) -> float | None:
 
 
 def current_frame(viewer, layer) -> int:
-    """Index of the frame the viewer shows for a (T, Y, X) layer (through its scale and translate)."""
+    """Index of the frame the viewer shows for a (T, Y, X) layer (through its scale and translate);
+    a Points layer of a localization table has (frame, y, x) points."""
+    if not hasattr(layer, "rgb"):  # points: the first axis is the frame
+        if layer.ndim < 3:
+            return 0
+        return max(int(round(layer.world_to_data(viewer.dims.point[-layer.ndim:])[0])), 0)
     spatial = 3 if layer.rgb else 2
     if layer.data.ndim <= spatial:
         return 0

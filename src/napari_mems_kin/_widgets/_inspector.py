@@ -203,8 +203,19 @@ class InspectorWidget(QWidget):
             report(self.status, "the image layer of these fits is gone; its ROIs cannot be shown")
             return
         layer = self.viewer.layers[name]
-        frames = layer_frames(layer, self.model.parameters.channel)
         frame = int(fit["frame"])
+        if not hasattr(layer, "rgb"):  # a localization table's Points: positions without pixels
+            if layer.ndim >= 3:
+                self.viewer.dims.set_current_step(0, frame)
+            self._ring(fit, name)
+            self._zoom_to(fit, name)
+            for picture in self._pictures:
+                picture.clear()
+            self.status.value = (f"frame {frame}: {fit['status']}, x {fit['x_px']:.2f} px, y {fit['y_px']:.2f} px, "
+                                 f"precision {fit['precision_nm']:.2f} nm (from a localization table: no pixels to "
+                                 "show)")
+            return
+        frames = layer_frames(layer, self.model.parameters.channel)
         if layer.data.ndim > (3 if layer.rgb else 2):
             self.viewer.dims.set_current_step(0, frame)
         self._ring(fit, name)

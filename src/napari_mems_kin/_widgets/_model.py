@@ -55,6 +55,7 @@ class AnalysisModel:
         self.result = None
         self._result_inputs: tuple = (None, None)  # the fits and parameters the result was made from
         self.announced: frozenset = frozenset()  # the messages of the last analysis, shown as notifications
+        self.table = None  # the LocalizationTable the fits came from (a ThunderSTORM or Picasso file), if any
 
     @property
     def pixel_size_nm(self) -> float | None:
@@ -65,11 +66,25 @@ class AnalysisModel:
         self.parameters = dataclasses.replace(self.parameters, **changes)
         self.changed.emit("parameters")
 
-    def set_localizations(self, table: pd.DataFrame, image_layer: str, n_frames: int) -> None:
+    def set_localizations(self, table: pd.DataFrame, image_layer: str, n_frames: int, source_table=None) -> None:
+        """The fits to analyse: of ``image_layer`` (or the Points layer of ``source_table``, a
+        :class:`~napari_mems_kin.tables.LocalizationTable`), which has ``n_frames`` frames."""
         self.localizations = table.reset_index(drop=True)
         self.image_layer = image_layer
         self.n_frames = n_frames
+        self.table = source_table
         self.changed.emit("localizations")
+
+    def use_table(self, layer) -> bool:
+        """Take a localization table's Points layer (as our reader opens a ThunderSTORM CSV or a
+        Picasso HDF5) as the fits, with its pixel size; False if the layer holds none."""
+        source = (getattr(layer, "metadata", None) or {}).get("localization_table")
+        if source is None:
+            return False
+        if source.pixel_size_nm is not None and source.pixel_size_nm != self.parameters.pixel_size_nm:
+            self.update_parameters(pixel_size_nm=source.pixel_size_nm)
+        self.set_localizations(source.table, layer.name, source.n_frames, source)
+        return True
 
     @property
     def excluded(self) -> set[int]:
@@ -107,6 +122,10 @@ class AnalysisModel:
             raise InputError("the pixel size is unknown: enter it under Calibration")
         frame_index = np.asarray(frame_range(self.n_frames, params.frames))
         options = {k: v for k, v in dataclasses.asdict(params).items() if k != "pixel_size_nm"}
+        if self.table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
+            from ..tables import analyze_table
+
+            return analyze_table(dataclasses.replace(self.table, table=self.localizations), **options)
         return analyze_localizations(self.localizations, params.pixel_size_nm, frame_index,
                                      source=self.image_layer or "<layer>", **options)
 

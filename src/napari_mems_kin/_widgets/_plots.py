@@ -26,6 +26,9 @@ from ._common import image_placement, napari_colours, wrapping_label
 from ._model import get_model
 
 STEP_LAYER = "selected step"
+#: the tab of stability mode's plots (the stage's drift and Allan deviation), and the tabs it hides
+STAGE_TAB = "Stage stability"
+ACTUATOR_TABS = ("Steps and rests", "Orientation", "Step sizes")
 STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 #: the colours of steps, rests, transients, the selection and the uncertainty bands
 COLOURS = {"step": "#4f9dff", "rest": "#b0b0b0", "dx": "#ff9f1c", "dy": "#2ee6e6", "transient": "#ff4d4d",
@@ -56,7 +59,8 @@ class PlotsWidget(QWidget):
     Attributes
     ----------
     plots : dict of str to pyqtgraph PlotItem
-        ``steps``, ``rests``, ``trajectory``, ``orientation``, ``histogram``.
+        ``steps``, ``rests``, ``trajectory``, ``orientation``, ``histogram``; in stability mode
+        (the tabs of the steps hidden) ``stage_drift`` and ``stage_allan``.
     scatters : dict of str to ScatterPlotItem
         The clickable points; each spot's data is its row of the steps table (a frame pair).
     selected : int or None
@@ -82,6 +86,8 @@ class PlotsWidget(QWidget):
         self._layout("Trajectory", ("trajectory",))
         self._layout("Orientation", ("orientation",))
         self._layout("Step sizes", ("histogram",))
+        self._layout(STAGE_TAB, ("stage_drift", "stage_allan"))
+        self.plots["stage_allan"].setLogMode(x=True, y=True)
         self.view_all = QPushButton("View all")
         self.view_all.setToolTip("fit every plot to its data again after zooming")
         self.view_all.clicked.connect(lambda *_: [plot.autoRange() for plot in self.plots.values()])
@@ -167,12 +173,70 @@ class PlotsWidget(QWidget):
                 plot.legend.clear()
         steps = result.steps.reset_index(drop=True)
         summary = result.summary
-        self._draw_steps(steps, summary)
-        self._draw_rests(steps, summary)
-        self._draw_trajectory(result.poses, steps)
-        self._draw_orientation(result, steps)
-        self._draw_histogram(steps, summary)
+        stage = getattr(result, "stage", None)
+        self._draw_trajectory(result.poses, steps, stage is not None)
+        if stage is None:
+            self._draw_steps(steps, summary)
+            self._draw_rests(steps, summary)
+            self._draw_orientation(result, steps)
+            self._draw_histogram(steps, summary)
+        else:
+            frame_interval_s = result.parameters.frame_interval_s if result.parameters is not None else None
+            self._draw_stage_drift(stage, frame_interval_s)
+            self._draw_allan(summary.get("stage_allan_deviation") or [], frame_interval_s)
+        for index in range(self.tabs.count()):
+            title = self.tabs.tabText(index)
+            self.tabs.setTabVisible(index, (title == STAGE_TAB) == (stage is not None) or title == "Trajectory")
+        if stage is not None and not self.tabs.isTabVisible(self.tabs.currentIndex()):
+            self.tabs.setCurrentIndex([self.tabs.tabText(i) for i in range(self.tabs.count())].index(STAGE_TAB))
         self.show_stale()
+
+    def _draw_stage_drift(self, stage: pd.DataFrame, frame_interval_s: float | None) -> None:
+        """The stage's x and y from its first pose against the frame (or time), with ±1 SE bands."""
+        plot = self.plots["stage_drift"]
+        plot.setTitle("Stage drift (from its first pose), ± 1 SE", color=self.foreground)
+        plot.setLabel("left", "displacement (nm)")
+        t = stage["frame"].to_numpy(float)
+        unit = "frame"
+        if frame_interval_s is not None:
+            t, unit = t * frame_interval_s, "time (s)"
+        plot.setLabel("bottom", unit)
+        rows = np.full(len(t), -1)
+        for axis in ("x", "y"):
+            value, se = stage[f"{axis}_nm"].to_numpy(float), stage[f"{axis}_se_nm"].to_numpy(float)
+            ok = np.isfinite(value) & np.isfinite(se)
+            low = pg.PlotDataItem(t[ok], value[ok] - se[ok], pen=pg.mkPen(None))
+            high = pg.PlotDataItem(t[ok], value[ok] + se[ok], pen=pg.mkPen(None))
+            plot.addItem(low)
+            plot.addItem(high)
+            plot.addItem(pg.FillBetweenItem(low, high, brush=_band_brush(COLOURS[f"d{axis}"], 60)))
+            plot.plot(t, value, pen=pg.mkPen(COLOURS[f"d{axis}"], width=1))
+            self._scatter("stage_drift", f"stage_{axis}", t, value, rows, COLOURS[f"d{axis}"],
+                          f"{unit} {{x:.4g}}: {axis} {{y:.3f}} nm", size=4, name=f"{axis}")
+
+    def _draw_allan(self, allan: list, frame_interval_s: float | None) -> None:
+        """The overlapping Allan deviation of x and y on log-log axes, its confidence intervals, and
+        the white-noise slope tau^-1/2 through the first point."""
+        plot = self.plots["stage_allan"]
+        plot.setTitle("Stage Allan deviation (bars: confidence interval)", color=self.foreground)
+        plot.setLabel("left", "Allan deviation (nm)")
+        plot.setLabel("bottom", "τ (s)" if frame_interval_s is not None else "τ (frames)")
+        if not allan:
+            return
+        table = pd.DataFrame(allan)
+        tau = table["tau_s"].to_numpy(float) if frame_interval_s is not None else table["tau_frames"].to_numpy(float)
+        for axis in ("x", "y"):
+            colour = COLOURS[f"d{axis}"]
+            value = table[f"{axis}_nm"].to_numpy(float)
+            plot.plot(tau, value, pen=pg.mkPen(colour, width=1.5), symbol="o", symbolSize=6, symbolBrush=colour,
+                      symbolPen=None, name=f"{axis}")
+            bars_x = np.repeat(tau, 2)
+            bars_y = np.column_stack([table[f"{axis}_low_nm"], table[f"{axis}_high_nm"]]).ravel()
+            plot.plot(bars_x, bars_y, pen=pg.mkPen(colour, width=1), connect="pairs")
+            if np.isfinite(value[0]) and value[0] > 0:
+                plot.plot(tau, value[0] * np.sqrt(tau[0] / tau), pen=pg.mkPen(colour, width=1,
+                                                                             style=pg.QtCore.Qt.PenStyle.DotLine),
+                          name=f"{axis} white noise, τ^-1/2")
 
     def _draw_steps(self, steps: pd.DataFrame, summary: dict) -> None:
         plot = self.plots["steps"]
@@ -222,9 +286,10 @@ class PlotsWidget(QWidget):
             plot.legend.addItem(pg.ScatterPlotItem(symbol="s", brush=_band_brush(COLOURS["dx"], 90), pen=None, size=10),
                                 f"± {', '.join(bands)} nm (1σ of a pair)")
 
-    def _draw_trajectory(self, poses: pd.DataFrame, steps: pd.DataFrame) -> None:
+    def _draw_trajectory(self, poses: pd.DataFrame, steps: pd.DataFrame, stage: bool = False) -> None:
         plot = self.plots["trajectory"]
-        plot.setTitle("Device trajectory (centroid), y down as in the image", color=self.foreground)
+        body = "Stage (the still sample's centroid)" if stage else "Device trajectory (centroid)"
+        plot.setTitle(f"{body}, y down as in the image", color=self.foreground)
         plot.setLabel("left", "y (µm)")
         plot.setLabel("bottom", "x (µm)")
         plot.invertY(True)

@@ -33,6 +33,17 @@ SUMMARY_LINES = [
     ("step_distance_uncertainty_nm", "step distance unc. (theory)", "nm", "step_distance_precision_nm"),
     ("rotation_uncertainty_urad", "rotation unc. per step (theory)", "µrad", "rotation_precision_urad"),
 ]
+#: the same in stability mode: the stage's drift, jitter and precision
+STAGE_SUMMARY_LINES = [
+    ("mode", "mode", "", None),
+    ("stage_drift_x_nm_per_frame", "drift x", "nm/frame", "stage_drift_x_se_nm_per_frame"),
+    ("stage_drift_y_nm_per_frame", "drift y", "nm/frame", "stage_drift_y_se_nm_per_frame"),
+    ("stage_drift_nm_per_min", "drift", "nm/min", "stage_drift_se_nm_per_min"),
+    ("stage_net_drift_nm", "net drift", "nm", None),
+    ("stage_jitter_x_nm", "jitter x (precision)", "nm", "stage_precision_x_nm"),
+    ("stage_jitter_y_nm", "jitter y (precision)", "nm", "stage_precision_y_nm"),
+    ("n_stage_particles", "stage particles", "", None),
+]
 BUDGET_COLUMNS = ["measurand", "component", "type", "u", "unit", "sensitivity", "contribution", "dof"]
 
 
@@ -40,13 +51,17 @@ def summary_text(summary: dict, messages=()) -> str:
     """The Trajectory widget's summary: each statistic with its standard uncertainty (±) or its
     theoretical counterpart (in brackets), the rest pairs' chi^2 verdict, then the analysis's messages."""
     lines = []
-    for key, label, unit, partner in SUMMARY_LINES:
+    stability = summary.get("mode") == "stability"
+    for key, label, unit, partner in STAGE_SUMMARY_LINES if stability else SUMMARY_LINES:
         value = summary.get(key)
+        if value is None:
+            continue
         if not isinstance(value, float):
             lines.append(f"{label}: {value}")
             continue
         other = summary.get(partner, float("nan")) if partner else float("nan")
-        if partner and partner.endswith(("_se_nm", "_se_urad", "_se_rad_per_mm", "uncertainty_nm")):
+        if partner and partner.endswith(("_se_nm", "_se_urad", "_se_rad_per_mm", "uncertainty_nm", "_per_frame",
+                                         "_per_min")):
             lines.append(f"{label}: {value:.4g} ± {other:.2g} {unit}")
         elif partner and other == other:
             lines.append(f"{label}: {value:.4g} ({other:.3g}) {unit}")
@@ -127,7 +142,9 @@ class TrajectoryWidget(QWidget):
             return
         announce(result.messages, self.model)
         notes = len(result.messages)
-        succeeded(self.status, f"analysed: {result.summary.get('n_steps')} steps"
+        done = "stability (no steps)" if result.summary.get("mode") == "stability" else \
+            f"{result.summary.get('n_steps')} steps"
+        succeeded(self.status, f"analysed: {done}"
                                + (f"; {notes} message(s), see the summary" if notes else ""))
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
 

@@ -84,6 +84,31 @@ class WorkspaceWidget(QWidget):
         self.step("Calibration").layer.changed.connect(self._image_chosen)
         self._tab_changed(self.tabs.currentIndex())
         self.show_state()
+        self.viewer.layers.events.inserted.connect(self._layer_added)
+        self.destroyed.connect(lambda *_: self.viewer.layers.events.inserted.disconnect(self._layer_added))
+        tables = [layer for layer in self.viewer.layers if (layer.metadata or {}).get("localization_table")]
+        if tables and self.model.localizations is None:
+            self.use_table(tables[-1])
+
+    # -- localization tables (ThunderSTORM, Picasso) ---------------------------------------------
+
+    def _layer_added(self, event) -> None:
+        layer = event.value
+        if (getattr(layer, "metadata", None) or {}).get("localization_table") is not None:
+            self.use_table(layer)
+
+    def use_table(self, layer) -> None:
+        """Take a localization table's Points layer as the fits (no image needed): the
+        Constellation, Inspect and Trajectory tabs then work on it."""
+        from napari.utils.notifications import show_info
+
+        if not self.model.use_table(layer):
+            return
+        source = self.model.table
+        show_info(f"{layer.name}: {len(source.table)} localizations from {source.format} in {source.n_frames} "
+                  f"frames, pixel size {source.pixel_size_nm:g} nm, are the fits now; pick the constellation "
+                  "(Constellation) or press Analyze (Trajectory)")
+        self.tabs.setCurrentIndex(TABS_ORDER.index("Constellation"))
 
     # -- the steps' widgets, made on first use -------------------------------------------------
 
