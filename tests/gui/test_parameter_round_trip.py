@@ -57,7 +57,7 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
         "device_roi": box(device), "reference_rois": (box(reference, pad=4),), "roi_frame": 3,
         # Trajectory
         "frames_per_position": 3, "phase": 0, "reference_correction": "rigid", "weighting": "none",
-        "max_link_distance_nm": 450.0, "first_n": 12,
+        "max_link_distance_nm": 450.0, "mode": "actuator", "frame_interval_s": 0.25, "first_n": 12,
         "transient_fraction": 0.4, "transient_min_steps": 3,
     }
     calibration = CalibrationWidget(viewer)
