@@ -241,7 +241,7 @@ def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarr
         longest = int(seen.max()) if len(seen) else 0
         where = "in the regions drawn" if regions else f"(the longest is found in {longest} of {len(frame_index)} frames)"
         raise InputError(f"stability mode: no particle track lasts long enough to register the stage {where}; half "
-                         "of the frames are needed: restrict --frames, or lower --k to find more beads")
+                         "of the frames are needed: restrict --frames, or find more beads (an image: lower --k)")
     poses, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting,
                                      role="stage")
     steps = pd.DataFrame({c: pd.Series(dtype=object if c == "kind" else float) for c in STEP_COLUMNS})
@@ -294,11 +294,14 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
     if mode == "auto":
         mode = "actuator"
         if single:
-            poses, correction = device_poses(table, frame_index, messages, params.reference_correction,
+            trial: list[str] = []  # the device's notes, kept only if it stays a device
+            poses, correction = device_poses(table, frame_index, trial, params.reference_correction,
                                              params.weighting)
             if actuation_evidence(poses, params.frames_per_position) is None:
                 mode = "stability"
                 messages.append(STABILITY_CHOSEN)
+            else:
+                messages.extend(trial)
     if mode == "stability":
         table, poses, correction, steps, stage = _stage_result(table, params, frame_index, messages)
         phase = None

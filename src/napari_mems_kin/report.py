@@ -143,6 +143,16 @@ def _figures_section(pngs: dict[str, bytes]) -> str:
     return "\n".join(parts) if parts else "<p>No figures.</p>"
 
 
+def _stage_sections(summary: dict) -> list[str]:
+    """Stability mode: the stage's Allan deviation as a table (no steps, so no step budget)."""
+    allan = summary.get("stage_allan_deviation") or []
+    rows = [[a.get("tau_frames"), a.get("tau_s"), a.get("x_nm"), a.get("x_low_nm"), a.get("x_high_nm"), a.get("y_nm"),
+             a.get("y_low_nm"), a.get("y_high_nm")] for a in allan]
+    return ["<h2>Stage Allan deviation</h2>",
+            "<p>Overlapping Allan deviation of the stage's x and y with its confidence interval (68.3 %).</p>",
+            _table(["τ (frames)", "τ (s)", "x (nm)", "x low", "x high", "y (nm)", "y low", "y high"], rows)]
+
+
 def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | None = None) -> str:
     """The measurement report of ``result`` as one self-contained HTML page.
 
@@ -177,12 +187,13 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
         _table(["item", "value"], provenance),
         "<h2>Summary</h2>",
         _summary_section(summary),
-        "<h2>Uncertainty budget</h2>",
-        _budget_section(summary.get("uncertainty_budget") or {}),
-        "<h2>Measured over theory</h2>",
-        "<p>Each measured uncertainty over its theoretical counterpart (1 when registration and the "
-        "instrument add nothing to the localizations' shot noise).</p>",
-        _table(["quantity", "measured / theory"], [[k, v] for k, v in ratios.items()]),
+        *(_stage_sections(summary) if summary.get("mode") == "stability" else [
+            "<h2>Uncertainty budget</h2>",
+            _budget_section(summary.get("uncertainty_budget") or {}),
+            "<h2>Measured over theory</h2>",
+            "<p>Each measured uncertainty over its theoretical counterpart (1 when registration and the "
+            "instrument add nothing to the localizations' shot noise).</p>",
+            _table(["quantity", "measured / theory"], [[k, v] for k, v in ratios.items()])]),
         "<h2>Messages</h2>",
         ("<ul>" + "".join(f"<li>{escape(str(m))}</li>" for m in messages) + "</ul>") if messages
         else "<p>None.</p>",

@@ -46,6 +46,11 @@ ABOVE_NOISE = 3.0
 #: A body is actuated when its pairs across a position change differ from those within one at
 #: this p-value (divided by the frames per position) ...
 ACTUATED_P = 1e-3
+#: ... or when the median distance of its step pairs is this many times the rest pairs' robust SD
+#: (a few large steps that a test on few pairs cannot show) ...
+STEP_ABOVE_REST_SD = 6.0
+#: Pairs across a position change needed before a body may be called still.
+MIN_STEP_PAIRS = 5
 #: ... or when the 90th percentile of its pair displacements along their principal axis is this
 #: many times their robust SD across it (a drift of frame-to-frame jitter is isotropic).
 ALONG_ABOVE_ACROSS = 4.0
@@ -211,8 +216,8 @@ def _place_mean_p(pairs: np.ndarray, step: np.ndarray, lags: int) -> float:
     about their place's mean up to ``lags`` (a frame's jitter enters two successive pairs with
     opposite signs: gamma(1) = -sigma^2, which an independent-pairs test misses and so calls a still
     stage actuated several times as often as it says). T² = D' V^-1 D is taken as Hotelling's, an F
-    with 2 and k - 2 degrees of freedom for k pairs at the sparser place (V is estimated). 1 when it
-    cannot be computed.
+    with 2 and k - 2 degrees of freedom for the k pairs at the sparser place (conservative: with few
+    pairs the lagged covariances are poorly known). 1 when it cannot be computed.
     """
     from scipy.stats import f as f_distribution
 
@@ -234,7 +239,7 @@ def _place_mean_p(pairs: np.ndarray, step: np.ndarray, lags: int) -> float:
         t2 = float(difference @ np.linalg.solve(covariance, difference))
     except np.linalg.LinAlgError:
         return 1.0
-    dof = min(n, m) - 1  # the covariance is estimated: Hotelling's F, with the smaller place's pairs
+    dof = min(n, m) - 1  # V is estimated, and few pairs at a place estimate it poorly: Hotelling's F with those
     if not (np.isfinite(t2) and t2 >= 0) or dof < 2:
         return 1.0
     return float(f_distribution.sf(t2 * (dof - 1) / (2 * dof), 2, dof - 1))
@@ -245,10 +250,12 @@ def actuation_evidence(poses: pd.DataFrame, frames_per_position: int) -> str | N
 
     An actuated body steps between positions and rests within them, or at least moves along a
     direction far more than across it. With two or more frames a position, the pairs at the step
-    place of each phase are tested against those at the rest places: their mean displacement
-    vectors differ (:func:`_place_mean_p`, blind to a drift or random walk of the stage, which
-    every place shares) at p < :data:`ACTUATED_P` divided by the frames per position (the phase
-    with the smallest p counts).
+    place of the best phase move :data:`STEP_ABOVE_REST_SD` times the rest pairs' robust SD (median
+    distance; a few large steps), or the pairs at the step place of each phase are tested against
+    those at the rest places: their mean displacement vectors differ (:func:`_place_mean_p`, blind
+    to a drift or random walk of the stage, which every place shares) at p < :data:`ACTUATED_P`
+    divided by the frames per position (the phase with the smallest p counts); with fewer than
+    :data:`MIN_STEP_PAIRS` pairs across a position change the body counts as actuated.
     With any count, the 90th percentile of the pair displacements along their principal axis is
     :data:`ALONG_ABOVE_ACROSS` times their robust SD across it (a steady actuator, or a frames per
     position given wrong). A stage that only drifts and jitters does neither; but with one frame a
@@ -264,6 +271,16 @@ def actuation_evidence(poses: pd.DataFrame, frames_per_position: int) -> str | N
     if len(d) < MIN_PAIRS:
         return f"too few frame pairs ({len(d)}) to tell a still sample from an actuated device"
     if frames_per_position > 1:
+        best = _best_phase(_pair_distances(poses), frames, frames_per_position)
+        if len(best.steps) < MIN_STEP_PAIRS:
+            return f"too few pairs across a position change ({len(best.steps)}) to tell a still sample from a device"
+        step = classify_pairs(frames, frames_per_position, best.phase)
+        rest = pairs[~step & finite]
+        rest_sd = float(np.mean(1.4826 * np.median(np.abs(rest - np.median(rest, axis=0)), axis=0)))
+        median_step = float(np.median(best.steps))
+        if median_step > STEP_ABOVE_REST_SD * rest_sd:
+            return (f"its pairs across a position change move {median_step:.3g} nm (median), "
+                    f"{median_step / rest_sd if rest_sd > 0 else np.inf:.0f}x the {rest_sd:.2g} nm SD of those within one")
         p_values = [_place_mean_p(pairs, classify_pairs(frames, frames_per_position, phase), frames_per_position + 1)
                     for phase in range(frames_per_position)]
         p_mean = min(p_values)

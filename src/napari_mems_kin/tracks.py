@@ -85,8 +85,10 @@ def unlink_outliers(ids: np.ndarray, frames: np.ndarray, x: np.ndarray, y: np.nd
     that skips it and :data:`OUTLIER_MEDIAN_RATIO` times the track's median link. A device that
     steps keeps its points: one of the two links of a point is a rest, or both are steps that
     the skipping link adds up. A track's first or last point, with one link only, leaves if that
-    link is :data:`OUTLIER_MEDIAN_RATIO` times the track's 90th percentile link (of at least
-    :data:`MIN_END_LINKS` links): longer than anything the track does elsewhere, steps included.
+    link is :data:`OUTLIER_MEDIAN_RATIO` times the longest of the track's links away from its ends
+    (of at least :data:`MIN_END_LINKS`): longer than anything the track does elsewhere, its largest
+    steps included. In a frame where most of the tracks' points would leave, none does: the body
+    moved (a kick of the stage), which is data, not strays.
 
     Parameters
     ----------
@@ -110,17 +112,27 @@ def unlink_outliers(ids: np.ndarray, frames: np.ndarray, x: np.ndarray, y: np.nd
     link = np.hypot(*(xy[1:] - xy[:-1]).T)  # link k joins points k and k + 1 (of one track where same)
     links = pd.Series(link[same]).groupby(track[1:][same])
     median = links.median().reindex(track).to_numpy()
-    high = links.quantile(0.9).where(links.size() >= MIN_END_LINKS).reindex(track).to_numpy()
     before = np.concatenate([[np.nan], np.where(same, link, np.nan)])  # the link into each point
     after = np.concatenate([np.where(same, link, np.nan), [np.nan]])  # the link out of it
+    # a track's longest link away from its ends: what the track does, its largest steps included
+    inner = same.copy()
+    inner[:-1] &= same[1:]
+    inner[1:] &= same[:-1]
+    inner_links = pd.Series(link[inner]).groupby(track[1:][inner])
+    longest = inner_links.max().where(inner_links.size() >= MIN_END_LINKS).reindex(track).to_numpy()
     skip = np.full(len(order), np.nan)
     skip[1:-1] = np.where(same[:-1] & same[1:], np.hypot(*(xy[2:] - xy[:-2]).T), np.nan)
     with np.errstate(invalid="ignore"):
         shortest = np.fmin(before, after)
         interior = (shortest > OUTLIER_SKIP_RATIO * skip) & (shortest > OUTLIER_MEDIAN_RATIO * median)
         only = np.isfinite(before) != np.isfinite(after)
-        end = only & (np.fmax(before, after) > OUTLIER_MEDIAN_RATIO * high)
-    ids[order[interior | end]] = -1
+        end = only & (np.fmax(before, after) > OUTLIER_MEDIAN_RATIO * longest)
+    outlier = interior | end
+    # a frame where most tracks jump together is the body moving (a kick of the stage), not strays
+    frame_of = np.asarray(frames)[order]
+    shared = pd.Series(outlier).groupby(frame_of).transform("mean").to_numpy() > 0.5
+    outlier &= ~(shared & (pd.Series(outlier).groupby(frame_of).transform("sum").to_numpy() >= 2))
+    ids[order[outlier]] = -1
     return ids
 
 

@@ -644,5 +644,10 @@ def status_line(live: LiveAnalysis, result: Result | None) -> str:
         value = s.get(key)
         return "-" if value is None or not np.isfinite(value) else format(value, fmt)
 
+    if result.stage is not None:
+        return (f"{head}, stability, {s.get('n_stage_particles', 0)} stage particles: drift "
+                f"{num('stage_drift_nm_per_frame', '.3f')} ± {num('stage_drift_se_nm_per_frame', '.3f')} nm/frame, "
+                f"jitter {num('stage_jitter_nm')} nm (precision {num('stage_precision_nm')} nm)")
+
     return (f"{head}, {s['n_steps']} steps: mean {num('step_mean_nm')} ± {num('step_mean_se_nm')} nm; "
             f"{s['n_rests']} rests: sigma_x {num('sigma_x_nm')} nm, sigma_y {num('sigma_y_nm')} nm")

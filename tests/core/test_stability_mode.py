@@ -58,6 +58,13 @@ def test_a_bead_stack_without_actuator_gives_the_stability_report(tmp_path):
     assert abs(summary["stage_drift_x_nm_per_frame"] - 0.4) < 4 * summary["stage_drift_x_se_nm_per_frame"] + 0.05
     assert summary["stage_drift_nm_per_min"] == pytest.approx(summary["stage_drift_nm_per_frame"] * 120)
     assert summary["stage_allan_deviation"][0]["tau_s"] == 0.5
+    from napari_mems_kin.watch import status_line
+
+    class Live:  # what status_line reads of a LiveAnalysis
+        n_frames, waiting = 60, ""
+
+    line = status_line(Live(), result)
+    assert line.startswith("60 frames, stability, 6 stage particles: drift") and "jitter" in line
     # the same fits as a ThunderSTORM table: the same stage, to the fit's tolerance
     fits = result.localizations[result.localizations["status"] == "converged"].drop(columns=["particle", "role"])
     path = write_thunderstorm_csv(fits, tmp_path / "beads.csv", pixel_nm)
@@ -85,6 +92,7 @@ def test_a_flawed_bead_table_keeps_the_stage_on_track(frames_per_position):
         bead = table.pop("bead").to_numpy()
         result = analyze_localizations(table, 100.0, np.arange(240), frames_per_position=frames_per_position)
         assert result.summary["mode"] == "stability" and result.steps.empty
+        assert not any("device" in m and "stability mode" not in m for m in result.messages), result.messages
         fits = result.localizations.assign(bead=bead)
         linked = fits[fits["particle"] >= 0]
         beads_per_track = linked[linked["bead"] >= 0].groupby("particle")["bead"].nunique()
@@ -125,19 +133,44 @@ def test_linking_drops_a_point_a_track_took_while_its_particle_was_missing():
         assert len(np.unique(ids[mine])) == 1 and ids[mine][0] >= 0
 
 
-@pytest.mark.parametrize("frames_per_position", [1, 2])
-def test_linking_keeps_a_stepping_device_whole(frames_per_position):
-    """A device stepping 50 nm (every frame, or every second frame) with 1 nm noise keeps every
-    point, its first and last included."""
+@pytest.mark.parametrize("frames_per_position, first", [(1, 0), (2, 0), (10, 9), (10, 0)])
+def test_linking_keeps_a_stepping_device_whole(frames_per_position, first):
+    """A device stepping 50 nm (every frame, every second, every tenth frame) with 1 nm noise keeps
+    every point, its first and last included, also when the run starts on a position's last frame
+    (the first link a step) or ends on a position's first."""
     rng = np.random.default_rng(1)
-    frames = np.repeat(np.arange(40), 3)
+    frames = np.repeat(np.arange(first, first + 41), 3)
     position = (frames // frames_per_position) * 50.0
-    offsets = np.tile([0.0, 1500.0, 3000.0], 40)
+    offsets = np.tile([0.0, 1500.0, 3000.0], 41)
     x = position + offsets + rng.normal(0, 1, len(frames))
-    y = np.tile([0.0, 800.0, -600.0], 40) + rng.normal(0, 1, len(frames))
+    y = np.tile([0.0, 800.0, -600.0], 41) + rng.normal(0, 1, len(frames))
     ids = link_tracks(frames, x, y, 500.0)
     assert (ids >= 0).all() and len(np.unique(ids)) == 3
     np.testing.assert_array_equal(unlink_outliers(ids, frames, x, y), ids)
+
+
+def test_a_kick_of_the_whole_stage_is_kept():
+    """Every bead 200 nm off in one frame (the stage knocked): the body moved, nothing is unlinked."""
+    rng = np.random.default_rng(2)
+    beads = rng.uniform(0, 20000, (12, 2))
+    frames = np.repeat(np.arange(30), 12)
+    xy = np.tile(beads, (30, 1)) + rng.normal(0, 2, (360, 2))
+    xy[frames == 14] += [200.0, 0.0]
+    ids = link_tracks(frames, xy[:, 0], xy[:, 1], 500.0)
+    assert (ids >= 0).all() and len(np.unique(ids)) == 12
+
+
+def test_few_large_steps_are_an_actuator():
+    """Ten frames a position and 50 nm steps: few pairs cross a position change, but they are far
+    beyond the rests' noise; with fewer than five such pairs a body is never called still."""
+    from napari_mems_kin.steps import actuation_evidence
+
+    rng = np.random.default_rng(3)
+    for n_frames, count in ((100, 10), (100, 20), (60, 20)):
+        frames = np.arange(n_frames)
+        poses = pd.DataFrame({"frame": frames, "x_nm": (frames // count) * 50.0 + rng.normal(0, 1, n_frames),
+                              "y_nm": rng.normal(0, 1, n_frames)})
+        assert actuation_evidence(poses, count) is not None
 
 
 def test_an_actuated_device_without_references_stays_actuator():

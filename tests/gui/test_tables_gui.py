@@ -42,6 +42,14 @@ def tab_titles(plots, visible=True):
 def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtbot, make_napari_viewer,
                                                                            device_table):
     path, fits, n_frames = device_table
+    # a viewer whose fits are an image's keeps them: the table is shown beside them, not taken
+    viewer = make_napari_viewer(show=True)
+    viewer.add_image(np.zeros((n_frames, 8, 8), np.uint16), name="other stack")
+    workspace = open_workspace(viewer)
+    workspace.model.set_localizations(fits, "other stack", n_frames)  # as the Fit tab sets them
+    viewer.open(str(path), plugin="napari-mems-kin")
+    settle(qtbot)
+    assert workspace.model.table is None and workspace.model.image_layer == "other stack"
     viewer = make_napari_viewer(show=True)
     workspace = open_workspace(viewer)
     layers = viewer.open(str(path), plugin="napari-mems-kin")
@@ -62,6 +70,12 @@ def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtb
     settle(qtbot)
     assert "no pixels to show" in inspector.status.value
     assert viewer.dims.current_step[0] == int(model.localizations.loc[model.localizations.index[5], "frame"])
+    # a pixel size the table's nm positions were not made with is refused, saying why
+    model.update_parameters(pixel_size_nm=50.0)
+    workspace.trajectory.run_button.native.click()
+    settle(qtbot)
+    assert model.result is None and "these fits are a table's" in workspace.trajectory.status.value
+    model.update_parameters(pixel_size_nm=PIXEL_NM)
     # Analyze: the same kinematics as from our own fits, with the table's provenance
     workspace.trajectory.run_button.native.click()
     settle(qtbot)
@@ -94,6 +108,12 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     assert "stability (no steps)" in workspace.trajectory.status.value
     text = workspace.trajectory.summary.value
     assert "drift x" in text and "nm/min" in text and "jitter x (precision)" in text
+    tracks = viewer.layers["tracks"]  # the stage's tracks drawn in their own colour, with the legend
+    from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, text_overlay
+
+    stage = tracks.features["role"].to_numpy() == ROLE_CODES["stage"]
+    assert stage.any() and (np.asarray(tracks.track_colors)[stage][:, 3] > 0).all()
+    assert "stage" in TRACKS_LEGEND and text_overlay(viewer).text == TRACKS_LEGEND
     plots = workspace.show_plots()
     settle(qtbot)
     assert tab_titles(plots) == ["Trajectory", STAGE_TAB]

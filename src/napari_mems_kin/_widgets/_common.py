@@ -170,9 +170,10 @@ def announce(messages, model=None) -> None:
 
 
 TRACKS_LAYER = "tracks"
-ROLE_CODES = {"device": 0.0, "reference": 1.0, "unassigned": 2.0}
+ROLE_CODES = {"device": 0.0, "reference": 1.0, "unassigned": 2.0, "stage": 3.0}
 #: each role's track colour (by code), named as the legend names it
-ROLE_COLOURS = {"device": ("orange", "#ff9f1c"), "reference": ("cyan", "#2ee6e6"), "unassigned": ("grey", "#8c8c8c")}
+ROLE_COLOURS = {"device": ("orange", "#ff9f1c"), "reference": ("cyan", "#2ee6e6"), "unassigned": ("grey", "#8c8c8c"),
+                "stage": ("lime", "#7CFC00")}
 TRACKS_LEGEND = "tracks: " + ", ".join(f"{role} {name}" for role, (name, _) in ROLE_COLOURS.items())
 
 
@@ -237,11 +238,13 @@ def show_tracks(viewer, result, image_layer: str | None) -> None:
     from napari.utils.colormaps import Colormap
 
     data = linked[["particle", "frame", "y_px", "x_px"]].to_numpy(np.float64)
-    roles = linked["role"].map(ROLE_CODES).to_numpy()
-    # one colour per role: the codes 0, 1, 2 at the colormap's controls 0, 0.5, 1
-    colours = Colormap([colour for _, colour in ROLE_COLOURS.values()], controls=[0.0, 0.5, 1.0], name="roles")
+    roles = linked["role"].map(ROLE_CODES).fillna(ROLE_CODES["unassigned"]).to_numpy()
+    top = max(ROLE_CODES.values())
+    # one colour per role: the codes 0, 1, 2, 3 at the colormap's controls 0, 1/3, 2/3, 1
+    colours = Colormap([colour for _, colour in ROLE_COLOURS.values()],
+                       controls=[ROLE_CODES[role] / top for role in ROLE_COLOURS], name="roles")
     n_frames = int(table["frame"].max() - table["frame"].min()) + 1 if len(table) else 1
-    viewer.add_tracks(data, features={"role": roles, "role_colour": roles / 2.0}, color_by="role_colour",
+    viewer.add_tracks(data, features={"role": roles, "role_colour": roles / top}, color_by="role_colour",
                       colormaps_dict={"role_colour": colours}, name=TRACKS_LAYER, tail_length=n_frames,
                       head_length=n_frames, tail_width=3, **image_placement(viewer, image_layer, with_time=True))
     legend.text, legend.visible, legend.position = TRACKS_LEGEND, True, "top_left"

@@ -125,6 +125,11 @@ class AnalysisModel:
         if self.table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
             from ..tables import analyze_table
 
+            if params.pixel_size_nm != self.table.pixel_size_nm:
+                raise InputError(f"these fits are a table's, whose positions are in nm at its pixel size, "
+                                 f"{self.table.pixel_size_nm:g} nm (from {self.table.provenance.get('pixel_size_source', 'its file')}); "
+                                 f"set the pixel size back to {self.table.pixel_size_nm:g} under Calibration, or analyse "
+                                 "the table on the command line with --pixel-size NM")
             return analyze_table(dataclasses.replace(self.table, table=self.localizations), **options)
         return analyze_localizations(self.localizations, params.pixel_size_nm, frame_index,
                                      source=self.image_layer or "<layer>", **options)

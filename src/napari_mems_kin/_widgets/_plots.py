@@ -204,6 +204,8 @@ class PlotsWidget(QWidget):
         rows = np.full(len(t), -1)
         for axis in ("x", "y"):
             value, se = stage[f"{axis}_nm"].to_numpy(float), stage[f"{axis}_se_nm"].to_numpy(float)
+            first = se[np.isfinite(se)][0] if np.isfinite(se).any() else np.nan
+            se = np.sqrt(se ** 2 + first ** 2)  # from the first pose: its error too, as in stage_drift.png
             ok = np.isfinite(value) & np.isfinite(se)
             low = pg.PlotDataItem(t[ok], value[ok] - se[ok], pen=pg.mkPen(None))
             high = pg.PlotDataItem(t[ok], value[ok] + se[ok], pen=pg.mkPen(None))

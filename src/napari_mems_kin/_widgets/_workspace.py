@@ -94,15 +94,23 @@ class WorkspaceWidget(QWidget):
 
     def _layer_added(self, event) -> None:
         layer = event.value
-        if (getattr(layer, "metadata", None) or {}).get("localization_table") is not None:
-            self.use_table(layer)
+        if (getattr(layer, "metadata", None) or {}).get("localization_table") is None:
+            return
+        from napari.utils.notifications import show_info
+        from qtpy.QtCore import QTimer
+
+        if self.model.localizations is not None and self.model.table is None:  # fits of an image: kept
+            show_info(f"{layer.name} is shown beside the fits of {self.model.image_layer}, which stay the fits "
+                      "analysed; to analyse the table, open it in a new viewer (File > New Window)")
+            return
+        QTimer.singleShot(0, lambda: self.use_table(layer))  # after the layer list's insertion has settled
 
     def use_table(self, layer) -> None:
         """Take a localization table's Points layer as the fits (no image needed): the
         Constellation, Inspect and Trajectory tabs then work on it."""
         from napari.utils.notifications import show_info
 
-        if not self.model.use_table(layer):
+        if layer not in self.viewer.layers or not self.model.use_table(layer):
             return
         source = self.model.table
         show_info(f"{layer.name}: {len(source.table)} localizations from {source.format} in {source.n_frames} "
