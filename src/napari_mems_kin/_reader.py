@@ -65,8 +65,9 @@ def read_localizations(path):
             layer = _thunderstorm_without_pixel_size(path, values, units, lines)
             show_warning(f"{path.name}: a ThunderSTORM table carries no pixel size (no "
                          f"{thunderstorm_protocol_path(path).name} beside it): its positions are shown as written, "
-                         f"in {layer[1]['metadata']['units']}, not on the image's pixels; analyze it with "
-                         "napari-mems-kin analyze TABLE --pixel-size NM")
+                         f"in {layer[1]['metadata']['units']}, not on the image's pixels; enter the pixel size "
+                         "under Calibration (MEMS Kinematics) to analyse it here, or run napari-mems-kin analyze "
+                         "TABLE --pixel-size NM")
             return [layer]
         table = read_localization_table(path)
     except InputError as error:

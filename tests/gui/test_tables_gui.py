@@ -124,3 +124,28 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     assert len(curves) >= 4  # x and y, their intervals, and the white-noise slopes
     tau = 10 ** curves[0].getData()[0]  # log axes: the items hold log10(tau)
     np.testing.assert_allclose(tau, [a["tau_s"] for a in result.summary["stage_allan_deviation"]])
+
+
+def test_a_thunderstorm_table_without_pixel_size_is_taken_once_calibrated(qtbot, make_napari_viewer, tmp_path,
+                                                                         device_table):
+    """A ThunderSTORM CSV has no pixel size: it opens in nm, the workspace asks for the pixel size
+    (Calibration tab), and once it is entered the table is read on pixels and becomes the fits."""
+    from napari_mems_kin.tables import write_thunderstorm_csv
+
+    _, fits, n_frames = device_table
+    path = write_thunderstorm_csv(fits, tmp_path / "device.csv", PIXEL_NM)
+    viewer = make_napari_viewer(show=True)
+    workspace = open_workspace(viewer)
+    layer = viewer.open(str(path), plugin="napari-mems-kin")[0]
+    settle(qtbot)
+    assert workspace.model.localizations is None and layer.metadata["localization_table"] is None
+    assert workspace.tabs.tabText(workspace.tabs.currentIndex()) == "Calibration"
+    workspace.model.update_parameters(pixel_size_nm=PIXEL_NM)  # as the Calibration tab sets it
+    settle(qtbot)
+    model = workspace.model
+    assert model.table is not None and model.image_layer == layer.name and len(model.localizations) == len(fits)
+    np.testing.assert_allclose(layer.scale, (1.0, PIXEL_NM, PIXEL_NM))
+    np.testing.assert_allclose(layer.data[:, 2], fits["x_px"], atol=1e-9)  # on pixels now, as an image's fits
+    workspace.trajectory.run_button.native.click()
+    settle(qtbot)
+    assert model.result is not None and model.result.summary["input_format"] == "thunderstorm"

@@ -59,6 +59,7 @@ class WorkspaceWidget(QWidget):
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
         self._steps: dict[str, QWidget] = {}
+        self._pending_tables: list = []  # ThunderSTORM tables waiting for a pixel size
         self._plots_opened = False
         self.state = wrapping_label("")
         self.tabs = QTabWidget()
@@ -93,24 +94,61 @@ class WorkspaceWidget(QWidget):
     # -- localization tables (ThunderSTORM, Picasso) ---------------------------------------------
 
     def _layer_added(self, event) -> None:
-        layer = event.value
-        if (getattr(layer, "metadata", None) or {}).get("localization_table") is None:
-            return
-        from napari.utils.notifications import show_info
-        from qtpy.QtCore import QTimer
+        from qtpy.QtCore import QTimer  # each after the layer list's insertion has settled
 
-        if self.model.localizations is not None and self.model.table is None:  # fits of an image: kept
-            show_info(f"{layer.name} is shown beside the fits of {self.model.image_layer}, which stay the fits "
-                      "analysed; to analyse the table, open it in a new viewer (File > New Window)")
+        layer = event.value
+        metadata = getattr(layer, "metadata", None) or {}
+        if metadata.get("localization_table") is not None:
+            QTimer.singleShot(0, lambda: self.use_table(layer))
+        elif metadata.get("format") == "thunderstorm" and metadata.get("path"):  # no pixel size in the file
+            self._pending_tables.append(layer)
+            QTimer.singleShot(0, self._take_pending_tables)
+
+    def _take_pending_tables(self) -> None:
+        """A ThunderSTORM table opened without a pixel size becomes the fits once the Calibration
+        tab has one: read again at that pixel size, its layer moved onto pixels, (frame, y_px, x_px)."""
+        from napari.utils.notifications import show_error, show_info
+
+        pixel_nm = self.model.pixel_size_nm
+        waiting = [layer for layer in self._pending_tables if layer in self.viewer.layers]
+        self._pending_tables = waiting
+        if not waiting:
             return
-        QTimer.singleShot(0, lambda: self.use_table(layer))  # after the layer list's insertion has settled
+        if pixel_nm is None:
+            show_info(f"{waiting[-1].name}: a ThunderSTORM table carries no pixel size; enter it under Calibration "
+                      "and the table becomes the fits")
+            self.tabs.setCurrentIndex(TABS_ORDER.index("Calibration"))
+            return
+        from ..errors import InputError
+        from ..tables import read_localization_table
+
+        layer = waiting[-1]
+        self._pending_tables = []
+        try:
+            source = read_localization_table(layer.metadata["path"], pixel_size_nm=pixel_nm)
+        except InputError as error:
+            show_error(str(error))
+            return
+        layer.data = source.table[["frame", "y_px", "x_px"]].to_numpy(float)
+        layer.scale = (1.0, pixel_nm, pixel_nm)
+        layer.size = 4.0
+        layer.features = source.table
+        layer.metadata.update(pixel_size_nm=pixel_nm, localization_table=source, n_frames=source.n_frames)
+        show_info(f"{layer.name}: read at the pixel size {pixel_nm:g} nm")
+        self.use_table(layer)
 
     def use_table(self, layer) -> None:
         """Take a localization table's Points layer as the fits (no image needed): the
         Constellation, Inspect and Trajectory tabs then work on it."""
         from napari.utils.notifications import show_info
 
-        if layer not in self.viewer.layers or not self.model.use_table(layer):
+        if layer not in self.viewer.layers:
+            return
+        if self.model.localizations is not None and self.model.table is None:  # fits of an image: kept
+            show_info(f"{layer.name} is shown beside the fits of {self.model.image_layer}, which stay the fits "
+                      "analysed; to analyse the table, open it in a new viewer (File > New Window)")
+            return
+        if not self.model.use_table(layer):
             return
         source = self.model.table
         show_info(f"{layer.name}: {len(source.table)} localizations from {source.format} in {source.n_frames} "
@@ -166,6 +204,8 @@ class WorkspaceWidget(QWidget):
 
     def _model_changed(self, part: str) -> None:
         self.show_state()
+        if part in ("parameters", "loaded") and self._pending_tables and self.model.pixel_size_nm is not None:
+            self._take_pending_tables()
         if part == "exclusions" and self.model.result is not None and "Trajectory" not in self._steps:
             self.trajectory.run()  # the Trajectory tab re-analyses on an exclusion once it exists
         if part == "result" and not self._plots_opened:
