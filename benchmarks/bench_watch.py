@@ -32,16 +32,9 @@ from napari_mems_kin.pipeline import analyze_localizations
 from napari_mems_kin.results import file_sha256
 from napari_mems_kin.watch import LiveAnalysis
 
+from bench_analyze import best_seconds  # the sibling script: run from benchmarks/ or by its path
+
 PIXEL_NM = 46.82
-
-
-def best_seconds(function, repeats: int = 3) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def main() -> None:
@@ -59,7 +52,7 @@ def main() -> None:
     analyze_localizations(table[table["frame"] < 100], PIXEL_NM, np.arange(100))  # warm-up
     for count in sorted({100, 250, 500, n} & set(range(1, n + 1))):
         part = table[table["frame"] < count]
-        seconds = best_seconds(lambda: analyze_localizations(part, PIXEL_NM, np.arange(count)))
+        seconds = best_seconds(lambda: analyze_localizations(part, PIXEL_NM, np.arange(count)), 3)
         print(f"  kinematics update on {count:5d} frames: {seconds * 1e3:7.1f} ms "
               f"({seconds / (count * per_frame):.2f}x localizing them)")
 

@@ -390,14 +390,19 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
     roles = _roles_from_regions(first, device_roi, reference_rois)
     if device_roi is not None and len(reference_rois):
         return roles
-    frame_index = np.unique(ordered["frame"].to_numpy())
-    positions = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
-                            ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
-                            frame_index, ids)
+    positions = _positions_nm(ordered, ids, pixel_size_nm)
     _automatic_roles(roles, positions, eligible, device_roi is None, len(reference_rois) == 0, still_nm)
     partial = ~eligible & (seen >= min_track_frames) & (roles == "unassigned").to_numpy()
     _join_partial_tracks(roles, positions, partial, still_nm)
     return roles
+
+
+def _positions_nm(ordered: pd.DataFrame, ids: np.ndarray, pixel_size_nm: float) -> np.ndarray:
+    """(T, P, 2) nm positions of the tracks ``ids`` over the frames they are found in (from
+    ``x_px, y_px``), NaN where a track is missing."""
+    return track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
+                       ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
+                       np.unique(ordered["frame"].to_numpy()), ids)
 
 
 def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regions=(), min_presence: float = 0.5,
@@ -407,8 +412,9 @@ def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regio
     The stage is the sample itself: the largest rigid body (:func:`rigid_groups`, tolerance
     ``still_nm``) among the tracks present in at least ``min_presence`` of the frames (with
     ``regions`` drawn, among those whose position, :func:`region_positions`, lies in one), so that
-    a particle floating in the medium, or a spurious detection, does not move the stage. Shorter tracks (at least
-    ``min_track_frames``) then join it if they move rigidly with it, as in :func:`assign_roles`.
+    a particle floating in the medium, or a spurious detection, does not move the stage. Shorter
+    tracks (at least ``min_track_frames``) then join it if they move rigidly with it, as in
+    :func:`assign_roles`.
 
     Parameters
     ----------
@@ -436,10 +442,7 @@ def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regio
     ids = first.index.to_numpy()
     seen = ordered.groupby("particle")["frame"].nunique().to_numpy()
     eligible = (seen / max(n_frames, 1) >= min_presence) & candidate
-    frame_index = np.unique(ordered["frame"].to_numpy())
-    positions = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
-                            ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
-                            frame_index, ids)
+    positions = _positions_nm(ordered, ids, pixel_size_nm)
     if eligible.any():
         groups = rigid_groups(positions[:, eligible], still_nm)
         largest = np.bincount(groups).argmax()
