@@ -139,8 +139,6 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
     if stage is not None:
         from .stability import stability_summary
 
-        role = localizations.groupby("particle")["role"].first() if len(localizations) else pd.Series(dtype=object)
-        measured["n_stage_particles"] = int((role == "stage").sum())
         measured.update(stability_summary(stage, params.frame_interval_s))
     if "exceeds" in measured["rest_pair_consistency"]:
         messages.append(measured["rest_pair_consistency"])

@@ -26,8 +26,9 @@ import pandas as pd
 
 from .hac import long_run_variance
 
-__all__ = ["MIN_EDF", "STAGE_COLUMNS", "allan_deviation", "allan_variance_model", "draw_allan_deviation",
-           "draw_stage_drift", "draw_stage_path", "drift_rate", "jitter", "stability_summary", "stage_table"]
+__all__ = ["MIN_EDF", "STAGE_COLUMNS", "allan_deviation", "allan_variance_model", "displacement_se_nm",
+           "draw_allan_deviation", "draw_stage_drift", "draw_stage_path", "drift_rate", "jitter", "stability_summary",
+           "stage_table"]
 
 #: The columns of the stage table (``stage.csv``).
 STAGE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "x_se_nm", "y_se_nm", "theta_se_urad"]
@@ -76,6 +77,20 @@ def stage_table(poses: pd.DataFrame) -> pd.DataFrame:
 def _finite(stage: pd.DataFrame) -> pd.DataFrame:
     ok = np.isfinite(stage["x_nm"].to_numpy(np.float64)) & np.isfinite(stage["y_nm"].to_numpy(np.float64))
     return stage[ok].sort_values("frame")
+
+
+def displacement_se_nm(stage: pd.DataFrame, axis: str) -> np.ndarray:
+    """(n,) nm: the standard uncertainty of each row's displacement from the first pose along
+    ``axis`` (``"x"`` or ``"y"``): the row's SE and the first pose's in quadrature, 0 at the first
+    pose (the origin); NaN where the row has no SE."""
+    se = stage[f"{axis}_se_nm"].to_numpy(np.float64)
+    posed = np.flatnonzero(np.isfinite(stage["x_nm"].to_numpy(np.float64)) &
+                           np.isfinite(stage["y_nm"].to_numpy(np.float64)))
+    if not len(posed):
+        return np.full(len(se), np.nan)
+    band = np.sqrt(se**2 + se[posed[0]] ** 2)
+    band[posed[0]] = 0.0
+    return band
 
 
 #: Lags of the structure function fitted for the drift's standard error, at most.
@@ -464,9 +479,7 @@ def draw_stage_drift(axes, stage: pd.DataFrame, frame_interval_s: float | None =
     unit = "nm/min" if frame_interval_s else "nm/frame"
     for axis, colour in (("x", "tab:blue"), ("y", "tab:orange")):
         value = rows[f"{axis}_nm"].to_numpy(np.float64)
-        se = rows[f"{axis}_se_nm"].to_numpy(np.float64)
-        band = np.sqrt(se**2 + se[0] ** 2) if len(se) else np.zeros(0)
-        band[:1] = 0.0  # the first pose is the origin
+        band = displacement_se_nm(rows, axis)
         axes.plot(t, value, lw=0.8, color=colour, label=f"{axis}")
         axes.fill_between(t, value - band, value + band, color=colour, alpha=0.25, lw=0)
         slope, slope_se = rate[f"{axis}_nm_per_frame"], rate[f"{axis}_se_nm_per_frame"]

@@ -390,6 +390,7 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
         "n_frames": int(len(poses)),
         "n_device_particles": n_device,
         "n_reference_particles": n_reference,
+        **({"n_stage_particles": int((role == "stage").sum())} if (role == "stage").any() else {}),
         "drift_corrected": bool(n_reference > 0),
         "n_steps": int(is_step.sum()),
         "n_rests": int((~is_step).sum()),

@@ -192,7 +192,10 @@ class PlotsWidget(QWidget):
         self.show_stale()
 
     def _draw_stage_drift(self, stage: pd.DataFrame, frame_interval_s: float | None) -> None:
-        """The stage's x and y from its first pose against the frame (or time), with ±1 SE bands."""
+        """The stage's x and y from its first pose against the frame (or time), with ±1 SE bands
+        (:func:`~napari_mems_kin.stability.displacement_se_nm`, as ``stage_drift.png``)."""
+        from ..stability import displacement_se_nm
+
         plot = self.plots["stage_drift"]
         plot.setTitle("Stage drift (from its first pose), ± 1 SE", color=self.foreground)
         plot.setLabel("left", "displacement (nm)")
@@ -203,9 +206,7 @@ class PlotsWidget(QWidget):
         plot.setLabel("bottom", unit)
         rows = np.full(len(t), -1)
         for axis in ("x", "y"):
-            value, se = stage[f"{axis}_nm"].to_numpy(float), stage[f"{axis}_se_nm"].to_numpy(float)
-            first = se[np.isfinite(se)][0] if np.isfinite(se).any() else np.nan
-            se = np.sqrt(se ** 2 + first ** 2)  # from the first pose: its error too, as in stage_drift.png
+            value, se = stage[f"{axis}_nm"].to_numpy(float), displacement_se_nm(stage, axis)
             ok = np.isfinite(value) & np.isfinite(se)
             low = pg.PlotDataItem(t[ok], value[ok] - se[ok], pen=pg.mkPen(None))
             high = pg.PlotDataItem(t[ok], value[ok] + se[ok], pen=pg.mkPen(None))
