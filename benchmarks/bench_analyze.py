@@ -114,7 +114,7 @@ def measure(stack_path: str, repeats: int) -> dict:
     stack = np.load(stack_path)
     from napari_mems_kin import analyze, localize
     from napari_mems_kin.pipeline import analyze_localizations
-    from napari_mems_kin.registration import device_poses
+    from napari_mems_kin.kinematics.registration import device_poses
 
     analyze(stack[:20], pixel_size_nm=PIXEL_NM)  # numba's first use (a compilation's memory is not counted)
     rss_before = reset_peak_rss()

@@ -21,9 +21,9 @@ from pathlib import Path
 import pandas as pd
 
 from napari_mems_kin.pipeline import analyze
-from napari_mems_kin.results import file_sha256
-from napari_mems_kin.io import open_stack
-from napari_mems_kin.simulate import simulate_truth, simulation_parameters, write_simulation
+from napari_mems_kin.results.result import file_sha256
+from napari_mems_kin.io.stacks import open_stack
+from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters, write_simulation
 
 COMMAND = str(Path(sys.executable).with_name("napari-mems-kin"))
 

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from napari_mems_kin import fit_rois, simulate
-from napari_mems_kin.seed import default_initial
+from napari_mems_kin.localization.seed import default_initial
 
 CASES = {
     "paper": dict(overrides=dict(), box=15),

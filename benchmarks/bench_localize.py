@@ -27,7 +27,7 @@ import numpy as np
 import tifffile
 
 from napari_mems_kin import localize, simulate
-from napari_mems_kin.io import open_stack
+from napari_mems_kin.io.stacks import open_stack
 
 PIXEL_SIZE_NM = 46.82
 
@@ -80,10 +80,10 @@ def stage_breakdown(path: Path) -> None:
     """CPU time per frame of each stage of ``localize``'s default detection, in one thread."""
     import importlib
 
-    from napari_mems_kin import detection as d
-    from napari_mems_kin.localize import localize_parameters
+    from napari_mems_kin.localization import detection as d
+    from napari_mems_kin.localization.localizer import localize_parameters
 
-    ours_localize = importlib.import_module("napari_mems_kin.localize")
+    ours_localize = importlib.import_module("napari_mems_kin.localization.localizer")
     stack, _ = open_stack(path)
     n, (h, w) = stack.shape[0], stack.shape[1:]
     settings = localize_parameters(PIXEL_SIZE_NM, {})

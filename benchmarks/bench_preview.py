@@ -90,7 +90,7 @@ def preview_benchmark() -> None:
 
     from napari_mems_kin import simulate
     from napari_mems_kin._widgets import DetectWidget
-    from napari_mems_kin.detection import detect_frame
+    from napari_mems_kin.localization.detection import detect_frame
 
     stack, _ = simulate("paper", n_positions=10, field_shape_px=FIELD, constellation_diameter_nm=30000.0,
                         n_transients=0)

@@ -4,7 +4,7 @@ Run: ``.venv/bin/python benchmarks/mc_actuation.py [--seeds 600]``
 
 Still stages: white jitter 2 nm, a random walk of 0.5 nm a frame and a drift of (0.5, -0.3) nm a
 frame, at 40, 100, 240 and 1000 frames and 2 or 3 frames a position; the share of seeds that
-:func:`~napari_mems_kin.steps.actuation_evidence` calls actuated (a false call). Then devices
+:func:`~napari_mems_kin.kinematics.steps.actuation_evidence` calls actuated (a false call). Then devices
 stepping 1.6 nm (SD 0.3) under 0.9 nm of jitter per axis at 2 frames a position, the share found.
 """
 
@@ -13,7 +13,7 @@ import argparse
 import numpy as np
 import pandas as pd
 
-from napari_mems_kin.steps import actuation_evidence
+from napari_mems_kin.kinematics.steps import actuation_evidence
 
 
 def main() -> None:

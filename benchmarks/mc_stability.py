@@ -3,10 +3,10 @@
 Run: ``.venv/bin/python benchmarks/mc_stability.py [--seeds 200] [--frames 240]``
 
 For each stage (white jitter, random walk, drift), ``--seeds`` tables of 20 unequal beads are
-simulated (:func:`~napari_mems_kin.simulate_stability.simulate_stability_table`), registered
+simulated (:func:`~napari_mems_kin.simulation.stability.simulate_stability_table`), registered
 (every bead a device particle, its true id as the track) and measured; printed per stage: the
 share of seeds whose 68.3 % Allan interval holds the analytic deviation at each tau
-(:func:`~napari_mems_kin.stability.allan_variance_model`, the white part the jitter and the
+(:func:`~napari_mems_kin.kinematics.stability.allan_variance_model`, the white part the jitter and the
 poses' propagated SE in quadrature), and the share whose drift lies within 1 SE of the truth,
 with the HAC SE's share beside it.
 """
@@ -19,9 +19,9 @@ import time
 
 import numpy as np
 
-from napari_mems_kin import registration
-from napari_mems_kin.simulate_stability import simulate_stability_table
-from napari_mems_kin.stability import allan_deviation, allan_variance_model, drift_rate, stage_table
+from napari_mems_kin.kinematics import registration
+from napari_mems_kin.simulation.stability import simulate_stability_table
+from napari_mems_kin.kinematics.stability import allan_deviation, allan_variance_model, drift_rate, stage_table
 
 #: (jitter_nm, random_walk_nm, drift_nm_per_frame)
 STAGES = [

@@ -30,8 +30,8 @@ from scipy import stats
 sys.path.insert(0, "tests/core")
 
 from napari_mems_kin import analyze, simulate  # noqa: E402
-from napari_mems_kin.steps import path_length_nm, steps_table  # noqa: E402
-from napari_mems_kin.uncertainty import compare_devices, summarize  # noqa: E402
+from napari_mems_kin.kinematics.steps import path_length_nm, steps_table  # noqa: E402
+from napari_mems_kin.kinematics.uncertainties import compare_devices, summarize  # noqa: E402
 from test_uncertainty_coverage import (CURVATURE_RAD_PER_MM, MOTION, NO_FITS, SETTINGS,  # noqa: E402
                                        STEP_MEAN_NM, measured_poses)
 

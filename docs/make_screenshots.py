@@ -38,7 +38,7 @@ def report_shot(result, name: str) -> None:
     """The report rendered by a QTextBrowser (no web engine needed) at the screen's size."""
     from qtpy.QtWidgets import QTextBrowser
 
-    from napari_mems_kin.report import write_report
+    from napari_mems_kin.results.report import write_report
 
     with tempfile.TemporaryDirectory() as folder:
         path = write_report(result, folder)

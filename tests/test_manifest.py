@@ -17,7 +17,7 @@ def test_npe2_validate_with_imports():
 
 def test_core_imports_no_qt():
     code = (
-        "import sys, napari_mems_kin, napari_mems_kin.simulate, napari_mems_kin.cli, napari_mems_kin.io; "
+        "import sys, napari_mems_kin, napari_mems_kin.simulation.simulator, napari_mems_kin.cli, napari_mems_kin.io.stacks; "
         "bad = [m for m in sys.modules if m.split('.')[0] in ('qtpy', 'PyQt5', 'PyQt6', 'PySide2', 'PySide6', 'napari')]; "
         "sys.exit(1 if bad else 0)"
     )

@@ -5,8 +5,6 @@ The public API (see the project's interface contract): :func:`simulate`, :func:`
 :func:`localization_precision`; every option is a field of :class:`Parameters`.
 """
 
-import sys
-import types
 from importlib.metadata import PackageNotFoundError, version
 
 try:
@@ -16,47 +14,23 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
 
 from .errors import InputError
 
+from ._lazy import lazy_exports
+
 # The rest of the API is imported when first used, so the command line starts (and takes a
 # Ctrl-C) before numba, scipy and pandas are loaded.
 _LAZY = {
-    "fit_rois": "fit",
-    "localize": "localize",
-    "Parameters": "parameters",
+    "fit_rois": "localization.fit",
+    "localize": "localization.localizer",
+    "Parameters": "config.parameters",
     "analyze": "pipeline",
-    "displacement_precision": "precision",
-    "localization_precision": "precision",
-    "Result": "results",
-    "simulate": "simulate",
-    "compare_devices": "uncertainty",
+    "displacement_precision": "localization.precision",
+    "localization_precision": "localization.precision",
+    "Result": "results.result",
+    "simulate": "simulation.simulator",
+    "compare_devices": "kinematics.uncertainties",
 }
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
-
-
-class _Package(types.ModuleType):
-    """This package, whose ``localize`` and ``simulate`` stay the functions of the API when their
-    submodules of the same name are imported (the import system sets the module otherwise)."""
-
-    def __setattr__(self, name: str, value) -> None:
-        if name in _LAZY and isinstance(value, types.ModuleType):
-            return
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
-
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 __all__ = [
     "InputError",

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
-from .io import open_stack
+from .io.stacks import open_stack
 
 _SUFFIXES = (".tif", ".tiff")
 
@@ -29,7 +29,7 @@ def napari_get_reader(path):
     if name.endswith(_SUFFIXES):
         return read_stack
     if name.endswith(_TABLE_SUFFIXES):
-        from .tables import is_localization_table
+        from .io.tables import is_localization_table
 
         return read_localizations if is_localization_table(path) else None
     return None
@@ -41,8 +41,8 @@ def read_localizations(path):
     The points are ``(frame, y_px, x_px)`` of our table (frames 0-based, pixel centres at
     integers) with scale ``(1, a, a)``, ``a`` the pixel size in nm, so that they overlay the
     stack opened by :func:`read_stack` (same scale); ``features`` are the table's columns
-    (:data:`~napari_mems_kin.tables.TABLE_COLUMNS`), ``metadata`` holds ``pixel_size_nm``,
-    ``path``, ``localization_table`` (the :class:`~napari_mems_kin.tables.LocalizationTable`),
+    (:data:`~napari_mems_kin.io.tables.TABLE_COLUMNS`), ``metadata`` holds ``pixel_size_nm``,
+    ``path``, ``localization_table`` (the :class:`~napari_mems_kin.io.tables.LocalizationTable`),
     ``format`` and ``n_frames``. The pixel size is Picasso's YAML ``Pixelsize``, or for
     ThunderSTORM the ``<stem>-protocol.txt`` beside the table.
 
@@ -54,7 +54,7 @@ def read_localizations(path):
     """
     from napari.utils.notifications import show_error, show_warning
 
-    from .tables import read_localization_table, read_thunderstorm_values, thunderstorm_protocol_path
+    from .io.tables import read_localization_table, read_thunderstorm_values, thunderstorm_protocol_path
 
     if isinstance(path, list):
         path = path[0]
@@ -88,14 +88,14 @@ def read_localizations(path):
 
 
 def _has_pixel_size(path: Path) -> bool:
-    from .tables import thunderstorm_protocol_pixel_size
+    from .io.tables import thunderstorm_protocol_pixel_size
 
     return thunderstorm_protocol_pixel_size(path) is not None
 
 
 def _thunderstorm_without_pixel_size(path: Path, values: dict, units: dict, lines: np.ndarray) -> tuple:
     """The Points layer of a ThunderSTORM table without a pixel size: positions as written."""
-    from .tables import THUNDERSTORM, _LENGTH_NM, _check_frames, _check_finite
+    from .io.tables import THUNDERSTORM, _LENGTH_NM, _check_frames, _check_finite
 
     where = str(path)
 

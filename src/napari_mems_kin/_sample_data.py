@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .simulate import simulate
+from .simulation.simulator import simulate
 
 
 def make_scratch_drive_sample():

@@ -24,7 +24,7 @@ import pandas as pd
 
 from . import __version__
 from .errors import InputError
-from .io import atomic_write_text, check_output_folder, output_lock
+from .io.stacks import atomic_write_text, check_output_folder, output_lock
 
 __all__ = ["BATCH_SUMMARY", "batch", "request_sha256"]
 
@@ -98,7 +98,7 @@ def _escape_formulas(table: pd.DataFrame) -> pd.DataFrame:
 
 def _current(folder: Path, input_sha256: str, request: str) -> dict | None:
     """The summary in ``folder`` if it is complete and of this input and request, else None."""
-    from .results import RESULT_FILES
+    from .results.result import RESULT_FILES
 
     if not all((folder / name).is_file() for name in RESULT_FILES):
         return None
@@ -118,9 +118,9 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
     """
     import numba
 
-    from .io import open_stack, pixel_size_for
+    from .io.stacks import open_stack, pixel_size_for
     from .pipeline import analyze
-    from .results import RESULT_FILES, file_sha256
+    from .results.result import RESULT_FILES, file_sha256
 
     numba.set_num_threads(1)
     row = {"input": stack_path, "folder": folder, "status": "failed", "error": ""}
@@ -221,7 +221,7 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
     InputError
         For no stacks, a missing file, fewer than one worker or a bad option.
     """
-    from .parameters import Parameters
+    from .config.parameters import Parameters
 
     paths = [Path(p) for p in stacks]
     if not paths:

@@ -19,8 +19,8 @@ from pathlib import Path
 
 from . import __version__
 from .errors import InputError
-from .io import check_output_folder, output_lock, output_path, resolve_pixel_size
-from .parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
+from .io.stacks import check_output_folder, output_lock, output_path, resolve_pixel_size
+from .config.parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -73,9 +73,9 @@ def _simulation_overrides(args: argparse.Namespace) -> dict:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .simulate import simulate_truth, simulation_parameters, stack_shape, write_simulation
+    from .simulation.simulator import simulate_truth, simulation_parameters, stack_shape, write_simulation
 
-    from .simulate import SIMULATION_FILES
+    from .simulation.simulator import SIMULATION_FILES
 
     params = simulation_parameters(args.preset, **_simulation_overrides(args))
     out = check_output_folder(args.out, SIMULATION_FILES, args.force)
@@ -174,8 +174,8 @@ def _progress_bar(label: str, unit: str = "frames"):
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from .io import atomic_write_text, open_stack
-    from .localize import localize
+    from .io.stacks import atomic_write_text, open_stack
+    from .localization.localizer import localize
 
     out = output_path(args.out, inputs=[args.stack], kind="file")
     if out.exists() and not args.force:
@@ -200,11 +200,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from .io import open_stack
+    from .io.stacks import open_stack
     from .pipeline import analyze
-    from .results import REFUSED_FILES, file_sha256
+    from .results.result import REFUSED_FILES, file_sha256
 
-    from .tables import analyze_table, is_localization_table, read_localization_table
+    from .io.tables import analyze_table, is_localization_table, read_localization_table
 
     out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.stack])  # before the work
     given = _parameters(args, GROUPS)  # bad values are refused before the stack is opened
@@ -247,7 +247,7 @@ def _print_result(out: Path, result) -> None:
 
 
 def _cmd_watch(args: argparse.Namespace) -> int:
-    from .results import REFUSED_FILES
+    from .results.result import REFUSED_FILES
     from .watch import LiveAnalysis, frame_source, status_line
 
     source = frame_source(args.path)  # a missing path is refused before anything else
@@ -343,7 +343,7 @@ def _read_steps_table(folder: Path):
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .uncertainty import compare_devices
+    from .kinematics.uncertainties import compare_devices
 
     tables = [_read_steps_table(Path(folder)) for folder in (args.a, args.b)]
     result = compare_devices(*tables, first_n=args.first_n)

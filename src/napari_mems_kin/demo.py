@@ -13,9 +13,9 @@ from typing import TextIO
 
 import numpy as np
 
-from .uncertainty import pooled_sd, uncertainty
-from .precision import displacement_precision, localization_precision
-from .simulate import simulate, write_simulation
+from .kinematics.uncertainties import pooled_sd, uncertainty
+from .localization.precision import displacement_precision, localization_precision
+from .simulation.simulator import simulate, write_simulation
 
 DEMO_OVERRIDES = dict(n_positions=60, seed=2012)
 #: The summary's standard uncertainty of each statistic the demo prints.
@@ -59,9 +59,9 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
     The true uncertainties are the pooled SDs of the simulated (observed) poses, without
     localization error; the recovered ones include it, so they sit slightly above.
     """
-    from .io import check_output_folder
+    from .io.stacks import check_output_folder
     from .pipeline import analyze
-    from .results import RESULT_FILES
+    from .results.result import RESULT_FILES
 
     started = time.perf_counter()
     stack, truth = simulate("paper", **DEMO_OVERRIDES)

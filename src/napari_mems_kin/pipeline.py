@@ -2,8 +2,8 @@
 
 ``analyze(stack, pixel_size_nm, **options)`` runs Steps 1-3 on every frame and then
 :func:`analyze_localizations`, which the GUI calls on its own fits. Both take the fields of
-:class:`~napari_mems_kin.parameters.Parameters` as keywords and return a
-:class:`~napari_mems_kin.results.Result`.
+:class:`~napari_mems_kin.config.parameters.Parameters` as keywords and return a
+:class:`~napari_mems_kin.results.result.Result`.
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
-from .localize import as_frames, frame_range, localize
-from .parameters import LOCALIZE_GROUPS, Parameters
-from .registration import device_poses
-from .results import RESULT_LOCALIZATION_COLUMNS, Result, build_summary, stack_sha256
-from .steps import STEP_COLUMNS, actuation_evidence, check_frames_per_position, find_phase, steps_table
-from .tracks import assign_roles, link_tracks, region_positions, stage_roles
+from .localization.localizer import as_frames, frame_range, localize
+from .config.parameters import LOCALIZE_GROUPS, Parameters
+from .kinematics.registration import device_poses
+from .results.result import RESULT_LOCALIZATION_COLUMNS, Result, build_summary, stack_sha256
+from .kinematics.steps import STEP_COLUMNS, actuation_evidence, check_frames_per_position, find_phase, steps_table
+from .kinematics.tracks import assign_roles, link_tracks, region_positions, stage_roles
 
 __all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "check_roi_frame", "fit_key"]
 
@@ -60,7 +60,7 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     progress : callable(done, total), optional
         Called as frames are localized.
     **options
-        Fields of :class:`~napari_mems_kin.parameters.Parameters`.
+        Fields of :class:`~napari_mems_kin.config.parameters.Parameters`.
 
     Returns
     -------
@@ -229,7 +229,7 @@ def _single_body(table: pd.DataFrame, params: Parameters) -> bool:
 
 def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, messages: list[str]):
     """Stability mode: the table with ``stage`` roles, the stage's poses, no steps, the stage table."""
-    from .stability import stage_table
+    from .kinematics.stability import stage_table
 
     usable = (table["status"] == "converged").to_numpy() & (table["particle"] >= 0).to_numpy()
     regions = ([params.device_roi] if params.device_roi is not None else []) + list(params.reference_rois)
@@ -268,14 +268,14 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
     Parameters
     ----------
     table : DataFrame
-        A localization table as :func:`~napari_mems_kin.localize.localize` returns it.
+        A localization table as :func:`~napari_mems_kin.localization.localizer.localize` returns it.
     pixel_size_nm : float
     frame_index : ndarray, (T,) int
         The frames analysed (frames without fits keep a NaN pose).
     source, source_sha256 : str
         The input's name and SHA-256 for the summary.
     **options
-        Fields of :class:`~napari_mems_kin.parameters.Parameters` (all are recorded in the
+        Fields of :class:`~napari_mems_kin.config.parameters.Parameters` (all are recorded in the
         summary; ``excluded_fits`` are marked ``excluded`` and left out).
     """
     params = analysis_parameters(pixel_size_nm, options)

@@ -20,9 +20,9 @@ def precompile() -> float:
     """Run every kernel once; returns the seconds it took."""
     import numpy as np
 
-    from .localize import localize
-    from .registration import register
-    from .simulate import simulate
+    from .localization.localizer import localize
+    from .kinematics.registration import register
+    from .simulation.simulator import simulate
 
     started = time.perf_counter()
     stack, _ = simulate("small", n_positions=2, seed=0)

@@ -19,7 +19,7 @@ Two sources of frames, each polled for the frames that are complete so far:
 :class:`LiveAnalysis` analyses what a source gives. What is incremental, and what is not:
 
 - **Localization (Steps 1-3) is incremental**: each frame is detected and fitted exactly once,
-  when it arrives (:func:`~napari_mems_kin.localize.iter_batches`), and only its fits are kept,
+  when it arrives (:func:`~napari_mems_kin.localization.localizer.iter_batches`), and only its fits are kept,
   never its pixels. A fit does not depend on the other frames of its batch (``batch_frames`` is
   "speed only"), so the accumulated table is the table ``localize`` makes of the whole stack.
 - **Kinematics are recomputed** on the accumulated table at each :meth:`LiveAnalysis.update`:
@@ -55,10 +55,10 @@ import tifffile
 
 from . import interrupt
 from .errors import InputError
-from .io import _pixel_size_of, _tifffile_log, resolve_pixel_size
-from .localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, as_frames, iter_batches
-from .parameters import LOCALIZE_GROUPS, Parameters
-from .results import Result, file_sha256
+from .io.stacks import _pixel_size_of, _tifffile_log, resolve_pixel_size
+from .localization.localizer import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, as_frames, iter_batches
+from .config.parameters import LOCALIZE_GROUPS, Parameters
+from .results.result import Result, file_sha256
 
 __all__ = ["GrowingTiff", "LiveAnalysis", "TiffFolder", "UpdateSchedule", "frame_source", "status_line"]
 
@@ -404,7 +404,7 @@ class LiveAnalysis:
         Called with each poll's new frames (a list of arrays, as the source gives them) before
         they are localized: how a viewer shows the stack growing without reading it twice.
     **options
-        Fields of :class:`~napari_mems_kin.parameters.Parameters`, as ``analyze`` takes them.
+        Fields of :class:`~napari_mems_kin.config.parameters.Parameters`, as ``analyze`` takes them.
         A ``frames`` range is taken as it arrives and must count from the start (no negative
         values: the end is not known while the stack grows).
 

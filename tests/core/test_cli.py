@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from napari_mems_kin.cli import main
-from napari_mems_kin.io import open_stack
+from napari_mems_kin.io.stacks import open_stack
 
 
 def run(argv, capsys):

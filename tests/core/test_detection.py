@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from napari_mems_kin.detection import detect_frame, frame_levels
-from napari_mems_kin.parameters import Parameters
+from napari_mems_kin.localization.detection import detect_frame, frame_levels
+from napari_mems_kin.config.parameters import Parameters
 
 #: the paper's Step 1: one global threshold and its tight quarter-height boxes
 PAPER = dict(threshold="global", margin_px=0)
@@ -199,7 +199,7 @@ def test_tiles_larger_than_the_frame_and_frames_in_any_units():
 def _plain_score(raw, offset, gain, medians, sds):
     """The local threshold's score written the plain NumPy way: the tiles' levels interpolated
     bilinearly, the excess, its 3 x 3 sums (non-finite as 0) over the noise of the sum."""
-    from napari_mems_kin.detection import _interpolation
+    from napari_mems_kin.localization.detection import _interpolation
 
     h, w = raw.shape
     a, b, ay = _interpolation(h, medians.shape[0])
@@ -225,7 +225,7 @@ def _plain_score(raw, offset, gain, medians, sds):
 def test_local_score_is_the_plain_computation_to_the_bit(shape):
     """The one-pass score kernel and the excess it takes at the candidates reproduce the plain
     computation exactly (the regression pins rest on this)."""
-    from napari_mems_kin.detection import _excess_of, _interpolation, _local_maps, _tile_levels
+    from napari_mems_kin.localization.detection import _excess_of, _interpolation, _local_maps, _tile_levels
 
     rng = np.random.default_rng(sum(shape))
     raw = rng.poisson(20 + 30 * np.linspace(0, 1, shape[1]), shape).astype(np.float64)
@@ -246,8 +246,8 @@ def test_local_score_is_the_plain_computation_to_the_bit(shape):
 def test_tile_medians_are_median_in_place_to_the_bit():
     """The tile levels' selections give median_in_place's medians, and the values' median leaves
     them in its order (the clipped SD sums in that order)."""
-    from napari_mems_kin.detection import _median_in_place, _median_of
-    from napari_mems_kin.seed import median_in_place
+    from napari_mems_kin.localization.detection import _median_in_place, _median_of
+    from napari_mems_kin.localization.seed import median_in_place
 
     rng = np.random.default_rng(5)
     for t in range(600):

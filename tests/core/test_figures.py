@@ -4,7 +4,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from napari_mems_kin import analyze, simulate
-from napari_mems_kin.figures import DRAWERS, draw_figures, draw_step_series
+from napari_mems_kin.results.figures import DRAWERS, draw_figures, draw_step_series
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from napari_mems_kin import InputError, fit_rois, localization_precision, simulate
-from napari_mems_kin.seed import default_initial
+from napari_mems_kin.localization.seed import default_initial
 
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0)
 
@@ -84,7 +84,7 @@ def test_flat_roi_is_reported_not_raised():
 @pytest.mark.parametrize("psf", [0, 1])
 def test_separable_lsq_sums_equal_the_per_pixel_sums(psf):
     """The lsq path's SSR, J^T J and J^T r (from 1-D Gram matrices) equal the pixel-by-pixel sums."""
-    from napari_mems_kin import fit as engine
+    from napari_mems_kin.localization import fit as engine
 
     rng = np.random.default_rng(psf)
     for h, w in [(7, 7), (15, 15), (9, 13), (3, 40)]:
@@ -107,7 +107,7 @@ def test_separable_lsq_sums_equal_the_per_pixel_sums(psf):
 @pytest.mark.parametrize("psf", [0, 1])
 def test_separable_meat_equals_the_per_pixel_sum(psf):
     """The sandwich's meat sum mu g g^T from weighted Gram matrices equals the pixel-by-pixel sum."""
-    from napari_mems_kin import fit as engine
+    from napari_mems_kin.localization import fit as engine
 
     rng = np.random.default_rng(10 + psf)
     for h, w in [(7, 7), (15, 15), (9, 13), (3, 40)]:
@@ -123,7 +123,7 @@ def test_separable_meat_equals_the_per_pixel_sum(psf):
 
 
 def test_gaussian_profile_recurrence_matches_exp():
-    from napari_mems_kin import fit as engine
+    from napari_mems_kin.localization import fit as engine
 
     for n, centre, sigma in [(7, 3.2, 1.0), (60, 30.3, 1.0), (60, -5.0, 2.0), (25, 40.0, 0.7), (15, 7.1, 3.4)]:
         e, de_dc, de_ds = np.empty(n), np.empty(n), np.empty(n)
@@ -136,7 +136,7 @@ def test_gaussian_profile_recurrence_matches_exp():
 
 
 def test_standard_errors_are_the_roots_of_the_covariance_diagonal():
-    from napari_mems_kin.fit import fit_ragged, standard_errors
+    from napari_mems_kin.localization.fit import fit_ragged, standard_errors
 
     covariance = np.zeros((3, 5, 5))
     covariance[0] = np.diag([4.0, 1.0, 0.25, 9.0, 16.0])
@@ -158,7 +158,7 @@ def test_standard_errors_are_the_roots_of_the_covariance_diagonal():
 
 @pytest.mark.parametrize("psf", ["gaussian", "integrated"])
 def test_model_image_is_what_the_fit_minimised(psf):
-    from napari_mems_kin.fit import model_image
+    from napari_mems_kin.localization.fit import model_image
 
     rois, _, _ = spots(n_positions=2)
     fitted = fit_rois(rois[:3], psf=psf)

@@ -7,12 +7,12 @@ import pandas as pd
 import pytest
 
 from napari_mems_kin import localization_precision, simulate
-from napari_mems_kin.steps import STEP_COLUMNS
-from napari_mems_kin.uncertainty import summarize
+from napari_mems_kin.kinematics.steps import STEP_COLUMNS
+from napari_mems_kin.kinematics.uncertainties import summarize
 from napari_mems_kin import analyze
-from napari_mems_kin.results import RESULT_LOCALIZATION_COLUMNS
+from napari_mems_kin.results.result import RESULT_LOCALIZATION_COLUMNS
 from napari_mems_kin.cli import main
-from napari_mems_kin.registration import POSE_COLUMNS
+from napari_mems_kin.kinematics.registration import POSE_COLUMNS
 
 PIXEL_NM = 46.82
 SIGMA_LOC = localization_precision(160.0, PIXEL_NM, 257000.0, 15.0)

@@ -19,9 +19,9 @@ import pytest
 import tifffile
 
 from napari_mems_kin import InputError, simulate
-from napari_mems_kin import io as mio
+from napari_mems_kin.io import stacks as mio
 from napari_mems_kin.cli import main
-from napari_mems_kin.io import open_stack, write_ome_tiff
+from napari_mems_kin.io.stacks import open_stack, write_ome_tiff
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
@@ -326,13 +326,16 @@ def test_tifffile_log_lines_become_the_one_line(tmp_path, stack, capfd):
 
 def test_the_api_keeps_its_names():
     """The package imports its API lazily (the command line starts fast and takes a Ctrl-C from
-    the start); the names stay the functions even after their submodules are imported."""
+    the start); the names stay the functions even after their submodules are imported, in the
+    package and in the sub-packages that re-export them."""
     import napari_mems_kin
-    import napari_mems_kin.localize  # noqa: F401
-    import napari_mems_kin.simulate  # noqa: F401
+    import napari_mems_kin.localization.localizer  # noqa: F401
+    import napari_mems_kin.simulation.simulator  # noqa: F401
+    from napari_mems_kin import localization, simulation
 
     assert callable(napari_mems_kin.localize) and napari_mems_kin.localize.__name__ == "localize"
     assert callable(napari_mems_kin.simulate) and napari_mems_kin.simulate.__name__ == "simulate"
+    assert localization.localize is napari_mems_kin.localize and simulation.simulate is napari_mems_kin.simulate
     for name in napari_mems_kin.__all__:
         assert getattr(napari_mems_kin, name) is not None
 
@@ -390,7 +393,7 @@ def test_ctrl_c_in_a_kernel_loop_is_taken_between_frames(stack, monkeypatch):
 
     from napari_mems_kin import interrupt, localize
 
-    module = sys.modules["napari_mems_kin.localize"]
+    module = sys.modules["napari_mems_kin.localization.localizer"]
     cut = module._cut
     calls = []
 

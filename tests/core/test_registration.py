@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from napari_mems_kin import analyze, simulate
-from napari_mems_kin.registration import device_poses, rigid_icp
+from napari_mems_kin.kinematics.registration import device_poses, rigid_icp
 
 
 def test_icp_recovers_a_rotation_with_shuffled_points():

@@ -10,8 +10,8 @@ import pytest
 
 from napari_mems_kin import InputError, __version__, analyze, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin.results import FIGURES, RESULT_FILES
-from napari_mems_kin.report import report_html, write_report
+from napari_mems_kin.results.result import FIGURES, RESULT_FILES
+from napari_mems_kin.results.report import report_html, write_report
 
 PIXEL_NM = 46.82
 
@@ -111,7 +111,7 @@ def test_analyze_report_writes_report_html(tmp_path, capsys):
     text = (out / "report.html").read_text(encoding="utf-8")
     page = parse(text)
     assert "stack.ome.tif" in page.title and page.tags.count("img") == len(FIGURES)
-    from napari_mems_kin.results import file_sha256
+    from napari_mems_kin.results.result import file_sha256
 
     assert file_sha256(sim / "stack.ome.tif") in text
     assert not (out / "figures").exists()

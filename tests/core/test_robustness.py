@@ -14,7 +14,7 @@ import tifffile
 
 from napari_mems_kin import InputError, analyze, displacement_precision, fit_rois, localization_precision, localize, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin.io import atomic_write_text, write_ome_tiff
+from napari_mems_kin.io.stacks import atomic_write_text, write_ome_tiff
 
 
 def write_stack(path, stack):
@@ -272,8 +272,8 @@ from hypothesis import HealthCheck, event, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from napari_mems_kin.cli import _parameters, _simulation_overrides, build_parser  # noqa: E402
-from napari_mems_kin.parameters import GROUPS, Parameters, read_parameter_file, spec_of  # noqa: E402
-from napari_mems_kin.simulate import SIMULATION_SPECS, SimulationParameters, simulation_parameters  # noqa: E402
+from napari_mems_kin.config.parameters import GROUPS, Parameters, read_parameter_file, spec_of  # noqa: E402
+from napari_mems_kin.simulation.simulator import SIMULATION_SPECS, SimulationParameters, simulation_parameters  # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 NAMES = Parameters.names()

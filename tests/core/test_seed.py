@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from napari_mems_kin import simulate
-from napari_mems_kin.seed import default_initial, eq4_sigma, initial_estimate, median_in_place
+from napari_mems_kin.localization.seed import default_initial, eq4_sigma, initial_estimate, median_in_place
 
-localize_module = importlib.import_module("napari_mems_kin.localize")  # the package's ``localize`` is the function
+localize_module = importlib.import_module("napari_mems_kin.localization.localizer")  # the package's ``localize`` is the function
 
 
 def spots(n_positions=3, box=15):

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from napari_mems_kin import InputError, simulate
-from napari_mems_kin.uncertainty import pooled_sd
-from napari_mems_kin.precision import localization_precision
-from napari_mems_kin.simulate import (PRESETS, _rotation, background_photons, simulate_truth, simulation_parameters,
+from napari_mems_kin.kinematics.uncertainties import pooled_sd
+from napari_mems_kin.localization.precision import localization_precision
+from napari_mems_kin.simulation.simulator import (PRESETS, _rotation, background_photons, simulate_truth, simulation_parameters,
                                       write_simulation)
 
 #: no random motion: no stage jitter or rotation, no device rocking
@@ -471,7 +471,7 @@ def test_the_reference_band_lies_below_the_path_on_screen():
 
 
 def test_a_truth_larger_than_memory_is_refused_before_it_is_drawn(monkeypatch):
-    sim = importlib.import_module("napari_mems_kin.simulate")
+    sim = importlib.import_module("napari_mems_kin.simulation.simulator")
 
     with pytest.raises(InputError, match=r"truth of 100000000 positions x 2 frames .* GB of memory, more than"):
         simulate("small", n_positions=100_000_000)  # ~0.7 TB: refused at once, not after minutes
@@ -483,7 +483,7 @@ def test_a_truth_larger_than_memory_is_refused_before_it_is_drawn(monkeypatch):
 def test_a_stack_larger_than_memory_or_disk_is_refused(monkeypatch, tmp_path):
     import collections
 
-    sim = importlib.import_module("napari_mems_kin.simulate")
+    sim = importlib.import_module("napari_mems_kin.simulation.simulator")
 
     truth = simulate_truth(simulation_parameters("small", n_positions=3))
     needed = sim.stack_bytes(truth)

@@ -19,11 +19,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.lib.stride_tricks import sliding_window_view
 
-from napari_mems_kin import registration
-from napari_mems_kin.localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
-from napari_mems_kin.simulate import simulate_truth, simulation_parameters
-from napari_mems_kin.simulate_stability import simulate_stability_table
-from napari_mems_kin.stability import (
+from napari_mems_kin.kinematics import registration
+from napari_mems_kin.localization.localizer import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
+from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
+from napari_mems_kin.simulation.stability import simulate_stability_table
+from napari_mems_kin.kinematics.stability import (
     STAGE_COLUMNS, allan_deviation, allan_variance_model, draw_allan_deviation, draw_stage_drift,
     draw_stage_path, drift_rate, jitter, stability_summary, stage_table,
 )

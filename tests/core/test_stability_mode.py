@@ -11,10 +11,10 @@ import pytest
 from napari_mems_kin import analyze, simulate
 from napari_mems_kin.cli import main
 from napari_mems_kin.pipeline import analyze_localizations
-from napari_mems_kin.simulate_stability import simulate_stability_table
-from napari_mems_kin.stability import STAGE_COLUMNS
-from napari_mems_kin.tables import analyze_table, read_localization_table, write_thunderstorm_csv
-from napari_mems_kin.tracks import link_tracks, unlink_outliers
+from napari_mems_kin.simulation.stability import simulate_stability_table
+from napari_mems_kin.kinematics.stability import STAGE_COLUMNS
+from napari_mems_kin.io.tables import analyze_table, read_localization_table, write_thunderstorm_csv
+from napari_mems_kin.kinematics.tracks import link_tracks, unlink_outliers
 
 #: a still bead sample in the image simulator: no steps, drift, a random walk and jitter,
 #: unequal particles
@@ -163,7 +163,7 @@ def test_a_kick_of_the_whole_stage_is_kept():
 def test_few_large_steps_are_an_actuator():
     """Ten frames a position and 50 nm steps: few pairs cross a position change, but they are far
     beyond the rests' noise; with fewer than five such pairs a body is never called still."""
-    from napari_mems_kin.steps import actuation_evidence
+    from napari_mems_kin.kinematics.steps import actuation_evidence
 
     rng = np.random.default_rng(3)
     for n_frames, count in ((100, 10), (100, 20), (60, 20)):
@@ -217,7 +217,7 @@ def test_cli_stability_report_from_a_thunderstorm_table(tmp_path, capsys):
     assert (first.loc[(first["x_px"] >= 100) | (first["y_px"] >= 200), "role"] == "unassigned").all()
     # an actuator's results in that folder are replaced whole: no stage.csv left behind
     stack, truth = simulate("small", n_positions=20, seed=1)
-    from napari_mems_kin.io import write_ome_tiff
+    from napari_mems_kin.io.stacks import write_ome_tiff
 
     tif = write_ome_tiff(tmp_path / "device.ome.tif", stack, stack.shape, stack.dtype, truth.parameters.pixel_size_nm)
     assert main(["analyze", str(tif), "--out", str(out), "--force", "--no-figures"]) == 0

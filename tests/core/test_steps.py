@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from napari_mems_kin import InputError, analyze, simulate
-from napari_mems_kin.steps import check_frames_per_position, find_phase
+from napari_mems_kin.kinematics.steps import check_frames_per_position, find_phase
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)

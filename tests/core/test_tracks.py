@@ -31,7 +31,7 @@ def test_partial_tracks_join_the_body_they_move_with_and_only_that():
     import numpy as np
     import pandas as pd
 
-    from napari_mems_kin.tracks import assign_roles
+    from napari_mems_kin.kinematics.tracks import assign_roles
 
     rng = np.random.default_rng(0)
     n_frames, body = 80, rng.uniform(-4000, 4000, (6, 2))
@@ -52,8 +52,8 @@ def test_partial_tracks_join_the_body_they_move_with_and_only_that():
 def test_a_long_run_that_turns_stays_one_body():
     """The paper's run: 500 positions along 23 um turning ~45 mrad. The vectors between particles
     15 um apart turn by ~700 nm over the run, all by the same angle: one body, not ten."""
-    from napari_mems_kin.simulate import simulate_truth, simulation_parameters
-    from napari_mems_kin.tracks import assign_roles
+    from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
+    from napari_mems_kin.kinematics.tracks import assign_roles
 
     truth = simulate_truth(simulation_parameters("paper", n_transients=0, seed=0))
     particles = truth.particles
@@ -77,7 +77,7 @@ FAR_AWAY = [(500.0, 500.0, 510.0, 510.0)]  # a reference region holding nothing:
 
 
 def test_regions_on_a_later_frame_take_the_tracks_where_they_are_on_that_frame():
-    from napari_mems_kin.tracks import assign_roles
+    from napari_mems_kin.kinematics.tracks import assign_roles
 
     tracks = _moving_and_still_tracks()
     on_40 = (85.0, 10.0, 95.0, 40.0)  # around the device on frame 40
@@ -97,7 +97,7 @@ def test_regions_on_a_later_frame_take_the_tracks_where_they_are_on_that_frame()
 def test_a_track_absent_on_the_regions_frame_is_taken_on_its_nearest_frame():
     import pandas as pd
 
-    from napari_mems_kin.tracks import assign_roles, region_positions
+    from napari_mems_kin.kinematics.tracks import assign_roles, region_positions
 
     rows = [(0, f, 10.0 + 2 * f, 20.0) for f in range(51) if not 39 <= f <= 41]  # x 86 on 38, 94 on 42
     rows += [(1, f, 10.0 + 2 * f, 30.0) for f in range(31)]  # ends on frame 30 at x 70

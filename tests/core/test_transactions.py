@@ -23,9 +23,9 @@ import pandas as pd
 import pytest
 
 import napari_mems_kin
-from napari_mems_kin import io
-from napari_mems_kin.results import FIGURES, RESULT_FILES
-from napari_mems_kin.simulate import SIMULATION_FILES
+from napari_mems_kin.io import stacks as io
+from napari_mems_kin.results.result import FIGURES, RESULT_FILES
+from napari_mems_kin.simulation.simulator import SIMULATION_FILES
 
 SRC = str(Path(napari_mems_kin.__file__).resolve().parents[1])
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (SRC, os.environ.get("PYTHONPATH")) if p)}

@@ -6,10 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from napari_mems_kin.budget import Component, gum_budget
+from napari_mems_kin.kinematics.budget import Component, gum_budget
 from napari_mems_kin.cli import main
-from napari_mems_kin.hac import mean_estimate, ratio_estimate
-from napari_mems_kin.uncertainty import compare_devices, uncertainty, uncertainty_budget
+from napari_mems_kin.kinematics.hac import mean_estimate, ratio_estimate
+from napari_mems_kin.kinematics.uncertainties import compare_devices, uncertainty, uncertainty_budget
 
 
 def test_paper_uncertainty_numbers():

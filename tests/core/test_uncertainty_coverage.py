@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from napari_mems_kin.simulate import simulate_truth, simulation_parameters
-from napari_mems_kin.steps import steps_table
-from napari_mems_kin.uncertainty import compare_devices, summarize
+from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
+from napari_mems_kin.kinematics.steps import steps_table
+from napari_mems_kin.kinematics.uncertainties import compare_devices, summarize
 
 RUNS = 120
 STEP_MEAN_NM = 47.3

@@ -15,8 +15,8 @@ import tifffile
 
 from napari_mems_kin import analyze, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin.io import open_stack
-from napari_mems_kin.results import file_sha256
+from napari_mems_kin.io.stacks import open_stack
+from napari_mems_kin.results.result import file_sha256
 from napari_mems_kin.watch import GrowingTiff, LiveAnalysis, TiffFolder, status_line
 
 PIXEL_NM = 46.82  # the small preset's pixel

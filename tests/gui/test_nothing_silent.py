@@ -7,7 +7,7 @@ from napari.utils.notifications import NotificationSeverity, notification_manage
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget, TrajectoryWidget
 from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, gui_text, report, text_overlay
-from napari_mems_kin.parameters import spec_of
+from napari_mems_kin.config.parameters import spec_of
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)

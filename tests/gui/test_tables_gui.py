@@ -9,8 +9,8 @@ from qtpy.QtWidgets import QApplication
 from napari_mems_kin import localize, simulate
 from napari_mems_kin._widgets._plots import STAGE_TAB
 from napari_mems_kin.pipeline import analyze_localizations
-from napari_mems_kin.simulate_stability import simulate_stability_table
-from napari_mems_kin.tables import read_localization_table, write_picasso_hdf5
+from napari_mems_kin.simulation.stability import simulate_stability_table
+from napari_mems_kin.io.tables import read_localization_table, write_picasso_hdf5
 
 PIXEL_NM = 46.82
 
@@ -130,7 +130,7 @@ def test_a_thunderstorm_table_without_pixel_size_is_taken_once_calibrated(qtbot,
                                                                          device_table):
     """A ThunderSTORM CSV has no pixel size: it opens in nm, the workspace asks for the pixel size
     (Calibration tab), and once it is entered the table is read on pixels and becomes the fits."""
-    from napari_mems_kin.tables import write_thunderstorm_csv
+    from napari_mems_kin.io.tables import write_thunderstorm_csv
 
     _, fits, n_frames = device_table
     path = write_thunderstorm_csv(fits, tmp_path / "device.csv", PIXEL_NM)

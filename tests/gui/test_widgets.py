@@ -10,7 +10,7 @@ import tifffile
 from napari_mems_kin import analyze, localize, simulate
 from napari_mems_kin._widgets import (CalibrationWidget, ConstellationWidget, DetectWidget, FitWidget, InspectorWidget,
                                       PlotsWidget, TrajectoryWidget, get_model)
-from napari_mems_kin.detection import detect_frame
+from napari_mems_kin.localization.detection import detect_frame
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)

@@ -220,7 +220,7 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     import time
 
     from napari_mems_kin import analyze
-    from napari_mems_kin.io import open_stack
+    from napari_mems_kin.io.stacks import open_stack
 
     stack, _ = simulate("small", n_positions=15, seed=3)
     path = tmp_path / "acquisition.tif"

@@ -8,7 +8,7 @@ from magicgui.widgets import Container
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..errors import InputError
-from ..parameters import Parameters
+from ..config.parameters import Parameters
 from ._common import layer_chooser, layer_pixel_size_nm, place_overlays, report, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model

@@ -38,7 +38,7 @@ def chosen_layer(viewer, box: ComboBox):
 
 def layer_frames(layer, channel: str) -> np.ndarray:
     """The layer's pixels as (T, Y, X) frames of the chosen channel (a view, not a copy)."""
-    from ..localize import as_frames  # here: opening a dock must not wait for the fit engine's imports
+    from ..localization.localizer import as_frames  # here: opening a dock must not wait for the fit engine's imports
 
     data = layer.data
     if isinstance(data, (list, tuple)):  # multiscale: the full resolution
@@ -102,7 +102,7 @@ _TAB_OF_WIDGET = {"calibration": "Calibration", "detect": "Detect", "fit": "Fit"
 
 @lru_cache(maxsize=1)
 def _flag_labels() -> dict[str, str]:
-    from ..parameters import Parameters, spec_of
+    from ..config.parameters import Parameters, spec_of
 
     labels = dict(_GUI_WORDS)
     for name in Parameters.names():

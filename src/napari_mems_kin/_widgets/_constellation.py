@@ -9,7 +9,7 @@ from qtpy.QtWidgets import QVBoxLayout, QWidget
 from scipy.spatial import ConvexHull, QhullError
 
 from ..errors import InputError
-from ..parameters import Parameters, spec_of
+from ..config.parameters import Parameters, spec_of
 from ._common import TRACKS_LEGEND, announce, current_frame, image_placement, report, show_tracks, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model

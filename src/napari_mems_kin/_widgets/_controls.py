@@ -1,6 +1,6 @@
 """Controls made from the parameter model: one per field, kept in step with the shared model.
 
-Each control is chosen from the field's :class:`~napari_mems_kin.parameters.Spec`: a check box
+Each control is chosen from the field's :class:`~napari_mems_kin.config.parameters.Spec`: a check box
 for a flag, a combo box for a choice, a spin box for a whole number, and a text field for
 everything else (numbers included, so that a value round-trips exactly: a spin box would round
 a pixel size of 46.8235 nm to its decimals). A text field is read when editing finishes (Enter
@@ -14,7 +14,7 @@ from functools import partial
 from magicgui.widgets import CheckBox, ComboBox, Container, LineEdit, SpinBox
 
 from ..errors import InputError
-from ..parameters import Parameters, spec_of
+from ..config.parameters import Parameters, spec_of
 from ._common import clear_error, report
 
 _INT_LIMIT = 2**31 - 1  # Qt's spin boxes hold C ints

@@ -9,9 +9,9 @@ from napari.utils.colormaps import Colormap
 from qtpy.QtCore import QTimer
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
-from ..detection import detect_frame
+from ..localization.detection import detect_frame
 from ..errors import InputError
-from ..parameters import Parameters
+from ..config.parameters import Parameters
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames, place_layer, report,
                       succeeded, wrapping_label)
 from ._controls import ParameterControls

@@ -9,8 +9,8 @@ from napari.layers import Points, Shapes
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..errors import InputError
-from ..localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, frame_range, iter_batches
-from ..parameters import Parameters
+from ..localization.localizer import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, frame_range, iter_batches
+from ..config.parameters import Parameters
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
                       layer_pixel_size_nm, report, succeeded, wrapping_label)
 from ._detect import roi_rectangles

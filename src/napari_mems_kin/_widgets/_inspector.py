@@ -220,7 +220,7 @@ class InspectorWidget(QWidget):
             self.viewer.dims.set_current_step(0, frame)
         self._ring(fit, name)
         self._zoom_to(fit, name)
-        from ..localize import fit_images
+        from ..localization.localizer import fit_images
 
         self.images = fit_images(frames[frame], fit, self.model.parameters)
         self._draw()

@@ -3,7 +3,7 @@
 Widgets observe ``changed`` (emitted with the part that changed: ``"parameters"``,
 ``"loaded"`` (parameters read from a file), ``"localizations"``, ``"exclusions"`` or
 ``"result"``). A result stays until the next analysis replaces it; after a refit or a change of
-parameters it is :attr:`AnalysisModel.stale` (shown so, never exported as if current). The parameters are one :class:`~napari_mems_kin.parameters.Parameters`, the
+parameters it is :attr:`AnalysisModel.stale` (shown so, never exported as if current). The parameters are one :class:`~napari_mems_kin.config.parameters.Parameters`, the
 same object ``napari-mems-kin analyze --params`` reads, so a saved file re-runs the session
 headless; the fits excluded in the inspector are its ``excluded_fits``.
 """
@@ -20,8 +20,8 @@ import pandas as pd
 from psygnal import Signal
 
 from ..errors import InputError
-from ..io import atomic_write_text
-from ..parameters import Parameters, read_parameter_file
+from ..io.stacks import atomic_write_text
+from ..config.parameters import Parameters, read_parameter_file
 
 # the analysis (pipeline, localize) is imported where it is used: opening a dock stays quick
 
@@ -68,7 +68,7 @@ class AnalysisModel:
 
     def set_localizations(self, table: pd.DataFrame, image_layer: str, n_frames: int, source_table=None) -> None:
         """The fits to analyse: of ``image_layer`` (or the Points layer of ``source_table``, a
-        :class:`~napari_mems_kin.tables.LocalizationTable`), which has ``n_frames`` frames."""
+        :class:`~napari_mems_kin.io.tables.LocalizationTable`), which has ``n_frames`` frames."""
         self.localizations = table.reset_index(drop=True)
         self.image_layer = image_layer
         self.n_frames = n_frames
@@ -112,7 +112,7 @@ class AnalysisModel:
         Returns the Result. Raises InputError for missing fits or pixel size, or for what
         ``analyze`` refuses.
         """
-        from ..localize import frame_range
+        from ..localization.localizer import frame_range
         from ..pipeline import analyze_localizations
 
         if self.localizations is None:
@@ -123,7 +123,7 @@ class AnalysisModel:
         frame_index = np.asarray(frame_range(self.n_frames, params.frames))
         options = {k: v for k, v in dataclasses.asdict(params).items() if k != "pixel_size_nm"}
         if self.table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
-            from ..tables import analyze_table
+            from ..io.tables import analyze_table
 
             if params.pixel_size_nm != self.table.pixel_size_nm:
                 raise InputError(f"these fits are a table's, whose positions are in nm at its pixel size, "

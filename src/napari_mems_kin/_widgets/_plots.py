@@ -21,7 +21,7 @@ import pandas as pd
 import pyqtgraph as pg
 from qtpy.QtWidgets import QPushButton, QTabWidget, QVBoxLayout, QWidget
 
-from ..steps import path_length_nm
+from ..kinematics.steps import path_length_nm
 from ._common import image_placement, napari_colours, wrapping_label
 from ._model import get_model
 
@@ -193,8 +193,8 @@ class PlotsWidget(QWidget):
 
     def _draw_stage_drift(self, stage: pd.DataFrame, frame_interval_s: float | None) -> None:
         """The stage's x and y from its first pose against the frame (or time), with ±1 SE bands
-        (:func:`~napari_mems_kin.stability.displacement_se_nm`, as ``stage_drift.png``)."""
-        from ..stability import displacement_se_nm
+        (:func:`~napari_mems_kin.kinematics.stability.displacement_se_nm`, as ``stage_drift.png``)."""
+        from ..kinematics.stability import displacement_se_nm
 
         plot = self.plots["stage_drift"]
         plot.setTitle("Stage drift (from its first pose), ± 1 SE", color=self.foreground)

@@ -10,9 +10,9 @@ from pathlib import Path
 from magicgui.widgets import CheckBox, Container, FileEdit, PushButton
 from qtpy.QtWidgets import QAbstractItemView, QHeaderView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
-from ..budget import budget_table
+from ..kinematics.budget import budget_table
 from ..errors import InputError
-from ..parameters import Parameters
+from ..config.parameters import Parameters
 from ._common import announce, gui_text, report, show_tracks, succeeded, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
@@ -196,7 +196,7 @@ class TrajectoryWidget(QWidget):
 
     def export_report(self, *_) -> None:
         """Write ``report.html`` into the chosen folder (never over an earlier report unasked)."""
-        from ..report import write_report
+        from ..results.report import write_report
 
         folder = self._export_folder()
         if folder is None:

@@ -120,7 +120,7 @@ class WorkspaceWidget(QWidget):
             self.tabs.setCurrentIndex(TABS_ORDER.index("Calibration"))
             return
         from ..errors import InputError
-        from ..tables import read_localization_table
+        from ..io.tables import read_localization_table
 
         layer = waiting[-1]
         self._pending_tables = []

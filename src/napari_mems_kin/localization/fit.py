@@ -32,8 +32,8 @@ import numba
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .parameters import spec_of
+from ..errors import InputError
+from ..config.parameters import spec_of
 from .seed import default_initial
 
 __all__ = ["STATUS_NAMES", "fit_rois", "fit_ragged", "model_image", "standard_errors"]

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import numba
 
-from .errors import InputError
-from .parameters import Parameters
+from ..errors import InputError
+from ..config.parameters import Parameters
 from .seed import median_in_place
 
 __all__ = ["FrameDetection", "Workspace", "detect_frame", "frame_levels", "native_frame", "threshold"]

@@ -14,7 +14,7 @@ import pandas as pd
 from scipy import stats
 
 from .budget import Component, gum_budget
-from .errors import InputError
+from ..errors import InputError
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
 from .steps import position_of, transients
 

@@ -1,7 +1,7 @@
 """Localization tables from other tools as input: ThunderSTORM CSV and Picasso HDF5.
 
 Many labs localize with ThunderSTORM (ImageJ) or Picasso. :func:`read_localization_table`
-turns their tables into ours (the columns of :data:`~napari_mems_kin.localize.LOCALIZATION_COLUMNS`,
+turns their tables into ours (the columns of :data:`~napari_mems_kin.localization.localizer.LOCALIZATION_COLUMNS`,
 then ``x_se_px, y_se_px, x_se_nm, y_se_nm, sigma_nm``), so that the analysis after localization
 (:func:`analyze_table`, i.e. :func:`~napari_mems_kin.pipeline.analyze_localizations`) runs on
 them unchanged, weighted by the tool's own uncertainties.
@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .localize import LOCALIZATION_COLUMNS
+from ..errors import InputError
+from ..localization.localizer import LOCALIZATION_COLUMNS
 
 __all__ = ["PICASSO", "PICASSO_DTYPE", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable", "analyze_table",
            "is_localization_table", "read_localization_table", "read_thunderstorm_values", "thunderstorm_protocol_path",
@@ -609,7 +609,7 @@ def read_localization_table(path, pixel_size_nm: float | None = None) -> Localiz
 
 def _uncertainty_nm(table: pd.DataFrame) -> np.ndarray:
     """Each fit's lateral uncertainty, nm: ``precision_nm`` where known, else the root mean
-    square of ``x_se_nm`` and ``y_se_nm`` (what :func:`~napari_mems_kin.registration.particle_weights`
+    square of ``x_se_nm`` and ``y_se_nm`` (what :func:`~napari_mems_kin.kinematics.registration.particle_weights`
     weights by)."""
     precision = table["precision_nm"].to_numpy(np.float64) if "precision_nm" in table else np.full(len(table), np.nan)
     se = np.sqrt((table["x_se_nm"].to_numpy(np.float64) ** 2 + table["y_se_nm"].to_numpy(np.float64) ** 2) / 2.0)
@@ -690,7 +690,7 @@ def write_picasso_hdf5(table: pd.DataFrame, path, pixel_size_nm: float, n_frames
     import h5py
     import yaml
 
-    from . import __version__
+    from .. import __version__
 
     a = _check_pixel_size(pixel_size_nm, "pixel_size_nm")
     path = Path(path)
@@ -738,7 +738,7 @@ def analyze_table(loc_table: LocalizationTable, **options):
     ----------
     loc_table : LocalizationTable
     **options
-        Fields of :class:`~napari_mems_kin.parameters.Parameters` (``pixel_size_nm`` excepted:
+        Fields of :class:`~napari_mems_kin.config.parameters.Parameters` (``pixel_size_nm`` excepted:
         it is the table's); ``frames=(first, last)`` analyses those frames only, as for a stack.
         The calibration, detection and fit options are recorded but have nothing to act on.
 
@@ -746,8 +746,8 @@ def analyze_table(loc_table: LocalizationTable, **options):
     -------
     Result
     """
-    from .localize import frame_range
-    from .pipeline import UNCALIBRATED, analyze_localizations
+    from ..localization.localizer import frame_range
+    from ..pipeline import UNCALIBRATED, analyze_localizations
 
     options.pop("pixel_size_nm", None)
     table, frame_index = loc_table.table, loc_table.frame_index

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["GROUPS", "LOCALIZE_GROUPS", "Parameters", "Spec", "jsonable", "read_parameter_file", "spec_of"]
 

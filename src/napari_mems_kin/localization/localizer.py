@@ -21,10 +21,10 @@ import numba
 import numpy as np
 import pandas as pd
 
-from . import interrupt
+from .. import interrupt
 from .detection import Workspace, detect_frame, native_frame
-from .errors import InputError
-from .parameters import LOCALIZE_GROUPS, Parameters
+from ..errors import InputError
+from ..config.parameters import LOCALIZE_GROUPS, Parameters
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
 from .seed import eq4
 from .precision import _precision
@@ -352,7 +352,7 @@ def _cuts(frames: np.ndarray, indices: range, settings: Parameters, saturation: 
     """:func:`_cut` of ``frames[indices]``, in their order.
 
     Frames are detected in a pool of ``numba.get_num_threads()`` threads (the kernels release the
-    GIL), each with its own :class:`~napari_mems_kin.detection.Workspace`, a few frames ahead of
+    GIL), each with its own :class:`~napari_mems_kin.localization.detection.Workspace`, a few frames ahead of
     the one handed on; with one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread.
     Lazy frames (dask) are read here, memory-mapped ones in the threads (page faults in the kernels).
     """
@@ -426,14 +426,14 @@ def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
     ----------
     stack : ndarray
         ``(T, Y, X)``, ``(Y, X)`` or RGB ``(T, Y, X, 3)``, any numeric dtype; a memory map or a
-        lazy array (dask, as :func:`~napari_mems_kin.io.open_stack` gives for compressed files)
+        lazy array (dask, as :func:`~napari_mems_kin.io.stacks.open_stack` gives for compressed files)
         is read frame by frame, never copied whole.
     pixel_size_nm : float, optional
         Pixel pitch in the object plane; without it the ``_nm`` columns are NaN.
     progress : callable(done, total), optional
         Called after each batch of frames.
     **options
-        Fields of :class:`~napari_mems_kin.parameters.Parameters` in its calibration,
+        Fields of :class:`~napari_mems_kin.config.parameters.Parameters` in its calibration,
         detection and fit groups (``k``, ``min_area``, ``connectivity``, ``background``,
         ``margin_px``, ``estimator``, ``psf``, ``camera_offset_adu``, ``frames`` ...).
 

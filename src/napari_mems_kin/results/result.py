@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import __version__
-from .io import atomic_write_text, check_output_folder, folder_transaction, output_lock
-from .localize import LOCALIZATION_COLUMNS
-from .parameters import Parameters, jsonable
-from .uncertainty import summarize
+from .. import __version__
+from ..io.stacks import atomic_write_text, check_output_folder, folder_transaction, output_lock
+from ..localization.localizer import LOCALIZATION_COLUMNS
+from ..config.parameters import Parameters, jsonable
+from ..kinematics.uncertainties import summarize
 
 __all__ = ["FIGURES", "OPTIONAL_RESULT_FILES", "REFUSED_FILES", "RESULT_FILES", "RESULT_LOCALIZATION_COLUMNS", "Result",
            "build_summary", "file_sha256", "stack_sha256"]
@@ -54,7 +54,7 @@ class Result:
     parameters : Parameters or None
         The parameters it ran with.
     stage : DataFrame or None
-        Stability mode: the stage's motion (``stage.csv``, :data:`~napari_mems_kin.stability.STAGE_COLUMNS`);
+        Stability mode: the stage's motion (``stage.csv``, :data:`~napari_mems_kin.kinematics.stability.STAGE_COLUMNS`);
         None in actuator mode.
     """
 
@@ -76,7 +76,7 @@ class Result:
         ``folder``, as one transaction.
 
         The set is written into a fresh temporary sibling folder and swapped in whole
-        (:func:`~napari_mems_kin.io.folder_transaction`): an interrupted save leaves the earlier
+        (:func:`~napari_mems_kin.io.stacks.folder_transaction`): an interrupted save leaves the earlier
         set, a finished one the new set, never a mix. Other files in ``folder`` are kept.
 
         Raises
@@ -129,7 +129,7 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
     mode : {"actuator", "stability"}
         What was measured (``params.mode`` resolved); stability mode has no phase.
     stage : DataFrame, optional
-        Stability mode: the stage's motion, summarized by :func:`~napari_mems_kin.stability.stability_summary`.
+        Stability mode: the stage's motion, summarized by :func:`~napari_mems_kin.kinematics.stability.stability_summary`.
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
     settings = {**parameters, "phase": 0 if phase is None else phase}
@@ -137,7 +137,7 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
         settings["frames_per_position"] = 1
     measured = summarize(localizations, poses, steps, settings)
     if stage is not None:
-        from .stability import stability_summary
+        from ..kinematics.stability import stability_summary
 
         measured.update(stability_summary(stage, params.frame_interval_s))
     if "exceeds" in measured["rest_pair_consistency"]:

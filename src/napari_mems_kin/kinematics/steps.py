@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["STEP_COLUMNS", "actuation_evidence", "check_frames_per_position", "classify_pairs", "find_phase",
            "path_length_nm", "position_of", "steps_table", "transients"]

@@ -69,9 +69,9 @@ import numpy as np
 import pandas as pd
 from scipy.special import erf
 
-from .errors import InputError
-from .io import atomic_write_text, check_output_folder, folder_transaction, output_lock, write_ome_tiff
-from .parameters import Spec
+from ..errors import InputError
+from ..io.stacks import atomic_write_text, check_output_folder, folder_transaction, output_lock, write_ome_tiff
+from ..config.parameters import Spec
 
 __all__ = [
     "PRESETS",
@@ -186,7 +186,7 @@ def _spec(kind: str, low: float | None = None, high: float | None = None, unit: 
 
 
 #: The kind, unit and physical range of every field of :class:`SimulationParameters`: the same
-#: :class:`~napari_mems_kin.parameters.Spec` checks as the analysis's parameters (finite, in
+#: :class:`~napari_mems_kin.config.parameters.Spec` checks as the analysis's parameters (finite, in
 #: range, of the right type: no strings for numbers, no bool for a whole number, no null unless
 #: optional), whether a value comes from ``simulate(**overrides)``, a flag or ``--set``.
 SIMULATION_SPECS: dict[str, Spec] = {

@@ -1,6 +1,6 @@
 """A still bead sample on a drifting stage, simulated at the level of the localization table.
 
-The image simulator (:func:`napari_mems_kin.simulate.simulate`) makes a still sample too: with
+The image simulator (:func:`napari_mems_kin.simulation.simulator.simulate`) makes a still sample too: with
 ``step_mean_nm=0, step_sd_nm=0, curvature_rad_per_mm=0`` its constellation never moves and the
 stage's ``jitter_nm``, ``drift_nm_per_frame`` and ``drift_random_walk_nm`` are all that move the
 beads. Localizing its frames takes seconds per hundred frames, too slow for Monte Carlo over
@@ -21,8 +21,8 @@ import math
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .localize import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
+from ..errors import InputError
+from ..localization.localizer import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
 
 __all__ = ["TRUTH_STAGE_COLUMNS", "simulate_stability_table"]
 
@@ -119,7 +119,7 @@ def simulate_stability_table(
     Returns
     -------
     table : DataFrame
-        One row per detection, :data:`~napari_mems_kin.localize.LOCALIZATION_COLUMNS` then
+        One row per detection, :data:`~napari_mems_kin.localization.localizer.LOCALIZATION_COLUMNS` then
         ``EXTRA_COLUMNS``, then ``bead`` (the true bead id, -1 for a spurious point), sorted by
         frame; ``status`` "converged", ``x_se_nm = y_se_nm = precision_nm`` the bead's true
         precision, ``roi_*`` the integer box (end exclusive) of 7 x 7 px about the point.

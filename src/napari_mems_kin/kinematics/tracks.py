@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["assign_roles", "in_region", "link_tracks", "region_positions", "rigid_groups", "stage_roles", "track_array",
            "unlink_outliers"]

@@ -12,8 +12,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .io import atomic_write_bytes
-from .steps import path_length_nm
+from ..io.stacks import atomic_write_bytes
+from ..kinematics.steps import path_length_nm
 
 __all__ = ["DRAWERS", "STAGE_DRAWERS", "draw_figures", "drawers_of", "draw_orientation", "draw_step_histogram", "draw_step_scatter",
            "draw_step_series", "draw_trajectory", "figure_pngs", "save_figures"]
@@ -99,19 +99,19 @@ DRAWERS = {"trajectory.png": draw_trajectory, "orientation.png": draw_orientatio
 
 
 def _stage_drift(axes, result) -> None:
-    from .stability import draw_stage_drift
+    from ..kinematics.stability import draw_stage_drift
 
     draw_stage_drift(axes, result.stage, result.parameters.frame_interval_s if result.parameters else None)
 
 
 def _stage_path(axes, result) -> None:
-    from .stability import draw_stage_path
+    from ..kinematics.stability import draw_stage_path
 
     draw_stage_path(axes, result.stage)
 
 
 def _stage_allan(axes, result) -> None:
-    from .stability import draw_allan_deviation
+    from ..kinematics.stability import draw_allan_deviation
 
     draw_allan_deviation(axes, result.summary.get("stage_allan_deviation", []))
 

@@ -1,6 +1,6 @@
 """The measurement report: one self-contained HTML file for a lab notebook.
 
-:func:`report_html` renders a :class:`~napari_mems_kin.results.Result` as one HTML page: the
+:func:`report_html` renders a :class:`~napari_mems_kin.results.result.Result` as one HTML page: the
 provenance (input, its SHA-256, the package version, the date and time), the summary with its
 GUM uncertainty budget, the measured-over-theory ratios, the analysis's messages, every
 parameter, and the five figures embedded as base64 PNG. No external CSS, scripts or images; every
@@ -17,7 +17,7 @@ from datetime import datetime, timezone
 from html import escape
 from pathlib import Path
 
-from . import __version__
+from .. import __version__
 
 __all__ = ["REPORT_FILE", "report_html", "write_report"]
 
@@ -115,7 +115,7 @@ def _summary_section(summary: dict) -> str:
 
 
 def _budget_section(budgets: dict) -> str:
-    from .budget import budget_table
+    from ..kinematics.budget import budget_table
 
     if not budgets:
         return "<p>No uncertainty budget in this summary.</p>"
@@ -160,7 +160,7 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
     ----------
     result : Result
     pngs : dict of str to bytes, optional
-        The figures as PNG by file name, if already drawn (:func:`~napari_mems_kin.figures.figure_pngs`);
+        The figures as PNG by file name, if already drawn (:func:`~napari_mems_kin.results.figures.figure_pngs`);
         drawn here otherwise.
     now : datetime, optional
         The date and time to record (default: now, UTC).
@@ -216,7 +216,7 @@ def write_report(result, folder: str | Path, force: bool = False) -> Path:
         If ``folder`` already holds ``report.html`` and ``force`` is false, is a file, or another
         run is writing it.
     """
-    from .io import atomic_write_text, check_output_folder, output_lock
+    from ..io.stacks import atomic_write_text, check_output_folder, output_lock
 
     out = check_output_folder(folder, (REPORT_FILE,), force)
     text = report_html(result)

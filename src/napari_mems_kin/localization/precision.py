@@ -21,7 +21,7 @@ import math
 import numpy as np
 from scipy import integrate
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["localization_precision", "displacement_precision"]
 

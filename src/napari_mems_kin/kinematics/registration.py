@@ -22,7 +22,7 @@ import numba
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
+from ..errors import InputError
 from .tracks import track_array
 
 __all__ = ["POSE_COLUMNS", "Correction", "Registration", "correct_with_references", "device_poses", "particle_weights",

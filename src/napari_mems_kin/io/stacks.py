@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import tifffile
 
-from .errors import InputError
+from ..errors import InputError
 
 #: Length units of OME and ImageJ metadata, in nanometres.
 _UNIT_NM = {
@@ -585,7 +585,7 @@ def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metada
     """
     import dataclasses
 
-    from .parameters import spec_of
+    from ..config.parameters import spec_of
 
     if given_nm is None and metadata_nm is not None:
         try:  # the file's own pixel size meets the same check as --pixel-size
