@@ -24,9 +24,9 @@ from napari_mems_kin.localization.localizer import EXTRA_COLUMNS, LOCALIZATION_C
 from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
 from napari_mems_kin.simulation.stability import simulate_stability_table
 from napari_mems_kin.kinematics.stability import (
-    STAGE_COLUMNS, allan_deviation, allan_variance_model, draw_allan_deviation, draw_stage_drift,
-    draw_stage_path, drift_rate, jitter, stability_summary, stage_table,
+    STAGE_COLUMNS, allan_deviation, allan_variance_model, drift_rate, jitter, stability_summary, stage_table,
 )
+from napari_mems_kin.results.figures import draw_allan_deviation, draw_stage_drift, draw_stage_path
 
 N_FRAMES = 240
 CONFIDENCE = 0.683

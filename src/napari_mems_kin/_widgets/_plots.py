@@ -21,14 +21,15 @@ import pandas as pd
 import pyqtgraph as pg
 from qtpy.QtWidgets import QPushButton, QTabWidget, QVBoxLayout, QWidget
 
+from ..kinematics.stability import allan_white_noise
 from ..kinematics.steps import path_length_nm
+from ..results.figures import curvature_line, step_size_histogram
 from ._common import image_placement, napari_colours, wrapping_label
 from ._model import get_model
 
 STEP_LAYER = "selected step"
 #: the tab of stability mode's plots (the stage's drift and Allan deviation), and the tabs it hides
 STAGE_TAB = "Stage stability"
-ACTUATOR_TABS = ("Steps and rests", "Orientation", "Step sizes")
 STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 #: the colours of steps, rests, transients, the selection and the uncertainty bands
 COLOURS = {"step": "#4f9dff", "rest": "#b0b0b0", "dx": "#ff9f1c", "dy": "#2ee6e6", "transient": "#ff4d4d",
@@ -219,7 +220,8 @@ class PlotsWidget(QWidget):
 
     def _draw_allan(self, allan: list, frame_interval_s: float | None) -> None:
         """The overlapping Allan deviation of x and y on log-log axes, its confidence intervals, and
-        the white-noise slope tau^-1/2 through the first point."""
+        the white-noise slope tau^-1/2 through the tau = 1 frame point (as ``stage_allan.png``:
+        :func:`~napari_mems_kin.kinematics.stability.allan_white_noise`)."""
         plot = self.plots["stage_allan"]
         plot.setTitle("Stage Allan deviation (bars: confidence interval)", color=self.foreground)
         plot.setLabel("left", "Allan deviation (nm)")
@@ -236,9 +238,9 @@ class PlotsWidget(QWidget):
             bars_x = np.repeat(tau, 2)
             bars_y = np.column_stack([table[f"{axis}_low_nm"], table[f"{axis}_high_nm"]]).ravel()
             plot.plot(bars_x, bars_y, pen=pg.mkPen(colour, width=1), connect="pairs")
-            if np.isfinite(value[0]) and value[0] > 0:
-                plot.plot(tau, value[0] * np.sqrt(tau[0] / tau), pen=pg.mkPen(colour, width=1,
-                                                                             style=pg.QtCore.Qt.PenStyle.DotLine),
+            white = allan_white_noise(allan, axis)
+            if white is not None:
+                plot.plot(tau, white, pen=pg.mkPen(colour, width=1, style=pg.QtCore.Qt.PenStyle.DotLine),
                           name=f"{axis} white noise, τ^-1/2")
 
     def _draw_steps(self, steps: pd.DataFrame, summary: dict) -> None:
@@ -319,21 +321,21 @@ class PlotsWidget(QWidget):
         self._scatter("orientation", "orientation", path_um, theta, rows, COLOURS["step"],
                       "path {x:.4f} µm, θ {y:.1f} µrad ({frames})", size=5, name="θ per frame")
         slope = summary.get("curvature_rad_per_mm")
-        ok = np.isfinite(theta) & np.isfinite(path_um)
-        if slope is not None and np.isfinite(slope) and ok.any():
-            intercept = np.mean(theta[ok] - slope * 1e3 * path_um[ok])
+        line = curvature_line(path_um, theta, slope)  # as orientation.png's
+        if line is not None:
+            drawn = np.isfinite(line)
             se = summary.get("curvature_se_rad_per_mm", math.nan)
-            plot.plot(path_um[ok], intercept + slope * 1e3 * path_um[ok], pen=pg.mkPen(COLOURS["transient"], width=2),
+            plot.plot(path_um[drawn], line[drawn], pen=pg.mkPen(COLOURS["transient"], width=2),
                       name=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm")
 
     def _draw_histogram(self, steps: pd.DataFrame, summary: dict) -> None:
         plot = self.plots["histogram"]
-        sizes = steps.loc[steps["kind"] == "step", "distance_nm"].dropna().to_numpy()
+        sizes, bins = step_size_histogram(steps)  # as step_histogram.png's
         plot.setTitle(f"Step sizes ({len(sizes)} steps)", color=self.foreground)
         plot.setLabel("left", "steps (count)")
         plot.setLabel("bottom", "step size (nm)")
         if len(sizes):
-            counts, edges = np.histogram(sizes, bins=max(10, min(60, len(sizes) // 8)))
+            counts, edges = np.histogram(sizes, bins=bins)
             plot.plot(edges, counts, stepMode="center", fillLevel=0, brush=_band_brush(COLOURS["step"], 160),
                       pen=pg.mkPen(COLOURS["step"]), name="steps")
         mean = summary.get("step_mean_nm")

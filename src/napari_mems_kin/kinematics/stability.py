@@ -26,9 +26,8 @@ import pandas as pd
 
 from .hac import long_run_variance
 
-__all__ = ["MIN_EDF", "STAGE_COLUMNS", "allan_deviation", "allan_variance_model", "displacement_se_nm",
-           "draw_allan_deviation", "draw_stage_drift", "draw_stage_path", "drift_rate", "jitter", "stability_summary",
-           "stage_table"]
+__all__ = ["MIN_EDF", "STAGE_COLUMNS", "allan_deviation", "allan_variance_model", "allan_white_noise",
+           "displacement_se_nm", "drift_rate", "finite_poses", "jitter", "stability_summary", "stage_table"]
 
 #: The columns of the stage table (``stage.csv``).
 STAGE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "x_se_nm", "y_se_nm", "theta_se_urad"]
@@ -74,7 +73,8 @@ def stage_table(poses: pd.DataFrame) -> pd.DataFrame:
     return stage
 
 
-def _finite(stage: pd.DataFrame) -> pd.DataFrame:
+def finite_poses(stage: pd.DataFrame) -> pd.DataFrame:
+    """The rows of ``stage`` with a pose (finite ``x_nm`` and ``y_nm``), sorted by frame."""
     ok = np.isfinite(stage["x_nm"].to_numpy(np.float64)) & np.isfinite(stage["y_nm"].to_numpy(np.float64))
     return stage[ok].sort_values("frame")
 
@@ -177,7 +177,7 @@ def drift_rate(stage: pd.DataFrame, frame_interval_s: float | None = None) -> di
         nm per frame^1/2) and ``{x,y}_white_nm`` (``w``) of the fitted model. NaN with fewer
         than :data:`MIN_POSES` poses.
     """
-    rows = _finite(stage)
+    rows = finite_poses(stage)
     out = {"n": len(rows)}
     if len(rows) < MIN_POSES:
         slopes = {"x": (_NAN,) * 5, "y": (_NAN,) * 5}
@@ -233,7 +233,7 @@ def jitter(stage: pd.DataFrame) -> dict:
     """
     from scipy.interpolate import make_smoothing_spline
 
-    rows = _finite(stage)
+    rows = finite_poses(stage)
     out = {"n": len(rows)}
     for axis in ("x", "y"):
         value = _NAN
@@ -376,7 +376,7 @@ def allan_deviation(stage: pd.DataFrame, frame_interval_s: float | None = None,
     """
     import allantools
 
-    rows = _finite(stage)
+    rows = finite_poses(stage)
     if len(rows) < MIN_POSES:
         return []
     frames = rows["frame"].to_numpy(np.int64)
@@ -412,6 +412,32 @@ def allan_deviation(stage: pd.DataFrame, frame_interval_s: float | None = None,
                                                   "y_low_nm", "y_high_nm", "n", "x_edf", "y_edf")})
         m *= 2
     return out
+
+
+def allan_white_noise(allan: list[dict], axis: str) -> np.ndarray | None:
+    """The white-noise line of an Allan deviation's plot: the slope ``tau^-1/2`` of white jitter
+    through the deviation of ``axis`` (``"x"`` or ``"y"``) at tau = 1 frame.
+
+    Parameters
+    ----------
+    allan : list of dict
+        :func:`allan_deviation`'s.
+    axis : {"x", "y"}
+
+    Returns
+    -------
+    ndarray or None
+        (n,) nm, ``sigma(1 frame) / sqrt(tau_frames)`` at each entry of ``allan`` (the line starts
+        at the first entry, tau = 1 frame); None without such a line: no entry at tau = 1 frame
+        first, or a deviation there that is not finite and positive.
+    """
+    if not allan or allan[0]["tau_frames"] != 1:
+        return None
+    first = allan[0][f"{axis}_nm"]
+    if not (np.isfinite(first) and first > 0):
+        return None
+    frames = np.array([entry["tau_frames"] for entry in allan], np.float64)
+    return np.float64(first) / np.sqrt(frames)
 
 
 def stability_summary(stage: pd.DataFrame, frame_interval_s: float | None = None) -> dict:
@@ -456,77 +482,3 @@ def stability_summary(stage: pd.DataFrame, frame_interval_s: float | None = None
         "frame_interval_s": frame_interval_s,
     })
     return summary
-
-
-# ---------------------------------------------------------------------------------------------
-# Figures (matplotlib's object API: each draws on a given Axes)
-# ---------------------------------------------------------------------------------------------
-
-
-def _time_axis(stage: pd.DataFrame, frame_interval_s: float | None) -> tuple[np.ndarray, str]:
-    frame = stage["frame"].to_numpy(np.float64)
-    if frame_interval_s:
-        return frame * frame_interval_s / 60.0, "time (min)"
-    return frame, "frame"
-
-
-def draw_stage_drift(axes, stage: pd.DataFrame, frame_interval_s: float | None = None) -> None:
-    """x and y drift (nm) against frame (or time in min), each with its ±1 SE band (the frame's
-    SE and the first frame's in quadrature) and its least-squares drift line."""
-    rows = _finite(stage)
-    t, label = _time_axis(rows, frame_interval_s)
-    rate = drift_rate(stage, frame_interval_s)
-    unit = "nm/min" if frame_interval_s else "nm/frame"
-    for axis, colour in (("x", "tab:blue"), ("y", "tab:orange")):
-        value = rows[f"{axis}_nm"].to_numpy(np.float64)
-        band = displacement_se_nm(rows, axis)
-        axes.plot(t, value, lw=0.8, color=colour, label=f"{axis}")
-        axes.fill_between(t, value - band, value + band, color=colour, alpha=0.25, lw=0)
-        slope, slope_se = rate[f"{axis}_nm_per_frame"], rate[f"{axis}_se_nm_per_frame"]
-        if np.isfinite(slope):
-            frame = rows["frame"].to_numpy(np.float64)
-            fit = value.mean() + slope * (frame - frame.mean())
-            shown, shown_se = (slope, slope_se) if not frame_interval_s else \
-                (rate[f"{axis}_nm_per_min"], rate[f"{axis}_se_nm_per_min"])
-            axes.plot(t, fit, ls="--", lw=0.8, color=colour,
-                      label=f"{axis} drift {shown:.3g} ± {shown_se:.2g} {unit}")
-    axes.set(xlabel=label, ylabel="drift from first frame (nm)", title="Stage drift (±1 SE bands)")
-    axes.legend(loc="best", fontsize="small")
-
-
-def draw_stage_path(axes, stage: pd.DataFrame) -> object:
-    """The stage's 2-D drift path in nm (y downwards, as the image), coloured by frame; returns
-    the scatter (for a colour bar)."""
-    rows = _finite(stage)
-    points = axes.scatter(rows["x_nm"], rows["y_nm"], c=rows["frame"], s=6, cmap="viridis")
-    axes.plot(rows["x_nm"], rows["y_nm"], lw=0.4, color="0.6", zorder=0)
-    axes.set(xlabel="x drift (nm)", ylabel="y drift (nm)", title="Stage drift path")
-    axes.invert_yaxis()  # image convention: y downwards
-    axes.set_aspect("equal", adjustable="datalim")
-    return points
-
-
-def draw_allan_deviation(axes, allan: list[dict]) -> None:
-    """Allan deviation of x and y (nm) against tau on log-log axes, error bars from the
-    confidence intervals, and the white-noise slope ``tau^-1/2`` through each axis' tau = 1
-    point."""
-    if not allan:
-        axes.set(xlabel="tau (frames)", ylabel="Allan deviation (nm)", title="Stage Allan deviation (no data)")
-        return
-    seconds = allan[0].get("tau_s") is not None
-    tau = np.array([entry["tau_s"] if seconds else entry["tau_frames"] for entry in allan], np.float64)
-    frames = np.array([entry["tau_frames"] for entry in allan], np.float64)
-    for axis, colour in (("x", "tab:blue"), ("y", "tab:orange")):
-        value = np.array([entry[f"{axis}_nm"] for entry in allan], np.float64)
-        low = np.array([entry[f"{axis}_low_nm"] for entry in allan], np.float64)
-        high = np.array([entry[f"{axis}_high_nm"] for entry in allan], np.float64)
-        axes.errorbar(tau, value, yerr=[value - low, high - value], fmt="o-", ms=3, lw=0.8, capsize=2,
-                      color=colour, label=f"{axis}")
-        if frames[0] == 1:
-            axes.plot(tau, value[0] / np.sqrt(frames), ls=":", lw=0.8, color=colour,
-                      label=f"{axis} white noise, τ$^{{-1/2}}$ from τ = 1 frame")
-    axes.set_xscale("log")
-    axes.set_yscale("log")
-    axes.set(xlabel="τ (s)" if seconds else "τ (frames)", ylabel="Allan deviation (nm)",
-             title="Stage Allan deviation")
-    axes.legend(loc="best", fontsize="small")

@@ -1,7 +1,10 @@
 """The figures of an analysis, drawn with matplotlib's object API (no pyplot state, no GUI).
 
-Each ``draw_*(axes, result)`` draws one figure's content on a given ``axes``: the saved figures
-(:func:`save_figures`) and the Trajectory widget's plots draw with the same functions.
+Each ``draw_*(axes, data)`` draws one figure's content on a given ``axes``: the saved figures
+(:func:`save_figures`) and the Trajectory widget's plots draw with the same functions. The
+numbers a figure and the plots dock both draw (the curvature's line, the step sizes' bins; the
+Allan deviation's white-noise line is :func:`~napari_mems_kin.kinematics.stability.allan_white_noise`)
+come from one function each here, so that the two never disagree.
 """
 
 from __future__ import annotations
@@ -13,10 +16,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..io.stacks import atomic_write_bytes
+from ..kinematics.stability import allan_white_noise, displacement_se_nm, drift_rate, finite_poses
 from ..kinematics.steps import path_length_nm
 
-__all__ = ["DRAWERS", "STAGE_DRAWERS", "draw_figures", "drawers_of", "draw_orientation", "draw_step_histogram", "draw_step_scatter",
-           "draw_step_series", "draw_trajectory", "figure_pngs", "save_figures"]
+__all__ = ["DRAWERS", "STAGE_DRAWERS", "curvature_line", "draw_allan_deviation", "draw_figures", "drawers_of",
+           "draw_orientation", "draw_stage_drift", "draw_stage_path", "draw_step_histogram", "draw_step_scatter",
+           "draw_step_series", "draw_trajectory", "figure_pngs", "save_figures", "step_size_histogram"]
 
 
 def draw_trajectory(axes, result) -> object:
@@ -32,6 +37,41 @@ def draw_trajectory(axes, result) -> object:
     return points
 
 
+def curvature_line(path_um, theta_urad, curvature_rad_per_mm) -> np.ndarray | None:
+    """The curvature's line in the orientation plot: θ (µrad) at each path length.
+
+    Parameters
+    ----------
+    path_um, theta_urad : array_like, (n,)
+        Each pose's path length (µm) and orientation (µrad), NaN where unknown.
+    curvature_rad_per_mm : float or None
+        The line's slope (the summary's ``curvature_rad_per_mm``).
+
+    Returns
+    -------
+    ndarray or None
+        (n,) µrad, ``intercept + slope * path`` at each ``path_um`` (NaN where the path is), the
+        intercept putting the line through the mean of the poses with both a path and a θ; None
+        without a finite slope or such a pose.
+    """
+    slope = curvature_rad_per_mm
+    if slope is None or not np.isfinite(slope):
+        return None
+    path_um, theta = np.asarray(path_um, np.float64), np.asarray(theta_urad, np.float64)
+    ok = np.isfinite(theta) & np.isfinite(path_um)
+    if not ok.any():
+        return None
+    intercept = np.mean(theta[ok] - slope * 1e3 * path_um[ok])  # rad/mm x um -> urad: x 1e3
+    return intercept + slope * 1e3 * path_um
+
+
+def step_size_histogram(steps) -> tuple[np.ndarray, int]:
+    """The step sizes (nm: the steps' ``distance_nm``, missing ones left out) and how many bins
+    their histogram has: an eighth of the steps, 10 to 60."""
+    sizes = steps.loc[steps["kind"] == "step", "distance_nm"].dropna().to_numpy()
+    return sizes, max(10, min(60, len(sizes) // 8))
+
+
 def draw_orientation(axes, result) -> None:
     """θ (µrad) against path length (µm), with the curvature (sum of the steps' turns over their
     length) and its standard uncertainty."""
@@ -39,22 +79,19 @@ def draw_orientation(axes, result) -> None:
     path_um = path_length_nm(poses, steps) / 1000
     axes.plot(path_um, poses["theta_urad"], ".", ms=3, label="θ per frame")
     slope = summary.get("curvature_rad_per_mm")
-    if slope is not None and np.isfinite(slope):
-        theta = poses["theta_urad"].to_numpy()
-        ok = np.isfinite(theta) & np.isfinite(path_um)
-        intercept = np.mean(theta[ok] - slope * 1e3 * path_um[ok])  # rad/mm x um -> urad: x 1e3
+    line = curvature_line(path_um, poses["theta_urad"], slope)
+    if line is not None:
         se = summary.get("curvature_se_rad_per_mm", np.nan)
-        axes.plot(path_um, intercept + slope * 1e3 * path_um, "r-",
-                  label=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm")
+        axes.plot(path_um, line, "r-", label=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm")
     axes.set(xlabel="path length (µm)", ylabel="orientation θ (µrad)", title="Orientation along the path")
     axes.legend(loc="best")
 
 
 def draw_step_histogram(axes, result) -> None:
     """The distribution of step sizes (nm), with the mean."""
-    steps, summary = result.steps, result.summary
-    sizes = steps.loc[steps["kind"] == "step", "distance_nm"].dropna()
-    axes.hist(sizes, bins=max(10, min(60, len(sizes) // 8)), color="tab:blue", alpha=0.8)
+    sizes, bins = step_size_histogram(result.steps)
+    summary = result.summary
+    axes.hist(sizes, bins=bins, color="tab:blue", alpha=0.8)
     mean = summary.get("step_mean_nm")
     if mean is not None and np.isfinite(mean):
         u = summary.get("step_mean_combined_uncertainty_nm", np.nan)
@@ -98,21 +135,84 @@ DRAWERS = {"trajectory.png": draw_trajectory, "orientation.png": draw_orientatio
            "step_scatter.png": draw_step_scatter}
 
 
-def _stage_drift(axes, result) -> None:
-    from ..kinematics.stability import draw_stage_drift
+def _time_axis(stage, frame_interval_s: float | None) -> tuple[np.ndarray, str]:
+    frame = stage["frame"].to_numpy(np.float64)
+    if frame_interval_s:
+        return frame * frame_interval_s / 60.0, "time (min)"
+    return frame, "frame"
 
+
+def draw_stage_drift(axes, stage, frame_interval_s: float | None = None) -> None:
+    """x and y drift (nm) against frame (or time in min), each with its ±1 SE band (the frame's
+    SE and the first frame's in quadrature) and its least-squares drift line."""
+    rows = finite_poses(stage)
+    t, label = _time_axis(rows, frame_interval_s)
+    rate = drift_rate(stage, frame_interval_s)
+    unit = "nm/min" if frame_interval_s else "nm/frame"
+    for axis, colour in (("x", "tab:blue"), ("y", "tab:orange")):
+        value = rows[f"{axis}_nm"].to_numpy(np.float64)
+        band = displacement_se_nm(rows, axis)
+        axes.plot(t, value, lw=0.8, color=colour, label=f"{axis}")
+        axes.fill_between(t, value - band, value + band, color=colour, alpha=0.25, lw=0)
+        slope, slope_se = rate[f"{axis}_nm_per_frame"], rate[f"{axis}_se_nm_per_frame"]
+        if np.isfinite(slope):
+            frame = rows["frame"].to_numpy(np.float64)
+            fit = value.mean() + slope * (frame - frame.mean())
+            shown, shown_se = (slope, slope_se) if not frame_interval_s else \
+                (rate[f"{axis}_nm_per_min"], rate[f"{axis}_se_nm_per_min"])
+            axes.plot(t, fit, ls="--", lw=0.8, color=colour,
+                      label=f"{axis} drift {shown:.3g} ± {shown_se:.2g} {unit}")
+    axes.set(xlabel=label, ylabel="drift from first frame (nm)", title="Stage drift (±1 SE bands)")
+    axes.legend(loc="best", fontsize="small")
+
+
+def draw_stage_path(axes, stage) -> object:
+    """The stage's 2-D drift path in nm (y downwards, as the image), coloured by frame; returns
+    the scatter (for a colour bar)."""
+    rows = finite_poses(stage)
+    points = axes.scatter(rows["x_nm"], rows["y_nm"], c=rows["frame"], s=6, cmap="viridis")
+    axes.plot(rows["x_nm"], rows["y_nm"], lw=0.4, color="0.6", zorder=0)
+    axes.set(xlabel="x drift (nm)", ylabel="y drift (nm)", title="Stage drift path")
+    axes.invert_yaxis()  # image convention: y downwards
+    axes.set_aspect("equal", adjustable="datalim")
+    return points
+
+
+def draw_allan_deviation(axes, allan: list[dict]) -> None:
+    """Allan deviation of x and y (nm) against tau on log-log axes, error bars from the
+    confidence intervals, and the white-noise slope ``tau^-1/2`` through each axis' tau = 1
+    point (:func:`~napari_mems_kin.kinematics.stability.allan_white_noise`)."""
+    if not allan:
+        axes.set(xlabel="tau (frames)", ylabel="Allan deviation (nm)", title="Stage Allan deviation (no data)")
+        return
+    seconds = allan[0].get("tau_s") is not None
+    tau = np.array([entry["tau_s"] if seconds else entry["tau_frames"] for entry in allan], np.float64)
+    for axis, colour in (("x", "tab:blue"), ("y", "tab:orange")):
+        value = np.array([entry[f"{axis}_nm"] for entry in allan], np.float64)
+        low = np.array([entry[f"{axis}_low_nm"] for entry in allan], np.float64)
+        high = np.array([entry[f"{axis}_high_nm"] for entry in allan], np.float64)
+        axes.errorbar(tau, value, yerr=[value - low, high - value], fmt="o-", ms=3, lw=0.8, capsize=2,
+                      color=colour, label=f"{axis}")
+        white = allan_white_noise(allan, axis)
+        if white is not None:
+            axes.plot(tau, white, ls=":", lw=0.8, color=colour,
+                      label=f"{axis} white noise, τ$^{{-1/2}}$ from τ = 1 frame")
+    axes.set_xscale("log")
+    axes.set_yscale("log")
+    axes.set(xlabel="τ (s)" if seconds else "τ (frames)", ylabel="Allan deviation (nm)",
+             title="Stage Allan deviation")
+    axes.legend(loc="best", fontsize="small")
+
+
+def _stage_drift(axes, result) -> None:
     draw_stage_drift(axes, result.stage, result.parameters.frame_interval_s if result.parameters else None)
 
 
 def _stage_path(axes, result) -> None:
-    from ..kinematics.stability import draw_stage_path
-
     draw_stage_path(axes, result.stage)
 
 
 def _stage_allan(axes, result) -> None:
-    from ..kinematics.stability import draw_allan_deviation
-
     draw_allan_deviation(axes, result.summary.get("stage_allan_deviation", []))
 
 
