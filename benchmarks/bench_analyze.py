@@ -35,18 +35,48 @@ import numpy as np
 PIXEL_NM = 46.82
 HERE = Path(__file__).resolve().parents[1] / "src"
 
-#: (label, module, function) wrapped with a timer; nested stages are indented under theirs
+#: (label, where) wrapped with a timer; nested stages are indented under theirs. ``where`` lists
+#: (module, function) as the package is laid out now and as it was before issue 22's sub-packages
+#: (for ``--compare`` with older code): the first that exists is timed.
 STAGES = [
-    ("localize", "pipeline", "localize"),
-    ("  detection", "localize", "detect_frame"),
-    ("  fit", "localize", "_fit_gathered"),
-    ("  flag", "localize", "_flag"),
-    ("stack SHA-256", "pipeline", "stack_sha256"),
-    ("link + roles", "pipeline", "_link_and_assign_roles"),
-    ("registration", "pipeline", "device_poses"),
-    ("steps", "pipeline", "_label_steps"),
-    ("uncertainty + summary", "pipeline", "build_summary"),
+    ("localize", (("pipeline", "localize_stack"), ("pipeline", "localize"))),
+    ("  detection", (("localization.localizer", "detect_frame"), ("localize", "detect_frame"))),
+    ("  fit", (("localization.localizer", "_fit_gathered"), ("localize", "_fit_gathered"))),
+    ("  flag", (("localization.localizer", "_flag"), ("localize", "_flag"))),
+    ("stack SHA-256", (("pipeline", "stack_sha256"),)),
+    ("link + roles", (("pipeline", "_link_and_assign_roles"),)),
+    ("registration", (("pipeline", "device_poses"),)),
+    ("steps", (("pipeline", "_label_steps"),)),
+    ("uncertainty + summary", (("pipeline", "build_summary"),)),
 ]
+
+
+def _found(where):
+    """The (module, function name) of the first place of ``where`` that exists in the code on the path."""
+    import importlib
+
+    for module_name, name in where:
+        try:
+            module = importlib.import_module(f"napari_mems_kin.{module_name}")
+        except ImportError:
+            continue
+        if hasattr(module, name):
+            return module, name
+    raise LookupError(f"none of {where} exists")
+
+
+def kinematics(table, frame_index):
+    """``analyze_localizations`` of the fits, with its signature now (one Parameters) or before
+    issue 22 (the pixel size and keywords)."""
+    import inspect
+
+    from napari_mems_kin.pipeline import analyze_localizations
+
+    if "params" in inspect.signature(analyze_localizations).parameters:
+        from napari_mems_kin import Parameters
+
+        return analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM), frame_index)
+    return analyze_localizations(table, PIXEL_NM, frame_index)
 
 
 def _status_kib(field: str) -> int:
@@ -86,11 +116,9 @@ def best_seconds(function, repeats: int) -> float:
 def stage_timers(totals: dict[str, float]):
     """Wrap the functions of :data:`STAGES` where the pipeline calls them, adding their seconds to
     ``totals``; restored on exit."""
-    import importlib
-
     saved = []
-    for label, module_name, name in STAGES:
-        module = importlib.import_module(f"napari_mems_kin.{module_name}")
+    for label, where in STAGES:
+        module, name = _found(where)
         original = getattr(module, name)
 
         def timed(*args, _original=original, _label=label, **kwargs):
@@ -113,8 +141,9 @@ def measure(stack_path: str, repeats: int) -> dict:
     """Every measurement with the code on ``sys.path``, on the stack saved at ``stack_path``."""
     stack = np.load(stack_path)
     from napari_mems_kin import analyze, localize
-    from napari_mems_kin.pipeline import analyze_localizations
-    from napari_mems_kin.kinematics.registration import device_poses
+
+    module, _ = _found((("kinematics.registration", "device_poses"), ("registration", "device_poses")))
+    device_poses = module.device_poses
 
     analyze(stack[:20], pixel_size_nm=PIXEL_NM)  # numba's first use (a compilation's memory is not counted)
     rss_before = reset_peak_rss()
@@ -126,13 +155,12 @@ def measure(stack_path: str, repeats: int) -> dict:
     out = {"frames": len(stack), "analyze_s": seconds, "stages_s": totals, "analyze_peak_added_mib": added_kib / 1024}
 
     table = localize(stack, pixel_size_nm=PIXEL_NM)
-    kinematics = {}
+    by_count = {}
     for count in sorted({100, 250, 500, len(stack)} & set(range(1, len(stack) + 1))):
         part = table[table["frame"] < count]
-        kinematics[count] = best_seconds(lambda: analyze_localizations(part, PIXEL_NM, np.arange(count)),
-                                         max(repeats, 5))
-    out["analyze_localizations_s"] = kinematics
-    linked = analyze_localizations(table, PIXEL_NM, np.arange(len(stack))).localizations
+        by_count[count] = best_seconds(lambda: kinematics(part, np.arange(count)), max(repeats, 5))
+    out["analyze_localizations_s"] = by_count
+    linked = kinematics(table, np.arange(len(stack))).localizations
     out["device_poses_s"] = best_seconds(lambda: device_poses(linked, np.arange(len(stack)), []), max(repeats, 5))
     return out
 

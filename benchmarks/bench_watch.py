@@ -28,6 +28,7 @@ import tifffile
 
 from napari_mems_kin import analyze, localize, simulate
 from napari_mems_kin.io.stacks import open_stack
+from napari_mems_kin import Parameters
 from napari_mems_kin.pipeline import analyze_localizations
 from napari_mems_kin.results.result import file_sha256
 from napari_mems_kin.watch import LiveAnalysis
@@ -49,10 +50,10 @@ def main() -> None:
     table = localize(stack, pixel_size_nm=PIXEL_NM)
     per_frame = (time.perf_counter() - start) / n
     print(f"{n} frames of {stack.shape[1]}x{stack.shape[2]} px: localization {per_frame * 1e3:.2f} ms a frame, once")
-    analyze_localizations(table[table["frame"] < 100], PIXEL_NM, np.arange(100))  # warm-up
+    analyze_localizations(table[table["frame"] < 100], Parameters(pixel_size_nm=PIXEL_NM), np.arange(100))  # warm-up
     for count in sorted({100, 250, 500, n} & set(range(1, n + 1))):
         part = table[table["frame"] < count]
-        seconds = best_seconds(lambda: analyze_localizations(part, PIXEL_NM, np.arange(count)), 3)
+        seconds = best_seconds(lambda: analyze_localizations(part, Parameters(pixel_size_nm=PIXEL_NM), np.arange(count)), 3)
         print(f"  kinematics update on {count:5d} frames: {seconds * 1e3:7.1f} ms "
               f"({seconds / (count * per_frame):.2f}x localizing them)")
 

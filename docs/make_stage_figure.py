@@ -12,7 +12,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from napari_mems_kin.simulation.stability import simulate_stability_table
-from napari_mems_kin.io.tables import analyze_table, read_localization_table, write_thunderstorm_csv
+from napari_mems_kin.io.tables import read_localization_table, write_thunderstorm_csv
+from napari_mems_kin.pipeline import analyze_table
 from napari_mems_kin.results.figures import draw_allan_deviation, draw_stage_drift
 
 

@@ -23,8 +23,9 @@ from pathlib import Path
 import pandas as pd
 
 from . import __version__
+from .config.parameters import flag_words
 from .errors import InputError
-from .io.stacks import atomic_write_text, check_output_folder, output_lock
+from .io.transactions import atomic_write_text, check_output_folder, output_lock
 
 __all__ = ["BATCH_SUMMARY", "batch", "request_sha256"]
 
@@ -139,7 +140,7 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
         result.save(out, force=force)
         return {**_scalars(result.summary), **row, "status": "done"}
     except InputError as error:
-        return {**row, "error": str(error)}
+        return {**row, "error": error.worded(flag_words)}  # the table is the command line's: its flags
     except Exception as error:  # a task must report, not take the batch down
         return {**row, "error": f"{type(error).__name__}: {error}"}
 
@@ -197,7 +198,7 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
     paths = _checked_stacks(stacks, workers, pixel_size_nm, options)
     out = check_output_folder(out, (), force, inputs=paths, may_hold_inputs=True)
     if any(os.path.realpath(p) == str(out / BATCH_SUMMARY) for p in paths):
-        raise InputError(f"{out / BATCH_SUMMARY} is one of the stacks; give another --out")
+        raise InputError(f"{out / BATCH_SUMMARY} is one of the stacks; give another {{out}}")
     names = _folder_names(paths)
     folders = [out / name for name in names]
     with output_lock(out):  # one batch at a time on this folder
@@ -237,7 +238,7 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
     if missing:
         raise InputError(f"{missing[0]}: no such file; give the paths of TIFF or OME-TIFF stacks")
     if workers < 1:
-        raise InputError(f"--workers {workers}: give 1 or more")
+        raise InputError(f"{{workers}} {workers}: give 1 or more")
     Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
     return paths
 
@@ -287,7 +288,7 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
         except Exception as error:  # distributed raises many kinds (even an AssertionError from its IO loop)
             _restore_scheduler(saved_scheduler)  # a Client that failed to connect stays the default
             reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
-            raise InputError(f"--scheduler {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
+            raise InputError(f"{{scheduler}} {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
                              "the address of a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
     else:
         method = _start_method()
@@ -327,7 +328,7 @@ def _check_scheduler_address(scheduler: str) -> None:
         get_address_host_port(scheduler)
     except (ValueError, TypeError) as error:
         reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
-        raise InputError(f"--scheduler {scheduler!r}: not a dask scheduler address ({reason}); give the address of "
+        raise InputError(f"{{scheduler}} {scheduler!r}: not a dask scheduler address ({reason}); give the address of "
                          "a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
 
 

@@ -10,7 +10,6 @@ import argparse
 import contextlib
 import dataclasses
 import functools
-import io
 import json
 import math
 import sys
@@ -18,9 +17,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
-from .errors import InputError
-from .io.stacks import check_output_folder, output_lock, output_path, resolve_pixel_size
-from .config.parameters import GROUPS, LOCALIZE_GROUPS, Parameters, jsonable, read_parameter_file, spec_of
+from .errors import InputError, worded
+from .io.transactions import check_output_folder, output_lock, output_path
+from .io.stacks import resolve_pixel_size
+from .config.parameters import GROUPS, LOCALIZE_GROUPS, Parameters, flag_words, read_parameter_file, spec_of
+from .config.spec import jsonable
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -107,7 +108,7 @@ def _flag_type(name: str):
                 return dataclasses.replace(spec, kind="region").from_text(name, text)
             return spec.from_text(name, text)
         except InputError as error:
-            raise argparse.ArgumentTypeError(str(error)) from None
+            raise argparse.ArgumentTypeError(error.worded(flag_words)) from None
 
     convert.__name__ = name
     return convert
@@ -126,7 +127,7 @@ def _add_parameter_flags(sub: argparse.ArgumentParser, groups: tuple[str, ...]) 
             continue
         default = spec.to_text(f.default) if f.default not in ((), None) else "none"
         extra = "; ".join(p for p in (spec.range_text(), f"default {default}") if p)
-        options = dict(dest=f.name, default=argparse.SUPPRESS, help=f"{spec.help} [{extra}]")
+        options = dict(dest=f.name, default=argparse.SUPPRESS, help=f"{worded(spec.help, flag_words)} [{extra}]")
         if spec.kind == "bool":
             sub.add_argument(spec.flag, action=argparse.BooleanOptionalAction, **options)
             continue
@@ -174,8 +175,9 @@ def _progress_bar(label: str, unit: str = "frames"):
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from .io.stacks import atomic_write_text, open_stack
-    from .localization.localizer import localize
+    from .io.transactions import atomic_write_text
+    from .io.stacks import open_stack
+    from .localization.localizer import localize_stack
 
     out = output_path(args.out, inputs=[args.stack], kind="file")
     if out.exists() and not args.force:
@@ -185,8 +187,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     _parameters(args, LOCALIZE_GROUPS)  # bad values are refused before the stack is opened
     stack, metadata_pixel_nm = open_stack(args.stack)
     params = _parameters(args, LOCALIZE_GROUPS, metadata_pixel_nm, str(args.stack))
-    table = localize(stack, pixel_size_nm=params.pixel_size_nm, progress=_progress_bar("localize"),
-                     **_options(params, LOCALIZE_GROUPS))
+    table = localize_stack(stack, params, progress=_progress_bar("localize"))
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, table.to_csv(index=False))
     n_frames = table["frame"].nunique() if len(table) else 0
@@ -201,10 +202,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from .io.stacks import open_stack
-    from .pipeline import analyze
+    from .pipeline import analyze_stack
     from .results.result import REFUSED_FILES, file_sha256
 
-    from .io.tables import analyze_table, is_localization_table, read_localization_table
+    from .io.tables import is_localization_table, read_localization_table
+    from .pipeline import analyze_localization_table
 
     out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.stack])  # before the work
     given = _parameters(args, GROUPS)  # bad values are refused before the stack is opened
@@ -213,13 +215,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         if is_localization_table(args.stack):  # a ThunderSTORM CSV or a Picasso HDF5: no localization here
             table = read_localization_table(args.stack, pixel_size_nm=given.pixel_size_nm)  # --pixel-size wins
             params = _parameters(args, GROUPS, table.pixel_size_nm, str(args.stack))
-            result = analyze_table(table, **_options(params, GROUPS))
+            result = analyze_localization_table(table, params)
         else:
             stack, metadata_pixel_nm = open_stack(args.stack)
             params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
-            result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source=str(args.stack),
-                             source_sha256=file_sha256(args.stack), progress=_progress_bar("analyze"),
-                             **_options(params, GROUPS))
+            result = analyze_stack(stack, params, source=str(args.stack), source_sha256=file_sha256(args.stack),
+                                   progress=_progress_bar("analyze"))
         result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
     _print_result(out, result)
     return 0
@@ -230,7 +231,8 @@ def _print_result(out: Path, result) -> None:
     line of what was measured on stdout."""
     summary = result.summary
     for message in result.messages:
-        print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {message}", file=sys.stderr)
+        print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {worded(message, flag_words)}",
+              file=sys.stderr)
     if result.stage is not None:
         per_min = summary.get("stage_drift_nm_per_min")
         rate = f" = {per_min:.2f} nm/min" if per_min is not None and math.isfinite(per_min) else ""
@@ -248,7 +250,8 @@ def _print_result(out: Path, result) -> None:
 
 def _cmd_watch(args: argparse.Namespace) -> int:
     from .results.result import REFUSED_FILES
-    from .watch import LiveAnalysis, frame_source, status_line
+    from .io.growing import frame_source
+    from .watch import LiveAnalysis, status_line
 
     source = frame_source(args.path)  # a missing path is refused before anything else
     out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.path])
@@ -297,55 +300,12 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     return 0 if not counts.get("failed", 0) else EXIT_USAGE  # the contract's status for unreadable input
 
 
-#: The largest step a steps table may hold, nm (1 m): beyond it the table is not one of ours.
-MAX_STEP_NM = 1e9
-
-
-def _read_steps_table(folder: Path):
-    """The ``steps.csv`` of an ``analyze`` folder, checked: text, the kind and distance_nm
-    columns, and every distance a number (empty for a missing pose) within +-1 m."""
-    import numpy as np
-    import pandas as pd
-
-    path = folder / "steps.csv"
-    fix = "give two folders written by 'analyze'"
-    if not path.is_file():
-        raise InputError(f"{folder} holds no steps.csv; {fix}")
-    data = path.read_bytes()
-    try:
-        if b"\0" in data:
-            raise UnicodeDecodeError("utf-8", data, 0, 1, "NUL byte")
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file (binary, or not UTF-8); {fix}") from None
-    try:
-        table = pd.read_csv(io.StringIO(text), dtype={"kind": str})
-    except pd.errors.EmptyDataError:
-        raise InputError(f"{path} is empty; {fix}") from None
-    except (pd.errors.ParserError, ValueError) as error:
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise InputError(f"{path}: not a steps table ({reason}); {fix}") from None
-    if not {"kind", "distance_nm"} <= set(table.columns):
-        raise InputError(f"{path} lacks the kind and distance_nm columns; {fix}")
-    distance = pd.to_numeric(table["distance_nm"], errors="coerce")
-    text = distance.isna() & table["distance_nm"].notna()
-    if text.any():
-        row = int(np.flatnonzero(text.to_numpy())[0])
-        raise InputError(f"{path}: distance_nm {table['distance_nm'].iloc[row]!r} in data row {row + 1} is not a "
-                         f"number; {fix}")
-    values = distance.to_numpy(dtype=np.float64)
-    bad = ~np.isnan(values) & ~(np.abs(values) <= MAX_STEP_NM)
-    if bad.any():
-        row = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{path}: distance_nm {float(values[row])!r} nm in data row {row + 1} is not a step (finite, "
-                         f"at most {MAX_STEP_NM:g} nm); {fix}")
-    return table.assign(distance_nm=values, kind=table["kind"].astype(str))
-
-
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .kinematics.uncertainties import compare_devices
+    from .kinematics.compare import compare_devices
+    from .results.result import read_steps_table
 
-    tables = [_read_steps_table(Path(folder)) for folder in (args.a, args.b)]
+    fix = "give two folders written by 'analyze'"
+    tables = [read_steps_table(Path(folder), fix=fix) for folder in (args.a, args.b)]
     result = compare_devices(*tables, first_n=args.first_n)
     print(json.dumps(jsonable(result), indent=2))
     return 0
@@ -558,7 +518,7 @@ def _run(argv: Sequence[str] | None) -> int:
             return EXIT_USAGE
         return args.run(args)
     except InputError as error:
-        print(f"napari-mems-kin: error: {_one_line(error)}", file=sys.stderr)
+        print(f"napari-mems-kin: error: {_one_line(error.worded(flag_words))}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as error:
         where = f"{error.filename}: " if error.filename else ""

@@ -1,9 +1,10 @@
 """The whole measurement, step by step: localize, link, roles, register, steps, uncertainties.
 
-``analyze(stack, pixel_size_nm, **options)`` runs Steps 1-3 on every frame and then
-:func:`analyze_localizations`, which the GUI calls on its own fits. Both take the fields of
-:class:`~napari_mems_kin.config.parameters.Parameters` as keywords and return a
-:class:`~napari_mems_kin.results.result.Result`.
+:func:`analyze_stack` runs Steps 1-3 on every frame and then :func:`analyze_localizations`,
+which the GUI and the live mode call on their own fits; both take one checked
+:class:`~napari_mems_kin.config.parameters.Parameters` and return a
+:class:`~napari_mems_kin.results.result.Result`. :func:`analyze` is the public API's door: the
+parameters as keywords, checked once into that object.
 """
 
 from __future__ import annotations
@@ -13,22 +14,22 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .localization.localizer import as_frames, frame_range, localize
-from .config.parameters import LOCALIZE_GROUPS, Parameters
+from .errors import InputError, worded
+from .config.parameters import Parameters
+from .io.tables import PICASSO, THUNDERSTORM, LocalizationTable
+from .localization.localizer import as_frames, frame_range, localize_stack
 from .kinematics.registration import device_poses
-from .results.result import RESULT_LOCALIZATION_COLUMNS, Result, build_summary, stack_sha256
+from .localization.schema import FIT_KEY_COLUMNS, RESULT_LOCALIZATION_COLUMNS
+from .results.result import Result, build_summary, stack_sha256
+from .kinematics.regions import check_regions_in_image, check_roi_frame, refuse_empty_device_region
 from .kinematics.steps import STEP_COLUMNS, actuation_evidence, check_frames_per_position, find_phase, steps_table
-from .kinematics.tracks import assign_roles, link_tracks, region_positions, stage_roles
+from .kinematics.tracks import assign_roles, link_tracks, stage_roles
 
-__all__ = ["analysis_parameters", "analyze", "analyze_localizations", "apply_exclusions", "check_roi_frame", "fit_key"]
+__all__ = ["analysis_parameters", "analyze", "analyze_localizations", "analyze_stack", "apply_exclusions"]
 
 #: What the summary, the CLI and the GUI say when the camera's gain and offset are not given.
 UNCALIBRATED = ("uncalibrated camera: the camera gain and offset are not both given, so photons and backgrounds "
                 "are in ADU and the precision of eq. (1) is not reported (NaN); give both")
-
-#: The columns that identify a fit: its frame and its ROI.
-FIT_KEY_COLUMNS = ["frame", "roi_x0", "roi_y0", "roi_x1", "roi_y1"]
 
 
 def analysis_parameters(pixel_size_nm: float | None, options: dict) -> Parameters:
@@ -40,7 +41,7 @@ def analysis_parameters(pixel_size_nm: float | None, options: dict) -> Parameter
         For an unknown option, a value out of range, or no pixel size.
     """
     if pixel_size_nm is None:
-        raise InputError("the pixel size is unknown; give --pixel-size NM (the camera pixel pitch in the object plane)")
+        raise InputError("the pixel size is unknown; give {pixel_size_nm} NM (the camera pixel pitch in the object plane)")
     return Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
 
 
@@ -66,100 +67,33 @@ def analyze(stack: np.ndarray, pixel_size_nm: float | None = None, source: str |
     -------
     Result
     """
-    params = analysis_parameters(pixel_size_nm, options)
+    return analyze_stack(stack, analysis_parameters(pixel_size_nm, options), source, source_sha256, progress)
+
+
+def analyze_stack(stack: np.ndarray, params: Parameters, source: str | None = None, source_sha256: str | None = None,
+                  progress: Callable[[int, int], None] | None = None) -> Result:
+    """The whole measurement on one stack, with checked parameters (their pixel size set).
+
+    Parameters
+    ----------
+    stack : ndarray
+        As for :func:`analyze`.
+    params : Parameters
+        Every parameter of the analysis (:func:`analysis_parameters`).
+    source, source_sha256, progress
+        As for :func:`analyze`.
+    """
     if hasattr(stack, "ndim"):  # the frames' shape, before any is read
         frames = as_frames(stack, params.channel)
         check_regions_in_image(params, tuple(frames.shape[1:]))
         if params.roi_frame is not None:  # refused before any frame is fitted
             check_roi_frame(params, np.asarray(frame_range(frames.shape[0], params.frames)))
-    localize_options = {k: v for k, v in params.to_dict(LOCALIZE_GROUPS).items() if k != "pixel_size_nm"}
-    table = localize(stack, pixel_size_nm=params.pixel_size_nm, progress=progress, **localize_options)
+    table = localize_stack(stack, params, progress)
     n_stack_frames = as_frames(stack, params.channel).shape[0]
     frame_index = np.asarray(frame_range(n_stack_frames, params.frames))
     return analyze_localizations(
-        table, params.pixel_size_nm, frame_index, source=source if source is not None else "<array>",
-        source_sha256=source_sha256 if source_sha256 is not None else stack_sha256(stack), **options)
-
-
-def _region_text(region) -> str:
-    if len(region) == 4 and np.ndim(region[0]) == 0:
-        return ",".join(f"{float(v):g}" for v in region)
-    return " ".join(f"({float(x):g},{float(y):g})" for x, y in region)
-
-
-def _region_box(region) -> tuple[float, float, float, float]:
-    if len(region) == 4 and np.ndim(region[0]) == 0:
-        x0, y0, x1, y1 = (float(v) for v in region)
-        return min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)
-    vertices = np.asarray(region, np.float64).reshape(-1, 2)
-    return (*vertices.min(axis=0), *vertices.max(axis=0))
-
-
-def _frame_words(params: Parameters) -> str:
-    """The frame the regions are in, for messages: ``frame 40``, or the first frame."""
-    return "the first frame" if params.roi_frame is None else f"frame {params.roi_frame}"
-
-
-def check_roi_frame(params: Parameters, frame_index: np.ndarray) -> None:
-    """Refuse a ``--roi-frame`` outside the frames analysed.
-
-    Raises
-    ------
-    InputError
-        Naming the frame and the range of the frames analysed.
-    """
-    if params.roi_frame is None:
-        return
-    frame_index = np.asarray(frame_index)
-    if not len(frame_index):
-        raise InputError(f"--roi-frame {params.roi_frame}: no frame is analysed; check --frames")
-    first, last = int(frame_index.min()), int(frame_index.max())
-    if not first <= params.roi_frame <= last:
-        raise InputError(f"--roi-frame {params.roi_frame} is beyond the frames analysed ({first} to {last}); "
-                         f"give a frame from {first} to {last}, the one the regions were drawn on, or widen --frames")
-
-
-def check_regions_in_image(params: Parameters, frame_shape: tuple[int, int]) -> None:
-    """Refuse a ``--device-roi`` or ``--reference-roi`` that lies outside the frames.
-
-    Raises
-    ------
-    InputError
-        Naming the region and the image size.
-    """
-    height, width = frame_shape
-    named = [("--device-roi", params.device_roi)] if params.device_roi is not None else []
-    named += [("--reference-roi", region) for region in params.reference_rois]
-    for flag, region in named:
-        x0, y0, x1, y1 = _region_box(region)
-        if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height or x1 <= x0 or y1 <= y0:
-            raise InputError(
-                f"{flag} {_region_text(region)} lies outside the image, which is {width}×{height} px (x from 0 "
-                f"to {width}, y from 0 to {height}); draw it over the particles in pixels of {_frame_words(params)}")
-
-
-def _refuse_empty_device_region(table: pd.DataFrame, params: Parameters) -> None:
-    """A ``--device-roi`` that holds no track's position (on ``--roi-frame``, or its first) is
-    refused, saying where the tracks are."""
-    if params.device_roi is None or (table["role"] == "device").any():
-        return
-    usable = table[table["particle"] >= 0]
-    first = region_positions(usable[["particle", "frame", "x_px", "y_px"]], params.roi_frame)
-    span = (f"x {first['x_px'].min():.0f} to {first['x_px'].max():.0f}, y {first['y_px'].min():.0f} to "
-            f"{first['y_px'].max():.0f} px") if len(first) else ""
-    if not len(first):
-        where = "no particle track was found"
-    elif params.roi_frame is None:
-        where = f"the {len(first)} particle tracks found start within {span}"
-    else:
-        where = f"the {len(first)} particle tracks found lie within {span} on frame {params.roi_frame}"
-    raise InputError(f"--device-roi {_region_text(params.device_roi)} holds no particle: {where}; draw it over "
-                     f"the device's particles in pixels of {_frame_words(params)}")
-
-
-def fit_key(table: pd.DataFrame) -> list[tuple[int, int, int, int, int]]:
-    """Each fit's key ``(frame, roi_x0, roi_y0, roi_x1, roi_y1)``, as ``excluded_fits`` names it."""
-    return [tuple(int(v) for v in row) for row in table[FIT_KEY_COLUMNS].to_numpy()]
+        table, params, frame_index, source=source if source is not None else "<array>",
+        source_sha256=source_sha256 if source_sha256 is not None else stack_sha256(stack))
 
 
 def apply_exclusions(table: pd.DataFrame, excluded_fits: tuple, messages: list[str]) -> pd.DataFrame:
@@ -189,7 +123,7 @@ def _link_and_assign_roles(table: pd.DataFrame, params: Parameters, n_frames: in
     roles = assign_roles(table.loc[usable, ["particle", "frame", "x_px", "y_px"]], n_frames, params.pixel_size_nm,
                          params.device_roi, params.reference_rois, roi_frame=params.roi_frame)
     table["role"] = table["particle"].map(roles).astype(object).fillna("unassigned")
-    _refuse_empty_device_region(table, params)
+    refuse_empty_device_region(table, params)
     return table
 
 
@@ -214,9 +148,9 @@ def _label_steps(poses: pd.DataFrame, params: Parameters, messages: list[str]) -
 #: What stability mode says when ``--mode auto`` chose it.
 STABILITY_CHOSEN = ("stability mode: nothing moves as a device (the tracks form one rigid body and its frame pairs show "
                     "no actuator steps), so the stage's drift, jitter and Allan deviation are reported (stage.csv) and "
-                    "no step or rest is labelled; give --mode actuator to label steps and rests all the same")
+                    "no step or rest is labelled; give {mode} actuator to label steps and rests all the same")
 #: Added to a refused step labelling when the tracks form one body: the sample may be still.
-STABILITY_HINT = "; if nothing was actuated (a still sample, beads for stage stability), give --mode stability"
+STABILITY_HINT = "; if nothing was actuated (a still sample, beads for stage stability), give {mode} stability"
 
 
 def _single_body(table: pd.DataFrame, params: Parameters) -> bool:
@@ -241,7 +175,7 @@ def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarr
         longest = int(seen.max()) if len(seen) else 0
         where = "in the regions drawn" if regions else f"(the longest is found in {longest} of {len(frame_index)} frames)"
         raise InputError(f"stability mode: no particle track lasts long enough to register the stage {where}; half "
-                         "of the frames are needed: restrict --frames, or find more beads (an image: lower --k)")
+                         "of the frames are needed: restrict {frames}, or find more beads (an image: lower {k})")
     poses, correction = device_poses(table, frame_index, messages, params.reference_correction, params.weighting,
                                      role="stage")
     steps = pd.DataFrame({c: pd.Series(dtype=object if c == "kind" else float) for c in STEP_COLUMNS})
@@ -258,32 +192,32 @@ def _note_loose_tracks(table: pd.DataFrame, n_frames: int, messages: list[str]) 
     loose = int(((roles_seen["role"] == "unassigned") & (roles_seen["frames"] >= 0.5 * n_frames)).sum())
     if loose:
         messages.append(f"{loose} particle track(s) present in most frames move neither with the device nor with the "
-                        "substrate and are left out; give --device-roi / --reference-roi to decide")
+                        "substrate and are left out; give {device_roi} / {reference_rois} to decide")
 
 
-def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index: np.ndarray, source: str = "<table>",
-                          source_sha256: str = "", **options) -> Result:
+def analyze_localizations(table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, source: str = "<table>",
+                          source_sha256: str = "") -> Result:
     """Everything after localization: exclusions, links, roles, poses, steps, uncertainties, summary.
 
     Parameters
     ----------
     table : DataFrame
         A localization table as :func:`~napari_mems_kin.localization.localizer.localize` returns it.
-    pixel_size_nm : float
+    params : Parameters
+        Every parameter of the analysis, its pixel size set (all are recorded in the summary;
+        ``excluded_fits`` are marked ``excluded`` and left out).
     frame_index : ndarray, (T,) int
         The frames analysed (frames without fits keep a NaN pose).
     source, source_sha256 : str
         The input's name and SHA-256 for the summary.
-    **options
-        Fields of :class:`~napari_mems_kin.config.parameters.Parameters` (all are recorded in the
-        summary; ``excluded_fits`` are marked ``excluded`` and left out).
     """
-    params = analysis_parameters(pixel_size_nm, options)
+    if params.pixel_size_nm is None:
+        raise InputError("the pixel size is unknown; give {pixel_size_nm} NM (the camera pixel pitch in the object plane)")
     messages: list[str] = []
     if not params.calibrated:
         messages.append(UNCALIBRATED)
     if table.empty:
-        raise InputError("no particles were found in any frame; lower --k or --min-area, or check the stack")
+        raise InputError("no particles were found in any frame; lower {k} or {min_area}, or check the stack")
     table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
     frame_index = np.asarray(frame_index)
     check_roi_frame(params, frame_index)
@@ -314,9 +248,52 @@ def analyze_localizations(table: pd.DataFrame, pixel_size_nm: float, frame_index
         except InputError as error:
             if not single or params.mode != "auto":
                 raise
-            raise InputError(f"{error}{STABILITY_HINT}") from None
+            raise InputError(f"{error.template}{STABILITY_HINT}", error.parameter) from None
         _note_loose_tracks(table, len(frame_index), messages)
     localizations = table[RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]]
     summary = build_summary(localizations, poses, steps, params, phase, correction, source, source_sha256, messages,
                             mode=mode, stage=stage)
     return Result(localizations, poses, steps, summary, messages, params, stage=stage)
+
+
+def analyze_table(loc_table: LocalizationTable, **options) -> Result:
+    """The analysis after localization on a table read from another tool (ThunderSTORM, Picasso).
+
+    Parameters
+    ----------
+    loc_table : LocalizationTable
+        As :func:`~napari_mems_kin.io.tables.read_localization_table` reads it.
+    **options
+        Fields of :class:`~napari_mems_kin.config.parameters.Parameters` (``pixel_size_nm`` excepted:
+        it is the table's); ``frames=(first, last)`` analyses those frames only, as for a stack.
+        The calibration, detection and fit options are recorded but have nothing to act on.
+
+    Returns
+    -------
+    Result
+    """
+    options.pop("pixel_size_nm", None)
+    return analyze_localization_table(loc_table, analysis_parameters(loc_table.pixel_size_nm, options))
+
+
+def analyze_localization_table(loc_table: LocalizationTable, params: Parameters) -> Result:
+    """:func:`analyze_localizations` of a table read from another tool, with checked parameters
+    (their pixel size the table's), and ``summary["input_format"]``, ``summary["input_provenance"]``.
+
+    The uncalibrated-camera note becomes one that says the tool's photons are its own.
+    """
+    table, frame_index = loc_table.table, loc_table.frame_index
+    if params.frames is not None:  # frames FIRST:LAST: those frames only, as for a stack
+        frame_index = np.asarray(frame_range(loc_table.n_frames, tuple(params.frames)), dtype=np.int64)
+        table = table[table["frame"].isin(frame_index)].reset_index(drop=True)
+    result = analyze_localizations(table, params, frame_index, source=str(loc_table.path),
+                                   source_sha256=loc_table.sha256)
+    for i, message in enumerate(result.messages):
+        if message == UNCALIBRATED:
+            tool = {THUNDERSTORM: "ThunderSTORM", PICASSO: "Picasso"}.get(loc_table.format, loc_table.format)
+            result.messages[i] = (f"camera calibration: photons, backgrounds and uncertainties are {tool}'s own, as "
+                                  "its camera was set up (no pixels are converted here)")
+            result.summary["messages"][i] = worded(result.messages[i])
+    result.summary["input_format"] = loc_table.format
+    result.summary["input_provenance"] = loc_table.provenance
+    return result

@@ -8,9 +8,10 @@ import pytest
 
 from napari_mems_kin import localization_precision, simulate
 from napari_mems_kin.kinematics.steps import STEP_COLUMNS
+from napari_mems_kin.config.parameters import RECORDED_KEYS, Parameters
 from napari_mems_kin.kinematics.uncertainties import summarize
 from napari_mems_kin import analyze
-from napari_mems_kin.results.result import RESULT_LOCALIZATION_COLUMNS
+from napari_mems_kin.localization.schema import RESULT_LOCALIZATION_COLUMNS
 from napari_mems_kin.cli import main
 from napari_mems_kin.kinematics.registration import POSE_COLUMNS
 
@@ -146,7 +147,9 @@ def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_
     assert summary["n_reference_particles"] == 3 and summary["n_device_particles"] == 6
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
         ["trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png"])
-    again = summarize(localizations, poses, steps, {**summary["parameters"], "phase": summary["parameters"]["phase_used"]})
+    recorded = summary["parameters"]
+    params = Parameters.from_mapping({k: v for k, v in recorded.items() if k not in RECORDED_KEYS})
+    again = summarize(localizations, poses, steps, params, recorded["phase_used"], recorded["reference_correction_used"])
     for key, value in again.items():
         if isinstance(value, float) and np.isfinite(value):
             assert summary[key] == pytest.approx(value, rel=1e-9), key
@@ -207,18 +210,18 @@ def test_regions_drawn_on_a_later_frame_with_roi_frame():
     roi = (d40["x_px"].min() - 5, d40["y_px"].min() - 5, d40["x_px"].max() + 5, d40["y_px"].max() + 5)
     assert not (d0["x_px"] >= roi[0]).any()  # the device has left the rectangle's place by frame 40
     with pytest.raises(InputError, match="start within"):
-        analyze_localizations(table, PIXEL_NM, frames, device_roi=roi)
-    result = analyze_localizations(table, PIXEL_NM, frames, device_roi=roi, roi_frame=40)
+        analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi), frames)
+    result = analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi, roi_frame=40), frames)
     summary = result.summary
     assert summary["n_device_particles"] == 6 and summary["parameters"]["roi_frame"] == 40
     assert np.isfinite(summary["rotation_per_step_mean_urad"]) and np.isfinite(summary["curvature_rad_per_mm"])
     # roi_frame 0 with a rectangle of frame 0 is what no roi_frame gives
     roi0 = (d0["x_px"].min() - 5, d0["y_px"].min() - 5, d0["x_px"].max() + 5, d0["y_px"].max() + 5)
-    pd.testing.assert_frame_equal(analyze_localizations(table, PIXEL_NM, frames, device_roi=roi0, roi_frame=0).poses,
-                                  analyze_localizations(table, PIXEL_NM, frames, device_roi=roi0).poses)
+    pd.testing.assert_frame_equal(analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi0, roi_frame=0), frames).poses,
+                                  analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi0), frames).poses)
     # the messages say which frame
     with pytest.raises(InputError) as error:
-        analyze_localizations(table, PIXEL_NM, frames, device_roi=(0, 0, 5, 5), roi_frame=40)
+        analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=(0, 0, 5, 5), roi_frame=40), frames)
     assert "lie within x" in str(error.value) and "on frame 40" in str(error.value)
     assert "in pixels of frame 40" in str(error.value)
     with pytest.raises(InputError, match="outside the image.*in pixels of frame 40"):

@@ -14,7 +14,8 @@ import tifffile
 
 from napari_mems_kin import InputError, analyze, displacement_precision, fit_rois, localization_precision, localize, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin.io.stacks import atomic_write_text, write_ome_tiff
+from napari_mems_kin.io.transactions import atomic_write_text
+from napari_mems_kin.io.ome import write_ome_tiff
 
 
 def write_stack(path, stack):
@@ -91,7 +92,7 @@ def test_saturated_particle_is_flagged_and_left_out(run):
         y, x = int(round(row.y_px)), int(round(row.x_px))
         data[row.frame, y - 2 : y + 3, x - 2 : x + 3] = 65535
     # the clipped peak sets m, so the paper's global threshold hides the others: said, with the way out
-    with pytest.raises(InputError, match="saturated.*--absolute-threshold"):
+    with pytest.raises(InputError, match="saturated.*absolute_threshold"):
         analyze(data, pixel_size_nm=PIXEL_NM, threshold="global")
     for options in (dict(absolute_threshold=15 + 3500 / 4), {}):  # the local threshold finds them as they are
         result = analyze(data, pixel_size_nm=PIXEL_NM, **options)

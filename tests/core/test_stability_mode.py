@@ -10,10 +10,12 @@ import pytest
 
 from napari_mems_kin import analyze, simulate
 from napari_mems_kin.cli import main
+from napari_mems_kin import Parameters
 from napari_mems_kin.pipeline import analyze_localizations
 from napari_mems_kin.simulation.stability import simulate_stability_table
 from napari_mems_kin.kinematics.stability import STAGE_COLUMNS
-from napari_mems_kin.io.tables import analyze_table, read_localization_table, write_thunderstorm_csv
+from napari_mems_kin.io.tables import read_localization_table, write_thunderstorm_csv
+from napari_mems_kin.pipeline import analyze_table
 from napari_mems_kin.kinematics.tracks import link_tracks, unlink_outliers
 
 #: a still bead sample in the image simulator: no steps, drift, a random walk and jitter,
@@ -90,7 +92,7 @@ def test_a_flawed_bead_table_keeps_the_stage_on_track(frames_per_position):
     for seed in range(3):
         table, truth = simulate_stability_table(seed=10 * frames_per_position + seed, **FLAWED)
         bead = table.pop("bead").to_numpy()
-        result = analyze_localizations(table, 100.0, np.arange(240), frames_per_position=frames_per_position)
+        result = analyze_localizations(table, Parameters(pixel_size_nm=100.0, frames_per_position=frames_per_position), np.arange(240))
         assert result.summary["mode"] == "stability" and result.steps.empty
         assert not any("device" in m and "stability mode" not in m for m in result.messages), result.messages
         fits = result.localizations.assign(bead=bead)
@@ -184,7 +186,7 @@ def test_an_actuated_device_without_references_stays_actuator():
 def test_a_short_run_is_not_called_still():
     """Too few pairs to tell: the actuator's analysis, as before stability mode existed."""
     table, _ = simulate_stability_table(n_beads=8, n_frames=6, jitter_nm=1.0, seed=0)
-    result = analyze_localizations(table.drop(columns="bead"), 100.0, np.arange(6), frames_per_position=1)
+    result = analyze_localizations(table.drop(columns="bead"), Parameters(pixel_size_nm=100.0, frames_per_position=1), np.arange(6))
     assert result.summary["mode"] == "actuator"
 
 
@@ -217,7 +219,7 @@ def test_cli_stability_report_from_a_thunderstorm_table(tmp_path, capsys):
     assert (first.loc[(first["x_px"] >= 100) | (first["y_px"] >= 200), "role"] == "unassigned").all()
     # an actuator's results in that folder are replaced whole: no stage.csv left behind
     stack, truth = simulate("small", n_positions=20, seed=1)
-    from napari_mems_kin.io.stacks import write_ome_tiff
+    from napari_mems_kin.io.ome import write_ome_tiff
 
     tif = write_ome_tiff(tmp_path / "device.ome.tif", stack, stack.shape, stack.dtype, truth.parameters.pixel_size_nm)
     assert main(["analyze", str(tif), "--out", str(out), "--force", "--no-figures"]) == 0

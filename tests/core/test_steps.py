@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from napari_mems_kin import InputError, analyze, simulate
+from napari_mems_kin.config.parameters import flag_words
 from napari_mems_kin.kinematics.steps import check_frames_per_position, find_phase
 
 PIXEL_NM = 46.82
@@ -21,8 +22,9 @@ def test_inconsistent_frames_per_position_and_bad_options():
         analyze(stack, pixel_size_nm=PIXEL_NM, phase=5)
     with pytest.raises(InputError, match="unknown parameter 'frames_per_positon'; did you mean 'frames_per_position'"):
         analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_positon=2)
-    with pytest.raises(InputError, match="--phase 1 does not match.*--phase 0"):
+    with pytest.raises(InputError, match="phase 1 does not match.*phase 0") as refused:
         analyze(stack, pixel_size_nm=PIXEL_NM, phase=1)
+    assert refused.value.parameter == "phase" and refused.value.worded(flag_words).startswith("--phase 1 does not")
     with pytest.raises(InputError, match="whole number"):
         analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.5)
     assert analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.0, phase=0.0).summary["n_steps"] == 29
@@ -128,7 +130,7 @@ def test_phase_of_a_run_starting_mid_position(skip, frames_per_position, phase):
     assert find_phase(poses, frames_per_position) == phase
     check_frames_per_position(poses, frames_per_position, phase)
     wrong = (phase + 1) % frames_per_position
-    with pytest.raises(InputError, match=f"--phase {wrong} does not match the data.*--phase {phase} "):
+    with pytest.raises(InputError, match=f"phase {wrong} does not match the data.*phase {phase} "):
         check_frames_per_position(poses, frames_per_position, wrong)
 
 

@@ -20,9 +20,9 @@ from napari_mems_kin import simulate
 from napari_mems_kin._reader import napari_get_reader
 from napari_mems_kin.cli import main
 from napari_mems_kin.errors import InputError
-from napari_mems_kin.pipeline import analyze
+from napari_mems_kin.pipeline import analyze, analyze_table
 from napari_mems_kin.io.tables import (
-    TABLE_COLUMNS, LocalizationTable, analyze_table, is_localization_table, read_localization_table,
+    TABLE_COLUMNS, LocalizationTable, is_localization_table, read_localization_table,
     write_picasso_hdf5, write_thunderstorm_csv)
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "picasso"

@@ -9,7 +9,8 @@ import pytest
 from napari_mems_kin.kinematics.budget import Component, gum_budget
 from napari_mems_kin.cli import main
 from napari_mems_kin.kinematics.hac import mean_estimate, ratio_estimate
-from napari_mems_kin.kinematics.uncertainties import compare_devices, uncertainty, uncertainty_budget
+from napari_mems_kin.kinematics.compare import compare_devices
+from napari_mems_kin.kinematics.uncertainties import uncertainty, uncertainty_budget
 
 
 def test_paper_uncertainty_numbers():
@@ -98,7 +99,7 @@ def test_the_budgets_are_assembled_as_worked_by_hand():
     summary = {"step_mean_nm": 45.0, "step_mean_se_nm": 2.0, "step_n_effective": 4.0, "rest_dof": 100,
                "step_distance_uncertainty_nm": 1.2, "curvature_rad_per_mm": -2.0, "curvature_se_rad_per_mm": 0.5,
                "curvature_n_effective": 3.0, "rotation_uncertainty_urad": 20.0}
-    budgets = uncertainty_budget(summary, steps, {"pixel_size_nm": 46.82, "pixel_size_uncertainty_nm": 0.2})
+    budgets = uncertainty_budget(summary, steps, 46.82, 0.2)
     mean = budgets["step_mean"]
     noise, variability, pixel = mean["components"]
     assert noise["standard_uncertainty"] == pytest.approx(0.6) and noise["dof"] == 100
@@ -116,7 +117,7 @@ def test_the_budgets_are_assembled_as_worked_by_hand():
     assert budgets["step_distance"]["combined_standard_uncertainty"] == pytest.approx(1.21530, abs=1e-5)
     # without the mean's own scatter (one step) there is no combined uncertainty to claim
     lone = uncertainty_budget({**summary, "step_mean_se_nm": float("nan"), "step_n_effective": float("nan")},
-                              steps, {"pixel_size_nm": 46.82, "pixel_size_uncertainty_nm": 0.2})
+                              steps, 46.82, 0.2)
     assert math.isnan(lone["step_mean"]["combined_standard_uncertainty"])
 
 

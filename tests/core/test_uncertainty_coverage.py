@@ -13,9 +13,11 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from napari_mems_kin.config.parameters import Parameters
 from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
 from napari_mems_kin.kinematics.steps import steps_table
-from napari_mems_kin.kinematics.uncertainties import compare_devices, summarize
+from napari_mems_kin.kinematics.compare import compare_devices
+from napari_mems_kin.kinematics.uncertainties import summarize
 
 RUNS = 120
 STEP_MEAN_NM = 47.3
@@ -23,8 +25,8 @@ CURVATURE_RAD_PER_MM = -1.91
 MOTION = dict(n_positions=500, n_transients=0, jitter_nm=0.0, device_rocking_urad=0.0, step_autocorrelation=0.7,
               rotation_walk_urad=250.0, step_mean_nm=STEP_MEAN_NM, curvature_rad_per_mm=CURVATURE_RAD_PER_MM)
 NOISE_NM, NOISE_URAD = 0.9, 70.0
-SETTINGS = dict(pixel_size_nm=46.82, pixel_size_uncertainty_nm=0.0, frames_per_position=2, phase=0, first_n=100,
-                transient_fraction=0.5, transient_min_steps=2)
+SETTINGS = Parameters(pixel_size_nm=46.82, pixel_size_uncertainty_nm=0.0, frames_per_position=2, first_n=100,
+                      transient_fraction=0.5, transient_min_steps=2, weighting="none")
 NO_FITS = pd.DataFrame({c: pd.Series(dtype=t) for c, t in (("frame", int), ("particle", int), ("role", object),
                                                             ("status", object), ("x_nm", float), ("y_nm", float),
                                                             ("precision_nm", float))})

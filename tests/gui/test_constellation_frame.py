@@ -6,7 +6,8 @@ import pytest
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget
-from napari_mems_kin._widgets._common import gui_text
+from napari_mems_kin._widgets._common import in_gui_words
+from napari_mems_kin.errors import InputError
 from napari_mems_kin._widgets._constellation import SELECTION_LAYER
 
 PIXEL_NM = 46.82
@@ -139,6 +140,14 @@ def test_a_2d_image_keeps_a_2d_layer_and_no_frame(qtbot, make_napari_viewer):
 
 
 def test_messages_in_the_gui_name_the_controls():
-    assert gui_text("--device-roi 0,0,5,5 holds no particle; or widen --frames; pass --force") == \
+    """The core names parameters in braces; the GUI words them as its controls, the command line
+    as its flags, the API as the names themselves."""
+    error = InputError("{device_roi} 0,0,5,5 holds no particle; or widen {frames}; pass {force}")
+    assert in_gui_words(error) == in_gui_words(error.template) == \
         ("'device region (px)' (Constellation) 0,0,5,5 holds no particle; or widen 'frames (first:last)' (Fit); "
          "tick 'replace earlier results there'")
+    assert str(error) == "device_roi 0,0,5,5 holds no particle; or widen frames; pass force"
+    assert error.parameter == "device_roi" and error.parameters == ("device_roi", "frames", "force")
+    from napari_mems_kin.config.parameters import flag_words
+
+    assert error.worded(flag_words) == "--device-roi 0,0,5,5 holds no particle; or widen --frames; pass --force"

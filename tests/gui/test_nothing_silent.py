@@ -6,7 +6,7 @@ from napari.utils.notifications import NotificationSeverity, notification_manage
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget, TrajectoryWidget
-from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, gui_text, report, text_overlay
+from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, in_gui_words, report, text_overlay
 from napari_mems_kin.config.parameters import spec_of
 
 PIXEL_NM = 46.82
@@ -83,7 +83,7 @@ def test_analysis_messages_are_notifications_and_sit_in_the_summary(qtbot, viewe
     messages = trajectory.model.result.messages
     assert any("uncalibrated" in message for message in messages)  # no gain or offset given
     records = notification_manager.records[seen:]
-    for message in map(gui_text, messages):
+    for message in map(in_gui_words, messages):
         assert any(r.message == message and r.severity == NotificationSeverity.WARNING for r in records)
         assert message in trajectory.summary.value
     assert "step mean" in trajectory.summary.value
@@ -91,7 +91,7 @@ def test_analysis_messages_are_notifications_and_sit_in_the_summary(qtbot, viewe
     seen = len(notification_manager.records)
     trajectory.run_button.native.click()
     assert not [r for r in notification_manager.records[seen:] if r.severity == NotificationSeverity.WARNING]
-    assert all(gui_text(message) in trajectory.summary.value for message in messages)
+    assert all(in_gui_words(message) in trajectory.summary.value for message in messages)
 
 
 def test_tracks_show_the_whole_path_coloured_by_role_with_a_legend(qtbot, viewer_with_references):

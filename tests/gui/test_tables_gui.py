@@ -8,6 +8,7 @@ from qtpy.QtWidgets import QApplication
 
 from napari_mems_kin import localize, simulate
 from napari_mems_kin._widgets._plots import STAGE_TAB
+from napari_mems_kin import Parameters
 from napari_mems_kin.pipeline import analyze_localizations
 from napari_mems_kin.simulation.stability import simulate_stability_table
 from napari_mems_kin.io.tables import read_localization_table, write_picasso_hdf5
@@ -82,7 +83,7 @@ def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtb
     result = model.result
     assert result is not None, workspace.trajectory.status.value
     assert result.summary["input_format"] == "picasso" and result.summary["mode"] == "actuator"
-    direct = analyze_localizations(read_localization_table(path).table, PIXEL_NM, np.arange(n_frames))
+    direct = analyze_localizations(read_localization_table(path).table, Parameters(pixel_size_nm=PIXEL_NM), np.arange(n_frames))
     np.testing.assert_allclose(result.steps["distance_nm"], direct.steps["distance_nm"], atol=1e-9)
     plots = workspace.show_plots()
     settle(qtbot)

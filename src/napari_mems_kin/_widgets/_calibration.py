@@ -89,7 +89,7 @@ class CalibrationWidget(QWidget):
         try:
             self.model.update_parameters(**changes)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
         if size:
             self._pixel_source = "file"
         self.rescale()

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import re
-from functools import lru_cache
 
 import numpy as np
 from magicgui.widgets import ComboBox, Label
 
-from ..errors import InputError
+from ..errors import InputError, worded
 
 
 def image_layers(viewer) -> list:
@@ -86,13 +84,13 @@ def wrapping_label(value: str = "") -> Label:
     return label
 
 
-#: the command line's phrases and own flags, as the GUI says them (phrases first)
-_GUI_PHRASES = (("choose another --out folder or pass --force to replace it",
+#: How the GUI words an option of a face that is no parameter (the control that does it)
+_OPTION_WORDS = {"out": "the export folder", "force": "'replace earlier results there'",
+                 "params": "'Load parameters'", "report": "'Export report'", "help": "the tooltips"}
+#: The core's phrases about those options, as the GUI says them (whole phrases first)
+_GUI_PHRASES = (("choose another {out} folder or pass {force} to replace it",
                  "choose another export folder or tick 'replace earlier results there'"),
-                ("pass --force", "tick 'replace earlier results there'"))
-_GUI_WORDS = {"--force": "'replace earlier results there'", "--out": "the export folder",
-              "--params": "'Load parameters'", "--report": "'Export report'", "--help": "the tooltips"}
-_FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+                ("pass {force}", "tick 'replace earlier results there'"))
 
 
 #: the workspace's tab that shows a parameter's control (see Spec.widget)
@@ -100,24 +98,27 @@ _TAB_OF_WIDGET = {"calibration": "Calibration", "detect": "Detect", "fit": "Fit"
                   "inspector": "Inspect", "trajectory": "Trajectory"}
 
 
-@lru_cache(maxsize=1)
-def _flag_labels() -> dict[str, str]:
-    from ..config.parameters import Parameters, spec_of
+def gui_words(name: str) -> str | None:
+    """How the GUI words a name in braces of a message (:mod:`napari_mems_kin.errors`): a
+    parameter as its control's label and tab (``'k' (Detect)``), an option as what does it."""
+    from ..config.parameters import spec_of
 
-    labels = dict(_GUI_WORDS)
-    for name in Parameters.names():
+    if name in _OPTION_WORDS:
+        return _OPTION_WORDS[name]
+    try:
         spec = spec_of(name)
-        labels[spec.flag] = f"'{spec.label}' ({_TAB_OF_WIDGET.get(spec.widget, spec.widget)})"
-    return labels
+    except KeyError:
+        return None
+    return f"'{spec.label}' ({_TAB_OF_WIDGET.get(spec.widget, spec.widget)})"
 
 
-def gui_text(message: str) -> str:
-    """``message`` as the GUI says it: each command-line flag (``--device-roi``) replaced by the
-    name of its control (``'device region (px)'``)."""
+def in_gui_words(message: str | InputError) -> str:
+    """A message (an :class:`InputError`, or a note of the analysis with its names in braces) as
+    the GUI says it: each parameter named by its control."""
+    text = message.template if isinstance(message, InputError) else str(message)
     for phrase, words in _GUI_PHRASES:
-        message = message.replace(phrase, words)
-    labels = _flag_labels()
-    return _FLAG.sub(lambda match: labels.get(match.group(0), match.group(0)), message)
+        text = text.replace(phrase, words)
+    return worded(text, gui_words)
 
 
 def napari_colours() -> tuple[str, str]:
@@ -133,11 +134,11 @@ def napari_colours() -> tuple[str, str]:
         return "#262930", "#f0f1f2"
 
 
-def report(status: Label, message: str, error: bool = True) -> None:
+def report(status: Label, message: str | InputError, error: bool = True) -> None:
     """Show ``message`` in the widget's status line and as a napari notification (in the GUI's words)."""
     from napari.utils.notifications import show_error, show_info
 
-    message = gui_text(message)
+    message = in_gui_words(message)
     status.value = message
     status.native.setProperty("reported_error", message if error else "")
     (show_error if error else show_info)(message)
@@ -164,7 +165,7 @@ def announce(messages, model=None) -> None:
     shown = getattr(model, "announced", frozenset())
     for message in messages:
         if message not in shown:
-            show_warning(gui_text(message))
+            show_warning(in_gui_words(message))
     if model is not None:
         model.announced = frozenset(messages)
 

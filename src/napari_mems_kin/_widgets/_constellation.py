@@ -189,7 +189,7 @@ class ConstellationWidget(QWidget):
             regions, frame = self.selected_regions()
             self._check_one_frame(role, frame)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         previous = {key: getattr(self.model.parameters, key) for key in ("device_roi", "reference_rois", "roi_frame")}
         try:
@@ -200,7 +200,7 @@ class ConstellationWidget(QWidget):
             else:
                 self.model.update_parameters(reference_rois=regions, roi_frame=frame)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         if self.apply():
             self.selection_layer().data = []  # used: clear it for the next selection
@@ -216,7 +216,7 @@ class ConstellationWidget(QWidget):
         try:
             result = self.model.analyze()
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return False
         announce(result.messages, self.model)
         self.model.set_result(result)

@@ -15,7 +15,7 @@ from magicgui.widgets import CheckBox, ComboBox, Container, LineEdit, SpinBox
 
 from ..errors import InputError
 from ..config.parameters import Parameters, spec_of
-from ._common import clear_error, report
+from ._common import clear_error, in_gui_words, report
 
 _INT_LIMIT = 2**31 - 1  # Qt's spin boxes hold C ints
 
@@ -23,7 +23,7 @@ _INT_LIMIT = 2**31 - 1  # Qt's spin boxes hold C ints
 def control_for(name: str):
     """The magicgui widget for the parameter ``name``, labelled, with its help as tooltip."""
     spec = spec_of(name)
-    tooltip = f"{spec.help} [{spec.expected()}] ({spec.flag})"
+    tooltip = f"{in_gui_words(spec.help)} [{spec.expected()}] ({spec.flag})"
     if spec.kind == "bool":
         widget = CheckBox(text=spec.label)
     elif spec.kind == "choice":

@@ -79,7 +79,7 @@ class DetectWidget(QWidget):
             params = self.model.parameters
             frames = layer_frames(layer, params.channel)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return None
         return layer, frames, min(current_frame(self.viewer, layer), len(frames) - 1), params
 
@@ -92,7 +92,7 @@ class DetectWidget(QWidget):
         try:
             found = detect_frame(np.asarray(frames[index]), params)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         self.show_mask(found, layer.name)
         self.show_rois(found, layer.name)
@@ -121,7 +121,7 @@ class DetectWidget(QWidget):
         QTimer.singleShot(0, lambda: self.show_rois(found, name))  # two shorter pauses than one long
 
     def _preview_failed(self, error: Exception) -> None:
-        report(self.status, str(error))
+        report(self.status, error)
 
     def _preview_done(self) -> None:
         self._worker = None

@@ -9,12 +9,14 @@ from napari.layers import Points, Shapes
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..errors import InputError
-from ..localization.localizer import EXTRA_COLUMNS, LOCALIZATION_COLUMNS, frame_range, iter_batches
+from ..localization.localizer import frame_range, iter_batches
+from ..localization.schema import concat_localizations
 from ..config.parameters import Parameters
 from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
                       layer_pixel_size_nm, report, succeeded, wrapping_label)
 from ._detect import roi_rectangles
 from ._controls import ParameterControls
+from ._live import FollowControls
 from ._model import get_model
 
 POINTS_LAYER = "fits"
@@ -62,9 +64,7 @@ class FitWidget(QWidget):
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.run_button = PushButton(text="Fit")
         self.cancel_button = PushButton(text="Cancel", enabled=False)
-        from ._live import FollowControls
-
-        self.follow = FollowControls(napari_viewer, self.model, self)
+        self.follow = FollowControls(napari_viewer, self.model, self.show_fits)
         self.controls = Container(widgets=[self.layer, self.parameters.container, self.run_button,
                                            self.cancel_button, self.status, self.follow.container])
         layout = QVBoxLayout(self)
@@ -93,7 +93,7 @@ class FitWidget(QWidget):
             frames = layer_frames(layer, params.channel)
             indices = frame_range(frames.shape[0], params.frames)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         n_batches = -(-len(indices) // params.batch_frames)
         self._tables = []
@@ -123,15 +123,20 @@ class FitWidget(QWidget):
         if cancelled:
             report(self.status, "fit cancelled: nothing was changed; the previous fits are kept", error=False)
             return
-        columns = LOCALIZATION_COLUMNS + EXTRA_COLUMNS
         if not self._tables:
             report(self.status, "no particles were found in these frames; lower k or the minimum area (Detect)")
             return
-        table = pd.concat(self._tables, ignore_index=True)[columns]
+        table = concat_localizations(self._tables)
         self.model.set_localizations(table, self._layer_name, self._n_frames)
         self.show_points(table)
         stale = "; the analysis is stale now: press Analyze (Trajectory)" if self.model.stale else ""
         succeeded(self.status, fits_text(table) + stale)
+
+    def show_fits(self, table: pd.DataFrame, layer_name: str) -> None:
+        """Show ``table``'s fits over the image layer ``layer_name`` (the Follow controls: the
+        live layer's fits)."""
+        self._layer_name = layer_name
+        self.show_points(table)
 
     def show_points(self, table: pd.DataFrame) -> None:
         if POINTS_LAYER in self.viewer.layers and isinstance(self.viewer.layers[POINTS_LAYER], Points):

@@ -11,13 +11,15 @@ read, as ``analyze`` would the finished stack, and that result replaces the prov
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from magicgui.widgets import Container, FileEdit, PushButton
 
 from ..errors import InputError
-from ._common import report, succeeded, wrapping_label
+from ._common import in_gui_words, report, succeeded, wrapping_label
 
 LIVE_PREFIX = "live: "
 #: seconds between the kinematics' updates, and between polls of a source with nothing new
@@ -61,14 +63,14 @@ class FollowControls:
     ----------
     viewer : napari Viewer
     model : AnalysisModel
-    fit_widget : FitWidget
-        Draws the fits (its ``show_points``).
+    show_fits : callable(table, layer_name)
+        Draws the fits over the live layer (the Fit widget's ``show_fits``).
     """
 
-    def __init__(self, viewer, model, fit_widget) -> None:
+    def __init__(self, viewer, model, show_fits: Callable[[pd.DataFrame, str], None]) -> None:
         self.viewer = viewer
         self.model = model
-        self.fit_widget = fit_widget
+        self.show_fits = show_fits
         self.path = FileEdit(label="acquisition", mode="r")
         self.path.tooltip = ("a TIFF that is being written (pages appended) or a folder receiving one TIFF per "
                              "frame: type or paste a folder's path")
@@ -122,7 +124,7 @@ class FollowControls:
             self.live = LiveAnalysis(text, pixel_size_nm=params.pixel_size_nm, **options)
         except InputError as error:
             self._set_toggle(False)
-            report(self.status, str(error))
+            report(self.status, error)
             return
         self._stop, self._frames, self._n = False, None, 0
         self.layer_name = LIVE_PREFIX + Path(text).name
@@ -175,8 +177,7 @@ class FollowControls:
         model.image_layer, model.n_frames = self.layer_name, self._n
         if final:  # the worker is done: its table is ours to read
             model.set_localizations(self.live.localizations, self.layer_name, self._n)
-        self.fit_widget._layer_name = self.layer_name
-        self.fit_widget.show_points(result.localizations)
+        self.show_fits(result.localizations, self.layer_name)
         model.set_result(result)
 
     def _finished(self, result) -> None:
@@ -195,4 +196,4 @@ class FollowControls:
         if self._closed:
             return
         self._set_toggle(False)
-        report(self.status, f"following stopped: {error}")
+        report(self.status, f"following stopped: {in_gui_words(error) if isinstance(error, InputError) else error}")

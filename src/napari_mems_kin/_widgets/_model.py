@@ -20,7 +20,7 @@ import pandas as pd
 from psygnal import Signal
 
 from ..errors import InputError
-from ..io.stacks import atomic_write_text
+from ..io.transactions import atomic_write_text
 from ..config.parameters import Parameters, read_parameter_file
 
 # the analysis (pipeline, localize) is imported where it is used: opening a dock stays quick
@@ -91,14 +91,14 @@ class AnalysisModel:
         """Row labels of ``localizations`` whose fit is among the excluded fits."""
         if self.localizations is None or not self.parameters.excluded_fits:
             return set()
-        from ..pipeline import fit_key
+        from ..localization.schema import fit_key
 
         wanted = set(self.parameters.excluded_fits)
         return {label for label, key in zip(self.localizations.index, fit_key(self.localizations)) if key in wanted}
 
     def set_excluded(self, row: int, excluded: bool) -> None:
         """Exclude the fit in row ``row`` of ``localizations`` (or include it again)."""
-        from ..pipeline import fit_key
+        from ..localization.schema import fit_key
 
         key = fit_key(self.localizations.loc[[row]])[0]
         keys = set(self.parameters.excluded_fits)
@@ -121,18 +121,16 @@ class AnalysisModel:
         if params.pixel_size_nm is None:
             raise InputError("the pixel size is unknown: enter it under Calibration")
         frame_index = np.asarray(frame_range(self.n_frames, params.frames))
-        options = {k: v for k, v in dataclasses.asdict(params).items() if k != "pixel_size_nm"}
         if self.table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
-            from ..io.tables import analyze_table
+            from ..pipeline import analyze_localization_table
 
             if params.pixel_size_nm != self.table.pixel_size_nm:
                 raise InputError(f"these fits are a table's, whose positions are in nm at its pixel size, "
                                  f"{self.table.pixel_size_nm:g} nm (from {self.table.provenance.get('pixel_size_source', 'its file')}); "
                                  f"set the pixel size back to {self.table.pixel_size_nm:g} under Calibration, or analyse "
                                  "the table on the command line with --pixel-size NM")
-            return analyze_table(dataclasses.replace(self.table, table=self.localizations), **options)
-        return analyze_localizations(self.localizations, params.pixel_size_nm, frame_index,
-                                     source=self.image_layer or "<layer>", **options)
+            return analyze_localization_table(dataclasses.replace(self.table, table=self.localizations), params)
+        return analyze_localizations(self.localizations, params, frame_index, source=self.image_layer or "<layer>")
 
     def set_result(self, result) -> None:
         """The analysis of the current fits with the current parameters."""

@@ -13,7 +13,7 @@ from qtpy.QtWidgets import QAbstractItemView, QHeaderView, QTableWidget, QTableW
 from ..kinematics.budget import budget_table
 from ..errors import InputError
 from ..config.parameters import Parameters
-from ._common import announce, gui_text, report, show_tracks, succeeded, wrapping_label
+from ._common import announce, in_gui_words, report, show_tracks, succeeded, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -138,7 +138,7 @@ class TrajectoryWidget(QWidget):
         try:
             result = self.model.analyze()
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         announce(result.messages, self.model)
         notes = len(result.messages)
@@ -155,7 +155,7 @@ class TrajectoryWidget(QWidget):
 
     def show_summary(self, result) -> None:
         """The summary with its uncertainties and messages, marked stale after a refit or a change."""
-        text = summary_text(result.summary, [gui_text(m) for m in result.messages])
+        text = summary_text(result.summary, [in_gui_words(m) for m in result.messages])
         self.summary.value = f"⚠ {STALE}\n{text}" if self.model.stale else text
 
     def show_budget(self, budgets: dict) -> None:
@@ -173,7 +173,7 @@ class TrajectoryWidget(QWidget):
         try:
             self.model.current_result()
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return None
         folder = Path(self.folder.value) if self.folder.value else None
         if folder is None or str(folder) in ("", "."):
@@ -190,7 +190,7 @@ class TrajectoryWidget(QWidget):
         try:
             result.save(folder, force=self.overwrite.value)
         except (InputError, OSError) as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         report(self.status, f"exported to {folder}", error=False)
 
@@ -204,7 +204,7 @@ class TrajectoryWidget(QWidget):
         try:
             path = write_report(self.model.result, folder, force=self.overwrite.value)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         except OSError as error:
             report(self.status, f"{folder}: {error.strerror or error}")
@@ -241,6 +241,6 @@ class TrajectoryWidget(QWidget):
         try:
             self.model.load_parameters(path)
         except InputError as error:
-            report(self.status, str(error))
+            report(self.status, error)
             return
         report(self.status, f"parameters loaded from {path}", error=False)

@@ -19,7 +19,7 @@ from qtpy.QtCore import Qt
 from qtpy.QtWidgets import QFrame, QPushButton, QScrollArea, QTabWidget, QVBoxLayout, QWidget
 
 from ._calibration import calibration_state
-from ._common import wrapping_label
+from ._common import in_gui_words, wrapping_label
 from ._model import get_model
 
 PLUGIN = "napari-mems-kin"
@@ -127,7 +127,7 @@ class WorkspaceWidget(QWidget):
         try:
             source = read_localization_table(layer.metadata["path"], pixel_size_nm=pixel_nm)
         except InputError as error:
-            show_error(str(error))
+            show_error(in_gui_words(error))
             return
         layer.data = source.table[["frame", "y_px", "x_px"]].to_numpy(float)
         layer.scale = (1.0, pixel_nm, pixel_nm)

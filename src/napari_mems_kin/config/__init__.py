@@ -8,8 +8,9 @@ _WHERE = {
     "GROUPS": "parameters",
     "LOCALIZE_GROUPS": "parameters",
     "Parameters": "parameters",
-    "Spec": "parameters",
-    "jsonable": "parameters",
+    "Spec": "spec",
+    "flag_words": "parameters",
+    "jsonable": "spec",
     "read_parameter_file": "parameters",
     "spec_of": "parameters",
 }

@@ -1,31 +1,38 @@
 """Reading and writing: image stacks and their pixel size, OME-TIFF, atomic writes, output locks
-and transactions, other tools' localization tables.
+and transactions, stacks read as they are written, other tools' localization tables.
 """
 
 from .._lazy import lazy_exports
 
 #: Each public name and the module it lives in.
 _WHERE = {
-    "atomic_path": "stacks",
-    "atomic_write_bytes": "stacks",
-    "atomic_write_text": "stacks",
-    "available_memory_bytes": "stacks",
-    "check_output_folder": "stacks",
-    "folder_transaction": "stacks",
-    "format_bytes": "stacks",
+    "atomic_path": "transactions",
+    "atomic_write_bytes": "transactions",
+    "atomic_write_text": "transactions",
+    "available_memory_bytes": "files",
+    "check_output_folder": "transactions",
+    "file_sha256": "files",
+    "folder_transaction": "transactions",
+    "FrameSource": "growing",
+    "GrowingTiff": "growing",
+    "TiffFolder": "growing",
+    "frame_source": "growing",
+    "format_bytes": "files",
     "open_stack": "stacks",
-    "output_lock": "stacks",
-    "output_path": "stacks",
+    "output_lock": "transactions",
+    "output_path": "transactions",
+    "pixel_size_of_tiff": "ome",
     "pixel_size_for": "stacks",
-    "read_pixel_size_nm": "stacks",
+    "read_pixel_size_nm": "ome",
     "resolve_pixel_size": "stacks",
-    "write_ome_tiff": "stacks",
+    "tifffile_log": "ome",
+    "TifffileLog": "ome",
+    "write_ome_tiff": "ome",
     "LocalizationTable": "tables",
     "PICASSO": "tables",
     "PICASSO_DTYPE": "tables",
     "TABLE_COLUMNS": "tables",
     "THUNDERSTORM": "tables",
-    "analyze_table": "tables",
     "is_localization_table": "tables",
     "read_localization_table": "tables",
     "read_thunderstorm_values": "tables",

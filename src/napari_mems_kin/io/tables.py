@@ -1,10 +1,10 @@
 """Localization tables from other tools as input: ThunderSTORM CSV and Picasso HDF5.
 
 Many labs localize with ThunderSTORM (ImageJ) or Picasso. :func:`read_localization_table`
-turns their tables into ours (the columns of :data:`~napari_mems_kin.localization.localizer.LOCALIZATION_COLUMNS`,
+turns their tables into ours (the columns of :data:`~napari_mems_kin.localization.schema.LOCALIZATION_COLUMNS`,
 then ``x_se_px, y_se_px, x_se_nm, y_se_nm, sigma_nm``), so that the analysis after localization
-(:func:`analyze_table`, i.e. :func:`~napari_mems_kin.pipeline.analyze_localizations`) runs on
-them unchanged, weighted by the tool's own uncertainties.
+(:func:`~napari_mems_kin.pipeline.analyze_table`, i.e. :func:`~napari_mems_kin.pipeline.analyze_localizations`)
+runs on them unchanged, weighted by the tool's own uncertainties.
 
 Conventions (ours): frames 0-based; ``x_px`` the column and ``y_px`` the row, 0-based, the
 centre of pixel (row i, column j) at ``(y_px, x_px) = (i, j)``; ``x_nm = x_px * pixel_size_nm``.
@@ -33,9 +33,9 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
-from ..localization.localizer import LOCALIZATION_COLUMNS
+from ..localization.schema import LOCALIZATION_COLUMNS
 
-__all__ = ["PICASSO", "PICASSO_DTYPE", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable", "analyze_table",
+__all__ = ["PICASSO", "PICASSO_DTYPE", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable",
            "is_localization_table", "read_localization_table", "read_thunderstorm_values", "thunderstorm_protocol_path",
            "thunderstorm_protocol_pixel_size", "write_picasso_hdf5", "write_thunderstorm_csv"]
 
@@ -726,41 +726,3 @@ def write_picasso_hdf5(table: pd.DataFrame, path, pixel_size_nm: float, n_frames
 
 
 # ---------------------------------------------------------------- analysis
-
-
-def analyze_table(loc_table: LocalizationTable, **options):
-    """The analysis after localization on a table read from another tool.
-
-    Calls :func:`~napari_mems_kin.pipeline.analyze_localizations` with the table, its pixel
-    size and frames, and adds ``summary["input_format"]`` and ``summary["input_provenance"]``.
-
-    Parameters
-    ----------
-    loc_table : LocalizationTable
-    **options
-        Fields of :class:`~napari_mems_kin.config.parameters.Parameters` (``pixel_size_nm`` excepted:
-        it is the table's); ``frames=(first, last)`` analyses those frames only, as for a stack.
-        The calibration, detection and fit options are recorded but have nothing to act on.
-
-    Returns
-    -------
-    Result
-    """
-    from ..localization.localizer import frame_range
-    from ..pipeline import UNCALIBRATED, analyze_localizations
-
-    options.pop("pixel_size_nm", None)
-    table, frame_index = loc_table.table, loc_table.frame_index
-    if options.get("frames") is not None:  # --frames FIRST:LAST: those frames only, as for a stack
-        frame_index = np.asarray(frame_range(loc_table.n_frames, tuple(options["frames"])), dtype=np.int64)
-        table = table[table["frame"].isin(frame_index)].reset_index(drop=True)
-    result = analyze_localizations(table, loc_table.pixel_size_nm, frame_index, source=str(loc_table.path),
-                                   source_sha256=loc_table.sha256, **options)
-    for i, message in enumerate(result.messages):  # the same list as the summary's
-        if message == UNCALIBRATED:
-            tool = {THUNDERSTORM: "ThunderSTORM", PICASSO: "Picasso"}.get(loc_table.format, loc_table.format)
-            result.messages[i] = (f"camera calibration: photons, backgrounds and uncertainties are {tool}'s own, as "
-                                  "its camera was set up (no pixels are converted here)")
-    result.summary["input_format"] = loc_table.format
-    result.summary["input_provenance"] = loc_table.provenance
-    return result

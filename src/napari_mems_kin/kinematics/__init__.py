@@ -7,6 +7,12 @@ from .._lazy import lazy_exports
 #: Each public name and the module it lives in.
 _WHERE = {
     "COVERAGE_PROBABILITY": "budget",
+    "check_regions_in_image": "regions",
+    "check_roi_frame": "regions",
+    "frame_words": "regions",
+    "refuse_empty_device_region": "regions",
+    "region_box": "regions",
+    "region_text": "regions",
     "Component": "budget",
     "budget_table": "budget",
     "gum_budget": "budget",
@@ -26,6 +32,7 @@ _WHERE = {
     "remove_motion": "registration",
     "rigid_icp": "registration",
     "stage_motion_at": "registration",
+    "compare_devices": "compare",
     "MIN_EDF": "stability",
     "STAGE_COLUMNS": "stability",
     "allan_deviation": "stability",
@@ -54,7 +61,6 @@ _WHERE = {
     "stage_roles": "tracks",
     "track_array": "tracks",
     "unlink_outliers": "tracks",
-    "compare_devices": "uncertainties",
     "curvature": "uncertainties",
     "pooled_covariance": "uncertainties",
     "pooled_sd": "uncertainties",

@@ -449,12 +449,12 @@ def _refuse_missing_device(usable: pd.DataFrame, localizations: pd.DataFrame, n_
     if saturated is not None and saturated.any() and saturated.groupby(localizations["frame"]).all().mean() > 0.5:
         raise InputError(
             "in most frames the only particles found are saturated: a clipped particle sets the maximum, "
-            "so t = b + (m - b)/k lies above the others; lower the exposure or give --absolute-threshold")
+            "so t = b + (m - b)/k lies above the others; lower the exposure or give {absolute_threshold}")
     if len(seen):
         raise InputError(
             f"no particle track lasts long enough to be the device: the longest is found in {seen.max()} of "
-            f"{n_frames} frames (half are needed); restrict --frames or give --device-roi")
-    raise InputError("no device particles were found; check the threshold (--k, --min-area) or give --device-roi")
+            f"{n_frames} frames (half are needed); restrict {{frames}} or give {{device_roi}}")
+    raise InputError("no device particles were found; check the threshold ({k}, {min_area}) or give {device_roi}")
 
 
 def _positions(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
@@ -597,7 +597,7 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     found = np.isfinite(corrected).all(axis=2).any(axis=1)
     if not found.any():
         raise InputError("the device and the reference particles are never found in the same frame; "
-                         "check --device-roi and --reference-roi")
+                         "check {device_roi} and {reference_rois}")
     device_start = np.nanmean(corrected[np.flatnonzero(found)[0]], axis=0)
     drift_xy, drift_theta = stage_motion_at(device_start, stage, rotation=rigid)
     missing = ~np.isfinite(stage.translation).all(axis=1)

@@ -286,7 +286,7 @@ def actuation_evidence(poses: pd.DataFrame, frames_per_position: int) -> str | N
         p_mean = min(p_values)
         if p_mean < ACTUATED_P / frames_per_position:
             return (f"its pairs across a position change move on average otherwise than those within one "
-                    f"(p = {p_mean:.1e} at --phase {int(np.argmin(p_values))})")
+                    f"(p = {p_mean:.1e} at {{phase}} {int(np.argmin(p_values))})")
     along_axis = np.linalg.svd(d, full_matrices=False)[2][0]  # uncentred: a steady step sets the axis
     along = np.abs(d @ along_axis)
     across = d @ np.array([-along_axis[1], along_axis[0]])
@@ -362,13 +362,13 @@ def check_frames_per_position(poses: pd.DataFrame, frames_per_position: int, pha
         refusal = None  # the count fits at the phase given: the phase is for the next check
     if refusal:
         count, reason = refusal
-        raise InputError(f"--frames-per-position {frames_per_position} does not match the data: {reason}; the data "
+        raise InputError(f"{{frames_per_position}} {frames_per_position} does not match the data: {reason}; the data "
                          f"look like {_count_text(count)}; give the number of images taken at each actuator position")
     if phase != given.phase:
-        reason = _beats(given, stated, f"--phase {given.phase}")
+        reason = _beats(given, stated, f"{{phase}} {given.phase}")
         if reason:
-            raise InputError(f"--phase {phase} does not match the data: {reason}; the data look like "
-                             f"--phase {given.phase} (or use --phase auto)")
+            raise InputError(f"{{phase}} {phase} does not match the data: {reason}; the data look like "
+                             f"{{phase}} {given.phase} (or use {{phase}} auto)")
 
 
 def _count_refusal(distance: np.ndarray, frames: np.ndarray, given: _Labelling,

@@ -11,14 +11,13 @@ import math
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
+from ..config.parameters import Parameters
 from .budget import Component, gum_budget
-from ..errors import InputError
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
 from .steps import position_of, transients
 
-__all__ = ["compare_devices", "curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty",
+__all__ = ["curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty",
            "uncertainty_budget"]
 
 
@@ -59,9 +58,12 @@ def _stats(values: np.ndarray, prefix: str) -> dict[str, float]:
     }
 
 
-def _position_of(poses: pd.DataFrame, settings: dict) -> np.ndarray:
-    """The actuator position (T,) of each frame, from the frames per position and the phase."""
-    return position_of(poses["frame"].to_numpy(), int(settings["frames_per_position"]), int(settings["phase"]))
+def _position_of(poses: pd.DataFrame, frames_per_position: int, phase: int | None) -> np.ndarray:
+    """The actuator position (T,) of each frame, from the frames per position and the phase; with
+    no phase (stability mode: no positions) each frame is a position of its own."""
+    if phase is None:
+        return position_of(poses["frame"].to_numpy(), 1, 0)
+    return position_of(poses["frame"].to_numpy(), int(frames_per_position), int(phase))
 
 
 def pooled_covariance(values: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,11 +123,10 @@ def _travel_direction(poses: pd.DataFrame, position: np.ndarray, reach: int = 5)
     return np.where(np.isfinite(found), found, fallback)
 
 
-def _rest_uncertainties(poses: pd.DataFrame, settings: dict) -> dict:
+def _rest_uncertainties(poses: pd.DataFrame, position: np.ndarray) -> dict:
     """Section III-B: pooled SDs over the frames at each position, the step uncertainties
     (the paper's 2-D figure, per axis, along and across the path) and the covariance of a
     rest pair's difference in (x, y, theta)."""
-    position = _position_of(poses, settings)
     x, y, theta = (poses[c].to_numpy(np.float64) for c in ("x_nm", "y_nm", "theta_urad"))
     sigma_x, sigma_y, sigma_theta = (pooled_sd(v, position) for v in (x, y, theta))
     displacement_u, rotation_u = uncertainty(sigma_x, sigma_y, sigma_theta)
@@ -227,14 +228,15 @@ def _particle_precisions(localizations: pd.DataFrame, poses: pd.DataFrame, role:
                          "y_nm": grouped["y_nm"].median()})
 
 
-def _precision_limits(localizations: pd.DataFrame, poses: pd.DataFrame, settings: dict) -> dict:
+def _precision_limits(localizations: pd.DataFrame, poses: pd.DataFrame, weighting: str,
+                      reference_correction_used: str) -> dict:
     """Eq. (1)-(2): the precision the localizations allow, stated in the same quantities as the
     measured uncertainties (per axis per frame, per axis per step, the 2-D step error, along the
     path, orientation per frame and rotation per step), with the registration's weighting and
     what the references' correction adds (their centroid's noise; their rotation's, carried over
     the lever to the device, when it is removed too)."""
-    weighted = settings.get("weighting", "none") == "inverse_variance"
-    correction = settings.get("reference_correction_used", "none")
+    weighted = weighting == "inverse_variance"
+    correction = reference_correction_used
     device_fits = localizations[(localizations["role"] == "device") & (localizations["status"] == "converged")]
     precisions = device_fits.get("precision_nm", pd.Series(np.nan, index=device_fits.index)).to_numpy(np.float64)
     loc_precision = float(np.median(precisions[np.isfinite(precisions)])) if np.isfinite(precisions).any() \
@@ -316,13 +318,13 @@ def _measured_over_theory(summary: dict) -> dict:
     return ratios
 
 
-def _step_statistics(steps: pd.DataFrame, settings: dict) -> dict:
+def _step_statistics(steps: pd.DataFrame, params: Parameters) -> dict:
     """Section III-A: step sizes (all and the first N), rotation per step and the curvature, each
     with a standard error that accounts for the steps' autocorrelation (:mod:`.hac`)."""
     is_step = (steps["kind"] == "step").to_numpy()
     step_distance = steps["distance_nm"].to_numpy()[is_step]
-    first_n = int(settings["first_n"])
-    relative_scale = float(settings.get("pixel_size_uncertainty_nm", 0.0)) / float(settings["pixel_size_nm"])
+    first_n = params.first_n
+    relative_scale = params.pixel_size_uncertainty_nm / float(params.pixel_size_nm)
     finite_steps = step_distance[np.isfinite(step_distance)]
     rotations = steps["dtheta_urad"].to_numpy()[is_step]
     rotation_mean, rotation_sd = mean_estimate(rotations), sd_estimate(rotations)
@@ -361,12 +363,12 @@ def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
     return estimate.value, estimate.se
 
 
-def _transient_summary(steps: pd.DataFrame, settings: dict) -> dict:
+def _transient_summary(steps: pd.DataFrame, params: Parameters) -> dict:
     """Runs of steps below ``transient_fraction`` of the median step."""
     step_distance = steps.loc[steps["kind"] == "step", "distance_nm"].to_numpy()
     median_step = float(np.nanmedian(step_distance)) if len(step_distance) else float("nan")
-    threshold = float(settings["transient_fraction"]) * median_step
-    found = transients(step_distance, threshold, int(settings["transient_min_steps"]))
+    threshold = params.transient_fraction * median_step
+    found = transients(step_distance, threshold, params.transient_min_steps)
     finite_steps = step_distance[np.isfinite(step_distance)]
     return {
         "transient_threshold_nm": threshold,
@@ -375,12 +377,24 @@ def _transient_summary(steps: pd.DataFrame, settings: dict) -> dict:
     }
 
 
-def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFrame, settings: dict) -> dict:
-    """The numbers of ``summary.json`` from the three tables and the analysis settings.
+def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFrame, params: Parameters,
+              phase: int | None = 0, reference_correction_used: str = "none") -> dict:
+    """The numbers of ``summary.json`` from the three tables and the analysis's parameters.
 
-    ``settings`` holds ``pixel_size_nm``, ``pixel_size_uncertainty_nm``, ``frames_per_position``,
-    ``phase``, ``first_n``, ``transient_fraction``, ``transient_min_steps``, and optionally
-    ``weighting`` and ``reference_correction_used``.
+    Parameters
+    ----------
+    localizations, poses, steps : DataFrame
+        The result's tables (``localizations.csv``, ``poses.csv``, ``steps.csv``).
+    params : Parameters
+        What the analysis ran with, its pixel size set (the pixel size and its uncertainty,
+        the frames per position, ``first_n``, the transients' parameters and the weighting are
+        used).
+    phase : int or None
+        The phase used (the index of the first frame of the first position); None when the
+        frames are no positions (stability mode: each frame is a position of its own, so
+        there are no rest pairs).
+    reference_correction_used : str
+        How the references' motion was removed (``none``, ``translation`` or ``rigid``).
     """
     role = localizations.groupby("particle")["role"].first() if len(localizations) else pd.Series(dtype=object)
     n_device = int((role == "device").sum())
@@ -395,13 +409,14 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
         "n_steps": int(is_step.sum()),
         "n_rests": int((~is_step).sum()),
         "n_frames_without_pose": int(poses["x_nm"].isna().sum()),
-        **_rest_uncertainties(poses, settings),
-        **_precision_limits(localizations, poses, settings),
-        **_step_statistics(steps, settings),
-        **_transient_summary(steps, settings),
+        **_rest_uncertainties(poses, _position_of(poses, params.frames_per_position, phase)),
+        **_precision_limits(localizations, poses, params.weighting, reference_correction_used),
+        **_step_statistics(steps, params),
+        **_transient_summary(steps, params),
     }
     summary["measured_over_theory"] = _measured_over_theory(summary)
-    summary["uncertainty_budget"] = uncertainty_budget(summary, steps, settings)
+    summary["uncertainty_budget"] = uncertainty_budget(summary, steps, float(params.pixel_size_nm),
+                                                       params.pixel_size_uncertainty_nm)
     summary["step_mean_combined_uncertainty_nm"] = \
         summary["uncertainty_budget"]["step_mean"]["combined_standard_uncertainty"]
     return summary
@@ -417,7 +432,8 @@ def _split_type_a(total_se: float, noise_se: float) -> float:
     return math.sqrt(max(total_se**2 - noise_se**2, 0.0))
 
 
-def uncertainty_budget(summary: dict, steps: pd.DataFrame, settings: dict) -> dict:
+def uncertainty_budget(summary: dict, steps: pd.DataFrame, pixel_size_nm: float,
+                       pixel_size_uncertainty_nm: float = 0.0) -> dict:
     """GUM budgets (JCGM 100) of the mean step, the curvature and one step's distance.
 
     Type A: the rest-pair scatter (the measurement noise every step carries, from the frames
@@ -433,8 +449,8 @@ def uncertainty_budget(summary: dict, steps: pd.DataFrame, settings: dict) -> di
     dict
         ``step_mean``, ``curvature``, ``step_distance``: each a :func:`.budget.gum_budget`.
     """
-    pixel_nm = float(settings["pixel_size_nm"])
-    u_pixel = float(settings.get("pixel_size_uncertainty_nm", 0.0) or 0.0)
+    pixel_nm = float(pixel_size_nm)
+    u_pixel = float(pixel_size_uncertainty_nm or 0.0)
     is_step = (steps["kind"] == "step").to_numpy()
     distance = steps["distance_nm"].to_numpy()[is_step]
     n_steps = int(np.isfinite(distance).sum())
@@ -442,7 +458,7 @@ def uncertainty_budget(summary: dict, steps: pd.DataFrame, settings: dict) -> di
     mean_nm, mean_se = summary["step_mean_nm"], summary["step_mean_se_nm"]
     mean_dof = max(summary["step_n_effective"] - 1, 1.0) if np.isfinite(summary["step_n_effective"]) else math.nan
     step_noise = summary["step_distance_uncertainty_nm"]
-    pixel_note = "pixel pitch's calibration (--pixel-size-uncertainty); scales every distance"
+    pixel_note = "pixel pitch's calibration (pixel_size_uncertainty_nm); scales every distance"
     mean_noise = step_noise / math.sqrt(n_steps) if n_steps else math.nan
     step_mean = gum_budget("mean step size", mean_nm, "nm", [
         Component("rest-pair scatter", "A", mean_noise, "nm", dof=rest_dof, required=False,
@@ -507,59 +523,3 @@ def _rotation_precision(device: pd.DataFrame, weighted: bool) -> float:
     if weighted:
         return float(1e6 / np.sqrt(np.sum(r2 / sigma**2)))
     return float(1e6 * np.sqrt(np.sum(sigma**2 * r2)) / np.sum(r2))
-
-
-#: How ``compare_devices`` tests, as its output names it.
-COMPARE_METHOD = ("difference of means with HAC standard errors (" + METHOD + "); t test with Welch-Satterthwaite "
-                  "degrees of freedom from the effective sample sizes")
-
-
-def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int | None = None) -> dict:
-    """Two devices' step sizes over their first ``first_n`` steps: the difference of their means,
-    its standard uncertainty and a test that accounts for the steps' autocorrelation.
-
-    Each mean's standard error is a HAC estimate (:mod:`.hac`); the difference's is their root sum
-    of squares (the devices are independent); the t statistic is referred to Student's t with
-    the Welch-Satterthwaite degrees of freedom of the two effective sample sizes. Welch's t-test
-    is kept beside it (``welch_*``), labelled as assuming independent steps: with persistent
-    steps it rejects equal means far more often than its nominal rate.
-
-    Raises
-    ------
-    InputError
-        If either device has fewer than 2 steps.
-    """
-    def sizes(steps: pd.DataFrame) -> np.ndarray:
-        values = steps.loc[steps["kind"] == "step", "distance_nm"].to_numpy()
-        values = values[:first_n] if first_n else values
-        return values[np.isfinite(values)]
-
-    a, b = sizes(steps_a), sizes(steps_b)
-    if len(a) < 2 or len(b) < 2:
-        raise InputError("each device needs at least 2 steps to compare; check the steps tables")
-    mean_a, mean_b = mean_estimate(a), mean_estimate(b)
-    difference = mean_a.value - mean_b.value
-    se = math.hypot(mean_a.se, mean_b.se)
-    denominator = (mean_a.se**4 / mean_a.dof if mean_a.se > 0 else 0) + (mean_b.se**4 / mean_b.dof if mean_b.se > 0 else 0)
-    dof = se**4 / denominator if denominator > 0 else float("inf")
-    t_statistic = difference / se if se > 0 else (0.0 if difference == 0 else math.copysign(math.inf, difference))
-    p_value = float(2 * stats.t.sf(abs(t_statistic), dof))
-    welch = stats.ttest_ind(a, b, equal_var=False)
-    return {
-        "n_a": int(len(a)), "n_b": int(len(b)),
-        "mean_a_nm": mean_a.value, "mean_b_nm": mean_b.value,
-        "mean_a_se_nm": mean_a.se, "mean_b_se_nm": mean_b.se,
-        "sd_a_nm": float(a.std(ddof=1)), "sd_b_nm": float(b.std(ddof=1)),
-        "n_effective_a": mean_a.n_effective, "n_effective_b": mean_b.n_effective,
-        "autocorrelation_a": mean_a.autocorrelation, "autocorrelation_b": mean_b.autocorrelation,
-        "difference_nm": float(difference),
-        "difference_se_nm": float(se),
-        "difference_expanded_uncertainty_nm": float(stats.t.ppf(0.975, dof) * se),
-        "dof": float(dof),
-        "t_statistic": float(t_statistic),
-        "p_value": p_value,
-        "method": COMPARE_METHOD,
-        "welch_t_statistic": float(welch.statistic),
-        "welch_p_value": float(welch.pvalue),
-        "welch_assumes": "independent steps (no autocorrelation); kept for reference",
-    }

@@ -27,19 +27,10 @@ from ..errors import InputError
 from ..config.parameters import LOCALIZE_GROUPS, Parameters
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
 from .seed import eq4
-from .precision import _precision
+from .precision import unchecked_precision
+from .schema import concat_localizations
 
-__all__ = ["EXTRA_COLUMNS", "LOCALIZATION_COLUMNS", "as_frames", "fit_images", "frame_range", "iter_batches", "localize",
-           "localize_parameters"]
-
-#: The columns of ``localizations.csv`` that exist before linking, in the contract's order.
-LOCALIZATION_COLUMNS = [
-    "frame", "x_px", "y_px", "amplitude", "sigma_px", "offset", "ssr", "rms", "iterations", "status",
-    "x_nm", "y_nm", "photons", "background_photons", "precision_nm", "roi_x0", "roi_y0", "roi_x1", "roi_y1",
-]
-#: Further columns of ours, after the contract's.
-EXTRA_COLUMNS = ["x_se_px", "y_se_px", "x_se_nm", "y_se_nm", "sigma_nm", "frame_background", "frame_threshold",
-                 "area_px", "flags"]
+__all__ = ["as_frames", "fit_images", "frame_range", "iter_batches", "localize", "localize_parameters", "localize_stack"]
 
 
 _CHANNELS = {"red": 0, "green": 1, "blue": 2}
@@ -71,11 +62,11 @@ def as_frames(stack: np.ndarray, channel: str = "auto") -> np.ndarray:
         raise InputError(f"a 4-D image must be RGB (T, Y, X, 3); this one is {tuple(array.shape)}")
     if rgb:
         if channel == "gray":
-            raise InputError("this stack is RGB; choose --channel red, green or blue (auto takes green)")
+            raise InputError("this stack is RGB; choose {channel} red, green or blue (auto takes green)")
         index = _CHANNELS["green" if channel == "auto" else channel]
         array = array[..., index]
     elif channel in _CHANNELS:
-        raise InputError(f"--channel {channel}: the stack is not RGB; use --channel auto or gray")
+        raise InputError(f"{{channel}} {channel}: the stack is not RGB; use {{channel}} auto or gray")
     if array.ndim == 2:
         array = array[None]
     return array
@@ -154,7 +145,7 @@ def frame_range(n_frames: int, frames: tuple[int, int | None] | None) -> range:
     first = n_frames + first if first < 0 else first
     last = n_frames if last is None else (n_frames + last if last < 0 else last)
     if not (0 <= first < last <= n_frames):
-        raise InputError(f"--frames {frames[0]}:{frames[1]} is outside the stack's {n_frames} frames; "
+        raise InputError(f"{{frames}} {frames[0]}:{frames[1]} is outside the stack's {n_frames} frames; "
                          f"give FIRST:LAST with 0 <= FIRST < LAST <= {n_frames}")
     return range(first, last)
 
@@ -171,11 +162,6 @@ class _Batch:
     @classmethod
     def empty(cls) -> _Batch:
         return cls([], [], [])
-
-
-def _gather(batch: _Batch, frame_index: int, raw: np.ndarray, settings: Parameters, saturation: float,
-            workspace: Workspace | None = None) -> None:
-    _add(batch, _cut(frame_index, raw, settings, saturation, workspace))
 
 
 def _add(batch: _Batch, cut) -> None:
@@ -239,7 +225,7 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     photons = 2 * np.pi * amplitude * sigma**2
     # eq. (1) needs photons: in ADU it would be wrong by the gain, so uncalibrated is NaN
     with np.errstate(invalid="ignore", divide="ignore"):
-        precision = _precision(  # unchecked: NaN marks the fits without photons
+        precision = unchecked_precision(  # NaN marks the fits without photons
             np.abs(sigma) * a, a, np.where(photons > 0, photons, np.nan), np.clip(offset, 0, None),
             estimator="mle" if settings.estimator == "mle" else "lsq",
         ) if np.isfinite(a) and settings.calibrated and len(sigma) else np.full(len(sigma), np.nan)
@@ -440,24 +426,41 @@ def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
     Returns
     -------
     DataFrame
-        One row per fit, the columns :data:`LOCALIZATION_COLUMNS` then :data:`EXTRA_COLUMNS`;
+        One row per fit, the columns :data:`~napari_mems_kin.localization.schema.LOCALIZATION_COLUMNS`
+        then :data:`~napari_mems_kin.localization.schema.EXTRA_COLUMNS`;
         ``amplitude``, ``offset`` and ``photons`` in photons (ADU if gain and offset are left
         at 1 and 0). A frame with no ROI adds no row.
     """
-    settings = localize_parameters(pixel_size_nm, options)
+    return localize_stack(stack, localize_parameters(pixel_size_nm, options), progress)
+
+
+def localize_stack(stack: np.ndarray, params: Parameters,
+                   progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
+    """Steps 1–3 of the method on every frame, with checked parameters.
+
+    Parameters
+    ----------
+    stack : ndarray
+        As for :func:`localize`.
+    params : Parameters
+        The parameters (those of the calibration, detection and fit groups are used; the
+        ``_nm`` columns are NaN without a pixel size).
+    progress : callable(done, total), optional
+        Called after each batch of frames.
+
+    Returns
+    -------
+    DataFrame
+        As for :func:`localize`.
+    """
     # arrays that read frames lazily (dask, zarr) are indexed frame by frame, never made whole
     lazy = all(hasattr(stack, name) for name in ("shape", "dtype", "ndim", "__getitem__"))
     array = stack if isinstance(stack, np.ndarray) or lazy else np.asarray(stack)
     if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool) or np.iscomplexobj(array):
         raise InputError(f"pixels of type {array.dtype} cannot be localized; give integer or float pixels")
-    frames = as_frames(array, settings.channel)
-    indices = frame_range(frames.shape[0], settings.frames)
-    tables = list(iter_batches(frames, indices, settings, progress))
-    if not tables:
-        empty = pd.DataFrame({name: pd.Series(dtype=float) for name in LOCALIZATION_COLUMNS + EXTRA_COLUMNS})
-        empty["status"] = empty["status"].astype(object)
-        return empty
-    return pd.concat(tables, ignore_index=True)[LOCALIZATION_COLUMNS + EXTRA_COLUMNS]
+    frames = as_frames(array, params.channel)
+    indices = frame_range(frames.shape[0], params.frames)
+    return concat_localizations(list(iter_batches(frames, indices, params, progress)))
 
 
 def fit_images(frame: np.ndarray, fit: pd.Series, settings: Parameters) -> dict[str, np.ndarray]:

@@ -4,12 +4,14 @@
 ``localizations.csv``, ``poses.csv``, ``steps.csv``, ``summary.json``, the figures and, when
 asked, ``report.html``.
 :func:`build_summary` assembles the summary from the three tables and the parameters, so the
-CSVs alone reproduce it.
+CSVs alone reproduce it. :func:`read_steps_table` reads a result folder's ``steps.csv`` back
+(``compare``).
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,13 +20,14 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..io.stacks import atomic_write_text, check_output_folder, folder_transaction, output_lock
-from ..localization.localizer import LOCALIZATION_COLUMNS
-from ..config.parameters import Parameters, jsonable
+from ..errors import InputError, worded
+from ..io.transactions import atomic_write_text, check_output_folder, folder_transaction, output_lock
+from ..config.parameters import Parameters
+from ..config.spec import jsonable
 from ..kinematics.uncertainties import summarize
 
-__all__ = ["FIGURES", "OPTIONAL_RESULT_FILES", "REFUSED_FILES", "RESULT_FILES", "RESULT_LOCALIZATION_COLUMNS", "Result",
-           "build_summary", "file_sha256", "stack_sha256"]
+__all__ = ["FIGURES", "OPTIONAL_RESULT_FILES", "REFUSED_FILES", "RESULT_FILES", "Result", "build_summary",
+           "file_sha256", "read_steps_table", "stack_sha256"]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
@@ -34,9 +37,6 @@ OPTIONAL_RESULT_FILES = ("figures", "report.html", "stage.csv")
 #: Files whose presence makes ``Result.save`` refuse a folder without ``force``.
 REFUSED_FILES = (*RESULT_FILES, "report.html", "stage.csv")
 FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
-#: localizations.csv: the contract's columns, then ours.
-_ROI_AT = LOCALIZATION_COLUMNS.index("roi_x0")
-RESULT_LOCALIZATION_COLUMNS = LOCALIZATION_COLUMNS[:_ROI_AT] + ["particle", "role"] + LOCALIZATION_COLUMNS[_ROI_AT:]
 
 
 @dataclass
@@ -50,7 +50,10 @@ class Result:
     summary : dict
         ``summary.json``.
     messages : list of str
-        What the analysis noted on the way (left-out tracks, missing frames, ...).
+        What the analysis noted on the way (left-out tracks, missing frames, ...), each naming
+        its parameters in braces for a face to word (:func:`napari_mems_kin.errors.worded`);
+        ``summary["messages"]`` holds them worded by the parameters' names. Add one with
+        :meth:`note`.
     parameters : Parameters or None
         The parameters it ran with.
     stage : DataFrame or None
@@ -66,6 +69,11 @@ class Result:
     parameters: Parameters | None = None
     stage: pd.DataFrame | None = None
 
+    def note(self, message: str) -> None:
+        """Add a note (its parameters in braces) to :attr:`messages` and to the summary's."""
+        self.messages.append(message)
+        self.summary.setdefault("messages", []).append(worded(message))
+
     @property
     def mode(self) -> str:
         """``actuator`` or ``stability``: what the analysis measured."""
@@ -76,7 +84,7 @@ class Result:
         ``folder``, as one transaction.
 
         The set is written into a fresh temporary sibling folder and swapped in whole
-        (:func:`~napari_mems_kin.io.stacks.folder_transaction`): an interrupted save leaves the earlier
+        (:func:`~napari_mems_kin.io.transactions.folder_transaction`): an interrupted save leaves the earlier
         set, a finished one the new set, never a mix. Other files in ``folder`` are kept.
 
         Raises
@@ -132,10 +140,8 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
         Stability mode: the stage's motion, summarized by :func:`~napari_mems_kin.kinematics.stability.stability_summary`.
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
-    settings = {**parameters, "phase": 0 if phase is None else phase}
-    if stage is not None:  # no positions, no rests: the stage's jitter takes their place
-        settings["frames_per_position"] = 1
-    measured = summarize(localizations, poses, steps, settings)
+    # stability mode has no positions (phase None), so no rests: the stage's jitter takes their place
+    measured = summarize(localizations, poses, steps, params, phase if stage is None else None, correction.mode)
     if stage is not None:
         from ..kinematics.stability import stability_summary
 
@@ -154,7 +160,7 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
         "reference_correction": correction.mode,
         "reference_rotation_chi2_ratio": correction.rotation_chi2_ratio,
         "weighting": params.weighting,
-        "messages": messages,
+        "messages": [worded(message) for message in messages],
     }
 
 
@@ -174,3 +180,54 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: handle.read(1 << 22), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading a result folder back
+# ---------------------------------------------------------------------------------------------
+
+#: The largest step a steps table may hold, nm (1 m): beyond it the table is not one of ours.
+MAX_STEP_NM = 1e9
+
+
+def read_steps_table(folder: Path, fix: str = "give a folder written by 'analyze'") -> pd.DataFrame:
+    """The ``steps.csv`` of an ``analyze`` folder, checked: text, the kind and distance_nm
+    columns, and every distance a number (empty for a missing pose) within +-1 m.
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it, then ``fix`` (what to give instead).
+    """
+    path = folder / "steps.csv"
+    if not path.is_file():
+        raise InputError(f"{folder} holds no steps.csv; {fix}")
+    data = path.read_bytes()
+    try:
+        if b"\0" in data:
+            raise UnicodeDecodeError("utf-8", data, 0, 1, "NUL byte")
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (binary, or not UTF-8); {fix}") from None
+    try:
+        table = pd.read_csv(io.StringIO(text), dtype={"kind": str})
+    except pd.errors.EmptyDataError:
+        raise InputError(f"{path} is empty; {fix}") from None
+    except (pd.errors.ParserError, ValueError) as error:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise InputError(f"{path}: not a steps table ({reason}); {fix}") from None
+    if not {"kind", "distance_nm"} <= set(table.columns):
+        raise InputError(f"{path} lacks the kind and distance_nm columns; {fix}")
+    distance = pd.to_numeric(table["distance_nm"], errors="coerce")
+    text = distance.isna() & table["distance_nm"].notna()
+    if text.any():
+        row = int(np.flatnonzero(text.to_numpy())[0])
+        raise InputError(f"{path}: distance_nm {table['distance_nm'].iloc[row]!r} in data row {row + 1} is not a "
+                         f"number; {fix}")
+    values = distance.to_numpy(dtype=np.float64)
+    bad = ~np.isnan(values) & ~(np.abs(values) <= MAX_STEP_NM)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: distance_nm {float(values[row])!r} nm in data row {row + 1} is not a step (finite, "
+                         f"at most {MAX_STEP_NM:g} nm); {fix}")
+    return table.assign(distance_nm=values, kind=table["kind"].astype(str))
