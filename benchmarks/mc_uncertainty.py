@@ -31,7 +31,8 @@ sys.path.insert(0, "tests/core")
 
 from napari_mems_kin import analyze, simulate  # noqa: E402
 from napari_mems_kin.kinematics.steps import path_length_nm, steps_table  # noqa: E402
-from napari_mems_kin.kinematics.uncertainties import compare_devices, summarize  # noqa: E402
+from napari_mems_kin.kinematics.compare import compare_devices  # noqa: E402
+from napari_mems_kin.kinematics.uncertainties import summarize  # noqa: E402
 from test_uncertainty_coverage import (CURVATURE_RAD_PER_MM, MOTION, NO_FITS, SETTINGS,  # noqa: E402
                                        STEP_MEAN_NM, measured_poses)
 

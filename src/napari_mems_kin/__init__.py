@@ -27,7 +27,7 @@ _LAZY = {
     "localization_precision": "localization.precision",
     "Result": "results.result",
     "simulate": "simulation.simulator",
-    "compare_devices": "kinematics.uncertainties",
+    "compare_devices": "kinematics.compare",
 }
 
 __getattr__, __dir__ = lazy_exports(__name__, _LAZY)

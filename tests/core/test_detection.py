@@ -246,8 +246,7 @@ def test_local_score_is_the_plain_computation_to_the_bit(shape):
 def test_tile_medians_are_median_in_place_to_the_bit():
     """The tile levels' selections give median_in_place's medians, and the values' median leaves
     them in its order (the clipped SD sums in that order)."""
-    from napari_mems_kin.localization.detection import _median_in_place, _median_of
-    from napari_mems_kin.localization.seed import median_in_place
+    from napari_mems_kin.localization.detection import _median_in_place, _median_of, median_in_place
 
     rng = np.random.default_rng(5)
     for t in range(600):

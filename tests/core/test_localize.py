@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from napari_mems_kin import InputError, localization_precision, localize, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin.localization.localizer import LOCALIZATION_COLUMNS
+from napari_mems_kin.localization.schema import LOCALIZATION_COLUMNS
 
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from napari_mems_kin import simulate
-from napari_mems_kin.localization.seed import default_initial, eq4_sigma, initial_estimate, median_in_place
+from napari_mems_kin.localization.detection import median_in_place
+from napari_mems_kin.localization.seed import default_initial, eq4_sigma, initial_estimate
 
 localize_module = importlib.import_module("napari_mems_kin.localization.localizer")  # the package's ``localize`` is the function
 

@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 from numpy.lib.stride_tricks import sliding_window_view
 
 from napari_mems_kin.kinematics import registration
-from napari_mems_kin.localization.localizer import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
+from napari_mems_kin.localization.schema import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
 from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
 from napari_mems_kin.simulation.stability import simulate_stability_table
 from napari_mems_kin.kinematics.stability import (

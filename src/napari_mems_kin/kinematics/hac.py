@@ -69,11 +69,6 @@ class SeriesEstimate:
     bandwidth: int
     naive_se: float
 
-    def as_dict(self, prefix: str, unit: str) -> dict:
-        """``{prefix}_{unit}``, ``{prefix}_se_{unit}``, ``{prefix}_n_effective``, ..."""
-        return {f"{prefix}_{unit}": self.value, f"{prefix}_se_{unit}": self.se,
-                f"{prefix}_n_effective": self.n_effective, f"{prefix}_autocorrelation": self.autocorrelation}
-
 
 _NAN = SeriesEstimate(float("nan"), float("nan"), 0, float("nan"), float("nan"), float("nan"), 0, float("nan"))
 

@@ -28,9 +28,9 @@ import numba
 
 from ..errors import InputError
 from ..config.parameters import Parameters
-from .seed import median_in_place
 
-__all__ = ["FrameDetection", "Workspace", "detect_frame", "frame_levels", "native_frame", "threshold"]
+__all__ = ["FrameDetection", "Workspace", "detect_frame", "frame_levels", "median_in_place", "native_frame",
+           "threshold"]
 
 DEFAULTS = Parameters()
 
@@ -310,6 +310,50 @@ def _raw_levels(raw: np.ndarray, offset: float, gain: float,
             b, m = (b_raw - offset) / gain, (m_raw - offset) / gain
             return b, m, threshold(b, m, params)
     return frame_levels((np.asarray(raw, dtype=np.float64) - offset) / gain, params)
+
+
+@numba.njit(nogil=True, cache=True)
+def median_in_place(values):
+    """Median of a 1-D float array by quickselect (reorders ``values``; no allocation).
+
+    Parameters
+    ----------
+    values : ndarray, (n,) float64, n >= 1
+        Overwritten with a permutation of itself.
+
+    Returns
+    -------
+    float
+        Equal to ``np.median`` of the original values (for NaN-free data).
+    """
+    n = values.size
+    target = (n - 1) // 2
+    low, high = 0, n - 1
+    while low < high:
+        pivot = values[(low + high) // 2]
+        i, j = low, high
+        while i <= j:
+            while values[i] < pivot:
+                i += 1
+            while values[j] > pivot:
+                j -= 1
+            if i <= j:
+                values[i], values[j] = values[j], values[i]
+                i += 1
+                j -= 1
+        if target <= j:
+            high = j
+        elif target >= i:
+            low = i
+        else:
+            break
+    lower = values[target]
+    if n % 2:
+        return lower
+    upper = values[target + 1]
+    for m in range(target + 2, n):  # the next order statistic: the least value above the target
+        upper = min(upper, values[m])
+    return 0.5 * (lower + upper)
 
 
 @numba.njit(nogil=True, cache=True)

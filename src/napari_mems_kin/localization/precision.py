@@ -23,7 +23,7 @@ from scipy import integrate
 
 from ..errors import InputError
 
-__all__ = ["localization_precision", "displacement_precision"]
+__all__ = ["localization_precision", "displacement_precision", "unchecked_precision"]
 
 
 def _mle_variance(s2: float, a: float, n: float, b2: float) -> float:
@@ -80,7 +80,7 @@ def localization_precision(
     except ValueError:
         raise InputError("sigma_nm, pixel_nm, photons, background_photons and n_particles have shapes "
                          f"{', '.join(str(v.shape) for v in values)} that do not broadcast") from None
-    return _precision(*values, estimator=estimator)
+    return unchecked_precision(*values, estimator=estimator)
 
 
 def _inputs(sigma_nm, pixel_nm, photons, background_photons, n_particles):
@@ -109,7 +109,7 @@ def _checked(name: str, value, low: float, open_low: bool, unit: str) -> np.ndar
     return array
 
 
-def _precision(sigma_nm, pixel_nm, photons, background_photons, n_particles=1, estimator: str = "lsq"):
+def unchecked_precision(sigma_nm, pixel_nm, photons, background_photons, n_particles=1, estimator: str = "lsq"):
     """:func:`localization_precision` without its checks: NaN in, NaN out (the pipeline's missing fits)."""
     sigma, a, n, b2, eta = np.broadcast_arrays(
         *(np.asarray(v, dtype=np.float64) for v in (sigma_nm, pixel_nm, photons, background_photons, n_particles))

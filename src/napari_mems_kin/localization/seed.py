@@ -23,7 +23,9 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["default_initial", "eq4", "eq4_sigma", "initial_estimate", "median_in_place"]
+from .detection import median_in_place
+
+__all__ = ["default_initial", "eq4", "eq4_sigma", "initial_estimate"]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -123,50 +125,6 @@ def initial_estimate(roi: np.ndarray, background: float, threshold: float) -> np
     out = np.empty(5)
     eq4(np.ascontiguousarray(pixels).reshape(-1), h, w, float(background), float(threshold), out)
     return out
-
-
-@numba.njit(nogil=True, cache=True)
-def median_in_place(values):
-    """Median of a 1-D float array by quickselect (reorders ``values``; no allocation).
-
-    Parameters
-    ----------
-    values : ndarray, (n,) float64, n >= 1
-        Overwritten with a permutation of itself.
-
-    Returns
-    -------
-    float
-        Equal to ``np.median`` of the original values (for NaN-free data).
-    """
-    n = values.size
-    target = (n - 1) // 2
-    low, high = 0, n - 1
-    while low < high:
-        pivot = values[(low + high) // 2]
-        i, j = low, high
-        while i <= j:
-            while values[i] < pivot:
-                i += 1
-            while values[j] > pivot:
-                j -= 1
-            if i <= j:
-                values[i], values[j] = values[j], values[i]
-                i += 1
-                j -= 1
-        if target <= j:
-            high = j
-        elif target >= i:
-            low = i
-        else:
-            break
-    lower = values[target]
-    if n % 2:
-        return lower
-    upper = values[target + 1]
-    for m in range(target + 2, n):  # the next order statistic: the least value above the target
-        upper = min(upper, values[m])
-    return 0.5 * (lower + upper)
 
 
 @numba.njit(parallel=True, nogil=True, cache=True)

@@ -28,10 +28,10 @@ _WHERE = {
     "OPTIONAL_RESULT_FILES": "result",
     "REFUSED_FILES": "result",
     "RESULT_FILES": "result",
-    "RESULT_LOCALIZATION_COLUMNS": "result",
     "Result": "result",
     "build_summary": "result",
     "file_sha256": "result",
+    "read_steps_table": "result",
     "stack_sha256": "result",
 }
 

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
-from ..localization.localizer import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
+from ..localization.schema import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
 
 __all__ = ["TRUTH_STAGE_COLUMNS", "simulate_stability_table"]
 
@@ -119,7 +119,7 @@ def simulate_stability_table(
     Returns
     -------
     table : DataFrame
-        One row per detection, :data:`~napari_mems_kin.localization.localizer.LOCALIZATION_COLUMNS` then
+        One row per detection, :data:`~napari_mems_kin.localization.schema.LOCALIZATION_COLUMNS` then
         ``EXTRA_COLUMNS``, then ``bead`` (the true bead id, -1 for a spurious point), sorted by
         frame; ``status`` "converged", ``x_se_nm = y_se_nm = precision_nm`` the bead's true
         precision, ``roi_*`` the integer box (end exclusive) of 7 x 7 px about the point.
