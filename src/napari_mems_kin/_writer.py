@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .io.stacks import atomic_write_text
+from .io.transactions import atomic_write_text
 
 
 def write_localizations(path: str, data, attributes: dict) -> list[str]:

@@ -59,7 +59,7 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
     The true uncertainties are the pooled SDs of the simulated (observed) poses, without
     localization error; the recovered ones include it, so they sit slightly above.
     """
-    from .io.stacks import check_output_folder
+    from .io.transactions import check_output_folder
     from .pipeline import analyze
     from .results.result import RESULT_FILES
 

@@ -6,7 +6,8 @@ import pytest
 import tifffile
 
 from napari_mems_kin import InputError
-from napari_mems_kin.io.stacks import open_stack, read_pixel_size_nm, write_ome_tiff
+from napari_mems_kin.io.ome import read_pixel_size_nm, write_ome_tiff
+from napari_mems_kin.io.stacks import open_stack
 
 
 def test_ome_tiff_round_trip_is_memory_mapped(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 
 from napari_mems_kin import InputError, Parameters, analyze, localize, simulate
 from napari_mems_kin.cli import build_parser, main
-from napari_mems_kin.io.stacks import write_ome_tiff
+from napari_mems_kin.io.ome import write_ome_tiff
 from napari_mems_kin.config.parameters import GROUPS, read_parameter_file, spec_of
 
 FIELDS = [f.name for f in dataclasses.fields(Parameters)]

@@ -21,7 +21,8 @@ import tifffile
 from napari_mems_kin import InputError, simulate
 from napari_mems_kin.io import stacks as mio
 from napari_mems_kin.cli import main
-from napari_mems_kin.io.stacks import open_stack, write_ome_tiff
+from napari_mems_kin.io.ome import write_ome_tiff
+from napari_mems_kin.io.stacks import open_stack
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)

@@ -15,7 +15,7 @@ import pytest
 from napari_mems_kin import analyze, localization_precision, localize, simulate
 from napari_mems_kin.cli import main
 from napari_mems_kin.localization.detection import detect_frame
-from napari_mems_kin.io.stacks import write_ome_tiff
+from napari_mems_kin.io.ome import write_ome_tiff
 from napari_mems_kin.config.parameters import Parameters
 
 PIXEL_NM = 46.82

@@ -23,7 +23,7 @@ import pandas as pd
 import pytest
 
 import napari_mems_kin
-from napari_mems_kin.io import stacks as io
+from napari_mems_kin.io import transactions as io
 from napari_mems_kin.results.result import FIGURES, RESULT_FILES
 from napari_mems_kin.simulation.simulator import SIMULATION_FILES
 

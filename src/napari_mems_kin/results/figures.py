@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from ..io.stacks import atomic_write_bytes
+from ..io.transactions import atomic_write_bytes
 from ..kinematics.stability import allan_white_noise, displacement_se_nm, drift_rate, finite_poses
 from ..kinematics.steps import path_length_nm
 

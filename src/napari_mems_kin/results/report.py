@@ -216,7 +216,7 @@ def write_report(result, folder: str | Path, force: bool = False) -> Path:
         If ``folder`` already holds ``report.html`` and ``force`` is false, is a file, or another
         run is writing it.
     """
-    from ..io.stacks import atomic_write_text, check_output_folder, output_lock
+    from ..io.transactions import atomic_write_text, check_output_folder, output_lock
 
     out = check_output_folder(folder, (REPORT_FILE,), force)
     text = report_html(result)

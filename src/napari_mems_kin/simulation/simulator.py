@@ -70,7 +70,8 @@ import pandas as pd
 from scipy.special import erf
 
 from ..errors import InputError
-from ..io.stacks import atomic_write_text, check_output_folder, folder_transaction, output_lock, write_ome_tiff
+from ..io.transactions import atomic_write_text, check_output_folder, folder_transaction, output_lock
+from ..io.ome import write_ome_tiff
 from ..config.parameters import Spec
 
 __all__ = [

@@ -1,0 +1,307 @@
+"""Frames read as an acquisition writes them: a TIFF that grows page by page, or a folder that
+receives one TIFF per frame.
+
+Two sources of frames, each polled for the frames that are complete so far:
+
+- :class:`GrowingTiff`, a TIFF to which pages are appended (Micro-Manager and most acquisition
+  software write this way). Each poll re-opens the file and walks the chain of page headers
+  (IFDs) from the first page not yet taken. A page is taken only when it is complete: its IFD,
+  every tag value stored outside it and every strip or tile of its pixels lie inside the file
+  as it is at this poll, no byte count is still 0 and no offset still 0 (a writer that fills
+  them in afterwards), and its pointer to the next IFD is 0 or points inside the file. A page
+  that fails any of these, or that tifffile cannot parse yet, is tried again at the next poll;
+  a half-written page is never read.
+- :class:`TiffFolder`, a folder receiving one TIFF per frame, taken in natural name order
+  (``frame_2`` before ``frame_10``). A file is taken once its size and modification time are
+  unchanged since the previous poll and its one page passes the same completeness check.
+  Hidden files (``.name``) and names not ending in ``.tif``/``.tiff`` are ignored, so a writer
+  that writes ``.frame_7.tif.part`` and renames it is followed at once.
+
+Both give the pixels' SHA-256 and the pixel size of the first frame's metadata; the live
+analysis of what they give is :class:`napari_mems_kin.watch.LiveAnalysis`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import struct
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import tifffile
+
+from ..errors import InputError
+from .files import file_sha256
+from .ome import pixel_size_of_tiff, tifffile_log
+
+__all__ = ["FrameSource", "GrowingTiff", "TiffFolder", "frame_source"]
+
+#: What tifffile (or the struct module under it) raises on a file cut short while it is parsed.
+_PARSE_ERRORS = (tifffile.TiffFileError, struct.error, ValueError, OSError, IndexError, KeyError, TypeError,
+                 EOFError)
+
+_TIFF_MAGIC = (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+")
+
+
+def _read_at(fh, offset: int, size: int) -> bytes:
+    fh.seek(offset)
+    return fh.read(size)
+
+
+def _page_complete(tif: tifffile.TiffFile, offset: int, size: int) -> tuple[tifffile.TiffPage, int, int] | None:
+    """The page whose IFD is at ``offset``, the offset of the next IFD (0 for none) and where
+    that pointer is stored, if the page is complete in a file of ``size`` bytes; None while any
+    part of it is still missing."""
+    tiff = tif.tiff
+    fh = tif.filehandle
+    if offset <= 0 or offset + tiff.tagnosize > size:
+        return None
+    (tagno,) = struct.unpack(tiff.tagnoformat, _read_at(fh, offset, tiff.tagnosize))
+    end = offset + tiff.tagnosize + tagno * tiff.tagsize + tiff.offsetsize  # the IFD ends with its next pointer
+    if tagno == 0 or tagno > 4096 or end > size:
+        return None
+    (next_offset,) = struct.unpack(tiff.offsetformat, _read_at(fh, end - tiff.offsetsize, tiff.offsetsize))
+    if next_offset != 0 and next_offset >= size:
+        return None  # the writer is still writing the next IFD, or has not patched this one
+    fh.seek(offset)
+    with tifffile_log() as log:
+        page = tifffile.TiffPage(tif, index=0)
+    if log.messages:  # a tag tifffile could not read: written later, or damaged
+        return None
+    for tag in page.tags.values():
+        if tag.valueoffset + tag.valuebytecount > size:
+            return None
+    strips = list(zip(page.dataoffsets, page.databytecounts))
+    if not strips or any(count <= 0 or start <= 0 or start + count > size for start, count in strips):
+        return None
+    return page, int(next_offset), end - tiff.offsetsize
+
+
+def _page_frame(page: tifffile.TiffPage, name: str) -> np.ndarray:
+    """A page's pixels as ``(Y, X)`` or ``(Y, X, S)``."""
+    frame = page.asarray()
+    axes = page.axes
+    if frame.ndim == 3 and axes.startswith("S"):  # planar RGB
+        frame = np.moveaxis(frame, 0, -1)
+    if frame.ndim == 2 or (frame.ndim == 3 and frame.shape[-1] in (3, 4)):
+        return frame
+    raise InputError(f"{name}: a page of {'×'.join(map(str, page.shape))} ({axes}); expected frames Y×X, grey or "
+                     "RGB (Y×X×3)")
+
+
+def _refuse_channels(tif: tifffile.TiffFile, name: str) -> None:
+    """Refuse a file whose first page's metadata declares more than one channel."""
+    channels = 1
+    if tif.is_imagej:
+        channels = int((tif.imagej_metadata or {}).get("channels", 1) or 1)
+    elif tif.is_ome and tif.ome_metadata:
+        try:
+            root = ET.fromstring(tif.ome_metadata)
+        except ET.ParseError:
+            root = None
+        for element in root.iter() if root is not None else ():
+            if element.tag.endswith("Pixels"):
+                channels = max(channels, int(element.attrib.get("SizeC", 1)))
+    if channels > 1:
+        raise InputError(f"{name}: its metadata declares {channels} channels interleaved in its pages; expected one "
+                         "channel (save each channel as its own stack)")
+
+
+class FrameSource:
+    """What the sources have in common: frames of one shape and type, and their pixel size."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.name = str(path)
+        self.pixel_size_nm: float | None = None
+        self.n_taken = 0
+        self._shape: tuple[int, ...] | None = None
+        self._dtype: np.dtype | None = None
+        self._digest = hashlib.sha256()  # the pixels' SHA-256, as results.stack_sha256 makes it
+
+    def _accept(self, frame: np.ndarray, where: str) -> np.ndarray:
+        if self._shape is None:
+            self._shape, self._dtype = tuple(frame.shape), frame.dtype
+        elif tuple(frame.shape) != self._shape or frame.dtype != self._dtype:
+            raise InputError(f"{where}: a frame of {'×'.join(map(str, frame.shape))} {frame.dtype} after frames of "
+                             f"{'×'.join(map(str, self._shape))} {self._dtype}; expected frames of one shape and type")
+        self._digest.update(np.ascontiguousarray(frame).tobytes())
+        self.n_taken += 1
+        return frame
+
+    def pixels_sha256(self) -> str:
+        """SHA-256 of the pixels taken so far (``results.stack_sha256`` of their stack)."""
+        return self._digest.hexdigest()
+
+    def sha256(self) -> str:
+        """The input's SHA-256 for the summary, as ``analyze`` records it."""
+        return self.pixels_sha256()
+
+    def notes(self) -> list[str]:
+        """What the source noted (files it could not read), for the result's messages."""
+        return []
+
+
+class GrowingTiff(FrameSource):
+    """A TIFF being written page after page; :meth:`poll` returns the pages completed since."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        super().__init__(Path(path))
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: no such file; give a TIFF being written or a folder receiving TIFFs")
+        self._next_ifd: int | None = None  # where the first page not yet taken starts (0: not known yet)
+        self._pointer = 0  # where the last page taken stores the offset of the next one
+
+    def poll(self, limit: int | None = None) -> list[np.ndarray]:
+        """The frames completed since the last poll (at most ``limit``), in page order."""
+        frames: list[np.ndarray] = []
+        try:
+            with open(self.path, "rb") as handle:
+                head = handle.read(4)
+        except FileNotFoundError:
+            raise InputError(f"{self.path}: the file was removed while it was followed") from None
+        if len(head) < 4:
+            return frames
+        if head not in _TIFF_MAGIC:
+            raise InputError(f"{self.path}: not a TIFF (it starts with {head!r}); give a TIFF being written")
+        try:
+            with tifffile_log(), tifffile.TiffFile(self.path) as tif:
+                size = tif.filehandle.size
+                if self._next_ifd == 0 and self._pointer:  # the last page had no next one: has it now?
+                    tiff = tif.tiff
+                    (pointer,) = struct.unpack(tiff.offsetformat, _read_at(tif.filehandle, self._pointer,
+                                                                           tiff.offsetsize))
+                    self._next_ifd = int(pointer) if pointer < size else 0
+                if self._next_ifd is None:  # the metadata is read once the first page is complete
+                    first = int(tif.pages.first.offset)
+                    if _page_complete(tif, first, size) is None:
+                        return frames
+                    _refuse_channels(tif, self.name)
+                    self.pixel_size_nm = pixel_size_of_tiff(tif)
+                    self._next_ifd = first
+                while self._next_ifd and (limit is None or len(frames) < limit):
+                    complete = _page_complete(tif, self._next_ifd, size)
+                    if complete is None:
+                        break
+                    page, next_offset, pointer = complete
+                    frames.append(self._accept(_page_frame(page, self.name), f"{self.name}, page {self.n_taken}"))
+                    self._next_ifd, self._pointer = next_offset, pointer
+        except InputError:
+            raise
+        except _PARSE_ERRORS:  # the tail is still being written: the next poll tries again
+            pass
+        return frames
+
+    def sha256(self) -> str:
+        """The file's SHA-256, as ``analyze`` records it (of the file as it is now)."""
+        return file_sha256(self.path)
+
+
+def _natural_key(name: str) -> list:
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+
+
+class TiffFolder(FrameSource):
+    """A folder receiving one TIFF per frame; :meth:`poll` returns the files completed since."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        super().__init__(Path(path))
+        if not self.path.is_dir():
+            raise InputError(f"{self.path}: no such folder; give a TIFF being written or a folder receiving TIFFs")
+        self._taken: list[str] = []
+        self._seen: dict[str, tuple[int, int]] = {}  # name -> (size, mtime) at the previous poll
+        self._failed: dict[str, str] = {}  # name -> why tifffile could not read it (yet)
+
+    def _names(self) -> list[str]:
+        names = [entry.name for entry in os.scandir(self.path)
+                 if not entry.name.startswith((".", "~")) and entry.name.lower().endswith((".tif", ".tiff"))
+                 and entry.is_file()]
+        return sorted(names, key=_natural_key)
+
+    def poll(self, limit: int | None = None) -> list[np.ndarray]:
+        """The frames whose files were completed since the last poll (at most ``limit``)."""
+        frames: list[np.ndarray] = []
+        names = self._names()
+        taken = set(self._taken)
+        if self._taken:
+            last = _natural_key(self._taken[-1])
+            late = [n for n in names if n not in taken and _natural_key(n) < last]
+            if late:
+                raise InputError(f"{self.path / late[0]} arrived after {self._taken[-1]}, which sorts after it; expected "
+                                 "files named in acquisition order (e.g. frame_0001.tif, frame_0002.tif ...)")
+        blocked = False  # frames are taken in order: once one must wait, the later ones wait too
+        for name in (n for n in names if n not in taken):
+            path = self.path / name
+            try:
+                stat = path.stat()
+            except FileNotFoundError:
+                blocked = True
+                continue
+            state = (stat.st_size, stat.st_mtime_ns)
+            if self._seen.get(name) != state:  # still changing (or first seen): look again next poll
+                self._seen[name] = state  # every waiting file's size is noted, so each needs one more look only
+                blocked = True
+                continue
+            if blocked or (limit is not None and len(frames) >= limit):
+                continue
+            frame = self._read(path, stat.st_size)
+            if frame is None:
+                blocked = True
+                continue
+            frames.append(self._accept(frame, str(path)))
+            self._taken.append(name)
+            self._seen.pop(name, None)
+            self._failed.pop(name, None)
+        return frames
+
+    def _read(self, path: Path, size: int) -> np.ndarray | None:
+        try:
+            with tifffile_log(), tifffile.TiffFile(path) as tif:
+                size = min(size, tif.filehandle.size)
+                first = tif.pages.first
+                if not self.n_taken:
+                    _refuse_channels(tif, str(path))
+                complete = _page_complete(tif, int(first.offset), size)
+                if complete is None:
+                    self._failed[path.name] = "incomplete"
+                    return None
+                page, next_offset, _ = complete
+                if next_offset:
+                    raise InputError(f"{path}: more than one page; expected one TIFF per frame in a watched folder "
+                                     "(watch a stack's file itself)")
+                frame = _page_frame(page, str(path))
+                if not self.n_taken:
+                    self.pixel_size_nm = pixel_size_of_tiff(tif)
+                return frame
+        except InputError:
+            raise
+        except _PARSE_ERRORS as error:
+            self._failed[path.name] = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
+            return None
+
+    def notes(self) -> list[str]:
+        taken = set(self._taken)
+        waiting = [n for n in self._names() if n not in taken]
+        if not waiting:
+            return []
+        reason = self._failed.get(waiting[0], "not complete, or still changing, at the last look")
+        return [f"{len(waiting)} file(s) in {self.path} were not analysed, from {waiting[0]} ({reason})"]
+
+
+def frame_source(path: str | os.PathLike) -> GrowingTiff | TiffFolder:
+    """The source for ``path``: a folder of one TIFF per frame, or a TIFF being written.
+
+    Raises
+    ------
+    InputError
+        If ``path`` does not exist.
+    """
+    path = Path(path)
+    if path.is_dir():
+        return TiffFolder(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder; give a TIFF being written or a folder receiving TIFFs")
+    return GrowingTiff(path)
