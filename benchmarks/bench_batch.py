@@ -23,7 +23,8 @@ import pandas as pd
 from napari_mems_kin.pipeline import analyze
 from napari_mems_kin.results.result import file_sha256
 from napari_mems_kin.io.stacks import open_stack
-from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters, write_simulation
+from napari_mems_kin.simulation.parameters import simulation_parameters
+from napari_mems_kin.simulation.simulator import simulate_truth, write_simulation
 
 COMMAND = str(Path(sys.executable).with_name("napari-mems-kin"))
 

@@ -49,7 +49,8 @@ MODULE_ORDER: dict[str, tuple[str, ...]] = {
     "kinematics": ("hac", "budget", "tracks", "regions", "registration", "steps", "uncertainties", "compare",
                    "stability"),
     "results": ("figures", "report", "result"),
-    "simulation": ("parameters", "scene", "memory", "render", "simulator", "stability"),
+    # memory after render: it sizes the stack by render.stack_shape and stack_dtype
+    "simulation": ("parameters", "scene", "render", "memory", "simulator", "stability"),
 }
 
 

@@ -74,7 +74,9 @@ def _simulation_overrides(args: argparse.Namespace) -> dict:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .simulation.simulator import simulate_truth, simulation_parameters, stack_shape, write_simulation
+    from .simulation.parameters import simulation_parameters
+    from .simulation.render import stack_shape
+    from .simulation.simulator import simulate_truth, write_simulation
 
     from .simulation.simulator import SIMULATION_FILES
 

@@ -14,7 +14,8 @@ from napari_mems_kin import analyze
 from napari_mems_kin.batch import BATCH_SUMMARY, batch
 from napari_mems_kin.cli import main
 from napari_mems_kin.io.stacks import open_stack
-from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters, write_simulation
+from napari_mems_kin.simulation.parameters import simulation_parameters
+from napari_mems_kin.simulation.simulator import simulate_truth, write_simulation
 
 
 @pytest.fixture(scope="module")

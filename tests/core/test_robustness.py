@@ -274,7 +274,7 @@ from hypothesis import strategies as st  # noqa: E402
 
 from napari_mems_kin.cli import _parameters, _simulation_overrides, build_parser  # noqa: E402
 from napari_mems_kin.config.parameters import GROUPS, Parameters, read_parameter_file, spec_of  # noqa: E402
-from napari_mems_kin.simulation.simulator import SIMULATION_SPECS, SimulationParameters, simulation_parameters  # noqa: E402
+from napari_mems_kin.simulation.parameters import SIMULATION_SPECS, SimulationParameters, simulation_parameters  # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 NAMES = Parameters.names()

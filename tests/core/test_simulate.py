@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 from napari_mems_kin import InputError, simulate
+from napari_mems_kin.kinematics.registration import rotation_matrix
 from napari_mems_kin.kinematics.uncertainties import pooled_sd
 from napari_mems_kin.localization.precision import localization_precision
-from napari_mems_kin.simulation.simulator import (PRESETS, _rotation, background_photons, simulate_truth, simulation_parameters,
-                                      write_simulation)
+from napari_mems_kin.simulation.parameters import PRESETS, simulation_parameters
+from napari_mems_kin.simulation.scene import background_photons
+from napari_mems_kin.simulation.simulator import simulate_truth, write_simulation
 
 #: no random motion: no stage jitter or rotation, no device rocking
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0)
@@ -82,12 +84,12 @@ def test_particles_are_the_rigid_body_moved_by_pose_plus_camera_offset():
     shift = poses[["camera_dx_nm", "camera_dy_nm"]].to_numpy()
     theta = poses["theta_urad"].to_numpy() * 1e-6
     phi = poses["camera_dtheta_urad"].to_numpy() * 1e-6
-    # counter-clockwise on screen is clockwise in the image's (x, y down): _rotation(-angle)
-    turned = np.einsum("tij,nj->tni", _rotation(-(theta + phi)), truth.body_nm)
+    # counter-clockwise on screen is clockwise in the image's (x, y down): rotation_matrix(-angle)
+    turned = np.einsum("tij,nj->tni", rotation_matrix(-(theta + phi)), truth.body_nm)
     expected_device = centre[:, None] + turned + shift[:, None]
     expected_reference = (
         centre[:, None]
-        + np.einsum("tij,tnj->tni", _rotation(-phi), truth.reference_nm[None] - centre[:, None])
+        + np.einsum("tij,tnj->tni", rotation_matrix(-phi), truth.reference_nm[None] - centre[:, None])
         + shift[:, None]
     )
     expected = np.concatenate([expected_device, expected_reference], axis=1)
@@ -365,7 +367,7 @@ def test_device_rocking_turns_only_the_device_and_is_in_the_truth():
     assert np.all(xy[:, p.n_particles:] == xy[0, p.n_particles:])
     centre = poses[["x_nm", "y_nm"]].to_numpy()
     theta = poses["theta_urad"].to_numpy() * 1e-6
-    expected = centre[:, None] + np.einsum("tij,nj->tni", _rotation(-theta), truth.body_nm)
+    expected = centre[:, None] + np.einsum("tij,nj->tni", rotation_matrix(-theta), truth.body_nm)
     np.testing.assert_allclose(xy[:, : p.n_particles], expected, atol=1e-6)
 
 
@@ -471,7 +473,7 @@ def test_the_reference_band_lies_below_the_path_on_screen():
 
 
 def test_a_truth_larger_than_memory_is_refused_before_it_is_drawn(monkeypatch):
-    sim = importlib.import_module("napari_mems_kin.simulation.simulator")
+    sim = importlib.import_module("napari_mems_kin.simulation.memory")
 
     with pytest.raises(InputError, match=r"truth of 100000000 positions x 2 frames .* GB of memory, more than"):
         simulate("small", n_positions=100_000_000)  # ~0.7 TB: refused at once, not after minutes
@@ -483,7 +485,7 @@ def test_a_truth_larger_than_memory_is_refused_before_it_is_drawn(monkeypatch):
 def test_a_stack_larger_than_memory_or_disk_is_refused(monkeypatch, tmp_path):
     import collections
 
-    sim = importlib.import_module("napari_mems_kin.simulation.simulator")
+    sim = importlib.import_module("napari_mems_kin.simulation.memory")
 
     truth = simulate_truth(simulation_parameters("small", n_positions=3))
     needed = sim.stack_bytes(truth)

@@ -21,7 +21,8 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from napari_mems_kin.kinematics import registration
 from napari_mems_kin.localization.schema import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
-from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
+from napari_mems_kin.simulation.parameters import simulation_parameters
+from napari_mems_kin.simulation.simulator import simulate_truth
 from napari_mems_kin.simulation.stability import simulate_stability_table
 from napari_mems_kin.kinematics.stability import (
     STAGE_COLUMNS, allan_deviation, allan_variance_model, drift_rate, jitter, stability_summary, stage_table,

@@ -52,7 +52,8 @@ def test_partial_tracks_join_the_body_they_move_with_and_only_that():
 def test_a_long_run_that_turns_stays_one_body():
     """The paper's run: 500 positions along 23 um turning ~45 mrad. The vectors between particles
     15 um apart turn by ~700 nm over the run, all by the same angle: one body, not ten."""
-    from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
+    from napari_mems_kin.simulation.parameters import simulation_parameters
+    from napari_mems_kin.simulation.simulator import simulate_truth
     from napari_mems_kin.kinematics.tracks import assign_roles
 
     truth = simulate_truth(simulation_parameters("paper", n_transients=0, seed=0))

@@ -14,7 +14,8 @@ import pytest
 from scipy import stats
 
 from napari_mems_kin.config.parameters import Parameters
-from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters
+from napari_mems_kin.simulation.parameters import simulation_parameters
+from napari_mems_kin.simulation.simulator import simulate_truth
 from napari_mems_kin.kinematics.steps import steps_table
 from napari_mems_kin.kinematics.compare import compare_devices
 from napari_mems_kin.kinematics.uncertainties import summarize

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import tifffile
 
-from napari_mems_kin.simulation.simulator import simulate_truth, simulation_parameters, write_simulation
+from napari_mems_kin.simulation.parameters import simulation_parameters
+from napari_mems_kin.simulation.simulator import simulate_truth, write_simulation
 
 
 @pytest.fixture

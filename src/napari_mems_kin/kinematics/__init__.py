@@ -31,6 +31,7 @@ _WHERE = {
     "register": "registration",
     "remove_motion": "registration",
     "rigid_icp": "registration",
+    "rotation_matrix": "registration",
     "stage_motion_at": "registration",
     "compare_devices": "compare",
     "MIN_EDF": "stability",

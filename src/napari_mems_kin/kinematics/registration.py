@@ -26,7 +26,7 @@ from ..errors import InputError
 from .tracks import track_array
 
 __all__ = ["POSE_COLUMNS", "Correction", "Registration", "correct_with_references", "device_poses", "particle_weights",
-           "register", "remove_motion", "rigid_icp", "stage_motion_at"]
+           "register", "remove_motion", "rigid_icp", "rotation_matrix", "stage_motion_at"]
 
 POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
                 "drift_y_nm", "drift_theta_urad", "x_se_nm", "y_se_nm", "theta_se_urad"]
@@ -237,9 +237,14 @@ def _register_frames(model: np.ndarray, positions: np.ndarray, weights: np.ndarr
         applied[f] = previous  # one particle: translation under the last measured rotation
 
 
-def _rotation(theta: float) -> np.ndarray:
+def rotation_matrix(theta) -> np.ndarray:
+    """Rotation matrices of shape (..., 2, 2) for angles ``theta`` in rad (one angle: (2, 2)).
+
+    Counter-clockwise in (x, y) with y up (the simulator's scene: counter-clockwise on screen);
+    in the image's coordinates (y down) the same turn is ``rotation_matrix(-theta)``.
+    """
     c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, -s], [s, c]])
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def _model_from_poses(positions: np.ndarray, present: np.ndarray, theta: np.ndarray, translation: np.ndarray,
@@ -323,7 +328,7 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
             model = _model_from_poses(positions, present, theta, translation, centre,
                                       np.where(known[:, None], model, fallback))
     if np.isfinite(theta[reference]):  # the reference frame's rotation is 0: turn the model to it
-        model = (model - centre) @ _rotation(theta[reference]).T + centre
+        model = (model - centre) @ rotation_matrix(theta[reference]).T + centre
         applied = applied - theta[reference]
         theta = theta - theta[reference]
     return Registration(theta, translation, _centroid_track(model, centre, applied, translation), centre, used,
