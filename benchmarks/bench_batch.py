@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from napari_mems_kin.pipeline import analyze
-from napari_mems_kin.results.result import file_sha256
+from napari_mems_kin.io.files import file_sha256
 from napari_mems_kin.io.stacks import open_stack
 from napari_mems_kin.simulation.parameters import simulation_parameters
 from napari_mems_kin.simulation.simulator import simulate_truth, write_simulation

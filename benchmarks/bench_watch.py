@@ -30,7 +30,7 @@ from napari_mems_kin import analyze, localize, simulate
 from napari_mems_kin.io.stacks import open_stack
 from napari_mems_kin import Parameters
 from napari_mems_kin.pipeline import analyze_localizations
-from napari_mems_kin.results.result import file_sha256
+from napari_mems_kin.io.files import file_sha256
 from napari_mems_kin.watch import LiveAnalysis
 
 from bench_analyze import best_seconds  # the sibling script: run from benchmarks/ or by its path

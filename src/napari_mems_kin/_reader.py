@@ -54,15 +54,14 @@ def read_localizations(path):
     """
     from napari.utils.notifications import show_error, show_warning
 
-    from .io.tables import read_localization_table, read_thunderstorm_values, thunderstorm_protocol_path
+    from .io.tables import read_localization_table, thunderstorm_protocol_path
 
     if isinstance(path, list):
         path = path[0]
     path = Path(path)
     try:
         if path.suffix.lower() == ".csv" and not _has_pixel_size(path):
-            values, units, _, lines = read_thunderstorm_values(path)
-            layer = _thunderstorm_without_pixel_size(path, values, units, lines)
+            layer = _thunderstorm_without_pixel_size(path)
             show_warning(f"{path.name}: a ThunderSTORM table carries no pixel size (no "
                          f"{thunderstorm_protocol_path(path).name} beside it): its positions are shown as written, "
                          f"in {layer[1]['metadata']['units']}, not on the image's pixels; enter the pixel size "
@@ -93,37 +92,22 @@ def _has_pixel_size(path: Path) -> bool:
     return thunderstorm_protocol_pixel_size(path) is not None
 
 
-def _thunderstorm_without_pixel_size(path: Path, values: dict, units: dict, lines: np.ndarray) -> tuple:
+def _thunderstorm_without_pixel_size(path: Path) -> tuple:
     """The Points layer of a ThunderSTORM table without a pixel size: positions as written."""
-    from .io.tables import THUNDERSTORM, _LENGTH_NM, _check_frames, _check_finite
+    from .io.tables import THUNDERSTORM, read_thunderstorm_positions
 
-    where = str(path)
-
-    def line_of(i: int) -> str:
-        return f"row {i + 1} (line {lines[i]})"
-
-    frame = _check_frames(values["frame"], 1, where, line_of).astype(np.float64)
-    in_px = [_LENGTH_NM[units[axis]] is None for axis in ("x", "y")]
-    if in_px[0] != in_px[1]:
-        raise InputError(f"{where}: x is in [{units['x']}] but y in [{units['y']}]; export both in nm")
-    scale = 1.0 if in_px[0] else None
-    position = {}
-    for axis in ("x", "y"):
-        _check_finite(values[axis], axis, where, line_of)
-        # px: our pixel centres (less 0.5); nm, um: nm as written
-        position[axis] = values[axis] - 0.5 if scale else values[axis] * _LENGTH_NM[units[axis]]
-    shown = "px" if scale else "nm"
+    values, frame, x, y, shown = read_thunderstorm_positions(path)
     features = pd.DataFrame(values)
-    features["frame"] = frame.astype(np.int64)
+    features["frame"] = frame
     kwargs = {
         "name": path.name,
         "scale": (1.0, 1.0, 1.0),
         "features": features,
-        "size": 4.0 if scale else 100.0,
+        "size": 4.0 if shown == "px" else 100.0,
         "metadata": {"pixel_size_nm": None, "path": str(path), "localization_table": None, "format": THUNDERSTORM,
                      "n_frames": int(frame.max()) + 1, "units": shown},
     }
-    return (np.column_stack([frame, position["y"], position["x"]]), kwargs, "points")
+    return (np.column_stack([frame.astype(np.float64), y, x]), kwargs, "points")
 
 
 def read_stack(path):

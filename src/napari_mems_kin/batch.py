@@ -119,9 +119,10 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
     """
     import numba
 
+    from .io.files import file_sha256
     from .io.stacks import open_stack, pixel_size_for
     from .pipeline import analyze
-    from .results.result import RESULT_FILES, file_sha256
+    from .results.result import RESULT_FILES
 
     numba.set_num_threads(1)
     row = {"input": stack_path, "folder": folder, "status": "failed", "error": ""}

@@ -204,8 +204,9 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from .io.stacks import open_stack
+    from .io.files import file_sha256
     from .pipeline import analyze_stack
-    from .results.result import REFUSED_FILES, file_sha256
+    from .results.result import REFUSED_FILES
 
     from .io.tables import is_localization_table, read_localization_table
     from .pipeline import analyze_localization_table

@@ -111,7 +111,7 @@ def test_analyze_report_writes_report_html(tmp_path, capsys):
     text = (out / "report.html").read_text(encoding="utf-8")
     page = parse(text)
     assert "stack.ome.tif" in page.title and page.tags.count("img") == len(FIGURES)
-    from napari_mems_kin.results.result import file_sha256
+    from napari_mems_kin.io.files import file_sha256
 
     assert file_sha256(sim / "stack.ome.tif") in text
     assert not (out / "figures").exists()

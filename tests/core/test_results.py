@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from napari_mems_kin import InputError, Parameters, analyze, simulate
-from napari_mems_kin.results.result import FIGURES, RESULT_FILES, file_sha256, stack_sha256
+from napari_mems_kin.io.files import file_sha256
+from napari_mems_kin.results.result import FIGURES, RESULT_FILES, stack_sha256
 
 PIXEL_NM = 46.82
 

@@ -15,9 +15,9 @@ import tifffile
 
 from napari_mems_kin import analyze, simulate
 from napari_mems_kin.cli import main
+from napari_mems_kin.io.files import file_sha256
 from napari_mems_kin.io.growing import GrowingTiff, TiffFolder
 from napari_mems_kin.io.stacks import open_stack
-from napari_mems_kin.results.result import file_sha256
 from napari_mems_kin.watch import LiveAnalysis, status_line
 
 PIXEL_NM = 46.82  # the small preset's pixel

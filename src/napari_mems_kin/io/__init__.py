@@ -35,6 +35,7 @@ _WHERE = {
     "THUNDERSTORM": "tables",
     "is_localization_table": "tables",
     "read_localization_table": "tables",
+    "read_thunderstorm_positions": "tables",
     "read_thunderstorm_values": "tables",
     "thunderstorm_protocol_path": "tables",
     "thunderstorm_protocol_pixel_size": "tables",

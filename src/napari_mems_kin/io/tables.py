@@ -23,7 +23,6 @@ Pure: no Qt, no napari.
 from __future__ import annotations
 
 import csv
-import hashlib
 import math
 import re
 from dataclasses import dataclass, field
@@ -34,9 +33,11 @@ import pandas as pd
 
 from ..errors import InputError
 from ..localization.schema import LOCALIZATION_COLUMNS
+from .files import file_sha256
 
 __all__ = ["PICASSO", "PICASSO_DTYPE", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable",
-           "is_localization_table", "read_localization_table", "read_thunderstorm_values", "thunderstorm_protocol_path",
+           "is_localization_table", "read_localization_table", "read_thunderstorm_positions", "read_thunderstorm_values",
+           "thunderstorm_protocol_path",
            "thunderstorm_protocol_pixel_size", "write_picasso_hdf5", "write_thunderstorm_csv"]
 
 THUNDERSTORM = "thunderstorm"
@@ -167,15 +168,6 @@ def is_localization_table(path) -> bool:
 
 
 # ---------------------------------------------------------------- reading
-
-
-def _sha256(paths: list[Path]) -> str:
-    digest = hashlib.sha256()
-    for path in paths:
-        with open(path, "rb") as handle:
-            for block in iter(lambda: handle.read(1 << 22), b""):
-                digest.update(block)
-    return digest.hexdigest()
 
 
 def _check_pixel_size(pixel_size_nm, where: str) -> float:
@@ -351,14 +343,57 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
     return values, {name: unit for name, unit in parsed}, labels, line_numbers
 
 
-def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
-    where = str(path)
-    values, units, labels, lines = read_thunderstorm_values(path)
-    parsed = [_parse_label(label) for label in labels]
+def _rows_of(lines: np.ndarray):
+    """``line_of(i)``: how a message names row ``i`` of a CSV whose rows are on ``lines``."""
 
     def line_of(i: int) -> str:
         return f"row {i + 1} (line {lines[i]})"
 
+    return line_of
+
+
+def read_thunderstorm_positions(path) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, str]:
+    """A ThunderSTORM CSV's localizations where no pixel size is known: frames 0-based, and the
+    positions as the file gives them, checked as :func:`read_localization_table` checks them.
+
+    Returns
+    -------
+    values : dict of str to ndarray
+        The file's columns, as :func:`read_thunderstorm_values` gives them.
+    frame : ndarray, (N,) int64
+        ThunderSTORM's 1-based frame minus 1.
+    x, y : ndarray, (N,) float64
+        In nm for a table in nm or um; in px for a table in px, less 0.5 (our pixel centres).
+    unit : {"nm", "px"}
+        The unit of ``x`` and ``y``.
+
+    Raises
+    ------
+    InputError
+        As :func:`read_thunderstorm_values`; for a frame that is not a whole number or is below 1, a
+        position that is not finite, or x and y in a length and in px.
+    """
+    path = Path(path)
+    where = str(path)
+    values, units, _, lines = read_thunderstorm_values(path)
+    line_of = _rows_of(lines)
+    frame = _check_frames(values["frame"], 1, where, line_of)
+    in_px = [_LENGTH_NM[units[axis]] is None for axis in ("x", "y")]
+    if in_px[0] != in_px[1]:
+        raise InputError(f"{where}: x is in [{units['x']}] but y in [{units['y']}]; export both in nm")
+    position = {}
+    for axis in ("x", "y"):
+        _check_finite(values[axis], axis, where, line_of)
+        # px: our pixel centres (less 0.5); nm, um: nm as written
+        position[axis] = values[axis] - 0.5 if in_px[0] else values[axis] * _LENGTH_NM[units[axis]]
+    return values, frame, position["x"], position["y"], "px" if in_px[0] else "nm"
+
+
+def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
+    where = str(path)
+    values, units, labels, lines = read_thunderstorm_values(path)
+    parsed = [_parse_label(label) for label in labels]
+    line_of = _rows_of(lines)
     protocol = thunderstorm_protocol_path(path)
     protocol_nm = thunderstorm_protocol_pixel_size(path)
     if pixel_size_nm is not None:
@@ -428,12 +463,12 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
         "pixel_size_source": source,
         "n_frames_source": "the last frame of the table (ThunderSTORM does not record the stack's length)",
         "yaml_keys": {},
-        "sha256": {str(path): _sha256([path])},
+        "sha256": {str(path): file_sha256(path)},
     }
     if protocol_nm is not None:
         provenance["protocol"] = str(protocol)
     return LocalizationTable(table, a, n_frames, np.arange(n_frames, dtype=np.int64), THUNDERSTORM, provenance,
-                             _sha256([path]), str(path))
+                             file_sha256(path), str(path))
 
 
 def _picasso_yaml_path(path: Path) -> Path:
@@ -563,10 +598,10 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
         "pixel_size_source": source,
         "n_frames_source": n_frames_source,
         "yaml_keys": yaml_keys,
-        "sha256": {str(p): _sha256([p]) for p in (path, _picasso_yaml_path(path))},
+        "sha256": {str(p): file_sha256(p) for p in (path, _picasso_yaml_path(path))},
     }
     return LocalizationTable(table, a, n_frames, np.arange(n_frames, dtype=np.int64), PICASSO, provenance,
-                             _sha256([path, _picasso_yaml_path(path)]), str(path))
+                             file_sha256(path, _picasso_yaml_path(path)), str(path))
 
 
 def read_localization_table(path, pixel_size_nm: float | None = None) -> LocalizationTable:
@@ -723,6 +758,3 @@ def write_picasso_hdf5(table: pd.DataFrame, path, pixel_size_nm: float, n_frames
     with open(_picasso_yaml_path(path), "w", encoding="utf-8") as handle:
         yaml.safe_dump_all(info, handle, default_flow_style=False)
     return path
-
-
-# ---------------------------------------------------------------- analysis

@@ -30,7 +30,6 @@ _WHERE = {
     "RESULT_FILES": "result",
     "Result": "result",
     "build_summary": "result",
-    "file_sha256": "result",
     "read_steps_table": "result",
     "stack_sha256": "result",
 }

@@ -27,7 +27,7 @@ from ..config.spec import jsonable
 from ..kinematics.uncertainties import summarize
 
 __all__ = ["FIGURES", "OPTIONAL_RESULT_FILES", "REFUSED_FILES", "RESULT_FILES", "Result", "build_summary",
-           "file_sha256", "read_steps_table", "stack_sha256"]
+           "read_steps_table", "stack_sha256"]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
@@ -170,15 +170,6 @@ def stack_sha256(stack: np.ndarray) -> str:
     for index in range(stack.shape[0] if stack.ndim > 2 else 1):
         frame = np.ascontiguousarray(np.asarray(stack[index] if stack.ndim > 2 else stack))
         digest.update(memoryview(frame).cast("B"))  # the same bytes as tobytes(), without the copy
-    return digest.hexdigest()
-
-
-def file_sha256(path: str | Path) -> str:
-    """SHA-256 of a file's bytes, read in 4 MiB blocks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 22), b""):
-            digest.update(block)
     return digest.hexdigest()
 
 
