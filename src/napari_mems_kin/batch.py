@@ -120,7 +120,7 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
     import numba
 
     from .io.files import file_sha256
-    from .io.stacks import open_stack, pixel_size_for
+    from .io.stacks import open_stack, resolve_pixel_size
     from .pipeline import analyze
     from .results.result import RESULT_FILES
 
@@ -135,7 +135,7 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
             return {**_scalars(current), **row, "status": "skipped"}
         check_output_folder(out, RESULT_FILES, force, inputs=[stack_path])  # others replaced only with --force
         stack, metadata_pixel_nm = open_stack(stack_path)
-        pixel = pixel_size_for(stack_path, pixel_size_nm, metadata_pixel_nm)
+        pixel = resolve_pixel_size(stack_path, pixel_size_nm, metadata_pixel_nm)
         result = analyze(stack, pixel_size_nm=pixel, source=stack_path, source_sha256=input_sha256, **options)
         result.summary["request_sha256"] = request
         result.save(out, force=force)

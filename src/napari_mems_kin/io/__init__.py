@@ -22,7 +22,6 @@ _WHERE = {
     "output_lock": "transactions",
     "output_path": "transactions",
     "pixel_size_of_tiff": "ome",
-    "pixel_size_for": "stacks",
     "read_pixel_size_nm": "ome",
     "resolve_pixel_size": "stacks",
     "tifffile_log": "ome",

@@ -21,25 +21,11 @@ from ..errors import InputError
 from .files import available_memory_bytes, format_bytes
 from .ome import TifffileLog, pixel_size_of_tiff, tifffile_log
 
-__all__ = ["FRAME_WORKING_COPIES", "open_stack", "pixel_size_for", "resolve_pixel_size"]
-
-
-def pixel_size_for(source: str | os.PathLike, given_nm: float | None, metadata_nm: float | None) -> float:
-    """The pixel pitch to use: the one given, else the file's.
-
-    Raises
-    ------
-    InputError
-        If neither is known.
-    """
-    pixel = given_nm if given_nm is not None else metadata_nm
-    if pixel is None:
-        raise InputError(f"{source} has no pixel size in its metadata; give it with --pixel-size NM")
-    return float(pixel)
+__all__ = ["FRAME_WORKING_COPIES", "open_stack", "resolve_pixel_size"]
 
 
 def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metadata_nm: float | None) -> float:
-    """:func:`pixel_size_for`, with a pixel size from the metadata checked against the range of
+    """The pixel pitch to use: the one given, else the file's, checked against the range of
     ``--pixel-size`` (the same check as a value given).
 
     Raises
@@ -47,16 +33,19 @@ def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metada
     InputError
         If neither is known, or the metadata's is out of range (saying to give ``--pixel-size``).
     """
+    if given_nm is not None:
+        return float(given_nm)
+    if metadata_nm is None:
+        raise InputError(f"{source} has no pixel size in its metadata; give it with --pixel-size NM")
     import dataclasses
 
     from ..config.parameters import spec_of
 
-    if given_nm is None and metadata_nm is not None:
-        try:  # the file's own pixel size meets the same check as --pixel-size
-            dataclasses.replace(spec_of("pixel_size_nm"), optional=False).check("pixel_size_nm", metadata_nm)
-        except InputError as error:
-            raise InputError(f"{source}: its metadata gives {error}; give the pixel size with --pixel-size NM") from None
-    return pixel_size_for(source, given_nm, metadata_nm)
+    try:  # the file's own pixel size meets the same check as --pixel-size
+        dataclasses.replace(spec_of("pixel_size_nm"), optional=False).check("pixel_size_nm", metadata_nm)
+    except InputError as error:
+        raise InputError(f"{source}: its metadata gives {error}; give the pixel size with --pixel-size NM") from None
+    return float(metadata_nm)
 
 
 #: Float64 working images a frame needs while it is detected and fitted (the frame, its
