@@ -74,30 +74,19 @@ from ..io.transactions import atomic_write_text, check_output_folder, folder_tra
 from .memory import check_stack_fits, check_truth_fits
 from .parameters import SimulationParameters, simulation_parameters
 from .render import render_frames, stack_dtype, stack_shape
-from .scene import SimulationTruth, draw_scene
+from .scene import Scene, SimulationTruth, draw_scene
 
 __all__ = ["SIMULATION_FILES", "simulate", "simulate_truth", "write_simulation"]
 
 
-def _poses_table(
-    frame: np.ndarray, position: np.ndarray, centre_nm: np.ndarray, theta_rad: np.ndarray,
-    camera_shift_nm: np.ndarray, camera_theta_rad: np.ndarray,
-) -> pd.DataFrame:
-    """The truth's ``poses`` table (see :class:`SimulationTruth`).
-
-    Parameters
-    ----------
-    frame, position : (T,) int arrays
-        Frame index and the actuator position it shows.
-    centre_nm, theta_rad : (T, 2), (T,) arrays
-        The device's placed pose per frame in the image's coordinates (y down), nm and rad.
-    camera_shift_nm, camera_theta_rad : (T, 2), (T,) arrays
-        The stage motion per frame in the image's coordinates, nm and rad.
-    """
+def _poses_table(scene: Scene) -> pd.DataFrame:
+    """The truth's ``poses`` table (see :class:`SimulationTruth`) of a scene drawn."""
+    centre_nm, theta_rad = scene.centre_nm, scene.theta_rad
+    camera_shift_nm, camera_theta_rad = scene.camera_shift_nm, scene.camera_theta_rad
     return pd.DataFrame(
         {
-            "frame": frame,
-            "position": position,
+            "frame": scene.frame,
+            "position": scene.position,
             "x_nm": centre_nm[:, 0],
             "y_nm": centre_nm[:, 1],
             "theta_urad": theta_rad * 1e6,
@@ -111,21 +100,8 @@ def _poses_table(
     )
 
 
-def _steps_table(
-    p: SimulationParameters, frame: np.ndarray, position: np.ndarray, centre_nm: np.ndarray,
-    theta_rad: np.ndarray, fraction: np.ndarray,
-) -> pd.DataFrame:
-    """The truth's ``steps`` table: differences of successive frames' poses.
-
-    Parameters
-    ----------
-    p : SimulationParameters
-    frame, position : (T,) int arrays
-        Frame index and the actuator position it shows.
-    centre_nm, theta_rad : (T, 2), (T,) arrays
-        The device's placed pose per frame in the image's coordinates (y down), nm and rad.
-    fraction : (n_positions - 1,) array
-        Each actuator step's transient multiplier.
+def _steps_table(p: SimulationParameters, scene: Scene) -> pd.DataFrame:
+    """The truth's ``steps`` table of a scene drawn: differences of successive frames' poses.
 
     Returns
     -------
@@ -133,6 +109,8 @@ def _steps_table(
         ``along_nm`` is along the straight line from the first to the last pose (along the
         heading if they coincide); ``transient_fraction`` is NaN for rests.
     """
+    frame, position, centre_nm, theta_rad = scene.frame, scene.position, scene.centre_nm, scene.theta_rad
+    fraction = scene.fraction
     dx = np.diff(centre_nm[:, 0])
     dy = np.diff(centre_nm[:, 1])
     total = centre_nm[-1] - centre_nm[0]
@@ -158,24 +136,9 @@ def _steps_table(
     )
 
 
-def _particles_table(
-    p: SimulationParameters, frame: np.ndarray, all_obs_nm: np.ndarray, photons: np.ndarray,
-    sigma_nm: np.ndarray,
-) -> pd.DataFrame:
-    """The truth's ``particles`` table: one row per particle per frame, frame-major.
-
-    Parameters
-    ----------
-    p : SimulationParameters
-    frame : (T,) int array
-    all_obs_nm : (T, n_particles + n_reference, 2) array
-        Observed positions in the image's coordinates (y down), nm; device particles first, then
-        references.
-    photons : (T, n_particles + n_reference) array
-        Photons per particle per frame.
-    sigma_nm : (n_particles + n_reference,) array
-        Each particle's PSF sigma, nm.
-    """
+def _particles_table(p: SimulationParameters, scene: Scene) -> pd.DataFrame:
+    """The truth's ``particles`` table of a scene drawn: one row per particle per frame, frame-major."""
+    frame, all_obs_nm, photons, sigma_nm = scene.frame, scene.observed_nm, scene.photons, scene.sigma_nm
     n_all = p.n_particles + p.n_reference
     roles = np.array(["device"] * p.n_particles + ["reference"] * p.n_reference, dtype=object)
     return pd.DataFrame(
@@ -200,16 +163,16 @@ def simulate_truth(params: SimulationParameters) -> SimulationTruth:
     """
     p = params
     check_truth_fits(p)
-    s = draw_scene(p)
+    scene = draw_scene(p)
     return SimulationTruth(
-        poses=_poses_table(s.frame, s.position, s.centre_nm, s.theta_rad, s.camera_shift_nm, s.camera_theta_rad),
-        steps=_steps_table(p, s.frame, s.position, s.centre_nm, s.theta_rad, s.fraction),
-        particles=_particles_table(p, s.frame, s.observed_nm, s.photons, s.sigma_nm),
-        transients=s.transients,
+        poses=_poses_table(scene),
+        steps=_steps_table(p, scene),
+        particles=_particles_table(p, scene),
+        transients=scene.transients,
         parameters=p,
-        field_shape_px=s.field_shape_px,
-        body_nm=s.body_nm,
-        reference_nm=s.reference_nm + 0.0,
+        field_shape_px=scene.field_shape_px,
+        body_nm=scene.body_nm,
+        reference_nm=scene.reference_nm + 0.0,
     )
 
 
