@@ -23,22 +23,13 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+from bench_analyze import best_seconds
 
 HERE = Path(__file__).resolve().parents[1] / "src"
 PIXEL_NM = 46.82
-
-
-def best_seconds(function, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def measure(data_path: str) -> dict:

@@ -1,4 +1,4 @@
-"""The README's stability figure: a simulated ThunderSTORM bead table analysed in stability mode.
+"""The stability figure of docs/stability.md: a simulated ThunderSTORM bead table analysed in stability mode.
 
 Run: ``.venv/bin/python docs/make_stage_figure.py`` (writes ``docs/images/stage_stability.png``).
 20 beads, 240 frames 0.5 s apart, 10 % of the detections dropped, 5 % spurious, blinking beads;

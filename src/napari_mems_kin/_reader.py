@@ -54,6 +54,7 @@ def read_localizations(path):
     """
     from napari.utils.notifications import show_error, show_warning
 
+    from ._widgets._common import in_gui_words
     from .io.tables import read_localization_table, thunderstorm_protocol_path
 
     if isinstance(path, list):
@@ -70,7 +71,7 @@ def read_localizations(path):
             return [layer]
         table = read_localization_table(path)
     except InputError as error:
-        show_error(str(error))
+        show_error(in_gui_words(error))
         return [(None,)]
     frame = table.table["frame"].to_numpy(np.float64)
     data = np.column_stack([frame, table.table["y_px"].to_numpy(np.float64), table.table["x_px"].to_numpy(np.float64)])
@@ -125,7 +126,9 @@ def read_stack(path):
     except InputError as error:
         from napari.utils.notifications import show_error
 
-        show_error(str(error))
+        from ._widgets._common import in_gui_words
+
+        show_error(in_gui_words(error))
         return [(None,)]
     rgb = stack.ndim >= 3 and stack.shape[-1] in (3, 4)
     spatial = stack.ndim - (1 if rgb else 0)

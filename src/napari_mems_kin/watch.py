@@ -17,7 +17,7 @@ receiving one TIFF per frame; neither ever reads a half-written page.
   because every one of them looks at the whole run: roles take tracks present in half the
   frames, the constellation's model is built from all frames, ``--phase auto`` picks the phase
   whose rests move least over all rests, and the rest-pair uncertainty pools all rests. Their
-  cost is small next to localization (``benchmarks/bench_watch.py``: see the README), and it is
+  cost is small next to localization (``benchmarks/bench_watch.py``: see docs/live.md), and it is
   what makes the final result exactly ``analyze``'s.
 
 :meth:`LiveAnalysis.finish` is the final result: ``analyze`` of the finished stack, table for

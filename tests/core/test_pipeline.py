@@ -229,14 +229,14 @@ def test_regions_drawn_on_a_later_frame_with_roi_frame():
 
 
 @pytest.mark.parametrize("options, words", [
-    (dict(roi_frame=42), "--roi-frame 42 is beyond the frames analysed (0 to 41); give a frame from 0 to 41"),
-    (dict(roi_frame=5, frames=(10, 20)), "--roi-frame 5 is beyond the frames analysed (10 to 19)"),
+    (dict(roi_frame=42), "roi_frame 42 is beyond the frames analysed (0 to 41); give a frame from 0 to 41"),
+    (dict(roi_frame=5, frames=(10, 20)), "roi_frame 5 is beyond the frames analysed (10 to 19)"),
 ])
 def test_a_roi_frame_beyond_the_frames_analysed_is_refused_before_anything_is_fitted(options, words, monkeypatch):
     from napari_mems_kin import InputError, pipeline
 
     stack, _ = simulate("small", n_positions=21, seed=3, **QUIET)
-    monkeypatch.setattr(pipeline, "localize", lambda *a, **k: pytest.fail("localized before the check"))
+    monkeypatch.setattr(pipeline, "localize_stack", lambda *a, **k: pytest.fail("localized before the check"))
     with pytest.raises(InputError) as error:
         analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=(0, 0, 50, 50), **options)
-    assert words in str(error.value) and "widen --frames" in str(error.value)
+    assert words in str(error.value) and "widen frames" in str(error.value) and error.value.parameter == "roi_frame"

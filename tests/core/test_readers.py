@@ -295,7 +295,7 @@ def test_library_warnings_stay_off_stderr_unless_verbose(tmp_path, stack, capsys
     adds no line; --verbose shows them."""
     import napari_mems_kin.pipeline as pipeline
 
-    original = pipeline.analyze
+    original = pipeline.analyze_stack
 
     def noisy(*args, **kwargs):
         np.nanmean(np.full(3, np.nan))  # RuntimeWarning: Mean of empty slice
@@ -307,7 +307,7 @@ def test_library_warnings_stay_off_stderr_unless_verbose(tmp_path, stack, capsys
     write_ome_tiff(path, stack, stack.shape, stack.dtype, PIXEL_NM)
     code, _, quiet = cli(["analyze", path, "--out", tmp_path / "a", "--no-figures"], capsys)
     assert code == 0
-    monkeypatch.setattr(pipeline, "analyze", noisy)
+    monkeypatch.setattr(pipeline, "analyze_stack", noisy)
     code, _, err = cli(["analyze", path, "--out", tmp_path / "b", "--no-figures"], capsys)
     assert code == 0 and err == quiet
     code, _, err = cli(["analyze", path, "--out", tmp_path / "c", "--no-figures", "--verbose"], capsys)

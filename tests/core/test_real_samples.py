@@ -123,7 +123,7 @@ def test_long_transients_at_two_frames_per_position():
     true_steps = truth.steps[truth.steps["kind"] == "step"]
     assert true_steps["distance_nm"].min() < 7
     assert (result.steps["kind"] == truth.steps["kind"]).all()
-    with pytest.raises(Exception, match="frames-per-position 3 does not match"):
+    with pytest.raises(Exception, match="frames_per_position 3 does not match"):
         analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=3, **CALIBRATED)
 
 

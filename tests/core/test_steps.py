@@ -14,7 +14,7 @@ QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n
 
 def test_inconsistent_frames_per_position_and_bad_options():
     stack, _ = simulate("paper", n_positions=30, seed=6, **QUIET)
-    with pytest.raises(InputError, match="frames-per-position 3 does not match.*2 frames per position"):
+    with pytest.raises(InputError, match="frames_per_position 3 does not match.*2 frames per position"):
         analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=3)
     with pytest.raises(InputError, match="pixel size"):
         analyze(stack)
@@ -87,22 +87,22 @@ def test_steps_down_to_1_6_nm_are_accepted(seed):
     assert find_phase(poses, 2) == 0
     check_frames_per_position(poses, 2, 0)
     # the same run asked as 3 frames per position is still refused
-    with pytest.raises(InputError, match="frames-per-position 3 does not match.*the data look like 2 frames per position"):
+    with pytest.raises(InputError, match="frames_per_position 3 does not match.*the data look like 2 frames per position"):
         find_phase(poses, 3)
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_wrong_frames_per_position_are_refused_naming_the_right_one(seed):
     two = _poses(_with_transients(_nominal_steps(30, seed), (4, 17), LONG_TRANSIENTS), 2, seed)
-    with pytest.raises(InputError, match=r"frames-per-position 3 does not match.*move .* nm or more, \d+x the .* "
+    with pytest.raises(InputError, match=r"frames_per_position 3 does not match.*move .* nm or more, \d+x the .* "
                                          "rests at 2 frames per position; the data look like 2 frames per position"):
         find_phase(two, 3)
     three = _poses(_nominal_steps(30, seed), 3, seed)
-    with pytest.raises(InputError, match="frames-per-position 2 does not match.*the data look like 3 frames per position"):
+    with pytest.raises(InputError, match="frames_per_position 2 does not match.*the data look like 3 frames per position"):
         find_phase(three, 2)
     # too few: 2 on 4-frame data has rests as still as 4's, but half its 'steps' do not move
     four = _poses(_nominal_steps(20, seed), 4, seed)
-    with pytest.raises(InputError, match="frames-per-position 2 does not match.*calls steps move no more than.*"
+    with pytest.raises(InputError, match="frames_per_position 2 does not match.*calls steps move no more than.*"
                                          "the data look like 4 frames per position"):
         find_phase(four, 2)
     assert find_phase(four, 4) == 0
@@ -113,13 +113,13 @@ def test_one_frame_per_position(seed):
     # Recorded at 1 frame a position: every pair a step; accepted at 1, and refused at 2, naming 1.
     one = _poses(_nominal_steps(60, seed), 1, seed)
     assert find_phase(one, 1) == 0
-    with pytest.raises(InputError, match="frames-per-position 2 does not match.*rests move like its steps.*"
+    with pytest.raises(InputError, match="frames_per_position 2 does not match.*rests move like its steps.*"
                                          "the data look like 1 frame per position"):
         find_phase(one, 2)
     # Data with clear rest pairs asked as 1 frame a position: half the 'steps' would be ~1.7 nm
     # rests, halving the step sizes; taken for a mistake and refused, naming 2.
     two = _poses(_nominal_steps(30, seed), 2, seed)
-    with pytest.raises(InputError, match="frames-per-position 1 does not match.*the data look like 2 frames per position"):
+    with pytest.raises(InputError, match="frames_per_position 1 does not match.*the data look like 2 frames per position"):
         find_phase(two, 1)
 
 
@@ -140,7 +140,7 @@ def test_many_missing_poses(seed):
     poses = _poses(steps_nm, 2, seed, missing=0.3)
     poses.loc[20:29, ["x_nm", "y_nm"]] = np.nan  # and a stretch where the device was lost
     assert find_phase(poses, 2) == 0
-    with pytest.raises(InputError, match="frames-per-position 3 does not match.*the data look like 2 frames per position"):
+    with pytest.raises(InputError, match="frames_per_position 3 does not match.*the data look like 2 frames per position"):
         find_phase(poses, 3)
     lost = poses.assign(x_nm=np.nan, y_nm=np.nan)  # nothing to judge by: trusted
     assert find_phase(lost, 3) == 0

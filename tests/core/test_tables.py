@@ -143,7 +143,7 @@ def test_thunderstorm_px_and_um_units_uncertainty_xy(tmp_path):
 
 def test_thunderstorm_pixel_size_needed_or_from_its_protocol(tmp_path):
     path = write_text(tmp_path / "ts.csv", TS_HEADER + "\n" + TS_ROWS)
-    with pytest.raises(InputError, match="--pixel-size NM"):
+    with pytest.raises(InputError, match="pixel_size_nm NM"):
         read_localization_table(path)
     write_text(tmp_path / "ts-protocol.txt", json.dumps(
         {"version": "ThunderSTORM (1.3)", "cameraSettings": {"pixelSize": 100.0, "offset": 414.0}}, indent=2))
@@ -318,7 +318,7 @@ def test_bad_picasso_files_are_one_line_input_errors(tmp_path):
     with pytest.raises(InputError, match="Frames 10"):
         read_localization_table(beyond)
     no_pixel = write_picasso_by_hand(tmp_path, row, yaml_text="Frames: 10\n", name="nopixel")
-    with pytest.raises(InputError, match="--pixel-size NM"):
+    with pytest.raises(InputError, match="pixel_size_nm NM"):
         read_localization_table(no_pixel)
     assert read_localization_table(no_pixel, pixel_size_nm=100.0).pixel_size_nm == 100.0
     garbage = write_text(tmp_path / "garbage.hdf5", "not hdf5 at all")

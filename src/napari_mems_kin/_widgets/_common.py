@@ -85,7 +85,7 @@ def wrapping_label(value: str = "") -> Label:
 
 
 #: How the GUI words an option of a face that is no parameter (the control that does it)
-_OPTION_WORDS = {"out": "the export folder", "force": "'replace earlier results there'",
+_OPTION_WORDS = {"out": "export folder", "force": "'replace earlier results there'",
                  "params": "'Load parameters'", "report": "'Export report'", "help": "the tooltips"}
 #: The core's phrases about those options, as the GUI says them (whole phrases first)
 _GUI_PHRASES = (("choose another {out} folder or pass {force} to replace it",

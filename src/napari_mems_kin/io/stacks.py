@@ -36,7 +36,7 @@ def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metada
     if given_nm is not None:
         return float(given_nm)
     if metadata_nm is None:
-        raise InputError(f"{source} has no pixel size in its metadata; give it with --pixel-size NM")
+        raise InputError(f"{source} has no pixel size in its metadata; give it with {{pixel_size_nm}} NM")
     import dataclasses
 
     from ..config.parameters import spec_of
@@ -44,7 +44,8 @@ def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metada
     try:  # the file's own pixel size meets the same check as --pixel-size
         dataclasses.replace(spec_of("pixel_size_nm"), optional=False).check("pixel_size_nm", metadata_nm)
     except InputError as error:
-        raise InputError(f"{source}: its metadata gives {error}; give the pixel size with --pixel-size NM") from None
+        raise InputError(f"{source}: its metadata gives {error.template}; give the pixel size with {{pixel_size_nm}} NM",
+                         "pixel_size_nm") from None
     return float(metadata_nm)
 
 

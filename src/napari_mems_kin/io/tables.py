@@ -174,9 +174,9 @@ def _check_pixel_size(pixel_size_nm, where: str) -> float:
     try:
         value = float(pixel_size_nm)
     except (TypeError, ValueError):
-        raise InputError(f"{where} {pixel_size_nm!r} is not a number; give --pixel-size NM") from None
+        raise InputError(f"{where} {pixel_size_nm!r} is not a number; give {{pixel_size_nm}} NM") from None
     if not (math.isfinite(value) and value > 0):
-        raise InputError(f"{where} {value:g} nm is not a positive pixel size; give --pixel-size NM")
+        raise InputError(f"{where} {value:g} nm is not a positive pixel size; give {{pixel_size_nm}} NM")
     return value
 
 
@@ -397,14 +397,14 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     protocol = thunderstorm_protocol_path(path)
     protocol_nm = thunderstorm_protocol_pixel_size(path)
     if pixel_size_nm is not None:
-        a = _check_pixel_size(pixel_size_nm, "--pixel-size")
-        source = "given (--pixel-size)" + (f", over {protocol.name}'s" if protocol_nm is not None else "")
+        a = _check_pixel_size(pixel_size_nm, "{pixel_size_nm}")
+        source = "given (pixel_size_nm)" + (f", over {protocol.name}'s" if protocol_nm is not None else "")
     elif protocol_nm is not None:
         a = _check_pixel_size(protocol_nm, f"{protocol}: its cameraSettings.pixelSize")
         source = f"{protocol.name}: cameraSettings.pixelSize"
     else:
         raise InputError(f"{where}: a ThunderSTORM table carries no pixel size (and no {protocol.name} beside it "
-                         "gives one), and its positions need one to become pixels; give --pixel-size NM (the camera "
+                         "gives one), and its positions need one to become pixels; give {pixel_size_nm} NM (the camera "
                          "pixel pitch in the object plane, as set in ThunderSTORM's camera setup)")
 
     def length_nm(name: str) -> float:
@@ -526,13 +526,13 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
     documents = _read_picasso_yaml(path)
     yaml_keys = {}
     if pixel_size_nm is not None:
-        a = _check_pixel_size(pixel_size_nm, "--pixel-size")
-        source = "given (--pixel-size), over the YAML's" if _from_yaml(documents, "Pixelsize") is not None else \
-            "given (--pixel-size)"
+        a = _check_pixel_size(pixel_size_nm, "{pixel_size_nm}")
+        source = "given (pixel_size_nm), over the YAML's" if _from_yaml(documents, "Pixelsize") is not None else \
+            "given (pixel_size_nm)"
     else:
         from_yaml = _from_yaml(documents, "Pixelsize")
         if from_yaml is None:
-            raise InputError(f"{_picasso_yaml_path(path)} gives no Pixelsize; give --pixel-size NM")
+            raise InputError(f"{_picasso_yaml_path(path)} gives no Pixelsize; give {{pixel_size_nm}} NM")
         a = _check_pixel_size(from_yaml, f"{_picasso_yaml_path(path)}: its Pixelsize")
         yaml_keys["Pixelsize"] = a
         source = "the YAML's Pixelsize"

@@ -144,7 +144,7 @@ _SPECIAL = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device
             (stat.S_ISSOCK, "a socket"))
 
 
-def output_path(target: str | os.PathLike, inputs: Sequence[str | os.PathLike] = (), flag: str = "--out",
+def output_path(target: str | os.PathLike, inputs: Sequence[str | os.PathLike] = (), option: str = "out",
                 kind: str = "folder", may_hold_inputs: bool = False) -> Path:
     """``target`` resolved (links followed, made absolute), once it may be written.
 
@@ -158,26 +158,26 @@ def output_path(target: str | os.PathLike, inputs: Sequence[str | os.PathLike] =
     if isinstance(text, bytes):
         text = os.fsdecode(text)
     if not text.strip():
-        raise InputError(f"{flag} is empty; give the path of a {kind}")
+        raise InputError(f"{{{option}}} is empty; give the path of a {kind}")
     out = Path(os.path.realpath(text))
     try:
         mode = os.stat(out).st_mode
     except FileNotFoundError:
         mode = None
     except OSError as error:
-        raise InputError(f"{text}: {error.strerror}; give another {flag}") from None
+        raise InputError(f"{text}: {error.strerror}; give another {{{option}}}") from None
     if mode is not None:
         for test, what in _SPECIAL:
             if test(mode):
-                raise InputError(f"{text} is {what}, not a {kind}; give another {flag}")
+                raise InputError(f"{text} is {what}, not a {kind}; give another {{{option}}}")
     if out.parent == out:
-        raise InputError(f"{text} is the root of the file system; give a {kind} inside it for {flag}")
+        raise InputError(f"{text} is the root of the file system; give a {kind} inside it for {{{option}}}")
     for source in inputs:
         src = Path(os.path.realpath(os.fspath(source)))
         if src == out:
-            raise InputError(f"{flag} {text} is the input {source}; give another {flag} so the input is not replaced")
+            raise InputError(f"{{{option}}} {text} is the input {source}; give another {{{option}}} so the input is not replaced")
         if kind == "folder" and not may_hold_inputs and out in src.parents:
-            raise InputError(f"{flag} {text} holds the input {source}; give a {kind} that does not contain it")
+            raise InputError(f"{{{option}}} {text} holds the input {source}; give a {kind} that does not contain it")
     return out
 
 
@@ -193,10 +193,10 @@ def check_output_folder(folder: str | os.PathLike, names: Sequence[str], force: 
     """
     out = output_path(folder, inputs, may_hold_inputs=may_hold_inputs)
     if os.path.lexists(out) and not out.is_dir():
-        raise InputError(f"{folder} is a file; give a folder for --out")
+        raise InputError(f"{folder} is a file; give a folder for {{out}}")
     existing = [name for name in names if os.path.lexists(out / name)]
     if existing and not force:
-        raise InputError(f"{folder} already holds {existing[0]}; choose another --out folder or pass --force to replace it")
+        raise InputError(f"{folder} already holds {existing[0]}; choose another {{out}} folder or pass {{force}} to replace it")
     return out
 
 
@@ -264,7 +264,7 @@ def _acquire(lock: Path, folder: Path) -> int:
             os.close(fd)
             pid = _read_pid(lock)
             who = f"pid {pid}" if pid is not None else "another process"
-            raise InputError(f"another run ({who}) is writing {folder}; wait for it to end or choose another --out")
+            raise InputError(f"another run ({who}) is writing {folder}; wait for it to end or choose another {{out}}")
         try:
             same = os.path.samestat(os.fstat(fd), os.lstat(lock))
         except FileNotFoundError:
@@ -432,7 +432,7 @@ def folder_transaction(folder: str | os.PathLike, ours: Sequence[str]) -> Iterat
     ours = frozenset(ours)
     with output_lock(folder) as out:
         if os.path.lexists(out) and (os.path.islink(out) or not out.is_dir()):
-            raise InputError(f"{out} is not a folder; give a folder for --out")
+            raise InputError(f"{out} is not a folder; give a folder for {{out}}")
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.new.", dir=out.parent))
         old = None  # where the old set went, once swapped out
         try:
