@@ -151,7 +151,7 @@ class LiveAnalysis:
         self._last = None if frames is None else frames[1]
         self.clock = clock
         self.params: Parameters | None = None
-        self._settings: Parameters | None = None
+        self._localize_params: Parameters | None = None
         self._tables: list[pd.DataFrame] = []
         self._table: pd.DataFrame | None = None
         self.n_seen = 0  # frames the source gave, all of them (also before --frames' first)
@@ -166,7 +166,7 @@ class LiveAnalysis:
     def _resolve(self) -> None:
         pixel = resolve_pixel_size(self.source.name, self._given.pixel_size_nm, self.source.pixel_size_nm)
         self.params = dataclasses.replace(self._given, pixel_size_nm=pixel)
-        self._settings = dataclasses.replace(self.params, frames=None)  # the frames are chosen as they arrive
+        self._localize_params = dataclasses.replace(self.params, frames=None)  # the frames are chosen as they arrive
 
     def _wanted(self) -> int | None:
         """How many more frames the source may give before ``frames``' last (None: no end)."""
@@ -206,7 +206,7 @@ class LiveAnalysis:
 
         before = self.n_frames
         try:
-            for table in iter_batches(_GlobalFrames(batch, start), range(start, start + len(frames)), self._settings,
+            for table in iter_batches(_GlobalFrames(batch, start), range(start, start + len(frames)), self._localize_params,
                                       progress):
                 self._tables.append(table)
         finally:  # a Ctrl-C between batches keeps the batches fitted so far

@@ -271,7 +271,7 @@ class Parameters:
                 scope = "" if set(known) == set(cls.names()) else " here"
                 raise InputError(f"{prefix}unknown parameter {key!r}{scope}; {hint}", str(key))
         try:
-            return dataclasses.replace(base or cls(), **dict(values))
+            return cls(**dict(values)) if base is None else dataclasses.replace(base, **dict(values))
         except InputError as error:
             raise InputError(f"{prefix}{error.template}", error.parameter) from None
 

@@ -172,12 +172,12 @@ def _add(batch: _Batch, cut) -> None:
         batch.rows.append(rows)
 
 
-def _cut(frame_index: int, raw: np.ndarray, settings: Parameters, saturation: float,
+def _cut(frame_index: int, raw: np.ndarray, params: Parameters, saturation: float,
          workspace: Workspace | None = None):
     """Steps 1 and 2 on one frame: its ROIs' pixels, seeds and rows (see :class:`_Batch`), or
     None without a ROI. Runs in any thread (the kernels release the GIL)."""
     raw = native_frame(raw)
-    found = detect_frame(raw, settings, workspace)
+    found = detect_frame(raw, params, workspace)
     n = found.n_rois
     if not n:
         return None
@@ -188,7 +188,7 @@ def _cut(frame_index: int, raw: np.ndarray, settings: Parameters, saturation: fl
     initial = np.empty((n, 5))
     saturated = np.empty(n, bool)
     nonfinite = np.empty(n, bool)
-    offset, gain = settings.offset_adu, settings.gain_adu_per_photon
+    offset, gain = params.offset_adu, params.gain_adu_per_photon
     frame_peak_adu = found.maximum * gain + offset - 0.5  # back to raw units, with room for rounding
     _cut_rois(raw, offset, gain, rois, found.roi_background, found.roi_threshold, float(saturation),
               np.issubdtype(raw.dtype, np.integer), frame_peak_adu, pixel_offsets, pixels, initial, saturated,
@@ -207,7 +207,7 @@ def _cut(frame_index: int, raw: np.ndarray, settings: Parameters, saturation: fl
     return pixels, initial, rows
 
 
-def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
+def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     rows = np.concatenate(batch.rows)
     heights = (rows[:, 4] - rows[:, 2]).astype(np.int64)
     widths = (rows[:, 3] - rows[:, 1]).astype(np.int64)
@@ -215,20 +215,20 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     data = np.concatenate(batch.pixels) if batch.pixels else np.zeros(0)
     result = fit_ragged(data, offsets, heights, widths, np.concatenate(batch.initial),
-                        settings.estimator, settings.psf, settings.xtol, settings.ftol, settings.max_iterations)
-    params = result["params"]
+                        params.estimator, params.psf, params.xtol, params.ftol, params.max_iterations)
+    estimates = result["params"]
     se = standard_errors(result["covariance"])
-    amplitude, sigma, x_local, y_local, offset = params.T
+    amplitude, sigma, x_local, y_local, offset = estimates.T
     x_px, y_px = x_local + rows[:, 1], y_local + rows[:, 2]  # ROI-local to frame pixels
     ssr = result["ssr"]
-    a = np.nan if settings.pixel_size_nm is None else float(settings.pixel_size_nm)
+    a = np.nan if params.pixel_size_nm is None else float(params.pixel_size_nm)
     photons = 2 * np.pi * amplitude * sigma**2
     # eq. (1) needs photons: in ADU it would be wrong by the gain, so uncalibrated is NaN
     with np.errstate(invalid="ignore", divide="ignore"):
         precision = unchecked_precision(  # NaN marks the fits without photons
             np.abs(sigma) * a, a, np.where(photons > 0, photons, np.nan), np.clip(offset, 0, None),
-            estimator="mle" if settings.estimator == "mle" else "lsq",
-        ) if np.isfinite(a) and settings.calibrated and len(sigma) else np.full(len(sigma), np.nan)
+            estimator="mle" if params.estimator == "mle" else "lsq",
+        ) if np.isfinite(a) and params.calibrated and len(sigma) else np.full(len(sigma), np.nan)
     table = pd.DataFrame(
         {
             "frame": rows[:, 0].astype(np.int64),
@@ -268,7 +268,7 @@ def _fit_gathered(batch: _Batch, settings: Parameters) -> pd.DataFrame:
     return table
 
 
-def _flag(table: pd.DataFrame, settings: Parameters) -> pd.DataFrame:
+def _flag(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
     """Turn ``converged`` into ``flagged:<reasons>`` for fits that cannot be trusted.
 
     Every fit's reasons, whatever its status, also go into the ``flags`` column.
@@ -285,14 +285,14 @@ def _flag(table: pd.DataFrame, settings: Parameters) -> pd.DataFrame:
         "edge": table["_edge"],
         # two PSFs in one component: much larger than the frame's others, or an elongated box
         # (a single PSF's box is round; boxes under 5 px are too coarse to tell)
-        "merged": ((count >= 3) & (table["area_px"] > settings.merged_area_factor * median_area))
+        "merged": ((count >= 3) & (table["area_px"] > params.merged_area_factor * median_area))
                   | (_elongated(table) & ~table["_edge"]),
         "outside_roi": ~(
             (table["x_px"] >= table["roi_x0"] - 0.5) & (table["x_px"] <= table["roi_x1"] - 0.5)
             & (table["y_px"] >= table["roi_y0"] - 0.5) & (table["y_px"] <= table["roi_y1"] - 0.5)
         ),
         "amplitude": ~(table["amplitude"] > 0),
-        "sigma": (count >= 3) & ((table["sigma_px"] / median_sigma - 1).abs() > settings.sigma_tolerance),
+        "sigma": (count >= 3) & ((table["sigma_px"] / median_sigma - 1).abs() > params.sigma_tolerance),
     }
     labels = pd.Series([""] * len(table), index=table.index, dtype=object)
     for name, hit in reasons.items():
@@ -311,30 +311,30 @@ def _elongated(table: pd.DataFrame, aspect: float = 1.3, min_side_px: int = 5) -
     return (short >= min_side_px) & (long >= aspect * short)
 
 
-def iter_batches(frames: np.ndarray, indices: range, settings: Parameters,
+def iter_batches(frames: np.ndarray, indices: range, params: Parameters,
                  progress: Callable[[int, int], None] | None = None) -> Iterator[pd.DataFrame]:
     """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames.
 
     ``frames`` is (T, Y, X) as :func:`as_frames` gives it; the ``_nm`` columns are NaN when
-    ``settings.pixel_size_nm`` is None. Frames are detected a few ahead in threads (see
+    ``params.pixel_size_nm`` is None. Frames are detected a few ahead in threads (see
     :func:`_cuts`); the tables are those of a frame-by-frame loop.
     """
-    saturation = _saturation_level(frames.dtype, settings.saturation_adu)
+    saturation = _saturation_level(frames.dtype, params.saturation_adu)
     batch = _Batch.empty()
-    for count, cut in enumerate(_cuts(frames, indices, settings, saturation), start=1):
+    for count, cut in enumerate(_cuts(frames, indices, params, saturation), start=1):
         _add(batch, cut)
-        if count % settings.batch_frames == 0 or count == len(indices):
+        if count % params.batch_frames == 0 or count == len(indices):
             _release_mapped_pages(frames)
             if batch.rows:
                 with interrupt.deferred():
-                    table = _flag(_fit_gathered(batch, settings), settings)
+                    table = _flag(_fit_gathered(batch, params), params)
                 yield table
             batch = _Batch.empty()
             if progress is not None:
                 progress(count, len(indices))
 
 
-def _cuts(frames: np.ndarray, indices: range, settings: Parameters, saturation: float) -> Iterator:
+def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: float) -> Iterator:
     """:func:`_cut` of ``frames[indices]``, in their order.
 
     Frames are detected in a pool of ``numba.get_num_threads()`` threads (the kernels release the
@@ -347,7 +347,7 @@ def _cuts(frames: np.ndarray, indices: range, settings: Parameters, saturation: 
         workspace = Workspace()
         for index in indices:
             with interrupt.deferred():  # a Ctrl-C is taken between frames, never inside a kernel
-                cut = _cut(index, frames[index], settings, saturation, workspace)
+                cut = _cut(index, frames[index], params, saturation, workspace)
             yield cut
         return
     local = threading.local()
@@ -356,7 +356,7 @@ def _cuts(frames: np.ndarray, indices: range, settings: Parameters, saturation: 
         workspace = getattr(local, "workspace", None)
         if workspace is None:
             workspace = local.workspace = Workspace()
-        return _cut(index, raw, settings, saturation, workspace)
+        return _cut(index, raw, params, saturation, workspace)
 
     def frame(index):
         raw = frames[index]
@@ -463,7 +463,7 @@ def localize_stack(stack: np.ndarray, params: Parameters,
     return concat_localizations(list(iter_batches(frames, indices, params, progress)))
 
 
-def fit_images(frame: np.ndarray, fit: pd.Series, settings: Parameters) -> dict[str, np.ndarray]:
+def fit_images(frame: np.ndarray, fit: pd.Series, params: Parameters) -> dict[str, np.ndarray]:
     """What one fit saw and made: its ROI's pixels, the fitted model and the residual.
 
     Parameters
@@ -473,7 +473,7 @@ def fit_images(frame: np.ndarray, fit: pd.Series, settings: Parameters) -> dict[
     fit : Series
         A row of the localization table (``roi_*``, ``amplitude``, ``sigma_px``, ``x_px``,
         ``y_px``, ``offset``).
-    settings : Parameters
+    params : Parameters
         The camera offset and gain, and the PSF model.
 
     Returns
@@ -484,8 +484,8 @@ def fit_images(frame: np.ndarray, fit: pd.Series, settings: Parameters) -> dict[
     """
     x0, y0, x1, y1 = (int(fit[name]) for name in ("roi_x0", "roi_y0", "roi_x1", "roi_y1"))
     raw = np.asarray(frame[y0:y1, x0:x1], dtype=np.float64)
-    data = (raw - settings.offset_adu) / settings.gain_adu_per_photon
-    params = (fit["amplitude"], fit["sigma_px"], fit["x_px"] - x0, fit["y_px"] - y0, fit["offset"])
-    fitted = model_image(params, data.shape, settings.psf) if np.all(np.isfinite(params)) else np.full(data.shape, np.nan)
+    data = (raw - params.offset_adu) / params.gain_adu_per_photon
+    estimates = (fit["amplitude"], fit["sigma_px"], fit["x_px"] - x0, fit["y_px"] - y0, fit["offset"])
+    fitted = model_image(estimates, data.shape, params.psf) if np.all(np.isfinite(estimates)) else np.full(data.shape, np.nan)
     return {"data": data, "model": fitted, "residual": data - fitted}
 
