@@ -5,7 +5,7 @@
 
 Each run simulates a scratch drive whose step sizes are AR(1) (phi = 0.7) and whose orientation
 random-walks about the curvature's trend (250 urad a step). ``poses`` measures the true poses
-with 0.9 nm / 70 urad of noise per frame (as ``tests/core/test_uncertainty_coverage.py``);
+with 0.9 nm / 70 urad of noise per frame (as ``tests/kinematics/test_uncertainty_coverage.py``);
 ``pipeline`` renders each stack (the paper's optics, 10 particles, stage jitter and device
 rocking as the paper preset has them) and runs ``analyze`` on it.
 
@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-sys.path.insert(0, "tests/core")
+sys.path.insert(0, "tests/kinematics")
 
 from napari_mems_kin import analyze, simulate  # noqa: E402
 from napari_mems_kin.kinematics.steps import path_length_nm, steps_table  # noqa: E402

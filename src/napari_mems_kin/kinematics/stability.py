@@ -278,7 +278,7 @@ def allan_variance_model(tau_frames, white_nm: float, random_walk_nm: float = 0.
     k^2) = q (2 tau^2 + 1) / (3 tau)``. Half the mean square of the difference is then
     ``w^2 / tau + q (2 tau^2 + 1) / (6 tau) + d^2 tau^2 / 2`` (the cross terms have zero
     mean), the same for every start frame, so also for the overlapping estimator. Checked by
-    brute-force Monte Carlo in ``tests/core/test_stability.py``.
+    brute-force Monte Carlo in ``tests/kinematics/test_stability.py``.
     """
     tau = np.asarray(tau_frames, np.float64)
     q = random_walk_nm**2

@@ -1,4 +1,4 @@
-"""Make the Picasso fixture ``small_seed1_locs.hdf5`` (+ ``.yaml``) of ``tests/core/test_tables.py``.
+"""Make the Picasso fixture ``small_seed1_locs.hdf5`` (+ ``.yaml``) of ``tests/io/test_tables.py``.
 
 Two interpreters, because Picasso (``picassosr``) is not installed beside our package:
 
@@ -13,7 +13,7 @@ own ``localize`` (identification by net gradient, box 15, then ``gausslq``) and 
 
 import sys
 
-#: The simulation the test regenerates: keep in step with tests/core/test_tables.py.
+#: The simulation the test regenerates: keep in step with tests/io/test_tables.py.
 SIMULATION = dict(preset="small", n_positions=20, seed=1)
 PIXEL_SIZE_NM = 46.82
 CAMERA = {"Baseline": 0, "Sensitivity": 1, "Gain": 1, "Pixelsize": PIXEL_SIZE_NM, "Quantum Efficiency": 1}

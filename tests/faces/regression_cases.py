@@ -1,8 +1,8 @@
 """The simulator cases whose analysis tables are pinned in ``tests/data/regression``.
 
 A change that is not meant to change results must not change a single one.
-``python tests/core/regression_cases.py`` writes the pinned tables with the code as it is;
-``tests/core/test_regression.py`` checks the code against them to the fit's tolerance. Pinned
+``python tests/faces/regression_cases.py`` writes the pinned tables with the code as it is;
+``tests/faces/test_regression.py`` checks the code against them to the fit's tolerance. Pinned
 first before the reorganisation of issue 10; pinned again by issue 11, whose defaults change the
 results on purpose (local threshold, ROIs to the limit, weighted registration, translation-only
 reference correction, angles counter-clockwise on screen). The poses then gained their standard
