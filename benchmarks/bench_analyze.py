@@ -168,8 +168,13 @@ def measure(stack_path: str, repeats: int) -> dict:
 def run(src: Path, stack_path: str, repeats: int) -> dict:
     """:func:`measure` in a fresh process with ``src`` first on the path."""
     env = {**os.environ, "PYTHONPATH": str(src)}
-    done = subprocess.run([sys.executable, __file__, "--measure", stack_path, "--repeats", str(repeats)], env=env,
-                          check=True, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, __file__, "--measure", stack_path, "--repeats", str(repeats)],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from napari_mems_kin.pipeline import analyze
 from napari_mems_kin.io.files import file_sha256
 from napari_mems_kin.io.stacks import open_stack
+from napari_mems_kin.pipeline import analyze
 from napari_mems_kin.simulation.parameters import simulation_parameters
 from napari_mems_kin.simulation.simulator import simulate_truth, write_simulation
 
@@ -48,27 +48,34 @@ def main() -> None:
             paths.append(root / f"device{seed}" / "stack.ome.tif")
         timed([COMMAND, "analyze", str(paths[0]), "--out", str(root / "warm")])  # numba's cache, the OS's
 
-        serial = sum(timed([COMMAND, "analyze", str(path), "--out", str(root / "serial" / f"device{i}")])
-                     for i, path in enumerate(paths))
+        serial = sum(
+            timed([COMMAND, "analyze", str(path), "--out", str(root / "serial" / f"device{i}")])
+            for i, path in enumerate(paths)
+        )
         parallel = timed([COMMAND, "batch", *map(str, paths), "--out", str(root / "batch"), "--workers", "2"])
 
         started = time.perf_counter()
         for i, path in enumerate(paths):
             stack, pixel = open_stack(path)
             analyze(stack, pixel_size_nm=pixel, source=str(path), source_sha256=file_sha256(path)).save(
-                root / "inprocess" / f"device{i}")
+                root / "inprocess" / f"device{i}"
+            )
         in_process = time.perf_counter() - started
 
         table = pd.read_csv(root / "batch" / "batch_summary.csv")
-        same = all(pd.read_csv(root / "serial" / f"device{i}" / "steps.csv").equals(
-            pd.read_csv(Path(folder) / "steps.csv")) for i, folder in enumerate(table["folder"]))
+        same = all(
+            pd.read_csv(root / "serial" / f"device{i}" / "steps.csv").equals(pd.read_csv(Path(folder) / "steps.csv"))
+            for i, folder in enumerate(table["folder"])
+        )
         stack, _ = open_stack(paths[0])
         print(f"6 stacks of {stack.shape[0]} frames x {stack.shape[1]} x {stack.shape[2]} px")
         print(f"6 x 'napari-mems-kin analyze', one after another: {serial:6.1f} s")
         print(f"'napari-mems-kin batch', 2-worker LocalCluster   : {parallel:6.1f} s  (cluster start/stop included)")
         print(f"ratio batch / analyze runs                       : {parallel / serial:.2f}  (target <= 0.65)")
-        print(f"for reference, 6 analyses in one warm process    : {in_process:6.1f} s  "
-              f"(batch / that = {parallel / in_process:.2f})")
+        print(
+            f"for reference, 6 analyses in one warm process    : {in_process:6.1f} s  "
+            f"(batch / that = {parallel / in_process:.2f})"
+        )
         print(f"same steps tables: {same}")
 
 

@@ -40,8 +40,16 @@ def make_spots(case: str, n_spots: int, seed: int = 1) -> tuple[np.ndarray, np.n
     """(n, box, box) float64 photons centred near simulated particles, and their true offsets."""
     spec = CASES[case]
     positions = max(2, n_spots // (2 * 10) + 1)
-    stack, truth = simulate("paper", n_positions=positions, seed=seed, jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0,
-                            n_transients=0, **spec["overrides"])
+    stack, truth = simulate(
+        "paper",
+        n_positions=positions,
+        seed=seed,
+        jitter_nm=0.0,
+        rotation_jitter_urad=0.0,
+        device_rocking_urad=0.0,
+        n_transients=0,
+        **spec["overrides"],
+    )
     half = spec["box"] // 2
     spots, true_xy = [], []
     for row in truth.particles.itertuples():
@@ -70,8 +78,9 @@ def scipy_loop(spots: np.ndarray, initial: np.ndarray) -> np.ndarray:
         a, s, x0, y0, c = p
         return (a * np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * s * s)) + c - z).ravel()
 
-    return np.array([least_squares(residual, initial[i], args=(spots[i],), method="lm", xtol=1e-6, ftol=1e-6).x
-                     for i in range(n)])
+    return np.array(
+        [least_squares(residual, initial[i], args=(spots[i],), method="lm", xtol=1e-6, ftol=1e-6).x for i in range(n)]
+    )
 
 
 def picasso_fitters(n_threads: int):
@@ -144,12 +153,19 @@ def run(case: str, n_spots: int, n_scipy: int, repeats: int) -> dict:
     result = fit_rois(spots, initial)
     reference = scipy_loop(spots[:n_scipy], initial[:n_scipy])
     agreement = np.abs(result[["x_px", "y_px"]].to_numpy()[:n_scipy] - reference[:, 2:4]).max()
-    print(f"\n== {case}: {len(spots)} spots of {spots.shape[1]}x{spots.shape[2]} px, best of {repeats} interleaved rounds, "
-          f"{n_threads} threads each ==")
+    print(
+        f"\n== {case}: {len(spots)} spots of {spots.shape[1]}x{spots.shape[2]} px, "
+        f"best of {repeats} interleaved rounds, {n_threads} threads each =="
+    )
     print(f"fit_rois (lsq, tol 1e-6, seeds computed)   : {ours_with_seeds:12.0f} fits/s")
-    print(f"fit_rois (lsq, tol 1e-6, eq.4 seeds given) : {ours:12.0f} fits/s   "
-          f"mean {result['iterations'].mean():.2f} iterations")
-    print(f"scipy least_squares lm loop (tol 1e-6)     : {scipy_rate:12.0f} fits/s   ours/scipy = {ours / scipy_rate:7.1f}x")
+    print(
+        f"fit_rois (lsq, tol 1e-6, eq.4 seeds given) : {ours:12.0f} fits/s   "
+        f"mean {result['iterations'].mean():.2f} iterations"
+    )
+    print(
+        f"scipy least_squares lm loop (tol 1e-6)     : {scipy_rate:12.0f} fits/s   "
+        f"ours/scipy = {ours / scipy_rate:7.1f}x"
+    )
     print(f"max |x,y ours - scipy| over {n_scipy} spots: {agreement:.2e} px")
     precision = np.std(result[["x_px", "y_px"]].to_numpy() - true_xy, axis=0).mean()
     print(f"SD of fitted x,y about the truth            : {precision:.4f} px")
@@ -158,17 +174,24 @@ def run(case: str, n_spots: int, n_scipy: int, repeats: int) -> dict:
         print("Picasso (picassosr) not installed: pip install -e .[bench] for that column")
         return summary
     for t in picasso_threads:
-        print(f"Picasso SPHERICAL, {t} thread(s), seeds computed: {rates[f'picasso_with_seeds_{t}']:9.0f} fits/s   "
-              f"seeds given: {rates[f'picasso_{t}']:9.0f} fits/s")
+        print(
+            f"Picasso SPHERICAL, {t} thread(s), seeds computed: {rates[f'picasso_with_seeds_{t}']:9.0f} fits/s   "
+            f"seeds given: {rates[f'picasso_{t}']:9.0f} fits/s"
+        )
     # Picasso's best thread count (at most ours), with and without its seeds
     picasso_with_seeds = max(rates[f"picasso_with_seeds_{t}"] for t in picasso_threads)
     picasso = max(rates[f"picasso_{t}"] for t in picasso_threads)
     thetas, _, _, picasso_iterations = picasso_fit(spots32, theta0)
     picasso_precision = np.std(thetas[:, 1:3] - true_xy, axis=0).mean()
-    print(f"Picasso best, its seeds computed           : {picasso_with_seeds:12.0f} fits/s   "
-          f"ours/picasso = {ours_with_seeds / picasso_with_seeds:5.2f}x")
-    print(f"Picasso best, its seeds given              : {picasso:12.0f} fits/s   ours/picasso = {ours / picasso:5.2f}x   "
-          f"mean {picasso_iterations.mean():.2f} iterations")
+    print(
+        f"Picasso best, its seeds computed           : {picasso_with_seeds:12.0f} fits/s   "
+        f"ours/picasso = {ours_with_seeds / picasso_with_seeds:5.2f}x"
+    )
+    print(
+        f"Picasso best, its seeds given              : {picasso:12.0f} fits/s   "
+        f"ours/picasso = {ours / picasso:5.2f}x   "
+        f"mean {picasso_iterations.mean():.2f} iterations"
+    )
     print(f"Picasso SD of x,y about the truth          : {picasso_precision:.4f} px")
     summary.update(picasso=picasso_with_seeds, picasso_fits=picasso)
     return summary
@@ -181,14 +204,16 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--case", choices=[*CASES, "all"], default="all")
     args = parser.parse_args()
-    summaries = [run(case, args.spots, args.scipy_spots, args.repeats)
-                 for case in (CASES if args.case == "all" else [args.case])]
+    summaries = [
+        run(case, args.spots, args.scipy_spots, args.repeats) for case in (CASES if args.case == "all" else [args.case])
+    ]
     print("\n== fits/s, each engine computing its own seeds inside the timed call, same threads, one run ==")
     for row in summaries:
         line = f"{row['box']:2d}x{row['box']:<2d} px ({row['case']}): ours {row['ours']:9.0f}"
         if "picasso" in row:
             line += f"   Picasso {row['picasso']:9.0f}   ratio {row['ours'] / row['picasso']:5.2f}x"
-            line += f"   (seeds given: {row['ours_fits']:.0f} / {row['picasso_fits']:.0f} = {row['ours_fits'] / row['picasso_fits']:.2f}x)"
+            seeded = row["ours_fits"] / row["picasso_fits"]
+            line += f"   (seeds given: {row['ours_fits']:.0f} / {row['picasso_fits']:.0f} = {seeded:.2f}x)"
         print(line)
 
 

@@ -26,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
 from bench_analyze import best_seconds
 
 HERE = Path(__file__).resolve().parents[1] / "src"
@@ -40,8 +41,10 @@ def measure(data_path: str) -> dict:
     rois, stack = data["rois"], data["stack"]
     fit_rois(rois[:100])  # numba's cache is loaded on first use
     analyze(stack[:20], pixel_size_nm=PIXEL_NM)
-    return {"fit_rois_s": best_seconds(lambda: fit_rois(rois), 5),
-            "analyze_s": best_seconds(lambda: analyze(stack, pixel_size_nm=PIXEL_NM), 3)}
+    return {
+        "fit_rois_s": best_seconds(lambda: fit_rois(rois), 5),
+        "analyze_s": best_seconds(lambda: analyze(stack, pixel_size_nm=PIXEL_NM), 3),
+    }
 
 
 def make_data(path: Path, positions: int) -> None:
@@ -62,8 +65,9 @@ def make_data(path: Path, positions: int) -> None:
 
 def run(src: Path, data_path: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(src)}
-    done = subprocess.run([sys.executable, __file__, "--measure", str(data_path)], env=env, check=True,
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, __file__, "--measure", str(data_path)], env=env, check=True, capture_output=True, text=True
+    )
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -94,8 +98,10 @@ def main() -> None:
         values = {name: np.array([r[key] for r in rounds[name]]) for name in sources}
         medians = {name: float(np.median(v)) for name, v in values.items()}
         spread = {name: 100 * float(np.median(np.abs(v - medians[name]))) / medians[name] for name, v in values.items()}
-        print(f"  {label:14s}{medians['this']:11.4f}s{medians['other']:11.4f}s{medians['this'] / medians['other']:12.3f}"
-              f"{spread['this']:12.1f}%{spread['other']:13.1f}%")
+        print(
+            f"  {label:14s}{medians['this']:11.4f}s{medians['other']:11.4f}s{medians['this'] / medians['other']:12.3f}"
+            f"{spread['this']:12.1f}%{spread['other']:13.1f}%"
+        )
 
 
 if __name__ == "__main__":

@@ -113,10 +113,25 @@ def stage_breakdown(path: Path) -> None:
         t = tick("labelling", t)
         excess = d._excess_of(raw, offset, gain, medians, y_axis, x_axis, candidates)
         order = candidates[np.argsort(-excess, kind="stable")]
-        workspace.boxes = d._quarter_height_regions(raw, offset, gain, medians, sds, y_axis, x_axis, score,
-                                                    components, areas, order, z, float(settings.k),
-                                                    int(settings.min_area), settings.connectivity == 8, claimed,
-                                                    scratch)
+        workspace.boxes = d._quarter_height_regions(
+            raw,
+            offset,
+            gain,
+            medians,
+            sds,
+            y_axis,
+            x_axis,
+            score,
+            components,
+            areas,
+            order,
+            z,
+            float(settings.k),
+            int(settings.min_area),
+            settings.connectivity == 8,
+            claimed,
+            scratch,
+        )
         workspace.done = True
         t = tick("candidates' order, regions", t)
         ours_localize._add(batch, ours_localize._cut(i, raw, settings, 65535.0, workspace))
@@ -153,14 +168,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--min-net-gradient", type=float, default=20000.0)
-    parser.add_argument("--field", choices=sorted(CASES), default="paper",
-                        help="paper: 300 frames of 340 x 460 px, 13 particles; 2048: 150 frames of 2048 x 2048 px, "
-                             "30 particles")
+    parser.add_argument(
+        "--field",
+        choices=sorted(CASES),
+        default="paper",
+        help="paper: 300 frames of 340 x 460 px, 13 particles; 2048: 150 frames of 2048 x 2048 px, 30 particles",
+    )
     parser.add_argument("--positions", type=int, default=None, help="positions (2 frames each) instead of the case's")
     parser.add_argument("--no-literal", action="store_true", help="skip the paper's literal Step 1")
     parser.add_argument("--stages", action="store_true", help="also print the time of each stage per frame")
-    parser.add_argument("--picasso-frames", type=int, default=None,
-                        help="time Picasso on the stack's first N frames only (it is slow on large frames)")
+    parser.add_argument(
+        "--picasso-frames",
+        type=int,
+        default=None,
+        help="time Picasso on the stack's first N frames only (it is slow on large frames)",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "stack.tif"
@@ -169,27 +191,36 @@ def main() -> None:
         expected = len(truth.particles)
         height, width = CASES[args.field]["field_shape_px"]
         megapixels = n_frames * height * width / 1e6
-        print(f"stack: {n_frames} frames of {height} x {width} px (uint16 TIFF, memory-mapped), {expected} particles "
-              f"in all ({expected / n_frames:.0f} per frame)")
+        print(
+            f"stack: {n_frames} frames of {height} x {width} px (uint16 TIFF, memory-mapped), {expected} particles "
+            f"in all ({expected / n_frames:.0f} per frame)"
+        )
 
         ours(path)  # warm-up: numba compiles or loads its cache
         seconds, table, cpu = best_seconds_cpu(lambda: ours(path), args.repeats)
         our_fps = n_frames / seconds
-        print(f"napari-mems-kin localize: {our_fps:8.1f} frames/s, {megapixels / seconds:7.1f} Mpx/s  "
-              f"({len(table)} fits, {(table['status'] == 'converged').mean():.1%} converged)")
+        print(
+            f"napari-mems-kin localize: {our_fps:8.1f} frames/s, {megapixels / seconds:7.1f} Mpx/s  "
+            f"({len(table)} fits, {(table['status'] == 'converged').mean():.1%} converged)"
+        )
         cores = numba.get_num_threads()
-        print(f"  CPU {1e3 * cpu / n_frames:.1f} ms a frame over its {cores} threads, {cpu / seconds:.2f} cores busy "
-              f"(load average {os.getloadavg()[0]:.1f} over {os.cpu_count()} cores: another process's share is not ours); "
-              f"{megapixels / (cpu / cores):.0f} Mpx/s if the {cores} cores were ours alone")
+        print(
+            f"  CPU {1e3 * cpu / n_frames:.1f} ms a frame over its {cores} threads, {cpu / seconds:.2f} cores busy "
+            f"(load average {os.getloadavg()[0]:.1f} over {os.cpu_count()} cores: "
+            "another process's share is not ours); "
+            f"{megapixels / (cpu / cores):.0f} Mpx/s if the {cores} cores were ours alone"
+        )
         if args.stages:
             stage_breakdown(path)
         if args.no_literal:
             return _picasso_column(path, args, n_frames, megapixels, expected, our_fps)
         ours(path, **LITERAL)
         seconds, literal = best_seconds(lambda: ours(path, **LITERAL), args.repeats)
-        print(f"napari-mems-kin localize, the paper's literal Step 1 (--threshold global --margin 0): "
-              f"{n_frames / seconds:8.1f} frames/s  ({len(literal)} fits); default / literal "
-              f"{our_fps / (n_frames / seconds):.2f}x")
+        print(
+            f"napari-mems-kin localize, the paper's literal Step 1 (--threshold global --margin 0): "
+            f"{n_frames / seconds:8.1f} frames/s  ({len(literal)} fits); default / literal "
+            f"{our_fps / (n_frames / seconds):.2f}x"
+        )
 
         _picasso_column(path, args, n_frames, megapixels, expected, our_fps)
 
@@ -212,8 +243,10 @@ def _picasso_column(path: Path, args, n_frames: int, megapixels: float, expected
     picasso_runner(warm, args.min_net_gradient)()  # warm-up: numba compiles
     seconds, locs = best_seconds(picasso_runner(path, args.min_net_gradient), args.repeats)
     picasso_fps = n / seconds
-    print(f"Picasso localize (gausslq), {n} frames: {picasso_fps:8.1f} frames/s, {megapixels / seconds:7.1f} Mpx/s  "
-          f"({len(locs)} fits)")
+    print(
+        f"Picasso localize (gausslq), {n} frames: {picasso_fps:8.1f} frames/s, {megapixels / seconds:7.1f} Mpx/s  "
+        f"({len(locs)} fits)"
+    )
     if abs(len(locs) - expected) > 0.02 * expected:
         print(f"  note: Picasso found {len(locs)} spots, not {expected}; adjust --min-net-gradient")
     print(f"ratio ours / Picasso: {our_fps / picasso_fps:.1f}x")

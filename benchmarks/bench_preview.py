@@ -92,8 +92,9 @@ def preview_benchmark() -> None:
     from napari_mems_kin._widgets import DetectWidget
     from napari_mems_kin.localization.detection import detect_frame
 
-    stack, _ = simulate("paper", n_positions=10, field_shape_px=FIELD, constellation_diameter_nm=30000.0,
-                        n_transients=0)
+    stack, _ = simulate(
+        "paper", n_positions=10, field_shape_px=FIELD, constellation_diameter_nm=30000.0, n_transients=0
+    )
     viewer = napari.Viewer(show=False)
     viewer.add_image(stack, name="stack", metadata={"pixel_size_nm": 46.82})
     widget = DetectWidget(viewer)
@@ -114,8 +115,10 @@ def preview_benchmark() -> None:
         reference.append(time.perf_counter() - started)
     ours, theirs = np.median(preview), np.median(reference)
     print(f"{FIELD[0]} x {FIELD[1]} frame: {widget.status.value}")
-    print(f"  preview (detect + mask + ROI layers): median {1e3 * ours:.1f} ms, worst {1e3 * max(preview):.1f} ms "
-          f"(target < 50 ms after the 80 ms debounce)")
+    print(
+        f"  preview (detect + mask + ROI layers): median {1e3 * ours:.1f} ms, worst {1e3 * max(preview):.1f} ms "
+        f"(target < 50 ms after the 80 ms debounce)"
+    )
     print(f"  detection alone:                      median {1e3 * np.median(detection):.1f} ms")
     print(f"  scikit-image, the paper's Step 1:     median {1e3 * theirs:.1f} ms")
     print(f"  ratio scikit-image / our preview:     {theirs / ours:.1f}x")
@@ -126,7 +129,7 @@ def first_opening_benchmark() -> None:
     runs = []
     for _ in range(3):  # the first run may fill numba's cache; the later ones are measured
         done = subprocess.run([sys.executable, "-c", FIRST_OPENING], capture_output=True, text=True, timeout=600)
-        rows = [row[len("RESULT "):].split("|") for row in done.stdout.splitlines() if row.startswith("RESULT ")]
+        rows = [row[len("RESULT ") :].split("|") for row in done.stdout.splitlines() if row.startswith("RESULT ")]
         if not rows:
             print(done.stdout[-2000:], done.stderr[-2000:])
             raise SystemExit("the first-opening run failed")

@@ -25,20 +25,51 @@ import pandas as pd
 PIXEL_NM = 46.82
 STILL = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 CASES = {
-    "unequal particles, gradients": ("paper", dict(n_positions=30, seed=31, photon_ratio=20.0, illumination_gradient=0.3,
-                                                   background_gradient=0.5, **STILL)),
-    "3 references in 2 um, 13 um away": ("paper", dict(n_positions=60, seed=33, n_reference=3, reference_layout="cluster",
-                                                       reference_cluster_diameter_nm=2000.0,
-                                                       reference_distance_nm=13000.0, drift_nm_per_frame=(0.3, -0.2),
-                                                       drift_random_walk_nm=0.3, jitter_nm=0.89,
-                                                       rotation_jitter_urad=0.0, device_rocking_urad=0.0,
-                                                       n_transients=0)),
+    "unequal particles, gradients": (
+        "paper",
+        dict(n_positions=30, seed=31, photon_ratio=20.0, illumination_gradient=0.3, background_gradient=0.5, **STILL),
+    ),
+    "3 references in 2 um, 13 um away": (
+        "paper",
+        dict(
+            n_positions=60,
+            seed=33,
+            n_reference=3,
+            reference_layout="cluster",
+            reference_cluster_diameter_nm=2000.0,
+            reference_distance_nm=13000.0,
+            drift_nm_per_frame=(0.3, -0.2),
+            drift_random_walk_nm=0.3,
+            jitter_nm=0.89,
+            rotation_jitter_urad=0.0,
+            device_rocking_urad=0.0,
+            n_transients=0,
+        ),
+    ),
     "unequal precisions (30x photons)": ("paper", dict(n_positions=80, seed=32, photon_ratio=30.0, **STILL)),
-    "long transients, 2 frames/position": ("small", dict(n_positions=30, seed=35, n_transients=2, transient_depth=0.1,
-                                                         transient_length_steps=6, jitter_nm=0.0,
-                                                         device_rocking_urad=0.0)),
-    "particle bleaching half way": ("paper", dict(n_positions=40, seed=36, bleach_particles=(0,),
-                                                  bleach_start_frame=38, bleach_time_constant_frames=1.0, **STILL)),
+    "long transients, 2 frames/position": (
+        "small",
+        dict(
+            n_positions=30,
+            seed=35,
+            n_transients=2,
+            transient_depth=0.1,
+            transient_length_steps=6,
+            jitter_nm=0.0,
+            device_rocking_urad=0.0,
+        ),
+    ),
+    "particle bleaching half way": (
+        "paper",
+        dict(
+            n_positions=40,
+            seed=36,
+            bleach_particles=(0,),
+            bleach_start_frame=38,
+            bleach_time_constant_frames=1.0,
+            **STILL,
+        ),
+    ),
     "paper optics, equal particles": ("paper", dict(n_positions=60, seed=37, **STILL)),
 }
 
@@ -64,11 +95,16 @@ def make(folder: Path) -> None:
         truth.steps.to_csv(folder / f"case{index}.steps.csv", index=False)
         p = truth.parameters
         particles = truth.particles[truth.particles["photons"] > 0.5 * truth.particles["photons"].max() / 1e3]
-        first = particles.groupby("particle").agg(role=("role", "first"), photons=("photons", "median"),
-                                                  sigma_nm=("sigma_nm", "median"), x_nm=("x_nm", "first"),
-                                                  y_nm=("y_nm", "first"))
-        first["precision_nm"] = localization_precision(first["sigma_nm"].to_numpy(), p.pixel_size_nm,
-                                                       first["photons"].to_numpy(), p.background_photons)
+        first = particles.groupby("particle").agg(
+            role=("role", "first"),
+            photons=("photons", "median"),
+            sigma_nm=("sigma_nm", "median"),
+            x_nm=("x_nm", "first"),
+            y_nm=("y_nm", "first"),
+        )
+        first["precision_nm"] = localization_precision(
+            first["sigma_nm"].to_numpy(), p.pixel_size_nm, first["photons"].to_numpy(), p.background_photons
+        )
         device = first[first["role"] == "device"]
         if overrides.get("bleach_particles"):  # it counts for half the run: the others carry the rest
             device = device.drop(index=list(overrides["bleach_particles"]))

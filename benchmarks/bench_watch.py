@@ -26,14 +26,12 @@ import numpy as np
 import pandas as pd
 import tifffile
 
-from napari_mems_kin import analyze, localize, simulate
-from napari_mems_kin.io.stacks import open_stack
-from napari_mems_kin import Parameters
-from napari_mems_kin.pipeline import analyze_localizations
-from napari_mems_kin.io.files import file_sha256
-from napari_mems_kin.watch import LiveAnalysis
-
 from bench_analyze import best_seconds  # the sibling script: run from benchmarks/ or by its path
+from napari_mems_kin import Parameters, analyze, localize, simulate
+from napari_mems_kin.io.files import file_sha256
+from napari_mems_kin.io.stacks import open_stack
+from napari_mems_kin.pipeline import analyze_localizations
+from napari_mems_kin.watch import LiveAnalysis
 
 PIXEL_NM = 46.82
 
@@ -53,9 +51,13 @@ def main() -> None:
     analyze_localizations(table[table["frame"] < 100], Parameters(pixel_size_nm=PIXEL_NM), np.arange(100))  # warm-up
     for count in sorted({100, 250, 500, n} & set(range(1, n + 1))):
         part = table[table["frame"] < count]
-        seconds = best_seconds(lambda: analyze_localizations(part, Parameters(pixel_size_nm=PIXEL_NM), np.arange(count)), 3)
-        print(f"  kinematics update on {count:5d} frames: {seconds * 1e3:7.1f} ms "
-              f"({seconds / (count * per_frame):.2f}x localizing them)")
+        seconds = best_seconds(
+            lambda: analyze_localizations(part, Parameters(pixel_size_nm=PIXEL_NM), np.arange(count)), 3
+        )
+        print(
+            f"  kinematics update on {count:5d} frames: {seconds * 1e3:7.1f} ms "
+            f"({seconds / (count * per_frame):.2f}x localizing them)"
+        )
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "acquisition.tif"
@@ -74,15 +76,21 @@ def main() -> None:
         live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
         updates: list[float] = []
         writer.start()
-        live.follow(poll_s=0.2, idle_timeout_s=2.0, update_interval_s=1.0,
-                    on_update=lambda lv, result: updates.append(time.monotonic()))
+        live.follow(
+            poll_s=0.2,
+            idle_timeout_s=2.0,
+            update_interval_s=1.0,
+            on_update=lambda lv, result: updates.append(time.monotonic()),
+        )
         writer.join()
         result = live.finish()
         latency = live.timing["pose_s"].to_numpy() - np.asarray(written)
         gaps = np.diff(updates)
-        print(f"following {n} pages written at {args.fps:g} frames/s: {len(updates)} updates, at most "
-              f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart; latency page written -> pose known "
-              f"median {np.median(latency):.3f} s, max {latency.max():.3f} s")
+        print(
+            f"following {n} pages written at {args.fps:g} frames/s: {len(updates)} updates, at most "
+            f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart; latency page written -> pose known "
+            f"median {np.median(latency):.3f} s, max {latency.max():.3f} s"
+        )
         pixels, _ = open_stack(path)
         batch = analyze(pixels, pixel_size_nm=PIXEL_NM, source=str(path), source_sha256=file_sha256(path))
         pd.testing.assert_frame_equal(result.steps, batch.steps)

@@ -28,7 +28,10 @@ def main() -> None:
             for _ in range(args.seeds):
                 t = np.arange(n)
                 xy = rng.normal(0, 2, (n, 2)) + np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0) + t[:, None] * [0.5, -0.3]
-                calls += actuation_evidence(pd.DataFrame({"frame": t, "x_nm": xy[:, 0], "y_nm": xy[:, 1]}), count) is not None
+                calls += (
+                    actuation_evidence(pd.DataFrame({"frame": t, "x_nm": xy[:, 0], "y_nm": xy[:, 1]}), count)
+                    is not None
+                )
             print(f"  {n:5d} frames, {count} a position: {calls / args.seeds:6.2%}")
     print("1.6 nm steps under 0.9 nm jitter, 2 frames a position, found")
     for positions in (30, 100, 500):

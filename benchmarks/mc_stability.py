@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from napari_mems_kin.kinematics import registration
-from napari_mems_kin.simulation.stability import simulate_stability_table
 from napari_mems_kin.kinematics.stability import allan_deviation, allan_variance_model, drift_rate, stage_table
+from napari_mems_kin.simulation.stability import simulate_stability_table
 
 #: (jitter_nm, random_walk_nm, drift_nm_per_frame)
 STAGES = [
@@ -36,8 +36,9 @@ def coverage(jitter_nm: float, walk_nm: float, drift: tuple[float, float], seeds
     allan: dict[tuple[str, int], list[bool]] = {}
     within, hac = [], []
     for seed in range(seeds):
-        table, _ = simulate_stability_table(n_frames=frames, seed=seed, jitter_nm=jitter_nm,
-                                            random_walk_nm=walk_nm, drift_nm_per_frame=drift)
+        table, _ = simulate_stability_table(
+            n_frames=frames, seed=seed, jitter_nm=jitter_nm, random_walk_nm=walk_nm, drift_nm_per_frame=drift
+        )
         table["particle"] = table["bead"]
         table["role"] = "device"
         poses, _ = registration.device_poses(table, np.arange(frames), [])
@@ -48,12 +49,16 @@ def coverage(jitter_nm: float, walk_nm: float, drift: tuple[float, float], seeds
             for entry in allan_deviation(stage):
                 true = math.sqrt(allan_variance_model(entry["tau_frames"], white, walk_nm, d))
                 allan.setdefault((axis, entry["tau_frames"]), []).append(
-                    entry[f"{axis}_low_nm"] <= true <= entry[f"{axis}_high_nm"])
+                    entry[f"{axis}_low_nm"] <= true <= entry[f"{axis}_high_nm"]
+                )
             error = abs(rate[f"{axis}_nm_per_frame"] - d)
             within.append(error <= rate[f"{axis}_se_nm_per_frame"])
             hac.append(error <= rate[f"{axis}_hac_se_nm_per_frame"])
-    return {"allan": {key: (float(np.mean(v)), len(v)) for key, v in sorted(allan.items())},
-            "drift": float(np.mean(within)), "hac": float(np.mean(hac))}
+    return {
+        "allan": {key: (float(np.mean(v)), len(v)) for key, v in sorted(allan.items())},
+        "drift": float(np.mean(within)),
+        "hac": float(np.mean(hac)),
+    }
 
 
 def main() -> None:
@@ -64,11 +69,16 @@ def main() -> None:
     for jitter_nm, walk_nm, drift in STAGES:
         start = time.perf_counter()
         result = coverage(jitter_nm, walk_nm, drift, args.seeds, args.frames)
-        print(f"jitter {jitter_nm} nm, walk {walk_nm} nm/frame^1/2, drift {drift} nm/frame "
-              f"({time.perf_counter() - start:.0f} s)")
+        print(
+            f"jitter {jitter_nm} nm, walk {walk_nm} nm/frame^1/2, drift {drift} nm/frame "
+            f"({time.perf_counter() - start:.0f} s)"
+        )
         for axis in "xy":
-            cells = [f"{tau}: {share:.3f}" + ("" if n == args.seeds else f" ({n})")
-                     for (a, tau), (share, n) in result["allan"].items() if a == axis]
+            cells = [
+                f"{tau}: {share:.3f}" + ("" if n == args.seeds else f" ({n})")
+                for (a, tau), (share, n) in result["allan"].items()
+                if a == axis
+            ]
             print(f"  Allan coverage {axis} (tau frames: share): " + ", ".join(cells))
         print(f"  drift within 1 SE: {result['drift']:.3f}; HAC SE: {result['hac']:.3f}")
 

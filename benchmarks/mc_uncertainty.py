@@ -29,13 +29,19 @@ from scipy import stats
 
 sys.path.insert(0, "tests/kinematics")
 
-from napari_mems_kin import analyze, simulate  # noqa: E402
-from napari_mems_kin.kinematics.steps import path_length_nm, steps_table  # noqa: E402
-from napari_mems_kin.kinematics.compare import compare_devices  # noqa: E402
-from napari_mems_kin.kinematics.uncertainties import summarize  # noqa: E402
-from test_uncertainty_coverage import (CURVATURE_RAD_PER_MM, MOTION, NO_FITS, SETTINGS,  # noqa: E402
-                                       STEP_MEAN_NM, measured_poses)
+from test_uncertainty_coverage import (
+    CURVATURE_RAD_PER_MM,
+    MOTION,
+    NO_FITS,
+    SETTINGS,  # noqa: E402
+    STEP_MEAN_NM,
+    measured_poses,
+)
 
+from napari_mems_kin import analyze, simulate  # noqa: E402
+from napari_mems_kin.kinematics.compare import compare_devices  # noqa: E402
+from napari_mems_kin.kinematics.steps import path_length_nm, steps_table  # noqa: E402
+from napari_mems_kin.kinematics.uncertainties import summarize  # noqa: E402
 
 #: The simulated actuator's step SD (the presets' 10.6 nm).
 MOTION_SD_NM = 10.6
@@ -58,12 +64,17 @@ def pose_run(seed: int) -> dict:
 
 
 def pipeline_run(seed: int) -> dict:
-    stack, truth = simulate("paper", seed=seed, **{**MOTION, "n_positions": 250, "jitter_nm": 0.89,
-                                                   "device_rocking_urad": 66.0})
-    result = analyze(stack, pixel_size_nm=truth.parameters.pixel_size_nm, camera_offset_adu=0.0,
-                     camera_gain_adu_per_photon=1.0)
-    return {"steps": result.steps, "summary": result.summary,
-            "regression": regression_curvature(result.poses, result.steps)}
+    stack, truth = simulate(
+        "paper", seed=seed, **{**MOTION, "n_positions": 250, "jitter_nm": 0.89, "device_rocking_urad": 66.0}
+    )
+    result = analyze(
+        stack, pixel_size_nm=truth.parameters.pixel_size_nm, camera_offset_adu=0.0, camera_gain_adu_per_photon=1.0
+    )
+    return {
+        "steps": result.steps,
+        "summary": result.summary,
+        "regression": regression_curvature(result.poses, result.steps),
+    }
 
 
 def report(results: list[dict]) -> None:
@@ -79,33 +90,63 @@ def report(results: list[dict]) -> None:
     kappa = np.array([s["curvature_rad_per_mm"] for s in summaries])
     old = np.array([r["regression"] for r in results])
     rows = [
-        ("mean step: coverage of 95 % interval",
-         coverage(mean, [s["step_mean_se_nm"] for s in summaries], STEP_MEAN_NM,
-                  [s["step_n_effective"] - 1 for s in summaries]),
-         coverage(mean, naive_se, STEP_MEAN_NM)),
-        ("mean step: median SE / true scatter",
-         np.median([s["step_mean_se_nm"] for s in summaries]) / mean.std(ddof=1),
-         np.median(naive_se) / mean.std(ddof=1)),
-        ("curvature: coverage of 95 % interval",
-         coverage(kappa, [s["curvature_se_rad_per_mm"] for s in summaries], CURVATURE_RAD_PER_MM,
-                  [s["curvature_n_effective"] - 1 for s in summaries]),
-         coverage(old[:, 0], old[:, 1], CURVATURE_RAD_PER_MM)),
-        ("curvature: median SE / true scatter",
-         np.median([s["curvature_se_rad_per_mm"] for s in summaries]) / kappa.std(ddof=1),
-         np.median(old[:, 1]) / old[:, 0].std(ddof=1)),
+        (
+            "mean step: coverage of 95 % interval",
+            coverage(
+                mean,
+                [s["step_mean_se_nm"] for s in summaries],
+                STEP_MEAN_NM,
+                [s["step_n_effective"] - 1 for s in summaries],
+            ),
+            coverage(mean, naive_se, STEP_MEAN_NM),
+        ),
+        (
+            "mean step: median SE / true scatter",
+            np.median([s["step_mean_se_nm"] for s in summaries]) / mean.std(ddof=1),
+            np.median(naive_se) / mean.std(ddof=1),
+        ),
+        (
+            "curvature: coverage of 95 % interval",
+            coverage(
+                kappa,
+                [s["curvature_se_rad_per_mm"] for s in summaries],
+                CURVATURE_RAD_PER_MM,
+                [s["curvature_n_effective"] - 1 for s in summaries],
+            ),
+            coverage(old[:, 0], old[:, 1], CURVATURE_RAD_PER_MM),
+        ),
+        (
+            "curvature: median SE / true scatter",
+            np.median([s["curvature_se_rad_per_mm"] for s in summaries]) / kappa.std(ddof=1),
+            np.median(old[:, 1]) / old[:, 0].std(ddof=1),
+        ),
     ]
     sd = np.array([s["step_sd_corrected_nm"] for s in summaries])
-    rows.append(("step SD: coverage of 95 % interval",
-                 coverage(sd, [s["step_sd_se_nm"] for s in summaries], MOTION_SD_NM,
-                          [s["step_n_effective"] - 1 for s in summaries]),
-                 coverage(sd, sd / np.sqrt(2 * (np.array([s["n_steps"] for s in summaries]) - 1)), MOTION_SD_NM)))
+    rows.append(
+        (
+            "step SD: coverage of 95 % interval",
+            coverage(
+                sd,
+                [s["step_sd_se_nm"] for s in summaries],
+                MOTION_SD_NM,
+                [s["step_n_effective"] - 1 for s in summaries],
+            ),
+            coverage(sd, sd / np.sqrt(2 * (np.array([s["n_steps"] for s in summaries]) - 1)), MOTION_SD_NM),
+        )
+    )
     pairs = [(results[i]["steps"], results[i + 1]["steps"]) for i in range(0, len(results) - 1, 2)]
     compared = [compare_devices(a, b) for a, b in pairs]
-    rows.append(("compare, equal means: rejection rate at 0.05",
-                 float(np.mean([c["p_value"] < 0.05 for c in compared])),
-                 float(np.mean([c["welch_p_value"] < 0.05 for c in compared]))))
-    print(f"{len(results)} runs, {len(pairs)} pairs; true scatter: mean step {mean.std(ddof=1):.3f} nm, "
-          f"curvature {kappa.std(ddof=1):.3f} rad/mm")
+    rows.append(
+        (
+            "compare, equal means: rejection rate at 0.05",
+            float(np.mean([c["p_value"] < 0.05 for c in compared])),
+            float(np.mean([c["welch_p_value"] < 0.05 for c in compared])),
+        )
+    )
+    print(
+        f"{len(results)} runs, {len(pairs)} pairs; true scatter: mean step {mean.std(ddof=1):.3f} nm, "
+        f"curvature {kappa.std(ddof=1):.3f} rad/mm"
+    )
     print(f"{'':48s} {'this code':>10s} {'replaced':>10s} {'ratio':>8s}")
     for name, new, replaced in rows:
         print(f"{name:48s} {new:10.3f} {replaced:10.3f} {new / replaced if replaced else np.nan:8.2f}")

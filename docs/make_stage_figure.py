@@ -5,21 +5,30 @@ Run: ``.venv/bin/python docs/make_stage_figure.py`` (writes ``docs/images/stage_
 0.5 nm/frame drift in x, -0.3 in y, a 0.5 nm random walk and 2 nm of jitter per frame.
 """
 
-from pathlib import Path
 import tempfile
+from pathlib import Path
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from napari_mems_kin.simulation.stability import simulate_stability_table
 from napari_mems_kin.io.tables import read_localization_table, write_thunderstorm_csv
 from napari_mems_kin.pipeline import analyze_table
 from napari_mems_kin.results.figures import draw_allan_deviation, draw_stage_drift
+from napari_mems_kin.simulation.stability import simulate_stability_table
 
 
 def main() -> None:
-    table, _ = simulate_stability_table(n_beads=20, n_frames=240, drift_nm_per_frame=(0.5, -0.3), random_walk_nm=0.5,
-                                        jitter_nm=2.0, drop_fraction=0.1, spurious_fraction=0.05, blink=0.1, seed=4)
+    table, _ = simulate_stability_table(
+        n_beads=20,
+        n_frames=240,
+        drift_nm_per_frame=(0.5, -0.3),
+        random_walk_nm=0.5,
+        jitter_nm=2.0,
+        drop_fraction=0.1,
+        spurious_fraction=0.05,
+        blink=0.1,
+        seed=4,
+    )
     with tempfile.TemporaryDirectory() as folder:
         path = write_thunderstorm_csv(table.drop(columns="bead"), Path(folder) / "beads.csv", 100.0)
         result = analyze_table(read_localization_table(path, pixel_size_nm=100.0), frame_interval_s=0.5)

@@ -20,7 +20,8 @@ def test_the_check_finds_what_it_is_for(tmp_path):
     (package / "kinematics" / "__init__.py").write_text("")
     (package / "kinematics" / "steps.py").write_text("def _helper():\n    pass\n")
     (package / "localization" / "detection.py").write_text(
-        "from ..kinematics.steps import _helper\nfrom .seed import median\n")
+        "from ..kinematics.steps import _helper\nfrom .seed import median\n"
+    )
     (package / "localization" / "seed.py").write_text("median = 1\n")
     (package / "stray.py").write_text("")
     found = "\n".join(_layout_check.violations(package))

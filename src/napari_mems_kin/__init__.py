@@ -12,9 +12,8 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
 
-from .errors import InputError
-
 from ._lazy import lazy_exports
+from .errors import InputError
 
 # The rest of the API is imported when first used, so the command line starts (and takes a
 # Ctrl-C) before numba, scipy and pandas are loaded.

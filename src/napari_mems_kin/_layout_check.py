@@ -46,8 +46,17 @@ MODULE_ORDER: dict[str, tuple[str, ...]] = {
     "config": ("spec", "parameters"),
     "localization": ("schema", "detection", "seed", "fit", "precision", "localizer"),
     "io": ("files", "transactions", "ome", "stacks", "growing", "tables"),
-    "kinematics": ("hac", "budget", "tracks", "regions", "registration", "steps", "uncertainties", "compare",
-                   "stability"),
+    "kinematics": (
+        "hac",
+        "budget",
+        "tracks",
+        "regions",
+        "registration",
+        "steps",
+        "uncertainties",
+        "compare",
+        "stability",
+    ),
     "results": ("figures", "report", "result"),
     # memory after render: it sizes the stack by render.stack_shape and stack_dtype
     "simulation": ("parameters", "scene", "render", "memory", "simulator", "stability"),
@@ -87,14 +96,14 @@ def package_imports(root: Path | None = None) -> list[Import]:
                     here = base[: len(base) - up] if up else base
                     target = ".".join(here + ([node.module] if node.module else []))
                 elif node.module and (node.module == PACKAGE or node.module.startswith(PACKAGE + ".")):
-                    target = node.module[len(PACKAGE) + 1:]
+                    target = node.module[len(PACKAGE) + 1 :]
                 else:
                     continue
                 found.append(Import(module, node.lineno, target, tuple(a.name for a in node.names)))
             elif isinstance(node, ast.Import):
                 for alias in node.names:
                     if alias.name.startswith(PACKAGE + "."):
-                        found.append(Import(module, node.lineno, alias.name[len(PACKAGE) + 1:], ()))
+                        found.append(Import(module, node.lineno, alias.name[len(PACKAGE) + 1 :], ()))
     return found
 
 
@@ -143,11 +152,20 @@ def violations(root: Path | None = None) -> list[str]:
                 problems.append(f"{where}: imports the private name {name} from {target or PACKAGE}")
             importer_stage, target_stage = _stage_of(item.module), _stage_of(target) if target else 0
             if importer_stage is not None and target_stage is not None and target_stage > importer_stage:
-                problems.append(f"{where}: {STAGES[importer_stage][0]} imports {target} of the later stage "
-                                f"{STAGES[target_stage][0]}")
+                problems.append(
+                    f"{where}: {STAGES[importer_stage][0]} imports {target} of the later stage "
+                    f"{STAGES[target_stage][0]}"
+                )
             mine, theirs = _order_of(item.module), _order_of(target)
-            if (mine and theirs and mine[0] == theirs[0] and mine[1] is not None and theirs[1] is not None
-                    and theirs[1] > mine[1] and not item.module.endswith("__init__")):
+            if (
+                mine
+                and theirs
+                and mine[0] == theirs[0]
+                and mine[1] is not None
+                and theirs[1] is not None
+                and theirs[1] > mine[1]
+                and not item.module.endswith("__init__")
+            ):
                 problems.append(f"{where}: imports {target}, which comes after it in {mine[0]}")
     return problems
 

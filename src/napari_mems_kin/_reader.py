@@ -63,11 +63,13 @@ def read_localizations(path):
     try:
         if path.suffix.lower() == ".csv" and not _has_pixel_size(path):
             layer = _thunderstorm_without_pixel_size(path)
-            show_warning(f"{path.name}: a ThunderSTORM table carries no pixel size (no "
-                         f"{thunderstorm_protocol_path(path).name} beside it): its positions are shown as written, "
-                         f"in {layer[1]['metadata']['units']}, not on the image's pixels; enter the pixel size "
-                         "under Calibration (MEMS Kinematics) to analyse it here, or run napari-mems-kin analyze "
-                         "TABLE --pixel-size NM")
+            show_warning(
+                f"{path.name}: a ThunderSTORM table carries no pixel size (no "
+                f"{thunderstorm_protocol_path(path).name} beside it): its positions are shown as written, "
+                f"in {layer[1]['metadata']['units']}, not on the image's pixels; enter the pixel size "
+                "under Calibration (MEMS Kinematics) to analyse it here, or run napari-mems-kin analyze "
+                "TABLE --pixel-size NM"
+            )
             return [layer]
         table = read_localization_table(path)
     except InputError as error:
@@ -81,8 +83,13 @@ def read_localizations(path):
         "scale": (1.0, a, a),
         "features": table.table.reset_index(drop=True),
         "size": 4.0,
-        "metadata": {"pixel_size_nm": a, "path": str(path), "localization_table": table, "format": table.format,
-                     "n_frames": int(table.n_frames)},
+        "metadata": {
+            "pixel_size_nm": a,
+            "path": str(path),
+            "localization_table": table,
+            "format": table.format,
+            "n_frames": int(table.n_frames),
+        },
     }
     return [(data, kwargs, "points")]
 
@@ -105,8 +112,14 @@ def _thunderstorm_without_pixel_size(path: Path) -> tuple:
         "scale": (1.0, 1.0, 1.0),
         "features": features,
         "size": 4.0 if shown == "px" else 100.0,
-        "metadata": {"pixel_size_nm": None, "path": str(path), "localization_table": None, "format": THUNDERSTORM,
-                     "n_frames": int(frame.max()) + 1, "units": shown},
+        "metadata": {
+            "pixel_size_nm": None,
+            "path": str(path),
+            "localization_table": None,
+            "format": THUNDERSTORM,
+            "n_frames": int(frame.max()) + 1,
+            "units": shown,
+        },
     }
     return (np.column_stack([frame.astype(np.float64), y, x]), kwargs, "points")
 

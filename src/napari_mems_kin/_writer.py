@@ -16,7 +16,7 @@ def write_localizations(path: str, data, attributes: dict) -> list[str]:
         table = pd.DataFrame(features)
     else:  # points drawn by hand: their coordinates
         columns = ["frame", "y_px", "x_px"] if data.shape[1] == 3 else ["y_px", "x_px"]
-        table = pd.DataFrame(data[:, -len(columns):], columns=columns)
+        table = pd.DataFrame(data[:, -len(columns) :], columns=columns)
     target = Path(path)
     if target.suffix.lower() != ".csv":
         target = target.with_suffix(".csv")

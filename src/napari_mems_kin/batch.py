@@ -34,8 +34,9 @@ BATCH_SUMMARY = "batch_summary.csv"
 
 def request_sha256(options: dict, pixel_size_nm: float | None) -> str:
     """A digest of what was asked of ``analyze`` (options, pixel size, package version)."""
-    text = json.dumps({"options": options, "pixel_size_nm": pixel_size_nm, "version": __version__},
-                      sort_keys=True, default=str)
+    text = json.dumps(
+        {"options": options, "pixel_size_nm": pixel_size_nm, "version": __version__}, sort_keys=True, default=str
+    )
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -92,8 +93,9 @@ def _escape_formulas(table: pd.DataFrame) -> pd.DataFrame:
     table = table.copy()
     for column in table.columns:
         if not pd.api.types.is_numeric_dtype(table[column]):  # object or pandas' str dtype
-            table[column] = [f"'{v}" if isinstance(v, str) and v.startswith(_FORMULA_START) else v
-                             for v in table[column]]
+            table[column] = [
+                f"'{v}" if isinstance(v, str) and v.startswith(_FORMULA_START) else v for v in table[column]
+            ]
     return table
 
 
@@ -164,9 +166,16 @@ def _scalars(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if not isinstance(v, (dict, list))}
 
 
-def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None = None, workers: int = 2,
-          pixel_size_nm: float | None = None, force: bool = False,
-          progress: Callable[[int, int], None] | None = None, **options) -> pd.DataFrame:
+def batch(
+    stacks: Sequence[str | Path],
+    out: str | Path,
+    scheduler: str | None = None,
+    workers: int = 2,
+    pixel_size_nm: float | None = None,
+    force: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    **options,
+) -> pd.DataFrame:
     """Analyze many stacks on a dask cluster; writes ``out/<stack>/`` and ``out/batch_summary.csv``.
 
     Parameters
@@ -214,8 +223,9 @@ def batch(stacks: Sequence[str | Path], out: str | Path, scheduler: str | None =
     return table
 
 
-def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: float | None,
-                    options: dict) -> list[Path]:
+def _checked_stacks(
+    stacks: Sequence[str | Path], workers: int, pixel_size_nm: float | None, options: dict
+) -> list[Path]:
     """The stacks as paths, once they exist and the options make sense (before any task starts).
 
     Raises
@@ -233,8 +243,10 @@ def _checked_stacks(stacks: Sequence[str | Path], workers: int, pixel_size_nm: f
             str(path).encode("utf-8")
         except UnicodeEncodeError:
             shown = os.fsencode(path).decode("utf-8", "backslashreplace")
-            raise InputError(f"{shown}: the file name is not valid UTF-8 text, so it cannot be written in "
-                             f"{BATCH_SUMMARY}; rename the file") from None
+            raise InputError(
+                f"{shown}: the file name is not valid UTF-8 text, so it cannot be written in "
+                f"{BATCH_SUMMARY}; rename the file"
+            ) from None
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise InputError(f"{missing[0]}: no such file; give the paths of TIFF or OME-TIFF stacks")
@@ -289,16 +301,23 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator:
         except Exception as error:  # distributed raises many kinds (even an AssertionError from its IO loop)
             _restore_scheduler(saved_scheduler)  # a Client that failed to connect stays the default
             reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
-            raise InputError(f"{{scheduler}} {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
-                             "the address of a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
+            raise InputError(
+                f"{{scheduler}} {scheduler!r}: cannot reach the dask scheduler there ({reason}); give "
+                "the address of a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT"
+            ) from None
     else:
         method = _start_method()
         with dask.config.set({"distributed.worker.multiprocessing-method": method}):
             try:
                 with _workers_ignore_sigint(method):
                     # the workers' own log lines (a task cancelled by a Ctrl-C ...) stay off stderr
-                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=logging.CRITICAL)
+                    cluster = LocalCluster(
+                        n_workers=workers,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                        silence_logs=logging.CRITICAL,
+                    )
             except KeyboardInterrupt:
                 if cluster is not None:
                     cluster.close()
@@ -329,8 +348,10 @@ def _check_scheduler_address(scheduler: str) -> None:
         get_address_host_port(scheduler)
     except (ValueError, TypeError) as error:
         reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
-        raise InputError(f"{{scheduler}} {scheduler!r}: not a dask scheduler address ({reason}); give the address of "
-                         "a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT") from None
+        raise InputError(
+            f"{{scheduler}} {scheduler!r}: not a dask scheduler address ({reason}); give the address of "
+            "a running scheduler you trust, tcp://HOST:PORT or tls://HOST:PORT"
+        ) from None
 
 
 def _restore_scheduler(saved: object) -> None:
@@ -344,13 +365,22 @@ def _restore_scheduler(saved: object) -> None:
         dask.config.set(scheduler=saved)
 
 
-def _run_tasks(client, paths: list[Path], folders: list[Path], options: dict, pixel_size_nm: float | None,
-               force: bool, progress: Callable[[int, int], None] | None) -> list[dict]:
+def _run_tasks(
+    client,
+    paths: list[Path],
+    folders: list[Path],
+    options: dict,
+    pixel_size_nm: float | None,
+    force: bool,
+    progress: Callable[[int, int], None] | None,
+) -> list[dict]:
     """One :func:`analyze_one` task per stack; the summary rows in the order of ``paths``."""
     from distributed import as_completed
 
-    futures = {client.submit(analyze_one, str(path), str(folder), options, pixel_size_nm, force, pure=False): i
-               for i, (path, folder) in enumerate(zip(paths, folders))}
+    futures = {
+        client.submit(analyze_one, str(path), str(folder), options, pixel_size_nm, force, pure=False): i
+        for i, (path, folder) in enumerate(zip(paths, folders))
+    }
     rows: list[dict | None] = [None] * len(paths)
     for done, future in enumerate(as_completed(futures), start=1):
         rows[futures[future]] = future.result()

@@ -17,11 +17,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
-from .errors import InputError, worded
-from .io.transactions import check_output_folder, output_lock, output_path
-from .io.stacks import resolve_pixel_size
 from .config.parameters import GROUPS, LOCALIZE_GROUPS, Parameters, flag_words, read_parameter_file, spec_of
 from .config.spec import jsonable
+from .errors import InputError, worded
+from .io.stacks import resolve_pixel_size
+from .io.transactions import check_output_folder, output_lock, output_path
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -76,9 +76,7 @@ def _simulation_overrides(args: argparse.Namespace) -> dict:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .simulation.parameters import simulation_parameters
     from .simulation.render import stack_shape
-    from .simulation.simulator import simulate_truth, write_simulation
-
-    from .simulation.simulator import SIMULATION_FILES
+    from .simulation.simulator import SIMULATION_FILES, simulate_truth, write_simulation
 
     params = simulation_parameters(args.preset, **_simulation_overrides(args))
     out = check_output_folder(args.out, SIMULATION_FILES, args.force)
@@ -103,8 +101,10 @@ def _flag_type(name: str):
             if spec.kind == "fits":  # one fit per flag
                 fits = spec.from_text(name, text)
                 if len(fits) != 1:
-                    raise InputError(f"{name} = {text!r}: expected one fit FRAME,ROI_X0,ROI_Y0,ROI_X1,ROI_Y1 per "
-                                     f"{spec.flag} (repeat the flag for more)")
+                    raise InputError(
+                        f"{name} = {text!r}: expected one fit FRAME,ROI_X0,ROI_Y0,ROI_X1,ROI_Y1 per "
+                        f"{spec.flag} (repeat the flag for more)"
+                    )
                 return fits[0]
             if spec.kind == "regions":  # one region per flag
                 return dataclasses.replace(spec, kind="region").from_text(name, text)
@@ -133,19 +133,31 @@ def _add_parameter_flags(sub: argparse.ArgumentParser, groups: tuple[str, ...]) 
         if spec.kind == "bool":
             sub.add_argument(spec.flag, action=argparse.BooleanOptionalAction, **options)
             continue
-        metavar = {"region": "X0,Y0,X1,Y1", "regions": "X0,Y0,X1,Y1", "fits": "FRAME,X0,Y0,X1,Y1",
-                   "frames": "FIRST:LAST", "phase": "{auto,0,1,...}", "int": "N"}.get(spec.kind, spec.unit.upper() or "VALUE")
+        metavar = {
+            "region": "X0,Y0,X1,Y1",
+            "regions": "X0,Y0,X1,Y1",
+            "fits": "FRAME,X0,Y0,X1,Y1",
+            "frames": "FIRST:LAST",
+            "phase": "{auto,0,1,...}",
+            "int": "N",
+        }.get(spec.kind, spec.unit.upper() or "VALUE")
         if spec.kind == "choice":
             metavar = "{" + ",".join(str(c) for c in spec.choices) + "}"
         action = "append" if spec.kind in ("regions", "fits") else "store"
-        sub.add_argument(spec.flag, type=_flag_type(f.name), action=action, metavar=metavar.replace("/", "_"),
-                         **options)
-    sub.add_argument("--params", type=Path, metavar="FILE",
-                     help="JSON parameters, as the GUI saves them or a summary.json (flags given here win)")
+        sub.add_argument(
+            spec.flag, type=_flag_type(f.name), action=action, metavar=metavar.replace("/", "_"), **options
+        )
+    sub.add_argument(
+        "--params",
+        type=Path,
+        metavar="FILE",
+        help="JSON parameters, as the GUI saves them or a summary.json (flags given here win)",
+    )
 
 
-def _parameters(args: argparse.Namespace, groups: tuple[str, ...], metadata_pixel_nm: float | None = None,
-                source: str = "") -> Parameters:
+def _parameters(
+    args: argparse.Namespace, groups: tuple[str, ...], metadata_pixel_nm: float | None = None, source: str = ""
+) -> Parameters:
     """The parameters of a command: defaults, then the ``--params`` file, then the flags given."""
     values: dict = {}
     if getattr(args, "params", None) is not None:
@@ -166,19 +178,23 @@ def _options(params: Parameters, groups: tuple[str, ...]) -> dict:
 
 def _progress_bar(label: str, unit: str = "frames"):
     """A terminal progress bar on stderr (drawn only when stderr is a terminal)."""
+
     def progress(done: int, total: int) -> None:
         if sys.stderr.isatty():
             width = 30
             filled = int(width * done / total)
-            print(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {unit}",
-                  end="" if done < total else "\n", file=sys.stderr)
+            print(
+                f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {unit}",
+                end="" if done < total else "\n",
+                file=sys.stderr,
+            )
 
     return progress
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from .io.transactions import atomic_write_text
     from .io.stacks import open_stack
+    from .io.transactions import atomic_write_text
     from .localization.localizer import localize_stack
 
     out = output_path(args.out, inputs=[args.stack], kind="file")
@@ -203,13 +219,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from .io.stacks import open_stack
     from .io.files import file_sha256
-    from .pipeline import analyze_stack
-    from .results.result import REFUSED_FILES
-
+    from .io.stacks import open_stack
     from .io.tables import is_localization_table, read_localization_table
-    from .pipeline import analyze_localization_table
+    from .pipeline import analyze_localization_table, analyze_stack
+    from .results.result import REFUSED_FILES
 
     out = check_output_folder(args.out, REFUSED_FILES, args.force, inputs=[args.stack])  # before the work
     given = _parameters(args, GROUPS)  # bad values are refused before the stack is opened
@@ -222,8 +236,13 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         else:
             stack, metadata_pixel_nm = open_stack(args.stack)
             params = _parameters(args, GROUPS, metadata_pixel_nm, str(args.stack))
-            result = analyze_stack(stack, params, source=str(args.stack), source_sha256=file_sha256(args.stack),
-                                   progress=_progress_bar("analyze"))
+            result = analyze_stack(
+                stack,
+                params,
+                source=str(args.stack),
+                source_sha256=file_sha256(args.stack),
+                progress=_progress_bar("analyze"),
+            )
         result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
     _print_result(out, result)
     return 0
@@ -234,26 +253,32 @@ def _print_result(out: Path, result) -> None:
     line of what was measured on stdout."""
     summary = result.summary
     for message in result.messages:
-        print(f"{'warning' if message.startswith('uncalibrated') else 'note'}: {worded(message, flag_words)}",
-              file=sys.stderr)
+        print(
+            f"{'warning' if message.startswith('uncalibrated') else 'note'}: {worded(message, flag_words)}",
+            file=sys.stderr,
+        )
     if result.stage is not None:
         per_min = summary.get("stage_drift_nm_per_min")
         rate = f" = {per_min:.2f} nm/min" if per_min is not None and math.isfinite(per_min) else ""
-        print(f"wrote {out}: stability, {summary['n_frames']} frames, {summary['n_stage_particles']} stage particles: "
-              f"drift {summary['stage_drift_nm_per_frame']:.3f} ± {summary['stage_drift_se_nm_per_frame']:.3f} nm/frame"
-              f"{rate} (net {summary['stage_net_drift_nm']:.1f} nm), jitter {summary['stage_jitter_nm']:.2f} nm 2-D "
-              f"(precision {summary['stage_precision_nm']:.2f} nm)")
+        print(
+            f"wrote {out}: stability, {summary['n_frames']} frames, {summary['n_stage_particles']} stage particles: "
+            f"drift {summary['stage_drift_nm_per_frame']:.3f} ± {summary['stage_drift_se_nm_per_frame']:.3f} nm/frame"
+            f"{rate} (net {summary['stage_net_drift_nm']:.1f} nm), jitter {summary['stage_jitter_nm']:.2f} nm 2-D "
+            f"(precision {summary['stage_precision_nm']:.2f} nm)"
+        )
         return
-    print(f"wrote {out}: {summary['n_frames']} frames, {summary['n_device_particles']} device and "
-          f"{summary['n_reference_particles']} reference particles, {summary['n_steps']} steps: mean "
-          f"{summary['step_mean_nm']:.2f} nm (standard uncertainty {summary['step_mean_combined_uncertainty_nm']:.2f} "
-          f"nm), SD {summary['step_sd_nm']:.2f} nm; step error {summary['displacement_uncertainty_nm']:.2f} nm 2-D "
-          f"(precision limit {summary['displacement_precision_nm']:.2f} nm)")
+    print(
+        f"wrote {out}: {summary['n_frames']} frames, {summary['n_device_particles']} device and "
+        f"{summary['n_reference_particles']} reference particles, {summary['n_steps']} steps: mean "
+        f"{summary['step_mean_nm']:.2f} nm (standard uncertainty {summary['step_mean_combined_uncertainty_nm']:.2f} "
+        f"nm), SD {summary['step_sd_nm']:.2f} nm; step error {summary['displacement_uncertainty_nm']:.2f} nm 2-D "
+        f"(precision limit {summary['displacement_precision_nm']:.2f} nm)"
+    )
 
 
 def _cmd_watch(args: argparse.Namespace) -> int:
-    from .results.result import REFUSED_FILES
     from .io.growing import frame_source
+    from .results.result import REFUSED_FILES
     from .watch import LiveAnalysis, status_line
 
     source = frame_source(args.path)  # a missing path is refused before anything else
@@ -268,20 +293,34 @@ def _cmd_watch(args: argparse.Namespace) -> int:
         check_output_folder(out, REFUSED_FILES, args.force)
         options = _options(params, GROUPS)
         live = LiveAnalysis(source, pixel_size_nm=params.pixel_size_nm, **options)
-        print(f"following {source.name} (poll {args.poll:g} s; ends after {args.idle_timeout:g} s without a new "
-              "frame, or Ctrl-C)", flush=True)
-        why = live.follow(poll_s=args.poll, idle_timeout_s=args.idle_timeout, max_frames=args.max_frames,
-                          update_interval_s=1.0, on_update=lambda lv, r: print(status_line(lv, r), flush=True))
-        ended = {"idle": f"no new frame for {args.idle_timeout:g} s", "max_frames": f"{args.max_frames} frames read",
-                 "complete": "the last frame of --frames read", "interrupted": "interrupted (Ctrl-C)",
-                 "stopped": "stopped"}[why]
+        print(
+            f"following {source.name} (poll {args.poll:g} s; ends after {args.idle_timeout:g} s without a new "
+            "frame, or Ctrl-C)",
+            flush=True,
+        )
+        why = live.follow(
+            poll_s=args.poll,
+            idle_timeout_s=args.idle_timeout,
+            max_frames=args.max_frames,
+            update_interval_s=1.0,
+            on_update=lambda lv, r: print(status_line(lv, r), flush=True),
+        )
+        ended = {
+            "idle": f"no new frame for {args.idle_timeout:g} s",
+            "max_frames": f"{args.max_frames} frames read",
+            "complete": "the last frame of --frames read",
+            "interrupted": "interrupted (Ctrl-C)",
+            "stopped": "stopped",
+        }[why]
         print(f"stopped following: {ended}; analysing the {live.n_frames} frames localized", flush=True)
         result = live.finish()  # after a Ctrl-C too: what was analysed is saved (a second one ends at once)
         result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
     _print_result(out, result)
     latency = live.latency_s()
-    print(f"latency from a frame readable to its pose known: median {latency['median']:.3f} s, max "
-          f"{latency['max']:.3f} s over {latency['n']} frames")
+    print(
+        f"latency from a frame readable to its pose known: median {latency['median']:.3f} s, max "
+        f"{latency['max']:.3f} s over {latency['n']} frames"
+    )
     if why == "interrupted":  # main() adds the one line "napari-mems-kin: interrupted" on stderr
         print(f"interrupted: saved the {live.n_frames} frames analysed before Ctrl-C in {out}")
         return EXIT_INTERRUPTED
@@ -292,14 +331,23 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     from .batch import BATCH_SUMMARY, batch
 
     params = _parameters(args, GROUPS)
-    table = batch(args.stacks, args.out, scheduler=args.scheduler, workers=args.workers,
-                  pixel_size_nm=params.pixel_size_nm, force=args.force, progress=_progress_bar("batch", "stacks"),
-                  **_options(params, GROUPS))
+    table = batch(
+        args.stacks,
+        args.out,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        pixel_size_nm=params.pixel_size_nm,
+        force=args.force,
+        progress=_progress_bar("batch", "stacks"),
+        **_options(params, GROUPS),
+    )
     counts = table["status"].value_counts()
     for row in table[table["status"] == "failed"].itertuples():
         print(f"failed: {row.input}: {row.error}", file=sys.stderr)
-    print(f"wrote {Path(args.out) / BATCH_SUMMARY}: {counts.get('done', 0)} analysed, {counts.get('skipped', 0)} "
-          f"current and skipped, {counts.get('failed', 0)} failed")
+    print(
+        f"wrote {Path(args.out) / BATCH_SUMMARY}: {counts.get('done', 0)} analysed, {counts.get('skipped', 0)} "
+        f"current and skipped, {counts.get('failed', 0)} failed"
+    )
     return 0 if not counts.get("failed", 0) else EXIT_USAGE  # the contract's status for unreadable input
 
 
@@ -345,14 +393,23 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--frames-per-position", type=int)
     sim.add_argument("--transients", type=int, help="number of planted step-size transients")
     sim.add_argument("--rgb", action="store_true", help="write RGB (signal in green)")
-    sim.add_argument("--set", action="append", metavar="NAME=VALUE",
-                     help="any other simulation parameter, e.g. --set read_noise_e=2 (repeatable)")
+    sim.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="any other simulation parameter, e.g. --set read_noise_e=2 (repeatable)",
+    )
     sim.add_argument("--force", action="store_true", help="replace the files of an earlier simulation in DIR")
     sim.set_defaults(run=_cmd_simulate)
 
     demo = commands.add_parser("demo", help="simulate a small paper-like experiment and report it")
-    demo.add_argument("--out", type=_out_argument, metavar="DIR", default=None,
-                      help="keep the simulated files and results here (default: a temporary folder)")
+    demo.add_argument(
+        "--out",
+        type=_out_argument,
+        metavar="DIR",
+        default=None,
+        help="keep the simulated files and results here (default: a temporary folder)",
+    )
     demo.add_argument("--force", action="store_true", help="replace earlier results in DIR")
     demo.set_defaults(run=_cmd_demo)
 
@@ -363,30 +420,51 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--force", action="store_true", help="replace FILE.csv if it exists")
     loc.set_defaults(run=_cmd_localize)
 
-    ana = commands.add_parser("analyze", help="the whole measurement: localize, register, steps, uncertainties "
-                              "(of a stack, or of a ThunderSTORM or Picasso localization table)")
-    ana.add_argument("stack", type=Path, metavar="STACK|TABLE",
-                     help="a TIFF or OME-TIFF stack, or a localization table: a ThunderSTORM CSV (recognised by its "
-                          "header; give --pixel-size NM unless its -protocol.txt is beside it) or a Picasso "
-                          ".hdf5 with its .yaml beside it (pixel size from the YAML's Pixelsize; --pixel-size "
-                          "wins); a table is analysed from its localizations, the detection and fit options unused")
+    ana = commands.add_parser(
+        "analyze",
+        help="the whole measurement: localize, register, steps, uncertainties "
+        "(of a stack, or of a ThunderSTORM or Picasso localization table)",
+    )
+    ana.add_argument(
+        "stack",
+        type=Path,
+        metavar="STACK|TABLE",
+        help="a TIFF or OME-TIFF stack, or a localization table: a ThunderSTORM CSV (recognised by its "
+        "header; give --pixel-size NM unless its -protocol.txt is beside it) or a Picasso "
+        ".hdf5 with its .yaml beside it (pixel size from the YAML's Pixelsize; --pixel-size "
+        "wins); a table is analysed from its localizations, the detection and fit options unused",
+    )
     ana.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
     _add_parameter_flags(ana, GROUPS)
     ana.add_argument("--no-figures", action="store_true", help="skip the figures")
-    ana.add_argument("--report", action="store_true",
-                     help="also write report.html: the summary, uncertainty budget, parameters and figures in one file")
+    ana.add_argument(
+        "--report",
+        action="store_true",
+        help="also write report.html: the summary, uncertainty budget, parameters and figures in one file",
+    )
     ana.add_argument("--force", action="store_true", help="write into a folder that already holds results")
     ana.set_defaults(run=_cmd_analyze)
 
     wat = commands.add_parser("watch", help="follow an acquisition: a TIFF being written, or a folder receiving TIFFs")
-    wat.add_argument("path", type=Path, metavar="PATH",
-                     help="a TIFF to which pages are appended, or a folder receiving one TIFF per frame")
+    wat.add_argument(
+        "path",
+        type=Path,
+        metavar="PATH",
+        help="a TIFF to which pages are appended, or a folder receiving one TIFF per frame",
+    )
     wat.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
     _add_parameter_flags(wat, GROUPS)
     wat.add_argument("--poll", type=float, default=0.2, metavar="S", help="seconds between looks at PATH (default 0.2)")
-    wat.add_argument("--idle-timeout", type=float, default=10.0, metavar="S",
-                     help="stop following when no new frame arrives for this long, s (default 10)")
-    wat.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames (default: no limit)")
+    wat.add_argument(
+        "--idle-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="stop following when no new frame arrives for this long, s (default 10)",
+    )
+    wat.add_argument(
+        "--max-frames", type=int, default=None, metavar="N", help="stop after N frames (default: no limit)"
+    )
     wat.add_argument("--no-figures", action="store_true", help="skip the figures")
     wat.add_argument("--report", action="store_true", help="also write report.html (as analyze --report)")
     wat.add_argument("--force", action="store_true", help="write into a folder that already holds results")
@@ -395,16 +473,25 @@ def build_parser() -> argparse.ArgumentParser:
     cmp = commands.add_parser("compare", help="compare two devices' steps (folders written by analyze)")
     cmp.add_argument("a", type=Path, metavar="DIR_A")
     cmp.add_argument("b", type=Path, metavar="DIR_B")
-    cmp.add_argument("--first-n", type=_flag_type("first_n"), default=None, metavar="N",
-                     help=f"compare the first N steps of each [{spec_of('first_n').range_text()}; default all]")
+    cmp.add_argument(
+        "--first-n",
+        type=_flag_type("first_n"),
+        default=None,
+        metavar="N",
+        help=f"compare the first N steps of each [{spec_of('first_n').range_text()}; default all]",
+    )
     cmp.set_defaults(run=_cmd_compare)
 
     bat = commands.add_parser("batch", help="analyze many stacks on a dask cluster, one sub-folder each")
     bat.add_argument("stacks", nargs="+", type=Path, metavar="STACK")
     bat.add_argument("--out", required=True, type=_out_argument, metavar="DIR")
-    bat.add_argument("--scheduler", metavar="ADDRESS", help="a running dask scheduler, e.g. tcp://10.0.0.5:8786 or tls://...; dask speaks "
-                     "pickle on the wire, which runs code: only connect to a scheduler you trust, and use "
-                     "TLS across machines")
+    bat.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a running dask scheduler, e.g. tcp://10.0.0.5:8786 or tls://...; dask speaks "
+        "pickle on the wire, which runs code: only connect to a scheduler you trust, and use "
+        "TLS across machines",
+    )
     bat.add_argument("--workers", type=int, default=2, metavar="N", help="local cluster processes (default 2)")
     _add_parameter_flags(bat, GROUPS)
     bat.add_argument("--force", action="store_true", help="re-analyze current results and replace others")
@@ -454,7 +541,8 @@ def _library_warnings(verbose: bool):
         with warnings.catch_warnings():
             warnings.simplefilter("default")
             warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: print(
-                warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr)
+                warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr
+            )
             logging.root.addHandler(handler)
             try:
                 yield
@@ -525,8 +613,10 @@ def _run(argv: Sequence[str] | None) -> int:
         return EXIT_USAGE
     except OSError as error:
         where = f"{error.filename}: " if error.filename else ""
-        print(_one_line(f"napari-mems-kin: error: {where}{error.strerror or error}; check the path and its "
-                        "permissions"), file=sys.stderr)
+        print(
+            _one_line(f"napari-mems-kin: error: {where}{error.strerror or error}; check the path and its permissions"),
+            file=sys.stderr,
+        )
         return EXIT_USAGE
 
 

@@ -19,8 +19,11 @@ from .simulation.simulator import simulate, write_simulation
 
 DEMO_OVERRIDES = dict(n_positions=60, seed=2012)
 #: The summary's standard uncertainty of each statistic the demo prints.
-STANDARD_UNCERTAINTY = {"step_mean_nm": "step_mean_combined_uncertainty_nm", "step_sd_nm": "step_sd_se_nm",
-                        "curvature_rad_per_mm": "curvature_se_rad_per_mm"}
+STANDARD_UNCERTAINTY = {
+    "step_mean_nm": "step_mean_combined_uncertainty_nm",
+    "step_sd_nm": "step_sd_se_nm",
+    "curvature_rad_per_mm": "curvature_se_rad_per_mm",
+}
 
 
 def truth_summary(truth) -> dict[str, float]:
@@ -44,12 +47,15 @@ def truth_summary(truth) -> dict[str, float]:
         "displacement_uncertainty_nm": displacement_u,
         "orientation_sd_urad": sigma_theta,
         "rotation_uncertainty_urad": rotation_u,
-        "localization_precision_nm": localization_precision(p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons),
+        "localization_precision_nm": localization_precision(
+            p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons
+        ),
         "centroid_precision_nm": localization_precision(
-            p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles),
+            p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles
+        ),
         # the 2-D error of a step, like displacement_uncertainty_nm: sqrt(2) axes of eq. (2)'s sqrt(2) sigma
-        "displacement_precision_nm": np.sqrt(2) * displacement_precision(
-            p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles),
+        "displacement_precision_nm": np.sqrt(2)
+        * displacement_precision(p.sigma_nm, p.pixel_size_nm, p.photons, p.background_photons, p.n_particles),
     }
 
 
@@ -69,8 +75,13 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
     if out is not None:
         check_output_folder(Path(out) / "analysis", RESULT_FILES, force)
         write_simulation(truth, out, force=force)
-    result = analyze(stack, pixel_size_nm=params.pixel_size_nm, source="demo (simulated)",
-                     camera_gain_adu_per_photon=params.gain_adu_per_photon, camera_offset_adu=params.offset_adu)
+    result = analyze(
+        stack,
+        pixel_size_nm=params.pixel_size_nm,
+        source="demo (simulated)",
+        camera_gain_adu_per_photon=params.gain_adu_per_photon,
+        camera_offset_adu=params.offset_adu,
+    )
     if out is not None:
         result.save(Path(out) / "analysis", force=force)
     expected = truth_summary(truth)
@@ -84,8 +95,10 @@ def run_demo(out: str | Path | None = None, force: bool = False, stream: TextIO 
     ]
     for key, value in expected.items():
         u = recovered.get(STANDARD_UNCERTAINTY.get(key, ""), float("nan"))
-        lines.append(f"{key:<30}{value:>12.4g}{recovered.get(key, float('nan')):>12.4g}"
-                     + (f"{u:>14.3g}" if np.isfinite(u) else ""))
+        lines.append(
+            f"{key:<30}{value:>12.4g}{recovered.get(key, float('nan')):>12.4g}"
+            + (f"{u:>14.3g}" if np.isfinite(u) else "")
+        )
     lines.append(
         "uncertainties: 'true' is the pooled SD of the simulated poses (jitter only); 'recovered' adds the "
         "localization error, as the measurement must; u(recovered): standard uncertainty (HAC, with the pixel "

@@ -20,8 +20,8 @@ def precompile() -> float:
     """Run every kernel once; returns the seconds it took."""
     import numpy as np
 
-    from .localization.localizer import localize
     from .kinematics.registration import register
+    from .localization.localizer import localize
     from .simulation.simulator import simulate
 
     started = time.perf_counter()
@@ -40,15 +40,16 @@ def precompile() -> float:
             layer = viewer.add_shapes(ndim=ndim, edge_color="cyan", face_color="transparent", edge_width=1)
             corner = [1.0] * (ndim - 2)
 
-            def box(y0, x0, y1, x1):
+            def box(y0, x0, y1, x1, corner=corner):
                 return np.array([[*corner, y0, x0], [*corner, y0, x1], [*corner, y1, x1], [*corner, y1, x0]])
 
             layer.add_rectangles([box(1.0, 1.0, 5.0, 6.0)])
             layer.add_polygons([np.array([[*corner, 0.0, 0.0], [*corner, 4.0, 1.0], [*corner, 3.0, 5.0]])])
             viewer.dims.set_current_step(0, 1)
             layer.data = []
-            layer.add_rectangles([box(2.0, 2.0, 6.0, 7.0)], edge_color="yellow", face_color="transparent",
-                                 edge_width=0.5)
+            layer.add_rectangles(
+                [box(2.0, 2.0, 6.0, 7.0)], edge_color="yellow", face_color="transparent", edge_width=0.5
+            )
     except ImportError:
         pass
     return time.perf_counter() - started

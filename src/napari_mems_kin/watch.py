@@ -37,12 +37,12 @@ import numpy as np
 import pandas as pd
 
 from . import interrupt
+from .config.parameters import Parameters
 from .errors import InputError
 from .io.growing import FrameSource, frame_source
 from .io.stacks import resolve_pixel_size
 from .localization.localizer import as_frames, iter_batches
 from .localization.schema import concat_localizations
-from .config.parameters import Parameters
 from .results.result import Result
 
 __all__ = ["LiveAnalysis", "UpdateSchedule", "status_line"]
@@ -138,15 +138,23 @@ class LiveAnalysis:
         Why the last :meth:`update` has no result yet (too few frames, no rest ...), else "".
     """
 
-    def __init__(self, source, pixel_size_nm: float | None = None, clock: Callable[[], float] = time.monotonic,
-                 on_frames: Callable[[list], None] | None = None, **options) -> None:
+    def __init__(
+        self,
+        source,
+        pixel_size_nm: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        on_frames: Callable[[list], None] | None = None,
+        **options,
+    ) -> None:
         self.source = source if isinstance(source, FrameSource) else frame_source(source)
         self.on_frames = on_frames
         self._given = Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})  # bad values refused now
         frames = options.get("frames")
         if frames is not None and (frames[0] < 0 or (frames[1] is not None and frames[1] < 0)):
-            raise InputError(f"{{frames}} {frames[0]}:{frames[1]}: a frame counted from the end is not known while "
-                             "the stack is written; give FIRST:LAST counted from the first frame")
+            raise InputError(
+                f"{{frames}} {frames[0]}:{frames[1]}: a frame counted from the end is not known while "
+                "the stack is written; give FIRST:LAST counted from the first frame"
+            )
         self._first = 0 if frames is None else int(frames[0])
         self._last = None if frames is None else frames[1]
         self.clock = clock
@@ -206,8 +214,9 @@ class LiveAnalysis:
 
         before = self.n_frames
         try:
-            for table in iter_batches(_GlobalFrames(batch, start), range(start, start + len(frames)), self._localize_params,
-                                      progress):
+            for table in iter_batches(
+                _GlobalFrames(batch, start), range(start, start + len(frames)), self._localize_params, progress
+            ):
                 self._tables.append(table)
         finally:  # a Ctrl-C between batches keeps the batches fitted so far
             self.n_frames = start + done[0] - self._first
@@ -233,8 +242,9 @@ class LiveAnalysis:
     def _analyze(self, source_sha256: str, frame_index: np.ndarray) -> Result:
         from .pipeline import analyze_localizations
 
-        return analyze_localizations(self.localizations, self.params, frame_index, source=self.source.name,
-                                     source_sha256=source_sha256)
+        return analyze_localizations(
+            self.localizations, self.params, frame_index, source=self.source.name, source_sha256=source_sha256
+        )
 
     def update(self) -> Result | None:
         """The provisional result on the frames localized so far (and the poses it holds known
@@ -275,21 +285,31 @@ class LiveAnalysis:
         for note in self.source.notes():
             result.note(note)
         if self._last is not None and self._first + self.n_frames < self._last:
-            result.note(f"{{frames}} {self._first}:{self._last} asked for frames up to {self._last - 1}; "
-                        f"frames {self._first} to {self._first + self.n_frames - 1} were analysed")
+            result.note(
+                f"{{frames}} {self._first}:{self._last} asked for frames up to {self._last - 1}; "
+                f"frames {self._first} to {self._first + self.n_frames - 1} were analysed"
+            )
         self._known(self.n_frames)
         self.result, self._result_frames = result, self.n_frames
         return result
 
     # -- following -----------------------------------------------------------------------------
-    def follow(self, poll_s: float = 0.2, idle_timeout_s: float = 10.0, max_frames: int | None = None,
-               update_interval_s: float = 1.0, on_update: Callable[[LiveAnalysis, Result | None], None] | None = None,
-               stop: Callable[[], bool] | None = None, sleep: Callable[[float], None] = time.sleep) -> str:
+    def follow(
+        self,
+        poll_s: float = 0.2,
+        idle_timeout_s: float = 10.0,
+        max_frames: int | None = None,
+        update_interval_s: float = 1.0,
+        on_update: Callable[[LiveAnalysis, Result | None], None] | None = None,
+        stop: Callable[[], bool] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> str:
         """Poll the source until it is idle, ``max_frames`` are localized, ``stop()`` is true or
         Ctrl-C; while frames arrive, update the kinematics so that results come at most
-        ``update_interval_s`` apart (:class:`UpdateSchedule`; ``on_update(self, result)`` after each). Returns why it stopped: ``"idle"``,
-        ``"max_frames"``, ``"stopped"``, ``"interrupted"`` (Ctrl-C; the frames localized so far
-        are kept) or ``"complete"`` (``frames``' last frame reached). Call :meth:`finish` next."""
+        ``update_interval_s`` apart (:class:`UpdateSchedule`; ``on_update(self, result)`` after
+        each). Returns why it stopped: ``"idle"``, ``"max_frames"``, ``"stopped"``,
+        ``"interrupted"`` (Ctrl-C; the frames localized so far are kept) or ``"complete"``
+        (``frames``' last frame reached). Call :meth:`finish` next."""
         last_new = self.clock()
         schedule = UpdateSchedule(update_interval_s, self.clock)
         try:
@@ -332,8 +352,9 @@ class LiveAnalysis:
         (``clock`` seconds), and the latency between the two."""
         readable = np.asarray(self._readable, float)
         pose = np.asarray(self._pose, float)
-        return pd.DataFrame({"frame": self.frame_index, "readable_s": readable, "pose_s": pose,
-                             "latency_s": pose - readable})
+        return pd.DataFrame(
+            {"frame": self.frame_index, "readable_s": readable, "pose_s": pose, "latency_s": pose - readable}
+        )
 
     def latency_s(self) -> dict:
         """Latency from a frame seen complete to its pose known: ``n``, ``median``, ``max`` (s)."""
@@ -356,9 +377,13 @@ def status_line(live: LiveAnalysis, result: Result | None) -> str:
         return "-" if value is None or not np.isfinite(value) else format(value, fmt)
 
     if result.stage is not None:
-        return (f"{head}, stability, {s.get('n_stage_particles', 0)} stage particles: drift "
-                f"{num('stage_drift_nm_per_frame', '.3f')} ± {num('stage_drift_se_nm_per_frame', '.3f')} nm/frame, "
-                f"jitter {num('stage_jitter_nm')} nm (precision {num('stage_precision_nm')} nm)")
+        return (
+            f"{head}, stability, {s.get('n_stage_particles', 0)} stage particles: drift "
+            f"{num('stage_drift_nm_per_frame', '.3f')} ± {num('stage_drift_se_nm_per_frame', '.3f')} nm/frame, "
+            f"jitter {num('stage_jitter_nm')} nm (precision {num('stage_precision_nm')} nm)"
+        )
 
-    return (f"{head}, {s['n_steps']} steps: mean {num('step_mean_nm')} ± {num('step_mean_se_nm')} nm; "
-            f"{s['n_rests']} rests: sigma_x {num('sigma_x_nm')} nm, sigma_y {num('sigma_y_nm')} nm")
+    return (
+        f"{head}, {s['n_steps']} steps: mean {num('step_mean_nm')} ± {num('step_mean_se_nm')} nm; "
+        f"{s['n_rests']} rests: sigma_x {num('sigma_x_nm')} nm, sigma_y {num('sigma_y_nm')} nm"
+    )

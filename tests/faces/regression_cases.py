@@ -22,13 +22,25 @@ CASES = {
     "small_defaults": ("small", {"seed": 11}, {}),
     "paper_short": ("paper", {"n_positions": 24, "seed": 3, "n_transients": 1}, {}),
     # the paper's literal method: one global threshold, its tight boxes, a plain centroid
-    "paper_literal": ("paper", {"n_positions": 24, "seed": 3, "n_transients": 1},
-                      {"threshold": "global", "margin_px": 0, "weighting": "none", "reference_correction": "rigid"}),
+    "paper_literal": (
+        "paper",
+        {"n_positions": 24, "seed": 3, "n_transients": 1},
+        {"threshold": "global", "margin_px": 0, "weighting": "none", "reference_correction": "rigid"},
+    ),
     "small_references_options": (
         "small",
         {"seed": 2, "n_reference": 4, "drift_nm_per_frame": (3, -2), "n_positions": 30},
-        {"estimator": "mle", "psf": "integrated", "margin_px": 3, "connectivity": 4, "background": "mean", "k": 5.0,
-         "max_link_distance_nm": 400.0, "first_n": 10, "transient_fraction": 0.4},
+        {
+            "estimator": "mle",
+            "psf": "integrated",
+            "margin_px": 3,
+            "connectivity": 4,
+            "background": "mean",
+            "k": 5.0,
+            "max_link_distance_nm": 400.0,
+            "first_n": 10,
+            "transient_fraction": 0.4,
+        },
     ),
 }
 TABLES = ("localizations", "poses", "steps")

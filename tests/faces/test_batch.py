@@ -49,7 +49,10 @@ def test_batch_matches_separate_runs_skips_current_results_and_reports_a_failure
         for name in ("poses", "steps"):
             pd.testing.assert_frame_equal(
                 pd.read_csv(Path(folder) / f"{name}.csv"),
-                pd.read_csv(pd.io.common.StringIO(getattr(alone, name).to_csv(index=False))), rtol=1e-6, atol=1e-3)
+                pd.read_csv(pd.io.common.StringIO(getattr(alone, name).to_csv(index=False))),
+                rtol=1e-6,
+                atol=1e-3,
+            )
         summary = json.loads((Path(folder) / "summary.json").read_text())
         assert summary["step_mean_nm"] == pytest.approx(alone.summary["step_mean_nm"], rel=1e-6)
     written = {f: (Path(f) / "summary.json").stat().st_mtime_ns for f in folders[:3]}
@@ -72,10 +75,16 @@ def test_batch_on_a_running_scheduler(stacks, tmp_path, capsys):
     paths, _ = stacks
     port = free_port()
     dask = str(Path(sys.executable).with_name("dask"))
-    scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                  "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    worker = subprocess.Popen([dask, "worker", f"tcp://127.0.0.1:{port}", "--nworkers", "1", "--nthreads", "1",
-                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    scheduler = subprocess.Popen(
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    worker = subprocess.Popen(
+        [dask, "worker", f"tcp://127.0.0.1:{port}", "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         from distributed import Client
 
@@ -88,8 +97,9 @@ def test_batch_on_a_running_scheduler(stacks, tmp_path, capsys):
             except OSError:
                 pass
             time.sleep(0.5)
-        code = main(["batch", *map(str, paths[:2]), "--out", str(tmp_path / "remote"),
-                     "--scheduler", f"tcp://127.0.0.1:{port}"])
+        code = main(
+            ["batch", *map(str, paths[:2]), "--out", str(tmp_path / "remote"), "--scheduler", f"tcp://127.0.0.1:{port}"]
+        )
         assert code == 0, capsys.readouterr().err
         table = pd.read_csv(tmp_path / "remote" / BATCH_SUMMARY)
         assert list(table["status"]) == ["done", "done"]

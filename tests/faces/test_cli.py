@@ -21,7 +21,9 @@ def run(argv, capsys):
 
 def test_simulate_small_writes_stack_and_truth(tmp_path, capsys):
     out = tmp_path / "sim"
-    code, stdout, stderr = run(["simulate", "--preset", "small", "--positions", "5", "--seed", "3", "--out", out], capsys)
+    code, stdout, stderr = run(
+        ["simulate", "--preset", "small", "--positions", "5", "--seed", "3", "--out", out], capsys
+    )
     assert code == 0, stderr
     assert "stack.ome.tif" in stdout
     stack, pixel_size_nm = open_stack(out / "stack.ome.tif")
@@ -33,15 +35,41 @@ def test_simulate_small_writes_stack_and_truth(tmp_path, capsys):
     assert list(poses.columns[:5]) == ["frame", "position", "x_nm", "y_nm", "theta_urad"]
     assert {"camera_dx_nm", "camera_dy_nm", "camera_dtheta_urad"} <= set(poses.columns)
     assert list(steps.columns[:9]) == [
-        "interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm", "dtheta_urad"]
+        "interval",
+        "frame_a",
+        "frame_b",
+        "kind",
+        "dx_nm",
+        "dy_nm",
+        "distance_nm",
+        "along_nm",
+        "dtheta_urad",
+    ]
     assert len(particles) == 10 * 6 and len(steps) == 9
     assert (out / "truth_parameters.json").is_file()
 
 
 def test_simulate_flags_and_set_reach_the_parameters(tmp_path, capsys):
     out = tmp_path / "rgb"
-    code, _, stderr = run(["simulate", "--preset", "small", "--positions", "2", "--rgb", "--references", "2",
-                           "--set", "read_noise_e=1.5", "--set", "drift_nm_per_frame=[1, 0]", "--out", out], capsys)
+    code, _, stderr = run(
+        [
+            "simulate",
+            "--preset",
+            "small",
+            "--positions",
+            "2",
+            "--rgb",
+            "--references",
+            "2",
+            "--set",
+            "read_noise_e=1.5",
+            "--set",
+            "drift_nm_per_frame=[1, 0]",
+            "--out",
+            out,
+        ],
+        capsys,
+    )
     assert code == 0, stderr
     stack, _ = open_stack(out / "stack.ome.tif")
     assert stack.shape[-1] == 3 and stack.shape[0] == 4
@@ -56,7 +84,10 @@ def test_existing_results_are_not_overwritten_without_force(tmp_path, capsys):
     code, _, stderr = run(["simulate", "--preset", "small", "--positions", "2", "--seed", "9", "--out", out], capsys)
     assert code == 2 and "--force" in stderr and len(stderr.strip().splitlines()) == 1
     assert (out / "stack.ome.tif").read_bytes() == before
-    assert run(["simulate", "--preset", "small", "--positions", "2", "--seed", "9", "--out", out, "--force"], capsys)[0] == 0
+    assert (
+        run(["simulate", "--preset", "small", "--positions", "2", "--seed", "9", "--out", out, "--force"], capsys)[0]
+        == 0
+    )
     assert (out / "stack.ome.tif").read_bytes() != before
 
 
@@ -100,11 +131,19 @@ def test_console_script_is_installed_and_runs(tmp_path):
     beside_python = Path(sys.executable).parent / "napari-mems-kin"
     exe = str(beside_python) if beside_python.exists() else shutil.which("napari-mems-kin")
     assert exe, "the console script napari-mems-kin is not on PATH"
-    done = subprocess.run([exe, "simulate", "--preset", "small", "--positions", "2", "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [exe, "simulate", "--preset", "small", "--positions", "2", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
-    bad = subprocess.run([exe, "simulate", "--preset", "small", "--photons", "-1", "--out", str(tmp_path / "b")],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [exe, "simulate", "--preset", "small", "--photons", "-1", "--out", str(tmp_path / "b")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
 
@@ -113,8 +152,11 @@ def test_demo_runs_and_prints_side_by_side(tmp_path, capsys):
     assert code == 0, stderr
     assert "true" in stdout and "recovered" in stdout
     rows = {line.split()[0]: line.split()[1:] for line in stdout.splitlines() if len(line.split()) in (3, 4)}
-    for key, tolerance in [("step_mean_nm", 0.01), ("displacement_uncertainty_nm", 0.1),
-                           ("localization_precision_nm", 0.05)]:
+    for key, tolerance in [
+        ("step_mean_nm", 0.01),
+        ("displacement_uncertainty_nm", 0.1),
+        ("localization_precision_nm", 0.05),
+    ]:
         true, recovered = map(float, rows[key][:2])
         assert recovered == pytest.approx(true, rel=tolerance), key
     # the curvature within its printed standard uncertainty's 95 % interval (its SE is ~15 %: a

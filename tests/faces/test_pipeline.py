@@ -6,14 +6,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from napari_mems_kin import localization_precision, simulate
-from napari_mems_kin.kinematics.steps import STEP_COLUMNS
-from napari_mems_kin.config.parameters import RECORDED_KEYS, Parameters
-from napari_mems_kin.kinematics.uncertainties import summarize
-from napari_mems_kin import analyze
-from napari_mems_kin.localization.schema import RESULT_LOCALIZATION_COLUMNS
+from napari_mems_kin import analyze, localization_precision, simulate
 from napari_mems_kin.cli import main
+from napari_mems_kin.config.parameters import RECORDED_KEYS, Parameters
 from napari_mems_kin.kinematics.registration import POSE_COLUMNS
+from napari_mems_kin.kinematics.steps import STEP_COLUMNS
+from napari_mems_kin.kinematics.uncertainties import summarize
+from napari_mems_kin.localization.schema import RESULT_LOCALIZATION_COLUMNS
 
 PIXEL_NM = 46.82
 SIGMA_LOC = localization_precision(160.0, PIXEL_NM, 257000.0, 15.0)
@@ -26,21 +25,21 @@ def step_errors(result, truth):
     true = truth.steps.set_index("interval")
     step = true["kind"] == "step"
     assert (ours.loc[step.index, "kind"] == true["kind"]).all()
-    d = ours.loc[step[step].index, ["dx_nm", "dy_nm", "dtheta_urad"]] - true.loc[step, ["dx_nm", "dy_nm", "dtheta_urad"]]
+    d = (
+        ours.loc[step[step].index, ["dx_nm", "dy_nm", "dtheta_urad"]]
+        - true.loc[step, ["dx_nm", "dy_nm", "dtheta_urad"]]
+    )
     return d.to_numpy()
-
 
 
 def r_rms_nm(truth):
     return float(np.sqrt(np.mean(np.sum(truth.body_nm**2, axis=1))))
 
 
-
 @pytest.fixture(scope="module")
 def quiet_run():
     stack, truth = simulate("paper", n_positions=150, seed=21, **QUIET)
     return analyze(stack, pixel_size_nm=PIXEL_NM, margin_px=4), truth
-
 
 
 def test_registration_adds_no_error_of_its_own(quiet_run):
@@ -60,7 +59,6 @@ def test_registration_adds_no_error_of_its_own(quiet_run):
     assert result.poses["residual_nm"].max() < 5 * SIGMA_LOC
 
 
-
 def test_paper_preset_with_jitter_and_transients():
     stack, truth = simulate("paper", n_positions=200, seed=5)
     result = analyze(stack, pixel_size_nm=PIXEL_NM)
@@ -69,13 +67,14 @@ def test_paper_preset_with_jitter_and_transients():
     centroid = SIGMA_LOC / np.sqrt(p.n_particles)
     predicted_xy = np.sqrt(2 * (p.jitter_nm**2 + centroid**2))
     assert np.sqrt(np.mean(errors[:, :2] ** 2)) == pytest.approx(predicted_xy, rel=0.20)
-    predicted_theta = np.sqrt(2 * (p.rotation_jitter_urad**2 + (SIGMA_LOC / (np.sqrt(p.n_particles) * r_rms_nm(truth)) * 1e6) ** 2))
+    predicted_theta = np.sqrt(
+        2 * (p.rotation_jitter_urad**2 + (SIGMA_LOC / (np.sqrt(p.n_particles) * r_rms_nm(truth)) * 1e6) ** 2)
+    )
     assert np.sqrt(np.mean(errors[:, 2] ** 2)) == pytest.approx(predicted_theta, rel=0.20)
     assert result.summary["curvature_rad_per_mm"] == pytest.approx(-1.91, rel=0.05)
     found = pd.DataFrame(result.summary["transients"])
     for planted in truth.transients.itertuples():
         assert (np.abs(found["start_step"] - planted.start_interval_step) <= 2).any(), (planted, found)
-
 
 
 def test_drift_is_removed_with_reference_particles():
@@ -95,17 +94,23 @@ def test_drift_is_removed_with_reference_particles():
     assert np.sqrt(np.mean((drift - (camera - camera[0])) ** 2)) < 1.0
 
 
-
 def test_bleaching_particle_and_rgb_input():
-    stack, truth = simulate("paper", n_positions=60, seed=3, bleach_particles=(2,), bleach_start_frame=30,
-                            bleach_time_constant_frames=3.0, rgb=True, **QUIET)
+    stack, truth = simulate(
+        "paper",
+        n_positions=60,
+        seed=3,
+        bleach_particles=(2,),
+        bleach_start_frame=30,
+        bleach_time_constant_frames=3.0,
+        rgb=True,
+        **QUIET,
+    )
     assert stack.ndim == 4
     result = analyze(stack, pixel_size_nm=PIXEL_NM)
     assert result.poses["x_nm"].notna().all()
     errors = step_errors(result, truth)
     predicted = SIGMA_LOC * np.sqrt(2 / 9) * 1.18  # nine particles left; literal ROIs are ~18 % above eq. (1)
     assert np.sqrt(np.mean(errors[:, :2] ** 2)) < 1.2 * predicted
-
 
 
 def test_one_device_particle_and_frames_without_device():
@@ -126,9 +131,10 @@ def test_one_device_particle_and_frames_without_device():
     assert np.isfinite(result.summary["sigma_x_nm"]) and np.isfinite(result.summary["curvature_rad_per_mm"])
 
 
-
 def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_path, capsys):
-    assert main(["simulate", "--preset", "small", "--positions", "25", "--references", "3", "--out", str(tmp_path)]) == 0
+    assert (
+        main(["simulate", "--preset", "small", "--positions", "25", "--references", "3", "--out", str(tmp_path)]) == 0
+    )
     out = tmp_path / "result"
     assert main(["analyze", str(tmp_path / "stack.ome.tif"), "--out", str(out)]) == 0
     assert "wrote" in capsys.readouterr().out
@@ -138,18 +144,43 @@ def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_
     summary = json.loads((out / "summary.json").read_text())
     assert list(localizations.columns[: len(RESULT_LOCALIZATION_COLUMNS)]) == RESULT_LOCALIZATION_COLUMNS
     assert list(poses.columns) == POSE_COLUMNS and list(steps.columns[: len(STEP_COLUMNS)]) == STEP_COLUMNS
-    for key in ("version", "input", "input_sha256", "parameters", "pixel_size_nm", "n_frames", "n_device_particles",
-                "n_reference_particles", "drift_corrected", "n_steps", "n_rests", "sigma_x_nm", "sigma_y_nm",
-                "displacement_uncertainty_nm", "orientation_sd_urad", "rotation_uncertainty_urad",
-                "localization_precision_nm", "centroid_precision_nm", "displacement_precision_nm", "step_mean_nm",
-                "step_sd_nm", "step_min_nm", "step_max_nm", "curvature_rad_per_mm", "curvature_se_rad_per_mm"):
+    for key in (
+        "version",
+        "input",
+        "input_sha256",
+        "parameters",
+        "pixel_size_nm",
+        "n_frames",
+        "n_device_particles",
+        "n_reference_particles",
+        "drift_corrected",
+        "n_steps",
+        "n_rests",
+        "sigma_x_nm",
+        "sigma_y_nm",
+        "displacement_uncertainty_nm",
+        "orientation_sd_urad",
+        "rotation_uncertainty_urad",
+        "localization_precision_nm",
+        "centroid_precision_nm",
+        "displacement_precision_nm",
+        "step_mean_nm",
+        "step_sd_nm",
+        "step_min_nm",
+        "step_max_nm",
+        "curvature_rad_per_mm",
+        "curvature_se_rad_per_mm",
+    ):
         assert key in summary, key
     assert summary["n_reference_particles"] == 3 and summary["n_device_particles"] == 6
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
-        ["trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png"])
+        ["trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png"]
+    )
     recorded = summary["parameters"]
     params = Parameters.from_mapping({k: v for k, v in recorded.items() if k not in RECORDED_KEYS})
-    again = summarize(localizations, poses, steps, params, recorded["phase_used"], recorded["reference_correction_used"])
+    again = summarize(
+        localizations, poses, steps, params, recorded["phase_used"], recorded["reference_correction_used"]
+    )
     for key, value in again.items():
         if isinstance(value, float) and np.isfinite(value):
             assert summary[key] == pytest.approx(value, rel=1e-9), key
@@ -159,11 +190,24 @@ def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_
     assert "already holds" in error and "--force" in error and error.count("\n") == 1
     assert main(["analyze", str(tmp_path / "stack.ome.tif"), "--out", str(out), "--frames-per-position", "0"]) == 2
     # --params: a saved summary's parameters, with a flag on the command line winning
-    assert main(["analyze", str(tmp_path / "stack.ome.tif"), "--out", str(tmp_path / "again"),
-                 "--params", str(out / "summary.json"), "--first-n", "5", "--no-figures"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(tmp_path / "stack.ome.tif"),
+                "--out",
+                str(tmp_path / "again"),
+                "--params",
+                str(out / "summary.json"),
+                "--first-n",
+                "5",
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
     rerun = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert rerun["first_n"] == 5 and rerun["step_mean_nm"] == pytest.approx(summary["step_mean_nm"])
-
 
 
 def test_roles_from_rectangles_compare_and_pixel_size_uncertainty():
@@ -176,8 +220,14 @@ def test_roles_from_rectangles_compare_and_pixel_size_uncertainty():
     # only half the device inside the device rectangle: the rest is unassigned, not guessed
     half = device_xy.sort_values("x_px").iloc[:5]
     half_roi = (*(half.min() - 5), *(half.max() + 5))
-    result = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=half_roi, reference_rois=[reference_roi],
-                     pixel_size_uncertainty_nm=0.4682, first_n=10)
+    result = analyze(
+        stack,
+        pixel_size_nm=PIXEL_NM,
+        device_roi=half_roi,
+        reference_rois=[reference_roi],
+        pixel_size_uncertainty_nm=0.4682,
+        first_n=10,
+    )
     assert result.summary["n_device_particles"] == 5 and result.summary["n_reference_particles"] == 4
     assert (result.localizations.groupby("particle")["role"].first() == "unassigned").sum() == 5
     summary = result.summary
@@ -201,8 +251,15 @@ def test_regions_drawn_on_a_later_frame_with_roi_frame():
     from napari_mems_kin import InputError, localize
     from napari_mems_kin.pipeline import analyze_localizations
 
-    stack, truth = simulate("small", n_positions=21, seed=3, step_mean_nm=300.0, constellation_diameter_nm=3000.0,
-                            min_separation_nm=800.0, **QUIET)
+    stack, truth = simulate(
+        "small",
+        n_positions=21,
+        seed=3,
+        step_mean_nm=300.0,
+        constellation_diameter_nm=3000.0,
+        min_separation_nm=800.0,
+        **QUIET,
+    )
     table = localize(stack, pixel_size_nm=PIXEL_NM)
     frames = np.arange(stack.shape[0])
     on = truth.particles[truth.particles["role"] == "device"]
@@ -217,8 +274,10 @@ def test_regions_drawn_on_a_later_frame_with_roi_frame():
     assert np.isfinite(summary["rotation_per_step_mean_urad"]) and np.isfinite(summary["curvature_rad_per_mm"])
     # roi_frame 0 with a rectangle of frame 0 is what no roi_frame gives
     roi0 = (d0["x_px"].min() - 5, d0["y_px"].min() - 5, d0["x_px"].max() + 5, d0["y_px"].max() + 5)
-    pd.testing.assert_frame_equal(analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi0, roi_frame=0), frames).poses,
-                                  analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi0), frames).poses)
+    pd.testing.assert_frame_equal(
+        analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi0, roi_frame=0), frames).poses,
+        analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=roi0), frames).poses,
+    )
     # the messages say which frame
     with pytest.raises(InputError) as error:
         analyze_localizations(table, Parameters(pixel_size_nm=PIXEL_NM, device_roi=(0, 0, 5, 5), roi_frame=40), frames)
@@ -228,10 +287,13 @@ def test_regions_drawn_on_a_later_frame_with_roi_frame():
         analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=(1000, 1000, 1100, 1100), roi_frame=40)
 
 
-@pytest.mark.parametrize("options, words", [
-    (dict(roi_frame=42), "roi_frame 42 is beyond the frames analysed (0 to 41); give a frame from 0 to 41"),
-    (dict(roi_frame=5, frames=(10, 20)), "roi_frame 5 is beyond the frames analysed (10 to 19)"),
-])
+@pytest.mark.parametrize(
+    "options, words",
+    [
+        (dict(roi_frame=42), "roi_frame 42 is beyond the frames analysed (0 to 41); give a frame from 0 to 41"),
+        (dict(roi_frame=5, frames=(10, 20)), "roi_frame 5 is beyond the frames analysed (10 to 19)"),
+    ],
+)
 def test_a_roi_frame_beyond_the_frames_analysed_is_refused_before_anything_is_fitted(options, words, monkeypatch):
     from napari_mems_kin import InputError, pipeline
 

@@ -14,9 +14,9 @@ import pytest
 
 from napari_mems_kin import analyze, localization_precision, localize, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin.localization.detection import detect_frame
-from napari_mems_kin.io.ome import write_ome_tiff
 from napari_mems_kin.config.parameters import Parameters
+from napari_mems_kin.io.ome import write_ome_tiff
+from napari_mems_kin.localization.detection import detect_frame
 
 PIXEL_NM = 46.82
 #: the simulator's camera: gain 1 ADU per photon, offset 0
@@ -61,8 +61,9 @@ def optimum_point_sd(result) -> float:
 
 
 def test_unequal_particles_under_gradients_are_all_found_and_measured():
-    stack, truth = simulate("paper", n_positions=30, seed=31, photon_ratio=20.0, illumination_gradient=0.3,
-                            background_gradient=0.5, **STILL)
+    stack, truth = simulate(
+        "paper", n_positions=30, seed=31, photon_ratio=20.0, illumination_gradient=0.3, background_gradient=0.5, **STILL
+    )
     frame = stack[0]
     # at least one device particle lies under the paper's global threshold
     assert detect_frame(frame, Parameters(threshold="global", margin_px=0)).n_rois < truth.parameters.n_particles
@@ -89,10 +90,21 @@ def test_weighted_registration_reaches_the_inverse_variance_optimum():
 
 
 def test_a_tight_cluster_of_references_far_away_corrects_drift_in_translation():
-    stack, truth = simulate("paper", n_positions=60, seed=33, n_reference=3, reference_layout="cluster",
-                            reference_cluster_diameter_nm=2000.0, reference_distance_nm=13000.0,
-                            drift_nm_per_frame=(0.3, -0.2), drift_random_walk_nm=0.3, jitter_nm=0.89,
-                            rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
+    stack, truth = simulate(
+        "paper",
+        n_positions=60,
+        seed=33,
+        n_reference=3,
+        reference_layout="cluster",
+        reference_cluster_diameter_nm=2000.0,
+        reference_distance_nm=13000.0,
+        drift_nm_per_frame=(0.3, -0.2),
+        drift_random_walk_nm=0.3,
+        jitter_nm=0.89,
+        rotation_jitter_urad=0.0,
+        device_rocking_urad=0.0,
+        n_transients=0,
+    )
     result = analyze(stack, pixel_size_nm=PIXEL_NM, **CALIBRATED)
     summary = result.summary
     assert summary["n_reference_particles"] == 3 and summary["reference_correction"] == "translation"
@@ -108,8 +120,16 @@ def test_a_tight_cluster_of_references_far_away_corrects_drift_in_translation():
 
 
 def test_a_turning_stage_is_corrected_rigidly_when_its_rotation_is_significant():
-    stack, truth = simulate("paper", n_positions=40, seed=34, n_reference=8, rotation_jitter_urad=300.0,
-                            jitter_nm=0.0, device_rocking_urad=0.0, n_transients=0)
+    stack, truth = simulate(
+        "paper",
+        n_positions=40,
+        seed=34,
+        n_reference=8,
+        rotation_jitter_urad=300.0,
+        jitter_nm=0.0,
+        device_rocking_urad=0.0,
+        n_transients=0,
+    )
     result = analyze(stack, pixel_size_nm=PIXEL_NM, **CALIBRATED)
     assert result.summary["reference_correction"] == "rigid"
     assert result.summary["reference_rotation_chi2_ratio"] > 10
@@ -117,8 +137,9 @@ def test_a_turning_stage_is_corrected_rigidly_when_its_rotation_is_significant()
 
 
 def test_long_transients_at_two_frames_per_position():
-    stack, truth = simulate("small", n_positions=30, seed=35, n_transients=2, transient_depth=0.1,
-                            transient_length_steps=6, jitter_nm=0.3)
+    stack, truth = simulate(
+        "small", n_positions=30, seed=35, n_transients=2, transient_depth=0.1, transient_length_steps=6, jitter_nm=0.3
+    )
     result = analyze(stack, pixel_size_nm=PIXEL_NM, **CALIBRATED)
     true_steps = truth.steps[truth.steps["kind"] == "step"]
     assert true_steps["distance_nm"].min() < 7
@@ -128,8 +149,15 @@ def test_long_transients_at_two_frames_per_position():
 
 
 def test_a_particle_that_bleaches_half_way_counts_while_it_is_seen():
-    stack, truth = simulate("paper", n_positions=40, seed=36, bleach_particles=(0,), bleach_start_frame=38,
-                            bleach_time_constant_frames=1.0, **STILL)
+    stack, truth = simulate(
+        "paper",
+        n_positions=40,
+        seed=36,
+        bleach_particles=(0,),
+        bleach_start_frame=38,
+        bleach_time_constant_frames=1.0,
+        **STILL,
+    )
     result = analyze(stack, pixel_size_nm=PIXEL_NM, **CALIBRATED)
     assert result.summary["n_device_particles"] == truth.parameters.n_particles
     n = result.poses["n_particles"].to_numpy()

@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-
 from regression_cases import CASES, HERE, TABLES, run_case, scalar_summary
 
 #: the fits stop at 1e-6 relative tolerances (3e-4 px on a position of 300 px), and fast-math
@@ -24,8 +23,9 @@ def assert_same_table(ours: pd.DataFrame, pinned: pd.DataFrame, name: str) -> No
         if column == "iterations":
             assert (a - b).abs().max() <= 1, (name, column)
         elif pd.api.types.is_numeric_dtype(b):
-            np.testing.assert_allclose(a.to_numpy(float), b.to_numpy(float), rtol=RTOL, atol=ATOL,
-                                       equal_nan=True, err_msg=f"{name}: {column}")
+            np.testing.assert_allclose(
+                a.to_numpy(float), b.to_numpy(float), rtol=RTOL, atol=ATOL, equal_nan=True, err_msg=f"{name}: {column}"
+            )
         else:
             assert (a.fillna("") == b.fillna("")).all(), (name, column)
 

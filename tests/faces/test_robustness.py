@@ -12,14 +12,23 @@ import pandas as pd
 import pytest
 import tifffile
 
-from napari_mems_kin import InputError, analyze, displacement_precision, fit_rois, localization_precision, localize, simulate
+from napari_mems_kin import (
+    InputError,
+    analyze,
+    displacement_precision,
+    fit_rois,
+    localization_precision,
+    localize,
+    simulate,
+)
 from napari_mems_kin.cli import main
-from napari_mems_kin.io.transactions import atomic_write_text
 from napari_mems_kin.io.ome import write_ome_tiff
+from napari_mems_kin.io.transactions import atomic_write_text
 
 
 def write_stack(path, stack):
     write_ome_tiff(path, stack, stack.shape, stack.dtype, PIXEL_NM)
+
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
@@ -103,8 +112,15 @@ def test_saturated_particle_is_flagged_and_left_out(run):
 
 
 def test_a_particle_that_bleaches_and_one_that_leaves_the_field():
-    stack, truth = simulate("small", n_positions=30, seed=4, bleach_particles=(1,), bleach_start_frame=20,
-                            bleach_time_constant_frames=2.0, **QUIET)
+    stack, truth = simulate(
+        "small",
+        n_positions=30,
+        seed=4,
+        bleach_particles=(1,),
+        bleach_start_frame=20,
+        bleach_time_constant_frames=2.0,
+        **QUIET,
+    )
     result = analyze(stack, pixel_size_nm=PIXEL_NM)
     assert result.poses["x_nm"].notna().all()
     assert result.summary["step_mean_nm"] == pytest.approx(true_step_mean(truth), abs=1.0)
@@ -152,12 +168,21 @@ def test_rgb_with_the_signal_in_another_channel(run):
     assert result.summary["step_mean_nm"] == pytest.approx(true_step_mean(truth), abs=1.0)
 
 
-@pytest.mark.parametrize("options, words", [
-    (dict(k=0), "k = 0"), (dict(min_area=0), "min_area"), (dict(connectivity=6), "connectivity"),
-    (dict(estimator="bayes"), "estimator"), (dict(frames_per_position=0), "frames_per_position"),
-    (dict(max_link_distance_nm=-5), "max_link_distance_nm"), (dict(camera_gain_adu_per_photon=0), "gain"),
-    (dict(frames=(30, 10)), "frames"), (dict(margin_px=-1), "margin"), (dict(first_n=0), "first_n"),
-])
+@pytest.mark.parametrize(
+    "options, words",
+    [
+        (dict(k=0), "k = 0"),
+        (dict(min_area=0), "min_area"),
+        (dict(connectivity=6), "connectivity"),
+        (dict(estimator="bayes"), "estimator"),
+        (dict(frames_per_position=0), "frames_per_position"),
+        (dict(max_link_distance_nm=-5), "max_link_distance_nm"),
+        (dict(camera_gain_adu_per_photon=0), "gain"),
+        (dict(frames=(30, 10)), "frames"),
+        (dict(margin_px=-1), "margin"),
+        (dict(first_n=0), "first_n"),
+    ],
+)
 def test_nonsense_parameters(run, options, words):
     stack, _ = run
     with pytest.raises(InputError, match=words):
@@ -200,29 +225,32 @@ def test_the_input_file_is_never_modified(tmp_path, run, capsys):
 ROIS = np.random.default_rng(0).poisson(10.0, (3, 9, 9)).astype(np.float64)
 
 
-@pytest.mark.parametrize("call, words", [
-    (lambda: fit_rois(ROIS, max_iterations=0), "max_iterations = 0: expected a whole number, 1 <="),
-    (lambda: fit_rois(ROIS, xtol=float("nan")), "xtol = nan: expected a number"),
-    (lambda: fit_rois(ROIS, ftol=float("inf")), "ftol = inf"),
-    (lambda: fit_rois(ROIS, max_iterations=True), "max_iterations = True"),
-    (lambda: fit_rois(ROIS, max_iterations="9"), "max_iterations = '9'"),
-    (lambda: fit_rois(ROIS, estimator="bayes"), "estimator = 'bayes'"),
-    (lambda: fit_rois(ROIS.astype(np.complex128)), "rois holds complex values .* real part"),
-    (lambda: fit_rois(ROIS.astype(bool)), "rois holds boolean values"),
-    (lambda: fit_rois(ROIS.astype("U5")), "rois holds text values"),
-    (lambda: fit_rois(ROIS, initial=np.full((3, 5), np.nan)), "initial holds NaN"),
-    (lambda: localization_precision(160, 46.82, -100, 15), "photons = -100.0: expected a finite number > 0"),
-    (lambda: localization_precision(160, 46.82, [1e4, np.nan], 15), "photons = nan"),
-    (lambda: localization_precision(np.inf, 46.82, 1e4, 15), "sigma_nm = inf"),
-    (lambda: localization_precision(160, 0.0, 1e4, 15), "pixel_nm = 0.0: expected a finite number > 0 nm"),
-    (lambda: localization_precision(160, 46.82, 1e4, -1), "background_photons = -1.0"),
-    (lambda: localization_precision(160, 46.82, 1e4, 15, n_particles=0), "n_particles = 0.0"),
-    (lambda: localization_precision("160", 46.82, 1e4, 15), "sigma_nm = '160': expected a real number"),
-    (lambda: localization_precision(160 + 1j, 46.82, 1e4, 15), "sigma_nm = .*expected a real number"),
-    (lambda: localization_precision(160, 46.82, 1e4, 15, estimator="x"), "estimator = 'x'"),
-    (lambda: localization_precision([1, 2], 46.82, [1, 2, 3], 15), "do not broadcast"),
-    (lambda: displacement_precision(160, 46.82, -5, 15), "photons = -5.0"),
-])
+@pytest.mark.parametrize(
+    "call, words",
+    [
+        (lambda: fit_rois(ROIS, max_iterations=0), "max_iterations = 0: expected a whole number, 1 <="),
+        (lambda: fit_rois(ROIS, xtol=float("nan")), "xtol = nan: expected a number"),
+        (lambda: fit_rois(ROIS, ftol=float("inf")), "ftol = inf"),
+        (lambda: fit_rois(ROIS, max_iterations=True), "max_iterations = True"),
+        (lambda: fit_rois(ROIS, max_iterations="9"), "max_iterations = '9'"),
+        (lambda: fit_rois(ROIS, estimator="bayes"), "estimator = 'bayes'"),
+        (lambda: fit_rois(ROIS.astype(np.complex128)), "rois holds complex values .* real part"),
+        (lambda: fit_rois(ROIS.astype(bool)), "rois holds boolean values"),
+        (lambda: fit_rois(ROIS.astype("U5")), "rois holds text values"),
+        (lambda: fit_rois(ROIS, initial=np.full((3, 5), np.nan)), "initial holds NaN"),
+        (lambda: localization_precision(160, 46.82, -100, 15), "photons = -100.0: expected a finite number > 0"),
+        (lambda: localization_precision(160, 46.82, [1e4, np.nan], 15), "photons = nan"),
+        (lambda: localization_precision(np.inf, 46.82, 1e4, 15), "sigma_nm = inf"),
+        (lambda: localization_precision(160, 0.0, 1e4, 15), "pixel_nm = 0.0: expected a finite number > 0 nm"),
+        (lambda: localization_precision(160, 46.82, 1e4, -1), "background_photons = -1.0"),
+        (lambda: localization_precision(160, 46.82, 1e4, 15, n_particles=0), "n_particles = 0.0"),
+        (lambda: localization_precision("160", 46.82, 1e4, 15), "sigma_nm = '160': expected a real number"),
+        (lambda: localization_precision(160 + 1j, 46.82, 1e4, 15), "sigma_nm = .*expected a real number"),
+        (lambda: localization_precision(160, 46.82, 1e4, 15, estimator="x"), "estimator = 'x'"),
+        (lambda: localization_precision([1, 2], 46.82, [1, 2, 3], 15), "do not broadcast"),
+        (lambda: displacement_precision(160, 46.82, -5, 15), "photons = -5.0"),
+    ],
+)
 def test_the_api_refuses_nonsense_numbers(call, words):
     with pytest.raises(InputError, match=words):
         call()
@@ -234,17 +262,20 @@ def test_the_api_still_takes_good_numbers():
     assert localization_precision(160, 46.82, [257000, 1e4], 15, n_particles=10).shape == (2,)
 
 
-@pytest.mark.parametrize("content, words", [
-    (b"kind,distance_nm\nstep,abc\nstep,def\n", "distance_nm 'abc' in data row 1 is not a number"),
-    (b"kind,distance_nm\n", "at least 2 steps"),
-    (b"", "is empty"),
-    (bytes(range(256)) * 8, "not a text file"),
-    (b"\xff\xfe\x00k", "not a text file"),
-    (b"kind,distance_nm\nstep,inf\nstep,5\nstep,6\n", "distance_nm inf nm in data row 1 is not a step"),
-    (b"kind,distance_nm\nstep,5\nstep,1e308\nstep,6\n", "distance_nm 1e\\+308 nm in data row 2"),
-    (b"a,b\n1,2\n", "lacks the kind and distance_nm columns"),
-    (b'kind,distance_nm\n"open\n', "not a steps table"),
-])
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        (b"kind,distance_nm\nstep,abc\nstep,def\n", "distance_nm 'abc' in data row 1 is not a number"),
+        (b"kind,distance_nm\n", "at least 2 steps"),
+        (b"", "is empty"),
+        (bytes(range(256)) * 8, "not a text file"),
+        (b"\xff\xfe\x00k", "not a text file"),
+        (b"kind,distance_nm\nstep,inf\nstep,5\nstep,6\n", "distance_nm inf nm in data row 1 is not a step"),
+        (b"kind,distance_nm\nstep,5\nstep,1e308\nstep,6\n", "distance_nm 1e\\+308 nm in data row 2"),
+        (b"a,b\n1,2\n", "lacks the kind and distance_nm columns"),
+        (b'kind,distance_nm\n"open\n', "not a steps table"),
+    ],
+)
 def test_compare_refuses_a_bad_steps_table_in_one_line(tmp_path, capsys, content, words):
     good, bad = tmp_path / "a", tmp_path / "b"
     good.mkdir(), bad.mkdir()
@@ -278,15 +309,54 @@ from napari_mems_kin.simulation.parameters import SIMULATION_SPECS, SimulationPa
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 NAMES = Parameters.names()
-HOSTILE_WORDS = ["nan", "NaN", "inf", "-inf", "Infinity", "1e308", "-1e308", "1e-300", "1e999", "9", "abc", "",
-                 "auto", "none", "null", "true", "0", "-1", "99999999999999999999", "0x10", "1_000", " 5 ",
-                 "[1,2]", "[[1,2],[3,4],[5,6]]", "1,2,3,4", "4,4,1,1", "0:", ":5", "5:2", "a\nb", "\u2028",
-                 "[" * 50, "{}", "[nan, 1]"]
+HOSTILE_WORDS = [
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "Infinity",
+    "1e308",
+    "-1e308",
+    "1e-300",
+    "1e999",
+    "9",
+    "abc",
+    "",
+    "auto",
+    "none",
+    "null",
+    "true",
+    "0",
+    "-1",
+    "99999999999999999999",
+    "0x10",
+    "1_000",
+    " 5 ",
+    "[1,2]",
+    "[[1,2],[3,4],[5,6]]",
+    "1,2,3,4",
+    "4,4,1,1",
+    "0:",
+    ":5",
+    "5:2",
+    "a\nb",
+    "\u2028",
+    "[" * 50,
+    "{}",
+    "[nan, 1]",
+]
 HOSTILE = st.recursive(
-    st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**70, 2**70), st.booleans(),
-              st.none(), st.text(max_size=8), st.sampled_from(HOSTILE_WORDS)),
+    st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.integers(-(2**70), 2**70),
+        st.booleans(),
+        st.none(),
+        st.text(max_size=8),
+        st.sampled_from(HOSTILE_WORDS),
+    ),
     lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=4), inner, max_size=3),
-    max_leaves=12)
+    max_leaves=12,
+)
 
 
 def plausible(spec):
@@ -336,10 +406,14 @@ def assert_one_line(message):
 def parameter_files(draw):
     if draw(st.integers(0, 9)) == 0:  # now and then not JSON at all
         return draw(st.binary(max_size=64))
-    keys = draw(st.lists(st.sampled_from(NAMES + ["frames_per_postion", "pixel_size", "K", "", "phase_used"]),
-                         max_size=6, unique=True))
-    values = {key: draw(plausible(spec_of(key)) if key in NAMES and draw(st.booleans()) else HOSTILE)
-              for key in keys}
+    keys = draw(
+        st.lists(
+            st.sampled_from(NAMES + ["frames_per_postion", "pixel_size", "K", "", "phase_used"]),
+            max_size=6,
+            unique=True,
+        )
+    )
+    values = {key: draw(plausible(spec_of(key)) if key in NAMES and draw(st.booleans()) else HOSTILE) for key in keys}
     document = {"version": "0", "parameters": values} if draw(st.booleans()) else values
     return json.dumps(document, allow_nan=True).encode()
 
@@ -427,10 +501,15 @@ def test_fuzz_simulation_settings(tmp_path_factory, items):
 
 
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(k=st.floats(1.5, 8.0), significance=st.floats(3.0, 12.0), uncertainty=st.floats(0.0, 2.0),
-       gain=st.none() | st.floats(0.5, 5.0))
-def test_fuzz_end_to_end_good_values_give_finite_results(tmp_path_factory, run, capsys, k, significance,
-                                                         uncertainty, gain):
+@given(
+    k=st.floats(1.5, 8.0),
+    significance=st.floats(3.0, 12.0),
+    uncertainty=st.floats(0.0, 2.0),
+    gain=st.none() | st.floats(0.5, 5.0),
+)
+def test_fuzz_end_to_end_good_values_give_finite_results(
+    tmp_path_factory, run, capsys, k, significance, uncertainty, gain
+):
     folder = tmp_path_factory.mktemp("e2e")
     stack, _ = run
     write_stack(folder / "stack.tif", stack[:12])

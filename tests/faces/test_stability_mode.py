@@ -8,24 +8,41 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from napari_mems_kin import analyze, simulate
+from napari_mems_kin import Parameters, analyze, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin import Parameters
-from napari_mems_kin.pipeline import analyze_localizations
-from napari_mems_kin.simulation.stability import simulate_stability_table
-from napari_mems_kin.kinematics.stability import STAGE_COLUMNS
 from napari_mems_kin.io.tables import read_localization_table, write_thunderstorm_csv
-from napari_mems_kin.pipeline import analyze_table
+from napari_mems_kin.kinematics.stability import STAGE_COLUMNS
 from napari_mems_kin.kinematics.tracks import link_tracks, unlink_outliers
+from napari_mems_kin.pipeline import analyze_localizations, analyze_table
+from napari_mems_kin.simulation.stability import simulate_stability_table
 
 #: a still bead sample in the image simulator: no steps, drift, a random walk and jitter,
 #: unequal particles
-STILL = dict(step_mean_nm=0.0, step_sd_nm=0.0, curvature_rad_per_mm=0.0, device_rocking_urad=0.0,
-             rotation_walk_urad=0.0, frames_per_position=1, n_positions=60, jitter_nm=3.0,
-             drift_nm_per_frame=(0.4, -0.2), drift_random_walk_nm=0.5, photon_ratio=4.0, sigma_spread=0.2)
+STILL = dict(
+    step_mean_nm=0.0,
+    step_sd_nm=0.0,
+    curvature_rad_per_mm=0.0,
+    device_rocking_urad=0.0,
+    rotation_walk_urad=0.0,
+    frames_per_position=1,
+    n_positions=60,
+    jitter_nm=3.0,
+    drift_nm_per_frame=(0.4, -0.2),
+    drift_random_walk_nm=0.5,
+    photon_ratio=4.0,
+    sigma_spread=0.2,
+)
 #: a bead table as a stability study has it: 20 beads, 240 frames, 10 % missed, 5 % spurious, blinking
-FLAWED = dict(n_beads=20, n_frames=240, drift_nm_per_frame=(0.5, -0.3), random_walk_nm=0.5, jitter_nm=2.0,
-              drop_fraction=0.1, spurious_fraction=0.05, blink=0.1)
+FLAWED = dict(
+    n_beads=20,
+    n_frames=240,
+    drift_nm_per_frame=(0.5, -0.3),
+    random_walk_nm=0.5,
+    jitter_nm=2.0,
+    drop_fraction=0.1,
+    spurious_fraction=0.05,
+    blink=0.1,
+)
 
 
 def _z(stage: pd.DataFrame, truth_x: np.ndarray, truth_y: np.ndarray) -> np.ndarray:
@@ -54,9 +71,12 @@ def test_a_bead_stack_without_actuator_gives_the_stability_report(tmp_path):
     assert result.stage["x_nm"].notna().all() and summary["n_stage_particles"] == truth.parameters.n_particles
     assert summary["n_steps"] == 0 and summary["n_rests"] == 0 and result.steps.empty
     poses = truth.poses
-    z = _z(result.stage, (poses["observed_x_nm"] - poses["observed_x_nm"].iloc[0]).to_numpy(),
-           (poses["observed_y_nm"] - poses["observed_y_nm"].iloc[0]).to_numpy())
-    assert np.abs(z).max() < 4.5 and 0.6 < np.mean(z ** 2) < 1.6
+    z = _z(
+        result.stage,
+        (poses["observed_x_nm"] - poses["observed_x_nm"].iloc[0]).to_numpy(),
+        (poses["observed_y_nm"] - poses["observed_y_nm"].iloc[0]).to_numpy(),
+    )
+    assert np.abs(z).max() < 4.5 and 0.6 < np.mean(z**2) < 1.6
     assert abs(summary["stage_drift_x_nm_per_frame"] - 0.4) < 4 * summary["stage_drift_x_se_nm_per_frame"] + 0.05
     assert summary["stage_drift_nm_per_min"] == pytest.approx(summary["stage_drift_nm_per_frame"] * 120)
     assert summary["stage_allan_deviation"][0]["tau_s"] == 0.5
@@ -70,8 +90,9 @@ def test_a_bead_stack_without_actuator_gives_the_stability_report(tmp_path):
     # the same fits as a ThunderSTORM table: the same stage, to the fit's tolerance
     fits = result.localizations[result.localizations["status"] == "converged"].drop(columns=["particle", "role"])
     path = write_thunderstorm_csv(fits, tmp_path / "beads.csv", pixel_nm)
-    from_table = analyze_table(read_localization_table(path, pixel_size_nm=pixel_nm), frames_per_position=2,
-                               frame_interval_s=0.5)
+    from_table = analyze_table(
+        read_localization_table(path, pixel_size_nm=pixel_nm), frames_per_position=2, frame_interval_s=0.5
+    )
     assert from_table.summary["mode"] == "stability"
     motion = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles"]
     pd.testing.assert_frame_equal(from_table.stage[motion], result.stage[motion], rtol=0, atol=1e-6)
@@ -92,7 +113,9 @@ def test_a_flawed_bead_table_keeps_the_stage_on_track(frames_per_position):
     for seed in range(3):
         table, truth = simulate_stability_table(seed=10 * frames_per_position + seed, **FLAWED)
         bead = table.pop("bead").to_numpy()
-        result = analyze_localizations(table, Parameters(pixel_size_nm=100.0, frames_per_position=frames_per_position), np.arange(240))
+        result = analyze_localizations(
+            table, Parameters(pixel_size_nm=100.0, frames_per_position=frames_per_position), np.arange(240)
+        )
         assert result.summary["mode"] == "stability" and result.steps.empty
         assert not any("device" in m and "stability mode" not in m for m in result.messages), result.messages
         fits = result.localizations.assign(bead=bead)
@@ -107,7 +130,7 @@ def test_a_flawed_bead_table_keeps_the_stage_on_track(frames_per_position):
         z.append(_z(result.stage, truth["x_nm"].to_numpy(), truth["y_nm"].to_numpy()))
     z = np.concatenate(z)
     assert np.abs(z).max() < 5.0  # no jump
-    assert 0.75 < np.mean(z ** 2) < 1.3
+    assert 0.75 < np.mean(z**2) < 1.3
 
 
 def test_linking_drops_a_point_a_track_took_while_its_particle_was_missing():
@@ -130,7 +153,7 @@ def test_linking_drops_a_point_a_track_took_while_its_particle_was_missing():
     ids = link_tracks(frames, x, y, 500.0)
     spurious = (np.isclose(x, 300.0) & np.isclose(y, 0.0)) | (np.isclose(x, 2000.0) & np.isclose(y, 250.0))
     assert (ids[spurious] == -1).all()
-    for k, (bx, by) in enumerate(beads):
+    for bx, by in beads:
         mine = np.hypot(x - bx, y - by) < 50
         assert len(np.unique(ids[mine])) == 1 and ids[mine][0] >= 0
 
@@ -170,8 +193,13 @@ def test_few_large_steps_are_an_actuator():
     rng = np.random.default_rng(3)
     for n_frames, count in ((100, 10), (100, 20), (60, 20)):
         frames = np.arange(n_frames)
-        poses = pd.DataFrame({"frame": frames, "x_nm": (frames // count) * 50.0 + rng.normal(0, 1, n_frames),
-                              "y_nm": rng.normal(0, 1, n_frames)})
+        poses = pd.DataFrame(
+            {
+                "frame": frames,
+                "x_nm": (frames // count) * 50.0 + rng.normal(0, 1, n_frames),
+                "y_nm": rng.normal(0, 1, n_frames),
+            }
+        )
         assert actuation_evidence(poses, count) is not None
 
 
@@ -186,7 +214,9 @@ def test_an_actuated_device_without_references_stays_actuator():
 def test_a_short_run_is_not_called_still():
     """Too few pairs to tell: the actuator's analysis, as before stability mode existed."""
     table, _ = simulate_stability_table(n_beads=8, n_frames=6, jitter_nm=1.0, seed=0)
-    result = analyze_localizations(table.drop(columns="bead"), Parameters(pixel_size_nm=100.0, frames_per_position=1), np.arange(6))
+    result = analyze_localizations(
+        table.drop(columns="bead"), Parameters(pixel_size_nm=100.0, frames_per_position=1), np.arange(6)
+    )
     assert result.summary["mode"] == "actuator"
 
 
@@ -205,13 +235,32 @@ def test_cli_stability_report_from_a_thunderstorm_table(tmp_path, capsys):
     assert summary["mode"] == "stability" and summary["parameters"]["mode"] == "auto"
     assert summary["frame_interval_s"] == 0.5 and summary["input_format"] == "thunderstorm"
     allan = summary["stage_allan_deviation"]
-    assert [a["tau_frames"] for a in allan][:4] == [1, 2, 4, 8] and all(a["x_low_nm"] < a["x_nm"] < a["x_high_nm"]
-                                                                        for a in allan)
-    assert sorted(p.name for p in (out / "figures").iterdir()) == ["stage_allan.png", "stage_drift.png",
-                                                                   "stage_path.png"]
+    assert [a["tau_frames"] for a in allan][:4] == [1, 2, 4, 8] and all(
+        a["x_low_nm"] < a["x_nm"] < a["x_high_nm"] for a in allan
+    )
+    assert sorted(p.name for p in (out / "figures").iterdir()) == [
+        "stage_allan.png",
+        "stage_drift.png",
+        "stage_path.png",
+    ]
     region = tmp_path / "region"
-    assert main(["analyze", str(csv), "--out", str(region), "--pixel-size", "100", "--mode", "stability",
-                 "--reference-roi", "0,0,100,200"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(csv),
+                "--out",
+                str(region),
+                "--pixel-size",
+                "100",
+                "--mode",
+                "stability",
+                "--reference-roi",
+                "0,0,100,200",
+            ]
+        )
+        == 0
+    )
     fits = pd.read_csv(region / "localizations.csv")
     first = fits[fits["particle"] >= 0].sort_values("frame").groupby("particle").first()
     stage_tracks = first[first["role"] == "stage"]

@@ -79,8 +79,12 @@ def test_growing_tiff_is_followed_and_ends_as_analyze(tmp_path, stack):
     live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
     updates = []
     writer.start()
-    why = live.follow(poll_s=POLL, idle_timeout_s=0.5, update_interval_s=0.05,
-                      on_update=lambda lv, result: updates.append((lv.n_frames, status_line(lv, result))))
+    why = live.follow(
+        poll_s=POLL,
+        idle_timeout_s=0.5,
+        update_interval_s=0.05,
+        on_update=lambda lv, result: updates.append((lv.n_frames, status_line(lv, result))),
+    )
     writer.join()
     assert why == "idle"
     result = live.finish()
@@ -94,8 +98,10 @@ def test_growing_tiff_is_followed_and_ends_as_analyze(tmp_path, stack):
     latency = live.latency_s()
     assert np.isfinite(from_written).all() and (from_written >= 0).all()
     assert latency["n"] == len(stack) and 0 <= latency["median"] <= latency["max"] < 10
-    print(f"\nlatency page written -> pose known: median {np.median(from_written):.3f} s, max "
-          f"{from_written.max():.3f} s; seen complete -> pose known: median {latency['median']:.3f} s")
+    print(
+        f"\nlatency page written -> pose known: median {np.median(from_written):.3f} s, max "
+        f"{from_written.max():.3f} s; seen complete -> pose known: median {latency['median']:.3f} s"
+    )
 
 
 def test_cli_watch_follows_a_growing_tiff(tmp_path, stack, capsys):
@@ -103,14 +109,29 @@ def test_cli_watch_follows_a_growing_tiff(tmp_path, stack, capsys):
     path.touch()
     writer = Writer(path, stack, fps=60)
     writer.start()
-    code = main(["watch", str(path), "--out", str(tmp_path / "live"), "--pixel-size", str(PIXEL_NM), "--poll",
-                 str(POLL), "--idle-timeout", "0.5", "--no-figures"])
+    code = main(
+        [
+            "watch",
+            str(path),
+            "--out",
+            str(tmp_path / "live"),
+            "--pixel-size",
+            str(PIXEL_NM),
+            "--poll",
+            str(POLL),
+            "--idle-timeout",
+            "0.5",
+            "--no-figures",
+        ]
+    )
     writer.join()
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "frames" in captured.out and "latency" in captured.out and "median" in captured.out
-    assert main(["analyze", str(path), "--out", str(tmp_path / "batch"), "--pixel-size", str(PIXEL_NM),
-                 "--no-figures"]) == 0
+    assert (
+        main(["analyze", str(path), "--out", str(tmp_path / "batch"), "--pixel-size", str(PIXEL_NM), "--no-figures"])
+        == 0
+    )
     for name in ("steps.csv", "poses.csv", "localizations.csv", "summary.json"):
         assert (tmp_path / "live" / name).read_bytes() == (tmp_path / "batch" / name).read_bytes(), name
     steps = pd.read_csv(tmp_path / "live" / "steps.csv")
@@ -125,8 +146,12 @@ def test_a_half_written_last_page_is_waited_for(tmp_path, stack, where):
     with tifffile.TiffFile(io.BytesIO(data)) as tif:
         last = tif.pages[3]
         ifd, start, count = last.offset, last.dataoffsets[0], last.databytecounts[0]
-    cut = {"in the IFD": ifd + 20, "after the IFD": start, "in the pixels": start + count // 2,
-           "one byte short": start + count - 1}[where]
+    cut = {
+        "in the IFD": ifd + 20,
+        "after the IFD": start,
+        "in the pixels": start + count // 2,
+        "one byte short": start + count - 1,
+    }[where]
     path = tmp_path / "growing.tif"
     path.write_bytes(data[:cut])
     source = GrowingTiff(path)
@@ -170,7 +195,7 @@ class FolderWriter(threading.Thread):
                     handle.write(data[: len(data) // 2])
                     handle.flush()
                     time.sleep(self.pause)  # several polls see the half file, its size unchanged
-                    handle.write(data[len(data) // 2:])
+                    handle.write(data[len(data) // 2 :])
             else:
                 temporary = self.folder / f".{name}.part"
                 temporary.write_bytes(data)
@@ -218,8 +243,20 @@ def test_folder_refuses_a_file_of_another_shape_and_of_many_pages(tmp_path, stac
     with pytest.raises(Exception, match="one shape"):
         source.poll()
     (folder / "a_2.tif").write_bytes(tiff_bytes(stack[1:3]))
-    code = main(["watch", str(folder), "--out", str(tmp_path / "out"), "--pixel-size", str(PIXEL_NM), "--poll",
-                 str(POLL), "--idle-timeout", "0.3"])
+    code = main(
+        [
+            "watch",
+            str(folder),
+            "--out",
+            str(tmp_path / "out"),
+            "--pixel-size",
+            str(PIXEL_NM),
+            "--poll",
+            str(POLL),
+            "--idle-timeout",
+            "0.3",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and "more than one page" in err
 
@@ -254,8 +291,20 @@ def test_cli_watch_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
         assert code == 2 and len(err.strip().splitlines()) == 1 and words in err and "Traceback" not in err, err
     empty = tmp_path / "empty.tif"
     empty.touch()
-    code = main(["watch", str(empty), "--out", str(tmp_path / "o"), "--pixel-size", str(PIXEL_NM), "--poll",
-                 str(POLL), "--idle-timeout", "0.2"])
+    code = main(
+        [
+            "watch",
+            str(empty),
+            "--out",
+            str(tmp_path / "o"),
+            "--pixel-size",
+            str(PIXEL_NM),
+            "--poll",
+            str(POLL),
+            "--idle-timeout",
+            "0.2",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and "no frame arrived" in err
     assert not (tmp_path / "o" / "steps.csv").exists()
@@ -272,8 +321,21 @@ def test_cli_watch_ctrl_c_saves_what_was_analysed(tmp_path, stack, capsys):
 
     writer = Writer(path, stack, fps=50, after=interrupt_half_way)
     writer.start()
-    code = main(["watch", str(path), "--out", str(tmp_path / "live"), "--pixel-size", str(PIXEL_NM), "--poll",
-                 str(POLL), "--idle-timeout", "5", "--no-figures"])
+    code = main(
+        [
+            "watch",
+            str(path),
+            "--out",
+            str(tmp_path / "live"),
+            "--pixel-size",
+            str(PIXEL_NM),
+            "--poll",
+            str(POLL),
+            "--idle-timeout",
+            "5",
+            "--no-figures",
+        ]
+    )
     writer.join()
     captured = capsys.readouterr()
     assert code == 130, captured.err
@@ -289,8 +351,9 @@ def test_a_frame_range_is_taken_as_it_arrives(tmp_path, stack):
     live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM, frames=(4, 26))
     assert live.follow(poll_s=POLL, idle_timeout_s=5) == "complete"
     assert live.n_frames == 22 and live.localizations["frame"].min() >= 4
-    assert_same_result(live.finish(), analyze(stack, pixel_size_nm=PIXEL_NM, frames=(4, 26)),
-                       ignore=("input", "input_sha256"))
+    assert_same_result(
+        live.finish(), analyze(stack, pixel_size_nm=PIXEL_NM, frames=(4, 26)), ignore=("input", "input_sha256")
+    )
     with pytest.raises(Exception, match="counted from the end"):
         LiveAnalysis(path, pixel_size_nm=PIXEL_NM, frames=(0, -2))
 

@@ -7,14 +7,15 @@ import pytest
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget
 from napari_mems_kin._widgets._common import in_gui_words
-from napari_mems_kin.errors import InputError
 from napari_mems_kin._widgets._constellation import SELECTION_LAYER
+from napari_mems_kin.errors import InputError
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
 #: 42 frames; the device (3 um across) travels ~6 um by frame 40, so its frame-40 box is empty on frame 0
-TRAVELLING = dict(n_positions=21, seed=3, step_mean_nm=300.0, constellation_diameter_nm=3000.0,
-                  min_separation_nm=800.0, **QUIET)
+TRAVELLING = dict(
+    n_positions=21, seed=3, step_mean_nm=300.0, constellation_diameter_nm=3000.0, min_separation_nm=800.0, **QUIET
+)
 
 
 @pytest.fixture
@@ -50,8 +51,9 @@ def test_a_rectangle_drawn_on_frame_40_selects_the_particles_as_they_are_on_fram
     assert layer.ndim == 3 and tuple(layer.scale) == (1.0, PIXEL_NM, PIXEL_NM)  # the fitted image's time axis
     device, box = device_box(truth, 40)
     start = truth.particles[truth.particles["frame"] == 0]
-    inside_at_start = ((start["y_px"] >= box[0]) & (start["y_px"] <= box[2]) & (start["x_px"] >= box[1])
-                       & (start["x_px"] <= box[3]))
+    inside_at_start = (
+        (start["y_px"] >= box[0]) & (start["y_px"] <= box[2]) & (start["x_px"] >= box[1]) & (start["x_px"] <= box[3])
+    )
     assert not inside_at_start.any()  # read on frame 0, the rectangle would hold nothing
     layer.add_rectangles(rectangle(40, box))
     widget.device_button.native.click()
@@ -78,8 +80,10 @@ def test_shapes_on_two_frames_are_refused(fitted):
     layer.add_rectangles(rectangle(3, box3))
     layer.add_rectangles(rectangle(40, box40))
     widget.device_button.native.click()
-    assert "the shapes were drawn on frames 3 and 40: draw the device and reference regions on one frame" \
+    assert (
+        "the shapes were drawn on frames 3 and 40: draw the device and reference regions on one frame"
         in widget.status.value
+    )
     assert widget.model.parameters.device_roi is None and widget.model.parameters.roi_frame is None
     assert len(widget.selection_layer().data) == 2  # kept, to mend
 
@@ -134,8 +138,9 @@ def test_a_2d_image_keeps_a_2d_layer_and_no_frame(qtbot, make_napari_viewer):
     layer = widget.selection_layer()
     assert layer.ndim == 2
     on = truth.particles
-    layer.add_rectangles(np.array([[on["y_px"].min() - 5, on["x_px"].min() - 5],
-                                   [on["y_px"].max() + 5, on["x_px"].max() + 5]]))
+    layer.add_rectangles(
+        np.array([[on["y_px"].min() - 5, on["x_px"].min() - 5], [on["y_px"].max() + 5, on["x_px"].max() + 5]])
+    )
     assert widget.selected_regions()[1] is None
 
 
@@ -143,9 +148,14 @@ def test_messages_in_the_gui_name_the_controls():
     """The core names parameters in braces; the GUI words them as its controls, the command line
     as its flags, the API as the names themselves."""
     error = InputError("{device_roi} 0,0,5,5 holds no particle; or widen {frames}; pass {force}")
-    assert in_gui_words(error) == in_gui_words(error.template) == \
-        ("'device region (px)' (Constellation) 0,0,5,5 holds no particle; or widen 'frames (first:last)' (Fit); "
-         "tick 'replace earlier results there'")
+    assert (
+        in_gui_words(error)
+        == in_gui_words(error.template)
+        == (
+            "'device region (px)' (Constellation) 0,0,5,5 holds no particle; or widen 'frames (first:last)' (Fit); "
+            "tick 'replace earlier results there'"
+        )
+    )
     assert str(error) == "device_roi 0,0,5,5 holds no particle; or widen frames; pass force"
     assert error.parameter == "device_roi" and error.parameters == ("device_roi", "frames", "force")
     from napari_mems_kin.config.parameters import flag_words

@@ -74,7 +74,10 @@ def test_a_row_goes_to_its_frame_zooms_to_its_roi_and_rings_the_fit(fitted):
         assert inspector.select_fit(label)
         fit = table.loc[label]
         assert viewer.dims.current_step[0] == fit["frame"]
-        centre = ((fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * PIXEL_NM, (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * PIXEL_NM)
+        centre = (
+            (fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * PIXEL_NM,
+            (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * PIXEL_NM,
+        )
         np.testing.assert_allclose(camera.center[-2:], centre)
         assert camera.zoom > zoom_before
         box = np.array([fit["roi_y1"] - fit["roi_y0"], fit["roi_x1"] - fit["roi_x0"]]) * PIXEL_NM * ZOOM_PADDING

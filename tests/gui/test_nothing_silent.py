@@ -30,10 +30,13 @@ def run_fit(qtbot, viewer):
     return fit
 
 
-@pytest.mark.parametrize("message", [
-    "unknown option; choose one of " + ", ".join(f"option_name_{i}" for i in range(31)),
-    "x" * 500,  # nothing to break at
-])
+@pytest.mark.parametrize(
+    "message",
+    [
+        "unknown option; choose one of " + ", ".join(f"option_name_{i}" for i in range(31)),
+        "x" * 500,  # nothing to break at
+    ],
+)
 def test_a_long_message_does_not_widen_the_dock(qtbot, make_napari_viewer, message):
     from qtpy.QtWidgets import QApplication
 

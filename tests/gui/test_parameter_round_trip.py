@@ -9,8 +9,15 @@ import pytest
 import tifffile
 
 from napari_mems_kin import Parameters, simulate
-from napari_mems_kin._widgets import (CalibrationWidget, ConstellationWidget, DetectWidget, FitWidget, InspectorWidget,
-                                      TrajectoryWidget, get_model)
+from napari_mems_kin._widgets import (
+    CalibrationWidget,
+    ConstellationWidget,
+    DetectWidget,
+    FitWidget,
+    InspectorWidget,
+    TrajectoryWidget,
+    get_model,
+)
 from napari_mems_kin.cli import main
 
 PIXEL_NM = 46.82
@@ -19,8 +26,10 @@ FIELDS = [f.name for f in dataclasses.fields(Parameters)]
 
 def test_every_field_of_the_model_has_a_widget(qtbot, make_napari_viewer):
     viewer = make_napari_viewer()
-    widgets = [cls(viewer) for cls in (CalibrationWidget, DetectWidget, FitWidget, ConstellationWidget, InspectorWidget,
-                                       TrajectoryWidget)]
+    widgets = [
+        cls(viewer)
+        for cls in (CalibrationWidget, DetectWidget, FitWidget, ConstellationWidget, InspectorWidget, TrajectoryWidget)
+    ]
     shown = []
     for widget in widgets:
         qtbot.addWidget(widget)
@@ -31,34 +40,74 @@ def test_every_field_of_the_model_has_a_widget(qtbot, make_napari_viewer):
 
 
 def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make_napari_viewer, tmp_path):
-    stack, truth = simulate("small", n_positions=20, seed=9, frames_per_position=3, n_reference=3, jitter_nm=0.0,
-                            rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
+    stack, truth = simulate(
+        "small",
+        n_positions=20,
+        seed=9,
+        frames_per_position=3,
+        n_reference=3,
+        jitter_nm=0.0,
+        rotation_jitter_urad=0.0,
+        device_rocking_urad=0.0,
+        n_transients=0,
+    )
     viewer = make_napari_viewer()
     viewer.add_image(stack, name="stack", metadata={"pixel_size_nm": PIXEL_NM})
     first = truth.particles[truth.particles["frame"] == 3]
     device, reference = first[first["role"] == "device"], first[first["role"] == "reference"]
 
     def box(points, pad=10):
-        return (float(np.floor(points["x_px"].min() - pad)), float(np.floor(points["y_px"].min() - pad)),
-                float(np.ceil(points["x_px"].max() + pad)), float(np.ceil(points["y_px"].max() + pad)))
+        return (
+            float(np.floor(points["x_px"].min() - pad)),
+            float(np.floor(points["y_px"].min() - pad)),
+            float(np.ceil(points["x_px"].max() + pad)),
+            float(np.ceil(points["y_px"].max() + pad)),
+        )
 
     values = {
         # Calibration, and Detect: Step 1
-        "pixel_size_nm": 46.8, "pixel_size_uncertainty_nm": 0.2, "camera_offset_adu": 1.5,
-        "camera_gain_adu_per_photon": 1.1, "channel": "gray", "threshold": "global", "significance": 7.0,
-        "background_tile_px": 24, "k": 4.5, "min_area": 8, "connectivity": 4,
-        "background": "mean", "absolute_threshold": 700.0, "margin_px": 3, "exclude_edge": True,
+        "pixel_size_nm": 46.8,
+        "pixel_size_uncertainty_nm": 0.2,
+        "camera_offset_adu": 1.5,
+        "camera_gain_adu_per_photon": 1.1,
+        "channel": "gray",
+        "threshold": "global",
+        "significance": 7.0,
+        "background_tile_px": 24,
+        "k": 4.5,
+        "min_area": 8,
+        "connectivity": 4,
+        "background": "mean",
+        "absolute_threshold": 700.0,
+        "margin_px": 3,
+        "exclude_edge": True,
         "hot_pixel_factor": None,
         # Fit: Steps 2-3
-        "estimator": "wlsq", "psf": "integrated", "xtol": 2e-6, "ftol": 2e-6, "max_iterations": 80,
-        "frames": (3, 57), "saturation_adu": 60000.0, "sigma_tolerance": 0.6, "merged_area_factor": 2.5,
+        "estimator": "wlsq",
+        "psf": "integrated",
+        "xtol": 2e-6,
+        "ftol": 2e-6,
+        "max_iterations": 80,
+        "frames": (3, 57),
+        "saturation_adu": 60000.0,
+        "sigma_tolerance": 0.6,
+        "merged_area_factor": 2.5,
         "batch_frames": 7,
         # Constellation
-        "device_roi": box(device), "reference_rois": (box(reference, pad=4),), "roi_frame": 3,
+        "device_roi": box(device),
+        "reference_rois": (box(reference, pad=4),),
+        "roi_frame": 3,
         # Trajectory
-        "frames_per_position": 3, "phase": 0, "reference_correction": "rigid", "weighting": "none",
-        "max_link_distance_nm": 450.0, "mode": "actuator", "frame_interval_s": 0.25, "first_n": 12,
-        "transient_fraction": 0.4, "transient_min_steps": 3,
+        "frames_per_position": 3,
+        "phase": 0,
+        "reference_correction": "rigid",
+        "weighting": "none",
+        "max_link_distance_nm": 450.0,
+        "mode": "actuator",
+        "frame_interval_s": 0.25,
+        "first_n": 12,
+        "transient_fraction": 0.4,
+        "transient_min_steps": 3,
     }
     calibration = CalibrationWidget(viewer)
     detect = DetectWidget(viewer)
@@ -99,8 +148,20 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
     assert set(saved) == set(FIELDS)
 
     tifffile.imwrite(tmp_path / "stack.tif", stack)  # a plain TIFF: the pitch comes from the parameters
-    assert main(["analyze", str(tmp_path / "stack.tif"), "--out", str(tmp_path / "headless"),
-                 "--params", str(tmp_path / "session.json"), "--no-figures"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(tmp_path / "stack.tif"),
+                "--out",
+                str(tmp_path / "headless"),
+                "--params",
+                str(tmp_path / "session.json"),
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
     for name in ("localizations.csv", "poses.csv", "steps.csv"):
         gui, headless = pd.read_csv(tmp_path / "gui" / name), pd.read_csv(tmp_path / "headless" / name)
         pd.testing.assert_frame_equal(gui, headless, rtol=1e-6, atol=1e-3)  # the fit's tolerance, see test_regression

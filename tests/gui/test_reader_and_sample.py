@@ -39,8 +39,13 @@ def test_reader_sets_the_scale_from_the_ome_pixel_size(make_napari_viewer, small
 
 def test_reader_opens_rgb_and_plain_tiffs(make_napari_viewer, tmp_path):
     rgb_path = tmp_path / "rgb.ome.tif"
-    tifffile.imwrite(rgb_path, np.zeros((3, 16, 20, 3), np.uint8), ome=True, photometric="rgb",
-                     metadata={"axes": "TYXS", "PhysicalSizeX": 0.05, "PhysicalSizeY": 0.05})
+    tifffile.imwrite(
+        rgb_path,
+        np.zeros((3, 16, 20, 3), np.uint8),
+        ome=True,
+        photometric="rgb",
+        metadata={"axes": "TYXS", "PhysicalSizeX": 0.05, "PhysicalSizeY": 0.05},
+    )
     plain_path = tmp_path / "plain.tif"
     tifffile.imwrite(plain_path, np.zeros((16, 20), np.uint16))
     viewer = make_napari_viewer()

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 from qtpy.QtWidgets import QApplication
 
-from napari_mems_kin import localize, simulate
+from napari_mems_kin import Parameters, localize, simulate
 from napari_mems_kin._widgets._plots import STAGE_TAB
-from napari_mems_kin import Parameters
+from napari_mems_kin.io.tables import read_localization_table, write_picasso_hdf5
 from napari_mems_kin.pipeline import analyze_localizations
 from napari_mems_kin.simulation.stability import simulate_stability_table
-from napari_mems_kin.io.tables import read_localization_table, write_picasso_hdf5
 
 PIXEL_NM = 46.82
 
@@ -28,8 +27,15 @@ def open_workspace(viewer):
 
 @pytest.fixture
 def device_table(tmp_path):
-    stack, truth = simulate("small", n_positions=12, seed=3, jitter_nm=0.0, rotation_jitter_urad=0.0,
-                            device_rocking_urad=0.0, n_transients=0)
+    stack, truth = simulate(
+        "small",
+        n_positions=12,
+        seed=3,
+        jitter_nm=0.0,
+        rotation_jitter_urad=0.0,
+        device_rocking_urad=0.0,
+        n_transients=0,
+    )
     fits = localize(stack, pixel_size_nm=PIXEL_NM)
     fits = fits[fits["status"] == "converged"]
     path = write_picasso_hdf5(fits, tmp_path / "device_locs.hdf5", PIXEL_NM, len(stack), dtype=np.float64)
@@ -40,8 +46,7 @@ def tab_titles(plots, visible=True):
     return [plots.tabs.tabText(i) for i in range(plots.tabs.count()) if plots.tabs.isTabVisible(i) == visible]
 
 
-def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtbot, make_napari_viewer,
-                                                                           device_table):
+def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtbot, make_napari_viewer, device_table):
     path, fits, n_frames = device_table
     # a viewer whose fits are an image's keeps them: the table is shown beside them, not taken
     viewer = make_napari_viewer(show=True)
@@ -56,7 +61,11 @@ def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtb
     layers = viewer.open(str(path), plugin="napari-mems-kin")
     settle(qtbot)
     layer = layers[0]
-    assert layer._type_string == "points" and layer.ndim == 3 and not any(l._type_string == "image" for l in viewer.layers)
+    assert (
+        layer._type_string == "points"
+        and layer.ndim == 3
+        and not any(other._type_string == "image" for other in viewer.layers)
+    )
     np.testing.assert_allclose(layer.scale, (1.0, PIXEL_NM, PIXEL_NM))
     model = workspace.model
     # the table is the fits, with its pixel size; the workspace went on to the Constellation tab
@@ -83,7 +92,9 @@ def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtb
     result = model.result
     assert result is not None, workspace.trajectory.status.value
     assert result.summary["input_format"] == "picasso" and result.summary["mode"] == "actuator"
-    direct = analyze_localizations(read_localization_table(path).table, Parameters(pixel_size_nm=PIXEL_NM), np.arange(n_frames))
+    direct = analyze_localizations(
+        read_localization_table(path).table, Parameters(pixel_size_nm=PIXEL_NM), np.arange(n_frames)
+    )
     np.testing.assert_allclose(result.steps["distance_nm"], direct.steps["distance_nm"], atol=1e-9)
     plots = workspace.show_plots()
     settle(qtbot)
@@ -92,11 +103,17 @@ def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtb
 
 
 def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer, tmp_path):
-    table, _ = simulate_stability_table(n_beads=15, n_frames=120, drift_nm_per_frame=(0.5, -0.3),
-                                        random_walk_nm=0.5, jitter_nm=2.0, drop_fraction=0.1,
-                                        spurious_fraction=0.05, seed=2)
-    path = write_picasso_hdf5(table.drop(columns="bead"), tmp_path / "beads_locs.hdf5", 100.0, 120,
-                              dtype=np.float64)
+    table, _ = simulate_stability_table(
+        n_beads=15,
+        n_frames=120,
+        drift_nm_per_frame=(0.5, -0.3),
+        random_walk_nm=0.5,
+        jitter_nm=2.0,
+        drop_fraction=0.1,
+        spurious_fraction=0.05,
+        seed=2,
+    )
+    path = write_picasso_hdf5(table.drop(columns="bead"), tmp_path / "beads_locs.hdf5", 100.0, 120, dtype=np.float64)
     viewer = make_napari_viewer(show=True)
     workspace = open_workspace(viewer)
     viewer.open(str(path), plugin="napari-mems-kin")
@@ -127,8 +144,9 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     np.testing.assert_allclose(tau, [a["tau_s"] for a in result.summary["stage_allan_deviation"]])
 
 
-def test_a_thunderstorm_table_without_pixel_size_is_taken_once_calibrated(qtbot, make_napari_viewer, tmp_path,
-                                                                         device_table):
+def test_a_thunderstorm_table_without_pixel_size_is_taken_once_calibrated(
+    qtbot, make_napari_viewer, tmp_path, device_table
+):
     """A ThunderSTORM CSV has no pixel size: it opens in nm, the workspace asks for the pixel size
     (Calibration tab), and once it is entered the table is read on pixels and becomes the fits."""
     from napari_mems_kin.io.tables import write_thunderstorm_csv

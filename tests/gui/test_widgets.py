@@ -8,8 +8,16 @@ import pytest
 import tifffile
 
 from napari_mems_kin import analyze, localize, simulate
-from napari_mems_kin._widgets import (CalibrationWidget, ConstellationWidget, DetectWidget, FitWidget, InspectorWidget,
-                                      PlotsWidget, TrajectoryWidget, get_model)
+from napari_mems_kin._widgets import (
+    CalibrationWidget,
+    ConstellationWidget,
+    DetectWidget,
+    FitWidget,
+    InspectorWidget,
+    PlotsWidget,
+    TrajectoryWidget,
+    get_model,
+)
 from napari_mems_kin.localization.detection import detect_frame
 
 PIXEL_NM = 46.82
@@ -34,8 +42,9 @@ def test_detect_previews_mask_and_rois_of_the_shown_frame(qtbot, viewer_with_sta
     widget = DetectWidget(viewer)
     qtbot.addWidget(widget)
     viewer.dims.set_current_step(0, 5)
-    qtbot.waitUntil(lambda: "detection ROIs" in viewer.layers and len(viewer.layers["detection ROIs"].data) > 0,
-                    timeout=5000)
+    qtbot.waitUntil(
+        lambda: "detection ROIs" in viewer.layers and len(viewer.layers["detection ROIs"].data) > 0, timeout=5000
+    )
     found = detect_frame(stack[5])
     assert len(viewer.layers["detection ROIs"].data) == found.n_rois == 6
     np.testing.assert_array_equal(viewer.layers["detection mask"].data > 0, found.mask)
@@ -63,7 +72,9 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     assert len(rois) == (expected["frame"] == 3).sum()
     # the writer saves the Points layer with every fit column
     saved = points.save(str(tmp_path / "fits.csv"), plugin="napari-mems-kin")
-    pd.testing.assert_frame_equal(pd.read_csv(saved[0]), pd.read_csv(pd.io.common.StringIO(expected.to_csv(index=False))))
+    pd.testing.assert_frame_equal(
+        pd.read_csv(saved[0]), pd.read_csv(pd.io.common.StringIO(expected.to_csv(index=False)))
+    )
 
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
@@ -96,10 +107,12 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
         assert (out / name).is_file()
     headless.save(tmp_path / "headless")
     for name in ("localizations.csv", "poses.csv", "steps.csv"):
-        pd.testing.assert_frame_equal(pd.read_csv(out / name), pd.read_csv(tmp_path / "headless" / name),
-                                      rtol=1e-6, atol=1e-6)
+        pd.testing.assert_frame_equal(
+            pd.read_csv(out / name), pd.read_csv(tmp_path / "headless" / name), rtol=1e-6, atol=1e-6
+        )
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
-        p.name for p in (tmp_path / "headless" / "figures").iterdir())
+        p.name for p in (tmp_path / "headless" / "figures").iterdir()
+    )
     # parameters round-trip through a file
     trajectory.parameter_file.value = tmp_path / "session.json"
     trajectory.save_button.native.click()
@@ -198,8 +211,9 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
     qtbot.addWidget(widget)
     first = truth.particles[truth.particles["frame"] == 0]
     device = first[first["role"] == "device"]
-    corners = np.array([[device["y_px"].min() - 8, device["x_px"].min() - 8],
-                        [device["y_px"].max() + 8, device["x_px"].max() + 8]])
+    corners = np.array(
+        [[device["y_px"].min() - 8, device["x_px"].min() - 8], [device["y_px"].max() + 8, device["x_px"].max() + 8]]
+    )
     widget.selection_layer().add_rectangles(corners)
     widget.device_button.native.click()
     region = widget.model.parameters.device_roi
@@ -209,8 +223,14 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
     fits = viewer.layers["fits"]
     features = fits.features
     in_frame = features.index[(features["frame"] == 0)].to_numpy()
-    references = [i for i in in_frame if not (corners[0, 1] <= features.loc[i, "x_px"] <= corners[1, 1]
-                                              and corners[0, 0] <= features.loc[i, "y_px"] <= corners[1, 0])]
+    references = [
+        i
+        for i in in_frame
+        if not (
+            corners[0, 1] <= features.loc[i, "x_px"] <= corners[1, 1]
+            and corners[0, 0] <= features.loc[i, "y_px"] <= corners[1, 0]
+        )
+    ]
     assert len(references) == 3
     fits.selected_data = set(references)
     widget.reference_button.native.click()
@@ -219,16 +239,29 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
     assert "tracks" in viewer.layers
     roles = set(viewer.layers["tracks"].features["role"])
     assert roles == {0.0, 1.0}
-    headless = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=region,
-                       reference_rois=widget.model.parameters.reference_rois)
+    headless = analyze(
+        stack, pixel_size_nm=PIXEL_NM, device_roi=region, reference_rois=widget.model.parameters.reference_rois
+    )
     pd.testing.assert_frame_equal(widget.model.result.poses, headless.poses, rtol=1e-6, atol=1e-3)
     # the parameters saved for a headless re-run give the same numbers through the CLI
     from napari_mems_kin.cli import main
 
     widget.model.save_parameters(tmp_path / "params.json")
     tifffile.imwrite(tmp_path / "stack.tif", stack)  # a plain TIFF: the pitch comes from the parameters
-    assert main(["analyze", str(tmp_path / "stack.tif"), "--out", str(tmp_path / "out"),
-                 "--params", str(tmp_path / "params.json"), "--no-figures"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(tmp_path / "stack.tif"),
+                "--out",
+                str(tmp_path / "out"),
+                "--params",
+                str(tmp_path / "params.json"),
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
     rerun = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert rerun["n_reference_particles"] == 3
     assert rerun["step_mean_nm"] == pytest.approx(summary["step_mean_nm"])

@@ -50,8 +50,14 @@ def our_docks(viewer):
     window = viewer.window._qt_window
     from qtpy.QtWidgets import QDockWidget
 
-    return [dock for dock in window.findChildren(QDockWidget) if dock.isVisible() and "MEMS" in dock.windowTitle()
-            or dock.isVisible() and "Kinematics plots" in dock.windowTitle()]
+    return [
+        dock
+        for dock in window.findChildren(QDockWidget)
+        if dock.isVisible()
+        and "MEMS" in dock.windowTitle()
+        or dock.isVisible()
+        and "Kinematics plots" in dock.windowTitle()
+    ]
 
 
 def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, make_napari_viewer, stack_and_truth):
@@ -75,7 +81,10 @@ def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, mak
     for dock in docks:
         content, minimum = dock.widget(), dock.widget().minimumSizeHint()
         assert content.width() >= minimum.width() and content.height() >= minimum.height(), (
-            dock.windowTitle(), content.size(), minimum)
+            dock.windowTitle(),
+            content.size(),
+            minimum,
+        )
     # the inspector keeps its table and its images in its tab
     workspace.tabs.setCurrentIndex(4)
     settle(qtbot)
@@ -85,8 +94,14 @@ def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, mak
     # a 500-character error line in every status line widens nothing
     message = "unknown option: " + " ".join(f"option_{i:03d}" for i in range(45))
     assert len(message) >= 500
-    for step in (workspace.calibration, workspace.detect, workspace.fit, workspace.constellation,
-                 workspace.inspector, workspace.trajectory):
+    for step in (
+        workspace.calibration,
+        workspace.detect,
+        workspace.fit,
+        workspace.constellation,
+        workspace.inspector,
+        workspace.trajectory,
+    ):
         report(step.status, message)
     plots.info.value = message
     for index in range(workspace.tabs.count()):
@@ -164,8 +179,23 @@ def test_gain_and_offset_entered_in_the_gui_equal_the_cli(qtbot, make_napari_vie
     assert workspace.state.value == "" and get_model(viewer).parameters.calibrated
     result = fit_and_analyze(qtbot, workspace)
     out = tmp_path / "cli"
-    assert cli_main(["analyze", str(path), "--out", str(out), "--pixel-size", "46.82", "--camera-offset", "100",
-                     "--camera-gain", "2.5"]) == 0
+    assert (
+        cli_main(
+            [
+                "analyze",
+                str(path),
+                "--out",
+                str(out),
+                "--pixel-size",
+                "46.82",
+                "--camera-offset",
+                "100",
+                "--camera-gain",
+                "2.5",
+            ]
+        )
+        == 0
+    )
     headless = pd.read_csv(out / "localizations.csv")
     np.testing.assert_allclose(result.localizations["photons"].to_numpy(), headless["photons"].to_numpy(), rtol=1e-9)
     summary = json.loads((out / "summary.json").read_text())
@@ -174,8 +204,9 @@ def test_gain_and_offset_entered_in_the_gui_equal_the_cli(qtbot, make_napari_vie
             assert result.summary[key] == pytest.approx(summary[key], rel=1e-9), key
 
 
-def test_stale_after_a_refit_until_analyze_and_a_reopened_dock_shows_the_result(qtbot, make_napari_viewer,
-                                                                                stack_and_truth, tmp_path):
+def test_stale_after_a_refit_until_analyze_and_a_reopened_dock_shows_the_result(
+    qtbot, make_napari_viewer, stack_and_truth, tmp_path
+):
     stack, _ = stack_and_truth
     viewer = make_napari_viewer(show=True)
     viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})

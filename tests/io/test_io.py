@@ -23,8 +23,9 @@ def test_ome_tiff_round_trip_is_memory_mapped(tmp_path):
 def test_ome_micrometre_units_and_rgb(tmp_path):
     data = np.zeros((2, 5, 6, 3), np.uint8)
     path = tmp_path / "rgb.ome.tif"
-    tifffile.imwrite(path, data, ome=True, photometric="rgb",
-                     metadata={"axes": "TYXS", "PhysicalSizeX": 0.1, "PhysicalSizeY": 0.1})
+    tifffile.imwrite(
+        path, data, ome=True, photometric="rgb", metadata={"axes": "TYXS", "PhysicalSizeX": 0.1, "PhysicalSizeY": 0.1}
+    )
     stack, pitch = open_stack(path)
     assert stack.shape == (2, 5, 6, 3)
     assert pitch == pytest.approx(100.0)
@@ -32,8 +33,13 @@ def test_ome_micrometre_units_and_rgb(tmp_path):
 
 def test_imagej_resolution_in_microns(tmp_path):
     path = tmp_path / "ij.tif"
-    tifffile.imwrite(path, np.zeros((4, 5, 6), np.uint16), imagej=True, resolution=(1 / 0.05, 1 / 0.05),
-                     metadata={"unit": "um", "axes": "TYX"})
+    tifffile.imwrite(
+        path,
+        np.zeros((4, 5, 6), np.uint16),
+        imagej=True,
+        resolution=(1 / 0.05, 1 / 0.05),
+        metadata={"unit": "um", "axes": "TYX"},
+    )
     assert read_pixel_size_nm(path) == pytest.approx(50.0)
 
 

@@ -19,8 +19,8 @@ import pytest
 import tifffile
 
 from napari_mems_kin import InputError, simulate
-from napari_mems_kin.io import stacks as mio
 from napari_mems_kin.cli import main
+from napari_mems_kin.io import stacks as mio
 from napari_mems_kin.io.ome import write_ome_tiff
 from napari_mems_kin.io.stacks import open_stack
 
@@ -51,6 +51,7 @@ def cut(path, fraction):
 
 
 # --- the bad files, each written the way a real one is made ----------------------------------------
+
 
 def truncated_ome(path, stack):
     write_ome_tiff(path, stack, stack.shape, stack.dtype, PIXEL_NM)
@@ -85,7 +86,7 @@ def last_page_runs_past_the_end(path, stack):
         dtype, valueoffset, size = int(tag.dtype), tag.valueoffset, tif.filehandle.size
     data = bytearray(path.read_bytes())
     fmt = {3: "<H", 4: "<I", 16: "<Q"}[dtype]
-    data[valueoffset:valueoffset + struct.calcsize(fmt)] = struct.pack(fmt, min(size, 65000))
+    data[valueoffset : valueoffset + struct.calcsize(fmt)] = struct.pack(fmt, min(size, 65000))
     path.write_bytes(bytes(data))
 
 
@@ -120,13 +121,23 @@ def tcyx_imagej(path, stack):
 
 
 def yxs_two_samples(path, stack):
-    tifffile.imwrite(path, np.stack([stack[0], stack[1]], axis=-1), photometric="minisblack",
-                     planarconfig="contig", metadata={"axes": "YXS"})
+    tifffile.imwrite(
+        path,
+        np.stack([stack[0], stack[1]], axis=-1),
+        photometric="minisblack",
+        planarconfig="contig",
+        metadata={"axes": "YXS"},
+    )
 
 
 def tyxs_two_samples(path, stack):
-    tifffile.imwrite(path, np.stack([stack[:6], stack[6:12]], axis=-1), photometric="minisblack",
-                     planarconfig="contig", metadata={"axes": "TYXS"})
+    tifffile.imwrite(
+        path,
+        np.stack([stack[:6], stack[6:12]], axis=-1),
+        photometric="minisblack",
+        planarconfig="contig",
+        metadata={"axes": "TYXS"},
+    )
 
 
 def stack_of_stacks(path, stack):
@@ -142,9 +153,9 @@ def huge_header(path, stack):
         places = [(int(tag.dtype), tag.offset, tag.valueoffset) for tag in tags]
     for dtype, offset, valueoffset in places:
         if dtype == 3:  # SHORT: make it a LONG
-            data[offset + 2:offset + 12] = struct.pack("<HII", 4, 1, 2**31)
+            data[offset + 2 : offset + 12] = struct.pack("<HII", 4, 1, 2**31)
         else:
-            data[valueoffset:valueoffset + 4] = struct.pack("<I", 2**31)
+            data[valueoffset : valueoffset + 4] = struct.pack("<I", 2**31)
     path.write_bytes(bytes(data))
 
 
@@ -152,7 +163,7 @@ def broken_ome_xml(path, stack):
     write_ome_tiff(path, stack, stack.shape, stack.dtype, PIXEL_NM)
     data = bytearray(path.read_bytes())
     at = data.find(b"<Pixels")
-    data[at:at + 7] = b"<Pixelz"
+    data[at : at + 7] = b"<Pixelz"
     path.write_bytes(bytes(data))
 
 
@@ -160,7 +171,7 @@ def broken_imagej_metadata(path, stack):
     tifffile.imwrite(path, stack, imagej=True, metadata={"axes": "TYX"})
     data = bytearray(path.read_bytes())
     at = data.find(b"images=40")
-    data[at:at + 9] = b"images=4x"
+    data[at : at + 9] = b"images=4x"
     path.write_bytes(bytes(data))
 
 
@@ -172,10 +183,14 @@ BAD_FILES = {
     "truncated_compressed": (truncated_compressed, ["truncated", "36 page(s) readable of 40×227×247", "complete"]),
     "truncated_imagej": (truncated_imagej, ["truncated", "complete"]),
     "last_page_runs_past_the_end": (last_page_runs_past_the_end, ["truncated", "bytes", "complete file"]),
-    "alternating_shapes": (alternating_shapes, ["different shapes", "20 page(s) of 227×247", "20 page(s) of 224×247",
-                                                "one shape"]),
-    "shape_changes_half_way": (shape_changes_half_way, ["different shapes", "30 page(s) of 227×247",
-                                                        "10 page(s) of 227×242"]),
+    "alternating_shapes": (
+        alternating_shapes,
+        ["different shapes", "20 page(s) of 227×247", "20 page(s) of 224×247", "one shape"],
+    ),
+    "shape_changes_half_way": (
+        shape_changes_half_way,
+        ["different shapes", "30 page(s) of 227×247", "10 page(s) of 227×242"],
+    ),
     "one_page_of_other_shape": (one_page_of_other_shape, ["different shapes", "200×200", "one shape"]),
     "cyx_imagej": (cyx_imagej, ["channel axis C of 2", "axes CYX", "one channel"]),
     "cyx_ome": (cyx_ome, ["channel axis C of 2", "axes CYX", "one channel"]),
@@ -223,10 +238,16 @@ def test_good_layouts_read_as_frames(tmp_path, stack):
         "zlib.tif": (lambda p: tifffile.imwrite(p, stack, compression="zlib", metadata={"axes": "TYX"}), stack),
         "frame.tif": (lambda p: tifffile.imwrite(p, stack[0]), stack[0]),
         "rgb.ome.tif": (lambda p: write_ome_tiff(p, rgb, rgb.shape, rgb.dtype, PIXEL_NM), rgb),
-        "rgb_planar.tif": (lambda p: tifffile.imwrite(p, np.moveaxis(rgb, -1, 1), photometric="rgb",
-                                                      planarconfig="separate", metadata={"axes": "TSYX"}), rgb),
-        "rgb_zlib.tif": (lambda p: tifffile.imwrite(p, rgb, photometric="rgb", compression="zlib",
-                                                    metadata={"axes": "TYXS"}), rgb),
+        "rgb_planar.tif": (
+            lambda p: tifffile.imwrite(
+                p, np.moveaxis(rgb, -1, 1), photometric="rgb", planarconfig="separate", metadata={"axes": "TSYX"}
+            ),
+            rgb,
+        ),
+        "rgb_zlib.tif": (
+            lambda p: tifffile.imwrite(p, rgb, photometric="rgb", compression="zlib", metadata={"axes": "TYXS"}),
+            rgb,
+        ),
     }
     for name, (write, expected) in cases.items():
         path = tmp_path / name
@@ -263,6 +284,7 @@ def test_device_region_outside_the_image_or_empty(tmp_path, stack, capsys):
 
 # --- batch at the door --------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("address", ["foo://bar:::", "tcp://bar:::", "", "tcp://[::1"])
 def test_batch_unusable_scheduler_address(tmp_path, stack, capsys, address):
     path = tmp_path / "stack.ome.tif"
@@ -290,6 +312,7 @@ def test_scheduler_help_warns_of_pickle(capsys):
 
 # --- library warnings ---------------------------------------------------------------------------
 
+
 def test_library_warnings_stay_off_stderr_unless_verbose(tmp_path, stack, capsys, monkeypatch):
     """A library that warns while the command runs (numpy's RuntimeWarning, a logger's warning)
     adds no line; --verbose shows them."""
@@ -299,7 +322,7 @@ def test_library_warnings_stay_off_stderr_unless_verbose(tmp_path, stack, capsys
 
     def noisy(*args, **kwargs):
         np.nanmean(np.full(3, np.nan))  # RuntimeWarning: Mean of empty slice
-        warnings.warn("a library's deprecation", FutureWarning)
+        warnings.warn("a library's deprecation", FutureWarning, stacklevel=2)
         logging.getLogger("distributed.worker").warning("a library's log message")
         return original(*args, **kwargs)
 
@@ -343,6 +366,7 @@ def test_the_api_keeps_its_names():
 
 # --- Ctrl-C -------------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def long_stack(tmp_path_factory):
     """A stack that takes several seconds to analyze (800 frames, ~7 s on 2 cores), so that every
@@ -358,8 +382,13 @@ def long_stack(tmp_path_factory):
 
 def interrupted(argv, delay, group=False):
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    process = subprocess.Popen([sys.executable, "-m", "napari_mems_kin.cli", *map(str, argv)], env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "napari_mems_kin.cli", *map(str, argv)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     time.sleep(delay)
     if group:  # as a terminal's Ctrl-C does: every process of the group (dask's workers too)
         os.killpg(process.pid, signal.SIGINT)
@@ -425,9 +454,11 @@ def test_ctrl_c_in_a_kernel_loop_is_taken_between_frames(stack, monkeypatch):
 
 @pytest.mark.parametrize("command", ["simulate", "localize", "demo"])
 def test_ctrl_c_ends_every_command(tmp_path, long_stack, command):
-    argv = {"simulate": ["simulate", "--preset", "small", "--positions", "400", "--out", tmp_path / "sim"],
-            "localize": ["localize", long_stack, "--out", tmp_path / "loc.csv"],
-            "demo": ["demo", "--out", tmp_path / "demo"]}[command]
+    argv = {
+        "simulate": ["simulate", "--preset", "small", "--positions", "400", "--out", tmp_path / "sim"],
+        "localize": ["localize", long_stack, "--out", tmp_path / "loc.csv"],
+        "demo": ["demo", "--out", tmp_path / "demo"],
+    }[command]
     code, err = interrupted(argv, 1.5, group=True)
     assert code == 130 and err == "napari-mems-kin: interrupted\n", err[-2000:]
     assert not (tmp_path / "loc.csv").exists()

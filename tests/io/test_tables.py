@@ -20,10 +20,15 @@ from napari_mems_kin import simulate
 from napari_mems_kin._reader import napari_get_reader
 from napari_mems_kin.cli import main
 from napari_mems_kin.errors import InputError
-from napari_mems_kin.pipeline import analyze, analyze_table
 from napari_mems_kin.io.tables import (
-    TABLE_COLUMNS, LocalizationTable, is_localization_table, read_localization_table,
-    write_picasso_hdf5, write_thunderstorm_csv)
+    TABLE_COLUMNS,
+    LocalizationTable,
+    is_localization_table,
+    read_localization_table,
+    write_picasso_hdf5,
+    write_thunderstorm_csv,
+)
+from napari_mems_kin.pipeline import analyze, analyze_table
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "picasso"
 #: The simulation of tests/data/picasso/make_fixture.py.
@@ -31,7 +36,10 @@ SIMULATION = dict(preset="small", n_positions=20, seed=1)
 PIXEL_NM = 46.82
 STEP_COLUMNS = ["dx_nm", "dy_nm", "dtheta_urad"]
 
-TS_HEADER = '"id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]"'
+TS_HEADER = (
+    '"id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]",'
+    '"uncertainty [nm]"'
+)
 TS_ROWS = """\
 1,1,150.0,250.0,130.0,1000.0,10.0,3.0,5.0
 2,1,1234.5,987.25,160.0,2500.5,12.5,3.5,2.5
@@ -39,8 +47,19 @@ TS_ROWS = """\
 """
 
 #: Picasso's structured dtype for a 2-D gausslq fit (picasso.gausslq.locs_from_fits).
-PICASSO_DTYPE = [("frame", "<u4"), ("x", "<f4"), ("y", "<f4"), ("photons", "<f4"), ("sx", "<f4"), ("sy", "<f4"),
-                 ("bg", "<f4"), ("lpx", "<f4"), ("lpy", "<f4"), ("ellipticity", "<f4"), ("net_gradient", "<f4")]
+PICASSO_DTYPE = [
+    ("frame", "<u4"),
+    ("x", "<f4"),
+    ("y", "<f4"),
+    ("photons", "<f4"),
+    ("sx", "<f4"),
+    ("sy", "<f4"),
+    ("bg", "<f4"),
+    ("lpx", "<f4"),
+    ("lpy", "<f4"),
+    ("ellipticity", "<f4"),
+    ("net_gradient", "<f4"),
+]
 PICASSO_YAML = """\
 Byte Order: <
 Data Type: uint16
@@ -127,8 +146,11 @@ def test_thunderstorm_csv_written_by_hand(tmp_path):
 
 
 def test_thunderstorm_px_and_um_units_uncertainty_xy(tmp_path):
-    px = write_text(tmp_path / "px.csv", '"frame","x [px]","y [px]","sigma [px]","intensity [photon]",'
-                    '"uncertainty_xy [nm]","chi2","detections"\n2,10.5,3.5,1.25,500,4.0,12.0,1\n')
+    px = write_text(
+        tmp_path / "px.csv",
+        '"frame","x [px]","y [px]","sigma [px]","intensity [photon]",'
+        '"uncertainty_xy [nm]","chi2","detections"\n2,10.5,3.5,1.25,500,4.0,12.0,1\n',
+    )
     loc = read_localization_table(px, pixel_size_nm=50.0)
     assert loc.table.loc[0, ["frame", "x_px", "y_px", "sigma_px"]].tolist() == [1, 10.0, 3.0, 1.25]
     assert loc.table.loc[0, "x_nm"] == 500.0 and loc.table.loc[0, "precision_nm"] == 4.0
@@ -145,8 +167,12 @@ def test_thunderstorm_pixel_size_needed_or_from_its_protocol(tmp_path):
     path = write_text(tmp_path / "ts.csv", TS_HEADER + "\n" + TS_ROWS)
     with pytest.raises(InputError, match="pixel_size_nm NM"):
         read_localization_table(path)
-    write_text(tmp_path / "ts-protocol.txt", json.dumps(
-        {"version": "ThunderSTORM (1.3)", "cameraSettings": {"pixelSize": 100.0, "offset": 414.0}}, indent=2))
+    write_text(
+        tmp_path / "ts-protocol.txt",
+        json.dumps(
+            {"version": "ThunderSTORM (1.3)", "cameraSettings": {"pixelSize": 100.0, "offset": 414.0}}, indent=2
+        ),
+    )
     loc = read_localization_table(path)
     assert loc.pixel_size_nm == 100.0 and loc.table["x_px"][0] == pytest.approx(1.0)
     assert "protocol" in loc.provenance["pixel_size_source"]
@@ -157,9 +183,11 @@ def test_thunderstorm_pixel_size_needed_or_from_its_protocol(tmp_path):
 
 
 def test_picasso_hdf5_and_yaml_written_by_hand(tmp_path):
-    rows = [(0, 10.0, 20.0, 1500.0, 1.2, 1.2, 30.0, 0.05, 0.04, 0.0, 4000.0),
-            (0, 30.25, 5.5, 900.0, 1.0, 1.44, 25.0, 0.1, 0.1, 0.3, 3500.0),
-            (7, 12.0, 40.0, 1200.0, 1.1, 1.1, 28.0, 0.06, 0.06, 0.0, 3800.0)]
+    rows = [
+        (0, 10.0, 20.0, 1500.0, 1.2, 1.2, 30.0, 0.05, 0.04, 0.0, 4000.0),
+        (0, 30.25, 5.5, 900.0, 1.0, 1.44, 25.0, 0.1, 0.1, 0.3, 3500.0),
+        (7, 12.0, 40.0, 1200.0, 1.1, 1.1, 28.0, 0.06, 0.06, 0.0, 3800.0),
+    ]
     path = write_picasso_by_hand(tmp_path, rows)
     assert is_localization_table(path)
     loc = read_localization_table(path)
@@ -191,8 +219,10 @@ def nearest_distance_nm(ours: pd.DataFrame, theirs: pd.DataFrame) -> np.ndarray:
     distances = []
     for frame, group in theirs.groupby("frame"):
         mine = ours[ours["frame"] == frame]
-        d = np.hypot(group["x_nm"].to_numpy()[:, None] - mine["x_nm"].to_numpy()[None],
-                     group["y_nm"].to_numpy()[:, None] - mine["y_nm"].to_numpy()[None])
+        d = np.hypot(
+            group["x_nm"].to_numpy()[:, None] - mine["x_nm"].to_numpy()[None],
+            group["y_nm"].to_numpy()[:, None] - mine["y_nm"].to_numpy()[None],
+        )
         distances.extend(d.min(axis=1))
     return np.asarray(distances)
 
@@ -232,8 +262,9 @@ def test_round_trip_both_formats_same_steps(simulated, tmp_path):
         assert loc.n_frames == stack.shape[0]
         back = analyze_table(loc)
         np.testing.assert_allclose(back.steps[STEP_COLUMNS[:2]].to_numpy(), expected[:, :2], rtol=0, atol=tolerance)
-        np.testing.assert_allclose(back.steps["dtheta_urad"].to_numpy(), expected[:, 2], rtol=0,
-                                   atol=tolerance if tolerance < 1e-3 else 1.0)
+        np.testing.assert_allclose(
+            back.steps["dtheta_urad"].to_numpy(), expected[:, 2], rtol=0, atol=tolerance if tolerance < 1e-3 else 1.0
+        )
         assert back.summary["input_format"] == loc.format
         assert back.summary["input_provenance"] == loc.provenance
         assert back.summary["input_sha256"] == loc.sha256 and back.summary["input"] == str(path)
@@ -242,8 +273,9 @@ def test_round_trip_both_formats_same_steps(simulated, tmp_path):
     part = analyze(stack, pixel_size_nm=PIXEL_NM, frames=(4, 30))
     back = analyze_table(read_localization_table(csv, pixel_size_nm=PIXEL_NM), frames=(4, 30))
     assert back.poses["frame"].tolist() == list(range(4, 30))
-    np.testing.assert_allclose(back.steps[STEP_COLUMNS[:2]].to_numpy(), part.steps[STEP_COLUMNS[:2]].to_numpy(),
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        back.steps[STEP_COLUMNS[:2]].to_numpy(), part.steps[STEP_COLUMNS[:2]].to_numpy(), atol=1e-6
+    )
 
 
 def test_cli_analyze_table_and_broken_table(simulated, tmp_path, capsys):
@@ -329,8 +361,10 @@ def test_bad_picasso_files_are_one_line_input_errors(tmp_path):
         read_localization_table(bad_yaml)
 
 
-_CELLS = st.one_of(st.sampled_from(["1", "2", "-1", "0", "1.5", "nan", "NaN", "", "abc", "1e400", '"3"', "inf"]),
-                   st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=6))
+_CELLS = st.one_of(
+    st.sampled_from(["1", "2", "-1", "0", "1.5", "nan", "NaN", "", "abc", "1e400", '"3"', "inf"]),
+    st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=6),
+)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -382,4 +416,3 @@ def test_reader_thunderstorm_without_pixel_size_shows_nm(tmp_path):
     assert kwargs["metadata"]["units"] == "nm"
     broken = write_text(tmp_path / "broken.csv", TS_HEADER + "\n1,1,x,2,3,4,5,6,7\n")
     assert napari_get_reader(str(broken))(str(broken)) == [(None,)]
-

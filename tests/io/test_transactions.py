@@ -40,8 +40,14 @@ class Run:
         env = dict(ENV)
         if pause is not None:
             env[io.TEST_PAUSE_VARIABLE] = pause
-        self.proc = subprocess.Popen([sys.executable, "-m", "napari_mems_kin.cli", *map(str, args)], env=env,
-                                     cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "napari_mems_kin.cli", *map(str, args)],
+            env=env,
+            cwd=cwd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         self.pid = self.proc.pid
         self.lines = queue.Queue()
         self.err = []
@@ -150,6 +156,7 @@ def earlier_results(tmp_path, stacks, seed=1):
 
 # --- interrupted runs ----------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
 @pytest.mark.parametrize("moment", ["after-first-file", "before-swap", "after-carry", "after-swap"])
 def test_interrupted_analyze_force_leaves_a_whole_set(tmp_path, stacks, sig, moment):
@@ -174,15 +181,20 @@ def test_interrupted_analyze_force_leaves_a_whole_set(tmp_path, stacks, sig, mom
         assert now == {**new_set, "notes.txt": old["notes.txt"], "mine": "dir", "mine/data.bin": old["mine/data.bin"]}
     elif moment == "after-carry" and sig == signal.SIGKILL:  # the user's files wait in the new set
         assert {k: v for k, v in now.items() if k in result_set(out)} == {
-            k: v for k, v in old.items() if k in result_set(out)}
+            k: v for k, v in old.items() if k in result_set(out)
+        }
     else:
         assert now == old
     # the next run recognises what a killed run left and cleans it up; nothing of the user's is lost
     code, _, err = cli(["analyze", new_stack, "--out", out, "--force", *CALIBRATED])
     assert code == 0, err
     assert leftovers(out) == []
-    assert hashes(out) == {**new_set, "notes.txt": old["notes.txt"], "mine": "dir",
-                           "mine/data.bin": old["mine/data.bin"]}
+    assert hashes(out) == {
+        **new_set,
+        "notes.txt": old["notes.txt"],
+        "mine": "dir",
+        "mine/data.bin": old["mine/data.bin"],
+    }
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
@@ -192,8 +204,9 @@ def test_interrupted_simulate_force_keeps_the_stack_with_its_truth(tmp_path, sta
     out = tmp_path / "sim"
     shutil.copytree(root / "sim1", out)
     old = hashes(out)
-    proc = command(["simulate", "--preset", "small", "--positions", "10", "--seed", "7", "--out", out, "--force"],
-                   pause=moment)
+    proc = command(
+        ["simulate", "--preset", "small", "--positions", "10", "--seed", "7", "--out", out, "--force"], pause=moment
+    )
     proc.paused(moment)
     proc.proc.send_signal(sig)
     assert proc.wait(timeout=60)[0] == (130 if sig == signal.SIGINT else -signal.SIGKILL)
@@ -233,12 +246,15 @@ def test_the_two_rename_fallback_swaps_whole_sets(tmp_path, stacks, monkeypatch)
     with io.folder_transaction(out, (*RESULT_FILES, "figures")) as tmp:
         for name in RESULT_FILES:
             (tmp / name).write_text("new\n")
-    assert hashes(out) == {**{name: hashlib.sha256(b"new\n").hexdigest() for name in RESULT_FILES},
-                           "notes.txt": hashlib.sha256(b"kept\n").hexdigest()}
+    assert hashes(out) == {
+        **{name: hashlib.sha256(b"new\n").hexdigest() for name in RESULT_FILES},
+        "notes.txt": hashlib.sha256(b"kept\n").hexdigest(),
+    }
     assert leftovers(out) == []
 
 
 # --- concurrent runs -----------------------------------------------------------------------------
+
 
 def test_a_second_run_on_a_folder_being_written_is_refused_naming_the_first(tmp_path, stacks):
     _, made = stacks
@@ -283,15 +299,23 @@ def test_two_forced_runs_serialise_or_one_refuses_never_a_mix(tmp_path, stacks):
 
 # --- planted symlinks ----------------------------------------------------------------------------
 
+
 def test_planted_symlinks_at_predictable_names_are_never_followed(tmp_path, stacks):
     _, made = stacks
     victim = tmp_path / "victim.txt"
     victim.write_text("precious\n")
     before = hashlib.sha256(victim.read_bytes()).hexdigest()
     out = earlier_results(tmp_path, stacks)
-    names = [tmp_path / "res.partial", out / "localizations.csv.partial", out / "summary.json.partial",
-             out / "figures" / "trajectory.png.partial", tmp_path / "loc.csv.partial", tmp_path / ".res.new",
-             tmp_path / ".res.tmp", tmp_path / "sim" / "stack.ome.tif.partial"]
+    names = [
+        tmp_path / "res.partial",
+        out / "localizations.csv.partial",
+        out / "summary.json.partial",
+        out / "figures" / "trajectory.png.partial",
+        tmp_path / "loc.csv.partial",
+        tmp_path / ".res.new",
+        tmp_path / ".res.tmp",
+        tmp_path / "sim" / "stack.ome.tif.partial",
+    ]
     (tmp_path / "sim").mkdir()
     for link in names:
         link.symlink_to(victim)
@@ -308,6 +332,7 @@ def test_planted_symlinks_at_predictable_names_are_never_followed(tmp_path, stac
 
 
 # --- batch with hostile names --------------------------------------------------------------------
+
 
 def test_batch_hostile_names_stay_inside_out_each_in_its_own_folder(tmp_path, stacks):
     _, made = stacks
@@ -336,8 +361,9 @@ def test_batch_hostile_names_stay_inside_out_each_in_its_own_folder(tmp_path, st
     assert by_input["'-x.tif"] == "x" and by_input["'=cmd.tif"] == "'=cmd" and by_input["'@sum.tif"] == "'@sum"
     for cell in (c for column in table.columns for c in table[column] if isinstance(c, str)):
         assert not cell.startswith(("=", "+", "-", "@", "\t", "\r")), cell
-    assert sorted(p.name for p in out.iterdir()) == sorted([*(s.lstrip("'") for s in table["subfolder"]),
-                                                            "batch_summary.csv"])
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [*(s.lstrip("'") for s in table["subfolder"]), "batch_summary.csv"]
+    )
     # the same stacks again: the same sub-folders, found current and skipped
     code, stdout, err = cli(args, cwd=inputs)
     assert code == 0, err
@@ -347,9 +373,24 @@ def test_batch_hostile_names_stay_inside_out_each_in_its_own_folder(tmp_path, st
 
 # --- outputs that must not be written ------------------------------------------------------------
 
-@pytest.mark.parametrize("case", ["analyze-input", "analyze-holds-input", "analyze-empty", "analyze-devnull",
-                                  "localize-input", "localize-empty", "localize-devnull", "localize-fifo",
-                                  "simulate-empty", "simulate-devnull", "batch-input", "batch-empty"])
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        "analyze-input",
+        "analyze-holds-input",
+        "analyze-empty",
+        "analyze-devnull",
+        "localize-input",
+        "localize-empty",
+        "localize-devnull",
+        "localize-fifo",
+        "simulate-empty",
+        "simulate-devnull",
+        "batch-input",
+        "batch-empty",
+    ],
+)
 def test_outputs_never_an_input_a_special_file_or_empty(tmp_path, stacks, case):
     _, made = stacks
     stack = tmp_path / "sim" / "stack.ome.tif"
@@ -360,10 +401,12 @@ def test_outputs_never_an_input_a_special_file_or_empty(tmp_path, stacks, case):
     command_name, what = case.split("-", 1)
     out = {"input": stack, "holds-input": stack.parent, "empty": "", "devnull": os.devnull, "fifo": fifo}[what]
     before = hashes(tmp_path)
-    args = {"analyze": ["analyze", stack, "--out", out, "--force"],
-            "localize": ["localize", stack, "--out", out, "--force"],
-            "simulate": ["simulate", "--preset", "small", "--positions", "3", "--out", out, "--force"],
-            "batch": ["batch", stack, "--out", out, "--force"]}[command_name]
+    args = {
+        "analyze": ["analyze", stack, "--out", out, "--force"],
+        "localize": ["localize", stack, "--out", out, "--force"],
+        "simulate": ["simulate", "--preset", "small", "--positions", "3", "--out", out, "--force"],
+        "batch": ["batch", stack, "--out", out, "--force"],
+    }[command_name]
     code, _, err = cli(args, cwd=tmp_path)
     one_line_refusal(code, err)
     assert hashes(tmp_path) == before
@@ -371,11 +414,25 @@ def test_outputs_never_an_input_a_special_file_or_empty(tmp_path, stacks, case):
 
 # --- the pieces, in process ----------------------------------------------------------------------
 
+
 def test_sub_folder_names_are_safe_unique_and_independent_of_the_order():
     from napari_mems_kin.batch import _escape_formulas, _folder_names
 
-    stacks = [Path(p) for p in ["x/stack.tif", "y/stack.tif", "stack-2.tif", "...tif", "-x.tif", "=cmd.tif",
-                                "a/b\x01\x1bc.ome.tiff", "batch_summary.csv.tif", "z/STACK.TIF", " .-.tif"]]
+    stacks = [
+        Path(p)
+        for p in [
+            "x/stack.tif",
+            "y/stack.tif",
+            "stack-2.tif",
+            "...tif",
+            "-x.tif",
+            "=cmd.tif",
+            "a/b\x01\x1bc.ome.tiff",
+            "batch_summary.csv.tif",
+            "z/STACK.TIF",
+            " .-.tif",
+        ]
+    ]
     names = _folder_names(stacks)
     assert len({n.casefold() for n in names}) == len(names)
     assert all(n and "/" not in n and not n.startswith((".", "-", " ")) and n.isprintable() for n in names)
@@ -404,9 +461,11 @@ def test_a_lock_no_run_holds_is_taken_over_and_a_planted_one_refused(tmp_path):
 
 def test_cleanup_touches_only_this_folders_leftovers_of_dead_runs(tmp_path):
     pid = dead_pid()
-    keep = [tmp_path / f".res.2.{pid}.new.abcd1234",  # another folder's (res.2)
-            tmp_path / f".res.{os.getpid()}.new.abcd1234",  # a live run's
-            tmp_path / ".res.new.abcd1234"]  # not ours at all
+    keep = [
+        tmp_path / f".res.2.{pid}.new.abcd1234",  # another folder's (res.2)
+        tmp_path / f".res.{os.getpid()}.new.abcd1234",  # a live run's
+        tmp_path / ".res.new.abcd1234",
+    ]  # not ours at all
     for path in keep:
         path.mkdir()
     (tmp_path / f".res.{pid}.new.efgh5678").mkdir()

@@ -54,8 +54,9 @@ def test_icp_kernel_matches_the_k_d_tree_reference():
             theta, residual = rigid_icp(source, target, theta0, weights=weights)
             assert theta == pytest.approx(expected, rel=1e-12, abs=1e-15)
             rotated = source @ np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
-            assert residual == pytest.approx(np.sqrt(np.mean(np.sum((rotated[matched] - target) ** 2, axis=1))),
-                                             rel=1e-12)
+            assert residual == pytest.approx(
+                np.sqrt(np.mean(np.sum((rotated[matched] - target) ** 2, axis=1))), rel=1e-12
+            )
     # a source with more points than the target (a particle the frame lacks): each target point's nearest
     source = rng.normal(size=(8, 2)) * 3000
     target = source[[5, 1, 6]] @ np.array([[np.cos(0.01), np.sin(0.01)], [-np.sin(0.01), np.cos(0.01)]])
@@ -95,16 +96,24 @@ def _fits(rng, body_nm, se_nm, role, theta_rad, shift_nm, n_frames, first_id, ke
     frame, particle = np.meshgrid(np.arange(n_frames), np.arange(n), indexing="ij")
     keep = np.ones((n_frames, n), bool) if keep is None else keep
     se = np.broadcast_to(se_nm, (n_frames, n, 2))
-    return pd.DataFrame({
-        "frame": frame[keep], "particle": first_id + particle[keep], "role": role, "status": "converged",
-        "x_nm": observed[keep][:, 0], "y_nm": observed[keep][:, 1],
-        "x_se_nm": se[keep][:, 0], "y_se_nm": se[keep][:, 1],
-        "precision_nm": np.sqrt(np.mean(se[keep] ** 2, axis=1)),
-    })
+    return pd.DataFrame(
+        {
+            "frame": frame[keep],
+            "particle": first_id + particle[keep],
+            "role": role,
+            "status": "converged",
+            "x_nm": observed[keep][:, 0],
+            "y_nm": observed[keep][:, 1],
+            "x_se_nm": se[keep][:, 0],
+            "y_se_nm": se[keep][:, 1],
+            "precision_nm": np.sqrt(np.mean(se[keep] ** 2, axis=1)),
+        }
+    )
 
 
-def _monte_carlo(seed=0, n_frames=N_FRAMES, weighting="inverse_variance", references=None, keep=None,
-                 reference_keep=None):
+def _monte_carlo(
+    seed=0, n_frames=N_FRAMES, weighting="inverse_variance", references=None, keep=None, reference_keep=None
+):
     """device_poses of a still device (8 particles over 10 um, SEs 0.5-3 nm, unequal in x and y)
     and, with ``references`` (the correction's mode), 4 still references over 3 um whose centre is
     15 um from the device's: ``(poses, correction)``."""
@@ -190,7 +199,10 @@ def test_pose_standard_errors_are_nan_without_the_fits_errors_or_a_pose():
     keep[3] = False  # no device in frame 3
     fits = _fits(rng, body, np.full((5, 2), 1.0), "device", 0.0, np.zeros(2), 6, 0, keep)
     poses, _ = device_poses(fits, np.arange(6), [])
-    assert poses.loc[3, list(POSE_SE.values())].isna().all() and poses.drop(index=3)[list(POSE_SE.values())].notna().all().all()
+    assert (
+        poses.loc[3, list(POSE_SE.values())].isna().all()
+        and poses.drop(index=3)[list(POSE_SE.values())].notna().all().all()
+    )
     bare, _ = device_poses(fits.drop(columns=["x_se_nm", "y_se_nm"]), np.arange(6), [])
     assert bare[list(POSE_SE.values())].isna().all().all()
     np.testing.assert_allclose(bare["x_nm"], poses["x_nm"])  # the poses themselves do not depend on it
@@ -214,10 +226,22 @@ def test_pose_standard_errors_match_the_rest_pairs_of_a_shot_noise_simulation():
     # shot noise only: the rest pairs' differences are the poses' noise, nothing else. 6 frames
     # per position give 1500 rest pairs, so chi^2 / dof is known to ~4.5 % (2 frames' 300 pairs
     # would leave it 8 % noisy: a 10 % test would be a coin toss)
-    stack, truth = simulate("small", n_positions=300, frames_per_position=6, jitter_nm=0.0, device_rocking_urad=0.0,
-                            rotation_jitter_urad=0.0, seed=1)
-    result = analyze(stack, pixel_size_nm=truth.parameters.pixel_size_nm, frames_per_position=6,
-                     camera_gain_adu_per_photon=1.0, camera_offset_adu=0.0)
+    stack, truth = simulate(
+        "small",
+        n_positions=300,
+        frames_per_position=6,
+        jitter_nm=0.0,
+        device_rocking_urad=0.0,
+        rotation_jitter_urad=0.0,
+        seed=1,
+    )
+    result = analyze(
+        stack,
+        pixel_size_nm=truth.parameters.pixel_size_nm,
+        frames_per_position=6,
+        camera_gain_adu_per_photon=1.0,
+        camera_offset_adu=0.0,
+    )
     assert (result.steps["kind"] == "rest").sum() == 1500
     for component, ratio in _rest_pair_chi2(result).items():
         assert ratio == pytest.approx(1.0, abs=0.10), (component, ratio)
@@ -232,10 +256,22 @@ def test_pose_standard_errors_match_the_rest_pairs_of_a_shot_noise_simulation():
 
 
 def test_rest_pair_chi2_rises_with_stage_jitter_and_the_summary_says_so():
-    stack, truth = simulate("small", n_positions=100, frames_per_position=6, jitter_nm=0.89, device_rocking_urad=66.0,
-                            rotation_jitter_urad=0.0, seed=1)
-    result = analyze(stack, pixel_size_nm=truth.parameters.pixel_size_nm, frames_per_position=6,
-                     camera_gain_adu_per_photon=1.0, camera_offset_adu=0.0)
+    stack, truth = simulate(
+        "small",
+        n_positions=100,
+        frames_per_position=6,
+        jitter_nm=0.89,
+        device_rocking_urad=66.0,
+        rotation_jitter_urad=0.0,
+        seed=1,
+    )
+    result = analyze(
+        stack,
+        pixel_size_nm=truth.parameters.pixel_size_nm,
+        frames_per_position=6,
+        camera_gain_adu_per_photon=1.0,
+        camera_offset_adu=0.0,
+    )
     chi2 = result.summary["rest_pair_chi2_ratio"]
     assert chi2["x"] > 5 and chi2["y"] > 5 and chi2["theta"] > 1.5
     assert "exceeds the localization error" in result.summary["rest_pair_consistency"]

@@ -20,14 +20,20 @@ from matplotlib.figure import Figure
 from numpy.lib.stride_tricks import sliding_window_view
 
 from napari_mems_kin.kinematics import registration
+from napari_mems_kin.kinematics.stability import (
+    STAGE_COLUMNS,
+    allan_deviation,
+    allan_variance_model,
+    drift_rate,
+    jitter,
+    stability_summary,
+    stage_table,
+)
 from napari_mems_kin.localization.schema import EXTRA_COLUMNS, LOCALIZATION_COLUMNS
+from napari_mems_kin.results.figures import draw_allan_deviation, draw_stage_drift, draw_stage_path
 from napari_mems_kin.simulation.parameters import simulation_parameters
 from napari_mems_kin.simulation.simulator import simulate_truth
 from napari_mems_kin.simulation.stability import simulate_stability_table
-from napari_mems_kin.kinematics.stability import (
-    STAGE_COLUMNS, allan_deviation, allan_variance_model, drift_rate, jitter, stability_summary, stage_table,
-)
-from napari_mems_kin.results.figures import draw_allan_deviation, draw_stage_drift, draw_stage_path
 
 N_FRAMES = 240
 CONFIDENCE = 0.683
@@ -61,7 +67,8 @@ def monte_carlo() -> dict:
             for entry in allan_deviation(stage, confidence=CONFIDENCE):
                 true = math.sqrt(allan_variance_model(entry["tau_frames"], white, STAGE["random_walk_nm"], d))
                 allan_hits.setdefault((axis, entry["tau_frames"]), []).append(
-                    entry[f"{axis}_low_nm"] <= true <= entry[f"{axis}_high_nm"])
+                    entry[f"{axis}_low_nm"] <= true <= entry[f"{axis}_high_nm"]
+                )
         rate = drift_rate(stage)
         for axis, d in zip("xy", STAGE["drift_nm_per_frame"]):
             drift_hits.append(abs(rate[f"{axis}_nm_per_frame"] - d) <= rate[f"{axis}_se_nm_per_frame"])
@@ -92,8 +99,15 @@ def test_simulated_table_is_a_localization_table_with_its_flaws():
     spread = still.groupby(moved["bead"]).std() / clean.groupby("bead")["precision_nm"].first()
     assert 0.8 < spread.median() < 1.2
 
-    flawed, _ = simulate_stability_table(n_beads=n_beads, n_frames=n_frames, seed=3, drop_fraction=0.1,
-                                         spurious_fraction=0.05, blink=0.02, blink_off_frames=4)
+    flawed, _ = simulate_stability_table(
+        n_beads=n_beads,
+        n_frames=n_frames,
+        seed=3,
+        drop_fraction=0.1,
+        spurious_fraction=0.05,
+        blink=0.02,
+        blink_off_frames=4,
+    )
     real = flawed[flawed["bead"] >= 0]
     spurious = flawed[flawed["bead"] < 0]
     blink_kept = (1 - 0.02 * 4 / (1 + 0.02 * 4)) * 0.9  # on share of a two-state cycle, then the drops
@@ -105,9 +119,18 @@ def test_simulated_table_is_a_localization_table_with_its_flaws():
 
 def test_image_simulator_makes_a_still_sample():
     """The image simulator needs no extension: zero steps, no rocking, one frame per position."""
-    params = simulation_parameters("small", step_mean_nm=0.0, step_sd_nm=0.0, curvature_rad_per_mm=0.0,
-                                   device_rocking_urad=0.0, rotation_walk_urad=0.0, frames_per_position=1,
-                                   n_positions=40, jitter_nm=1.0, drift_nm_per_frame=(0.1, 0.0))
+    params = simulation_parameters(
+        "small",
+        step_mean_nm=0.0,
+        step_sd_nm=0.0,
+        curvature_rad_per_mm=0.0,
+        device_rocking_urad=0.0,
+        rotation_walk_urad=0.0,
+        frames_per_position=1,
+        n_positions=40,
+        jitter_nm=1.0,
+        drift_nm_per_frame=(0.1, 0.0),
+    )
     poses = simulate_truth(params).poses
     assert poses["x_nm"].nunique() == 1 and poses["y_nm"].nunique() == 1 and (poses["theta_urad"] == 0).all()
     np.testing.assert_allclose(poses["observed_x_nm"] - poses["x_nm"], poses["camera_dx_nm"], atol=1e-6)
@@ -249,10 +272,22 @@ def test_jitter_against_precision():
 # ---------------------------------------------------------------------------------------------
 
 SUMMARY_KEYS = {
-    "stage_n_frames", "stage_drift_x_nm_per_frame", "stage_drift_y_nm_per_frame", "stage_drift_nm_per_frame",
-    "stage_drift_x_se_nm_per_frame", "stage_drift_y_se_nm_per_frame", "stage_drift_se_nm_per_frame",
-    "stage_drift_x_nm_per_min", "stage_drift_y_nm_per_min", "stage_drift_nm_per_min", "stage_net_drift_nm",
-    "stage_jitter_x_nm", "stage_jitter_y_nm", "stage_jitter_nm", "stage_precision_nm", "stage_allan_deviation",
+    "stage_n_frames",
+    "stage_drift_x_nm_per_frame",
+    "stage_drift_y_nm_per_frame",
+    "stage_drift_nm_per_frame",
+    "stage_drift_x_se_nm_per_frame",
+    "stage_drift_y_se_nm_per_frame",
+    "stage_drift_se_nm_per_frame",
+    "stage_drift_x_nm_per_min",
+    "stage_drift_y_nm_per_min",
+    "stage_drift_nm_per_min",
+    "stage_net_drift_nm",
+    "stage_jitter_x_nm",
+    "stage_jitter_y_nm",
+    "stage_jitter_nm",
+    "stage_precision_nm",
+    "stage_allan_deviation",
     "frame_interval_s",
 }
 
@@ -275,8 +310,12 @@ def test_too_few_poses_give_nans_not_errors(n_poses):
     stage.loc[n_poses:, ["x_nm", "y_nm", "x_se_nm", "y_se_nm"]] = np.nan
     summary = stability_summary(stage, frame_interval_s=1.0)
     assert summary["stage_n_frames"] == n_poses and summary["stage_allan_deviation"] == []
-    for key in ("stage_drift_nm_per_frame", "stage_drift_x_nm_per_min", "stage_jitter_nm",
-                "stage_drift_se_nm_per_frame"):
+    for key in (
+        "stage_drift_nm_per_frame",
+        "stage_drift_x_nm_per_min",
+        "stage_jitter_nm",
+        "stage_drift_se_nm_per_frame",
+    ):
         assert math.isnan(summary[key]), key
     json.dumps(summary, allow_nan=True)
 
@@ -322,8 +361,11 @@ def test_degenerate_stages():
     empty = stage_table(pd.DataFrame({name: pd.Series(dtype=float) for name in STAGE_COLUMNS}))
     summary = stability_summary(empty, frame_interval_s=1.0)
     assert summary["stage_n_frames"] == 0 and summary["stage_allan_deviation"] == []
-    bare = stage_table(pd.DataFrame({"frame": np.arange(60), "x_nm": np.random.default_rng(1).normal(0, 1, 60),
-                                     "y_nm": 3.0, "n_particles": 5}))
+    bare = stage_table(
+        pd.DataFrame(
+            {"frame": np.arange(60), "x_nm": np.random.default_rng(1).normal(0, 1, 60), "y_nm": 3.0, "n_particles": 5}
+        )
+    )
     assert list(bare.columns) == STAGE_COLUMNS and bare["n_particles"].dtype == np.int64
     summary = stability_summary(bare)
     assert math.isnan(summary["stage_precision_nm"]) and np.isfinite(summary["stage_jitter_x_nm"])

@@ -39,6 +39,7 @@ def test_inconsistent_frames_per_position_and_bad_options():
 # --- Pose tables built directly: the device at rest shows ~1 nm of noise per axis and steps of
 # 47 +- 10 nm; one row a frame, as the pipeline gives them to the checks.
 
+
 def _nominal_steps(n_positions, seed):
     """Step lengths (nm) between ``n_positions`` positions: N(47, 10), clipped at 0."""
     return np.clip(np.random.default_rng(1000 + seed).normal(47.0, 10.0, n_positions - 1), 0.0, None)
@@ -48,7 +49,7 @@ def _with_transients(steps_nm, starts, profile_nm):
     """``steps_nm`` with the steps from each of ``starts`` replaced by ``profile_nm``."""
     steps_nm = steps_nm.copy()
     for start in starts:
-        steps_nm[start:start + len(profile_nm)] = profile_nm
+        steps_nm[start : start + len(profile_nm)] = profile_nm
     return steps_nm
 
 
@@ -65,8 +66,9 @@ def _poses(steps_nm, frames_per_position, seed=0, skip=0, missing=0.0, noise_nm=
     y = centre * np.sin(0.3) + rng.normal(0.0, noise_nm, len(centre))
     lost = rng.random(len(centre)) < missing
     x[lost] = y[lost] = np.nan
-    return pd.DataFrame({"frame": np.arange(len(centre)), "x_nm": x, "y_nm": y,
-                         "theta_urad": rng.normal(0.0, 70.0, len(centre))})
+    return pd.DataFrame(
+        {"frame": np.arange(len(centre)), "x_nm": x, "y_nm": y, "theta_urad": rng.normal(0.0, 70.0, len(centre))}
+    )
 
 
 LONG_TRANSIENTS = np.linspace(7.0, 20.0, 6)  # two of them in 29 steps: 12 steps of 7-20 nm
@@ -87,23 +89,33 @@ def test_steps_down_to_1_6_nm_are_accepted(seed):
     assert find_phase(poses, 2) == 0
     check_frames_per_position(poses, 2, 0)
     # the same run asked as 3 frames per position is still refused
-    with pytest.raises(InputError, match="frames_per_position 3 does not match.*the data look like 2 frames per position"):
+    with pytest.raises(
+        InputError, match="frames_per_position 3 does not match.*the data look like 2 frames per position"
+    ):
         find_phase(poses, 3)
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_wrong_frames_per_position_are_refused_naming_the_right_one(seed):
     two = _poses(_with_transients(_nominal_steps(30, seed), (4, 17), LONG_TRANSIENTS), 2, seed)
-    with pytest.raises(InputError, match=r"frames_per_position 3 does not match.*move .* nm or more, \d+x the .* "
-                                         "rests at 2 frames per position; the data look like 2 frames per position"):
+    with pytest.raises(
+        InputError,
+        match=r"frames_per_position 3 does not match.*move .* nm or more, \d+x the .* "
+        "rests at 2 frames per position; the data look like 2 frames per position",
+    ):
         find_phase(two, 3)
     three = _poses(_nominal_steps(30, seed), 3, seed)
-    with pytest.raises(InputError, match="frames_per_position 2 does not match.*the data look like 3 frames per position"):
+    with pytest.raises(
+        InputError, match="frames_per_position 2 does not match.*the data look like 3 frames per position"
+    ):
         find_phase(three, 2)
     # too few: 2 on 4-frame data has rests as still as 4's, but half its 'steps' do not move
     four = _poses(_nominal_steps(20, seed), 4, seed)
-    with pytest.raises(InputError, match="frames_per_position 2 does not match.*calls steps move no more than.*"
-                                         "the data look like 4 frames per position"):
+    with pytest.raises(
+        InputError,
+        match="frames_per_position 2 does not match.*calls steps move no more than.*"
+        "the data look like 4 frames per position",
+    ):
         find_phase(four, 2)
     assert find_phase(four, 4) == 0
 
@@ -113,13 +125,18 @@ def test_one_frame_per_position(seed):
     # Recorded at 1 frame a position: every pair a step; accepted at 1, and refused at 2, naming 1.
     one = _poses(_nominal_steps(60, seed), 1, seed)
     assert find_phase(one, 1) == 0
-    with pytest.raises(InputError, match="frames_per_position 2 does not match.*rests move like its steps.*"
-                                         "the data look like 1 frame per position"):
+    with pytest.raises(
+        InputError,
+        match="frames_per_position 2 does not match.*rests move like its steps.*"
+        "the data look like 1 frame per position",
+    ):
         find_phase(one, 2)
     # Data with clear rest pairs asked as 1 frame a position: half the 'steps' would be ~1.7 nm
     # rests, halving the step sizes; taken for a mistake and refused, naming 2.
     two = _poses(_nominal_steps(30, seed), 2, seed)
-    with pytest.raises(InputError, match="frames_per_position 1 does not match.*the data look like 2 frames per position"):
+    with pytest.raises(
+        InputError, match="frames_per_position 1 does not match.*the data look like 2 frames per position"
+    ):
         find_phase(two, 1)
 
 
@@ -140,7 +157,9 @@ def test_many_missing_poses(seed):
     poses = _poses(steps_nm, 2, seed, missing=0.3)
     poses.loc[20:29, ["x_nm", "y_nm"]] = np.nan  # and a stretch where the device was lost
     assert find_phase(poses, 2) == 0
-    with pytest.raises(InputError, match="frames_per_position 3 does not match.*the data look like 2 frames per position"):
+    with pytest.raises(
+        InputError, match="frames_per_position 3 does not match.*the data look like 2 frames per position"
+    ):
         find_phase(poses, 3)
     lost = poses.assign(x_nm=np.nan, y_nm=np.nan)  # nothing to judge by: trusted
     assert find_phase(lost, 3) == 0
@@ -158,8 +177,9 @@ def test_device_that_does_not_move_is_trusted():
 def test_simulated_run_with_long_transients_is_analysed_at_two_frames_per_position(depth, length):
     # 0.15 of 47 nm: steps from 7 nm recovering over 8 steps; 0.034: down to 1.6 nm over 12.
     # Both were refused before ("... of the pairs it calls rests move like steps").
-    stack, truth = simulate("small", n_positions=30, n_transients=2, transient_depth=depth,
-                            transient_length_steps=length, seed=0)
+    stack, truth = simulate(
+        "small", n_positions=30, n_transients=2, transient_depth=depth, transient_length_steps=length, seed=0
+    )
     result = analyze(stack, pixel_size_nm=PIXEL_NM)
     assert result.summary["n_steps"] == 29 and result.summary["parameters"]["phase_used"] == 0
     assert (result.steps["kind"].to_numpy() == truth.steps["kind"].to_numpy()).all()

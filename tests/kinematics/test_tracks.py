@@ -52,9 +52,9 @@ def test_partial_tracks_join_the_body_they_move_with_and_only_that():
 def test_a_long_run_that_turns_stays_one_body():
     """The paper's run: 500 positions along 23 um turning ~45 mrad. The vectors between particles
     15 um apart turn by ~700 nm over the run, all by the same angle: one body, not ten."""
+    from napari_mems_kin.kinematics.tracks import assign_roles
     from napari_mems_kin.simulation.parameters import simulation_parameters
     from napari_mems_kin.simulation.simulator import simulate_truth
-    from napari_mems_kin.kinematics.tracks import assign_roles
 
     truth = simulate_truth(simulation_parameters("paper", n_transients=0, seed=0))
     particles = truth.particles
@@ -82,8 +82,7 @@ def test_regions_on_a_later_frame_take_the_tracks_where_they_are_on_that_frame()
 
     tracks = _moving_and_still_tracks()
     on_40 = (85.0, 10.0, 95.0, 40.0)  # around the device on frame 40
-    roles = assign_roles(tracks, 51, PIXEL_NM, device_roi=on_40, reference_rois=[(0.0, 50.0, 20.0, 80.0)],
-                         roi_frame=40)
+    roles = assign_roles(tracks, 51, PIXEL_NM, device_roi=on_40, reference_rois=[(0.0, 50.0, 20.0, 80.0)], roi_frame=40)
     assert list(roles) == ["device"] * 3 + ["unassigned", "reference"]
     # the same rectangle read on the first positions holds nothing of the device
     roles = assign_roles(tracks, 51, PIXEL_NM, device_roi=on_40, reference_rois=FAR_AWAY)

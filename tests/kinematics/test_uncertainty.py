@@ -6,10 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from napari_mems_kin.kinematics.budget import Component, gum_budget
 from napari_mems_kin.cli import main
-from napari_mems_kin.kinematics.hac import mean_estimate, ratio_estimate
+from napari_mems_kin.kinematics.budget import Component, gum_budget
 from napari_mems_kin.kinematics.compare import compare_devices
+from napari_mems_kin.kinematics.hac import mean_estimate, ratio_estimate
 from napari_mems_kin.kinematics.uncertainties import uncertainty, uncertainty_budget
 
 
@@ -17,7 +17,6 @@ def test_paper_uncertainty_numbers():
     displacement, rotation = uncertainty(0.91, 0.94, 70.7)
     assert displacement == pytest.approx(1.85, abs=0.005)
     assert rotation == pytest.approx(100.0, abs=0.05)
-
 
 
 def test_compare_command_refuses_what_is_not_a_steps_table(tmp_path, capsys):
@@ -37,11 +36,16 @@ def test_budget_arithmetic_against_a_hand_worked_example():
     1.01025 nm/nm, its contribution 0.20205 nm; u_c = sqrt(0.06^2 + 1.0^2 + 0.20205^2) = 1.02197
     nm; nu_eff = 1.02197^4 / (0.06^4 / 500 + 1.0^4 / 80) = 87.27; k = t_0.975(87.27) = 1.9875;
     U = 2.0312 nm."""
-    budget = gum_budget("mean step size", 47.3, "nm", [
-        Component("rest-pair scatter", "A", 0.06, "nm", dof=500),
-        Component("step-to-step variability", "A", 1.0, "nm", dof=80),
-        Component("pixel size", "B", 0.20, "nm", 47.3 / 46.82, "nm/nm"),
-    ])
+    budget = gum_budget(
+        "mean step size",
+        47.3,
+        "nm",
+        [
+            Component("rest-pair scatter", "A", 0.06, "nm", dof=500),
+            Component("step-to-step variability", "A", 1.0, "nm", dof=80),
+            Component("pixel size", "B", 0.20, "nm", 47.3 / 46.82, "nm/nm"),
+        ],
+    )
     pixel = budget["components"][2]
     assert pixel["sensitivity_coefficient"] == pytest.approx(1.01025, abs=1e-5)
     assert pixel["contribution"] == pytest.approx(0.20205, abs=1e-5)
@@ -96,9 +100,17 @@ def test_the_budgets_are_assembled_as_worked_by_hand():
     1.8e-4 = 0.2222 rad/mm, variability 0.4479; pixel c = 2.0 / 46.82 = 0.042717 rad/mm per nm;
     u_c = 0.50007. One step: sqrt(1.2^2 + 0.19223^2) = 1.2153 nm."""
     steps = pd.DataFrame({"kind": ["rest", "step"] * 4, "distance_nm": [0.5, 40, 0.5, 50, 0.5, 45, 0.5, 45]})
-    summary = {"step_mean_nm": 45.0, "step_mean_se_nm": 2.0, "step_n_effective": 4.0, "rest_dof": 100,
-               "step_distance_uncertainty_nm": 1.2, "curvature_rad_per_mm": -2.0, "curvature_se_rad_per_mm": 0.5,
-               "curvature_n_effective": 3.0, "rotation_uncertainty_urad": 20.0}
+    summary = {
+        "step_mean_nm": 45.0,
+        "step_mean_se_nm": 2.0,
+        "step_n_effective": 4.0,
+        "rest_dof": 100,
+        "step_distance_uncertainty_nm": 1.2,
+        "curvature_rad_per_mm": -2.0,
+        "curvature_se_rad_per_mm": 0.5,
+        "curvature_n_effective": 3.0,
+        "rotation_uncertainty_urad": 20.0,
+    }
     budgets = uncertainty_budget(summary, steps, 46.82, 0.2)
     mean = budgets["step_mean"]
     noise, variability, pixel = mean["components"]
@@ -116,8 +128,9 @@ def test_the_budgets_are_assembled_as_worked_by_hand():
     assert kappa["combined_standard_uncertainty"] == pytest.approx(0.50007, abs=1e-5)
     assert budgets["step_distance"]["combined_standard_uncertainty"] == pytest.approx(1.21530, abs=1e-5)
     # without the mean's own scatter (one step) there is no combined uncertainty to claim
-    lone = uncertainty_budget({**summary, "step_mean_se_nm": float("nan"), "step_n_effective": float("nan")},
-                              steps, 46.82, 0.2)
+    lone = uncertainty_budget(
+        {**summary, "step_mean_se_nm": float("nan"), "step_n_effective": float("nan")}, steps, 46.82, 0.2
+    )
     assert math.isnan(lone["step_mean"]["combined_standard_uncertainty"])
 
 

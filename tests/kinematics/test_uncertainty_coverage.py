@@ -14,23 +14,49 @@ import pytest
 from scipy import stats
 
 from napari_mems_kin.config.parameters import Parameters
+from napari_mems_kin.kinematics.compare import compare_devices
+from napari_mems_kin.kinematics.steps import steps_table
+from napari_mems_kin.kinematics.uncertainties import summarize
 from napari_mems_kin.simulation.parameters import simulation_parameters
 from napari_mems_kin.simulation.simulator import simulate_truth
-from napari_mems_kin.kinematics.steps import steps_table
-from napari_mems_kin.kinematics.compare import compare_devices
-from napari_mems_kin.kinematics.uncertainties import summarize
 
 RUNS = 120
 STEP_MEAN_NM = 47.3
 CURVATURE_RAD_PER_MM = -1.91
-MOTION = dict(n_positions=500, n_transients=0, jitter_nm=0.0, device_rocking_urad=0.0, step_autocorrelation=0.7,
-              rotation_walk_urad=250.0, step_mean_nm=STEP_MEAN_NM, curvature_rad_per_mm=CURVATURE_RAD_PER_MM)
+MOTION = dict(
+    n_positions=500,
+    n_transients=0,
+    jitter_nm=0.0,
+    device_rocking_urad=0.0,
+    step_autocorrelation=0.7,
+    rotation_walk_urad=250.0,
+    step_mean_nm=STEP_MEAN_NM,
+    curvature_rad_per_mm=CURVATURE_RAD_PER_MM,
+)
 NOISE_NM, NOISE_URAD = 0.9, 70.0
-SETTINGS = Parameters(pixel_size_nm=46.82, pixel_size_uncertainty_nm=0.0, frames_per_position=2, first_n=100,
-                      transient_fraction=0.5, transient_min_steps=2, weighting="none")
-NO_FITS = pd.DataFrame({c: pd.Series(dtype=t) for c, t in (("frame", int), ("particle", int), ("role", object),
-                                                            ("status", object), ("x_nm", float), ("y_nm", float),
-                                                            ("precision_nm", float))})
+SETTINGS = Parameters(
+    pixel_size_nm=46.82,
+    pixel_size_uncertainty_nm=0.0,
+    frames_per_position=2,
+    first_n=100,
+    transient_fraction=0.5,
+    transient_min_steps=2,
+    weighting="none",
+)
+NO_FITS = pd.DataFrame(
+    {
+        c: pd.Series(dtype=t)
+        for c, t in (
+            ("frame", int),
+            ("particle", int),
+            ("role", object),
+            ("status", object),
+            ("x_nm", float),
+            ("y_nm", float),
+            ("precision_nm", float),
+        )
+    }
+)
 
 
 def measured_poses(seed: int, **overrides) -> pd.DataFrame:
@@ -60,12 +86,20 @@ def covered(value: float, se: float, dof: float, truth: float) -> bool:
 
 
 def test_intervals_of_the_mean_step_and_the_curvature_cover_the_truth_95_percent(runs):
-    step = [covered(s["step_mean_nm"], s["step_mean_se_nm"], s["step_n_effective"] - 1, STEP_MEAN_NM)
-            for _, s in runs]
-    kappa = [covered(s["curvature_rad_per_mm"], s["curvature_se_rad_per_mm"], s["curvature_n_effective"] - 1,
-                     CURVATURE_RAD_PER_MM) for _, s in runs]
-    budget = [abs(s["step_mean_nm"] - STEP_MEAN_NM) <= s["uncertainty_budget"]["step_mean"]["expanded_uncertainty"]
-              for _, s in runs]
+    step = [covered(s["step_mean_nm"], s["step_mean_se_nm"], s["step_n_effective"] - 1, STEP_MEAN_NM) for _, s in runs]
+    kappa = [
+        covered(
+            s["curvature_rad_per_mm"],
+            s["curvature_se_rad_per_mm"],
+            s["curvature_n_effective"] - 1,
+            CURVATURE_RAD_PER_MM,
+        )
+        for _, s in runs
+    ]
+    budget = [
+        abs(s["step_mean_nm"] - STEP_MEAN_NM) <= s["uncertainty_budget"]["step_mean"]["expanded_uncertainty"]
+        for _, s in runs
+    ]
     assert 0.90 <= np.mean(step) <= 0.99
     assert 0.90 <= np.mean(kappa) <= 0.99
     assert 0.90 <= np.mean(budget) <= 0.99

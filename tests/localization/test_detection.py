@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from napari_mems_kin.localization.detection import detect_frame, frame_levels
 from napari_mems_kin.config.parameters import Parameters
+from napari_mems_kin.errors import InputError
+from napari_mems_kin.localization.detection import detect_frame, frame_levels
 
 #: the paper's Step 1: one global threshold and its tight quarter-height boxes
 PAPER = dict(threshold="global", margin_px=0)
@@ -13,7 +14,6 @@ PAPER = dict(threshold="global", margin_px=0)
 
 def paper(**changes) -> Parameters:
     return Parameters(**{**PAPER, **changes})
-from napari_mems_kin.errors import InputError
 
 
 def reference_detection(frame, params):
@@ -56,15 +56,16 @@ def test_histogram_median_is_numpy_median(shape):
     rng = np.random.default_rng(3)
     for dtype, high in [(np.uint8, 255), (np.uint16, 65535), (np.int16, 3000)]:
         frame = rng.integers(-3000 if dtype == np.int16 else 0, high, size=shape).astype(dtype)
-        found = detect_frame(frame, paper(hot_pixel_factor=None, camera_offset_adu=100.0,
-                                               camera_gain_adu_per_photon=2.5))
+        found = detect_frame(
+            frame, paper(hot_pixel_factor=None, camera_offset_adu=100.0, camera_gain_adu_per_photon=2.5)
+        )
         b, m, t = frame_levels((frame.astype(np.float64) - 100.0) / 2.5)
         assert (found.background, found.maximum, found.threshold) == pytest.approx((b, m, t), abs=1e-9)
 
 
 def test_threshold_is_a_quarter_of_the_way_to_the_peak_and_area_opening_keeps_nine():
     frame = np.zeros((40, 40))
-    frame[5:8, 5:8] = 100.0   # 9 px: kept
+    frame[5:8, 5:8] = 100.0  # 9 px: kept
     frame[20:22, 20:24] = 100.0  # 8 px: opened away
     frame[30, 30] = 26.0  # above t = 0 + 100 / 4 = 25 but alone
     found = detect_frame(frame, paper())
@@ -141,14 +142,16 @@ def test_local_threshold_finds_unequal_particles_under_gradients():
     frame, expected = gaussian_frame(particles, shape, background)
     found = detect_frame(frame, Parameters(margin_px=0))
     assert found.n_rois == len(particles)
-    centres = np.column_stack([(found.rois[:, 0] + found.rois[:, 2] - 1) / 2, (found.rois[:, 1] + found.rois[:, 3] - 1) / 2])
+    centres = np.column_stack(
+        [(found.rois[:, 0] + found.rois[:, 2] - 1) / 2, (found.rois[:, 1] + found.rois[:, 3] - 1) / 2]
+    )
     for x, y, _ in particles:
         assert np.min(np.hypot(centres[:, 0] - x, centres[:, 1] - y)) < 1.5
     # each box is the particle's own quarter-height contour: the same size for dim and bright
     sizes = found.rois[:, 2] - found.rois[:, 0]
     assert sizes.max() - sizes.min() <= 2
     # the local background at each peak follows the gradient
-    for (x0, y0, x1, y1), b in zip(found.rois, found.roi_background):
+    for (_, y0, _, y1), b in zip(found.rois, found.roi_background):
         y = (y0 + y1) // 2
         assert b == pytest.approx(background[y, 0], abs=1.5)
     assert detect_frame(frame, paper()).n_rois < len(particles)  # the global threshold loses the dim ones
@@ -251,8 +254,12 @@ def test_tile_medians_are_median_in_place_to_the_bit():
     rng = np.random.default_rng(5)
     for t in range(600):
         n = int(rng.integers(1, 300))
-        values = [rng.normal(size=n), rng.poisson(4, n) + 1000.0 * (rng.random(n) < 0.05),
-                  rng.integers(0, 3, n).astype(float), np.sort(rng.poisson(9, n)).astype(float)][t % 4]
+        values = [
+            rng.normal(size=n),
+            rng.poisson(4, n) + 1000.0 * (rng.random(n) < 0.05),
+            rng.integers(0, 3, n).astype(float),
+            np.sort(rng.poisson(9, n)).astype(float),
+        ][t % 4]
         expected = values.copy()
         median = median_in_place(expected)
         mine = values.copy()

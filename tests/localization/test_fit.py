@@ -31,8 +31,12 @@ def test_agrees_with_scipy_least_squares_lm_to_1e_4_px():
         a, s, x0, y0, c = p
         return (a * np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * s * s)) + c - z).ravel()
 
-    reference = np.array([least_squares(residual, initial[i], args=(rois[i],), method="lm", xtol=1e-6,
-                                        ftol=1e-6).x for i in range(len(rois))])
+    reference = np.array(
+        [
+            least_squares(residual, initial[i], args=(rois[i],), method="lm", xtol=1e-6, ftol=1e-6).x
+            for i in range(len(rois))
+        ]
+    )
     assert (ours["status"] == "converged").all()
     np.testing.assert_allclose(ours[["x_px", "y_px"]].to_numpy(), reference[:, 2:4], atol=1e-4)
     np.testing.assert_allclose(ours["sigma_px"], reference[:, 1], rtol=1e-4)
@@ -45,8 +49,10 @@ def test_agrees_with_scipy_least_squares_lm_to_1e_4_px():
     np.testing.assert_allclose(ours["ssr"], ssr, rtol=1e-6)
 
 
-@pytest.mark.parametrize("estimator, psf", [("lsq", "gaussian"), ("lsq", "integrated"), ("wlsq", "gaussian"),
-                                            ("mle", "gaussian"), ("mle", "integrated")])
+@pytest.mark.parametrize(
+    "estimator, psf",
+    [("lsq", "gaussian"), ("lsq", "integrated"), ("wlsq", "gaussian"), ("mle", "gaussian"), ("mle", "integrated")],
+)
 def test_estimators_are_unbiased_and_at_their_limit(estimator, psf):
     rois, true_xy, truth = spots(n_positions=15, box=25)
     fitted = fit_rois(rois, estimator=estimator, psf=psf)
@@ -97,8 +103,9 @@ def test_separable_lsq_sums_equal_the_per_pixel_sums(psf):
         centred = np.empty(h * w)
         level, sum_squares, total = engine._centred(z, h * w, centred)
         np.testing.assert_allclose(centred, z - z.mean(), atol=1e-12 * z.max())
-        ssr = engine._accumulate_lsq(centred, h, w, p, psf, level, sum_squares, total, *profiles, np.empty(side),
-                                     np.empty((2, 4, 4)), jtj, jtr)
+        ssr = engine._accumulate_lsq(
+            centred, h, w, p, psf, level, sum_squares, total, *profiles, np.empty(side), np.empty((2, 4, 4)), jtj, jtr
+        )
         assert ssr == pytest.approx(reference, rel=1e-10)
         np.testing.assert_allclose(jtj, jtj_ref, rtol=1e-10, atol=1e-12 * np.abs(jtj_ref).max())
         np.testing.assert_allclose(jtr, jtr_ref, rtol=1e-8, atol=1e-10 * np.abs(jtr_ref).max())
@@ -129,7 +136,7 @@ def test_gaussian_profile_recurrence_matches_exp():
         e, de_dc, de_ds = np.empty(n), np.empty(n), np.empty(n)
         engine._profiles(n, centre, sigma, 0, e, de_dc, de_ds)
         d = np.arange(n) - centre
-        exact = np.exp(-d**2 / (2 * sigma**2))
+        exact = np.exp(-(d**2) / (2 * sigma**2))
         np.testing.assert_allclose(e, exact, rtol=1e-12, atol=1e-300)
         np.testing.assert_allclose(de_dc, exact * d / sigma**2, rtol=1e-12, atol=1e-300)
         np.testing.assert_allclose(de_ds, exact * d**2 / sigma**3, rtol=1e-12, atol=1e-300)
@@ -149,11 +156,11 @@ def test_standard_errors_are_the_roots_of_the_covariance_diagonal():
     assert np.isnan(se[2]).all()
     rois, _, _ = spots(n_positions=2)
     n, h, w = rois.shape
-    result = fit_ragged(rois.reshape(-1), np.arange(n + 1) * h * w, np.full(n, h), np.full(n, w),
-                        default_initial(rois))
+    result = fit_ragged(rois.reshape(-1), np.arange(n + 1) * h * w, np.full(n, h), np.full(n, w), default_initial(rois))
     table = fit_rois(rois)
-    np.testing.assert_array_equal(table[["amplitude_se", "sigma_se_px", "x_se_px", "y_se_px", "offset_se"]],
-                                  standard_errors(result["covariance"]))
+    np.testing.assert_array_equal(
+        table[["amplitude_se", "sigma_se_px", "x_se_px", "y_se_px", "offset_se"]], standard_errors(result["covariance"])
+    )
 
 
 @pytest.mark.parametrize("psf", ["gaussian", "integrated"])

@@ -40,8 +40,14 @@ def test_columns_and_every_particle_found(paper_stack):
 @pytest.mark.parametrize("estimator", ["lsq", "mle"])
 def test_precision_at_the_limit_with_a_margin(paper_stack, estimator):
     stack, truth = paper_stack
-    table = localize(stack, pixel_size_nm=46.82, margin_px=4, estimator=estimator, camera_gain_adu_per_photon=1.0,
-                     camera_offset_adu=0.0)
+    table = localize(
+        stack,
+        pixel_size_nm=46.82,
+        margin_px=4,
+        estimator=estimator,
+        camera_gain_adu_per_photon=1.0,
+        camera_offset_adu=0.0,
+    )
     error = errors_nm(table, truth)
     limit = localization_precision(160.0, 46.82, 257000.0, 15.0, estimator=estimator)
     assert np.std(error) == pytest.approx(limit, rel=0.10)
@@ -52,8 +58,9 @@ def test_precision_at_the_limit_with_a_margin(paper_stack, estimator):
 def test_precision_at_low_signal():
     """N = 2000, sigma = 1 px: lsq within 15 % of Mortensen's formula. At sigma = 1 px only ~9
     pixels clear a quarter of the peak, so the area opening keeps components of 4 pixels."""
-    stack, truth = simulate("paper", n_positions=60, seed=3, photons=2000.0, sigma_nm=46.82,
-                            min_separation_nm=800.0, **QUIET)
+    stack, truth = simulate(
+        "paper", n_positions=60, seed=3, photons=2000.0, sigma_nm=46.82, min_separation_nm=800.0, **QUIET
+    )
     table = localize(stack, pixel_size_nm=46.82, margin_px=3, min_area=4)
     assert len(table) == len(truth.particles)
     assert (table["status"] == "converged").all()

@@ -9,13 +9,16 @@ from napari_mems_kin import simulate
 from napari_mems_kin.localization.detection import median_in_place
 from napari_mems_kin.localization.seed import default_initial, eq4_sigma, initial_estimate
 
-localize_module = importlib.import_module("napari_mems_kin.localization.localizer")  # the package's ``localize`` is the function
+localize_module = importlib.import_module(
+    "napari_mems_kin.localization.localizer"
+)  # the package's ``localize`` is the function
 
 
 def spots(n_positions=3, box=15):
     """(n, box, box) float64 photons around simulated particles (no drift, no transients)."""
-    stack, truth = simulate("paper", n_positions=n_positions, seed=4, jitter_nm=0.0, rotation_jitter_urad=0.0,
-                            n_transients=0)
+    stack, truth = simulate(
+        "paper", n_positions=n_positions, seed=4, jitter_nm=0.0, rotation_jitter_urad=0.0, n_transients=0
+    )
     half = box // 2
     out = []
     for row in truth.particles.itertuples():
@@ -37,8 +40,22 @@ def cut_seeds(frame, boxes, background, threshold, offset=0.0, gain=1.0):
     saturated, nonfinite = np.empty(n, bool), np.empty(n, bool)
     integer = np.issubdtype(frame.dtype, np.integer)
     backgrounds, thresholds = np.full(len(boxes), float(background)), np.full(len(boxes), float(threshold))
-    localize_module._cut_rois(frame, offset, gain, boxes, backgrounds, thresholds, np.inf, integer, np.inf,
-                              pixel_offsets, pixels, seeds, saturated, nonfinite)
+    localize_module._cut_rois(
+        frame,
+        offset,
+        gain,
+        boxes,
+        backgrounds,
+        thresholds,
+        np.inf,
+        integer,
+        np.inf,
+        pixel_offsets,
+        pixels,
+        seeds,
+        saturated,
+        nonfinite,
+    )
     return seeds, pixels, pixel_offsets
 
 

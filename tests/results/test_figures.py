@@ -29,5 +29,10 @@ def test_step_series_shows_every_step_and_rest(result):
 
 
 def test_draw_figures_gives_the_contract_files(result):
-    assert list(draw_figures(result)) == ["trajectory.png", "orientation.png", "step_histogram.png",
-                                          "step_series.png", "step_scatter.png"]
+    assert list(draw_figures(result)) == [
+        "trajectory.png",
+        "orientation.png",
+        "step_histogram.png",
+        "step_series.png",
+        "step_scatter.png",
+    ]

@@ -10,8 +10,8 @@ import pytest
 
 from napari_mems_kin import InputError, __version__, analyze, simulate
 from napari_mems_kin.cli import main
-from napari_mems_kin.results.result import FIGURES, RESULT_FILES
 from napari_mems_kin.results.report import report_html, write_report
+from napari_mems_kin.results.result import FIGURES, RESULT_FILES
 
 PIXEL_NM = 46.82
 

@@ -22,7 +22,10 @@ def result():
 
 def test_summary_records_every_parameter_and_the_phase_used(result):
     parameters = result.summary["parameters"]
-    assert set(parameters) == {f.name for f in dataclasses.fields(Parameters)} | {"phase_used", "reference_correction_used"}
+    assert set(parameters) == {f.name for f in dataclasses.fields(Parameters)} | {
+        "phase_used",
+        "reference_correction_used",
+    }
     assert parameters["k"] == 4.5 and parameters["first_n"] == 3 and parameters["pixel_size_nm"] == PIXEL_NM
     recorded = ("phase_used", "reference_correction_used")
     assert result.parameters == Parameters.from_mapping({k: v for k, v in parameters.items() if k not in recorded})

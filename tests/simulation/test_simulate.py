@@ -169,8 +169,9 @@ def test_paper_preset_size_and_uncertainty_near_the_paper():
 
 
 def test_bleaching_rgb_and_saturation():
-    stack, truth = simulate("small", n_positions=4, rgb=True, bleach_particles=[0], bleach_start_frame=2,
-                            bleach_time_constant_frames=1.0)
+    stack, truth = simulate(
+        "small", n_positions=4, rgb=True, bleach_particles=[0], bleach_start_frame=2, bleach_time_constant_frames=1.0
+    )
     assert stack.shape[-1] == 3 and stack.dtype == np.uint16
     red, green, blue = (stack[..., k].astype(float) for k in range(3))
     assert green.max() > 10 * red.max() and red.max() < 60 and blue.max() < 60
@@ -265,15 +266,23 @@ def test_photon_ratio_spans_the_particles_log_spaced_in_a_random_order():
 
 def test_sigma_spread_is_a_column_and_the_renderer_draws_each_particle_with_its_own_sigma():
     # particles 3 um apart, so that a bright neighbour's tail stays out of a window
-    stack, truth = simulate("small", n_positions=2, sigma_spread=0.25, photon_ratio=3.0, background_photons=0.0,
-                            min_separation_nm=3000.0, constellation_diameter_nm=12000.0, **QUIET)
+    stack, truth = simulate(
+        "small",
+        n_positions=2,
+        sigma_spread=0.25,
+        photon_ratio=3.0,
+        background_photons=0.0,
+        min_separation_nm=3000.0,
+        constellation_diameter_nm=12000.0,
+        **QUIET,
+    )
     p = truth.parameters
     assert list(truth.particles.columns)[-1] == "sigma_nm"
     sigma = _per_particle(truth, "sigma_nm")
     assert np.all(sigma == sigma[0])
     assert np.all(np.abs(sigma / p.sigma_nm - 1) <= 0.25) and np.ptp(sigma[0]) > 0.1 * p.sigma_nm
     half = int(math.ceil(6 * 1.25 * p.sigma_nm / p.pixel_size_nm))
-    for row, w, xs, ys in _windows(stack, truth, half):
+    for row, w, xs, _ in _windows(stack, truth, half):
         total = w.sum()
         assert total == pytest.approx(row.photons, abs=5 * math.sqrt(row.photons))
         mx = (w * xs).sum() / total
@@ -289,8 +298,9 @@ def test_defaults_give_equal_particles():
 
 def test_illumination_gradient_on_the_photons_and_in_the_rendered_stack():
     g = 0.3
-    stack, truth = simulate("small", n_positions=3, n_reference=4, illumination_gradient=g,
-                            background_photons=0.0, **QUIET)
+    stack, truth = simulate(
+        "small", n_positions=3, n_reference=4, illumination_gradient=g, background_photons=0.0, **QUIET
+    )
     p = truth.parameters
     width = truth.field_shape_px[1]
     x = truth.particles["x_px"].to_numpy()
@@ -320,8 +330,9 @@ def test_background_gradient_in_the_rendered_stack():
 
 @pytest.mark.parametrize("heading", [0.0, 0.5])
 def test_reference_cluster_geometry_and_distance(heading):
-    truth = simulate_truth(simulation_parameters(
-        "small", n_reference=3, reference_layout="cluster", heading_rad=heading, **QUIET))
+    truth = simulate_truth(
+        simulation_parameters("small", n_reference=3, reference_layout="cluster", heading_rad=heading, **QUIET)
+    )
     p = truth.parameters
     start = truth.poses[["x_nm", "y_nm"]].to_numpy()[0]
     reference = truth.reference_nm
@@ -343,17 +354,26 @@ def test_reference_cluster_geometry_and_distance(heading):
 
 
 def test_a_cluster_keeps_the_minimum_separation_when_it_fits():
-    truth = simulate_truth(simulation_parameters(
-        "small", n_reference=4, reference_layout="cluster", reference_cluster_diameter_nm=8000.0,
-        reference_distance_nm=9000.0, **QUIET))
+    truth = simulate_truth(
+        simulation_parameters(
+            "small",
+            n_reference=4,
+            reference_layout="cluster",
+            reference_cluster_diameter_nm=8000.0,
+            reference_distance_nm=9000.0,
+            **QUIET,
+        )
+    )
     reference = truth.reference_nm
     distance = np.hypot(*(reference[:, None] - reference[None, :]).transpose(2, 0, 1))
     assert distance[np.triu_indices(4, 1)].min() >= truth.parameters.min_separation_nm
 
 
 def test_device_rocking_turns_only_the_device_and_is_in_the_truth():
-    assert all(PRESETS[name]["rotation_jitter_urad"] == 0 and PRESETS[name]["device_rocking_urad"] == 66.0
-               for name in ("paper", "small"))
+    assert all(
+        PRESETS[name]["rotation_jitter_urad"] == 0 and PRESETS[name]["device_rocking_urad"] == 66.0
+        for name in ("paper", "small")
+    )
     truth = simulate_truth(simulation_parameters("small", n_positions=400, n_reference=3, jitter_nm=0.0))
     p, poses, steps = truth.parameters, truth.poses, truth.steps
     assert np.all(poses["camera_dtheta_urad"] == 0)
@@ -364,7 +384,7 @@ def test_device_rocking_turns_only_the_device_and_is_in_the_truth():
     np.testing.assert_allclose(steps["dtheta_urad"], np.diff(poses["theta_urad"]), atol=1e-9)
     xy = truth.particles[["x_nm", "y_nm"]].to_numpy().reshape(p.n_frames, p.n_particles + 3, 2)
     # the references do not move; the device turns about its centroid by the truth's theta
-    assert np.all(xy[:, p.n_particles:] == xy[0, p.n_particles:])
+    assert np.all(xy[:, p.n_particles :] == xy[0, p.n_particles :])
     centre = poses[["x_nm", "y_nm"]].to_numpy()
     theta = poses["theta_urad"].to_numpy() * 1e-6
     expected = centre[:, None] + np.einsum("tij,nj->tni", rotation_matrix(-theta), truth.body_nm)
@@ -381,14 +401,33 @@ def test_device_rocking_turns_only_the_device_and_is_in_the_truth():
 #: a stream would change these.
 PINNED_STACKS = {
     "small": (dict(), "1de3e5783ad5598ace817f4e0e0afd6d2e96bdad35c402b9cf98033004869dfd"),
-    "paper_short": (dict(preset="paper", n_positions=20, seed=3, n_transients=1),
-                    "51db5fba86ae499e43367366f2500efdfe093f0110cb65bdf6f3a71cf6c06bf1"),
-    "options": (dict(n_positions=12, device_rocking_urad=0.0, rotation_jitter_urad=500.0, rgb=True,
-                     bleach_particles=(1,), bleach_start_frame=4, drift_nm_per_frame=(0.4, 0.3),
-                     drift_random_walk_nm=0.5, read_noise_e=2.0, gain_adu_per_photon=1.7, offset_adu=100.0,
-                     bit_depth=12, n_transients=1, transient_length_steps=3, field_shape_px=(260, 300),
-                     heading_rad=0.4, curvature_rad_per_mm=30.0, seed=9),
-                "a4ae86df8c937b5e2a1719791a52318338f06bbdd2cdfabf7fa1f0ce9bdc069d"),
+    "paper_short": (
+        dict(preset="paper", n_positions=20, seed=3, n_transients=1),
+        "51db5fba86ae499e43367366f2500efdfe093f0110cb65bdf6f3a71cf6c06bf1",
+    ),
+    "options": (
+        dict(
+            n_positions=12,
+            device_rocking_urad=0.0,
+            rotation_jitter_urad=500.0,
+            rgb=True,
+            bleach_particles=(1,),
+            bleach_start_frame=4,
+            drift_nm_per_frame=(0.4, 0.3),
+            drift_random_walk_nm=0.5,
+            read_noise_e=2.0,
+            gain_adu_per_photon=1.7,
+            offset_adu=100.0,
+            bit_depth=12,
+            n_transients=1,
+            transient_length_steps=3,
+            field_shape_px=(260, 300),
+            heading_rad=0.4,
+            curvature_rad_per_mm=30.0,
+            seed=9,
+        ),
+        "a4ae86df8c937b5e2a1719791a52318338f06bbdd2cdfabf7fa1f0ce9bdc069d",
+    ),
 }
 
 
@@ -413,8 +452,11 @@ def _centroids_px(truth):
 
 
 def test_a_negative_curvature_curves_the_path_down_the_screen_to_the_right_of_travel():
-    truth = simulate_truth(simulation_parameters(
-        "paper", n_positions=300, n_transients=0, step_sd_nm=0.0, curvature_rad_per_mm=-100.0, **QUIET))
+    truth = simulate_truth(
+        simulation_parameters(
+            "paper", n_positions=300, n_transients=0, step_sd_nm=0.0, curvature_rad_per_mm=-100.0, **QUIET
+        )
+    )
     centroid = _centroids_px(truth)[:: truth.parameters.frames_per_position]
     step = np.diff(centroid, axis=0)
     assert np.all(step[:, 0] > 0)  # heading 0: forward is +x
@@ -430,17 +472,23 @@ def test_a_negative_curvature_curves_the_path_down_the_screen_to_the_right_of_tr
 
 
 def test_a_positive_heading_moves_up_the_screen():
-    truth = simulate_truth(simulation_parameters(
-        "small", n_positions=10, heading_rad=math.pi / 2, curvature_rad_per_mm=0.0, step_sd_nm=0.0, **QUIET))
+    truth = simulate_truth(
+        simulation_parameters(
+            "small", n_positions=10, heading_rad=math.pi / 2, curvature_rad_per_mm=0.0, step_sd_nm=0.0, **QUIET
+        )
+    )
     step = np.diff(_centroids_px(truth)[::2], axis=0)
     np.testing.assert_allclose(step, [[0.0, -47.3 / truth.parameters.pixel_size_nm]] * 9, atol=1e-9)
 
 
-@pytest.mark.parametrize("turn", [
-    dict(step_sd_nm=0.0, curvature_rad_per_mm=1000.0),  # the path's turn: +47 mrad per step
-    dict(step_mean_nm=0.0, step_sd_nm=0.0, device_rocking_urad=20000.0),  # the device's rocking
-    dict(step_mean_nm=0.0, step_sd_nm=0.0, device_rocking_urad=0.0, rotation_jitter_urad=20000.0),  # the stage
-])
+@pytest.mark.parametrize(
+    "turn",
+    [
+        dict(step_sd_nm=0.0, curvature_rad_per_mm=1000.0),  # the path's turn: +47 mrad per step
+        dict(step_mean_nm=0.0, step_sd_nm=0.0, device_rocking_urad=20000.0),  # the device's rocking
+        dict(step_mean_nm=0.0, step_sd_nm=0.0, device_rocking_urad=0.0, rotation_jitter_urad=20000.0),  # the stage
+    ],
+)
 def test_a_positive_rotation_turns_a_particle_right_of_the_centroid_up_the_screen(turn):
     truth = simulate_truth(simulation_parameters("small", n_positions=8, **{**QUIET, **turn}))
     p, poses = truth.parameters, truth.poses
@@ -497,7 +545,9 @@ def test_a_stack_larger_than_memory_or_disk_is_refused(monkeypatch, tmp_path):
     write_simulation(truth, tmp_path / "streamed")  # frame by frame: a few frames in memory suffice
     usage = collections.namedtuple("usage", "total used free")
     monkeypatch.setattr(sim.shutil, "disk_usage", lambda path: usage(needed, needed, needed // 3))
-    with pytest.raises(InputError, match=r"px stack \(uint16\) needs about 0.624 MB of disk in .*, more than the 0.208 MB"):
+    with pytest.raises(
+        InputError, match=r"px stack \(uint16\) needs about 0.624 MB of disk in .*, more than the 0.208 MB"
+    ):
         write_simulation(truth, tmp_path / "full")
     assert not (tmp_path / "full").exists()
 
@@ -505,10 +555,21 @@ def test_a_stack_larger_than_memory_or_disk_is_refused(monkeypatch, tmp_path):
 def test_cli_simulate_refuses_bad_values_in_one_line(tmp_path, capsys):
     from napari_mems_kin.cli import main
 
-    cases = [["--photons", "inf"], ["--sigma-nm", "inf"], ["--seed", "-1"], ["--pixel-size", "inf"],
-             ["--set", "photons=abc"], ["--set", "photons=null"], ["--set", "drift_nm_per_frame=5"],
-             ["--set", "n_positions=1e9"], ["--positions", "100000000"], ["--set", "photons=NaN"],
-             ["--set", "rgb=5"], ["--set", "photns=5"], ["--set", "photons"]]
+    cases = [
+        ["--photons", "inf"],
+        ["--sigma-nm", "inf"],
+        ["--seed", "-1"],
+        ["--pixel-size", "inf"],
+        ["--set", "photons=abc"],
+        ["--set", "photons=null"],
+        ["--set", "drift_nm_per_frame=5"],
+        ["--set", "n_positions=1e9"],
+        ["--positions", "100000000"],
+        ["--set", "photons=NaN"],
+        ["--set", "rgb=5"],
+        ["--set", "photns=5"],
+        ["--set", "photons"],
+    ]
     for case in cases:
         assert main(["simulate", "--preset", "small", "--out", str(tmp_path / "out"), *case]) == 2, case
         err = capsys.readouterr().err

@@ -7,10 +7,18 @@ imported when first asked for, so that opening one dock does not wait for the ot
 
 import importlib
 
-_WHERE = {"AnalysisModel": "_model", "get_model": "_model", "CalibrationWidget": "_calibration",
-          "ConstellationWidget": "_constellation", "DetectWidget": "_detect", "FitWidget": "_fit",
-          "InspectorWidget": "_inspector", "PlotsWidget": "_plots", "TrajectoryWidget": "_trajectory",
-          "WorkspaceWidget": "_workspace"}
+_WHERE = {
+    "AnalysisModel": "_model",
+    "get_model": "_model",
+    "CalibrationWidget": "_calibration",
+    "ConstellationWidget": "_constellation",
+    "DetectWidget": "_detect",
+    "FitWidget": "_fit",
+    "InspectorWidget": "_inspector",
+    "PlotsWidget": "_plots",
+    "TrajectoryWidget": "_trajectory",
+    "WorkspaceWidget": "_workspace",
+}
 
 __all__ = sorted(_WHERE)
 

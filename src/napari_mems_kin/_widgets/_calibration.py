@@ -7,8 +7,8 @@ import math
 from magicgui.widgets import Container
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
-from ..errors import InputError
 from ..config.parameters import Parameters
+from ..errors import InputError
 from ._common import layer_chooser, layer_pixel_size_nm, place_overlays, report, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
@@ -32,15 +32,16 @@ def calibration_state(parameters: Parameters, pixel_source: str) -> tuple[str, b
     lines, warning = [], False
     size = parameters.pixel_size_nm
     if size is None:
-        lines.append("pixel size unknown: the file does not give it; enter it (nm) - the image is in pixels "
-                     "until then")
+        lines.append("pixel size unknown: the file does not give it; enter it (nm) - the image is in pixels until then")
         warning = True
     else:
         origin = {"file": "read from the file", "entered": "entered here"}.get(pixel_source, "in use")
         lines.append(f"pixel size {size:.6g} nm ({origin})")
     if parameters.calibrated:
-        lines.append(f"camera: offset {parameters.offset_adu:.6g} ADU, gain {parameters.gain_adu_per_photon:.6g} "
-                     "ADU/photon: photons and precision in photons")
+        lines.append(
+            f"camera: offset {parameters.offset_adu:.6g} ADU, gain {parameters.gain_adu_per_photon:.6g} "
+            "ADU/photon: photons and precision in photons"
+        )
     else:
         lines.append(UNCALIBRATED)
         warning = True

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 from magicgui.widgets import ComboBox, Label
 
@@ -64,11 +63,11 @@ def current_frame(viewer, layer) -> int:
     if not hasattr(layer, "rgb"):  # points: the first axis is the frame
         if layer.ndim < 3:
             return 0
-        return max(int(round(layer.world_to_data(viewer.dims.point[-layer.ndim:])[0])), 0)
+        return max(int(round(layer.world_to_data(viewer.dims.point[-layer.ndim :])[0])), 0)
     spatial = 3 if layer.rgb else 2
     if layer.data.ndim <= spatial:
         return 0
-    position = layer.world_to_data(viewer.dims.point[-layer.ndim:])
+    position = layer.world_to_data(viewer.dims.point[-layer.ndim :])
     return int(min(max(round(position[0]), 0), layer.data.shape[0] - 1))
 
 
@@ -85,17 +84,32 @@ def wrapping_label(value: str = "") -> Label:
 
 
 #: How the GUI words an option of a face that is no parameter (the control that does it)
-_OPTION_WORDS = {"out": "export folder", "force": "'replace earlier results there'",
-                 "params": "'Load parameters'", "report": "'Export report'", "help": "the tooltips"}
+_OPTION_WORDS = {
+    "out": "export folder",
+    "force": "'replace earlier results there'",
+    "params": "'Load parameters'",
+    "report": "'Export report'",
+    "help": "the tooltips",
+}
 #: The core's phrases about those options, as the GUI says them (whole phrases first)
-_GUI_PHRASES = (("choose another {out} folder or pass {force} to replace it",
-                 "choose another export folder or tick 'replace earlier results there'"),
-                ("pass {force}", "tick 'replace earlier results there'"))
+_GUI_PHRASES = (
+    (
+        "choose another {out} folder or pass {force} to replace it",
+        "choose another export folder or tick 'replace earlier results there'",
+    ),
+    ("pass {force}", "tick 'replace earlier results there'"),
+)
 
 
 #: the workspace's tab that shows a parameter's control (see Spec.widget)
-_TAB_OF_WIDGET = {"calibration": "Calibration", "detect": "Detect", "fit": "Fit", "constellation": "Constellation",
-                  "inspector": "Inspect", "trajectory": "Trajectory"}
+_TAB_OF_WIDGET = {
+    "calibration": "Calibration",
+    "detect": "Detect",
+    "fit": "Fit",
+    "constellation": "Constellation",
+    "inspector": "Inspect",
+    "trajectory": "Trajectory",
+}
 
 
 def gui_words(name: str) -> str | None:
@@ -173,8 +187,12 @@ def announce(messages, model=None) -> None:
 TRACKS_LAYER = "tracks"
 ROLE_CODES = {"device": 0.0, "reference": 1.0, "unassigned": 2.0, "stage": 3.0}
 #: each role's track colour (by code), named as the legend names it
-ROLE_COLOURS = {"device": ("orange", "#ff9f1c"), "reference": ("cyan", "#2ee6e6"), "unassigned": ("grey", "#8c8c8c"),
-                "stage": ("lime", "#7CFC00")}
+ROLE_COLOURS = {
+    "device": ("orange", "#ff9f1c"),
+    "reference": ("cyan", "#2ee6e6"),
+    "unassigned": ("grey", "#8c8c8c"),
+    "stage": ("lime", "#7CFC00"),
+}
 TRACKS_LEGEND = "tracks: " + ", ".join(f"{role} {name}" for role, (name, _) in ROLE_COLOURS.items())
 
 
@@ -195,8 +213,16 @@ def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:
 
 
 #: the layers this plugin draws over the image, placed as the image is
-OVERLAY_LAYERS = ("detection mask", "detection ROIs", "fits", "fit ROIs", TRACKS_LAYER, "constellation selection",
-                  "selected fit", "selected step")
+OVERLAY_LAYERS = (
+    "detection mask",
+    "detection ROIs",
+    "fits",
+    "fit ROIs",
+    TRACKS_LAYER,
+    "constellation selection",
+    "selected fit",
+    "selected step",
+)
 
 
 def place_layer(layer, placement: dict) -> None:
@@ -242,10 +268,21 @@ def show_tracks(viewer, result, image_layer: str | None) -> None:
     roles = linked["role"].map(ROLE_CODES).fillna(ROLE_CODES["unassigned"]).to_numpy()
     top = max(ROLE_CODES.values())
     # one colour per role: the codes 0, 1, 2, 3 at the colormap's controls 0, 1/3, 2/3, 1
-    colours = Colormap([colour for _, colour in ROLE_COLOURS.values()],
-                       controls=[ROLE_CODES[role] / top for role in ROLE_COLOURS], name="roles")
+    colours = Colormap(
+        [colour for _, colour in ROLE_COLOURS.values()],
+        controls=[ROLE_CODES[role] / top for role in ROLE_COLOURS],
+        name="roles",
+    )
     n_frames = int(table["frame"].max() - table["frame"].min()) + 1 if len(table) else 1
-    viewer.add_tracks(data, features={"role": roles, "role_colour": roles / top}, color_by="role_colour",
-                      colormaps_dict={"role_colour": colours}, name=TRACKS_LAYER, tail_length=n_frames,
-                      head_length=n_frames, tail_width=3, **image_placement(viewer, image_layer, with_time=True))
+    viewer.add_tracks(
+        data,
+        features={"role": roles, "role_colour": roles / top},
+        color_by="role_colour",
+        colormaps_dict={"role_colour": colours},
+        name=TRACKS_LAYER,
+        tail_length=n_frames,
+        head_length=n_frames,
+        tail_width=3,
+        **image_placement(viewer, image_layer, with_time=True),
+    )
     legend.text, legend.visible, legend.position = TRACKS_LEGEND, True, "top_left"

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 from magicgui.widgets import Container, PushButton
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 from scipy.spatial import ConvexHull, QhullError
 
-from ..errors import InputError
 from ..config.parameters import Parameters, spec_of
+from ..errors import InputError
 from ._common import TRACKS_LEGEND, announce, current_frame, image_placement, report, show_tracks, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
@@ -42,8 +41,10 @@ def shape_frame(layer) -> int | None:
         return None
     frames = {int(round(float(v[0]))) for shape in layer.data for v in shape}
     if len(frames) > 1:
-        raise InputError(f"the shapes were drawn on frames {_frames_text(frames)}: draw the device and reference "
-                         "regions on one frame (or delete the others from 'constellation selection')")
+        raise InputError(
+            f"the shapes were drawn on frames {_frames_text(frames)}: draw the device and reference "
+            "regions on one frame (or delete the others from 'constellation selection')"
+        )
     return frames.pop()
 
 
@@ -73,15 +74,25 @@ class ConstellationWidget(QWidget):
         super().__init__()
         self.viewer = napari_viewer
         self.model = get_model(napari_viewer)
-        self.help = wrapping_label("Draw on any frame in 'constellation selection' (the regions are read on the "
-                                   "frame they are drawn on),\nor select points of 'fits'.")
+        self.help = wrapping_label(
+            "Draw on any frame in 'constellation selection' (the regions are read on the "
+            "frame they are drawn on),\nor select points of 'fits'."
+        )
         self.device_button = PushButton(text="Selection is the device")
         self.reference_button = PushButton(text="Selection holds references")
         self.automatic_button = PushButton(text="Automatic roles")
         self.status = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
-        self.controls = Container(widgets=[self.help, self.device_button, self.reference_button,
-                                           self.automatic_button, self.parameters.container, self.status])
+        self.controls = Container(
+            widgets=[
+                self.help,
+                self.device_button,
+                self.reference_button,
+                self.automatic_button,
+                self.parameters.container,
+                self.status,
+            ]
+        )
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addStretch()
@@ -121,8 +132,15 @@ class ConstellationWidget(QWidget):
     def _add_selection_layer(self, with_time: bool, data=None, shape_type=None):
         placement = image_placement(self.viewer, self.model.image_layer, with_time=with_time)
         options = dict(data=data, shape_type=shape_type) if data else {}
-        return self.viewer.add_shapes(name=SELECTION_LAYER, ndim=3 if with_time else 2, edge_color="cyan",
-                                      face_color="transparent", edge_width=1, **options, **placement)
+        return self.viewer.add_shapes(
+            name=SELECTION_LAYER,
+            ndim=3 if with_time else 2,
+            edge_color="cyan",
+            face_color="transparent",
+            edge_width=1,
+            **options,
+            **placement,
+        )
 
     def selection_layer(self):
         """The Shapes layer to draw in (made, with the fitted image's placement and its time axis if it
@@ -152,12 +170,15 @@ class ConstellationWidget(QWidget):
                 on = features["frame"].to_numpy() if "frame" in features else np.asarray(points.data)[chosen, 0]
                 frames = {int(round(float(f))) for f in on}
                 if len(frames) > 1:
-                    raise InputError(f"the selected points are on frames {_frames_text(frames)}: select the points "
-                                     "of one frame (the regions are read on the frame they are drawn on)")
+                    raise InputError(
+                        f"the selected points are on frames {_frames_text(frames)}: select the points "
+                        "of one frame (the regions are read on the frame they are drawn on)"
+                    )
                 frame = frames.pop()
             return [points_region(features[["x_px", "y_px"]].to_numpy())], frame
-        raise InputError("nothing selected: draw a rectangle or polygon in 'constellation selection', "
-                         "or select points of 'fits'")
+        raise InputError(
+            "nothing selected: draw a rectangle or polygon in 'constellation selection', or select points of 'fits'"
+        )
 
     def _check_one_frame(self, role: str, frame: int | None) -> None:
         """Refuse a selection on another frame than the regions of the other role already set."""
@@ -180,9 +201,11 @@ class ConstellationWidget(QWidget):
         def on(f):
             return "each track's first position" if f is None else f"frame {f}"
 
-        raise InputError(f"the '{other}' is on {on(params.roi_frame)} and this selection is on {on(frame)}: the "
-                         f"device and the references are read on one frame; {fix}, or press Automatic roles to "
-                         "start over")
+        raise InputError(
+            f"the '{other}' is on {on(params.roi_frame)} and this selection is on {on(frame)}: the "
+            f"device and the references are read on one frame; {fix}, or press Automatic roles to "
+            "start over"
+        )
 
     def mark(self, role: str) -> None:
         try:
@@ -222,6 +245,8 @@ class ConstellationWidget(QWidget):
         self.model.set_result(result)
         show_tracks(self.viewer, result, self.model.image_layer)
         summary = result.summary
-        self.status.value = (f"{summary['n_device_particles']} device and {summary['n_reference_particles']} "
-                             f"reference particles; {TRACKS_LEGEND}")
+        self.status.value = (
+            f"{summary['n_device_particles']} device and {summary['n_reference_particles']} "
+            f"reference particles; {TRACKS_LEGEND}"
+        )
         return True

@@ -13,8 +13,8 @@ from functools import partial
 
 from magicgui.widgets import CheckBox, ComboBox, Container, LineEdit, SpinBox
 
-from ..errors import InputError
 from ..config.parameters import Parameters, spec_of
+from ..errors import InputError
 from ._common import clear_error, in_gui_words, report
 
 _INT_LIMIT = 2**31 - 1  # Qt's spin boxes hold C ints

@@ -9,11 +9,20 @@ from napari.utils.colormaps import Colormap
 from qtpy.QtCore import QTimer
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
-from ..localization.detection import detect_frame
-from ..errors import InputError
 from ..config.parameters import Parameters
-from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames, place_layer, report,
-                      succeeded, wrapping_label)
+from ..errors import InputError
+from ..localization.detection import detect_frame
+from ._common import (
+    chosen_layer,
+    current_frame,
+    image_placement,
+    layer_chooser,
+    layer_frames,
+    place_layer,
+    report,
+    succeeded,
+    wrapping_label,
+)
 from ._controls import ParameterControls
 from ._model import get_model
 
@@ -112,9 +121,17 @@ class DetectWidget(QWidget):
         layer, frames, index, params = inputs
         self._pending = False
         name = layer.name
-        self._worker = create_worker(_detect, frames, index, params,
-                                     _connect={"returned": lambda found: self._show_found(found, name),
-                                               "errored": self._preview_failed, "finished": self._preview_done})
+        self._worker = create_worker(
+            _detect,
+            frames,
+            index,
+            params,
+            _connect={
+                "returned": lambda found: self._show_found(found, name),
+                "errored": self._preview_failed,
+                "finished": self._preview_done,
+            },
+        )
 
     def _show_found(self, found, name: str) -> None:
         self.show_mask(found, name)
@@ -143,8 +160,15 @@ class DetectWidget(QWidget):
         else:
             if existing is not None:
                 self.viewer.layers.remove(existing)  # another frame size
-            self.viewer.add_image(mask, name=MASK_LAYER, opacity=0.45, colormap=MASK_COLOURS, contrast_limits=(0, 1),
-                                  interpolation2d="nearest", **placement)
+            self.viewer.add_image(
+                mask,
+                name=MASK_LAYER,
+                opacity=0.45,
+                colormap=MASK_COLOURS,
+                contrast_limits=(0, 1),
+                interpolation2d="nearest",
+                **placement,
+            )
 
     def show_rois(self, found, name: str) -> None:
         """The ROIs as rectangles, and the threshold's numbers in the status line."""
@@ -159,14 +183,27 @@ class DetectWidget(QWidget):
             # layer's current colours and an edge width of 1
             existing.data = [(rectangle, "rectangle") for rectangle in rectangles]
         else:
-            self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=ROI_LAYER, edge_color="yellow",
-                                   face_color="transparent", edge_width=1, **placement)
+            self.viewer.add_shapes(
+                rectangles or None,
+                shape_type="rectangle",
+                name=ROI_LAYER,
+                edge_color="yellow",
+                face_color="transparent",
+                edge_width=1,
+                **placement,
+            )
         if np.isfinite(found.threshold):  # the paper's one threshold
-            succeeded(self.status, f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
-                                   f"{found.n_rois} ROI(s)")
+            succeeded(
+                self.status,
+                f"b = {found.background:.4g}, m = {found.maximum:.4g}, t = {found.threshold:.4g}: "
+                f"{found.n_rois} ROI(s)",
+            )
         else:
-            succeeded(self.status, f"local threshold: b ~ {found.background:.4g}, noise {found.noise:.3g}, "
-                                   f"each ROI at a quarter of its own peak: {found.n_rois} ROI(s)")
+            succeeded(
+                self.status,
+                f"local threshold: b ~ {found.background:.4g}, noise {found.noise:.3g}, "
+                f"each ROI at a quarter of its own peak: {found.n_rois} ROI(s)",
+            )
 
 
 def _detect(frames, index: int, params):

@@ -8,14 +8,23 @@ from magicgui.widgets import Container, PushButton
 from napari.layers import Points, Shapes
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
+from ..config.parameters import Parameters
 from ..errors import InputError
 from ..localization.localizer import frame_range, iter_batches
 from ..localization.schema import concat_localizations
-from ..config.parameters import Parameters
-from ._common import (chosen_layer, current_frame, image_placement, layer_chooser, layer_frames,
-                      layer_pixel_size_nm, report, succeeded, wrapping_label)
-from ._detect import roi_rectangles
+from ._common import (
+    chosen_layer,
+    current_frame,
+    image_placement,
+    layer_chooser,
+    layer_frames,
+    layer_pixel_size_nm,
+    report,
+    succeeded,
+    wrapping_label,
+)
 from ._controls import ParameterControls
+from ._detect import roi_rectangles
 from ._live import FollowControls
 from ._model import get_model
 
@@ -65,8 +74,16 @@ class FitWidget(QWidget):
         self.run_button = PushButton(text="Fit")
         self.cancel_button = PushButton(text="Cancel", enabled=False)
         self.follow = FollowControls(napari_viewer, self.model, self.show_fits)
-        self.controls = Container(widgets=[self.layer, self.parameters.container, self.run_button,
-                                           self.cancel_button, self.status, self.follow.container])
+        self.controls = Container(
+            widgets=[
+                self.layer,
+                self.parameters.container,
+                self.run_button,
+                self.cancel_button,
+                self.status,
+                self.follow.container,
+            ]
+        )
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addStretch()
@@ -99,10 +116,14 @@ class FitWidget(QWidget):
         self._tables = []
         self._layer_name, self._n_frames = layer.name, frames.shape[0]
         self._failed = False
-        self.worker = create_worker(_batches, frames, indices, params,
-                                    _progress={"total": n_batches, "desc": "fitting"},
-                                    _connect={"yielded": self._tables.append, "errored": self._errored,
-                                              "finished": self._finished})
+        self.worker = create_worker(
+            _batches,
+            frames,
+            indices,
+            params,
+            _progress={"total": n_batches, "desc": "fitting"},
+            _connect={"yielded": self._tables.append, "errored": self._errored, "finished": self._finished},
+        )
         self.run_button.enabled, self.cancel_button.enabled = False, True
         self.status.value = f"fitting {len(indices)} frames..."
 
@@ -141,9 +162,15 @@ class FitWidget(QWidget):
     def show_points(self, table: pd.DataFrame) -> None:
         if POINTS_LAYER in self.viewer.layers and isinstance(self.viewer.layers[POINTS_LAYER], Points):
             self.viewer.layers.remove(POINTS_LAYER)  # our earlier fits; the model holds the new ones
-        self.viewer.add_points(points_data(table), features=table.reset_index(drop=True), name=POINTS_LAYER,
-                               size=3, face_color=status_colours(table["status"]), border_width=0,
-                               **image_placement(self.viewer, self._layer_name, with_time=True))
+        self.viewer.add_points(
+            points_data(table),
+            features=table.reset_index(drop=True),
+            name=POINTS_LAYER,
+            size=3,
+            face_color=status_colours(table["status"]),
+            border_width=0,
+            **image_placement(self.viewer, self._layer_name, with_time=True),
+        )
         self.show_frame_rois()
 
     def show_frame_rois(self, *_) -> None:
@@ -161,6 +188,12 @@ class FitWidget(QWidget):
             if rectangles:
                 existing.add_rectangles(rectangles, edge_color="magenta", face_color="transparent", edge_width=0.5)
         else:
-            self.viewer.add_shapes(rectangles or None, shape_type="rectangle", name=FIT_ROI_LAYER,
-                                   edge_color="magenta", face_color="transparent", edge_width=0.5,
-                                   **image_placement(self.viewer, self.model.image_layer))
+            self.viewer.add_shapes(
+                rectangles or None,
+                shape_type="rectangle",
+                name=FIT_ROI_LAYER,
+                edge_color="magenta",
+                face_color="transparent",
+                edge_width=0.5,
+                **image_placement(self.viewer, self.model.image_layer),
+            )

@@ -7,11 +7,18 @@ where matplotlib's first import froze the GUI for about half a second on the tab
 from __future__ import annotations
 
 import numpy as np
-from magicgui.widgets import CheckBox, Container, PushButton
 import pyqtgraph as pg
+from magicgui.widgets import CheckBox, Container, PushButton
 from qtpy.QtCore import Qt
-from qtpy.QtWidgets import (QAbstractItemView, QHeaderView, QSizePolicy, QTableWidget, QTableWidgetItem, QVBoxLayout,
-                            QWidget)
+from qtpy.QtWidgets import (
+    QAbstractItemView,
+    QHeaderView,
+    QSizePolicy,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+    QWidget,
+)
 
 from ._common import image_placement, layer_frames, napari_colours, report, wrapping_label
 from ._model import get_model
@@ -91,8 +98,9 @@ class InspectorWidget(QWidget):
         self.table.setMinimumWidth(120)
         rows = self.table.verticalHeader().defaultSectionSize() * _MIN_TABLE_ROWS
         header = self.table.horizontalHeader().sizeHint().height()
-        self.table.setMinimumHeight(rows + header + 2 * self.table.frameWidth()
-                                    + self.table.horizontalScrollBar().sizeHint().height())
+        self.table.setMinimumHeight(
+            rows + header + 2 * self.table.frameWidth() + self.table.horizontalScrollBar().sizeHint().height()
+        )
         background, self._text = napari_colours()
         self.canvas = pg.GraphicsLayoutWidget()
         self.canvas.setBackground(background)
@@ -108,8 +116,10 @@ class InspectorWidget(QWidget):
             self.views.append(view)
             self._pictures.append(picture)
         # below the images: a narrow dock keeps its width for them; data and model share one bar
-        self._colourbars = [pg.ColorBarItem(colorMap=GREYS, interactive=False, orientation="horizontal", width=10),
-                            pg.ColorBarItem(colorMap=RESIDUAL, interactive=False, orientation="horizontal", width=10)]
+        self._colourbars = [
+            pg.ColorBarItem(colorMap=GREYS, interactive=False, orientation="horizontal", width=10),
+            pg.ColorBarItem(colorMap=RESIDUAL, interactive=False, orientation="horizontal", width=10),
+        ]
         self._colourbars[0].setImageItem(self._pictures[:2])
         self._colourbars[1].setImageItem(self._pictures[2])
         self.canvas.addItem(self._colourbars[0], row=2, col=0, colspan=2)
@@ -211,9 +221,11 @@ class InspectorWidget(QWidget):
             self._zoom_to(fit, name)
             for picture in self._pictures:
                 picture.clear()
-            self.status.value = (f"frame {frame}: {fit['status']}, x {fit['x_px']:.2f} px, y {fit['y_px']:.2f} px, "
-                                 f"precision {fit['precision_nm']:.2f} nm (from a localization table: no pixels to "
-                                 "show)")
+            self.status.value = (
+                f"frame {frame}: {fit['status']}, x {fit['x_px']:.2f} px, y {fit['y_px']:.2f} px, "
+                f"precision {fit['precision_nm']:.2f} nm (from a localization table: no pixels to "
+                "show)"
+            )
             return
         frames = layer_frames(layer, self.model.parameters.channel)
         if layer.data.ndim > (3 if layer.rgb else 2):
@@ -232,8 +244,11 @@ class InspectorWidget(QWidget):
         placement = image_placement(self.viewer, name)
         (sy, sx), (ty, tx) = placement["scale"], placement["translate"]
         camera = self.viewer.scene.camera if hasattr(self.viewer, "scene") else self.viewer.camera
-        camera.center = (0.0, (fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * sy + ty,
-                         (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * sx + tx)
+        camera.center = (
+            0.0,
+            (fit["roi_y0"] + fit["roi_y1"] - 1) / 2 * sy + ty,
+            (fit["roi_x0"] + fit["roi_x1"] - 1) / 2 * sx + tx,
+        )
         box_h = max(float(fit["roi_y1"] - fit["roi_y0"]), 1.0) * abs(sy) * ZOOM_PADDING  # world units
         box_w = max(float(fit["roi_x1"] - fit["roi_x0"]), 1.0) * abs(sx) * ZOOM_PADDING
         height, width = _canvas_size(self.viewer)
@@ -264,9 +279,16 @@ class InspectorWidget(QWidget):
         active, selected = selection.active, set(selection)
         if existing is not None:  # not ours, or of other dimensions: replaced
             self.viewer.layers.remove(existing)
-        self.viewer.add_points(data, name=SELECTED_LAYER, size=size, face_color="transparent",
-                               border_color=_RING_COLOUR, border_width=0.12, border_width_is_relative=True,
-                               **placement)
+        self.viewer.add_points(
+            data,
+            name=SELECTED_LAYER,
+            size=size,
+            face_color="transparent",
+            border_color=_RING_COLOUR,
+            border_width=0.12,
+            border_width_is_relative=True,
+            **placement,
+        )
         if selection.active is not active or set(selection) != selected:
             selection.clear()
             selection.update(layer for layer in selected if layer in self.viewer.layers)

@@ -72,12 +72,16 @@ class FollowControls:
         self.model = model
         self.show_fits = show_fits
         self.path = FileEdit(label="acquisition", mode="r")
-        self.path.tooltip = ("a TIFF that is being written (pages appended) or a folder receiving one TIFF per "
-                             "frame: type or paste a folder's path")
+        self.path.tooltip = (
+            "a TIFF that is being written (pages appended) or a folder receiving one TIFF per "
+            "frame: type or paste a folder's path"
+        )
         self.toggle = PushButton(text="Follow acquisition")
         self.toggle.native.setCheckable(True)
-        self.toggle.tooltip = ("analyse the acquisition as its frames arrive (the plots update about once a "
-                               "second); press again to stop and analyse all the frames read")
+        self.toggle.tooltip = (
+            "analyse the acquisition as its frames arrive (the plots update about once a "
+            "second); press again to stop and analyse all the frames read"
+        )
         self.status = wrapping_label("")
         self.container = Container(widgets=[self.path, self.toggle, self.status])
         self.worker = None
@@ -128,9 +132,12 @@ class FollowControls:
             return
         self._stop, self._frames, self._n = False, None, 0
         self.layer_name = LIVE_PREFIX + Path(text).name
-        self.worker = create_worker(_follow, self.live, lambda: self._stop,
-                                    _connect={"yielded": self._arrived, "returned": self._finished,
-                                              "errored": self._errored})
+        self.worker = create_worker(
+            _follow,
+            self.live,
+            lambda: self._stop,
+            _connect={"yielded": self._arrived, "returned": self._finished, "errored": self._errored},
+        )
         self._set_toggle(True)
         succeeded(self.status, f"following {text}: waiting for frames...")
 
@@ -155,8 +162,9 @@ class FollowControls:
         if self._frames is None:
             self._frames = np.empty((max(64, len(new)), *new.shape[1:]), new.dtype)
         if self._n + len(new) > len(self._frames):
-            grown = np.empty((max(2 * len(self._frames), self._n + len(new)), *self._frames.shape[1:]),
-                             self._frames.dtype)
+            grown = np.empty(
+                (max(2 * len(self._frames), self._n + len(new)), *self._frames.shape[1:]), self._frames.dtype
+            )
             grown[: self._n] = self._frames[: self._n]
             self._frames = grown
         self._frames[self._n : self._n + len(new)] = new
@@ -167,8 +175,7 @@ class FollowControls:
         else:
             size = self.live.params.pixel_size_nm if self.live.params is not None else None
             scale = (1.0, size, size) if size and data.ndim == 3 else None
-            self.viewer.add_image(data, name=self.layer_name, scale=scale,
-                                  metadata={"pixel_size_nm": size})
+            self.viewer.add_image(data, name=self.layer_name, scale=scale, metadata={"pixel_size_nm": size})
         if data.ndim >= 3:
             self.viewer.dims.set_current_step(0, self._n - 1)  # the newest frame
 
@@ -187,9 +194,12 @@ class FollowControls:
         self._set_toggle(False)
         self._show(result, final=True)
         latency = self.live.latency_s()
-        succeeded(self.status, f"stopped after {self.live.n_frames} frames: analysed as analyze would the finished "
-                               f"stack; latency frame → pose median {latency['median']:.2f} s, max "
-                               f"{latency['max']:.2f} s")
+        succeeded(
+            self.status,
+            f"stopped after {self.live.n_frames} frames: analysed as analyze would the finished "
+            f"stack; latency frame → pose median {latency['median']:.2f} s, max "
+            f"{latency['max']:.2f} s",
+        )
 
     def _errored(self, error: Exception) -> None:
         self.worker = None

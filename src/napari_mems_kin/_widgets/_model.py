@@ -3,9 +3,10 @@
 Widgets observe ``changed`` (emitted with the part that changed: ``"parameters"``,
 ``"loaded"`` (parameters read from a file), ``"localizations"``, ``"exclusions"`` or
 ``"result"``). A result stays until the next analysis replaces it; after a refit or a change of
-parameters it is :attr:`AnalysisModel.stale` (shown so, never exported as if current). The parameters are one :class:`~napari_mems_kin.config.parameters.Parameters`, the
-same object ``napari-mems-kin analyze --params`` reads, so a saved file re-runs the session
-headless; the fits excluded in the inspector are its ``excluded_fits``.
+parameters it is :attr:`AnalysisModel.stale` (shown so, never exported as if current). The
+parameters are one :class:`~napari_mems_kin.config.parameters.Parameters`, the same object
+``napari-mems-kin analyze --params`` reads, so a saved file re-runs the session headless; the
+fits excluded in the inspector are its ``excluded_fits``.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ import numpy as np
 import pandas as pd
 from psygnal import Signal
 
+from ..config.parameters import Parameters, read_parameter_file
 from ..errors import InputError
 from ..io.transactions import atomic_write_text
-from ..config.parameters import Parameters, read_parameter_file
 
 # the analysis (pipeline, localize) is imported where it is used: opening a dock stays quick
 
@@ -125,10 +126,13 @@ class AnalysisModel:
             from ..pipeline import analyze_localization_table
 
             if params.pixel_size_nm != self.table.pixel_size_nm:
-                raise InputError(f"these fits are a table's, whose positions are in nm at its pixel size, "
-                                 f"{self.table.pixel_size_nm:g} nm (from {self.table.provenance.get('pixel_size_source', 'its file')}); "
-                                 f"set the pixel size back to {self.table.pixel_size_nm:g} under Calibration, or analyse "
-                                 "the table on the command line with --pixel-size NM")
+                raise InputError(
+                    f"these fits are a table's, whose positions are in nm at its pixel size, "
+                    f"{self.table.pixel_size_nm:g} nm "
+                    f"(from {self.table.provenance.get('pixel_size_source', 'its file')}); "
+                    f"set the pixel size back to {self.table.pixel_size_nm:g} under Calibration, or analyse "
+                    "the table on the command line with --pixel-size NM"
+                )
             return analyze_localization_table(dataclasses.replace(self.table, table=self.localizations), params)
         return analyze_localizations(self.localizations, params, frame_index, source=self.image_layer or "<layer>")
 

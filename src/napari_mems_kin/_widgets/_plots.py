@@ -8,7 +8,8 @@ napari's theme here.
 
 A click on a step or a rest (in the step series, the rest pairs, the trajectory or the
 orientation plot) takes the viewer to that frame pair, rings both frames' fits in a
-``selected step`` Points layer (white on the first frame, magenta on the second) and shows the step's numbers; hovering shows a point's values.
+``selected step`` Points layer (white on the first frame, magenta on the second) and shows the step's
+numbers; hovering shows a point's values.
 After a refit or a change of parameters the plots say "stale" until the next analysis.
 """
 
@@ -32,8 +33,15 @@ STEP_LAYER = "selected step"
 STAGE_TAB = "Stage stability"
 STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 #: the colours of steps, rests, transients, the selection and the uncertainty bands
-COLOURS = {"step": "#4f9dff", "rest": "#b0b0b0", "dx": "#ff9f1c", "dy": "#2ee6e6", "transient": "#ff4d4d",
-           "selected": "#ffffff", "second": "#ff5cf4"}
+COLOURS = {
+    "step": "#4f9dff",
+    "rest": "#b0b0b0",
+    "dx": "#ff9f1c",
+    "dy": "#2ee6e6",
+    "transient": "#ff4d4d",
+    "selected": "#ffffff",
+    "second": "#ff5cf4",
+}
 _SYMBOL_SIZE = 7
 
 
@@ -49,9 +57,11 @@ def step_text(row: pd.Series, summary: dict) -> str:
     u_x, u_y = summary.get("step_uncertainty_x_nm", math.nan), summary.get("step_uncertainty_y_nm", math.nan)
     u_theta = summary.get("rotation_uncertainty_urad", math.nan)
     kind = "step" if row["kind"] == "step" else "rest (no pulse)"
-    return (f"{kind} at frame pair {int(row['interval'])}: frames {int(row['frame_a'])} → {int(row['frame_b'])}; "
-            f"distance {row['distance_nm']:.3f} nm (dx {row['dx_nm']:.3f} ± {u_x:.2g}, dy {row['dy_nm']:.3f} ± "
-            f"{u_y:.2g} nm), dθ {row['dtheta_urad']:.1f} ± {u_theta:.2g} µrad")
+    return (
+        f"{kind} at frame pair {int(row['interval'])}: frames {int(row['frame_a'])} → {int(row['frame_b'])}; "
+        f"distance {row['distance_nm']:.3f} nm (dx {row['dx_nm']:.3f} ± {u_x:.2g}, dy {row['dy_nm']:.3f} ± "
+        f"{u_y:.2g} nm), dθ {row['dtheta_urad']:.1f} ± {u_theta:.2g} µrad"
+    )
 
 
 class PlotsWidget(QWidget):
@@ -75,8 +85,9 @@ class PlotsWidget(QWidget):
         self.background, self.foreground = napari_colours()
         self.banner = wrapping_label("no analysis yet: press Analyze (Trajectory)")
         self.banner.native.setStyleSheet("color: #ffb347;")
-        self.info = wrapping_label("click a step or a rest to see its frames and numbers; drag to pan, wheel to "
-                                   "zoom, right click to export")
+        self.info = wrapping_label(
+            "click a step or a rest to see its frames and numbers; drag to pan, wheel to zoom, right click to export"
+        )
         self.tabs = QTabWidget()
         self.plots: dict[str, pg.PlotItem] = {}
         self.scatters: dict[str, pg.ScatterPlotItem] = {}
@@ -122,14 +133,35 @@ class PlotsWidget(QWidget):
         self.tabs.addTab(view, title)
         return view
 
-    def _scatter(self, plot_name: str, key: str, x, y, rows, colour, tip: str, symbol="o", size=_SYMBOL_SIZE,
-                 brushes=None, name=None) -> pg.ScatterPlotItem:
+    def _scatter(
+        self,
+        plot_name: str,
+        key: str,
+        x,
+        y,
+        rows,
+        colour,
+        tip: str,
+        symbol="o",
+        size=_SYMBOL_SIZE,
+        brushes=None,
+        name=None,
+    ) -> pg.ScatterPlotItem:
         """A clickable, hoverable scatter whose spots carry their steps-table rows."""
-        scatter = pg.ScatterPlotItem(x=np.asarray(x, float), y=np.asarray(y, float), data=np.asarray(rows),
-                                     pen=None, brush=brushes if brushes is not None else pg.mkBrush(colour),
-                                     symbol=symbol, size=size, hoverable=True, hoverSize=size + 4,
-                                     hoverPen=pg.mkPen(COLOURS["selected"], width=1.5), name=name,
-                                     tip=lambda x, y, data: tip.format(x=x, y=y, row=data, frames=self._frames(data)))
+        scatter = pg.ScatterPlotItem(
+            x=np.asarray(x, float),
+            y=np.asarray(y, float),
+            data=np.asarray(rows),
+            pen=None,
+            brush=brushes if brushes is not None else pg.mkBrush(colour),
+            symbol=symbol,
+            size=size,
+            hoverable=True,
+            hoverSize=size + 4,
+            hoverPen=pg.mkPen(COLOURS["selected"], width=1.5),
+            name=name,
+            tip=lambda x, y, data: tip.format(x=x, y=y, row=data, frames=self._frames(data)),
+        )
         scatter.sigClicked.connect(self._clicked)
         self.plots[plot_name].addItem(scatter)
         self.scatters[key] = scatter
@@ -215,8 +247,17 @@ class PlotsWidget(QWidget):
             plot.addItem(high)
             plot.addItem(pg.FillBetweenItem(low, high, brush=_band_brush(COLOURS[f"d{axis}"], 60)))
             plot.plot(t, value, pen=pg.mkPen(COLOURS[f"d{axis}"], width=1))
-            self._scatter("stage_drift", f"stage_{axis}", t, value, rows, COLOURS[f"d{axis}"],
-                          f"{unit} {{x:.4g}}: {axis} {{y:.3f}} nm", size=4, name=f"{axis}")
+            self._scatter(
+                "stage_drift",
+                f"stage_{axis}",
+                t,
+                value,
+                rows,
+                COLOURS[f"d{axis}"],
+                f"{unit} {{x:.4g}}: {axis} {{y:.3f}} nm",
+                size=4,
+                name=f"{axis}",
+            )
 
     def _draw_allan(self, allan: list, frame_interval_s: float | None) -> None:
         """The overlapping Allan deviation of x and y on log-log axes, its confidence intervals, and
@@ -233,15 +274,27 @@ class PlotsWidget(QWidget):
         for axis in ("x", "y"):
             colour = COLOURS[f"d{axis}"]
             value = table[f"{axis}_nm"].to_numpy(float)
-            plot.plot(tau, value, pen=pg.mkPen(colour, width=1.5), symbol="o", symbolSize=6, symbolBrush=colour,
-                      symbolPen=None, name=f"{axis}")
+            plot.plot(
+                tau,
+                value,
+                pen=pg.mkPen(colour, width=1.5),
+                symbol="o",
+                symbolSize=6,
+                symbolBrush=colour,
+                symbolPen=None,
+                name=f"{axis}",
+            )
             bars_x = np.repeat(tau, 2)
             bars_y = np.column_stack([table[f"{axis}_low_nm"], table[f"{axis}_high_nm"]]).ravel()
             plot.plot(bars_x, bars_y, pen=pg.mkPen(colour, width=1), connect="pairs")
             white = allan_white_noise(allan, axis)
             if white is not None:
-                plot.plot(tau, white, pen=pg.mkPen(colour, width=1, style=pg.QtCore.Qt.PenStyle.DotLine),
-                          name=f"{axis} white noise, τ^-1/2")
+                plot.plot(
+                    tau,
+                    white,
+                    pen=pg.mkPen(colour, width=1, style=pg.QtCore.Qt.PenStyle.DotLine),
+                    name=f"{axis} white noise, τ^-1/2",
+                )
 
     def _draw_steps(self, steps: pd.DataFrame, summary: dict) -> None:
         plot = self.plots["steps"]
@@ -251,21 +304,36 @@ class PlotsWidget(QWidget):
         step = steps[steps["kind"] == "step"]
         transient = np.zeros(len(step), bool)
         for run in summary.get("transients") or []:
-            transient[int(run["start_step"]):int(run["start_step"]) + int(run["length_steps"])] = True
+            transient[int(run["start_step"]) : int(run["start_step"]) + int(run["length_steps"])] = True
         brushes = [pg.mkBrush(COLOURS["transient"] if t else COLOURS["step"]) for t in transient]
-        self._scatter("steps", "steps", step["interval"], step["distance_nm"], step.index, COLOURS["step"],
-                      "step {x:.0f} ({frames}): {y:.3f} nm", brushes=brushes, name="steps")
+        self._scatter(
+            "steps",
+            "steps",
+            step["interval"],
+            step["distance_nm"],
+            step.index,
+            COLOURS["step"],
+            "step {x:.0f} ({frames}): {y:.3f} nm",
+            brushes=brushes,
+            name="steps",
+        )
         threshold = summary.get("transient_threshold_nm")
         if threshold is not None and np.isfinite(threshold):
-            line = pg.InfiniteLine(pos=threshold, angle=0, pen=pg.mkPen(COLOURS["transient"], width=1,
-                                                                          style=pg.QtCore.Qt.PenStyle.DashLine))
+            line = pg.InfiniteLine(
+                pos=threshold,
+                angle=0,
+                pen=pg.mkPen(COLOURS["transient"], width=1, style=pg.QtCore.Qt.PenStyle.DashLine),
+            )
             plot.addItem(line)
-            plot.legend.addItem(pg.PlotDataItem(pen=pg.mkPen(COLOURS["transient"], width=1,
-                                                             style=pg.QtCore.Qt.PenStyle.DashLine)),
-                                f"transient threshold {threshold:.3g} nm")
+            plot.legend.addItem(
+                pg.PlotDataItem(pen=pg.mkPen(COLOURS["transient"], width=1, style=pg.QtCore.Qt.PenStyle.DashLine)),
+                f"transient threshold {threshold:.3g} nm",
+            )
         if transient.any():
-            plot.legend.addItem(pg.ScatterPlotItem(brush=pg.mkBrush(COLOURS["transient"]), pen=None, size=_SYMBOL_SIZE),
-                                f"transient steps ({len(summary.get('transients') or [])} runs)")
+            plot.legend.addItem(
+                pg.ScatterPlotItem(brush=pg.mkBrush(COLOURS["transient"]), pen=None, size=_SYMBOL_SIZE),
+                f"transient steps ({len(summary.get('transients') or [])} runs)",
+            )
 
     def _draw_rests(self, steps: pd.DataFrame, summary: dict) -> None:
         """The rest pairs' dx and dy against the ±1 sigma band of a single step's error, per axis."""
@@ -275,21 +343,36 @@ class PlotsWidget(QWidget):
         plot.setLabel("bottom", "frame pair (interval)")
         rest = steps[steps["kind"] == "rest"]
         for axis in ("x", "y"):
-            self._scatter("rests", f"rests_d{axis}", rest["interval"], rest[f"d{axis}_nm"], rest.index,
-                          COLOURS[f"d{axis}"], f"rest {{x:.0f}} ({{frames}}): d{axis} {{y:.3f}} nm",
-                          symbol="o" if axis == "x" else "t", name=f"rest d{axis}")
+            self._scatter(
+                "rests",
+                f"rests_d{axis}",
+                rest["interval"],
+                rest[f"d{axis}_nm"],
+                rest.index,
+                COLOURS[f"d{axis}"],
+                f"rest {{x:.0f}} ({{frames}}): d{axis} {{y:.3f}} nm",
+                symbol="o" if axis == "x" else "t",
+                name=f"rest d{axis}",
+            )
         bands = []
         for axis in ("x", "y"):
             u = summary.get(f"step_uncertainty_{axis}_nm", math.nan)
             if u is not None and np.isfinite(u):
-                band = pg.LinearRegionItem(values=(-u, u), orientation="horizontal", movable=False,
-                                           brush=_band_brush(COLOURS[f"d{axis}"], 45), pen=pg.mkPen(None))
+                band = pg.LinearRegionItem(
+                    values=(-u, u),
+                    orientation="horizontal",
+                    movable=False,
+                    brush=_band_brush(COLOURS[f"d{axis}"], 45),
+                    pen=pg.mkPen(None),
+                )
                 band.setZValue(-10)
                 plot.addItem(band)
                 bands.append(f"u_{axis} {u:.3g}")
         if bands:  # one legend line for both bands: the plot is short
-            plot.legend.addItem(pg.ScatterPlotItem(symbol="s", brush=_band_brush(COLOURS["dx"], 90), pen=None, size=10),
-                                f"± {', '.join(bands)} nm (1σ of a pair)")
+            plot.legend.addItem(
+                pg.ScatterPlotItem(symbol="s", brush=_band_brush(COLOURS["dx"], 90), pen=None, size=10),
+                f"± {', '.join(bands)} nm (1σ of a pair)",
+            )
 
     def _draw_trajectory(self, poses: pd.DataFrame, steps: pd.DataFrame, stage: bool = False) -> None:
         plot = self.plots["trajectory"]
@@ -305,9 +388,18 @@ class PlotsWidget(QWidget):
         frames = poses["frame"].to_numpy(float)
         span = max(frames.max() - frames.min(), 1.0) if len(frames) else 1.0
         colours = pg.colormap.get("viridis").map((frames - (frames.min() if len(frames) else 0)) / span, mode="qcolor")
-        self._scatter("trajectory", "trajectory", x_um, y_um, rows, COLOURS["step"],
-                      "x {x:.4f} µm, y {y:.4f} µm ({frames})", brushes=[pg.mkBrush(c) for c in colours],
-                      size=5, name="pose per frame (colour: frame)")
+        self._scatter(
+            "trajectory",
+            "trajectory",
+            x_um,
+            y_um,
+            rows,
+            COLOURS["step"],
+            "x {x:.4f} µm, y {y:.4f} µm ({frames})",
+            brushes=[pg.mkBrush(c) for c in colours],
+            size=5,
+            name="pose per frame (colour: frame)",
+        )
 
     def _draw_orientation(self, result, steps: pd.DataFrame) -> None:
         plot = self.plots["orientation"]
@@ -318,15 +410,28 @@ class PlotsWidget(QWidget):
         path_um = np.asarray(path_length_nm(poses, steps), float) / 1000
         theta = poses["theta_urad"].to_numpy(float)
         rows = self._row_of_frames(poses["frame"].to_numpy(), steps)
-        self._scatter("orientation", "orientation", path_um, theta, rows, COLOURS["step"],
-                      "path {x:.4f} µm, θ {y:.1f} µrad ({frames})", size=5, name="θ per frame")
+        self._scatter(
+            "orientation",
+            "orientation",
+            path_um,
+            theta,
+            rows,
+            COLOURS["step"],
+            "path {x:.4f} µm, θ {y:.1f} µrad ({frames})",
+            size=5,
+            name="θ per frame",
+        )
         slope = summary.get("curvature_rad_per_mm")
         line = curvature_line(path_um, theta, slope)  # as orientation.png's
         if line is not None:
             drawn = np.isfinite(line)
             se = summary.get("curvature_se_rad_per_mm", math.nan)
-            plot.plot(path_um[drawn], line[drawn], pen=pg.mkPen(COLOURS["transient"], width=2),
-                      name=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm")
+            plot.plot(
+                path_um[drawn],
+                line[drawn],
+                pen=pg.mkPen(COLOURS["transient"], width=2),
+                name=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm",
+            )
 
     def _draw_histogram(self, steps: pd.DataFrame, summary: dict) -> None:
         plot = self.plots["histogram"]
@@ -336,18 +441,32 @@ class PlotsWidget(QWidget):
         plot.setLabel("bottom", "step size (nm)")
         if len(sizes):
             counts, edges = np.histogram(sizes, bins=bins)
-            plot.plot(edges, counts, stepMode="center", fillLevel=0, brush=_band_brush(COLOURS["step"], 160),
-                      pen=pg.mkPen(COLOURS["step"]), name="steps")
+            plot.plot(
+                edges,
+                counts,
+                stepMode="center",
+                fillLevel=0,
+                brush=_band_brush(COLOURS["step"], 160),
+                pen=pg.mkPen(COLOURS["step"]),
+                name="steps",
+            )
         mean = summary.get("step_mean_nm")
         if mean is not None and np.isfinite(mean):
             u = summary.get("step_mean_combined_uncertainty_nm", math.nan)
             if np.isfinite(u):
-                band = pg.LinearRegionItem(values=(mean - u, mean + u), orientation="vertical", movable=False,
-                                           brush=_band_brush(COLOURS["selected"], 50), pen=pg.mkPen(None))
+                band = pg.LinearRegionItem(
+                    values=(mean - u, mean + u),
+                    orientation="vertical",
+                    movable=False,
+                    brush=_band_brush(COLOURS["selected"], 50),
+                    pen=pg.mkPen(None),
+                )
                 plot.addItem(band)
             plot.addItem(pg.InfiniteLine(pos=mean, angle=90, pen=pg.mkPen(COLOURS["selected"], width=1.5)))
-            plot.legend.addItem(pg.PlotDataItem(pen=pg.mkPen(COLOURS["selected"], width=1.5)),
-                                f"mean {mean:.2f} ± {u:.2g} nm, SD {summary.get('step_sd_nm', math.nan):.2f} nm")
+            plot.legend.addItem(
+                pg.PlotDataItem(pen=pg.mkPen(COLOURS["selected"], width=1.5)),
+                f"mean {mean:.2f} ± {u:.2g} nm, SD {summary.get('step_sd_nm', math.nan):.2f} nm",
+            )
 
     @staticmethod
     def _row_of_frames(frames: np.ndarray, steps: pd.DataFrame) -> np.ndarray:
@@ -392,15 +511,24 @@ class PlotsWidget(QWidget):
         on the first, magenta on the second."""
         pair = table[table["frame"].isin((frame_a, frame_b)) & (table["status"] == "converged")]
         data = pair[["frame", "y_px", "x_px"]].to_numpy(np.float64)
-        colours = np.where((pair["frame"].to_numpy() == frame_a)[:, None], pg.mkColor(COLOURS["selected"]).getRgbF(),
-                           pg.mkColor(COLOURS["second"]).getRgbF())
+        colours = np.where(
+            (pair["frame"].to_numpy() == frame_a)[:, None],
+            pg.mkColor(COLOURS["selected"]).getRgbF(),
+            pg.mkColor(COLOURS["second"]).getRgbF(),
+        )
         active = self.viewer.layers.selection.active
         if STEP_LAYER in self.viewer.layers:
             self.viewer.layers.remove(STEP_LAYER)
         if len(data):
-            self.viewer.add_points(data, name=STEP_LAYER, symbol="ring", size=7, face_color=colours,
-                                   border_width=0, **image_placement(self.viewer, self.model.image_layer,
-                                                                     with_time=True))
+            self.viewer.add_points(
+                data,
+                name=STEP_LAYER,
+                symbol="ring",
+                size=7,
+                face_color=colours,
+                border_width=0,
+                **image_placement(self.viewer, self.model.image_layer, with_time=True),
+            )
             self.viewer.layers.selection.active = active
 
     def _ring_plots(self, row: int) -> None:
@@ -413,7 +541,13 @@ class PlotsWidget(QWidget):
             hit = np.flatnonzero(scatter.data["data"] == row)
             if not len(hit):
                 continue
-            ring = pg.ScatterPlotItem(x=scatter.data["x"][hit], y=scatter.data["y"][hit], symbol="o", size=16,
-                                      pen=pg.mkPen(COLOURS["selected"], width=2), brush=None)
+            ring = pg.ScatterPlotItem(
+                x=scatter.data["x"][hit],
+                y=scatter.data["y"][hit],
+                symbol="o",
+                size=16,
+                pen=pg.mkPen(COLOURS["selected"], width=2),
+                brush=None,
+            )
             ring._is_selection = True
             plot.addItem(ring)

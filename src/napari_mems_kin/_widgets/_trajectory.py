@@ -10,9 +10,9 @@ from pathlib import Path
 from magicgui.widgets import CheckBox, Container, FileEdit, PushButton
 from qtpy.QtWidgets import QAbstractItemView, QHeaderView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
-from ..kinematics.budget import budget_table
-from ..errors import InputError
 from ..config.parameters import Parameters
+from ..errors import InputError
+from ..kinematics.budget import budget_table
 from ._common import announce, in_gui_words, report, show_tracks, succeeded, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
@@ -60,8 +60,9 @@ def summary_text(summary: dict, messages=()) -> str:
             lines.append(f"{label}: {value}")
             continue
         other = summary.get(partner, float("nan")) if partner else float("nan")
-        if partner and partner.endswith(("_se_nm", "_se_urad", "_se_rad_per_mm", "uncertainty_nm", "_per_frame",
-                                         "_per_min")):
+        if partner and partner.endswith(
+            ("_se_nm", "_se_urad", "_se_rad_per_mm", "uncertainty_nm", "_per_frame", "_per_min")
+        ):
             lines.append(f"{label}: {value:.4g} ± {other:.2g} {unit}")
         elif partner and other == other:
             lines.append(f"{label}: {value:.4g} ({other:.3g}) {unit}")
@@ -93,8 +94,10 @@ class TrajectoryWidget(QWidget):
         self.overwrite = CheckBox(text="replace earlier results there", value=False)
         self.export_button = PushButton(text="Export CSVs, summary and figures")
         self.report_button = PushButton(text="Export report")
-        self.report_button.tooltip = ("write report.html into the export folder: summary, uncertainty budget, "
-                                      "parameters and figures in one self-contained file")
+        self.report_button.tooltip = (
+            "write report.html into the export folder: summary, uncertainty budget, "
+            "parameters and figures in one self-contained file"
+        )
         self.parameter_file = FileEdit(label="parameters", mode="w", filter="*.json")  # "w": a new file is allowed
         self.save_button = PushButton(text="Save parameters")
         self.load_button = PushButton(text="Load parameters")
@@ -105,13 +108,24 @@ class TrajectoryWidget(QWidget):
         self.budget.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeToContents)
         self.budget.setMinimumHeight(160)
         self.budget.setMaximumHeight(260)
-        self.budget.setToolTip("uncertainty budget (GUM): u standard uncertainty, sensitivity coefficient, "
-                               "contribution |c| u, degrees of freedom; the combined row gives u_c and U (95 %)")
-        self.controls = Container(widgets=[self.parameters.container, self.run_button,
-                                           self.summary, self.folder, self.overwrite,
-                                           Container(widgets=[self.export_button, self.report_button],
-                                                     layout="horizontal", labels=False),
-                                           self.parameter_file, self.save_button, self.load_button, self.status])
+        self.budget.setToolTip(
+            "uncertainty budget (GUM): u standard uncertainty, sensitivity coefficient, "
+            "contribution |c| u, degrees of freedom; the combined row gives u_c and U (95 %)"
+        )
+        self.controls = Container(
+            widgets=[
+                self.parameters.container,
+                self.run_button,
+                self.summary,
+                self.folder,
+                self.overwrite,
+                Container(widgets=[self.export_button, self.report_button], layout="horizontal", labels=False),
+                self.parameter_file,
+                self.save_button,
+                self.load_button,
+                self.status,
+            ]
+        )
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addWidget(self.budget)
@@ -142,10 +156,12 @@ class TrajectoryWidget(QWidget):
             return
         announce(result.messages, self.model)
         notes = len(result.messages)
-        done = "stability (no steps)" if result.summary.get("mode") == "stability" else \
-            f"{result.summary.get('n_steps')} steps"
-        succeeded(self.status, f"analysed: {done}"
-                               + (f"; {notes} message(s), see the summary" if notes else ""))
+        done = (
+            "stability (no steps)"
+            if result.summary.get("mode") == "stability"
+            else f"{result.summary.get('n_steps')} steps"
+        )
+        succeeded(self.status, f"analysed: {done}" + (f"; {notes} message(s), see the summary" if notes else ""))
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
 
     def show(self, result) -> None:
@@ -165,8 +181,9 @@ class TrajectoryWidget(QWidget):
         for row, values in enumerate(table.itertuples(index=False)):
             for column, value in enumerate(values):
                 text = f"{value:.3g}" if isinstance(value, float) else str(value)
-                self.budget.setItem(row, column, QTableWidgetItem("∞" if text == "inf" else
-                                                                  "" if text == "nan" else text))
+                self.budget.setItem(
+                    row, column, QTableWidgetItem("∞" if text == "inf" else "" if text == "nan" else text)
+                )
 
     def _export_folder(self) -> Path | None:
         """The chosen export folder, once there is a result to export; None (with a status) otherwise."""
@@ -231,8 +248,11 @@ class TrajectoryWidget(QWidget):
         except OSError as error:
             report(self.status, f"{path}: {error.strerror or error}")
             return
-        report(self.status, f"parameters saved to {path}; re-run headless with "
-                            f"napari-mems-kin analyze STACK --params {path}", error=False)
+        report(
+            self.status,
+            f"parameters saved to {path}; re-run headless with napari-mems-kin analyze STACK --params {path}",
+            error=False,
+        )
 
     def load_parameters(self, *_) -> None:
         path = self._parameter_path()

@@ -25,9 +25,14 @@ from ._model import get_model
 PLUGIN = "napari-mems-kin"
 PLOTS_WIDGET = "Kinematics plots"
 #: the tabs, in the method's order, and the widget (module, class) each holds
-TABS = {"Calibration": ("._calibration", "CalibrationWidget"), "Detect": ("._detect", "DetectWidget"),
-        "Fit": ("._fit", "FitWidget"), "Constellation": ("._constellation", "ConstellationWidget"),
-        "Inspect": ("._inspector", "InspectorWidget"), "Trajectory": ("._trajectory", "TrajectoryWidget")}
+TABS = {
+    "Calibration": ("._calibration", "CalibrationWidget"),
+    "Detect": ("._detect", "DetectWidget"),
+    "Fit": ("._fit", "FitWidget"),
+    "Constellation": ("._constellation", "ConstellationWidget"),
+    "Inspect": ("._inspector", "InspectorWidget"),
+    "Trajectory": ("._trajectory", "TrajectoryWidget"),
+}
 #: the preview's layers (see _detect), shown only on the Detect tab
 PREVIEW_LAYERS = ("detection mask", "detection ROIs")
 
@@ -115,8 +120,10 @@ class WorkspaceWidget(QWidget):
         if not waiting:
             return
         if pixel_nm is None:
-            show_info(f"{waiting[-1].name}: a ThunderSTORM table carries no pixel size; enter it under Calibration "
-                      "and the table becomes the fits")
+            show_info(
+                f"{waiting[-1].name}: a ThunderSTORM table carries no pixel size; enter it under Calibration "
+                "and the table becomes the fits"
+            )
             self.tabs.setCurrentIndex(TABS_ORDER.index("Calibration"))
             return
         from ..errors import InputError
@@ -145,15 +152,19 @@ class WorkspaceWidget(QWidget):
         if layer not in self.viewer.layers:
             return
         if self.model.localizations is not None and self.model.table is None:  # fits of an image: kept
-            show_info(f"{layer.name} is shown beside the fits of {self.model.image_layer}, which stay the fits "
-                      "analysed; to analyse the table, open it in a new viewer (File > New Window)")
+            show_info(
+                f"{layer.name} is shown beside the fits of {self.model.image_layer}, which stay the fits "
+                "analysed; to analyse the table, open it in a new viewer (File > New Window)"
+            )
             return
         if not self.model.use_table(layer):
             return
         source = self.model.table
-        show_info(f"{layer.name}: {len(source.table)} localizations from {source.format} in {source.n_frames} "
-                  f"frames, pixel size {source.pixel_size_nm:g} nm, are the fits now; pick the constellation "
-                  "(Constellation) or press Analyze (Trajectory)")
+        show_info(
+            f"{layer.name}: {len(source.table)} localizations from {source.format} in {source.n_frames} "
+            f"frames, pixel size {source.pixel_size_nm:g} nm, are the fits now; pick the constellation "
+            "(Constellation) or press Analyze (Trajectory)"
+        )
         self.tabs.setCurrentIndex(TABS_ORDER.index("Constellation"))
 
     # -- the steps' widgets, made on first use -------------------------------------------------
@@ -232,8 +243,10 @@ class WorkspaceWidget(QWidget):
             window.add_dock_widget(widget, name=PLOTS_WIDGET, area="bottom")
             return widget
         main_window = dock.parentWidget()  # the QMainWindow the dock sits in
-        if hasattr(main_window, "dockWidgetArea") and \
-                main_window.dockWidgetArea(dock) != Qt.DockWidgetArea.BottomDockWidgetArea:
+        if (
+            hasattr(main_window, "dockWidgetArea")
+            and main_window.dockWidgetArea(dock) != Qt.DockWidgetArea.BottomDockWidgetArea
+        ):
             main_window.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
         dock.show()
         dock.raise_()

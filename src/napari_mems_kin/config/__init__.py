@@ -1,5 +1,4 @@
-"""The parameter model: every option of the method, with its unit, range and default.
-"""
+"""The parameter model: every option of the method, with its unit, range and default."""
 
 from .._lazy import lazy_exports
 

@@ -24,7 +24,6 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-
 from ..errors import InputError
 from .spec import Spec, jsonable
 
@@ -36,6 +35,7 @@ LOCALIZE_GROUPS = ("calibration", "detection", "fit")
 
 #: Keys of a ``summary.json``'s parameters that record what was found, not what was asked.
 RECORDED_KEYS = ("phase_used", "reference_correction_used")
+
 
 def parameter(default: Any, kind: str, group: str, flag: str, label: str, widget: str, help: str, **spec: Any):
     """A dataclass field of :class:`Parameters` with its :class:`Spec`."""
@@ -53,167 +53,481 @@ class Parameters:
 
     # calibration ---------------------------------------------------------------------------
     pixel_size_nm: float | None = parameter(
-        None, "float", "calibration", "--pixel-size", "pixel size (nm)", "calibration",
+        None,
+        "float",
+        "calibration",
+        "--pixel-size",
+        "pixel size (nm)",
+        "calibration",
         "camera pixel pitch in the object plane (default: from the file's metadata)",
-        unit="nm", low=0.1, high=1e5, optional=True)
+        unit="nm",
+        low=0.1,
+        high=1e5,
+        optional=True,
+    )
     pixel_size_uncertainty_nm: float = parameter(
-        0.0, "float", "calibration", "--pixel-size-uncertainty", "pixel size unc. (nm)", "calibration",
-        "standard uncertainty of the pixel pitch, propagated into displacements", unit="nm", low=0.0, high=1e4)
+        0.0,
+        "float",
+        "calibration",
+        "--pixel-size-uncertainty",
+        "pixel size unc. (nm)",
+        "calibration",
+        "standard uncertainty of the pixel pitch, propagated into displacements",
+        unit="nm",
+        low=0.0,
+        high=1e4,
+    )
     camera_offset_adu: float | None = parameter(
-        None, "float", "calibration", "--camera-offset", "camera offset (ADU)", "calibration",
-        "camera offset: photons = (ADU - offset) / gain (none: uncalibrated, 0)", unit="ADU", low=-1e9, high=1e9,
-        optional=True)
+        None,
+        "float",
+        "calibration",
+        "--camera-offset",
+        "camera offset (ADU)",
+        "calibration",
+        "camera offset: photons = (ADU - offset) / gain (none: uncalibrated, 0)",
+        unit="ADU",
+        low=-1e9,
+        high=1e9,
+        optional=True,
+    )
     camera_gain_adu_per_photon: float | None = parameter(
-        None, "float", "calibration", "--camera-gain", "camera gain (ADU/photon)", "calibration",
+        None,
+        "float",
+        "calibration",
+        "--camera-gain",
+        "camera gain (ADU/photon)",
+        "calibration",
         "camera gain: photons = (ADU - offset) / gain (none: uncalibrated, 1; photons and precision are then "
-        "in ADU and the precision is not reported)", unit="ADU/photon", low=0.0, high=1e6, low_open=True,
-        optional=True)
+        "in ADU and the precision is not reported)",
+        unit="ADU/photon",
+        low=0.0,
+        high=1e6,
+        low_open=True,
+        optional=True,
+    )
     channel: str = parameter(
-        "auto", "choice", "calibration", "--channel", "channel", "calibration",
-        "channel of an RGB stack (auto: green)", choices=("auto", "gray", "red", "green", "blue"))
+        "auto",
+        "choice",
+        "calibration",
+        "--channel",
+        "channel",
+        "calibration",
+        "channel of an RGB stack (auto: green)",
+        choices=("auto", "gray", "red", "green", "blue"),
+    )
 
     # detection (Step 1) ----------------------------------------------------------------------
     threshold: str = parameter(
-        "local", "choice", "detection", "--threshold", "threshold", "detect",
+        "local",
+        "choice",
+        "detection",
+        "--threshold",
+        "threshold",
+        "detect",
         "local: each particle's own quarter height above the local background, candidates by significance; "
-        "global: the paper's one t = b + (m - b) / k per frame", choices=("local", "global"))
+        "global: the paper's one t = b + (m - b) / k per frame",
+        choices=("local", "global"),
+    )
     significance: float = parameter(
-        6.0, "float", "detection", "--significance", "significance (SD)", "detect",
+        6.0,
+        "float",
+        "detection",
+        "--significance",
+        "significance (SD)",
+        "detect",
         "local threshold: candidates stand this many noise SDs above the local background (3 x 3 mean)",
-        low=1.0, high=1e3)
+        low=1.0,
+        high=1e3,
+    )
     background_tile_px: int = parameter(
-        32, "int", "detection", "--background-tile", "background tile (px)", "detect",
-        "local threshold: the background and its noise are medians over tiles of this size", unit="px",
-        low=4, high=4096)
+        32,
+        "int",
+        "detection",
+        "--background-tile",
+        "background tile (px)",
+        "detect",
+        "local threshold: the background and its noise are medians over tiles of this size",
+        unit="px",
+        low=4,
+        high=4096,
+    )
     k: float = parameter(
-        4.0, "float", "detection", "--k", "k", "detect",
-        "threshold constant: t = b + (m - b) / k (the paper's 4)", low=1.0, high=1e3, low_open=True)
+        4.0,
+        "float",
+        "detection",
+        "--k",
+        "k",
+        "detect",
+        "threshold constant: t = b + (m - b) / k (the paper's 4)",
+        low=1.0,
+        high=1e3,
+        low_open=True,
+    )
     min_area: int = parameter(
-        9, "int", "detection", "--min-area", "min area (px)", "detect",
-        "area opening: keep connected components of at least this many pixels", unit="px", low=1, high=1e6)
+        9,
+        "int",
+        "detection",
+        "--min-area",
+        "min area (px)",
+        "detect",
+        "area opening: keep connected components of at least this many pixels",
+        unit="px",
+        low=1,
+        high=1e6,
+    )
     connectivity: int = parameter(
-        8, "choice", "detection", "--connectivity", "connectivity", "detect",
-        "neighbourhood of the connected components", choices=(8, 4))
+        8,
+        "choice",
+        "detection",
+        "--connectivity",
+        "connectivity",
+        "detect",
+        "neighbourhood of the connected components",
+        choices=(8, 4),
+    )
     background: str = parameter(
-        "median", "choice", "detection", "--background", "background", "detect",
+        "median",
+        "choice",
+        "detection",
+        "--background",
+        "background",
+        "detect",
         "how the frame's background b is estimated (global threshold; the local one takes tile medians)",
-        choices=("median", "mean", "mode"))
+        choices=("median", "mean", "mode"),
+    )
     absolute_threshold: float | None = parameter(
-        None, "float", "detection", "--absolute-threshold", "absolute threshold", "detect",
-        "one threshold in the frame's units for the whole frame instead of k (none: use k)", low=-1e12, high=1e12,
-        optional=True)
+        None,
+        "float",
+        "detection",
+        "--absolute-threshold",
+        "absolute threshold",
+        "detect",
+        "one threshold in the frame's units for the whole frame instead of k (none: use k)",
+        low=-1e12,
+        high=1e12,
+        optional=True,
+    )
     margin_px: int | None = parameter(
-        None, "int", "detection", "--margin", "margin (px)", "detect",
+        None,
+        "int",
+        "detection",
+        "--margin",
+        "margin (px)",
+        "detect",
         "pixels added around each ROI, clipped at the frame edge (none: 1.2 sigma of each particle, which "
-        "takes the box to about +-2.9 sigma; the paper's tight box is 0)", unit="px", low=0, high=1000,
-        optional=True)
+        "takes the box to about +-2.9 sigma; the paper's tight box is 0)",
+        unit="px",
+        low=0,
+        high=1000,
+        optional=True,
+    )
     exclude_edge: bool = parameter(
-        False, "bool", "detection", "--exclude-edge", "exclude edge ROIs", "detect",
-        "drop ROIs whose component touches the frame edge (otherwise kept and flagged)")
+        False,
+        "bool",
+        "detection",
+        "--exclude-edge",
+        "exclude edge ROIs",
+        "detect",
+        "drop ROIs whose component touches the frame edge (otherwise kept and flagged)",
+    )
     hot_pixel_factor: float | None = parameter(
-        4.0, "float", "detection", "--hot-pixel-factor", "hot pixel factor", "detect",
+        4.0,
+        "float",
+        "detection",
+        "--hot-pixel-factor",
+        "hot pixel factor",
+        "detect",
         "global threshold: a pixel this many times higher above b than its brightest neighbour is hot and "
         "does not set m (none: the plain maximum); the local threshold has no m to lift",
-        low=1.0, high=1e6, low_open=True, optional=True)
+        low=1.0,
+        high=1e6,
+        low_open=True,
+        optional=True,
+    )
 
     # fit (Steps 2-3) -------------------------------------------------------------------------
     estimator: str = parameter(
-        "lsq", "choice", "fit", "--estimator", "estimator", "fit",
+        "lsq",
+        "choice",
+        "fit",
+        "--estimator",
+        "estimator",
+        "fit",
         "least squares (the paper's), weighted least squares or Poisson maximum likelihood",
-        choices=("lsq", "wlsq", "mle"))
+        choices=("lsq", "wlsq", "mle"),
+    )
     psf: str = parameter(
-        "gaussian", "choice", "fit", "--psf", "PSF", "fit",
-        "the paper's Gaussian of eq. (3) or a pixel-integrated Gaussian", choices=("gaussian", "integrated"))
+        "gaussian",
+        "choice",
+        "fit",
+        "--psf",
+        "PSF",
+        "fit",
+        "the paper's Gaussian of eq. (3) or a pixel-integrated Gaussian",
+        choices=("gaussian", "integrated"),
+    )
     xtol: float = parameter(
-        1e-6, "float", "fit", "--xtol", "xtol", "fit",
-        "LM stops when a step changes every parameter by at most this, relative", low=0.0, high=0.1, low_open=True)
+        1e-6,
+        "float",
+        "fit",
+        "--xtol",
+        "xtol",
+        "fit",
+        "LM stops when a step changes every parameter by at most this, relative",
+        low=0.0,
+        high=0.1,
+        low_open=True,
+    )
     ftol: float = parameter(
-        1e-6, "float", "fit", "--ftol", "ftol", "fit",
-        "LM stops when the objective's relative reduction is at most this", low=0.0, high=0.1, low_open=True)
+        1e-6,
+        "float",
+        "fit",
+        "--ftol",
+        "ftol",
+        "fit",
+        "LM stops when the objective's relative reduction is at most this",
+        low=0.0,
+        high=0.1,
+        low_open=True,
+    )
     max_iterations: int = parameter(
-        100, "int", "fit", "--max-iterations", "max iterations", "fit",
-        "LM iterations before a fit is reported as max_iterations", low=1, high=1e5)
+        100,
+        "int",
+        "fit",
+        "--max-iterations",
+        "max iterations",
+        "fit",
+        "LM iterations before a fit is reported as max_iterations",
+        low=1,
+        high=1e5,
+    )
     frames: tuple[int, int | None] | None = parameter(
-        None, "frames", "fit", "--frames", "frames (first:last)", "fit",
-        "frame range FIRST:LAST, Python-style (none: all frames)", optional=True)
+        None,
+        "frames",
+        "fit",
+        "--frames",
+        "frames (first:last)",
+        "fit",
+        "frame range FIRST:LAST, Python-style (none: all frames)",
+        optional=True,
+    )
     saturation_adu: float | None = parameter(
-        None, "float", "fit", "--saturation", "saturation (ADU)", "fit",
+        None,
+        "float",
+        "fit",
+        "--saturation",
+        "saturation (ADU)",
+        "fit",
         "pixels at or above this are saturated (none: the integer type's maximum, and flat tops at 2^bits - 1)",
-        unit="ADU", low=-1e12, high=1e12, optional=True)
+        unit="ADU",
+        low=-1e12,
+        high=1e12,
+        optional=True,
+    )
     sigma_tolerance: float = parameter(
-        0.5, "float", "fit", "--sigma-tolerance", "sigma tolerance", "fit",
+        0.5,
+        "float",
+        "fit",
+        "--sigma-tolerance",
+        "sigma tolerance",
+        "fit",
         "flag fits whose sigma differs from the frame's median sigma by more than this fraction",
-        low=0.0, high=100.0, low_open=True)
+        low=0.0,
+        high=100.0,
+        low_open=True,
+    )
     merged_area_factor: float = parameter(
-        2.0, "float", "fit", "--merged-area-factor", "merged area factor", "fit",
+        2.0,
+        "float",
+        "fit",
+        "--merged-area-factor",
+        "merged area factor",
+        "fit",
         "flag ROIs whose component is this many times the frame's median component area",
-        low=1.0, high=1e4, low_open=True)
+        low=1.0,
+        high=1e4,
+        low_open=True,
+    )
     batch_frames: int = parameter(
-        64, "int", "fit", "--batch-frames", "batch (frames)", "fit",
+        64,
+        "int",
+        "fit",
+        "--batch-frames",
+        "batch (frames)",
+        "fit",
         "frames whose ROIs are fitted in one batch (speed only; results do not depend on it)",
-        low=1, high=1e5)
+        low=1,
+        high=1e5,
+    )
 
     # analysis (tracks, registration, steps, statistics) -------------------------------------
     frames_per_position: int = parameter(
-        2, "int", "analysis", "--frames-per-position", "frames per position", "trajectory",
-        "images taken at each actuator position", low=1, high=1000)
+        2,
+        "int",
+        "analysis",
+        "--frames-per-position",
+        "frames per position",
+        "trajectory",
+        "images taken at each actuator position",
+        low=1,
+        high=1000,
+    )
     phase: str | int = parameter(
-        "auto", "phase", "analysis", "--phase", "phase", "trajectory",
-        "index of the first frame of the first position (auto: the phase whose rests move least)")
+        "auto",
+        "phase",
+        "analysis",
+        "--phase",
+        "phase",
+        "trajectory",
+        "index of the first frame of the first position (auto: the phase whose rests move least)",
+    )
     device_roi: tuple | None = parameter(
-        None, "region", "analysis", "--device-roi", "device region (px)", "constellation",
+        None,
+        "region",
+        "analysis",
+        "--device-roi",
+        "device region (px)",
+        "constellation",
         "rectangle X0,Y0,X1,Y1 (or polygon) holding the device, on the frame of {roi_frame} (none: automatic)",
-        unit="px", optional=True)
+        unit="px",
+        optional=True,
+    )
     reference_rois: tuple = parameter(
-        (), "regions", "analysis", "--reference-roi", "reference regions (px)", "constellation",
-        "rectangles (or polygons) holding stationary reference particles, on the frame of {roi_frame} "
-        "(repeatable)", unit="px")
+        (),
+        "regions",
+        "analysis",
+        "--reference-roi",
+        "reference regions (px)",
+        "constellation",
+        "rectangles (or polygons) holding stationary reference particles, on the frame of {roi_frame} (repeatable)",
+        unit="px",
+    )
     roi_frame: int | None = parameter(
-        None, "int", "analysis", "--roi-frame", "regions drawn on frame", "constellation",
+        None,
+        "int",
+        "analysis",
+        "--roi-frame",
+        "regions drawn on frame",
+        "constellation",
         "frame whose particle positions the device and reference regions are drawn on (none: each track's "
         "first position); a track not found on it is taken where it is on its nearest frame",
-        low=0, optional=True)
+        low=0,
+        optional=True,
+    )
     reference_correction: str = parameter(
-        "auto", "choice", "analysis", "--reference-correction", "reference correction", "trajectory",
+        "auto",
+        "choice",
+        "analysis",
+        "--reference-correction",
+        "reference correction",
+        "trajectory",
         "remove the references' translation only, or their rotation too (rigid); auto: rigid only when their "
-        "rotation is significant against its own noise", choices=("auto", "translation", "rigid"))
+        "rotation is significant against its own noise",
+        choices=("auto", "translation", "rigid"),
+    )
     weighting: str = parameter(
-        "inverse_variance", "choice", "analysis", "--weighting", "weighting", "trajectory",
+        "inverse_variance",
+        "choice",
+        "analysis",
+        "--weighting",
+        "weighting",
+        "trajectory",
         "registration weights: each particle by its track's precision (inverse variance), or none (the "
-        "paper's plain centroid)", choices=("inverse_variance", "none"))
+        "paper's plain centroid)",
+        choices=("inverse_variance", "none"),
+    )
     max_link_distance_nm: float = parameter(
-        500.0, "float", "analysis", "--max-link-distance", "max link distance (nm)", "trajectory",
-        "furthest a particle may move between frames and still be linked", unit="nm", low=0.0, high=1e6,
-        low_open=True)
+        500.0,
+        "float",
+        "analysis",
+        "--max-link-distance",
+        "max link distance (nm)",
+        "trajectory",
+        "furthest a particle may move between frames and still be linked",
+        unit="nm",
+        low=0.0,
+        high=1e6,
+        low_open=True,
+    )
     mode: str = parameter(
-        "auto", "choice", "analysis", "--mode", "mode", "trajectory",
+        "auto",
+        "choice",
+        "analysis",
+        "--mode",
+        "mode",
+        "trajectory",
         "actuator: label steps and rests of a device; stability: no device, the stage's drift, jitter and Allan "
         "deviation from the still sample; auto: stability when no region is drawn and nothing moves as a device",
-        choices=("auto", "actuator", "stability"))
+        choices=("auto", "actuator", "stability"),
+    )
     frame_interval_s: float | None = parameter(
-        None, "float", "analysis", "--frame-interval", "frame interval (s)", "trajectory",
+        None,
+        "float",
+        "analysis",
+        "--frame-interval",
+        "frame interval (s)",
+        "trajectory",
         "time between frames, for drift rates per minute and the Allan deviation's time axis (none: frames only)",
-        unit="s", low=0.0, high=1e6, low_open=True, optional=True)
+        unit="s",
+        low=0.0,
+        high=1e6,
+        low_open=True,
+        optional=True,
+    )
     first_n: int = parameter(
-        100, "int", "analysis", "--first-n", "first N steps", "trajectory",
-        "also report step statistics of the first N steps", low=1, high=1e9)
+        100,
+        "int",
+        "analysis",
+        "--first-n",
+        "first N steps",
+        "trajectory",
+        "also report step statistics of the first N steps",
+        low=1,
+        high=1e9,
+    )
     transient_fraction: float = parameter(
-        0.5, "float", "analysis", "--transient-fraction", "transient fraction", "trajectory",
-        "a transient is a run of steps below this fraction of the median step", low=0.0, high=1.0,
-        low_open=True, high_open=True)
+        0.5,
+        "float",
+        "analysis",
+        "--transient-fraction",
+        "transient fraction",
+        "trajectory",
+        "a transient is a run of steps below this fraction of the median step",
+        low=0.0,
+        high=1.0,
+        low_open=True,
+        high_open=True,
+    )
     transient_min_steps: int = parameter(
-        2, "int", "analysis", "--transient-min-steps", "transient min. steps", "trajectory",
-        "shortest run of small steps that counts as a transient", low=1, high=1e6)
+        2,
+        "int",
+        "analysis",
+        "--transient-min-steps",
+        "transient min. steps",
+        "trajectory",
+        "shortest run of small steps that counts as a transient",
+        low=1,
+        high=1e6,
+    )
     excluded_fits: tuple = parameter(
-        (), "fits", "analysis", "--exclude-fit", "excluded fits", "inspector",
-        "fits left out of the analysis, each FRAME,ROI_X0,ROI_Y0,ROI_X1,ROI_Y1 (repeatable)")
+        (),
+        "fits",
+        "analysis",
+        "--exclude-fit",
+        "excluded fits",
+        "inspector",
+        "fits left out of the analysis, each FRAME,ROI_X0,ROI_Y0,ROI_X1,ROI_Y1 (repeatable)",
+    )
 
     def __post_init__(self) -> None:
         for f in fields(self):
             object.__setattr__(self, f.name, f.metadata["spec"].check(f.name, getattr(self, f.name)))
         if self.phase != "auto" and not self.phase < self.frames_per_position:
-            raise InputError(f"phase = {self.phase}: expected auto or a frame index from 0 to "
-                             f"{self.frames_per_position - 1} (frames_per_position = {self.frames_per_position})", "phase")
+            raise InputError(
+                f"phase = {self.phase}: expected auto or a frame index from 0 to "
+                f"{self.frames_per_position - 1} (frames_per_position = {self.frames_per_position})",
+                "phase",
+            )
 
     # -- views -------------------------------------------------------------------------------
 
@@ -244,8 +558,9 @@ class Parameters:
         return [f.name for f in fields(cls) if f.metadata["spec"].widget == widget]
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any], groups: Iterable[str] = GROUPS, where: str = "",
-                     base: Parameters | None = None) -> Parameters:
+    def from_mapping(
+        cls, values: Mapping[str, Any], groups: Iterable[str] = GROUPS, where: str = "", base: Parameters | None = None
+    ) -> Parameters:
         """Parameters from a mapping of field names (an API call's options, a parameter file).
 
         Parameters
@@ -282,7 +597,9 @@ class Parameters:
     def changed(self) -> dict[str, Any]:
         """The fields that differ from their defaults."""
         default = type(self)()
-        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)}
+        return {
+            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)
+        }
 
 
 def spec_of(name: str) -> Spec:
@@ -325,8 +642,10 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
     except RecursionError:
         raise InputError(f"{path}: JSON nested too deeply; give a flat JSON object of parameters") from None
     except json.JSONDecodeError as error:
-        raise InputError(f"{path}: not valid JSON ({error.msg} at line {error.lineno}); "
-                         "give a JSON object of parameter names and values") from None
+        raise InputError(
+            f"{path}: not valid JSON ({error.msg} at line {error.lineno}); "
+            "give a JSON object of parameter names and values"
+        ) from None
     summary = isinstance(values, dict) and isinstance(values.get("parameters"), dict)
     if summary:
         values = values["parameters"]  # a summary.json
@@ -335,7 +654,9 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
     values = {k: v for k, v in values.items() if k not in RECORDED_KEYS}
     for key, value in values.items():  # a summary writes NaN as null
         if summary and value is None and key in Parameters.names() and not spec_of(key).optional:
-            raise InputError(f"{path}: {key} is null in this summary's parameters (a value that was not a "
-                             f"number when it was written); give {key} {spec_of(key).expected()} or remove it")
+            raise InputError(
+                f"{path}: {key} is null in this summary's parameters (a value that was not a "
+                f"number when it was written); give {key} {spec_of(key).expected()} or remove it"
+            )
     Parameters.from_mapping(values, where=str(path))  # every key and value checked
     return values

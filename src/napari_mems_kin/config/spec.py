@@ -87,14 +87,18 @@ class Spec:
     def expected(self) -> str:
         """What a value must be, for messages: type, unit and range."""
         base = {
-            "float": "a number", "int": "a whole number", "bool": "true or false", "choice": "",
+            "float": "a number",
+            "int": "a whole number",
+            "bool": "true or false",
+            "choice": "",
             "frames": "a frame range FIRST:LAST (JSON [first, last])",
             "phase": "auto or a frame index 0, 1, ... below frames_per_position",
             "region": "a rectangle X0,Y0,X1,Y1 in pixels of the frame roi_frame names (none: each track's first "
-                      "position), or a polygon [[x, y], ...]",
+            "position), or a polygon [[x, y], ...]",
             "regions": "a list of rectangles [X0, Y0, X1, Y1] or polygons [[x, y], ...] in pixels",
             "fits": "a list of fits [frame, roi_x0, roi_y0, roi_x1, roi_y1]",
-            "pair": "a pair [a, b] of numbers, each", "shape": "a pair [height, width] of whole numbers, each",
+            "pair": "a pair [a, b] of numbers, each",
+            "shape": "a pair [height, width] of whole numbers, each",
             "indices": "a list of whole numbers, each",
         }[self.kind]
         parts = [p for p in (base, self.range_text()) if p]
@@ -121,8 +125,13 @@ class Spec:
             self._refuse(name, value)
 
     def _refuse(self, name: str, value: Any, why: str = "") -> None:
-        shown = "null" if value is None else repr(value) if not isinstance(value, (list, tuple, dict)) or len(repr(value)) < 80 else \
-            f"{type(value).__name__} of {len(value)}"
+        shown = (
+            "null"
+            if value is None
+            else repr(value)
+            if not isinstance(value, (list, tuple, dict)) or len(repr(value)) < 80
+            else f"{type(value).__name__} of {len(value)}"
+        )
         raise InputError(f"{name} = {shown}: expected {self.expected()}{'; ' + why if why else ''}", name)
 
     def _number(self, name: str, value: Any) -> float:
@@ -153,8 +162,12 @@ class Spec:
 
     def _check_choice(self, name: str, value: Any) -> Any:
         for choice in self.choices:
-            if isinstance(choice, int) and not isinstance(value, (bool, np.bool_)) and \
-                    isinstance(value, (int, float, np.number)) and value == choice:
+            if (
+                isinstance(choice, int)
+                and not isinstance(value, (bool, np.bool_))
+                and isinstance(value, (int, float, np.number))
+                and value == choice
+            ):
                 return choice
             if isinstance(choice, str) and value == choice:
                 return choice

@@ -1,5 +1,4 @@
-"""Small file utilities: the memory available, byte counts in words, files' SHA-256.
-"""
+"""Small file utilities: the memory available, byte counts in words, files' SHA-256."""
 
 from __future__ import annotations
 

@@ -40,8 +40,7 @@ from .ome import pixel_size_of_tiff, tifffile_log
 __all__ = ["FrameSource", "GrowingTiff", "TiffFolder", "frame_source"]
 
 #: What tifffile (or the struct module under it) raises on a file cut short while it is parsed.
-_PARSE_ERRORS = (tifffile.TiffFileError, struct.error, ValueError, OSError, IndexError, KeyError, TypeError,
-                 EOFError)
+_PARSE_ERRORS = (tifffile.TiffFileError, struct.error, ValueError, OSError, IndexError, KeyError, TypeError, EOFError)
 
 _TIFF_MAGIC = (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+")
 
@@ -88,8 +87,9 @@ def _page_frame(page: tifffile.TiffPage, name: str) -> np.ndarray:
         frame = np.moveaxis(frame, 0, -1)
     if frame.ndim == 2 or (frame.ndim == 3 and frame.shape[-1] in (3, 4)):
         return frame
-    raise InputError(f"{name}: a page of {'×'.join(map(str, page.shape))} ({axes}); expected frames Y×X, grey or "
-                     "RGB (Y×X×3)")
+    raise InputError(
+        f"{name}: a page of {'×'.join(map(str, page.shape))} ({axes}); expected frames Y×X, grey or RGB (Y×X×3)"
+    )
 
 
 def _refuse_channels(tif: tifffile.TiffFile, name: str) -> None:
@@ -106,8 +106,10 @@ def _refuse_channels(tif: tifffile.TiffFile, name: str) -> None:
             if element.tag.endswith("Pixels"):
                 channels = max(channels, int(element.attrib.get("SizeC", 1)))
     if channels > 1:
-        raise InputError(f"{name}: its metadata declares {channels} channels interleaved in its pages; expected one "
-                         "channel (save each channel as its own stack)")
+        raise InputError(
+            f"{name}: its metadata declares {channels} channels interleaved in its pages; expected one "
+            "channel (save each channel as its own stack)"
+        )
 
 
 class FrameSource:
@@ -126,8 +128,10 @@ class FrameSource:
         if self._shape is None:
             self._shape, self._dtype = tuple(frame.shape), frame.dtype
         elif tuple(frame.shape) != self._shape or frame.dtype != self._dtype:
-            raise InputError(f"{where}: a frame of {'×'.join(map(str, frame.shape))} {frame.dtype} after frames of "
-                             f"{'×'.join(map(str, self._shape))} {self._dtype}; expected frames of one shape and type")
+            raise InputError(
+                f"{where}: a frame of {'×'.join(map(str, frame.shape))} {frame.dtype} after frames of "
+                f"{'×'.join(map(str, self._shape))} {self._dtype}; expected frames of one shape and type"
+            )
         self._digest.update(np.ascontiguousarray(frame).tobytes())
         self.n_taken += 1
         return frame
@@ -172,8 +176,9 @@ class GrowingTiff(FrameSource):
                 size = tif.filehandle.size
                 if self._next_ifd == 0 and self._pointer:  # the last page had no next one: has it now?
                     tiff = tif.tiff
-                    (pointer,) = struct.unpack(tiff.offsetformat, _read_at(tif.filehandle, self._pointer,
-                                                                           tiff.offsetsize))
+                    (pointer,) = struct.unpack(
+                        tiff.offsetformat, _read_at(tif.filehandle, self._pointer, tiff.offsetsize)
+                    )
                     self._next_ifd = int(pointer) if pointer < size else 0
                 if self._next_ifd is None:  # the metadata is read once the first page is complete
                     first = int(tif.pages.first.offset)
@@ -216,9 +221,13 @@ class TiffFolder(FrameSource):
         self._failed: dict[str, str] = {}  # name -> why tifffile could not read it (yet)
 
     def _names(self) -> list[str]:
-        names = [entry.name for entry in os.scandir(self.path)
-                 if not entry.name.startswith((".", "~")) and entry.name.lower().endswith((".tif", ".tiff"))
-                 and entry.is_file()]
+        names = [
+            entry.name
+            for entry in os.scandir(self.path)
+            if not entry.name.startswith((".", "~"))
+            and entry.name.lower().endswith((".tif", ".tiff"))
+            and entry.is_file()
+        ]
         return sorted(names, key=_natural_key)
 
     def poll(self, limit: int | None = None) -> list[np.ndarray]:
@@ -230,8 +239,10 @@ class TiffFolder(FrameSource):
             last = _natural_key(self._taken[-1])
             late = [n for n in names if n not in taken and _natural_key(n) < last]
             if late:
-                raise InputError(f"{self.path / late[0]} arrived after {self._taken[-1]}, which sorts after it; expected "
-                                 "files named in acquisition order (e.g. frame_0001.tif, frame_0002.tif ...)")
+                raise InputError(
+                    f"{self.path / late[0]} arrived after {self._taken[-1]}, which sorts after it; expected "
+                    "files named in acquisition order (e.g. frame_0001.tif, frame_0002.tif ...)"
+                )
         blocked = False  # frames are taken in order: once one must wait, the later ones wait too
         for name in (n for n in names if n not in taken):
             path = self.path / name
@@ -270,8 +281,10 @@ class TiffFolder(FrameSource):
                     return None
                 page, next_offset, _ = complete
                 if next_offset:
-                    raise InputError(f"{path}: more than one page; expected one TIFF per frame in a watched folder "
-                                     "(watch a stack's file itself)")
+                    raise InputError(
+                        f"{path}: more than one page; expected one TIFF per frame in a watched folder "
+                        "(watch a stack's file itself)"
+                    )
                 frame = _page_frame(page, str(path))
                 if not self.n_taken:
                     self.pixel_size_nm = pixel_size_of_tiff(tif)

@@ -102,6 +102,7 @@ def write_ome_tiff(
         )
     return path
 
+
 def _ome_pixel_size_nm(ome_xml: str) -> float | None:
     try:
         root = ET.fromstring(ome_xml)
@@ -155,6 +156,7 @@ def read_pixel_size_nm(path: str | os.PathLike) -> float | None:
     """
     with tifffile_log(), tifffile.TiffFile(path) as tif:
         return pixel_size_of_tiff(tif)
+
 
 class TifffileLog(logging.Handler):
     """Collects what tifffile logs (damaged tags, invalid page offsets) instead of printing it."""

@@ -44,8 +44,10 @@ def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metada
     try:  # the file's own pixel size meets the same check as --pixel-size
         dataclasses.replace(spec_of("pixel_size_nm"), optional=False).check("pixel_size_nm", metadata_nm)
     except InputError as error:
-        raise InputError(f"{source}: its metadata gives {error.template}; give the pixel size with {{pixel_size_nm}} NM",
-                         "pixel_size_nm") from None
+        raise InputError(
+            f"{source}: its metadata gives {error.template}; give the pixel size with {{pixel_size_nm}} NM",
+            "pixel_size_nm",
+        ) from None
     return float(metadata_nm)
 
 
@@ -80,8 +82,9 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: TifffileLog) -> tuple[tuple
         shapes = _page_shapes(path)
         if len(shapes) > 1:
             found = ", ".join(f"{n} page(s) of {dims}" for dims, n in shapes.items())
-            raise InputError(f"{path}: pages of different shapes ({found}); expected one stack whose pages all "
-                             "have one shape") from None
+            raise InputError(
+                f"{path}: pages of different shapes ({found}); expected one stack whose pages all have one shape"
+            ) from None
         raise InputError(f"{path}: not a readable TIFF ({error}); check the file is complete and is a TIFF") from None
     if not all_series:
         raise InputError(f"{path}: no image in this TIFF ({n_pages} page(s)); expected a stack of frames")
@@ -127,8 +130,10 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: TifffileLog) -> tuple[tuple
             if page is None:
                 raise InputError(f"{path}: page {index} of {n_pages} is missing; expected a complete file")
             if tuple(page.shape) != tuple(first):
-                raise InputError(f"{path}: pages of different shapes (page 0 is {_dims(first)}, page {index} "
-                                 f"is {_dims(page.shape)}); expected one stack whose pages all have one shape")
+                raise InputError(
+                    f"{path}: pages of different shapes (page 0 is {_dims(first)}, page {index} "
+                    f"is {_dims(page.shape)}); expected one stack whose pages all have one shape"
+                )
             extents.extend(zip(page.dataoffsets, page.databytecounts))
     end = max((offset + count for offset, count in extents), default=0)
     if end > size or any(count > 0 and offset <= 0 for offset, count in extents):
@@ -165,9 +170,7 @@ def _frame_axes_checked(path: Path, shape: tuple[int, ...], axes: str) -> tuple[
         )
     rest = axes.replace("S", "")
     if not rest.endswith("YX") or len(rest) > 3 or (len(rest) == 3 and rest[0] not in _FRAME_AXES):
-        raise InputError(
-            f"{path}: {described}; expected frames Y×X, a stack T×Y×X or an RGB stack T×Y×X×3"
-        )
+        raise InputError(f"{path}: {described}; expected frames Y×X, a stack T×Y×X or an RGB stack T×Y×X×3")
     if "S" in axes and not axes.endswith("S"):
         order = [i for i, a in enumerate(axes) if a != "S"] + [axes.index("S")]
         return tuple(order)
@@ -219,8 +222,10 @@ def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
                 stack = _lazy_frames(path, shape)
             if tuple(stack.shape) != shape:
                 if int(np.prod(stack.shape)) != int(np.prod(shape)):
-                    raise InputError(f"{path}: read {_dims(stack.shape)} pixels where the header declares "
-                                     f"{_dims(shape)} {axes}; expected the declared shape")
+                    raise InputError(
+                        f"{path}: read {_dims(stack.shape)} pixels where the header declares "
+                        f"{_dims(shape)} {axes}; expected the declared shape"
+                    )
                 stack = stack.reshape(shape)
             if order is not None:
                 stack = stack.transpose(order)
@@ -228,9 +233,7 @@ def open_stack(path: str | os.PathLike) -> tuple[np.ndarray, float | None]:
         raise
     except Exception as error:  # whatever a damaged file makes tifffile raise (TypeError, struct.error ...)
         reason = re.sub(r"\s+", " ", str(error)).strip() or type(error).__name__
-        raise InputError(
-            f"{path}: not a readable TIFF ({reason}); check the file is complete and is a TIFF"
-        ) from error
+        raise InputError(f"{path}: not a readable TIFF ({reason}); check the file is complete and is a TIFF") from error
     return stack, pixel_size_nm
 
 
@@ -247,9 +250,11 @@ def _lazy_frames(path: Path, shape: tuple[int, ...]):
         tif.close()
         available = available_memory_bytes()
         if available is not None and int(np.prod(shape)) * np.dtype(dtype).itemsize > available // 2:
-            raise InputError(f"{path}: {_dims(shape)} pixels of {dtype} must be read whole from this file "
-                             f"({format_bytes(int(np.prod(shape)) * np.dtype(dtype).itemsize)}), more than half "
-                             "the memory available; expected a stack of one frame per page")
+            raise InputError(
+                f"{path}: {_dims(shape)} pixels of {dtype} must be read whole from this file "
+                f"({format_bytes(int(np.prod(shape)) * np.dtype(dtype).itemsize)}), more than half "
+                "the memory available; expected a stack of one frame per page"
+            )
         return tifffile.imread(path)
     import dask
     import dask.array as da

@@ -35,10 +35,21 @@ from ..errors import InputError
 from ..localization.schema import LOCALIZATION_COLUMNS
 from .files import file_sha256
 
-__all__ = ["PICASSO", "PICASSO_DTYPE", "TABLE_COLUMNS", "THUNDERSTORM", "LocalizationTable",
-           "is_localization_table", "read_localization_table", "read_thunderstorm_positions", "read_thunderstorm_values",
-           "thunderstorm_protocol_path",
-           "thunderstorm_protocol_pixel_size", "write_picasso_hdf5", "write_thunderstorm_csv"]
+__all__ = [
+    "PICASSO",
+    "PICASSO_DTYPE",
+    "TABLE_COLUMNS",
+    "THUNDERSTORM",
+    "LocalizationTable",
+    "is_localization_table",
+    "read_localization_table",
+    "read_thunderstorm_positions",
+    "read_thunderstorm_values",
+    "thunderstorm_protocol_path",
+    "thunderstorm_protocol_pixel_size",
+    "write_picasso_hdf5",
+    "write_thunderstorm_csv",
+]
 
 THUNDERSTORM = "thunderstorm"
 PICASSO = "picasso"
@@ -54,8 +65,19 @@ _LENGTH_NM = {"nm": 1.0, "um": 1000.0, "µm": 1000.0, "μm": 1000.0, "px": None}
 #: What Java's DecimalFormat and others write for a missing value.
 _NAN_TOKENS = {"", "nan", "NaN", "NAN", "\ufffd", "null", "NA"}
 #: Picasso's ``locs`` fields as ``picasso.gausslq.locs_from_fits`` writes them (a 2-D fit).
-PICASSO_DTYPE = [("frame", "u4"), ("x", "f4"), ("y", "f4"), ("photons", "f4"), ("sx", "f4"), ("sy", "f4"),
-                 ("bg", "f4"), ("lpx", "f4"), ("lpy", "f4"), ("ellipticity", "f4"), ("net_gradient", "f4")]
+PICASSO_DTYPE = [
+    ("frame", "u4"),
+    ("x", "f4"),
+    ("y", "f4"),
+    ("photons", "f4"),
+    ("sx", "f4"),
+    ("sy", "f4"),
+    ("bg", "f4"),
+    ("lpx", "f4"),
+    ("lpy", "f4"),
+    ("ellipticity", "f4"),
+    ("net_gradient", "f4"),
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,14 +210,28 @@ def _roi_boxes(x_px: np.ndarray, y_px: np.ndarray, sigma_px: np.ndarray) -> dict
     half = np.maximum(half, 2.0).astype(np.int64)
     cx = np.rint(x_px).astype(np.int64)
     cy = np.rint(y_px).astype(np.int64)
-    return {"roi_x0": np.maximum(cx - half, 0), "roi_y0": np.maximum(cy - half, 0),
-            "roi_x1": cx + half + 1, "roi_y1": cy + half + 1}
+    return {
+        "roi_x0": np.maximum(cx - half, 0),
+        "roi_y0": np.maximum(cy - half, 0),
+        "roi_x1": cx + half + 1,
+        "roi_y1": cy + half + 1,
+    }
 
 
-def _our_table(frame: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, sigma_px: np.ndarray, photons: np.ndarray,
-               background: np.ndarray, x_se_px: np.ndarray, y_se_px: np.ndarray, precision_nm: np.ndarray,
-               pixel_size_nm: float, iterations: np.ndarray | None = None,
-               se_nm: tuple[np.ndarray, np.ndarray] | None = None) -> pd.DataFrame:
+def _our_table(
+    frame: np.ndarray,
+    x_px: np.ndarray,
+    y_px: np.ndarray,
+    sigma_px: np.ndarray,
+    photons: np.ndarray,
+    background: np.ndarray,
+    x_se_px: np.ndarray,
+    y_se_px: np.ndarray,
+    precision_nm: np.ndarray,
+    pixel_size_nm: float,
+    iterations: np.ndarray | None = None,
+    se_nm: tuple[np.ndarray, np.ndarray] | None = None,
+) -> pd.DataFrame:
     """Our localization table from the tool's values (all float64 but ``frame``); ``se_nm``, if
     the tool gives the standard errors in nm, is taken as it is (not ``x_se_px * a``)."""
     n = len(frame)
@@ -203,24 +239,31 @@ def _our_table(frame: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, sigma_px: 
     a = float(pixel_size_nm)
     with np.errstate(invalid="ignore", divide="ignore"):
         amplitude = photons / (2.0 * np.pi * sigma_px**2)
-    table = pd.DataFrame({
-        "frame": frame.astype(np.int64),
-        "x_px": x_px, "y_px": y_px,
-        "amplitude": amplitude,
-        "sigma_px": sigma_px,
-        "offset": background,
-        "ssr": nan, "rms": nan.copy(),
-        "iterations": nan.copy() if iterations is None else iterations,
-        "status": np.full(n, "converged", dtype=object),
-        "x_nm": x_px * a, "y_nm": y_px * a,
-        "photons": photons,
-        "background_photons": background.copy(),
-        "precision_nm": precision_nm,
-        **_roi_boxes(x_px, y_px, sigma_px),
-        "x_se_px": x_se_px, "y_se_px": y_se_px,
-        "x_se_nm": x_se_px * a if se_nm is None else se_nm[0], "y_se_nm": y_se_px * a if se_nm is None else se_nm[1],
-        "sigma_nm": sigma_px * a,
-    })
+    table = pd.DataFrame(
+        {
+            "frame": frame.astype(np.int64),
+            "x_px": x_px,
+            "y_px": y_px,
+            "amplitude": amplitude,
+            "sigma_px": sigma_px,
+            "offset": background,
+            "ssr": nan,
+            "rms": nan.copy(),
+            "iterations": nan.copy() if iterations is None else iterations,
+            "status": np.full(n, "converged", dtype=object),
+            "x_nm": x_px * a,
+            "y_nm": y_px * a,
+            "photons": photons,
+            "background_photons": background.copy(),
+            "precision_nm": precision_nm,
+            **_roi_boxes(x_px, y_px, sigma_px),
+            "x_se_px": x_se_px,
+            "y_se_px": y_se_px,
+            "x_se_nm": x_se_px * a if se_nm is None else se_nm[0],
+            "y_se_nm": y_se_px * a if se_nm is None else se_nm[1],
+            "sigma_nm": sigma_px * a,
+        }
+    )
     for name in TABLE_COLUMNS:
         if name not in _INT_COLUMNS and name != "status":
             table[name] = table[name].astype(np.float64)
@@ -232,13 +275,16 @@ def _check_frames(frames: np.ndarray, first: int, where: str, line_of) -> np.nda
     bad = ~np.isfinite(frames) | (frames != np.round(frames))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{where}: {line_of(i)} has frame {frames[i]!r}, not a whole number; frames must be whole "
-                         "numbers")
+        raise InputError(
+            f"{where}: {line_of(i)} has frame {frames[i]!r}, not a whole number; frames must be whole numbers"
+        )
     low = frames < first
     if low.any():
         i = int(np.flatnonzero(low)[0])
-        raise InputError(f"{where}: {line_of(i)} has frame {frames[i]:g}, below the first frame {first} (the tool "
-                         f"numbers frames from {first}); correct or remove it")
+        raise InputError(
+            f"{where}: {line_of(i)} has frame {frames[i]:g}, below the first frame {first} (the tool "
+            f"numbers frames from {first}); correct or remove it"
+        )
     return frames.astype(np.int64) - first
 
 
@@ -246,8 +292,10 @@ def _check_finite(values: np.ndarray, name: str, where: str, line_of) -> None:
     bad = ~np.isfinite(values)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{where}: {line_of(i)} has no finite {name} ({values[i]!r}); every localization needs a "
-                         "position: correct or remove it")
+        raise InputError(
+            f"{where}: {line_of(i)} has no finite {name} ({values[i]!r}); every localization needs a "
+            "position: correct or remove it"
+        )
 
 
 def thunderstorm_protocol_path(path) -> Path:
@@ -266,7 +314,7 @@ def thunderstorm_protocol_pixel_size(path) -> float | None:
     protocol = thunderstorm_protocol_path(path)
     try:
         text = protocol.read_text(encoding="utf-8", errors="replace")
-        settings = json.loads(text[text.index("{"):]).get("cameraSettings", {})
+        settings = json.loads(text[text.index("{") :]).get("cameraSettings", {})
         value = float(settings["pixelSize"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
@@ -297,8 +345,10 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
     where = str(path)
     labels = _thunderstorm_header(path)
     if labels is None:
-        raise InputError(f"{where}: the first line is not a ThunderSTORM header (it needs \"frame\", \"x [nm]\" and "
-                         "\"y [nm]\", or x, y in [px] or [um]); export the results table from ThunderSTORM as CSV")
+        raise InputError(
+            f'{where}: the first line is not a ThunderSTORM header (it needs "frame", "x [nm]" and '
+            '"y [nm]", or x, y in [px] or [um]); export the results table from ThunderSTORM as CSV'
+        )
     parsed = [_parse_label(label) for label in labels]
     names = [name for name, _ in parsed]
     duplicated = sorted({name for name in names if names.count(name) > 1})
@@ -314,8 +364,10 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
                 if not row or (len(row) == 1 and not row[0].strip()):
                     continue  # a blank line
                 if len(row) != len(labels):
-                    raise InputError(f"{where}: not a well-formed CSV: line {reader.line_num} has {len(row)} fields, "
-                                     f"the header {len(labels)}; every row needs one value per column")
+                    raise InputError(
+                        f"{where}: not a well-formed CSV: line {reader.line_num} has {len(row)} fields, "
+                        f"the header {len(labels)}; every row needs one value per column"
+                    )
                 rows.append(row)
                 lines.append(reader.line_num)
     except csv.Error as error:
@@ -337,8 +389,10 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
         wrong = np.isnan(number) & ~missing.to_numpy()
         if wrong.any():
             i = int(np.flatnonzero(wrong)[0])
-            raise InputError(f"{where}: {line_of(i)} has {text.iloc[i]!r} in column {label!r}, not a number; "
-                             "correct or remove that row")
+            raise InputError(
+                f"{where}: {line_of(i)} has {text.iloc[i]!r} in column {label!r}, not a number; "
+                "correct or remove that row"
+            )
         values[name] = number
     return values, {name: unit for name, unit in parsed}, labels, line_numbers
 
@@ -403,16 +457,19 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
         a = _check_pixel_size(protocol_nm, f"{protocol}: its cameraSettings.pixelSize")
         source = f"{protocol.name}: cameraSettings.pixelSize"
     else:
-        raise InputError(f"{where}: a ThunderSTORM table carries no pixel size (and no {protocol.name} beside it "
-                         "gives one), and its positions need one to become pixels; give {pixel_size_nm} NM (the camera "
-                         "pixel pitch in the object plane, as set in ThunderSTORM's camera setup)")
+        raise InputError(
+            f"{where}: a ThunderSTORM table carries no pixel size (and no {protocol.name} beside it "
+            "gives one), and its positions need one to become pixels; give {pixel_size_nm} NM (the camera "
+            "pixel pitch in the object plane, as set in ThunderSTORM's camera setup)"
+        )
 
     def length_nm(name: str) -> float:
         """nm per unit of column ``name`` (``px``: the pixel size)."""
         unit = units.get(name)
         if unit not in _LENGTH_NM:
-            raise InputError(f"{where}: column {name!r} has unit [{unit}], not nm, um or px; export it from "
-                             "ThunderSTORM in nm")
+            raise InputError(
+                f"{where}: column {name!r} has unit [{unit}], not nm, um or px; export it from ThunderSTORM in nm"
+            )
         scale = _LENGTH_NM[unit]
         return a if scale is None else scale
 
@@ -423,9 +480,11 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
         _check_finite(values[axis], axis, where, line_of)
         scale = length_nm(axis)
         centre[axis] = values[axis] * scale / a - 0.5
-        conversions.append(f"{axis}_px = {axis} [{units[axis]}] * {scale:g} nm / {a:g} nm - 0.5 (ThunderSTORM puts "
-                           f"the image's corner at 0, so pixel 0's centre at 0.5 px; ours is at 0); "
-                           f"{axis}_nm = {axis}_px * {a:g}")
+        conversions.append(
+            f"{axis}_px = {axis} [{units[axis]}] * {scale:g} nm / {a:g} nm - 0.5 (ThunderSTORM puts "
+            f"the image's corner at 0, so pixel 0's centre at 0.5 px; ours is at 0); "
+            f"{axis}_nm = {axis}_px * {a:g}"
+        )
     n = len(frame)
     nan = np.full(n, np.nan)
     columns = {"frame": "frame", "x": "x_px, x_nm", "y": "y_px, y_nm"}
@@ -445,12 +504,25 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     if uncertainty_name is not None:
         uncertainty_nm = values[uncertainty_name] * length_nm(uncertainty_name)
         columns[uncertainty_name] = "precision_nm, x_se_nm, y_se_nm (x_se_px, y_se_px = / pixel size)"
-        conversions.append(f"precision_nm = x_se_nm = y_se_nm = {uncertainty_name} [{units[uncertainty_name]}] "
-                           "(ThunderSTORM's lateral uncertainty, Thompson et al. 2002 / Mortensen et al. 2010)")
+        conversions.append(
+            f"precision_nm = x_se_nm = y_se_nm = {uncertainty_name} [{units[uncertainty_name]}] "
+            "(ThunderSTORM's lateral uncertainty, Thompson et al. 2002 / Mortensen et al. 2010)"
+        )
     else:
         uncertainty_nm = nan.copy()
-    table = _our_table(frame, centre["x"], centre["y"], sigma_px, photons, background, uncertainty_nm / a,
-                       uncertainty_nm / a, uncertainty_nm, a, se_nm=(uncertainty_nm, uncertainty_nm.copy()))
+    table = _our_table(
+        frame,
+        centre["x"],
+        centre["y"],
+        sigma_px,
+        photons,
+        background,
+        uncertainty_nm / a,
+        uncertainty_nm / a,
+        uncertainty_nm,
+        a,
+        se_nm=(uncertainty_nm, uncertainty_nm.copy()),
+    )
     n_frames = int(frame.max()) + 1
     provenance = {
         "file": str(path),
@@ -467,8 +539,9 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     }
     if protocol_nm is not None:
         provenance["protocol"] = str(protocol)
-    return LocalizationTable(table, a, n_frames, np.arange(n_frames, dtype=np.int64), THUNDERSTORM, provenance,
-                             file_sha256(path), str(path))
+    return LocalizationTable(
+        table, a, n_frames, np.arange(n_frames, dtype=np.int64), THUNDERSTORM, provenance, file_sha256(path), str(path)
+    )
 
 
 def _picasso_yaml_path(path: Path) -> Path:
@@ -480,8 +553,10 @@ def _read_picasso_yaml(path: Path) -> list[dict]:
 
     yaml_path = _picasso_yaml_path(path)
     if not yaml_path.is_file():
-        raise InputError(f"{path}: Picasso's YAML is missing: expected {yaml_path} beside it (Picasso writes it with "
-                         "the .hdf5; it gives Pixelsize and Frames); put it back")
+        raise InputError(
+            f"{path}: Picasso's YAML is missing: expected {yaml_path} beside it (Picasso writes it with "
+            "the .hdf5; it gives Pixelsize and Frames); put it back"
+        )
     try:
         with open(yaml_path, encoding="utf-8") as handle:
             documents = [d for d in yaml.safe_load_all(handle) if d is not None]
@@ -489,8 +564,10 @@ def _read_picasso_yaml(path: Path) -> list[dict]:
         first = str(error).strip().splitlines()[0] if str(error).strip() else "unreadable"
         raise InputError(f"{yaml_path}: not readable as YAML ({first}); restore the file Picasso wrote") from None
     if not all(isinstance(d, dict) for d in documents):
-        raise InputError(f"{yaml_path}: each YAML document should be a mapping (key: value), as Picasso writes them; "
-                         "restore the file Picasso wrote")
+        raise InputError(
+            f"{yaml_path}: each YAML document should be a mapping (key: value), as Picasso writes them; "
+            "restore the file Picasso wrote"
+        )
     return documents
 
 
@@ -511,24 +588,31 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
             dataset = handle.get("locs")
             if not isinstance(dataset, h5py.Dataset):
                 keys = ", ".join(sorted(handle.keys())) or "nothing"
-                raise InputError(f"{where}: an HDF5 file without a 'locs' dataset (it holds {keys}); give a Picasso "
-                                 "localization file (_locs.hdf5)")
+                raise InputError(
+                    f"{where}: an HDF5 file without a 'locs' dataset (it holds {keys}); give a Picasso "
+                    "localization file (_locs.hdf5)"
+                )
             locs = dataset[()]
     except OSError as error:
         raise InputError(f"{where}: not readable as HDF5 ({error}); give a Picasso localization file") from None
     fields = locs.dtype.names or ()
     missing = [name for name in ("frame", "x", "y") if name not in fields]
     if missing:
-        raise InputError(f"{where}: 'locs' lacks the field(s) {', '.join(missing)} (it has "
-                         f"{', '.join(fields) or 'no named fields'}); give a Picasso localization file")
+        raise InputError(
+            f"{where}: 'locs' lacks the field(s) {', '.join(missing)} (it has "
+            f"{', '.join(fields) or 'no named fields'}); give a Picasso localization file"
+        )
     if locs.ndim != 1 or locs.size == 0:
         raise InputError(f"{where}: 'locs' holds no localizations; localize the movie again")
     documents = _read_picasso_yaml(path)
     yaml_keys = {}
     if pixel_size_nm is not None:
         a = _check_pixel_size(pixel_size_nm, "{pixel_size_nm}")
-        source = "given (pixel_size_nm), over the YAML's" if _from_yaml(documents, "Pixelsize") is not None else \
-            "given (pixel_size_nm)"
+        source = (
+            "given (pixel_size_nm), over the YAML's"
+            if _from_yaml(documents, "Pixelsize") is not None
+            else "given (pixel_size_nm)"
+        )
     else:
         from_yaml = _from_yaml(documents, "Pixelsize")
         if from_yaml is None:
@@ -546,8 +630,10 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
         try:
             return np.asarray(locs[name], dtype=np.float64)
         except (TypeError, ValueError):
-            raise InputError(f"{where}: field {name!r} of 'locs' is not numeric ({locs.dtype[name]}); give a "
-                             "Picasso localization file") from None
+            raise InputError(
+                f"{where}: field {name!r} of 'locs' is not numeric ({locs.dtype[name]}); give a "
+                "Picasso localization file"
+            ) from None
 
     frame = _check_frames(column("frame"), 0, where, line_of)
     x_px, y_px = column("x"), column("y")
@@ -558,12 +644,16 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
         try:
             n_frames = int(frames_yaml)
         except (TypeError, ValueError):
-            raise InputError(f"{_picasso_yaml_path(path)}: Frames {frames_yaml!r} is not a whole number; restore the "
-                             "file Picasso wrote") from None
+            raise InputError(
+                f"{_picasso_yaml_path(path)}: Frames {frames_yaml!r} is not a whole number; restore the "
+                "file Picasso wrote"
+            ) from None
         yaml_keys["Frames"] = n_frames
         if frame.max() >= n_frames:
-            raise InputError(f"{where}: a localization is in frame {int(frame.max())} but the YAML gives Frames "
-                             f"{n_frames} (frames 0 to {n_frames - 1}); give the YAML that belongs to this file")
+            raise InputError(
+                f"{where}: a localization is in frame {int(frame.max())} but the YAML gives Frames "
+                f"{n_frames} (frames 0 to {n_frames - 1}); give the YAML that belongs to this file"
+            )
         n_frames_source = "the YAML's Frames"
     else:
         n_frames = int(frame.max()) + 1
@@ -574,12 +664,21 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
     lpx, lpy = column("lpx"), column("lpy")
     precision_nm = np.sqrt((lpx**2 + lpy**2) / 2.0) * a
     iterations = column("iterations") if "iterations" in fields else None
-    table = _our_table(frame, x_px, y_px, sigma_px, column("photons"), column("bg"), lpx, lpy, precision_nm, a,
-                       iterations)
-    mapping = {"frame": "frame", "x": "x_px, x_nm", "y": "y_px, y_nm", "photons": "photons",
-               "sx": "sigma_px = sqrt(sx * sy), sigma_nm", "sy": "sigma_px = sqrt(sx * sy), sigma_nm",
-               "bg": "offset, background_photons", "lpx": "x_se_px, x_se_nm, precision_nm",
-               "lpy": "y_se_px, y_se_nm, precision_nm", "iterations": "iterations"}
+    table = _our_table(
+        frame, x_px, y_px, sigma_px, column("photons"), column("bg"), lpx, lpy, precision_nm, a, iterations
+    )
+    mapping = {
+        "frame": "frame",
+        "x": "x_px, x_nm",
+        "y": "y_px, y_nm",
+        "photons": "photons",
+        "sx": "sigma_px = sqrt(sx * sy), sigma_nm",
+        "sy": "sigma_px = sqrt(sx * sy), sigma_nm",
+        "bg": "offset, background_photons",
+        "lpx": "x_se_px, x_se_nm, precision_nm",
+        "lpy": "y_se_px, y_se_nm, precision_nm",
+        "iterations": "iterations",
+    }
     provenance = {
         "file": str(path),
         "yaml": str(_picasso_yaml_path(path)),
@@ -600,8 +699,16 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
         "yaml_keys": yaml_keys,
         "sha256": {str(p): file_sha256(p) for p in (path, _picasso_yaml_path(path))},
     }
-    return LocalizationTable(table, a, n_frames, np.arange(n_frames, dtype=np.int64), PICASSO, provenance,
-                             file_sha256(path, _picasso_yaml_path(path)), str(path))
+    return LocalizationTable(
+        table,
+        a,
+        n_frames,
+        np.arange(n_frames, dtype=np.int64),
+        PICASSO,
+        provenance,
+        file_sha256(path, _picasso_yaml_path(path)),
+        str(path),
+    )
 
 
 def read_localization_table(path, pixel_size_nm: float | None = None) -> LocalizationTable:
@@ -673,17 +780,19 @@ def write_thunderstorm_csv(table: pd.DataFrame, path, pixel_size_nm: float) -> P
     Path
     """
     a = _check_pixel_size(pixel_size_nm, "pixel_size_nm")
-    out = pd.DataFrame({
-        "id": np.arange(1, len(table) + 1, dtype=np.int64),
-        "frame": table["frame"].to_numpy(np.int64) + 1,
-        "x [nm]": (table["x_px"].to_numpy(np.float64) + 0.5) * a,
-        "y [nm]": (table["y_px"].to_numpy(np.float64) + 0.5) * a,
-        "sigma [nm]": table["sigma_px"].to_numpy(np.float64) * a,
-        "intensity [photon]": table["photons"].to_numpy(np.float64),
-        "offset [photon]": table["background_photons"].to_numpy(np.float64),
-        "bkgstd [photon]": np.full(len(table), np.nan),
-        "uncertainty [nm]": _uncertainty_nm(table),
-    })
+    out = pd.DataFrame(
+        {
+            "id": np.arange(1, len(table) + 1, dtype=np.int64),
+            "frame": table["frame"].to_numpy(np.int64) + 1,
+            "x [nm]": (table["x_px"].to_numpy(np.float64) + 0.5) * a,
+            "y [nm]": (table["y_px"].to_numpy(np.float64) + 0.5) * a,
+            "sigma [nm]": table["sigma_px"].to_numpy(np.float64) * a,
+            "intensity [photon]": table["photons"].to_numpy(np.float64),
+            "offset [photon]": table["background_photons"].to_numpy(np.float64),
+            "bkgstd [photon]": np.full(len(table), np.nan),
+            "uncertainty [nm]": _uncertainty_nm(table),
+        }
+    )
     path = Path(path)
     header = ",".join(f'"{name}"' for name in out.columns)
     body = out.to_csv(index=False, header=False, na_rep="NaN", lineterminator="\n")
@@ -691,8 +800,14 @@ def write_thunderstorm_csv(table: pd.DataFrame, path, pixel_size_nm: float) -> P
     return path
 
 
-def write_picasso_hdf5(table: pd.DataFrame, path, pixel_size_nm: float, n_frames: int,
-                       image_shape: tuple[int, int] | None = None, dtype=np.float32) -> Path:
+def write_picasso_hdf5(
+    table: pd.DataFrame,
+    path,
+    pixel_size_nm: float,
+    n_frames: int,
+    image_shape: tuple[int, int] | None = None,
+    dtype=np.float32,
+) -> Path:
     """Write our localization table as a Picasso ``_locs.hdf5`` and its ``.yaml``.
 
     The ``locs`` dataset has Picasso's structured dtype (:data:`PICASSO_DTYPE`: ``frame`` uint32,
@@ -751,8 +866,14 @@ def write_picasso_hdf5(table: pd.DataFrame, path, pixel_size_nm: float, n_frames
     with h5py.File(path, "w") as handle:
         handle.create_dataset("locs", data=locs)
     info = [
-        {"Byte Order": "<", "Data Type": "uint16", "Frames": int(n_frames), "Height": int(image_shape[0]),
-         "Width": int(image_shape[1]), "Generated by": f"napari-mems-kin {__version__}"},
+        {
+            "Byte Order": "<",
+            "Data Type": "uint16",
+            "Frames": int(n_frames),
+            "Height": int(image_shape[0]),
+            "Width": int(image_shape[1]),
+            "Generated by": f"napari-mems-kin {__version__}",
+        },
         {"Generated by": f"napari-mems-kin {__version__} write_picasso_hdf5", "Pixelsize": a},
     ]
     with open(_picasso_yaml_path(path), "w", encoding="utf-8") as handle:

@@ -16,8 +16,16 @@ from pathlib import Path
 
 from ..errors import InputError
 
-__all__ = ["TEST_PAUSE_VARIABLE", "atomic_path", "atomic_write_bytes", "atomic_write_text", "check_output_folder",
-           "folder_transaction", "output_lock", "output_path"]
+__all__ = [
+    "TEST_PAUSE_VARIABLE",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_output_folder",
+    "folder_transaction",
+    "output_lock",
+    "output_path",
+]
 
 # --- Writing: files and result folders as transactions -------------------------------------------
 #
@@ -44,8 +52,8 @@ __all__ = ["TEST_PAUSE_VARIABLE", "atomic_path", "atomic_write_bytes", "atomic_w
 #
 # Test-only hook: with the environment variable NAPARI_MEMS_KIN_TEST_PAUSE set to
 # ``after-first-file``, ``before-swap``, ``after-carry`` (other files moved into the new set) or
-# ``after-swap``, the writer prints ``test-pause: <moment> <pid>`` on stderr at that moment and sleeps for a minute, so a test can
-# interrupt it there (SIGINT, SIGKILL). Never set it outside the test suite.
+# ``after-swap``, the writer prints ``test-pause: <moment> <pid>`` on stderr at that moment and
+# sleeps for a minute, so a test can interrupt it there (SIGINT, SIGKILL). Never set it outside the test suite.
 
 TEST_PAUSE_VARIABLE = "NAPARI_MEMS_KIN_TEST_PAUSE"
 _paused: set[str] = set()
@@ -140,12 +148,21 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-_SPECIAL = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a fifo"),
-            (stat.S_ISSOCK, "a socket"))
+_SPECIAL = (
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISFIFO, "a fifo"),
+    (stat.S_ISSOCK, "a socket"),
+)
 
 
-def output_path(target: str | os.PathLike, inputs: Sequence[str | os.PathLike] = (), option: str = "out",
-                kind: str = "folder", may_hold_inputs: bool = False) -> Path:
+def output_path(
+    target: str | os.PathLike,
+    inputs: Sequence[str | os.PathLike] = (),
+    option: str = "out",
+    kind: str = "folder",
+    may_hold_inputs: bool = False,
+) -> Path:
     """``target`` resolved (links followed, made absolute), once it may be written.
 
     Raises
@@ -175,14 +192,21 @@ def output_path(target: str | os.PathLike, inputs: Sequence[str | os.PathLike] =
     for source in inputs:
         src = Path(os.path.realpath(os.fspath(source)))
         if src == out:
-            raise InputError(f"{{{option}}} {text} is the input {source}; give another {{{option}}} so the input is not replaced")
+            raise InputError(
+                f"{{{option}}} {text} is the input {source}; give another {{{option}}} so the input is not replaced"
+            )
         if kind == "folder" and not may_hold_inputs and out in src.parents:
             raise InputError(f"{{{option}}} {text} holds the input {source}; give a {kind} that does not contain it")
     return out
 
 
-def check_output_folder(folder: str | os.PathLike, names: Sequence[str], force: bool,
-                        inputs: Sequence[str | os.PathLike] = (), may_hold_inputs: bool = False) -> Path:
+def check_output_folder(
+    folder: str | os.PathLike,
+    names: Sequence[str],
+    force: bool,
+    inputs: Sequence[str | os.PathLike] = (),
+    may_hold_inputs: bool = False,
+) -> Path:
     """``folder`` resolved, if results named ``names`` may be written there.
 
     Raises
@@ -196,7 +220,9 @@ def check_output_folder(folder: str | os.PathLike, names: Sequence[str], force: 
         raise InputError(f"{folder} is a file; give a folder for {{out}}")
     existing = [name for name in names if os.path.lexists(out / name)]
     if existing and not force:
-        raise InputError(f"{folder} already holds {existing[0]}; choose another {{out}} folder or pass {{force}} to replace it")
+        raise InputError(
+            f"{folder} already holds {existing[0]}; choose another {{out}} folder or pass {{force}} to replace it"
+        )
     return out
 
 
@@ -244,7 +270,7 @@ def _acquire(lock: Path, folder: Path) -> int:
                 raise InputError(f"{lock} is not a lock file of napari-mems-kin; remove it and run again") from None
             if not stat.S_ISREG(os.fstat(fd).st_mode):
                 os.close(fd)
-                raise InputError(f"{lock} is not a lock file of napari-mems-kin; remove it and run again")
+                raise InputError(f"{lock} is not a lock file of napari-mems-kin; remove it and run again") from None
         else:
             if fcntl is None:
                 os.write(fd, f"{os.getpid()}\n".encode())
@@ -256,15 +282,18 @@ def _acquire(lock: Path, folder: Path) -> int:
                 os.unlink(lock)
                 continue
             who = f"pid {pid}" if pid is not None else "another process"
-            raise InputError(f"another run ({who}) is writing {folder}; wait for it to end, or remove {lock} if it "
-                             "has gone")
+            raise InputError(
+                f"another run ({who}) is writing {folder}; wait for it to end, or remove {lock} if it has gone"
+            )
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             os.close(fd)
             pid = _read_pid(lock)
             who = f"pid {pid}" if pid is not None else "another process"
-            raise InputError(f"another run ({who}) is writing {folder}; wait for it to end or choose another {{out}}")
+            raise InputError(
+                f"another run ({who}) is writing {folder}; wait for it to end or choose another {{out}}"
+            ) from None
         try:
             same = os.path.samestat(os.fstat(fd), os.lstat(lock))
         except FileNotFoundError:

@@ -100,18 +100,29 @@ def gum_budget(measurand: str, value: float, unit: str, components: list[Compone
     if math.isnan(nu):
         k = math.nan
     else:
-        k = float(stats.norm.ppf(0.5 + COVERAGE_PROBABILITY / 2)) if math.isinf(nu) else \
-            float(stats.t.ppf(0.5 + COVERAGE_PROBABILITY / 2, nu))
+        k = (
+            float(stats.norm.ppf(0.5 + COVERAGE_PROBABILITY / 2))
+            if math.isinf(nu)
+            else float(stats.t.ppf(0.5 + COVERAGE_PROBABILITY / 2, nu))
+        )
     return {
         "measurand": measurand,
         "value": float(value),
         "unit": unit,
-        "components": [{
-            "quantity": c.quantity, "type": c.type, "standard_uncertainty": float(c.standard_uncertainty),
-            "unit": c.unit, "sensitivity_coefficient": float(c.sensitivity), "sensitivity_unit": c.sensitivity_unit,
-            "contribution": float(c.contribution), "dof": float(c.dof),
-            "note": c.note if c in usable else (c.note + "; not evaluated (no data)").lstrip("; "),
-        } for c in components],
+        "components": [
+            {
+                "quantity": c.quantity,
+                "type": c.type,
+                "standard_uncertainty": float(c.standard_uncertainty),
+                "unit": c.unit,
+                "sensitivity_coefficient": float(c.sensitivity),
+                "sensitivity_unit": c.sensitivity_unit,
+                "contribution": float(c.contribution),
+                "dof": float(c.dof),
+                "note": c.note if c in usable else (c.note + "; not evaluated (no data)").lstrip("; "),
+            }
+            for c in components
+        ],
         "combined_standard_uncertainty": combined,
         "effective_dof": nu,
         "coverage_factor": k,
@@ -130,13 +141,30 @@ def budget_table(budgets: dict) -> pd.DataFrame:
     rows = []
     for budget in budgets.values():
         for c in budget["components"]:
-            rows.append({"measurand": budget["measurand"], "component": c["quantity"], "type": c["type"],
-                         "u": c["standard_uncertainty"], "unit": c["unit"],
-                         "sensitivity": c["sensitivity_coefficient"], "contribution": c["contribution"],
-                         "dof": c["dof"]})
-        rows.append({"measurand": budget["measurand"],
-                     "component": f"combined; U at k = {budget['coverage_factor']:.3g}", "type": "",
-                     "u": budget["combined_standard_uncertainty"], "unit": budget["unit"], "sensitivity": math.nan,
-                     "contribution": budget["expanded_uncertainty"], "dof": budget["effective_dof"]})
-    return pd.DataFrame(rows, columns=["measurand", "component", "type", "u", "unit", "sensitivity", "contribution",
-                                       "dof"])
+            rows.append(
+                {
+                    "measurand": budget["measurand"],
+                    "component": c["quantity"],
+                    "type": c["type"],
+                    "u": c["standard_uncertainty"],
+                    "unit": c["unit"],
+                    "sensitivity": c["sensitivity_coefficient"],
+                    "contribution": c["contribution"],
+                    "dof": c["dof"],
+                }
+            )
+        rows.append(
+            {
+                "measurand": budget["measurand"],
+                "component": f"combined; U at k = {budget['coverage_factor']:.3g}",
+                "type": "",
+                "u": budget["combined_standard_uncertainty"],
+                "unit": budget["unit"],
+                "sensitivity": math.nan,
+                "contribution": budget["expanded_uncertainty"],
+                "dof": budget["effective_dof"],
+            }
+        )
+    return pd.DataFrame(
+        rows, columns=["measurand", "component", "type", "u", "unit", "sensitivity", "contribution", "dof"]
+    )

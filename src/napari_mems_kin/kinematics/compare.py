@@ -21,8 +21,10 @@ __all__ = ["compare_devices"]
 
 
 #: How ``compare_devices`` tests, as its output names it.
-COMPARE_METHOD = ("difference of means with HAC standard errors (" + METHOD + "); t test with Welch-Satterthwaite "
-                  "degrees of freedom from the effective sample sizes")
+COMPARE_METHOD = (
+    "difference of means with HAC standard errors (" + METHOD + "); t test with Welch-Satterthwaite "
+    "degrees of freedom from the effective sample sizes"
+)
 
 
 def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int | None = None) -> dict:
@@ -40,6 +42,7 @@ def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int |
     InputError
         If either device has fewer than 2 steps.
     """
+
     def sizes(steps: pd.DataFrame) -> np.ndarray:
         values = steps.loc[steps["kind"] == "step", "distance_nm"].to_numpy()
         values = values[:first_n] if first_n else values
@@ -51,18 +54,26 @@ def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int |
     mean_a, mean_b = mean_estimate(a), mean_estimate(b)
     difference = mean_a.value - mean_b.value
     se = math.hypot(mean_a.se, mean_b.se)
-    denominator = (mean_a.se**4 / mean_a.dof if mean_a.se > 0 else 0) + (mean_b.se**4 / mean_b.dof if mean_b.se > 0 else 0)
+    denominator = (mean_a.se**4 / mean_a.dof if mean_a.se > 0 else 0) + (
+        mean_b.se**4 / mean_b.dof if mean_b.se > 0 else 0
+    )
     dof = se**4 / denominator if denominator > 0 else float("inf")
     t_statistic = difference / se if se > 0 else (0.0 if difference == 0 else math.copysign(math.inf, difference))
     p_value = float(2 * stats.t.sf(abs(t_statistic), dof))
     welch = stats.ttest_ind(a, b, equal_var=False)
     return {
-        "n_a": int(len(a)), "n_b": int(len(b)),
-        "mean_a_nm": mean_a.value, "mean_b_nm": mean_b.value,
-        "mean_a_se_nm": mean_a.se, "mean_b_se_nm": mean_b.se,
-        "sd_a_nm": float(a.std(ddof=1)), "sd_b_nm": float(b.std(ddof=1)),
-        "n_effective_a": mean_a.n_effective, "n_effective_b": mean_b.n_effective,
-        "autocorrelation_a": mean_a.autocorrelation, "autocorrelation_b": mean_b.autocorrelation,
+        "n_a": int(len(a)),
+        "n_b": int(len(b)),
+        "mean_a_nm": mean_a.value,
+        "mean_b_nm": mean_b.value,
+        "mean_a_se_nm": mean_a.se,
+        "mean_b_se_nm": mean_b.se,
+        "sd_a_nm": float(a.std(ddof=1)),
+        "sd_b_nm": float(b.std(ddof=1)),
+        "n_effective_a": mean_a.n_effective,
+        "n_effective_b": mean_b.n_effective,
+        "autocorrelation_a": mean_a.autocorrelation,
+        "autocorrelation_b": mean_b.autocorrelation,
         "difference_nm": float(difference),
         "difference_se_nm": float(se),
         "difference_expanded_uncertainty_nm": float(stats.t.ppf(0.975, dof) * se),

@@ -28,8 +28,10 @@ import numpy as np
 __all__ = ["METHOD", "SeriesEstimate", "long_run_variance", "mean_estimate", "ratio_estimate", "sd_estimate"]
 
 #: How the standard errors are computed, as the summary names it.
-METHOD = ("HAC (Newey-West, Bartlett kernel) with AR(1) prewhitening (Andrews & Monahan 1992) and "
-          "Andrews (1991) automatic bandwidth; degrees of freedom n_eff - 1")
+METHOD = (
+    "HAC (Newey-West, Bartlett kernel) with AR(1) prewhitening (Andrews & Monahan 1992) and "
+    "Andrews (1991) automatic bandwidth; degrees of freedom n_eff - 1"
+)
 
 #: Largest |AR(1) coefficient| used for prewhitening.
 MAX_AUTOCORRELATION = 0.97
@@ -175,8 +177,16 @@ def sd_estimate(values: np.ndarray) -> SeriesEstimate:
     x = np.asarray(values, np.float64)
     x = x[np.isfinite(x)]
     if len(x) < 3:
-        return SeriesEstimate(float(x.std(ddof=1)) if len(x) == 2 else float("nan"), float("nan"), len(x),
-                              float("nan"), float("nan"), float("nan"), 0, float("nan"))
+        return SeriesEstimate(
+            float(x.std(ddof=1)) if len(x) == 2 else float("nan"),
+            float("nan"),
+            len(x),
+            float("nan"),
+            float("nan"),
+            float("nan"),
+            0,
+            float("nan"),
+        )
     squares = (x - x.mean()) ** 2
     # n var(mean), at least the independent terms' and at most a quarter of the sum (an effective
     # sample of 4): in a short series the long-run variance is too noisy to correct by more

@@ -15,8 +15,14 @@ from ..config.parameters import Parameters
 from ..errors import InputError
 from .tracks import region_positions
 
-__all__ = ["check_regions_in_image", "check_roi_frame", "frame_words", "refuse_empty_device_region", "region_box",
-           "region_text"]
+__all__ = [
+    "check_regions_in_image",
+    "check_roi_frame",
+    "frame_words",
+    "refuse_empty_device_region",
+    "region_box",
+    "region_text",
+]
 
 
 def region_text(region) -> str:
@@ -53,8 +59,10 @@ def check_roi_frame(params: Parameters, frame_index: np.ndarray) -> None:
         raise InputError(f"{{roi_frame}} {params.roi_frame}: no frame is analysed; check {{frames}}")
     first, last = int(frame_index.min()), int(frame_index.max())
     if not first <= params.roi_frame <= last:
-        raise InputError(f"{{roi_frame}} {params.roi_frame} is beyond the frames analysed ({first} to {last}); "
-                         f"give a frame from {first} to {last}, the one the regions were drawn on, or widen {{frames}}")
+        raise InputError(
+            f"{{roi_frame}} {params.roi_frame} is beyond the frames analysed ({first} to {last}); "
+            f"give a frame from {first} to {last}, the one the regions were drawn on, or widen {{frames}}"
+        )
 
 
 def check_regions_in_image(params: Parameters, frame_shape: tuple[int, int]) -> None:
@@ -73,7 +81,8 @@ def check_regions_in_image(params: Parameters, frame_shape: tuple[int, int]) -> 
         if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height or x1 <= x0 or y1 <= y0:
             raise InputError(
                 f"{flag} {region_text(region)} lies outside the image, which is {width}×{height} px (x from 0 "
-                f"to {width}, y from 0 to {height}); draw it over the particles in pixels of {frame_words(params)}")
+                f"to {width}, y from 0 to {height}); draw it over the particles in pixels of {frame_words(params)}"
+            )
 
 
 def refuse_empty_device_region(table: pd.DataFrame, params: Parameters) -> None:
@@ -83,13 +92,21 @@ def refuse_empty_device_region(table: pd.DataFrame, params: Parameters) -> None:
         return
     usable = table[table["particle"] >= 0]
     first = region_positions(usable[["particle", "frame", "x_px", "y_px"]], params.roi_frame)
-    span = (f"x {first['x_px'].min():.0f} to {first['x_px'].max():.0f}, y {first['y_px'].min():.0f} to "
-            f"{first['y_px'].max():.0f} px") if len(first) else ""
+    span = (
+        (
+            f"x {first['x_px'].min():.0f} to {first['x_px'].max():.0f}, y {first['y_px'].min():.0f} to "
+            f"{first['y_px'].max():.0f} px"
+        )
+        if len(first)
+        else ""
+    )
     if not len(first):
         where = "no particle track was found"
     elif params.roi_frame is None:
         where = f"the {len(first)} particle tracks found start within {span}"
     else:
         where = f"the {len(first)} particle tracks found lie within {span} on frame {params.roi_frame}"
-    raise InputError(f"{{device_roi}} {region_text(params.device_roi)} holds no particle: {where}; draw it over "
-                     f"the device's particles in pixels of {frame_words(params)}")
+    raise InputError(
+        f"{{device_roi}} {region_text(params.device_roi)} holds no particle: {where}; draw it over "
+        f"the device's particles in pixels of {frame_words(params)}"
+    )

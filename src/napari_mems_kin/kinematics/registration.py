@@ -25,11 +25,34 @@ import pandas as pd
 from ..errors import InputError
 from .tracks import track_array
 
-__all__ = ["POSE_COLUMNS", "Correction", "Registration", "correct_with_references", "device_poses", "particle_weights",
-           "register", "remove_motion", "rigid_icp", "rotation_matrix", "stage_motion_at"]
+__all__ = [
+    "POSE_COLUMNS",
+    "Correction",
+    "Registration",
+    "correct_with_references",
+    "device_poses",
+    "particle_weights",
+    "register",
+    "remove_motion",
+    "rigid_icp",
+    "rotation_matrix",
+    "stage_motion_at",
+]
 
-POSE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "residual_nm", "drift_x_nm",
-                "drift_y_nm", "drift_theta_urad", "x_se_nm", "y_se_nm", "theta_se_urad"]
+POSE_COLUMNS = [
+    "frame",
+    "x_nm",
+    "y_nm",
+    "theta_urad",
+    "n_particles",
+    "residual_nm",
+    "drift_x_nm",
+    "drift_y_nm",
+    "drift_theta_urad",
+    "x_se_nm",
+    "y_se_nm",
+    "theta_se_urad",
+]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -52,8 +75,16 @@ def _nearest(rotated: np.ndarray, target: np.ndarray, matched: np.ndarray) -> No
 
 
 @numba.njit(nogil=True, cache=True)
-def _icp(source: np.ndarray, target: np.ndarray, w: np.ndarray, theta0: float, max_iterations: int,
-         tolerance: float, matched: np.ndarray, rotated: np.ndarray) -> float:
+def _icp(
+    source: np.ndarray,
+    target: np.ndarray,
+    w: np.ndarray,
+    theta0: float,
+    max_iterations: int,
+    tolerance: float,
+    matched: np.ndarray,
+    rotated: np.ndarray,
+) -> float:
     """The ICP rotation (rad) of the centred ``source`` (m, 2) onto the centred ``target`` (n, 2)
     with the target points' weights ``w`` (n,), from ``theta0``; ``matched`` (n,) int64 holds the
     last correspondences (rows of ``source``) on return, ``rotated`` (m, 2) is scratch. See
@@ -79,8 +110,14 @@ def _icp(source: np.ndarray, target: np.ndarray, w: np.ndarray, theta0: float, m
     return theta
 
 
-def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_iterations: int = 50,
-              tolerance: float = 1e-12, weights: np.ndarray | None = None) -> tuple[float, float]:
+def rigid_icp(
+    source: np.ndarray,
+    target: np.ndarray,
+    theta0: float = 0.0,
+    max_iterations: int = 50,
+    tolerance: float = 1e-12,
+    weights: np.ndarray | None = None,
+) -> tuple[float, float]:
     """Rotation of the centred point cloud ``source`` onto the centred ``target`` by ICP.
 
     Nearest-neighbour correspondences (to each target point the nearest rotated source point,
@@ -108,8 +145,9 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, theta0: float = 0.0, max_i
     target = np.ascontiguousarray(target, np.float64)
     w = np.ones(len(target)) if weights is None else np.ascontiguousarray(weights, np.float64)
     matched = np.arange(len(target))
-    theta = _icp(source, target, w, float(theta0), int(max_iterations), float(tolerance), matched,
-                 np.empty_like(source))
+    theta = _icp(
+        source, target, w, float(theta0), int(max_iterations), float(tolerance), matched, np.empty_like(source)
+    )
     c, s = np.cos(theta), np.sin(theta)
     residual = np.sqrt(np.mean(np.sum((source[matched] @ np.array([[c, s], [-s, c]]) - target) ** 2, axis=1)))
     return theta, float(residual)
@@ -161,9 +199,19 @@ class Registration:
 
 
 @numba.njit(nogil=True, cache=True)
-def _register_frames(model: np.ndarray, positions: np.ndarray, weights: np.ndarray, usable: np.ndarray,
-                     centre: np.ndarray, theta: np.ndarray, translation: np.ndarray, residual: np.ndarray,
-                     applied: np.ndarray, max_iterations: int = 50, tolerance: float = 1e-12) -> None:
+def _register_frames(
+    model: np.ndarray,
+    positions: np.ndarray,
+    weights: np.ndarray,
+    usable: np.ndarray,
+    centre: np.ndarray,
+    theta: np.ndarray,
+    translation: np.ndarray,
+    residual: np.ndarray,
+    applied: np.ndarray,
+    max_iterations: int = 50,
+    tolerance: float = 1e-12,
+) -> None:
     """Each frame's weighted rigid pose taking the ``model`` (P, 2) nm onto its ``positions``
     (T, P, 2) nm, on the particles ``usable`` (T, P) bool with their ``weights`` (T, P).
 
@@ -208,8 +256,7 @@ def _register_frames(model: np.ndarray, positions: np.ndarray, weights: np.ndarr
                 source[i, 1] -= my
                 target[i, 0] -= ox
                 target[i, 1] -= oy
-            angle = _icp(source[:k], target[:k], w[:k], previous, max_iterations, tolerance, matched[:k],
-                         rotated[:k])
+            angle = _icp(source[:k], target[:k], w[:k], previous, max_iterations, tolerance, matched[:k], rotated[:k])
             for i in range(k):  # back to the clouds as given
                 source[i, 0] += mx
                 source[i, 1] += my
@@ -247,8 +294,14 @@ def rotation_matrix(theta) -> np.ndarray:
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
-def _model_from_poses(positions: np.ndarray, present: np.ndarray, theta: np.ndarray, translation: np.ndarray,
-                      centre: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+def _model_from_poses(
+    positions: np.ndarray,
+    present: np.ndarray,
+    theta: np.ndarray,
+    translation: np.ndarray,
+    centre: np.ndarray,
+    fallback: np.ndarray,
+) -> np.ndarray:
     """Each particle's model position: its positions with each frame's pose undone, averaged over
     the frames where both are known and the frame's rotation was measured (two or more particles;
     ``fallback`` for a particle never seen in such a frame)."""
@@ -294,13 +347,19 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
     n_frames, n_particles, _ = positions.shape
     present = np.isfinite(positions).all(axis=2)
     counts = present.sum(axis=1)
-    per_frame = np.ones((n_frames, n_particles)) if weights is None else \
-        np.broadcast_to(np.where(np.isfinite(weights) & (weights > 0), weights, 0.0), (n_frames, n_particles))
+    per_frame = (
+        np.ones((n_frames, n_particles))
+        if weights is None
+        else np.broadcast_to(np.where(np.isfinite(weights) & (weights > 0), weights, 0.0), (n_frames, n_particles))
+    )
     if n_particles and not (per_frame > 0).any():
         per_frame = np.ones((n_frames, n_particles))
     with np.errstate(all="ignore"):  # a particle's weight for the model: its median where it is seen
-        w = np.nan_to_num(np.nanmedian(np.where(present & (per_frame > 0), per_frame, np.nan), axis=0)) \
-            if n_particles else np.zeros(0)
+        w = (
+            np.nan_to_num(np.nanmedian(np.where(present & (per_frame > 0), per_frame, np.nan), axis=0))
+            if n_particles
+            else np.zeros(0)
+        )
     theta = np.full(n_frames, np.nan)
     applied = np.full(n_frames, np.nan)  # the rotation each frame's translation was computed with
     translation = np.full((n_frames, 2), np.nan)
@@ -310,8 +369,18 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
     per_frame = np.ascontiguousarray(per_frame, np.float64)
     residual = np.full(n_frames, np.nan)
     if n_particles == 0 or counts.max() == 0:
-        return Registration(theta, translation, translation.copy(), np.full(2, np.nan), used, residual, 0,
-                            np.full((n_particles, 2), np.nan), w, used_weights)
+        return Registration(
+            theta,
+            translation,
+            translation.copy(),
+            np.full(2, np.nan),
+            used,
+            residual,
+            0,
+            np.full((n_particles, 2), np.nan),
+            w,
+            used_weights,
+        )
     # the first frame holding at least half of the most any frame holds
     reference = int(np.flatnonzero(counts >= max(1, (counts.max() + 1) // 2))[0])
     model = np.where(present[reference][:, None], positions[reference], np.nan)
@@ -325,14 +394,25 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
         used_weights = np.where(usable, per_frame, 0.0)
         _register_frames(model, positions, per_frame, usable, centre, theta, translation, residual, applied)
         if iteration < iterations:
-            model = _model_from_poses(positions, present, theta, translation, centre,
-                                      np.where(known[:, None], model, fallback))
+            model = _model_from_poses(
+                positions, present, theta, translation, centre, np.where(known[:, None], model, fallback)
+            )
     if np.isfinite(theta[reference]):  # the reference frame's rotation is 0: turn the model to it
         model = (model - centre) @ rotation_matrix(theta[reference]).T + centre
         applied = applied - theta[reference]
         theta = theta - theta[reference]
-    return Registration(theta, translation, _centroid_track(model, centre, applied, translation), centre, used,
-                        residual, reference, model, w, used_weights)
+    return Registration(
+        theta,
+        translation,
+        _centroid_track(model, centre, applied, translation),
+        centre,
+        used,
+        residual,
+        reference,
+        model,
+        w,
+        used_weights,
+    )
 
 
 def _centroid_track(model: np.ndarray, centre: np.ndarray, theta: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -350,8 +430,9 @@ def _centroid_track(model: np.ndarray, centre: np.ndarray, theta: np.ndarray, tr
     return centre + translation + turned
 
 
-def _pose_covariance(positions: np.ndarray, weights: np.ndarray, point: np.ndarray,
-                     se_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _pose_covariance(
+    positions: np.ndarray, weights: np.ndarray, point: np.ndarray, se_nm: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Covariance of each frame's weighted rigid fit at ``point``: of the point's position (x, y)
     carried by the pose and of the rotation, to first order in independent position errors.
 
@@ -399,8 +480,9 @@ def _pose_covariance(positions: np.ndarray, weights: np.ndarray, point: np.ndarr
         mean = np.einsum("tp,tpk->tk", w, centred) / total[:, None]
         a = np.where(used[..., None], positions - mean[:, None, :], 0.0)
         s = np.einsum("tp,tpk,tpk->t", w, a, a)
-        turn = np.where(rotated[:, None, None], w[..., None] * np.stack([-a[..., 1], a[..., 0]], axis=-1)
-                        / s[:, None, None], 0.0)  # d theta / d o_p, (T, P, 2)
+        turn = np.where(
+            rotated[:, None, None], w[..., None] * np.stack([-a[..., 1], a[..., 0]], axis=-1) / s[:, None, None], 0.0
+        )  # d theta / d o_p, (T, P, 2)
         shift = w / total[:, None]  # d o_bar / d o_p, each axis
     lever = point - mean
     coefficients = np.empty(w.shape + (3, 2))  # d (x, y, theta) / d (o_x, o_y) of each particle
@@ -454,19 +536,27 @@ def _refuse_missing_device(usable: pd.DataFrame, localizations: pd.DataFrame, n_
     if saturated is not None and saturated.any() and saturated.groupby(localizations["frame"]).all().mean() > 0.5:
         raise InputError(
             "in most frames the only particles found are saturated: a clipped particle sets the maximum, "
-            "so t = b + (m - b)/k lies above the others; lower the exposure or give {absolute_threshold}")
+            "so t = b + (m - b)/k lies above the others; lower the exposure or give {absolute_threshold}"
+        )
     if len(seen):
         raise InputError(
             f"no particle track lasts long enough to be the device: the longest is found in {seen.max()} of "
-            f"{n_frames} frames (half are needed); restrict {{frames}} or give {{device_roi}}")
+            f"{n_frames} frames (half are needed); restrict {{frames}} or give {{device_roi}}"
+        )
     raise InputError("no device particles were found; check the threshold ({k}, {min_area}) or give {device_roi}")
 
 
 def _positions(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
     """(T, P, 2) nm positions of the tracks among ``fits``, NaN where a track is not found."""
     ids = np.unique(fits["particle"].to_numpy())
-    return track_array(fits["frame"].to_numpy(), fits["particle"].to_numpy(), fits["x_nm"].to_numpy(),
-                       fits["y_nm"].to_numpy(), frame_index, ids)
+    return track_array(
+        fits["frame"].to_numpy(),
+        fits["particle"].to_numpy(),
+        fits["x_nm"].to_numpy(),
+        fits["y_nm"].to_numpy(),
+        frame_index,
+        ids,
+    )
 
 
 def _standard_errors(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
@@ -475,12 +565,19 @@ def _standard_errors(fits: pd.DataFrame, frame_index: np.ndarray) -> np.ndarray:
     ids = np.unique(fits["particle"].to_numpy())
     if not {"x_se_nm", "y_se_nm"} <= set(fits.columns):
         return np.full((len(frame_index), len(ids), 2), np.nan)
-    return track_array(fits["frame"].to_numpy(), fits["particle"].to_numpy(), fits["x_se_nm"].to_numpy(float),
-                       fits["y_se_nm"].to_numpy(float), frame_index, ids)
+    return track_array(
+        fits["frame"].to_numpy(),
+        fits["particle"].to_numpy(),
+        fits["x_se_nm"].to_numpy(float),
+        fits["y_se_nm"].to_numpy(float),
+        frame_index,
+        ids,
+    )
 
 
-def particle_weights(fits: pd.DataFrame, frame_index: np.ndarray, ids: np.ndarray,
-                     window_frames: int = 9) -> np.ndarray | None:
+def particle_weights(
+    fits: pd.DataFrame, frame_index: np.ndarray, ids: np.ndarray, window_frames: int = 9
+) -> np.ndarray | None:
     """Inverse-variance weights (T, P), 1/nm^2, of the particles ``ids`` in the frames
     ``frame_index``, from their tracks' precision: eq. (1)'s ``precision_nm^2`` (or, for an
     uncalibrated camera, the fits' ``(x_se_nm^2 + y_se_nm^2) / 2``) smoothed along each track by a
@@ -501,12 +598,19 @@ def particle_weights(fits: pd.DataFrame, frame_index: np.ndarray, ids: np.ndarra
         variance = variance.fillna((ordered["x_se_nm"] ** 2 + ordered["y_se_nm"] ** 2) / 2)
     variance = variance.where(variance > 0)
     smoothed = variance.groupby(ordered["particle"]).transform(
-        lambda v: v.rolling(window_frames, center=True, min_periods=1).median())
+        lambda v: v.rolling(window_frames, center=True, min_periods=1).median()
+    )
     if not np.isfinite(smoothed).any():
         return None
     smoothed = smoothed.fillna(float(np.nanmedian(smoothed)))
-    weights = track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(), 1.0 / smoothed.to_numpy(),
-                          np.zeros(len(ordered)), frame_index, ids)[..., 0]
+    weights = track_array(
+        ordered["frame"].to_numpy(),
+        ordered["particle"].to_numpy(),
+        1.0 / smoothed.to_numpy(),
+        np.zeros(len(ordered)),
+        frame_index,
+        ids,
+    )[..., 0]
     return weights
 
 
@@ -548,8 +652,14 @@ def _rotation_chi2_ratio(stage: Registration, absolute: bool) -> float:
     return float(np.sum((theta - theta.mean()) ** 2) / variance / (len(theta) - 1))
 
 
-def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, frame_index: np.ndarray,
-                            mode: str, weighted: bool, messages: list[str]) -> tuple[np.ndarray, Correction]:
+def correct_with_references(
+    positions: np.ndarray,
+    reference: pd.DataFrame,
+    frame_index: np.ndarray,
+    mode: str,
+    weighted: bool,
+    messages: list[str],
+) -> tuple[np.ndarray, Correction]:
     """The device's positions with the references' motion removed.
 
     By default (``mode="auto"``) only the translation of the references' (weighted) centroid:
@@ -596,13 +706,17 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     if mode == "rigid" and len(ids) < 2:
         messages.append("one reference particle: drift is corrected in translation only")
     if rigid and mode == "auto":
-        messages.append(f"the references turn significantly (chi2/dof {chi2_ratio:.3g} of their rotation noise): "
-                        "their rotation is removed too (rigid correction)")
+        messages.append(
+            f"the references turn significantly (chi2/dof {chi2_ratio:.3g} of their rotation noise): "
+            "their rotation is removed too (rigid correction)"
+        )
     corrected = remove_motion(positions, stage, rotation=rigid)  # NaN where the stage motion is unknown
     found = np.isfinite(corrected).all(axis=2).any(axis=1)
     if not found.any():
-        raise InputError("the device and the reference particles are never found in the same frame; "
-                         "check {device_roi} and {reference_rois}")
+        raise InputError(
+            "the device and the reference particles are never found in the same frame; "
+            "check {device_roi} and {reference_rois}"
+        )
     device_start = np.nanmean(corrected[np.flatnonzero(found)[0]], axis=0)
     drift_xy, drift_theta = stage_motion_at(device_start, stage, rotation=rigid)
     missing = ~np.isfinite(stage.translation).all(axis=1)
@@ -611,8 +725,9 @@ def correct_with_references(positions: np.ndarray, reference: pd.DataFrame, fram
     return corrected, Correction("rigid" if rigid else "translation", drift_xy, drift_theta, chi2_ratio, stage)
 
 
-def _stage_covariance(correction: Correction, reference: pd.DataFrame, frame_index: np.ndarray,
-                      point: np.ndarray) -> np.ndarray:
+def _stage_covariance(
+    correction: Correction, reference: pd.DataFrame, frame_index: np.ndarray, point: np.ndarray
+) -> np.ndarray:
     """Covariance (T, 3, 3) of (x nm, y nm, theta rad) that removing the references' motion adds to
     the device's ``point`` (T, 2) nm (in the corrected coordinates) and rotation.
 
@@ -640,11 +755,16 @@ def _stage_covariance(correction: Correction, reference: pd.DataFrame, frame_ind
         theta = np.nan_to_num(stage.theta, nan=0.0)  # as remove_motion turns
         c, s = np.cos(theta), np.sin(theta)
         d = point - stage.reference_centroid
-        where = np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]]) \
-            + stage.reference_centroid + stage.translation  # the device point in the image
+        where = (
+            np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
+            + stage.reference_centroid
+            + stage.translation
+        )  # the device point in the image
     else:
         where = stage.reference_centroid + stage.translation
-    covariance, rotated = _pose_covariance(positions, stage.used_weights, where, _standard_errors(reference, frame_index))
+    covariance, rotated = _pose_covariance(
+        positions, stage.used_weights, where, _standard_errors(reference, frame_index)
+    )
     covariance[~rotated, 2, 2] = 0.0  # a frame whose rotation is not measured turns by none
     if correction.mode != "rigid":
         covariance[:, 2, :] = covariance[:, :, 2] = 0.0
@@ -656,9 +776,14 @@ def _stage_covariance(correction: Correction, reference: pd.DataFrame, frame_ind
     return undo @ covariance @ undo.transpose(0, 2, 1)
 
 
-def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages: list[str],
-                 reference_correction: str = "auto", weighting: str = "inverse_variance", role: str = "device"
-                 ) -> tuple[pd.DataFrame, Correction]:
+def device_poses(
+    localizations: pd.DataFrame,
+    frame_index: np.ndarray,
+    messages: list[str],
+    reference_correction: str = "auto",
+    weighting: str = "inverse_variance",
+    role: str = "device",
+) -> tuple[pd.DataFrame, Correction]:
     """The device constellation's pose per frame (the table of ``poses.csv``).
 
     Parameters
@@ -704,31 +829,35 @@ def device_poses(localizations: pd.DataFrame, frame_index: np.ndarray, messages:
     positions = _positions(device, frame_index)
     correction = Correction("none", np.zeros((len(frame_index), 2)), np.zeros(len(frame_index)))
     if len(reference):
-        positions, correction = correct_with_references(positions, reference, frame_index, reference_correction,
-                                                        weighted, messages)
+        positions, correction = correct_with_references(
+            positions, reference, frame_index, reference_correction, weighted, messages
+        )
     weights = particle_weights(device, frame_index, np.unique(device["particle"].to_numpy())) if weighted else None
     motion = register(positions, weights)
-    covariance, _ = _pose_covariance(positions, motion.used_weights, motion.centroid,
-                                     _standard_errors(device, frame_index))
+    covariance, _ = _pose_covariance(
+        positions, motion.used_weights, motion.centroid, _standard_errors(device, frame_index)
+    )
     if correction.stage is not None:
         covariance = covariance + _stage_covariance(correction, reference, frame_index, motion.centroid)
     if n_device < 2:
         messages.append(f"one {role} particle: translation only, rotation is unavailable")
     # image coordinates have y down: atan2's sign there turns clockwise on screen
-    poses = pd.DataFrame({
-        "frame": frame_index,
-        "x_nm": motion.centroid[:, 0],
-        "y_nm": motion.centroid[:, 1],
-        "theta_urad": 0.0 - motion.theta * 1e6,
-        "n_particles": motion.n_particles,
-        "residual_nm": motion.residual,
-        "drift_x_nm": correction.drift_xy_nm[:, 0],
-        "drift_y_nm": correction.drift_xy_nm[:, 1],
-        "drift_theta_urad": 0.0 - correction.drift_theta_rad * 1e6,
-        "x_se_nm": np.sqrt(covariance[:, 0, 0]),
-        "y_se_nm": np.sqrt(covariance[:, 1, 1]),
-        "theta_se_urad": np.sqrt(covariance[:, 2, 2]) * 1e6,
-    })
+    poses = pd.DataFrame(
+        {
+            "frame": frame_index,
+            "x_nm": motion.centroid[:, 0],
+            "y_nm": motion.centroid[:, 1],
+            "theta_urad": 0.0 - motion.theta * 1e6,
+            "n_particles": motion.n_particles,
+            "residual_nm": motion.residual,
+            "drift_x_nm": correction.drift_xy_nm[:, 0],
+            "drift_y_nm": correction.drift_xy_nm[:, 1],
+            "drift_theta_urad": 0.0 - correction.drift_theta_rad * 1e6,
+            "x_se_nm": np.sqrt(covariance[:, 0, 0]),
+            "y_se_nm": np.sqrt(covariance[:, 1, 1]),
+            "theta_se_urad": np.sqrt(covariance[:, 2, 2]) * 1e6,
+        }
+    )
     lost = int(poses["x_nm"].isna().sum())
     if lost:
         messages.append(f"{lost} frame(s) where the {role} was not found: their pose is NaN, the rest is analysed")

@@ -26,8 +26,19 @@ import pandas as pd
 
 from .hac import long_run_variance
 
-__all__ = ["MIN_EDF", "STAGE_COLUMNS", "allan_deviation", "allan_variance_model", "allan_white_noise",
-           "displacement_se_nm", "drift_rate", "finite_poses", "jitter", "stability_summary", "stage_table"]
+__all__ = [
+    "MIN_EDF",
+    "STAGE_COLUMNS",
+    "allan_deviation",
+    "allan_variance_model",
+    "allan_white_noise",
+    "displacement_se_nm",
+    "drift_rate",
+    "finite_poses",
+    "jitter",
+    "stability_summary",
+    "stage_table",
+]
 
 #: The columns of the stage table (``stage.csv``).
 STAGE_COLUMNS = ["frame", "x_nm", "y_nm", "theta_urad", "n_particles", "x_se_nm", "y_se_nm", "theta_se_urad"]
@@ -63,9 +74,14 @@ def stage_table(poses: pd.DataFrame) -> pd.DataFrame:
         being independent from frame to frame to first order).
     """
     stage = poses.sort_values("frame").reset_index(drop=True)
-    stage = pd.DataFrame({name: (stage[name].to_numpy() if name in ("frame", "n_particles")
-                                 else stage[name].to_numpy(np.float64)) if name in stage.columns
-                          else np.full(len(stage), np.nan) for name in STAGE_COLUMNS})
+    stage = pd.DataFrame(
+        {
+            name: (stage[name].to_numpy() if name in ("frame", "n_particles") else stage[name].to_numpy(np.float64))
+            if name in stage.columns
+            else np.full(len(stage), np.nan)
+            for name in STAGE_COLUMNS
+        }
+    )
     found = np.flatnonzero(np.isfinite(stage["x_nm"].to_numpy()) & np.isfinite(stage["y_nm"].to_numpy()))
     if len(found):
         stage["x_nm"] -= stage.at[found[0], "x_nm"]
@@ -84,8 +100,9 @@ def displacement_se_nm(stage: pd.DataFrame, axis: str) -> np.ndarray:
     ``axis`` (``"x"`` or ``"y"``): the row's SE and the first pose's in quadrature, 0 at the first
     pose (the origin); NaN where the row has no SE."""
     se = stage[f"{axis}_se_nm"].to_numpy(np.float64)
-    posed = np.flatnonzero(np.isfinite(stage["x_nm"].to_numpy(np.float64)) &
-                           np.isfinite(stage["y_nm"].to_numpy(np.float64)))
+    posed = np.flatnonzero(
+        np.isfinite(stage["x_nm"].to_numpy(np.float64)) & np.isfinite(stage["y_nm"].to_numpy(np.float64))
+    )
     if not len(posed):
         return np.full(len(se), np.nan)
     band = np.sqrt(se**2 + se[posed[0]] ** 2)
@@ -188,13 +205,31 @@ def drift_rate(stage: pd.DataFrame, frame_interval_s: float | None = None) -> di
     speed = math.hypot(vx, vy)
     # delta method; at zero speed the magnitude's SE is taken as the larger axis SE
     speed_se = math.sqrt((vx * sx) ** 2 + (vy * sy) ** 2) / speed if speed > 0 else max(sx, sy)
-    out.update({"x_nm_per_frame": vx, "y_nm_per_frame": vy, "nm_per_frame": speed,
-                "x_se_nm_per_frame": sx, "y_se_nm_per_frame": sy, "se_nm_per_frame": speed_se,
-                "x_hac_se_nm_per_frame": hx, "y_hac_se_nm_per_frame": hy,
-                "x_random_walk_nm": qx, "y_random_walk_nm": qy, "x_white_nm": wx, "y_white_nm": wy})
+    out.update(
+        {
+            "x_nm_per_frame": vx,
+            "y_nm_per_frame": vy,
+            "nm_per_frame": speed,
+            "x_se_nm_per_frame": sx,
+            "y_se_nm_per_frame": sy,
+            "se_nm_per_frame": speed_se,
+            "x_hac_se_nm_per_frame": hx,
+            "y_hac_se_nm_per_frame": hy,
+            "x_random_walk_nm": qx,
+            "y_random_walk_nm": qy,
+            "x_white_nm": wx,
+            "y_white_nm": wy,
+        }
+    )
     per_min = 60.0 / frame_interval_s if frame_interval_s else None
-    for key in ("x_nm_per_frame", "y_nm_per_frame", "nm_per_frame", "x_se_nm_per_frame", "y_se_nm_per_frame",
-                "se_nm_per_frame"):
+    for key in (
+        "x_nm_per_frame",
+        "y_nm_per_frame",
+        "nm_per_frame",
+        "x_se_nm_per_frame",
+        "y_se_nm_per_frame",
+        "se_nm_per_frame",
+    ):
         out[key.replace("per_frame", "per_min")] = out[key] * per_min if per_min else None
     if len(rows):
         first, last = rows.iloc[0], rows.iloc[-1]
@@ -251,8 +286,9 @@ def jitter(stage: pd.DataFrame) -> dict:
     return out
 
 
-def allan_variance_model(tau_frames, white_nm: float, random_walk_nm: float = 0.0,
-                         drift_nm_per_frame: float = 0.0) -> np.ndarray:
+def allan_variance_model(
+    tau_frames, white_nm: float, random_walk_nm: float = 0.0, drift_nm_per_frame: float = 0.0
+) -> np.ndarray:
     """The expected overlapping Allan variance (nm^2) of positions with white noise, a random
     walk and a linear drift, at averaging times ``tau_frames`` (frames, integers >= 1).
 
@@ -336,8 +372,9 @@ def _noise_alpha(run: np.ndarray, m: int, last: int) -> int:
     return int(np.clip(alpha, -2, 0))
 
 
-def allan_deviation(stage: pd.DataFrame, frame_interval_s: float | None = None,
-                    confidence: float = 0.683) -> list[dict]:
+def allan_deviation(
+    stage: pd.DataFrame, frame_interval_s: float | None = None, confidence: float = 0.683
+) -> list[dict]:
     """Overlapping Allan deviation of the stage's x and y, with chi-squared confidence intervals.
 
     The positions are "frequency" data (allantools' ``data_type="freq"``): ``sigma^2(tau) = 1/2
@@ -405,11 +442,33 @@ def allan_deviation(stage: pd.DataFrame, frame_interval_s: float | None = None,
                 return out
             deviation = math.sqrt(avar)
             low, high = allantools.confidence_interval(deviation, edf, ci=confidence)
-            entry.update({f"{axis}_nm": deviation, f"{axis}_low_nm": float(low), f"{axis}_high_nm": float(high),
-                          f"{axis}_edf": edf})
+            entry.update(
+                {
+                    f"{axis}_nm": deviation,
+                    f"{axis}_low_nm": float(low),
+                    f"{axis}_high_nm": float(high),
+                    f"{axis}_edf": edf,
+                }
+            )
             entry["n"] = n
-        out.append({key: entry[key] for key in ("tau_frames", "tau_s", "x_nm", "y_nm", "x_low_nm", "x_high_nm",
-                                                  "y_low_nm", "y_high_nm", "n", "x_edf", "y_edf")})
+        out.append(
+            {
+                key: entry[key]
+                for key in (
+                    "tau_frames",
+                    "tau_s",
+                    "x_nm",
+                    "y_nm",
+                    "x_low_nm",
+                    "x_high_nm",
+                    "y_low_nm",
+                    "y_high_nm",
+                    "n",
+                    "x_edf",
+                    "y_edf",
+                )
+            }
+        )
         m *= 2
     return out
 
@@ -465,20 +524,29 @@ def stability_summary(stage: pd.DataFrame, frame_interval_s: float | None = None
     shake = jitter(stage)
     summary = {"stage_n_frames": int(drift["n"])}
     for unit in ("per_frame", "per_min"):
-        summary.update({
-            f"stage_drift_x_nm_{unit}": drift[f"x_nm_{unit}"], f"stage_drift_y_nm_{unit}": drift[f"y_nm_{unit}"],
-            f"stage_drift_nm_{unit}": drift[f"nm_{unit}"],
-            f"stage_drift_x_se_nm_{unit}": drift[f"x_se_nm_{unit}"],
-            f"stage_drift_y_se_nm_{unit}": drift[f"y_se_nm_{unit}"],
-            f"stage_drift_se_nm_{unit}": drift[f"se_nm_{unit}"],
-        })
-    summary.update({
-        "stage_net_drift_nm": drift["net_nm"], "stage_net_drift_x_nm": drift["net_x_nm"],
-        "stage_net_drift_y_nm": drift["net_y_nm"],
-        "stage_jitter_x_nm": shake["x_nm"], "stage_jitter_y_nm": shake["y_nm"], "stage_jitter_nm": shake["nm"],
-        "stage_precision_x_nm": shake["precision_x_nm"], "stage_precision_y_nm": shake["precision_y_nm"],
-        "stage_precision_nm": shake["precision_nm"],
-        "stage_allan_deviation": allan_deviation(stage, frame_interval_s),
-        "frame_interval_s": frame_interval_s,
-    })
+        summary.update(
+            {
+                f"stage_drift_x_nm_{unit}": drift[f"x_nm_{unit}"],
+                f"stage_drift_y_nm_{unit}": drift[f"y_nm_{unit}"],
+                f"stage_drift_nm_{unit}": drift[f"nm_{unit}"],
+                f"stage_drift_x_se_nm_{unit}": drift[f"x_se_nm_{unit}"],
+                f"stage_drift_y_se_nm_{unit}": drift[f"y_se_nm_{unit}"],
+                f"stage_drift_se_nm_{unit}": drift[f"se_nm_{unit}"],
+            }
+        )
+    summary.update(
+        {
+            "stage_net_drift_nm": drift["net_nm"],
+            "stage_net_drift_x_nm": drift["net_x_nm"],
+            "stage_net_drift_y_nm": drift["net_y_nm"],
+            "stage_jitter_x_nm": shake["x_nm"],
+            "stage_jitter_y_nm": shake["y_nm"],
+            "stage_jitter_nm": shake["nm"],
+            "stage_precision_x_nm": shake["precision_x_nm"],
+            "stage_precision_y_nm": shake["precision_y_nm"],
+            "stage_precision_nm": shake["precision_nm"],
+            "stage_allan_deviation": allan_deviation(stage, frame_interval_s),
+            "frame_interval_s": frame_interval_s,
+        }
+    )
     return summary

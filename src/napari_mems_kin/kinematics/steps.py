@@ -19,11 +19,19 @@ import pandas as pd
 
 from ..errors import InputError
 
-__all__ = ["STEP_COLUMNS", "actuation_evidence", "check_frames_per_position", "classify_pairs", "find_phase",
-           "path_length_nm", "position_of", "steps_table", "transients"]
+__all__ = [
+    "STEP_COLUMNS",
+    "actuation_evidence",
+    "check_frames_per_position",
+    "classify_pairs",
+    "find_phase",
+    "path_length_nm",
+    "position_of",
+    "steps_table",
+    "transients",
+]
 
-STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm",
-                "dtheta_urad"]
+STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm", "dtheta_urad"]
 
 #: Counts tried as alternatives to the user's frames per position.
 ALTERNATIVE_COUNTS = range(1, 9)
@@ -174,8 +182,10 @@ def _beats(alternative: _Labelling, given: _Labelling, name: str) -> str | None:
     given_rest = given.rest_upper(4)
     if np.isfinite(given_rest) and given_rest > STILLER * noise:
         ratio = given_rest / noise if noise > 0 else np.inf
-        return (f"a quarter of the pairs it calls rests move {given_rest:.1f} nm or more, {ratio:.0f}x the "
-                f"{noise:.1f} nm of the rests at {name}")
+        return (
+            f"a quarter of the pairs it calls rests move {given_rest:.1f} nm or more, {ratio:.0f}x the "
+            f"{noise:.1f} nm of the rests at {name}"
+        )
     if np.isfinite(given_rest) and noise > AS_STILL * given_rest:
         return None
     if len(given.steps) < 4:
@@ -183,8 +193,10 @@ def _beats(alternative: _Labelling, given: _Labelling, name: str) -> str | None:
     threshold = STILL_FACTOR * noise
     given_still, alternative_still = given.still_share(threshold), alternative.still_share(threshold)
     if given_still >= STILL_STEPS and given_still - alternative_still >= STILL_STEPS_EXCESS:
-        return (f"{given_still:.0%} of the pairs it calls steps move no more than {threshold:.1f} nm "
-                f"({STILL_FACTOR:g}x the rest noise), against {alternative_still:.0%} at {name}")
+        return (
+            f"{given_still:.0%} of the pairs it calls steps move no more than {threshold:.1f} nm "
+            f"({STILL_FACTOR:g}x the rest noise), against {alternative_still:.0%} at {name}"
+        )
     return None
 
 
@@ -201,8 +213,10 @@ def _one_frame_fits(given: _Labelling, noise_nm: float) -> str | None:
         return None
     rest, step = _quantile(given.rests, 0.25), float(np.median(given.steps))
     if rest > REST_LIKE_STEP * step and rest > ABOVE_NOISE * noise_nm:
-        return (f"the pairs it calls rests move like its steps (three quarters of them {rest:.1f} nm or more, "
-                f"against a median step of {step:.1f} nm; the noise is {noise_nm:.1f} nm)")
+        return (
+            f"the pairs it calls rests move like its steps (three quarters of them {rest:.1f} nm or more, "
+            f"against a median step of {step:.1f} nm; the noise is {noise_nm:.1f} nm)"
+        )
     return None
 
 
@@ -279,22 +293,30 @@ def actuation_evidence(poses: pd.DataFrame, frames_per_position: int) -> str | N
         rest_sd = float(np.mean(1.4826 * np.median(np.abs(rest - np.median(rest, axis=0)), axis=0)))
         median_step = float(np.median(best.steps))
         if median_step > STEP_ABOVE_REST_SD * rest_sd:
-            return (f"its pairs across a position change move {median_step:.3g} nm (median), "
-                    f"{median_step / rest_sd if rest_sd > 0 else np.inf:.0f}x the {rest_sd:.2g} nm SD of those within one")
-        p_values = [_place_mean_p(pairs, classify_pairs(frames, frames_per_position, phase), frames_per_position + 1)
-                    for phase in range(frames_per_position)]
+            return (
+                f"its pairs across a position change move {median_step:.3g} nm (median), "
+                f"{median_step / rest_sd if rest_sd > 0 else np.inf:.0f}x the {rest_sd:.2g} nm SD of those within one"
+            )
+        p_values = [
+            _place_mean_p(pairs, classify_pairs(frames, frames_per_position, phase), frames_per_position + 1)
+            for phase in range(frames_per_position)
+        ]
         p_mean = min(p_values)
         if p_mean < ACTUATED_P / frames_per_position:
-            return (f"its pairs across a position change move on average otherwise than those within one "
-                    f"(p = {p_mean:.1e} at {{phase}} {int(np.argmin(p_values))})")
+            return (
+                f"its pairs across a position change move on average otherwise than those within one "
+                f"(p = {p_mean:.1e} at {{phase}} {int(np.argmin(p_values))})"
+            )
     along_axis = np.linalg.svd(d, full_matrices=False)[2][0]  # uncentred: a steady step sets the axis
     along = np.abs(d @ along_axis)
     across = d @ np.array([-along_axis[1], along_axis[0]])
     across_sd = 1.4826 * np.median(np.abs(across - np.median(across)))
     high = float(np.quantile(along, 0.9))
     if high > ALONG_ABOVE_ACROSS * across_sd:
-        return (f"its frame-to-frame motion is directed: 90 % of the pairs move up to {high:.2f} nm along one "
-                f"direction, {high / across_sd if across_sd > 0 else np.inf:.0f}x their {across_sd:.2f} nm SD across it")
+        return (
+            f"its frame-to-frame motion is directed: 90 % of the pairs move up to {high:.2f} nm along one "
+            f"direction, {high / across_sd if across_sd > 0 else np.inf:.0f}x their {across_sd:.2f} nm SD across it"
+        )
     return None
 
 
@@ -362,17 +384,22 @@ def check_frames_per_position(poses: pd.DataFrame, frames_per_position: int, pha
         refusal = None  # the count fits at the phase given: the phase is for the next check
     if refusal:
         count, reason = refusal
-        raise InputError(f"{{frames_per_position}} {frames_per_position} does not match the data: {reason}; the data "
-                         f"look like {_count_text(count)}; give the number of images taken at each actuator position")
+        raise InputError(
+            f"{{frames_per_position}} {frames_per_position} does not match the data: {reason}; the data "
+            f"look like {_count_text(count)}; give the number of images taken at each actuator position"
+        )
     if phase != given.phase:
         reason = _beats(given, stated, f"{{phase}} {given.phase}")
         if reason:
-            raise InputError(f"{{phase}} {phase} does not match the data: {reason}; the data look like "
-                             f"{{phase}} {given.phase} (or use {{phase}} auto)")
+            raise InputError(
+                f"{{phase}} {phase} does not match the data: {reason}; the data look like "
+                f"{{phase}} {given.phase} (or use {{phase}} auto)"
+            )
 
 
-def _count_refusal(distance: np.ndarray, frames: np.ndarray, given: _Labelling,
-                   poses: pd.DataFrame) -> tuple[int, str] | None:
+def _count_refusal(
+    distance: np.ndarray, frames: np.ndarray, given: _Labelling, poses: pd.DataFrame
+) -> tuple[int, str] | None:
     """The count that explains the data decisively better than ``given``, and why; or None."""
     winners, reasons = [], {}
     for count in ALTERNATIVE_COUNTS:
@@ -402,17 +429,19 @@ def steps_table(poses: pd.DataFrame, frames_per_position: int, phase: int) -> pd
     mean_step = np.nanmean(d[step], axis=0) if step.any() else np.array([np.nan, np.nan])
     norm = np.hypot(*mean_step)
     direction = mean_step / norm if norm > 0 else np.array([1.0, 0.0])
-    return pd.DataFrame({
-        "interval": np.arange(len(d)),
-        "frame_a": frames[:-1],
-        "frame_b": frames[1:],
-        "kind": np.where(step, "step", "rest"),
-        "dx_nm": d[:, 0],
-        "dy_nm": d[:, 1],
-        "distance_nm": np.hypot(d[:, 0], d[:, 1]),
-        "along_nm": d @ direction,
-        "dtheta_urad": np.diff(theta),
-    })
+    return pd.DataFrame(
+        {
+            "interval": np.arange(len(d)),
+            "frame_a": frames[:-1],
+            "frame_b": frames[1:],
+            "kind": np.where(step, "step", "rest"),
+            "dx_nm": d[:, 0],
+            "dy_nm": d[:, 1],
+            "distance_nm": np.hypot(d[:, 0], d[:, 1]),
+            "along_nm": d @ direction,
+            "dtheta_urad": np.diff(theta),
+        }
+    )
 
 
 def path_length_nm(poses: pd.DataFrame, steps: pd.DataFrame) -> np.ndarray:

@@ -15,8 +15,16 @@ from scipy.optimize import linear_sum_assignment
 
 from ..errors import InputError
 
-__all__ = ["assign_roles", "in_region", "link_tracks", "region_positions", "rigid_groups", "stage_roles", "track_array",
-           "unlink_outliers"]
+__all__ = [
+    "assign_roles",
+    "in_region",
+    "link_tracks",
+    "region_positions",
+    "rigid_groups",
+    "stage_roles",
+    "track_array",
+    "unlink_outliers",
+]
 
 #: A point leaves its track when both of its links (to the track's points before and after it) are
 #: this many times longer than the link that skips it, and than the track's median link.
@@ -204,8 +212,9 @@ def rigid_groups(positions: np.ndarray, tolerance: float, min_common: int = 3, m
 
     for i in range(n):
         for j in range(i + 1, n):
-            if _separation_spread(positions, i, j, min_common) < tolerance and \
-                    _offset_spread(positions, i, j, min_common) < tolerance + max_turn_rad * _distance(positions, i, j):
+            if _separation_spread(positions, i, j, min_common) < tolerance and _offset_spread(
+                positions, i, j, min_common
+            ) < tolerance + max_turn_rad * _distance(positions, i, j):
                 parent[root(j)] = root(i)
     roots = np.array([root(i) for i in range(n)])
     _, labels = np.unique(roots, return_inverse=True)
@@ -250,7 +259,7 @@ def _split_by_motion(positions: np.ndarray, labels: np.ndarray, tolerance: float
         rotation = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
         parent = {m: m for m in members}
 
-        def root(i: int) -> int:
+        def root(i: int, parent: dict = parent) -> int:
             while parent[i] != i:
                 i = parent[i]
             return i
@@ -334,8 +343,10 @@ def _join_partial_tracks(roles: pd.Series, positions: np.ndarray, partial: np.nd
     for k in np.flatnonzero(partial):
         best, best_spread = None, tolerance
         for role, ids in members.items():
-            spreads = [_separation_spread(positions, k, j) if _offset_spread(positions, k, j) < tolerance
-                       else float("inf") for j in ids]
+            spreads = [
+                _separation_spread(positions, k, j) if _offset_spread(positions, k, j) < tolerance else float("inf")
+                for j in ids
+            ]
             spread = float(np.median(spreads)) if spreads else float("inf")
             if spread < best_spread:
                 best, best_spread = role, spread
@@ -343,9 +354,17 @@ def _join_partial_tracks(roles: pd.Series, positions: np.ndarray, partial: np.nd
             roles.iloc[k] = best
 
 
-def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, device_roi=None,
-                 reference_rois=(), min_presence: float = 0.5, still_nm: float = 50.0,
-                 min_track_frames: int = 5, roi_frame: int | None = None) -> pd.Series:
+def assign_roles(
+    tracks: pd.DataFrame,
+    n_frames: int,
+    pixel_size_nm: float,
+    device_roi=None,
+    reference_rois=(),
+    min_presence: float = 0.5,
+    still_nm: float = 50.0,
+    min_track_frames: int = 5,
+    roi_frame: int | None = None,
+) -> pd.Series:
     """The role of each track: ``device``, ``reference`` or ``unassigned``.
 
     Automatically, tracks present in at least ``min_presence`` of the frames are grouped into
@@ -400,13 +419,26 @@ def assign_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, devi
 def _positions_nm(ordered: pd.DataFrame, ids: np.ndarray, pixel_size_nm: float) -> np.ndarray:
     """(T, P, 2) nm positions of the tracks ``ids`` over the frames they are found in (from
     ``x_px, y_px``), NaN where a track is missing."""
-    return track_array(ordered["frame"].to_numpy(), ordered["particle"].to_numpy(),
-                       ordered["x_px"].to_numpy() * pixel_size_nm, ordered["y_px"].to_numpy() * pixel_size_nm,
-                       np.unique(ordered["frame"].to_numpy()), ids)
+    return track_array(
+        ordered["frame"].to_numpy(),
+        ordered["particle"].to_numpy(),
+        ordered["x_px"].to_numpy() * pixel_size_nm,
+        ordered["y_px"].to_numpy() * pixel_size_nm,
+        np.unique(ordered["frame"].to_numpy()),
+        ids,
+    )
 
 
-def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regions=(), min_presence: float = 0.5,
-                still_nm: float = 50.0, min_track_frames: int = 5, roi_frame: int | None = None) -> pd.Series:
+def stage_roles(
+    tracks: pd.DataFrame,
+    n_frames: int,
+    pixel_size_nm: float,
+    regions=(),
+    min_presence: float = 0.5,
+    still_nm: float = 50.0,
+    min_track_frames: int = 5,
+    roi_frame: int | None = None,
+) -> pd.Series:
     """The roles of a still sample's tracks (stability mode): ``stage`` or ``unassigned``.
 
     The stage is the sample itself: the largest rigid body (:func:`rigid_groups`, tolerance
@@ -452,8 +484,14 @@ def stage_roles(tracks: pd.DataFrame, n_frames: int, pixel_size_nm: float, regio
     return roles
 
 
-def _automatic_roles(roles: pd.Series, positions: np.ndarray, eligible: np.ndarray, find_device: bool,
-                     find_references: bool, still_nm: float) -> None:
+def _automatic_roles(
+    roles: pd.Series,
+    positions: np.ndarray,
+    eligible: np.ndarray,
+    find_device: bool,
+    find_references: bool,
+    still_nm: float,
+) -> None:
     """The roles the regions left open, from the eligible tracks' rigid co-motion, in place."""
     motion = _net_motion(positions)
     free = eligible & (roles == "unassigned").to_numpy()
@@ -480,8 +518,14 @@ def _automatic_roles(roles: pd.Series, positions: np.ndarray, eligible: np.ndarr
                 roles[free & (groups == g) & (roles == "unassigned").to_numpy()] = "reference"
 
 
-def track_array(frames: np.ndarray, particles: np.ndarray, x: np.ndarray, y: np.ndarray,
-                frame_index: np.ndarray, particle_ids: np.ndarray) -> np.ndarray:
+def track_array(
+    frames: np.ndarray,
+    particles: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    frame_index: np.ndarray,
+    particle_ids: np.ndarray,
+) -> np.ndarray:
     """Positions as a dense (T, P, 2) array, NaN where a particle was not found in a frame."""
     out = np.full((len(frame_index), len(particle_ids), 2), np.nan)
     row = np.searchsorted(frame_index, frames)

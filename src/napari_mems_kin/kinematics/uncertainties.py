@@ -17,8 +17,7 @@ from .budget import Component, gum_budget
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
 from .steps import position_of, transients
 
-__all__ = ["curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty",
-           "uncertainty_budget"]
+__all__ = ["curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty", "uncertainty_budget"]
 
 
 def pooled_sd(values: np.ndarray, groups: np.ndarray) -> float:
@@ -140,13 +139,17 @@ def _rest_uncertainties(poses: pd.DataFrame, position: np.ndarray) -> dict:
     with np.errstate(invalid="ignore", divide="ignore"):
         correlation = pair_covariance / np.outer(sd, sd)
     return {
-        "sigma_x_nm": sigma_x, "sigma_y_nm": sigma_y,
+        "sigma_x_nm": sigma_x,
+        "sigma_y_nm": sigma_y,
         "displacement_uncertainty_nm": displacement_u,
-        "step_uncertainty_x_nm": math.sqrt(2) * sigma_x, "step_uncertainty_y_nm": math.sqrt(2) * sigma_y,
-        "sigma_along_nm": sigma_along, "sigma_across_nm": sigma_across,
+        "step_uncertainty_x_nm": math.sqrt(2) * sigma_x,
+        "step_uncertainty_y_nm": math.sqrt(2) * sigma_y,
+        "sigma_along_nm": sigma_along,
+        "sigma_across_nm": sigma_across,
         "step_distance_uncertainty_nm": math.sqrt(2) * sigma_along,
         "step_across_uncertainty_nm": math.sqrt(2) * sigma_across,
-        "orientation_sd_urad": sigma_theta, "rotation_uncertainty_urad": rotation_u,
+        "orientation_sd_urad": sigma_theta,
+        "rotation_uncertainty_urad": rotation_u,
         "rest_dof": int(dof[0, 0]),
         "rest_pair_covariance": {
             "components": ["dx_nm", "dy_nm", "dtheta_urad"],
@@ -168,7 +171,11 @@ def _rest_chi2(poses: pd.DataFrame, position: np.ndarray) -> dict:
     propagated standard errors, per component (x, y, theta); for two frames a position, each
     rest pair's ``d^2 / (se_a^2 + se_b^2)``. Near 1 when the fits' errors explain the scatter."""
     ratios, dofs = {}, {}
-    for name, value, se in (("x", "x_nm", "x_se_nm"), ("y", "y_nm", "y_se_nm"), ("theta", "theta_urad", "theta_se_urad")):
+    for name, value, se in (
+        ("x", "x_nm", "x_se_nm"),
+        ("y", "y_nm", "y_se_nm"),
+        ("theta", "theta_urad", "theta_se_urad"),
+    ):
         if se not in poses.columns:
             ratios[name], dofs[name] = float("nan"), 0
             continue
@@ -181,14 +188,22 @@ def _rest_chi2(poses: pd.DataFrame, position: np.ndarray) -> dict:
         dof = int((grouped["v"].count() - 1).sum())
         ratios[name], dofs[name] = (chi2 / dof if dof else float("nan")), dof
     finite = [r for r in ratios.values() if np.isfinite(r)]
-    excess = [name for name, r in ratios.items()
-              if np.isfinite(r) and dofs[name] and r > 1 + CHI2_SIGMAS * math.sqrt(2 / dofs[name])]
+    excess = [
+        name
+        for name, r in ratios.items()
+        if np.isfinite(r) and dofs[name] and r > 1 + CHI2_SIGMAS * math.sqrt(2 / dofs[name])
+    ]
     if not finite:
         verdict = "not evaluated: the poses carry no standard errors"
     elif excess:
-        verdict = ("the rest-pair scatter exceeds the localization error in " + ", ".join(excess) + " (chi2/dof "
-                   + ", ".join(f"{ratios[n]:.3g}" for n in excess) + "): something moves between frames at one "
-                   "position (stage jitter, vibration, rocking) beyond what the fits' errors explain")
+        verdict = (
+            "the rest-pair scatter exceeds the localization error in "
+            + ", ".join(excess)
+            + " (chi2/dof "
+            + ", ".join(f"{ratios[n]:.3g}" for n in excess)
+            + "): something moves between frames at one "
+            "position (stage jitter, vibration, rocking) beyond what the fits' errors explain"
+        )
     else:
         verdict = "consistent: the fits' standard errors explain the rest-pair scatter"
     return {"rest_pair_chi2_ratio": ratios, "rest_pair_chi2_dof": dofs, "rest_pair_consistency": verdict}
@@ -210,26 +225,43 @@ def _particle_precisions(localizations: pd.DataFrame, poses: pd.DataFrame, role:
     position in the body (nm): each fit with its frame's pose undone (drift, centroid, rotation),
     the median over frames; so that particles first seen in different frames share one geometry.
     For references (which do not move with the device) their median position."""
-    fits = localizations[(localizations["role"] == role) & (localizations["status"] == "converged")
-                         & (localizations["particle"] >= 0)]
+    fits = localizations[
+        (localizations["role"] == role) & (localizations["status"] == "converged") & (localizations["particle"] >= 0)
+    ]
     xy = fits[["x_nm", "y_nm"]].to_numpy(np.float64)
     if role == "device" and len(fits) and len(poses):
         pose = poses.set_index("frame").reindex(fits["frame"].to_numpy())
-        drift = np.column_stack([pose.get("drift_x_nm", 0.0 * pose["x_nm"]).to_numpy(),
-                                 pose.get("drift_y_nm", 0.0 * pose["x_nm"]).to_numpy()])
+        drift = np.column_stack(
+            [
+                pose.get("drift_x_nm", 0.0 * pose["x_nm"]).to_numpy(),
+                pose.get("drift_y_nm", 0.0 * pose["x_nm"]).to_numpy(),
+            ]
+        )
         relative = xy - np.nan_to_num(drift) - pose[["x_nm", "y_nm"]].to_numpy()
         turn = pose["theta_urad"].fillna(0.0).to_numpy() * 1e-6  # counter-clockwise on screen: undo it
         c, s = np.cos(turn), np.sin(turn)
         xy = np.column_stack([c * relative[:, 0] - s * relative[:, 1], s * relative[:, 0] + c * relative[:, 1]])
-    body = pd.DataFrame({"particle": fits["particle"].to_numpy(), "x_nm": xy[:, 0], "y_nm": xy[:, 1],
-                         "precision_nm": fits.get("precision_nm", pd.Series(np.nan, index=fits.index)).to_numpy()})
+    body = pd.DataFrame(
+        {
+            "particle": fits["particle"].to_numpy(),
+            "x_nm": xy[:, 0],
+            "y_nm": xy[:, 1],
+            "precision_nm": fits.get("precision_nm", pd.Series(np.nan, index=fits.index)).to_numpy(),
+        }
+    )
     grouped = body.groupby("particle")
-    return pd.DataFrame({"sigma_nm": grouped["precision_nm"].median(), "x_nm": grouped["x_nm"].median(),
-                         "y_nm": grouped["y_nm"].median()})
+    return pd.DataFrame(
+        {
+            "sigma_nm": grouped["precision_nm"].median(),
+            "x_nm": grouped["x_nm"].median(),
+            "y_nm": grouped["y_nm"].median(),
+        }
+    )
 
 
-def _precision_limits(localizations: pd.DataFrame, poses: pd.DataFrame, weighting: str,
-                      reference_correction_used: str) -> dict:
+def _precision_limits(
+    localizations: pd.DataFrame, poses: pd.DataFrame, weighting: str, reference_correction_used: str
+) -> dict:
     """Eq. (1)-(2): the precision the localizations allow, stated in the same quantities as the
     measured uncertainties (per axis per frame, per axis per step, the 2-D step error, along the
     path, orientation per frame and rotation per step), with the registration's weighting and
@@ -239,8 +271,9 @@ def _precision_limits(localizations: pd.DataFrame, poses: pd.DataFrame, weightin
     correction = reference_correction_used
     device_fits = localizations[(localizations["role"] == "device") & (localizations["status"] == "converged")]
     precisions = device_fits.get("precision_nm", pd.Series(np.nan, index=device_fits.index)).to_numpy(np.float64)
-    loc_precision = float(np.median(precisions[np.isfinite(precisions)])) if np.isfinite(precisions).any() \
-        else float("nan")  # none: an uncalibrated camera
+    loc_precision = (
+        float(np.median(precisions[np.isfinite(precisions)])) if np.isfinite(precisions).any() else float("nan")
+    )  # none: an uncalibrated camera
     device = _particle_precisions(localizations, poses, "device")
     orientation = _rotation_precision(device, weighted)  # urad
     isotropic = _centroid_variance(device["sigma_nm"].to_numpy(), weighted)
@@ -266,7 +299,8 @@ def _precision_limits(localizations: pd.DataFrame, poses: pd.DataFrame, weightin
     return {
         "localization_precision_nm": loc_precision,
         "centroid_precision_nm": float(np.sqrt(np.trace(covariance) / 2)),
-        "centroid_precision_x_nm": float(per_axis[0]), "centroid_precision_y_nm": float(per_axis[1]),
+        "centroid_precision_x_nm": float(per_axis[0]),
+        "centroid_precision_y_nm": float(per_axis[1]),
         "step_precision_x_nm": math.sqrt(2) * float(per_axis[0]),
         "step_precision_y_nm": math.sqrt(2) * float(per_axis[1]),
         "displacement_precision_nm": float(np.sqrt(2 * np.trace(covariance))),
@@ -307,10 +341,13 @@ def _mean_direction(poses: pd.DataFrame) -> np.ndarray:
 def _measured_over_theory(summary: dict) -> dict:
     """Each measured uncertainty over its theoretical counterpart (the same quantity): 1 when
     registration and the instrument add nothing to the localizations' shot noise."""
-    pairs = {"sigma_x_nm": "centroid_precision_x_nm", "sigma_y_nm": "centroid_precision_y_nm",
-             "displacement_uncertainty_nm": "displacement_precision_nm",
-             "step_distance_uncertainty_nm": "step_distance_precision_nm",
-             "rotation_uncertainty_urad": "rotation_precision_urad"}
+    pairs = {
+        "sigma_x_nm": "centroid_precision_x_nm",
+        "sigma_y_nm": "centroid_precision_y_nm",
+        "displacement_uncertainty_nm": "displacement_precision_nm",
+        "step_distance_uncertainty_nm": "step_distance_precision_nm",
+        "rotation_uncertainty_urad": "rotation_precision_urad",
+    }
     ratios = {}
     for measured, theory in pairs.items():
         m, t = summary.get(measured, float("nan")), summary.get(theory, float("nan"))
@@ -333,7 +370,9 @@ def _step_statistics(steps: pd.DataFrame, params: Parameters) -> dict:
         **_stats(step_distance, "step"),
         "first_n": first_n,
         **_stats(step_distance[:first_n], "step_first_n"),
-        "step_mean_scale_uncertainty_nm": float(finite_steps.mean() * relative_scale) if len(finite_steps) else float("nan"),
+        "step_mean_scale_uncertainty_nm": float(finite_steps.mean() * relative_scale)
+        if len(finite_steps)
+        else float("nan"),
         "rotation_per_step_mean_urad": rotation_mean.value,
         "rotation_per_step_mean_se_urad": rotation_mean.se,
         "rotation_per_step_sd_urad": rotation_sd.value,
@@ -350,7 +389,9 @@ def _curvature_estimate(steps: pd.DataFrame) -> SeriesEstimate:
     with the HAC standard error of a ratio (the orientation's random walk and the steps'
     autocorrelation included; frames at rest, pseudo-replicates, left out)."""
     is_step = (steps["kind"] == "step").to_numpy()
-    return ratio_estimate(steps["dtheta_urad"].to_numpy()[is_step] * 1e-6, steps["distance_nm"].to_numpy()[is_step] * 1e-6)
+    return ratio_estimate(
+        steps["dtheta_urad"].to_numpy()[is_step] * 1e-6, steps["distance_nm"].to_numpy()[is_step] * 1e-6
+    )
 
 
 def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
@@ -372,13 +413,21 @@ def _transient_summary(steps: pd.DataFrame, params: Parameters) -> dict:
     finite_steps = step_distance[np.isfinite(step_distance)]
     return {
         "transient_threshold_nm": threshold,
-        "fraction_steps_above_threshold": float(np.mean(finite_steps >= threshold)) if len(finite_steps) else float("nan"),
+        "fraction_steps_above_threshold": float(np.mean(finite_steps >= threshold))
+        if len(finite_steps)
+        else float("nan"),
         "transients": found.to_dict(orient="records"),
     }
 
 
-def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFrame, params: Parameters,
-              phase: int | None = 0, reference_correction_used: str = "none") -> dict:
+def summarize(
+    localizations: pd.DataFrame,
+    poses: pd.DataFrame,
+    steps: pd.DataFrame,
+    params: Parameters,
+    phase: int | None = 0,
+    reference_correction_used: str = "none",
+) -> dict:
     """The numbers of ``summary.json`` from the three tables and the analysis's parameters.
 
     Parameters
@@ -415,10 +464,12 @@ def summarize(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFr
         **_transient_summary(steps, params),
     }
     summary["measured_over_theory"] = _measured_over_theory(summary)
-    summary["uncertainty_budget"] = uncertainty_budget(summary, steps, float(params.pixel_size_nm),
-                                                       params.pixel_size_uncertainty_nm)
-    summary["step_mean_combined_uncertainty_nm"] = \
-        summary["uncertainty_budget"]["step_mean"]["combined_standard_uncertainty"]
+    summary["uncertainty_budget"] = uncertainty_budget(
+        summary, steps, float(params.pixel_size_nm), params.pixel_size_uncertainty_nm
+    )
+    summary["step_mean_combined_uncertainty_nm"] = summary["uncertainty_budget"]["step_mean"][
+        "combined_standard_uncertainty"
+    ]
     return summary
 
 
@@ -432,8 +483,9 @@ def _split_type_a(total_se: float, noise_se: float) -> float:
     return math.sqrt(max(total_se**2 - noise_se**2, 0.0))
 
 
-def uncertainty_budget(summary: dict, steps: pd.DataFrame, pixel_size_nm: float,
-                       pixel_size_uncertainty_nm: float = 0.0) -> dict:
+def uncertainty_budget(
+    summary: dict, steps: pd.DataFrame, pixel_size_nm: float, pixel_size_uncertainty_nm: float = 0.0
+) -> dict:
     """GUM budgets (JCGM 100) of the mean step, the curvature and one step's distance.
 
     Type A: the rest-pair scatter (the measurement noise every step carries, from the frames
@@ -460,35 +512,83 @@ def uncertainty_budget(summary: dict, steps: pd.DataFrame, pixel_size_nm: float,
     step_noise = summary["step_distance_uncertainty_nm"]
     pixel_note = "pixel pitch's calibration (pixel_size_uncertainty_nm); scales every distance"
     mean_noise = step_noise / math.sqrt(n_steps) if n_steps else math.nan
-    step_mean = gum_budget("mean step size", mean_nm, "nm", [
-        Component("rest-pair scatter", "A", mean_noise, "nm", dof=rest_dof, required=False,
-                  note=f"each step's measurement noise along the path, sqrt(2) sigma_along / sqrt({n_steps}); "
-                       "without rests it stays inside the step-to-step variability"),
-        Component("step-to-step variability", "A", _split_type_a(mean_se, mean_noise), "nm", dof=mean_dof,
-                  note="the actuator's scatter of step sizes beyond the noise: HAC standard error of the mean "
-                       "less the noise's share"),
-        Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
-    ])
+    step_mean = gum_budget(
+        "mean step size",
+        mean_nm,
+        "nm",
+        [
+            Component(
+                "rest-pair scatter",
+                "A",
+                mean_noise,
+                "nm",
+                dof=rest_dof,
+                required=False,
+                note=f"each step's measurement noise along the path, sqrt(2) sigma_along / sqrt({n_steps}); "
+                "without rests it stays inside the step-to-step variability",
+            ),
+            Component(
+                "step-to-step variability",
+                "A",
+                _split_type_a(mean_se, mean_noise),
+                "nm",
+                dof=mean_dof,
+                note="the actuator's scatter of step sizes beyond the noise: HAC standard error of the mean "
+                "less the noise's share",
+            ),
+            Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
+        ],
+    )
     kappa, kappa_se = summary["curvature_rad_per_mm"], summary["curvature_se_rad_per_mm"]
-    kappa_dof = max(summary["curvature_n_effective"] - 1, 1.0) if np.isfinite(summary["curvature_n_effective"]) \
-        else math.nan
+    kappa_dof = (
+        max(summary["curvature_n_effective"] - 1, 1.0) if np.isfinite(summary["curvature_n_effective"]) else math.nan
+    )
     path_mm = float(np.nansum(distance)) * 1e-6
-    rotation_noise = summary["rotation_uncertainty_urad"] * 1e-6 * math.sqrt(n_steps) / path_mm \
-        if path_mm > 0 else math.nan
-    curvature_budget = gum_budget("curvature", kappa, "rad/mm", [
-        Component("rest-pair scatter", "A", rotation_noise, "rad/mm", dof=rest_dof, required=False,
-                  note="each step's orientation noise, sqrt(2) sigma_theta sqrt(n) / path length; without rests "
-                       "it stays inside the variability"),
-        Component("orientation random walk and step variability", "A", _split_type_a(kappa_se, rotation_noise),
-                  "rad/mm", dof=kappa_dof,
-                  note="HAC standard error of sum(dtheta) / sum(distance) over the steps less the noise's share"),
-        Component("pixel size", "B", u_pixel, "nm", -kappa / pixel_nm, "rad/mm per nm", note=pixel_note),
-    ])
-    step_distance = gum_budget("distance of one step (of the mean size)", mean_nm, "nm", [
-        Component("rest-pair scatter", "A", step_noise, "nm", dof=rest_dof,
-                  note="sqrt(2) times the pooled SD along the path of the frames at rest"),
-        Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
-    ])
+    rotation_noise = (
+        summary["rotation_uncertainty_urad"] * 1e-6 * math.sqrt(n_steps) / path_mm if path_mm > 0 else math.nan
+    )
+    curvature_budget = gum_budget(
+        "curvature",
+        kappa,
+        "rad/mm",
+        [
+            Component(
+                "rest-pair scatter",
+                "A",
+                rotation_noise,
+                "rad/mm",
+                dof=rest_dof,
+                required=False,
+                note="each step's orientation noise, sqrt(2) sigma_theta sqrt(n) / path length; without rests "
+                "it stays inside the variability",
+            ),
+            Component(
+                "orientation random walk and step variability",
+                "A",
+                _split_type_a(kappa_se, rotation_noise),
+                "rad/mm",
+                dof=kappa_dof,
+                note="HAC standard error of sum(dtheta) / sum(distance) over the steps less the noise's share",
+            ),
+            Component("pixel size", "B", u_pixel, "nm", -kappa / pixel_nm, "rad/mm per nm", note=pixel_note),
+        ],
+    )
+    step_distance = gum_budget(
+        "distance of one step (of the mean size)",
+        mean_nm,
+        "nm",
+        [
+            Component(
+                "rest-pair scatter",
+                "A",
+                step_noise,
+                "nm",
+                dof=rest_dof,
+                note="sqrt(2) times the pooled SD along the path of the frames at rest",
+            ),
+            Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
+        ],
+    )
     return {"step_mean": step_mean, "curvature": curvature_budget, "step_distance": step_distance}
 
 

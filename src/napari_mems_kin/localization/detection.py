@@ -23,14 +23,21 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 
-import numpy as np
 import numba
+import numpy as np
 
-from ..errors import InputError
 from ..config.parameters import Parameters
+from ..errors import InputError
 
-__all__ = ["FrameDetection", "Workspace", "detect_frame", "frame_levels", "median_in_place", "native_frame",
-           "threshold"]
+__all__ = [
+    "FrameDetection",
+    "Workspace",
+    "detect_frame",
+    "frame_levels",
+    "median_in_place",
+    "native_frame",
+    "threshold",
+]
 
 DEFAULTS = Parameters()
 
@@ -157,8 +164,7 @@ def _label_above(raw, offset, gain, threshold, eight, labels):
     order (``np.flatnonzero(labels)``).
     """
     h, w = raw.shape
-    return _label_spans(raw, offset, gain, threshold, eight, labels, np.zeros(h, np.int64),
-                        np.full(h, w - 1, np.int64))
+    return _label_spans(raw, offset, gain, threshold, eight, labels, np.zeros(h, np.int64), np.full(h, w - 1, np.int64))
 
 
 @numba.njit(nogil=True, cache=True)
@@ -229,8 +235,7 @@ def _label_spans(raw, offset, gain, threshold, eight, labels, span_first, span_l
             y0[c] = min(y0[c], y)
             x1[c] = max(x1[c], x + 1)
             y1[c] = max(y1[c], y + 1)
-    return (area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1],
-            flat)
+    return (area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1], flat)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -296,8 +301,7 @@ def native_frame(raw: np.ndarray) -> np.ndarray:
     return frame
 
 
-def _raw_levels(raw: np.ndarray, offset: float, gain: float,
-                params: Parameters) -> tuple[float, float, float]:
+def _raw_levels(raw: np.ndarray, offset: float, gain: float, params: Parameters) -> tuple[float, float, float]:
     """``frame_levels`` of ``(raw - offset) / gain`` without converting the whole frame.
 
     The median of an integer frame of modest range comes from a histogram (exact, and several
@@ -577,8 +581,11 @@ def _score_row(above, here, below, n_rows, noise, out):
     (``above``, ``here``, ``below``, the first ``n_rows`` of them used), summed top to bottom."""
     w = out.size
     if w == 1:
-        total = ((0.0 + above[0]) + here[0]) + below[0] if n_rows == 3 else (
-            (0.0 + above[0]) + here[0] if n_rows == 2 else 0.0 + above[0])
+        total = (
+            ((0.0 + above[0]) + here[0]) + below[0]
+            if n_rows == 3
+            else ((0.0 + above[0]) + here[0] if n_rows == 2 else 0.0 + above[0])
+        )
         out[0] = _scored(total, noise[0], np.sqrt(n_rows * 1))
         return
     inner, edge = np.sqrt(n_rows * 3), np.sqrt(n_rows * 2)  # 3 pixels a row, 2 at its ends
@@ -634,8 +641,9 @@ def _excess_of(raw, offset, gain, medians, y_axis, x_axis, flat):
 def _local_maps(raw, offset, gain, medians, sds, y_axis, x_axis, score):
     """:func:`_local_maps_spans` without the spans."""
     h = raw.shape[0]
-    return _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, -np.inf,
-                             np.empty(h, np.int64), np.empty(h, np.int64))
+    return _local_maps_spans(
+        raw, offset, gain, medians, sds, y_axis, x_axis, score, -np.inf, np.empty(h, np.int64), np.empty(h, np.int64)
+    )
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
@@ -739,8 +747,25 @@ def _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z,
 
 
 @numba.njit(nogil=True, cache=True)
-def _quarter_height_regions(raw, offset, gain, medians, sds, y_axis, x_axis, score, components, component_areas,
-                            order, z, k, min_area, eight, claimed, stack):
+def _quarter_height_regions(
+    raw,
+    offset,
+    gain,
+    medians,
+    sds,
+    y_axis,
+    x_axis,
+    score,
+    components,
+    component_areas,
+    order,
+    z,
+    k,
+    min_area,
+    eight,
+    claimed,
+    stack,
+):
     """Each particle's own region: from the highest unclaimed pixel of each significant component
     of at least ``min_area`` pixels, the pixels connected to it whose excess exceeds ``peak / k``
     (and the noise SD, so that a faint region does not spread through the noise).
@@ -852,8 +877,7 @@ class Workspace:
             self.stack = np.empty(height * width, np.int64)
             self.shape = shape
         else:
-            _clear_used(self.components, self.candidates, self.claimed, self.boxes, self.score, self.first,
-                        self.last)
+            _clear_used(self.components, self.candidates, self.claimed, self.boxes, self.score, self.first, self.last)
         self.candidates = np.zeros(0, np.int64)
         self.boxes = np.zeros((0, 8))
         self.first, self.last = np.full(shape[0], shape[1], np.int64), np.full(shape[0], -1, np.int64)
@@ -894,9 +918,25 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
     workspace.candidates = candidates
     excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
     order = candidates[np.argsort(-excess, kind="stable")]
-    found = _quarter_height_regions(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, components,
-                                    areas, order, float(params.significance),
-                                    float(params.k), int(params.min_area), params.connectivity == 8, claimed, stack)
+    found = _quarter_height_regions(
+        raw,
+        offset,
+        gain,
+        tile_medians,
+        tile_sds,
+        y_axis,
+        x_axis,
+        score,
+        components,
+        areas,
+        order,
+        float(params.significance),
+        float(params.k),
+        int(params.min_area),
+        params.connectivity == 8,
+        claimed,
+        stack,
+    )
     workspace.boxes = found
     workspace.done = True
     peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
@@ -913,9 +953,20 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
         level, noise_sd = np.nanmedian(tile_medians), np.nanmedian(tile_sds)
         peak = (np.nanmax(raw) - offset) / gain if any_finite else np.nan
     boxes = np.column_stack([x0, y0, x1, y1]).reshape(-1, 4)
-    return FrameDetection(float(level), float(peak), float("nan"), rois[keep], found[keep, 3].astype(np.int64),
-                          touches[keep], labels, (np.flatnonzero(keep) + 1).astype(np.int32), roi_background[keep],
-                          roi_threshold[keep], float(noise_sd), boxes[keep])
+    return FrameDetection(
+        float(level),
+        float(peak),
+        float("nan"),
+        rois[keep],
+        found[keep, 3].astype(np.int64),
+        touches[keep],
+        labels,
+        (np.flatnonzero(keep) + 1).astype(np.int32),
+        roi_background[keep],
+        roi_threshold[keep],
+        float(noise_sd),
+        boxes[keep],
+    )
 
 
 def _grown_boxes(x0, y0, x1, y1, areas, params: Parameters, width: int, height: int) -> np.ndarray:
@@ -927,11 +978,18 @@ def _grown_boxes(x0, y0, x1, y1, areas, params: Parameters, width: int, height: 
     else:
         sigma_px = np.sqrt(np.asarray(areas, np.float64) / (np.pi * 2 * np.log(params.k)))
         g = np.maximum(np.rint(1.2 * sigma_px), 1).astype(np.int64)
-    return np.column_stack([np.maximum(x0 - g, 0), np.maximum(y0 - g, 0), np.minimum(x1 + g, width),
-                            np.minimum(y1 + g, height)]).astype(np.int64).reshape(-1, 4)
+    return (
+        np.column_stack(
+            [np.maximum(x0 - g, 0), np.maximum(y0 - g, 0), np.minimum(x1 + g, width), np.minimum(y1 + g, height)]
+        )
+        .astype(np.int64)
+        .reshape(-1, 4)
+    )
 
 
-def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS, workspace: Workspace | None = None) -> FrameDetection:
+def detect_frame(
+    frame: np.ndarray, params: Parameters = DEFAULTS, workspace: Workspace | None = None
+) -> FrameDetection:
     """Step 1 on one frame.
 
     Parameters
@@ -976,8 +1034,18 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS, workspace: Wo
             t = threshold(b, m, params)
     height, width = raw.shape
     empty_labels = np.zeros(raw.shape, np.int32)
-    empty = FrameDetection(b, m, t, np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0, bool),
-                           empty_labels, np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
+    empty = FrameDetection(
+        b,
+        m,
+        t,
+        np.zeros((0, 4), np.int64),
+        np.zeros(0, np.int64),
+        np.zeros(0, bool),
+        empty_labels,
+        np.zeros(0, np.int32),
+        np.zeros(0),
+        np.zeros(0),
+    )
     if not np.isfinite(t) or (params.absolute_threshold is None and m <= b):
         return empty
     labels = np.zeros(raw.shape, np.int32)
@@ -990,5 +1058,16 @@ def detect_frame(frame: np.ndarray, params: Parameters = DEFAULTS, workspace: Wo
     rois = _grown_boxes(x0[keep], y0[keep], x1[keep], y1[keep], areas[keep], params, width, height)
     n = len(rois)
     boxes = np.column_stack([x0[keep], y0[keep], x1[keep], y1[keep]]).astype(np.int64).reshape(-1, 4)
-    return FrameDetection(b, m, t, rois, areas[keep].astype(np.int64), touches.astype(bool), labels, opened_labels,
-                          np.full(n, b), np.full(n, t), boxes=boxes)
+    return FrameDetection(
+        b,
+        m,
+        t,
+        rois,
+        areas[keep].astype(np.int64),
+        touches.astype(bool),
+        labels,
+        opened_labels,
+        np.full(n, b),
+        np.full(n, t),
+        boxes=boxes,
+    )

@@ -32,8 +32,8 @@ import numba
 import numpy as np
 import pandas as pd
 
-from ..errors import InputError
 from ..config.parameters import spec_of
+from ..errors import InputError
 from .seed import default_initial
 
 __all__ = ["STATUS_NAMES", "fit_rois", "fit_ragged", "model_image", "standard_errors"]
@@ -277,8 +277,11 @@ def _jtj_from_grams(gx, gy, norm, alpha, beta, k, jtj):
     y11, y12, y13, y22, y23, y33 = gy[1, 1], gy[1, 2], gy[1, 3], gy[2, 2], gy[2, 3], gy[3, 3]
     jtj[0, 0] = norm * norm * x00 * y00
     jtj[1, 0] = jtj[0, 1] = norm * (alpha * (x02 * y00 + x00 * y02) + beta * x00 * y00)
-    jtj[1, 1] = (alpha * alpha * (x22 * y00 + 2.0 * x02 * y02 + x00 * y22)
-                 + 2.0 * alpha * beta * (x02 * y00 + x00 * y02) + beta * beta * x00 * y00)
+    jtj[1, 1] = (
+        alpha * alpha * (x22 * y00 + 2.0 * x02 * y02 + x00 * y22)
+        + 2.0 * alpha * beta * (x02 * y00 + x00 * y02)
+        + beta * beta * x00 * y00
+    )
     jtj[2, 0] = jtj[0, 2] = norm * k * x01 * y00
     jtj[2, 1] = jtj[1, 2] = k * (alpha * (x12 * y00 + x01 * y02) + beta * x01 * y00)
     jtj[2, 2] = k * k * x11 * y00
@@ -381,8 +384,13 @@ def _accumulate_lsq(zc, h, w, p, psf, level, sum_squares, total, ex, dex, dsx, e
     jtr[2] = k * q10
     jtr[3] = k * q01
     jtr[4] = q33
-    return (sum_squares - 2.0 * (k * m00 + offset * m33)
-            + k * k * x00 * y00 + 2.0 * k * offset * x03 * y03 + offset * offset * h * w)
+    return (
+        sum_squares
+        - 2.0 * (k * m00 + offset * m33)
+        + k * k * x00 * y00
+        + 2.0 * k * offset * x03 * y03
+        + offset * offset * h * w
+    )
 
 
 @numba.njit(nogil=True, cache=True, fastmath=_FAST, error_model="numpy")
@@ -479,10 +487,43 @@ def _objective(z, zc, h, w, p, estimator, psf, level, sum_squares, total, profil
     """Objective, curvature and half gradient at ``p``: separable sums for ``lsq`` (from the
     centred data ``zc``, :func:`_centred`), else per pixel."""
     if estimator == 0:
-        return _accumulate_lsq(zc, h, w, p, psf, level, sum_squares, total, profiles[0], profiles[1],
-                               profiles[2], profiles[3], profiles[4], profiles[5], profiles[6], grams, jtj, jtr)
-    return _accumulate(z, h, w, p, estimator, psf, profiles[0], profiles[1], profiles[2], profiles[3],
-                       profiles[4], profiles[5], jtj, jtr, grad)
+        return _accumulate_lsq(
+            zc,
+            h,
+            w,
+            p,
+            psf,
+            level,
+            sum_squares,
+            total,
+            profiles[0],
+            profiles[1],
+            profiles[2],
+            profiles[3],
+            profiles[4],
+            profiles[5],
+            profiles[6],
+            grams,
+            jtj,
+            jtr,
+        )
+    return _accumulate(
+        z,
+        h,
+        w,
+        p,
+        estimator,
+        psf,
+        profiles[0],
+        profiles[1],
+        profiles[2],
+        profiles[3],
+        profiles[4],
+        profiles[5],
+        jtj,
+        jtr,
+        grad,
+    )
 
 
 # The steps of _fit_one below are inlined into it by numba (inline="always"), before LLVM: called
@@ -576,8 +617,12 @@ def _diverged(p, h, w):
     than ``2 max(h, w)`` px from the ROI's centre along either axis.
     """
     size = max(h, w)
-    return not (p[1] > 0.0 and p[1] < 10.0 * size and abs(p[2] - 0.5 * (w - 1)) < 2.0 * size
-                and abs(p[3] - 0.5 * (h - 1)) < 2.0 * size)
+    return not (
+        p[1] > 0.0
+        and p[1] < 10.0 * size
+        and abs(p[2] - 0.5 * (w - 1)) < 2.0 * size
+        and abs(p[3] - 0.5 * (h - 1)) < 2.0 * size
+    )
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
@@ -589,8 +634,9 @@ def _fill_nan(m):
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
-def _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy, meat, product, out, jtr_scratch,
-              grad, grams):
+def _sandwich(
+    z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy, meat, product, out, jtr_scratch, grad, grams
+):
     """The ``lsq`` covariance under shot noise, in place of ``covariance = (J^T J)^-1``.
 
     The pixel variance follows the model, ``c mu``, not a constant: the covariance is the
@@ -624,8 +670,31 @@ def _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
-def _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex, dsx, ey, dey, dsy, meat, product,
-                factor, jtr_scratch, grad, column, unit, grams):
+def _covariance(
+    z,
+    h,
+    w,
+    p,
+    objective,
+    estimator,
+    psf,
+    jtj,
+    covariance,
+    ex,
+    dex,
+    dsx,
+    ey,
+    dey,
+    dsy,
+    meat,
+    product,
+    factor,
+    jtr_scratch,
+    grad,
+    column,
+    unit,
+    grams,
+):
     """Covariance of the fitted ``p`` into ``covariance`` (5, 5), squared parameter units.
 
     ``(J^T J)^-1`` from the curvature ``jtj`` at the optimum, then: for ``lsq`` the
@@ -645,14 +714,32 @@ def _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex,
             for b in range(5):
                 covariance[a, b] *= chi2_red
     elif estimator == 0:
-        _sandwich(z, h, w, p, objective, psf, covariance, ex, dex, dsx, ey, dey, dsy, meat, product, factor,
-                  jtr_scratch, grad, grams)
+        _sandwich(
+            z,
+            h,
+            w,
+            p,
+            objective,
+            psf,
+            covariance,
+            ex,
+            dex,
+            dsx,
+            ey,
+            dey,
+            dsy,
+            meat,
+            product,
+            factor,
+            jtr_scratch,
+            grad,
+            grams,
+        )
     return True
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors, grams,
-             centred):
+def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profiles, matrices, vectors, grams, centred):
     """Fit one ROI in place. Returns (objective, iterations, status code).
 
     Levenberg–Marquardt from the seed in ``p``: solve the damped system (:func:`_damp`) for a
@@ -690,8 +777,7 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
     if estimator == 0:
         level, sum_squares, total = _centred(z, h * w, zc)
 
-    objective = _objective(z, zc, h, w, p, estimator, psf, level, sum_squares, total, profiles, grams, jtj, jtr,
-                           grad)
+    objective = _objective(z, zc, h, w, p, estimator, psf, level, sum_squares, total, profiles, grams, jtj, jtr, grad)
     if not math.isfinite(objective):
         return objective, 0, 3
     lam = 1e-3
@@ -710,8 +796,9 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
                     break
                 continue
             _trial_point(p, delta, trial)
-            new_objective = _objective(z, zc, h, w, trial, estimator, psf, level, sum_squares, total, profiles,
-                                       grams, jtj_new, jtr_new, grad)
+            new_objective = _objective(
+                z, zc, h, w, trial, estimator, psf, level, sum_squares, total, profiles, grams, jtj_new, jtr_new, grad
+            )
             if math.isfinite(new_objective) and new_objective <= objective:
                 accepted = True
             else:
@@ -736,15 +823,54 @@ def _fit_one(z, h, w, p, xtol, ftol, max_iter, estimator, psf, covariance, profi
     if status == 3 or status == 2:
         _fill_nan(covariance)
         return objective, iterations, status
-    if not _covariance(z, h, w, p, objective, estimator, psf, jtj, covariance, ex, dex, dsx, ey, dey, dsy, jtj_new,
-                       damped, factor, jtr_new, grad, column, unit, grams):
+    if not _covariance(
+        z,
+        h,
+        w,
+        p,
+        objective,
+        estimator,
+        psf,
+        jtj,
+        covariance,
+        ex,
+        dex,
+        dsx,
+        ey,
+        dey,
+        dsy,
+        jtj_new,
+        damped,
+        factor,
+        jtr_new,
+        grad,
+        column,
+        unit,
+        grams,
+    ):
         return objective, iterations, 2
     return objective, iterations, status
 
 
 @numba.njit(parallel=True, nogil=True, cache=True, error_model="numpy")
-def _fit_batch(data, offsets, heights, widths, params, xtol, ftol, max_iter, estimator, psf,
-               objective_out, iterations_out, status_out, covariance_out, ssr_out, n_threads):
+def _fit_batch(
+    data,
+    offsets,
+    heights,
+    widths,
+    params,
+    xtol,
+    ftol,
+    max_iter,
+    estimator,
+    psf,
+    objective_out,
+    iterations_out,
+    status_out,
+    covariance_out,
+    ssr_out,
+    n_threads,
+):
     n = heights.shape[0]
     side = 1
     area = 1
@@ -764,8 +890,21 @@ def _fit_batch(data, offsets, heights, widths, params, xtol, ftol, max_iter, est
         for k in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
             z = data[offsets[k] : offsets[k + 1]]
             objective, iterations, status = _fit_one(
-                z, heights[k], widths[k], params[k], xtol, ftol, max_iter, estimator, psf, covariance_out[k],
-                profiles, matrices, vectors, grams, centred,
+                z,
+                heights[k],
+                widths[k],
+                params[k],
+                xtol,
+                ftol,
+                max_iter,
+                estimator,
+                psf,
+                covariance_out[k],
+                profiles,
+                matrices,
+                vectors,
+                grams,
+                centred,
             )
             objective_out[k] = objective
             iterations_out[k] = iterations
@@ -773,9 +912,23 @@ def _fit_batch(data, offsets, heights, widths, params, xtol, ftol, max_iter, est
             if estimator == 0:
                 ssr_out[k] = objective
             else:
-                ssr_out[k] = _accumulate(z, heights[k], widths[k], params[k], 0, psf, profiles[0], profiles[1],
-                                         profiles[2], profiles[3], profiles[4], profiles[5], matrices[1],
-                                         vectors[2], vectors[1])
+                ssr_out[k] = _accumulate(
+                    z,
+                    heights[k],
+                    widths[k],
+                    params[k],
+                    0,
+                    psf,
+                    profiles[0],
+                    profiles[1],
+                    profiles[2],
+                    profiles[3],
+                    profiles[4],
+                    profiles[5],
+                    matrices[1],
+                    vectors[2],
+                    vectors[1],
+                )
 
 
 def _codes(estimator: str, psf: str) -> tuple[int, int]:
@@ -828,14 +981,34 @@ def fit_ragged(
     if n:
         previous_chunksize = numba.set_parallel_chunksize(1)  # dynamic scheduling of the chunks
         try:
-            _fit_batch(np.ascontiguousarray(data, np.float64), np.asarray(offsets, np.int64),
-                       np.asarray(heights, np.int64), np.asarray(widths, np.int64), params,
-                       float(xtol), float(ftol), int(max_iterations), estimator_code, psf_code,
-                       objective, iterations, status, covariance, ssr, numba.get_num_threads())
+            _fit_batch(
+                np.ascontiguousarray(data, np.float64),
+                np.asarray(offsets, np.int64),
+                np.asarray(heights, np.int64),
+                np.asarray(widths, np.int64),
+                params,
+                float(xtol),
+                float(ftol),
+                int(max_iterations),
+                estimator_code,
+                psf_code,
+                objective,
+                iterations,
+                status,
+                covariance,
+                ssr,
+                numba.get_num_threads(),
+            )
         finally:
             numba.set_parallel_chunksize(previous_chunksize)
-    return {"params": params, "covariance": covariance, "objective": objective,
-            "iterations": iterations, "status": status, "ssr": ssr}
+    return {
+        "params": params,
+        "covariance": covariance,
+        "objective": objective,
+        "iterations": iterations,
+        "status": status,
+        "ssr": ssr,
+    }
 
 
 def model_image(params, shape: tuple[int, int], psf: str = "gaussian") -> np.ndarray:
@@ -917,8 +1090,13 @@ def fit_rois(
         For ROIs that are not real numbers (complex data is refused, not cut to its real part),
         of the wrong shape, or options outside the ranges of :class:`~napari_mems_kin.Parameters`.
     """
-    for name, value in (("estimator", estimator), ("psf", psf), ("xtol", xtol), ("ftol", ftol),
-                        ("max_iterations", max_iterations)):
+    for name, value in (
+        ("estimator", estimator),
+        ("psf", psf),
+        ("xtol", xtol),
+        ("ftol", ftol),
+        ("max_iterations", max_iterations),
+    ):
         spec_of(name).check(name, value)  # the parameter model's checks: finite, in range, typed
     stack = _real_array("rois", rois)
     if stack.ndim == 2:
@@ -936,8 +1114,16 @@ def fit_rois(
     if initial.shape != (n, 5):
         raise InputError(f"initial has shape {initial.shape}; give (n, 5) = ({n}, 5) values (A, sigma, x0, y0, C)")
     result = fit_ragged(
-        stack.reshape(-1), np.arange(n + 1, dtype=np.int64) * h * w, np.full(n, h, np.int64),
-        np.full(n, w, np.int64), initial, estimator, psf, xtol, ftol, max_iterations,
+        stack.reshape(-1),
+        np.arange(n + 1, dtype=np.int64) * h * w,
+        np.full(n, h, np.int64),
+        np.full(n, w, np.int64),
+        initial,
+        estimator,
+        psf,
+        xtol,
+        ftol,
+        max_iterations,
     )
     return _result_table(result)
 

@@ -22,15 +22,23 @@ import numpy as np
 import pandas as pd
 
 from .. import interrupt
-from .detection import Workspace, detect_frame, native_frame
-from ..errors import InputError
 from ..config.parameters import LOCALIZE_GROUPS, Parameters
+from ..errors import InputError
+from .detection import Workspace, detect_frame, native_frame
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
-from .seed import eq4
 from .precision import unchecked_precision
 from .schema import concat_localizations
+from .seed import eq4
 
-__all__ = ["as_frames", "fit_images", "frame_range", "iter_batches", "localize", "localize_parameters", "localize_stack"]
+__all__ = [
+    "as_frames",
+    "fit_images",
+    "frame_range",
+    "iter_batches",
+    "localize",
+    "localize_parameters",
+    "localize_stack",
+]
 
 
 _CHANNELS = {"red": 0, "green": 1, "blue": 2}
@@ -87,8 +95,22 @@ def _full_scale(value):
 
 
 @numba.njit(nogil=True, cache=True)
-def _cut_rois(raw, offset, gain, rois, backgrounds, thresholds, saturation, integer, frame_peak, pixel_offsets,
-              pixels, initial, saturated, nonfinite):
+def _cut_rois(
+    raw,
+    offset,
+    gain,
+    rois,
+    backgrounds,
+    thresholds,
+    saturation,
+    integer,
+    frame_peak,
+    pixel_offsets,
+    pixels,
+    initial,
+    saturated,
+    nonfinite,
+):
     """Cut each ROI out of a raw frame as float64 ``(raw - offset) / gain`` (non-finite pixels
     replaced by the background), seed it by eq. (4) with its own ``backgrounds[r]`` and
     ``thresholds[r]``, and note saturation and non-finite pixels.
@@ -145,8 +167,10 @@ def frame_range(n_frames: int, frames: tuple[int, int | None] | None) -> range:
     first = n_frames + first if first < 0 else first
     last = n_frames if last is None else (n_frames + last if last < 0 else last)
     if not (0 <= first < last <= n_frames):
-        raise InputError(f"{{frames}} {frames[0]}:{frames[1]} is outside the stack's {n_frames} frames; "
-                         f"give FIRST:LAST with 0 <= FIRST < LAST <= {n_frames}")
+        raise InputError(
+            f"{{frames}} {frames[0]}:{frames[1]} is outside the stack's {n_frames} frames; "
+            f"give FIRST:LAST with 0 <= FIRST < LAST <= {n_frames}"
+        )
     return range(first, last)
 
 
@@ -172,8 +196,7 @@ def _add(batch: _Batch, cut) -> None:
         batch.rows.append(rows)
 
 
-def _cut(frame_index: int, raw: np.ndarray, params: Parameters, saturation: float,
-         workspace: Workspace | None = None):
+def _cut(frame_index: int, raw: np.ndarray, params: Parameters, saturation: float, workspace: Workspace | None = None):
     """Steps 1 and 2 on one frame: its ROIs' pixels, seeds and rows (see :class:`_Batch`), or
     None without a ROI. Runs in any thread (the kernels release the GIL)."""
     raw = native_frame(raw)
@@ -190,9 +213,22 @@ def _cut(frame_index: int, raw: np.ndarray, params: Parameters, saturation: floa
     nonfinite = np.empty(n, bool)
     offset, gain = params.offset_adu, params.gain_adu_per_photon
     frame_peak_adu = found.maximum * gain + offset - 0.5  # back to raw units, with room for rounding
-    _cut_rois(raw, offset, gain, rois, found.roi_background, found.roi_threshold, float(saturation),
-              np.issubdtype(raw.dtype, np.integer), frame_peak_adu, pixel_offsets, pixels, initial, saturated,
-              nonfinite)
+    _cut_rois(
+        raw,
+        offset,
+        gain,
+        rois,
+        found.roi_background,
+        found.roi_threshold,
+        float(saturation),
+        np.issubdtype(raw.dtype, np.integer),
+        frame_peak_adu,
+        pixel_offsets,
+        pixels,
+        initial,
+        saturated,
+        nonfinite,
+    )
     rows = np.empty((n, 13))
     rows[:, 0] = frame_index
     rows[:, 1:5] = rois
@@ -214,8 +250,18 @@ def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     sizes = heights * widths
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     data = np.concatenate(batch.pixels) if batch.pixels else np.zeros(0)
-    result = fit_ragged(data, offsets, heights, widths, np.concatenate(batch.initial),
-                        params.estimator, params.psf, params.xtol, params.ftol, params.max_iterations)
+    result = fit_ragged(
+        data,
+        offsets,
+        heights,
+        widths,
+        np.concatenate(batch.initial),
+        params.estimator,
+        params.psf,
+        params.xtol,
+        params.ftol,
+        params.max_iterations,
+    )
     estimates = result["params"]
     se = standard_errors(result["covariance"])
     amplitude, sigma, x_local, y_local, offset = estimates.T
@@ -225,10 +271,17 @@ def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     photons = 2 * np.pi * amplitude * sigma**2
     # eq. (1) needs photons: in ADU it would be wrong by the gain, so uncalibrated is NaN
     with np.errstate(invalid="ignore", divide="ignore"):
-        precision = unchecked_precision(  # NaN marks the fits without photons
-            np.abs(sigma) * a, a, np.where(photons > 0, photons, np.nan), np.clip(offset, 0, None),
-            estimator="mle" if params.estimator == "mle" else "lsq",
-        ) if np.isfinite(a) and params.calibrated and len(sigma) else np.full(len(sigma), np.nan)
+        precision = (
+            unchecked_precision(  # NaN marks the fits without photons
+                np.abs(sigma) * a,
+                a,
+                np.where(photons > 0, photons, np.nan),
+                np.clip(offset, 0, None),
+                estimator="mle" if params.estimator == "mle" else "lsq",
+            )
+            if np.isfinite(a) and params.calibrated and len(sigma)
+            else np.full(len(sigma), np.nan)
+        )
     table = pd.DataFrame(
         {
             "frame": rows[:, 0].astype(np.int64),
@@ -286,10 +339,12 @@ def _flag(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
         # two PSFs in one component: much larger than the frame's others, or an elongated box
         # (a single PSF's box is round; boxes under 5 px are too coarse to tell)
         "merged": ((count >= 3) & (table["area_px"] > params.merged_area_factor * median_area))
-                  | (_elongated(table) & ~table["_edge"]),
+        | (_elongated(table) & ~table["_edge"]),
         "outside_roi": ~(
-            (table["x_px"] >= table["roi_x0"] - 0.5) & (table["x_px"] <= table["roi_x1"] - 0.5)
-            & (table["y_px"] >= table["roi_y0"] - 0.5) & (table["y_px"] <= table["roi_y1"] - 0.5)
+            (table["x_px"] >= table["roi_x0"] - 0.5)
+            & (table["x_px"] <= table["roi_x1"] - 0.5)
+            & (table["y_px"] >= table["roi_y0"] - 0.5)
+            & (table["y_px"] <= table["roi_y1"] - 0.5)
         ),
         "amplitude": ~(table["amplitude"] > 0),
         "sigma": (count >= 3) & ((table["sigma_px"] / median_sigma - 1).abs() > params.sigma_tolerance),
@@ -311,8 +366,9 @@ def _elongated(table: pd.DataFrame, aspect: float = 1.3, min_side_px: int = 5) -
     return (short >= min_side_px) & (long >= aspect * short)
 
 
-def iter_batches(frames: np.ndarray, indices: range, params: Parameters,
-                 progress: Callable[[int, int], None] | None = None) -> Iterator[pd.DataFrame]:
+def iter_batches(
+    frames: np.ndarray, indices: range, params: Parameters, progress: Callable[[int, int], None] | None = None
+) -> Iterator[pd.DataFrame]:
     """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames.
 
     ``frames`` is (T, Y, X) as :func:`as_frames` gives it; the ``_nm`` columns are NaN when
@@ -404,8 +460,9 @@ def localize_parameters(pixel_size_nm: float | None, options: dict) -> Parameter
     return Parameters.from_mapping({"pixel_size_nm": pixel_size_nm, **options}, LOCALIZE_GROUPS)
 
 
-def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
-             progress: Callable[[int, int], None] | None = None, **options) -> pd.DataFrame:
+def localize(
+    stack: np.ndarray, pixel_size_nm: float | None = None, progress: Callable[[int, int], None] | None = None, **options
+) -> pd.DataFrame:
     """Steps 1–3 of the method on every frame.
 
     Parameters
@@ -434,8 +491,9 @@ def localize(stack: np.ndarray, pixel_size_nm: float | None = None,
     return localize_stack(stack, localize_parameters(pixel_size_nm, options), progress)
 
 
-def localize_stack(stack: np.ndarray, params: Parameters,
-                   progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
+def localize_stack(
+    stack: np.ndarray, params: Parameters, progress: Callable[[int, int], None] | None = None
+) -> pd.DataFrame:
     """Steps 1–3 of the method on every frame, with checked parameters.
 
     Parameters
@@ -486,6 +544,9 @@ def fit_images(frame: np.ndarray, fit: pd.Series, params: Parameters) -> dict[st
     raw = np.asarray(frame[y0:y1, x0:x1], dtype=np.float64)
     data = (raw - params.offset_adu) / params.gain_adu_per_photon
     estimates = (fit["amplitude"], fit["sigma_px"], fit["x_px"] - x0, fit["y_px"] - y0, fit["offset"])
-    fitted = model_image(estimates, data.shape, params.psf) if np.all(np.isfinite(estimates)) else np.full(data.shape, np.nan)
+    fitted = (
+        model_image(estimates, data.shape, params.psf)
+        if np.all(np.isfinite(estimates))
+        else np.full(data.shape, np.nan)
+    )
     return {"data": data, "model": fitted, "residual": data - fitted}
-

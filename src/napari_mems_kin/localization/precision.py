@@ -78,17 +78,22 @@ def localization_precision(
     try:
         np.broadcast_shapes(*(v.shape for v in values))
     except ValueError:
-        raise InputError("sigma_nm, pixel_nm, photons, background_photons and n_particles have shapes "
-                         f"{', '.join(str(v.shape) for v in values)} that do not broadcast") from None
+        raise InputError(
+            "sigma_nm, pixel_nm, photons, background_photons and n_particles have shapes "
+            f"{', '.join(str(v.shape) for v in values)} that do not broadcast"
+        ) from None
     return unchecked_precision(*values, estimator=estimator)
 
 
 def _inputs(sigma_nm, pixel_nm, photons, background_photons, n_particles):
     """Each input of eq. (1) and (2) with its name, lower bound, whether it is open, and unit."""
-    return (("sigma_nm", sigma_nm, 0.0, True, "nm"), ("pixel_nm", pixel_nm, 0.0, True, "nm"),
-            ("photons", photons, 0.0, True, "photons"), ("background_photons", background_photons, 0.0, False,
-                                                          "photons per pixel"),
-            ("n_particles", n_particles, 1.0, False, "particles"))
+    return (
+        ("sigma_nm", sigma_nm, 0.0, True, "nm"),
+        ("pixel_nm", pixel_nm, 0.0, True, "nm"),
+        ("photons", photons, 0.0, True, "photons"),
+        ("background_photons", background_photons, 0.0, False, "photons per pixel"),
+        ("n_particles", n_particles, 1.0, False, "particles"),
+    )
 
 
 def _checked(name: str, value, low: float, open_low: bool, unit: str) -> np.ndarray:

@@ -14,17 +14,50 @@ from collections.abc import Sequence
 
 import pandas as pd
 
-__all__ = ["EXTRA_COLUMNS", "FIT_KEY_COLUMNS", "LOCALIZATION_COLUMNS", "RESULT_LOCALIZATION_COLUMNS",
-           "concat_localizations", "empty_localizations", "fit_key"]
+__all__ = [
+    "EXTRA_COLUMNS",
+    "FIT_KEY_COLUMNS",
+    "LOCALIZATION_COLUMNS",
+    "RESULT_LOCALIZATION_COLUMNS",
+    "concat_localizations",
+    "empty_localizations",
+    "fit_key",
+]
 
 #: The columns of ``localizations.csv`` that exist before linking, in the contract's order.
 LOCALIZATION_COLUMNS = [
-    "frame", "x_px", "y_px", "amplitude", "sigma_px", "offset", "ssr", "rms", "iterations", "status",
-    "x_nm", "y_nm", "photons", "background_photons", "precision_nm", "roi_x0", "roi_y0", "roi_x1", "roi_y1",
+    "frame",
+    "x_px",
+    "y_px",
+    "amplitude",
+    "sigma_px",
+    "offset",
+    "ssr",
+    "rms",
+    "iterations",
+    "status",
+    "x_nm",
+    "y_nm",
+    "photons",
+    "background_photons",
+    "precision_nm",
+    "roi_x0",
+    "roi_y0",
+    "roi_x1",
+    "roi_y1",
 ]
 #: Further columns of ours, after the contract's.
-EXTRA_COLUMNS = ["x_se_px", "y_se_px", "x_se_nm", "y_se_nm", "sigma_nm", "frame_background", "frame_threshold",
-                 "area_px", "flags"]
+EXTRA_COLUMNS = [
+    "x_se_px",
+    "y_se_px",
+    "x_se_nm",
+    "y_se_nm",
+    "sigma_nm",
+    "frame_background",
+    "frame_threshold",
+    "area_px",
+    "flags",
+]
 
 #: localizations.csv of a result: the contract's columns with the linking's ``particle`` and
 #: ``role`` before the ROI, then ours.

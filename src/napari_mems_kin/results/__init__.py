@@ -1,5 +1,4 @@
-"""A measurement's result: its tables and summary, its figures and its HTML report.
-"""
+"""A measurement's result: its tables and summary, its figures and its HTML report."""
 
 from .._lazy import lazy_exports
 

@@ -19,9 +19,24 @@ from ..io.transactions import atomic_write_bytes
 from ..kinematics.stability import allan_white_noise, displacement_se_nm, drift_rate, finite_poses
 from ..kinematics.steps import path_length_nm
 
-__all__ = ["DRAWERS", "STAGE_DRAWERS", "curvature_line", "draw_allan_deviation", "draw_figures", "drawers_of",
-           "draw_orientation", "draw_stage_drift", "draw_stage_path", "draw_step_histogram", "draw_step_scatter",
-           "draw_step_series", "draw_trajectory", "figure_pngs", "save_figures", "step_size_histogram"]
+__all__ = [
+    "DRAWERS",
+    "STAGE_DRAWERS",
+    "curvature_line",
+    "draw_allan_deviation",
+    "draw_figures",
+    "drawers_of",
+    "draw_orientation",
+    "draw_stage_drift",
+    "draw_stage_path",
+    "draw_step_histogram",
+    "draw_step_scatter",
+    "draw_step_series",
+    "draw_trajectory",
+    "figure_pngs",
+    "save_figures",
+    "step_size_histogram",
+]
 
 
 def draw_trajectory(axes, result) -> object:
@@ -95,8 +110,12 @@ def draw_step_histogram(axes, result) -> None:
     mean = summary.get("step_mean_nm")
     if mean is not None and np.isfinite(mean):
         u = summary.get("step_mean_combined_uncertainty_nm", np.nan)
-        axes.axvline(mean, color="k", ls="--",
-                     label=f"mean {mean:.1f} ± {u:.1f} nm, SD {summary.get('step_sd_nm', np.nan):.1f} nm")
+        axes.axvline(
+            mean,
+            color="k",
+            ls="--",
+            label=f"mean {mean:.1f} ± {u:.1f} nm, SD {summary.get('step_sd_nm', np.nan):.1f} nm",
+        )
         axes.legend(loc="best")
     axes.set(xlabel="step size (nm)", ylabel="steps", title=f"Step sizes ({len(sizes)} steps)")
 
@@ -130,9 +149,13 @@ def draw_step_scatter(axes, result) -> None:
 
 
 #: file name -> drawing function, in the contract's order
-DRAWERS = {"trajectory.png": draw_trajectory, "orientation.png": draw_orientation,
-           "step_histogram.png": draw_step_histogram, "step_series.png": draw_step_series,
-           "step_scatter.png": draw_step_scatter}
+DRAWERS = {
+    "trajectory.png": draw_trajectory,
+    "orientation.png": draw_orientation,
+    "step_histogram.png": draw_step_histogram,
+    "step_series.png": draw_step_series,
+    "step_scatter.png": draw_step_scatter,
+}
 
 
 def _time_axis(stage, frame_interval_s: float | None) -> tuple[np.ndarray, str]:
@@ -158,10 +181,12 @@ def draw_stage_drift(axes, stage, frame_interval_s: float | None = None) -> None
         if np.isfinite(slope):
             frame = rows["frame"].to_numpy(np.float64)
             fit = value.mean() + slope * (frame - frame.mean())
-            shown, shown_se = (slope, slope_se) if not frame_interval_s else \
-                (rate[f"{axis}_nm_per_min"], rate[f"{axis}_se_nm_per_min"])
-            axes.plot(t, fit, ls="--", lw=0.8, color=colour,
-                      label=f"{axis} drift {shown:.3g} ± {shown_se:.2g} {unit}")
+            shown, shown_se = (
+                (slope, slope_se)
+                if not frame_interval_s
+                else (rate[f"{axis}_nm_per_min"], rate[f"{axis}_se_nm_per_min"])
+            )
+            axes.plot(t, fit, ls="--", lw=0.8, color=colour, label=f"{axis} drift {shown:.3g} ± {shown_se:.2g} {unit}")
     axes.set(xlabel=label, ylabel="drift from first frame (nm)", title="Stage drift (±1 SE bands)")
     axes.legend(loc="best", fontsize="small")
 
@@ -191,16 +216,25 @@ def draw_allan_deviation(axes, allan: list[dict]) -> None:
         value = np.array([entry[f"{axis}_nm"] for entry in allan], np.float64)
         low = np.array([entry[f"{axis}_low_nm"] for entry in allan], np.float64)
         high = np.array([entry[f"{axis}_high_nm"] for entry in allan], np.float64)
-        axes.errorbar(tau, value, yerr=[value - low, high - value], fmt="o-", ms=3, lw=0.8, capsize=2,
-                      color=colour, label=f"{axis}")
+        axes.errorbar(
+            tau,
+            value,
+            yerr=[value - low, high - value],
+            fmt="o-",
+            ms=3,
+            lw=0.8,
+            capsize=2,
+            color=colour,
+            label=f"{axis}",
+        )
         white = allan_white_noise(allan, axis)
         if white is not None:
-            axes.plot(tau, white, ls=":", lw=0.8, color=colour,
-                      label=f"{axis} white noise, τ$^{{-1/2}}$ from τ = 1 frame")
+            axes.plot(
+                tau, white, ls=":", lw=0.8, color=colour, label=f"{axis} white noise, τ$^{{-1/2}}$ from τ = 1 frame"
+            )
     axes.set_xscale("log")
     axes.set_yscale("log")
-    axes.set(xlabel="τ (s)" if seconds else "τ (frames)", ylabel="Allan deviation (nm)",
-             title="Stage Allan deviation")
+    axes.set(xlabel="τ (s)" if seconds else "τ (frames)", ylabel="Allan deviation (nm)", title="Stage Allan deviation")
     axes.legend(loc="best", fontsize="small")
 
 

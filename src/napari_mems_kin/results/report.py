@@ -13,7 +13,7 @@ from __future__ import annotations
 import base64
 import json
 import math
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from html import escape
 from pathlib import Path
 
@@ -119,38 +119,76 @@ def _budget_section(budgets: dict) -> str:
 
     if not budgets:
         return "<p>No uncertainty budget in this summary.</p>"
-    overview = [[b.get("measurand"), b.get("value"), b.get("unit"), b.get("combined_standard_uncertainty"),
-                 b.get("effective_dof"), b.get("coverage_factor"), b.get("expanded_uncertainty")]
-                for b in budgets.values()]
+    overview = [
+        [
+            b.get("measurand"),
+            b.get("value"),
+            b.get("unit"),
+            b.get("combined_standard_uncertainty"),
+            b.get("effective_dof"),
+            b.get("coverage_factor"),
+            b.get("expanded_uncertainty"),
+        ]
+        for b in budgets.values()
+    ]
     table = budget_table(budgets)
     components = [list(row) for row in table.itertuples(index=False)]
     for row in components:  # a combined row whose coverage factor is unknown
         row[1] = str(row[1]).replace("k = nan", "k = n/a")
-    return ("<p>GUM (JCGM 100:2008): u standard uncertainty, c sensitivity coefficient, contribution |c| u, "
-            "ν degrees of freedom; U the expanded uncertainty for a coverage probability of 95 %.</p>\n"
-            + _table(["measurand", "value", "unit", "u_c", "ν_eff", "k", "U (95 %)"], overview)
-            + "\n" + _table(["measurand", "component", "type", "u", "unit", "sensitivity c",
-                             "contribution (U on the combined row)", "ν"], components,
-                            lambda i, row: "combined" if str(row[1]).startswith("combined") else None))
+    return (
+        "<p>GUM (JCGM 100:2008): u standard uncertainty, c sensitivity coefficient, contribution |c| u, "
+        "ν degrees of freedom; U the expanded uncertainty for a coverage probability of 95 %.</p>\n"
+        + _table(["measurand", "value", "unit", "u_c", "ν_eff", "k", "U (95 %)"], overview)
+        + "\n"
+        + _table(
+            [
+                "measurand",
+                "component",
+                "type",
+                "u",
+                "unit",
+                "sensitivity c",
+                "contribution (U on the combined row)",
+                "ν",
+            ],
+            components,
+            lambda i, row: "combined" if str(row[1]).startswith("combined") else None,
+        )
+    )
 
 
 def _figures_section(pngs: dict[str, bytes]) -> str:
     parts = []
     for name, data in pngs.items():
         encoded = base64.b64encode(data).decode("ascii")
-        parts.append(f'<figure><img alt="{escape(name)}" src="data:image/png;base64,{encoded}">'
-                     f"<figcaption>{escape(name)}</figcaption></figure>")
+        parts.append(
+            f'<figure><img alt="{escape(name)}" src="data:image/png;base64,{encoded}">'
+            f"<figcaption>{escape(name)}</figcaption></figure>"
+        )
     return "\n".join(parts) if parts else "<p>No figures.</p>"
 
 
 def _stage_sections(summary: dict) -> list[str]:
     """Stability mode: the stage's Allan deviation as a table (no steps, so no step budget)."""
     allan = summary.get("stage_allan_deviation") or []
-    rows = [[a.get("tau_frames"), a.get("tau_s"), a.get("x_nm"), a.get("x_low_nm"), a.get("x_high_nm"), a.get("y_nm"),
-             a.get("y_low_nm"), a.get("y_high_nm")] for a in allan]
-    return ["<h2>Stage Allan deviation</h2>",
-            "<p>Overlapping Allan deviation of the stage's x and y with its confidence interval (68.3 %).</p>",
-            _table(["τ (frames)", "τ (s)", "x (nm)", "x low", "x high", "y (nm)", "y low", "y high"], rows)]
+    rows = [
+        [
+            a.get("tau_frames"),
+            a.get("tau_s"),
+            a.get("x_nm"),
+            a.get("x_low_nm"),
+            a.get("x_high_nm"),
+            a.get("y_nm"),
+            a.get("y_low_nm"),
+            a.get("y_high_nm"),
+        ]
+        for a in allan
+    ]
+    return [
+        "<h2>Stage Allan deviation</h2>",
+        "<p>Overlapping Allan deviation of the stage's x and y with its confidence interval (68.3 %).</p>",
+        _table(["τ (frames)", "τ (s)", "x (nm)", "x low", "x high", "y (nm)", "y low", "y high"], rows),
+    ]
 
 
 def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | None = None) -> str:
@@ -170,10 +208,13 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
 
         pngs = figure_pngs(result)
     summary = result.summary
-    when = (now or datetime.now(timezone.utc)).isoformat(timespec="seconds")
+    when = (now or datetime.now(UTC)).isoformat(timespec="seconds")
     source = str(summary.get("input", ""))
-    provenance = [["input", source], ["input SHA-256", summary.get("input_sha256")],
-                  ["analysed with napari-mems-kin", summary.get("version", __version__)]]
+    provenance = [
+        ["input", source],
+        ["input SHA-256", summary.get("input_sha256")],
+        ["analysed with napari-mems-kin", summary.get("version", __version__)],
+    ]
     if summary.get("version", __version__) != __version__:
         provenance.append(["report written by napari-mems-kin", __version__])
     provenance.append(["report written", when])
@@ -187,24 +228,31 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
         _table(["item", "value"], provenance),
         "<h2>Summary</h2>",
         _summary_section(summary),
-        *(_stage_sections(summary) if summary.get("mode") == "stability" else [
-            "<h2>Uncertainty budget</h2>",
-            _budget_section(summary.get("uncertainty_budget") or {}),
-            "<h2>Measured over theory</h2>",
-            "<p>Each measured uncertainty over its theoretical counterpart (1 when registration and the "
-            "instrument add nothing to the localizations' shot noise).</p>",
-            _table(["quantity", "measured / theory"], [[k, v] for k, v in ratios.items()])]),
+        *(
+            _stage_sections(summary)
+            if summary.get("mode") == "stability"
+            else [
+                "<h2>Uncertainty budget</h2>",
+                _budget_section(summary.get("uncertainty_budget") or {}),
+                "<h2>Measured over theory</h2>",
+                "<p>Each measured uncertainty over its theoretical counterpart (1 when registration and the "
+                "instrument add nothing to the localizations' shot noise).</p>",
+                _table(["quantity", "measured / theory"], [[k, v] for k, v in ratios.items()]),
+            ]
+        ),
         "<h2>Messages</h2>",
-        ("<ul>" + "".join(f"<li>{escape(str(m))}</li>" for m in messages) + "</ul>") if messages
-        else "<p>None.</p>",
+        ("<ul>" + "".join(f"<li>{escape(str(m))}</li>" for m in messages) + "</ul>") if messages else "<p>None.</p>",
         "<h2>Figures</h2>",
         _figures_section(pngs),
         "<h2>Parameters</h2>",
         _table(["parameter", "value"], [[k, v] for k, v in parameters.items()]),
     ]
-    return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
-            f"<title>{escape(title)}</title>\n<style>{_STYLE}</style>\n</head>\n<body>\n"
-            + "\n".join(body) + "\n</body>\n</html>\n")
+    return (
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        f"<title>{escape(title)}</title>\n<style>{_STYLE}</style>\n</head>\n<body>\n"
+        + "\n".join(body)
+        + "\n</body>\n</html>\n"
+    )
 
 
 def write_report(result, folder: str | Path, force: bool = False) -> Path:

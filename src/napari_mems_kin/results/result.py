@@ -20,14 +20,22 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..errors import InputError, worded
-from ..io.transactions import atomic_write_text, check_output_folder, folder_transaction, output_lock
 from ..config.parameters import Parameters
 from ..config.spec import jsonable
+from ..errors import InputError, worded
+from ..io.transactions import atomic_write_text, check_output_folder, folder_transaction, output_lock
 from ..kinematics.uncertainties import summarize
 
-__all__ = ["FIGURES", "OPTIONAL_RESULT_FILES", "REFUSED_FILES", "RESULT_FILES", "Result", "build_summary",
-           "read_steps_table", "stack_sha256"]
+__all__ = [
+    "FIGURES",
+    "OPTIONAL_RESULT_FILES",
+    "REFUSED_FILES",
+    "RESULT_FILES",
+    "Result",
+    "build_summary",
+    "read_steps_table",
+    "stack_sha256",
+]
 
 #: Files that ``Result.save`` writes (figures under ``figures/``).
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
@@ -116,9 +124,19 @@ class Result:
         return out
 
 
-def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.DataFrame, params: Parameters,
-                  phase: int | None, correction, source: str, source_sha256: str, messages: list[str],
-                  mode: str = "actuator", stage: pd.DataFrame | None = None) -> dict:
+def build_summary(
+    localizations: pd.DataFrame,
+    poses: pd.DataFrame,
+    steps: pd.DataFrame,
+    params: Parameters,
+    phase: int | None,
+    correction,
+    source: str,
+    source_sha256: str,
+    messages: list[str],
+    mode: str = "actuator",
+    stage: pd.DataFrame | None = None,
+) -> dict:
     """``summary.json``: provenance, every parameter (and the phase used), the measured numbers.
 
     Parameters
@@ -137,7 +155,8 @@ def build_summary(localizations: pd.DataFrame, poses: pd.DataFrame, steps: pd.Da
     mode : {"actuator", "stability"}
         What was measured (``params.mode`` resolved); stability mode has no phase.
     stage : DataFrame, optional
-        Stability mode: the stage's motion, summarized by :func:`~napari_mems_kin.kinematics.stability.stability_summary`.
+        Stability mode: the stage's motion, summarized by
+        :func:`~napari_mems_kin.kinematics.stability.stability_summary`.
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
     # stability mode has no positions (phase None), so no rests: the stage's jitter takes their place
@@ -213,12 +232,15 @@ def read_steps_table(folder: Path, fix: str = "give a folder written by 'analyze
     text = distance.isna() & table["distance_nm"].notna()
     if text.any():
         row = int(np.flatnonzero(text.to_numpy())[0])
-        raise InputError(f"{path}: distance_nm {table['distance_nm'].iloc[row]!r} in data row {row + 1} is not a "
-                         f"number; {fix}")
+        raise InputError(
+            f"{path}: distance_nm {table['distance_nm'].iloc[row]!r} in data row {row + 1} is not a number; {fix}"
+        )
     values = distance.to_numpy(dtype=np.float64)
     bad = ~np.isnan(values) & ~(np.abs(values) <= MAX_STEP_NM)
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{path}: distance_nm {float(values[row])!r} nm in data row {row + 1} is not a step (finite, "
-                         f"at most {MAX_STEP_NM:g} nm); {fix}")
+        raise InputError(
+            f"{path}: distance_nm {float(values[row])!r} nm in data row {row + 1} is not a step (finite, "
+            f"at most {MAX_STEP_NM:g} nm); {fix}"
+        )
     return table.assign(distance_nm=values, kind=table["kind"].astype(str))

@@ -1,5 +1,4 @@
-"""Ground truth: simulated stacks of a stepping device (and of a still stage) with their truth tables.
-"""
+"""Ground truth: simulated stacks of a stepping device (and of a still stage) with their truth tables."""
 
 from .._lazy import lazy_exports
 

@@ -15,8 +15,14 @@ from .parameters import SimulationParameters
 from .render import stack_dtype, stack_shape
 from .scene import SimulationTruth
 
-__all__ = ["RENDER_BYTES_PER_PIXEL", "TRUTH_BYTES_PER_PARTICLE_FRAME", "check_stack_fits", "check_truth_fits",
-           "stack_bytes", "truth_bytes"]
+__all__ = [
+    "RENDER_BYTES_PER_PIXEL",
+    "TRUTH_BYTES_PER_PARTICLE_FRAME",
+    "check_stack_fits",
+    "check_truth_fits",
+    "stack_bytes",
+    "truth_bytes",
+]
 
 #: Bytes the truth takes per particle and frame at its peak (its arrays and tables: about 200
 #: measured) and when written (about 130 of CSV text), with room to spare.
@@ -28,8 +34,10 @@ RENDER_BYTES_PER_PIXEL = 32
 
 def _refuse_above(needed: float, limit: int | None, what: str, where: str, fix: str) -> None:
     if limit is not None and needed > limit:
-        raise InputError(f"{what} needs about {format_bytes(needed, decimal=True)} of {where}, more than the "
-                         f"{format_bytes(limit, decimal=True)} available; {fix}")
+        raise InputError(
+            f"{what} needs about {format_bytes(needed, decimal=True)} of {where}, more than the "
+            f"{format_bytes(limit, decimal=True)} available; {fix}"
+        )
 
 
 def truth_bytes(p: SimulationParameters) -> int:
@@ -44,9 +52,14 @@ def stack_bytes(truth: SimulationTruth) -> int:
 
 def check_truth_fits(p: SimulationParameters) -> None:
     """Refuse, before anything is drawn, a truth larger than the memory available."""
-    _refuse_above(truth_bytes(p), available_memory_bytes(),
-                  f"the truth of {p.n_positions} positions x {p.frames_per_position} frames of "
-                  f"{p.n_particles + p.n_reference} particles", "memory", "simulate fewer positions or particles")
+    _refuse_above(
+        truth_bytes(p),
+        available_memory_bytes(),
+        f"the truth of {p.n_positions} positions x {p.frames_per_position} frames of "
+        f"{p.n_particles + p.n_reference} particles",
+        "memory",
+        "simulate fewer positions or particles",
+    )
 
 
 def check_stack_fits(truth: SimulationTruth, out_dir: str | os.PathLike | None = None) -> None:
@@ -60,8 +73,13 @@ def check_stack_fits(truth: SimulationTruth, out_dir: str | os.PathLike | None =
     height, width = truth.field_shape_px
     frame = height * width * RENDER_BYTES_PER_PIXEL * (3 if truth.parameters.rgb else 1)
     if out_dir is None:
-        _refuse_above(stack_bytes(truth) + frame, available_memory_bytes(), what, "memory",
-                      fix + ", or write it to disk frame by frame (write_simulation, the CLI's simulate)")
+        _refuse_above(
+            stack_bytes(truth) + frame,
+            available_memory_bytes(),
+            what,
+            "memory",
+            fix + ", or write it to disk frame by frame (write_simulation, the CLI's simulate)",
+        )
         return
     _refuse_above(frame, available_memory_bytes(), f"rendering one {height}x{width} px frame", "memory", fix)
     folder = Path(out_dir).absolute()

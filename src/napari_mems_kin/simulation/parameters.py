@@ -239,9 +239,10 @@ def _check(p: SimulationParameters) -> None:
         f"{p.n_transients} transients of {p.transient_length_steps} steps do not fit in "
         f"{p.n_positions - 1} steps; use fewer or shorter transients or more positions",
     )
-    need(p.jitter_nm >= 0 and p.rotation_jitter_urad >= 0 and p.drift_random_walk_nm >= 0
-         and p.device_rocking_urad >= 0,
-         "jitter, rotation jitter, device rocking and drift random walk are standard deviations: 0 or more")
+    need(
+        p.jitter_nm >= 0 and p.rotation_jitter_urad >= 0 and p.drift_random_walk_nm >= 0 and p.device_rocking_urad >= 0,
+        "jitter, rotation jitter, device rocking and drift random walk are standard deviations: 0 or more",
+    )
     need(len(p.drift_nm_per_frame) == 2, "drift_nm_per_frame is a pair (dx, dy)")
     need(p.gain_adu_per_photon > 0, "gain_adu_per_photon must be positive")
     need(p.read_noise_e >= 0, "read_noise_e must be 0 or more")
@@ -253,32 +254,41 @@ def _check(p: SimulationParameters) -> None:
         f"{p.n_particles + p.n_reference - 1} (device first, then references)",
     )
     if p.field_shape_px is not None:
-        need(len(p.field_shape_px) == 2 and min(p.field_shape_px) >= 1,
-             "field_shape_px is (height, width) in pixels, both at least 1")
+        need(
+            len(p.field_shape_px) == 2 and min(p.field_shape_px) >= 1,
+            "field_shape_px is (height, width) in pixels, both at least 1",
+        )
     _check_particles(p, need)
     _check_references(p, need)
 
 
 def _check_particles(p: SimulationParameters, need: Any) -> None:
     """The particles' spread of photons and widths, and the field's gradients."""
-    need(math.isfinite(p.photon_ratio) and p.photon_ratio >= 1,
-         f"photon_ratio = {p.photon_ratio}: the brightest to dimmest particle's photons, 1 or more")
-    need(0 <= p.sigma_spread < 1,
-         f"sigma_spread = {p.sigma_spread}: a fraction of sigma_nm, 0 <= s < 1 (widths stay positive)")
+    need(
+        math.isfinite(p.photon_ratio) and p.photon_ratio >= 1,
+        f"photon_ratio = {p.photon_ratio}: the brightest to dimmest particle's photons, 1 or more",
+    )
+    need(
+        0 <= p.sigma_spread < 1,
+        f"sigma_spread = {p.sigma_spread}: a fraction of sigma_nm, 0 <= s < 1 (widths stay positive)",
+    )
     for name in ("illumination_gradient", "background_gradient"):
         g = getattr(p, name)
-        need(-1 <= g <= 1, f"{name} = {g}: a relative change at the field's edges, -1 to 1 "
-                           "(photons stay 0 or more)")
+        need(-1 <= g <= 1, f"{name} = {g}: a relative change at the field's edges, -1 to 1 (photons stay 0 or more)")
 
 
 def _check_references(p: SimulationParameters, need: Any) -> None:
     """The references' layout."""
-    need(p.reference_layout in REFERENCE_LAYOUTS,
-         f"reference_layout = {p.reference_layout!r}: choose one of {', '.join(REFERENCE_LAYOUTS)}")
+    need(
+        p.reference_layout in REFERENCE_LAYOUTS,
+        f"reference_layout = {p.reference_layout!r}: choose one of {', '.join(REFERENCE_LAYOUTS)}",
+    )
     need(p.reference_band_nm >= 0, "reference_band_nm must be 0 or more")
     need(p.reference_cluster_diameter_nm >= 0, "reference_cluster_diameter_nm must be 0 or more")
     if p.reference_layout == "cluster" and p.n_reference:
         clearance = (p.constellation_diameter_nm + p.reference_cluster_diameter_nm) / 2
-        need(p.reference_distance_nm >= clearance,
-             f"reference_distance_nm = {p.reference_distance_nm:g}: the cluster would overlap the "
-             f"constellation; give at least {clearance:g} nm (the two disks' radii)")
+        need(
+            p.reference_distance_nm >= clearance,
+            f"reference_distance_nm = {p.reference_distance_nm:g}: the cluster would overlap the "
+            f"constellation; give at least {clearance:g} nm (the two disks' radii)",
+        )

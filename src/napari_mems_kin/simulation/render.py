@@ -57,7 +57,9 @@ def _camera_readout(
     return np.ascontiguousarray(_to_adu(rng.poisson(bottom_up), p, rng, dtype)[..., ::-1, :])
 
 
-def _to_adu(photo_electrons: np.ndarray, p: SimulationParameters, rng: np.random.Generator, dtype: np.dtype) -> np.ndarray:
+def _to_adu(
+    photo_electrons: np.ndarray, p: SimulationParameters, rng: np.random.Generator, dtype: np.dtype
+) -> np.ndarray:
     signal = photo_electrons.astype(np.float64)
     if p.read_noise_e:
         signal += rng.normal(0.0, p.read_noise_e, signal.shape)

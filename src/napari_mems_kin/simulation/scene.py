@@ -20,8 +20,13 @@ __all__ = ["Scene", "SimulationTruth", "background_photons", "draw_scene"]
 
 
 def _place_in_disk(
-    rng: np.random.Generator, n: int, diameter_nm: float, min_separation_nm: float,
-    centred: bool = True, what: str = "particles", diameter_name: str = "constellation_diameter_nm",
+    rng: np.random.Generator,
+    n: int,
+    diameter_nm: float,
+    min_separation_nm: float,
+    centred: bool = True,
+    what: str = "particles",
+    diameter_name: str = "constellation_diameter_nm",
 ) -> np.ndarray:
     """``n`` points uniform in a disk, pairwise at least ``min_separation_nm`` apart.
 
@@ -57,7 +62,10 @@ def _cluster_separation(p: SimulationParameters) -> float:
 
 
 def _place_in_band(
-    rng: np.random.Generator, n: int, x_range: tuple[float, float], y_range: tuple[float, float],
+    rng: np.random.Generator,
+    n: int,
+    x_range: tuple[float, float],
+    y_range: tuple[float, float],
     min_separation_nm: float,
 ) -> np.ndarray:
     """``n`` points uniform in a rectangle, pairwise at least ``min_separation_nm`` apart."""
@@ -84,8 +92,9 @@ def _step_sizes(p: SimulationParameters, rng: np.random.Generator) -> tuple[np.n
         shocks = rng.normal(0.0, p.step_sd_nm, n_steps)
         deviation = np.empty(n_steps)
         for index in range(n_steps):
-            deviation[index] = shocks[index] if index == 0 else \
-                phi * deviation[index - 1] + math.sqrt(1 - phi**2) * shocks[index]
+            deviation[index] = (
+                shocks[index] if index == 0 else phi * deviation[index - 1] + math.sqrt(1 - phi**2) * shocks[index]
+            )
         nominal = np.clip(p.step_mean_nm + deviation, 0.0, None)
     else:
         nominal = np.clip(rng.normal(p.step_mean_nm, p.step_sd_nm, n_steps), 0.0, None)
@@ -239,9 +248,7 @@ def _stage_shift(p: SimulationParameters, rng: np.random.Generator, frame: np.nd
     shape = (p.n_frames, 2)
     jitter_nm = rng.normal(0.0, p.jitter_nm, shape) if p.jitter_nm else np.zeros(shape)
     walk_nm = (
-        np.cumsum(rng.normal(0.0, p.drift_random_walk_nm, shape), axis=0)
-        if p.drift_random_walk_nm
-        else np.zeros(shape)
+        np.cumsum(rng.normal(0.0, p.drift_random_walk_nm, shape), axis=0) if p.drift_random_walk_nm else np.zeros(shape)
     )
     drift_nm = np.asarray(p.drift_nm_per_frame, float) * _FLIP  # given with y down
     return jitter_nm + walk_nm + frame[:, None] * drift_nm[None, :]
@@ -269,8 +276,11 @@ def _stage_rotation(p: SimulationParameters, rng: np.random.Generator) -> np.nda
 
 
 def _observed_device(
-    body_nm: np.ndarray, centre_nm: np.ndarray, theta_rad: np.ndarray,
-    camera_shift_nm: np.ndarray, camera_theta_rad: np.ndarray,
+    body_nm: np.ndarray,
+    centre_nm: np.ndarray,
+    theta_rad: np.ndarray,
+    camera_shift_nm: np.ndarray,
+    camera_theta_rad: np.ndarray,
 ) -> np.ndarray:
     """Where the camera sees each device particle in each frame.
 
@@ -362,8 +372,11 @@ def _reference_reach(
 
 
 def _place_scene(
-    p: SimulationParameters, low_nm: np.ndarray, high_nm: np.ndarray,
-    below_nm: np.ndarray, above_nm: np.ndarray,
+    p: SimulationParameters,
+    low_nm: np.ndarray,
+    high_nm: np.ndarray,
+    below_nm: np.ndarray,
+    above_nm: np.ndarray,
 ) -> tuple[tuple[int, int], np.ndarray]:
     """Size the field (or check the given one) and where the scene's origin goes in it.
 
@@ -409,9 +422,7 @@ def _place_scene(
     return (height_px, width_px), (field_nm - span) / 2 - low
 
 
-def _reference_cluster(
-    p: SimulationParameters, rng: np.random.Generator, start_nm: np.ndarray
-) -> np.ndarray | None:
+def _reference_cluster(p: SimulationParameters, rng: np.random.Generator, start_nm: np.ndarray) -> np.ndarray | None:
     """A ``"cluster"`` of references, (n_reference, 2) nm, before placing; None for a band.
 
     Uniform in a disk of ``reference_cluster_diameter_nm`` whose centre is
@@ -422,9 +433,15 @@ def _reference_cluster(
         return None
     right = np.array([math.sin(p.heading_rad), -math.cos(p.heading_rad)])  # y up
     centre = start_nm + p.reference_distance_nm * right
-    points = _place_in_disk(rng, p.n_reference, p.reference_cluster_diameter_nm, _cluster_separation(p),
-                            centred=False, what="reference particles",
-                            diameter_name="reference_cluster_diameter_nm")
+    points = _place_in_disk(
+        rng,
+        p.n_reference,
+        p.reference_cluster_diameter_nm,
+        _cluster_separation(p),
+        centred=False,
+        what="reference particles",
+        diameter_name="reference_cluster_diameter_nm",
+    )
     return centre + points
 
 
@@ -460,14 +477,18 @@ def _particle_spread(p: SimulationParameters, rng: np.random.Generator) -> tuple
     """
     n_all = p.n_particles + p.n_reference
     exponent = np.linspace(-0.5, 0.5, n_all) if n_all > 1 else np.zeros(n_all)
-    photon_factor = rng.permutation(p.photon_ratio ** exponent)
+    photon_factor = rng.permutation(p.photon_ratio**exponent)
     sigma_nm = p.sigma_nm * rng.uniform(1.0 - p.sigma_spread, 1.0 + p.sigma_spread, n_all)
     return photon_factor, sigma_nm
 
 
 def _placed_references(
-    p: SimulationParameters, rng: np.random.Generator, cluster_nm: np.ndarray | None,
-    origin_nm: np.ndarray, low_nm: np.ndarray, high_nm: np.ndarray,
+    p: SimulationParameters,
+    rng: np.random.Generator,
+    cluster_nm: np.ndarray | None,
+    origin_nm: np.ndarray,
+    low_nm: np.ndarray,
+    high_nm: np.ndarray,
 ) -> np.ndarray:
     """The references placed in the field without stage motion, (n_reference, 2) nm.
 
@@ -603,5 +624,19 @@ def draw_scene(params: SimulationParameters) -> Scene:
     all_obs = np.concatenate([device_obs, reference_obs], axis=1)
     photon_factor, sigma_nm = _particle_spread(p, particle_rng)
     photons = _photons(p, frame, photon_factor, all_obs[:, :, 0] / p.pixel_size_nm, field_shape_px[1])
-    return Scene(frame, position, centre, theta, camera_shift, camera_theta, fraction, transients, all_obs, photons,
-                 sigma_nm, field_shape_px, body, reference)
+    return Scene(
+        frame,
+        position,
+        centre,
+        theta,
+        camera_shift,
+        camera_theta,
+        fraction,
+        transients,
+        all_obs,
+        photons,
+        sigma_nm,
+        field_shape_px,
+        body,
+        reference,
+    )

@@ -200,8 +200,14 @@ def simulate(preset: str = "paper", **overrides: Any) -> tuple[np.ndarray, Simul
     return stack, truth
 
 
-SIMULATION_FILES = ("stack.ome.tif", "truth_poses.csv", "truth_steps.csv", "truth_particles.csv",
-                    "truth_transients.csv", "truth_parameters.json")
+SIMULATION_FILES = (
+    "stack.ome.tif",
+    "truth_poses.csv",
+    "truth_steps.csv",
+    "truth_particles.csv",
+    "truth_transients.csv",
+    "truth_parameters.json",
+)
 
 
 def write_simulation(truth: SimulationTruth, out_dir: str | os.PathLike, force: bool = False) -> Path:
@@ -223,11 +229,16 @@ def write_simulation(truth: SimulationTruth, out_dir: str | os.PathLike, force: 
         check_output_folder(out, SIMULATION_FILES, force)  # again, under the lock: no race
         p = truth.parameters
         with folder_transaction(out, SIMULATION_FILES) as tmp:  # the stack and its truth swapped in together
-            write_ome_tiff(tmp / "stack.ome.tif", render_frames(truth), stack_shape(truth), stack_dtype(p),
-                           p.pixel_size_nm)
+            write_ome_tiff(
+                tmp / "stack.ome.tif", render_frames(truth), stack_shape(truth), stack_dtype(p), p.pixel_size_nm
+            )
             for stem, table in truth.tables().items():
                 atomic_write_text(tmp / f"{stem}.csv", table.to_csv(index=False))
-            meta = {"parameters": p.to_dict(), "field_shape_px": list(truth.field_shape_px),
-                    "n_frames": p.n_frames, "pixel_size_nm": p.pixel_size_nm}
+            meta = {
+                "parameters": p.to_dict(),
+                "field_shape_px": list(truth.field_shape_px),
+                "n_frames": p.n_frames,
+                "pixel_size_nm": p.pixel_size_nm,
+            }
             atomic_write_text(tmp / "truth_parameters.json", json.dumps(meta, indent=2))
     return out

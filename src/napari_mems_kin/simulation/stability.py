@@ -46,8 +46,7 @@ def _bead_precisions(precision_nm, n_beads: int, rng: np.random.Generator) -> np
     return rng.permutation(values)
 
 
-def _blinking(rng: np.random.Generator, n_frames: int, n_beads: int, blink: float,
-              blink_off_frames: int) -> np.ndarray:
+def _blinking(rng: np.random.Generator, n_frames: int, n_beads: int, blink: float, blink_off_frames: int) -> np.ndarray:
     """(n_frames, n_beads) bool, True where a bead is on: each frame a bead that is on goes off
     with probability ``blink`` and stays off for ``blink_off_frames`` frames."""
     on = np.ones((n_frames, n_beads), bool)
@@ -137,8 +136,7 @@ def simulate_stability_table(
         raise InputError("drift_nm_per_frame is a pair (dx, dy), nm/frame")
     if random_walk_nm < 0 or jitter_nm < 0:
         raise InputError("random_walk_nm and jitter_nm are standard deviations: 0 or more")
-    for name, value in (("drop_fraction", drop_fraction), ("spurious_fraction", spurious_fraction),
-                        ("blink", blink)):
+    for name, value in (("drop_fraction", drop_fraction), ("spurious_fraction", spurious_fraction), ("blink", blink)):
         if not 0 <= value <= 1:
             raise InputError(f"{name} = {value}: a fraction, 0 to 1")
     if blink_off_frames < 1:
@@ -174,21 +172,39 @@ def simulate_stability_table(
     x0 = np.rint(x_px).astype(np.int64) - _ROI_HALF_PX
     y0 = np.rint(y_px).astype(np.int64) - _ROI_HALF_PX
     side = 2 * _ROI_HALF_PX + 1
-    table = pd.DataFrame({
-        "frame": t.astype(np.int64), "x_px": x_px, "y_px": y_px,
-        "amplitude": photons / (2 * math.pi * sigma_px**2), "sigma_px": np.full(len(t), sigma_px),
-        "offset": np.full(len(t), float(background_photons)), "ssr": np.full(len(t), float(side * side)),
-        "rms": np.ones(len(t)), "iterations": np.full(len(t), 4, np.int64),
-        "status": np.full(len(t), "converged", dtype=object),
-        "x_nm": xy[:, 0], "y_nm": xy[:, 1], "photons": photons,
-        "background_photons": np.full(len(t), float(background_photons)), "precision_nm": prec,
-        "roi_x0": x0, "roi_y0": y0, "roi_x1": x0 + side, "roi_y1": y0 + side,
-        "x_se_px": prec / pixel_size_nm, "y_se_px": prec / pixel_size_nm, "x_se_nm": prec, "y_se_nm": prec,
-        "sigma_nm": np.full(len(t), float(sigma_nm)), "frame_background": np.full(len(t), float(background_photons)),
-        "frame_threshold": np.full(len(t), 3.0 * math.sqrt(background_photons)),
-        "area_px": np.full(len(t), side * side, np.int64), "flags": np.full(len(t), "", dtype=object),
-        "bead": bead,
-    })
+    table = pd.DataFrame(
+        {
+            "frame": t.astype(np.int64),
+            "x_px": x_px,
+            "y_px": y_px,
+            "amplitude": photons / (2 * math.pi * sigma_px**2),
+            "sigma_px": np.full(len(t), sigma_px),
+            "offset": np.full(len(t), float(background_photons)),
+            "ssr": np.full(len(t), float(side * side)),
+            "rms": np.ones(len(t)),
+            "iterations": np.full(len(t), 4, np.int64),
+            "status": np.full(len(t), "converged", dtype=object),
+            "x_nm": xy[:, 0],
+            "y_nm": xy[:, 1],
+            "photons": photons,
+            "background_photons": np.full(len(t), float(background_photons)),
+            "precision_nm": prec,
+            "roi_x0": x0,
+            "roi_y0": y0,
+            "roi_x1": x0 + side,
+            "roi_y1": y0 + side,
+            "x_se_px": prec / pixel_size_nm,
+            "y_se_px": prec / pixel_size_nm,
+            "x_se_nm": prec,
+            "y_se_nm": prec,
+            "sigma_nm": np.full(len(t), float(sigma_nm)),
+            "frame_background": np.full(len(t), float(background_photons)),
+            "frame_threshold": np.full(len(t), 3.0 * math.sqrt(background_photons)),
+            "area_px": np.full(len(t), side * side, np.int64),
+            "flags": np.full(len(t), "", dtype=object),
+            "bead": bead,
+        }
+    )
     table = table[LOCALIZATION_COLUMNS + EXTRA_COLUMNS + ["bead"]]
     truth = pd.DataFrame({"frame": frame, "x_nm": stage[:, 0], "y_nm": stage[:, 1]})
     return table, truth
