@@ -59,8 +59,8 @@ def inventory(site_dir: Path) -> set[str]:
 def public_names() -> list[str]:
     """Every public name of the package, as ``napari_mems_kin.<module>.<name>`` where it lives."""
     names = ["napari_mems_kin.errors.InputError"]
-    names += [f"napari_mems_kin.{module}.{name}" for name, module in napari_mems_kin._LAZY.items()]
-    assert set(napari_mems_kin.__all__) - {"__version__"} == {"InputError", *napari_mems_kin._LAZY}
+    names += [f"napari_mems_kin.{module}.{name}" for name, module in napari_mems_kin._WHERE.items()]
+    assert set(napari_mems_kin.__all__) - {"__version__"} == {"InputError", *napari_mems_kin._WHERE}
     for sub in SUBPACKAGES:
         package = importlib.import_module(f"napari_mems_kin.{sub}")
         assert package.__all__ == sorted(package._WHERE)

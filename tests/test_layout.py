@@ -16,7 +16,7 @@ def test_the_check_finds_what_it_is_for(tmp_path):
     package = tmp_path / "pkg"
     (package / "localization").mkdir(parents=True)
     (package / "kinematics").mkdir()
-    (package / "localization" / "__init__.py").write_text("")
+    (package / "localization" / "__init__.py").write_text('MODULES = ("detection", "seed")\n')
     (package / "kinematics" / "__init__.py").write_text("")
     (package / "kinematics" / "steps.py").write_text("def _helper():\n    pass\n")
     (package / "localization" / "detection.py").write_text(

@@ -17,19 +17,18 @@ from .errors import InputError
 
 # The rest of the API is imported when first used, so the command line starts (and takes a
 # Ctrl-C) before numba, scipy and pandas are loaded.
-_LAZY = {
-    "fit_rois": "localization.fit",
-    "localize": "localization.localizer",
-    "Parameters": "config.parameters",
-    "analyze": "pipeline",
-    "displacement_precision": "localization.precision",
-    "localization_precision": "localization.precision",
-    "Result": "results.result",
-    "simulate": "simulation.simulator",
-    "compare_devices": "kinematics.compare",
+_EXPORTS = {
+    "localization.fit": ("fit_rois",),
+    "localization.localizer": ("localize",),
+    "config.parameters": ("Parameters",),
+    "pipeline": ("analyze",),
+    "localization.precision": ("displacement_precision", "localization_precision"),
+    "results.result": ("Result",),
+    "simulation.simulator": ("simulate",),
+    "kinematics.compare": ("compare_devices",),
 }
 
-__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
+__getattr__, __dir__, _ = lazy_exports(__name__, _EXPORTS)
 
 __all__ = [
     "InputError",

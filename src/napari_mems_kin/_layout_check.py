@@ -10,8 +10,8 @@ The rules (see ``docs/develop.md``):
   from its own stage or from an earlier one, never from a later one: localization knows nothing
   of kinematics, kinematics works on tables whatever made them, results only read what the
   kinematics computed.
-- Inside a sub-package, the modules are in an order too (:data:`MODULE_ORDER`): Step 1's
-  detection never imports Step 2's seed.
+- Inside a sub-package, the modules are in an order too (its ``__init__``'s ``MODULES``,
+  :func:`module_order`): Step 1's detection never imports Step 2's seed.
 - A name that starts with ``_`` is private to its module: no other module imports it.
 
 Imports inside functions count as much as those at the top: a lazy import is still a dependency.
@@ -40,27 +40,17 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("napari", ("_widgets", "_reader", "_writer", "_sample_data")),
 )
 
-#: The order of the modules inside a sub-package, earliest first (its ``__init__`` re-exports and
-#: may import any of them).
-MODULE_ORDER: dict[str, tuple[str, ...]] = {
-    "config": ("spec", "parameters"),
-    "localization": ("schema", "detection", "seed", "fit", "precision", "localizer"),
-    "io": ("files", "transactions", "ome", "stacks", "growing", "tables"),
-    "kinematics": (
-        "hac",
-        "budget",
-        "tracks",
-        "regions",
-        "registration",
-        "steps",
-        "uncertainties",
-        "compare",
-        "stability",
-    ),
-    "results": ("figures", "report", "result"),
-    # memory after render: it sizes the stack by render.stack_shape and stack_dtype
-    "simulation": ("parameters", "scene", "render", "memory", "simulator", "stability"),
-}
+
+def module_order(root: Path | None = None) -> dict[str, tuple[str, ...]]:
+    """The order of the modules inside each sub-package, earliest first: its ``__init__``'s
+    ``MODULES`` (which it re-exports from, and which may import any of them), read from the source."""
+    root = Path(__file__).parent if root is None else root
+    orders = {}
+    for init in sorted(root.glob("*/__init__.py")):
+        for node in ast.parse(init.read_text()).body:
+            if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "MODULES" for t in node.targets):
+                orders[init.parent.name] = tuple(ast.literal_eval(node.value))
+    return orders
 
 
 @dataclass(frozen=True)
@@ -115,12 +105,12 @@ def _stage_of(module: str) -> int | None:
     return None
 
 
-def _order_of(module: str) -> tuple[str, int | None] | None:
+def _order_of(module: str, orders: dict[str, tuple[str, ...]]) -> tuple[str, int | None] | None:
     """``(sub-package, position)`` of a module inside a sub-package with an order, else None."""
     parts = module.split(".")
-    if len(parts) < 2 or parts[0] not in MODULE_ORDER:
+    if len(parts) < 2 or parts[0] not in orders:
         return None
-    order = MODULE_ORDER[parts[0]]
+    order = orders[parts[0]]
     return parts[0], order.index(parts[1]) if parts[1] in order else None
 
 
@@ -134,14 +124,15 @@ def violations(root: Path | None = None) -> list[str]:
     """Every breach of the layout's rules, one line each (empty when the layout holds)."""
     root = Path(__file__).parent if root is None else root
     modules = {_module_name(p, root)[0] for p in root.rglob("*.py")}
+    orders = module_order(root)
     problems = []
     for path in sorted(root.rglob("*.py")):
         module = _module_name(path, root)[0]
         if module and _stage_of(module) is None:
             problems.append(f"{module}: in no stage; add it to STAGES in {PACKAGE}._layout_check")
-        placed = _order_of(module)
+        placed = _order_of(module, orders)
         if placed is not None and placed[1] is None and not path.name == "__init__.py":
-            problems.append(f"{module}: not in MODULE_ORDER[{placed[0]!r}]; add it where it belongs")
+            problems.append(f"{module}: not in {placed[0]}/__init__.py's MODULES; add it where it belongs")
     for item in package_imports(root):
         if item.module == "":  # the package's own __init__: the public API, re-exported lazily
             continue
@@ -156,7 +147,7 @@ def violations(root: Path | None = None) -> list[str]:
                     f"{where}: {STAGES[importer_stage][0]} imports {target} of the later stage "
                     f"{STAGES[target_stage][0]}"
                 )
-            mine, theirs = _order_of(item.module), _order_of(target)
+            mine, theirs = _order_of(item.module, orders), _order_of(target, orders)
             if (
                 mine
                 and theirs

@@ -2,17 +2,8 @@
 
 from .._lazy import lazy_exports
 
-#: Each public name and the module it lives in.
-_WHERE = {
-    "GROUPS": "parameters",
-    "LOCALIZE_GROUPS": "parameters",
-    "Parameters": "parameters",
-    "Spec": "spec",
-    "flag_words": "parameters",
-    "jsonable": "spec",
-    "read_parameter_file": "parameters",
-    "spec_of": "parameters",
-}
+#: The modules, in the order of the method: none imports one after it (``_layout_check``).
+MODULES = ("spec", "parameters")
 
-__getattr__, __dir__ = lazy_exports(__name__, _WHERE)
-__all__ = sorted(_WHERE)
+# each module's public names (its __all__), imported on first use
+__getattr__, __dir__, __all__ = lazy_exports(__name__, MODULES)

@@ -4,42 +4,8 @@ the batched fit of eq. (3), the precision of eq. (1)-(2), and the localization t
 
 from .._lazy import lazy_exports
 
-#: Each public name and the module it lives in.
-_WHERE = {
-    "FrameDetection": "detection",
-    "Workspace": "detection",
-    "detect_frame": "detection",
-    "frame_levels": "detection",
-    "median_in_place": "detection",
-    "native_frame": "detection",
-    "threshold": "detection",
-    "STATUS_NAMES": "fit",
-    "fit_ragged": "fit",
-    "fit_rois": "fit",
-    "model_image": "fit",
-    "standard_errors": "fit",
-    "as_frames": "localizer",
-    "fit_images": "localizer",
-    "frame_range": "localizer",
-    "iter_batches": "localizer",
-    "localize": "localizer",
-    "localize_parameters": "localizer",
-    "localize_stack": "localizer",
-    "displacement_precision": "precision",
-    "localization_precision": "precision",
-    "unchecked_precision": "precision",
-    "EXTRA_COLUMNS": "schema",
-    "FIT_KEY_COLUMNS": "schema",
-    "LOCALIZATION_COLUMNS": "schema",
-    "RESULT_LOCALIZATION_COLUMNS": "schema",
-    "concat_localizations": "schema",
-    "empty_localizations": "schema",
-    "fit_key": "schema",
-    "default_initial": "seed",
-    "eq4": "seed",
-    "eq4_sigma": "seed",
-    "initial_estimate": "seed",
-}
+#: The modules, in the order of the method: none imports one after it (``_layout_check``).
+MODULES = ("schema", "detection", "seed", "fit", "precision", "localizer")
 
-__getattr__, __dir__ = lazy_exports(__name__, _WHERE)
-__all__ = sorted(_WHERE)
+# each module's public names (its __all__), imported on first use
+__getattr__, __dir__, __all__ = lazy_exports(__name__, MODULES)
