@@ -25,7 +25,15 @@ from .localization.localizer import as_frames, frame_range, localize_stack
 from .localization.schema import FIT_KEY_COLUMNS, RESULT_LOCALIZATION_COLUMNS
 from .results.result import Result, build_summary, stack_sha256
 
-__all__ = ["analysis_parameters", "analyze", "analyze_localizations", "analyze_stack", "apply_exclusions"]
+__all__ = [
+    "analysis_parameters",
+    "analyze",
+    "analyze_localization_table",
+    "analyze_localizations",
+    "analyze_stack",
+    "analyze_table",
+    "apply_exclusions",
+]
 
 #: What the summary, the CLI and the GUI say when the camera's gain and offset are not given.
 UNCALIBRATED = (
