@@ -257,9 +257,16 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     path = tmp_path / "acquisition.tif"
     path.touch()  # the acquisition has opened its file
 
+    # the writer is paced by what the GUI has shown, not by the clock: it stops after 10 and 20
+    # frames until the test has seen the stack and the plots grow (a slow first update would
+    # otherwise see the whole acquisition at once)
+    gates = [threading.Event(), threading.Event()]
+
     def write():
         with tifffile.TiffWriter(path) as tw:
-            for frame in stack:
+            for index, frame in enumerate(stack):
+                if index in (10, 20):
+                    gates[index // 10 - 1].wait(timeout=60)
                 tw.write(frame, contiguous=False, metadata=None)
                 tw.filehandle.flush()
                 time.sleep(0.12)
@@ -282,9 +289,11 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     # the plots update while the stack grows
     qtbot.waitUntil(lambda: plots.result is not None and len(plots.result.poses) < len(stack), timeout=20000)
     drawn = len(plots.result.poses)
+    gates[0].set()
     qtbot.waitUntil(lambda: plots.result is not None and len(plots.result.poses) > drawn, timeout=20000)
     sizes.append(viewer.layers[live].data.shape[0])
     assert sizes[1] > sizes[0]
+    gates[1].set()
     writer.join(timeout=30)
     qtbot.waitUntil(lambda: viewer.layers[live].data.shape[0] == len(stack), timeout=20000)
     follow.toggle.native.click()  # stop: the frames read are analysed as analyze would the file
