@@ -600,6 +600,25 @@ def _exit_now(code: int) -> None:
     os._exit(code)
 
 
+#: The module each command needs first, and with it the heavy libraries (numpy, pandas, scipy, numba)
+_FIRST_MODULE = {command: "napari_mems_kin.pipeline" for command in ("analyze", "localize", "watch", "batch", "demo")}
+_FIRST_MODULE["simulate"] = "napari_mems_kin.simulation.simulator"
+
+
+def _load_libraries(command: str) -> None:
+    """Import what ``command`` needs before it starts, with a Ctrl-C held back until the imports
+    are done: a KeyboardInterrupt raised inside the import machinery can be swallowed by one of
+    its callbacks ("Exception ignored") and leave a module lock held, so that the command hangs
+    instead of ending."""
+    import importlib
+
+    from . import interrupt
+
+    if command in _FIRST_MODULE:
+        with interrupt.deferred():
+            importlib.import_module(_FIRST_MODULE[command])
+
+
 def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
@@ -607,6 +626,7 @@ def _run(argv: Sequence[str] | None) -> int:
         if args.command is None:
             parser.print_help()
             return EXIT_USAGE
+        _load_libraries(args.command)
         return args.run(args)
     except InputError as error:
         print(f"napari-mems-kin: error: {_one_line(error.worded(flag_words))}", file=sys.stderr)
