@@ -291,8 +291,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
         raise InputError(f"--max-frames {args.max_frames}: expected a whole number of frames >= 1")
     with output_lock(out):  # held to the end: a second run on this --out is refused at once
         check_output_folder(out, REFUSED_FILES, args.force)
-        options = _options(params, GROUPS)
-        live = LiveAnalysis(source, pixel_size_nm=params.pixel_size_nm, **options)
+        live = LiveAnalysis(source, params=params)
         print(
             f"following {source.name} (poll {args.poll:g} s; ends after {args.idle_timeout:g} s without a new "
             "frame, or Ctrl-C)",

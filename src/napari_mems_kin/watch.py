@@ -121,6 +121,9 @@ class LiveAnalysis:
     on_frames : callable, optional
         Called with each poll's new frames (a list of arrays, as the source gives them) before
         they are localized: how a viewer shows the stack growing without reading it twice.
+    params : Parameters, optional
+        Checked parameters, given instead of ``pixel_size_nm`` and ``options`` (its pixel size
+        may be None: the first frame's metadata gives it).
     **options
         Fields of :class:`~napari_mems_kin.config.parameters.Parameters`, as ``analyze`` takes them.
         A ``frames`` range is taken as it arrives and must count from the start (no negative
@@ -144,12 +147,17 @@ class LiveAnalysis:
         pixel_size_nm: float | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_frames: Callable[[list], None] | None = None,
+        params: Parameters | None = None,
         **options,
     ) -> None:
+        if params is not None and (options or pixel_size_nm is not None):
+            raise TypeError("give params, or pixel_size_nm and the options, not both")
         self.source = source if isinstance(source, FrameSource) else frame_source(source)
         self.on_frames = on_frames
-        self._given = Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})  # bad values refused now
-        frames = options.get("frames")
+        if params is None:  # bad values refused now
+            params = Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
+        self._given = params
+        frames = params.frames
         if frames is not None and (frames[0] < 0 or (frames[1] is not None and frames[1] < 0)):
             raise InputError(
                 f"{{frames}} {frames[0]}:{frames[1]}: a frame counted from the end is not known while "

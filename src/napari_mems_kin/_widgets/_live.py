@@ -10,6 +10,7 @@ read, as ``analyze`` would the finished stack, and that result replaces the prov
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -123,9 +124,8 @@ class FollowControls:
         try:
             if text in ("", "."):
                 raise InputError("choose the acquisition to follow first: a TIFF being written or a folder")
-            params = self.model.parameters
-            options = {k: v for k, v in params.to_dict().items() if k not in ("pixel_size_nm", "frames")}
-            self.live = LiveAnalysis(text, pixel_size_nm=params.pixel_size_nm, **options)
+            # the frames range of a stack does not apply to an acquisition: every frame is followed
+            self.live = LiveAnalysis(text, params=dataclasses.replace(self.model.parameters, frames=None))
         except InputError as error:
             self._set_toggle(False)
             report(self.status, error)
