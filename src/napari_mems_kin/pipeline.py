@@ -41,6 +41,9 @@ UNCALIBRATED = (
     "are in ADU and the precision of eq. (1) is not reported (NaN); give both"
 )
 
+#: What an analysis without a pixel size is refused with.
+PIXEL_SIZE_UNKNOWN = "the pixel size is unknown; give {pixel_size_nm} NM (the camera pixel pitch in the object plane)"
+
 
 def analysis_parameters(pixel_size_nm: float | None, options: dict) -> Parameters:
     """The :class:`Parameters` of an ``analyze`` call, its pixel size required.
@@ -51,9 +54,7 @@ def analysis_parameters(pixel_size_nm: float | None, options: dict) -> Parameter
         For an unknown option, a value out of range, or no pixel size.
     """
     if pixel_size_nm is None:
-        raise InputError(
-            "the pixel size is unknown; give {pixel_size_nm} NM (the camera pixel pitch in the object plane)"
-        )
+        raise InputError(PIXEL_SIZE_UNKNOWN)
     return Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
 
 
@@ -269,9 +270,7 @@ def analyze_localizations(
         The input's name and SHA-256 for the summary.
     """
     if params.pixel_size_nm is None:
-        raise InputError(
-            "the pixel size is unknown; give {pixel_size_nm} NM (the camera pixel pitch in the object plane)"
-        )
+        raise InputError(PIXEL_SIZE_UNKNOWN)
     messages: list[str] = []
     if not params.calibrated:
         messages.append(UNCALIBRATED)
