@@ -44,7 +44,7 @@ STAGES = [
     ("  fit", (("localization.localizer", "_fit_gathered"), ("localize", "_fit_gathered"))),
     ("  flag", (("localization.localizer", "_flag"), ("localize", "_flag"))),
     ("stack SHA-256", (("pipeline", "stack_sha256"),)),
-    ("link + roles", (("pipeline", "_link_and_assign_roles"),)),
+    ("link + bodies", (("pipeline", "_link_and_find_bodies"), ("pipeline", "_link_and_assign_roles"))),
     ("registration", (("pipeline", "device_poses"),)),
     ("steps", (("pipeline", "_label_steps"),)),
     ("uncertainty + summary", (("pipeline", "build_summary"),)),

@@ -108,6 +108,11 @@ def _flag_type(name: str):
                 return fits[0]
             if spec.kind == "regions":  # one region per flag
                 return dataclasses.replace(spec, kind="region").from_text(name, text)
+            if spec.kind in ("bodies", "pairs"):  # one per flag
+                values = spec.from_text(name, text)
+                if len(values) != 1:
+                    raise InputError(f"{name} = {text!r}: expected one per {spec.flag} (repeat the flag for more)")
+                return values[0]
             return spec.from_text(name, text)
         except InputError as error:
             raise argparse.ArgumentTypeError(error.worded(flag_words)) from None
@@ -136,6 +141,9 @@ def _add_parameter_flags(sub: argparse.ArgumentParser, groups: tuple[str, ...]) 
         metavar = {
             "region": "X0,Y0,X1,Y1",
             "regions": "X0,Y0,X1,Y1",
+            "bodies": "NAME=X0,Y0,X1,Y1",
+            "name": "NAME",
+            "pairs": "A:B",
             "fits": "FRAME,X0,Y0,X1,Y1",
             "frames": "FIRST:LAST",
             "phase": "{auto,0,1,...}",
@@ -143,7 +151,7 @@ def _add_parameter_flags(sub: argparse.ArgumentParser, groups: tuple[str, ...]) 
         }.get(spec.kind, spec.unit.upper() or "VALUE")
         if spec.kind == "choice":
             metavar = "{" + ",".join(str(c) for c in spec.choices) + "}"
-        action = "append" if spec.kind in ("regions", "fits") else "store"
+        action = "append" if spec.kind in ("regions", "fits", "bodies", "pairs") else "store"
         sub.add_argument(
             spec.flag, type=_flag_type(f.name), action=action, metavar=metavar.replace("/", "_"), **options
         )

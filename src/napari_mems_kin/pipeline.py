@@ -15,12 +15,15 @@ import numpy as np
 import pandas as pd
 
 from .config.parameters import Parameters
+from .config.spec import jsonable
 from .errors import InputError, worded
 from .io.tables import PICASSO, THUNDERSTORM, LocalizationTable
+from .kinematics.bodies import BodyAnalysis, analyze_bodies, relative_poses
 from .kinematics.regions import check_regions_in_image, check_roi_frame, refuse_empty_device_region
 from .kinematics.registration import device_poses
-from .kinematics.steps import STEP_COLUMNS, actuation_evidence, check_frames_per_position, find_phase, steps_table
-from .kinematics.tracks import assign_roles, link_tracks, stage_roles
+from .kinematics.steps import STEP_COLUMNS, check_frames_per_position, find_phase, steps_table
+from .kinematics.tracks import in_region, link_tracks, region_positions, stage_roles
+from .kinematics.uncertainties import summarize
 from .localization.localizer import as_frames, frame_range, localize_stack
 from .localization.schema import FIT_KEY_COLUMNS, RESULT_LOCALIZATION_COLUMNS
 from .results.result import Result, build_summary, stack_sha256
@@ -140,8 +143,8 @@ def apply_exclusions(table: pd.DataFrame, excluded_fits: tuple, messages: list[s
     return table
 
 
-def _link_and_assign_roles(table: pd.DataFrame, params: Parameters, n_frames: int) -> pd.DataFrame:
-    """``table`` with ``particle`` (track id, -1 if unlinked) and ``role`` columns."""
+def _link(table: pd.DataFrame, params: Parameters, unlink: bool) -> pd.DataFrame:
+    """``table`` with ``particle``: the track id of each converged fit, -1 if unlinked."""
     usable = (table["status"] == "converged").to_numpy()
     particle = np.full(len(table), -1, np.int64)
     particle[usable] = link_tracks(
@@ -149,19 +152,92 @@ def _link_and_assign_roles(table: pd.DataFrame, params: Parameters, n_frames: in
         table["x_nm"].to_numpy()[usable],
         table["y_nm"].to_numpy()[usable],
         params.max_link_distance_nm,
+        unlink=unlink,
     )
     table["particle"] = particle
-    roles = assign_roles(
-        table.loc[usable, ["particle", "frame", "x_px", "y_px"]],
-        n_frames,
-        params.pixel_size_nm,
-        params.device_roi,
-        params.reference_rois,
-        roi_frame=params.roi_frame,
-    )
-    table["role"] = table["particle"].map(roles).astype(object).fillna("unassigned")
-    refuse_empty_device_region(table, params)
     return table
+
+
+def _drawn_bodies(table: pd.DataFrame, params: Parameters, notes: list[str]) -> dict[str, np.ndarray]:
+    """The bodies drawn: ``device`` ({device_roi}), ``substrate`` ({reference_rois}) and the named
+    ones ({bodies}), each the particle ids of the tracks whose position (on {roi_frame}, see
+    :func:`~napari_mems_kin.kinematics.tracks.region_positions`) lies in it; a track in two goes
+    to the first. Refuses a device region without a track, a {substrate} that names no body drawn
+    (or the device), and a body drawn twice; a body drawn without a track is left out, noted in ``notes``."""
+    usable = table[(table["particle"] >= 0) & (table["status"] == "converged")]
+    named = [("device", [params.device_roi])] if params.device_roi is not None else []
+    named += [("substrate", list(params.reference_rois))] if params.reference_rois else []
+    for name, region in params.bodies:
+        if name in {n for n, _ in named}:
+            flag = "{device_roi}" if name == "device" else "{reference_rois}"
+            raise InputError(
+                f"{{bodies}} {name}=...: the {name} is drawn already ({flag}); draw it once, or name the body otherwise"
+            )
+        named.append((name, [region]))
+    if params.substrate == "device":
+        raise InputError(
+            "{substrate} device: the device is the body measured, not the one it is measured against; name "
+            "the substrate's body (drawn with {bodies} or {reference_rois})"
+        )
+    if params.substrate is not None and params.substrate not in {name for name, _ in named}:
+        known = ", ".join(name for name, _ in named) or "none is drawn"
+        raise InputError(
+            f"{{substrate}} {params.substrate} names no body drawn ({known}); draw it with {{bodies}} "
+            f"{params.substrate}=X0,Y0,X1,Y1, or give {{reference_rois}}"
+        )
+    if not named:
+        return {}
+    first = region_positions(usable[["particle", "frame", "x_px", "y_px"]], params.roi_frame)
+    taken = np.zeros(len(first), bool)
+    out = {}
+    for name, regions in named:
+        inside = np.zeros(len(first), bool)
+        for region in regions:
+            inside |= np.asarray(in_region(first["x_px"], first["y_px"], region))
+        inside &= ~taken
+        taken |= inside
+        out[name] = first.index.to_numpy()[inside]
+    if params.device_roi is not None and not len(out["device"]):
+        refuse_empty_device_region(table.assign(role="unassigned"), params)
+    if params.substrate is not None and not len(out[params.substrate]):
+        raise InputError(
+            f"{{substrate}} {params.substrate}: its region holds no particle track; draw it over the substrate's "
+            "particles"
+        )
+    for name in [name for name, members in out.items() if not len(members)]:
+        notes.append(f"the body {name} drawn holds no particle track and is left out; draw it over its particles")
+    return {name: members for name, members in out.items() if len(members)}
+
+
+def _link_and_find_bodies(
+    table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, messages: list[str]
+) -> BodyAnalysis:
+    """Tracks, their rigid bodies (those drawn, and the others found) and the decisions about them."""
+    table = _link(table, params, unlink=False)
+    drawn = _drawn_bodies(table, params, messages)
+    return analyze_bodies(
+        table,
+        frame_index,
+        params.frames_per_position,
+        params.reference_correction,
+        params.weighting,
+        params.registration,
+        drawn=drawn,
+        substrate_name=params.substrate,
+    )
+
+
+def _body_steps(analysis: BodyAnalysis, params: Parameters, messages: list[str]) -> dict[str, tuple]:
+    """Each non-substrate body's steps and phase (found as for the device); a body whose frames do
+    not fit the frames per position gets none, with a note."""
+    out = {}
+    for name, poses in analysis.poses.items():
+        try:
+            out[name] = _label_steps(poses, params, [])
+        except InputError:
+            if name != analysis.primary:
+                messages.append(f"body {name}: its frames do not fit {{frames_per_position}}; no steps are labelled")
+    return out
 
 
 def _label_steps(poses: pd.DataFrame, params: Parameters, messages: list[str]) -> tuple[pd.DataFrame, int]:
@@ -184,26 +260,37 @@ def _label_steps(poses: pd.DataFrame, params: Parameters, messages: list[str]) -
     return steps, phase
 
 
-#: What stability mode says when ``--mode auto`` chose it.
+#: What stability mode says when ``--mode auto`` chose it (then the bodies' tests, :func:`_tests_text`).
 STABILITY_CHOSEN = (
-    "stability mode: nothing moves as a device (the tracks form one rigid body and its frame pairs show "
-    "no actuator steps), so the stage's drift, jitter and Allan deviation are reported (stage.csv) and "
-    "no step or rest is labelled; give {mode} actuator to label steps and rests all the same"
+    "stability mode: nothing moves as a device ({tests}), so the stage's drift, jitter and Allan deviation "
+    "are reported (stage.csv) and no step or rest is labelled; give {{mode}} actuator to label steps and "
+    "rests all the same"
 )
+#: What ``--mode auto`` refuses when a lone body moves steadily with one frame a position.
+AMBIGUOUS = (
+    "with one frame a position and no particle on the substrate, a steady drift of the stage and a steady "
+    "actuator cannot be told apart, and the tracks move steadily ({tests}); give {{mode}} actuator or "
+    "{{mode}} stability, or {{frames_per_position}} if more frames were taken at each position"
+)
+
+
+def _tests_text(bodies: pd.DataFrame) -> str:
+    """The bodies' tests for a message: ``1 rigid body; device: place means p = 0.43, a step of 1.2 nm
+    would be found with 95 % power``."""
+    parts = []
+    for row in bodies.itertuples():
+        if row.role == "substrate":
+            continue
+        part = f"{row.body}: {row.test} p = {row.p_value:.2g}"
+        if np.isfinite(row.minimum_detectable_step_nm):
+            part += f", a step of {row.minimum_detectable_step_nm:.2g} nm would be found with 95 % power"
+        parts.append(part)
+    count = len(bodies)
+    return f"{count} rigid bod{'y' if count == 1 else 'ies'}; " + "; ".join(parts)
+
+
 #: Added to a refused step labelling when the tracks form one body: the sample may be still.
 STABILITY_HINT = "; if nothing was actuated (a still sample, beads for stage stability), give {mode} stability"
-
-
-def _single_body(table: pd.DataFrame, params: Parameters) -> bool:
-    """Whether ``--mode auto`` may choose stability: no region drawn, no reference found (every
-    track with a role moves with one body), and a device found."""
-    roles = table["role"]
-    return (
-        params.device_roi is None
-        and not params.reference_rois
-        and not (roles == "reference").any()
-        and (roles == "device").any()
-    )
 
 
 def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, messages: list[str]):
@@ -231,7 +318,13 @@ def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarr
             "of the frames are needed: restrict {frames}, or find more beads (an image: lower {k})"
         )
     poses, correction = device_poses(
-        table, frame_index, messages, params.reference_correction, params.weighting, role="stage"
+        table,
+        frame_index,
+        messages,
+        params.reference_correction,
+        params.weighting,
+        role="stage",
+        registration=params.registration,
     )
     steps = pd.DataFrame({c: pd.Series(dtype=object if c == "kind" else float) for c in STEP_COLUMNS})
     steps["distance_scale_uncertainty_nm"] = pd.Series(dtype=float)
@@ -242,7 +335,9 @@ def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarr
 
 def _note_loose_tracks(table: pd.DataFrame, n_frames: int, messages: list[str]) -> None:
     """Note tracks present in most frames that got no role."""
-    usable = table["status"] == "converged"
+    usable = (table["status"] == "converged") & (table["particle"] >= 0)
+    if "body" in table.columns:  # a body of its own is measured in bodies.csv
+        usable &= table["body"].fillna("").isin(["", "device", "substrate"])
     roles_seen = table.loc[usable].groupby("particle").agg(role=("role", "first"), frames=("frame", "nunique"))
     loose = int(((roles_seen["role"] == "unassigned") & (roles_seen["frames"] >= 0.5 * n_frames)).sum())
     if loose:
@@ -280,41 +375,99 @@ def analyze_localizations(
     frame_index = np.asarray(frame_index)
     check_roi_frame(params, frame_index)
     table = apply_exclusions(table, params.excluded_fits, messages)
-    table = _link_and_assign_roles(table, params, len(frame_index))
-    mode, stage, single = params.mode, None, _single_body(table, params)
-    poses = correction = None
+    drawn = params.device_roi is not None or bool(params.reference_rois) or bool(params.bodies)
+    bodies = _link_and_find_bodies(table, params, frame_index, messages)
+    table = bodies.table
+    messages.extend(bodies.notes)
+    mode, stage = params.mode, None
     if mode == "auto":
-        mode = "actuator"
-        if single:
-            trial: list[str] = []  # the device's notes, kept only if it stays a device
-            poses, correction = device_poses(table, frame_index, trial, params.reference_correction, params.weighting)
-            if actuation_evidence(poses, params.frames_per_position) is None:
-                mode = "stability"
-                messages.append(STABILITY_CHOSEN)
-            else:
-                messages.extend(trial)
+        mode = "actuator"  # with regions drawn, a device is measured
+        if not drawn and bodies.verdict == "stability":
+            mode = "stability"
+            messages.append(STABILITY_CHOSEN.format(tests=_tests_text(bodies.bodies)))
+        elif not drawn and bodies.verdict == "ambiguous":
+            raise InputError(AMBIGUOUS.format(tests=_tests_text(bodies.bodies)))
     if mode == "stability":
         table, poses, correction, steps, stage = _stage_result(table, params, frame_index, messages)
         phase = None
     else:
-        if poses is None:
-            poses, correction = device_poses(
-                table, frame_index, messages, params.reference_correction, params.weighting
+        if bodies.device is None and bodies.substrate is not None:
+            raise InputError(
+                f"every particle track is on the substrate ({bodies.substrate}): nothing is left to measure; draw "
+                "the substrate's regions ({reference_rois}, {bodies}) around its own particles only"
             )
+        poses, correction = device_poses(
+            table,
+            frame_index,
+            messages,
+            params.reference_correction,
+            params.weighting,
+            registration=params.registration,
+        )
         try:
             steps, phase = _label_steps(poses, params, messages)
         except InputError as error:
-            if not single or params.mode != "auto":
+            if drawn or len(bodies.bodies) != 1 or params.mode != "auto":
                 raise
             raise InputError(f"{error.template}{STABILITY_HINT}", error.parameter) from None
         _note_loose_tracks(table, len(frame_index), messages)
     localizations = table[
         RESULT_LOCALIZATION_COLUMNS + [c for c in table.columns if c not in RESULT_LOCALIZATION_COLUMNS]
     ]
+    steps_of = _body_steps(bodies, params, messages) if mode == "actuator" else {}
     summary = build_summary(
         localizations, poses, steps, params, phase, correction, source, source_sha256, messages, mode=mode, stage=stage
     )
-    return Result(localizations, poses, steps, summary, messages, params, stage=stage)
+    result = Result(localizations, poses, steps, summary, messages, params, stage=stage)
+    _add_bodies(result, bodies, steps_of)
+    if params.relative:
+        result.relative_poses = relative_poses(
+            table, frame_index, params.relative, params.weighting, params.registration
+        )
+    return result
+
+
+#: The summary's keys that are not the device's measurement (provenance, parameters, notes, bodies).
+_NOT_MEASURED = {
+    "version", "input", "input_sha256", "mode", "parameters", "pixel_size_nm", "camera_calibrated",
+    "reference_correction", "reference_rotation_chi2_ratio", "weighting", "messages", "bodies", "substrate",
+    "device_body", "body_variance_scale", "input_format", "input_provenance",
+}  # fmt: skip
+
+
+def _add_bodies(result: Result, analysis: BodyAnalysis, steps_of: dict[str, tuple]) -> None:
+    """``bodies.csv``, ``body_poses.csv``, ``body_steps.csv`` and ``summary["bodies"]``: each body's
+    row of ``bodies.csv`` and, for a body with steps, its statistics and budget under the summary's
+    own keys (:func:`~napari_mems_kin.kinematics.uncertainties.summarize` of its poses and steps)."""
+    table = analysis.bodies.copy()
+    params = result.parameters
+    per_body = {}
+    loc = result.localizations
+    for row in table.to_dict("records"):
+        name = row["body"]
+        per_body[name] = {k: v for k, v in row.items() if k != "body"}
+        if name not in steps_of:
+            continue
+        steps, phase = steps_of[name]
+        if name == analysis.device and result.stage is None:  # the top-level body: its summary
+            measured = {k: v for k, v in result.summary.items() if k not in _NOT_MEASURED}
+        else:
+            body = loc["body"].to_numpy()
+            role = np.where(body == name, "device", np.where(body == analysis.substrate, "reference", "unassigned"))
+            correction = analysis.corrections.get(name, "none")
+            measured = summarize(loc.assign(role=role), analysis.poses[name], steps, params, phase, correction)
+        per_body[name].update(measured)
+    result.bodies = table
+    posed = [poses.assign(body=name)[["body", *poses.columns]] for name, poses in analysis.poses.items()]
+    no_poses = result.poses.iloc[:0].assign(body=pd.Series(dtype=object))[["body", *result.poses.columns]]
+    result.body_poses = pd.concat(posed, ignore_index=True) if posed else no_poses
+    frames = [steps.assign(body=name)[["body", *steps.columns]] for name, (steps, _) in steps_of.items()]
+    empty = result.steps.iloc[:0].assign(body=pd.Series(dtype=object))[["body", *result.steps.columns]]
+    result.body_steps = pd.concat(frames, ignore_index=True) if frames else empty
+    result.summary["bodies"] = jsonable(per_body)
+    result.summary["substrate"] = analysis.substrate
+    result.summary["device_body"] = analysis.device
+    result.summary["body_variance_scale"] = analysis.scale
 
 
 def analyze_table(loc_table: LocalizationTable, **options) -> Result:

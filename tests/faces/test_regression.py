@@ -12,10 +12,13 @@ from regression_cases import CASES, HERE, TABLES, run_case, scalar_summary
 #: run to the next: compare to the fit's tolerance in the tables' units (px, nm, urad, photons),
 #: far inside the fits' standard errors (~1e-2 px)
 RTOL, ATOL = 1e-6, 1e-3
+#: columns added since the pins, on purpose: each localization's rigid body (issue 23)
+ADDED_COLUMNS = {"localizations": ["body"]}
 
 
-def assert_same_table(ours: pd.DataFrame, pinned: pd.DataFrame, name: str) -> None:
+def assert_same_table(ours: pd.DataFrame, pinned: pd.DataFrame, name: str, added=()) -> None:
     ours = pd.read_csv(pd.io.common.StringIO(ours.to_csv(index=False)))  # as the CSV holds it
+    ours = ours.drop(columns=[c for c in added if c in ours.columns])
     assert list(ours.columns) == list(pinned.columns), name
     assert len(ours) == len(pinned), name
     for column in pinned.columns:
@@ -35,7 +38,7 @@ def test_tables_are_as_pinned(case):
     result = run_case(case)
     for table in TABLES:
         pinned = pd.read_csv(HERE / f"{case}.{table}.csv.gz")
-        assert_same_table(getattr(result, table), pinned, f"{case} {table}")
+        assert_same_table(getattr(result, table), pinned, f"{case} {table}", ADDED_COLUMNS.get(table, ()))
     pinned_summary = json.loads((HERE / f"{case}.summary.json").read_text())
     ours = scalar_summary(result.summary)
     assert set(ours) >= set(pinned_summary)

@@ -379,10 +379,17 @@ def plausible(spec):
         return st.sampled_from(["auto", 0, 1, 2])
     if spec.kind == "fits":
         return st.lists(st.tuples(*[st.integers(0, 300)] * 5), max_size=3)
+    if spec.kind == "name":
+        return NAME
+    if spec.kind == "bodies":
+        return st.lists(st.tuples(NAME, RECTANGLE), max_size=3, unique_by=lambda body: body[0])
+    if spec.kind == "pairs":
+        return st.lists(st.tuples(NAME, NAME), max_size=3)
     return RECTANGLE if spec.kind == "region" else st.lists(RECTANGLE, max_size=3)
 
 
 RECTANGLE = st.tuples(*[st.floats(-10, 300)] * 4)
+NAME = st.sampled_from(["device", "substrate", "arm", "body2", "a b", ""])
 
 
 def is_finite(value):
@@ -442,6 +449,10 @@ def flag_values(draw):
             text = ",".join(repr(v) for v in draw(RECTANGLE))
         elif spec.kind == "fits":  # one fit per flag
             text = ",".join(str(v) for v in draw(st.tuples(*[st.integers(0, 300)] * 5)))
+        elif spec.kind == "bodies":  # one body per flag
+            text = f"{draw(NAME)}=" + ",".join(repr(v) for v in draw(RECTANGLE))
+        elif spec.kind == "pairs":  # one pair per flag
+            text = f"{draw(NAME)}:{draw(NAME)}"
         else:
             text = spec.to_text(draw(plausible(spec)))
     else:

@@ -10,6 +10,7 @@ import pytest
 
 from napari_mems_kin import Parameters, analyze, simulate
 from napari_mems_kin.cli import main
+from napari_mems_kin.errors import InputError
 from napari_mems_kin.io.tables import read_localization_table, write_thunderstorm_csv
 from napari_mems_kin.kinematics.stability import STAGE_COLUMNS
 from napari_mems_kin.kinematics.tracks import link_tracks, unlink_outliers
@@ -113,9 +114,12 @@ def test_a_flawed_bead_table_keeps_the_stage_on_track(frames_per_position):
     for seed in range(3):
         table, truth = simulate_stability_table(seed=10 * frames_per_position + seed, **FLAWED)
         bead = table.pop("bead").to_numpy()
-        result = analyze_localizations(
-            table, Parameters(pixel_size_nm=100.0, frames_per_position=frames_per_position), np.arange(240)
-        )
+        params = Parameters(pixel_size_nm=100.0, frames_per_position=frames_per_position)
+        if frames_per_position == 1:  # its drift could be an actuator's steady steps: auto asks (issue 23)
+            with pytest.raises(InputError, match="cannot be told apart"):
+                analyze_localizations(table, params, np.arange(240))
+            params = Parameters(pixel_size_nm=100.0, frames_per_position=1, mode="stability")
+        result = analyze_localizations(table, params, np.arange(240))
         assert result.summary["mode"] == "stability" and result.steps.empty
         assert not any("device" in m and "stability mode" not in m for m in result.messages), result.messages
         fits = result.localizations.assign(bead=bead)
@@ -187,8 +191,10 @@ def test_a_kick_of_the_whole_stage_is_kept():
 
 def test_few_large_steps_are_an_actuator():
     """Ten frames a position and 50 nm steps: few pairs cross a position change, but they are far
-    beyond the rests' noise; with fewer than five such pairs a body is never called still."""
-    from napari_mems_kin.kinematics.steps import actuation_evidence
+    beyond the rests' noise: never called still (with fewer than three such pairs at the count given
+    the other counts find the steps, or the test cannot be made and the body is analysed as a
+    device)."""
+    from napari_mems_kin.kinematics.bodies import step_test
 
     rng = np.random.default_rng(3)
     for n_frames, count in ((100, 10), (100, 20), (60, 20)):
@@ -200,7 +206,8 @@ def test_few_large_steps_are_an_actuator():
                 "y_nm": rng.normal(0, 1, n_frames),
             }
         )
-        assert actuation_evidence(poses, count) is not None
+        test = step_test(poses, count, relative=False, alternatives=True)
+        assert not test.p_value >= 0.01, (n_frames, count, test)  # never called still (NaN: untested, a device)
 
 
 def test_an_actuated_device_without_references_stays_actuator():
@@ -218,6 +225,35 @@ def test_a_short_run_is_not_called_still():
         table.drop(columns="bead"), Parameters(pixel_size_nm=100.0, frames_per_position=1), np.arange(6)
     )
     assert result.summary["mode"] == "actuator"
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_a_flawed_bead_table_on_a_stage_vibrating_along_one_axis_goes_to_stability_by_itself(tmp_path, capsys, seed):
+    """The flawed bead table (20 beads, 240 frames, missed, spurious and blinking beads) on a stage
+    that also vibrates along one axis (12.9 nm along, 1.1 nm across, correlated frame to frame, as
+    the two published ThunderSTORM tables of issue 23), from a ThunderSTORM file with the default
+    options: stability mode, no steps, and the stage within its noise of the truth (the old
+    "directed motion" rule called it an actuator with 120 steps of 6.3 nm)."""
+    from napari_mems_kin.simulation.motion_cases import StageMotion
+
+    table, truth = simulate_stability_table(seed=seed, **FLAWED)
+    vibration = StageMotion(correlated_jitter_nm=(12.9, 1.1), correlation=0.7, axis_rad=0.5)
+    shift = vibration.sample(FLAWED["n_frames"], np.random.default_rng(seed))
+    frame = table["frame"].to_numpy()
+    table["x_nm"] += shift[frame, 0]
+    table["y_nm"] += shift[frame, 1]
+    table["x_px"], table["y_px"] = table["x_nm"] / 100.0, table["y_nm"] / 100.0
+    csv = write_thunderstorm_csv(table.drop(columns="bead"), tmp_path / "beads.csv", 100.0)
+    out = tmp_path / "out"
+    assert main(["analyze", str(csv), "--out", str(out), "--pixel-size", "100", "--no-figures"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "stability" and summary["n_steps"] == 0
+    assert summary["bodies"]["device"]["role"] == "still" and summary["bodies"]["device"]["p_value"] > 0.01
+    stage = pd.read_csv(out / "stage.csv")
+    expected = truth[["x_nm", "y_nm"]].to_numpy() + shift  # the stage relative to frame 0, vibration included
+    error = stage[["x_nm", "y_nm"]].to_numpy() - expected
+    error -= np.nanmean(error, axis=0)
+    assert np.sqrt(np.nanmean(error**2)) < 1.5
 
 
 def test_cli_stability_report_from_a_thunderstorm_table(tmp_path, capsys):

@@ -24,7 +24,7 @@ import pytest
 
 import napari_mems_kin
 from napari_mems_kin.io import transactions as io
-from napari_mems_kin.results.result import FIGURES, RESULT_FILES
+from napari_mems_kin.results.result import BODY_FILES, FIGURES, RESULT_FILES
 from napari_mems_kin.simulation.simulator import SIMULATION_FILES
 
 SRC = str(Path(napari_mems_kin.__file__).resolve().parents[1])
@@ -243,7 +243,7 @@ def test_the_two_rename_fallback_swaps_whole_sets(tmp_path, stacks, monkeypatch)
     out = earlier_results(tmp_path, stacks)
     (out / "notes.txt").write_text("kept\n")
     monkeypatch.setattr(io, "_renameat2", False)
-    with io.folder_transaction(out, (*RESULT_FILES, "figures")) as tmp:
+    with io.folder_transaction(out, (*RESULT_FILES, *BODY_FILES, "figures")) as tmp:
         for name in RESULT_FILES:
             (tmp / name).write_text("new\n")
     assert hashes(out) == {

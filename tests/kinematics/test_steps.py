@@ -28,7 +28,10 @@ def test_inconsistent_frames_per_position_and_bad_options():
     with pytest.raises(InputError, match="whole number"):
         analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.5)
     assert analyze(stack, pixel_size_nm=PIXEL_NM, frames_per_position=2.0, phase=0.0).summary["n_steps"] == 29
-    one_each = analyze(stack[::2], pixel_size_nm=PIXEL_NM, frames_per_position=1)
+    # one frame a position and no references: a steady drift or an actuator? auto asks (issue 23)
+    with pytest.raises(InputError, match="cannot be told apart"):
+        analyze(stack[::2], pixel_size_nm=PIXEL_NM, frames_per_position=1)
+    one_each = analyze(stack[::2], pixel_size_nm=PIXEL_NM, frames_per_position=1, mode="actuator")
     assert one_each.summary["n_rests"] == 0 and any("no rest pairs" in m for m in one_each.messages)
     late = stack.copy()
     late[10:] = np.median(stack[0]).astype(stack.dtype)

@@ -402,6 +402,47 @@ class Parameters:
         "rectangles (or polygons) holding stationary reference particles, on the frame of {roi_frame} (repeatable)",
         unit="px",
     )
+    bodies: tuple = parameter(
+        (),
+        "bodies",
+        "analysis",
+        "--body",
+        "named bodies (px)",
+        "constellation",
+        "a body named and drawn, NAME=X0,Y0,X1,Y1 (or NAME=polygon) on the frame of {roi_frame}: the tracks "
+        "there are that rigid body (repeatable; a body named device is the one measured)",
+        unit="px",
+    )
+    substrate: str | None = parameter(
+        None,
+        "name",
+        "analysis",
+        "--substrate",
+        "substrate body",
+        "constellation",
+        "the body the others are measured against (none: the reference regions drawn, else the body that "
+        "moves least in the camera frame)",
+        optional=True,
+    )
+    relative: tuple = parameter(
+        (),
+        "pairs",
+        "analysis",
+        "--relative",
+        "relative poses",
+        "trajectory",
+        "A:B writes body B's pose in body A's frame to relative_poses.csv, e.g. a gripper's gap (repeatable)",
+    )
+    registration: str = parameter(
+        "tracks",
+        "choice",
+        "analysis",
+        "--registration",
+        "registration",
+        "trajectory",
+        "each frame's rotation from the tracks' correspondences, or by nearest-neighbour ICP (the paper's)",
+        choices=("tracks", "icp"),
+    )
     roi_frame: int | None = parameter(
         None,
         "int",

@@ -33,7 +33,8 @@ class Spec:
     kind : str
         ``float``, ``int``, ``bool``, ``choice``, ``frames`` (a ``FIRST:LAST`` range), ``phase``
         (``auto`` or a frame index), ``region`` (a rectangle ``X0,Y0,X1,Y1`` or a polygon),
-        ``regions`` (several) or ``fits`` (fits identified by frame and ROI); the simulator's
+        ``regions`` (several), ``bodies`` (named regions, ``NAME=X0,Y0,X1,Y1``), ``name`` (a body's
+        name), ``pairs`` (pairs of names, ``A:B``) or ``fits`` (fits identified by frame and ROI); the simulator's
         parameters also use ``pair`` (two numbers), ``shape`` (two whole numbers) and
         ``indices`` (a list of whole numbers), each element in the range.
     group : str
@@ -97,6 +98,9 @@ class Spec:
             "position), or a polygon [[x, y], ...]",
             "regions": "a list of rectangles [X0, Y0, X1, Y1] or polygons [[x, y], ...] in pixels",
             "fits": "a list of fits [frame, roi_x0, roi_y0, roi_x1, roi_y1]",
+            "bodies": "named regions NAME=X0,Y0,X1,Y1 (or NAME=[[x, y], ...]) in pixels; JSON {name: region}",
+            "name": "a body's name (letters, digits, _ and -)",
+            "pairs": "pairs of body names A:B; JSON [[a, b], ...]",
             "pair": "a pair [a, b] of numbers, each",
             "shape": "a pair [height, width] of whole numbers, each",
             "indices": "a list of whole numbers, each",
@@ -209,6 +213,41 @@ class Spec:
         one = dataclasses.replace(self, kind="region", optional=False)
         return tuple(one.check(name, region) for region in value)
 
+    def _check_name(self, name: str, value: Any) -> str:
+        if not isinstance(value, str) or not _is_name(value):
+            self._refuse(name, value)
+        return value
+
+    def _check_bodies(self, name: str, value: Any) -> tuple:
+        if isinstance(value, (str, bytes)):
+            self._refuse(name, value)
+        items = list(value.items()) if isinstance(value, Mapping) else list(value)
+        one = dataclasses.replace(self, kind="region", optional=False)
+        out, seen = [], set()
+        for item in items:
+            if isinstance(item, (str, bytes, Mapping)) or len(item) != 2:
+                self._refuse(name, value, "each body is a name and a region")
+            body, region = item
+            body = self._check_name(name, body)
+            if body in seen:
+                self._refuse(name, value, f"the body {body!r} is named twice")
+            seen.add(body)
+            out.append((body, one.check(name, region)))
+        return tuple(out)
+
+    def _check_pairs(self, name: str, value: Any) -> tuple:
+        if isinstance(value, (str, bytes, Mapping)):
+            self._refuse(name, value)
+        out = []
+        for pair in value:
+            if isinstance(pair, (str, bytes, Mapping)) or len(pair) != 2:
+                self._refuse(name, value, "each is a pair of body names A:B")
+            a, b = (self._check_name(name, v) for v in pair)
+            if a == b:
+                self._refuse(name, value, f"{a}:{b} names one body twice")
+            out.append((a, b))
+        return tuple(dict.fromkeys(out))
+
     def _check_fits(self, name: str, value: Any) -> tuple:
         if isinstance(value, (str, bytes, Mapping)):
             self._refuse(name, value)
@@ -265,6 +304,18 @@ class Spec:
                 self._refuse(name, text)
         if self.kind == "phase":
             return self.check(name, text if text == "auto" else self._int_text(name, text))
+        if self.kind == "name":
+            return self.check(name, text)
+        if self.kind in ("bodies", "pairs") and text[:1] in ("[", "{"):
+            try:
+                return self.check(name, json.loads(text))
+            except (json.JSONDecodeError, RecursionError):
+                self._refuse(name, text)
+        if self.kind == "bodies":  # NAME=REGION separated by ';'
+            return self.check(name, [self._named_region(name, part) for part in _split_parts(text)])
+        if self.kind == "pairs":  # A:B separated by ';' or ','
+            pairs = [part.split(":") for part in text.replace(",", ";").split(";") if part.strip()]
+            return self.check(name, [[v.strip() for v in pair] for pair in pairs])
         if text.startswith("["):  # regions, fits: JSON
             try:
                 return self.check(name, json.loads(text))
@@ -273,6 +324,18 @@ class Spec:
         if self.kind in ("regions", "fits"):  # rectangles or fits separated by ';'
             return self.check(name, [self._numbers(name, part) for part in text.split(";") if part.strip()])
         return self.check(name, self._numbers(name, text))
+
+    def _named_region(self, name: str, text: str) -> tuple:
+        body, sep, region = text.partition("=")
+        if not sep:
+            self._refuse(name, text, "give NAME=X0,Y0,X1,Y1")
+        region = region.strip()
+        if region.startswith("["):
+            try:
+                return (body.strip(), json.loads(region))
+            except (json.JSONDecodeError, RecursionError):
+                self._refuse(name, text)
+        return (body.strip(), self._numbers(name, region))
 
     def _int_text(self, name: str, text: str) -> int:
         try:
@@ -294,11 +357,24 @@ class Spec:
         if self.kind == "frames":
             first, last = value
             return f"{first}:{'' if last is None else last}"
+        if self.kind == "bodies":
+            return json.dumps({body: jsonable(region) for body, region in value})
+        if self.kind == "pairs":
+            return "; ".join(f"{a}:{b}" for a, b in value)
         if self.kind in ("region", "regions", "fits"):
             return json.dumps(jsonable(value))
         if self.kind == "float":
             return repr(float(value))
         return str(value).lower() if self.kind == "bool" else str(value)
+
+
+def _is_name(text: str) -> bool:
+    return bool(text) and len(text) <= 64 and all(c.isalnum() or c in "_-" for c in text)
+
+
+def _split_parts(text: str) -> list[str]:
+    """``NAME=REGION`` parts separated by ';' outside brackets (a polygon's JSON holds none)."""
+    return [part.strip() for part in text.split(";") if part.strip()]
 
 
 def _shown(number: float) -> str:

@@ -5,7 +5,18 @@ uncertainties with autocorrelation, the GUM budget, stage stability.
 from .._lazy import lazy_exports
 
 #: The modules, in the order of the method: none imports one after it (``_layout_check``).
-MODULES = ("hac", "budget", "tracks", "regions", "registration", "steps", "uncertainties", "compare", "stability")
+MODULES = (
+    "hac",
+    "budget",
+    "tracks",
+    "regions",
+    "registration",
+    "steps",
+    "bodies",
+    "uncertainties",
+    "compare",
+    "stability",
+)
 
 # each module's public names (its __all__), imported on first use
 __getattr__, __dir__, __all__ = lazy_exports(__name__, MODULES)

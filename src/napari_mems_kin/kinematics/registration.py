@@ -84,19 +84,26 @@ def _icp(
     tolerance: float,
     matched: np.ndarray,
     rotated: np.ndarray,
+    nearest: bool = True,
 ) -> float:
     """The ICP rotation (rad) of the centred ``source`` (m, 2) onto the centred ``target`` (n, 2)
     with the target points' weights ``w`` (n,), from ``theta0``; ``matched`` (n,) int64 holds the
     last correspondences (rows of ``source``) on return, ``rotated`` (m, 2) is scratch. See
-    :func:`rigid_icp`."""
+    :func:`rigid_icp`. With ``nearest`` false the correspondences are given (row j of ``source``
+    is row j of ``target``: the tracks say which particle is which), and the rotation is the
+    closed form's, at any angle."""
     n = target.shape[0]
     theta = theta0
+    if not nearest:
+        for j in range(n):
+            matched[j] = j
     for _ in range(max_iterations):
         c, s = np.cos(theta), np.sin(theta)
         for i in range(source.shape[0]):  # source @ [[c, s], [-s, c]]
             rotated[i, 0] = source[i, 0] * c - source[i, 1] * s
             rotated[i, 1] = source[i, 0] * s + source[i, 1] * c
-        _nearest(rotated, target, matched)
+        if nearest:
+            _nearest(rotated, target, matched)
         cross = 0.0
         dot = 0.0
         for j in range(n):
@@ -211,6 +218,7 @@ def _register_frames(
     applied: np.ndarray,
     max_iterations: int = 50,
     tolerance: float = 1e-12,
+    nearest: bool = True,
 ) -> None:
     """Each frame's weighted rigid pose taking the ``model`` (P, 2) nm onto its ``positions``
     (T, P, 2) nm, on the particles ``usable`` (T, P) bool with their ``weights`` (T, P).
@@ -221,7 +229,8 @@ def _register_frames(
     ``centre`` (2,) rad, NaN with one particle; ``translation`` (T, 2) of ``centre``, nm;
     ``residual`` (T,) the RMS distance of the particles from the posed model, nm; ``applied``
     (T,) the rotation the translation was computed with (the last measured one for a single
-    particle). A frame without a usable particle is NaN throughout.
+    particle). A frame without a usable particle is NaN throughout. ``nearest``: ICP's
+    nearest-neighbour correspondences (the paper's), else each particle its own model point.
     """
     n_frames, n_particles = usable.shape
     source = np.empty((n_particles, 2))
@@ -256,7 +265,9 @@ def _register_frames(
                 source[i, 1] -= my
                 target[i, 0] -= ox
                 target[i, 1] -= oy
-            angle = _icp(source[:k], target[:k], w[:k], previous, max_iterations, tolerance, matched[:k], rotated[:k])
+            angle = _icp(
+                source[:k], target[:k], w[:k], previous, max_iterations, tolerance, matched[:k], rotated[:k], nearest
+            )
             for i in range(k):  # back to the clouds as given
                 source[i, 0] += mx
                 source[i, 1] += my
@@ -318,7 +329,9 @@ def _model_from_poses(
     return model
 
 
-def register(positions: np.ndarray, weights: np.ndarray | None = None, iterations: int = 2) -> Registration:
+def register(
+    positions: np.ndarray, weights: np.ndarray | None = None, iterations: int = 2, nearest: bool = False
+) -> Registration:
     """Register a constellation in every frame against a model of it built from all frames.
 
     The model starts as the first well-populated frame (the reference frame). Every frame is
@@ -337,6 +350,10 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
         particle in each frame; equal weights (the paper's unweighted centroid) if None.
     iterations : int
         Model refinements after the first registration.
+    nearest : bool
+        Each frame's rotation by nearest-neighbour ICP (the paper's literal method), instead of
+        from the tracks' correspondences (each particle to its own model point: right at any
+        rotation, a full turn included).
 
     Returns
     -------
@@ -392,7 +409,9 @@ def register(positions: np.ndarray, weights: np.ndarray | None = None, iteration
         usable = present & known & (per_frame > 0)
         used = usable.sum(axis=1)
         used_weights = np.where(usable, per_frame, 0.0)
-        _register_frames(model, positions, per_frame, usable, centre, theta, translation, residual, applied)
+        _register_frames(
+            model, positions, per_frame, usable, centre, theta, translation, residual, applied, 50, 1e-12, nearest
+        )
         if iteration < iterations:
             model = _model_from_poses(
                 positions, present, theta, translation, centre, np.where(known[:, None], model, fallback)
@@ -659,6 +678,7 @@ def correct_with_references(
     mode: str,
     weighted: bool,
     messages: list[str],
+    nearest: bool = False,
 ) -> tuple[np.ndarray, Correction]:
     """The device's positions with the references' motion removed.
 
@@ -681,6 +701,8 @@ def correct_with_references(
         Inverse-variance weights from the tracks' precision (else equal weights).
     messages : list of str
         Notes are appended.
+    nearest : bool
+        Nearest-neighbour ICP rotations (see :func:`register`).
 
     Returns
     -------
@@ -696,9 +718,9 @@ def correct_with_references(
     ids = np.unique(reference["particle"].to_numpy())
     weights = particle_weights(reference, frame_index, ids)
     reference_positions = _positions(reference, frame_index)
-    stage = register(reference_positions, weights if weighted else None)
+    stage = register(reference_positions, weights if weighted else None, nearest=nearest)
     # the test needs the weighted fit's rotation, whose noise the weights give
-    tested = register(reference_positions, weights) if not weighted and weights is not None else stage
+    tested = register(reference_positions, weights, nearest=nearest) if not weighted and weights is not None else stage
     chi2_ratio = _rotation_chi2_ratio(tested, weights is not None)
     dof = max(int(np.isfinite(stage.theta).sum()) - 1, 1)
     significant = np.isfinite(chi2_ratio) and chi2_ratio > 1 + 5 * np.sqrt(2 / dof)
@@ -783,6 +805,7 @@ def device_poses(
     reference_correction: str = "auto",
     weighting: str = "inverse_variance",
     role: str = "device",
+    registration: str = "tracks",
 ) -> tuple[pd.DataFrame, Correction]:
     """The device constellation's pose per frame (the table of ``poses.csv``).
 
@@ -801,6 +824,9 @@ def device_poses(
         (the paper's centroid).
     role : str
         The body registered: ``device``, or ``stage`` (stability mode: the still sample itself).
+    registration : {"tracks", "icp"}
+        Each frame's rotation from the tracks' correspondences, or by nearest-neighbour ICP (the
+        paper's; see :func:`register`).
 
     Returns
     -------
@@ -830,10 +856,10 @@ def device_poses(
     correction = Correction("none", np.zeros((len(frame_index), 2)), np.zeros(len(frame_index)))
     if len(reference):
         positions, correction = correct_with_references(
-            positions, reference, frame_index, reference_correction, weighted, messages
+            positions, reference, frame_index, reference_correction, weighted, messages, registration == "icp"
         )
     weights = particle_weights(device, frame_index, np.unique(device["particle"].to_numpy())) if weighted else None
-    motion = register(positions, weights)
+    motion = register(positions, weights, nearest=registration == "icp")
     covariance, _ = _pose_covariance(
         positions, motion.used_weights, motion.centroid, _standard_errors(device, frame_index)
     )

@@ -21,11 +21,13 @@ from ..errors import InputError
 
 __all__ = [
     "STEP_COLUMNS",
-    "actuation_evidence",
+    "PlaceTest",
     "check_frames_per_position",
     "classify_pairs",
     "find_phase",
+    "nonnegative_definite",
     "path_length_nm",
+    "place_mean_test",
     "position_of",
     "steps_table",
     "transients",
@@ -51,17 +53,6 @@ AS_STILL = 1.5
 #: of its median step and this many times the label-free noise.
 REST_LIKE_STEP = 0.5
 ABOVE_NOISE = 3.0
-#: A body is actuated when its pairs across a position change differ from those within one at
-#: this p-value (divided by the frames per position) ...
-ACTUATED_P = 1e-3
-#: ... or when the median distance of its step pairs is this many times the rest pairs' robust SD
-#: (a few large steps that a test on few pairs cannot show) ...
-STEP_ABOVE_REST_SD = 6.0
-#: Pairs across a position change needed before a body may be called still.
-MIN_STEP_PAIRS = 5
-#: ... or when the 90th percentile of its pair displacements along their principal axis is this
-#: many times their robust SD across it (a drift of frame-to-frame jitter is isotropic).
-ALONG_ABOVE_ACROSS = 4.0
 
 
 def classify_pairs(frames: np.ndarray, frames_per_position: int, phase: int) -> np.ndarray:
@@ -83,6 +74,34 @@ def _pair_distances(poses: pd.DataFrame) -> np.ndarray:
     """Distance between successive poses, nm (NaN where either pose is missing)."""
     xy = poses[["x_nm", "y_nm"]].to_numpy(dtype=float)
     return np.hypot(*np.diff(xy, axis=0).T)
+
+
+#: A pose is an excursion when both its pairs are this many times the distance that skips it
+#: and the median pair distance (the device went out and came back within a frame).
+EXCURSION_SKIP_RATIO = 4.0
+EXCURSION_MEDIAN_RATIO = 6.0
+
+
+def _without_excursions(poses: pd.DataFrame) -> pd.DataFrame:
+    """``poses`` with the excursions' ``x_nm, y_nm`` NaN: frames far from both neighbours, which
+    are close to each other. A device that jumps out and back within a frame moved, but not by a
+    step: its two pairs would pass for a step and a rest of any labelling, and mislead the
+    judgement of the frames per position."""
+    xy = poses[["x_nm", "y_nm"]].to_numpy(dtype=float)
+    if len(xy) < 3:
+        return poses
+    link = np.hypot(*np.diff(xy, axis=0).T)
+    skip = np.hypot(*(xy[2:] - xy[:-2]).T)
+    median = np.nanmedian(link) if np.isfinite(link).any() else np.nan
+    with np.errstate(invalid="ignore"):
+        shortest = np.fmin(link[:-1], link[1:])
+        excursion = (shortest > EXCURSION_SKIP_RATIO * skip) & (shortest > EXCURSION_MEDIAN_RATIO * median)
+    if not excursion.any():
+        return poses
+    out = poses.copy()
+    rows = np.flatnonzero(excursion) + 1
+    out.iloc[rows, out.columns.get_indexer(["x_nm", "y_nm"])] = np.nan
+    return out
 
 
 def _quantile(values: np.ndarray, q: float, minimum: int = 1) -> float:
@@ -220,104 +239,87 @@ def _one_frame_fits(given: _Labelling, noise_nm: float) -> str | None:
     return None
 
 
-def _place_mean_p(pairs: np.ndarray, step: np.ndarray, lags: int) -> float:
-    """p-value that the pairs at the step place (``step``) and at the rest places have the same mean
+@dataclass(frozen=True)
+class PlaceTest:
+    """The test of :func:`place_mean_test`: do the pairs at the step place move otherwise than
+    those at the rest places?
+
+    Attributes
+    ----------
+    p_value : float
+        1 when it cannot be computed.
+    difference_nm : ndarray, (2,)
+        Mean displacement at the step place less that at the rest places, nm.
+    covariance_nm2 : ndarray, (2, 2)
+        Its covariance, nm^2 (NaN when it cannot be computed).
+    dof : int
+        Degrees of freedom of the covariance (pairs at the sparser place less one; 0: none).
+    """
+
+    p_value: float
+    difference_nm: np.ndarray
+    covariance_nm2: np.ndarray
+    dof: int
+
+
+def place_mean_test(pairs: np.ndarray, step: np.ndarray) -> PlaceTest:
+    """Whether the pairs at the step place (``step``) and at the rest places have the same mean
     displacement vector.
 
     The statistic is the difference of the two means, D = sum c_t d_t (c = 1/n at a step place,
     -1/m at a rest place): a stage's drift and random walk, the same at every place, cancel. Its
-    covariance is sum_s sum_t c_s c_t gamma(t - s), with the autocovariance gamma of the pairs
-    about their place's mean up to ``lags`` (a frame's jitter enters two successive pairs with
-    opposite signs: gamma(1) = -sigma^2, which an independent-pairs test misses and so calls a still
-    stage actuated several times as often as it says). T² = D' V^-1 D is taken as Hotelling's, an F
-    with 2 and k - 2 degrees of freedom for the k pairs at the sparser place (conservative: with few
-    pairs the lagged covariances are poorly known). 1 when it cannot be computed.
+    covariance is that of a stage that jitters and random-walks: a pair is ``d_t = w_t + j_t -
+    j_(t-1)``, so its autocovariance is ``W + 2J`` at lag 0 and ``-J`` at lag 1 and nothing beyond,
+    with the random walk's covariance W and the jitter's J read off the rest pairs' covariance
+    about their mean (``W + 2J``: steps of varying size do not inflate it) and every pair's lag-1
+    covariance about its place's mean (``-J``; a jitter enters two successive pairs with opposite
+    signs, which an independent-pairs test misses). Two matrices, not a lag sum from the few pairs
+    at a place: the test keeps its level in short runs (40 frames), and a jitter correlated over a
+    few frames (a stage's vibration) has less power at the steps' frequency than the model gives
+    it, which only makes the test conservative. T² = D' V^-1 D is taken as Hotelling's, an F with 2
+    and k - 1 degrees of freedom, k half the rest pairs and one.
+
+    Parameters
+    ----------
+    pairs : ndarray, (n, 2)
+        Successive pose displacements, nm (NaN where a pose is missing).
+    step : ndarray, (n,) bool
+        The pairs at the step place.
     """
     from scipy.stats import f as f_distribution
 
+    none = PlaceTest(1.0, np.full(2, np.nan), np.full((2, 2), np.nan), 0)
     ok = np.isfinite(pairs).all(axis=1)
     n, m = int((step & ok).sum()), int((~step & ok).sum())
     if n < 3 or m < 3:
-        return 1.0
+        return none
     d = np.where(ok[:, None], pairs, 0.0)
     c = np.where(ok, np.where(step, 1.0 / n, -1.0 / m), 0.0)
     difference = c @ d
     means = np.where(step[:, None], d[step & ok].mean(axis=0), d[~step & ok].mean(axis=0))
     r = np.where(ok[:, None], d - means, 0.0)
-    covariance = np.zeros((2, 2))
-    for lag in range(min(lags, len(d) - 1) + 1):
-        gamma = r[: len(r) - lag].T @ r[lag:] / ok.sum()
-        weight = float(c[: len(c) - lag] @ c[lag:])
-        covariance += weight * (gamma if lag == 0 else gamma + gamma.T)
+    both = ok[1:] & ok[:-1]
+    rest = ~step & ok  # under the null every place moves alike: the rests' spread, which steps of
+    gamma0 = r[rest].T @ r[rest] / m  # varying size do not inflate (the lag-1 term is blind to them)
+    lag1 = r[:-1][both].T @ r[1:][both] / max(int(both.sum()), 1)
+    jitter = nonnegative_definite(-(lag1 + lag1.T) / 2)
+    walk = nonnegative_definite(gamma0 - 2 * jitter)
+    covariance = float(c @ c) * (walk + 2 * jitter) - 2 * float(c[:-1] @ c[1:]) * jitter
     try:
         t2 = float(difference @ np.linalg.solve(covariance, difference))
     except np.linalg.LinAlgError:
-        return 1.0
-    dof = min(n, m) - 1  # V is estimated, and few pairs at a place estimate it poorly: Hotelling's F with those
-    if not (np.isfinite(t2) and t2 >= 0) or dof < 2:
-        return 1.0
-    return float(f_distribution.sf(t2 * (dof - 1) / (2 * dof), 2, dof - 1))
+        return none
+    dof = m // 2 + 1  # W + 2J from the m rest pairs, J from every successive pair
+    if not (np.isfinite(t2) and t2 >= 0) or dof < 3:
+        return none
+    p = float(f_distribution.sf(t2 * (dof - 1) / (2 * dof), 2, dof - 1))
+    return PlaceTest(p, difference, covariance, dof)
 
 
-def actuation_evidence(poses: pd.DataFrame, frames_per_position: int) -> str | None:
-    """Why a body's poses look actuated, or None when they look like a still sample's.
-
-    An actuated body steps between positions and rests within them, or at least moves along a
-    direction far more than across it. With two or more frames a position, the pairs at the step
-    place of the best phase move :data:`STEP_ABOVE_REST_SD` times the rest pairs' robust SD (median
-    distance; a few large steps), or the pairs at the step place of each phase are tested against
-    those at the rest places: their mean displacement vectors differ (:func:`_place_mean_p`, blind
-    to a drift or random walk of the stage, which every place shares) at p < :data:`ACTUATED_P`
-    divided by the frames per position (the phase with the smallest p counts); with fewer than
-    :data:`MIN_STEP_PAIRS` pairs across a position change the body counts as actuated.
-    With any count, the 90th percentile of the pair displacements along their principal axis is
-    :data:`ALONG_ABOVE_ACROSS` times their robust SD across it (a steady actuator, or a frames per
-    position given wrong). A stage that only drifts and jitters does neither; but with one frame a
-    position a fast, steady drift (several times the jitter per frame) looks actuated: give
-    ``--mode stability`` then. With fewer than :data:`MIN_PAIRS` pairs the body counts as
-    actuated (the default), saying so.
-    """
-    frames = poses["frame"].to_numpy()
-    xy = poses[["x_nm", "y_nm"]].to_numpy(dtype=float)
-    pairs = np.diff(xy, axis=0)
-    finite = np.isfinite(pairs).all(axis=1)
-    d = pairs[finite]
-    if len(d) < MIN_PAIRS:
-        return f"too few frame pairs ({len(d)}) to tell a still sample from an actuated device"
-    if frames_per_position > 1:
-        best = _best_phase(_pair_distances(poses), frames, frames_per_position)
-        if len(best.steps) < MIN_STEP_PAIRS:
-            return f"too few pairs across a position change ({len(best.steps)}) to tell a still sample from a device"
-        step = classify_pairs(frames, frames_per_position, best.phase)
-        rest = pairs[~step & finite]
-        rest_sd = float(np.mean(1.4826 * np.median(np.abs(rest - np.median(rest, axis=0)), axis=0)))
-        median_step = float(np.median(best.steps))
-        if median_step > STEP_ABOVE_REST_SD * rest_sd:
-            return (
-                f"its pairs across a position change move {median_step:.3g} nm (median), "
-                f"{median_step / rest_sd if rest_sd > 0 else np.inf:.0f}x the {rest_sd:.2g} nm SD of those within one"
-            )
-        p_values = [
-            _place_mean_p(pairs, classify_pairs(frames, frames_per_position, phase), frames_per_position + 1)
-            for phase in range(frames_per_position)
-        ]
-        p_mean = min(p_values)
-        if p_mean < ACTUATED_P / frames_per_position:
-            return (
-                f"its pairs across a position change move on average otherwise than those within one "
-                f"(p = {p_mean:.1e} at {{phase}} {int(np.argmin(p_values))})"
-            )
-    along_axis = np.linalg.svd(d, full_matrices=False)[2][0]  # uncentred: a steady step sets the axis
-    along = np.abs(d @ along_axis)
-    across = d @ np.array([-along_axis[1], along_axis[0]])
-    across_sd = 1.4826 * np.median(np.abs(across - np.median(across)))
-    high = float(np.quantile(along, 0.9))
-    if high > ALONG_ABOVE_ACROSS * across_sd:
-        return (
-            f"its frame-to-frame motion is directed: 90 % of the pairs move up to {high:.2f} nm along one "
-            f"direction, {high / across_sd if across_sd > 0 else np.inf:.0f}x their {across_sd:.2f} nm SD across it"
-        )
-    return None
+def nonnegative_definite(matrix: np.ndarray) -> np.ndarray:
+    """The symmetric matrix with its negative eigenvalues set to 0."""
+    values, vectors = np.linalg.eigh((matrix + matrix.T) / 2)
+    return (vectors * np.clip(values, 0, None)) @ vectors.T
 
 
 def find_phase(poses: pd.DataFrame, frames_per_position: int) -> int:
@@ -343,7 +345,7 @@ def find_phase(poses: pd.DataFrame, frames_per_position: int) -> int:
     if frames_per_position == 1:
         check_frames_per_position(poses, 1, 0)
         return 0
-    best = _best_phase(_pair_distances(poses), poses["frame"].to_numpy(), frames_per_position)
+    best = _best_phase(_pair_distances(_without_excursions(poses)), poses["frame"].to_numpy(), frames_per_position)
     check_frames_per_position(poses, frames_per_position, best.phase)
     return best.phase
 
@@ -375,6 +377,7 @@ def check_frames_per_position(poses: pd.DataFrame, frames_per_position: int, pha
     InputError
         Naming the frames per position (or the phase) the data look like.
     """
+    poses = _without_excursions(poses)
     distance = _pair_distances(poses)
     frames = poses["frame"].to_numpy()
     given = _best_phase(distance, frames, frames_per_position)

@@ -1,8 +1,9 @@
-"""Tracks and roles: localizations linked frame to frame, and which tracks are the device.
+"""Tracks: localizations linked frame to frame, and the tracks of a still sample's stage.
 
 Localizations are linked into particle tracks frame to frame (the motion between frames is far
-below the particle spacing). Tracks that move together are the ``device`` constellation; tracks
-that stay put are ``reference`` particles on the substrate.
+below the particle spacing). Which tracks form which rigid body, and which body moves, is
+:mod:`~napari_mems_kin.kinematics.bodies`; here are the regions' positions of the tracks and
+the stage of stability mode (:func:`stage_roles`).
 
 Positions are in nm throughout (pixels where a name says ``_px``).
 """
@@ -16,7 +17,6 @@ from scipy.optimize import linear_sum_assignment
 from ..errors import InputError
 
 __all__ = [
-    "assign_roles",
     "in_region",
     "link_tracks",
     "region_positions",
@@ -34,7 +34,9 @@ OUTLIER_MEDIAN_RATIO = 6.0
 MIN_END_LINKS = 5
 
 
-def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: float) -> np.ndarray:
+def link_tracks(
+    frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: float, unlink: bool = True
+) -> np.ndarray:
     """Link points into tracks, frame by frame, by optimal assignment to the tracks' last positions.
 
     Parameters
@@ -46,6 +48,10 @@ def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: 
     max_distance : float
         Furthest a point may be from a track's last position and still join it (same unit). A
         track missing for some frames keeps its last position and is picked up again.
+    unlink : bool
+        Take the points a track took while its particle was missing out of it by their jumps
+        (:func:`unlink_outliers`); without, they are left for their body to judge
+        (:func:`~napari_mems_kin.kinematics.bodies.unlink_body_outliers`).
 
     Returns
     -------
@@ -80,7 +86,7 @@ def link_tracks(frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: 
         last = np.concatenate([last, points[new]]) if new.any() else last
         last[assigned] = points
         ids[rows] = assigned
-    return unlink_outliers(ids, frames, x, y)
+    return unlink_outliers(ids, frames, x, y) if unlink else ids
 
 
 def unlink_outliers(ids: np.ndarray, frames: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -276,17 +282,6 @@ def _split_by_motion(positions: np.ndarray, labels: np.ndarray, tolerance: float
     return labels
 
 
-def _net_motion(positions: np.ndarray) -> np.ndarray:
-    """Distance (P,) each track moves between the medians of the first and last tenth of its frames."""
-    out = np.zeros(positions.shape[1])
-    for k in range(positions.shape[1]):
-        track = positions[:, k][np.isfinite(positions[:, k]).all(axis=1)]
-        if len(track):
-            m = max(1, len(track) // 10)
-            out[k] = np.hypot(*(np.median(track[-m:], axis=0) - np.median(track[:m], axis=0)))
-    return out
-
-
 def region_positions(tracks: pd.DataFrame, roi_frame: int | None = None) -> pd.DataFrame:
     """Each track's position for the drawn regions: ``x_px, y_px`` indexed by particle.
 
@@ -299,25 +294,6 @@ def region_positions(tracks: pd.DataFrame, roi_frame: int | None = None) -> pd.D
     distance = (ordered["frame"] - roi_frame).abs()
     nearest = ordered.assign(_distance=distance).sort_values(["_distance", "frame"], kind="stable")
     return nearest.groupby("particle")[["x_px", "y_px"]].first().sort_index()
-
-
-def _roles_from_regions(first: pd.DataFrame, device_roi, reference_rois) -> pd.Series:
-    """Roles of the tracks whose position (:func:`region_positions`) lies in a drawn region;
-    ``unassigned`` elsewhere."""
-    roles = pd.Series("unassigned", index=first.index, dtype=object)
-    if device_roi is not None:
-        roles[in_region(first["x_px"], first["y_px"], device_roi)] = "device"
-    for rectangle in reference_rois:
-        roles[in_region(first["x_px"], first["y_px"], rectangle) & (roles == "unassigned")] = "reference"
-    return roles
-
-
-def _device_group(groups: np.ndarray, group_motion: dict, free: np.ndarray) -> int | None:
-    """The rigid group that moves furthest among those with free tracks (ties: the larger group)."""
-    candidates = {g: m for g, m in group_motion.items() if (free & (groups == g)).any()}
-    if not candidates:
-        return None
-    return max(candidates, key=lambda g: (candidates[g], (groups == g).sum()))
 
 
 def _separation_spread(positions: np.ndarray, i: int, j: int, min_common: int = 3) -> float:
@@ -354,68 +330,6 @@ def _join_partial_tracks(roles: pd.Series, positions: np.ndarray, partial: np.nd
             roles.iloc[k] = best
 
 
-def assign_roles(
-    tracks: pd.DataFrame,
-    n_frames: int,
-    pixel_size_nm: float,
-    device_roi=None,
-    reference_rois=(),
-    min_presence: float = 0.5,
-    still_nm: float = 50.0,
-    min_track_frames: int = 5,
-    roi_frame: int | None = None,
-) -> pd.Series:
-    """The role of each track: ``device``, ``reference`` or ``unassigned``.
-
-    Automatically, tracks present in at least ``min_presence`` of the frames are grouped into
-    rigid bodies (:func:`rigid_groups`, tolerance ``still_nm``): the device's particles keep their
-    mutual distances, and so do the reference particles on the substrate, while device-to-
-    substrate distances change as the device moves. The group that moves furthest is the device;
-    groups that move less than half as far are references (stage drift moves them alike). If no
-    track moves more than ``still_nm``, all are device particles: a device at rest cannot be told
-    from the substrate. Tracks present in fewer frames (at least ``min_track_frames``) then join
-    the body they move rigidly with, so that a particle that bleaches half way still counts.
-
-    Parameters
-    ----------
-    tracks : DataFrame
-        ``particle, frame, x_px, y_px`` of the usable localizations.
-    n_frames : int
-        Frames analysed (for the presence fraction).
-    pixel_size_nm : float
-    device_roi, reference_rois : region, optional
-        Rectangles ``(x0, y0, x1, y1)`` or polygons ``[(x, y), ...]`` in pixels of frame
-        ``roi_frame``: a track whose position there lies in one takes its role; what the regions
-        leave open is decided automatically.
-    min_presence : float
-    still_nm : float
-    min_track_frames : int
-    roi_frame : int, optional
-        The frame the regions are drawn on: a track's position for them is its localization on
-        that frame, or on its nearest frame (ties: the earlier) if it was not found there. None:
-        each track's first position.
-
-    Returns
-    -------
-    Series indexed by particle id, of role names.
-    """
-    if tracks.empty:
-        return pd.Series(dtype=object)
-    ordered = tracks.sort_values("frame")
-    first = region_positions(ordered, roi_frame)
-    ids = first.index.to_numpy()
-    seen = ordered.groupby("particle")["frame"].nunique().to_numpy()
-    eligible = seen / max(n_frames, 1) >= min_presence
-    roles = _roles_from_regions(first, device_roi, reference_rois)
-    if device_roi is not None and len(reference_rois):
-        return roles
-    positions = _positions_nm(ordered, ids, pixel_size_nm)
-    _automatic_roles(roles, positions, eligible, device_roi is None, len(reference_rois) == 0, still_nm)
-    partial = ~eligible & (seen >= min_track_frames) & (roles == "unassigned").to_numpy()
-    _join_partial_tracks(roles, positions, partial, still_nm)
-    return roles
-
-
 def _positions_nm(ordered: pd.DataFrame, ids: np.ndarray, pixel_size_nm: float) -> np.ndarray:
     """(T, P, 2) nm positions of the tracks ``ids`` over the frames they are found in (from
     ``x_px, y_px``), NaN where a track is missing."""
@@ -445,8 +359,7 @@ def stage_roles(
     ``still_nm``) among the tracks present in at least ``min_presence`` of the frames (with
     ``regions`` drawn, among those whose position, :func:`region_positions`, lies in one), so that
     a particle floating in the medium, or a spurious detection, does not move the stage. Shorter
-    tracks (at least ``min_track_frames``) then join it if they move rigidly with it, as in
-    :func:`assign_roles`.
+    tracks (at least ``min_track_frames``) then join it if they move rigidly with it.
 
     Parameters
     ----------
@@ -482,40 +395,6 @@ def stage_roles(
     partial = ~eligible & candidate & (seen >= min_track_frames)
     _join_partial_tracks(roles, positions, partial, still_nm)
     return roles
-
-
-def _automatic_roles(
-    roles: pd.Series,
-    positions: np.ndarray,
-    eligible: np.ndarray,
-    find_device: bool,
-    find_references: bool,
-    still_nm: float,
-) -> None:
-    """The roles the regions left open, from the eligible tracks' rigid co-motion, in place."""
-    motion = _net_motion(positions)
-    free = eligible & (roles == "unassigned").to_numpy()
-    if not eligible.any():
-        return
-    if motion[eligible].max() <= still_nm:  # nothing moves: everything is the device
-        if find_device:
-            roles[free] = "device"
-        return
-    groups = np.full(len(roles), -1)
-    groups[eligible] = rigid_groups(positions[:, eligible], still_nm)
-    group_motion = {g: float(np.median(motion[groups == g])) for g in np.unique(groups[eligible])}
-    if find_device:
-        device_group = _device_group(groups, group_motion, free)
-        if device_group is None:
-            return
-        roles[free & (groups == device_group)] = "device"
-        device_motion = group_motion[device_group]
-    else:
-        device_motion = float(np.median(motion[(roles == "device").to_numpy()])) if (roles == "device").any() else 0.0
-    if find_references:
-        for g, m in group_motion.items():
-            if m < 0.5 * device_motion:
-                roles[free & (groups == g) & (roles == "unassigned").to_numpy()] = "reference"
 
 
 def track_array(

@@ -191,6 +191,40 @@ def _stage_sections(summary: dict) -> list[str]:
     ]
 
 
+def _body_sections(summary: dict) -> list[str]:
+    """The bodies: one table of them all (bodies.csv), then a section per body with steps: its
+    summary and its uncertainty budget (the top-level body's are the Summary and budget above)."""
+    bodies = summary.get("bodies") or {}
+    if not bodies:
+        return []
+    columns = ("role", "particles", "travel_nm", "test", "p_value", "minimum_detectable_step_nm", "outliers")
+    sections = [
+        "<h2>Bodies</h2>",
+        "<p>Every rigid body found; each is tested for motion "
+        + (
+            f"relative to the substrate ({escape(str(summary['substrate']))})"
+            if summary.get("substrate")
+            else "in the camera frame (no substrate)"
+        )
+        + " at a false-call rate of 1 %, with the step it would find with 95 % power (the minimum "
+        "detectable step). The top-level body's summary and budget are those above; the others follow.</p>",
+        _table(
+            ["body", "role", "particles", "travel (nm)", "test", "p-value", "min. detectable step (nm)", "outliers"],
+            [[name, *(entry.get(c) for c in columns)] for name, entry in bodies.items()],
+        ),
+    ]
+    device = summary.get("device_body")
+    for name, entry in bodies.items():
+        if "n_steps" not in entry or entry.get("role") == "substrate" or name == device:
+            continue
+        sections += [
+            f"<h3>Body {escape(name)}</h3>",
+            _summary_section({**summary, **entry, "mode": "actuator"}),
+            _budget_section(entry.get("uncertainty_budget") or {}),
+        ]
+    return sections
+
+
 def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | None = None) -> str:
     """The measurement report of ``result`` as one self-contained HTML page.
 
@@ -240,6 +274,7 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
                 _table(["quantity", "measured / theory"], [[k, v] for k, v in ratios.items()]),
             ]
         ),
+        *_body_sections(summary),
         "<h2>Messages</h2>",
         ("<ul>" + "".join(f"<li>{escape(str(m))}</li>" for m in messages) + "</ul>") if messages else "<p>None.</p>",
         "<h2>Figures</h2>",

@@ -10,6 +10,7 @@ CSVs alone reproduce it. :func:`read_steps_table` reads a result folder's ``step
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -27,11 +28,13 @@ from ..io.transactions import atomic_write_text, check_output_folder, folder_tra
 from ..kinematics.uncertainties import summarize
 
 __all__ = [
+    "BODY_FILES",
     "FIGURES",
     "OPTIONAL_RESULT_FILES",
     "REFUSED_FILES",
     "RESULT_FILES",
     "Result",
+    "body_view",
     "build_summary",
     "read_steps_table",
     "stack_sha256",
@@ -41,9 +44,12 @@ __all__ = [
 RESULT_FILES = ("localizations.csv", "poses.csv", "steps.csv", "summary.json")
 #: Written by ``Result.save`` when asked (``stage.csv``: in stability mode); ours all the same
 #: (replaced, or removed, by a later save).
-OPTIONAL_RESULT_FILES = ("figures", "report.html", "stage.csv")
+#: The bodies' tables (``bodies.csv``, ``body_poses.csv``, ``body_steps.csv``, and
+#: ``relative_poses.csv`` when asked for).
+BODY_FILES = ("bodies.csv", "body_poses.csv", "body_steps.csv", "relative_poses.csv")
+OPTIONAL_RESULT_FILES = ("figures", "report.html", "stage.csv", *BODY_FILES)
 #: Files whose presence makes ``Result.save`` refuse a folder without ``force``.
-REFUSED_FILES = (*RESULT_FILES, "report.html", "stage.csv")
+REFUSED_FILES = (*RESULT_FILES, "report.html", "stage.csv", *BODY_FILES)
 FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
 
 
@@ -67,6 +73,14 @@ class Result:
     stage : DataFrame or None
         Stability mode: the stage's motion (``stage.csv``, :data:`~napari_mems_kin.kinematics.stability.STAGE_COLUMNS`);
         None in actuator mode.
+    bodies : DataFrame or None
+        ``bodies.csv``: one row a rigid body (:data:`~napari_mems_kin.kinematics.bodies.BODY_COLUMNS`);
+        None for a result made otherwise than by the analysis.
+    body_poses, body_steps : DataFrame or None
+        ``body_poses.csv`` and ``body_steps.csv``: each body's poses (relative to the substrate) and
+        steps, a ``body`` column first.
+    relative_poses : DataFrame or None
+        ``relative_poses.csv``: body B's poses in body A's frame for each ``relative`` pair A:B.
     """
 
     localizations: pd.DataFrame
@@ -76,6 +90,10 @@ class Result:
     messages: list = field(default_factory=list)
     parameters: Parameters | None = None
     stage: pd.DataFrame | None = None
+    bodies: pd.DataFrame | None = None
+    body_poses: pd.DataFrame | None = None
+    body_steps: pd.DataFrame | None = None
+    relative_poses: pd.DataFrame | None = None
 
     def note(self, message: str) -> None:
         """Add a note (its parameters in braces) to :attr:`messages` and to the summary's."""
@@ -110,6 +128,10 @@ class Result:
                 atomic_write_text(tmp / "steps.csv", self.steps.to_csv(index=False))
                 if self.stage is not None:
                     atomic_write_text(tmp / "stage.csv", self.stage.to_csv(index=False))
+                tables = (self.bodies, self.body_poses, self.body_steps, self.relative_poses)
+                for name, table in zip(BODY_FILES, tables, strict=True):
+                    if table is not None:
+                        atomic_write_text(tmp / name, table.to_csv(index=False))
                 atomic_write_text(tmp / "summary.json", json.dumps(jsonable(self.summary), indent=2) + "\n")
                 if figures or report:
                     from .figures import figure_pngs, save_figures
@@ -122,6 +144,33 @@ class Result:
 
                         atomic_write_text(tmp / "report.html", report_html(self, pngs))
         return out
+
+
+def body_view(result: Result, body: str | None) -> Result:
+    """The result as one body sees it: its poses (relative to the substrate), its steps and its
+    summary keys (``summary["bodies"][body]`` over the run's summary, ``summary["body"]`` its name),
+    for the plots and the summary of a body that is not the top-level one. ``result`` itself for
+    None, for the top-level body, or for a body without poses (the substrate).
+
+    Raises
+    ------
+    KeyError
+        For a name that is no body of the result.
+    """
+    bodies = result.summary.get("bodies") or {}
+    if body is None or result.body_poses is None or result.stage is not None:
+        return result
+    if body not in bodies:
+        raise KeyError(body)
+    device = result.localizations.loc[result.localizations["role"] == "device", "body"]
+    if (len(device) and body == device.iloc[0]) or body not in set(result.body_poses["body"]):
+        return result
+    poses = result.body_poses[result.body_poses["body"] == body].drop(columns="body").reset_index(drop=True)
+    steps = result.body_steps[result.body_steps["body"] == body].drop(columns="body").reset_index(drop=True)
+    for column in ("interval", "frame_a", "frame_b"):
+        steps[column] = steps[column].astype(np.int64)
+    summary = {**result.summary, **bodies[body], "body": body}
+    return dataclasses.replace(result, poses=poses, steps=steps, summary=summary)
 
 
 def build_summary(
