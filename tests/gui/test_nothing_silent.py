@@ -6,7 +6,7 @@ from napari.utils.notifications import NotificationSeverity, notification_manage
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget, TrajectoryWidget
-from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, in_gui_words, report, text_overlay
+from napari_mems_kin._widgets._common import ROLE_CODES, in_gui_words, report, text_overlay, tracks_legend
 from napari_mems_kin.config.parameters import spec_of
 
 PIXEL_NM = 46.82
@@ -112,5 +112,5 @@ def test_tracks_show_the_whole_path_coloured_by_role_with_a_legend(qtbot, viewer
     assert all(len(unique) == 1 for unique in by_role.values())  # one colour per role
     assert not np.allclose(by_role[ROLE_CODES["device"]], by_role[ROLE_CODES["reference"]])
     legend = text_overlay(viewer)
-    assert legend.visible and legend.text == TRACKS_LEGEND
-    assert "device" in legend.text and "reference" in legend.text
+    assert legend.visible and legend.text == tracks_legend(trajectory.model.result)
+    assert "device orange" in legend.text and "substrate (references) cyan" in legend.text

@@ -97,6 +97,10 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
         "device_roi": box(device),
         "reference_rois": (box(reference, pad=4),),
         "roi_frame": 3,
+        "bodies": (("nowhere", (0.0, 0.0, 2.0, 2.0)),),  # a named body drawn over no particle: left out, noted
+        "substrate": "substrate",  # the references drawn
+        "relative": (("substrate", "device"),),
+        "registration": "icp",
         # Trajectory
         "frames_per_position": 3,
         "phase": 0,

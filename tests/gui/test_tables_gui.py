@@ -127,11 +127,11 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     text = workspace.trajectory.summary.value
     assert "drift x" in text and "nm/min" in text and "jitter x (precision)" in text
     tracks = viewer.layers["tracks"]  # the stage's tracks drawn in their own colour, with the legend
-    from napari_mems_kin._widgets._common import ROLE_CODES, TRACKS_LEGEND, text_overlay
+    from napari_mems_kin._widgets._common import ROLE_CODES, text_overlay, tracks_legend
 
     stage = tracks.features["role"].to_numpy() == ROLE_CODES["stage"]
     assert stage.any() and (np.asarray(tracks.track_colors)[stage][:, 3] > 0).all()
-    assert "stage" in TRACKS_LEGEND and text_overlay(viewer).text == TRACKS_LEGEND
+    assert "stage lime" in text_overlay(viewer).text and text_overlay(viewer).text == tracks_legend(result)
     plots = workspace.show_plots()
     settle(qtbot)
     assert tab_titles(plots) == ["Trajectory", STAGE_TAB]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 from magicgui.widgets import ComboBox, Label
 
 from ..errors import InputError, worded
@@ -193,7 +194,77 @@ ROLE_COLOURS = {
     "unassigned": ("grey", "#8c8c8c"),
     "stage": ("lime", "#7CFC00"),
 }
-TRACKS_LEGEND = "tracks: " + ", ".join(f"{role} {name}" for role, (name, _) in ROLE_COLOURS.items())
+#: the colours of the bodies beyond the device and the substrate, in the order of bodies.csv
+BODY_PALETTE = (
+    ("magenta", "#e64980"),
+    ("yellow", "#fcc419"),
+    ("blue", "#5c7cfa"),
+    ("green", "#40c057"),
+    ("purple", "#be4bdb"),
+    ("brown", "#a0522d"),
+    ("teal", "#15aabf"),
+    ("pink", "#faa2c1"),
+)
+
+
+def body_colours(result) -> dict[str, tuple[str, str]]:
+    """Each body's track colour (name, hex), by its name: the device orange, the substrate cyan
+    (the references' colour), the others from :data:`BODY_PALETTE` in the order of ``bodies.csv``."""
+    out = {}
+    bodies = result.bodies if getattr(result, "bodies", None) is not None else None
+    if bodies is None or not len(bodies):
+        return out
+    loc = result.localizations
+    device = set(loc.loc[loc["role"] == "device", "body"]) if "body" in loc else set()
+    others = iter(BODY_PALETTE * (1 + len(bodies) // len(BODY_PALETTE)))
+    for name, role in zip(bodies["body"], bodies["role"], strict=True):
+        if role == "substrate":
+            out[name] = ROLE_COLOURS["reference"]
+        elif name in device:
+            out[name] = ROLE_COLOURS["device"]
+        else:
+            out[name] = next(others)
+    return out
+
+
+def _track_keys(result) -> tuple[list[str], dict[str, tuple[str, str]], np.ndarray]:
+    """The legend's entries (in order), their colours, and each linked fit's entry."""
+    loc = result.localizations
+    linked = loc[loc["particle"] >= 0]
+    colours = body_colours(result)
+    substrate = next((n for n, c in colours.items() if c == ROLE_COLOURS["reference"]), None)
+    body = linked["body"].fillna("").astype(str) if "body" in linked else pd.Series("", index=linked.index)
+    role = linked["role"].astype(str)
+    key = np.where(role == "stage", "stage", np.where(role == "device", "device", body.to_numpy()))
+    key = np.where((role == "reference") & (key == ""), "reference", key)
+    key = np.where((key == substrate) & (role == "reference"), "reference", key)
+    key = np.where((key == "") | (role == "unassigned") & ~np.isin(key, list(colours)), "unassigned", key)
+    palette = {
+        "device": ROLE_COLOURS["device"],
+        "reference": ROLE_COLOURS["reference"],
+        **{n: c for n, c in colours.items() if c not in (ROLE_COLOURS["device"], ROLE_COLOURS["reference"])},
+        "stage": ROLE_COLOURS["stage"],
+        "unassigned": ROLE_COLOURS["unassigned"],
+    }
+    order = [k for k in palette if (key == k).any()]
+    return order, palette, key
+
+
+def tracks_legend(result) -> str:
+    """The canvas's legend of the tracks' colours: each body shown by its colour."""
+    order, palette, _ = _track_keys(result)
+    colours = body_colours(result)
+    substrate = next((n for n, c in colours.items() if c == ROLE_COLOURS["reference"]), None)
+    device = next((n for n, c in colours.items() if c == ROLE_COLOURS["device"]), "device")
+
+    def label(key: str) -> str:
+        if key == "reference":
+            return "substrate (references)" if substrate in (None, "substrate") else f"{substrate} (substrate)"
+        if key == "device":
+            return device if device == "device" else f"{device} (device)"
+        return key
+
+    return "tracks: " + ", ".join(f"{label(k)} {palette[k][0]}" for k in order)
 
 
 def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:
@@ -249,8 +320,9 @@ def text_overlay(viewer):
 
 
 def show_tracks(viewer, result, image_layer: str | None) -> None:
-    """The linked particle tracks as a Tracks layer coloured by role (replacing an earlier one), each
-    track's whole path shown at every frame, and the colours' legend in the canvas."""
+    """The linked particle tracks as a Tracks layer coloured by body (replacing an earlier one), each
+    track's whole path shown at every frame, and the colours' legend in the canvas
+    (:func:`tracks_legend`)."""
     table = result.localizations
     linked = table[table["particle"] >= 0]
     from napari.layers import Tracks
@@ -259,30 +331,32 @@ def show_tracks(viewer, result, image_layer: str | None) -> None:
         viewer.layers.remove(TRACKS_LAYER)
     legend = text_overlay(viewer)  # napari has no legend for tracks: the canvas's text overlay says it
     if linked.empty:
-        if legend.text == TRACKS_LEGEND:
+        if legend.text.startswith("tracks: "):
             legend.visible = False
         return
     from napari.utils.colormaps import Colormap
 
     data = linked[["particle", "frame", "y_px", "x_px"]].to_numpy(np.float64)
     roles = linked["role"].map(ROLE_CODES).fillna(ROLE_CODES["unassigned"]).to_numpy()
-    top = max(ROLE_CODES.values())
-    # one colour per role: the codes 0, 1, 2, 3 at the colormap's controls 0, 1/3, 2/3, 1
-    colours = Colormap(
-        [colour for _, colour in ROLE_COLOURS.values()],
-        controls=[ROLE_CODES[role] / top for role in ROLE_COLOURS],
-        name="roles",
-    )
+    order, palette, key = _track_keys(result)
+    top = max(len(order) - 1, 1)
+    codes = np.array([order.index(k) for k in key], np.float64) / top
+    # one colour per body: the codes 0, 1, ... at the colormap's controls 0, 1/n, ..., 1
+    entries = [palette[k][1] for k in order] + ([palette[order[-1]][1]] if len(order) == 1 else [])
+    colours = Colormap(entries, controls=np.linspace(0, 1, len(entries)), name="bodies")
     n_frames = int(table["frame"].max() - table["frame"].min()) + 1 if len(table) else 1
+    features = {"role": roles, "body_colour": codes}
+    if "body" in linked:
+        features["body"] = linked["body"].fillna("").astype(str).to_numpy()
     viewer.add_tracks(
         data,
-        features={"role": roles, "role_colour": roles / top},
-        color_by="role_colour",
-        colormaps_dict={"role_colour": colours},
+        features=features,
+        color_by="body_colour",
+        colormaps_dict={"body_colour": colours},
         name=TRACKS_LAYER,
         tail_length=n_frames,
         head_length=n_frames,
         tail_width=3,
         **image_placement(viewer, image_layer, with_time=True),
     )
-    legend.text, legend.visible, legend.position = TRACKS_LEGEND, True, "top_left"
+    legend.text, legend.visible, legend.position = tracks_legend(result), True, "top_left"

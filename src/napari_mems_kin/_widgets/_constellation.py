@@ -1,19 +1,49 @@
-"""Constellation: which particles are the device and which are stationary references."""
+"""Bodies (the Constellation tab): every rigid body the analysis found, in a table, and the
+regions that name them: the device, the references (the substrate), or any body by name.
+
+A row of the table selects its body: its tracks are ringed on the canvas and the plots and the
+Trajectory summary follow it. A body can be named, merged with others, made the substrate, or
+drawn anew; each becomes a named region (``--body NAME=REGION``: the convex hull of its
+particles on the frame the regions are read on) and the analysis runs again.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-from magicgui.widgets import Container, PushButton
-from qtpy.QtWidgets import QVBoxLayout, QWidget
+from magicgui.widgets import Container, LineEdit, PushButton
+from qtpy.QtGui import QColor
+from qtpy.QtWidgets import QAbstractItemView, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 from scipy.spatial import ConvexHull, QhullError
 
 from ..config.parameters import Parameters, spec_of
 from ..errors import InputError
-from ._common import TRACKS_LEGEND, announce, current_frame, image_placement, report, show_tracks, wrapping_label
+from ..kinematics.tracks import region_positions
+from ._common import (
+    announce,
+    body_colours,
+    current_frame,
+    image_placement,
+    report,
+    show_tracks,
+    tracks_legend,
+    wrapping_label,
+)
 from ._controls import ParameterControls
 from ._model import get_model
 
 SELECTION_LAYER = "constellation selection"
+#: the layer that rings the selected body's fits
+BODY_LAYER = "selected body"
+#: the Bodies table's columns and the bodies.csv column each shows
+BODY_TABLE_COLUMNS = (
+    ("", None),
+    ("body", "body"),
+    ("role", "role"),
+    ("particles", "particles"),
+    ("travel (nm)", "travel_nm"),
+    ("p-value", "p_value"),
+    ("min. step (nm)", "minimum_detectable_step_nm"),
+)
 #: the parameters this widget shows and sets: the device and reference regions
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("constellation"))
 
@@ -81,6 +111,18 @@ class ConstellationWidget(QWidget):
         self.device_button = PushButton(text="Selection is the device")
         self.reference_button = PushButton(text="Selection holds references")
         self.automatic_button = PushButton(text="Automatic roles")
+        self.table = QTableWidget(0, len(BODY_TABLE_COLUMNS))
+        self.table.setHorizontalHeaderLabels([title for title, _ in BODY_TABLE_COLUMNS])
+        self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
+        self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.table.setMinimumHeight(120)
+        self.table.setToolTip("the rigid bodies found (bodies.csv); select a row to follow a body")
+        self.body_name = LineEdit(label="body name")
+        self.body_name.tooltip = "a name for the selected body, or for a body drawn (letters, digits, _ and -)"
+        self.new_body_button = PushButton(text="Selection is a body (named)")
+        self.rename_button = PushButton(text="Name the selected body")
+        self.merge_button = PushButton(text="Merge the selected bodies")
+        self.substrate_button = PushButton(text="Make the selected body the substrate")
         self.status = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.controls = Container(
@@ -89,18 +131,32 @@ class ConstellationWidget(QWidget):
                 self.device_button,
                 self.reference_button,
                 self.automatic_button,
-                self.parameters.container,
-                self.status,
+                self.body_name,
+                self.new_body_button,
+                self.rename_button,
+                self.merge_button,
+                self.substrate_button,
             ]
         )
+        self.lower = Container(widgets=[self.parameters.container, self.status])
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
+        layout.addWidget(self.table)
+        layout.addWidget(self.lower.native)
         layout.addStretch()
         self.device_button.changed.connect(lambda *_: self.mark("device"))
         self.reference_button.changed.connect(lambda *_: self.mark("reference"))
         self.automatic_button.changed.connect(self.automatic)
+        self.new_body_button.changed.connect(lambda *_: self.mark("body"))
+        self.rename_button.changed.connect(self.rename)
+        self.merge_button.changed.connect(self.merge)
+        self.substrate_button.changed.connect(self.make_substrate)
+        self.table.itemSelectionChanged.connect(self._row_selected)
         self.model.changed.connect(self._model_changed)
+        self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
         self.selection_layer()
+        if self.model.result is not None:
+            self.show_bodies(self.model.result)
 
     def _has_time(self) -> bool:
         """Whether the fitted image has a time axis (frame, y, x)."""
@@ -108,6 +164,8 @@ class ConstellationWidget(QWidget):
         return name is not None and name in self.viewer.layers and self.viewer.layers[name].ndim >= 3
 
     def _model_changed(self, part: str) -> None:
+        if part == "result" and self.model.result is not None:
+            self.show_bodies(self.model.result)
         if part == "localizations":  # draw in the pixels (and frames) of the image that was fitted
             layer = self.selection_layer()
             with_time = self._has_time()
@@ -208,18 +266,26 @@ class ConstellationWidget(QWidget):
         )
 
     def mark(self, role: str) -> None:
+        """The selection as the device (``device``), as references (``reference``), or as a body named
+        in the name field (``body``)."""
         try:
             regions, frame = self.selected_regions()
             self._check_one_frame(role, frame)
+            name = self._typed_name() if role == "body" else None
         except InputError as error:
             report(self.status, error)
             return
-        previous = {key: getattr(self.model.parameters, key) for key in ("device_roi", "reference_rois", "roi_frame")}
+        previous = self._region_parameters()
         try:
             if role == "device":
                 if len(regions) > 1:
                     report(self.status, "draw one region for the device; the first one is used", error=False)
                 self.model.update_parameters(device_roi=regions[0], roi_frame=frame)
+            elif role == "body":
+                if len(regions) > 1:
+                    report(self.status, "draw one region for a body; the first one is used", error=False)
+                bodies = tuple((n, r) for n, r in self.model.parameters.bodies if n != name)
+                self.model.update_parameters(bodies=(*bodies, (name, regions[0])), roi_frame=frame)
             else:
                 self.model.update_parameters(reference_rois=regions, roi_frame=frame)
         except InputError as error:
@@ -230,8 +296,147 @@ class ConstellationWidget(QWidget):
         else:  # keep the drawing and the earlier choice
             self.model.update_parameters(**previous)
 
+    def _region_parameters(self) -> dict:
+        names = ("device_roi", "reference_rois", "roi_frame", "bodies", "substrate")
+        return {key: getattr(self.model.parameters, key) for key in names}
+
+    def _typed_name(self) -> str:
+        name = self.body_name.value.strip()
+        if not name:
+            raise InputError("type a name for the body in 'body name' first")
+        return spec_of("bodies").check("bodies", [(name, (0, 0, 1, 1))])[0][0]
+
+    # -- the bodies' table ---------------------------------------------------------------------
+
+    def show_bodies(self, result) -> None:
+        """Fill the table from ``result.bodies`` (one row a body, its colour in the first cell)."""
+        bodies = result.bodies if result.bodies is not None else None
+        self.table.blockSignals(True)
+        self.table.clearSelection()
+        self.table.setRowCount(0 if bodies is None else len(bodies))
+        colours = body_colours(result)
+        for row, record in enumerate([] if bodies is None else bodies.to_dict("records")):
+            for column, (_, key) in enumerate(BODY_TABLE_COLUMNS):
+                value = record.get(key) if key else None
+                if isinstance(value, float):
+                    text = "" if not np.isfinite(value) else (f"{value:.2g}" if key == "p_value" else f"{value:.3g}")
+                else:
+                    text = "" if value is None else str(value)
+                item = QTableWidgetItem(text)
+                if key is None:
+                    item.setBackground(QColor(colours.get(record["body"], ("", "#8c8c8c"))[1]))
+                self.table.setItem(row, column, item)
+        self.table.resizeColumnsToContents()
+        self.table.blockSignals(False)
+        selected = self.model.selected_body
+        if bodies is not None and selected in set(bodies["body"]):
+            self.table.selectRow(list(bodies["body"]).index(selected))
+        elif BODY_LAYER in self.viewer.layers:  # the ring of a body that is gone
+            self.viewer.layers.remove(BODY_LAYER)
+
+    def selected_bodies(self) -> list[str]:
+        """The names of the bodies selected in the table, in table order."""
+        rows = sorted({index.row() for index in self.table.selectedIndexes()})
+        return [self.table.item(row, 1).text() for row in rows if self.table.item(row, 1) is not None]
+
+    def _row_selected(self) -> None:
+        names = self.selected_bodies()
+        result = self.model.result
+        self.model.select_body(names[0] if len(names) == 1 else None)
+        if result is None:
+            return
+        loc = result.localizations
+        chosen = loc[loc["body"].isin(names) & (loc["particle"] >= 0)] if "body" in loc and names else loc.iloc[:0]
+        if BODY_LAYER in self.viewer.layers:
+            self.viewer.layers.remove(BODY_LAYER)
+        if len(chosen):
+            active = self.viewer.layers.selection.active
+            self.viewer.add_points(
+                chosen[["frame", "y_px", "x_px"]].to_numpy(np.float64),
+                name=BODY_LAYER,
+                symbol="ring",
+                size=9,
+                face_color="white",
+                border_width=0,
+                **image_placement(self.viewer, self.model.image_layer, with_time=True),
+            )
+            self.viewer.layers.selection.active = active if active in self.viewer.layers else None
+
+    def _hull_of(self, names: list[str]) -> list[tuple[float, float]]:
+        """A polygon around the bodies' particles where the regions are read (``roi_frame``)."""
+        loc = self.model.result.localizations
+        tracks = loc[loc["body"].isin(names) & (loc["particle"] >= 0)]
+        places = region_positions(tracks[["particle", "frame", "x_px", "y_px"]], self.model.parameters.roi_frame)
+        return points_region(places[["x_px", "y_px"]].to_numpy())
+
+    def _redraw(self, names: list[str], new_name: str, substrate: bool = False) -> None:
+        """The bodies ``names`` as one body drawn as ``new_name`` (their hull), and analysed again."""
+        params = self.model.parameters
+        previous = self._region_parameters()
+        region = self._hull_of(names)
+        changes: dict = {}
+        if params.device_roi is not None and "device" in names:
+            changes["device_roi"] = None
+        if params.reference_rois and "substrate" in names:
+            changes["reference_rois"] = ()
+        kept = tuple((n, r) for n, r in params.bodies if n not in names and n != new_name)
+        changes["bodies"] = (*kept, (new_name, region))
+        if substrate or params.substrate in names:
+            changes["substrate"] = new_name
+        try:
+            self.model.update_parameters(**changes)
+        except InputError as error:
+            report(self.status, error)
+            return
+        if not self.apply():
+            self.model.update_parameters(**previous)
+            return
+        self.model.select_body(new_name)
+        self.show_bodies(self.model.result)
+
+    def _chosen(self, at_least: int = 1) -> list[str] | None:
+        names = self.selected_bodies()
+        if len(names) < at_least or self.model.result is None:
+            what = "two or more bodies" if at_least > 1 else "a body"
+            report(self.status, f"select {what} in the table first (press Analyze if it is empty)")
+            return None
+        return names
+
+    def rename(self, *_) -> None:
+        """The selected body drawn under the name typed."""
+        names = self._chosen()
+        if names is None:
+            return
+        if len(names) > 1:
+            report(self.status, "select one body to name (Merge joins several)")
+            return
+        try:
+            name = self._typed_name()
+        except InputError as error:
+            report(self.status, error)
+            return
+        self._redraw(names, name)
+
+    def merge(self, *_) -> None:
+        """The selected bodies as one, named as the first (or as typed)."""
+        names = self._chosen(2)
+        if names is None:
+            return
+        name = self.body_name.value.strip() or names[0]
+        self._redraw(names, name)
+
+    def make_substrate(self, *_) -> None:
+        """The selected body as the substrate, which the others are measured against."""
+        names = self._chosen()
+        if names is None:
+            return
+        if len(names) > 1:
+            report(self.status, "select one body for the substrate")
+            return
+        self._redraw(names, names[0], substrate=True)
+
     def automatic(self, *_) -> None:
-        self.model.update_parameters(device_roi=None, reference_rois=(), roi_frame=None)
+        self.model.update_parameters(device_roi=None, reference_rois=(), roi_frame=None, bodies=(), substrate=None)
         self.apply()
 
     def apply(self) -> bool:
@@ -244,9 +449,11 @@ class ConstellationWidget(QWidget):
         announce(result.messages, self.model)
         self.model.set_result(result)
         show_tracks(self.viewer, result, self.model.image_layer)
+        self.show_bodies(result)
+        bodies = result.bodies if result.bodies is not None else []
         summary = result.summary
         self.status.value = (
-            f"{summary['n_device_particles']} device and {summary['n_reference_particles']} "
-            f"reference particles; {TRACKS_LEGEND}"
+            f"{len(bodies)} rigid bod{'y' if len(bodies) == 1 else 'ies'}: {summary['n_device_particles']} device and "
+            f"{summary['n_reference_particles']} reference particles; {tracks_legend(result)}"
         )
         return True

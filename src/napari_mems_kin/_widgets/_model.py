@@ -44,6 +44,8 @@ class AnalysisModel:
         The localization table of the last fit.
     result : Result or None
         The last analysis (see :attr:`stale`).
+    selected_body : str or None
+        The body the plots and the Trajectory summary follow (:attr:`view`); None: the device.
     """
 
     changed = Signal(str)
@@ -57,6 +59,7 @@ class AnalysisModel:
         self._result_inputs: tuple = (None, None)  # the fits and parameters the result was made from
         self.announced: frozenset = frozenset()  # the messages of the last analysis, shown as notifications
         self.table = None  # the LocalizationTable the fits came from (a ThunderSTORM or Picasso file), if any
+        self.selected_body: str | None = None  # the body the plots and the summary follow (None: the device)
 
     @property
     def pixel_size_nm(self) -> float | None:
@@ -140,7 +143,28 @@ class AnalysisModel:
         """The analysis of the current fits with the current parameters."""
         self.result = result
         self._result_inputs = (self.localizations, self.parameters)
+        bodies = (result.summary.get("bodies") or {}) if result is not None else {}
+        if self.selected_body not in bodies:
+            self.selected_body = None
         self.changed.emit("result")
+
+    def select_body(self, name: str | None) -> None:
+        """Follow body ``name`` in the plots and the summary (None: the top-level one)."""
+        if name != self.selected_body:
+            self.selected_body = name
+            self.changed.emit("body")
+
+    @property
+    def view(self):
+        """The result as the selected body sees it (:func:`~napari_mems_kin.results.result.body_view`)."""
+        from ..results.result import body_view
+
+        if self.result is None:
+            return None
+        try:
+            return body_view(self.result, self.selected_body)
+        except KeyError:
+            return self.result
 
     @property
     def stale(self) -> bool:

@@ -112,7 +112,7 @@ class PlotsWidget(QWidget):
         self.model.changed.connect(self._model_changed)
         self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
         if self.model.result is not None:  # reopened: the current analysis
-            self.draw(self.model.result)
+            self.draw(self.model.view)
 
     # -- layout --------------------------------------------------------------------------------
 
@@ -176,8 +176,8 @@ class PlotsWidget(QWidget):
     # -- drawing -------------------------------------------------------------------------------
 
     def _model_changed(self, part: str) -> None:
-        if part == "result" and self.model.result is not None:
-            self.draw(self.model.result)
+        if part in ("result", "body") and self.model.result is not None:
+            self.draw(self.model.view)
         else:
             self.show_stale()
 

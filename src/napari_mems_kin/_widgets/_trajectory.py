@@ -145,8 +145,12 @@ class TrajectoryWidget(QWidget):
             self.run()  # an excluded or re-included fit updates the analysis
         elif part == "result" and self.model.result is not None:
             self.show(self.model.result)
+        elif part == "body" and self.model.result is not None:
+            view = self.model.view
+            self.show_summary(view)
+            self.show_budget(view.summary.get("uncertainty_budget", {}))
         elif self.model.result is not None:
-            self.show_summary(self.model.result)
+            self.show_summary(self.model.view)
 
     def run(self, *_) -> None:
         try:
@@ -165,13 +169,16 @@ class TrajectoryWidget(QWidget):
         self.model.set_result(result)  # shown by _model_changed, here and in every other widget
 
     def show(self, result) -> None:
-        self.show_summary(result)
-        self.show_budget(result.summary.get("uncertainty_budget", {}))
+        view = self.model.view if result is self.model.result else result
+        self.show_summary(view)
+        self.show_budget(view.summary.get("uncertainty_budget", {}))
         show_tracks(self.viewer, result, self.model.image_layer)
 
     def show_summary(self, result) -> None:
         """The summary with its uncertainties and messages, marked stale after a refit or a change."""
         text = summary_text(result.summary, [in_gui_words(m) for m in result.messages])
+        if result.summary.get("body"):
+            text = f"body {result.summary['body']} (relative to {result.summary.get('substrate')})\n{text}"
         self.summary.value = f"⚠ {STALE}\n{text}" if self.model.stale else text
 
     def show_budget(self, budgets: dict) -> None:
