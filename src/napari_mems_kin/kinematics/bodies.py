@@ -283,6 +283,7 @@ def segment_bodies(
         if abs(new_scale - scale) < 0.05 * scale:
             break
         scale = new_scale
+    labels = _verify_bodies(positions, variance, labels, founders, scale)
     bodies = np.unique(labels[labels >= 0])
     for k in np.flatnonzero(joinable & ~eligible & (fixed < 0)):
         best, best_z = -1, Z_SPLIT
@@ -293,6 +294,65 @@ def segment_bodies(
                 best, best_z = int(body), float(values.mean())
         labels[k] = best
     return Segmentation(labels, scale, z)
+
+
+def _track_misfit(positions: np.ndarray, variance: np.ndarray, members: np.ndarray, scale: float) -> np.ndarray:
+    """Each member's z-score (as :func:`pair_rigidity`'s, 2 terms a frame) of its distance from
+    where the members' common rigid fit puts it: a track that moves across its separation from the
+    others, which their distances barely show, does not fit."""
+    points, var = positions[:, members], scale * variance[:, members]
+    weights = np.where(np.isfinite(var) & (var > 0) & np.isfinite(points).all(axis=2), 1.0 / var, 0.0)
+    motion = register(points, weights)
+    theta = np.nan_to_num(motion.theta)
+    centre = motion.reference_centroid
+    posed = np.einsum("tij,pj->tpi", rotation_matrix(theta), motion.model - centre) + centre
+    posed = posed + motion.translation[:, None, :]
+    with np.errstate(all="ignore"):
+        share = weights / weights.sum(axis=1, keepdims=True)
+        r2 = (points - posed) ** 2 / (var * np.clip(1 - share, 0.05, 1))[..., None]
+    ok = np.isfinite(r2).all(axis=2) & (weights > 0)
+    n = 2 * ok.sum(axis=0)
+    clipped = np.where(ok[..., None], np.minimum(r2, WINSOR**2), 0.0).sum(axis=(0, 2))
+    with np.errstate(all="ignore"):
+        return (clipped - n * _CLIP_MEAN) / np.sqrt(np.maximum(n, 1) * _CLIP_VARIANCE)
+
+
+def _verify_bodies(
+    positions: np.ndarray, variance: np.ndarray, labels: np.ndarray, founders: np.ndarray, scale: float
+) -> np.ndarray:
+    """The clusters of the free tracks checked by a rigid fit: in a cluster of three or more, the
+    track that fits worst (:func:`_track_misfit` above :data:`Z_SPLIT`) leaves, until all fit;
+    each track that left then joins the body it fits best (its misfit in that body's fit below
+    :data:`Z_SPLIT`), or founds one of its own; so does each track of a body of one or two, whose
+    distances alone judged it."""
+    labels = labels.copy()
+    left = []
+    for body in np.unique(labels[founders]):
+        while True:
+            members = founders[labels[founders] == body]
+            if len(members) < 3:
+                break
+            misfit = _track_misfit(positions, variance, members, scale)
+            worst = int(np.nanargmax(np.where(np.isfinite(misfit), misfit, -np.inf)))
+            if not misfit[worst] > Z_SPLIT:
+                break
+            labels[members[worst]] = -1
+            left.append(members[worst])
+    small = [t for t in founders if labels[t] >= 0 and (labels == labels[t]).sum() <= 2]
+    for track in [*left, *(t for t in small if t not in left)]:  # a pair's distance may hide motion too
+        labels[track] = -1 if track in small else labels[track]
+        best, best_misfit = -1, Z_SPLIT
+        for body in np.unique(labels[labels >= 0]):
+            members = np.append(np.flatnonzero(labels == body), track)
+            if len(members) < 3:  # beside one other track: its distance, as the clustering judged it
+                continue
+            misfit = _track_misfit(positions, variance, members, scale)[-1]
+            if misfit < best_misfit:
+                best, best_misfit = int(body), float(misfit)
+        labels[track] = best if best >= 0 else labels.max() + 1
+    # a pair split up by the above may leave its partner alone; number the bodies without gaps
+    _, labels[labels >= 0] = np.unique(labels[labels >= 0], return_inverse=True)
+    return labels
 
 
 def unlink_body_outliers(

@@ -35,6 +35,9 @@ __all__ = [
 
 STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm", "dtheta_urad"]
 
+#: The place test's F takes the rest pairs less this many as degrees of freedom (J is estimated too:
+#: calibrated by Monte Carlo to 1 % at 40 frames with white jitter, a random walk and drift).
+PLACE_DOF_LOSS = 8
 #: Counts tried as alternatives to the user's frames per position.
 ALTERNATIVE_COUNTS = range(1, 9)
 #: Finite rest (and step) pairs an alternative labelling needs before it can win.
@@ -309,7 +312,7 @@ def place_mean_test(pairs: np.ndarray, step: np.ndarray) -> PlaceTest:
         t2 = float(difference @ np.linalg.solve(covariance, difference))
     except np.linalg.LinAlgError:
         return none
-    dof = m // 2 + 1  # W + 2J from the m rest pairs, J from every successive pair
+    dof = max(m - PLACE_DOF_LOSS, 0)  # W + 2J from the m rest pairs, J from every successive pair
     if not (np.isfinite(t2) and t2 >= 0) or dof < 3:
         return none
     p = float(f_distribution.sf(t2 * (dof - 1) / (2 * dof), 2, dof - 1))
