@@ -120,6 +120,14 @@ def _clipped_moments(c: float) -> tuple[float, float]:
 
 
 _CLIP_MEAN, _CLIP_VARIANCE = _clipped_moments(WINSOR)
+#: The rigid-fit check clips harder: strays (not yet taken out) count little, a track that moves
+#: across the others misfits in most frames.
+FIT_WINSOR = 2.0
+#: A track leaves (and may join) a body by its rigid fit at this z-score: above the pairs' cut, as
+#: the fit's residuals are over-dispersed by its own errors (the model, the weights), which the
+#: leverage allows for only in part.
+Z_MISFIT = 10.0
+_FIT_CLIP_MEAN, _FIT_CLIP_VARIANCE = _clipped_moments(FIT_WINSOR)
 #: A sum of squared deviations from the median falls short of n by about 2 - pi/2.
 _MEDIAN_SHORTFALL = 2 - np.pi / 2
 #: Median of chi^2 with one degree of freedom.
@@ -312,18 +320,18 @@ def _track_misfit(positions: np.ndarray, variance: np.ndarray, members: np.ndarr
         r2 = (points - posed) ** 2 / (var * np.clip(1 - share, 0.05, 1))[..., None]
     ok = np.isfinite(r2).all(axis=2) & (weights > 0)
     n = 2 * ok.sum(axis=0)
-    clipped = np.where(ok[..., None], np.minimum(r2, WINSOR**2), 0.0).sum(axis=(0, 2))
+    clipped = np.where(ok[..., None], np.minimum(r2, FIT_WINSOR**2), 0.0).sum(axis=(0, 2))
     with np.errstate(all="ignore"):
-        return (clipped - n * _CLIP_MEAN) / np.sqrt(np.maximum(n, 1) * _CLIP_VARIANCE)
+        return (clipped - n * _FIT_CLIP_MEAN) / np.sqrt(np.maximum(n, 1) * _FIT_CLIP_VARIANCE)
 
 
 def _verify_bodies(
     positions: np.ndarray, variance: np.ndarray, labels: np.ndarray, founders: np.ndarray, scale: float
 ) -> np.ndarray:
     """The clusters of the free tracks checked by a rigid fit: in a cluster of three or more, the
-    track that fits worst (:func:`_track_misfit` above :data:`Z_SPLIT`) leaves, until all fit;
+    track that fits worst (:func:`_track_misfit` above :data:`Z_MISFIT`) leaves, until all fit;
     each track that left then joins the body it fits best (its misfit in that body's fit below
-    :data:`Z_SPLIT`), or founds one of its own; so does each track of a body of one or two, whose
+    :data:`Z_MISFIT`), or founds one of its own; so does each track of a body of one or two, whose
     distances alone judged it."""
     labels = labels.copy()
     left = []
@@ -334,14 +342,14 @@ def _verify_bodies(
                 break
             misfit = _track_misfit(positions, variance, members, scale)
             worst = int(np.nanargmax(np.where(np.isfinite(misfit), misfit, -np.inf)))
-            if not misfit[worst] > Z_SPLIT:
+            if not misfit[worst] > Z_MISFIT:
                 break
             labels[members[worst]] = -1
             left.append(members[worst])
     small = [t for t in founders if labels[t] >= 0 and (labels == labels[t]).sum() <= 2]
     for track in [*left, *(t for t in small if t not in left)]:  # a pair's distance may hide motion too
         labels[track] = -1 if track in small else labels[track]
-        best, best_misfit = -1, Z_SPLIT
+        best, best_misfit = -1, Z_MISFIT
         for body in np.unique(labels[labels >= 0]):
             members = np.append(np.flatnonzero(labels == body), track)
             if len(members) < 3:  # beside one other track: its distance, as the clustering judged it
