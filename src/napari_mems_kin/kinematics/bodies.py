@@ -664,10 +664,9 @@ def _camera_motion(positions: np.ndarray) -> tuple[float, float]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # frames without the body
         offsets = positions - np.nanmean(positions, axis=0)
+        o = np.nanmean(offsets, axis=1)
     squares = np.sum(offsets**2, axis=2)
     rms = float(np.sqrt(np.nanmean(squares))) if np.isfinite(squares).any() else 0.0
-    with np.errstate(all="ignore"):
-        o = np.nanmean(offsets, axis=1)
     o = o[np.isfinite(o).all(axis=1)]
     if len(o) < 2:
         return rms, 0.0
