@@ -304,20 +304,28 @@ def segment_bodies(
     return Segmentation(labels, scale, z)
 
 
+def _rigid_residuals(points: np.ndarray, variance: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each point's residual (T, P, 2) nm from the inverse-variance weighted rigid fit of ``points``
+    (T, P, 2) with ``variance`` (T, P); the weights (T, P), 0 where a point is missing or has no
+    variance; and the leverage factor ``1 - w / W`` (T, P), its share of the frame's weight taken
+    out (at least 0.05)."""
+    weights = np.where(np.isfinite(variance) & (variance > 0) & np.isfinite(points).all(axis=2), 1.0 / variance, 0.0)
+    motion = register(points, weights)
+    centre = motion.reference_centroid
+    posed = np.einsum("tij,pj->tpi", rotation_matrix(np.nan_to_num(motion.theta)), motion.model - centre) + centre
+    with np.errstate(all="ignore"):
+        leverage = np.clip(1 - weights / weights.sum(axis=1, keepdims=True), 0.05, 1)
+    return points - (posed + motion.translation[:, None, :]), weights, leverage
+
+
 def _track_misfit(positions: np.ndarray, variance: np.ndarray, members: np.ndarray, scale: float) -> np.ndarray:
     """Each member's z-score (as :func:`pair_rigidity`'s, 2 terms a frame) of its distance from
     where the members' common rigid fit puts it: a track that moves across its separation from the
     others, which their distances barely show, does not fit."""
     points, var = positions[:, members], scale * variance[:, members]
-    weights = np.where(np.isfinite(var) & (var > 0) & np.isfinite(points).all(axis=2), 1.0 / var, 0.0)
-    motion = register(points, weights)
-    theta = np.nan_to_num(motion.theta)
-    centre = motion.reference_centroid
-    posed = np.einsum("tij,pj->tpi", rotation_matrix(theta), motion.model - centre) + centre
-    posed = posed + motion.translation[:, None, :]
+    residual, weights, leverage = _rigid_residuals(points, var)
     with np.errstate(all="ignore"):
-        share = weights / weights.sum(axis=1, keepdims=True)
-        r2 = (points - posed) ** 2 / (var * np.clip(1 - share, 0.05, 1))[..., None]
+        r2 = residual**2 / (var * leverage)[..., None]
     ok = np.isfinite(r2).all(axis=2) & (weights > 0)
     n = 2 * ok.sum(axis=0)
     clipped = np.where(ok[..., None], np.minimum(r2, FIT_WINSOR**2), 0.0).sum(axis=(0, 2))
@@ -403,16 +411,9 @@ def unlink_body_outliers(
         mask = np.zeros(points.shape[:2], bool)
         frames = np.arange(len(points))
         for _ in range(OUTLIER_PASSES):
-            kept = np.where(mask[..., None], np.nan, points)
-            weights = np.where(np.isfinite(var) & (var > 0) & ~mask & np.isfinite(kept).all(axis=2), 1.0 / var, 0.0)
-            motion = register(kept, weights)
-            theta = np.nan_to_num(motion.theta)
-            centre = motion.reference_centroid
-            posed = np.einsum("tij,pj->tpi", rotation_matrix(theta), motion.model - centre) + centre
-            posed = posed + motion.translation[:, None, :]
+            residual, weights, leverage = _rigid_residuals(np.where(mask[..., None], np.nan, points), var)
             with np.errstate(all="ignore"):
-                share = weights / weights.sum(axis=1, keepdims=True)
-                r2 = np.sum((kept - posed) ** 2, axis=2) / (scale * var) / np.clip(1 - share, 0.05, 1)
+                r2 = np.sum(residual**2, axis=2) / (scale * var) / leverage
             r2 = np.where(np.isfinite(r2) & (weights > 0), r2, -np.inf)
             worst = np.argmax(r2, axis=1)
             new = r2[frames, worst] > OUTLIER_SE**2
