@@ -6,7 +6,10 @@ A change that is not meant to change results must not change a single one.
 first before the reorganisation of issue 10; pinned again by issue 11, whose defaults change the
 results on purpose (local threshold, ROIs to the limit, weighted registration, translation-only
 reference correction, angles counter-clockwise on screen). The poses then gained their standard
-errors (``x_se_nm, y_se_nm, theta_se_urad``): columns added, every other value as pinned.
+errors (``x_se_nm, y_se_nm, theta_se_urad``): columns added, every other value as pinned. Issue
+24 changed the step statistics on purpose (the step size along the path, ``step_nm``, a column
+added; the AR(p)-prewhitened HAC): the summaries' ``step_*``, ``rotation_per_step_*`` and
+``curvature_*`` keys that moved were pinned again, nothing else.
 """
 
 from __future__ import annotations

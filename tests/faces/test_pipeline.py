@@ -232,7 +232,7 @@ def test_roles_from_rectangles_compare_and_pixel_size_uncertainty():
     assert (result.localizations.groupby("particle")["role"].first() == "unassigned").sum() == 5
     summary = result.summary
     assert summary["step_mean_scale_uncertainty_nm"] == pytest.approx(0.01 * summary["step_mean_nm"])
-    steps = result.steps[result.steps["kind"] == "step"]["distance_nm"]
+    steps = result.steps[result.steps["kind"] == "step"]["step_nm"]
     assert summary["step_first_n_mean_nm"] == pytest.approx(steps.iloc[:10].mean())
     full = analyze(stack, pixel_size_nm=PIXEL_NM, device_roi=device_roi, reference_rois=[reference_roi])
     assert full.summary["n_device_particles"] == 10
@@ -241,7 +241,7 @@ def test_roles_from_rectangles_compare_and_pixel_size_uncertainty():
     same = compare_devices(full.steps, result.steps, first_n=20)
     assert same["n_a"] == same["n_b"] == 20 and same["p_value"] > 0.05
     shorter = full.steps.copy()
-    shorter["distance_nm"] *= 0.7
+    shorter["step_nm"] *= 0.7
     assert compare_devices(full.steps, shorter)["p_value"] < 1e-3
 
 

@@ -126,7 +126,7 @@ def assert_consistent(folder):
     summary = json.loads((Path(folder) / "summary.json").read_text())
     steps = pd.read_csv(Path(folder) / "steps.csv")
     poses = pd.read_csv(Path(folder) / "poses.csv")
-    moved = steps.loc[steps["kind"] == "step", "distance_nm"]
+    moved = steps.loc[steps["kind"] == "step", "step_nm"]
     assert summary["n_steps"] == len(moved) and summary["n_frames"] == len(poses)
     assert summary["step_mean_nm"] == pytest.approx(moved.mean(), rel=1e-9)
     return summary

@@ -23,7 +23,7 @@ import pyqtgraph as pg
 from qtpy.QtWidgets import QPushButton, QTabWidget, QVBoxLayout, QWidget
 
 from ..kinematics.stability import allan_white_noise
-from ..kinematics.steps import path_length_nm
+from ..kinematics.steps import path_length_nm, step_sizes
 from ..results.figures import curvature_line, step_size_histogram
 from ._common import image_placement, napari_colours, wrapping_label
 from ._model import get_model
@@ -59,6 +59,7 @@ def step_text(row: pd.Series, summary: dict) -> str:
     kind = "step" if row["kind"] == "step" else "rest (no pulse)"
     return (
         f"{kind} at frame pair {int(row['interval'])}: frames {int(row['frame_a'])} → {int(row['frame_b'])}; "
+        f"step {row.get('step_nm', row['distance_nm']):.3f} nm along the path, "
         f"distance {row['distance_nm']:.3f} nm (dx {row['dx_nm']:.3f} ± {u_x:.2g}, dy {row['dy_nm']:.3f} ± "
         f"{u_y:.2g} nm), dθ {row['dtheta_urad']:.1f} ± {u_theta:.2g} µrad"
     )
@@ -298,8 +299,8 @@ class PlotsWidget(QWidget):
 
     def _draw_steps(self, steps: pd.DataFrame, summary: dict) -> None:
         plot = self.plots["steps"]
-        plot.setTitle("Steps: distance per frame pair", color=self.foreground)
-        plot.setLabel("left", "step distance (nm)")
+        plot.setTitle("Steps: displacement along the path per frame pair", color=self.foreground)
+        plot.setLabel("left", "step (nm)")
         plot.setLabel("bottom", "frame pair (interval)")
         step = steps[steps["kind"] == "step"]
         transient = np.zeros(len(step), bool)
@@ -310,7 +311,7 @@ class PlotsWidget(QWidget):
             "steps",
             "steps",
             step["interval"],
-            step["distance_nm"],
+            step_sizes(steps),
             step.index,
             COLOURS["step"],
             "step {x:.0f} ({frames}): {y:.3f} nm",

@@ -16,6 +16,7 @@ from scipy import stats
 
 from ..errors import InputError
 from .hac import METHOD, mean_estimate
+from .steps import step_sizes
 
 __all__ = ["compare_devices"]
 
@@ -44,7 +45,7 @@ def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int |
     """
 
     def sizes(steps: pd.DataFrame) -> np.ndarray:
-        values = steps.loc[steps["kind"] == "step", "distance_nm"].to_numpy()
+        values = step_sizes(steps)
         values = values[:first_n] if first_n else values
         return values[np.isfinite(values)]
 

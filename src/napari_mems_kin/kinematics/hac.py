@@ -5,17 +5,25 @@ and its orientation random-walks about the curvature's trend. The standard error
 of a ratio of sums, or of a variance) over such a series is set by the long-run variance of the
 series, the sum of its autocovariances at every lag, not by its variance alone.
 
-The long-run variance here is the heteroscedasticity-and-autocorrelation-consistent (HAC)
-estimate of Newey & West (1987) with the Bartlett kernel, prewhitened by an AR(1) fit and
-recoloured (Andrews & Monahan 1992), its bandwidth chosen from the data by Andrews' (1991) AR(1)
-plug-in rule. Prewhitening matters for the strong persistence of real steps: the Bartlett
-kernel alone underestimates the long-run variance of an AR(1) series of coefficient 0.7 by a
-quarter at the usual bandwidths. The AR(1) coefficient is corrected for its small-sample bias
-(Kendall 1954) and clipped to +-0.97, as Andrews & Monahan recommend.
+The long-run variance here is an AR(p)-prewhitened HAC estimate (Andrews & Monahan 1992, with
+the order chosen per series, as den Haan & Levin's VARHAC does): an autoregression of order p,
+chosen by AIC up to ``12 (n / 100)^(1/4)``, whitens the series; the Newey-West (Bartlett) estimate
+of the residuals' long-run variance, with Andrews' (1991) plug-in bandwidth but never fewer than
+``n^(1/3)`` lags, is recoloured by ``1 / (1 - sum phi)^2``. A fixed AR(1) is not enough for the
+series two frames a position give: a persistent step size plus white measurement noise is an
+ARMA(1, 1), whose AR(1) fit is attenuated by the noise and whose AR(1) residuals look white at
+lag 1 while the later lags stay positive (the plug-in bandwidth then drops to 0), so its 95 %
+interval of the mean covered 69 % at a coefficient of 0.9. The sum of the AR coefficients is
+corrected for its small-sample bias with Kendall's (1954) AR(1) formula and clipped to 0.97.
 
 The effective sample size ``n_eff = n * variance / long-run variance`` is the number of
-independent steps that would give the same standard error; ``n_eff - 1`` serves as the degrees
-of freedom of the estimate (for t quantiles and Welch-Satterthwaite).
+independent steps that would give the same standard error. The degrees of freedom of the
+estimate (for t quantiles and Welch-Satterthwaite) are ``2 / var(ln omega)``, by the delta method
+from the AR coefficients' covariance and the kernel estimate's variance: a long-run variance
+recoloured by a persistent fit is itself uncertain, and an interval that ignores it undercovers.
+When fewer than :data:`MIN_EFFECTIVE` effective steps remain, an estimate is marked
+``approximate``: Monte Carlo over persistent, noisy, AR(2) and bursty series puts the coverage of
+its 95 % interval at 70-90 % there, whatever the method (``benchmarks/mc_uncertainty.py``).
 """
 
 from __future__ import annotations
@@ -25,16 +33,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["METHOD", "SeriesEstimate", "long_run_variance", "mean_estimate", "ratio_estimate", "sd_estimate"]
+__all__ = [
+    "METHOD",
+    "MIN_EFFECTIVE",
+    "LongRun",
+    "SeriesEstimate",
+    "long_run",
+    "long_run_variance",
+    "mean_estimate",
+    "ratio_estimate",
+    "sd_estimate",
+]
 
 #: How the standard errors are computed, as the summary names it.
 METHOD = (
-    "HAC (Newey-West, Bartlett kernel) with AR(1) prewhitening (Andrews & Monahan 1992) and "
-    "Andrews (1991) automatic bandwidth; degrees of freedom n_eff - 1"
+    "HAC (Newey-West, Bartlett kernel) with AR(p) prewhitening, p by AIC per series (Andrews & Monahan "
+    "1992; den Haan & Levin 1997), Andrews (1991) bandwidth of at least n^(1/3) lags; degrees of "
+    "freedom 2 / var(ln omega) by the delta method"
 )
 
-#: Largest |AR(1) coefficient| used for prewhitening.
+#: Largest |AR coefficient sum| used for prewhitening.
 MAX_AUTOCORRELATION = 0.97
+#: Fewer effective steps than this make an interval approximate (its coverage falls below 90 %
+#: on persistent, noisy series in the Monte Carlo).
+MIN_EFFECTIVE = 30.0
 
 
 @dataclass(frozen=True)
@@ -60,6 +82,10 @@ class SeriesEstimate:
         Bartlett lags used on the prewhitened residuals.
     naive_se : float
         The standard error if the terms were independent.
+    ar_order : int
+        Order of the prewhitening autoregression (chosen by AIC).
+    approximate : bool
+        Fewer than :data:`MIN_EFFECTIVE` effective terms: the interval is approximate.
     """
 
     value: float
@@ -70,9 +96,39 @@ class SeriesEstimate:
     autocorrelation: float
     bandwidth: int
     naive_se: float
+    ar_order: int = 0
+    approximate: bool = True
 
 
 _NAN = SeriesEstimate(float("nan"), float("nan"), 0, float("nan"), float("nan"), float("nan"), 0, float("nan"))
+
+
+@dataclass(frozen=True)
+class LongRun:
+    """A long-run variance and how it was estimated (see :func:`long_run`).
+
+    Attributes
+    ----------
+    omega : float
+        ``sum_k gamma(k)`` over all lags (units of the series squared).
+    lag1 : float
+        Lag-1 autocorrelation of the series (bias-corrected).
+    ar_order : int
+        Order of the prewhitening autoregression.
+    ar_sum : float
+        Sum of its coefficients (bias-corrected, clipped).
+    bandwidth : int
+        Bartlett lags on the residuals.
+    dof : float
+        Degrees of freedom of ``omega``: ``2 / var(ln omega)``.
+    """
+
+    omega: float
+    lag1: float
+    ar_order: int
+    ar_sum: float
+    bandwidth: int
+    dof: float
 
 
 def _autocovariance(u: np.ndarray, lag: int) -> float:
@@ -85,44 +141,92 @@ def _ar1(e: np.ndarray) -> float:
     return float(np.dot(e[1:], e[:-1]) / denominator) if denominator > 0 else float("nan")
 
 
-def long_run_variance(residuals: np.ndarray) -> tuple[float, float, int]:
-    """Long-run variance of a zero-mean series: ``sum_k gamma(k)`` over all lags.
+def _autoregression(e: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares AR(``order``) fit of the zero-mean ``e``: coefficients (p,), residuals
+    (n - p,) and the coefficients' covariance (p, p)."""
+    n = len(e)
+    if order == 0:
+        return np.zeros(0), e.copy(), np.zeros((0, 0))
+    lagged = np.column_stack([e[order - k : n - k] for k in range(1, order + 1)])
+    target = e[order:]
+    coefficients, *_ = np.linalg.lstsq(lagged, target, rcond=None)
+    residuals = target - lagged @ coefficients
+    scale = float(residuals @ residuals) / max(len(target) - order, 1)
+    return coefficients, residuals, scale * np.linalg.pinv(lagged.T @ lagged)
+
+
+def _ar_order(e: np.ndarray) -> int:
+    """The AR order AIC chooses for ``e``, up to ``12 (n / 100)^(1/4)`` and ``n / 4``, every order
+    fitted on the same sample."""
+    n = len(e)
+    highest = int(max(1, min(round(12 * (n / 100) ** 0.25), n // 4)))
+    target = e[highest:]
+    lagged = np.column_stack([e[highest - k : n - k] for k in range(1, highest + 1)])
+    m = len(target)
+    best, best_order = np.inf, 0
+    for order in range(highest + 1):
+        if order:
+            coefficients, *_ = np.linalg.lstsq(lagged[:, :order], target, rcond=None)
+            residuals = target - lagged[:, :order] @ coefficients
+        else:
+            residuals = target
+        squares = float(residuals @ residuals) / m
+        if squares <= 0:
+            return order
+        criterion = m * math.log(squares) + 2 * (order + 1)
+        if criterion < best:
+            best, best_order = criterion, order
+    return best_order
+
+
+def long_run(residuals: np.ndarray) -> LongRun:
+    """Long-run variance of a zero-mean series, ``sum_k gamma(k)`` over all lags, AR(p)-prewhitened
+    (see the module's text).
 
     Parameters
     ----------
     residuals : ndarray, (n,)
         The series less its fitted mean (finite values; order matters).
-
-    Returns
-    -------
-    omega : float
-        The long-run variance (units of ``residuals`` squared); ``var(mean) = omega / n``.
-    rho : float
-        The bias-corrected lag-1 autocorrelation used to prewhiten.
-    bandwidth : int
-        Bartlett lags used on the prewhitened series.
     """
     e = np.asarray(residuals, np.float64)
     n = len(e)
     if n < 2:
-        return float("nan"), float("nan"), 0
-    if n < 4:  # too short to estimate an autocorrelation: the terms are taken as independent
-        return _autocovariance(e, 0), 0.0, 0
-    rho = _ar1(e)
-    if not np.isfinite(rho):
-        return 0.0, 0.0, 0
-    rho = float(np.clip(rho + (1 + 3 * rho) / n, -MAX_AUTOCORRELATION, MAX_AUTOCORRELATION))  # Kendall's bias
-    u = e[1:] - rho * e[:-1]
-    # Andrews (1991) plug-in bandwidth for the Bartlett kernel, from an AR(1) fit to u
-    rho_u = _ar1(u) if len(u) >= 4 else 0.0
+        return LongRun(float("nan"), float("nan"), 0, 0.0, 0, float("nan"))
+    if n < 8:  # too short to estimate an autocorrelation: the terms are taken as independent
+        return LongRun(_autocovariance(e, 0), 0.0, 0, 0.0, 0, float(n - 1))
+    lag1 = _ar1(e)
+    lag1 = (
+        float(np.clip(lag1 + (1 + 3 * lag1) / n, -MAX_AUTOCORRELATION, MAX_AUTOCORRELATION))
+        if np.isfinite(lag1)
+        else 0.0
+    )
+    order = _ar_order(e)
+    coefficients, u, covariance = _autoregression(e, order)
+    total = float(coefficients.sum())
+    if order:
+        total += (1 + 3 * total) / n  # Kendall's bias, on the sum
+    total = float(np.clip(total, -MAX_AUTOCORRELATION, MAX_AUTOCORRELATION))
+    m = len(u)
+    # Andrews (1991) plug-in bandwidth for the Bartlett kernel from an AR(1) fit to u, floored
+    rho_u = _ar1(u) if m >= 4 else 0.0
     rho_u = float(np.clip(rho_u if np.isfinite(rho_u) else 0.0, -MAX_AUTOCORRELATION, MAX_AUTOCORRELATION))
     alpha = 4 * rho_u**2 / ((1 - rho_u) ** 2 * (1 + rho_u) ** 2)
-    bandwidth = int(min(1.1447 * (alpha * len(u)) ** (1 / 3), len(u) - 1))
+    bandwidth = int(min(max(1.1447 * (alpha * m) ** (1 / 3), m ** (1 / 3)), m - 1))
     omega_u = _autocovariance(u, 0)
     for lag in range(1, bandwidth + 1):
         omega_u += 2 * (1 - lag / (bandwidth + 1)) * _autocovariance(u, lag)
     omega_u = max(omega_u, 0.0)
-    return omega_u / (1 - rho) ** 2, rho, bandwidth
+    variance_of_sum = float(covariance.sum()) if order else 0.0
+    log_variance = 4 * variance_of_sum / (1 - total) ** 2 + 2 / m + 4 * bandwidth / (3 * m)
+    dof = float(np.clip(2 / log_variance, 1.0, n - 1))
+    return LongRun(omega_u / (1 - total) ** 2, lag1, order, total, bandwidth, dof)
+
+
+def long_run_variance(residuals: np.ndarray) -> tuple[float, float, int]:
+    """``(omega, lag1, bandwidth)`` of :func:`long_run`: the long-run variance of a zero-mean series,
+    its bias-corrected lag-1 autocorrelation and the Bartlett lags used."""
+    estimate = long_run(residuals)
+    return estimate.omega, estimate.lag1, estimate.bandwidth
 
 
 def _estimate(value: float, residuals: np.ndarray, scale: float) -> SeriesEstimate:
@@ -131,15 +235,27 @@ def _estimate(value: float, residuals: np.ndarray, scale: float) -> SeriesEstima
     n = len(residuals)
     if n < 2:
         return SeriesEstimate(value, float("nan"), n, float("nan"), float("nan"), float("nan"), 0, float("nan"))
-    omega, rho, bandwidth = long_run_variance(residuals)
+    estimate = long_run(residuals)
     variance = float(np.dot(residuals, residuals) / (n - 1))
     # never more independent information than terms: a negative autocorrelation estimated from
     # a short series would otherwise shrink the SE below the independent one (and the dof past n)
-    omega = max(omega, variance)
+    omega = max(estimate.omega, variance)
+    dof = estimate.dof if estimate.omega > variance else float(n - 1)
     se = abs(scale) * math.sqrt(omega / n)
     naive = abs(scale) * math.sqrt(variance / n)
     n_effective = n * variance / omega if omega > 0 else float(n)
-    return SeriesEstimate(value, se, n, n_effective, max(n_effective - 1, 1.0), rho, bandwidth, naive)
+    return SeriesEstimate(
+        value,
+        se,
+        n,
+        n_effective,
+        max(dof, 1.0),
+        estimate.lag1,
+        estimate.bandwidth,
+        naive,
+        estimate.ar_order,
+        bool(n_effective < MIN_EFFECTIVE),
+    )
 
 
 def mean_estimate(values: np.ndarray) -> SeriesEstimate:

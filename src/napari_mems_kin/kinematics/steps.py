@@ -29,11 +29,27 @@ __all__ = [
     "path_length_nm",
     "place_mean_test",
     "position_of",
+    "step_sizes",
     "steps_table",
     "transients",
+    "travel_direction",
 ]
 
-STEP_COLUMNS = ["interval", "frame_a", "frame_b", "kind", "dx_nm", "dy_nm", "distance_nm", "along_nm", "dtheta_urad"]
+STEP_COLUMNS = [
+    "interval",
+    "frame_a",
+    "frame_b",
+    "kind",
+    "dx_nm",
+    "dy_nm",
+    "distance_nm",
+    "along_nm",
+    "step_nm",
+    "dtheta_urad",
+]
+
+#: Positions on each side of a pair whose mean poses give its local direction of travel.
+DIRECTION_REACH = 8
 
 #: The place test's F takes the rest pairs less this many as degrees of freedom (J is estimated too:
 #: calibrated by Monte Carlo to 1 % at 40 frames with white jitter, a random walk and drift).
@@ -422,10 +438,86 @@ def _count_refusal(
     return (1, reason) if reason else None
 
 
+def travel_direction(
+    position: np.ndarray,
+    xy_nm: np.ndarray,
+    position_a: np.ndarray,
+    position_b: np.ndarray,
+    reach: int = DIRECTION_REACH,
+) -> np.ndarray:
+    """The local direction of travel (n, 2), a unit vector, between positions ``position_a`` and
+    ``position_b`` (n,): the least-squares slope of the mean pose on the position number over the
+    positions within ``reach`` of them, the two positions themselves left out.
+
+    Leaving them out keeps the direction's noise independent of the displacement projected on it
+    (the frames of a pair belong to its two positions), so the projection's noise is symmetric
+    and its mean unbiased; the direction's own error shortens a projection only by the cosine of
+    that error (second order: 0.04 % at 1 nm steps with 0.9 nm of noise per axis). Where no
+    slope is defined (fewer than two other positions with a pose, or a standstill) the direction
+    of the mean displacement over the whole run is used, and (1, 0) if that is undefined too.
+
+    Parameters
+    ----------
+    position : ndarray, (T,) int
+        Each frame's position (:func:`position_of`).
+    xy_nm : ndarray, (T, 2)
+        Each frame's pose, nm (NaN where missing).
+    position_a, position_b : ndarray, (n,) int
+        The positions of each pair's two frames (equal for a rest).
+    reach : int
+        Positions on each side.
+    """
+    position = np.asarray(position, np.int64)
+    xy_nm = np.asarray(xy_nm, np.float64)
+    finite = np.isfinite(xy_nm).all(axis=1)
+    out = np.tile([1.0, 0.0], (len(position_a), 1))
+    if not finite.any():
+        return out
+    low = int(position.min())
+    index = position[finite] - low
+    n_positions = int(index.max()) + 1
+    count = np.bincount(index, minlength=n_positions).astype(np.float64)
+    total = np.column_stack([np.bincount(index, xy_nm[finite, k], n_positions) for k in range(2)])
+    have = count > 0
+    mean = np.where(have[:, None], total / np.where(have, count, 1.0)[:, None], 0.0)
+    j = np.arange(n_positions, dtype=np.float64)
+    w = have.astype(np.float64)
+    # window sums of 1, j, j^2, m, j m by cumulative sums (index 0 is the empty prefix)
+    columns = np.column_stack([w, w * j, w * j * j, mean * w[:, None], mean * (w * j)[:, None]])
+    prefix = np.vstack([np.zeros(columns.shape[1]), np.cumsum(columns, axis=0)])
+    a = np.asarray(position_a, np.int64) - low
+    b = np.asarray(position_b, np.int64) - low
+    first = np.clip(np.minimum(a, b) - reach, 0, n_positions)
+    last = np.clip(np.maximum(a, b) + reach + 1, 0, n_positions)
+    sums = prefix[last] - prefix[first]
+    for own in (a, np.where(b != a, b, -1)):  # the pair's own positions left out
+        inside = (own >= 0) & (own < n_positions)
+        sums[inside] -= columns[own[inside]]
+    n, sj, sjj = sums[:, 0], sums[:, 1], sums[:, 2]
+    sm, sjm = sums[:, 3:5], sums[:, 5:7]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sxx = sjj - sj * sj / n
+        slope = (sjm - sj[:, None] * sm / n[:, None]) / sxx[:, None]
+        norm = np.hypot(slope[:, 0], slope[:, 1])
+    defined = (n >= 2) & (sxx > 1e-9) & np.isfinite(norm) & (norm > 0)
+    pairs = np.flatnonzero(finite[:-1] & finite[1:] & (np.diff(position) != 0))
+    overall = (xy_nm[pairs + 1] - xy_nm[pairs]).sum(axis=0) if len(pairs) else np.zeros(2)
+    overall_norm = float(np.hypot(*overall))
+    fallback = overall / overall_norm if overall_norm > 0 else np.array([1.0, 0.0])
+    out[:] = fallback
+    out[defined] = slope[defined] / norm[defined, None]
+    return out
+
+
 def steps_table(poses: pd.DataFrame, frames_per_position: int, phase: int) -> pd.DataFrame:
     """One row per pair of successive frames (see :data:`STEP_COLUMNS`).
 
-    ``along_nm`` projects each displacement on the mean direction of the steps.
+    ``distance_nm`` is the displacement's magnitude, ``hypot(dx, dy)``: never negative, so the
+    noise adds to it (a 1.6 nm step under 0.9 nm of noise per axis reads 2.2 nm on average).
+    ``step_nm``, the step size the statistics use, is the signed displacement along the local
+    direction of travel (:func:`travel_direction`): linear in the noise, so its mean is unbiased
+    at any step size, and a rest or a transient can read negative. ``along_nm`` projects each
+    displacement on the mean direction of the steps (the whole run's).
     """
     frames = poses["frame"].to_numpy()
     xy = poses[["x_nm", "y_nm"]].to_numpy()
@@ -435,6 +527,8 @@ def steps_table(poses: pd.DataFrame, frames_per_position: int, phase: int) -> pd
     mean_step = np.nanmean(d[step], axis=0) if step.any() else np.array([np.nan, np.nan])
     norm = np.hypot(*mean_step)
     direction = mean_step / norm if norm > 0 else np.array([1.0, 0.0])
+    position = position_of(frames, frames_per_position, phase)
+    local = travel_direction(position, xy, position[:-1], position[1:])
     return pd.DataFrame(
         {
             "interval": np.arange(len(d)),
@@ -445,16 +539,28 @@ def steps_table(poses: pd.DataFrame, frames_per_position: int, phase: int) -> pd
             "dy_nm": d[:, 1],
             "distance_nm": np.hypot(d[:, 0], d[:, 1]),
             "along_nm": d @ direction,
+            "step_nm": np.einsum("ij,ij->i", d, local),
             "dtheta_urad": np.diff(theta),
         }
     )
 
 
+def step_sizes(steps: pd.DataFrame, kind: str | None = "step") -> np.ndarray:
+    """The step sizes of a steps table (nm, NaN kept): its ``step_nm`` (signed, unbiased), or its
+    ``distance_nm`` for a table written before ``step_nm`` existed; the ``kind`` rows only (all
+    rows for None)."""
+    rows = steps if kind is None else steps[steps["kind"] == kind]
+    column = "step_nm" if "step_nm" in steps.columns else "distance_nm"
+    return rows[column].to_numpy(np.float64)
+
+
 def path_length_nm(poses: pd.DataFrame, steps: pd.DataFrame) -> np.ndarray:
     """Distance travelled along the path up to each frame, nm (NaN where the pose is missing).
 
-    Successive frames with a pose add their displacement when a step lies between them; a frame
-    without a pose is bridged, so a missing frame does not drop its step from the path.
+    Successive frames with a pose add their displacement along the local direction of travel
+    (:func:`travel_direction`, so that noise does not lengthen the path as magnitudes would) when
+    a step lies between them; a frame without a pose is bridged, so a missing frame does not
+    drop its step from the path.
     """
     xy = poses[["x_nm", "y_nm"]].to_numpy()
     position = np.concatenate([[0], np.cumsum((steps["kind"] == "step").to_numpy())])
@@ -463,7 +569,8 @@ def path_length_nm(poses: pd.DataFrame, steps: pd.DataFrame) -> np.ndarray:
     if not len(valid):
         return travelled
     moved = position[valid[1:]] != position[valid[:-1]]
-    hops = np.hypot(*np.diff(xy[valid], axis=0).T) * moved
+    direction = travel_direction(position, xy, position[valid[:-1]], position[valid[1:]])
+    hops = np.einsum("ij,ij->i", np.diff(xy[valid], axis=0), direction) * moved
     travelled[valid] = np.concatenate([[0.0], np.cumsum(hops)])
     return travelled
 

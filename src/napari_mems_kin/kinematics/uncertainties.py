@@ -15,7 +15,7 @@ import pandas as pd
 from ..config.parameters import Parameters
 from .budget import Component, gum_budget
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
-from .steps import position_of, transients
+from .steps import position_of, step_sizes, transients, travel_direction
 
 __all__ = ["curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty", "uncertainty_budget"]
 
@@ -35,26 +35,47 @@ def uncertainty(sigma_x_nm: float, sigma_y_nm: float, orientation_sd_urad: float
     return math.sqrt(2 * sigma_x_nm**2 + 2 * sigma_y_nm**2), math.sqrt(2) * orientation_sd_urad
 
 
-def _stats(values: np.ndarray, prefix: str) -> dict[str, float]:
+def _stats(values: np.ndarray, prefix: str, noise_nm: float = float("nan"), noise_dof: float = 0.0) -> dict:
     """Mean, SD, min and max of ``values`` with the mean's and the SD's standard errors (HAC).
 
-    ``_sd_nm`` is the sample SD (the histogram's, the paper's); ``_sd_corrected_nm`` corrects it
-    for the downward bias that autocorrelated steps give it (:func:`.hac.sd_estimate`), the
-    estimate of the actuator's SD that ``_sd_se_nm`` goes with.
+    ``_sd_nm`` is the sample SD (the histogram's, the paper's). ``_sd_corrected_nm`` is the
+    actuator's own SD: corrected for the downward bias that autocorrelated steps give a sample SD
+    (:func:`.hac.sd_estimate`) and with the measurement noise every step carries, ``noise_nm``
+    (one step's noise along the path, from the rests, with ``noise_dof`` degrees of freedom),
+    removed in quadrature; ``_sd_se_nm`` is its standard error, the noise estimate's own
+    uncertainty included. ``_mean_dof`` are the mean's degrees of freedom; ``_approximate`` says
+    that too few effective steps remain for the interval's coverage to hold (:data:`.hac.MIN_EFFECTIVE`).
     """
     values = values[np.isfinite(values)]
     mean, sd = mean_estimate(values), sd_estimate(values)
+    sd_value, sd_se = _without_noise(sd, noise_nm, noise_dof)
     return {
         f"{prefix}_mean_nm": mean.value,
         f"{prefix}_mean_se_nm": mean.se,
+        f"{prefix}_mean_dof": mean.dof,
         f"{prefix}_sd_nm": float(values.std(ddof=1)) if len(values) > 1 else float("nan"),
-        f"{prefix}_sd_se_nm": sd.se,
-        f"{prefix}_sd_corrected_nm": sd.value,
+        f"{prefix}_sd_se_nm": sd_se,
+        f"{prefix}_sd_corrected_nm": sd_value,
         f"{prefix}_min_nm": float(values.min()) if len(values) else float("nan"),
         f"{prefix}_max_nm": float(values.max()) if len(values) else float("nan"),
         f"{prefix}_n_effective": mean.n_effective,
         f"{prefix}_autocorrelation": mean.autocorrelation,
+        f"{prefix}_approximate": bool(mean.approximate),
     }
+
+
+def _without_noise(sd: SeriesEstimate, noise_nm: float, noise_dof: float) -> tuple[float, float]:
+    """The SD ``sd`` (with its SE) less white noise of SD ``noise_nm`` in quadrature, and the SE
+    of the result by the delta method (the noise variance's own variance ``2 u^4 / dof`` added);
+    0 when the noise explains the whole scatter. Unchanged without a finite noise."""
+    if not (np.isfinite(noise_nm) and noise_dof > 0 and np.isfinite(sd.value)):
+        return sd.value, sd.se
+    variance = sd.value**2 - noise_nm**2
+    variance_se = math.sqrt((2 * sd.value * sd.se) ** 2 + 2 * noise_nm**4 / noise_dof)
+    if variance <= 0:
+        return 0.0, math.sqrt(variance_se)
+    value = math.sqrt(variance)
+    return value, min(variance_se / (2 * value), math.sqrt(variance_se))
 
 
 def _position_of(poses: pd.DataFrame, frames_per_position: int, phase: int | None) -> np.ndarray:
@@ -100,28 +121,6 @@ def pooled_covariance(values: np.ndarray, groups: np.ndarray) -> tuple[np.ndarra
     return covariance, dof
 
 
-def _travel_direction(poses: pd.DataFrame, position: np.ndarray, reach: int = 5) -> np.ndarray:
-    """Unit vector (T, 2) of the local direction of travel at each frame's position: the chord
-    between the mean poses ``reach`` positions before and after (clipped at the ends), so that a
-    curved path keeps along and across apart; the overall direction where that is undefined."""
-    frame = pd.DataFrame({"p": position, "x": poses["x_nm"].to_numpy(), "y": poses["y_nm"].to_numpy()})
-    means = frame.groupby("p")[["x", "y"]].mean().dropna()
-    unit = np.tile([1.0, 0.0], (len(poses), 1))
-    if len(means) < 2:
-        return unit
-    xy = means.to_numpy()
-    index = np.arange(len(xy))
-    chord = xy[np.minimum(index + reach, len(xy) - 1)] - xy[np.maximum(index - reach, 0)]
-    overall = xy[-1] - xy[0]
-    norm = np.hypot(*chord.T)
-    overall_norm = np.hypot(*overall)
-    fallback = overall / overall_norm if overall_norm > 0 else np.array([1.0, 0.0])
-    direction = np.where((norm > 0)[:, None], chord / np.where(norm > 0, norm, 1.0)[:, None], fallback)
-    lookup = pd.DataFrame(direction, index=means.index, columns=["ux", "uy"])
-    found = lookup.reindex(position).to_numpy()
-    return np.where(np.isfinite(found), found, fallback)
-
-
 def _rest_uncertainties(poses: pd.DataFrame, position: np.ndarray) -> dict:
     """Section III-B: pooled SDs over the frames at each position, the step uncertainties
     (the paper's 2-D figure, per axis, along and across the path) and the covariance of a
@@ -129,7 +128,7 @@ def _rest_uncertainties(poses: pd.DataFrame, position: np.ndarray) -> dict:
     x, y, theta = (poses[c].to_numpy(np.float64) for c in ("x_nm", "y_nm", "theta_urad"))
     sigma_x, sigma_y, sigma_theta = (pooled_sd(v, position) for v in (x, y, theta))
     displacement_u, rotation_u = uncertainty(sigma_x, sigma_y, sigma_theta)
-    direction = _travel_direction(poses, position)
+    direction = travel_direction(position, np.column_stack([x, y]), position, position)
     along = x * direction[:, 0] + y * direction[:, 1]
     across = -x * direction[:, 1] + y * direction[:, 0]
     sigma_along, sigma_across = pooled_sd(along, position), pooled_sd(across, position)
@@ -355,11 +354,14 @@ def _measured_over_theory(summary: dict) -> dict:
     return ratios
 
 
-def _step_statistics(steps: pd.DataFrame, params: Parameters) -> dict:
+def _step_statistics(
+    steps: pd.DataFrame, params: Parameters, noise_nm: float = float("nan"), noise_dof: float = 0.0
+) -> dict:
     """Section III-A: step sizes (all and the first N), rotation per step and the curvature, each
     with a standard error that accounts for the steps' autocorrelation (:mod:`.hac`)."""
     is_step = (steps["kind"] == "step").to_numpy()
-    step_distance = steps["distance_nm"].to_numpy()[is_step]
+    step_distance = step_sizes(steps)
+    noise = dict(noise_nm=noise_nm, noise_dof=noise_dof)
     first_n = params.first_n
     relative_scale = params.pixel_size_uncertainty_nm / float(params.pixel_size_nm)
     finite_steps = step_distance[np.isfinite(step_distance)]
@@ -367,9 +369,9 @@ def _step_statistics(steps: pd.DataFrame, params: Parameters) -> dict:
     rotation_mean, rotation_sd = mean_estimate(rotations), sd_estimate(rotations)
     curvature_estimate = _curvature_estimate(steps)
     return {
-        **_stats(step_distance, "step"),
+        **_stats(step_distance, "step", **noise),
         "first_n": first_n,
-        **_stats(step_distance[:first_n], "step_first_n"),
+        **_stats(step_distance[:first_n], "step_first_n", **noise),
         "step_mean_scale_uncertainty_nm": float(finite_steps.mean() * relative_scale)
         if len(finite_steps)
         else float("nan"),
@@ -380,6 +382,8 @@ def _step_statistics(steps: pd.DataFrame, params: Parameters) -> dict:
         "curvature_rad_per_mm": curvature_estimate.value,
         "curvature_se_rad_per_mm": curvature_estimate.se,
         "curvature_n_effective": curvature_estimate.n_effective,
+        "curvature_dof": curvature_estimate.dof,
+        "curvature_approximate": bool(curvature_estimate.approximate),
         "statistics_method": METHOD,
     }
 
@@ -389,9 +393,7 @@ def _curvature_estimate(steps: pd.DataFrame) -> SeriesEstimate:
     with the HAC standard error of a ratio (the orientation's random walk and the steps'
     autocorrelation included; frames at rest, pseudo-replicates, left out)."""
     is_step = (steps["kind"] == "step").to_numpy()
-    return ratio_estimate(
-        steps["dtheta_urad"].to_numpy()[is_step] * 1e-6, steps["distance_nm"].to_numpy()[is_step] * 1e-6
-    )
+    return ratio_estimate(steps["dtheta_urad"].to_numpy()[is_step] * 1e-6, step_sizes(steps) * 1e-6)
 
 
 def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
@@ -406,7 +408,7 @@ def curvature(poses: pd.DataFrame, steps: pd.DataFrame) -> tuple[float, float]:
 
 def _transient_summary(steps: pd.DataFrame, params: Parameters) -> dict:
     """Runs of steps below ``transient_fraction`` of the median step."""
-    step_distance = steps.loc[steps["kind"] == "step", "distance_nm"].to_numpy()
+    step_distance = step_sizes(steps)
     median_step = float(np.nanmedian(step_distance)) if len(step_distance) else float("nan")
     threshold = params.transient_fraction * median_step
     found = transients(step_distance, threshold, params.transient_min_steps)
@@ -449,6 +451,7 @@ def summarize(
     n_device = int((role == "device").sum())
     n_reference = int((role == "reference").sum())
     is_step = (steps["kind"] == "step").to_numpy()
+    rest = _rest_uncertainties(poses, _position_of(poses, params.frames_per_position, phase))
     summary = {
         "n_frames": int(len(poses)),
         "n_device_particles": n_device,
@@ -458,9 +461,9 @@ def summarize(
         "n_steps": int(is_step.sum()),
         "n_rests": int((~is_step).sum()),
         "n_frames_without_pose": int(poses["x_nm"].isna().sum()),
-        **_rest_uncertainties(poses, _position_of(poses, params.frames_per_position, phase)),
+        **rest,
         **_precision_limits(localizations, poses, params.weighting, reference_correction_used),
-        **_step_statistics(steps, params),
+        **_step_statistics(steps, params, rest["step_distance_uncertainty_nm"], rest["rest_dof"]),
         **_transient_summary(steps, params),
     }
     summary["measured_over_theory"] = _measured_over_theory(summary)
@@ -503,12 +506,12 @@ def uncertainty_budget(
     """
     pixel_nm = float(pixel_size_nm)
     u_pixel = float(pixel_size_uncertainty_nm or 0.0)
-    is_step = (steps["kind"] == "step").to_numpy()
-    distance = steps["distance_nm"].to_numpy()[is_step]
+    distance = step_sizes(steps)
     n_steps = int(np.isfinite(distance).sum())
     rest_dof = float(summary.get("rest_dof", 0)) or math.nan
     mean_nm, mean_se = summary["step_mean_nm"], summary["step_mean_se_nm"]
-    mean_dof = max(summary["step_n_effective"] - 1, 1.0) if np.isfinite(summary["step_n_effective"]) else math.nan
+    mean_dof = summary.get("step_mean_dof", max(summary["step_n_effective"] - 1, 1.0))
+    mean_dof = mean_dof if np.isfinite(mean_dof) else math.nan
     step_noise = summary["step_distance_uncertainty_nm"]
     pixel_note = "pixel pitch's calibration (pixel_size_uncertainty_nm); scales every distance"
     mean_noise = step_noise / math.sqrt(n_steps) if n_steps else math.nan
@@ -540,9 +543,8 @@ def uncertainty_budget(
         ],
     )
     kappa, kappa_se = summary["curvature_rad_per_mm"], summary["curvature_se_rad_per_mm"]
-    kappa_dof = (
-        max(summary["curvature_n_effective"] - 1, 1.0) if np.isfinite(summary["curvature_n_effective"]) else math.nan
-    )
+    kappa_dof = summary.get("curvature_dof", max(summary["curvature_n_effective"] - 1, 1.0))
+    kappa_dof = kappa_dof if np.isfinite(kappa_dof) else math.nan
     path_mm = float(np.nansum(distance)) * 1e-6
     rotation_noise = (
         summary["rotation_uncertainty_urad"] * 1e-6 * math.sqrt(n_steps) / path_mm if path_mm > 0 else math.nan

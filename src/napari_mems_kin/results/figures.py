@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from ..io.transactions import atomic_write_bytes
 from ..kinematics.stability import allan_white_noise, displacement_se_nm, drift_rate, finite_poses
-from ..kinematics.steps import path_length_nm
+from ..kinematics.steps import path_length_nm, step_sizes
 
 __all__ = [
     "DRAWERS",
@@ -81,9 +81,10 @@ def curvature_line(path_um, theta_urad, curvature_rad_per_mm) -> np.ndarray | No
 
 
 def step_size_histogram(steps) -> tuple[np.ndarray, int]:
-    """The step sizes (nm: the steps' ``distance_nm``, missing ones left out) and how many bins
-    their histogram has: an eighth of the steps, 10 to 60."""
-    sizes = steps.loc[steps["kind"] == "step", "distance_nm"].dropna().to_numpy()
+    """The step sizes (nm: the steps' ``step_nm``, the signed displacement along the path, missing
+    ones left out) and how many bins their histogram has: an eighth of the steps, 10 to 60."""
+    sizes = step_sizes(steps)
+    sizes = sizes[np.isfinite(sizes)]
     return sizes, max(10, min(60, len(sizes) // 8))
 
 
@@ -121,18 +122,19 @@ def draw_step_histogram(axes, result) -> None:
 
 
 def draw_step_series(axes, result) -> None:
-    """Displacement (nm) per frame pair: steps, rests, the uncertainty band and the transient threshold."""
+    """Displacement along the path (nm) per frame pair: steps, rests, the one-step uncertainty band
+    about 0 and the transient threshold."""
     steps, summary = result.steps, result.summary
     step, rest = steps[steps["kind"] == "step"], steps[steps["kind"] == "rest"]
-    band = summary.get("displacement_uncertainty_nm", np.nan)
-    axes.plot(step["interval"], step["distance_nm"], ".", ms=3, color="tab:blue", label="steps")
-    axes.plot(rest["interval"], rest["distance_nm"], ".", ms=3, color="0.5", label="rests (no pulse)")
+    band = summary.get("step_distance_uncertainty_nm", np.nan)
+    axes.plot(step["interval"], step_sizes(steps), ".", ms=3, color="tab:blue", label="steps")
+    axes.plot(rest["interval"], step_sizes(steps, "rest"), ".", ms=3, color="0.5", label="rests (no pulse)")
     if band is not None and np.isfinite(band):
-        axes.axhspan(0, band, color="tab:orange", alpha=0.25, label=f"± uncertainty {band:.2f} nm")
+        axes.axhspan(-band, band, color="tab:orange", alpha=0.25, label=f"± one step's uncertainty {band:.2f} nm")
     threshold = summary.get("transient_threshold_nm")
     if threshold is not None and np.isfinite(threshold):
         axes.axhline(threshold, color="tab:red", lw=0.8, ls=":", label="transient threshold")
-    axes.set(xlabel="frame pair (interval)", ylabel="displacement (nm)", title="Step series")
+    axes.set(xlabel="frame pair (interval)", ylabel="step along the path (nm)", title="Step series")
     axes.legend(loc="best", fontsize="small")
 
 
