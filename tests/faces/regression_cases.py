@@ -9,7 +9,10 @@ reference correction, angles counter-clockwise on screen). The poses then gained
 errors (``x_se_nm, y_se_nm, theta_se_urad``): columns added, every other value as pinned. Issue
 24 changed the step statistics on purpose (the step size along the path, ``step_nm``, a column
 added; the AR(p)-prewhitened HAC): the summaries' ``step_*``, ``rotation_per_step_*`` and
-``curvature_*`` keys that moved were pinned again, nothing else.
+``curvature_*`` keys that moved were pinned again, nothing else. Then the fits' standard errors
+were pooled to the run's noise scale (``noise_scale``, a column added): the localizations'
+``x_se_*, y_se_*`` pinned again, and, as an uncalibrated camera's registration weights come from
+them, the weighted cases' poses, steps and summary.
 """
 
 from __future__ import annotations

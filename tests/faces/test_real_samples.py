@@ -230,3 +230,33 @@ def test_an_uncalibrated_camera_is_said_and_its_precision_not_reported(tmp_path,
     write_ome_tiff(tmp_path / "s.ome.tif", stack, stack.shape, stack.dtype, PIXEL_NM)
     assert main(["analyze", str(tmp_path / "s.ome.tif"), "--out", str(tmp_path / "o"), "--no-figures"]) == 0
     assert "warning: uncalibrated camera" in capsys.readouterr().err
+
+
+def test_pose_standard_errors_match_the_rest_scatter_with_blended_references_and_unequal_particles():
+    """Issue 24: 10 device particles 20x apart in brightness under both gradients, 3 references in a
+    2 um cluster 13 um away, two of them blended in one another's ROI. The blends' own residuals
+    are 10-80x the shot noise (misfit, not scatter), so their sandwich SEs were 4-9x their scatter
+    and the poses' twice theirs (chi2/dof 0.11); at the run's pooled noise scale the rest pairs'
+    chi2/dof is within 0.8-1.25 (150 pairs: its SD is 0.12)."""
+    stack, truth = simulate(
+        "paper",
+        seed=7,
+        n_positions=150,
+        photon_ratio=20.0,
+        illumination_gradient=0.3,
+        background_gradient=0.5,
+        n_reference=3,
+        reference_layout="cluster",
+        reference_cluster_diameter_nm=2000.0,
+        reference_distance_nm=13000.0,
+        **STILL,
+    )
+    result = analyze(stack, pixel_size_nm=PIXEL_NM)
+    chi2 = result.summary["rest_pair_chi2_ratio"]
+    assert 0.8 <= chi2["x"] <= 1.25 and 0.8 <= chi2["y"] <= 1.25, chi2
+    assert result.summary["rest_pair_consistency"].startswith("consistent")
+    fits = result.localizations[result.localizations["status"] == "converged"]
+    scale = fits.groupby("particle")["noise_scale"].median()
+    assert np.median(fits["noise_scale"]) == pytest.approx(1.0, abs=0.05)  # photons: 1 per photon
+    assert scale.max() > 5  # a blend, shown as such
+    assert result.poses["x_se_nm"].median() == pytest.approx(result.summary["sigma_x_nm"], rel=0.25)

@@ -13,7 +13,7 @@ from regression_cases import CASES, HERE, TABLES, run_case, scalar_summary
 #: far inside the fits' standard errors (~1e-2 px)
 RTOL, ATOL = 1e-6, 1e-3
 #: columns added since the pins, on purpose: each localization's rigid body (issue 23)
-ADDED_COLUMNS = {"localizations": ["body"], "steps": ["step_nm"]}
+ADDED_COLUMNS = {"localizations": ["body", "noise_scale"], "steps": ["step_nm"]}
 
 
 def assert_same_table(ours: pd.DataFrame, pinned: pd.DataFrame, name: str, added=()) -> None:

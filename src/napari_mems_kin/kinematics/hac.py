@@ -21,8 +21,8 @@ independent steps that would give the same standard error. The degrees of freedo
 estimate (for t quantiles and Welch-Satterthwaite) are ``2 / var(ln omega)``, by the delta method
 from the AR coefficients' covariance and the kernel estimate's variance: a long-run variance
 recoloured by a persistent fit is itself uncertain, and an interval that ignores it undercovers.
-When fewer than :data:`MIN_EFFECTIVE` effective steps remain, an estimate is marked
-``approximate``: Monte Carlo over persistent, noisy, AR(2) and bursty series puts the coverage of
+When fewer than :data:`MIN_TERMS` terms or :data:`MIN_EFFECTIVE` effective ones remain, an
+estimate is marked ``approximate``: Monte Carlo over persistent, noisy, AR(2) and bursty series puts the coverage of
 its 95 % interval at 70-90 % there, whatever the method (``benchmarks/mc_uncertainty.py``).
 """
 
@@ -36,6 +36,7 @@ import numpy as np
 __all__ = [
     "METHOD",
     "MIN_EFFECTIVE",
+    "MIN_TERMS",
     "LongRun",
     "SeriesEstimate",
     "long_run",
@@ -54,9 +55,12 @@ METHOD = (
 
 #: Largest |AR coefficient sum| used for prewhitening.
 MAX_AUTOCORRELATION = 0.97
-#: Fewer effective steps than this make an interval approximate (its coverage falls below 90 %
-#: on persistent, noisy series in the Monte Carlo).
+#: Fewer effective terms than this, or fewer terms than :data:`MIN_TERMS`, make an interval
+#: approximate: on persistent, noisy series its coverage falls below 90 % in the Monte Carlo, and a
+#: short series cannot show the persistence (an AR(1) of 0.9 under noise of the steps' SD looks
+#: white over 40 steps).
 MIN_EFFECTIVE = 30.0
+MIN_TERMS = 100
 
 
 @dataclass(frozen=True)
@@ -85,7 +89,8 @@ class SeriesEstimate:
     ar_order : int
         Order of the prewhitening autoregression (chosen by AIC).
     approximate : bool
-        Fewer than :data:`MIN_EFFECTIVE` effective terms: the interval is approximate.
+        Fewer than :data:`MIN_TERMS` terms or :data:`MIN_EFFECTIVE` effective ones: the interval is
+        approximate.
     """
 
     value: float
@@ -254,7 +259,7 @@ def _estimate(value: float, residuals: np.ndarray, scale: float) -> SeriesEstima
         estimate.bandwidth,
         naive,
         estimate.ar_order,
-        bool(n_effective < MIN_EFFECTIVE),
+        bool(n < MIN_TERMS or n_effective < MIN_EFFECTIVE),
     )
 
 

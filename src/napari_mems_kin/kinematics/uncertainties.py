@@ -161,7 +161,7 @@ def _rest_uncertainties(poses: pd.DataFrame, position: np.ndarray) -> dict:
 
 
 #: Rest-pair chi^2 / dof above ``1 + CHI2_SIGMAS sqrt(2 / dof)`` says the scatter exceeds the
-#: localization error.
+#: localization error, below ``1 - CHI2_SIGMAS sqrt(2 / dof)`` that the errors overstate it.
 CHI2_SIGMAS = 3.0
 
 
@@ -187,22 +187,38 @@ def _rest_chi2(poses: pd.DataFrame, position: np.ndarray) -> dict:
         dof = int((grouped["v"].count() - 1).sum())
         ratios[name], dofs[name] = (chi2 / dof if dof else float("nan")), dof
     finite = [r for r in ratios.values() if np.isfinite(r)]
-    excess = [
-        name
-        for name, r in ratios.items()
-        if np.isfinite(r) and dofs[name] and r > 1 + CHI2_SIGMAS * math.sqrt(2 / dofs[name])
-    ]
+
+    def beyond(sign: float) -> list[str]:
+        """The components whose chi^2 / dof lies CHI2_SIGMAS of its SD above (+1) or below (-1) 1."""
+        return [
+            name
+            for name, r in ratios.items()
+            if np.isfinite(r) and dofs[name] and sign * (r - 1) > CHI2_SIGMAS * math.sqrt(2 / dofs[name])
+        ]
+
+    def listed(names: list[str]) -> str:
+        return ", ".join(names) + " (chi2/dof " + ", ".join(f"{ratios[n]:.3g}" for n in names) + ")"
+
+    excess, deficit = beyond(1.0), beyond(-1.0)
     if not finite:
         verdict = "not evaluated: the poses carry no standard errors"
-    elif excess:
-        verdict = (
-            "the rest-pair scatter exceeds the localization error in "
-            + ", ".join(excess)
-            + " (chi2/dof "
-            + ", ".join(f"{ratios[n]:.3g}" for n in excess)
-            + "): something moves between frames at one "
-            "position (stage jitter, vibration, rocking) beyond what the fits' errors explain"
-        )
+    elif excess or deficit:
+        parts = []
+        if excess:
+            parts.append(
+                "the rest-pair scatter exceeds the localization error in "
+                + listed(excess)
+                + ": something moves between frames at one position (stage jitter, vibration, rocking) beyond "
+                "what the fits' errors explain"
+            )
+        if deficit:
+            parts.append(
+                "the rest-pair scatter is below the localization error in "
+                + listed(deficit)
+                + ": the poses' standard errors overstate the noise (and weight the registration by it); the "
+                "measured uncertainties (sigma_x_nm, ...) are the ones to use"
+            )
+        verdict = "; ".join(parts)
     else:
         verdict = "consistent: the fits' standard errors explain the rest-pair scatter"
     return {"rest_pair_chi2_ratio": ratios, "rest_pair_chi2_dof": dofs, "rest_pair_consistency": verdict}

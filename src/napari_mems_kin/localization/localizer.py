@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import pandas as pd
+from scipy.special import erf
 
 from .. import interrupt
 from ..config.parameters import LOCALIZE_GROUPS, Parameters
@@ -265,6 +266,7 @@ def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     estimates = result["params"]
     se = standard_errors(result["covariance"])
     amplitude, sigma, x_local, y_local, offset = estimates.T
+    noise_scale = _noise_scale(result, heights, widths, params.estimator)
     x_px, y_px = x_local + rows[:, 1], y_local + rows[:, 2]  # ROI-local to frame pixels
     ssr = result["ssr"]
     a = np.nan if params.pixel_size_nm is None else float(params.pixel_size_nm)
@@ -311,6 +313,7 @@ def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
             "frame_background": rows[:, 9],
             "frame_threshold": rows[:, 10],
             "area_px": rows[:, 5].astype(np.int64),
+            "noise_scale": noise_scale,
         }
     )
     table["_edge"] = rows[:, 6].astype(bool)
@@ -319,6 +322,36 @@ def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     table["_box_width"] = rows[:, 11].astype(np.int64)
     table["_box_height"] = rows[:, 12].astype(np.int64)
     return table
+
+
+def _noise_scale(result: dict, heights: np.ndarray, widths: np.ndarray, estimator: str) -> np.ndarray:
+    """Each fit's pixel variance per model count, as its standard errors assumed it (n,): for
+    ``lsq`` the sandwich's ``c = SSR / sum(mu) * n / (n - 5)`` (the ADU per photon of the camera
+    where the model holds), for ``wlsq`` its ``chi2 / (n - 5)``; NaN for ``mle`` (the Cramér–Rao
+    bound assumes photons) and where undefined.
+
+    ``sum(mu)`` is the model's sum over the ROI, the Gaussian's integral over the ROI's extent
+    plus the offset's: exact for ``psf="integrated"`` and within 1e-6 of the sampled Gaussian's
+    pixel sum for sigma above 0.7 px.
+    """
+    n_pixels = (heights * widths).astype(np.float64)
+    dof = n_pixels - 5
+    if estimator == "wlsq":
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(dof > 0, result["objective"] / dof, np.nan)
+    if estimator != "lsq":
+        return np.full(len(heights), np.nan)
+    amplitude, sigma, x_local, y_local, offset = result["params"].T
+    sigma = np.abs(sigma)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        spread = np.sqrt(2.0) * sigma
+
+        def extent(size, centre):
+            return np.sqrt(np.pi / 2) * sigma * (erf((size - 0.5 - centre) / spread) - erf((-0.5 - centre) / spread))
+
+        total = amplitude * extent(widths, x_local) * extent(heights, y_local) + offset * n_pixels
+        scale = result["ssr"] / total * n_pixels / dof
+    return np.where((dof > 0) & (total > 0) & np.isfinite(scale), scale, np.nan)
 
 
 def _flag(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:

@@ -6,12 +6,23 @@ The localization table (one row per fit, ``localizations.csv``) is made batch by
 (:class:`~napari_mems_kin.watch.LiveAnalysis`) and the Fit widget all join with
 :func:`concat_localizations`, so their tables have the same columns, in the same order, with the
 same dtypes, also when no frame held a fit.
+
+The join also pools the fits' noise scale. Each ``lsq`` (or ``wlsq``) fit's sandwich standard
+error scales with the pixel variance per model count that its own residuals show
+(``noise_scale``: the camera's ADU per photon, 1 for photons); a fit whose model does not hold (a
+neighbour's tail in its ROI, a blend of two particles, a PSF unlike a Gaussian) shows a larger one,
+although misfit of a steady scene repeats from frame to frame and adds no scatter between them.
+So the standard errors are taken at the run's median noise scale, the camera's, not each fit's:
+``x_se = x_se_own * sqrt(median noise_scale / noise_scale)``. On a cluster of three references
+2 um across, two of them blended, this took the blended fits' SEs from 4x and 9x their scatter
+to 1.2x and 1.1x (``noise_scale`` 11 and 78 against a median of 1.02).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import pandas as pd
 
 __all__ = [
@@ -22,6 +33,7 @@ __all__ = [
     "concat_localizations",
     "empty_localizations",
     "fit_key",
+    "pool_noise_scale",
 ]
 
 #: The columns of ``localizations.csv`` that exist before linking, in the contract's order.
@@ -56,8 +68,13 @@ EXTRA_COLUMNS = [
     "frame_background",
     "frame_threshold",
     "area_px",
+    "noise_scale",
     "flags",
 ]
+#: The standard-error columns that :func:`pool_noise_scale` rescales.
+SE_COLUMNS = ("x_se_px", "y_se_px", "x_se_nm", "y_se_nm")
+#: Fewer converged fits with a noise scale than this are not pooled (their median is no camera's).
+MIN_POOLED_FITS = 5
 
 #: localizations.csv of a result: the contract's columns with the linking's ``particle`` and
 #: ``role`` before the ROI, then ours.
@@ -82,7 +99,28 @@ def concat_localizations(tables: Sequence[pd.DataFrame]) -> pd.DataFrame:
     (other columns dropped); :func:`empty_localizations` without a batch."""
     if not len(tables):
         return empty_localizations()
-    return pd.concat(tables, ignore_index=True)[LOCALIZATION_COLUMNS + EXTRA_COLUMNS]
+    return pool_noise_scale(pd.concat(tables, ignore_index=True)[LOCALIZATION_COLUMNS + EXTRA_COLUMNS])
+
+
+def pool_noise_scale(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with its standard errors (:data:`SE_COLUMNS`) at the median ``noise_scale`` of its
+    converged fits instead of each fit's own (see the module's text); unchanged without a
+    ``noise_scale`` column or with fewer than :data:`MIN_POOLED_FITS` such fits. Apply it once,
+    to the fits as the fit gave them (``concat_localizations`` does)."""
+    if "noise_scale" not in table.columns or not len(table):
+        return table
+    scale = table["noise_scale"].to_numpy(np.float64)
+    usable = (table["status"] == "converged").to_numpy() & np.isfinite(scale) & (scale > 0)
+    if usable.sum() < MIN_POOLED_FITS:
+        return table
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.sqrt(float(np.median(scale[usable])) / scale)
+    factor = np.where(np.isfinite(factor) & (factor > 0), factor, 1.0)
+    out = table.copy()
+    for column in SE_COLUMNS:
+        if column in out.columns:
+            out[column] = out[column].to_numpy(np.float64) * factor
+    return out
 
 
 def fit_key(table: pd.DataFrame) -> list[tuple[int, int, int, int, int]]:

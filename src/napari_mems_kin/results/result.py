@@ -214,8 +214,8 @@ def build_summary(
         from ..kinematics.stability import stability_summary
 
         measured.update(stability_summary(stage, params.frame_interval_s))
-    if "exceeds" in measured["rest_pair_consistency"]:
-        messages.append(measured["rest_pair_consistency"])
+    if not measured["rest_pair_consistency"].startswith(("consistent", "not evaluated")):
+        messages.append(measured["rest_pair_consistency"])  # too high or too low: either is news
     return {
         "version": __version__,
         "input": source,

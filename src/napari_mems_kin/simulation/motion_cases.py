@@ -406,6 +406,7 @@ def _table(t: np.ndarray, xy: np.ndarray, se: np.ndarray, pixel_size_nm: float) 
             "frame_background": np.full(n, _BACKGROUND_PHOTONS),
             "frame_threshold": np.full(n, 3.0 * math.sqrt(_BACKGROUND_PHOTONS)),
             "area_px": np.full(n, side * side, np.int64),
+            "noise_scale": np.full(n, 1.0),
             "flags": np.full(n, "", dtype=object),
         }
     )

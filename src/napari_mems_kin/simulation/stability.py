@@ -201,6 +201,7 @@ def simulate_stability_table(
             "frame_background": np.full(len(t), float(background_photons)),
             "frame_threshold": np.full(len(t), 3.0 * math.sqrt(background_photons)),
             "area_px": np.full(len(t), side * side, np.int64),
+            "noise_scale": np.full(len(t), 1.0),
             "flags": np.full(len(t), "", dtype=object),
             "bead": bead,
         }
