@@ -36,7 +36,7 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("results", ("results",)),
     ("simulation", ("simulation",)),
     ("pipeline", ("pipeline",)),
-    ("faces", ("cli", "batch", "watch", "demo", "precompile", "_layout_check")),
+    ("faces", ("cli", "batch", "watch", "demo", "plan", "precompile", "_layout_check")),
     ("napari", ("_widgets", "_reader", "_writer", "_sample_data")),
 )
 

@@ -369,10 +369,99 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from .plan import Design, plan_design, plan_run
+
+    targets = {
+        "target_step_se_nm": args.target_step_se_nm,
+        "target_curvature_se_rad_per_mm": args.target_curvature_se_rad_per_mm,
+    }
+    given = {name: getattr(args, name) for name in _DESIGN_FIELDS if getattr(args, name) is not None}
+    if args.folder is not None:
+        if given:
+            raise InputError(
+                f"plan: give a measured run (DIR) or a described design (--{next(iter(given)).replace('_', '-')} ...), "
+                "not both"
+            )
+        result = plan_run(args.folder, **targets)
+    else:
+        result = plan_design(Design.from_mapping(given), **targets)
+    print(json.dumps(jsonable(result), indent=2))
+    return 0
+
+
+def _design_fields() -> dict[str, tuple[type, object, str]]:
+    """The design's fields as ``plan`` flags: name -> (type, default, help)."""
+    from dataclasses import fields
+
+    from .plan import Design
+
+    helps = {
+        "n_particles": "fluorescent particles on the device",
+        "photons": "detected photons per particle and frame (geometric mean)",
+        "photon_ratio": "brightest over dimmest particle",
+        "constellation_rms_radius_nm": "RMS distance of the particles from their centroid, nm",
+        "background_photons": "background photons per pixel and frame",
+        "pixel_size_nm": "pixel pitch in the object plane, nm",
+        "sigma_nm": "the PSF's Gaussian sigma, nm",
+        "jitter_nm": "the stage's jitter per axis and frame, nm",
+        "rotation_jitter_urad": "the stage's (or device's) rotation jitter per frame, urad",
+        "n_reference": "reference particles on the substrate",
+        "reference_photons": "their photons per frame (default: as the device's)",
+        "frames_per_position": "frames at each position",
+        "step_nm": "the actuator's mean step, nm",
+        "step_sd_nm": "its SD, nm",
+        "step_autocorrelation": "its lag-1 autocorrelation",
+        "rotation_walk_urad": "SD of the orientation's random walk per step, urad",
+    }
+    out = {}
+    for field in fields(Design):
+        kind = int if field.name in ("n_particles", "n_reference", "frames_per_position") else float
+        out[field.name] = (kind, field.default, helps[field.name])
+    return out
+
+
+_DESIGN_FIELDS = (
+    "n_particles",
+    "photons",
+    "photon_ratio",
+    "constellation_rms_radius_nm",
+    "background_photons",
+    "pixel_size_nm",
+    "sigma_nm",
+    "jitter_nm",
+    "rotation_jitter_urad",
+    "n_reference",
+    "reference_photons",
+    "frames_per_position",
+    "step_nm",
+    "step_sd_nm",
+    "step_autocorrelation",
+    "rotation_walk_urad",
+)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
     return run_demo(out=args.out, force=args.force, stream=sys.stdout)
+
+
+def _number(kind: type, name: str):
+    """An argparse type: a finite ``kind`` or one line saying what is wrong with the value."""
+
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--{name.replace('_', '-')} {text!r} is not {'an integer' if kind is int else 'a number'}"
+            ) from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"--{name.replace('_', '-')} {text!r} is not finite")
+        return value
+
+    return convert
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -488,6 +577,26 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"compare the first N steps of each [{spec_of('first_n').range_text()}; default all]",
     )
     cmp.set_defaults(run=_cmd_compare)
+
+    pla = commands.add_parser(
+        "plan",
+        help="the precision a design will reach (or a measured run reached) and the positions a target needs",
+        description="Predict sigma_x, sigma_y, sigma_theta, the 2-D step uncertainty, the minimum detectable "
+        "step and the positions needed for a target SE, from a described design (the flags below) or "
+        "from a folder written by 'analyze' (DIR); prints JSON.",
+    )
+    pla.add_argument("folder", type=Path, nargs="?", default=None, metavar="DIR")
+    for name, (kind, default, text) in _design_fields().items():
+        shown = "as the device's" if default is None else f"{default:g}"
+        pla.add_argument(
+            "--" + name.replace("_", "-"), type=_number(kind, name), default=None, help=f"{text} [default {shown}]"
+        )
+    for name, text in (
+        ("target_step_se_nm", "the standard error wanted of the mean step, nm"),
+        ("target_curvature_se_rad_per_mm", "the standard error wanted of the curvature, rad/mm"),
+    ):
+        pla.add_argument("--" + name.replace("_", "-"), type=_number(float, name), default=None, help=text)
+    pla.set_defaults(run=_cmd_plan)
 
     bat = commands.add_parser("batch", help="analyze many stacks on a dask cluster, one sub-folder each")
     bat.add_argument("stacks", nargs="+", type=Path, metavar="STACK")

@@ -42,7 +42,7 @@ from .errors import InputError
 from .io.growing import FrameSource, frame_source
 from .io.stacks import resolve_pixel_size
 from .localization.localizer import as_frames, iter_batches
-from .localization.schema import concat_localizations
+from .localization.schema import concat_localizations, pool_noise_scale
 from .results.result import Result
 
 __all__ = ["LiveAnalysis", "UpdateSchedule", "status_line"]
@@ -236,9 +236,10 @@ class LiveAnalysis:
     @property
     def localizations(self) -> pd.DataFrame:
         if self._table is None:
-            self._table = concat_localizations(self._tables)
+            raw = concat_localizations(self._tables, pool=False)  # the fits as fitted, joined once
             if self._tables:
-                self._tables = [self._table]
+                self._tables = [raw]
+            self._table = pool_noise_scale(raw)
         return self._table
 
     @property

@@ -90,6 +90,21 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     assert trajectory.budget.item(combined[0], 3).text() == f"{u_c:.3g}"
     assert f"± {result.summary['step_mean_combined_uncertainty_nm']:.2g}" in trajectory.summary.value
     assert "tracks" in viewer.layers
+    # Plan: from the run analysed, then from a described design, as the command line gives them
+    from napari_mems_kin.plan import Design, plan_design, plan_from_summary
+
+    trajectory.plan.source.value = "the run analysed"
+    assert not trajectory.plan.design_box.visible
+    trajectory.plan.target_step.value = 0.5
+    plan = trajectory.plan.predict()
+    assert json.dumps(plan) == json.dumps(plan_from_summary(result.summary, target_step_se_nm=0.5))  # NaN too
+    assert "positions for a mean step SE of 0.5 nm" in trajectory.plan.output.value
+    trajectory.plan.source.value = "a described design"
+    trajectory.plan.controls["n_particles"].value = 4
+    trajectory.plan.controls["jitter_nm"].value = 2.0
+    plan = trajectory.plan.predict()
+    assert json.dumps(plan) == json.dumps(plan_design(Design(n_particles=4, jitter_nm=2.0), target_step_se_nm=0.5))
+    assert "dominant: translation stage jitter" in trajectory.plan.output.value
     # the plots hold the data: the step series shows every step
     plots = PlotsWidget(viewer)
     qtbot.addWidget(plots)

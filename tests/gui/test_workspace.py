@@ -148,7 +148,7 @@ def test_clicking_a_step_in_the_plot_goes_to_its_frames(qtbot, make_napari_viewe
     # hovering a spot shows its values: the tool tip of the step's spot
     spot = plots.scatters["steps"].points()[[p.data() for p in plots.scatters["steps"].points()].index(row)]
     tip = plots.scatters["steps"].opts["tip"](x=spot.pos().x(), y=spot.pos().y(), data=spot.data())
-    assert f"frames {frame_a} → {frame_b}" in tip and f"{steps.loc[row, 'distance_nm']:.3f} nm" in tip
+    assert f"frames {frame_a} → {frame_b}" in tip and f"{steps.loc[row, 'step_nm']:.3f} nm" in tip  # along the path
     # a rest too, from the rest axis
     rest = int(steps.index[steps["kind"] == "rest"][2])
     plots.select_pair(rest)

@@ -16,6 +16,7 @@ from ..kinematics.budget import budget_table
 from ._common import announce, in_gui_words, report, show_tracks, succeeded, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
+from ._plan import PlanPanel
 
 #: the parameters this widget shows: tracks, steps and statistics
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("trajectory"))
@@ -73,6 +74,16 @@ def summary_text(summary: dict, messages=()) -> str:
         lines.append("rest-pair χ²/dof: " + ", ".join(f"{k} {v:.3g}" for k, v in chi2.items()))
     if summary.get("rest_pair_consistency"):
         lines.append(summary["rest_pair_consistency"])
+    approximate = [
+        name
+        for key, name in (("step_approximate", "step mean"), ("curvature_approximate", "curvature"))
+        if summary.get(key)
+    ]
+    if approximate and not stability:
+        lines.append(
+            "approximate intervals (" + ", ".join(approximate) + "): fewer than 100 steps, or 30 effective ones, "
+            "cannot show how persistent the steps are; their 95 % intervals may cover only 70-90 %"
+        )
     lines.extend(f"⚠ {message}" for message in messages)
     return "\n".join(lines)
 
@@ -126,9 +137,11 @@ class TrajectoryWidget(QWidget):
                 self.status,
             ]
         )
+        self.plan = PlanPanel(self.model)
         layout = QVBoxLayout(self)
         layout.addWidget(self.controls.native)
         layout.addWidget(self.budget)
+        layout.addWidget(self.plan.container.native)
         layout.addStretch()
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)

@@ -93,13 +93,16 @@ def empty_localizations() -> pd.DataFrame:
     return empty
 
 
-def concat_localizations(tables: Sequence[pd.DataFrame]) -> pd.DataFrame:
+def concat_localizations(tables: Sequence[pd.DataFrame], pool: bool = True) -> pd.DataFrame:
     """The localization table of batches ``tables`` (as ``iter_batches`` yields them), joined in
     their order and indexed from 0: :data:`LOCALIZATION_COLUMNS` then :data:`EXTRA_COLUMNS`
-    (other columns dropped); :func:`empty_localizations` without a batch."""
+    (other columns dropped); :func:`empty_localizations` without a batch. ``pool``: the standard
+    errors at the joined fits' pooled noise scale (:func:`pool_noise_scale`); without it the fits
+    stay as fitted, to be joined again (pooling twice would rescale twice)."""
     if not len(tables):
         return empty_localizations()
-    return pool_noise_scale(pd.concat(tables, ignore_index=True)[LOCALIZATION_COLUMNS + EXTRA_COLUMNS])
+    joined = pd.concat(tables, ignore_index=True)[LOCALIZATION_COLUMNS + EXTRA_COLUMNS]
+    return pool_noise_scale(joined) if pool else joined
 
 
 def pool_noise_scale(table: pd.DataFrame) -> pd.DataFrame:
