@@ -113,7 +113,8 @@ def test_the_budgets_are_assembled_as_worked_by_hand():
     }
     budgets = uncertainty_budget(summary, steps, 46.82, 0.2)
     mean = budgets["step_mean"]
-    noise, variability, pixel = mean["components"]
+    noise, variability, pixel, direction = mean["components"]
+    assert math.isnan(direction["standard_uncertainty"])  # no across-path SD given: left out
     assert noise["standard_uncertainty"] == pytest.approx(0.6) and noise["dof"] == 100
     assert variability["standard_uncertainty"] == pytest.approx(1.90788, abs=1e-5) and variability["dof"] == 3
     assert pixel["sensitivity_coefficient"] == pytest.approx(0.96113, abs=1e-5)
@@ -132,6 +133,9 @@ def test_the_budgets_are_assembled_as_worked_by_hand():
         {**summary, "step_mean_se_nm": float("nan"), "step_n_effective": float("nan")}, steps, 46.82, 0.2
     )
     assert math.isnan(lone["step_mean"]["combined_standard_uncertainty"])
+    # the direction of travel: 0.9 nm across per frame, 2 frames a position, S_jj = 484, 45 nm steps
+    along = uncertainty_budget({**summary, "sigma_across_nm": 0.9}, steps, 46.82, 0.2)["step_mean"]["components"][3]
+    assert along["standard_uncertainty"] == pytest.approx(0.81 / 2 / 484 / (2 * 45))
 
 
 def test_hac_never_claims_more_independent_steps_than_it_has():

@@ -15,7 +15,7 @@ import pandas as pd
 from ..config.parameters import Parameters
 from .budget import Component, gum_budget
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
-from .steps import position_of, step_sizes, transients, travel_direction
+from .steps import DIRECTION_REACH, position_of, step_sizes, transients, travel_direction
 
 __all__ = ["curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty", "uncertainty_budget"]
 
@@ -484,12 +484,26 @@ def summarize(
     }
     summary["measured_over_theory"] = _measured_over_theory(summary)
     summary["uncertainty_budget"] = uncertainty_budget(
-        summary, steps, float(params.pixel_size_nm), params.pixel_size_uncertainty_nm
+        summary, steps, float(params.pixel_size_nm), params.pixel_size_uncertainty_nm, params.frames_per_position
     )
     summary["step_mean_combined_uncertainty_nm"] = summary["uncertainty_budget"]["step_mean"][
         "combined_standard_uncertainty"
     ]
     return summary
+
+
+def _direction_bias_nm(summary: dict, mean_step_nm: float, frames_per_position: int) -> float:
+    """The bias (nm) that the direction of travel's noise leaves in the mean step along the path:
+    ``var(slope across) / (2 |slope|)``, the slope fitted to the mean poses of the
+    :data:`.steps.DIRECTION_REACH` positions on each side (its ``S_jj``), each a mean of the frames
+    per position, with the rests' across-path SD per frame. NaN without rests."""
+    sigma = summary.get("sigma_across_nm", float("nan"))
+    fpp = max(int(frames_per_position), 1)
+    if not (np.isfinite(sigma) and np.isfinite(mean_step_nm) and abs(mean_step_nm) > 0):
+        return float("nan")
+    j = np.concatenate([np.arange(-DIRECTION_REACH, 0), np.arange(2, DIRECTION_REACH + 2)]).astype(float)
+    s_jj = float(np.sum((j - j.mean()) ** 2))
+    return float(sigma**2 / fpp / s_jj / (2 * abs(mean_step_nm)))
 
 
 def _split_type_a(total_se: float, noise_se: float) -> float:
@@ -503,7 +517,11 @@ def _split_type_a(total_se: float, noise_se: float) -> float:
 
 
 def uncertainty_budget(
-    summary: dict, steps: pd.DataFrame, pixel_size_nm: float, pixel_size_uncertainty_nm: float = 0.0
+    summary: dict,
+    steps: pd.DataFrame,
+    pixel_size_nm: float,
+    pixel_size_uncertainty_nm: float = 0.0,
+    frames_per_position: int = 2,
 ) -> dict:
     """GUM budgets (JCGM 100) of the mean step, the curvature and one step's distance.
 
@@ -556,6 +574,16 @@ def uncertainty_budget(
                 "less the noise's share",
             ),
             Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
+            Component(
+                "direction of travel",
+                "B",
+                _direction_bias_nm(summary, mean_nm, frames_per_position),
+                "nm",
+                required=False,
+                note="each step is projected on a direction fitted to the neighbouring positions; the "
+                "direction's own noise shortens the projection by E[1 - cos(error)]: bounded here by "
+                "sigma_across^2 / (2 S_jj mean step)",
+            ),
         ],
     )
     kappa, kappa_se = summary["curvature_rad_per_mm"], summary["curvature_se_rad_per_mm"]
