@@ -41,6 +41,8 @@ _SUMMARY_ROWS = [
     ("reference_correction", "reference correction", "", None),
     ("weighting", "weighting", "", None),
     ("rest_pair_consistency", "rest pairs", "", None),
+    ("step_approximate", "step mean's interval approximate (under 100 steps or 30 effective)", "", None),
+    ("statistics_method", "standard errors", "", None),
 ]
 
 #: the same in stability mode: the stage's drift, jitter and precision
