@@ -120,8 +120,11 @@ def test_the_mean_s_interval_holds_for_persistent_steps_with_measurement_noise()
 
 def test_a_white_series_keeps_its_variance_and_a_short_persistent_one_is_approximate():
     rng = np.random.default_rng(6)
-    ratios = [long_run(e - e.mean()).omega / np.var(e) for e in rng.normal(size=(200, 400))]
-    assert np.mean(ratios) == pytest.approx(1.0, abs=0.05)
+    estimates = [mean_estimate(e) for e in rng.normal(size=(200, 400))]
+    # never more information than terms, and on white noise about that much
+    assert np.mean([m.n_effective / m.n for m in estimates]) == pytest.approx(1.0, abs=0.06)
+    assert np.mean([m.se / m.naive_se for m in estimates]) == pytest.approx(1.0, abs=0.06)  # 4.5 % wide
+    assert {long_run(e).model for e in rng.normal(size=(40, 400))} <= {"AR(p)", "ARMA(1,1)"}
     short = mean_estimate(arma_series(40, 0.9, 1.0, rng))  # looks white: 40 steps cannot show it
     assert short.approximate and short.n < MIN_TERMS
     persistent = mean_estimate(arma_series(400, 0.97, 0.0, rng))

@@ -15,6 +15,11 @@ ARMA(1, 1), whose AR(1) fit is attenuated by the noise and whose AR(1) residuals
 lag 1 while the later lags stay positive (the plug-in bandwidth then drops to 0), so its 95 %
 interval of the mean covered 69 % at a coefficient of 0.9. The sum of the AR coefficients is
 corrected for its small-sample bias with Kendall's (1954) AR(1) formula and clipped to 0.97.
+Beside it an ARMA(1, 1) is fitted by conditional least squares (its long-run variance
+``sigma_u^2 (1 - theta)^2 / (1 - phi)^2``), and AIC chooses between the two: where noise hides a
+persistence, a long AR(p) is what AIC will not pay for, and the ARMA(1, 1) is the exact model of
+a persistent step plus white noise (95 % intervals of the mean: 85 % by AR(p) alone at phi 0.9,
+noise of the steps' SD, 100 steps; 91 % with the choice).
 
 The effective sample size ``n_eff = n * variance / long-run variance`` is the number of
 independent steps that would give the same standard error. The degrees of freedom of the
@@ -32,6 +37,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import optimize, signal
 
 __all__ = [
     "METHOD",
@@ -48,9 +54,9 @@ __all__ = [
 
 #: How the standard errors are computed, as the summary names it.
 METHOD = (
-    "HAC (Newey-West, Bartlett kernel) with AR(p) prewhitening, p by AIC per series (Andrews & Monahan "
-    "1992; den Haan & Levin 1997), Andrews (1991) bandwidth of at least n^(1/3) lags; degrees of "
-    "freedom 2 / var(ln omega) by the delta method"
+    "long-run variance by AIC's choice of an AR(p)-prewhitened HAC (Newey-West, Bartlett kernel; p by AIC; "
+    "Andrews & Monahan 1992, den Haan & Levin 1997; Andrews (1991) bandwidth of at least n^(1/3) lags) and "
+    "an ARMA(1,1) fitted by conditional least squares; degrees of freedom 2 / var(ln omega) by the delta method"
 )
 
 #: Largest |AR coefficient sum| used for prewhitening.
@@ -126,6 +132,8 @@ class LongRun:
         Bartlett lags on the residuals.
     dof : float
         Degrees of freedom of ``omega``: ``2 / var(ln omega)``.
+    model : str
+        ``AR(p)`` (prewhitened HAC) or ``ARMA(1,1)``, whichever AIC prefers.
     """
 
     omega: float
@@ -134,6 +142,7 @@ class LongRun:
     ar_sum: float
     bandwidth: int
     dof: float
+    model: str = "AR(p)"
 
 
 def _autocovariance(u: np.ndarray, lag: int) -> float:
@@ -224,7 +233,69 @@ def long_run(residuals: np.ndarray) -> LongRun:
     variance_of_sum = float(covariance.sum()) if order else 0.0
     log_variance = 4 * variance_of_sum / (1 - total) ** 2 + 2 / m + 4 * bandwidth / (3 * m)
     dof = float(np.clip(2 / log_variance, 1.0, n - 1))
-    return LongRun(omega_u / (1 - total) ** 2, lag1, order, total, bandwidth, dof)
+    prewhitened = LongRun(omega_u / (1 - total) ** 2, lag1, order, total, bandwidth, dof)
+    aic_ar = m * math.log(max(float(u @ u) / m, 1e-300)) + 2 * (order + 1)
+    arma = _arma11(e)
+    if arma is not None and arma[0] < aic_ar:
+        _, omega, arma_dof, phi = arma
+        return LongRun(omega, lag1, 1, phi, 0, arma_dof, "ARMA(1,1)")
+    return prewhitened
+
+
+#: Starting points (phi, theta) of the ARMA(1, 1) fit.
+_ARMA_STARTS = ((0.5, 0.2), (0.9, 0.6), (0.2, -0.2), (0.95, 0.85))
+
+
+def _css(parameters: np.ndarray, e: np.ndarray) -> float:
+    """Conditional sum of squares of the ARMA(1, 1) ``e_t - phi e_(t-1) = u_t - theta u_(t-1)``."""
+    phi, theta = parameters
+    if abs(phi) >= 0.995 or abs(theta) >= 0.995:
+        return 1e300
+    u = signal.lfilter([1.0, -phi], [1.0, -theta], e)
+    return float(u[1:] @ u[1:])
+
+
+def _arma11(e: np.ndarray) -> tuple[float, float, float, float] | None:
+    """The ARMA(1, 1) model of ``e`` (zero mean) by conditional least squares: ``(AIC, omega, dof,
+    phi)``, or None if the fit fails.
+
+    A persistent step plus white measurement noise is exactly an ARMA(1, 1); its long-run variance is
+    ``sigma_u^2 (1 - theta)^2 / (1 - phi)^2``, ``phi`` corrected for its small-sample bias as the
+    AR sum is, and its degrees of freedom ``2 / var(ln omega)`` from the fit's curvature.
+    """
+    n = len(e)
+    best = None
+    for start in _ARMA_STARTS:
+        fit = optimize.minimize(
+            _css, start, args=(e,), method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 400}
+        )
+        if best is None or fit.fun < best.fun:
+            best = fit
+    if best is None or not np.isfinite(best.fun) or best.fun <= 0 or best.fun >= 1e300:
+        return None
+    phi, theta = (float(v) for v in best.x)
+    scale = best.fun / max(n - 3, 1)
+    corrected = min(phi + (1 + 3 * phi) / n, MAX_AUTOCORRELATION)
+    omega = scale * (1 - theta) ** 2 / (1 - corrected) ** 2
+    step = 1e-4
+    hessian = np.empty((2, 2))
+    centre = np.array([phi, theta])
+    for i in range(2):
+        for j in range(2):
+            a, b = np.eye(2)[i] * step, np.eye(2)[j] * step
+            hessian[i, j] = (
+                _css(centre + a + b, e) - _css(centre + a - b, e) - _css(centre - a + b, e) + _css(centre - a - b, e)
+            ) / (4 * step * step)
+    try:
+        covariance = 2 * scale * np.linalg.inv(hessian)
+    except np.linalg.LinAlgError:
+        return None
+    gradient = np.array([2 / (1 - corrected), -2 / (1 - theta)])  # d ln omega / d (phi, theta)
+    log_variance = max(float(gradient @ covariance @ gradient), 0.0) + 2 / n
+    if not (np.isfinite(omega) and omega > 0 and np.isfinite(log_variance)):
+        return None
+    aic = n * math.log(best.fun / n) + 2 * 3
+    return aic, float(omega), float(np.clip(2 / log_variance, 1.0, n - 1)), phi
 
 
 def long_run_variance(residuals: np.ndarray) -> tuple[float, float, int]:
