@@ -36,8 +36,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 __all__ = [
     "METHOD",
@@ -234,7 +235,7 @@ def long_run(residuals: np.ndarray) -> LongRun:
     log_variance = 4 * variance_of_sum / (1 - total) ** 2 + 2 / m + 4 * bandwidth / (3 * m)
     dof = float(np.clip(2 / log_variance, 1.0, n - 1))
     prewhitened = LongRun(omega_u / (1 - total) ** 2, lag1, order, total, bandwidth, dof)
-    aic_ar = m * math.log(max(float(u @ u) / m, 1e-300)) + 2 * (order + 1)
+    aic_ar = n * math.log(max(float(u @ u) / m, 1e-300)) + 2 * (order + 1)  # per term, as the ARMA's
     arma = _arma11(e)
     if arma is not None and arma[0] < aic_ar:
         _, omega, arma_dof, phi = arma
@@ -242,17 +243,40 @@ def long_run(residuals: np.ndarray) -> LongRun:
     return prewhitened
 
 
-#: Starting points (phi, theta) of the ARMA(1, 1) fit.
-_ARMA_STARTS = ((0.5, 0.2), (0.9, 0.6), (0.2, -0.2), (0.95, 0.85))
+#: The grid of (phi, theta) the ARMA(1, 1) fit searches before it refines the best point.
+_ARMA_GRID = np.linspace(-0.95, 0.98, 40)
+
+
+@numba.njit(cache=True, nogil=True)
+def _css_grid(e: np.ndarray, phis: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+    """Conditional sums of squares (len(phis), len(thetas)) of the ARMA(1, 1)
+    ``e_t - phi e_(t-1) = u_t - theta u_(t-1)`` (``u_0 = e_0``, left out of the sum)."""
+    out = np.empty((len(phis), len(thetas)))
+    for i in range(len(phis)):
+        for j in range(len(thetas)):
+            phi, theta = phis[i], thetas[j]
+            u = e[0]
+            total = 0.0
+            for t in range(1, len(e)):
+                u = e[t] - phi * e[t - 1] + theta * u
+                total += u * u
+            out[i, j] = total
+    return out
 
 
 def _css(parameters: np.ndarray, e: np.ndarray) -> float:
-    """Conditional sum of squares of the ARMA(1, 1) ``e_t - phi e_(t-1) = u_t - theta u_(t-1)``."""
+    """Conditional sum of squares of the ARMA(1, 1) at ``parameters = (phi, theta)``."""
     phi, theta = parameters
     if abs(phi) >= 0.995 or abs(theta) >= 0.995:
         return 1e300
-    u = signal.lfilter([1.0, -phi], [1.0, -theta], e)
-    return float(u[1:] @ u[1:])
+    return float(_css_grid(e, np.array([phi]), np.array([theta]))[0, 0])
+
+
+def _simplex(i: int, j: int) -> np.ndarray:
+    """A starting simplex one grid step wide about grid point (i, j)."""
+    step = float(_ARMA_GRID[1] - _ARMA_GRID[0])
+    centre = np.array([_ARMA_GRID[i], _ARMA_GRID[j]])
+    return np.array([centre, centre + [step, 0.0], centre + [0.0, step]])
 
 
 def _arma11(e: np.ndarray) -> tuple[float, float, float, float] | None:
@@ -264,13 +288,15 @@ def _arma11(e: np.ndarray) -> tuple[float, float, float, float] | None:
     AR sum is, and its degrees of freedom ``2 / var(ln omega)`` from the fit's curvature.
     """
     n = len(e)
-    best = None
-    for start in _ARMA_STARTS:
-        fit = optimize.minimize(
-            _css, start, args=(e,), method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 400}
-        )
-        if best is None or fit.fun < best.fun:
-            best = fit
+    surface = _css_grid(e, _ARMA_GRID, _ARMA_GRID)
+    i, j = np.unravel_index(int(np.argmin(surface)), surface.shape)
+    best = optimize.minimize(
+        _css,
+        (_ARMA_GRID[i], _ARMA_GRID[j]),
+        args=(e,),
+        method="Nelder-Mead",
+        options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 200, "initial_simplex": _simplex(i, j)},
+    )
     if best is None or not np.isfinite(best.fun) or best.fun <= 0 or best.fun >= 1e300:
         return None
     phi, theta = (float(v) for v in best.x)
