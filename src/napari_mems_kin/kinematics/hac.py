@@ -18,8 +18,8 @@ corrected for its small-sample bias with Kendall's (1954) AR(1) formula and clip
 Beside it an ARMA(1, 1) is fitted by conditional least squares (its long-run variance
 ``sigma_u^2 (1 - theta)^2 / (1 - phi)^2``), and AIC chooses between the two: where noise hides a
 persistence, a long AR(p) is what AIC will not pay for, and the ARMA(1, 1) is the exact model of
-a persistent step plus white noise (95 % intervals of the mean: 85 % by AR(p) alone at phi 0.9,
-noise of the steps' SD, 100 steps; 91 % with the choice).
+a persistent step plus white noise (the 95 % interval of the mean over 150 series of phi 0.9,
+noise of the steps' SD and 100 steps covered 85 % by AR(p) alone, 94 % with the choice).
 
 The effective sample size ``n_eff = n * variance / long-run variance`` is the number of
 independent steps that would give the same standard error. The degrees of freedom of the
@@ -27,8 +27,8 @@ estimate (for t quantiles and Welch-Satterthwaite) are ``2 / var(ln omega)``, by
 from the AR coefficients' covariance and the kernel estimate's variance: a long-run variance
 recoloured by a persistent fit is itself uncertain, and an interval that ignores it undercovers.
 When fewer than :data:`MIN_TERMS` terms or :data:`MIN_EFFECTIVE` effective ones remain, an
-estimate is marked ``approximate``: Monte Carlo over persistent, noisy, AR(2) and bursty series puts the coverage of
-its 95 % interval at 70-90 % there, whatever the method (``benchmarks/mc_uncertainty.py``).
+estimate is marked ``approximate``: over persistent, noisy, AR(2) and bursty series the coverage
+of its 95 % interval falls to 68-94 % there (``benchmarks/mc_uncertainty.py grid``).
 """
 
 from __future__ import annotations
