@@ -3,7 +3,7 @@
 ``./run setup`` runs ``python -m napari_mems_kin.precompile`` after installing: every compiled
 kernel of detection and fitting (each threshold mode, estimator and PSF, calibrated and not)
 runs once on a tiny simulated stack, the registration's on a few points (else the live mode's
-first update would wait about 1.4 s), and numba writes its machine code to its cache
+first update would wait about 1.4 s), the statistics' ARMA(1, 1) grid on a short series, and numba writes its machine code to its cache
 (``cache=True``); napari's own compiled shape triangulation is filled the same way. A cold cache
 costs a GUI's first preview about 15 s, during which numba's compiler holds the GIL and the
 window stalls; with the cache filled, the first preview takes about a second and the window
@@ -20,6 +20,7 @@ def precompile() -> float:
     """Run every kernel once; returns the seconds it took."""
     import numpy as np
 
+    from .kinematics.hac import long_run
     from .kinematics.registration import register
     from .localization.localizer import localize
     from .simulation.simulator import simulate
@@ -31,6 +32,7 @@ def precompile() -> float:
         for calibration in ({}, {"camera_offset_adu": 10.0, "camera_gain_adu_per_photon": 2.0}):
             localize(stack, pixel_size_nm=46.82, threshold=threshold, estimator=estimator, psf=psf, **calibration)
     register(np.random.default_rng(0).normal(size=(4, 3, 2)) * 1000.0)  # the ICP kernel of every frame's pose
+    long_run(np.random.default_rng(0).normal(size=40))  # the ARMA(1, 1) fit's grid of the statistics
     try:  # napari's compiled triangulation, for the plugin's Shapes layers as a viewer slices them
         from napari.components import ViewerModel
 
