@@ -6,8 +6,9 @@ runs once on a tiny simulated stack, the registration's on a few points (else th
 first update would wait about 1.4 s), the statistics' ARMA(1, 1) grid on a short series, and
 numba writes its machine code to its cache (``cache=True``); napari's own compiled shape
 triangulation is filled the same way. A cold cache costs a GUI's first preview about 15 s, during
-which numba's compiler holds the GIL and the window stalls; with the cache filled, the first preview takes about a second and the window
-never stalls for more than 0.5 s (``benchmarks/bench_preview.py``).
+which numba's compiler holds the GIL and the window stalls; with the cache filled, the first
+preview takes about a second and the window never stalls for more than 0.5 s
+(``benchmarks/bench_preview.py``).
 """
 
 from __future__ import annotations
