@@ -89,6 +89,7 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     u_c = budgets["step_mean"]["combined_standard_uncertainty"]
     assert trajectory.budget.item(combined[0], 3).text() == f"{u_c:.3g}"
     assert f"± {result.summary['step_mean_combined_uncertainty_nm']:.2g}" in trajectory.summary.value
+    assert result.summary["n_steps"] < 100 and "approximate intervals (step mean" in trajectory.summary.value
     assert "tracks" in viewer.layers
     # Plan: from the run analysed, then from a described design, as the command line gives them
     from napari_mems_kin.plan import Design, plan_design, plan_from_summary

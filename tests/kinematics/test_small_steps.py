@@ -78,6 +78,9 @@ def test_the_summary_s_step_statistics_use_the_step_along_the_path():
     assert summary["step_sd_nm"] == pytest.approx(np.sqrt(2) * NOISE_NM, rel=0.15)
     assert summary["step_sd_corrected_nm"] < 3 * summary["step_sd_se_nm"]
     assert summary["step_mean_dof"] > 1 and "AR(p)" in summary["statistics_method"]
+    assert not summary["step_approximate"]  # 249 white steps
+    short = summarize(NO_FITS, poses.iloc[:60], steps_table(poses.iloc[:60], 2, 0), SETTINGS)
+    assert short["step_approximate"] and short["step_sd_approximate"] and short["curvature_approximate"]
 
 
 def test_the_local_direction_follows_a_curved_path_and_leaves_the_pair_out():

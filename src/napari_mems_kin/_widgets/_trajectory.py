@@ -76,7 +76,11 @@ def summary_text(summary: dict, messages=()) -> str:
         lines.append(summary["rest_pair_consistency"])
     approximate = [
         name
-        for key, name in (("step_approximate", "step mean"), ("curvature_approximate", "curvature"))
+        for key, name in (
+            ("step_approximate", "step mean"),
+            ("step_sd_approximate", "step SD"),
+            ("curvature_approximate", "curvature"),
+        )
         if summary.get(key)
     ]
     if approximate and not stability:

@@ -44,7 +44,8 @@ def _stats(values: np.ndarray, prefix: str, noise_nm: float = float("nan"), nois
     (one step's noise along the path, from the rests, with ``noise_dof`` degrees of freedom),
     removed in quadrature; ``_sd_se_nm`` is its standard error, the noise estimate's own
     uncertainty included. ``_mean_dof`` are the mean's degrees of freedom; ``_approximate`` says
-    that too few effective steps remain for the interval's coverage to hold (:data:`.hac.MIN_EFFECTIVE`).
+    that too few effective steps remain for the interval's coverage to hold (:data:`.hac.MIN_EFFECTIVE`),
+    ``_sd_approximate`` the same of the SD's (judged on the squared deviations, which persist more).
     """
     values = values[np.isfinite(values)]
     mean, sd = mean_estimate(values), sd_estimate(values)
@@ -61,6 +62,7 @@ def _stats(values: np.ndarray, prefix: str, noise_nm: float = float("nan"), nois
         f"{prefix}_n_effective": mean.n_effective,
         f"{prefix}_autocorrelation": mean.autocorrelation,
         f"{prefix}_approximate": bool(mean.approximate),
+        f"{prefix}_sd_approximate": bool(sd.approximate),
     }
 
 
