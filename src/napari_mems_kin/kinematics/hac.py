@@ -28,7 +28,7 @@ from the AR coefficients' covariance and the kernel estimate's variance: a long-
 recoloured by a persistent fit is itself uncertain, and an interval that ignores it undercovers.
 When fewer than :data:`MIN_TERMS` terms or :data:`MIN_EFFECTIVE` effective ones remain, an
 estimate is marked ``approximate``: over persistent, noisy, AR(2) and bursty series the coverage
-of its 95 % interval falls to 68-94 % there (``benchmarks/mc_uncertainty.py grid``).
+of its 95 % interval falls to 67-96 % there (``benchmarks/mc_uncertainty.py grid``).
 """
 
 from __future__ import annotations
