@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats
+from test_uncertainty_coverage import NO_FITS  # the empty fits table the pose-level summaries take
 
 from napari_mems_kin.config.parameters import Parameters
 from napari_mems_kin.kinematics.hac import MIN_EFFECTIVE, MIN_TERMS, long_run, mean_estimate
@@ -17,20 +18,6 @@ from napari_mems_kin.kinematics.uncertainties import summarize
 
 NOISE_NM = 0.9
 SETTINGS = Parameters(pixel_size_nm=100.0, frames_per_position=2, weighting="none")
-NO_FITS = pd.DataFrame(
-    {
-        c: pd.Series(dtype=t)
-        for c, t in (
-            ("frame", int),
-            ("particle", int),
-            ("role", object),
-            ("status", object),
-            ("x_nm", float),
-            ("y_nm", float),
-            ("precision_nm", float),
-        )
-    }
-)
 
 
 def straight_poses(step_nm: float, n_positions: int, rng, fpp: int = 2, se_nm: float | None = None) -> pd.DataFrame:

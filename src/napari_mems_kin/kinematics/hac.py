@@ -383,14 +383,16 @@ def ratio_estimate(numerator: np.ndarray, denominator: np.ndarray) -> SeriesEsti
     return _estimate(ratio, y - ratio * x, 1.0 / float(x.mean()))
 
 
-def sd_estimate(values: np.ndarray) -> SeriesEstimate:
+def sd_estimate(values: np.ndarray, mean: SeriesEstimate | None = None) -> SeriesEstimate:
     """The standard deviation of the process behind a series and its HAC standard error.
 
     The squared deviations from the sample mean fall short of ``n sigma^2`` by ``n var(mean)``,
     the long-run variance ``omega``: ``sigma^2 = (sum (x - mean)^2 + omega) / n``, which is the
     sample variance (``ddof=1``) for independent terms and corrects the sample SD's downward bias
     for persistent ones. Its standard error by the delta method, ``se(s) = se(s^2) / (2 s)``, with
-    ``se(s^2)`` from the HAC error of the series of squared deviations.
+    ``se(s^2)`` from the HAC error of the series of squared deviations. ``mean``, the
+    :func:`mean_estimate` of the same ``values`` where the caller has it, gives ``n var(mean)``
+    without fitting the series' long-run variance a second time.
     """
     x = np.asarray(values, np.float64)
     x = x[np.isfinite(x)]
@@ -408,7 +410,10 @@ def sd_estimate(values: np.ndarray) -> SeriesEstimate:
     squares = (x - x.mean()) ** 2
     # n var(mean), at least the independent terms' and at most a quarter of the sum (an effective
     # sample of 4): in a short series the long-run variance is too noisy to correct by more
-    omega_mean, _, _ = long_run_variance(x - x.mean())
+    if mean is not None and mean.n == len(x) and np.isfinite(mean.se):
+        omega_mean = mean.n * mean.se**2  # the mean's long-run variance, floored at the variance as below
+    else:
+        omega_mean, _, _ = long_run_variance(x - x.mean())
     total = float(squares.sum())
     correction = min(max(omega_mean, total / (len(x) - 1)), max(total / 4, total / (len(x) - 1)))
     variance = (total + correction) / len(x)

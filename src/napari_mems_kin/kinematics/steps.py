@@ -50,6 +50,11 @@ STEP_COLUMNS = [
 
 #: Positions on each side of a pair whose mean poses give its local direction of travel.
 DIRECTION_REACH = 8
+#: ``sum (j - mean j)^2`` of a full window of :func:`travel_direction` about a step between
+#: positions 0 and 1 (positions -REACH..-1 and 2..REACH+1): the slope's variance is the mean pose's
+#: over it.
+_WINDOW = np.concatenate([np.arange(-DIRECTION_REACH, 0), np.arange(2, DIRECTION_REACH + 2)]).astype(float)
+DIRECTION_SJJ = float(np.sum((_WINDOW - _WINDOW.mean()) ** 2))
 
 #: The place test's F takes the rest pairs less this many as degrees of freedom (J is estimated too:
 #: calibrated by Monte Carlo to 1 % at 40 frames with white jitter, a random walk and drift).

@@ -15,7 +15,7 @@ import pandas as pd
 from ..config.parameters import Parameters
 from .budget import Component, gum_budget
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
-from .steps import DIRECTION_REACH, position_of, step_sizes, transients, travel_direction
+from .steps import DIRECTION_SJJ, position_of, step_sizes, transients, travel_direction
 
 __all__ = ["curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty", "uncertainty_budget"]
 
@@ -48,7 +48,8 @@ def _stats(values: np.ndarray, prefix: str, noise_nm: float = float("nan"), nois
     ``_sd_approximate`` the same of the SD's (judged on the squared deviations, which persist more).
     """
     values = values[np.isfinite(values)]
-    mean, sd = mean_estimate(values), sd_estimate(values)
+    mean = mean_estimate(values)
+    sd = sd_estimate(values, mean)
     sd_value, sd_se = _without_noise(sd, noise_nm, noise_dof)
     return {
         f"{prefix}_mean_nm": mean.value,
@@ -384,7 +385,8 @@ def _step_statistics(
     relative_scale = params.pixel_size_uncertainty_nm / float(params.pixel_size_nm)
     finite_steps = step_distance[np.isfinite(step_distance)]
     rotations = steps["dtheta_urad"].to_numpy()[is_step]
-    rotation_mean, rotation_sd = mean_estimate(rotations), sd_estimate(rotations)
+    rotation_mean = mean_estimate(rotations)
+    rotation_sd = sd_estimate(rotations, rotation_mean)
     curvature_estimate = _curvature_estimate(steps)
     return {
         **_stats(step_distance, "step", **noise),
@@ -496,16 +498,14 @@ def summarize(
 
 def _direction_bias_nm(summary: dict, mean_step_nm: float, frames_per_position: int) -> float:
     """The bias (nm) that the direction of travel's noise leaves in the mean step along the path:
-    ``var(slope across) / (2 |slope|)``, the slope fitted to the mean poses of the
-    :data:`.steps.DIRECTION_REACH` positions on each side (its ``S_jj``), each a mean of the frames
-    per position, with the rests' across-path SD per frame. NaN without rests."""
+    ``var(slope across) / (2 |slope|)``, the slope fitted to the mean poses of a full window of
+    :func:`.steps.travel_direction` (its ``S_jj``, :data:`.steps.DIRECTION_SJJ`), each a mean of
+    the frames per position, with the rests' across-path SD per frame. NaN without rests."""
     sigma = summary.get("sigma_across_nm", float("nan"))
     fpp = max(int(frames_per_position), 1)
     if not (np.isfinite(sigma) and np.isfinite(mean_step_nm) and abs(mean_step_nm) > 0):
         return float("nan")
-    j = np.concatenate([np.arange(-DIRECTION_REACH, 0), np.arange(2, DIRECTION_REACH + 2)]).astype(float)
-    s_jj = float(np.sum((j - j.mean()) ** 2))
-    return float(sigma**2 / fpp / s_jj / (2 * abs(mean_step_nm)))
+    return float(sigma**2 / fpp / DIRECTION_SJJ / (2 * abs(mean_step_nm)))
 
 
 def _split_type_a(total_se: float, noise_se: float) -> float:
