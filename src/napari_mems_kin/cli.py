@@ -376,7 +376,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         "target_step_se_nm": args.target_step_se_nm,
         "target_curvature_se_rad_per_mm": args.target_curvature_se_rad_per_mm,
     }
-    given = {name: getattr(args, name) for name in _DESIGN_FIELDS if getattr(args, name) is not None}
+    given = {name: getattr(args, name) for name in _design_fields() if getattr(args, name) is not None}
     if args.folder is not None:
         if given:
             raise InputError(
@@ -416,29 +416,9 @@ def _design_fields() -> dict[str, tuple[type, object, str]]:
     }
     out = {}
     for field in fields(Design):
-        kind = int if field.name in ("n_particles", "n_reference", "frames_per_position") else float
+        kind = int if field.type == "int" else float  # the annotation's text (annotations are postponed)
         out[field.name] = (kind, field.default, helps[field.name])
     return out
-
-
-_DESIGN_FIELDS = (
-    "n_particles",
-    "photons",
-    "photon_ratio",
-    "constellation_rms_radius_nm",
-    "background_photons",
-    "pixel_size_nm",
-    "sigma_nm",
-    "jitter_nm",
-    "rotation_jitter_urad",
-    "n_reference",
-    "reference_photons",
-    "frames_per_position",
-    "step_nm",
-    "step_sd_nm",
-    "step_autocorrelation",
-    "rotation_walk_urad",
-)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
