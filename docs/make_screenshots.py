@@ -28,6 +28,14 @@ def settle(seconds: float = 0.5) -> None:
         QApplication.processEvents()
 
 
+def until_idle() -> None:
+    """Until the widgets' workers and redraws are done (Analyze and the roles run off the GUI thread)."""
+    from napari_mems_kin._widgets._common import idle
+
+    while not idle():
+        settle(0.1)
+
+
 def window_shot(viewer, name: str) -> None:
     settle(0.8)
     viewer.window._qt_window.grab().save(str(IMAGES / name))
@@ -70,8 +78,10 @@ def main() -> None:
         settle(0.1)
     workspace.tabs.setCurrentIndex(3)
     workspace.constellation.automatic()
+    until_idle()
     workspace.tabs.setCurrentIndex(5)
     workspace.trajectory.run()
+    until_idle()
     plots = workspace.show_plots()
     window_shot(viewer, "workspace.png")
 

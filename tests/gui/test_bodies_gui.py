@@ -7,7 +7,7 @@ devices beside references."""
 import numpy as np
 from qtpy.QtWidgets import QApplication
 
-from napari_mems_kin._widgets._common import body_colours, text_overlay
+from napari_mems_kin._widgets._common import body_colours, idle, text_overlay
 from napari_mems_kin._widgets._constellation import BODY_LAYER
 from napari_mems_kin.simulation import motion_cases as mc
 
@@ -39,6 +39,7 @@ def test_the_bodies_table_follows_and_renames(qtbot, make_napari_viewer):
     viewer, workspace, case = _workspace(qtbot, make_napari_viewer)
     widget = workspace.constellation
     widget.automatic_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     result = workspace.model.result
     names = [widget.table.item(r, 1).text() for r in range(widget.table.rowCount())]
@@ -67,6 +68,7 @@ def test_the_bodies_table_follows_and_renames(qtbot, make_napari_viewer):
     # named: drawn as a region under the new name, and analysed again
     widget.body_name.value = "shuttle"
     widget.rename_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     params = workspace.model.parameters
     assert [name for name, _ in params.bodies] == ["shuttle"]
@@ -79,9 +81,11 @@ def test_make_substrate_and_merge(qtbot, make_napari_viewer):
     viewer, workspace, case = _workspace(qtbot, make_napari_viewer)
     widget = workspace.constellation
     widget.automatic_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     _select(widget, "body2")
     widget.substrate_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     assert workspace.model.parameters.substrate == "body2"
     bodies = workspace.model.result.bodies.set_index("body")
@@ -89,7 +93,9 @@ def test_make_substrate_and_merge(qtbot, make_napari_viewer):
     # merge without a selection of two: a status, nothing changed
     widget.table.clearSelection()
     widget.merge_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "select two or more bodies" in widget.status.value
     widget.automatic_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     assert workspace.model.parameters.bodies == () and workspace.model.parameters.substrate is None

@@ -6,7 +6,7 @@ import pytest
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget
-from napari_mems_kin._widgets._common import in_gui_words
+from napari_mems_kin._widgets._common import idle, in_gui_words
 from napari_mems_kin._widgets._constellation import SELECTION_LAYER
 from napari_mems_kin.errors import InputError
 
@@ -45,7 +45,7 @@ def rectangle(frame, box):
     return np.array([[frame, y0, x0], [frame, y0, x1], [frame, y1, x1], [frame, y1, x0]], np.float64)
 
 
-def test_a_rectangle_drawn_on_frame_40_selects_the_particles_as_they_are_on_frame_40(fitted):
+def test_a_rectangle_drawn_on_frame_40_selects_the_particles_as_they_are_on_frame_40(qtbot, fitted):
     viewer, widget, truth = fitted
     layer = widget.selection_layer()
     assert layer.ndim == 3 and tuple(layer.scale) == (1.0, PIXEL_NM, PIXEL_NM)  # the fitted image's time axis
@@ -57,6 +57,7 @@ def test_a_rectangle_drawn_on_frame_40_selects_the_particles_as_they_are_on_fram
     assert not inside_at_start.any()  # read on frame 0, the rectangle would hold nothing
     layer.add_rectangles(rectangle(40, box))
     widget.device_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     params = widget.model.parameters
     assert params.roi_frame == 40 and params.device_roi is not None, widget.status.value
     summary = widget.model.result.summary
@@ -69,10 +70,11 @@ def test_a_rectangle_drawn_on_frame_40_selects_the_particles_as_they_are_on_fram
     assert widget.parameters["roi_frame"].value == "40"
     # Automatic roles starts over: no region, no frame
     widget.automatic_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert widget.model.parameters.roi_frame is None and widget.model.parameters.device_roi is None
 
 
-def test_shapes_on_two_frames_are_refused(fitted):
+def test_shapes_on_two_frames_are_refused(qtbot, fitted):
     viewer, widget, truth = fitted
     layer = widget.selection_layer()
     _, box3 = device_box(truth, 3)
@@ -80,6 +82,7 @@ def test_shapes_on_two_frames_are_refused(fitted):
     layer.add_rectangles(rectangle(3, box3))
     layer.add_rectangles(rectangle(40, box40))
     widget.device_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert (
         "the shapes were drawn on frames 3 and 40: draw the device and reference regions on one frame"
         in widget.status.value
@@ -88,17 +91,19 @@ def test_shapes_on_two_frames_are_refused(fitted):
     assert len(widget.selection_layer().data) == 2  # kept, to mend
 
 
-def test_references_on_another_frame_than_the_device_are_refused(fitted):
+def test_references_on_another_frame_than_the_device_are_refused(qtbot, fitted):
     viewer, widget, truth = fitted
     layer = widget.selection_layer()
     _, box = device_box(truth, 40)
     layer.add_rectangles(rectangle(40, box))
     widget.device_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert widget.model.parameters.roi_frame == 40
     # references selected as fit points of frame 3: not the frame of the device region
     fits = viewer.layers["fits"]
     fits.selected_data = set(np.flatnonzero(fits.features["frame"].to_numpy() == 3)[:2])
     widget.reference_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     message = widget.status.value
     assert "'device region (px)' is on frame 40 and this selection is on frame 3" in message, message
     assert "draw the reference regions on frame 40" in message and "Automatic roles" in message
@@ -106,6 +111,7 @@ def test_references_on_another_frame_than_the_device_are_refused(fitted):
     # selected points on two frames
     fits.selected_data = {int(np.flatnonzero(fits.features["frame"].to_numpy() == f)[0]) for f in (3, 40)}
     widget.reference_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "the selected points are on frames 3 and 40" in widget.status.value
 
 

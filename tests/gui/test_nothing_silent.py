@@ -6,7 +6,7 @@ from napari.utils.notifications import NotificationSeverity, notification_manage
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import ConstellationWidget, FitWidget, TrajectoryWidget
-from napari_mems_kin._widgets._common import ROLE_CODES, in_gui_words, report, text_overlay, tracks_legend
+from napari_mems_kin._widgets._common import ROLE_CODES, idle, in_gui_words, report, text_overlay, tracks_legend
 from napari_mems_kin.config.parameters import spec_of
 
 PIXEL_NM = 46.82
@@ -62,9 +62,11 @@ def test_an_error_is_cleared_by_a_later_success(qtbot, viewer_with_references):
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "press Fit first" in trajectory.status.value
     run_fit(qtbot, viewer)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert trajectory.model.result is not None
     assert "press Fit" not in trajectory.status.value and "analysed" in trajectory.status.value
     # a refused parameter, then one taken: the refusal goes
@@ -83,6 +85,7 @@ def test_analysis_messages_are_notifications_and_sit_in_the_summary(qtbot, viewe
     qtbot.addWidget(trajectory)
     seen = len(notification_manager.records)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     messages = trajectory.model.result.messages
     assert any("uncalibrated" in message for message in messages)  # no gain or offset given
     records = notification_manager.records[seen:]
@@ -93,6 +96,7 @@ def test_analysis_messages_are_notifications_and_sit_in_the_summary(qtbot, viewe
     # the same analysis again: its messages stay in the summary, without a second round of notifications
     seen = len(notification_manager.records)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert not [r for r in notification_manager.records[seen:] if r.severity == NotificationSeverity.WARNING]
     assert all(in_gui_words(message) in trajectory.summary.value for message in messages)
 
@@ -103,6 +107,7 @@ def test_tracks_show_the_whole_path_coloured_by_role_with_a_legend(qtbot, viewer
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     tracks = viewer.layers["tracks"]
     assert tracks.tail_length >= len(stack) and tracks.head_length >= len(stack)
     roles = tracks.features["role"].to_numpy()

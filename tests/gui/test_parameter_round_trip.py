@@ -18,6 +18,7 @@ from napari_mems_kin._widgets import (
     TrajectoryWidget,
     get_model,
 )
+from napari_mems_kin._widgets._common import idle
 from napari_mems_kin.cli import main
 
 PIXEL_NM = 46.82
@@ -131,6 +132,7 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
     with qtbot.waitSignal(model.changed, timeout=60000, check_params_cb=lambda part: part == "localizations"):
         fit.run_button.native.click()
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert model.result is not None, trajectory.status.value
     # two fits excluded in the inspector
     inspector.flagged_only.value = False
@@ -139,6 +141,7 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
         inspector.table.selectRow(row)
         excluded.append(inspector.selected_label())
         inspector.exclude_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)  # the analysis reruns in a worker
     assert model.excluded == set(excluded) and len(model.parameters.excluded_fits) == 2
     assert (model.result.localizations["status"] == "excluded").sum() == 2
     # every field now differs from its default
@@ -146,6 +149,7 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
 
     trajectory.folder.value = tmp_path / "gui"
     trajectory.export_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     trajectory.parameter_file.value = tmp_path / "session.json"
     trajectory.save_button.native.click()
     saved = json.loads((tmp_path / "session.json").read_text())

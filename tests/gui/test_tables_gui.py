@@ -7,6 +7,7 @@ import pytest
 from qtpy.QtWidgets import QApplication
 
 from napari_mems_kin import Parameters, localize, simulate
+from napari_mems_kin._widgets._common import idle
 from napari_mems_kin._widgets._plots import STAGE_TAB
 from napari_mems_kin.io.tables import read_localization_table, write_picasso_hdf5
 from napari_mems_kin.pipeline import analyze_localizations
@@ -83,11 +84,13 @@ def test_a_picasso_table_opens_as_points_and_the_docks_work_without_an_image(qtb
     # a pixel size the table's nm positions were not made with is refused, saying why
     model.update_parameters(pixel_size_nm=50.0)
     workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     assert model.result is None and "these fits are a table's" in workspace.trajectory.status.value
     model.update_parameters(pixel_size_nm=PIXEL_NM)
     # Analyze: the same kinematics as from our own fits, with the table's provenance
     workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     result = model.result
     assert result is not None, workspace.trajectory.status.value
@@ -120,6 +123,7 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     settle(qtbot)
     workspace.model.update_parameters(frame_interval_s=0.5)
     workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     result = workspace.model.result
     assert result is not None and result.summary["mode"] == "stability", workspace.trajectory.status.value
@@ -136,6 +140,8 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     settle(qtbot)
     assert tab_titles(plots) == ["Trajectory", STAGE_TAB]
     assert plots.tabs.tabText(plots.tabs.currentIndex()) in ("Trajectory", STAGE_TAB)
+    titles = [plots.tabs.tabText(i) for i in range(plots.tabs.count())]
+    plots.tabs.setCurrentIndex(titles.index(STAGE_TAB))  # a tab is drawn when first shown
     assert len(plots.scatters["stage_x"].data) == 120
     allan = plots.plots["stage_allan"]
     curves = [item for item in allan.listDataItems()]
@@ -166,5 +172,6 @@ def test_a_thunderstorm_table_without_pixel_size_is_taken_once_calibrated(
     np.testing.assert_allclose(layer.scale, (1.0, PIXEL_NM, PIXEL_NM))
     np.testing.assert_allclose(layer.data[:, 2], fits["x_px"], atol=1e-9)  # on pixels now, as an image's fits
     workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     assert model.result is not None and model.result.summary["input_format"] == "thunderstorm"

@@ -18,6 +18,7 @@ from napari_mems_kin._widgets import (
     TrajectoryWidget,
     get_model,
 )
+from napari_mems_kin._widgets._common import idle
 from napari_mems_kin.localization.detection import detect_frame
 
 PIXEL_NM = 46.82
@@ -68,6 +69,7 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     pd.testing.assert_frame_equal(points.features.reset_index(drop=True), expected, check_dtype=False)
     np.testing.assert_allclose(points.data[:, 1:], expected[["y_px", "x_px"]].to_numpy())
     viewer.dims.set_current_step(0, 3)
+    qtbot.waitUntil(idle, timeout=5000)  # the shown frame's ROIs are drawn at the next turn of the event loop
     rois = viewer.layers["fit ROIs"].data
     assert len(rois) == (expected["frame"] == 3).sum()
     # the writer saves the Points layer with every fit column
@@ -79,6 +81,7 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     result = trajectory.model.result
     assert result is not None and "step mean" in trajectory.summary.value
     # the uncertainty budget: a row per component and a combined row per measurand
@@ -119,6 +122,7 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     out = tmp_path / "export"
     trajectory.folder.value = out
     trajectory.export_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     for name in ("localizations.csv", "poses.csv", "steps.csv", "summary.json"):
         assert (out / name).is_file()
     headless.save(tmp_path / "headless")
@@ -141,19 +145,23 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     # a second export does not overwrite without the box ticked
     before = (out / "summary.json").stat().st_mtime_ns
     trajectory.export_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "already holds" in trajectory.status.value
     assert (out / "summary.json").stat().st_mtime_ns == before
     # the report: report.html in the export folder, never over an earlier one without the box
     trajectory.report_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "report written" in trajectory.status.value, trajectory.status.value
     text = (out / "report.html").read_text(encoding="utf-8")
     assert "<title>" in text and text.count("data:image/png;base64,") == 5
     written = (out / "report.html").stat().st_mtime_ns
     trajectory.report_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "already holds report.html" in trajectory.status.value and "--force" not in trajectory.status.value
     assert (out / "report.html").stat().st_mtime_ns == written
     trajectory.overwrite.value = True
     trajectory.report_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "report written" in trajectory.status.value
     assert (out / "report.html").stat().st_mtime_ns != written and (out / "summary.json").stat().st_mtime_ns == before
 
@@ -191,8 +199,10 @@ def test_bad_input_is_a_notification_not_a_traceback(qtbot, make_napari_viewer):
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "press Fit first" in trajectory.status.value
     trajectory.export_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "nothing to export" in trajectory.status.value
     detect = DetectWidget(viewer)
     qtbot.addWidget(detect)
@@ -232,6 +242,7 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
     )
     widget.selection_layer().add_rectangles(corners)
     widget.device_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     region = widget.model.parameters.device_roi
     assert len(region) == 4 and widget.model.result.summary["n_device_particles"] == 6
     assert len(widget.selection_layer().data) == 0
@@ -250,6 +261,7 @@ def test_constellation_from_a_drawn_rectangle_and_selected_points(qtbot, make_na
     assert len(references) == 3
     fits.selected_data = set(references)
     widget.reference_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     summary = widget.model.result.summary
     assert summary["n_reference_particles"] == 3 and summary["drift_corrected"]
     assert "tracks" in viewer.layers
@@ -293,6 +305,7 @@ def test_inspector_shows_a_flagged_fit_and_excluding_it_updates_the_analysis(qtb
     trajectory = TrajectoryWidget(viewer)
     qtbot.addWidget(trajectory)
     trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     inspector = InspectorWidget(viewer)
     qtbot.addWidget(inspector)
     assert inspector.table.rowCount() == 1
@@ -307,10 +320,12 @@ def test_inspector_shows_a_flagged_fit_and_excluding_it_updates_the_analysis(qtb
     inspector.table.selectRow(0)
     label = inspector.selected_label()
     inspector.exclude_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)  # the analysis reruns in a worker
     assert label in get_model(viewer).excluded
     assert trajectory.model.result.localizations.loc[label, "status"] == "excluded"
     assert inspector.select_fit(label)
     inspector.exclude_button.native.click()  # and included again
+    qtbot.waitUntil(idle, timeout=60000)
     assert label not in get_model(viewer).excluded
     assert trajectory.model.result.localizations.loc[label, "status"] == "converged"
 

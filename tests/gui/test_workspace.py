@@ -12,7 +12,7 @@ from qtpy.QtWidgets import QApplication
 
 from napari_mems_kin import simulate
 from napari_mems_kin._widgets import PlotsWidget, get_model
-from napari_mems_kin._widgets._common import report
+from napari_mems_kin._widgets._common import idle, report
 from napari_mems_kin._widgets._plots import STEP_LAYER
 from napari_mems_kin.cli import main as cli_main
 
@@ -42,6 +42,7 @@ def fit_and_analyze(qtbot, workspace):
     with qtbot.waitSignal(model.changed, timeout=60000, check_params_cb=lambda part: part == "localizations"):
         workspace.fit.run_button.native.click()
     workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert model.result is not None and not model.stale, workspace.trajectory.status.value
     return model.result
 
@@ -221,13 +222,16 @@ def test_stale_after_a_refit_until_analyze_and_a_reopened_dock_shows_the_result(
     assert plots.stale and workspace.trajectory.summary.value.startswith("⚠ stale")
     workspace.trajectory.folder.value = tmp_path / "out"
     workspace.trajectory.export_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert "press Analyze" in workspace.trajectory.status.value and not (tmp_path / "out").exists()
     workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert not plots.stale and workspace.model.result is not result
     # a parameter change makes it stale as well
     workspace.trajectory.parameters.set("first_n", 5)
     assert plots.stale
     workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
     assert not plots.stale
     current = workspace.trajectory.summary.value
     assert current != summary_before or True
@@ -290,7 +294,14 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     qtbot.waitUntil(lambda: plots.result is not None and len(plots.result.poses) < len(stack), timeout=20000)
     drawn = len(plots.result.poses)
     gates[0].set()
-    qtbot.waitUntil(lambda: plots.result is not None and len(plots.result.poses) > drawn, timeout=20000)
+    qtbot.waitUntil(
+        lambda: (
+            plots.result is not None
+            and len(plots.result.poses) > max(drawn, sizes[0])
+            and viewer.layers[live].data.shape[0] > sizes[0]
+        ),
+        timeout=20000,
+    )
     sizes.append(viewer.layers[live].data.shape[0])
     assert sizes[1] > sizes[0]
     gates[1].set()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import pandas as pd
 from magicgui.widgets import ComboBox, Label
@@ -185,6 +187,173 @@ def announce(messages, model=None) -> None:
         model.announced = frozenset(messages)
 
 
+#: the jobs running and the redraws waiting, of every widget (see :func:`idle`)
+_RUNNING: set = set()
+_WAITING: weakref.WeakSet = weakref.WeakSet()
+
+
+def idle() -> bool:
+    """Whether no widget has a job running or a redraw waiting (what a test or a benchmark waits for)."""
+    return not _RUNNING and not any(redraw.waiting for redraw in list(_WAITING))
+
+
+class Redraw:
+    """``draw()`` run on the main thread at the next turn of its event loop, once however often it is
+    asked for before: a widget's view of a new result is drawn apart from the other widgets' (each
+    in its own short turn, so the GUI repaints and takes clicks between them) and a burst of results
+    (live mode) is drawn once, as the newest.
+
+    Parameters
+    ----------
+    parent : QWidget
+        The widget that draws (the timer is its child: nothing is drawn once it is gone).
+    draw : callable()
+        Reads the model when it runs.
+    interval_ms : int
+        At most one draw in this time (0: at the next turn of the event loop).
+    """
+
+    def __init__(self, parent, draw, interval_ms: int = 0) -> None:
+        from qtpy.QtCore import QTimer
+
+        self._timer = QTimer(parent)
+        self._timer.setSingleShot(True)
+        self._timer.setInterval(interval_ms)
+        self._timer.timeout.connect(draw)
+
+    def __call__(self, *_) -> None:
+        try:
+            if not self._timer.isActive():  # asked again before it ran: it runs once, at the first time set
+                self._timer.start()
+        except RuntimeError:  # the widget is gone
+            return
+        _WAITING.add(self)
+
+    @property
+    def waiting(self) -> bool:
+        try:
+            return self._timer.isActive()
+        except RuntimeError:  # the widget is gone, and its timer with it
+            return False
+
+
+def leave_a_core() -> None:
+    """In a worker thread: its compiled kernels use one thread fewer than the machine has (numba's
+    count is per thread), so that the GUI thread, and the software renderer of a machine without a
+    GPU, keep a core while a fit or an analysis runs."""
+    import numba
+
+    numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS - 1))
+
+
+class Job:
+    """One long action of a widget in a napari worker thread, its result handed to the main thread.
+
+    ``work`` (no arguments) runs in the worker and must not touch layers or widgets; ``done(value)``
+    runs on the main thread with its return value. An :class:`InputError` raised by ``work``, or an
+    OSError of a file it writes, is reported in ``status`` (one line and a notification, never a
+    traceback) and ``failed()`` runs; any other exception is reported as "... failed" with napari's
+    traceback notification beside it. While a job runs, ``buttons`` are disabled and ``cancel_button``
+    enabled. :meth:`cancel` drops the result when it arrives (an analysis cannot be interrupted
+    halfway; a cancelled job changes nothing it was to change).
+
+    Parameters
+    ----------
+    status : magicgui Label
+        The widget's status line.
+    buttons : sequence of magicgui widgets
+        Disabled while a job runs.
+    cancel_button : magicgui PushButton, optional
+        Enabled while a job runs; it cancels the job.
+    """
+
+    def __init__(self, status: Label, buttons=(), cancel_button=None) -> None:
+        self.status = status
+        self.buttons = list(buttons)
+        self.cancel_button = cancel_button
+        self.worker = None
+        if cancel_button is not None:
+            cancel_button.enabled = False
+            cancel_button.changed.connect(self.cancel)
+
+    @property
+    def busy(self) -> bool:
+        return self.worker is not None
+
+    def _enable(self, running: bool) -> None:
+        for button in self.buttons:
+            button.enabled = not running
+        if self.cancel_button is not None:
+            self.cancel_button.enabled = running
+
+    def start(self, work, done, *, desc: str, failed=None, replace: bool = False) -> bool:
+        """Run ``work`` in a worker, then ``done`` with its value on the main thread.
+
+        With ``replace`` a running job is dropped for this one (a newer analysis of newer inputs);
+        without, a running job refuses this one with a message. Returns whether it started.
+        """
+        from napari.qt.threading import create_worker
+
+        if self.worker is not None:
+            if not replace:
+                report(self.status, f"still {desc}: wait for it to finish, or press Cancel", error=False)
+                return False
+            self.worker = None
+
+        def guarded():
+            leave_a_core()
+            try:
+                return True, work()
+            except InputError as error:  # the user's to fix: one line, not a traceback
+                return False, error
+            except OSError as error:
+                where = f"{error.filename}: " if error.filename else ""
+                return False, InputError(f"{where}{error.strerror or error}")
+            except RuntimeError as error:  # a worker takes a RuntimeError for its own deletion and swallows it
+                raise ValueError(str(error)) from error
+
+        def returned(value) -> None:
+            if worker is not self.worker:  # cancelled or replaced
+                return
+            ok, payload = value
+            if ok:
+                done(payload)
+            else:
+                report(self.status, payload)
+                if failed is not None:
+                    failed()
+
+        def errored(error: Exception) -> None:
+            if worker is self.worker:
+                report(self.status, f"{desc} failed: {error}")
+                if failed is not None:
+                    failed()
+
+        def finished() -> None:
+            _RUNNING.discard(worker)
+            if worker is self.worker:
+                self.worker = None
+                self._enable(False)
+
+        worker = create_worker(guarded, _progress={"desc": desc}, _start_thread=False)
+        worker.returned.connect(returned)
+        worker.errored.connect(errored)
+        worker.finished.connect(finished)
+        self.worker = worker
+        _RUNNING.add(worker)
+        self._enable(True)
+        self.status.value = f"{desc}..."
+        worker.start()
+        return True
+
+    def cancel(self, *_) -> None:
+        """Drop the running job's result when it arrives (nothing it was to change is changed)."""
+        if self.worker is not None:
+            self.worker = None
+            self._enable(False)
+            succeeded(self.status, "cancelled: nothing was changed")
+
+
 TRACKS_LAYER = "tracks"
 ROLE_CODES = {"device": 0.0, "reference": 1.0, "unassigned": 2.0, "stage": 3.0}
 #: each role's track colour (by code), named as the legend names it
@@ -320,17 +489,23 @@ def text_overlay(viewer):
 
 
 def show_tracks(viewer, result, image_layer: str | None) -> None:
-    """The linked particle tracks as a Tracks layer coloured by body (replacing an earlier one), each
-    track's whole path shown at every frame, and the colours' legend in the canvas
-    (:func:`tracks_legend`)."""
-    table = result.localizations
-    linked = table[table["particle"] >= 0]
+    """The linked particle tracks as a Tracks layer coloured by body (our earlier one updated in
+    place: removing a layer costs napari a garbage collection, some 0.3 s), each track's whole path
+    shown at every frame, and the colours' legend in the canvas (:func:`tracks_legend`). A layer
+    already showing ``result`` is left as it is."""
     from napari.layers import Tracks
 
-    if TRACKS_LAYER in viewer.layers and isinstance(viewer.layers[TRACKS_LAYER], Tracks):  # ours: replace it
-        viewer.layers.remove(TRACKS_LAYER)
+    existing = viewer.layers[TRACKS_LAYER] if TRACKS_LAYER in viewer.layers else None
+    if not isinstance(existing, Tracks):
+        existing = None
+    elif existing.metadata.get("result") is not None and existing.metadata["result"]() is result:
+        return
+    table = result.localizations
+    linked = table[table["particle"] >= 0]
     legend = text_overlay(viewer)  # napari has no legend for tracks: the canvas's text overlay says it
     if linked.empty:
+        if existing is not None:
+            viewer.layers.remove(TRACKS_LAYER)
         if legend.text.startswith("tracks: "):
             legend.visible = False
         return
@@ -348,15 +523,26 @@ def show_tracks(viewer, result, image_layer: str | None) -> None:
     features = {"role": roles, "body_colour": codes}
     if "body" in linked:
         features["body"] = linked["body"].fillna("").astype(str).to_numpy()
-    viewer.add_tracks(
-        data,
-        features=features,
-        color_by="body_colour",
-        colormaps_dict={"body_colour": colours},
-        name=TRACKS_LAYER,
-        tail_length=n_frames,
-        head_length=n_frames,
-        tail_width=3,
-        **image_placement(viewer, image_layer, with_time=True),
-    )
+    placement = image_placement(viewer, image_layer, with_time=True)
+    if existing is None:
+        existing = viewer.add_tracks(
+            data,
+            features=features,
+            color_by="body_colour",
+            colormaps_dict={"body_colour": colours},
+            name=TRACKS_LAYER,
+            tail_length=n_frames,
+            head_length=n_frames,
+            tail_width=3,
+            **placement,
+        )
+    else:
+        existing.color_by = "track_id"  # always there: new data clears the features it colours by
+        existing.data = data
+        existing.features = features
+        existing.colormaps_dict = {"body_colour": colours}
+        existing.color_by = "body_colour"
+        existing.tail_length, existing.head_length = n_frames, n_frames
+        place_layer(existing, placement)
+    existing.metadata["result"] = weakref.ref(result)
     legend.text, legend.visible, legend.position = tracks_legend(result), True, "top_left"

@@ -19,6 +19,8 @@ from ..config.parameters import Parameters, spec_of
 from ..errors import InputError
 from ..kinematics.tracks import region_positions
 from ._common import (
+    Job,
+    Redraw,
     announce,
     body_colours,
     current_frame,
@@ -124,13 +126,15 @@ class ConstellationWidget(QWidget):
         self.merge_button = PushButton(text="Merge the selected bodies")
         self.substrate_button = PushButton(text="Make the selected body the substrate")
         self.status = wrapping_label("")
+        self.cancel_button = PushButton(text="Cancel")
+        self.cancel_button.tooltip = "drop the analysis running (the roles shown stay)"
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.controls = Container(
             widgets=[
                 self.help,
                 self.device_button,
                 self.reference_button,
-                self.automatic_button,
+                Container(widgets=[self.automatic_button, self.cancel_button], layout="horizontal", labels=False),
                 self.body_name,
                 self.new_body_button,
                 self.rename_button,
@@ -152,9 +156,17 @@ class ConstellationWidget(QWidget):
         self.merge_button.changed.connect(self.merge)
         self.substrate_button.changed.connect(self.make_substrate)
         self.table.itemSelectionChanged.connect(self._row_selected)
+        role_buttons = [self.device_button, self.reference_button, self.automatic_button, self.new_body_button]
+        body_buttons = [self.rename_button, self.merge_button, self.substrate_button]
+        self.job = Job(self.status, role_buttons + body_buttons, self.cancel_button)
+        self._redraw_bodies = Redraw(self, self._draw_bodies)
         self.model.changed.connect(self._model_changed)
         self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
         self.selection_layer()
+        if self.model.result is not None:
+            self.show_bodies(self.model.result)
+
+    def _draw_bodies(self) -> None:
         if self.model.result is not None:
             self.show_bodies(self.model.result)
 
@@ -165,7 +177,7 @@ class ConstellationWidget(QWidget):
 
     def _model_changed(self, part: str) -> None:
         if part == "result" and self.model.result is not None:
-            self.show_bodies(self.model.result)
+            self._redraw_bodies()
         if part == "localizations":  # draw in the pixels (and frames) of the image that was fitted
             layer = self.selection_layer()
             with_time = self._has_time()
@@ -291,10 +303,8 @@ class ConstellationWidget(QWidget):
         except InputError as error:
             report(self.status, error)
             return
-        if self.apply():
-            self.selection_layer().data = []  # used: clear it for the next selection
-        else:  # keep the drawing and the earlier choice
-            self.model.update_parameters(**previous)
+        # used: the selection is cleared for the next one; refused: the drawing and the earlier choice stay
+        self.apply(previous, then=lambda: setattr(self.selection_layer(), "data", []))
 
     def _region_parameters(self) -> dict:
         names = ("device_roi", "reference_rois", "roi_frame", "bodies", "substrate")
@@ -388,11 +398,12 @@ class ConstellationWidget(QWidget):
         except InputError as error:
             report(self.status, error)
             return
-        if not self.apply():
-            self.model.update_parameters(**previous)
-            return
-        self.model.select_body(new_name)
-        self.show_bodies(self.model.result)
+
+        def then() -> None:
+            self.model.select_body(new_name)
+            self.show_bodies(self.model.result)
+
+        self.apply(previous, then=then)
 
     def _chosen(self, at_least: int = 1) -> list[str] | None:
         names = self.selected_bodies()
@@ -435,19 +446,41 @@ class ConstellationWidget(QWidget):
             return
         self._redraw(names, names[0], substrate=True)
 
+    @property
+    def busy(self) -> bool:
+        """Whether an analysis of the roles is running."""
+        return self.job.busy
+
     def automatic(self, *_) -> None:
         self.model.update_parameters(device_roi=None, reference_rois=(), roi_frame=None, bodies=(), substrate=None)
         self.apply()
 
-    def apply(self) -> bool:
-        """Link and assign roles as the analysis will, and show the tracks coloured by role."""
+    def apply(self, previous: dict | None = None, then=None) -> None:
+        """Link and assign roles as the analysis will, in a worker, and show the tracks coloured by
+        role; if it is refused, the parameters go back to ``previous`` (when given). ``then()`` runs
+        once the result is shown."""
+
+        def refused() -> None:
+            if previous is not None:
+                self.model.update_parameters(**previous)
+
         try:
-            result = self.model.analyze()
+            job = self.model.analysis()
         except InputError as error:
             report(self.status, error)
-            return False
+            refused()
+            return
+        self.job.start(
+            job,
+            lambda result: self._applied(result, job.inputs, then),
+            desc="finding the bodies",
+            failed=refused,
+            replace=True,
+        )
+
+    def _applied(self, result, inputs, then) -> None:
         announce(result.messages, self.model)
-        self.model.set_result(result)
+        self.model.set_result(result, inputs)
         show_tracks(self.viewer, result, self.model.image_layer)
         self.show_bodies(result)
         bodies = result.bodies if result.bodies is not None else []
@@ -456,4 +489,5 @@ class ConstellationWidget(QWidget):
             f"{len(bodies)} rigid bod{'y' if len(bodies) == 1 else 'ies'}: {summary['n_device_particles']} device and "
             f"{summary['n_reference_particles']} reference particles; {tracks_legend(result)}"
         )
-        return True
+        if then is not None:
+            then()

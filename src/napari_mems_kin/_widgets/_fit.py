@@ -13,12 +13,15 @@ from ..errors import InputError
 from ..localization.localizer import frame_range, iter_batches
 from ..localization.schema import concat_localizations
 from ._common import (
+    Redraw,
     chosen_layer,
     current_frame,
     image_placement,
     layer_chooser,
     layer_frames,
     layer_pixel_size_nm,
+    leave_a_core,
+    place_layer,
     report,
     succeeded,
     wrapping_label,
@@ -44,6 +47,7 @@ def status_colours(status: pd.Series) -> np.ndarray:
 def _batches(*args):
     """``iter_batches`` for a worker: a RuntimeError would be taken by the worker for its own
     deletion and swallowed (the widget would wait for ever), so it travels as another type."""
+    leave_a_core()
     try:
         yield from iter_batches(*args)
     except RuntimeError as error:
@@ -91,7 +95,9 @@ class FitWidget(QWidget):
         self._tables: list[pd.DataFrame] = []
         self.run_button.changed.connect(self.start)
         self.cancel_button.changed.connect(self.cancel)
-        napari_viewer.dims.events.current_step.connect(self.show_frame_rois)
+        # the shown frame's ROIs are drawn at the next turn of the event loop, once however fast the frames go by
+        self._redraw_rois = Redraw(self, self.show_frame_rois)
+        napari_viewer.dims.events.current_step.connect(self._redraw_rois)
         if self.model.localizations is not None:  # reopened: the fits in use
             self.status.value = fits_text(self.model.localizations)
 
@@ -160,18 +166,26 @@ class FitWidget(QWidget):
         self.show_points(table)
 
     def show_points(self, table: pd.DataFrame) -> None:
-        if POINTS_LAYER in self.viewer.layers and isinstance(self.viewer.layers[POINTS_LAYER], Points):
-            self.viewer.layers.remove(POINTS_LAYER)  # our earlier fits; the model holds the new ones
-        self.viewer.add_points(
-            points_data(table),
-            features=table.reset_index(drop=True),
-            name=POINTS_LAYER,
-            size=3,
-            face_color=status_colours(table["status"]),
-            border_width=0,
-            **image_placement(self.viewer, self._layer_name, with_time=True),
-        )
-        self.show_frame_rois()
+        """The fits as the Points layer ``fits`` (our earlier one updated in place: a layer removed
+        costs napari a garbage collection, some 0.3 s, on every live update)."""
+        placement = image_placement(self.viewer, self._layer_name, with_time=True)
+        existing = self.viewer.layers[POINTS_LAYER] if POINTS_LAYER in self.viewer.layers else None
+        if isinstance(existing, Points):
+            existing.data = points_data(table)
+            existing.features = table.reset_index(drop=True)
+            existing.face_color = status_colours(table["status"])
+            place_layer(existing, placement)
+        else:
+            self.viewer.add_points(
+                points_data(table),
+                features=table.reset_index(drop=True),
+                name=POINTS_LAYER,
+                size=3,
+                face_color=status_colours(table["status"]),
+                border_width=0,
+                **placement,
+            )
+        self._redraw_rois()
 
     def show_frame_rois(self, *_) -> None:
         """The ROIs of the fits in the shown frame, as a Shapes layer of rectangles."""

@@ -20,18 +20,21 @@ import pandas as pd
 from magicgui.widgets import Container, FileEdit, PushButton
 
 from ..errors import InputError
-from ._common import in_gui_words, report, succeeded, wrapping_label
+from ._common import Redraw, in_gui_words, leave_a_core, report, succeeded, wrapping_label
 
 LIVE_PREFIX = "live: "
 #: seconds between the kinematics' updates, and between polls of a source with nothing new
 UPDATE_INTERVAL_S = 1.0
 POLL_S = 0.1
+#: at most one redraw of the live layer in this time (each costs napari a slice of every layer)
+LAYER_INTERVAL_MS = 250
 
 
 def _follow(live, stop, update_interval_s: float = UPDATE_INTERVAL_S, poll_s: float = POLL_S):
     """The worker: poll, localize, update; yields ``(frames, result or None, status)``; returns
     the final result (:meth:`LiveAnalysis.finish`) once ``stop()`` is true. Only this thread
     touches ``live`` until it returns; the main thread gets copies and results."""
+    leave_a_core()
     try:
         return (yield from _follow_loop(live, stop, update_interval_s, poll_s))
     except RuntimeError as error:  # a worker takes a RuntimeError for its own deletion and swallows it
@@ -93,6 +96,9 @@ class FollowControls:
         self.layer_name: str | None = None
         self.toggle.native.toggled.connect(self._toggled)
         self._closed = False
+        self._provisional = None  # the newest provisional result not yet shown
+        self._grow_layer = Redraw(self.container.native, self._show_frames, LAYER_INTERVAL_MS)
+        self._show_provisional = Redraw(self.container.native, self._show_newest)
         self.container.native.destroyed.connect(self._close)
 
     def _close(self, *_) -> None:
@@ -147,17 +153,27 @@ class FollowControls:
         succeeded(self.status, "stopping: analysing the frames read...")
 
     def _arrived(self, update) -> None:
+        """A poll's news: the frames are buffered and the newest result kept; both are drawn
+        coalesced (the layer at most every LAYER_INTERVAL_MS, a result once per turn of the event
+        loop), so a burst of news costs the GUI one redraw, not one per poll."""
         if self._closed:
             return
         frames, result, status = update
         if frames:
             self._append(frames)
+            self._grow_layer()
         if result is not None:
-            self._show(result, final=False)
+            self._provisional = result
+            self._show_provisional()
         self.status.value = status
 
+    def _show_newest(self) -> None:
+        result, self._provisional = self._provisional, None
+        if result is not None and not self._closed and self.worker is not None:
+            self._show(result, final=False)
+
     def _append(self, frames: list) -> None:
-        """Grow the live layer by ``frames`` (a buffer that doubles, so growing stays cheap)."""
+        """Buffer ``frames`` for the live layer (a buffer that doubles, so growing stays cheap)."""
         new = np.stack(frames)
         if self._frames is None:
             self._frames = np.empty((max(64, len(new)), *new.shape[1:]), new.dtype)
@@ -169,7 +185,14 @@ class FollowControls:
             self._frames = grown
         self._frames[self._n : self._n + len(new)] = new
         self._n += len(new)
+
+    def _show_frames(self) -> None:
+        """The live layer as the frames buffered so far, on the newest frame."""
+        if self._closed or self._frames is None:
+            return
         data = self._frames[: self._n]
+        if self.layer_name in self.viewer.layers and self.viewer.layers[self.layer_name].data.shape == data.shape:
+            return
         if self.layer_name in self.viewer.layers:
             self.viewer.layers[self.layer_name].data = data
         else:
@@ -180,6 +203,7 @@ class FollowControls:
             self.viewer.dims.set_current_step(0, self._n - 1)  # the newest frame
 
     def _show(self, result, final: bool) -> None:
+        self._show_frames()  # the frames the result is of, and the layer its fits are drawn over
         model = self.model
         model.image_layer, model.n_frames = self.layer_name, self._n
         if final:  # the worker is done: its table is ours to read

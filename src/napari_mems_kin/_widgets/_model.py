@@ -110,39 +110,59 @@ class AnalysisModel:
         self.parameters = dataclasses.replace(self.parameters, excluded_fits=tuple(keys))
         self.changed.emit("exclusions")
 
-    def analyze(self, **overrides):
-        """The kinematics of ``analyze`` on the fits, with the model's parameters and ``overrides``.
+    def analysis(self, **overrides):
+        """The analysis of the fits with the model's parameters and ``overrides``, as a job: checked
+        here (on the main thread), run by calling the returned function (in a worker: it reads only
+        what it was given, never the model).
 
-        Returns the Result. Raises InputError for missing fits or pixel size, or for what
-        ``analyze`` refuses.
+        Returns
+        -------
+        callable() -> Result
+            Its result goes to :meth:`set_result` with ``inputs=job.inputs`` (the fits and
+            parameters it was made from, so that a refit while it ran leaves it stale).
+
+        Raises
+        ------
+        InputError
+            For missing fits or pixel size, or for a table's pixel size changed.
         """
         from ..localization.localizer import frame_range
-        from ..pipeline import analyze_localizations
 
         if self.localizations is None:
             raise InputError("no fits yet: press Fit first")
         params = dataclasses.replace(self.parameters, **overrides)
         if params.pixel_size_nm is None:
             raise InputError("the pixel size is unknown: enter it under Calibration")
+        fits, table, source = self.localizations, self.table, self.image_layer or "<layer>"
         frame_index = np.asarray(frame_range(self.n_frames, params.frames))
-        if self.table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
-            from ..pipeline import analyze_localization_table
+        if table is not None and params.pixel_size_nm != table.pixel_size_nm:
+            raise InputError(
+                f"these fits are a table's, whose positions are in nm at its pixel size, "
+                f"{table.pixel_size_nm:g} nm "
+                f"(from {table.provenance.get('pixel_size_source', 'its file')}); "
+                f"set the pixel size back to {table.pixel_size_nm:g} under Calibration, or analyse "
+                "the table on the command line with --pixel-size NM"
+            )
 
-            if params.pixel_size_nm != self.table.pixel_size_nm:
-                raise InputError(
-                    f"these fits are a table's, whose positions are in nm at its pixel size, "
-                    f"{self.table.pixel_size_nm:g} nm "
-                    f"(from {self.table.provenance.get('pixel_size_source', 'its file')}); "
-                    f"set the pixel size back to {self.table.pixel_size_nm:g} under Calibration, or analyse "
-                    "the table on the command line with --pixel-size NM"
-                )
-            return analyze_localization_table(dataclasses.replace(self.table, table=self.localizations), params)
-        return analyze_localizations(self.localizations, params, frame_index, source=self.image_layer or "<layer>")
+        def run():
+            from ..pipeline import analyze_localization_table, analyze_localizations
 
-    def set_result(self, result) -> None:
-        """The analysis of the current fits with the current parameters."""
+            if table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
+                return analyze_localization_table(dataclasses.replace(table, table=fits), params)
+            return analyze_localizations(fits, params, frame_index, source=source)
+
+        run.inputs = (fits, self.parameters)
+        return run
+
+    def analyze(self, **overrides):
+        """:meth:`analysis` run at once (on the calling thread). Returns the Result."""
+        return self.analysis(**overrides)()
+
+    def set_result(self, result, inputs: tuple | None = None) -> None:
+        """The analysis of the fits and parameters ``inputs`` (an :meth:`analysis`'s ``inputs``;
+        default: the current ones)."""
         self.result = result
-        self._result_inputs = (self.localizations, self.parameters)
+        self._result_inputs = inputs if inputs is not None else (self.localizations, self.parameters)
         bodies = (result.summary.get("bodies") or {}) if result is not None else {}
         if self.selected_body not in bodies:
             self.selected_body = None

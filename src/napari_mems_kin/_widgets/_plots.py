@@ -20,12 +20,13 @@ import math
 import numpy as np
 import pandas as pd
 import pyqtgraph as pg
+from napari.layers import Points
 from qtpy.QtWidgets import QPushButton, QTabWidget, QVBoxLayout, QWidget
 
 from ..kinematics.stability import allan_white_noise
 from ..kinematics.steps import path_length_nm, step_sizes
 from ..results.figures import curvature_line, step_size_histogram
-from ._common import image_placement, napari_colours, wrapping_label
+from ._common import Redraw, image_placement, napari_colours, place_layer, wrapping_label
 from ._model import get_model
 
 STEP_LAYER = "selected step"
@@ -94,6 +95,8 @@ class PlotsWidget(QWidget):
         self.scatters: dict[str, pg.ScatterPlotItem] = {}
         self.selected: int | None = None
         self.result = None
+        self._drawn: set[str] = set()  # the tabs drawn from the result shown
+        self._steps = None
         self._layout("Steps and rests", ("steps", "rests"))
         self.plots["rests"].setXLink(self.plots["steps"])
         self._layout("Trajectory", ("trajectory",))
@@ -101,6 +104,7 @@ class PlotsWidget(QWidget):
         self._layout("Step sizes", ("histogram",))
         self._layout(STAGE_TAB, ("stage_drift", "stage_allan"))
         self.plots["stage_allan"].setLogMode(x=True, y=True)
+        self.tabs.currentChanged.connect(self._draw_tab)
         self.view_all = QPushButton("View all")
         self.view_all.setToolTip("fit every plot to its data again after zooming")
         self.view_all.clicked.connect(lambda *_: [plot.autoRange() for plot in self.plots.values()])
@@ -110,6 +114,7 @@ class PlotsWidget(QWidget):
         layout.addWidget(self.info.native)
         layout.addWidget(self.view_all)
         self.setMinimumSize(320, 260)
+        self._redraw = Redraw(self, lambda: self.model.result is not None and self.draw(self.model.view))
         self.model.changed.connect(self._model_changed)
         self.destroyed.connect(lambda *_: self.model.changed.disconnect(self._model_changed))
         if self.model.result is not None:  # reopened: the current analysis
@@ -178,7 +183,7 @@ class PlotsWidget(QWidget):
 
     def _model_changed(self, part: str) -> None:
         if part in ("result", "body") and self.model.result is not None:
-            self.draw(self.model.view)
+            self._redraw()  # at the next turn of the event loop, apart from the other widgets' redraws
         else:
             self.show_stale()
 
@@ -197,33 +202,56 @@ class PlotsWidget(QWidget):
         return self.banner.value == STALE
 
     def draw(self, result) -> None:
-        """Draw every plot from ``result`` (replacing what was drawn)."""
+        """Show ``result`` (replacing what was drawn): the tab in sight is drawn now, each other tab
+        when it is first shown (a result drawn whole is a freeze of some 0.2 s; live mode draws one
+        a second)."""
         self.result = result
         self.selected = None
         self.scatters = {}
+        self._drawn: set[str] = set()
         for plot in self.plots.values():
             plot.clear()
             if plot.legend is not None:
                 plot.legend.clear()
-        steps = result.steps.reset_index(drop=True)
-        summary = result.summary
+        self._steps = result.steps.reset_index(drop=True)
         stage = getattr(result, "stage", None)
-        self._draw_trajectory(result.poses, steps, stage is not None)
-        if stage is None:
-            self._draw_steps(steps, summary)
-            self._draw_rests(steps, summary)
-            self._draw_orientation(result, steps)
-            self._draw_histogram(steps, summary)
-        else:
-            frame_interval_s = result.parameters.frame_interval_s if result.parameters is not None else None
-            self._draw_stage_drift(stage, frame_interval_s)
-            self._draw_allan(summary.get("stage_allan_deviation") or [], frame_interval_s)
         for index in range(self.tabs.count()):
             title = self.tabs.tabText(index)
             self.tabs.setTabVisible(index, (title == STAGE_TAB) == (stage is not None) or title == "Trajectory")
         if stage is not None and not self.tabs.isTabVisible(self.tabs.currentIndex()):
             self.tabs.setCurrentIndex([self.tabs.tabText(i) for i in range(self.tabs.count())].index(STAGE_TAB))
+        self._draw_tab(self.tabs.currentIndex())
         self.show_stale()
+
+    def _draw_tab(self, index: int) -> None:
+        """Draw tab ``index`` from the result shown, once."""
+        title = self.tabs.tabText(index)
+        result = self.result
+        if result is None or title in self._drawn or index < 0:
+            return
+        self._drawn.add(title)
+        steps, summary = self._steps, result.summary
+        if title == "Trajectory":
+            self._draw_trajectory(result.poses, steps, getattr(result, "stage", None) is not None)
+        elif title == "Steps and rests":
+            self._draw_steps(steps, summary)
+            self._draw_rests(steps, summary)
+        elif title == "Orientation":
+            self._draw_orientation(result, steps)
+        elif title == "Step sizes":
+            self._draw_histogram(steps, summary)
+        elif title == STAGE_TAB:
+            frame_interval_s = result.parameters.frame_interval_s if result.parameters is not None else None
+            self._draw_stage_drift(result.stage, frame_interval_s)
+            self._draw_allan(summary.get("stage_allan_deviation") or [], frame_interval_s)
+        if self.selected is not None:
+            self._ring_plots(self.selected)
+
+    def draw_all(self) -> None:
+        """Draw every tab of the result shown now (as a screenshot or an export wants them)."""
+        for index in range(self.tabs.count()):
+            if self.tabs.isTabVisible(index):
+                self._draw_tab(index)
 
     def _draw_stage_drift(self, stage: pd.DataFrame, frame_interval_s: float | None) -> None:
         """The stage's x and y from its first pose against the frame (or time), with ±1 SE bands
@@ -518,9 +546,12 @@ class PlotsWidget(QWidget):
             pg.mkColor(COLOURS["second"]).getRgbF(),
         )
         active = self.viewer.layers.selection.active
-        if STEP_LAYER in self.viewer.layers:
-            self.viewer.layers.remove(STEP_LAYER)
-        if len(data):
+        existing = self.viewer.layers[STEP_LAYER] if STEP_LAYER in self.viewer.layers else None
+        if isinstance(existing, Points):  # updated in place: a layer removed costs napari a garbage collection
+            existing.data = data
+            existing.face_color = colours if len(data) else "white"
+            place_layer(existing, image_placement(self.viewer, self.model.image_layer, with_time=True))
+        elif len(data):
             self.viewer.add_points(
                 data,
                 name=STEP_LAYER,

@@ -13,7 +13,7 @@ from qtpy.QtWidgets import QAbstractItemView, QHeaderView, QTableWidget, QTableW
 from ..config.parameters import Parameters
 from ..errors import InputError
 from ..kinematics.budget import budget_table
-from ._common import announce, in_gui_words, report, show_tracks, succeeded, wrapping_label
+from ._common import Job, Redraw, announce, in_gui_words, report, show_tracks, succeeded, wrapping_label
 from ._controls import ParameterControls
 from ._model import get_model
 from ._plan import PlanPanel
@@ -105,6 +105,8 @@ class TrajectoryWidget(QWidget):
         self.status = wrapping_label("")
         self.parameters = ParameterControls(self.model, PARAMETER_NAMES, self.status)
         self.run_button = PushButton(text="Analyze")
+        self.cancel_button = PushButton(text="Cancel")
+        self.cancel_button.tooltip = "drop the analysis running (the one shown stays)"
         self.folder = FileEdit(label="export to", mode="d")
         self.overwrite = CheckBox(text="replace earlier results there", value=False)
         self.export_button = PushButton(text="Export CSVs, summary and figures")
@@ -130,7 +132,7 @@ class TrajectoryWidget(QWidget):
         self.controls = Container(
             widgets=[
                 self.parameters.container,
-                self.run_button,
+                Container(widgets=[self.run_button, self.cancel_button], layout="horizontal", labels=False),
                 self.summary,
                 self.folder,
                 self.overwrite,
@@ -147,6 +149,9 @@ class TrajectoryWidget(QWidget):
         layout.addWidget(self.budget)
         layout.addWidget(self.plan.container.native)
         layout.addStretch()
+        self.analysis_job = Job(self.status, [], self.cancel_button)
+        self.export_job = Job(self.status, [self.export_button, self.report_button])
+        self._redraw = Redraw(self, self._draw_result)
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
         self.report_button.changed.connect(self.export_report)
@@ -157,24 +162,33 @@ class TrajectoryWidget(QWidget):
         if self.model.result is not None:  # reopened: the current analysis
             self.show(self.model.result)
 
+    @property
+    def busy(self) -> bool:
+        """Whether an analysis or an export is running."""
+        return self.analysis_job.busy or self.export_job.busy
+
     def _model_changed(self, part: str) -> None:
         if part == "exclusions" and self.model.result is not None:
             self.run()  # an excluded or re-included fit updates the analysis
-        elif part == "result" and self.model.result is not None:
-            self.show(self.model.result)
-        elif part == "body" and self.model.result is not None:
-            view = self.model.view
-            self.show_summary(view)
-            self.show_budget(view.summary.get("uncertainty_budget", {}))
+        elif part in ("result", "body") and self.model.result is not None:
+            self._redraw()  # drawn at the next turn of the event loop, apart from the other widgets
         elif self.model.result is not None:
             self.show_summary(self.model.view)
 
+    def _draw_result(self) -> None:
+        if self.model.result is not None:
+            self.show(self.model.result)
+
     def run(self, *_) -> None:
+        """Analyse the fits in a worker (a newer Analyze, or an exclusion, replaces one running)."""
         try:
-            result = self.model.analyze()
+            job = self.model.analysis()
         except InputError as error:
             report(self.status, error)
             return
+        self.analysis_job.start(job, lambda result: self._analysed(result, job.inputs), desc="analysing", replace=True)
+
+    def _analysed(self, result, inputs) -> None:
         announce(result.messages, self.model)
         notes = len(result.messages)
         done = (
@@ -183,7 +197,7 @@ class TrajectoryWidget(QWidget):
             else f"{result.summary.get('n_steps')} steps"
         )
         succeeded(self.status, f"analysed: {done}" + (f"; {notes} message(s), see the summary" if notes else ""))
-        self.model.set_result(result)  # shown by _model_changed, here and in every other widget
+        self.model.set_result(result, inputs)  # shown by _model_changed, here and in every other widget
 
     def show(self, result) -> None:
         view = self.model.view if result is self.model.result else result
@@ -223,34 +237,33 @@ class TrajectoryWidget(QWidget):
         return folder
 
     def export(self, *_) -> None:
-        """Write the contract's files and figures into the chosen folder (never over results unasked)."""
+        """Write the contract's files and figures into the chosen folder, in a worker (never over
+        results unasked)."""
         result = self.model.result
         folder = self._export_folder()
         if folder is None:
             return
-        try:
-            result.save(folder, force=self.overwrite.value)
-        except (InputError, OSError) as error:
-            report(self.status, error)
-            return
-        report(self.status, f"exported to {folder}", error=False)
+        force = self.overwrite.value
+        self.export_job.start(
+            lambda: result.save(folder, force=force),
+            lambda _: report(self.status, f"exported to {folder}", error=False),
+            desc="exporting",
+        )
 
     def export_report(self, *_) -> None:
-        """Write ``report.html`` into the chosen folder (never over an earlier report unasked)."""
+        """Write ``report.html`` into the chosen folder, in a worker (never over an earlier report unasked)."""
         from ..results.report import write_report
 
+        result = self.model.result
         folder = self._export_folder()
         if folder is None:
             return
-        try:
-            path = write_report(self.model.result, folder, force=self.overwrite.value)
-        except InputError as error:
-            report(self.status, error)
-            return
-        except OSError as error:
-            report(self.status, f"{folder}: {error.strerror or error}")
-            return
-        report(self.status, f"report written to {path}", error=False)
+        force = self.overwrite.value
+        self.export_job.start(
+            lambda: write_report(result, folder, force=force),
+            lambda path: report(self.status, f"report written to {path}", error=False),
+            desc="writing the report",
+        )
 
     def _parameter_path(self) -> Path | None:
         path = Path(self.parameter_file.value) if self.parameter_file.value else None
