@@ -127,6 +127,22 @@ def child(args) -> dict:
     def open_dock():
         holder["workspace"] = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")[1]
 
+    # napari's own costs on this machine, with nothing of ours running: the floor of any action that
+    # changes the canvas (a repaint) or adds a layer
+    def pan():
+        viewer.camera.center = (viewer.camera.center[0], viewer.camera.center[1] + 1.0)
+
+    import numpy as np
+
+    timed(
+        meter,
+        rows,
+        "napari: add a 340x460 image",
+        lambda: viewer.add_image(np.zeros((340, 460)), name="probe"),
+        lambda: True,
+    )
+    timed(meter, rows, "napari: pan the canvas", pan, lambda: True)
+    timed(meter, rows, "napari: remove a layer", lambda: viewer.layers.remove("probe"), lambda: True)
     timed(meter, rows, "open the workspace", open_dock, lambda: "workspace" in holder)
     workspace = holder["workspace"]
     timed(meter, rows, "open the stack", lambda: viewer.open(str(stack_path), plugin="napari-mems-kin"), lambda: True)
@@ -183,7 +199,13 @@ def child(args) -> dict:
         follow.toggle.native.click()
 
     timed(meter, rows, "Follow acquisition", start_follow, shown_all)
-    timed(meter, rows, "Stop following (final)", follow.toggle.native.click, lambda: not follow.following)
+    timed(
+        meter,
+        rows,
+        "Stop following (final)",
+        follow.toggle.native.click,
+        lambda: not follow.following and not _busy(fit),
+    )
     viewer.close()
     return rows
 
@@ -224,8 +246,11 @@ def main(argv: list[str]) -> int:
     for action in actions:
         freezes = [results[n].get(action, {}).get("freeze_s", float("nan")) for n in names]
         print(f"{action:28s}" + "".join(f"{value:12.3f}" for value in freezes))
-    worst = max(row["freeze_s"] for row in results[names[-1]].values())
-    print(f"this tree: the longest freeze is {worst:.3f} s ({'within' if worst <= LIMIT_S else 'over'} the limit)")
+    worst = max(row["freeze_s"] for action, row in results[names[-1]].items() if not action.startswith("napari:"))
+    print(
+        f"this tree: the longest freeze of an action of ours is {worst:.3f} s "
+        f"({'within' if worst <= LIMIT_S else 'over'} the limit)"
+    )
     return 0
 
 

@@ -68,10 +68,15 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     assert len(points.data) == len(expected) == len(truth.particles)
     pd.testing.assert_frame_equal(points.features.reset_index(drop=True), expected, check_dtype=False)
     np.testing.assert_allclose(points.data[:, 1:], expected[["y_px", "x_px"]].to_numpy())
-    viewer.dims.set_current_step(0, 3)
-    qtbot.waitUntil(idle, timeout=5000)  # the shown frame's ROIs are drawn at the next turn of the event loop
+    # every fit's ROI outlined (four edges) on its own frame: napari shows frame 3's on frame 3
     rois = viewer.layers["fit ROIs"].data
-    assert len(rois) == (expected["frame"] == 3).sum()
+    assert len(rois) == 4 * len(expected) and (rois[:, 0, 0] == 3).sum() == 4 * (expected["frame"] == 3).sum()
+    first = expected.iloc[0]
+    corners = rois[rois[:, 0, 0] == first["frame"]][:, 0, 1:] + 0.5  # (y, x) starts of the edges, in pixels
+    assert [first["roi_y0"], first["roi_x0"]] in corners.tolist() and [
+        first["roi_y1"],
+        first["roi_x1"],
+    ] in corners.tolist()
     # the writer saves the Points layer with every fit column
     saved = points.save(str(tmp_path / "fits.csv"), plugin="napari-mems-kin")
     pd.testing.assert_frame_equal(

@@ -309,6 +309,7 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     qtbot.waitUntil(lambda: viewer.layers[live].data.shape[0] == len(stack), timeout=20000)
     follow.toggle.native.click()  # stop: the frames read are analysed as analyze would the file
     qtbot.waitUntil(lambda: not follow.following, timeout=60000)
+    qtbot.waitUntil(idle, timeout=20000)  # the final result is shown a part at each turn of the event loop
     final = workspace.model.result
     pixels, _ = open_stack(path)
     batch = analyze(pixels, pixel_size_nm=PIXEL_NM)

@@ -187,54 +187,93 @@ def announce(messages, model=None) -> None:
         model.announced = frozenset(messages)
 
 
-#: the jobs running and the redraws waiting, of every widget (see :func:`idle`)
+#: the jobs running, and the redraws waiting in the order asked (see :func:`idle`)
 _RUNNING: set = set()
-_WAITING: weakref.WeakSet = weakref.WeakSet()
+_QUEUE: list = []
+_DISPATCH: list = []  # the one timer that runs the queue, a redraw at each turn of the event loop
 
 
 def idle() -> bool:
     """Whether no widget has a job running or a redraw waiting (what a test or a benchmark waits for)."""
-    return not _RUNNING and not any(redraw.waiting for redraw in list(_WAITING))
+    return not _RUNNING and not any(redraw.waiting for redraw in list(_QUEUE) + list(_THROTTLED))
+
+
+def _dispatch() -> None:
+    """Run the first redraw waiting, then give the event loop a turn (repaints, clicks, timers)
+    before the next: the widgets' views of one result never hold the GUI together."""
+    while _QUEUE:
+        redraw = _QUEUE.pop(0)
+        if redraw.alive:
+            redraw.draw()
+            break
+    if _QUEUE:
+        _DISPATCH[0].start()
 
 
 class Redraw:
-    """``draw()`` run on the main thread at the next turn of its event loop, once however often it is
-    asked for before: a widget's view of a new result is drawn apart from the other widgets' (each
-    in its own short turn, so the GUI repaints and takes clicks between them) and a burst of results
-    (live mode) is drawn once, as the newest.
+    """``draw()`` run on the main thread at a later turn of its event loop, once however often it is
+    asked for before: each widget's view of a new result is drawn in a turn of its own, one redraw
+    a turn in the order asked (the GUI repaints and takes clicks between them), and a burst of
+    results (live mode) is drawn once, as the newest.
 
     Parameters
     ----------
     parent : QWidget
-        The widget that draws (the timer is its child: nothing is drawn once it is gone).
+        The widget that draws (nothing is drawn once it is gone).
     draw : callable()
         Reads the model when it runs.
     interval_ms : int
-        At most one draw in this time (0: at the next turn of the event loop).
+        At most one draw in this time (0: as soon as the redraws asked before it are done).
     """
 
     def __init__(self, parent, draw, interval_ms: int = 0) -> None:
         from qtpy.QtCore import QTimer
 
-        self._timer = QTimer(parent)
+        self.draw = draw
+        self._timer = QTimer(parent)  # deleted with the parent: tells whether it is still there
         self._timer.setSingleShot(True)
         self._timer.setInterval(interval_ms)
-        self._timer.timeout.connect(draw)
+        self._timer.timeout.connect(self._queue)
+        self._interval_ms = interval_ms
+        if not _DISPATCH:
+            dispatcher = QTimer()
+            dispatcher.setSingleShot(True)
+            dispatcher.setInterval(0)
+            dispatcher.timeout.connect(_dispatch)
+            _DISPATCH.append(dispatcher)
 
-    def __call__(self, *_) -> None:
+    @property
+    def alive(self) -> bool:
         try:
-            if not self._timer.isActive():  # asked again before it ran: it runs once, at the first time set
-                self._timer.start()
-        except RuntimeError:  # the widget is gone
-            return
-        _WAITING.add(self)
+            self._timer.isActive()
+        except RuntimeError:  # the widget is gone, and its timer with it
+            return False
+        return True
 
     @property
     def waiting(self) -> bool:
-        try:
-            return self._timer.isActive()
-        except RuntimeError:  # the widget is gone, and its timer with it
+        if not self.alive:
             return False
+        return self in _QUEUE or self._timer.isActive()
+
+    def __call__(self, *_) -> None:
+        if not self.alive:
+            return
+        if self._interval_ms:
+            if not self._timer.isActive():  # asked again before it ran: it runs once, at the first time set
+                self._timer.start()
+                _THROTTLED.add(self)
+        else:
+            self._queue()
+
+    def _queue(self) -> None:
+        if self not in _QUEUE:
+            _QUEUE.append(self)
+        if not _DISPATCH[0].isActive():
+            _DISPATCH[0].start()
+
+
+_THROTTLED: weakref.WeakSet = weakref.WeakSet()
 
 
 def leave_a_core() -> None:

@@ -34,6 +34,25 @@ PARAMETER_NAMES = tuple(Parameters.names_for_widget("detect"))
 MASK_COLOURS = Colormap([[0.0, 0.0, 0.0, 0.0], [1.0, 0.85, 0.0, 1.0]], name="detection mask")
 
 
+def roi_edges(rois: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
+    """Vectors-layer data of the outlines of half-open pixel boxes ``(x0, y0, x1, y1)`` (n, 4): each
+    box's four edges as (start, direction) in (y, x) data coordinates, (4n, 2, 2); with ``frames``
+    (n,), the frame first, (4n, 2, 3), so that napari shows each frame's boxes on its own frame
+    without a redraw as the frames go by."""
+    rois = np.asarray(rois, np.float64).reshape(-1, 4)
+    x0, y0, x1, y1 = (rois[:, i] - 0.5 for i in range(4))
+    zero = np.zeros(len(rois))
+    starts = [(y0, x0), (y0, x1), (y1, x1), (y1, x0)]
+    steps = [(zero, x1 - x0), (y1 - y0, zero), (zero, x0 - x1), (y0 - y1, zero)]
+    edges = np.stack(
+        [np.stack([np.column_stack(start), np.column_stack(step)], axis=1) for start, step in zip(starts, steps)]
+    ).reshape(-1, 2, 2)
+    if frames is None:
+        return edges
+    frame = np.tile(np.asarray(frames, np.float64), 4)
+    return np.concatenate([np.stack([frame, np.zeros(len(frame))], axis=1)[:, :, None], edges], axis=2)
+
+
 def roi_rectangles(rois: np.ndarray) -> list[np.ndarray]:
     """Shapes-layer rectangles (corners in (y, x) data coordinates) of half-open pixel boxes."""
     return [np.array([[y0 - 0.5, x0 - 0.5], [y1 - 0.5, x1 - 0.5]]) for x0, y0, x1, y1 in rois]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from magicgui.widgets import Container, PushButton
-from napari.layers import Points, Shapes
+from napari.layers import Points, Vectors
 from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..config.parameters import Parameters
@@ -15,7 +15,6 @@ from ..localization.schema import concat_localizations
 from ._common import (
     Redraw,
     chosen_layer,
-    current_frame,
     image_placement,
     layer_chooser,
     layer_frames,
@@ -27,7 +26,7 @@ from ._common import (
     wrapping_label,
 )
 from ._controls import ParameterControls
-from ._detect import roi_rectangles
+from ._detect import roi_edges
 from ._live import FollowControls
 from ._model import get_model
 
@@ -93,11 +92,10 @@ class FitWidget(QWidget):
         layout.addStretch()
         self.worker = None
         self._tables: list[pd.DataFrame] = []
+        self._rois_of: pd.DataFrame | None = None  # the fits whose ROIs are to be drawn
+        self._redraw_rois = Redraw(self, lambda: self._rois_of is not None and self.show_rois(self._rois_of))
         self.run_button.changed.connect(self.start)
         self.cancel_button.changed.connect(self.cancel)
-        # the shown frame's ROIs are drawn at the next turn of the event loop, once however fast the frames go by
-        self._redraw_rois = Redraw(self, self.show_frame_rois)
-        napari_viewer.dims.events.current_step.connect(self._redraw_rois)
         if self.model.localizations is not None:  # reopened: the fits in use
             self.status.value = fits_text(self.model.localizations)
 
@@ -185,29 +183,28 @@ class FitWidget(QWidget):
                 border_width=0,
                 **placement,
             )
-        self._redraw_rois()
+        self._rois_of = table
+        self._redraw_rois()  # at a turn of its own: each layer costs napari some 0.1 s
 
-    def show_frame_rois(self, *_) -> None:
-        """The ROIs of the fits in the shown frame, as a Shapes layer of rectangles."""
-        table = self.model.localizations
-        if table is None or self.model.image_layer not in self.viewer.layers:
+    def show_rois(self, table: pd.DataFrame) -> None:
+        """Every fit's ROI outlined on its own frame, as the Vectors layer ``fit ROIs`` (napari shows
+        the shown frame's without a redraw of ours as the frames go by: a Shapes layer rebuilt a
+        frame was a freeze of some 0.2 s at each step of the slider)."""
+        name = self._layer_name
+        columns = ["roi_x0", "roi_y0", "roi_x1", "roi_y1"]
+        if name not in self.viewer.layers or not set(columns) <= set(table.columns):
             return
-        layer = self.viewer.layers[self.model.image_layer]
-        frame = current_frame(self.viewer, layer)
-        rois = table.loc[table["frame"] == frame, ["roi_x0", "roi_y0", "roi_x1", "roi_y1"]].to_numpy()
-        rectangles = roi_rectangles(rois)
+        with_time = self.viewer.layers[name].ndim >= 3
+        rois = table[columns].to_numpy()
+        edges = roi_edges(rois, table["frame"].to_numpy() if with_time else None)
+        placement = image_placement(self.viewer, name, with_time=with_time)
         existing = self.viewer.layers[FIT_ROI_LAYER] if FIT_ROI_LAYER in self.viewer.layers else None
-        if isinstance(existing, Shapes):
-            existing.data = []
-            if rectangles:
-                existing.add_rectangles(rectangles, edge_color="magenta", face_color="transparent", edge_width=0.5)
-        else:
-            self.viewer.add_shapes(
-                rectangles or None,
-                shape_type="rectangle",
-                name=FIT_ROI_LAYER,
-                edge_color="magenta",
-                face_color="transparent",
-                edge_width=0.5,
-                **image_placement(self.viewer, self.model.image_layer),
-            )
+        if isinstance(existing, Vectors) and existing.data.shape[2:] == edges.shape[2:]:
+            existing.data = edges
+            place_layer(existing, placement)
+            return
+        if existing is not None:
+            self.viewer.layers.remove(FIT_ROI_LAYER)
+        self.viewer.add_vectors(
+            edges, name=FIT_ROI_LAYER, edge_color="magenta", edge_width=0.5, vector_style="line", **placement
+        )

@@ -97,8 +97,13 @@ class FollowControls:
         self.toggle.native.toggled.connect(self._toggled)
         self._closed = False
         self._provisional = None  # the newest provisional result not yet shown
-        self._grow_layer = Redraw(self.container.native, self._show_frames, LAYER_INTERVAL_MS)
-        self._show_provisional = Redraw(self.container.native, self._show_newest)
+        self._shown = None  # (result, final) being shown, a part at each turn of the event loop
+        parent = self.container.native
+        self._grow_layer = Redraw(parent, self._show_frames, LAYER_INTERVAL_MS)
+        self._go_to_newest = Redraw(parent, self._show_newest_frame)
+        self._show_provisional = Redraw(parent, self._show_newest)
+        self._next_fits = Redraw(parent, self._show_fits)
+        self._next_result = Redraw(parent, self._show_result)
         self.container.native.destroyed.connect(self._close)
 
     def _close(self, *_) -> None:
@@ -200,15 +205,34 @@ class FollowControls:
             scale = (1.0, size, size) if size and data.ndim == 3 else None
             self.viewer.add_image(data, name=self.layer_name, scale=scale, metadata={"pixel_size_nm": size})
         if data.ndim >= 3:
-            self.viewer.dims.set_current_step(0, self._n - 1)  # the newest frame
+            self._go_to_newest()  # at the next turn: each slices every layer, some 0.1 s apiece
+
+    def _show_newest_frame(self) -> None:
+        if not self._closed and self.layer_name in self.viewer.layers:
+            self.viewer.dims.set_current_step(0, self.viewer.layers[self.layer_name].data.shape[0] - 1)
 
     def _show(self, result, final: bool) -> None:
+        """Show ``result``: the frames now, its fits at the next turn of the event loop, the result
+        itself (the other widgets' redraws) at the turn after, so that no turn holds them all."""
+        self._shown = (result, final)
         self._show_frames()  # the frames the result is of, and the layer its fits are drawn over
+        self._next_fits()
+
+    def _show_fits(self) -> None:
+        if self._shown is None or self._closed:
+            return
+        result, final = self._shown
+        if final:  # the worker is done: its table is ours to read
+            self.model.set_localizations(self.live.localizations, self.layer_name, self._n)
+        self.show_fits(result.localizations, self.layer_name)
+        self._next_result()
+
+    def _show_result(self) -> None:
+        if self._shown is None or self._closed:
+            return
+        (result, _), self._shown = self._shown, None
         model = self.model
         model.image_layer, model.n_frames = self.layer_name, self._n
-        if final:  # the worker is done: its table is ours to read
-            model.set_localizations(self.live.localizations, self.layer_name, self._n)
-        self.show_fits(result.localizations, self.layer_name)
         model.set_result(result)
 
     def _finished(self, result) -> None:

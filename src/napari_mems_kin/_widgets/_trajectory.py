@@ -152,6 +152,7 @@ class TrajectoryWidget(QWidget):
         self.analysis_job = Job(self.status, [], self.cancel_button)
         self.export_job = Job(self.status, [self.export_button, self.report_button])
         self._redraw = Redraw(self, self._draw_result)
+        self._redraw_tracks = Redraw(self, self._draw_tracks)
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
         self.report_button.changed.connect(self.export_report)
@@ -199,11 +200,19 @@ class TrajectoryWidget(QWidget):
         succeeded(self.status, f"analysed: {done}" + (f"; {notes} message(s), see the summary" if notes else ""))
         self.model.set_result(result, inputs)  # shown by _model_changed, here and in every other widget
 
+    def _draw_tracks(self) -> None:
+        if self.model.result is not None:
+            show_tracks(self.viewer, self.model.result, self.model.image_layer)
+
     def show(self, result) -> None:
+        """The summary and the budget of ``result`` now, its tracks at a turn of their own."""
         view = self.model.view if result is self.model.result else result
         self.show_summary(view)
         self.show_budget(view.summary.get("uncertainty_budget", {}))
-        show_tracks(self.viewer, result, self.model.image_layer)
+        if result is self.model.result:
+            self._redraw_tracks()
+        else:
+            show_tracks(self.viewer, result, self.model.image_layer)
 
     def show_summary(self, result) -> None:
         """The summary with its uncertainties and messages, marked stale after a refit or a change."""

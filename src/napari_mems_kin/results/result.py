@@ -53,6 +53,16 @@ REFUSED_FILES = (*RESULT_FILES, "report.html", "stage.csv", *BODY_FILES)
 FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
 
 
+#: rows a chunk when a table is written as CSV: a worker thread (the GUI's Export) never holds
+#: the GIL for long (one pass over a 3000-row localization table held it 0.13 s), output the same
+CSV_CHUNK_ROWS = 500
+
+
+def _csv(table) -> str:
+    """``table`` as CSV text (no index), formatted in chunks of :data:`CSV_CHUNK_ROWS` rows."""
+    return table.to_csv(index=False, chunksize=CSV_CHUNK_ROWS)
+
+
 @dataclass
 class Result:
     """What ``analyze`` measured: the contract's tables, the summary and the analysis's notes.
@@ -123,15 +133,15 @@ class Result:
         with output_lock(out):
             check_output_folder(out, REFUSED_FILES, force)  # again, under the lock: no race
             with folder_transaction(out, (*RESULT_FILES, *OPTIONAL_RESULT_FILES)) as tmp:
-                atomic_write_text(tmp / "localizations.csv", self.localizations.to_csv(index=False))
-                atomic_write_text(tmp / "poses.csv", self.poses.to_csv(index=False))
-                atomic_write_text(tmp / "steps.csv", self.steps.to_csv(index=False))
+                atomic_write_text(tmp / "localizations.csv", _csv(self.localizations))
+                atomic_write_text(tmp / "poses.csv", _csv(self.poses))
+                atomic_write_text(tmp / "steps.csv", _csv(self.steps))
                 if self.stage is not None:
-                    atomic_write_text(tmp / "stage.csv", self.stage.to_csv(index=False))
+                    atomic_write_text(tmp / "stage.csv", _csv(self.stage))
                 tables = (self.bodies, self.body_poses, self.body_steps, self.relative_poses)
                 for name, table in zip(BODY_FILES, tables, strict=True):
                     if table is not None:
-                        atomic_write_text(tmp / name, table.to_csv(index=False))
+                        atomic_write_text(tmp / name, _csv(table))
                 atomic_write_text(tmp / "summary.json", json.dumps(jsonable(self.summary), indent=2) + "\n")
                 if figures or report:
                     from .figures import figure_pngs, save_figures
