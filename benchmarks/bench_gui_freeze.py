@@ -164,10 +164,19 @@ def child(args) -> dict:
     timed(meter, rows, "open the plots", workspace.show_plots, lambda: True)
     out = folder / "export"
     trajectory.folder.value = out
-    exported = (out / "summary.json").exists
-    timed(meter, rows, "Export", trajectory.export, lambda: not _busy(trajectory) and exported())
-    reported = (out / "report.html").exists
-    timed(meter, rows, "Export report", trajectory.export_report, lambda: not _busy(trajectory) and reported())
+
+    def pressed_until_done(press, written):
+        """Press, and once more where the result is flagged implausible and Export asks to confirm."""
+
+        def action():
+            press()
+            if "again" in trajectory.status.value:
+                press()
+
+        return action, lambda: not _busy(trajectory) and written()
+
+    timed(meter, rows, "Export", *pressed_until_done(trajectory.export, (out / "summary.json").exists))
+    timed(meter, rows, "Export report", *pressed_until_done(trajectory.export_report, (out / "report.html").exists))
 
     live_path = folder / "acquisition.tif"
     live_path.touch()

@@ -81,6 +81,7 @@ def read_localizations(path):
     kwargs = {
         "name": path.name,
         "scale": (1.0, a, a),
+        "units": ("pixel", "nm", "nm"),
         "features": table.table.reset_index(drop=True),
         "size": 4.0,
         "metadata": {
@@ -153,4 +154,6 @@ def read_stack(path):
         "scale": scale,
         "metadata": {"pixel_size_nm": pixel_size_nm, "path": str(path)},
     }
+    if pixel_size_nm:  # the scale bar reads nm (napari takes its unit from the layers')
+        kwargs["units"] = ("pixel",) * (spatial - 2) + ("nm", "nm")
     return [(stack, kwargs, "image")]

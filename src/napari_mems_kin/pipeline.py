@@ -281,7 +281,7 @@ def _tests_text(bodies: pd.DataFrame) -> str:
     for row in bodies.itertuples():
         if row.role == "substrate":
             continue
-        part = f"{row.body}: {row.test} p = {row.p_value:.2g}"
+        part = f"{row.body}: {row.test} p = {row.p_value:.2g}" if np.isfinite(row.p_value) else f"{row.body}: untested"
         if np.isfinite(row.minimum_detectable_step_nm):
             part += f", a step of {row.minimum_detectable_step_nm:.2g} nm would be found with 95 % power"
         parts.append(part)
@@ -291,6 +291,17 @@ def _tests_text(bodies: pd.DataFrame) -> str:
 
 #: Added to a refused step labelling when the tracks form one body: the sample may be still.
 STABILITY_HINT = "; if nothing was actuated (a still sample, beads for stage stability), give {mode} stability"
+
+
+def _with_reason(summary: dict, reason: str) -> dict:
+    """``summary`` with ``mode_reason`` (why the mode was chosen) right after ``mode``."""
+    out = {}
+    for key, value in summary.items():
+        out[key] = value
+        if key == "mode":
+            out["mode_reason"] = reason
+    out.setdefault("mode_reason", reason)
+    return out
 
 
 def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, messages: list[str]):
@@ -380,13 +391,18 @@ def analyze_localizations(
     table = bodies.table
     messages.extend(bodies.notes)
     mode, stage = params.mode, None
+    reason = f"given ({params.mode})"
     if mode == "auto":
         mode = "actuator"  # with regions drawn, a device is measured
+        reason = "auto: regions are drawn, so the device drawn is measured"
         if not drawn and bodies.verdict == "stability":
             mode = "stability"
             messages.append(STABILITY_CHOSEN.format(tests=_tests_text(bodies.bodies)))
+            reason = f"auto: nothing moves as a device ({_tests_text(bodies.bodies)})"
         elif not drawn and bodies.verdict == "ambiguous":
             raise InputError(AMBIGUOUS.format(tests=_tests_text(bodies.bodies)))
+        elif not drawn:
+            reason = f"auto: a body moves ({_tests_text(bodies.bodies)})"
     if mode == "stability":
         table, poses, correction, steps, stage = _stage_result(table, params, frame_index, messages)
         phase = None
@@ -418,6 +434,8 @@ def analyze_localizations(
     summary = build_summary(
         localizations, poses, steps, params, phase, correction, source, source_sha256, messages, mode=mode, stage=stage
     )
+    # why this mode, beside it: the GUI's decision line and the report say it
+    summary = _with_reason(summary, reason)
     result = Result(localizations, poses, steps, summary, messages, params, stage=stage)
     _add_bodies(result, bodies, steps_of)
     if params.relative:

@@ -55,11 +55,18 @@ def test_a_rectangle_drawn_on_frame_40_selects_the_particles_as_they_are_on_fram
         (start["y_px"] >= box[0]) & (start["y_px"] <= box[2]) & (start["x_px"] >= box[1]) & (start["x_px"] <= box[3])
     )
     assert not inside_at_start.any()  # read on frame 0, the rectangle would hold nothing
-    layer.add_rectangles(rectangle(40, box))
+    layer.add_rectangles(rectangle(40, box + np.array([0.123456789, 0, 0, 0])))
+    layer.mode = "add_rectangle"
     widget.device_button.native.click()
     qtbot.waitUntil(idle, timeout=60000)
     params = widget.model.parameters
     assert params.roi_frame == 40 and params.device_roi is not None, widget.status.value
+    region = np.asarray(params.device_roi, np.float64)
+    np.testing.assert_array_equal(region, np.round(region, 1))  # the region fields to 0.1 px
+    # the selection layer and its tool stay chosen for the next region (the tracks drawn took them)
+    assert (
+        viewer.layers.selection.active is widget.selection_layer() and widget.selection_layer().mode == "add_rectangle"
+    )
     summary = widget.model.result.summary
     assert summary["n_device_particles"] == len(device) == 6
     assert np.isfinite(summary["rotation_per_step_mean_urad"]) and np.isfinite(summary["curvature_rad_per_mm"])

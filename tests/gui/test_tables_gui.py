@@ -129,7 +129,7 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     assert result is not None and result.summary["mode"] == "stability", workspace.trajectory.status.value
     assert "stability (no steps)" in workspace.trajectory.status.value
     text = workspace.trajectory.summary.value
-    assert "drift x" in text and "nm/min" in text and "jitter x (precision)" in text
+    assert "drift x" in text and "nm/min" in text and "jitter x: " in text and "precision x (propagated)" in text
     tracks = viewer.layers["tracks"]  # the stage's tracks drawn in their own colour, with the legend
     from napari_mems_kin._widgets._common import ROLE_CODES, text_overlay, tracks_legend
 
@@ -175,3 +175,23 @@ def test_a_thunderstorm_table_without_pixel_size_is_taken_once_calibrated(
     qtbot.waitUntil(idle, timeout=60000)
     settle(qtbot)
     assert model.result is not None and model.result.summary["input_format"] == "thunderstorm"
+
+
+def test_a_thunderstorm_table_opened_before_the_dock_is_taken_once_calibrated(
+    qtbot, make_napari_viewer, tmp_path, device_table
+):
+    """The table first, then the workspace, then the pixel size: the table becomes the fits all the same."""
+    from napari_mems_kin.io.tables import write_thunderstorm_csv
+
+    _, fits, _ = device_table
+    path = write_thunderstorm_csv(fits, tmp_path / "device.csv", PIXEL_NM)
+    viewer = make_napari_viewer(show=True)
+    layer = viewer.open(str(path), plugin="napari-mems-kin")[0]
+    settle(qtbot)
+    workspace = open_workspace(viewer)
+    settle(qtbot)
+    assert workspace.model.localizations is None
+    workspace.calibration.parameters.set("pixel_size_nm", str(PIXEL_NM))
+    settle(qtbot)
+    model = workspace.model
+    assert model.table is not None and model.image_layer == layer.name and len(model.localizations) == len(fits)

@@ -127,6 +127,9 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     out = tmp_path / "export"
     trajectory.folder.value = out
     trajectory.export_button.native.click()
+    # theta's rest pairs scatter beyond the fits' errors (chi2/dof 2.3 over 12): flagged, so it asks first
+    assert "press Export again" in trajectory.status.value and not out.exists()
+    trajectory.export_button.native.click()
     qtbot.waitUntil(idle, timeout=60000)
     for name in ("localizations.csv", "poses.csv", "steps.csv", "summary.json"):
         assert (out / name).is_file()
@@ -154,6 +157,8 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     assert "already holds" in trajectory.status.value
     assert (out / "summary.json").stat().st_mtime_ns == before
     # the report: report.html in the export folder, never over an earlier one without the box
+    trajectory.report_button.native.click()
+    assert "press Export report again" in trajectory.status.value  # asked once for this result
     trajectory.report_button.native.click()
     qtbot.waitUntil(idle, timeout=60000)
     assert "report written" in trajectory.status.value, trajectory.status.value

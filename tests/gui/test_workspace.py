@@ -203,6 +203,8 @@ def test_gain_and_offset_entered_in_the_gui_equal_the_cli(qtbot, make_napari_vie
     for key in ("centroid_precision_x_nm", "centroid_precision_y_nm", "precision_limit_nm"):
         if key in summary:
             assert result.summary[key] == pytest.approx(summary[key], rel=1e-9), key
+    # the input is the file opened, with its SHA-256, as the command line records it (not the layer's name)
+    assert result.summary["input"] == str(path) and result.summary["input_sha256"] == summary["input_sha256"] != ""
 
 
 def test_stale_after_a_refit_until_analyze_and_a_reopened_dock_shows_the_result(
@@ -316,3 +318,19 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     pd.testing.assert_frame_equal(final.steps, batch.steps)
     np.testing.assert_array_equal(viewer.layers[live].data, stack)
     assert plots.result is final and "latency" in follow.status.value
+
+
+def test_a_typed_pixel_size_gives_a_scale_bar_in_nm_and_a_refusal_in_the_controls_words(qtbot, make_napari_viewer):
+    viewer = make_napari_viewer(show=True)
+    viewer.add_image(np.zeros((3, 32, 32), np.uint16), name="stack")
+    workspace = open_workspace(viewer)
+    calibration = workspace.calibration
+    calibration.parameters.set("pixel_size_nm", "abc")
+    status = calibration.status.value
+    assert status.startswith("'pixel size (nm)' (Calibration) = 'abc': expected a number"), status
+    assert "pixel_size_nm" not in status and "null" not in status and "or empty" in status
+    calibration.parameters.set("pixel_size_nm", str(PIXEL_NM))
+    overlays = getattr(getattr(viewer, "canvas", None), "overlays", None)
+    bar = overlays.scale_bar if overlays is not None else viewer.scale_bar
+    # napari's scale bar takes its unit from the layers' (0.9): nm, not "5 kpixel"
+    assert bar.visible and str(viewer.layers.units[-1]) == "nanometer", viewer.layers.units

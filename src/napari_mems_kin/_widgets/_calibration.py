@@ -120,6 +120,10 @@ class CalibrationWidget(QWidget):
             return
         scale[-2:] = [size, size]
         layer.scale = scale
+        if hasattr(layer, "units"):  # the scale bar reads nm, not "5 kpixel"
+            units = [str(u) for u in layer.units]
+            units[-2:] = ["nm", "nm"]
+            layer.units = units
         if isinstance(layer.metadata, dict):
             layer.metadata["pixel_size_nm"] = size
         place_overlays(self.viewer, layer.name)

@@ -133,6 +133,10 @@ def in_gui_words(message: str | InputError) -> str:
     """A message (an :class:`InputError`, or a note of the analysis with its names in braces) as
     the GUI says it: each parameter named by its control."""
     text = message.template if isinstance(message, InputError) else str(message)
+    name = message.parameter if isinstance(message, InputError) else None
+    if name and text.startswith(f"{name} = ") and gui_words(name):  # a value refused: "'pixel size (nm)' = 'abc': ..."
+        text = gui_words(name) + text[len(name) :]
+        text = text.replace(", or null", ", or empty").replace("= null:", "= empty:")
     for phrase, words in _GUI_PHRASES:
         text = text.replace(phrase, words)
     return worded(text, gui_words)
@@ -484,11 +488,16 @@ def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:
         return {"scale": (1.0,) * n, "translate": (0.0,) * n}
     layer = viewer.layers[name]
     scale, translate = tuple(layer.scale[-2:]), tuple(layer.translate[-2:])
+    units = tuple(str(u) for u in getattr(layer, "units", ())[-2:])
     if with_time:
         has_time = layer.ndim >= 3
         scale = (float(layer.scale[0]) if has_time else 1.0, *scale)
         translate = (float(layer.translate[0]) if has_time else 0.0, *translate)
-    return {"scale": scale, "translate": translate}
+        units = (str(layer.units[0]) if has_time and units else "pixel", *units)
+    placement = {"scale": scale, "translate": translate}
+    if len(units) == len(scale):  # napari's scale bar reads its unit from every layer's (0.9)
+        placement["units"] = units
+    return placement
 
 
 #: the layers this plugin draws over the image, placed as the image is
@@ -510,6 +519,9 @@ def place_layer(layer, placement: dict) -> None:
     for name in ("scale", "translate"):
         if not np.array_equal(np.asarray(getattr(layer, name), float), np.asarray(placement[name], float)):
             setattr(layer, name, placement[name])
+    units = placement.get("units")
+    if units is not None and tuple(str(u) for u in getattr(layer, "units", units)) != tuple(units):
+        layer.units = units
 
 
 def place_overlays(viewer, image_name: str | None) -> None:

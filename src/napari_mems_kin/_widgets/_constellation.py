@@ -50,9 +50,15 @@ BODY_TABLE_COLUMNS = (
 PARAMETER_NAMES = tuple(Parameters.names_for_widget("constellation"))
 
 
+def _px(value) -> float:
+    """A region's coordinate, to 0.1 px: what a hand drew or a hull grew holds no finer place, and
+    the region fields stay readable."""
+    return round(float(value), 1)
+
+
 def shape_regions(layer) -> list[list[tuple[float, float]]]:
-    """The shapes of a Shapes layer as polygons of (x, y) pixel vertices (their last two axes)."""
-    return [[(float(v[-1]), float(v[-2])) for v in shape] for shape in layer.data]
+    """The shapes of a Shapes layer as polygons of (x, y) pixel vertices (their last two axes), to 0.1 px."""
+    return [[(_px(v[-1]), _px(v[-2])) for v in shape] for shape in layer.data]
 
 
 def _frames_text(frames) -> str:
@@ -81,7 +87,7 @@ def shape_frame(layer) -> int | None:
 
 
 def points_region(xy_px: np.ndarray, pad_px: float = 3.0) -> list[tuple[float, float]]:
-    """A polygon around selected points: their convex hull grown by ``pad_px`` (a box for 1-2 points)."""
+    """A polygon around selected points: their convex hull grown by ``pad_px`` (a box for 1-2 points), to 0.1 px."""
     xy = np.asarray(xy_px, np.float64).reshape(-1, 2)
     try:
         hull = xy[ConvexHull(xy).vertices]
@@ -89,9 +95,10 @@ def points_region(xy_px: np.ndarray, pad_px: float = 3.0) -> list[tuple[float, f
         direction = hull - centre
         length = np.linalg.norm(direction, axis=1, keepdims=True)
         grown = hull + direction / np.where(length > 0, length, 1) * pad_px
-        return [tuple(v) for v in grown]
+        return [(_px(x), _px(y)) for x, y in grown]
     except (QhullError, ValueError):
         (x0, y0), (x1, y1) = xy.min(axis=0) - pad_px, xy.max(axis=0) + pad_px
+        x0, y0, x1, y1 = (_px(v) for v in (x0, y0, x1, y1))
         return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
 
 
@@ -303,8 +310,19 @@ class ConstellationWidget(QWidget):
         except InputError as error:
             report(self.status, error)
             return
-        # used: the selection is cleared for the next one; refused: the drawing and the earlier choice stay
-        self.apply(previous, then=lambda: setattr(self.selection_layer(), "data", []))
+        # used: the selection is cleared for the next one, its layer and tool still chosen (the tracks
+        # drawn would otherwise take the focus); refused: the drawing and the earlier choice stay
+        layer = self.selection_layer()
+        tool = layer.mode
+
+        def then() -> None:
+            selection = self.selection_layer()
+            selection.data = []
+            self.viewer.layers.selection.active = selection
+            if selection is layer:
+                selection.mode = tool
+
+        self.apply(previous, then=then)
 
     def _region_parameters(self) -> dict:
         names = ("device_roi", "reference_rois", "roi_frame", "bodies", "substrate")

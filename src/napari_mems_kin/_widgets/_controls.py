@@ -100,7 +100,7 @@ class ParameterControls:
                 self.model.update_parameters(**{name: value})
                 clear_error(self.status)  # taken: an earlier refusal no longer holds
         except InputError as error:
-            report(self.status, f"{spec_of(name).label}: {error}")
+            report(self.status, error)  # "'pixel size (nm)' (Calibration) = 'abc': expected a number ..."
             self.show(self.model.parameters)
 
     def show(self, parameters: Parameters) -> None:

@@ -93,6 +93,7 @@ class FitWidget(QWidget):
         self.worker = None
         self._tables: list[pd.DataFrame] = []
         self._rois_of: pd.DataFrame | None = None  # the fits whose ROIs are to be drawn
+        self._source_path: str | None = None
         self._redraw_rois = Redraw(self, lambda: self._rois_of is not None and self.show_rois(self._rois_of))
         self.run_button.changed.connect(self.start)
         self.cancel_button.changed.connect(self.cancel)
@@ -119,6 +120,7 @@ class FitWidget(QWidget):
         n_batches = -(-len(indices) // params.batch_frames)
         self._tables = []
         self._layer_name, self._n_frames = layer.name, frames.shape[0]
+        self._source_path = getattr(getattr(layer, "source", None), "path", None)  # the file it was opened from
         self._failed = False
         self.worker = create_worker(
             _batches,
@@ -152,7 +154,7 @@ class FitWidget(QWidget):
             report(self.status, "no particles were found in these frames; lower k or the minimum area (Detect)")
             return
         table = concat_localizations(self._tables)
-        self.model.set_localizations(table, self._layer_name, self._n_frames)
+        self.model.set_localizations(table, self._layer_name, self._n_frames, source_path=self._source_path)
         self.show_points(table)
         stale = "; the analysis is stale now: press Analyze (Trajectory)" if self.model.stale else ""
         succeeded(self.status, fits_text(table) + stale)

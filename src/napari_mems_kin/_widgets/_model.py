@@ -59,6 +59,7 @@ class AnalysisModel:
         self._result_inputs: tuple = (None, None)  # the fits and parameters the result was made from
         self.announced: frozenset = frozenset()  # the messages of the last analysis, shown as notifications
         self.table = None  # the LocalizationTable the fits came from (a ThunderSTORM or Picasso file), if any
+        self.source_path: str | None = None  # the file the fitted image was opened from, if any
         self.selected_body: str | None = None  # the body the plots and the summary follow (None: the device)
 
     @property
@@ -70,11 +71,15 @@ class AnalysisModel:
         self.parameters = dataclasses.replace(self.parameters, **changes)
         self.changed.emit("parameters")
 
-    def set_localizations(self, table: pd.DataFrame, image_layer: str, n_frames: int, source_table=None) -> None:
+    def set_localizations(
+        self, table: pd.DataFrame, image_layer: str, n_frames: int, source_table=None, source_path=None
+    ) -> None:
         """The fits to analyse: of ``image_layer`` (or the Points layer of ``source_table``, a
-        :class:`~napari_mems_kin.io.tables.LocalizationTable`), which has ``n_frames`` frames."""
+        :class:`~napari_mems_kin.io.tables.LocalizationTable`), which has ``n_frames`` frames;
+        ``source_path``, the file the image was opened from (the summary's input and its SHA-256)."""
         self.localizations = table.reset_index(drop=True)
         self.image_layer = image_layer
+        self.source_path = str(source_path) if source_path else None
         self.n_frames = n_frames
         self.table = source_table
         self.changed.emit("localizations")
@@ -133,7 +138,8 @@ class AnalysisModel:
         params = dataclasses.replace(self.parameters, **overrides)
         if params.pixel_size_nm is None:
             raise InputError("the pixel size is unknown: enter it under Calibration")
-        fits, table, source = self.localizations, self.table, self.image_layer or "<layer>"
+        fits, table, source = self.localizations, self.table, self.source_path or self.image_layer or "<layer>"
+        path = self.source_path
         frame_index = np.asarray(frame_range(self.n_frames, params.frames))
         if table is not None and params.pixel_size_nm != table.pixel_size_nm:
             raise InputError(
@@ -145,11 +151,13 @@ class AnalysisModel:
             )
 
         def run():
+            from ..io.files import file_sha256
             from ..pipeline import analyze_localization_table, analyze_localizations
 
             if table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
                 return analyze_localization_table(dataclasses.replace(table, table=fits), params)
-            return analyze_localizations(fits, params, frame_index, source=source)
+            sha256 = file_sha256(path) if path and Path(path).is_file() else ""
+            return analyze_localizations(fits, params, frame_index, source=source, source_sha256=sha256)
 
         run.inputs = (fits, self.parameters)
         return run

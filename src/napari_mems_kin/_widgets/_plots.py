@@ -52,6 +52,19 @@ def _band_brush(colour: str, alpha: int = 60):
     return pg.mkBrush(brush)
 
 
+def angle_unit(theta_urad: np.ndarray) -> tuple[str, float]:
+    """The unit an axis of angles ``theta_urad`` (µrad) reads best in, and the factor from µrad:
+    µrad below 10 mrad of range, mrad below 10 rad, rad above (a turning device spans radians)."""
+    finite = np.abs(np.asarray(theta_urad, float))
+    finite = finite[np.isfinite(finite)]
+    top = float(finite.max()) if len(finite) else 0.0
+    if top < 1e4:
+        return "µrad", 1.0
+    if top < 1e7:
+        return "mrad", 1e-3
+    return "rad", 1e-6
+
+
 def step_text(row: pd.Series, summary: dict) -> str:
     """One frame pair's numbers: kind, frames, distance, components, rotation and the 1-sigma
     uncertainties of a single step (the rest pairs' pooled SD)."""
@@ -434,10 +447,12 @@ class PlotsWidget(QWidget):
         plot = self.plots["orientation"]
         poses, summary = result.poses, result.summary
         plot.setTitle("Orientation along the path", color=self.foreground)
-        plot.setLabel("left", "orientation θ (µrad)")
-        plot.setLabel("bottom", "path length (µm)")
         path_um = np.asarray(path_length_nm(poses, steps), float) / 1000
-        theta = poses["theta_urad"].to_numpy(float)
+        theta_urad = poses["theta_urad"].to_numpy(float)
+        unit, per_urad = angle_unit(theta_urad)
+        plot.setLabel("left", f"orientation θ ({unit})")
+        plot.setLabel("bottom", "path length (µm)")
+        theta = theta_urad * per_urad
         rows = self._row_of_frames(poses["frame"].to_numpy(), steps)
         self._scatter(
             "orientation",
@@ -446,12 +461,13 @@ class PlotsWidget(QWidget):
             theta,
             rows,
             COLOURS["step"],
-            "path {x:.4f} µm, θ {y:.1f} µrad ({frames})",
+            "path {x:.4f} µm, θ {y:.4g} " + unit + " ({frames})",
             size=5,
             name="θ per frame",
         )
         slope = summary.get("curvature_rad_per_mm")
-        line = curvature_line(path_um, theta, slope)  # as orientation.png's
+        line = curvature_line(path_um, theta_urad, slope)  # as orientation.png's
+        line = line * per_urad if line is not None else None
         if line is not None:
             drawn = np.isfinite(line)
             se = summary.get("curvature_se_rad_per_mm", math.nan)

@@ -25,7 +25,7 @@ PARAMETER_NAMES = tuple(Parameters.names_for_widget("trajectory"))
 SUMMARY_LINES = [
     ("step_mean_nm", "step mean", "nm", "step_mean_combined_uncertainty_nm"),
     ("step_sd_nm", "step SD", "nm", "step_sd_se_nm"),
-    ("curvature_rad_per_mm", "curvature", "rad/mm", "curvature_se_rad_per_mm"),
+    ("curvature_rad_per_mm", "curvature (+: turning counter-clockwise on screen)", "rad/mm", "curvature_se_rad_per_mm"),
     ("rotation_per_step_mean_urad", "rotation per step", "µrad", "rotation_per_step_mean_se_urad"),
     ("n_steps", "steps", "", None),
     ("sigma_x_nm", "σx per frame (theory)", "nm", "centroid_precision_x_nm"),
@@ -40,9 +40,11 @@ STAGE_SUMMARY_LINES = [
     ("stage_drift_x_nm_per_frame", "drift x", "nm/frame", "stage_drift_x_se_nm_per_frame"),
     ("stage_drift_y_nm_per_frame", "drift y", "nm/frame", "stage_drift_y_se_nm_per_frame"),
     ("stage_drift_nm_per_min", "drift", "nm/min", "stage_drift_se_nm_per_min"),
-    ("stage_net_drift_nm", "net drift", "nm", None),
-    ("stage_jitter_x_nm", "jitter x (precision)", "nm", "stage_precision_x_nm"),
-    ("stage_jitter_y_nm", "jitter y (precision)", "nm", "stage_precision_y_nm"),
+    ("stage_net_drift_nm", "net drift", "nm", "stage_net_drift_se_nm"),
+    ("stage_jitter_x_nm", "jitter x", "nm", "stage_jitter_x_se_nm"),
+    ("stage_jitter_y_nm", "jitter y", "nm", "stage_jitter_y_se_nm"),
+    ("stage_precision_x_nm", "precision x (propagated)", "nm", None),
+    ("stage_precision_y_nm", "precision y (propagated)", "nm", None),
     ("n_stage_particles", "stage particles", "", None),
 ]
 BUDGET_COLUMNS = ["measurand", "component", "type", "u", "unit", "sensitivity", "contribution", "dof"]
@@ -153,6 +155,7 @@ class TrajectoryWidget(QWidget):
         self.export_job = Job(self.status, [self.export_button, self.report_button])
         self._redraw = Redraw(self, self._draw_result)
         self._redraw_tracks = Redraw(self, self._draw_tracks)
+        self._asked: tuple = (None, set())  # the result flagged implausible and the exports asked for it
         self.run_button.changed.connect(self.run)
         self.export_button.changed.connect(self.export)
         self.report_button.changed.connect(self.export_report)
@@ -232,10 +235,13 @@ class TrajectoryWidget(QWidget):
                     row, column, QTableWidgetItem("∞" if text == "inf" else "" if text == "nan" else text)
                 )
 
-    def _export_folder(self) -> Path | None:
-        """The chosen export folder, once there is a result to export; None (with a status) otherwise."""
+    def _export_folder(self, action: str) -> Path | None:
+        """The chosen export folder, once there is a result to export and, if the analysis finds
+        it implausible, ``action`` was pressed twice for it; None (with a status) otherwise."""
+        from ..results.decisions import implausible
+
         try:
-            self.model.current_result()
+            result = self.model.current_result()
         except InputError as error:
             report(self.status, error)
             return None
@@ -243,13 +249,26 @@ class TrajectoryWidget(QWidget):
         if folder is None or str(folder) in ("", "."):
             report(self.status, "choose a folder to export to first")
             return None
+        flags = implausible(result)
+        if self._asked[0] is not result:
+            self._asked = (result, set())
+        asked = self._asked[1]
+        if flags and action not in asked:  # asked once for each result and action
+            asked.add(action)
+            more = f" (and {len(flags) - 1} more, above the tabs)" if len(flags) > 1 else ""
+            report(
+                self.status,
+                f"this result is flagged: {in_gui_words(flags[0])}{more}; press {action} again to export it as it is",
+                error=False,
+            )
+            return None
         return folder
 
     def export(self, *_) -> None:
         """Write the contract's files and figures into the chosen folder, in a worker (never over
         results unasked)."""
         result = self.model.result
-        folder = self._export_folder()
+        folder = self._export_folder("Export")
         if folder is None:
             return
         force = self.overwrite.value
@@ -264,7 +283,7 @@ class TrajectoryWidget(QWidget):
         from ..results.report import write_report
 
         result = self.model.result
-        folder = self._export_folder()
+        folder = self._export_folder("Export report")
         if folder is None:
             return
         force = self.overwrite.value

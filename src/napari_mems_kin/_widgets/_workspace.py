@@ -19,7 +19,7 @@ from qtpy.QtCore import Qt
 from qtpy.QtWidgets import QFrame, QPushButton, QScrollArea, QTabWidget, QVBoxLayout, QWidget
 
 from ._calibration import calibration_state
-from ._common import in_gui_words, wrapping_label
+from ._common import Redraw, in_gui_words, wrapping_label
 from ._model import get_model
 
 PLUGIN = "napari-mems-kin"
@@ -67,6 +67,14 @@ class WorkspaceWidget(QWidget):
         self._pending_tables: list = []  # ThunderSTORM tables waiting for a pixel size
         self._plots_opened = False
         self.state = wrapping_label("")
+        self.decided = wrapping_label("")  # what the analysis decided by itself (results.decisions)
+        self.decided.native.setTextFormat(Qt.TextFormat.RichText)
+        self.decided.native.setVisible(False)
+        self.decided.tooltip = (
+            "what the analysis chose by itself: the mode, the bodies, the substrate; in orange, what it finds "
+            "implausible, with the control that decides it"
+        )
+        self._redraw_decided = Redraw(self, self.show_decisions)
         self.tabs = QTabWidget()
         self.tabs.setUsesScrollButtons(False)  # every step in sight: a narrow dock shortens the titles
         self.tabs.setElideMode(Qt.TextElideMode.ElideRight)
@@ -81,6 +89,7 @@ class WorkspaceWidget(QWidget):
         layout = QVBoxLayout(self)
         layout.setContentsMargins(4, 4, 4, 4)
         layout.addWidget(self.state.native)
+        layout.addWidget(self.decided.native)
         layout.addWidget(self.tabs, stretch=1)
         layout.addWidget(self.plots_button)
         self.setMinimumSize(340, 300)
@@ -95,6 +104,18 @@ class WorkspaceWidget(QWidget):
         tables = [layer for layer in self.viewer.layers if (layer.metadata or {}).get("localization_table")]
         if tables and self.model.localizations is None:
             self.use_table(tables[-1])
+        # a ThunderSTORM table opened before the dock, without a pixel size: it waits for one, as after
+        self._pending_tables = [
+            layer
+            for layer in self.viewer.layers
+            if (layer.metadata or {}).get("format") == "thunderstorm"
+            and (layer.metadata or {}).get("path")
+            and not (layer.metadata or {}).get("localization_table")
+        ]
+        if self._pending_tables and self.model.localizations is None:
+            self._take_pending_tables()
+        if self.model.result is not None:
+            self.show_decisions()
 
     # -- localization tables (ThunderSTORM, Picasso) ---------------------------------------------
 
@@ -215,12 +236,34 @@ class WorkspaceWidget(QWidget):
 
     def _model_changed(self, part: str) -> None:
         self.show_state()
+        if part in ("result", "body", "localizations", "parameters", "loaded", "exclusions"):
+            self._redraw_decided()
         if part in ("parameters", "loaded") and self._pending_tables and self.model.pixel_size_nm is not None:
             self._take_pending_tables()
         if part == "exclusions" and self.model.result is not None and "Trajectory" not in self._steps:
             self.trajectory.run()  # the Trajectory tab re-analyses on an exclusion once it exists
         if part == "result" and not self._plots_opened:
             self.show_plots()
+
+    def show_decisions(self) -> None:
+        """What the analysis decided by itself, a line each, the implausible ones in orange; marked
+        stale once the fits or the parameters changed."""
+        import html
+
+        from ..results.decisions import decisions
+
+        view = self.model.view
+        if view is None:
+            self.decided.native.setVisible(False)
+            return
+        lines = []
+        if self.model.stale:
+            lines.append('<span style="color:#ffb347;">stale: press Analyze (Trajectory) for the current fits</span>')
+        for line in decisions(view):
+            text = html.escape(in_gui_words(line.text), quote=False)
+            lines.append(f'<span style="color:#ffb347;">⚠ {text}</span>' if line.implausible else text)
+        self.decided.value = "<br>".join(lines)
+        self.decided.native.setVisible(True)
 
     def show_state(self) -> None:
         source = self._steps["Calibration"]._pixel_source if "Calibration" in self._steps else ""

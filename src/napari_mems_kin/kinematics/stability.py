@@ -234,9 +234,16 @@ def drift_rate(stage: pd.DataFrame, frame_interval_s: float | None = None) -> di
     if len(rows):
         first, last = rows.iloc[0], rows.iloc[-1]
         out.update({"net_x_nm": float(last["x_nm"] - first["x_nm"]), "net_y_nm": float(last["y_nm"] - first["y_nm"])})
+        # the two poses' own errors (their propagated SEs) in quadrature, per axis
+        se_x = math.hypot(float(first.get("x_se_nm", _NAN)), float(last.get("x_se_nm", _NAN)))
+        se_y = math.hypot(float(first.get("y_se_nm", _NAN)), float(last.get("y_se_nm", _NAN)))
     else:
         out.update({"net_x_nm": _NAN, "net_y_nm": _NAN})
+        se_x = se_y = _NAN
     out["net_nm"] = math.hypot(out["net_x_nm"], out["net_y_nm"])
+    out["net_se_nm"] = (
+        math.hypot(out["net_x_nm"] * se_x, out["net_y_nm"] * se_y) / out["net_nm"] if out["net_nm"] > 0 else _NAN
+    )
     return out
 
 
@@ -260,7 +267,8 @@ def jitter(stage: pd.DataFrame) -> dict:
     Returns
     -------
     dict
-        ``x_nm, y_nm`` (RMS per axis), ``nm`` (2-D, ``sqrt(x^2 + y^2)``), ``precision_x_nm,
+        ``x_nm, y_nm`` (RMS per axis), ``nm`` (2-D, ``sqrt(x^2 + y^2)``), their SEs ``x_se_nm,
+        y_se_nm, se_nm`` (the delta method on the HAC error of the squared residuals), ``precision_x_nm,
         precision_y_nm`` (the median of the stage's ``x_se_nm, y_se_nm``: its propagated
         measurement noise per frame) and ``precision_nm`` (2-D), all nm; ``n`` poses used. A
         jitter near the precision is a stage as still as can be measured. NaN with fewer than
@@ -277,11 +285,19 @@ def jitter(stage: pd.DataFrame) -> dict:
             x = rows[f"{axis}_nm"].to_numpy(np.float64)
             residual = x - make_smoothing_spline(t, x)(t)
             value = float(np.sqrt(np.mean(residual**2)))
+            # the RMS's SE by the delta method, se(mean r^2) / (2 RMS), the squares' HAC error
+            squares = residual**2
+            omega, _, _ = long_run_variance(squares - squares.mean())
+            out[f"{axis}_se_nm"] = math.sqrt(max(omega, 0.0) / len(squares)) / (2 * value) if value > 0 else _NAN
         out[f"{axis}_nm"] = value
+        out.setdefault(f"{axis}_se_nm", _NAN)
         se = rows[f"{axis}_se_nm"].to_numpy(np.float64)
         se = se[np.isfinite(se)]
         out[f"precision_{axis}_nm"] = float(np.median(se)) if len(se) else _NAN
     out["nm"] = math.hypot(out["x_nm"], out["y_nm"])
+    out["se_nm"] = (
+        math.hypot(out["x_nm"] * out["x_se_nm"], out["y_nm"] * out["y_se_nm"]) / out["nm"] if out["nm"] > 0 else _NAN
+    )
     out["precision_nm"] = math.hypot(out["precision_x_nm"], out["precision_y_nm"])
     return out
 
@@ -515,9 +531,11 @@ def stability_summary(stage: pd.DataFrame, frame_interval_s: float | None = None
         ``stage_n_frames`` (poses); ``stage_drift_{x,y}_nm_per_frame``,
         ``stage_drift_nm_per_frame`` (magnitude) and their ``stage_drift_{x_,y_,}se_nm_per_frame``;
         the same ``*_nm_per_min`` (None without ``frame_interval_s``); ``stage_net_drift_nm``
-        (and ``_x_nm, _y_nm``), first pose to last; ``stage_jitter_{x_,y_,}nm`` (RMS about a
-        smoothing spline, 2-D without an axis); ``stage_precision_{x_,y_,}nm`` (median propagated
-        SE); ``stage_allan_deviation`` (:func:`allan_deviation`'s list); ``frame_interval_s``.
+        (and ``_x_nm, _y_nm``), first pose to last, and ``stage_net_drift_se_nm`` (the two poses'
+        SEs); ``stage_jitter_{x_,y_,}nm`` (RMS about a smoothing spline, 2-D without an axis) and
+        their ``stage_jitter_{x_,y_,}se_nm`` (delta method on the squares' HAC error);
+        ``stage_precision_{x_,y_,}nm`` (median propagated SE); ``stage_allan_deviation``
+        (:func:`allan_deviation`'s list); ``frame_interval_s``.
         With fewer than :data:`MIN_POSES` poses, NaNs and an empty list.
     """
     drift = drift_rate(stage, frame_interval_s)
@@ -539,9 +557,13 @@ def stability_summary(stage: pd.DataFrame, frame_interval_s: float | None = None
             "stage_net_drift_nm": drift["net_nm"],
             "stage_net_drift_x_nm": drift["net_x_nm"],
             "stage_net_drift_y_nm": drift["net_y_nm"],
+            "stage_net_drift_se_nm": drift["net_se_nm"],
             "stage_jitter_x_nm": shake["x_nm"],
             "stage_jitter_y_nm": shake["y_nm"],
             "stage_jitter_nm": shake["nm"],
+            "stage_jitter_x_se_nm": shake["x_se_nm"],
+            "stage_jitter_y_se_nm": shake["y_se_nm"],
+            "stage_jitter_se_nm": shake["se_nm"],
             "stage_precision_x_nm": shake["precision_x_nm"],
             "stage_precision_y_nm": shake["precision_y_nm"],
             "stage_precision_nm": shake["precision_nm"],

@@ -18,6 +18,9 @@ from html import escape
 from pathlib import Path
 
 from .. import __version__
+from ..config.parameters import flag_words
+from ..errors import worded
+from .decisions import decisions
 
 __all__ = ["REPORT_FILE", "report_html", "write_report"]
 
@@ -34,6 +37,9 @@ _SUMMARY_ROWS = [
     ("step_sd_nm", "step SD", "nm", "step_sd_se_nm"),
     ("curvature_rad_per_mm", "curvature", "rad/mm", "curvature_se_rad_per_mm"),
     ("rotation_per_step_mean_urad", "rotation per step", "µrad", "rotation_per_step_mean_se_urad"),
+    ("sigma_x_nm", "σx per frame (rest pairs)", "nm", None),
+    ("sigma_y_nm", "σy per frame (rest pairs)", "nm", None),
+    ("transient_threshold_nm", "transient threshold (a step below it is a transient)", "nm", None),
     ("displacement_uncertainty_nm", "2-D step error", "nm", None),
     ("displacement_precision_nm", "2-D step error, precision limit (theory)", "nm", None),
     ("pixel_size_nm", "pixel size", "nm", None),
@@ -254,7 +260,9 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
     if summary.get("version", __version__) != __version__:
         provenance.append(["report written by napari-mems-kin", __version__])
     provenance.append(["report written", when])
-    messages = list(summary.get("messages") or [])
+    messages = list(summary.get("messages") or getattr(result, "messages", None) or [])
+    decided = [[("⚠ " if line.implausible else "") + worded(line.text, flag_words)] for line in decisions(result)]
+    transients = summary.get("transients") or []
     ratios = summary.get("measured_over_theory") or {}
     parameters = summary.get("parameters") or {}
     title = f"napari-mems-kin measurement report: {Path(source).name or 'analysis'}"
@@ -262,8 +270,21 @@ def report_html(result, pngs: dict[str, bytes] | None = None, now: datetime | No
         f"<h1>{escape(title)}</h1>",
         "<h2>Provenance</h2>",
         _table(["item", "value"], provenance),
+        "<h2>What the analysis decided</h2>",
+        _table(["decision (⚠: implausible, to check)"], decided),
         "<h2>Summary</h2>",
         _summary_section(summary),
+        *(
+            [
+                "<h2>Transients</h2>",
+                _table(
+                    ["first step", "steps", "smallest step (nm)"],
+                    [[t.get("start_step"), t.get("length_steps"), t.get("min_nm")] for t in transients],
+                ),
+            ]
+            if transients
+            else []
+        ),
         *(
             _stage_sections(summary)
             if summary.get("mode") == "stability"

@@ -1,0 +1,71 @@
+"""What the analysis decided, in sight above the workspace's tabs (issue 25): the mode and why, the
+bodies, the substrate, and in orange what the tool finds implausible, with the control that decides
+it; an Export of a flagged result asks to be pressed again. A real viewer, fits from the motion
+cases' tables (a still stage, a turning device, two devices)."""
+
+import numpy as np
+from qtpy.QtWidgets import QApplication
+
+from napari_mems_kin._widgets._common import idle
+from napari_mems_kin.results.decisions import decisions, implausible
+from napari_mems_kin.simulation import motion_cases as mc
+
+
+def _analysed(qtbot, make_napari_viewer, case):
+    viewer = make_napari_viewer(show=True)
+    n_frames = len(case.frame_index)
+    viewer.add_image(np.zeros((n_frames, 64, 64), np.uint16), name="stack")
+    _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
+    workspace.model.update_parameters(pixel_size_nm=case.pixel_size_nm)
+    workspace.model.set_localizations(case.table, "stack", n_frames)
+    workspace.tabs.setCurrentIndex(5)
+    workspace.trajectory.run_button.native.click()
+    qtbot.waitUntil(lambda: idle() and workspace.model.result is not None, timeout=60000)
+    QApplication.processEvents()
+    return viewer, workspace
+
+
+def _lines(workspace) -> str:
+    return workspace.decided.native.text()
+
+
+def test_a_still_stage_says_stability_and_why(qtbot, make_napari_viewer):
+    viewer, workspace = _analysed(qtbot, make_napari_viewer, mc.still_stage_case(seed=3))
+    result = workspace.model.result
+    assert result.summary["mode"] == "stability"
+    assert result.summary["mode_reason"].startswith("auto: nothing moves as a device")
+    text = _lines(workspace)
+    assert workspace.decided.native.isVisible()
+    assert "mode: stability (auto: nothing moves as a device" in text
+    assert "'mode' (Trajectory) decides" in text  # named by its control
+    assert "{" not in text  # no key of the parameter model in the GUI's words
+
+
+def test_a_turning_device_is_an_actuator_with_its_bodies_and_substrate(qtbot, make_napari_viewer):
+    case = mc.rotating_device_case(total_rotation_rad=0.34, step_nm=2.0, n_positions=40, seed=6)
+    viewer, workspace = _analysed(qtbot, make_napari_viewer, case)
+    result = workspace.model.result
+    text = _lines(workspace)
+    assert result.summary["mode"] == "actuator" and "mode: actuator (auto: a body moves" in text
+    assert "rigid bodies: " in text and "device: moving" in text
+    assert f"substrate: {result.summary['substrate']}" in text
+    assert not implausible(result), implausible(result)
+
+
+def test_two_devices_flag_the_second_and_export_asks_first(qtbot, make_napari_viewer, tmp_path):
+    viewer, workspace = _analysed(qtbot, make_napari_viewer, mc.two_devices_case(step_nm=(3.0, 2.0), seed=7))
+    result = workspace.model.result
+    flags = implausible(result)
+    assert any(flag.startswith("a second body moves: body2") for flag in flags), flags
+    text = _lines(workspace)
+    assert "⚠ a second body moves: body2" in text and "#ffb347" in text  # in orange
+    assert "Bodies table" in text and "'named bodies (px)' (Constellation)" in text  # the control that decides it
+    assert [line.text for line in decisions(result) if line.implausible] == flags
+    trajectory = workspace.trajectory
+    trajectory.folder.value = tmp_path / "out"
+    trajectory.export_button.native.click()  # flagged: the first press asks
+    qtbot.waitUntil(idle, timeout=60000)
+    assert "press Export again" in trajectory.status.value and not (tmp_path / "out").exists()
+    trajectory.export_button.native.click()  # confirmed
+    qtbot.waitUntil(idle, timeout=60000)
+    assert (tmp_path / "out" / "summary.json").is_file(), trajectory.status.value
