@@ -78,13 +78,12 @@ class FitWidget(QWidget):
         self.cancel_button = PushButton(text="Cancel", enabled=False)
         self.follow = FollowControls(napari_viewer, self.model, self.show_fits)
         self.controls = Container(
-            widgets=[
+            widgets=[  # the buttons, the status and Follow acquisition first: in view above the parameters
                 self.layer,
-                self.parameters.container,
-                self.run_button,
-                self.cancel_button,
+                Container(widgets=[self.run_button, self.cancel_button], layout="horizontal", labels=False),
                 self.status,
                 self.follow.container,
+                self.parameters.container,
             ]
         )
         layout = QVBoxLayout(self)

@@ -135,7 +135,21 @@ def draw_step_series(axes, result) -> None:
     if threshold is not None and np.isfinite(threshold):
         axes.axhline(threshold, color="tab:red", lw=0.8, ls=":", label="transient threshold")
     axes.set(xlabel="frame pair (interval)", ylabel="step along the path (nm)", title="Step series")
-    axes.legend(loc="best", fontsize="small")
+    axes.legend(loc="upper right", fontsize="x-small", framealpha=0.6)
+    sizes = np.abs(np.asarray(step_sizes(steps), float))
+    sizes = sizes[np.isfinite(sizes)]
+    if band is not None and np.isfinite(band) and band > 0 and len(sizes) and sizes.max() > 20 * band and len(rest):
+        # the band is a sliver beside steps many times its size: the rests and the band on an axis
+        # of their own below, sharing the frame pairs (over no data)
+        from mpl_toolkits.axes_grid1 import make_axes_locatable
+
+        below = make_axes_locatable(axes).append_axes("bottom", size="40%", pad=0.45, sharex=axes)
+        below.axhspan(-band, band, color="tab:orange", alpha=0.25)
+        below.plot(rest["interval"], step_sizes(steps, "rest"), ".", ms=3, color="0.5")
+        below.set_ylim(-5 * band, 5 * band)
+        below.set(xlabel="frame pair (interval)", ylabel="rests (nm)")
+        axes.set_xlabel("")
+        axes.figure.set_layout_engine("tight")  # the constrained layout leaves no room under an appended axis
 
 
 def draw_step_scatter(axes, result) -> None:
