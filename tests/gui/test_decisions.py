@@ -50,6 +50,15 @@ def test_a_turning_device_is_an_actuator_with_its_bodies_and_substrate(qtbot, ma
     assert "rigid bodies: " in text and "device: moving" in text
     assert f"substrate: {result.summary['substrate']}" in text
     assert not implausible(result), implausible(result)
+    # the summary and every column of the budget, wide, in the plots dock's Summary tab
+    plots = workspace.show_plots()
+    qtbot.waitUntil(idle, timeout=20000)
+    titles = [plots.tabs.tabText(i) for i in range(plots.tabs.count())]
+    plots.tabs.setCurrentIndex(titles.index("Summary"))
+    shown = plots.summary_view.toPlainText()
+    assert "step mean" in shown and "counter-clockwise" in shown
+    for column in ("measurand", "component", "type", "u", "unit", "sensitivity", "contribution", "dof"):
+        assert column in shown
 
 
 def test_two_devices_flag_the_second_and_export_asks_first(qtbot, make_napari_viewer, tmp_path):
@@ -69,3 +78,27 @@ def test_two_devices_flag_the_second_and_export_asks_first(qtbot, make_napari_vi
     trajectory.export_button.native.click()  # confirmed
     qtbot.waitUntil(idle, timeout=60000)
     assert (tmp_path / "out" / "summary.json").is_file(), trajectory.status.value
+
+
+def test_cancel_drops_the_analysis_and_a_newer_analyze_replaces_one_running(qtbot, make_napari_viewer):
+    case = mc.two_devices_case(step_nm=(3.0, 2.0), seed=7)
+    viewer = make_napari_viewer(show=True)
+    n_frames = len(case.frame_index)
+    viewer.add_image(np.zeros((n_frames, 64, 64), np.uint16), name="stack")
+    _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
+    workspace.model.update_parameters(pixel_size_nm=case.pixel_size_nm)
+    workspace.model.set_localizations(case.table, "stack", n_frames)
+    trajectory = workspace.trajectory
+    trajectory.run_button.native.click()
+    assert trajectory.busy and trajectory.cancel_button.enabled  # running in a worker, the GUI free
+    trajectory.cancel_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
+    assert workspace.model.result is None and "cancelled" in trajectory.status.value
+    assert not trajectory.cancel_button.enabled
+    # two presses: the second replaces the first, whose result is dropped; one result is shown
+    shown = []
+    workspace.model.changed.connect(lambda part: part == "result" and shown.append(workspace.model.result))
+    trajectory.run_button.native.click()
+    trajectory.run_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
+    assert len(shown) == 1 and workspace.model.result is shown[0] and not workspace.model.stale

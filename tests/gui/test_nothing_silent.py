@@ -72,7 +72,7 @@ def test_an_error_is_cleared_by_a_later_success(qtbot, viewer_with_references):
     # a refused parameter, then one taken: the refusal goes
     trajectory.parameters.set("max_link_distance_nm", "far")
     refusal = trajectory.status.value
-    assert refusal.startswith(spec_of("max_link_distance_nm").label + ":")
+    assert refusal.startswith(f"'{spec_of('max_link_distance_nm').label}' (Trajectory) = 'far':")  # the control's words
     trajectory.parameters.set("max_link_distance_nm", "150")
     assert trajectory.model.parameters.max_link_distance_nm == 150
     assert trajectory.status.value == ""

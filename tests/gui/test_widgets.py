@@ -69,6 +69,7 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     pd.testing.assert_frame_equal(points.features.reset_index(drop=True), expected, check_dtype=False)
     np.testing.assert_allclose(points.data[:, 1:], expected[["y_px", "x_px"]].to_numpy())
     # every fit's ROI outlined (four edges) on its own frame: napari shows frame 3's on frame 3
+    qtbot.waitUntil(idle, timeout=5000)  # drawn at a turn of its own
     rois = viewer.layers["fit ROIs"].data
     assert len(rois) == 4 * len(expected) and (rois[:, 0, 0] == 3).sum() == 4 * (expected["frame"] == 3).sum()
     first = expected.iloc[0]

@@ -356,7 +356,7 @@ class Job:
                 raise ValueError(str(error)) from error
 
         def returned(value) -> None:
-            if worker is not self.worker:  # cancelled or replaced
+            if worker is not self.worker or not self._alive():  # cancelled, replaced, or the dock closed
                 return
             ok, payload = value
             if ok:
@@ -367,7 +367,7 @@ class Job:
                     failed()
 
         def errored(error: Exception) -> None:
-            if worker is self.worker:
+            if worker is self.worker and self._alive():
                 report(self.status, f"{desc} failed: {error}")
                 if failed is not None:
                     failed()
@@ -376,7 +376,8 @@ class Job:
             _RUNNING.discard(worker)
             if worker is self.worker:
                 self.worker = None
-                self._enable(False)
+                if self._alive():
+                    self._enable(False)
 
         worker = create_worker(guarded, _progress={"desc": desc}, _start_thread=False)
         worker.returned.connect(returned)
@@ -387,6 +388,14 @@ class Job:
         self._enable(True)
         self.status.value = f"{desc}..."
         worker.start()
+        return True
+
+    def _alive(self) -> bool:
+        """Whether the widget is still there (a dock closed while its job ran is not drawn into)."""
+        try:
+            self.status.native.objectName()
+        except RuntimeError:
+            return False
         return True
 
     def cancel(self, *_) -> None:

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import pyqtgraph as pg
 from napari.layers import Points
-from qtpy.QtWidgets import QPushButton, QTabWidget, QVBoxLayout, QWidget
+from qtpy.QtWidgets import QPushButton, QTabWidget, QTextBrowser, QVBoxLayout, QWidget
 
 from ..kinematics.stability import allan_white_noise
 from ..kinematics.steps import path_length_nm, step_sizes
@@ -32,6 +32,7 @@ from ._model import get_model
 STEP_LAYER = "selected step"
 #: the tab of stability mode's plots (the stage's drift and Allan deviation), and the tabs it hides
 STAGE_TAB = "Stage stability"
+SUMMARY_TAB = "Summary"
 STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 #: the colours of steps, rests, transients, the selection and the uncertainty bands
 COLOURS = {
@@ -79,6 +80,38 @@ def step_text(row: pd.Series, summary: dict) -> str:
     )
 
 
+def summary_html(result, model) -> str:
+    """The Trajectory summary and the GUM budget of ``result`` as HTML for the plots dock's Summary
+    tab: every column of the budget in sight, at the dock's width."""
+    import html
+
+    from ..kinematics.budget import budget_table
+    from ._common import in_gui_words
+    from ._trajectory import BUDGET_COLUMNS, STALE, summary_text
+
+    text = summary_text(result.summary, [in_gui_words(m) for m in result.messages])
+    if model.stale:
+        text = f"⚠ {STALE}\n{text}"
+    parts = ["<p>" + html.escape(text).replace("\n", "<br>") + "</p>"]
+    table = budget_table(result.summary.get("uncertainty_budget") or {})
+    if len(table):
+
+        def cell(value) -> str:
+            if isinstance(value, float):
+                return "∞" if value == math.inf else "" if value != value else f"{value:.3g}"
+            return str(value)
+
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in BUDGET_COLUMNS)
+        rows = "".join(
+            "<tr>" + "".join(f"<td>{html.escape(cell(v))}</td>" for v in row) + "</tr>"
+            for row in table.itertuples(index=False)
+        )
+        parts.append(
+            f"<h4>Uncertainty budget (GUM)</h4><table border='1' cellpadding='3'><tr>{head}</tr>{rows}</table>"
+        )
+    return "".join(parts)
+
+
 class PlotsWidget(QWidget):
     """Steps, rests, trajectory, orientation and step sizes of the shared analysis, interactive.
 
@@ -117,6 +150,10 @@ class PlotsWidget(QWidget):
         self._layout("Step sizes", ("histogram",))
         self._layout(STAGE_TAB, ("stage_drift", "stage_allan"))
         self.plots["stage_allan"].setLogMode(x=True, y=True)
+        # the summary and the GUM budget, wide: the dock spans the window, no nested scrolling
+        self.summary_view = QTextBrowser()
+        self.summary_view.setOpenLinks(False)
+        self.tabs.addTab(self.summary_view, SUMMARY_TAB)
         self.tabs.currentChanged.connect(self._draw_tab)
         self.view_all = QPushButton("View all")
         self.view_all.setToolTip("fit every plot to its data again after zooming")
@@ -230,7 +267,9 @@ class PlotsWidget(QWidget):
         stage = getattr(result, "stage", None)
         for index in range(self.tabs.count()):
             title = self.tabs.tabText(index)
-            self.tabs.setTabVisible(index, (title == STAGE_TAB) == (stage is not None) or title == "Trajectory")
+            self.tabs.setTabVisible(
+                index, (title == STAGE_TAB) == (stage is not None) or title in ("Trajectory", SUMMARY_TAB)
+            )
         if stage is not None and not self.tabs.isTabVisible(self.tabs.currentIndex()):
             self.tabs.setCurrentIndex([self.tabs.tabText(i) for i in range(self.tabs.count())].index(STAGE_TAB))
         self._draw_tab(self.tabs.currentIndex())
@@ -253,6 +292,8 @@ class PlotsWidget(QWidget):
             self._draw_orientation(result, steps)
         elif title == "Step sizes":
             self._draw_histogram(steps, summary)
+        elif title == SUMMARY_TAB:
+            self.summary_view.setHtml(summary_html(result, self.model))
         elif title == STAGE_TAB:
             frame_interval_s = result.parameters.frame_interval_s if result.parameters is not None else None
             self._draw_stage_drift(result.stage, frame_interval_s)

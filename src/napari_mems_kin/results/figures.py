@@ -148,7 +148,6 @@ def draw_step_series(axes, result) -> None:
         below.plot(rest["interval"], step_sizes(steps, "rest"), ".", ms=3, color="0.5")
         below.set_ylim(-5 * band, 5 * band)
         below.set(xlabel="frame pair (interval)", ylabel="rests (nm)")
-        axes.set_xlabel("")
         axes.figure.set_layout_engine("tight")  # the constrained layout leaves no room under an appended axis
 
 
