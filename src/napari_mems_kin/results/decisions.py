@@ -51,8 +51,10 @@ def decisions(result) -> list[Decision]:
     lines = []
     mode = summary.get("mode", "actuator")
     reason = summary.get("mode_reason")
-    lines.append(Decision(f"mode: {mode}" + (f" ({reason})" if reason else "") + "; {mode} decides"))
     bodies = getattr(result, "bodies", None)
+    if reason and bodies is not None and len(bodies):
+        reason = reason.split(" (")[0]  # the bodies' tests follow on their own line
+    lines.append(Decision(f"mode: {mode}" + (f" ({reason})" if reason else "") + "; {mode} decides"))
     if bodies is not None and len(bodies):
         parts = []
         for row in bodies.itertuples():
