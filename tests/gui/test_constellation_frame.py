@@ -174,3 +174,16 @@ def test_messages_in_the_gui_name_the_controls():
     from napari_mems_kin.config.parameters import flag_words
 
     assert error.worded(flag_words) == "--device-roi 0,0,5,5 holds no particle; or widen --frames; pass --force"
+
+
+def test_cancel_puts_the_earlier_regions_back(qtbot, fitted):
+    viewer, widget, truth = fitted
+    _, box = device_box(truth, 40)
+    widget.selection_layer().add_rectangles(rectangle(40, box))
+    before = widget.model.parameters
+    widget.device_button.native.click()
+    assert widget.model.parameters.device_roi is not None and widget.busy  # taken, analysing in a worker
+    widget.cancel_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
+    assert widget.model.parameters == before and "cancelled" in widget.status.value
+    assert len(widget.selection_layer().data) == 1  # the drawing stays for another try

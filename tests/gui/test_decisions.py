@@ -102,3 +102,22 @@ def test_cancel_drops_the_analysis_and_a_newer_analyze_replaces_one_running(qtbo
     trajectory.run_button.native.click()
     qtbot.waitUntil(idle, timeout=60000)
     assert len(shown) == 1 and workspace.model.result is shown[0] and not workspace.model.stale
+
+
+def test_a_redraw_that_fails_does_not_stall_the_others(qtbot):
+    from qtpy.QtWidgets import QWidget
+
+    from napari_mems_kin._widgets._common import Redraw
+
+    parent = QWidget()
+    qtbot.addWidget(parent)
+    drawn = []
+
+    def broken():
+        raise ValueError("a redraw that fails")
+
+    with qtbot.capture_exceptions() as raised:
+        Redraw(parent, broken)()
+        Redraw(parent, lambda: drawn.append(1))()
+        qtbot.waitUntil(idle, timeout=5000)
+    assert drawn == [1] and len(raised) == 1

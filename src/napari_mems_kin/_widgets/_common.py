@@ -198,20 +198,23 @@ _DISPATCH: list = []  # the one timer that runs the queue, a redraw at each turn
 
 
 def idle() -> bool:
-    """Whether no widget has a job running or a redraw waiting (what a test or a benchmark waits for)."""
+    """Whether no :class:`Job` is running and no :class:`Redraw` is waiting (what a test or a
+    benchmark waits for; the Fit's and Follow's own workers are the widgets' ``worker``)."""
     return not _RUNNING and not any(redraw.waiting for redraw in list(_QUEUE) + list(_THROTTLED))
 
 
 def _dispatch() -> None:
     """Run the first redraw waiting, then give the event loop a turn (repaints, clicks, timers)
     before the next: the widgets' views of one result never hold the GUI together."""
-    while _QUEUE:
-        redraw = _QUEUE.pop(0)
-        if redraw.alive:
-            redraw.draw()
-            break
-    if _QUEUE:
-        _DISPATCH[0].start()
+    try:
+        while _QUEUE:
+            redraw = _QUEUE.pop(0)
+            if redraw.alive:
+                redraw.draw()
+                break
+    finally:  # a redraw that raised must not stall the ones behind it
+        if _QUEUE:
+            _DISPATCH[0].start()
 
 
 class Redraw:
@@ -315,6 +318,7 @@ class Job:
         self.buttons = list(buttons)
         self.cancel_button = cancel_button
         self.worker = None
+        self._on_cancel = None
         if cancel_button is not None:
             cancel_button.enabled = False
             cancel_button.changed.connect(self.cancel)
@@ -329,11 +333,13 @@ class Job:
         if self.cancel_button is not None:
             self.cancel_button.enabled = running
 
-    def start(self, work, done, *, desc: str, failed=None, replace: bool = False) -> bool:
+    def start(self, work, done, *, desc: str, failed=None, cancelled=None, replace: bool = False) -> bool:
         """Run ``work`` in a worker, then ``done`` with its value on the main thread.
 
-        With ``replace`` a running job is dropped for this one (a newer analysis of newer inputs);
-        without, a running job refuses this one with a message. Returns whether it started.
+        ``failed()`` runs if it is refused or fails, ``cancelled()`` if Cancel drops it (to undo what
+        was changed before it started). With ``replace`` a running job is dropped for this one (a
+        newer analysis of newer inputs); without, a running job refuses this one with a message.
+        Returns whether it started.
         """
         from napari.qt.threading import create_worker
 
@@ -352,7 +358,7 @@ class Job:
             except OSError as error:
                 where = f"{error.filename}: " if error.filename else ""
                 return False, InputError(f"{where}{error.strerror or error}")
-            except RuntimeError as error:  # a worker takes a RuntimeError for its own deletion and swallows it
+            except RuntimeError as error:  # reported as any other error, not mistaken for the worker's own
                 raise ValueError(str(error)) from error
 
         def returned(value) -> None:
@@ -379,6 +385,7 @@ class Job:
                 if self._alive():
                     self._enable(False)
 
+        self._on_cancel = cancelled
         worker = create_worker(guarded, _progress={"desc": desc}, _start_thread=False)
         worker.returned.connect(returned)
         worker.errored.connect(errored)
@@ -403,6 +410,9 @@ class Job:
         if self.worker is not None:
             self.worker = None
             self._enable(False)
+            undo, self._on_cancel = self._on_cancel, None
+            if undo is not None:
+                undo()
             succeeded(self.status, "cancelled: nothing was changed")
 
 

@@ -25,6 +25,7 @@ from ._common import (
     body_colours,
     current_frame,
     image_placement,
+    place_layer,
     report,
     show_tracks,
     tracks_legend,
@@ -190,8 +191,7 @@ class ConstellationWidget(QWidget):
             with_time = self._has_time()
             if layer.ndim != (3 if with_time else 2):
                 layer = self._remake_selection_layer(layer, with_time)
-            placement = image_placement(self.viewer, self.model.image_layer, with_time=with_time)
-            layer.scale, layer.translate = placement["scale"], placement["translate"]
+            place_layer(layer, image_placement(self.viewer, self.model.image_layer, with_time=with_time))
 
     def _remake_selection_layer(self, layer, with_time: bool):
         """The selection layer made again with (or without) the time axis, its shapes kept: a 2-D
@@ -313,11 +313,13 @@ class ConstellationWidget(QWidget):
         # used: the selection is cleared for the next one, its layer and tool still chosen (the tracks
         # drawn would otherwise take the focus); refused: the drawing and the earlier choice stay
         layer = self.selection_layer()
-        tool = layer.mode
+        tool, used = layer.mode, len(layer.data)  # the shapes drawn so far are the ones used
 
         def then() -> None:
             selection = self.selection_layer()
-            selection.data = []
+            if selection is layer and used:  # shapes drawn while the analysis ran are kept
+                selection.selected_data = set(range(min(used, len(selection.data))))
+                selection.remove_selected()
             self.viewer.layers.selection.active = selection
             if selection is layer:
                 selection.mode = tool
@@ -493,12 +495,15 @@ class ConstellationWidget(QWidget):
             lambda result: self._applied(result, job.inputs, then),
             desc="finding the bodies",
             failed=refused,
+            cancelled=refused,  # Cancel puts the earlier regions back: nothing was changed
             replace=True,
         )
 
     def _applied(self, result, inputs, then) -> None:
         announce(result.messages, self.model)
         self.model.set_result(result, inputs)
+        if self.model.result is not result:  # a newer analysis is shown already
+            return
         show_tracks(self.viewer, result, self.model.image_layer)
         self.show_bodies(result)
         bodies = result.bodies if result.bodies is not None else []

@@ -97,7 +97,8 @@ class FollowControls:
         self.toggle.native.toggled.connect(self._toggled)
         self._closed = False
         self._provisional = None  # the newest provisional result not yet shown
-        self._shown = None  # (result, final) being shown, a part at each turn of the event loop
+        self._shown = None  # (result, final) whose fits are to be shown next
+        self._shown_result = None  # (result, final) whose fits are shown, the result itself next
         parent = self.container.native
         self._grow_layer = Redraw(parent, self._show_frames, LAYER_INTERVAL_MS)
         self._go_to_newest = Redraw(parent, self._show_newest_frame)
@@ -221,16 +222,18 @@ class FollowControls:
     def _show_fits(self) -> None:
         if self._shown is None or self._closed:
             return
-        result, final = self._shown
+        (result, final), self._shown = self._shown, None
         if final:  # the worker is done: its table is ours to read
             self.model.set_localizations(self.live.localizations, self.layer_name, self._n)
         self.show_fits(result.localizations, self.layer_name)
+        if self._shown_result is None or not self._shown_result[1]:  # a provisional never replaces the final
+            self._shown_result = (result, final)
         self._next_result()
 
     def _show_result(self) -> None:
-        if self._shown is None or self._closed:
+        if self._shown_result is None or self._closed:
             return
-        (result, _), self._shown = self._shown, None
+        (result, _), self._shown_result = self._shown_result, None
         model = self.model
         model.image_layer, model.n_frames = self.layer_name, self._n
         model.set_result(result)

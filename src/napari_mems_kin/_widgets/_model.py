@@ -12,6 +12,7 @@ fits excluded in the inspector are its ``excluded_fits``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import weakref
 from pathlib import Path
@@ -27,6 +28,29 @@ from ..io.transactions import atomic_write_text
 # the analysis (pipeline, localize) is imported where it is used: opening a dock stays quick
 
 _MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _file_sha256(path: str) -> str:
+    """The file's SHA-256, hashed once for each size and modification time (every Analyze and
+    exclusion records it; a 0.7 GB stack takes seconds to hash)."""
+    stat = Path(path).stat()
+    return _sha256_of(str(path), stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=8)
+def _sha256_of(path: str, size: int, mtime_ns: int) -> str:
+    from ..io.files import file_sha256
+
+    return file_sha256(path)
+
+
+class _Inputs(tuple):
+    """(fits, parameters) an analysis was made from, with its number (``stamp``)."""
+
+    def __new__(cls, values, stamp: int):
+        self = super().__new__(cls, values)
+        self.stamp = stamp
+        return self
 
 
 class AnalysisModel:
@@ -60,6 +84,8 @@ class AnalysisModel:
         self.announced: frozenset = frozenset()  # the messages of the last analysis, shown as notifications
         self.table = None  # the LocalizationTable the fits came from (a ThunderSTORM or Picasso file), if any
         self.source_path: str | None = None  # the file the fitted image was opened from, if any
+        self._stamp = 0  # analyses asked for, numbered
+        self._shown_stamp = 0  # the number of the one shown
         self.selected_body: str | None = None  # the body the plots and the summary follow (None: the device)
 
     @property
@@ -123,8 +149,9 @@ class AnalysisModel:
         Returns
         -------
         callable() -> Result
-            Its result goes to :meth:`set_result` with ``inputs=job.inputs`` (the fits and
-            parameters it was made from, so that a refit while it ran leaves it stale).
+            Its result goes to :meth:`set_result` with ``inputs=job.inputs`` (the fits and the
+            model's parameters it was made from, so that a refit while it ran leaves it stale, and
+            its number, so that an older analysis finishing later is not shown over it).
 
         Raises
         ------
@@ -151,24 +178,30 @@ class AnalysisModel:
             )
 
         def run():
-            from ..io.files import file_sha256
             from ..pipeline import analyze_localization_table, analyze_localizations
 
             if table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
                 return analyze_localization_table(dataclasses.replace(table, table=fits), params)
-            sha256 = file_sha256(path) if path and Path(path).is_file() else ""
+            sha256 = _file_sha256(path) if path and Path(path).is_file() else ""
             return analyze_localizations(fits, params, frame_index, source=source, source_sha256=sha256)
 
-        run.inputs = (fits, self.parameters)
+        self._stamp += 1
+        run.inputs = _Inputs((fits, self.parameters), self._stamp)
         return run
 
     def analyze(self, **overrides):
         """:meth:`analysis` run at once (on the calling thread). Returns the Result."""
         return self.analysis(**overrides)()
 
-    def set_result(self, result, inputs: tuple | None = None) -> None:
+    def set_result(self, result, inputs: tuple | None = None, stamp: int | None = None) -> None:
         """The analysis of the fits and parameters ``inputs`` (an :meth:`analysis`'s ``inputs``;
-        default: the current ones)."""
+        default: the current ones). An analysis asked for before the one shown (``stamp``, as
+        :meth:`analysis` numbers them) is not shown over it."""
+        stamp = getattr(inputs, "stamp", None) if stamp is None else stamp
+        if stamp is not None:
+            if stamp < self._shown_stamp:
+                return
+            self._shown_stamp = stamp
         self.result = result
         self._result_inputs = inputs if inputs is not None else (self.localizations, self.parameters)
         bodies = (result.summary.get("bodies") or {}) if result is not None else {}

@@ -62,7 +62,8 @@ def summary_text(summary: dict, messages=()) -> str:
         if not isinstance(value, float):
             lines.append(f"{label}: {value}")
             continue
-        other = summary.get(partner, float("nan")) if partner else float("nan")
+        other = summary.get(partner) if partner else None
+        other = float("nan") if other is None else other  # a body's summary carries NaN as None (JSON)
         if partner and partner.endswith(
             ("_se_nm", "_se_urad", "_se_rad_per_mm", "uncertainty_nm", "_per_frame", "_per_min")
         ):
@@ -71,7 +72,7 @@ def summary_text(summary: dict, messages=()) -> str:
             lines.append(f"{label}: {value:.4g} ({other:.3g}) {unit}")
         else:
             lines.append(f"{label}: {value:.4g} {unit}")
-    chi2 = summary.get("rest_pair_chi2_ratio") or {}
+    chi2 = {k: (float("nan") if v is None else v) for k, v in (summary.get("rest_pair_chi2_ratio") or {}).items()}
     if any(isinstance(v, float) and v == v for v in chi2.values()):
         lines.append("rest-pair χ²/dof: " + ", ".join(f"{k} {v:.3g}" for k, v in chi2.items()))
     if summary.get("rest_pair_consistency"):

@@ -252,7 +252,7 @@ class WorkspaceWidget(QWidget):
 
         from ..results.decisions import decisions
 
-        view = self.model.view
+        view = self.model.result  # the whole analysis, as Export asks about it
         if view is None:
             self.decided.native.setVisible(False)
             return

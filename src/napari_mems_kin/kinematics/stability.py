@@ -288,7 +288,8 @@ def jitter(stage: pd.DataFrame) -> dict:
             # the RMS's SE by the delta method, se(mean r^2) / (2 RMS), the squares' HAC error
             squares = residual**2
             omega, _, _ = long_run_variance(squares - squares.mean())
-            out[f"{axis}_se_nm"] = math.sqrt(max(omega, 0.0) / len(squares)) / (2 * value) if value > 0 else _NAN
+            omega = max(omega, float(np.var(squares, ddof=1)))  # never below the independent terms' (as hac)
+            out[f"{axis}_se_nm"] = math.sqrt(omega / len(squares)) / (2 * value) if value > 0 else _NAN
         out[f"{axis}_nm"] = value
         out.setdefault(f"{axis}_se_nm", _NAN)
         se = rows[f"{axis}_se_nm"].to_numpy(np.float64)
