@@ -11,13 +11,19 @@ from napari_mems_kin.results.decisions import decisions, implausible
 from napari_mems_kin.simulation import motion_cases as mc
 
 
-def _analysed(qtbot, make_napari_viewer, case):
+def _workspace_with(make_napari_viewer, case):
+    """A workspace whose fits are the case's table (over a blank stack of its frames)."""
     viewer = make_napari_viewer(show=True)
     n_frames = len(case.frame_index)
     viewer.add_image(np.zeros((n_frames, 64, 64), np.uint16), name="stack")
     _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
     workspace.model.update_parameters(pixel_size_nm=case.pixel_size_nm)
     workspace.model.set_localizations(case.table, "stack", n_frames)
+    return viewer, workspace
+
+
+def _analysed(qtbot, make_napari_viewer, case):
+    viewer, workspace = _workspace_with(make_napari_viewer, case)
     workspace.tabs.setCurrentIndex(5)
     workspace.trajectory.run_button.native.click()
     qtbot.waitUntil(lambda: idle() and workspace.model.result is not None, timeout=60000)
@@ -81,13 +87,7 @@ def test_two_devices_flag_the_second_and_export_asks_first(qtbot, make_napari_vi
 
 
 def test_cancel_drops_the_analysis_and_a_newer_analyze_replaces_one_running(qtbot, make_napari_viewer):
-    case = mc.two_devices_case(step_nm=(3.0, 2.0), seed=7)
-    viewer = make_napari_viewer(show=True)
-    n_frames = len(case.frame_index)
-    viewer.add_image(np.zeros((n_frames, 64, 64), np.uint16), name="stack")
-    _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
-    workspace.model.update_parameters(pixel_size_nm=case.pixel_size_nm)
-    workspace.model.set_localizations(case.table, "stack", n_frames)
+    viewer, workspace = _workspace_with(make_napari_viewer, mc.two_devices_case(step_nm=(3.0, 2.0), seed=7))
     trajectory = workspace.trajectory
     trajectory.run_button.native.click()
     assert trajectory.busy and trajectory.cancel_button.enabled  # running in a worker, the GUI free
