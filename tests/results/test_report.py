@@ -115,3 +115,13 @@ def test_analyze_report_writes_report_html(tmp_path, capsys):
 
     assert file_sha256(sim / "stack.ome.tif") in text
     assert not (out / "figures").exists()
+
+
+def test_report_lists_the_decisions_sigmas_and_messages(result):
+    from napari_mems_kin.results.decisions import decisions
+
+    text = report_html(result)
+    assert "What the analysis decided" in text and "mode: actuator" in text
+    assert "--mode decides" in text  # the controls named as the command line names them
+    assert len(decisions(result)) >= 3 and "σx per frame (rest pairs)" in text and "σy per frame" in text
+    assert "<h2>Messages</h2>\n<p>None.</p>" not in text or not result.messages
