@@ -293,17 +293,6 @@ def _tests_text(bodies: pd.DataFrame) -> str:
 STABILITY_HINT = "; if nothing was actuated (a still sample, beads for stage stability), give {mode} stability"
 
 
-def _with_reason(summary: dict, reason: str) -> dict:
-    """``summary`` with ``mode_reason`` (why the mode was chosen) right after ``mode``."""
-    out = {}
-    for key, value in summary.items():
-        out[key] = value
-        if key == "mode":
-            out["mode_reason"] = reason
-    out.setdefault("mode_reason", reason)
-    return out
-
-
 def _stage_result(table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, messages: list[str]):
     """Stability mode: the table with ``stage`` roles, the stage's poses, no steps, the stage table."""
     from .kinematics.stability import stage_table
@@ -395,14 +384,15 @@ def analyze_localizations(
     if mode == "auto":
         mode = "actuator"  # with regions drawn, a device is measured
         reason = "auto: regions are drawn, so the device drawn is measured"
+        tests = _tests_text(bodies.bodies)
         if not drawn and bodies.verdict == "stability":
             mode = "stability"
-            messages.append(STABILITY_CHOSEN.format(tests=_tests_text(bodies.bodies)))
-            reason = f"auto: nothing moves as a device ({_tests_text(bodies.bodies)})"
+            messages.append(STABILITY_CHOSEN.format(tests=tests))
+            reason = f"auto: nothing moves as a device ({tests})"
         elif not drawn and bodies.verdict == "ambiguous":
-            raise InputError(AMBIGUOUS.format(tests=_tests_text(bodies.bodies)))
+            raise InputError(AMBIGUOUS.format(tests=tests))
         elif not drawn:
-            reason = f"auto: a body moves ({_tests_text(bodies.bodies)})"
+            reason = f"auto: a body moves ({tests})"
     if mode == "stability":
         table, poses, correction, steps, stage = _stage_result(table, params, frame_index, messages)
         phase = None
@@ -432,10 +422,19 @@ def analyze_localizations(
     ]
     steps_of = _body_steps(bodies, params, messages) if mode == "actuator" else {}
     summary = build_summary(
-        localizations, poses, steps, params, phase, correction, source, source_sha256, messages, mode=mode, stage=stage
+        localizations,
+        poses,
+        steps,
+        params,
+        phase,
+        correction,
+        source,
+        source_sha256,
+        messages,
+        mode=mode,
+        stage=stage,
+        mode_reason=reason,
     )
-    # why this mode, beside it: the GUI's decision line and the report say it
-    summary = _with_reason(summary, reason)
     result = Result(localizations, poses, steps, summary, messages, params, stage=stage)
     _add_bodies(result, bodies, steps_of)
     if params.relative:

@@ -241,7 +241,6 @@ class Redraw:
         self._timer.setSingleShot(True)
         self._timer.setInterval(interval_ms)
         self._timer.timeout.connect(self._queue)
-        self._interval_ms = interval_ms
         if not _DISPATCH:
             dispatcher = QTimer()
             dispatcher.setSingleShot(True)
@@ -266,7 +265,7 @@ class Redraw:
     def __call__(self, *_) -> None:
         if not self.alive:
             return
-        if self._interval_ms:
+        if self._timer.interval():
             if not self._timer.isActive():  # asked again before it ran: it runs once, at the first time set
                 self._timer.start()
                 _THROTTLED.add(self)

@@ -189,15 +189,11 @@ class AnalysisModel:
         run.inputs = _Inputs((fits, self.parameters), self._stamp)
         return run
 
-    def analyze(self, **overrides):
-        """:meth:`analysis` run at once (on the calling thread). Returns the Result."""
-        return self.analysis(**overrides)()
-
-    def set_result(self, result, inputs: tuple | None = None, stamp: int | None = None) -> None:
+    def set_result(self, result, inputs: tuple | None = None) -> None:
         """The analysis of the fits and parameters ``inputs`` (an :meth:`analysis`'s ``inputs``;
-        default: the current ones). An analysis asked for before the one shown (``stamp``, as
-        :meth:`analysis` numbers them) is not shown over it."""
-        stamp = getattr(inputs, "stamp", None) if stamp is None else stamp
+        default: the current ones). An analysis asked for before the one shown (as :meth:`analysis`
+        numbers them) is not shown over it."""
+        stamp = getattr(inputs, "stamp", None)
         if stamp is not None:
             if stamp < self._shown_stamp:
                 return

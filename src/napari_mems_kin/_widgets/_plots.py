@@ -87,7 +87,7 @@ def summary_html(result, model) -> str:
 
     from ..kinematics.budget import budget_table
     from ._common import in_gui_words
-    from ._trajectory import BUDGET_COLUMNS, STALE, summary_text
+    from ._trajectory import BUDGET_COLUMNS, STALE, budget_cell, summary_text
 
     text = summary_text(result.summary, [in_gui_words(m) for m in result.messages])
     if model.stale:
@@ -95,15 +95,9 @@ def summary_html(result, model) -> str:
     parts = ["<p>" + html.escape(text).replace("\n", "<br>") + "</p>"]
     table = budget_table(result.summary.get("uncertainty_budget") or {})
     if len(table):
-
-        def cell(value) -> str:
-            if isinstance(value, float):
-                return "∞" if value == math.inf else "" if value != value else f"{value:.3g}"
-            return str(value)
-
         head = "".join(f"<th>{html.escape(c)}</th>" for c in BUDGET_COLUMNS)
         rows = "".join(
-            "<tr>" + "".join(f"<td>{html.escape(cell(v))}</td>" for v in row) + "</tr>"
+            "<tr>" + "".join(f"<td>{html.escape(budget_cell(v))}</td>" for v in row) + "</tr>"
             for row in table.itertuples(index=False)
         )
         parts.append(

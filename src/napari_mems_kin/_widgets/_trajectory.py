@@ -98,6 +98,12 @@ def summary_text(summary: dict, messages=()) -> str:
 STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 
 
+def budget_cell(value) -> str:
+    """A cell of the GUM budget as the GUI shows it: numbers to 3 digits, ∞ dof, blank NaN."""
+    text = f"{value:.3g}" if isinstance(value, float) else str(value)
+    return "∞" if text == "inf" else "" if text == "nan" else text
+
+
 class TrajectoryWidget(QWidget):
     """Runs the kinematics of ``analyze`` on the Fit widget's table; summary, budget and export."""
 
@@ -231,10 +237,7 @@ class TrajectoryWidget(QWidget):
         self.budget.setRowCount(len(table))
         for row, values in enumerate(table.itertuples(index=False)):
             for column, value in enumerate(values):
-                text = f"{value:.3g}" if isinstance(value, float) else str(value)
-                self.budget.setItem(
-                    row, column, QTableWidgetItem("∞" if text == "inf" else "" if text == "nan" else text)
-                )
+                self.budget.setItem(row, column, QTableWidgetItem(budget_cell(value)))
 
     def _export_folder(self, action: str) -> Path | None:
         """The chosen export folder, once there is a result to export and, if the analysis finds

@@ -195,6 +195,7 @@ def build_summary(
     messages: list[str],
     mode: str = "actuator",
     stage: pd.DataFrame | None = None,
+    mode_reason: str = "",
 ) -> dict:
     """``summary.json``: provenance, every parameter (and the phase used), the measured numbers.
 
@@ -216,6 +217,8 @@ def build_summary(
     stage : DataFrame, optional
         Stability mode: the stage's motion, summarized by
         :func:`~napari_mems_kin.kinematics.stability.stability_summary`.
+    mode_reason : str
+        Why that mode (given, or what ``--mode auto`` saw), beside it as ``mode_reason``.
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
     # stability mode has no positions (phase None), so no rests: the stage's jitter takes their place
@@ -231,6 +234,7 @@ def build_summary(
         "input": source,
         "input_sha256": source_sha256,
         "mode": mode,
+        "mode_reason": mode_reason,
         "parameters": jsonable(parameters),
         "pixel_size_nm": float(params.pixel_size_nm),
         "camera_calibrated": params.calibrated,
