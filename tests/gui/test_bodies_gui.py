@@ -17,14 +17,9 @@ def settle(qtbot, ms: int = 200) -> None:
     QApplication.processEvents()
 
 
-def _workspace(qtbot, make_napari_viewer):
+def _workspace(qtbot, table_workspace):
     case = mc.two_devices_case(step_nm=(3.0, 2.0), seed=7)
-    viewer = make_napari_viewer(show=True)
-    n_frames = len(case.frame_index)
-    viewer.add_image(np.zeros((n_frames, 200, 200), np.uint16), name="stack")
-    _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
-    workspace.model.update_parameters(pixel_size_nm=case.pixel_size_nm)
-    workspace.model.set_localizations(case.table, "stack", n_frames)
+    viewer, workspace = table_workspace(case, size_px=200)
     settle(qtbot)
     return viewer, workspace, case
 
@@ -35,8 +30,8 @@ def _select(widget, name: str) -> None:
     widget.table.selectRow(rows.index(name))
 
 
-def test_the_bodies_table_follows_and_renames(qtbot, make_napari_viewer):
-    viewer, workspace, case = _workspace(qtbot, make_napari_viewer)
+def test_the_bodies_table_follows_and_renames(qtbot, table_workspace):
+    viewer, workspace, case = _workspace(qtbot, table_workspace)
     widget = workspace.constellation
     widget.automatic_button.native.click()
     qtbot.waitUntil(idle, timeout=60000)
@@ -77,8 +72,8 @@ def test_the_bodies_table_follows_and_renames(qtbot, make_napari_viewer):
     assert workspace.model.selected_body == "shuttle"
 
 
-def test_make_substrate_and_merge(qtbot, make_napari_viewer):
-    viewer, workspace, case = _workspace(qtbot, make_napari_viewer)
+def test_make_substrate_and_merge(qtbot, table_workspace):
+    viewer, workspace, case = _workspace(qtbot, table_workspace)
     widget = workspace.constellation
     widget.automatic_button.native.click()
     qtbot.waitUntil(idle, timeout=60000)

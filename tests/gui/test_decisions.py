@@ -3,7 +3,6 @@ bodies, the substrate, and in orange what the tool finds implausible, with the c
 it; an Export of a flagged result asks to be pressed again. A real viewer, fits from the motion
 cases' tables (a still stage, a turning device, two devices)."""
 
-import numpy as np
 from qtpy.QtWidgets import QApplication
 
 from napari_mems_kin._widgets._common import idle
@@ -11,19 +10,8 @@ from napari_mems_kin.results.decisions import decisions, implausible
 from napari_mems_kin.simulation import motion_cases as mc
 
 
-def _workspace_with(make_napari_viewer, case):
-    """A workspace whose fits are the case's table (over a blank stack of its frames)."""
-    viewer = make_napari_viewer(show=True)
-    n_frames = len(case.frame_index)
-    viewer.add_image(np.zeros((n_frames, 64, 64), np.uint16), name="stack")
-    _, workspace = viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
-    workspace.model.update_parameters(pixel_size_nm=case.pixel_size_nm)
-    workspace.model.set_localizations(case.table, "stack", n_frames)
-    return viewer, workspace
-
-
-def _analysed(qtbot, make_napari_viewer, case):
-    viewer, workspace = _workspace_with(make_napari_viewer, case)
+def _analysed(qtbot, table_workspace, case):
+    viewer, workspace = table_workspace(case)
     workspace.tabs.setCurrentIndex(5)
     workspace.trajectory.run_button.native.click()
     qtbot.waitUntil(lambda: idle() and workspace.model.result is not None, timeout=60000)
@@ -35,8 +23,8 @@ def _lines(workspace) -> str:
     return workspace.decided.native.text()
 
 
-def test_a_still_stage_says_stability_and_why(qtbot, make_napari_viewer):
-    viewer, workspace = _analysed(qtbot, make_napari_viewer, mc.still_stage_case(seed=3))
+def test_a_still_stage_says_stability_and_why(qtbot, table_workspace):
+    viewer, workspace = _analysed(qtbot, table_workspace, mc.still_stage_case(seed=3))
     result = workspace.model.result
     assert result.summary["mode"] == "stability"
     assert result.summary["mode_reason"].startswith("auto: nothing moves as a device")
@@ -47,9 +35,9 @@ def test_a_still_stage_says_stability_and_why(qtbot, make_napari_viewer):
     assert "{" not in text  # no key of the parameter model in the GUI's words
 
 
-def test_a_turning_device_is_an_actuator_with_its_bodies_and_substrate(qtbot, make_napari_viewer):
+def test_a_turning_device_is_an_actuator_with_its_bodies_and_substrate(qtbot, table_workspace):
     case = mc.rotating_device_case(total_rotation_rad=0.34, step_nm=2.0, n_positions=40, seed=6)
-    viewer, workspace = _analysed(qtbot, make_napari_viewer, case)
+    viewer, workspace = _analysed(qtbot, table_workspace, case)
     result = workspace.model.result
     text = _lines(workspace)
     assert result.summary["mode"] == "actuator" and "mode: actuator (auto: a body moves" in text
@@ -67,8 +55,8 @@ def test_a_turning_device_is_an_actuator_with_its_bodies_and_substrate(qtbot, ma
         assert column in shown
 
 
-def test_two_devices_flag_the_second_and_export_asks_first(qtbot, make_napari_viewer, tmp_path):
-    viewer, workspace = _analysed(qtbot, make_napari_viewer, mc.two_devices_case(step_nm=(3.0, 2.0), seed=7))
+def test_two_devices_flag_the_second_and_export_asks_first(qtbot, table_workspace, tmp_path):
+    viewer, workspace = _analysed(qtbot, table_workspace, mc.two_devices_case(step_nm=(3.0, 2.0), seed=7))
     result = workspace.model.result
     flags = implausible(result)
     assert any(flag.startswith("a second body moves: body2") for flag in flags), flags
@@ -86,8 +74,8 @@ def test_two_devices_flag_the_second_and_export_asks_first(qtbot, make_napari_vi
     assert (tmp_path / "out" / "summary.json").is_file(), trajectory.status.value
 
 
-def test_cancel_drops_the_analysis_and_a_newer_analyze_replaces_one_running(qtbot, make_napari_viewer):
-    viewer, workspace = _workspace_with(make_napari_viewer, mc.two_devices_case(step_nm=(3.0, 2.0), seed=7))
+def test_cancel_drops_the_analysis_and_a_newer_analyze_replaces_one_running(qtbot, table_workspace):
+    viewer, workspace = table_workspace(mc.two_devices_case(step_nm=(3.0, 2.0), seed=7))
     trajectory = workspace.trajectory
     trajectory.run_button.native.click()
     assert trajectory.busy and trajectory.cancel_button.enabled  # running in a worker, the GUI free
