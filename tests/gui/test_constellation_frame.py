@@ -187,3 +187,43 @@ def test_cancel_puts_the_earlier_regions_back(qtbot, fitted):
     qtbot.waitUntil(idle, timeout=60000)
     assert widget.model.parameters == before and "cancelled" in widget.status.value
     assert len(widget.selection_layer().data) == 1  # the drawing stays for another try
+
+
+def test_two_regions_drawn_for_the_device_are_joined_when_they_hold_only_its_particles(qtbot, fitted):
+    viewer, widget, truth = fitted
+    device, _ = device_box(truth, 40)
+    halves = device.sort_values("x_px")
+    layer = widget.selection_layer()
+    for half in (halves.iloc[:3], halves.iloc[3:]):
+        layer.add_rectangles(
+            rectangle(
+                40, (half["y_px"].min() - 4, half["x_px"].min() - 4, half["y_px"].max() + 4, half["x_px"].max() + 4)
+            )
+        )
+    widget.device_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
+    assert widget.model.parameters.device_roi is not None, widget.status.value
+    assert widget.model.result.summary["n_device_particles"] == 6  # both regions' particles, not the first's 3
+
+
+def test_two_regions_whose_join_takes_in_other_particles_are_refused(qtbot, fitted):
+    viewer, widget, truth = fitted
+    device, _ = device_box(truth, 40)
+    xy = device[["x_px", "y_px"]].to_numpy()
+
+    def others_between(i, j):
+        low, high = np.minimum(xy[i], xy[j]) - 3, np.maximum(xy[i], xy[j]) + 3
+        return int(np.all((xy >= low) & (xy <= high), axis=1).sum()) - 2
+
+    pairs = [(i, j) for i in range(len(xy)) for j in range(i + 1, len(xy))]
+    i, j = max(pairs, key=lambda pair: others_between(*pair))
+    assert others_between(i, j) > 0  # the two particles' box holds others of the device
+    ends = device.iloc[[i, j]]
+    layer = widget.selection_layer()
+    for _, end in ends.iterrows():
+        layer.add_rectangles(rectangle(40, (end["y_px"] - 3, end["x_px"] - 3, end["y_px"] + 3, end["x_px"] + 3)))
+    widget.device_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
+    assert "the 2 regions drawn for the device join into one that takes in" in widget.status.value
+    assert widget.model.parameters.device_roi is None
+    assert len(widget.selection_layer().data) == 2  # kept, to mend

@@ -17,7 +17,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from ..config.parameters import Parameters, spec_of
 from ..errors import InputError
-from ..kinematics.tracks import region_positions
+from ..kinematics.tracks import in_region, region_positions
 from ._common import (
     Job,
     Redraw,
@@ -297,14 +297,11 @@ class ConstellationWidget(QWidget):
         previous = self._region_parameters()
         try:
             if role == "device":
-                if len(regions) > 1:
-                    report(self.status, "draw one region for the device; the first one is used", error=False)
-                self.model.update_parameters(device_roi=regions[0], roi_frame=frame)
+                self.model.update_parameters(device_roi=self._one_region(regions, frame, "the device"), roi_frame=frame)
             elif role == "body":
-                if len(regions) > 1:
-                    report(self.status, "draw one region for a body; the first one is used", error=False)
+                region = self._one_region(regions, frame, f"the body {name!r}")
                 bodies = tuple((n, r) for n, r in self.model.parameters.bodies if n != name)
-                self.model.update_parameters(bodies=(*bodies, (name, regions[0])), roi_frame=frame)
+                self.model.update_parameters(bodies=(*bodies, (name, region)), roi_frame=frame)
             else:
                 self.model.update_parameters(reference_rois=regions, roi_frame=frame)
         except InputError as error:
@@ -325,6 +322,55 @@ class ConstellationWidget(QWidget):
                 selection.mode = tool
 
         self.apply(previous, then=then)
+
+    def _places(self, frame: int | None) -> np.ndarray | None:
+        """Where the particles are for regions read on ``frame``, (n, 2) x, y in px: the result's tracks
+        (as the analysis reads the regions), else the fits on that frame; None with neither."""
+        result = self.model.result
+        loc = getattr(result, "localizations", None)
+        if loc is not None and "particle" in loc:
+            tracks = loc[loc["particle"] >= 0]
+            if len(tracks):
+                places = region_positions(tracks[["particle", "frame", "x_px", "y_px"]], frame)
+                return places[["x_px", "y_px"]].to_numpy(np.float64)
+        fits = self.model.localizations
+        if fits is None or not len(fits):
+            return None
+        if frame is not None and "frame" in fits:
+            fits = fits[fits["frame"] == frame]
+        return fits[["x_px", "y_px"]].to_numpy(np.float64)
+
+    def _one_region(self, regions: list, frame: int | None, what: str) -> list:
+        """One region for ``what`` from the regions drawn: the one, or for several the hull of the
+        particles inside any of them, refused when that hull would take in particles outside them.
+
+        Raises
+        ------
+        InputError
+            For several regions with no fits to join them by, none inside them, or a hull that
+            takes in others.
+        """
+        if len(regions) == 1:
+            return regions[0]
+        places = self._places(frame)
+        if places is None or not len(places):
+            raise InputError(f"{len(regions)} regions drawn for {what}: draw one, or press Fit first to join them")
+        x_px, y_px = places.T
+        inside = np.zeros(len(places), bool)
+        for region in regions:
+            inside |= in_region(x_px, y_px, region)
+        if not inside.any():
+            raise InputError(
+                f"no particle lies in the {len(regions)} regions drawn for {what}: draw around its particles"
+            )
+        hull = points_region(places[inside])
+        others = int((in_region(x_px, y_px, hull) & ~inside).sum())
+        if others:
+            raise InputError(
+                f"the {len(regions)} regions drawn for {what} join into one that takes in {others} "
+                f"particle{'s' if others > 1 else ''} outside them: draw one region around its particles only"
+            )
+        return hull
 
     def _region_parameters(self) -> dict:
         names = ("device_roi", "reference_rois", "roi_frame", "bodies", "substrate")
