@@ -64,6 +64,11 @@ def test_two_devices_flag_the_second_and_export_asks_first(qtbot, table_workspac
     assert "⚠ a second body moves: body2" in text and "#ffb347" in text  # in orange
     assert "Bodies table" in text and "'named bodies (px)' (Constellation)" in text  # the control that decides it
     assert [line.text for line in decisions(result) if line.implausible] == flags
+    from napari_mems_kin._widgets._common import text_overlay, tracks_legend
+
+    entries = tracks_legend(result, lines=False).removeprefix("tracks: ").split(", ")
+    legend = text_overlay(viewer).text
+    assert len(entries) >= 3 and legend.splitlines() == ["tracks:", *entries]  # one a line: the canvas is narrow
     trajectory = workspace.trajectory
     trajectory.folder.value = tmp_path / "out"
     trajectory.export_button.native.click()  # flagged: the first press asks

@@ -114,6 +114,43 @@ def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, mak
     assert window.width() <= SCREEN[0] and window.height() <= SCREEN[1]
 
 
+def test_the_canvas_keeps_room_and_the_plots_legends_sit_beside_their_data(qtbot, make_napari_viewer, stack_and_truth):
+    stack, _ = stack_and_truth
+    viewer = make_napari_viewer(show=True)
+    viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})
+    window = viewer.window._qt_window
+    window.resize(*SCREEN)
+    workspace = open_workspace(viewer)
+    fit_and_analyze(qtbot, workspace)
+    plots = workspace.show_plots()
+    settle(qtbot)
+    plots.draw_all()
+    settle(qtbot)
+    canvas = viewer.window._qt_viewer.canvas.native
+    # the plots dock opens at a third of the window: the canvas keeps the rest (513 px high before)
+    assert canvas.height() >= 0.55 * window.height(), (canvas.size(), window.size())
+    checked = []
+    for index in range(plots.tabs.count()):
+        if not plots.tabs.isTabVisible(index):
+            continue
+        plots.tabs.setCurrentIndex(index)
+        settle(qtbot, 100)
+        for name, plot in plots.plots.items():
+            if plot.isVisible() and plot.legend.items:
+                data, legend = plot.vb.sceneBoundingRect(), plot.legend.sceneBoundingRect()
+                assert not data.intersects(legend), (name, data, legend)  # beside the data, not over it
+                checked.append(name)
+    assert {"steps", "rests", "trajectory"} <= set(checked), checked
+
+
+def test_log_axes_label_only_1_2_and_5_of_a_decade(qtbot):
+    from napari_mems_kin._widgets._plots import _LogAxis
+
+    axis = _LogAxis("left")
+    values = np.log10([0.5, 0.6, 0.7, 1.0, 2.0, 3.0, 4.0, 5.0, 10.0])
+    assert axis.logTickStrings(list(values), 1.0, 1.0) == ["0.5", "", "", "1", "2", "", "", "5", "10¹"]
+
+
 def test_clicking_a_step_in_the_plot_goes_to_its_frames(qtbot, make_napari_viewer, stack_and_truth):
     stack, _ = stack_and_truth
     viewer = make_napari_viewer(show=True)

@@ -480,8 +480,9 @@ def _track_keys(result) -> tuple[list[str], dict[str, tuple[str, str]], np.ndarr
     return order, palette, key
 
 
-def tracks_legend(result) -> str:
-    """The canvas's legend of the tracks' colours: each body shown by its colour."""
+def tracks_legend(result, lines: bool = True) -> str:
+    """The canvas's legend of the tracks' colours: each body shown by its colour (with ``lines``,
+    one a line for more than two: a row of them runs off a narrow canvas)."""
     order, palette, _ = _track_keys(result)
     colours = body_colours(result)
     substrate = next((n for n, c in colours.items() if c == ROLE_COLOURS["reference"]), None)
@@ -494,7 +495,10 @@ def tracks_legend(result) -> str:
             return device if device == "device" else f"{device} (device)"
         return key
 
-    return "tracks: " + ", ".join(f"{label(k)} {palette[k][0]}" for k in order)
+    entries = [f"{label(k)} {palette[k][0]}" for k in order]
+    if len(entries) <= 2 or not lines:
+        return "tracks: " + ", ".join(entries)
+    return "tracks:\n" + "\n".join(entries)
 
 
 def image_placement(viewer, name: str | None, with_time: bool = False) -> dict:

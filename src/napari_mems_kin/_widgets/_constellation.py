@@ -556,7 +556,7 @@ class ConstellationWidget(QWidget):
         summary = result.summary
         self.status.value = (
             f"{len(bodies)} rigid bod{'y' if len(bodies) == 1 else 'ies'}: {summary['n_device_particles']} device and "
-            f"{summary['n_reference_particles']} reference particles; {tracks_legend(result)}"
+            f"{summary['n_reference_particles']} reference particles; {tracks_legend(result, lines=False)}"
         )
         if then is not None:
             then()

@@ -21,7 +21,8 @@ import numpy as np
 import pandas as pd
 import pyqtgraph as pg
 from napari.layers import Points
-from qtpy.QtWidgets import QPushButton, QTabWidget, QTextBrowser, QVBoxLayout, QWidget
+from qtpy.QtCore import Qt
+from qtpy.QtWidgets import QHBoxLayout, QPushButton, QSizePolicy, QTabWidget, QTextBrowser, QVBoxLayout, QWidget
 
 from ..kinematics.stability import allan_white_noise
 from ..kinematics.steps import path_length_nm, step_sizes
@@ -51,6 +52,16 @@ def _band_brush(colour: str, alpha: int = 60):
     brush = pg.mkColor(colour)
     brush.setAlpha(alpha)
     return pg.mkBrush(brush)
+
+
+class _LogAxis(pg.AxisItem):
+    """A log axis labelled at 1, 2 and 5 of each decade only (pyqtgraph labels every minor tick of a
+    short decade, and the labels run into each other); the other minor ticks keep their grid lines."""
+
+    def logTickStrings(self, values, scale, spacing):
+        strings = super().logTickStrings(values, scale, spacing)
+        mantissa = [round(10 ** (v % 1.0), 3) for v in values]
+        return [text if m in (1.0, 2.0, 5.0, 10.0) else "" for text, m in zip(strings, mantissa, strict=True)]
 
 
 def angle_unit(theta_urad: np.ndarray) -> tuple[str, float]:
@@ -142,8 +153,7 @@ class PlotsWidget(QWidget):
         self._layout("Trajectory", ("trajectory",))
         self._layout("Orientation", ("orientation",))
         self._layout("Step sizes", ("histogram",))
-        self._layout(STAGE_TAB, ("stage_drift", "stage_allan"))
-        self.plots["stage_allan"].setLogMode(x=True, y=True)
+        self._layout(STAGE_TAB, ("stage_drift", "stage_allan"), log_axes=("stage_allan",))
         # the summary and the GUM budget, wide: the dock spans the window, no nested scrolling
         self.summary_view = QTextBrowser()
         self.summary_view.setOpenLinks(False)
@@ -155,8 +165,10 @@ class PlotsWidget(QWidget):
         layout = QVBoxLayout(self)
         layout.addWidget(self.banner.native)
         layout.addWidget(self.tabs, stretch=1)
-        layout.addWidget(self.info.native)
-        layout.addWidget(self.view_all)
+        below = QHBoxLayout()  # one row: the plots keep the dock's height
+        below.addWidget(self.info.native, stretch=1)
+        below.addWidget(self.view_all)
+        layout.addLayout(below)
         self.setMinimumSize(320, 260)
         self._redraw = Redraw(self, lambda: self.model.result is not None and self.draw(self.model.view))
         self.model.changed.connect(self._model_changed)
@@ -166,20 +178,30 @@ class PlotsWidget(QWidget):
 
     # -- layout --------------------------------------------------------------------------------
 
-    def _layout(self, title: str, names) -> pg.GraphicsLayoutWidget:
+    def _layout(self, title: str, names, log_axes: tuple[str, ...] = ()) -> pg.GraphicsLayoutWidget:
+        """A tab of plots ``names``, one per row, each with its legend to its right; the plots in
+        ``log_axes`` on log-log axes."""
         view = pg.GraphicsLayoutWidget()
         view.setBackground(self.background)
         view.setMinimumSize(200, 160)
         for row, name in enumerate(names):
-            plot = view.addPlot(row=row, col=0)
+            axes = {side: _LogAxis(side) for side in ("left", "bottom")} if name in log_axes else None
+            plot = view.addPlot(row=row, col=0, axisItems=axes)
+            if name in log_axes:
+                plot.setLogMode(x=True, y=True)
             for side in ("left", "bottom"):
                 axis = plot.getAxis(side)
                 axis.setPen(self.foreground)
                 axis.setTextPen(self.foreground)
                 axis.enableAutoSIPrefix(False)
             plot.showGrid(x=True, y=True, alpha=0.15)
-            plot.addLegend(offset=(-8, 8), labelTextColor=self.foreground, brush=_band_brush(self.background, 180))
+            # the legend beside the plot, not over its data: the dock is wide and short
+            plot.legend = pg.LegendItem(labelTextColor=self.foreground, frame=False, verSpacing=-4)
+            plot.legend.setSizePolicy(QSizePolicy.Policy.Fixed, QSizePolicy.Policy.Fixed)
+            view.addItem(plot.legend, row=row, col=1)
+            view.ci.layout.setAlignment(plot.legend, Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
             self.plots[name] = plot
+        view.ci.layout.setColumnStretchFactor(0, 1)
         self.tabs.addTab(view, title)
         return view
 
@@ -273,8 +295,8 @@ class PlotsWidget(QWidget):
         """Draw tab ``index`` from the result shown, once."""
         title = self.tabs.tabText(index)
         result = self.result
-        if result is None or title in self._drawn or index < 0:
-            return
+        if result is None or title in self._drawn or index < 0 or not self.tabs.isTabVisible(index):
+            return  # a hidden tab (the stage's for an actuator run) has nothing to draw
         self._drawn.add(title)
         steps, summary = self._steps, result.summary
         if title == "Trajectory":
@@ -376,8 +398,7 @@ class PlotsWidget(QWidget):
     def _draw_steps(self, steps: pd.DataFrame, summary: dict) -> None:
         plot = self.plots["steps"]
         plot.setTitle("Steps: displacement along the path per frame pair", color=self.foreground)
-        plot.setLabel("left", "step (nm)")
-        plot.setLabel("bottom", "frame pair (interval)")
+        plot.setLabel("left", "step (nm)")  # x: the rests' axis below names it (linked)
         step = steps[steps["kind"] == "step"]
         transient = np.zeros(len(step), bool)
         for run in summary.get("transients") or []:
@@ -416,7 +437,7 @@ class PlotsWidget(QWidget):
         """The rest pairs' dx and dy against the ±1 sigma band of a single step's error, per axis."""
         plot = self.plots["rests"]
         plot.setTitle("Rests (no pulse): displacement against ± uncertainty", color=self.foreground)
-        plot.setLabel("left", "rest displacement (nm)")
+        plot.setLabel("left", "rest (nm)")
         plot.setLabel("bottom", "frame pair (interval)")
         rest = steps[steps["kind"] == "rest"]
         for axis in ("x", "y"):

@@ -24,6 +24,8 @@ from ._model import get_model
 
 PLUGIN = "napari-mems-kin"
 PLOTS_WIDGET = "Kinematics plots"
+#: the plots dock's least height when first opened, px: two plots and their axes stay legible
+PLOTS_MIN_HEIGHT = 300
 #: the tabs, in the method's order, and the widget (module, class) each holds
 TABS = {
     "Calibration": ("._calibration", "CalibrationWidget"),
@@ -274,7 +276,9 @@ class WorkspaceWidget(QWidget):
         self.state.native.setVisible(bool(shown))
 
     def show_plots(self):
-        """Open (or bring forward) the Kinematics plots dock, at the bottom of the window."""
+        """Open (or bring forward) the Kinematics plots dock, at the bottom of the window; opened the
+        first time, it takes a third of the window's height (the canvas keeps the rest)."""
+        first = not self._plots_opened
         self._plots_opened = True
         window = self.viewer.window
         try:
@@ -293,6 +297,8 @@ class WorkspaceWidget(QWidget):
             main_window.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
         dock.show()
         dock.raise_()
+        if first and hasattr(main_window, "resizeDocks"):
+            main_window.resizeDocks([dock], [max(PLOTS_MIN_HEIGHT, main_window.height() // 3)], Qt.Orientation.Vertical)
         return widget
 
 
