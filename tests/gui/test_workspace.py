@@ -371,3 +371,35 @@ def test_a_typed_pixel_size_gives_a_scale_bar_in_nm_and_a_refusal_in_the_control
     bar = overlays.scale_bar if overlays is not None else viewer.scale_bar
     # napari's scale bar takes its unit from the layers' (0.9): nm, not "5 kpixel"
     assert bar.visible and str(viewer.layers.units[-1]) == "nanometer", viewer.layers.units
+
+
+WARM_UP_SCRIPT = """
+import time, numpy as np, napari, pint
+from pint.registry import LazyRegistry
+from qtpy.QtWidgets import QApplication
+from napari_mems_kin._widgets._common import idle
+viewer = napari.Viewer(show=False)
+assert isinstance(pint.get_application_registry().get(), LazyRegistry)  # napari has not built it yet
+viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
+end = time.perf_counter() + 60
+while (time.perf_counter() < end and not idle()) or time.perf_counter() < end - 58:
+    QApplication.processEvents()
+    time.sleep(0.005)
+registry = pint.get_application_registry().get()
+assert not isinstance(registry, LazyRegistry), "not warmed"
+layer = viewer.add_image(np.zeros((4, 8, 8)), scale=(1, 46.8, 46.8), units=("pixel", "nm", "nm"))
+assert layer.units[1] == registry.nm and layer.units[1]._REGISTRY is registry
+viewer.scale_bar.visible = True
+QApplication.processEvents()
+print("WARMED")
+"""
+
+
+def test_the_workspace_builds_napari_s_unit_registry_in_a_worker_before_the_first_layer(tmp_path):
+    import subprocess
+    import sys
+
+    script = tmp_path / "warm.py"
+    script.write_text(WARM_UP_SCRIPT)
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, check=False)
+    assert "WARMED" in done.stdout, done.stderr[-3000:]

@@ -203,6 +203,43 @@ def idle() -> bool:
     return not _RUNNING and not any(redraw.waiting for redraw in list(_QUEUE) + list(_THROTTLED))
 
 
+_WARM: list = []  # the warm-up's worker, once started
+
+
+def warm_up() -> None:
+    """Load in a worker, once, what napari would load on the GUI thread when the first layer is made:
+    its unit registry (pint's, built on first use: 0.7 s on this machine) and the scipy.ndimage it
+    imports for thumbnails (0.6 s).
+
+    The registry built in the worker becomes the application's on the main thread, and only while
+    the application's is still the unbuilt lazy one, so no unit made before is of another registry.
+    """
+    if _WARM:
+        return
+    import pint
+    from napari.qt.threading import create_worker
+    from pint.registry import LazyRegistry
+
+    def unbuilt() -> bool:
+        return isinstance(pint.get_application_registry().get(), LazyRegistry)
+
+    def load():
+        import scipy.ndimage  # noqa: F401
+
+        return pint.UnitRegistry(on_redefinition="raise") if unbuilt() else None
+
+    def built(registry) -> None:
+        if registry is not None and unbuilt():
+            pint.set_application_registry(registry)
+
+    worker = create_worker(load, _start_thread=False)
+    worker.returned.connect(built)
+    worker.finished.connect(lambda: _RUNNING.discard(worker))
+    _WARM.append(worker)
+    _RUNNING.add(worker)
+    worker.start()
+
+
 def _dispatch() -> None:
     """Run the first redraw waiting, then give the event loop a turn (repaints, clicks, timers)
     before the next: the widgets' views of one result never hold the GUI together."""

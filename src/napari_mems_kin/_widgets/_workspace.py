@@ -15,17 +15,19 @@ from __future__ import annotations
 
 import importlib
 
-from qtpy.QtCore import Qt
+from qtpy.QtCore import Qt, QTimer
 from qtpy.QtWidgets import QFrame, QPushButton, QScrollArea, QTabWidget, QVBoxLayout, QWidget
 
 from ._calibration import calibration_state
-from ._common import Redraw, in_gui_words, wrapping_label
+from ._common import Redraw, in_gui_words, warm_up, wrapping_label
 from ._model import get_model
 
 PLUGIN = "napari-mems-kin"
 PLOTS_WIDGET = "Kinematics plots"
 #: the plots dock's least height when first opened, px: two plots and their axes stay legible
 PLOTS_MIN_HEIGHT = 300
+#: how long after the dock opens the warm-up starts, ms
+WARM_UP_DELAY_MS = 1000
 #: the tabs, in the method's order, and the widget (module, class) each holds
 TABS = {
     "Calibration": ("._calibration", "CalibrationWidget"),
@@ -68,6 +70,9 @@ class WorkspaceWidget(QWidget):
         self._steps: dict[str, QWidget] = {}
         self._pending_tables: list = []  # ThunderSTORM tables waiting for a pixel size
         self._plots_opened = False
+        # napari's first layer would load its units and thumbnails on the GUI thread; loaded in a worker
+        # once the dock is drawn (beside its building, the two share the GIL and both slow down)
+        QTimer.singleShot(WARM_UP_DELAY_MS, warm_up)
         self.state = wrapping_label("")
         self.decided = wrapping_label("")  # what the analysis decided by itself (results.decisions)
         self.decided.native.setTextFormat(Qt.TextFormat.RichText)
