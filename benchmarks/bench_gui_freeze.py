@@ -4,7 +4,8 @@ acquisition, with a 10 ms timer counting the longest gap without a tick per acti
 Run under a display, e.g.::
 
     xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_gui_freeze.py \
-        [--src OLD_SRC] [--positions 150] [--follow-frames 400] [--follow-fps 20] [--follow-size 340x460]
+        [--src OLD_SRC] [--positions 150] [--size 2048x2048] [--follow-frames 400] [--follow-fps 20] \
+        [--follow-size 340x460]
 
 Each code (this tree's ``src`` and, with ``--src``, another checkout's, e.g. a ``git worktree`` of
 an earlier commit) runs in its own child process, one after the other in one run, on the same
@@ -17,7 +18,8 @@ numba kernels and imports are loaded before, as a second click would find them).
 Actions: open the workspace, open the stack, Fit, Automatic roles, Analyze, open the plots,
 Export, Export report, Follow acquisition (a writer thread appends ``--follow-frames`` pages of
 ``--follow-size`` at ``--follow-fps`` to a TIFF while the Fit tab follows it; then Stop and the
-final analysis).
+final analysis). ``--size`` and a ``--follow-size`` larger than the paper's frames set its frames in
+the middle of a larger field of background (e.g. 2048x2048, a large sCMOS sensor).
 """
 
 from __future__ import annotations
@@ -102,6 +104,26 @@ def _busy(widget) -> bool:
     return not idle() or getattr(widget, "worker", None) is not None
 
 
+def sized(stack, size: str, seed: int):
+    """``stack`` (frames, y, x) at ``size`` ("HEIGHTxWIDTH" px): cut to it, or set in the middle of
+    frames that large whose other pixels are the stack's background with its shot noise (a large
+    sensor's field around the paper's device)."""
+    import numpy as np
+
+    height, width = (int(v) for v in size.split("x"))
+    if height <= stack.shape[1] and width <= stack.shape[2]:
+        return stack[:, :height, :width]
+    rng = np.random.default_rng(seed)
+    background = float(np.median(stack[0]))
+    frames = np.empty((len(stack), height, width), stack.dtype)
+    y0, x0 = max(0, (height - stack.shape[1]) // 2), max(0, (width - stack.shape[2]) // 2)
+    inner = stack[:, :height, :width]
+    for index, frame in enumerate(inner):
+        frames[index] = rng.poisson(background, (height, width))
+        frames[index, y0 : y0 + frame.shape[0], x0 : x0 + frame.shape[1]] = frame
+    return frames
+
+
 def child(args) -> dict:
     import napari
     import tifffile
@@ -110,12 +132,13 @@ def child(args) -> dict:
 
     folder = Path(tempfile.mkdtemp(prefix="freeze_"))
     stack, _ = simulate("paper", n_positions=args.positions, seed=11)
+    stack = sized(stack, args.size, 11) if args.size else stack
     stack_path = folder / "stack.tif"
     tifffile.imwrite(stack_path, stack)
     localize(stack[:4], pixel_size_nm=PIXEL_NM)  # numba's first use, outside the timing
-    height, width = (int(v) for v in args.follow_size.split("x"))
     follow_stack, _ = simulate("paper", n_positions=args.follow_frames // 2, seed=12)
-    follow_stack = follow_stack[:, :height, :width]
+    follow_stack = sized(follow_stack, args.follow_size, 12)
+    del stack
 
     viewer = napari.Viewer(show=True)
     viewer.window._qt_window.resize(1280, 1024)
@@ -225,6 +248,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--positions", type=int, default=150, help="positions of the analysed stack (2 frames each)")
     parser.add_argument("--follow-frames", type=int, default=400)
     parser.add_argument("--follow-fps", type=float, default=20.0)
+    parser.add_argument("--size", help="HEIGHTxWIDTH px of the analysed stack's frames (default: the paper's)")
     parser.add_argument("--follow-size", default="340x460", help="HEIGHTxWIDTH px of the followed pages")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)

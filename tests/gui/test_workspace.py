@@ -289,6 +289,20 @@ def test_stale_after_a_refit_until_analyze_and_a_reopened_dock_shows_the_result(
     assert len(plots_again.scatters["steps"].data) == reopened.model.result.summary["n_steps"]
 
 
+def test_the_live_frame_buffer_hands_out_views_that_its_growth_never_rewrites():
+    from napari_mems_kin._widgets._live import FrameBuffer
+
+    buffer = FrameBuffer()
+    assert buffer.frames() is None
+    frames = [np.full((3, 4), i, np.uint16) for i in range(70)]
+    buffer.extend(frames[:60])
+    first = buffer.frames()
+    buffer.extend(frames[60:])  # past the first 64: a new buffer, the old one left as it was
+    buffer.extend([])
+    assert first.shape == (60, 3, 4) and (first[:, 0, 0] == np.arange(60)).all()
+    assert buffer.n == 70 and (buffer.frames()[:, 0, 0] == np.arange(70)).all()
+
+
 def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, make_napari_viewer, tmp_path):
     import threading
     import time
@@ -328,6 +342,7 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     qtbot.waitUntil(lambda: live in viewer.layers and viewer.layers[live].data.shape[0] >= 5, timeout=20000)
     sizes = [viewer.layers[live].data.shape[0]]
     assert sizes[0] < len(stack)
+    assert [str(unit) for unit in viewer.layers[live].units[-2:]] == ["nanometer"] * 2  # the scale bar's unit
     plots = workspace.show_plots()
     # the plots update while the stack grows
     qtbot.waitUntil(lambda: plots.result is not None and len(plots.result.poses) < len(stack), timeout=20000)

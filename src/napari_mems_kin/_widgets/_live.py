@@ -31,7 +31,7 @@ LAYER_INTERVAL_MS = 250
 
 
 def _follow(live, stop, update_interval_s: float = UPDATE_INTERVAL_S, poll_s: float = POLL_S):
-    """The worker: poll, localize, update; yields ``(frames, result or None, status)``; returns
+    """The worker: poll, localize, update; yields ``(frames so far or None, result or None, status)``; returns
     the final result (:meth:`LiveAnalysis.finish`) once ``stop()`` is true. Only this thread
     touches ``live`` until it returns; the main thread gets copies and results."""
     leave_a_core()
@@ -41,19 +41,49 @@ def _follow(live, stop, update_interval_s: float = UPDATE_INTERVAL_S, poll_s: fl
         raise ValueError(str(error)) from error
 
 
+class FrameBuffer:
+    """The frames read so far, in a buffer that doubles, filled by the worker: the main thread gets
+    views of it (:meth:`frames`), whose frames are never written again (a full buffer is copied to a
+    new one, the old left as it was). Copying 2048² frames there held the GUI 0.3 s a time."""
+
+    def __init__(self) -> None:
+        self._array: np.ndarray | None = None
+        self.n = 0
+
+    def extend(self, frames: list) -> None:
+        """Append ``frames``, each (y, x) or (y, x, channel) as read."""
+        frames = list(frames)
+        if not frames:
+            return
+        new = np.stack(frames)
+        if self._array is None:
+            self._array = np.empty((max(64, len(new)), *new.shape[1:]), new.dtype)
+        if self.n + len(new) > len(self._array):
+            grown = np.empty((max(2 * len(self._array), self.n + len(new)), *self._array.shape[1:]), self._array.dtype)
+            grown[: self.n] = self._array[: self.n]
+            self._array = grown
+        self._array[self.n : self.n + len(new)] = new
+        self.n += len(new)
+
+    def frames(self) -> np.ndarray | None:
+        """The frames so far, (frames, y, x[, channel]), a view; None before the first."""
+        return None if self._array is None else self._array[: self.n]
+
+
 def _follow_loop(live, stop, update_interval_s: float, poll_s: float):
     from ..watch import UpdateSchedule, status_line
 
-    arrived: list = []
-    live.on_frames = arrived.extend
-    schedule, updated_frames = UpdateSchedule(update_interval_s), 0
+    buffer = FrameBuffer()
+    live.on_frames = buffer.extend
+    schedule, updated_frames, shown_frames = UpdateSchedule(update_interval_s), 0, 0
     while not stop():
         got = live.poll()
         result = None
         if live.n_frames != updated_frames and schedule.due():
             result = schedule.run(live.update)
             updated_frames = live.n_frames
-        frames, arrived[:] = list(arrived), []
+        frames = buffer.frames() if buffer.n != shown_frames else None
+        shown_frames = buffer.n
         yield frames, result, status_line(live, live.result)
         if not got:
             time.sleep(schedule.sleep_s(poll_s) if live.n_frames != updated_frames else poll_s)
@@ -91,7 +121,7 @@ class FollowControls:
         self.worker = None
         self.live = None
         self._stop = False
-        self._frames: np.ndarray | None = None
+        self._frames: np.ndarray | None = None  # the frames read so far: a view of the worker's FrameBuffer
         self._n = 0
         self.layer_name: str | None = None
         self.toggle.native.toggled.connect(self._toggled)
@@ -165,8 +195,8 @@ class FollowControls:
         if self._closed:
             return
         frames, result, status = update
-        if frames:
-            self._append(frames)
+        if frames is not None:
+            self._frames, self._n = frames, len(frames)
             self._grow_layer()
         if result is not None:
             self._provisional = result
@@ -178,33 +208,19 @@ class FollowControls:
         if result is not None and not self._closed and self.worker is not None:
             self._show(result, final=False)
 
-    def _append(self, frames: list) -> None:
-        """Buffer ``frames`` for the live layer (a buffer that doubles, so growing stays cheap)."""
-        new = np.stack(frames)
-        if self._frames is None:
-            self._frames = np.empty((max(64, len(new)), *new.shape[1:]), new.dtype)
-        if self._n + len(new) > len(self._frames):
-            grown = np.empty(
-                (max(2 * len(self._frames), self._n + len(new)), *self._frames.shape[1:]), self._frames.dtype
-            )
-            grown[: self._n] = self._frames[: self._n]
-            self._frames = grown
-        self._frames[self._n : self._n + len(new)] = new
-        self._n += len(new)
-
     def _show_frames(self) -> None:
         """The live layer as the frames buffered so far, on the newest frame."""
         if self._closed or self._frames is None:
             return
-        data = self._frames[: self._n]
+        data = self._frames
         if self.layer_name in self.viewer.layers and self.viewer.layers[self.layer_name].data.shape == data.shape:
             return
         if self.layer_name in self.viewer.layers:
             self.viewer.layers[self.layer_name].data = data
         else:
             size = self.live.params.pixel_size_nm if self.live.params is not None else None
-            scale = (1.0, size, size) if size and data.ndim == 3 else None
-            self.viewer.add_image(data, name=self.layer_name, scale=scale, metadata={"pixel_size_nm": size})
+            placed = {"scale": (1.0, size, size), "units": ("pixel", "nm", "nm")} if size and data.ndim == 3 else {}
+            self.viewer.add_image(data, name=self.layer_name, metadata={"pixel_size_nm": size}, **placed)
         if data.ndim >= 3:
             self._go_to_newest()  # at the next turn: each slices every layer, some 0.1 s apiece
 
