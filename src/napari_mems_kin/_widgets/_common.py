@@ -209,7 +209,8 @@ _WARM: list = []  # the warm-up's worker, once started
 def warm_up() -> None:
     """Load in a worker, once, what napari would load on the GUI thread when the first layer is made:
     its unit registry (pint's, built on first use: 0.7 s on this machine) and the scipy.ndimage it
-    imports for thumbnails (0.6 s).
+    imports for thumbnails (0.6 s); and what the widgets import when a first result is shown (the
+    analysis, scipy.stats, the report).
 
     The registry built in the worker becomes the application's on the main thread, and only while
     the application's is still the unbuilt lazy one, so no unit made before is of another registry.
@@ -225,6 +226,10 @@ def warm_up() -> None:
 
     def load():
         import scipy.ndimage  # noqa: F401
+        import scipy.stats  # noqa: F401
+
+        from .. import pipeline  # noqa: F401  the analysis and its results, imported lazily by the widgets
+        from ..results import report  # noqa: F401
 
         return pint.UnitRegistry(on_redefinition="raise") if unbuilt() else None
 
