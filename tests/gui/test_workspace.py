@@ -61,13 +61,17 @@ def our_docks(viewer):
     ]
 
 
-def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, make_napari_viewer, stack_and_truth):
-    stack, _ = stack_and_truth
+def screen_workspace(make_napari_viewer, stack):
+    """A viewer at 1280x1024 showing ``stack``, with the workspace open: (viewer, window, workspace)."""
     viewer = make_napari_viewer(show=True)
     viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})
     window = viewer.window._qt_window
     window.resize(*SCREEN)
-    workspace = open_workspace(viewer)
+    return viewer, window, open_workspace(viewer)
+
+
+def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, make_napari_viewer, stack_and_truth):
+    viewer, window, workspace = screen_workspace(make_napari_viewer, stack_and_truth[0])
     plots = workspace.show_plots()
     fit_and_analyze(qtbot, workspace)
     for index in range(workspace.tabs.count()):  # every tab shown once
@@ -115,12 +119,7 @@ def test_every_dock_fits_a_1280x1024_screen_and_no_message_widens_one(qtbot, mak
 
 
 def test_the_canvas_keeps_room_and_the_plots_legends_sit_beside_their_data(qtbot, make_napari_viewer, stack_and_truth):
-    stack, _ = stack_and_truth
-    viewer = make_napari_viewer(show=True)
-    viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})
-    window = viewer.window._qt_window
-    window.resize(*SCREEN)
-    workspace = open_workspace(viewer)
+    viewer, window, workspace = screen_workspace(make_napari_viewer, stack_and_truth[0])
     fit_and_analyze(qtbot, workspace)
     plots = workspace.show_plots()
     settle(qtbot)
@@ -149,6 +148,8 @@ def test_log_axes_label_only_1_2_and_5_of_a_decade(qtbot):
     axis = _LogAxis("left")
     values = np.log10([0.5, 0.6, 0.7, 1.0, 2.0, 3.0, 4.0, 5.0, 10.0])
     assert axis.logTickStrings(list(values), 1.0, 1.0) == ["0.5", "", "", "1", "2", "", "", "5", "10¹"]
+    within_a_decade = list(np.log10([6.0, 7.0, 8.0, 9.0]))  # no 1, 2 or 5 in sight: every label stays
+    assert axis.logTickStrings(within_a_decade, 1.0, 1.0) == ["6", "7", "8", "9"]
 
 
 def test_clicking_a_step_in_the_plot_goes_to_its_frames(qtbot, make_napari_viewer, stack_and_truth):
@@ -394,14 +395,15 @@ from pint.registry import LazyRegistry
 from qtpy.QtWidgets import QApplication
 from napari_mems_kin._widgets._common import idle
 viewer = napari.Viewer(show=False)
-assert isinstance(pint.get_application_registry().get(), LazyRegistry)  # napari has not built it yet
+lazy = pint.get_application_registry().get()
+assert isinstance(lazy, LazyRegistry)  # napari has not built it yet
 viewer.window.add_plugin_dock_widget("napari-mems-kin", "MEMS Kinematics")
 end = time.perf_counter() + 60
 while (time.perf_counter() < end and not idle()) or time.perf_counter() < end - 58:
     QApplication.processEvents()
     time.sleep(0.005)
 registry = pint.get_application_registry().get()
-assert not isinstance(registry, LazyRegistry), "not warmed"
+assert registry is not lazy and not isinstance(registry, LazyRegistry), "not warmed"  # built apart, swapped in
 layer = viewer.add_image(np.zeros((4, 8, 8)), scale=(1, 46.8, 46.8), units=("pixel", "nm", "nm"))
 assert layer.units[1] == registry.nm and layer.units[1]._REGISTRY is registry
 viewer.scale_bar.visible = True

@@ -621,7 +621,7 @@ def show_tracks(viewer, result, image_layer: str | None) -> None:
     if linked.empty:
         if existing is not None:
             viewer.layers.remove(TRACKS_LAYER)
-        if legend.text.startswith("tracks: "):
+        if legend.text.startswith("tracks:"):
             legend.visible = False
         return
     from napari.utils.colormaps import Colormap

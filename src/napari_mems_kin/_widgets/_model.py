@@ -231,6 +231,11 @@ class AnalysisModel:
         fits, parameters = self._result_inputs
         return fits is not self.localizations or parameters != self.parameters
 
+    @property
+    def result_fits(self):
+        """The fits the result was analysed from (None without a result)."""
+        return self._result_inputs[0]
+
     def current_result(self):
         """The result, if it is of the current fits and parameters; else an InputError saying what to do."""
         if self.result is None:

@@ -61,7 +61,8 @@ class _LogAxis(pg.AxisItem):
     def logTickStrings(self, values, scale, spacing):
         strings = super().logTickStrings(values, scale, spacing)
         mantissa = [round(10 ** (v % 1.0), 3) for v in values]
-        return [text if m in (1.0, 2.0, 5.0, 10.0) else "" for text, m in zip(strings, mantissa, strict=True)]
+        kept = [text if m in (1.0, 2.0, 5.0, 10.0) else "" for text, m in zip(strings, mantissa, strict=True)]
+        return kept if sum(map(bool, kept)) >= 2 else strings  # less than a decade in sight: all of them
 
 
 def angle_unit(theta_urad: np.ndarray) -> tuple[str, float]:
@@ -198,6 +199,7 @@ class PlotsWidget(QWidget):
             # the legend beside the plot, not over its data: the dock is wide and short
             plot.legend = pg.LegendItem(labelTextColor=self.foreground, frame=False, verSpacing=-4)
             plot.legend.setSizePolicy(QSizePolicy.Policy.Fixed, QSizePolicy.Policy.Fixed)
+            plot.legend.mouseDragEvent = lambda event: event.ignore()  # it stays in its cell
             view.addItem(plot.legend, row=row, col=1)
             view.ci.layout.setAlignment(plot.legend, Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
             self.plots[name] = plot
@@ -262,6 +264,7 @@ class PlotsWidget(QWidget):
         self.banner.native.setVisible(bool(self.banner.value))
         for plot in self.plots.values():
             plot.setOpacity(0.35 if self.model.stale else 1.0)
+            plot.legend.setOpacity(0.35 if self.model.stale else 1.0)
 
     @property
     def stale(self) -> bool:

@@ -72,7 +72,10 @@ class WorkspaceWidget(QWidget):
         self._plots_opened = False
         # napari's first layer would load its units and thumbnails on the GUI thread; loaded in a worker
         # once the dock is drawn (beside its building, the two share the GIL and both slow down)
-        QTimer.singleShot(WARM_UP_DELAY_MS, warm_up)
+        self._warm_timer = QTimer(self)  # gone with the dock
+        self._warm_timer.setSingleShot(True)
+        self._warm_timer.timeout.connect(warm_up)
+        self._warm_timer.start(WARM_UP_DELAY_MS)
         self.state = wrapping_label("")
         self.decided = wrapping_label("")  # what the analysis decided by itself (results.decisions)
         self.decided.native.setTextFormat(Qt.TextFormat.RichText)
@@ -283,9 +286,13 @@ class WorkspaceWidget(QWidget):
     def show_plots(self):
         """Open (or bring forward) the Kinematics plots dock, at the bottom of the window; opened the
         first time, it takes a third of the window's height (the canvas keeps the rest)."""
-        first = not self._plots_opened
         self._plots_opened = True
         window = self.viewer.window
+        # a plots dock the user has open keeps the size they gave it
+        first = not any(
+            PLOTS_WIDGET in name and getattr(inner, "isVisible", lambda: False)()
+            for name, inner in window.dock_widgets.items()
+        )
         try:
             dock, widget = window.add_plugin_dock_widget(PLUGIN, PLOTS_WIDGET)
         except Exception:  # no plugin manifest (a bare widget in a test): a plain dock
@@ -302,7 +309,7 @@ class WorkspaceWidget(QWidget):
             main_window.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
         dock.show()
         dock.raise_()
-        if first and hasattr(main_window, "resizeDocks"):
+        if first and not dock.isFloating() and hasattr(main_window, "resizeDocks"):
             main_window.resizeDocks([dock], [max(PLOTS_MIN_HEIGHT, main_window.height() // 3)], Qt.Orientation.Vertical)
         return widget
 
