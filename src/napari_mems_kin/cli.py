@@ -12,16 +12,25 @@ import dataclasses
 import functools
 import json
 import math
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from . import __version__
-from .config.parameters import GROUPS, LOCALIZE_GROUPS, Parameters, flag_words, read_parameter_file, spec_of
-from .config.spec import jsonable
-from .errors import InputError, worded
-from .io.stacks import resolve_pixel_size
-from .io.transactions import check_output_folder, output_lock, output_path
+#: Ctrl-Cs that came while the command line started (its imports, before :func:`main` takes Ctrl-C
+#: over): noted here and taken by :func:`main` as any other, since a KeyboardInterrupt raised inside
+#: an import can leave the import half done. Only when run as the command (not when imported).
+_STARTUP_SIGINT: list = []
+if __name__ == "__main__" or Path(sys.argv[0] if sys.argv else "").name == "napari-mems-kin":
+    signal.signal(signal.SIGINT, lambda signum, frame: _STARTUP_SIGINT.append(signum))
+
+# (the imports below come after the start-up handler: they are most of the start-up)
+from . import __version__  # noqa: E402
+from .config.parameters import GROUPS, LOCALIZE_GROUPS, Parameters, flag_words, read_parameter_file, spec_of  # noqa: E402
+from .config.spec import jsonable  # noqa: E402
+from .errors import InputError, worded  # noqa: E402
+from .io.stacks import resolve_pixel_size  # noqa: E402
+from .io.transactions import check_output_folder, output_lock, output_path  # noqa: E402
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -305,19 +314,25 @@ def _cmd_watch(args: argparse.Namespace) -> int:
             "frame, or Ctrl-C)",
             flush=True,
         )
-        why = live.follow(
-            poll_s=args.poll,
-            idle_timeout_s=args.idle_timeout,
-            max_frames=args.max_frames,
-            update_interval_s=1.0,
-            on_update=lambda lv, r: print(status_line(lv, r), flush=True),
-        )
+        while True:
+            why = live.follow(
+                poll_s=args.poll,
+                idle_timeout_s=args.idle_timeout,
+                max_frames=args.max_frames,
+                update_interval_s=1.0,
+                on_update=lambda lv, r: print(status_line(lv, r), flush=True),
+            )
+            if why != "changed" or not args.restart_on_replace:
+                break
+            print(f"{live.changed}: starting over from its first frame (--restart-on-replace)", flush=True)
+            live = LiveAnalysis(frame_source(args.path), params=params)
         ended = {
             "idle": f"no new frame for {args.idle_timeout:g} s",
             "max_frames": f"{args.max_frames} frames read",
             "complete": "the last frame of --frames read",
             "interrupted": "interrupted (Ctrl-C)",
             "stopped": "stopped",
+            "changed": str(live.changed),
         }[why]
         print(f"stopped following: {ended}; analysing the {live.n_frames} frames localized", flush=True)
         result = live.finish()  # after a Ctrl-C too: what was analysed is saved (a second one ends at once)
@@ -331,6 +346,11 @@ def _cmd_watch(args: argparse.Namespace) -> int:
     if why == "interrupted":  # main() adds the one line "napari-mems-kin: interrupted" on stderr
         print(f"interrupted: saved the {live.n_frames} frames analysed before Ctrl-C in {out}")
         return EXIT_INTERRUPTED
+    if why == "changed":
+        raise InputError(
+            f"{live.changed}: the {live.n_frames} frames read before are saved as partial in {out}; give "
+            "--restart-on-replace to start over from the new file's first frame instead"
+        )
     return 0
 
 
@@ -541,6 +561,12 @@ def build_parser() -> argparse.ArgumentParser:
     wat.add_argument(
         "--max-frames", type=int, default=None, metavar="N", help="stop after N frames (default: no limit)"
     )
+    wat.add_argument(
+        "--restart-on-replace",
+        action="store_true",
+        help="when PATH is replaced, cut short or rewritten, start over from its first frame "
+        "(default: stop, save the frames read before as partial, exit 2)",
+    )
     wat.add_argument("--no-figures", action="store_true", help="skip the figures")
     wat.add_argument("--report", action="store_true", help="also write report.html (as analyze --report)")
     wat.add_argument("--force", action="store_true", help="write into a folder that already holds results")
@@ -665,6 +691,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     with interrupt.sigint_handler(), _library_warnings(_verbose(argv)):
         try:
+            if _STARTUP_SIGINT:  # pressed while the command started
+                raise KeyboardInterrupt
             code = _run(argv)
         except BaseException as error:
             if not (interrupt.received() or _interrupted_by(error)) or isinstance(error, SystemExit):

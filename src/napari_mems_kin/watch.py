@@ -39,7 +39,7 @@ import pandas as pd
 from . import interrupt
 from .config.parameters import Parameters
 from .errors import InputError
-from .io.growing import FrameSource, frame_source
+from .io.growing import FrameSource, SourceChanged, frame_source
 from .io.stacks import resolve_pixel_size
 from .localization.localizer import as_frames, iter_batches
 from .localization.schema import concat_localizations, pool_noise_scale
@@ -177,6 +177,7 @@ class LiveAnalysis:
         self.result: Result | None = None
         self._result_frames = 0
         self.waiting = ""
+        self.changed: SourceChanged | None = None  # why the source stopped being the file begun with
 
     # -- reading and localizing ----------------------------------------------------------------
     def _resolve(self) -> None:
@@ -290,7 +291,14 @@ class LiveAnalysis:
         """
         if self.params is None or not self.n_frames:
             raise InputError(f"{self.source.name}: no frame arrived; check the acquisition is writing there")
-        result = self._analyze(self.source.sha256(), self.frame_index)
+        if self.changed is None:
+            result = self._analyze(self.source.sha256(), self.frame_index)
+        else:  # the file is another now: the input is the pixels read before, and their hash
+            result = self._analyze(self.source.pixels_sha256(), self.frame_index)
+            result.note(
+                f"partial: {self.changed}; the {self.n_frames} frames read before are analysed, and the "
+                "input SHA-256 is of their pixels, not of the file"
+            )
         for note in self.source.notes():
             result.note(note)
         if self._last is not None and self._first + self.n_frames < self._last:
@@ -317,8 +325,10 @@ class LiveAnalysis:
         Ctrl-C; while frames arrive, update the kinematics so that results come at most
         ``update_interval_s`` apart (:class:`UpdateSchedule`; ``on_update(self, result)`` after
         each). Returns why it stopped: ``"idle"``, ``"max_frames"``, ``"stopped"``,
-        ``"interrupted"`` (Ctrl-C; the frames localized so far are kept) or ``"complete"``
-        (``frames``' last frame reached). Call :meth:`finish` next."""
+        ``"interrupted"`` (Ctrl-C; the frames localized so far are kept), ``"complete"``
+        (``frames``' last frame reached) or ``"changed"`` (the file was replaced, cut short or
+        rewritten: :attr:`changed` says how; the frames read before are kept, none of the new
+        file's). Call :meth:`finish` next."""
         last_new = self.clock()
         schedule = UpdateSchedule(update_interval_s, self.clock)
         try:
@@ -347,6 +357,9 @@ class LiveAnalysis:
                 if now - last_new >= idle_timeout_s:
                     return "idle"
                 sleep(schedule.sleep_s(poll_s) if self.n_frames > self._result_frames else poll_s)
+        except SourceChanged as error:
+            self.changed = error
+            return "changed"
         except KeyboardInterrupt:
             return "interrupted"
         except SystemError:  # numba's wrapping of a Ctrl-C inside a kernel

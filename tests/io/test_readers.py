@@ -380,7 +380,19 @@ def long_stack(tmp_path_factory):
     return folder / "stack.ome.tif"
 
 
+def _loading_numpy(pid: int) -> bool:
+    """Whether process ``pid`` has begun loading numpy's compiled core: the command line is in its
+    imports, past its own first lines (a sign from the process, not a guess at its speed)."""
+    try:
+        with open(f"/proc/{pid}/maps") as maps:
+            return "_multiarray_umath" in maps.read()
+    except OSError:
+        return False
+
+
 def interrupted(argv, delay, group=False):
+    """Run the command line, press Ctrl-C after ``delay`` s (or, for ``"imports"``, once it is loading
+    numpy), and return its exit status and stderr."""
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
     process = subprocess.Popen(
         [sys.executable, "-m", "napari_mems_kin.cli", *map(str, argv)],
@@ -389,7 +401,12 @@ def interrupted(argv, delay, group=False):
         stderr=subprocess.PIPE,
         start_new_session=True,
     )
-    time.sleep(delay)
+    if delay == "imports":
+        end = time.monotonic() + 60
+        while not _loading_numpy(process.pid) and time.monotonic() < end:
+            time.sleep(0.002)
+    else:
+        time.sleep(delay)
     if group:  # as a terminal's Ctrl-C does: every process of the group (dask's workers too)
         os.killpg(process.pid, signal.SIGINT)
     else:
@@ -398,10 +415,10 @@ def interrupted(argv, delay, group=False):
     return process.returncode, err.decode()
 
 
-@pytest.mark.parametrize("delay", [0.4, 1.0, 1.5, 2.0, 2.6])
+@pytest.mark.parametrize("delay", ["imports", 1.0, 1.5, 2.0, 2.6])
 def test_ctrl_c_during_analyze(tmp_path, long_stack, delay):
     out = tmp_path / "out"
-    code, err = interrupted(["analyze", long_stack, "--out", out], delay, group=delay > 2)
+    code, err = interrupted(["analyze", long_stack, "--out", out], delay, group=delay != "imports" and delay > 2)
     assert code == 130 and err == "napari-mems-kin: interrupted\n", (delay, err[-2000:])
     assert not (out / "summary.json").exists()
 

@@ -36,8 +36,18 @@ import tifffile
 from ..errors import InputError
 from .files import file_sha256
 from .ome import pixel_size_of_tiff, tifffile_log
+from .stacks import refuse_frame_memory
 
-__all__ = ["FrameSource", "GrowingTiff", "TiffFolder", "frame_source"]
+__all__ = ["FrameSource", "GrowingTiff", "SourceChanged", "TiffFolder", "frame_source"]
+
+#: bytes of the first page's pixels kept to tell the file followed from one rewritten in its place
+_IDENTITY_PIXEL_BYTES = 4096
+
+
+class SourceChanged(InputError):
+    """The file followed is no longer the one whose frames were read: replaced by another file,
+    cut short, or rewritten in place. The frames read before are of the old file."""
+
 
 #: What tifffile (or the struct module under it) raises on a file cut short while it is parsed.
 _PARSE_ERRORS = (tifffile.TiffFileError, struct.error, ValueError, OSError, IndexError, KeyError, TypeError, EOFError)
@@ -158,10 +168,54 @@ class GrowingTiff(FrameSource):
             raise InputError(f"{self.path}: no such file; give a TIFF being written or a folder receiving TIFFs")
         self._next_ifd: int | None = None  # where the first page not yet taken starts (0: not known yet)
         self._pointer = 0  # where the last page taken stores the offset of the next one
+        self._identity: tuple[int, int] | None = None  # the file's device and inode
+        self._size = 0  # the largest size seen: a file being written only grows
+        self._head: list[tuple[int, bytes]] | None = (
+            None  # (offset, bytes) of its header and first IFD, and of its first pixels
+        )
+        self._taken_ifds: set[int] = set()  # the IFDs taken: a chain pointing back is a loop
+
+    def _check_same_file(self) -> None:
+        """Refuse a file replaced (another inode), cut short (smaller than seen) or rewritten (its
+        first bytes changed) since the frames before were read from it.
+
+        Raises
+        ------
+        SourceChanged
+            Saying what changed, after how many frames.
+        """
+        try:
+            status = os.stat(self.path)
+        except FileNotFoundError:
+            raise InputError(f"{self.path}: the file was removed while it was followed") from None
+        identity = (status.st_dev, status.st_ino)
+        after = f"after {self.n_taken} frame{'s' if self.n_taken != 1 else ''} read"
+        if self._identity is None:
+            self._identity = identity
+        elif identity != self._identity:
+            raise SourceChanged(f"{self.path}: replaced by another file {after} (a new inode)")
+        if status.st_size < self._size:
+            raise SourceChanged(f"{self.path}: cut from {self._size} to {status.st_size} bytes {after}")
+        self._size = status.st_size
+        if self._head is not None:
+            with open(self.path, "rb") as handle:
+                if any(_read_at(handle, offset, len(held)) != held for offset, held in self._head):
+                    raise SourceChanged(f"{self.path}: rewritten in place {after} (its first page changed)")
+
+    def _remember_head(self, tif: tifffile.TiffFile, page: tifffile.TiffPage) -> None:
+        """Keep the bytes from the file's start to the first IFD's last tag (not its pointer to the
+        next page, which the writer fills in with the second page) and the first of its pixels."""
+        start, count = int(page.dataoffsets[0]), int(page.databytecounts[0])
+        tiff = tif.tiff
+        (tagno,) = struct.unpack(tiff.tagnoformat, _read_at(tif.filehandle, page.offset, tiff.tagnosize))
+        tags_end = page.offset + tiff.tagnosize + tagno * tiff.tagsize
+        pixels = min(count, _IDENTITY_PIXEL_BYTES)
+        self._head = [(0, _read_at(tif.filehandle, 0, tags_end)), (start, _read_at(tif.filehandle, start, pixels))]
 
     def poll(self, limit: int | None = None) -> list[np.ndarray]:
         """The frames completed since the last poll (at most ``limit``), in page order."""
         frames: list[np.ndarray] = []
+        self._check_same_file()
         try:
             with open(self.path, "rb") as handle:
                 head = handle.read(4)
@@ -192,7 +246,16 @@ class GrowingTiff(FrameSource):
                     if complete is None:
                         break
                     page, next_offset, pointer = complete
+                    if self._head is None:
+                        refuse_frame_memory(self.name, page.shape, page.dtype)  # before its pixels are read
+                        self._remember_head(tif, page)
                     frames.append(self._accept(_page_frame(page, self.name), f"{self.name}, page {self.n_taken}"))
+                    self._taken_ifds.add(self._next_ifd)
+                    if next_offset in self._taken_ifds:
+                        raise InputError(
+                            f"{self.name}: page {self.n_taken - 1} points back to an earlier page (the IFD at "
+                            f"byte {next_offset}), so its pages never end; a damaged TIFF - save it again"
+                        )
                     self._next_ifd, self._pointer = next_offset, pointer
         except InputError:
             raise

@@ -21,7 +21,7 @@ from ..errors import InputError
 from .files import available_memory_bytes, format_bytes
 from .ome import TifffileLog, pixel_size_of_tiff, tifffile_log
 
-__all__ = ["FRAME_WORKING_COPIES", "open_stack", "resolve_pixel_size"]
+__all__ = ["FRAME_WORKING_COPIES", "open_stack", "refuse_frame_memory", "resolve_pixel_size"]
 
 
 def resolve_pixel_size(source: str | os.PathLike, given_nm: float | None, metadata_nm: float | None) -> float:
@@ -61,6 +61,27 @@ FRAME_WORKING_COPIES = 6
 _FRAME_AXES = "TZIQRHEVLMPAJKNOUWFG"
 
 
+def refuse_frame_memory(name, frame_shape: Sequence[int], dtype) -> None:
+    """Refuse frames of ``frame_shape`` px (Y, X[, S]) and ``dtype`` that could not be analysed in the
+    memory available (``FRAME_WORKING_COPIES`` float64 copies of one), before any pixel is read.
+
+    Raises
+    ------
+    InputError
+        Saying the frames' size, the memory one needs and the memory available.
+    """
+    frame_px = int(np.prod([int(v) for v in frame_shape], dtype=object)) if len(frame_shape) else 1
+    need = frame_px * 8 * FRAME_WORKING_COPIES
+    available = available_memory_bytes()
+    if available is not None and need > available:
+        raise InputError(
+            f"{name}: the header declares frames of {_dims(frame_shape)} px "
+            f"({format_bytes(frame_px * np.dtype(dtype).itemsize)} of {np.dtype(dtype)} each; about "
+            f"{format_bytes(need)} of working memory to analyse one); expected frames that fit in the "
+            f"{format_bytes(available)} available here - check the file or crop the frames"
+        )
+
+
 def _dims(shape: Sequence[int]) -> str:
     return "×".join(str(int(v)) for v in shape) or "()"
 
@@ -93,16 +114,7 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: TifffileLog) -> tuple[tuple
     # the header's sizes are checked before any pixel is read, so a header declaring a huge
     # image is refused with its size instead of failing in an allocation
     frame_axes = [i for i, a in enumerate(axes) if a in "YXS"]
-    frame_px = int(np.prod([shape[i] for i in frame_axes], dtype=object)) if frame_axes else 1
-    need = frame_px * 8 * FRAME_WORKING_COPIES
-    available = available_memory_bytes()
-    if available is not None and need > available:
-        raise InputError(
-            f"{path}: the header declares frames of {_dims([shape[i] for i in frame_axes])} px "
-            f"({format_bytes(frame_px * dtype.itemsize)} of {dtype} each; about {format_bytes(need)} of "
-            f"working memory to analyse one); expected frames that fit in the {format_bytes(available)} "
-            "available here - check the file or crop the frames"
-        )
+    refuse_frame_memory(path, [shape[i] for i in frame_axes], dtype)
     size = tif.filehandle.size
     unread = [m for m in log.messages if re.search(r"series (raised|failed)", m)]
     if unread:
