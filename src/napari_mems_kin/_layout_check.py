@@ -28,7 +28,7 @@ PACKAGE = "napari_mems_kin"
 
 #: The stages, earliest first; each holds the top-level modules and sub-packages of that stage.
 STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("base", ("errors", "interrupt", "_lazy")),
+    ("base", ("errors", "interrupt", "_lazy", "untrusted")),
     ("config", ("config",)),
     ("localization", ("localization",)),
     ("io", ("io",)),

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..untrusted import read_text_file
 from .spec import Spec, jsonable
 
 __all__ = ["GROUPS", "LOCALIZE_GROUPS", "Parameters", "flag_words", "read_parameter_file", "spec_of"]
@@ -673,13 +674,11 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
         One line naming what is wrong: an unreadable file, JSON that is not an object, an
         unknown key, or a value of the wrong type or range.
     """
+    text = read_text_file(path, "parameter file")  # a regular file of at most 1 MiB, or refused
+    if "\ufffd" in text:
+        raise InputError(f"{path}: not a text file (not UTF-8); give a JSON parameter file")
     try:
-        text = Path(path).read_bytes().decode("utf-8")
         values = json.loads(text)
-    except OSError as error:
-        raise InputError(f"{path}: cannot be read ({error.strerror or error}); check the path") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file (not UTF-8); give a JSON parameter file") from None
     except RecursionError:
         raise InputError(f"{path}: JSON nested too deeply; give a flat JSON object of parameters") from None
     except json.JSONDecodeError as error:

@@ -33,7 +33,8 @@ import pandas as pd
 
 from ..errors import InputError
 from ..localization.schema import LOCALIZATION_COLUMNS
-from .files import file_sha256
+from ..untrusted import read_text_file, safe_yaml_documents, shown
+from .files import available_memory_bytes, file_sha256, format_bytes
 
 __all__ = [
     "PICASSO",
@@ -64,6 +65,19 @@ _HDF5_SUFFIXES = (".hdf5", ".h5")
 _LENGTH_NM = {"nm": 1.0, "um": 1000.0, "µm": 1000.0, "μm": 1000.0, "px": None}
 #: What Java's DecimalFormat and others write for a missing value.
 _NAN_TOKENS = {"", "nan", "NaN", "NAN", "\ufffd", "null", "NA"}
+#: What the analysis holds per frame of a stack (poses, their covariances, the frame index ...),
+#: bytes: a table's frame numbers and Frames are refused when the frames they mean would not fit
+BYTES_PER_FRAME = 2048
+#: No table's frame numbers go this far (and int64 casts stay exact below it)
+MAX_FRAMES = 2**40
+#: The largest position or width in px, and in nm: a camera's field is a few thousand px
+MAX_POSITION_PX = 1e7
+#: The most localizations one frame may hold
+MAX_PER_FRAME = 100_000
+#: What a table's row costs as it is read and analysed, bytes (our table's columns, their copies)
+BYTES_PER_ROW = 1024
+#: What a CSV row costs while it is parsed, per byte of the file (Python's lists of strings)
+CSV_BYTES_PER_FILE_BYTE = 40
 #: Picasso's ``locs`` fields as ``picasso.gausslq.locs_from_fits`` writes them (a 2-D fit).
 PICASSO_DTYPE = [
     ("frame", "u4"),
@@ -194,9 +208,11 @@ def is_localization_table(path) -> bool:
 
 def _check_pixel_size(pixel_size_nm, where: str) -> float:
     try:
+        if isinstance(pixel_size_nm, (bool, np.bool_)):  # YAML's true is not 1 nm
+            raise TypeError
         value = float(pixel_size_nm)
-    except (TypeError, ValueError):
-        raise InputError(f"{where} {pixel_size_nm!r} is not a number; give {{pixel_size_nm}} NM") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{where} {shown(pixel_size_nm)} is not a number; give {{pixel_size_nm}} NM") from None
     if not (math.isfinite(value) and value > 0):
         raise InputError(f"{where} {value:g} nm is not a positive pixel size; give {{pixel_size_nm}} NM")
     return value
@@ -270,6 +286,19 @@ def _our_table(
     return table[TABLE_COLUMNS]
 
 
+def _check_frame_count(n_frames: float, where: str, what: str) -> None:
+    """Refuse a stack of ``n_frames`` frames whose per-frame tables would not fit in memory (each
+    frame costs the analysis :data:`BYTES_PER_FRAME`), before anything of that length is made."""
+    need = float(n_frames) * BYTES_PER_FRAME
+    available = available_memory_bytes()
+    if n_frames >= MAX_FRAMES or (available is not None and need > available):
+        room = f"the {format_bytes(available)} available here" if available is not None else "memory"
+        raise InputError(
+            f"{where}: {what} means {float(n_frames):.4g} frames (about {format_bytes(need)} to analyse their "
+            f"poses), more than fit in {room}; check the file's frame numbers"
+        )
+
+
 def _check_frames(frames: np.ndarray, first: int, where: str, line_of) -> np.ndarray:
     """Whole, non-negative (0-based) frame numbers as int64; ``first`` is the tool's first frame."""
     bad = ~np.isfinite(frames) | (frames != np.round(frames))
@@ -285,7 +314,32 @@ def _check_frames(frames: np.ndarray, first: int, where: str, line_of) -> np.nda
             f"{where}: {line_of(i)} has frame {frames[i]:g}, below the first frame {first} (the tool "
             f"numbers frames from {first}); correct or remove it"
         )
+    last = int(np.argmax(frames))
+    _check_frame_count(frames[last] - first + 1, where, f"{line_of(last)} has frame {frames[last]:.6g}, which")
     return frames.astype(np.int64) - first
+
+
+def _check_range(values: np.ndarray, name: str, limit: float, unit: str, where: str, line_of) -> None:
+    """Refuse a value beyond ``limit`` (a position or width no camera has) before it is cast to pixels."""
+    with np.errstate(invalid="ignore"):
+        beyond = np.abs(values) > limit
+    if beyond.any():
+        i = int(np.flatnonzero(beyond)[0])
+        raise InputError(
+            f"{where}: {line_of(i)} has {name} {values[i]:.6g} {unit}, beyond {limit:g} {unit} (no camera is "
+            "that large); correct or remove it"
+        )
+
+
+def _check_density(frame: np.ndarray, where: str) -> None:
+    """Refuse a frame holding more localizations than a sparse field of particles has."""
+    counts = np.bincount(frame) if len(frame) else np.zeros(1, np.int64)
+    worst = int(np.argmax(counts))
+    if counts[worst] > MAX_PER_FRAME:
+        raise InputError(
+            f"{where}: frame {worst} holds {int(counts[worst])} localizations, more than {MAX_PER_FRAME} (a "
+            "kinematics table holds a few to a few hundred particles a frame); give the table of one device's field"
+        )
 
 
 def _check_finite(values: np.ndarray, name: str, where: str, line_of) -> None:
@@ -312,11 +366,16 @@ def thunderstorm_protocol_pixel_size(path) -> float | None:
     import json
 
     protocol = thunderstorm_protocol_path(path)
+    if not protocol.is_file():  # none, or a FIFO or device that would block or never end
+        return None
     try:
-        text = protocol.read_text(encoding="utf-8", errors="replace")
+        text = read_text_file(protocol, "ThunderSTORM protocol")
         settings = json.loads(text[text.index("{") :]).get("cameraSettings", {})
-        value = float(settings["pixelSize"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        value = settings["pixelSize"]
+        if isinstance(value, bool):  # JSON's true is not 1 nm
+            return None
+        value = float(value)
+    except (InputError, ValueError, KeyError, TypeError, AttributeError, OverflowError, RecursionError):
         return None
     return value if math.isfinite(value) and value > 0 else None
 
@@ -354,6 +413,13 @@ def read_thunderstorm_values(path) -> tuple[dict[str, np.ndarray], dict[str, str
     duplicated = sorted({name for name in names if names.count(name) > 1})
     if duplicated:
         raise InputError(f"{where}: the header names {', '.join(duplicated)} more than once; keep one of each")
+    available = available_memory_bytes()
+    size = path.stat().st_size
+    if available is not None and size * CSV_BYTES_PER_FILE_BYTE > available:
+        raise InputError(
+            f"{where}: {format_bytes(size)} of CSV, about {format_bytes(size * CSV_BYTES_PER_FILE_BYTE)} to read, more "
+            f"than the {format_bytes(available)} available here; give the table of one device's field"
+        )
     rows: list[list[str]] = []
     lines: list[int] = []
     try:
@@ -440,6 +506,9 @@ def read_thunderstorm_positions(path) -> tuple[dict[str, np.ndarray], np.ndarray
         _check_finite(values[axis], axis, where, line_of)
         # px: our pixel centres (less 0.5); nm, um: nm as written
         position[axis] = values[axis] - 0.5 if in_px[0] else values[axis] * _LENGTH_NM[units[axis]]
+        limit, unit = (MAX_POSITION_PX, "px") if in_px[0] else (MAX_POSITION_PX * 1e4, "nm")  # pixels to 10 um
+        _check_range(position[axis], axis, limit, unit, where, line_of)
+    _check_density(frame, where)
     return values, frame, position["x"], position["y"], "px" if in_px[0] else "nm"
 
 
@@ -449,10 +518,10 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     parsed = [_parse_label(label) for label in labels]
     line_of = _rows_of(lines)
     protocol = thunderstorm_protocol_path(path)
-    protocol_nm = thunderstorm_protocol_pixel_size(path)
+    protocol_nm = thunderstorm_protocol_pixel_size(path) if pixel_size_nm is None else None  # read only if needed
     if pixel_size_nm is not None:
         a = _check_pixel_size(pixel_size_nm, "{pixel_size_nm}")
-        source = "given (pixel_size_nm)" + (f", over {protocol.name}'s" if protocol_nm is not None else "")
+        source = "given (pixel_size_nm)" + (f", over {protocol.name}'s" if protocol.is_file() else "")
     elif protocol_nm is not None:
         a = _check_pixel_size(protocol_nm, f"{protocol}: its cameraSettings.pixelSize")
         source = f"{protocol.name}: cameraSettings.pixelSize"
@@ -474,11 +543,13 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
         return a if scale is None else scale
 
     frame = _check_frames(values["frame"], 1, where, line_of)
+    _check_density(frame, where)
     conversions = ["frame: ThunderSTORM's 1-based frame minus 1 (ours is 0-based)"]
     centre = {}
     for axis in ("x", "y"):
         _check_finite(values[axis], axis, where, line_of)
         scale = length_nm(axis)
+        _check_range(values[axis] * scale / a, axis, MAX_POSITION_PX, "px", where, line_of)
         centre[axis] = values[axis] * scale / a - 0.5
         conversions.append(
             f"{axis}_px = {axis} [{units[axis]}] * {scale:g} nm / {a:g} nm - 0.5 (ThunderSTORM puts "
@@ -490,6 +561,7 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
     columns = {"frame": "frame", "x": "x_px, x_nm", "y": "y_px, y_nm"}
     if "sigma" in values:
         sigma_px = values["sigma"] * length_nm("sigma") / a
+        _check_range(sigma_px, "sigma", MAX_POSITION_PX, "px", where, line_of)
         columns["sigma"] = "sigma_px, sigma_nm"
         conversions.append(f"sigma_px = sigma [{units['sigma']}] / pixel size")
     else:
@@ -537,7 +609,7 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
         "yaml_keys": {},
         "sha256": {str(path): file_sha256(path)},
     }
-    if protocol_nm is not None:
+    if protocol.is_file():
         provenance["protocol"] = str(protocol)
     return LocalizationTable(
         table, a, n_frames, np.arange(n_frames, dtype=np.int64), THUNDERSTORM, provenance, file_sha256(path), str(path)
@@ -549,20 +621,13 @@ def _picasso_yaml_path(path: Path) -> Path:
 
 
 def _read_picasso_yaml(path: Path) -> list[dict]:
-    import yaml
-
     yaml_path = _picasso_yaml_path(path)
-    if not yaml_path.is_file():
+    if not yaml_path.exists():
         raise InputError(
             f"{path}: Picasso's YAML is missing: expected {yaml_path} beside it (Picasso writes it with "
             "the .hdf5; it gives Pixelsize and Frames); put it back"
         )
-    try:
-        with open(yaml_path, encoding="utf-8") as handle:
-            documents = [d for d in yaml.safe_load_all(handle) if d is not None]
-    except (yaml.YAMLError, UnicodeError, OSError) as error:
-        first = str(error).strip().splitlines()[0] if str(error).strip() else "unreadable"
-        raise InputError(f"{yaml_path}: not readable as YAML ({first}); restore the file Picasso wrote") from None
+    documents = safe_yaml_documents(read_text_file(yaml_path, "Picasso YAML"), str(yaml_path))
     if not all(isinstance(d, dict) for d in documents):
         raise InputError(
             f"{yaml_path}: each YAML document should be a mapping (key: value), as Picasso writes them; "
@@ -591,6 +656,14 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
                 raise InputError(
                     f"{where}: an HDF5 file without a 'locs' dataset (it holds {keys}); give a Picasso "
                     "localization file (_locs.hdf5)"
+                )
+            rows = int(dataset.shape[0]) if dataset.ndim == 1 else 0
+            available = available_memory_bytes()
+            if available is not None and rows * BYTES_PER_ROW > available:  # declared; chunks may be unwritten
+                raise InputError(
+                    f"{where}: 'locs' declares {rows} localizations (about {format_bytes(rows * BYTES_PER_ROW)} "
+                    f"to read and analyse), more than the {format_bytes(available)} available here; give the "
+                    "table of one device's field"
                 )
             locs = dataset[()]
     except OSError as error:
@@ -627,6 +700,12 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
     def column(name: str) -> np.ndarray:
         if name not in fields:
             return np.full(len(locs), np.nan)
+        kind = locs.dtype[name]
+        if kind.shape != () or kind.kind not in "biuf":  # a sub-array, complex, text, object
+            raise InputError(
+                f"{where}: field {name!r} of 'locs' is {kind.str if kind.shape == () else kind} "
+                "(expected one real number a localization); give a Picasso localization file"
+            )
         try:
             return np.asarray(locs[name], dtype=np.float64)
         except (TypeError, ValueError):
@@ -636,18 +715,25 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
             ) from None
 
     frame = _check_frames(column("frame"), 0, where, line_of)
+    _check_density(frame, where)
     x_px, y_px = column("x"), column("y")
-    _check_finite(x_px, "x", where, line_of)
-    _check_finite(y_px, "y", where, line_of)
+    for name, values in (("x", x_px), ("y", y_px)):
+        _check_finite(values, name, where, line_of)
+        _check_range(values, name, MAX_POSITION_PX, "px", where, line_of)
+    for name in ("sx", "sy"):
+        _check_range(column(name), name, MAX_POSITION_PX, "px", where, line_of)
     frames_yaml = _from_yaml(documents, "Frames")
     if frames_yaml is not None:
         try:
+            if isinstance(frames_yaml, bool) or not float(frames_yaml).is_integer():
+                raise TypeError
             n_frames = int(frames_yaml)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise InputError(
-                f"{_picasso_yaml_path(path)}: Frames {frames_yaml!r} is not a whole number; restore the "
+                f"{_picasso_yaml_path(path)}: Frames {shown(frames_yaml)} is not a whole number; restore the "
                 "file Picasso wrote"
             ) from None
+        _check_frame_count(n_frames, str(_picasso_yaml_path(path)), f"Frames {n_frames}")
         yaml_keys["Frames"] = n_frames
         if frame.max() >= n_frames:
             raise InputError(
