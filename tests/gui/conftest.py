@@ -1,7 +1,13 @@
 """What the GUI tests share: a workspace whose fits are a motion case's table."""
 
+import os
+
 import numpy as np
 import pytest
+
+# the workspace freezes the heap for the garbage collector; napari's fixture checks that each test's
+# viewer is collected, which a frozen one never is (the freeze has its own test, in a fresh interpreter)
+os.environ["NAPARI_MEMS_KIN_GC_FREEZE"] = "0"
 
 
 @pytest.fixture

@@ -2,6 +2,7 @@
 the viewer, calibration entered in the GUI, stale results, docks closed and reopened."""
 
 import json
+import os
 
 import numpy as np
 import pandas as pd
@@ -408,6 +409,8 @@ layer = viewer.add_image(np.zeros((4, 8, 8)), scale=(1, 46.8, 46.8), units=("pix
 assert layer.units[1] == registry.nm and layer.units[1]._REGISTRY is registry
 viewer.scale_bar.visible = True
 QApplication.processEvents()
+import gc
+assert gc.get_freeze_count() > 100_000  # napari, Qt and the libraries out of the collector's passes
 print("WARMED")
 """
 
@@ -418,5 +421,8 @@ def test_the_workspace_builds_napari_s_unit_registry_in_a_worker_before_the_firs
 
     script = tmp_path / "warm.py"
     script.write_text(WARM_UP_SCRIPT)
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, check=False)
+    env = {**os.environ, "NAPARI_MEMS_KIN_GC_FREEZE": "1"}
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300, check=False, env=env
+    )
     assert "WARMED" in done.stdout, done.stderr[-3000:]

@@ -204,6 +204,29 @@ def idle() -> bool:
 
 
 _WARM: list = []  # the warm-up's worker, once started
+#: set to "0" to leave the cyclic garbage collector as it is (the GUI tests do: napari's fixture checks
+#: that each test's viewer is collected, and a frozen one never is)
+GC_FREEZE_ENV = "NAPARI_MEMS_KIN_GC_FREEZE"
+
+
+def freeze_heap() -> None:
+    """Take every object alive now (napari, Qt's wrappers, the libraries: some 300 000) out of the
+    cyclic garbage collector's passes (:func:`gc.freeze`): a full pass over them is 0.18 s on the GUI
+    thread, which Python runs by itself while layers are made and napari runs when one is removed
+    (measured: adding an image 0.21-0.40 s -> 0.15-0.23 s, removing a layer 0.27-0.30 s -> 0.08-0.11
+    s). Undone by :func:`thaw_heap`; skipped when :data:`GC_FREEZE_ENV` is "0"."""
+    import gc
+    import os
+
+    if os.environ.get(GC_FREEZE_ENV, "1") != "0":
+        gc.freeze()
+
+
+def thaw_heap() -> None:
+    """Give the frozen objects back to the collector (a workspace closed: its viewer may be garbage)."""
+    import gc
+
+    gc.unfreeze()
 
 
 def warm_up() -> None:
@@ -214,6 +237,7 @@ def warm_up() -> None:
 
     The registry built in the worker becomes the application's on the main thread, and only while
     the application's is still the unbuilt lazy one, so no unit made before is of another registry.
+    Then the heap is frozen (:func:`freeze_heap`).
     """
     if _WARM:
         return
@@ -236,6 +260,7 @@ def warm_up() -> None:
     def built(registry) -> None:
         if registry is not None and unbuilt():
             pint.set_application_registry(registry)
+        freeze_heap()  # what is loaded now stays loaded
 
     worker = create_worker(load, _start_thread=False)
     worker.returned.connect(built)
