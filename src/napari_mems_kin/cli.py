@@ -220,11 +220,14 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise InputError(f"{out} is a folder; give a .csv file for --out")
     _parameters(args, LOCALIZE_GROUPS)  # bad values are refused before the stack is opened
-    stack, metadata_pixel_nm = open_stack(args.stack)
-    params = _parameters(args, LOCALIZE_GROUPS, metadata_pixel_nm, str(args.stack))
-    table = localize_stack(stack, params, progress=_progress_bar("localize"))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out, table.to_csv(index=False))
+    with output_lock(out):  # as analyze's folders: a second run on this file is refused at once
+        if out.exists() and not args.force:  # under the lock: check and write do not race
+            raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
+        stack, metadata_pixel_nm = open_stack(args.stack)
+        params = _parameters(args, LOCALIZE_GROUPS, metadata_pixel_nm, str(args.stack))
+        table = localize_stack(stack, params, progress=_progress_bar("localize"))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, table.to_csv(index=False))
     n_frames = table["frame"].nunique() if len(table) else 0
     flagged = int((table["status"] != "converged").sum()) if len(table) else 0
     if not params.calibrated:

@@ -190,3 +190,15 @@ def test_params_that_are_a_fifo_a_device_or_huge_are_refused(tmp_path, kind):
     lines = [line for line in done.stderr.splitlines() if line.startswith("napari-mems-kin:")]
     assert done.returncode == 2 and len(lines) == 1, done.stderr[-2000:]
     assert ("not a regular file" if kind != "huge" else "more than a parameter file holds") in lines[0], lines[0]
+
+
+def test_an_ome_tiff_declaring_a_billion_planes_is_refused_before_they_are_listed(tmp_path, capsys):
+    import tifffile
+
+    path = tmp_path / "one_page.ome.tif"
+    tifffile.imwrite(path, np.zeros((1, 32, 32), np.uint16), ome=True)
+    with tifffile.TiffFile(path) as tif:
+        xml = tif.ome_metadata
+    assert 'SizeT="1"' in xml
+    tifffile.tiffcomment(path, xml.replace('SizeT="1"', 'SizeT="1000000000"').encode())
+    refused(capsys, ["analyze", path, "--out", tmp_path / "out", "--pixel-size", "100"], "declares 1000000000 planes")

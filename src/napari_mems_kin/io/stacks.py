@@ -86,6 +86,39 @@ def _dims(shape: Sequence[int]) -> str:
     return "×".join(str(int(v)) for v in shape) or "()"
 
 
+#: An OME header may declare this many planes beyond its pages before it is refused unread
+_PLANES_BEYOND_PAGES = 100_000
+
+
+def _refuse_declared_planes(path: Path, tif: tifffile.TiffFile, n_pages: int) -> None:
+    """Refuse an OME header that declares far more planes (SizeT × SizeZ × SizeC) than the file has
+    pages, before tifffile builds its list of them (one entry a declared plane: a one-page file
+    declaring SizeT="1000000000" took gigabytes)."""
+    if not tif.is_ome or not tif.ome_metadata:
+        return
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(tif.ome_metadata)
+    except ET.ParseError:
+        return  # tifffile's own reading says what is wrong
+    declared = 0
+    for element in root.iter():
+        if element.tag.endswith("Pixels"):
+            try:
+                planes = 1
+                for key in ("SizeT", "SizeZ", "SizeC"):
+                    planes *= max(1, int(element.attrib.get(key, 1)))
+            except ValueError:
+                return
+            declared += planes
+    if declared > 4 * n_pages + _PLANES_BEYOND_PAGES:
+        raise InputError(
+            f"{path}: its OME metadata declares {declared} planes (SizeT × SizeZ × SizeC) but the file holds "
+            f"{n_pages} page(s); expected a complete file - save the stack again"
+        )
+
+
 def _layout(path: Path, tif: tifffile.TiffFile, log: TifffileLog) -> tuple[tuple[int, ...], str, np.dtype]:
     """The shape, axes and pixel type of the one series of ``tif``, once the file has been checked
     to hold what its header declares: every page, each of the same shape, its data inside the file,
@@ -97,6 +130,7 @@ def _layout(path: Path, tif: tifffile.TiffFile, log: TifffileLog) -> tuple[tuple
         Naming what was found and what is expected.
     """
     n_pages = len(tif.pages)  # walks the chain of page headers: a cut file logs where it breaks
+    _refuse_declared_planes(path, tif, n_pages)
     try:
         all_series = tif.series
     except RuntimeError as error:  # "incompatible keyframe": a page unlike the first among them

@@ -41,8 +41,24 @@ def compare_devices(steps_a: pd.DataFrame, steps_b: pd.DataFrame, first_n: int |
     Raises
     ------
     InputError
-        If either device has fewer than 2 steps.
+        If either table is not a steps table (a DataFrame with ``kind`` and ``step_nm`` or
+        ``distance_nm``), ``first_n`` is not a whole number of at least 2, or either device has
+        fewer than 2 steps.
     """
+    for name, steps in (("steps_a", steps_a), ("steps_b", steps_b)):
+        if not isinstance(steps, pd.DataFrame):
+            raise InputError(
+                f"{name}: a steps table (a DataFrame, as steps.csv) is expected, not {type(steps).__name__}"
+            )
+        if "kind" not in steps.columns or not ({"step_nm", "distance_nm"} & set(steps.columns)):
+            raise InputError(
+                f"{name}: a steps table needs the columns kind and step_nm (or distance_nm); it has "
+                f"{', '.join(map(str, steps.columns[:12])) or 'none'}"
+            )
+    if first_n is not None and (isinstance(first_n, bool) or not isinstance(first_n, (int, np.integer)) or first_n < 2):
+        raise InputError(
+            f"first_n {first_n!r}: give the number of first steps to compare (at least 2), or None for all"
+        )
 
     def sizes(steps: pd.DataFrame) -> np.ndarray:
         values = step_sizes(steps)

@@ -547,7 +547,7 @@ def localize_stack(
     # arrays that read frames lazily (dask, zarr) are indexed frame by frame, never made whole
     lazy = all(hasattr(stack, name) for name in ("shape", "dtype", "ndim", "__getitem__"))
     array = stack if isinstance(stack, np.ndarray) or lazy else np.asarray(stack)
-    if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool) or np.iscomplexobj(array):
+    if np.dtype(array.dtype).kind not in "iuf":  # a mask (bool), complex, text or objects: not a camera's pixels
         raise InputError(f"pixels of type {array.dtype} cannot be localized; give integer or float pixels")
     frames = as_frames(array, params.channel)
     indices = frame_range(frames.shape[0], params.frames)
