@@ -229,11 +229,25 @@ def thaw_heap() -> None:
     gc.unfreeze()
 
 
+def _draw_a_figure() -> None:
+    """A small figure with text drawn off screen (Agg), as the results' figures are drawn."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(2.0, 2.0), dpi=60, layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    axes.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
+    axes.set(title="warm-up", xlabel="x (nm)", ylabel="y (nm)")
+    axes.legend()
+    figure.canvas.draw()
+
+
 def warm_up() -> None:
     """Load in a worker, once, what napari would load on the GUI thread when the first layer is made:
     its unit registry (pint's, built on first use: 0.7 s on this machine) and the scipy.ndimage it
-    imports for thumbnails (0.6 s); and what the widgets import when a first result is shown (the
-    analysis, scipy.stats, the report).
+    imports for thumbnails (0.6 s); what the widgets import when a first result is shown (the
+    analysis, scipy.stats, the report); and matplotlib's fonts, which Export's first figure loads.
 
     The registry built in the worker becomes the application's on the main thread, and only while
     the application's is still the unbuilt lazy one, so no unit made before is of another registry.
@@ -254,6 +268,8 @@ def warm_up() -> None:
 
         from .. import pipeline  # noqa: F401  the analysis and its results, imported lazily by the widgets
         from ..results import report  # noqa: F401
+
+        _draw_a_figure()  # matplotlib's font manager and fonts: loaded by Export's first figure, GIL held
 
         return pint.UnitRegistry(on_redefinition="raise") if unbuilt() else None
 
