@@ -170,9 +170,7 @@ class GrowingTiff(FrameSource):
         self._pointer = 0  # where the last page taken stores the offset of the next one
         self._identity: tuple[int, int] | None = None  # the file's device and inode
         self._size = 0  # the largest size seen: a file being written only grows
-        self._head: list[tuple[int, bytes]] | None = (
-            None  # (offset, bytes) of its header and first IFD, and of its first pixels
-        )
+        self._head: list[tuple[int, bytes]] | None = None  # (offset, bytes): header, first tags, pixels
         self._taken_ifds: set[int] = set()  # the IFDs taken: a chain pointing back is a loop
 
     def _check_same_file(self) -> None:
@@ -203,14 +201,17 @@ class GrowingTiff(FrameSource):
                     raise SourceChanged(f"{self.path}: rewritten in place {after} (its first page changed)")
 
     def _remember_head(self, tif: tifffile.TiffFile, page: tifffile.TiffPage) -> None:
-        """Keep the bytes from the file's start to the first IFD's last tag (not its pointer to the
-        next page, which the writer fills in with the second page) and the first of its pixels."""
+        """Keep the file's header, the first IFD's tags (not its pointer to the next page, which the
+        writer fills in with the second page) and the first of its pixels, wherever each lies."""
         start, count = int(page.dataoffsets[0]), int(page.databytecounts[0])
-        tiff = tif.tiff
-        (tagno,) = struct.unpack(tiff.tagnoformat, _read_at(tif.filehandle, page.offset, tiff.tagnosize))
-        tags_end = page.offset + tiff.tagnosize + tagno * tiff.tagsize
-        pixels = min(count, _IDENTITY_PIXEL_BYTES)
-        self._head = [(0, _read_at(tif.filehandle, 0, tags_end)), (start, _read_at(tif.filehandle, start, pixels))]
+        tiff, fh = tif.tiff, tif.filehandle
+        (tagno,) = struct.unpack(tiff.tagnoformat, _read_at(fh, page.offset, tiff.tagnosize))
+        tags = tiff.tagnosize + tagno * tiff.tagsize
+        self._head = [
+            (0, _read_at(fh, 0, 2 * tiff.offsetsize)),  # byte order, version, first IFD: 8 or 16 bytes
+            (page.offset, _read_at(fh, page.offset, tags)),
+            (start, _read_at(fh, start, min(count, _IDENTITY_PIXEL_BYTES))),
+        ]
 
     def poll(self, limit: int | None = None) -> list[np.ndarray]:
         """The frames completed since the last poll (at most ``limit``), in page order."""
