@@ -33,8 +33,8 @@ def shown(value) -> str:
     return text if len(text) <= SHOWN_CHARACTERS else text[: SHOWN_CHARACTERS - 1] + "…"
 
 
-def read_text_file(path, what: str, limit_bytes: int = TEXT_LIMIT_BYTES) -> str:
-    """The text of ``path`` (UTF-8, undecodable bytes replaced), checked before it is opened.
+def read_text_file(path, what: str, limit_bytes: int = TEXT_LIMIT_BYTES, errors: str = "replace") -> str:
+    """The text of ``path`` (UTF-8; undecodable bytes as ``errors`` says), checked before it is opened.
 
     Parameters
     ----------
@@ -44,6 +44,9 @@ def read_text_file(path, what: str, limit_bytes: int = TEXT_LIMIT_BYTES) -> str:
         What the file is, for the messages ("ThunderSTORM protocol").
     limit_bytes : int
         The largest size read, bytes.
+    errors : str
+        How bytes that are not UTF-8 are decoded (``"replace"``, or ``"strict"`` to raise
+        UnicodeDecodeError).
 
     Raises
     ------
@@ -72,7 +75,7 @@ def read_text_file(path, what: str, limit_bytes: int = TEXT_LIMIT_BYTES) -> str:
         raise InputError(f"{path}: cannot be read ({error.strerror or error}); check the path") from None
     if len(data) > limit_bytes:  # it grew since it was looked at
         raise InputError(f"{path}: more than {limit_bytes} bytes, more than a {what} holds; give the {what} itself")
-    return data.decode("utf-8", errors="replace")
+    return data.decode("utf-8", errors=errors)
 
 
 def safe_yaml_documents(text: str, where: str) -> list:

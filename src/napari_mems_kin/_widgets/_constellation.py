@@ -326,14 +326,14 @@ class ConstellationWidget(QWidget):
     def _places(self, frame: int | None) -> np.ndarray | None:
         """Where the particles are for regions read on ``frame``, (n, 2) x, y in px: the result's tracks
         (as the analysis reads the regions), else the fits on that frame; None with neither."""
-        result, model = self.model.result, self.model
-        loc = getattr(result, "localizations", None)
+        model = self.model
+        loc = getattr(model.result, "localizations", None)
         if loc is not None and "particle" in loc and model.result_fits is model.localizations:
             tracks = loc[loc["particle"] >= 0]
             if len(tracks):
                 places = region_positions(tracks[["particle", "frame", "x_px", "y_px"]], frame)
                 return places[["x_px", "y_px"]].to_numpy(np.float64)
-        fits = self.model.localizations
+        fits = model.localizations
         if fits is None or not len(fits):
             return None
         if "frame" in fits:  # without a frame, as the tracks' first positions: the first frame's fits

@@ -122,7 +122,6 @@ class FollowControls:
         self.live = None
         self._stop = False
         self._frames: np.ndarray | None = None  # the frames read so far: a view of the worker's FrameBuffer
-        self._n = 0
         self.layer_name: str | None = None
         self.toggle.native.toggled.connect(self._toggled)
         self._closed = False
@@ -140,6 +139,11 @@ class FollowControls:
     def _close(self, *_) -> None:
         """The dock is gone: the worker stops (its result is dropped) and nothing is shown any more."""
         self._closed, self._stop = True, True
+
+    @property
+    def _n(self) -> int:
+        """Frames read so far."""
+        return 0 if self._frames is None else len(self._frames)
 
     @property
     def following(self) -> bool:
@@ -172,7 +176,7 @@ class FollowControls:
             self._set_toggle(False)
             report(self.status, error)
             return
-        self._stop, self._frames, self._n = False, None, 0
+        self._stop, self._frames = False, None
         self.layer_name = LIVE_PREFIX + Path(text).name
         self.worker = create_worker(
             _follow,
@@ -196,7 +200,7 @@ class FollowControls:
             return
         frames, result, status = update
         if frames is not None:
-            self._frames, self._n = frames, len(frames)
+            self._frames = frames
             self._grow_layer()
         if result is not None:
             self._provisional = result

@@ -674,9 +674,10 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
         One line naming what is wrong: an unreadable file, JSON that is not an object, an
         unknown key, or a value of the wrong type or range.
     """
-    text = read_text_file(path, "parameter file")  # a regular file of at most 1 MiB, or refused
-    if "\ufffd" in text:
-        raise InputError(f"{path}: not a text file (not UTF-8); give a JSON parameter file")
+    try:
+        text = read_text_file(path, "parameter file", errors="strict")  # a regular file of at most 1 MiB
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (not UTF-8); give a JSON parameter file") from None
     try:
         values = json.loads(text)
     except RecursionError:

@@ -300,7 +300,9 @@ def _check_frame_count(n_frames: float, where: str, what: str) -> None:
 
 
 def _check_frames(frames: np.ndarray, first: int, where: str, line_of) -> np.ndarray:
-    """Whole, non-negative (0-based) frame numbers as int64; ``first`` is the tool's first frame."""
+    """Whole, non-negative (0-based) frame numbers as int64, as many as fit in memory and none
+    holding more localizations than a field has (:func:`_check_density`); ``first`` is the tool's
+    first frame."""
     bad = ~np.isfinite(frames) | (frames != np.round(frames))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
@@ -316,7 +318,9 @@ def _check_frames(frames: np.ndarray, first: int, where: str, line_of) -> np.nda
         )
     last = int(np.argmax(frames))
     _check_frame_count(frames[last] - first + 1, where, f"{line_of(last)} has frame {frames[last]:.6g}, which")
-    return frames.astype(np.int64) - first
+    frame = frames.astype(np.int64) - first
+    _check_density(frame, where)
+    return frame
 
 
 def _check_range(values: np.ndarray, name: str, limit: float, unit: str, where: str, line_of) -> None:
@@ -508,7 +512,6 @@ def read_thunderstorm_positions(path) -> tuple[dict[str, np.ndarray], np.ndarray
         position[axis] = values[axis] - 0.5 if in_px[0] else values[axis] * _LENGTH_NM[units[axis]]
         limit, unit = (MAX_POSITION_PX, "px") if in_px[0] else (MAX_POSITION_PX * 1e4, "nm")  # pixels to 10 um
         _check_range(position[axis], axis, limit, unit, where, line_of)
-    _check_density(frame, where)
     return values, frame, position["x"], position["y"], "px" if in_px[0] else "nm"
 
 
@@ -543,7 +546,6 @@ def _read_thunderstorm(path: Path, pixel_size_nm: float | None) -> LocalizationT
         return a if scale is None else scale
 
     frame = _check_frames(values["frame"], 1, where, line_of)
-    _check_density(frame, where)
     conversions = ["frame: ThunderSTORM's 1-based frame minus 1 (ours is 0-based)"]
     centre = {}
     for axis in ("x", "y"):
@@ -715,13 +717,13 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
             ) from None
 
     frame = _check_frames(column("frame"), 0, where, line_of)
-    _check_density(frame, where)
     x_px, y_px = column("x"), column("y")
     for name, values in (("x", x_px), ("y", y_px)):
         _check_finite(values, name, where, line_of)
         _check_range(values, name, MAX_POSITION_PX, "px", where, line_of)
-    for name in ("sx", "sy"):
-        _check_range(column(name), name, MAX_POSITION_PX, "px", where, line_of)
+    sx, sy = column("sx"), column("sy")
+    for name, values in (("sx", sx), ("sy", sy)):
+        _check_range(values, name, MAX_POSITION_PX, "px", where, line_of)
     frames_yaml = _from_yaml(documents, "Frames")
     if frames_yaml is not None:
         try:
@@ -744,7 +746,6 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
     else:
         n_frames = int(frame.max()) + 1
         n_frames_source = "the last frame of the table (the YAML gives no Frames)"
-    sx, sy = column("sx"), column("sy")
     with np.errstate(invalid="ignore"):
         sigma_px = np.sqrt(sx * sy)
     lpx, lpy = column("lpx"), column("lpy")
