@@ -255,12 +255,16 @@ def warm_up() -> None:
     """
     if _WARM:
         return
-    import pint
     from napari.qt.threading import create_worker
-    from pint.registry import LazyRegistry
+
+    try:  # napari's units come with pint (a napari dependency since its layers have units)
+        import pint
+        from pint.registry import LazyRegistry
+    except ImportError:  # pragma: no cover - an older napari: no registry to build
+        pint = None
 
     def unbuilt() -> bool:
-        return isinstance(pint.get_application_registry().get(), LazyRegistry)
+        return pint is not None and isinstance(pint.get_application_registry().get(), LazyRegistry)
 
     def load():
         import scipy.ndimage  # noqa: F401
