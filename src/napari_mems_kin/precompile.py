@@ -3,8 +3,8 @@
 ``./run setup`` runs ``python -m napari_mems_kin.precompile`` after installing: every compiled
 kernel of detection and fitting (each threshold mode, estimator and PSF, calibrated and not)
 runs once on a tiny simulated stack, the registration's on a few points (else the live mode's
-first update would wait about 1.4 s), the statistics' ARMA(1, 1) grid on a short series, and
-numba writes its machine code to its cache (``cache=True``); napari's own compiled shape
+first update would wait about 1.4 s), the statistics' ARMA(1, 1) grid and the jitter's smoothing
+spline on short series, and numba writes its machine code to its cache (``cache=True``); napari's own compiled shape
 triangulation is filled the same way. A cold cache costs a GUI's first preview about 15 s, during
 which numba's compiler holds the GIL and the window stalls; with the cache filled, the first
 preview takes about a second and the window never stalls for more than 0.5 s
@@ -23,6 +23,7 @@ def precompile() -> float:
 
     from .kinematics.hac import long_run
     from .kinematics.registration import register
+    from .kinematics.smoothing import smoothing_spline_fit
     from .localization.localizer import localize
     from .simulation.simulator import simulate
 
@@ -34,6 +35,7 @@ def precompile() -> float:
             localize(stack, pixel_size_nm=46.82, threshold=threshold, estimator=estimator, psf=psf, **calibration)
     register(np.random.default_rng(0).normal(size=(4, 3, 2)) * 1000.0)  # the ICP kernel of every frame's pose
     long_run(np.random.default_rng(0).normal(size=40))  # the ARMA(1, 1) fit's grid of the statistics
+    smoothing_spline_fit(np.arange(8.0), np.random.default_rng(0).normal(size=8))  # the stage's jitter
     try:  # napari's compiled triangulation, for the plugin's Shapes layers as a viewer slices them
         from napari.components import ViewerModel
 

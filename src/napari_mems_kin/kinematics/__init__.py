@@ -15,6 +15,7 @@ MODULES = (
     "bodies",
     "uncertainties",
     "compare",
+    "smoothing",
     "stability",
 )
 

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from .hac import long_run_variance
+from .smoothing import smoothing_spline_fit
 
 __all__ = [
     "MIN_EDF",
@@ -251,13 +252,14 @@ def jitter(stage: pd.DataFrame) -> dict:
     """The stage's jitter about a smooth drift, beside its measurement precision.
 
     The smooth drift is a cubic smoothing spline of x (and of y) on the frame number, its
-    smoothing chosen by generalized cross-validation (:func:`scipy.interpolate.make_smoothing_spline`
-    with ``lam=None``): no window to pick, it follows a drift of any shape (thermal creep, a
+    smoothing chosen by generalized cross-validation (what :func:`scipy.interpolate.make_smoothing_spline`
+    gives with ``lam=None``, computed by :func:`~napari_mems_kin.kinematics.smoothing.smoothing_spline_fit`
+    in compiled O(n) passes): no window to pick, it follows a drift of any shape (thermal creep, a
     slow random walk) as far as the data support it, and takes frames with gaps as they come.
     The jitter is the RMS of the residuals: what moves from frame to frame faster than the
     spline follows, the measurement noise included (the spline takes up a few of the
     residuals' degrees of freedom, so on a short series it reads slightly low). The GCV search
-    costs about 0.35 ms a pose and axis (7 s for 20 000 poses).
+    costs about 2 µs a pose and axis (0.2 s for 1e5 poses; SciPy's takes 0.8 ms).
 
     Parameters
     ----------
@@ -274,8 +276,6 @@ def jitter(stage: pd.DataFrame) -> dict:
         jitter near the precision is a stage as still as can be measured. NaN with fewer than
         :data:`MIN_POSES` poses (5 for the spline).
     """
-    from scipy.interpolate import make_smoothing_spline
-
     rows = finite_poses(stage)
     out = {"n": len(rows)}
     for axis in ("x", "y"):
@@ -283,7 +283,7 @@ def jitter(stage: pd.DataFrame) -> dict:
         if len(rows) >= max(MIN_POSES, 5):
             t = rows["frame"].to_numpy(np.float64)
             x = rows[f"{axis}_nm"].to_numpy(np.float64)
-            residual = x - make_smoothing_spline(t, x)(t)
+            residual = x - smoothing_spline_fit(t, x)[0]
             value = float(np.sqrt(np.mean(residual**2)))
             # the RMS's SE by the delta method, se(mean r^2) / (2 RMS), the squares' HAC error
             squares = residual**2
