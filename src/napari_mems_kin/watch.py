@@ -56,6 +56,7 @@ class _GlobalFrames:
 
     def __init__(self, frames: np.ndarray, start: int) -> None:
         self._frames, self._start, self.dtype = frames, start, frames.dtype
+        self.shape = (start + len(frames), *frames.shape[1:])  # frame numbers run up to start + len
 
     def __getitem__(self, index: int) -> np.ndarray:
         return self._frames[index - self._start]

@@ -136,3 +136,52 @@ def test_cli_localize(tmp_path, capsys):
     junk.write_bytes(b"not an image")
     assert main(["localize", str(junk), "--out", str(tmp_path / "j.csv"), "--pixel-size", "40"]) == 2
     assert "not a readable TIFF" in capsys.readouterr().err
+
+
+def _tiny_stack(n_frames: int, seed: int = 1) -> np.ndarray:
+    """Frames of 12 x 12 px, one particle each, some with two, one blank, one saturated."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:12, :12]
+    spot = 800 * np.exp(-((xx - 5.5) ** 2 + (yy - 6.2) ** 2) / (2 * 1.4**2))
+    stack = rng.poisson(100 + spot, size=(n_frames, 12, 12)).astype(np.uint16)
+    stack[3::7, 1:3, 8:10] += 600  # a second, small spot
+    stack[5] = 100
+    stack[9, 5:8, 4:7] = 65535
+    return stack
+
+
+def test_small_frames_go_many_to_a_batch_and_give_the_frame_by_frame_table(monkeypatch):
+    from napari_mems_kin.localization import localizer
+
+    stack = _tiny_stack(2500)
+    params = localizer.localize_parameters(100.0, {})
+    assert localizer.frames_per_batch(params, stack.shape) == -(-localizer.MIN_BATCH_PIXELS // 144) > 2500 // 2
+    assert localizer.frames_per_batch(params, (340, 460)) == params.batch_frames  # large frames: as set
+    assert localizer.TASK_PIXELS // 144 > 1  # several frames a thread's task
+    batched = localize(stack, pixel_size_nm=100.0)
+    monkeypatch.setattr(localizer, "MIN_BATCH_PIXELS", 1)  # batches of batch_frames (64), a frame a task
+    monkeypatch.setattr(localizer, "TASK_PIXELS", 1)
+    assert localizer.frames_per_batch(params, stack.shape) == params.batch_frames
+    pd.testing.assert_frame_equal(batched, localize(stack, pixel_size_nm=100.0), check_exact=True)
+    assert batched["frame"].nunique() == 2499  # every frame but the blank one
+    assert batched.loc[batched["frame"] == 9, "status"].str.contains("saturated").all()
+
+
+def test_frame_medians_are_pandas_groupby_medians():
+    from napari_mems_kin.localization.localizer import _frame_medians
+
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        n = int(rng.integers(1, 60))
+        frame = rng.integers(0, 8, n)
+        if trial % 2:
+            frame = np.sort(frame)
+        values = rng.normal(size=n)
+        values[rng.random(n) < 0.3] = np.nan  # failed fits
+        if trial % 5 == 0:
+            values = np.round(values)  # ties
+        table = pd.DataFrame({"frame": frame, "value": values})
+        medians, counts = _frame_medians(frame, values)
+        grouped = table.groupby("frame")["value"]
+        np.testing.assert_array_equal(medians, grouped.transform("median").to_numpy())
+        np.testing.assert_array_equal(counts, grouped.transform("size").to_numpy())

@@ -10,7 +10,7 @@ from qtpy.QtWidgets import QVBoxLayout, QWidget
 
 from ..config.parameters import Parameters
 from ..errors import InputError
-from ..localization.localizer import frame_range, iter_batches
+from ..localization.localizer import frame_range, frames_per_batch, iter_batches
 from ..localization.schema import concat_localizations
 from ._common import (
     Redraw,
@@ -116,7 +116,7 @@ class FitWidget(QWidget):
         except InputError as error:
             report(self.status, error)
             return
-        n_batches = -(-len(indices) // params.batch_frames)
+        n_batches = -(-len(indices) // frames_per_batch(params, frames.shape))
         self._tables = []
         self._layer_name, self._n_frames = layer.name, frames.shape[0]
         self._source_path = getattr(getattr(layer, "source", None), "path", None)  # the file it was opened from

@@ -20,7 +20,6 @@ box is ``w = x1 - x0`` by ``h = y1 - y0`` pixels.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numba
@@ -939,34 +938,94 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
     )
     workspace.boxes = found
     workspace.done = True
-    peak_y, peak_x = found[:, 0].astype(np.int64), found[:, 1].astype(np.int64)
-    x0, y0, x1, y1 = (found[:, i].astype(np.int64) for i in (4, 5, 6, 7))
-    touches = (x0 == 0) | (y0 == 0) | (x1 == width) | (y1 == height)
-    keep = ~touches if params.exclude_edge else np.ones(len(found), bool)
-    # the background at each peak, as _local_maps interpolated it: the pixel less its excess
-    roi_background = (raw[peak_y, peak_x] - offset) / gain - found[:, 2]
-    roi_threshold = roi_background + found[:, 2] / params.k
-    rois = _grown_boxes(x0, y0, x1, y1, found[:, 3], params, width, height)
-    labels = claimed  # >= 0, int32
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN frame: NaN levels, no ROIs
-        level, noise_sd = np.nanmedian(tile_medians), np.nanmedian(tile_sds)
-        peak = (np.nanmax(raw) - offset) / gain if any_finite else np.nan
-    boxes = np.column_stack([x0, y0, x1, y1]).reshape(-1, 4)
+    margin_px = -1 if params.margin_px is None else int(params.margin_px)
+    rois, boxes, areas, touches, keep, roi_background, roi_threshold, levels = _finish_regions(
+        raw, offset, gain, found, float(params.k), margin_px, bool(params.exclude_edge), tile_medians, tile_sds
+    )
+    level, noise_sd, peak = levels[0], levels[1], levels[2] if any_finite else np.nan
     return FrameDetection(
         float(level),
         float(peak),
         float("nan"),
-        rois[keep],
-        found[keep, 3].astype(np.int64),
-        touches[keep],
-        labels,
-        (np.flatnonzero(keep) + 1).astype(np.int32),
-        roi_background[keep],
-        roi_threshold[keep],
+        rois,
+        areas,
+        touches,
+        claimed,  # the labels: >= 0, int32
+        (keep + 1).astype(np.int32),
+        roi_background,
+        roi_threshold,
         float(noise_sd),
-        boxes[keep],
+        boxes,
     )
+
+
+@numba.njit(nogil=True, cache=True)
+def _finite_median(values):
+    """The median of the finite entries of ``values`` (any shape), NaN if there are none."""
+    flat = values.ravel()
+    kept = flat[np.isfinite(flat)]
+    if kept.size == 0:
+        return np.nan
+    return np.median(kept)
+
+
+@numba.njit(nogil=True, cache=True)
+def _finish_regions(raw, offset, gain, found, k, margin_px, exclude_edge, tile_medians, tile_sds):
+    """The ROIs of :func:`_quarter_height_regions`' ``found`` rows, in one pass.
+
+    Returns the kept regions' ROIs (grown by :func:`_grown_boxes`' margin, ``margin_px < 0`` for
+    the PSF-scaled one) and own boxes, (n, 4) int64 ``x0, y0, x1, y1``; their areas, whether they
+    touch the frame's edge, their row in ``found``, their background (the pixel at the peak less
+    its excess, as the local maps interpolated it) and threshold ``b + excess / k``; and the
+    frame's levels ``(median tile median, median tile SD, finite maximum)`` in photons.
+    """
+    height, width = raw.shape
+    n = found.shape[0]
+    touches_all = np.empty(n, np.bool_)
+    n_kept = 0
+    for r in range(n):
+        x0, y0, x1, y1 = int(found[r, 4]), int(found[r, 5]), int(found[r, 6]), int(found[r, 7])
+        touches_all[r] = x0 == 0 or y0 == 0 or x1 == width or y1 == height
+        if not (exclude_edge and touches_all[r]):
+            n_kept += 1
+    rois = np.empty((n_kept, 4), np.int64)
+    boxes = np.empty((n_kept, 4), np.int64)
+    areas = np.empty(n_kept, np.int64)
+    touches = np.empty(n_kept, np.bool_)
+    keep = np.empty(n_kept, np.int64)
+    roi_background = np.empty(n_kept)
+    roi_threshold = np.empty(n_kept)
+    area_scale = np.pi * 2 * np.log(k)
+    at = 0
+    for r in range(n):
+        if exclude_edge and touches_all[r]:
+            continue
+        x0, y0, x1, y1 = int(found[r, 4]), int(found[r, 5]), int(found[r, 6]), int(found[r, 7])
+        if margin_px >= 0:
+            g = margin_px
+        else:
+            g = max(int(np.rint(1.2 * np.sqrt(found[r, 3] / area_scale))), 1)
+        rois[at, 0], rois[at, 1] = max(x0 - g, 0), max(y0 - g, 0)
+        rois[at, 2], rois[at, 3] = min(x1 + g, width), min(y1 + g, height)
+        boxes[at, 0], boxes[at, 1], boxes[at, 2], boxes[at, 3] = x0, y0, x1, y1
+        areas[at] = int(found[r, 3])
+        touches[at] = touches_all[r]
+        keep[at] = r
+        background = (raw[int(found[r, 0]), int(found[r, 1])] - offset) / gain - found[r, 2]
+        roi_background[at] = background
+        roi_threshold[at] = background + found[r, 2] / k
+        at += 1
+    peak = -np.inf
+    for y in range(height):
+        for x in range(width):
+            value = raw[y, x]
+            if np.isfinite(value) and value > peak:
+                peak = value
+    levels = np.empty(3)
+    levels[0] = _finite_median(tile_medians)
+    levels[1] = _finite_median(tile_sds)
+    levels[2] = (peak - offset) / gain if peak > -np.inf else np.nan
+    return rois, boxes, areas, touches, keep, roi_background, roi_threshold, levels
 
 
 def _grown_boxes(x0, y0, x1, y1, areas, params: Parameters, width: int, height: int) -> np.ndarray:

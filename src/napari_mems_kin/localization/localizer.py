@@ -35,6 +35,7 @@ __all__ = [
     "as_frames",
     "fit_images",
     "frame_range",
+    "frames_per_batch",
     "iter_batches",
     "localize",
     "localize_parameters",
@@ -361,10 +362,9 @@ def _flag(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
     """
     if table.empty:
         return table
-    grouped = table.groupby("frame")
-    median_sigma = grouped["sigma_px"].transform("median")
-    median_area = grouped["area_px"].transform("median")
-    count = grouped["area_px"].transform("size")
+    frame = table["frame"].to_numpy()
+    median_sigma, count = _frame_medians(frame, table["sigma_px"].to_numpy(np.float64))
+    median_area, _ = _frame_medians(frame, table["area_px"].to_numpy(np.float64))
     reasons = {
         "nonfinite": table["_nonfinite"],
         "saturated": table["_saturated"],
@@ -392,11 +392,46 @@ def _flag(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
     return table.drop(columns=["_edge", "_saturated", "_nonfinite", "_box_width", "_box_height"])
 
 
+def _frame_medians(frame: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's frame median of ``values`` (NaN left out; NaN if all are) and its frame's row
+    count, both (n,): ``groupby("frame").transform("median")`` and ``("size")``, without pandas'
+    per-group cost (a batch holds thousands of small frames)."""
+    missing = np.isnan(values)
+    order = np.lexsort((values, missing, frame))  # by frame, the finite values first and sorted
+    sorted_frame = frame[order]
+    starts = np.flatnonzero(np.r_[True, sorted_frame[1:] != sorted_frame[:-1]])
+    sizes = np.diff(np.r_[starts, len(frame)])
+    finite = np.add.reduceat((~missing[order]).astype(np.int64), starts)
+    ordered = values[order]
+    low = starts + np.maximum(finite - 1, 0) // 2  # the middle pair (one value twice if odd)
+    high = starts + finite // 2
+    medians = np.where(finite > 0, (ordered[low] + ordered[high]) / 2, np.nan)
+    group = np.repeat(np.arange(len(starts)), sizes)
+    per_row_median = np.empty(len(frame))
+    per_row_count = np.empty(len(frame), np.int64)
+    per_row_median[order] = medians[group]
+    per_row_count[order] = sizes[group]
+    return per_row_median, per_row_count
+
+
 def _elongated(table: pd.DataFrame, aspect: float = 1.3, min_side_px: int = 5) -> pd.Series:
     """Whether a component's box (before the margin) is elongated: two PSFs side by side."""
     width, height = table["_box_width"], table["_box_height"]
     long, short = np.maximum(width, height), np.minimum(width, height)
     return (short >= min_side_px) & (long >= aspect * short)
+
+
+#: the fewest pixels a batch of frames spans: small frames are gathered in more than
+#: ``batch_frames`` a batch, so that the per-batch work (fit call, table, flags) is not paid per frame
+MIN_BATCH_PIXELS = 2**20
+
+
+def frames_per_batch(params: Parameters, frame_shape: tuple[int, ...]) -> int:
+    """How many frames of ``frame_shape`` (Y, X) are fitted in one batch: ``params.batch_frames``,
+    or as many as span :data:`MIN_BATCH_PIXELS` pixels when that is more (1e5 frames of 12 x 12 px
+    go 7282 a batch)."""
+    pixels = max(int(np.prod(frame_shape[-2:])), 1)
+    return max(int(params.batch_frames), -(-MIN_BATCH_PIXELS // pixels))
 
 
 def iter_batches(
@@ -406,13 +441,15 @@ def iter_batches(
 
     ``frames`` is (T, Y, X) as :func:`as_frames` gives it; the ``_nm`` columns are NaN when
     ``params.pixel_size_nm`` is None. Frames are detected a few ahead in threads (see
-    :func:`_cuts`); the tables are those of a frame-by-frame loop.
+    :func:`_cuts`); the tables are those of a frame-by-frame loop. A batch holds
+    :func:`frames_per_batch` frames.
     """
     saturation = _saturation_level(frames.dtype, params.saturation_adu)
+    per_batch = frames_per_batch(params, frames.shape)
     batch = _Batch.empty()
     for count, cut in enumerate(_cuts(frames, indices, params, saturation), start=1):
         _add(batch, cut)
-        if count % params.batch_frames == 0 or count == len(indices):
+        if count % per_batch == 0 or count == len(indices):
             _release_mapped_pages(frames)
             if batch.rows:
                 with interrupt.deferred():
@@ -423,15 +460,23 @@ def iter_batches(
                 progress(count, len(indices))
 
 
+#: the pixels of the frames one thread's task detects: small frames go many to a task, so that a
+#: frame does not pay a task's hand-over (a 12 x 12 px frame: 227 frames a task)
+TASK_PIXELS = 2**15
+
+
 def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: float) -> Iterator:
     """:func:`_cut` of ``frames[indices]``, in their order.
 
     Frames are detected in a pool of ``numba.get_num_threads()`` threads (the kernels release the
-    GIL), each with its own :class:`~napari_mems_kin.localization.detection.Workspace`, a few frames ahead of
-    the one handed on; with one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread.
+    GIL), each with its own :class:`~napari_mems_kin.localization.detection.Workspace`, a few tasks
+    ahead of the one handed on; a task is one frame, or as many small frames as span
+    :data:`TASK_PIXELS`. With one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread.
     Lazy frames (dask) are read here, memory-mapped ones in the threads (page faults in the kernels).
     """
-    n_threads = min(numba.get_num_threads(), len(indices))
+    per_task = max(1, TASK_PIXELS // max(int(np.prod(frames.shape[1:3])), 1))
+    tasks = [indices[start : start + per_task] for start in range(0, len(indices), per_task)]
+    n_threads = min(numba.get_num_threads(), len(tasks))
     if n_threads <= 1:
         workspace = Workspace()
         for index in indices:
@@ -441,29 +486,29 @@ def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: fl
         return
     local = threading.local()
 
-    def work(index, raw):
+    def work(task, raws):
         workspace = getattr(local, "workspace", None)
         if workspace is None:
             workspace = local.workspace = Workspace()
-        return _cut(index, raw, params, saturation, workspace)
+        return [_cut(index, raw, params, saturation, workspace) for index, raw in zip(task, raws)]
 
-    def frame(index):
-        raw = frames[index]
-        return raw if isinstance(raw, np.ndarray) else np.asarray(raw)
+    def read(task):
+        raws = [frames[index] for index in task]
+        return [raw if isinstance(raw, np.ndarray) else np.asarray(raw) for raw in raws]
 
-    ahead = 2 * n_threads  # frames in flight: a thread never waits for the next
+    ahead = 2 * n_threads  # tasks in flight: a thread never waits for the next
     pool = ThreadPoolExecutor(n_threads, thread_name_prefix="localize")
     try:
         pending = deque()
-        queued = iter(indices)
-        for index in itertools.islice(queued, ahead):
-            pending.append(pool.submit(work, index, frame(index)))
+        queued = iter(tasks)
+        for task in itertools.islice(queued, ahead):
+            pending.append(pool.submit(work, task, read(task)))
         while pending:
-            with interrupt.deferred():  # a Ctrl-C is taken between frames
-                cut = pending.popleft().result()
-                for index in itertools.islice(queued, 1):
-                    pending.append(pool.submit(work, index, frame(index)))
-            yield cut
+            with interrupt.deferred():  # a Ctrl-C is taken between tasks
+                cuts = pending.popleft().result()
+                for task in itertools.islice(queued, 1):
+                    pending.append(pool.submit(work, task, read(task)))
+            yield from cuts
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
