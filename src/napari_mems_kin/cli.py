@@ -193,8 +193,13 @@ def _options(params: Parameters, groups: tuple[str, ...]) -> dict:
     return {name: getattr(params, name) for name in params.names(groups) if name != "pixel_size_nm"}
 
 
-def _progress_bar(label: str, unit: str = "frames"):
-    """A terminal progress bar on stderr (drawn only when stderr is a terminal)."""
+#: what ``analyze`` does after its frames are fitted, as its status line says
+KINEMATICS_STATUS = "tracks, bodies, poses, steps and their uncertainties"
+
+
+def _progress_bar(label: str, unit: str = "frames", then: str | None = None):
+    """A terminal progress bar on stderr (drawn only when stderr is a terminal), and the
+    :func:`_status` line ``then`` once it is full (what the run does next, which has no bar)."""
 
     def progress(done: int, total: int) -> None:
         if sys.stderr.isatty():
@@ -205,8 +210,17 @@ def _progress_bar(label: str, unit: str = "frames"):
                 end="" if done < total else "\n",
                 file=sys.stderr,
             )
+        if done >= total and then is not None:
+            _status(f"{label}: {then}")
 
     return progress
+
+
+def _status(text: str) -> None:
+    """One line on stderr saying what a long run is doing, on a terminal only (a pipe or a log
+    file gets only the results and the notes)."""
+    if sys.stderr.isatty():
+        print(f"{text} ...", file=sys.stderr, flush=True)
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
@@ -252,6 +266,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         if is_localization_table(args.stack):  # a ThunderSTORM CSV or a Picasso HDF5: no localization here
             table = read_localization_table(args.stack, pixel_size_nm=given.pixel_size_nm)  # --pixel-size wins
             params = _parameters(args, GROUPS, table.pixel_size_nm, str(args.stack))
+            _status(f"analyze: {KINEMATICS_STATUS} of {len(table.table)} localizations")
             result = analyze_localization_table(table, params)
         else:
             stack, metadata_pixel_nm = open_stack(args.stack)
@@ -261,8 +276,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
                 params,
                 source=str(args.stack),
                 source_sha256=file_sha256(args.stack),
-                progress=_progress_bar("analyze"),
+                progress=_progress_bar("analyze", then=KINEMATICS_STATUS),
             )
+        _status(f"analyze: writing {out}")
         result.save(out, force=args.force, figures=not args.no_figures, report=args.report)
     _print_result(out, result)
     return 0

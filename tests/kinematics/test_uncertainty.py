@@ -143,3 +143,47 @@ def test_hac_never_claims_more_independent_steps_than_it_has():
     assert short.n_effective <= 4 and short.se >= short.naive_se
     two = mean_estimate(np.array([46.0, 48.0]))
     assert two.se == pytest.approx(two.naive_se)
+
+
+def _ar_order_by_solves(e: np.ndarray) -> int:
+    """The AR order by AIC as it was chosen before one QR gave all orders: a solve per order."""
+    n = len(e)
+    highest = int(max(1, min(round(12 * (n / 100) ** 0.25), n // 4)))
+    target = e[highest:]
+    lagged = np.column_stack([e[highest - k : n - k] for k in range(1, highest + 1)])
+    best, best_order = np.inf, 0
+    for order in range(highest + 1):
+        residuals = target
+        if order:
+            coefficients, *_ = np.linalg.lstsq(lagged[:, :order], target, rcond=None)
+            residuals = target - lagged[:, :order] @ coefficients
+        squares = float(residuals @ residuals) / len(target)
+        if squares <= 0:
+            return order
+        criterion = len(target) * math.log(squares) + 2 * (order + 1)
+        if criterion < best:
+            best, best_order = criterion, order
+    return best_order
+
+
+def test_the_ar_order_from_one_qr_is_the_order_of_a_solve_per_order():
+    from napari_mems_kin.kinematics.hac import _ar_order
+
+    rng = np.random.default_rng(0)
+    for trial in range(240):
+        n = int(rng.choice([8, 12, 30, 100, 400, 2000]))
+        x = rng.normal(size=n)
+        kind = trial % 6
+        if kind == 1:  # persistent
+            for i in range(1, n):
+                x[i] += 0.7 * x[i - 1]
+        elif kind == 2:  # a walk
+            x = np.cumsum(x)
+        elif kind == 3:  # nearly periodic
+            x = np.sin(np.arange(n) * 0.3) + 0.01 * x
+        elif kind == 4:  # exactly periodic: the lagged matrix has rank 2
+            x = np.sin(np.arange(n) * 0.3)
+        elif kind == 5 and trial % 12 == 5:  # constant
+            x = np.zeros(n)
+        x = x - x.mean()
+        assert _ar_order(x) == _ar_order_by_solves(x), (trial, n, kind)

@@ -172,20 +172,37 @@ def _autoregression(e: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, 
 
 def _ar_order(e: np.ndarray) -> int:
     """The AR order AIC chooses for ``e``, up to ``12 (n / 100)^(1/4)`` and ``n / 4``, every order
-    fitted on the same sample."""
+    fitted on the same sample.
+
+    The fits are nested, so one QR of the lagged matrix gives them all: with ``c = Q' y``, the
+    order-k fit leaves ``|y - Q Q' y|^2 + sum_{i >= k} c_i^2``, each term a sum of squares (one
+    factorisation instead of a least-squares solve per order: 0.3 s instead of 20 s on 1e5
+    terms). A lagged matrix without full rank (a constant or exactly periodic series) takes a
+    least-squares solve per order, whose projections stay in its columns' span.
+    """
     n = len(e)
     highest = int(max(1, min(round(12 * (n / 100) ** 0.25), n // 4)))
     target = e[highest:]
     lagged = np.column_stack([e[highest - k : n - k] for k in range(1, highest + 1)])
     m = len(target)
+    q, r = np.linalg.qr(lagged)
+    diagonal = np.abs(np.diag(r))
+    if diagonal.min(initial=np.inf) > 1e-10 * max(diagonal.max(initial=0.0), 1e-300) * highest:
+        projected = q.T @ target
+        left = target - q @ projected
+        tail = np.concatenate([np.cumsum((projected**2)[::-1])[::-1], [0.0]])  # sum_{i >= k} c_i^2
+        residual_squares = float(left @ left) + tail
+    else:
+        residual_squares = np.empty(highest + 1)
+        for order in range(highest + 1):
+            residuals = target
+            if order:
+                coefficients, *_ = np.linalg.lstsq(lagged[:, :order], target, rcond=None)
+                residuals = target - lagged[:, :order] @ coefficients
+            residual_squares[order] = float(residuals @ residuals)
     best, best_order = np.inf, 0
     for order in range(highest + 1):
-        if order:
-            coefficients, *_ = np.linalg.lstsq(lagged[:, :order], target, rcond=None)
-            residuals = target - lagged[:, :order] @ coefficients
-        else:
-            residuals = target
-        squares = float(residuals @ residuals) / m
+        squares = float(residual_squares[order]) / m
         if squares <= 0:
             return order
         criterion = m * math.log(squares) + 2 * (order + 1)
