@@ -22,7 +22,8 @@ def _tiny_tiff(path: Path, n_frames: int) -> Path:
 
 
 def _analyze(stack: Path, out: Path, terminal: bool) -> tuple[int, str]:
-    argv = [sys.executable, "-m", "napari_mems_kin.cli", "analyze", str(stack), "--pixel-size", "100", "--out", str(out)]
+    argv = [sys.executable, "-m", "napari_mems_kin.cli", "analyze", str(stack), "--pixel-size", "100"]
+    argv += ["--out", str(out)]
     env = {**os.environ, "PYTHONPATH": SRC}
     if not terminal:
         done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)

@@ -202,3 +202,23 @@ def test_an_ome_tiff_declaring_a_billion_planes_is_refused_before_they_are_liste
     assert 'SizeT="1"' in xml
     tifffile.tiffcomment(path, xml.replace('SizeT="1"', 'SizeT="1000000000"').encode())
     refused(capsys, ["analyze", path, "--out", tmp_path / "out", "--pixel-size", "100"], "declares 1000000000 planes")
+
+
+def test_a_picasso_frame_holding_more_than_a_field_is_refused_before_the_other_fields_are_read(tmp_path):
+    """100 001 localizations in frame 0 (unwritten chunks read as zeros), each row carrying 8 kB of
+    another field: the frame numbers are read and refused alone, never the 800 MB of rows."""
+    path = tmp_path / "dense_locs.hdf5"
+    wide = np.dtype([*PICASSO_DTYPE, ("pad", "<f4", (2000,))])
+    with h5py.File(path, "w") as handle:
+        handle.create_dataset("locs", shape=(100_001,), dtype=wide, chunks=(64,), compression="gzip")
+    (tmp_path / "dense_locs.yaml").write_text("Frames: 10\nPixelsize: 100\n")
+    script = (
+        "import resource, sys; from napari_mems_kin.cli import main; "
+        f"code = main(['analyze', {str(path)!r}, '--out', {str(tmp_path / 'out')!r}, '--no-figures']); "
+        "print('peak_kB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(code)"
+    )
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "frame 0 holds 100001 localizations" in done.stderr, done.stderr[-2000:]
+    peak_mb = int(done.stdout.split("peak_kB")[1]) / 1024
+    assert peak_mb < 600, f"{peak_mb:.0f} MB: the rows were read"

@@ -646,6 +646,10 @@ def _from_yaml(documents: list[dict], key: str):
     return None
 
 
+def _picasso_line(i: int) -> str:
+    return f"localization {i} of 'locs'"
+
+
 def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
     import h5py
 
@@ -667,6 +671,12 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
                     f"to read and analyse), more than the {format_bytes(available)} available here; give the "
                     "table of one device's field"
                 )
+            frame = None
+            kind = dataset.dtype.fields.get("frame", (None,))[0] if dataset.dtype.names else None
+            if rows and dataset.ndim == 1 and kind is not None and kind.shape == () and kind.kind in "biuf":
+                # the frame numbers first, alone: a table holding more than a field has is refused
+                # before its other fields are read
+                frame = _check_frames(np.asarray(dataset.fields("frame")[()], np.float64), 0, where, _picasso_line)
             locs = dataset[()]
     except OSError as error:
         raise InputError(f"{where}: not readable as HDF5 ({error}); give a Picasso localization file") from None
@@ -696,8 +706,7 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
         yaml_keys["Pixelsize"] = a
         source = "the YAML's Pixelsize"
 
-    def line_of(i: int) -> str:
-        return f"localization {i} of 'locs'"
+    line_of = _picasso_line
 
     def column(name: str) -> np.ndarray:
         if name not in fields:
@@ -716,7 +725,8 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
                 "Picasso localization file"
             ) from None
 
-    frame = _check_frames(column("frame"), 0, where, line_of)
+    if frame is None:
+        frame = _check_frames(column("frame"), 0, where, line_of)
     x_px, y_px = column("x"), column("y")
     for name, values in (("x", x_px), ("y", y_px)):
         _check_finite(values, name, where, line_of)
