@@ -168,6 +168,26 @@ def child(args) -> dict:
     timed(meter, rows, "napari: remove a layer", lambda: viewer.layers.remove("probe"), lambda: True)
     timed(meter, rows, "open the workspace", open_dock, lambda: "workspace" in holder)
     workspace = holder["workspace"]
+    settle(2.5)  # the workspace's warm-up (a second after it opens) is done
+    # napari's floor once warm, for the layers our actions add: one frame of the analysed stack's size
+    # with a time axis, and a Points layer
+    frame_shape = tuple(int(v) for v in args.size.split("x")) if args.size else (340, 460)
+    timed(
+        meter,
+        rows,
+        "napari: add a stack (warm)",
+        lambda: viewer.add_image(np.zeros((4, *frame_shape), np.uint16), name="probe"),
+        lambda: True,
+    )
+    timed(meter, rows, "napari: remove it", lambda: viewer.layers.remove("probe"), lambda: True)
+    timed(
+        meter,
+        rows,
+        "napari: add 2000 points (warm)",
+        lambda: viewer.add_points(np.random.default_rng(0).uniform(0, 300, (2000, 3)), name="probe"),
+        lambda: True,
+    )
+    timed(meter, rows, "napari: remove them", lambda: viewer.layers.remove("probe"), lambda: True)
     timed(meter, rows, "open the stack", lambda: viewer.open(str(stack_path), plugin="napari-mems-kin"), lambda: True)
     workspace.calibration.parameters.set("pixel_size_nm", str(PIXEL_NM))
     workspace.tabs.setCurrentIndex(2)

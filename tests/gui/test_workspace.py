@@ -426,3 +426,24 @@ def test_the_workspace_builds_napari_s_unit_registry_in_a_worker_before_the_firs
         [sys.executable, str(script)], capture_output=True, text=True, timeout=300, check=False, env=env
     )
     assert "WARMED" in done.stdout, done.stderr[-3000:]
+
+
+def test_the_canvas_glyphs_are_rendered_ahead_one_a_turn_after_the_workspace_opens(qtbot, make_napari_viewer):
+    from napari_mems_kin._widgets._common import CANVAS_GLYPHS
+
+    viewer = make_napari_viewer(show=True)
+    canvas = viewer.window._qt_viewer.canvas
+    info = canvas.font_info() if callable(canvas.font_info) else canvas.font_info
+    font = info.font_manager.get_font(info.face, False, False)
+    before = set(font._glyphs)
+    assert not set(CANVAS_GLYPHS) <= before  # napari renders a glyph when a text first shows it
+    open_workspace(viewer)
+    qtbot.waitUntil(lambda: set(CANVAS_GLYPHS) <= set(font._glyphs), timeout=60000)
+    # a text shown now finds its glyphs ready (the tracks legend's µ and ± included): none is made
+    # while it is drawn
+    text = "device 3 µm ± 0.4 nm, references (grey)"
+    ready = set(font._glyphs)
+    viewer.text_overlay.text = text
+    viewer.text_overlay.visible = True
+    settle(qtbot)
+    assert set(text) <= ready

@@ -290,6 +290,46 @@ def warm_up() -> None:
     worker.start()
 
 
+#: the characters napari's canvas texts of ours show (scale bar, the tracks legend, the live status):
+#: printable ASCII and the few others our units and legends use
+CANVAS_GLYPHS = "".join(chr(code) for code in range(32, 127)) + "µ±θ·×−–°²"
+
+
+def preload_glyphs(viewer, parent) -> None:
+    """Render the canvas font's glyphs of :data:`CANVAS_GLYPHS` one an event-loop turn, ahead of use.
+
+    napari draws canvas text (the scale bar, a text overlay, layer text) from a glyph atlas that it
+    fills on the GUI thread, 6-8 ms a new character, when a text first shows it: the tracks
+    legend's first display held the GUI some 0.2 s for its 30 characters. Loaded one a turn, no
+    turn takes longer than a glyph. ``parent`` (the workspace) owns the timer, so the loading stops
+    when it closes. Where the canvas's font is not where napari 0.9 keeps it, nothing is done: the
+    texts then load their glyphs as they first show.
+    """
+    from qtpy.QtCore import QTimer
+
+    try:
+        canvas = viewer.window._qt_viewer.canvas
+        info = canvas.font_info() if callable(canvas.font_info) else canvas.font_info
+        font = info.font_manager.get_font(info.face, False, False)
+    except (AttributeError, TypeError):  # another napari: nothing to preload
+        return
+    pending = list(CANVAS_GLYPHS)
+    timer = QTimer(parent)
+    timer.setInterval(0)
+
+    def next_glyph() -> None:
+        if not pending:
+            timer.stop()
+            return
+        try:
+            font[pending.pop(0)]
+        except RuntimeError:  # the atlas is full: the rest are left to napari
+            pending.clear()
+
+    timer.timeout.connect(next_glyph)
+    timer.start()
+
+
 def _dispatch() -> None:
     """Run the first redraw waiting, then give the event loop a turn (repaints, clicks, timers)
     before the next: the widgets' views of one result never hold the GUI together."""

@@ -19,7 +19,7 @@ from qtpy.QtCore import Qt, QTimer
 from qtpy.QtWidgets import QFrame, QPushButton, QScrollArea, QTabWidget, QVBoxLayout, QWidget
 
 from ._calibration import calibration_state
-from ._common import Redraw, in_gui_words, thaw_heap, warm_up, wrapping_label
+from ._common import Redraw, in_gui_words, preload_glyphs, thaw_heap, warm_up, wrapping_label
 from ._model import get_model
 
 PLUGIN = "napari-mems-kin"
@@ -75,6 +75,7 @@ class WorkspaceWidget(QWidget):
         self._warm_timer = QTimer(self)  # gone with the dock
         self._warm_timer.setSingleShot(True)
         self._warm_timer.timeout.connect(warm_up)
+        self._warm_timer.timeout.connect(lambda: preload_glyphs(self.viewer, self))
         self._warm_timer.start(WARM_UP_DELAY_MS)
         self.destroyed.connect(lambda *_: thaw_heap())
         self.state = wrapping_label("")
