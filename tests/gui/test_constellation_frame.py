@@ -9,6 +9,7 @@ from napari_mems_kin._widgets import ConstellationWidget, FitWidget
 from napari_mems_kin._widgets._common import idle, in_gui_words
 from napari_mems_kin._widgets._constellation import SELECTION_LAYER
 from napari_mems_kin.errors import InputError
+from napari_mems_kin.kinematics.tracks import in_region
 
 PIXEL_NM = 46.82
 QUIET = dict(jitter_nm=0.0, rotation_jitter_urad=0.0, device_rocking_urad=0.0, n_transients=0)
@@ -227,3 +228,43 @@ def test_two_regions_whose_join_takes_in_other_particles_are_refused(qtbot, fitt
     assert "the 2 regions drawn for the device join into one that takes in" in widget.status.value
     assert widget.model.parameters.device_roi is None
     assert len(widget.selection_layer().data) == 2  # kept, to mend
+
+
+def test_two_regions_without_fits_are_refused_with_what_to_do(qtbot, make_napari_viewer):
+    stack, truth = simulate("small", **TRAVELLING)
+    viewer = make_napari_viewer()
+    viewer.add_image(stack, name="stack", scale=(1, PIXEL_NM, PIXEL_NM), metadata={"pixel_size_nm": PIXEL_NM})
+    widget = ConstellationWidget(viewer)
+    qtbot.addWidget(widget)
+    _, box = device_box(truth, 0)
+    y0, x0, y1, x1 = box
+    layer = widget.selection_layer()
+    layer.add_rectangles(np.array([[y0, x0], [y1, (x0 + x1) / 2]]))
+    layer.add_rectangles(np.array([[y0, (x0 + x1) / 2], [y1, x1]]))
+    widget.device_button.native.click()
+    qtbot.waitUntil(idle, timeout=60000)
+    assert "2 regions drawn for the device: draw one, or press Fit first to join them" in widget.status.value
+    assert widget.model.parameters.device_roi is None and len(layer.data) == 2  # nothing taken, nothing lost
+
+
+def test_two_regions_on_a_2d_image_are_joined_by_its_fits(qtbot, make_napari_viewer):
+    """Without a time axis the regions hold no frame: the particles are the fits as they are."""
+    stack, truth = simulate("small", n_positions=1, frames_per_position=1, seed=3, **QUIET)
+    viewer = make_napari_viewer()
+    viewer.add_image(stack[0], name="frame", metadata={"pixel_size_nm": PIXEL_NM})
+    widget = ConstellationWidget(viewer)
+    qtbot.addWidget(widget)
+    widget.model.set_localizations(truth.particles.assign(status="converged"), "frame", 1)
+    device = truth.particles[truth.particles["role"] == "device"].sort_values("x_px")
+    layer = widget.selection_layer()
+    for half in (device.iloc[: len(device) // 2], device.iloc[len(device) // 2 :]):
+        layer.add_rectangles(
+            np.array(
+                [[half["y_px"].min() - 2, half["x_px"].min() - 2], [half["y_px"].max() + 2, half["x_px"].max() + 2]]
+            )
+        )
+    regions, frame = widget.selected_regions()
+    assert frame is None and len(regions) == 2
+    joined = widget._one_region(regions, frame, "the device")
+    inside = in_region(truth.particles["x_px"].to_numpy(), truth.particles["y_px"].to_numpy(), joined)
+    assert set(truth.particles["role"][inside]) == {"device"} and inside.sum() == len(device)
