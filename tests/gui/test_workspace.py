@@ -360,6 +360,11 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     )
     sizes.append(viewer.layers[live].data.shape[0])
     assert sizes[1] > sizes[0]
+    # a provisional result is shown, never exported: Export says what to do and writes nothing
+    workspace.trajectory.folder.value = tmp_path / "export"
+    workspace.trajectory.export()
+    assert "provisional" in workspace.trajectory.status.value and "press Stop" in workspace.trajectory.status.value
+    assert not (tmp_path / "export").exists()
     gates[1].set()
     writer.join(timeout=30)
     qtbot.waitUntil(lambda: viewer.layers[live].data.shape[0] == len(stack), timeout=20000)
@@ -372,6 +377,7 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     pd.testing.assert_frame_equal(final.steps, batch.steps)
     np.testing.assert_array_equal(viewer.layers[live].data, stack)
     assert plots.result is final and "latency" in follow.status.value
+    assert workspace.model.current_result() is final  # the final analysis is the one to export
 
 
 def test_a_typed_pixel_size_gives_a_scale_bar_in_nm_and_a_refusal_in_the_controls_words(qtbot, make_napari_viewer):

@@ -253,10 +253,10 @@ class FollowControls:
     def _show_result(self) -> None:
         if self._shown_result is None or self._closed:
             return
-        (result, _), self._shown_result = self._shown_result, None
+        (result, final), self._shown_result = self._shown_result, None
         model = self.model
         model.image_layer, model.n_frames = self.layer_name, self._n
-        model.set_result(result)
+        model.set_result(result, provisional=not final)
 
     def _finished(self, result) -> None:
         self.worker = None

@@ -80,6 +80,7 @@ class AnalysisModel:
         self.n_frames: int = 0
         self.localizations: pd.DataFrame | None = None
         self.result = None
+        self.provisional = False  # the result is a live acquisition's so far, not its final analysis
         self._result_inputs: tuple = (None, None)  # the fits and parameters the result was made from
         self.announced: frozenset = frozenset()  # the messages of the last analysis, shown as notifications
         self.table = None  # the LocalizationTable the fits came from (a ThunderSTORM or Picasso file), if any
@@ -189,16 +190,18 @@ class AnalysisModel:
         run.inputs = _Inputs((fits, self.parameters), self._stamp)
         return run
 
-    def set_result(self, result, inputs: tuple | None = None) -> None:
+    def set_result(self, result, inputs: tuple | None = None, provisional: bool = False) -> None:
         """The analysis of the fits and parameters ``inputs`` (an :meth:`analysis`'s ``inputs``;
         default: the current ones). An analysis asked for before the one shown (as :meth:`analysis`
-        numbers them) is not shown over it."""
+        numbers them) is not shown over it. A ``provisional`` result (live mode's, of the frames so
+        far) is shown but never exported (:meth:`current_result`)."""
         stamp = getattr(inputs, "stamp", None)
         if stamp is not None:
             if stamp < self._shown_stamp:
                 return
             self._shown_stamp = stamp
         self.result = result
+        self.provisional = provisional
         self._result_inputs = inputs if inputs is not None else (self.localizations, self.parameters)
         bodies = (result.summary.get("bodies") or {}) if result is not None else {}
         if self.selected_body not in bodies:
@@ -240,6 +243,11 @@ class AnalysisModel:
         """The result, if it is of the current fits and parameters; else an InputError saying what to do."""
         if self.result is None:
             raise InputError("nothing to export yet: press Analyze first")
+        if self.provisional:
+            raise InputError(
+                "this result is provisional, of the frames read so far: press Stop (Follow acquisition) "
+                "for the final analysis, then export it"
+            )
         if self.stale:
             raise InputError("the fits or parameters changed since the last analysis: press Analyze first")
         return self.result
