@@ -275,16 +275,18 @@ class TrajectoryWidget(QWidget):
         folder = self._export_folder("Export")
         if folder is None:
             return
+        from ..results.apart import save_apart
+
         force = self.overwrite.value
-        self.export_job.start(
-            lambda: result.save(folder, force=force),
+        self.export_job.start(  # in a process of its own: matplotlib in a thread would slow the GUI
+            lambda: save_apart(result, folder, force=force),
             lambda _: report(self.status, f"exported to {folder}", error=False),
             desc="exporting",
         )
 
     def export_report(self, *_) -> None:
         """Write ``report.html`` into the chosen folder, in a worker (never over an earlier report unasked)."""
-        from ..results.report import write_report
+        from ..results.apart import report_apart
 
         result = self.model.result
         folder = self._export_folder("Export report")
@@ -292,7 +294,7 @@ class TrajectoryWidget(QWidget):
             return
         force = self.overwrite.value
         self.export_job.start(
-            lambda: write_report(result, folder, force=force),
+            lambda: report_apart(result, folder, force=force),
             lambda path: report(self.status, f"report written to {path}", error=False),
             desc="writing the report",
         )

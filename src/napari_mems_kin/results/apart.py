@@ -1,0 +1,98 @@
+"""Write a result's files in a process of its own, so that the process showing it keeps drawing.
+
+A result's figures are drawn by matplotlib, which is Python through and through: in a thread of the
+GUI's process it holds the interpreter's lock most of the time, and the GUI, which needs the lock
+for every repaint and click, is slowed to half its rate with gaps of up to 0.2 s (measured on 2048²
+frames while the canvas repainted: longest gap 0.05-0.21 s in a thread, 0.012-0.015 s in a process
+of its own, where the GUI idles at 0.012 s). The child process costs about two seconds of imports
+before it writes; the caller waits for it in a worker thread, without the lock.
+
+The result goes to the child as a pickle in a private temporary file (mode 0600, removed after),
+and the child's answer comes back the same way. The child is ``python -m
+napari_mems_kin.results.apart``: the running program's main module is never imported again (as
+``multiprocessing``'s spawn would, running a user's script a second time).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from ..errors import InputError
+
+__all__ = ["report_apart", "save_apart"]
+
+
+def save_apart(result, folder: str | Path, force: bool = False, figures: bool = True, report: bool = False) -> Path:
+    """:meth:`~napari_mems_kin.results.result.Result.save` in a child process; the same files and
+    the same refusals (an :class:`InputError` raised here, as the save would)."""
+    return _apart("save", result, Path(folder), force, figures, report)
+
+
+def report_apart(result, folder: str | Path, force: bool = False) -> Path:
+    """:func:`~napari_mems_kin.results.report.write_report` in a child process."""
+    return _apart("report", result, Path(folder), force, False, True)
+
+
+def _private_file(suffix: str) -> Path:
+    handle, name = tempfile.mkstemp(prefix="napari_mems_kin_", suffix=suffix)  # 0600, never a link followed
+    os.close(handle)
+    return Path(name)
+
+
+def _apart(action: str, result, folder: Path, force: bool, figures: bool, report: bool) -> Path:
+    job, answer = _private_file(".job"), _private_file(".answer")
+    try:
+        with open(job, "wb") as handle:
+            pickle.dump((action, result, str(folder), force, figures, report, str(answer)), handle)
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # this interpreter's modules
+        done = subprocess.run(
+            [sys.executable, "-m", "napari_mems_kin.results.apart", str(job)],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        try:
+            with open(answer, "rb") as handle:
+                kind, *payload = pickle.load(handle)
+        except (OSError, EOFError, pickle.UnpicklingError):
+            kind, payload = None, ()
+        if kind == "written":
+            return Path(payload[0])
+        if kind == "refused":
+            raise InputError(*payload)
+        last = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
+        raise RuntimeError(f"writing the result in a child process failed: {last}")
+    finally:
+        job.unlink(missing_ok=True)
+        answer.unlink(missing_ok=True)
+
+
+def _child(job_path: str) -> int:
+    with open(job_path, "rb") as handle:
+        action, result, folder, force, figures, report, answer = pickle.load(handle)
+    try:
+        if action == "report":
+            from .report import write_report
+
+            written = write_report(result, folder, force=force)
+        else:
+            written = result.save(folder, force=force, figures=figures, report=report)
+        reply = ("written", str(written))
+    except InputError as error:
+        reply = ("refused", error.template, error._parameter)
+    except OSError as error:
+        where = f"{error.filename}: " if error.filename else ""
+        reply = ("refused", f"{where}{error.strerror or error}", None)
+    with open(answer, "wb") as handle:
+        pickle.dump(reply, handle)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child(sys.argv[1]))
