@@ -49,7 +49,8 @@ def _apart(action: str, result, folder: Path, force: bool, figures: bool, report
     try:
         with open(job, "wb") as handle:
             pickle.dump((action, result, str(folder), force, figures, report, str(answer)), handle)
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # this interpreter's modules
+        package_root = str(Path(__file__).resolve().parents[2])  # this package, wherever it was imported from
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (package_root, os.environ.get("PYTHONPATH"))))}
         done = subprocess.run(
             [sys.executable, "-m", "napari_mems_kin.results.apart", str(job)],
             env=env,
