@@ -26,6 +26,7 @@ nav:
       - Many stacks (batch): batch.md
       - Live mode (watch): live.md
       - Stage stability: stability.md
+      - Scale and distortion from a grid: calibration.md
       - Where we read the paper differently: paper.md
   - Developing: develop.md
   - API reference:
@@ -33,6 +34,7 @@ nav:
       - config: api/config.md
       - localization: api/localization.md
       - io: api/io.md
+      - calibration: api/calibration.md
       - kinematics: api/kinematics.md
       - results: api/results.md
       - simulation: api/simulation.md

@@ -32,6 +32,7 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("config", ("config",)),
     ("localization", ("localization",)),
     ("io", ("io",)),
+    ("calibration", ("calibration",)),
     ("kinematics", ("kinematics",)),
     ("results", ("results",)),
     ("simulation", ("simulation",)),

@@ -50,6 +50,28 @@ def _out_argument(text: str) -> Path:
     return Path(text)
 
 
+def _nm_argument(text: str, allow_zero: bool) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a {'non-negative' if allow_zero else 'positive'} number of nm"
+        )
+    return value
+
+
+def _positive_float(text: str) -> float:
+    """An argparse ``type``: a finite number above 0."""
+    return _nm_argument(text, allow_zero=False)
+
+
+def _non_negative_float(text: str) -> float:
+    """An argparse ``type``: a finite number of at least 0."""
+    return _nm_argument(text, allow_zero=True)
+
+
 def _parse_value(text: str):
     """A ``--set`` value: JSON if it parses (numbers, true/false, lists), else the string."""
     try:
@@ -249,6 +271,48 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
         print(f"warning: {UNCALIBRATED}", file=sys.stderr)
     print(f"wrote {out}: {len(table)} fits in {n_frames} frames ({flagged} not converged or flagged)")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibration.lattice import calibration_record, fit_grid
+    from .io.files import file_sha256
+    from .io.stacks import open_stack
+    from .io.transactions import atomic_write_text
+    from .localization.localizer import as_frames, localize_stack
+
+    out = output_path(args.out, inputs=[args.stack], kind="file")
+    if out.is_dir():
+        raise InputError(f"{out} is a folder; give a .json file for --out")
+    if out.exists() and not args.force:
+        raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
+    _parameters(args, LOCALIZE_GROUPS)  # bad values are refused before the stack is opened
+    with output_lock(out):
+        if out.exists() and not args.force:  # under the lock: check and write do not race
+            raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
+        stack, metadata_pixel_nm = open_stack(args.stack)
+        params = _parameters(args, LOCALIZE_GROUPS)  # the pixel size is what is measured: not asked for
+        nominal_nm = params.pixel_size_nm if params.pixel_size_nm is not None else metadata_pixel_nm
+        table = localize_stack(stack, params, progress=_progress_bar("calibrate", then="the lattice"))
+        frame_shape = tuple(as_frames(stack, params.channel).shape[1:])
+        fit = fit_grid(
+            table,
+            args.pitch_nm,
+            frame_shape,
+            lattice=args.lattice,
+            pitch_uncertainty_nm=args.pitch_uncertainty_nm,
+            nominal_pixel_size_nm=nominal_nm,  # --pixel-size or the metadata's: a check only
+        )
+        record = calibration_record(fit, str(args.stack), file_sha256(args.stack), frame_shape)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, json.dumps(record, indent=2) + "\n")
+    x_rms, y_rms = fit.residual_rms_nm
+    axes = f"x {fit.pixel_size_x_nm:.4f}, y {fit.pixel_size_y_nm:.4f} nm, " if fit.anisotropic else ""
+    print(
+        f"wrote {out}: pixel size {fit.pixel_size_nm:.4f} ± {fit.pixel_size_uncertainty_nm:.4f} nm ({axes}"
+        f"distortion {fit.model}) from {fit.n_points} points of a {fit.lattice} grid in {fit.n_frames} frames; "
+        f"residual RMS {x_rms:.2f}, {y_rms:.2f} nm"
+    )
     return 0
 
 
@@ -590,6 +654,24 @@ def build_parser() -> argparse.ArgumentParser:
     wat.add_argument("--report", action="store_true", help="also write report.html (as analyze --report)")
     wat.add_argument("--force", action="store_true", help="write into a folder that already holds results")
     wat.set_defaults(run=_cmd_watch)
+
+    cal = commands.add_parser(
+        "calibrate", help="the pixel size and distortion from a stack of a grid of known pitch: calib.json"
+    )
+    cal.add_argument("stack", type=Path, help="a TIFF or OME-TIFF stack of a still calibration grid")
+    cal.add_argument("--pitch-nm", required=True, type=_positive_float, metavar="P", help="the grid's pitch (nm)")
+    cal.add_argument(
+        "--pitch-uncertainty-nm",
+        type=_non_negative_float,
+        default=0.0,
+        metavar="U",
+        help="the pitch's standard uncertainty (nm; Type B, from the grid's maker) [default 0]",
+    )
+    cal.add_argument("--lattice", choices=("auto", "square", "hexagonal"), default="auto")
+    cal.add_argument("--out", required=True, type=_out_argument, metavar="FILE.json")
+    _add_parameter_flags(cal, LOCALIZE_GROUPS)
+    cal.add_argument("--force", action="store_true", help="replace FILE.json if it exists")
+    cal.set_defaults(run=_cmd_calibrate)
 
     cmp = commands.add_parser("compare", help="compare two devices' steps (folders written by analyze)")
     cmp.add_argument("a", type=Path, metavar="DIR_A")
