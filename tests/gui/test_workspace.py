@@ -363,7 +363,8 @@ def test_follow_acquisition_shows_the_growing_stack_and_the_plots_update(qtbot, 
     # a provisional result is shown, never exported: Export says what to do and writes nothing
     workspace.trajectory.folder.value = tmp_path / "export"
     workspace.trajectory.export()
-    assert "provisional" in workspace.trajectory.status.value and "press Stop" in workspace.trajectory.status.value
+    refused = workspace.trajectory.status.value
+    assert "provisional" in refused and "once following stops" in refused
     assert not (tmp_path / "export").exists()
     gates[1].set()
     writer.join(timeout=30)

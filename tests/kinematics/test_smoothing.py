@@ -33,8 +33,29 @@ def test_a_straight_line_is_followed_exactly():
 
 
 @pytest.mark.parametrize(
-    "t", [np.arange(4.0), np.array([0.0, 1, 1, 2, 3, 4]), np.array([0.0, 2, 1, 3, 4, 5])], ids=["short", "tie", "order"]
+    "t, y",
+    [
+        (np.arange(4.0), np.zeros(4)),
+        (np.array([0.0, 1, 1, 2, 3, 4]), np.zeros(6)),
+        (np.array([0.0, 2, 1, 3, 4, 5]), np.zeros(6)),
+        (np.array([0.0, 1, np.nan, 3, 4, 5, 6]), np.zeros(7)),
+        (np.arange(7.0), np.array([0.0, 1, 2, np.inf, 4, 5, 6])),
+    ],
+    ids=["short", "tie", "order", "nan_t", "inf_y"],
 )
-def test_refuses_what_is_not_a_series(t):
+def test_refuses_what_is_not_a_series(t, y):
     with pytest.raises(ValueError, match="strictly increasing"):
-        smoothing_spline_fit(t, np.zeros(len(t)))
+        smoothing_spline_fit(t, y)
+
+
+def test_the_hat_matrix_trace_is_the_dense_one():
+    """The trace from the inverse's bands against the dense hat matrix, on gaps of 1 to 50 frames."""
+    from napari_mems_kin.kinematics.smoothing import _bands, _solve
+
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.choice([1.0, 1.0, 2.0, 50.0], 40))
+    bands = _bands(t)
+    for lam in (0.01, 3.0, 400.0):
+        columns = [_solve(lam, np.eye(len(t))[k], *bands, False)[0] for k in range(len(t))]
+        dense = np.trace(np.column_stack(columns))
+        assert _solve(lam, np.zeros(len(t)), *bands, True)[1] == pytest.approx(dense, rel=1e-9)

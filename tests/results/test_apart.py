@@ -55,3 +55,34 @@ def test_a_refusal_apart_is_the_refusal_here(result, tmp_path):
     with pytest.raises(InputError):
         save_apart(result, tmp_path / "a_file")
     assert (tmp_path / "a_file").read_text() == "mine"  # nothing a user made is touched
+
+
+def test_a_working_folder_holding_a_stdlib_name_is_not_imported_by_the_child(result, tmp_path, monkeypatch):
+    (tmp_path / "random.py").write_text("raise SystemExit('a random.py of the working folder ran')\n")
+    monkeypatch.chdir(tmp_path)
+    assert save_apart(result, tmp_path / "out") == tmp_path / "out"
+    assert (tmp_path / "out" / "summary.json").exists()
+
+
+def test_where_no_child_can_start_the_files_are_written_here(result, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "no-python-here"))
+    assert save_apart(result, tmp_path / "out") == tmp_path / "out"
+    assert (tmp_path / "out" / "steps.csv").read_bytes() == _saved_here(result, tmp_path / "here", "steps.csv")
+
+
+def _saved_here(result, folder, name):
+    result.save(folder, figures=False)
+    return (folder / name).read_bytes()
+
+
+def test_a_child_that_fails_says_why_and_leaves_no_pickle(result, tmp_path):
+    import dataclasses
+
+    broken = dataclasses.replace(result, steps="not a table")
+    left_before = set(Path(tempfile.gettempdir()).glob("napari_mems_kin_*"))
+    with pytest.raises(RuntimeError, match="writing the result in a child process failed: .*Error"):
+        save_apart(broken, tmp_path / "out")
+    assert set(Path(tempfile.gettempdir()).glob("napari_mems_kin_*")) == left_before
+    assert not (tmp_path / "out" / "summary.json").exists()  # the transaction left nothing half-written

@@ -245,8 +245,8 @@ class AnalysisModel:
             raise InputError("nothing to export yet: press Analyze first")
         if self.provisional:
             raise InputError(
-                "this result is provisional, of the frames read so far: press Stop (Follow acquisition) "
-                "for the final analysis, then export it"
+                "this result is provisional, of the frames read while following an acquisition: export "
+                "the final analysis once following stops (Stop), or press Analyze for one of these fits"
             )
         if self.stale:
             raise InputError("the fits or parameters changed since the last analysis: press Analyze first")

@@ -356,7 +356,10 @@ class Parameters:
         "--batch-frames",
         "batch (frames)",
         "fit",
-        "frames whose ROIs are fitted in one batch (speed only; results do not depend on it)",
+        (
+            "frames whose ROIs are fitted in one batch, at least (small frames go as many as span 2^20 px; "
+            "speed only: results do not depend on it)"
+        ),
         low=1,
         high=1e5,
     )

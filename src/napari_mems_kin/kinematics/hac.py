@@ -176,7 +176,7 @@ def _ar_order(e: np.ndarray) -> int:
 
     The fits are nested, so one QR of the lagged matrix gives them all: with ``c = Q' y``, the
     order-k fit leaves ``|y - Q Q' y|^2 + sum_{i >= k} c_i^2``, each term a sum of squares (one
-    factorisation instead of a least-squares solve per order: 0.3 s instead of 20 s on 1e5
+    factorisation instead of a least-squares solve per order: 0.6 s instead of 7.9 s on 1e5
     terms). A lagged matrix without full rank (a constant or exactly periodic series) takes a
     least-squares solve per order, whose projections stay in its columns' span.
     """

@@ -2,7 +2,7 @@
 
 What :func:`scipy.interpolate.make_smoothing_spline` computes with ``lam=None`` for the stage's
 jitter, in O(n) compiled passes: SciPy's GCV search runs a Python loop over the series at every
-trial smoothing (about 0.8 ms a point, 160 s for 1e5 poses); here one trial costs about 10 ns a
+trial smoothing (about 0.8 ms a point, 160 s for 1e5 poses); here one trial costs about 40 ns a
 point. The spline is written in Reinsch's form (Green & Silverman, *Nonparametric Regression
 and Generalized Linear Models*, 1994, ch. 2): for knots ``t`` with gaps ``h``, the fitted values
 are ``g = y - lam Q gamma`` with ``(R + lam Q'Q) gamma = Q'y``, ``Q`` the (n, n - 2) second
@@ -145,10 +145,14 @@ def smoothing_spline_fit(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, floa
     """
     t = np.ascontiguousarray(t, np.float64)
     y = np.ascontiguousarray(y, np.float64)
-    if t.ndim != 1 or t.shape != y.shape or len(t) < 5 or np.any(np.diff(t) <= 0):
-        raise ValueError("smoothing_spline_fit takes two (n,) arrays, n >= 5, t strictly increasing")
+    if t.ndim != 1 or t.shape != y.shape or len(t) < 5 or not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
+        raise ValueError("smoothing_spline_fit takes two finite (n,) arrays, n >= 5, t strictly increasing")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("smoothing_spline_fit takes two finite (n,) arrays, n >= 5, t strictly increasing")
     bands = _bands(t)
     found = minimize_scalar(_gcv, bounds=(0, len(t)), method="Bounded", args=(y, bands))
+    if not found.success:  # as SciPy's search refuses it
+        raise ValueError(f"no minimum of the GCV criterion found: {found.message}")
     lam = float(found.x)
     values, _ = _solve(lam, y, *bands, False)
     return values, lam

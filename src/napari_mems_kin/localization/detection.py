@@ -942,7 +942,8 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
     rois, boxes, areas, touches, keep, roi_background, roi_threshold, levels = _finish_regions(
         raw, offset, gain, found, float(params.k), margin_px, bool(params.exclude_edge), tile_medians, tile_sds
     )
-    level, noise_sd, peak = levels[0], levels[1], levels[2] if any_finite else np.nan
+    level, noise_sd = levels[0], levels[1]
+    peak = levels[2] if any_finite else np.nan
     return FrameDetection(
         float(level),
         float(peak),

@@ -427,9 +427,21 @@ MIN_BATCH_PIXELS = 2**20
 
 
 def frames_per_batch(params: Parameters, frame_shape: tuple[int, ...]) -> int:
-    """How many frames of ``frame_shape`` (Y, X) are fitted in one batch: ``params.batch_frames``,
-    or as many as span :data:`MIN_BATCH_PIXELS` pixels when that is more (1e5 frames of 12 x 12 px
-    go 7282 a batch)."""
+    """How many frames are fitted in one batch.
+
+    Parameters
+    ----------
+    params : Parameters
+        Its ``batch_frames``.
+    frame_shape : tuple of int
+        The frames' shape; its last two entries are (Y, X) px.
+
+    Returns
+    -------
+    int
+        ``params.batch_frames``, or as many frames as span :data:`MIN_BATCH_PIXELS` pixels when that
+        is more (frames of 12 x 12 px go 7282 a batch).
+    """
     pixels = max(int(np.prod(frame_shape[-2:])), 1)
     return max(int(params.batch_frames), -(-MIN_BATCH_PIXELS // pixels))
 
