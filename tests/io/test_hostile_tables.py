@@ -212,10 +212,13 @@ def test_a_picasso_frame_holding_more_than_a_field_is_refused_before_the_other_f
     with h5py.File(path, "w") as handle:
         handle.create_dataset("locs", shape=(100_001,), dtype=wide, chunks=(64,), compression="gzip")
     (tmp_path / "dense_locs.yaml").write_text("Frames: 10\nPixelsize: 100\n")
+    # the child's own peak: VmHWM of its memory after exec (getrusage's maxrss would also count the
+    # parent's pages at the fork, the whole test process)
     script = (
-        "import resource, sys; from napari_mems_kin.cli import main; "
+        "import sys; from napari_mems_kin.cli import main; "
         f"code = main(['analyze', {str(path)!r}, '--out', {str(tmp_path / 'out')!r}, '--no-figures']); "
-        "print('peak_kB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(code)"
+        "peak = [line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:')][0]; "
+        "print('peak_kB', peak); sys.exit(code)"
     )
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
