@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.special import erf
 
 from ..errors import InputError
+from .render import pixel_fractions
 
 __all__ = ["GridTruth", "distort_px", "lattice_basis", "simulate_grid"]
 
@@ -82,11 +82,6 @@ class GridTruth:
     psf_sigma_nm: float
     photons: float
     background_photons: float
-
-
-def _pixel_fractions(centre_px: float, sigma_px: float, first: int, count: int) -> np.ndarray:
-    edges = np.arange(first, first + count + 1, dtype=np.float64) - 0.5
-    return np.diff(0.5 * erf((edges - centre_px) / (math.sqrt(2.0) * sigma_px)))
 
 
 def simulate_grid(
@@ -175,8 +170,8 @@ def simulate_grid(
         half_x, half_y = int(math.ceil(7 * sigma_x)) + 1, int(math.ceil(7 * sigma_y)) + 1
         x0, y0 = max(int(round(x_px)) - half_x, 0), max(int(round(y_px)) - half_y, 0)
         x1, y1 = min(int(round(x_px)) + half_x + 1, width), min(int(round(y_px)) + half_y + 1, height)
-        fx = _pixel_fractions(x_px, sigma_x, x0, x1 - x0)
-        fy = _pixel_fractions(y_px, sigma_y, y0, y1 - y0)
+        fx = pixel_fractions(x_px, sigma_x, x0, x1 - x0)
+        fy = pixel_fractions(y_px, sigma_y, y0, y1 - y0)
         expected[y0:y1, x0:x1] += photons * np.outer(fy, fx)
     counts = rng.poisson(np.broadcast_to(expected, (n_frames, height, width)))
     adu = camera_offset_adu + camera_gain_adu_per_photon * counts + rng.normal(0.0, read_noise_adu, counts.shape)

@@ -13,11 +13,12 @@ from scipy.special import erf
 from .parameters import SimulationParameters
 from .scene import SimulationTruth, background_photons
 
-__all__ = ["render_frames", "stack_dtype", "stack_shape"]
+__all__ = ["pixel_fractions", "render_frames", "stack_dtype", "stack_shape"]
 
 
-def _pixel_fractions(centre_px: float, sigma_px: float, first: int, count: int) -> np.ndarray:
-    """Fractions of a unit 1-D Gaussian falling in pixels ``first .. first+count-1``."""
+def pixel_fractions(centre_px: float, sigma_px: float, first: int, count: int) -> np.ndarray:
+    """Fractions (count,) of a unit 1-D Gaussian of ``sigma_px`` about ``centre_px`` that fall in pixels
+    ``first .. first + count - 1`` (a pixel spans its index +-0.5)."""
     edges = np.arange(first, first + count + 1, dtype=np.float64) - 0.5
     cdf = 0.5 * erf((edges - centre_px) / (math.sqrt(2.0) * sigma_px))
     return np.diff(cdf)
@@ -39,8 +40,8 @@ def _expected_photons(truth: SimulationTruth, frame: int, image: np.ndarray) -> 
         y1 = min(int(round(y_px)) + half + 1, height)
         if x1 <= x0 or y1 <= y0:
             continue
-        fx = _pixel_fractions(x_px, sigma_px, x0, x1 - x0)
-        fy = _pixel_fractions(y_px, sigma_px, y0, y1 - y0)
+        fx = pixel_fractions(x_px, sigma_px, x0, x1 - x0)
+        fy = pixel_fractions(y_px, sigma_px, y0, y1 - y0)
         image[y0:y1, x0:x1] += n_photons * np.outer(fy, fx)
 
 
