@@ -36,7 +36,16 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 
-__all__ = ["MIN_POINTS", "GridFit", "calibration_record", "fit_grid", "grid_points"]
+__all__ = [
+    "LATTICES",
+    "MIN_POINTS",
+    "GridFit",
+    "calibration_record",
+    "fit_grid",
+    "grid_image_px",
+    "grid_points",
+    "lattice_basis",
+]
 
 #: the fewest grid points a fit takes (9 parameters at most, each point 2 equations)
 MIN_POINTS = 16
@@ -45,7 +54,40 @@ TEST_LEVEL = 0.01
 #: a point further than this fraction of a cell from its lattice site is not on the lattice
 SITE_TOLERANCE = 0.2
 
-_BASES = {"square": np.array([[1.0, 0.0], [0.0, 1.0]]), "hexagonal": np.array([[1.0, 0.0], [0.5, math.sqrt(3) / 2]])}
+#: the lattices a grid may be
+LATTICES = ("square", "hexagonal")
+
+
+def lattice_basis(lattice: str) -> np.ndarray:
+    """The unit lattice vectors (2, 2), one a row, of ``"square"`` or ``"hexagonal"``."""
+    if lattice == "square":
+        return np.array([[1.0, 0.0], [0.0, 1.0]])
+    if lattice == "hexagonal":
+        return np.array([[1.0, 0.0], [0.5, math.sqrt(3.0) / 2.0]])
+    raise InputError(f"lattice {lattice!r}: give square or hexagonal")
+
+
+def grid_image_px(
+    uv_nm: np.ndarray,
+    rotation_rad: float,
+    pixel_size_nm: tuple[float, float],
+    shift_px: tuple[float, float],
+    middle_px: np.ndarray,
+    centre_px: tuple[float, float],
+    radius_px: float,
+    k1: float,
+    k2: float,
+) -> np.ndarray:
+    """The model's image (n, 2) px of lattice points ``uv_nm`` (n, 2) in the object plane:
+    ``m + D^-1 R(theta) u + t``, then moved along its radius about ``c`` (see the module). The
+    simulator draws grids with it and the fit fits it."""
+    cos, sin = math.cos(rotation_rad), math.sin(rotation_rad)
+    rotated = np.asarray(uv_nm, np.float64) @ np.array([[cos, sin], [-sin, cos]])  # R(theta) u, as rows
+    ideal = middle_px + rotated / np.asarray(pixel_size_nm, np.float64) + np.asarray(shift_px, np.float64)
+    centre = np.asarray(centre_px, np.float64)
+    d = ideal - centre
+    rho2 = np.sum(d**2, axis=1, keepdims=True) / radius_px**2
+    return centre + d * (1.0 + k1 * rho2 + k2 * rho2**2)
 
 
 @dataclass(frozen=True)
@@ -261,13 +303,17 @@ def _names(model: str, isotropic: bool) -> list[str]:
 
 
 def _predict(p: dict, uv_nm: np.ndarray, middle: np.ndarray, radius: float) -> np.ndarray:
-    cos, sin = math.cos(p["theta_rad"]), math.sin(p["theta_rad"])
-    rotated = uv_nm @ np.array([[cos, sin], [-sin, cos]])
-    ideal = middle + rotated / np.array([p["a_x_nm"], p["a_y_nm"]]) + np.array([p["t_x_px"], p["t_y_px"]])
-    centre = np.array([p["c_x_px"], p["c_y_px"]])
-    d = ideal - centre
-    rho2 = np.sum(d**2, axis=1, keepdims=True) / radius**2
-    return centre + d * (1.0 + p["k1"] * rho2 + p["k2"] * rho2**2)
+    return grid_image_px(
+        uv_nm,
+        p["theta_rad"],
+        (p["a_x_nm"], p["a_y_nm"]),
+        (p["t_x_px"], p["t_y_px"]),
+        middle,
+        (p["c_x_px"], p["c_y_px"]),
+        radius,
+        p["k1"],
+        p["k2"],
+    )
 
 
 def _fit(model, isotropic, start, uv_nm, xy, weights, middle, radius):
@@ -320,7 +366,7 @@ def fit_grid(
     """
     if not pitch_nm > 0 or not math.isfinite(pitch_nm):
         raise InputError(f"pitch {pitch_nm!r} nm: give the grid's pitch, a positive number of nm")
-    if lattice not in ("auto", *_BASES):
+    if lattice not in ("auto", *LATTICES):
         raise InputError(f"lattice {lattice!r}: give auto, square or hexagonal")
     points = grid_points(localizations)
     if len(points) < MIN_POINTS:
@@ -356,7 +402,7 @@ def fit_grid(
     height, width = field_shape_px
     middle = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     radius = math.hypot(width, height) / 2.0
-    uv_nm = indices @ (_BASES[lattice] * pitch_nm)
+    uv_nm = indices @ (lattice_basis(lattice) * pitch_nm)
     se = points[["x_se_px", "y_se_px"]].to_numpy()
     pooled = np.nanmedian(se) if np.isfinite(se).any() else 1.0
     weights = 1.0 / np.where(np.isfinite(se) & (se > 0), se, pooled)

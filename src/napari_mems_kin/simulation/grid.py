@@ -11,7 +11,8 @@ The geometry, from the object plane to the camera (pixels, x to the right, y dow
   ``d = q - centre``, ``rho = |d| / R`` and ``R`` the half-diagonal of the field: ``k1 = 1e-4``
   moves a corner by 1e-4 of its distance from the centre.
 
-Each frame is the expected photons of every point's Gaussian PSF, integrated over the pixels, on a
+The geometry is :func:`~napari_mems_kin.calibration.lattice.grid_image_px`, the model the calibration
+fits. Each frame is the expected photons of every point's Gaussian PSF, integrated over the pixels, on a
 flat background, read through Poisson noise, Gaussian read noise, the gain and the offset (uint16).
 """
 
@@ -23,27 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from ..calibration.lattice import grid_image_px, lattice_basis
 from ..errors import InputError
 from .render import pixel_fractions
 
-__all__ = ["GridTruth", "distort_px", "lattice_basis", "simulate_grid"]
-
-
-def lattice_basis(lattice: str) -> np.ndarray:
-    """The unit lattice vectors (2, 2), one a row, of ``"square"`` or ``"hexagonal"``."""
-    if lattice == "square":
-        return np.array([[1.0, 0.0], [0.0, 1.0]])
-    if lattice == "hexagonal":
-        return np.array([[1.0, 0.0], [0.5, math.sqrt(3.0) / 2.0]])
-    raise InputError(f"lattice {lattice!r}: give square or hexagonal")
-
-
-def distort_px(xy_px: np.ndarray, centre_px: np.ndarray, radius_px: float, k1: float, k2: float) -> np.ndarray:
-    """Radial distortion of points ``xy_px`` (n, 2) px about ``centre_px`` (2,): each moved along its
-    radius to ``centre + d (1 + k1 rho^2 + k2 rho^4)``, ``rho = |d| / radius_px``."""
-    d = np.asarray(xy_px, np.float64) - centre_px
-    rho2 = np.sum(d**2, axis=1, keepdims=True) / radius_px**2
-    return centre_px + d * (1.0 + k1 * rho2 + k2 * rho2**2)
+__all__ = ["GridTruth", "simulate_grid"]
 
 
 @dataclass(frozen=True)
@@ -142,11 +127,8 @@ def simulate_grid(
     span = int(math.ceil(math.hypot(width * a_x, height * a_y) / pitch_nm)) + 2
     i, j = (index.ravel() for index in np.meshgrid(np.arange(-span, span + 1), np.arange(-span, span + 1)))
     uv_nm = i[:, None] * basis[0] + j[:, None] * basis[1]
-    cos, sin = math.cos(rotation_rad), math.sin(rotation_rad)
-    rotated = uv_nm @ np.array([[cos, sin], [-sin, cos]])  # R(rotation) u, as rows
     middle = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
-    ideal = middle + rotated / np.array([a_x, a_y]) + np.asarray(shift_px, float)
-    xy = distort_px(ideal, centre, radius, k1, k2)
+    xy = grid_image_px(uv_nm, rotation_rad, (a_x, a_y), shift_px, middle, centre, radius, k1, k2)
     margin = 4.0 * psf_sigma_nm / min(a_x, a_y) + 2.0
     inside = (
         (xy[:, 0] > margin) & (xy[:, 0] < width - 1 - margin) & (xy[:, 1] > margin) & (xy[:, 1] < height - 1 - margin)
