@@ -245,20 +245,30 @@ def _status(text: str) -> None:
         print(f"{text} ...", file=sys.stderr, flush=True)
 
 
+def _refuse_existing(out: Path, force: bool) -> None:
+    if out.exists() and not force:
+        raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
+
+
+def _output_file(args: argparse.Namespace, suffix: str) -> Path:
+    """``--out`` of a command that writes one file: checked as an output beside ``args.stack``,
+    refused if it exists (without ``--force``) or is a folder. Check it again under its lock."""
+    out = output_path(args.out, inputs=[args.stack], kind="file")
+    _refuse_existing(out, args.force)
+    if out.is_dir():
+        raise InputError(f"{out} is a folder; give a {suffix} file for --out")
+    return out
+
+
 def _cmd_localize(args: argparse.Namespace) -> int:
     from .io.stacks import open_stack
     from .io.transactions import atomic_write_text
     from .localization.localizer import localize_stack
 
-    out = output_path(args.out, inputs=[args.stack], kind="file")
-    if out.exists() and not args.force:
-        raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
-    if out.is_dir():
-        raise InputError(f"{out} is a folder; give a .csv file for --out")
+    out = _output_file(args, ".csv")
     _parameters(args, LOCALIZE_GROUPS)  # bad values are refused before the stack is opened
     with output_lock(out):  # as analyze's folders: a second run on this file is refused at once
-        if out.exists() and not args.force:  # under the lock: check and write do not race
-            raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
+        _refuse_existing(out, args.force)  # under the lock: check and write do not race
         stack, metadata_pixel_nm = open_stack(args.stack)
         params = _parameters(args, LOCALIZE_GROUPS, metadata_pixel_nm, str(args.stack))
         table = localize_stack(stack, params, progress=_progress_bar("localize"))
@@ -281,17 +291,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .io.transactions import atomic_write_text
     from .localization.localizer import as_frames, localize_stack
 
-    out = output_path(args.out, inputs=[args.stack], kind="file")
-    if out.is_dir():
-        raise InputError(f"{out} is a folder; give a .json file for --out")
-    if out.exists() and not args.force:
-        raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
-    _parameters(args, LOCALIZE_GROUPS)  # bad values are refused before the stack is opened
+    out = _output_file(args, ".json")
+    params = _parameters(args, LOCALIZE_GROUPS)  # before the stack is opened; the pixel size is not asked for
     with output_lock(out):
-        if out.exists() and not args.force:  # under the lock: check and write do not race
-            raise InputError(f"{out} already exists; choose another --out file or pass --force to replace it")
+        _refuse_existing(out, args.force)  # under the lock: check and write do not race
         stack, metadata_pixel_nm = open_stack(args.stack)
-        params = _parameters(args, LOCALIZE_GROUPS)  # the pixel size is what is measured: not asked for
         nominal_nm = params.pixel_size_nm if params.pixel_size_nm is not None else metadata_pixel_nm
         table = localize_stack(stack, params, progress=_progress_bar("calibrate", then="the lattice"))
         frame_shape = tuple(as_frames(stack, params.channel).shape[1:])
