@@ -141,14 +141,20 @@ def test_a_2d_selection_layer_becomes_3d_with_its_shapes_on_the_shown_frame(qtbo
     np.testing.assert_allclose(np.sort(layer.data[0][:, 1:], axis=0)[[0, -1]], [[10.0, 20.0], [30.0, 40.0]])
 
 
-def test_a_2d_image_keeps_a_2d_layer_and_no_frame(qtbot, make_napari_viewer):
+@pytest.fixture
+def one_frame(qtbot, make_napari_viewer):
+    """A 2-D image (no time axis) whose fits are its particles as they are, and the widget."""
     stack, truth = simulate("small", n_positions=1, frames_per_position=1, seed=3, **QUIET)
     viewer = make_napari_viewer()
     viewer.add_image(stack[0], name="frame", metadata={"pixel_size_nm": PIXEL_NM})
     widget = ConstellationWidget(viewer)
     qtbot.addWidget(widget)
-    table = truth.particles.assign(status="converged")
-    widget.model.set_localizations(table, "frame", 1)
+    widget.model.set_localizations(truth.particles.assign(status="converged"), "frame", 1)
+    return widget, truth
+
+
+def test_a_2d_image_keeps_a_2d_layer_and_no_frame(one_frame):
+    widget, truth = one_frame
     layer = widget.selection_layer()
     assert layer.ndim == 2
     on = truth.particles
@@ -247,14 +253,9 @@ def test_two_regions_without_fits_are_refused_with_what_to_do(qtbot, make_napari
     assert widget.model.parameters.device_roi is None and len(layer.data) == 2  # nothing taken, nothing lost
 
 
-def test_two_regions_on_a_2d_image_are_joined_by_its_fits(qtbot, make_napari_viewer):
+def test_two_regions_on_a_2d_image_are_joined_by_its_fits(one_frame):
     """Without a time axis the regions hold no frame: the particles are the fits as they are."""
-    stack, truth = simulate("small", n_positions=1, frames_per_position=1, seed=3, **QUIET)
-    viewer = make_napari_viewer()
-    viewer.add_image(stack[0], name="frame", metadata={"pixel_size_nm": PIXEL_NM})
-    widget = ConstellationWidget(viewer)
-    qtbot.addWidget(widget)
-    widget.model.set_localizations(truth.particles.assign(status="converged"), "frame", 1)
+    widget, truth = one_frame
     device = truth.particles[truth.particles["role"] == "device"].sort_values("x_px")
     layer = widget.selection_layer()
     for half in (device.iloc[: len(device) // 2], device.iloc[len(device) // 2 :]):
