@@ -646,6 +646,11 @@ def _from_yaml(documents: list[dict], key: str):
     return None
 
 
+def _one_real(kind: np.dtype) -> bool:
+    """Whether a field's dtype is one real number a row (not a sub-array, complex, text or objects)."""
+    return kind.shape == () and kind.kind in "biuf"
+
+
 def _picasso_line(i: int) -> str:
     return f"localization {i} of 'locs'"
 
@@ -673,7 +678,7 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
                 )
             frame = None
             kind = dataset.dtype.fields.get("frame", (None,))[0] if dataset.dtype.names else None
-            if rows and dataset.ndim == 1 and kind is not None and kind.shape == () and kind.kind in "biuf":
+            if rows and dataset.ndim == 1 and kind is not None and _one_real(kind):
                 # the frame numbers first, alone: a table holding more than a field has is refused
                 # before its other fields are read
                 frame = _check_frames(np.asarray(dataset.fields("frame")[()], np.float64), 0, where, _picasso_line)
@@ -712,7 +717,7 @@ def _read_picasso(path: Path, pixel_size_nm: float | None) -> LocalizationTable:
         if name not in fields:
             return np.full(len(locs), np.nan)
         kind = locs.dtype[name]
-        if kind.shape != () or kind.kind not in "biuf":  # a sub-array, complex, text, object
+        if not _one_real(kind):
             raise InputError(
                 f"{where}: field {name!r} of 'locs' is {kind.str if kind.shape == () else kind} "
                 "(expected one real number a localization); give a Picasso localization file"
