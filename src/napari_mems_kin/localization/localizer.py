@@ -442,8 +442,12 @@ def frames_per_batch(params: Parameters, frame_shape: tuple[int, ...]) -> int:
         ``params.batch_frames``, or as many frames as span :data:`MIN_BATCH_PIXELS` pixels when that
         is more (frames of 12 x 12 px go 7282 a batch).
     """
-    pixels = max(int(np.prod(frame_shape[-2:])), 1)
-    return max(int(params.batch_frames), -(-MIN_BATCH_PIXELS // pixels))
+    return max(int(params.batch_frames), -(-MIN_BATCH_PIXELS // _frame_pixels(frame_shape)))
+
+
+def _frame_pixels(shape: tuple[int, ...]) -> int:
+    """The pixels of one frame of a (T, Y, X) stack (at least 1)."""
+    return max(int(np.prod(shape[-2:])), 1)
 
 
 def iter_batches(
@@ -486,7 +490,7 @@ def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: fl
     :data:`TASK_PIXELS`. With one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread.
     Lazy frames (dask) are read here, memory-mapped ones in the threads (page faults in the kernels).
     """
-    per_task = max(1, TASK_PIXELS // max(int(np.prod(frames.shape[1:3])), 1))
+    per_task = max(1, TASK_PIXELS // _frame_pixels(frames.shape))
     tasks = [indices[start : start + per_task] for start in range(0, len(indices), per_task)]
     n_threads = min(numba.get_num_threads(), len(tasks))
     if n_threads <= 1:
