@@ -33,10 +33,15 @@ BATCH_SUMMARY = "batch_summary.csv"
 
 
 def request_sha256(options: dict, pixel_size_nm: float | None) -> str:
-    """A digest of what was asked of ``analyze`` (options, pixel size, package version)."""
-    text = json.dumps(
-        {"options": options, "pixel_size_nm": pixel_size_nm, "version": __version__}, sort_keys=True, default=str
-    )
+    """A digest of what was asked of ``analyze`` (options, pixel size, package version, and the
+    bytes of a grid calibration named: a calib.json rewritten makes the results stale)."""
+    request = {"options": options, "pixel_size_nm": pixel_size_nm, "version": __version__}
+    calibration = options.get("calibration")
+    if calibration and os.path.isfile(calibration):
+        from .io.files import file_sha256
+
+        request["calibration_sha256"] = file_sha256(calibration)
+    text = json.dumps(request, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -137,7 +142,9 @@ def analyze_one(stack_path: str, folder: str, options: dict, pixel_size_nm: floa
             return {**_scalars(current), **row, "status": "skipped"}
         check_output_folder(out, RESULT_FILES, force, inputs=[stack_path])  # others replaced only with --force
         stack, metadata_pixel_nm = open_stack(stack_path)
-        pixel = resolve_pixel_size(stack_path, pixel_size_nm, metadata_pixel_nm)
+        pixel = pixel_size_nm
+        if not (options.get("calibration") and pixel_size_nm is None and metadata_pixel_nm is None):
+            pixel = resolve_pixel_size(stack_path, pixel_size_nm, metadata_pixel_nm)  # else the calibration's
         result = analyze(stack, pixel_size_nm=pixel, source=stack_path, source_sha256=input_sha256, **options)
         result.summary["request_sha256"] = request
         result.save(out, force=force)
@@ -205,6 +212,8 @@ def batch(
     DataFrame
         The rows of ``batch_summary.csv``, in the order of ``stacks``.
     """
+    if options.get("calibration"):  # the workers may start elsewhere
+        options = {**options, "calibration": os.path.abspath(options["calibration"])}
     paths = _checked_stacks(stacks, workers, pixel_size_nm, options)
     out = check_output_folder(out, (), force, inputs=paths, may_hold_inputs=True)
     if any(os.path.realpath(p) == str(out / BATCH_SUMMARY) for p in paths):
@@ -252,7 +261,9 @@ def _checked_stacks(
         raise InputError(f"{missing[0]}: no such file; give the paths of TIFF or OME-TIFF stacks")
     if workers < 1:
         raise InputError(f"{{workers}} {workers}: give 1 or more")
-    Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
+    from .pipeline import calibrated_parameters
+
+    calibrated_parameters(Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm}))  # a bad file: now
     return paths
 
 

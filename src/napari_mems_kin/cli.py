@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -174,6 +175,7 @@ def _add_parameter_flags(sub: argparse.ArgumentParser, groups: tuple[str, ...]) 
             "regions": "X0,Y0,X1,Y1",
             "bodies": "NAME=X0,Y0,X1,Y1",
             "name": "NAME",
+            "path": "FILE",
             "pairs": "A:B",
             "fits": "FRAME,X0,Y0,X1,Y1",
             "frames": "FIRST:LAST",
@@ -205,7 +207,15 @@ def _parameters(
             values = {k: v for k, v in values.items() if k in Parameters.names(groups)}
     given = {name: getattr(args, name) for name in Parameters.names(groups) if hasattr(args, name)}
     values.update(given)
-    if metadata_pixel_nm is not None or source:
+    if values.get("calibration") and "pixel_size_uncertainty_nm" in given:
+        raise InputError(
+            "{pixel_size_uncertainty_nm} and {calibration}: the calibration measures the pixel size's uncertainty; "
+            "give one of the two"
+        )
+    if isinstance(values.get("calibration"), str) and values["calibration"].strip():
+        values["calibration"] = os.path.abspath(values["calibration"])  # the summary names the file wherever it is read
+    from_calibration = values.get("calibration") and values.get("pixel_size_nm") is None and metadata_pixel_nm is None
+    if (metadata_pixel_nm is not None or source) and not from_calibration:
         values["pixel_size_nm"] = resolve_pixel_size(source, values.get("pixel_size_nm"), metadata_pixel_nm)
     return Parameters.from_mapping(values, groups)
 
@@ -285,16 +295,19 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibration.lattice import calibration_record, fit_grid
+    from .calibration.lattice import calibration_record, fit_grid, residuals_figure_path
     from .io.files import file_sha256
     from .io.stacks import open_stack
-    from .io.transactions import atomic_write_text
+    from .io.transactions import atomic_write_bytes, atomic_write_text
     from .localization.localizer import as_frames, localize_stack
+    from .results.figures import grid_residuals_png
 
     out = _output_file(args, ".json")
+    _refuse_existing(residuals_figure_path(out), args.force)
     params = _parameters(args, LOCALIZE_GROUPS)  # before the stack is opened; the pixel size is not asked for
     with output_lock(out):
-        _refuse_existing(out, args.force)  # under the lock: check and write do not race
+        for written in (out, residuals_figure_path(out)):  # under the lock: check and write do not race
+            _refuse_existing(written, args.force)
         stack, metadata_pixel_nm = open_stack(args.stack)
         nominal_nm = params.pixel_size_nm if params.pixel_size_nm is not None else metadata_pixel_nm
         table = localize_stack(stack, params, progress=_progress_bar("calibrate", then="the lattice"))
@@ -309,13 +322,15 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         )
         record = calibration_record(fit, str(args.stack), file_sha256(args.stack), frame_shape)
         out.parent.mkdir(parents=True, exist_ok=True)
+        figure = residuals_figure_path(out)
+        atomic_write_bytes(figure, grid_residuals_png(fit))
         atomic_write_text(out, json.dumps(record, indent=2) + "\n")
     x_rms, y_rms = fit.residual_rms_nm
     axes = f"x {fit.pixel_size_x_nm:.4f}, y {fit.pixel_size_y_nm:.4f} nm, " if fit.anisotropic else ""
     print(
         f"wrote {out}: pixel size {fit.pixel_size_nm:.4f} ± {fit.pixel_size_uncertainty_nm:.4f} nm ({axes}"
         f"distortion {fit.model}) from {fit.n_points} points of a {fit.lattice} grid in {fit.n_frames} frames; "
-        f"residual RMS {x_rms:.2f}, {y_rms:.2f} nm"
+        f"residual RMS {x_rms:.2f}, {y_rms:.2f} nm; residual vectors in {residuals_figure_path(out).name}"
     )
     return 0
 

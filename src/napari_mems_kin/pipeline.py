@@ -9,7 +9,9 @@ parameters as keywords, checked once into that object.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -19,14 +21,18 @@ from .config.spec import jsonable
 from .errors import InputError, worded
 from .io.tables import PICASSO, THUNDERSTORM, LocalizationTable
 from .kinematics.bodies import BodyAnalysis, analyze_bodies, relative_poses
+from .kinematics.focus import psf_width_series
 from .kinematics.regions import check_regions_in_image, check_roi_frame, refuse_empty_device_region
 from .kinematics.registration import device_poses
 from .kinematics.steps import STEP_COLUMNS, check_frames_per_position, find_phase, steps_table
 from .kinematics.tracks import in_region, link_tracks, region_positions, stage_roles
-from .kinematics.uncertainties import summarize
-from .localization.localizer import as_frames, frame_range, localize_stack
+from .kinematics.uncertainties import calibration_uncertainties, summarize
+from .localization.localizer import as_frames, at_pixel_size, frame_range, localize_stack
 from .localization.schema import FIT_KEY_COLUMNS, RESULT_LOCALIZATION_COLUMNS
 from .results.result import Result, build_summary, stack_sha256
+
+if TYPE_CHECKING:
+    from .calibration.correction import Calibration
 
 __all__ = [
     "analysis_parameters",
@@ -36,6 +42,7 @@ __all__ = [
     "analyze_stack",
     "analyze_table",
     "apply_exclusions",
+    "calibrated_parameters",
 ]
 
 #: What the summary, the CLI and the GUI say when the camera's gain and offset are not given.
@@ -49,16 +56,63 @@ PIXEL_SIZE_UNKNOWN = "the pixel size is unknown; give {pixel_size_nm} NM (the ca
 
 
 def analysis_parameters(pixel_size_nm: float | None, options: dict) -> Parameters:
-    """The :class:`Parameters` of an ``analyze`` call, its pixel size required.
+    """The :class:`Parameters` of an ``analyze`` call, its pixel size required (or a
+    ``calibration``, which gives it: :func:`calibrated_parameters`).
 
     Raises
     ------
     InputError
         For an unknown option, a value out of range, or no pixel size.
     """
-    if pixel_size_nm is None:
+    params = Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
+    params, _ = calibrated_parameters(params)
+    if params.pixel_size_nm is None:
         raise InputError(PIXEL_SIZE_UNKNOWN)
-    return Parameters.from_mapping({**options, "pixel_size_nm": pixel_size_nm})
+    return params
+
+
+#: How far a pixel size given beside a calibration (``--pixel-size``, the file's metadata) may be
+#: from the calibration's: further, and the calibration is of other optics.
+NOMINAL_TOLERANCE = 0.2
+
+
+def calibrated_parameters(
+    params: Parameters, calibration: Calibration | None = None
+) -> tuple[Parameters, Calibration | None]:
+    """``params`` with the pixel size and its uncertainty of its ``calibration`` file, and the
+    calibration (read from the file unless given: one read per analysis, so that its numbers and
+    its hash are one file's); None without one. Taking them again changes nothing.
+
+    A pixel size given beside it (the objective's nominal, or the file's metadata) is a check: more
+    than 20 % away, and the calibration is refused. The pixel size's uncertainty is the
+    calibration's (the command line refuses ``--pixel-size-uncertainty`` beside it).
+
+    Raises
+    ------
+    InputError
+        The file is not a calibration, or disagrees with the pixel size given.
+    """
+    if params.calibration is None:
+        return params, None
+    if calibration is None:
+        from .calibration.correction import read_calibration
+
+        calibration = read_calibration(params.calibration)
+    nominal = params.pixel_size_nm
+    if nominal is not None and abs(calibration.pixel_size_nm / nominal - 1) > NOMINAL_TOLERANCE:
+        raise InputError(
+            f"{{calibration}} {calibration.path} gives {calibration.pixel_size_nm:.4g} nm a pixel, the pixel size "
+            f"given (or the stack's metadata) {nominal:g} nm: the calibration is of other optics; give the one "
+            "made with this objective and camera (or, if the metadata is wrong, {pixel_size_nm} near the "
+            "calibration's)",
+            "calibration",
+        )
+    resolved = dataclasses.replace(
+        params,
+        pixel_size_nm=calibration.pixel_size_nm,
+        pixel_size_uncertainty_nm=calibration.pixel_size_uncertainty_nm,
+    )
+    return resolved, calibration
 
 
 def analyze(
@@ -109,9 +163,14 @@ def analyze_stack(
     source, source_sha256, progress
         As for :func:`analyze`.
     """
+    params, calibration = calibrated_parameters(params)
     if hasattr(stack, "ndim"):  # the frames' shape, before any is read
         frames = as_frames(stack, params.channel)
         check_regions_in_image(params, tuple(frames.shape[1:]))
+        if calibration is not None:
+            from .calibration.correction import check_frame_shape
+
+            check_frame_shape(calibration, tuple(frames.shape[1:]))
         if params.roi_frame is not None:  # refused before any frame is fitted
             check_roi_frame(params, np.asarray(frame_range(frames.shape[0], params.frames)))
     table = localize_stack(stack, params, progress)
@@ -123,6 +182,8 @@ def analyze_stack(
         frame_index,
         source=source if source is not None else "<array>",
         source_sha256=source_sha256 if source_sha256 is not None else stack_sha256(stack),
+        frame_shape_px=tuple(as_frames(stack, params.channel).shape[1:]),
+        calibration=calibration,
     )
 
 
@@ -348,7 +409,13 @@ def _note_loose_tracks(table: pd.DataFrame, n_frames: int, messages: list[str]) 
 
 
 def analyze_localizations(
-    table: pd.DataFrame, params: Parameters, frame_index: np.ndarray, source: str = "<table>", source_sha256: str = ""
+    table: pd.DataFrame,
+    params: Parameters,
+    frame_index: np.ndarray,
+    source: str = "<table>",
+    source_sha256: str = "",
+    frame_shape_px: tuple[int, int] | None = None,
+    calibration: Calibration | None = None,
 ) -> Result:
     """Everything after localization: exclusions, links, roles, poses, steps, uncertainties, summary.
 
@@ -363,7 +430,18 @@ def analyze_localizations(
         The frames analysed (frames without fits keep a NaN pose).
     source, source_sha256 : str
         The input's name and SHA-256 for the summary.
+    frame_shape_px : (int, int), optional
+        ``(Y, X)`` of the frames: with a ``calibration``, frames of another size are refused.
+    calibration : Calibration, optional
+        ``params.calibration`` already read (:func:`calibrated_parameters`); read here if not given.
+
+    Notes
+    -----
+    With a ``calibration`` (:func:`calibrated_parameters`), the localizations' ``x_nm, y_nm`` are
+    its undistorted, scaled positions (``calibration.correction.apply_calibration``), the budget
+    holds its terms, and ``summary["calibration"]`` records it.
     """
+    params, calibration = calibrated_parameters(params, calibration)
     if params.pixel_size_nm is None:
         raise InputError(PIXEL_SIZE_UNKNOWN)
     messages: list[str] = []
@@ -372,6 +450,13 @@ def analyze_localizations(
     if table.empty:
         raise InputError("no particles were found in any frame; lower {k} or {min_area}, or check the stack")
     table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
+    table = at_pixel_size(table, params)  # fits made before the pixel size in use was set (the GUI)
+    if calibration is not None:
+        from .calibration.correction import apply_calibration, check_frame_shape
+
+        if frame_shape_px is not None:
+            check_frame_shape(calibration, frame_shape_px)
+        table = apply_calibration(table, calibration)
     frame_index = np.asarray(frame_index)
     check_roi_frame(params, frame_index)
     table = apply_exclusions(table, params.excluded_fits, messages)
@@ -434,9 +519,11 @@ def analyze_localizations(
         mode=mode,
         stage=stage,
         mode_reason=reason,
+        calibration=calibration,
     )
     result = Result(localizations, poses, steps, summary, messages, params, stage=stage)
-    _add_bodies(result, bodies, steps_of)
+    result.psf_width = psf_width_series(localizations)
+    _add_bodies(result, bodies, steps_of, calibration)
     if params.relative:
         result.relative_poses = relative_poses(
             table, frame_index, params.relative, params.weighting, params.registration
@@ -448,11 +535,11 @@ def analyze_localizations(
 _NOT_MEASURED = {
     "version", "input", "input_sha256", "mode", "parameters", "pixel_size_nm", "camera_calibrated",
     "reference_correction", "reference_rotation_chi2_ratio", "weighting", "messages", "bodies", "substrate",
-    "device_body", "body_variance_scale", "input_format", "input_provenance",
+    "device_body", "body_variance_scale", "input_format", "input_provenance", "calibration",
 }  # fmt: skip
 
 
-def _add_bodies(result: Result, analysis: BodyAnalysis, steps_of: dict[str, tuple]) -> None:
+def _add_bodies(result: Result, analysis: BodyAnalysis, steps_of: dict[str, tuple], calibration=None) -> None:
     """``bodies.csv``, ``body_poses.csv``, ``body_steps.csv`` and ``summary["bodies"]``: each body's
     row of ``bodies.csv`` and, for a body with steps, its statistics and budget under the summary's
     own keys (:func:`~napari_mems_kin.kinematics.uncertainties.summarize` of its poses and steps)."""
@@ -472,7 +559,10 @@ def _add_bodies(result: Result, analysis: BodyAnalysis, steps_of: dict[str, tupl
             body = loc["body"].to_numpy()
             role = np.where(body == name, "device", np.where(body == analysis.substrate, "reference", "unassigned"))
             correction = analysis.corrections.get(name, "none")
-            measured = summarize(loc.assign(role=role), analysis.poses[name], steps, params, phase, correction)
+            terms = None
+            if calibration is not None:
+                terms = calibration_uncertainties(calibration, analysis.poses[name], params.frames_per_position, phase)
+            measured = summarize(loc.assign(role=role), analysis.poses[name], steps, params, phase, correction, terms)
         per_body[name].update(measured)
     result.bodies = table
     posed = [poses.assign(body=name)[["body", *poses.columns]] for name, poses in analysis.poses.items()]
@@ -513,6 +603,12 @@ def analyze_localization_table(loc_table: LocalizationTable, params: Parameters)
 
     The uncalibrated-camera note becomes one that says the tool's photons are its own.
     """
+    if params.calibration is not None:
+        raise InputError(
+            "{calibration} applies to image stacks: a localization table's positions are its tool's, and the "
+            "frames' size it was made on cannot be checked; analyze the stack itself with the calibration",
+            "calibration",
+        )
     table, frame_index = loc_table.table, loc_table.frame_index
     if params.frames is not None:  # frames FIRST:LAST: those frames only, as for a stack
         frame_index = np.asarray(frame_range(loc_table.n_frames, tuple(params.frames)), dtype=np.int64)

@@ -178,12 +178,20 @@ class LiveAnalysis:
         self.result: Result | None = None
         self._result_frames = 0
         self.waiting = ""
+        self.frame_shape_px: tuple[int, int] | None = None  # (Y, X), once the first frame is read
+        self.calibration = None  # the grid calibration, read once with the first frame
         self.changed: SourceChanged | None = None  # why the source stopped being the file begun with
 
     # -- reading and localizing ----------------------------------------------------------------
     def _resolve(self) -> None:
-        pixel = resolve_pixel_size(self.source.name, self._given.pixel_size_nm, self.source.pixel_size_nm)
-        self.params = dataclasses.replace(self._given, pixel_size_nm=pixel)
+        from .pipeline import calibrated_parameters
+
+        given = self._given
+        if given.calibration is not None and given.pixel_size_nm is None and self.source.pixel_size_nm is None:
+            self.params, self.calibration = calibrated_parameters(given)  # the calibration's pixel size
+        else:
+            pixel = resolve_pixel_size(self.source.name, given.pixel_size_nm, self.source.pixel_size_nm)
+            self.params, self.calibration = calibrated_parameters(dataclasses.replace(given, pixel_size_nm=pixel))
         self._localize_params = dataclasses.replace(self.params, frames=None)  # the frames are chosen as they arrive
 
     def _wanted(self) -> int | None:
@@ -214,7 +222,12 @@ class LiveAnalysis:
             self._resolve()
             from .kinematics.regions import check_regions_in_image
 
-            check_regions_in_image(self.params, tuple(as_frames(np.stack(frames[:1]), self.params.channel).shape[1:]))
+            self.frame_shape_px = tuple(as_frames(np.stack(frames[:1]), self.params.channel).shape[1:])
+            check_regions_in_image(self.params, self.frame_shape_px)
+            if self.calibration is not None:
+                from .calibration.correction import check_frame_shape
+
+                check_frame_shape(self.calibration, self.frame_shape_px)
         start += skip
         batch = as_frames(np.stack(frames), self.params.channel)
         done = [0]
@@ -254,7 +267,13 @@ class LiveAnalysis:
         from .pipeline import analyze_localizations
 
         return analyze_localizations(
-            self.localizations, self.params, frame_index, source=self.source.name, source_sha256=source_sha256
+            self.localizations,
+            self.params,
+            frame_index,
+            source=self.source.name,
+            source_sha256=source_sha256,
+            frame_shape_px=self.frame_shape_px,
+            calibration=self.calibration,
         )
 
     def update(self) -> Result | None:

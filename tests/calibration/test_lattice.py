@@ -46,7 +46,7 @@ def test_the_pixel_size_is_within_its_uncertainty_over_pitches_rotations_and_dis
 
 def test_distortion_is_taken_when_there_and_undone_to_the_points_precision():
     fit, truth = _fit(k1=2e-3, seed=3)
-    assert fit.model in ("k1", "k1k2") and fit.parameters["k1"] == pytest.approx(2e-3, rel=0.05)
+    assert fit.model in ("k1", "k1k2", "k1k2c") and fit.parameters["k1"] == pytest.approx(2e-3, rel=0.05)
     before, after = np.hypot(*fit.residual_rms_before_nm), np.hypot(*fit.residual_rms_nm)
     assert before > 3 * after
     precision_nm = np.hypot(*np.nanmedian(fit.points[["x_se_px", "y_se_px"]].to_numpy(), axis=0)) * fit.pixel_size_nm
@@ -105,7 +105,7 @@ def test_calibrate_writes_calib_json_and_refuses_to_overwrite(tmp_path, capsys):
     assert main([*argv, "--out", str(out)]) == 0
     record = json.loads(out.read_text())
     assert record["pixel_size_nm"] == pytest.approx(46.82, abs=3 * record["pixel_size_uncertainty_nm"])
-    assert record["distortion_model"] in ("k1", "k1k2") and record["n_points"] >= 64
+    assert record["distortion_model"] in ("k1", "k1k2", "k1k2c") and record["n_points"] >= 64
     assert len(record["covariance"]) == len(record["parameter_names"]) == len(record["parameters"])
     assert record["input_sha256"] and record["frame_shape_px"] == [400, 400] and record["version"]
     assert "wrote" in capsys.readouterr().out

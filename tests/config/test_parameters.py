@@ -21,6 +21,7 @@ NON_DEFAULT = dict(
     pixel_size_uncertainty_nm=0.2,
     camera_offset_adu=1.5,
     camera_gain_adu_per_photon=1.1,
+    calibration="calib.json",
     channel="gray",
     threshold="global",
     significance=7.0,

@@ -173,9 +173,8 @@ def test_cli_analyze_writes_the_contract_and_the_csvs_reproduce_the_summary(tmp_
     ):
         assert key in summary, key
     assert summary["n_reference_particles"] == 3 and summary["n_device_particles"] == 6
-    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
-        ["trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png"]
-    )
+    contract = ["trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png"]
+    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted([*contract, "psf_width.png"])
     recorded = summary["parameters"]
     params = Parameters.from_mapping({k: v for k, v in recorded.items() if k not in RECORDED_KEYS})
     again = summarize(

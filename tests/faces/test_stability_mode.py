@@ -275,6 +275,7 @@ def test_cli_stability_report_from_a_thunderstorm_table(tmp_path, capsys):
         a["x_low_nm"] < a["x_nm"] < a["x_high_nm"] for a in allan
     )
     assert sorted(p.name for p in (out / "figures").iterdir()) == [
+        "psf_width.png",
         "stage_allan.png",
         "stage_drift.png",
         "stage_path.png",

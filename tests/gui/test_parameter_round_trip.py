@@ -71,6 +71,7 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
         "pixel_size_uncertainty_nm": 0.2,
         "camera_offset_adu": 1.5,
         "camera_gain_adu_per_photon": 1.1,
+        "calibration": None,  # a grid calibration sets the pixel size: its round trip is test_grid_calibration's
         "channel": "gray",
         "threshold": "global",
         "significance": 7.0,
@@ -144,8 +145,8 @@ def test_every_parameter_set_in_the_gui_re_runs_headless_identically(qtbot, make
     qtbot.waitUntil(idle, timeout=60000)  # the analysis reruns in a worker
     assert model.excluded == set(excluded) and len(model.parameters.excluded_fits) == 2
     assert (model.result.localizations["status"] == "excluded").sum() == 2
-    # every field now differs from its default
-    assert set(model.parameters.changed()) == set(FIELDS)
+    # every field now differs from its default (but the grid calibration, round-tripped in test_grid_calibration)
+    assert set(model.parameters.changed()) == set(FIELDS) - {"calibration"}
 
     trajectory.folder.value = tmp_path / "gui"
     trajectory.export_button.native.click()

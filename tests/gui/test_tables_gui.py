@@ -138,7 +138,7 @@ def test_a_still_bead_table_shows_the_stage_stability(qtbot, make_napari_viewer,
     assert "stage lime" in text_overlay(viewer).text and text_overlay(viewer).text == tracks_legend(result)
     plots = workspace.show_plots()
     settle(qtbot)
-    assert tab_titles(plots) == ["Trajectory", STAGE_TAB, "Summary"]
+    assert tab_titles(plots) == ["Trajectory", STAGE_TAB, "Focus", "Summary"]
     assert plots.tabs.tabText(plots.tabs.currentIndex()) in ("Trajectory", STAGE_TAB)
     titles = [plots.tabs.tabText(i) for i in range(plots.tabs.count())]
     plots.tabs.setCurrentIndex(titles.index(STAGE_TAB))  # a tab is drawn when first shown

@@ -164,7 +164,7 @@ def test_fit_trajectory_and_export_equal_the_headless_analysis(qtbot, viewer_wit
     qtbot.waitUntil(idle, timeout=60000)
     assert "report written" in trajectory.status.value, trajectory.status.value
     text = (out / "report.html").read_text(encoding="utf-8")
-    assert "<title>" in text and text.count("data:image/png;base64,") == 5
+    assert "<title>" in text and text.count("data:image/png;base64,") == 6  # the contract's five and the PSF
     written = (out / "report.html").stat().st_mtime_ns
     trajectory.report_button.native.click()
     qtbot.waitUntil(idle, timeout=60000)

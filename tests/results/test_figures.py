@@ -35,4 +35,5 @@ def test_draw_figures_gives_the_contract_files(result):
         "step_histogram.png",
         "step_series.png",
         "step_scatter.png",
+        "psf_width.png",
     ]

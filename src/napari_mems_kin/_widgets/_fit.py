@@ -118,7 +118,7 @@ class FitWidget(QWidget):
             return
         n_batches = -(-len(indices) // frames_per_batch(params, frames.shape))
         self._tables = []
-        self._layer_name, self._n_frames = layer.name, frames.shape[0]
+        self._layer_name, self._n_frames, self._frame_shape = layer.name, frames.shape[0], frames.shape[1:]
         self._source_path = getattr(getattr(layer, "source", None), "path", None)  # the file it was opened from
         self._failed = False
         self.worker = create_worker(
@@ -153,7 +153,9 @@ class FitWidget(QWidget):
             report(self.status, "no particles were found in these frames; lower k or the minimum area (Detect)")
             return
         table = concat_localizations(self._tables)
-        self.model.set_localizations(table, self._layer_name, self._n_frames, source_path=self._source_path)
+        self.model.set_localizations(
+            table, self._layer_name, self._n_frames, source_path=self._source_path, frame_shape_px=self._frame_shape
+        )
         self.show_points(table)
         stale = "; the analysis is stale now: press Analyze (Trajectory)" if self.model.stale else ""
         succeeded(self.status, fits_text(table) + stale)

@@ -244,7 +244,9 @@ class FollowControls:
             return
         (result, final), self._shown = self._shown, None
         if final:  # the worker is done: its table is ours to read
-            self.model.set_localizations(self.live.localizations, self.layer_name, self._n)
+            self.model.set_localizations(
+                self.live.localizations, self.layer_name, self._n, frame_shape_px=self.live.frame_shape_px
+            )
         self.show_fits(result.localizations, self.layer_name)
         if self._shown_result is None or not self._shown_result[1]:  # a provisional never replaces the final
             self._shown_result = (result, final)

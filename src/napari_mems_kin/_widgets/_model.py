@@ -79,6 +79,7 @@ class AnalysisModel:
         self.image_layer: str | None = None
         self.n_frames: int = 0
         self.localizations: pd.DataFrame | None = None
+        self.frame_shape_px: tuple[int, int] | None = None  # (Y, X) of the fits' frames
         self.result = None
         self.provisional = False  # the result is a live acquisition's so far, not its final analysis
         self._result_inputs: tuple = (None, None)  # the fits and parameters the result was made from
@@ -99,11 +100,19 @@ class AnalysisModel:
         self.changed.emit("parameters")
 
     def set_localizations(
-        self, table: pd.DataFrame, image_layer: str, n_frames: int, source_table=None, source_path=None
+        self,
+        table: pd.DataFrame,
+        image_layer: str,
+        n_frames: int,
+        source_table=None,
+        source_path=None,
+        frame_shape_px: tuple[int, int] | None = None,
     ) -> None:
         """The fits to analyse: of ``image_layer`` (or the Points layer of ``source_table``, a
-        :class:`~napari_mems_kin.io.tables.LocalizationTable`), which has ``n_frames`` frames;
-        ``source_path``, the file the image was opened from (the summary's input and its SHA-256)."""
+        :class:`~napari_mems_kin.io.tables.LocalizationTable`), which has ``n_frames`` frames of
+        ``frame_shape_px`` ``(Y, X)`` (a grid calibration is checked against it); ``source_path``,
+        the file the image was opened from (the summary's input and its SHA-256)."""
+        self.frame_shape_px = tuple(frame_shape_px) if frame_shape_px is not None else None
         self.localizations = table.reset_index(drop=True)
         self.image_layer = image_layer
         self.source_path = str(source_path) if source_path else None
@@ -169,6 +178,7 @@ class AnalysisModel:
         fits, table, source = self.localizations, self.table, self.source_path or self.image_layer or "<layer>"
         path = self.source_path
         frame_index = np.asarray(frame_range(self.n_frames, params.frames))
+        frame_shape = self.frame_shape_px
         if table is not None and params.pixel_size_nm != table.pixel_size_nm:
             raise InputError(
                 f"these fits are a table's, whose positions are in nm at its pixel size, "
@@ -184,7 +194,9 @@ class AnalysisModel:
             if table is not None:  # a ThunderSTORM or Picasso table: its provenance in the summary
                 return analyze_localization_table(dataclasses.replace(table, table=fits), params)
             sha256 = _file_sha256(path) if path and Path(path).is_file() else ""
-            return analyze_localizations(fits, params, frame_index, source=source, source_sha256=sha256)
+            return analyze_localizations(
+                fits, params, frame_index, source=source, source_sha256=sha256, frame_shape_px=frame_shape
+            )
 
         self._stamp += 1
         run.inputs = _Inputs((fits, self.parameters), self._stamp)

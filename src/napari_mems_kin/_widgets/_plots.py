@@ -34,6 +34,8 @@ STEP_LAYER = "selected step"
 #: the tab of stability mode's plots (the stage's drift and Allan deviation), and the tabs it hides
 STAGE_TAB = "Stage stability"
 SUMMARY_TAB = "Summary"
+#: the tab of the fitted PSF width over the frames (focus drift), shown in both modes
+FOCUS_TAB = "Focus"
 STALE = "stale: the fits or parameters changed since this analysis; press Analyze"
 #: the colours of steps, rests, transients, the selection and the uncertainty bands
 COLOURS = {
@@ -155,6 +157,7 @@ class PlotsWidget(QWidget):
         self._layout("Orientation", ("orientation",))
         self._layout("Step sizes", ("histogram",))
         self._layout(STAGE_TAB, ("stage_drift", "stage_allan"), log_axes=("stage_allan",))
+        self._layout(FOCUS_TAB, ("psf_width",))
         # the summary and the GUM budget, wide: the dock spans the window, no nested scrolling
         self.summary_view = QTextBrowser()
         self.summary_view.setOpenLinks(False)
@@ -287,7 +290,7 @@ class PlotsWidget(QWidget):
         for index in range(self.tabs.count()):
             title = self.tabs.tabText(index)
             self.tabs.setTabVisible(
-                index, (title == STAGE_TAB) == (stage is not None) or title in ("Trajectory", SUMMARY_TAB)
+                index, (title == STAGE_TAB) == (stage is not None) or title in ("Trajectory", FOCUS_TAB, SUMMARY_TAB)
             )
         if stage is not None and not self.tabs.isTabVisible(self.tabs.currentIndex()):
             self.tabs.setCurrentIndex([self.tabs.tabText(i) for i in range(self.tabs.count())].index(STAGE_TAB))
@@ -313,6 +316,8 @@ class PlotsWidget(QWidget):
             self._draw_histogram(steps, summary)
         elif title == SUMMARY_TAB:
             self.summary_view.setHtml(summary_html(result, self.model))
+        elif title == FOCUS_TAB:
+            self._draw_psf_width(result.localizations, summary)
         elif title == STAGE_TAB:
             frame_interval_s = result.parameters.frame_interval_s if result.parameters is not None else None
             self._draw_stage_drift(result.stage, frame_interval_s)
@@ -535,6 +540,40 @@ class PlotsWidget(QWidget):
                 line[drawn],
                 pen=pg.mkPen(COLOURS["transient"], width=2),
                 name=f"κ = Σdθ / Σs: {slope:.3g} ± {se:.2g} rad/mm",
+            )
+
+    def _draw_psf_width(self, localizations: pd.DataFrame, summary: dict) -> None:
+        """Each frame's median fitted PSF σ of the device (and the substrate) with the summary's
+        trend line, as ``psf_width.png``."""
+        from ..kinematics.focus import body_localizations, psf_width_series
+
+        plot = self.plots["psf_width"]
+        widens = " — the PSF widens (see the notes)" if summary.get("psf_widens") else ""
+        plot.setTitle(f"Focus: fitted PSF width{widens}", color=self.foreground)
+        plot.setLabel("left", "PSF σ (nm)")
+        plot.setLabel("bottom", "frame")
+        series = self.result.psf_width if summary.get("body") is None else None  # made with the analysis
+        if series is None:  # a body's own (or a result made otherwise)
+            series = psf_width_series(body_localizations(localizations, summary.get("body")))
+        frame = series["frame"].to_numpy(float)
+        for column, colour, name in (
+            ("device_sigma_nm", COLOURS["step"], "device (median)"),
+            ("reference_sigma_nm", COLOURS["rest"], "substrate (median)"),
+        ):
+            values = series[column].to_numpy(float)
+            if np.isfinite(values).any():
+                brush = pg.mkBrush(colour)
+                plot.plot(
+                    frame, values, pen=None, symbol="o", symbolSize=3, symbolPen=None, symbolBrush=brush, name=name
+                )
+        slope, start = summary.get("psf_sigma_trend_nm_per_frame"), summary.get("psf_sigma_start_nm")
+        if len(frame) and slope is not None and start is not None and np.isfinite(slope) and np.isfinite(start):
+            se = summary.get("psf_sigma_trend_se_nm_per_frame", math.nan)
+            plot.plot(
+                frame,
+                start + slope * (frame - frame[0]),
+                pen=pg.mkPen(COLOURS["transient"], width=2),
+                name=f"trend {slope:.3g} ± {se:.2g} nm/frame",
             )
 
     def _draw_histogram(self, steps: pd.DataFrame, summary: dict) -> None:

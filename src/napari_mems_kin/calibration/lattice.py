@@ -10,23 +10,29 @@ The steps:
 
 1. **Points.** Each grid point is the mean of its fits over the frames (fits within a quarter of
    the neighbour distance of a first frame's fit), its standard error the scatter's over the
-   frames: the weights of the fit.
+   frames, shrunk towards the points' median (:func:`_shrunk_se`): the weights of the fit.
 2. **Indices.** The lattice vectors come from the neighbours of the point nearest the middle, the
    indices from rounding each point's coordinates in that basis, refined by an affine fit. A point
    further than 0.2 of a cell from its site is no lattice point: more than a tenth of them, and the
    grid is refused.
-3. **Models, nested, chosen by F-tests at 1 %:** no distortion (5 parameters: theta, a_x, a_y,
-   t); + k1 about the field's middle; + k2 and a fitted centre. Then the anisotropy ``a_x - a_y``
-   is tested at 1 %; without it one pixel size is fitted.
+3. **Models, nested, chosen by F-tests at 1 %** (:data:`MODELS`): no distortion (5 parameters:
+   theta, a_x, a_y, t); + k1 about the field's middle; + k2 about it; + a fitted centre. Each is
+   tested against the model chosen before it (so a k2 without a k1 is found), the centre only
+   once a k1 is taken (without a radial term it is not determined, and its F-test called a
+   distortion on 8 % of undistorted grids at 1 %). Then the anisotropy ``a_x - a_y`` is tested
+   at 1 %; without it one pixel size is fitted.
 4. **Uncertainties.** The covariance of the weighted least squares, scaled by chi^2/dof (so the
    points' scatter about the model sets it, not only their SEs). The pixel size's standard
-   uncertainty adds the pitch's own (``pitch_uncertainty_nm``, Type B) in quadrature, relative.
+   uncertainty adds, in quadrature, the model choice's (the next larger model's pixel size less
+   the chosen one's, beyond their noise: a distortion the test missed would bias it) and the
+   pitch's own (``pitch_uncertainty_nm``, Type B), relative.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -37,14 +43,18 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 
 __all__ = [
+    "CALIBRATION_KIND",
     "LATTICES",
     "MIN_POINTS",
+    "MODELS",
     "GridFit",
     "calibration_record",
     "fit_grid",
     "grid_image_px",
     "grid_points",
     "lattice_basis",
+    "radial_distortion_px",
+    "residuals_figure_path",
 ]
 
 #: the fewest grid points a fit takes (9 parameters at most, each point 2 equations)
@@ -53,6 +63,13 @@ MIN_POINTS = 16
 TEST_LEVEL = 0.01
 #: a point further than this fraction of a cell from its lattice site is not on the lattice
 SITE_TOLERANCE = 0.2
+
+#: The distortion models, nested: none; k1 about the field's middle; k1 and k2 about it; k1 and k2
+#: about a fitted centre.
+MODELS = ("none", "k1", "k1k2", "k1k2c")
+
+#: The ``kind`` of a ``calib.json``.
+CALIBRATION_KIND = "napari-mems-kin grid calibration"
 
 #: the lattices a grid may be
 LATTICES = ("square", "hexagonal")
@@ -84,9 +101,17 @@ def grid_image_px(
     cos, sin = math.cos(rotation_rad), math.sin(rotation_rad)
     rotated = np.asarray(uv_nm, np.float64) @ np.array([[cos, sin], [-sin, cos]])  # R(theta) u, as rows
     ideal = middle_px + rotated / np.asarray(pixel_size_nm, np.float64) + np.asarray(shift_px, np.float64)
+    return radial_distortion_px(ideal, centre_px, radius_px, k1, k2)
+
+
+def radial_distortion_px(
+    ideal_px: np.ndarray, centre_px: tuple[float, float], radius_px: float, k1: float, k2: float
+) -> np.ndarray:
+    """Ideal image points (n, 2) px moved along their radius about ``centre_px``:
+    ``c + d (1 + k1 rho^2 + k2 rho^4)``, ``d = q - c``, ``rho = |d| / radius_px``."""
     centre = np.asarray(centre_px, np.float64)
-    d = ideal - centre
-    rho2 = np.sum(d**2, axis=1, keepdims=True) / radius_px**2
+    d = np.asarray(ideal_px, np.float64) - centre
+    rho2 = np.sum(d**2, axis=-1, keepdims=True) / radius_px**2
     return centre + d * (1.0 + k1 * rho2 + k2 * rho2**2)
 
 
@@ -99,14 +124,20 @@ class GridFit:
     pixel_size_nm : float
         One pixel size (isotropic), or the geometric mean of the two (anisotropic).
     pixel_size_uncertainty_nm : float
-        Its standard uncertainty: the fit's and the pitch's (Type B) in quadrature.
+        Its standard uncertainty: the fit's, the model choice's and the pitch's (Type B) in
+        quadrature.
+    model_uncertainty_nm : float
+        The model choice's share: how far the pixel size of the next larger model is from the
+        chosen one's, beyond their noise (0 for ``k1k2c``). A distortion the test missed biases the
+        pixel size; this term states it.
     pixel_size_x_nm, pixel_size_y_nm : float
     anisotropic : bool
         Whether ``a_x != a_y`` passed the test (then both are fitted).
     anisotropy_p_value : float
     rotation_rad, rotation_se_rad : float
     model : str
-        ``"none"``, ``"k1"`` or ``"k1k2"`` (with a fitted centre).
+        One of :data:`MODELS`: ``"none"``, ``"k1"``, ``"k1k2"`` (about the field's middle) or
+        ``"k1k2c"`` (about a fitted centre).
     parameters : dict
         Every fitted parameter by name (``theta_rad, a_x_nm, a_y_nm`` or ``a_nm, t_x_px, t_y_px``
         and ``k1, k2, c_x_px, c_y_px`` as the model has them).
@@ -128,6 +159,7 @@ class GridFit:
 
     pixel_size_nm: float
     pixel_size_uncertainty_nm: float
+    model_uncertainty_nm: float
     pixel_size_x_nm: float
     pixel_size_y_nm: float
     anisotropic: bool
@@ -155,7 +187,7 @@ def calibration_record(fit: GridFit, source: str, source_sha256: str, frame_shap
 
     names = list(fit.parameters)
     return {
-        "kind": "napari-mems-kin grid calibration",
+        "kind": CALIBRATION_KIND,
         "version": __version__,
         "input": source,
         "input_sha256": source_sha256,
@@ -165,6 +197,7 @@ def calibration_record(fit: GridFit, source: str, source_sha256: str, frame_shap
         "pitch_uncertainty_nm": fit.pitch_uncertainty_nm,
         "pixel_size_nm": fit.pixel_size_nm,
         "pixel_size_uncertainty_nm": fit.pixel_size_uncertainty_nm,
+        "pixel_size_model_uncertainty_nm": fit.model_uncertainty_nm,
         "pixel_size_x_nm": fit.pixel_size_x_nm,
         "pixel_size_y_nm": fit.pixel_size_y_nm,
         "anisotropic": fit.anisotropic,
@@ -181,6 +214,13 @@ def calibration_record(fit: GridFit, source: str, source_sha256: str, frame_shap
         "n_frames": fit.n_frames,
         "tests": list(fit.tests),
     }
+
+
+def residuals_figure_path(calibration_path) -> Path:
+    """Where the residual-vector figure of a calibration goes: ``calib.json`` ->
+    ``calib_residuals.png`` beside it."""
+    path = Path(calibration_path)
+    return path.with_name(f"{path.stem}_residuals.png")
 
 
 def grid_points(localizations: pd.DataFrame) -> pd.DataFrame:
@@ -295,10 +335,12 @@ def _unpack(values: np.ndarray, model: str, isotropic: bool, fixed_centre: np.nd
 
 def _names(model: str, isotropic: bool) -> list[str]:
     names = ["theta_rad", *(("a_nm",) if isotropic else ("a_x_nm", "a_y_nm")), "t_x_px", "t_y_px"]
-    if model in ("k1", "k1k2"):
+    if model in ("k1", "k1k2", "k1k2c"):
         names.append("k1")
-    if model == "k1k2":
-        names += ["k2", "c_x_px", "c_y_px"]
+    if model in ("k1k2", "k1k2c"):
+        names.append("k2")
+    if model == "k1k2c":
+        names += ["c_x_px", "c_y_px"]
     return names
 
 
@@ -403,9 +445,7 @@ def fit_grid(
     middle = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     radius = math.hypot(width, height) / 2.0
     uv_nm = indices @ (lattice_basis(lattice) * pitch_nm)
-    se = points[["x_se_px", "y_se_px"]].to_numpy()
-    pooled = np.nanmedian(se) if np.isfinite(se).any() else 1.0
-    weights = 1.0 / np.where(np.isfinite(se) & (se > 0), se, pooled)
+    weights = 1.0 / _shrunk_se(points)
     theta0 = math.atan2(basis_px[0, 1], basis_px[0, 0])
     start = {
         "theta_rad": theta0,
@@ -419,7 +459,7 @@ def fit_grid(
     }
     tests = []
     fits = {}
-    for model in ("none", "k1", "k1k2"):
+    for model in MODELS:
         fits[model] = _fit(
             model,
             False,
@@ -431,9 +471,10 @@ def fit_grid(
             radius,
         )
     chosen = "none"
-    for smaller, larger in (("none", "k1"), ("k1", "k1k2")):
-        if chosen != smaller:
-            break
+    for larger in MODELS[1:]:  # each against the model chosen so far: a k2 without a k1 is found too
+        smaller = chosen
+        if larger == "k1k2c" and "k1" not in _names(chosen, False):
+            break  # without a radial term its centre is not determined: no test
         (_, _, chi_small, _), (_, _, chi_large, dof_large) = fits[smaller], fits[larger]
         extra = len(_names(larger, False)) - len(_names(smaller, False))
         f = ((chi_small - chi_large) / extra) / (chi_large / dof_large)
@@ -476,7 +517,9 @@ def fit_grid(
         gradient[ix], gradient[iy] = 0.5 * a / a_x, 0.5 * a / a_y
         var_a = float(gradient @ covariance @ gradient)
     relative_pitch = pitch_uncertainty_nm / pitch_nm
-    uncertainty = math.sqrt(var_a + (a * relative_pitch) ** 2)
+    larger = {"none": "k1", "k1": "k1k2", "k1k2": "k1k2c"}.get(chosen)
+    model_u = _model_choice_uncertainty(fits[larger], larger, a, var_a) if larger else 0.0
+    uncertainty = math.sqrt(var_a + model_u**2 + (a * relative_pitch) ** 2)
     p_all = _unpack(np.array([values[n] for n in names]), chosen, not anisotropic, middle)
     residual = xy - _predict(p_all, uv_nm, middle, radius)
     p_none = _unpack(np.array([fits["none"][0][n] for n in _names("none", False)]), "none", False, middle)
@@ -494,6 +537,7 @@ def fit_grid(
     return GridFit(
         pixel_size_nm=float(a),
         pixel_size_uncertainty_nm=float(uncertainty),
+        model_uncertainty_nm=float(model_u),
         pixel_size_x_nm=float(a_x),
         pixel_size_y_nm=float(a_y),
         anisotropic=bool(anisotropic),
@@ -515,6 +559,41 @@ def fit_grid(
     )
 
 
+#: The degrees of freedom of the pooled SE in :func:`_shrunk_se`: a point's own scatter counts as
+#: much as the pool's once it has this many frames beyond its first.
+POOLED_DOF = 10
+
+
+def _shrunk_se(points: pd.DataFrame) -> np.ndarray:
+    """Each point's standard error (n, 2) px for the fit's weights: its own scatter over the frames
+    shrunk towards the points' median, ``s^2 = (nu s_own^2 + nu0 s_pool^2) / (nu + nu0)`` with
+    ``nu = n_fits - 1`` and ``nu0`` :data:`POOLED_DOF`. Weights from a few frames' scatter alone
+    are erratic: on 4-frame grids they called a distortion on 10 % of undistorted ones, with the
+    pixel size's |z| of RMS 1.6."""
+    own = points[["x_se_px", "y_se_px"]].to_numpy(np.float64)
+    finite = np.isfinite(own) & (own > 0)
+    pooled = np.array([np.median(own[finite[:, k], k]) if finite[:, k].any() else 1.0 for k in range(2)])
+    nu = np.clip(points["n_fits"].to_numpy(np.float64)[:, None] - 1, 0, None) * finite
+    own = np.where(finite, own, 0.0)
+    return np.sqrt((nu * own**2 + POOLED_DOF * pooled**2) / (nu + POOLED_DOF))
+
+
+def _model_choice_uncertainty(larger: tuple, model: str, a: float, var_a: float) -> float:
+    """The model choice's share of the pixel size's uncertainty: the bias a missed distortion term
+    leaves, ``sqrt(max(d^2 - (var_larger - var_chosen), 0))`` with ``d`` the next larger model's
+    pixel size less the chosen one's. For nested models the difference's variance is the
+    difference of their variances, so a right choice adds little, and a wrong one its bias. (The
+    largest model is no reference for ``none``: without a k1 its free centre is not determined.)"""
+    values, covariance = larger[0], larger[1]
+    names = _names(model, False)
+    ix, iy = names.index("a_x_nm"), names.index("a_y_nm")
+    a_full = math.sqrt(values["a_x_nm"] * values["a_y_nm"])
+    gradient = np.zeros(len(names))
+    gradient[ix], gradient[iy] = 0.5 * a_full / values["a_x_nm"], 0.5 * a_full / values["a_y_nm"]
+    var_full = float(gradient @ covariance @ gradient)
+    return math.sqrt(max((a_full - a) ** 2 - max(var_full - var_a, 0.0), 0.0))
+
+
 def _sites_inside(indices: np.ndarray) -> int:
     """How many lattice sites (integer index pairs) lie in the convex hull of ``indices`` (n, 2),
     its boundary included: where the points found should all be, holes or not."""
@@ -530,4 +609,4 @@ def _sites_inside(indices: np.ndarray) -> int:
 
 
 def _previous(model: str) -> str:
-    return {"k1": "none", "k1k2": "k1"}[model]
+    return MODELS[MODELS.index(model) - 1]

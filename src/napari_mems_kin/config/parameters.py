@@ -106,6 +106,17 @@ class Parameters:
         low_open=True,
         optional=True,
     )
+    calibration: str | None = parameter(
+        None,
+        "path",
+        "analysis",
+        "--calibration",
+        "grid calibration",
+        "calibration",
+        "a calib.json of 'calibrate': localizations are undistorted and scaled with it, and the pixel size and "
+        "its uncertainty come from it",
+        optional=True,
+    )
     channel: str = parameter(
         "auto",
         "choice",

@@ -34,9 +34,10 @@ class Spec:
         ``float``, ``int``, ``bool``, ``choice``, ``frames`` (a ``FIRST:LAST`` range), ``phase``
         (``auto`` or a frame index), ``region`` (a rectangle ``X0,Y0,X1,Y1`` or a polygon),
         ``regions`` (several), ``bodies`` (named regions, ``NAME=X0,Y0,X1,Y1``), ``name`` (a body's
-        name), ``pairs`` (pairs of names, ``A:B``) or ``fits`` (fits identified by frame and ROI); the simulator's
-        parameters also use ``pair`` (two numbers), ``shape`` (two whole numbers) and
-        ``indices`` (a list of whole numbers), each element in the range.
+        name), ``path`` (a file's path), ``pairs`` (pairs of names, ``A:B``) or ``fits`` (fits
+        identified by frame and ROI); the simulator's parameters also use ``pair`` (two numbers),
+        ``shape`` (two whole numbers) and ``indices`` (a list of whole numbers), each element in the
+        range.
     group : str
         One of :data:`GROUPS`.
     help : str
@@ -100,6 +101,7 @@ class Spec:
             "fits": "a list of fits [frame, roi_x0, roi_y0, roi_x1, roi_y1]",
             "bodies": "named regions NAME=X0,Y0,X1,Y1 (or NAME=[[x, y], ...]) in pixels; JSON {name: region}",
             "name": "a body's name (letters, digits, _ and -)",
+            "path": "a file's path",
             "pairs": "pairs of body names A:B; JSON [[a, b], ...]",
             "pair": "a pair [a, b] of numbers, each",
             "shape": "a pair [height, width] of whole numbers, each",
@@ -218,6 +220,11 @@ class Spec:
             self._refuse(name, value)
         return value
 
+    def _check_path(self, name: str, value: Any) -> str:
+        if not isinstance(value, str) or not value.strip() or "\0" in value:
+            self._refuse(name, value)
+        return value
+
     def _check_bodies(self, name: str, value: Any) -> tuple:
         if isinstance(value, (str, bytes)):
             self._refuse(name, value)
@@ -304,7 +311,7 @@ class Spec:
                 self._refuse(name, text)
         if self.kind == "phase":
             return self.check(name, text if text == "auto" else self._int_text(name, text))
-        if self.kind == "name":
+        if self.kind in ("name", "path"):
             return self.check(name, text)
         if self.kind in ("bodies", "pairs") and text[:1] in ("[", "{"):
             try:

@@ -13,6 +13,7 @@ MODULES = (
     "registration",
     "steps",
     "bodies",
+    "focus",
     "uncertainties",
     "compare",
     "smoothing",

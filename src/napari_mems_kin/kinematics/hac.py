@@ -33,6 +33,7 @@ of its 95 % interval falls to 67-96 % there (``benchmarks/mc_uncertainty.py grid
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -51,6 +52,7 @@ __all__ = [
     "mean_estimate",
     "ratio_estimate",
     "sd_estimate",
+    "slope_estimate",
 ]
 
 #: How the standard errors are computed, as the summary names it.
@@ -398,6 +400,30 @@ def ratio_estimate(numerator: np.ndarray, denominator: np.ndarray) -> SeriesEsti
         return _NAN
     ratio = float(y.sum() / x.sum())
     return _estimate(ratio, y - ratio * x, 1.0 / float(x.mean()))
+
+
+def slope_estimate(t: np.ndarray, values: np.ndarray) -> SeriesEstimate:
+    """The least-squares slope of ``values`` on ``t`` (pairs where both are finite, in order) and
+    its standard error with the residuals' autocorrelation: the slope ``b = sum c_i y_i``,
+    ``c_i = (t_i - mean t) / S_tt``, errs by ``sum c_i e_i``, whose variance is ``omega sum c_i^2
+    = omega / S_tt`` for weights that vary slowly against the residuals' correlation, ``omega``
+    their long-run variance (:func:`long_run`). (HAC on the scores ``c_i e_i`` instead, whose
+    weights change sign mid-series, fell 20 % short on AR(1) noise of 0.6 over 300 terms.)"""
+    t, y = np.asarray(t, np.float64), np.asarray(values, np.float64)
+    ok = np.isfinite(t) & np.isfinite(y)
+    t, y = t[ok], y[ok]
+    if len(t) < 3:
+        return _NAN
+    centred = t - t.mean()
+    s_tt = float(centred @ centred)
+    if not s_tt > 0:
+        return _NAN
+    n = len(t)
+    slope = float(centred @ y / s_tt)
+    residuals = y - y.mean() - slope * centred
+    # two parameters fitted: the residuals' variance over n - 2, and at most n - 2 degrees of freedom
+    estimate = _estimate(slope, residuals, math.sqrt(n / s_tt * (n - 1) / (n - 2)))
+    return dataclasses.replace(estimate, dof=max(min(estimate.dof, n - 2.0), 1.0))
 
 
 def sd_estimate(values: np.ndarray, mean: SeriesEstimate | None = None) -> SeriesEstimate:

@@ -14,10 +14,19 @@ import pandas as pd
 
 from ..config.parameters import Parameters
 from .budget import Component, gum_budget
+from .focus import focus_summary
 from .hac import METHOD, SeriesEstimate, mean_estimate, ratio_estimate, sd_estimate
-from .steps import DIRECTION_SJJ, position_of, step_sizes, transients, travel_direction
+from .steps import DIRECTION_SJJ, position_of, step_sizes, steps_table, transients, travel_direction
 
-__all__ = ["curvature", "pooled_covariance", "pooled_sd", "summarize", "uncertainty", "uncertainty_budget"]
+__all__ = [
+    "calibration_uncertainties",
+    "curvature",
+    "pooled_covariance",
+    "pooled_sd",
+    "summarize",
+    "uncertainty",
+    "uncertainty_budget",
+]
 
 
 def pooled_sd(values: np.ndarray, groups: np.ndarray) -> float:
@@ -449,6 +458,7 @@ def summarize(
     params: Parameters,
     phase: int | None = 0,
     reference_correction_used: str = "none",
+    calibration_terms: dict | None = None,
 ) -> dict:
     """The numbers of ``summary.json`` from the three tables and the analysis's parameters.
 
@@ -466,6 +476,9 @@ def summarize(
         there are no rest pairs).
     reference_correction_used : str
         How the references' motion was removed (``none``, ``translation`` or ``rigid``).
+    calibration_terms : dict, optional
+        A grid calibration's shares (:func:`calibration_uncertainties`): they take the pixel
+        size's place in the budget.
     """
     role = localizations.groupby("particle")["role"].first() if len(localizations) else pd.Series(dtype=object)
     n_device = int((role == "device").sum())
@@ -485,10 +498,16 @@ def summarize(
         **_precision_limits(localizations, poses, params.weighting, reference_correction_used),
         **_step_statistics(steps, params, rest["step_distance_uncertainty_nm"], rest["rest_dof"]),
         **_transient_summary(steps, params),
+        **focus_summary(localizations),
     }
     summary["measured_over_theory"] = _measured_over_theory(summary)
     summary["uncertainty_budget"] = uncertainty_budget(
-        summary, steps, float(params.pixel_size_nm), params.pixel_size_uncertainty_nm, params.frames_per_position
+        summary,
+        steps,
+        float(params.pixel_size_nm),
+        params.pixel_size_uncertainty_nm,
+        params.frames_per_position,
+        calibration_terms,
     )
     summary["step_mean_combined_uncertainty_nm"] = summary["uncertainty_budget"]["step_mean"][
         "combined_standard_uncertainty"
@@ -524,6 +543,7 @@ def uncertainty_budget(
     pixel_size_nm: float,
     pixel_size_uncertainty_nm: float = 0.0,
     frames_per_position: int = 2,
+    calibration_terms: dict | None = None,
 ) -> dict:
     """GUM budgets (JCGM 100) of the mean step, the curvature and one step's distance.
 
@@ -534,6 +554,10 @@ def uncertainty_budget(
     (``pixel_size_uncertainty_nm``) scales every distance: sensitivity ``d/p`` for a distance
     ``d`` and ``-kappa/p`` for the curvature. The camera's gain enters only the theoretical
     precision (the photon counts), not any measured distance or angle, so it has no row here.
+
+    With a grid calibration (``calibration_terms``, :func:`calibration_uncertainties`), two Type
+    B rows take the pixel size's place: the grid fit's scale and distortion, propagated through
+    their covariance, and the grid's pitch.
 
     Returns
     -------
@@ -550,6 +574,30 @@ def uncertainty_budget(
     mean_dof = mean_dof if np.isfinite(mean_dof) else math.nan
     step_noise = summary["step_distance_uncertainty_nm"]
     pixel_note = "pixel pitch's calibration (pixel_size_uncertainty_nm); scales every distance"
+
+    def scale_rows(measurand: str, sensitivity: float, sensitivity_unit: str) -> list[Component]:
+        if calibration_terms is None:
+            return [Component("pixel size", "B", u_pixel, "nm", sensitivity, sensitivity_unit, note=pixel_note)]
+        fit_u, pitch_u, unit = calibration_terms[measurand]
+        return [
+            Component(
+                "grid calibration: scale and distortion",
+                "B",
+                fit_u,
+                unit,
+                note="the grid fit's pixel size and distortion terms (calibration), propagated through their "
+                "covariance (the measurand recomputed from the poses with each term moved by its SE), and the "
+                "distortion model choice's share of the pixel size",
+            ),
+            Component(
+                "grid pitch",
+                "B",
+                pitch_u,
+                unit,
+                note="the grid's pitch uncertainty (its maker's, Type B), relative: scales every distance",
+            ),
+        ]
+
     mean_noise = step_noise / math.sqrt(n_steps) if n_steps else math.nan
     step_mean = gum_budget(
         "mean step size",
@@ -575,7 +623,7 @@ def uncertainty_budget(
                 note="the actuator's scatter of step sizes beyond the noise: HAC standard error of the mean "
                 "less the noise's share",
             ),
-            Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
+            *scale_rows("step_mean", mean_nm / pixel_nm, "nm/nm"),
             Component(
                 "direction of travel",
                 "B",
@@ -618,7 +666,7 @@ def uncertainty_budget(
                 dof=kappa_dof,
                 note="HAC standard error of sum(dtheta) / sum(distance) over the steps less the noise's share",
             ),
-            Component("pixel size", "B", u_pixel, "nm", -kappa / pixel_nm, "rad/mm per nm", note=pixel_note),
+            *scale_rows("curvature", -kappa / pixel_nm, "rad/mm per nm"),
         ],
     )
     step_distance = gum_budget(
@@ -634,7 +682,7 @@ def uncertainty_budget(
                 dof=rest_dof,
                 note="sqrt(2) times the pooled SD along the path of the frames at rest",
             ),
-            Component("pixel size", "B", u_pixel, "nm", mean_nm / pixel_nm, "nm/nm", note=pixel_note),
+            *scale_rows("step_distance", mean_nm / pixel_nm, "nm/nm"),
         ],
     )
     return {"step_mean": step_mean, "curvature": curvature_budget, "step_distance": step_distance}
@@ -671,3 +719,70 @@ def _rotation_precision(device: pd.DataFrame, weighted: bool) -> float:
     if weighted:
         return float(1e6 / np.sqrt(np.sum(r2 / sigma**2)))
     return float(1e6 * np.sqrt(np.sum(sigma**2 * r2)) / np.sum(r2))
+
+
+def calibration_uncertainties(
+    calibration, poses: pd.DataFrame, frames_per_position: int, phase: int | None
+) -> dict[str, tuple[float, float, str]]:
+    """A grid calibration's share of the uncertainty of the mean step, the curvature, one step's
+    distance and the path length: ``(fit, pitch, unit)`` each.
+
+    ``fit`` propagates the grid fit's covariance of the terms a distance depends on (the pixel
+    sizes and the distortion, :data:`~napari_mems_kin.calibration.correction.DISTANCE_PARAMETERS`):
+    the poses' positions are taken back to the image (distorted px), undistorted again with each
+    term moved by +- its standard error, and the statistic recomputed from the steps they give;
+    ``u = sqrt(g' C g)`` with ``g`` the central differences, and the model choice's relative share
+    of the pixel size (a scale) in quadrature. ``pitch`` is the grid pitch's relative
+    uncertainty times the statistic (it scales every distance and so every length; the curvature,
+    a rotation per length, inversely). NaN without steps.
+
+    Parameters
+    ----------
+    calibration : Calibration
+    poses : DataFrame
+        ``frame, x_nm, y_nm, theta_urad`` (poses.csv), in the calibration's object plane.
+    frames_per_position, phase
+        As the steps were labelled.
+    """
+    from ..calibration.correction import DISTANCE_PARAMETERS, calibrated_positions_nm, distort_px
+
+    units = {"step_mean": "nm", "curvature": "rad/mm", "step_distance": "nm", "path_length": "nm"}
+    nan = {name: (math.nan, math.nan, unit) for name, unit in units.items()}
+    if phase is None or len(poses) < 2:
+        return nan
+    p0 = calibration.terms()
+    xy = poses[["x_nm", "y_nm"]].to_numpy(np.float64)
+    image_x, image_y = distort_px(calibration, xy[:, 0] / p0["a_x_nm"], xy[:, 1] / p0["a_y_nm"])
+
+    def statistics(values: np.ndarray) -> np.ndarray:
+        x, y = calibrated_positions_nm(calibration, image_x, image_y, values)
+        steps = steps_table(poses.assign(x_nm=x, y_nm=y), frames_per_position, phase)
+        size = step_sizes(steps)
+        dtheta = steps["dtheta_urad"].to_numpy()[(steps["kind"] == "step").to_numpy()]
+        both = np.isfinite(size) & np.isfinite(dtheta)
+        path = float(np.nansum(size))
+        kappa = float(np.sum(dtheta[both]) / np.sum(size[both])) if both.any() else math.nan  # urad/nm = rad/mm
+        return np.array([np.nanmean(size) if np.isfinite(size).any() else math.nan, kappa, path])
+
+    base = statistics(calibration.values)
+    if not np.isfinite(base[0]):
+        return nan
+    moved = [i for i, name in enumerate(calibration.names) if name in DISTANCE_PARAMETERS]
+    gradient = np.zeros((len(moved), 3))
+    for row, i in enumerate(moved):
+        h = math.sqrt(max(calibration.covariance[i, i], 0.0)) or 1e-9 * max(abs(calibration.values[i]), 1.0)
+        up, down = calibration.values.copy(), calibration.values.copy()
+        up[i] += h
+        down[i] -= h
+        gradient[row] = (statistics(up) - statistics(down)) / (2 * h)
+    covariance = calibration.covariance[np.ix_(moved, moved)]
+    propagated = np.clip(np.einsum("is,ij,js->s", gradient, covariance, gradient), 0, None)
+    fit = np.sqrt(propagated + (base * calibration.model_relative_uncertainty) ** 2)
+    pitch = np.abs(base) * calibration.pitch_relative_uncertainty
+    mean, kappa, path = range(3)
+    return {
+        "step_mean": (float(fit[mean]), float(pitch[mean]), "nm"),
+        "curvature": (float(fit[kappa]), float(pitch[kappa]), "rad/mm"),
+        "step_distance": (float(fit[mean]), float(pitch[mean]), "nm"),
+        "path_length": (float(fit[path]), float(pitch[path]), "nm"),
+    }

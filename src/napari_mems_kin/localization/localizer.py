@@ -33,6 +33,7 @@ from .seed import eq4
 
 __all__ = [
     "as_frames",
+    "at_pixel_size",
     "fit_images",
     "frame_range",
     "frames_per_batch",
@@ -272,19 +273,7 @@ def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     ssr = result["ssr"]
     a = np.nan if params.pixel_size_nm is None else float(params.pixel_size_nm)
     photons = 2 * np.pi * amplitude * sigma**2
-    # eq. (1) needs photons: in ADU it would be wrong by the gain, so uncalibrated is NaN
-    with np.errstate(invalid="ignore", divide="ignore"):
-        precision = (
-            unchecked_precision(  # NaN marks the fits without photons
-                np.abs(sigma) * a,
-                a,
-                np.where(photons > 0, photons, np.nan),
-                np.clip(offset, 0, None),
-                estimator="mle" if params.estimator == "mle" else "lsq",
-            )
-            if np.isfinite(a) and params.calibrated and len(sigma)
-            else np.full(len(sigma), np.nan)
-        )
+    precision = _precision_nm(sigma, photons, offset, a, params)
     table = pd.DataFrame(
         {
             "frame": rows[:, 0].astype(np.int64),
@@ -323,6 +312,46 @@ def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     table["_box_width"] = rows[:, 11].astype(np.int64)
     table["_box_height"] = rows[:, 12].astype(np.int64)
     return table
+
+
+def _precision_nm(sigma_px, photons, background, pixel_size_nm: float, params: Parameters) -> np.ndarray:
+    """Eq. (1) of each fit, nm; NaN without photons (an uncalibrated camera: in ADU it would be
+    wrong by the gain) or without a pixel size."""
+    sigma_px = np.asarray(sigma_px, np.float64)
+    if not (np.isfinite(pixel_size_nm) and params.calibrated and len(sigma_px)):
+        return np.full(len(sigma_px), np.nan)
+    photons = np.asarray(photons, np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return unchecked_precision(  # NaN marks the fits without photons
+            np.abs(sigma_px) * pixel_size_nm,
+            pixel_size_nm,
+            np.where(photons > 0, photons, np.nan),
+            np.clip(np.asarray(background, np.float64), 0, None),
+            estimator="mle" if params.estimator == "mle" else "lsq",
+        )
+
+
+def at_pixel_size(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
+    """Our localization table with its nm columns (``x_nm, y_nm, x_se_nm, y_se_nm, sigma_nm,
+    precision_nm``) at ``params.pixel_size_nm``, from its pixel columns: the fits as they would
+    have been made at that pixel size (a pixel size entered, or a grid calibration taken, after
+    Fit). The table itself when it is at that pixel size already, or is no table of ours (another
+    tool's, without ``sigma_px``).
+    """
+    a = params.pixel_size_nm
+    if a is None or table.empty or not {"sigma_px", "x_se_px", "photons"} <= set(table.columns):
+        return table
+    x_px, x_nm = table["x_px"].to_numpy(np.float64), table["x_nm"].to_numpy(np.float64)
+    usable = np.isfinite(x_px) & np.isfinite(x_nm) & (np.abs(x_px) > 1e-9)
+    if usable.any() and abs(float(np.median(x_nm[usable] / x_px[usable])) / a - 1) < 1e-12:
+        return table
+    out = table.copy()
+    for column in ("x", "y"):
+        out[f"{column}_nm"] = out[f"{column}_px"].to_numpy(np.float64) * a
+        out[f"{column}_se_nm"] = out[f"{column}_se_px"].to_numpy(np.float64) * a
+    out["sigma_nm"] = out["sigma_px"].to_numpy(np.float64) * a
+    out["precision_nm"] = _precision_nm(out["sigma_px"], out["photons"], out["background_photons"], float(a), params)
+    return out
 
 
 def _noise_scale(result: dict, heights: np.ndarray, widths: np.ndarray, estimator: str) -> np.ndarray:

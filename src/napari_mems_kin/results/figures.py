@@ -16,6 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..io.transactions import atomic_write_bytes
+from ..kinematics.focus import body_localizations, psf_width_series
 from ..kinematics.stability import allan_white_noise, displacement_se_nm, drift_rate, finite_poses
 from ..kinematics.steps import path_length_nm, step_sizes
 
@@ -25,8 +26,10 @@ __all__ = [
     "curvature_line",
     "draw_allan_deviation",
     "draw_figures",
+    "draw_grid_residuals",
     "drawers_of",
     "draw_orientation",
+    "draw_psf_width",
     "draw_stage_drift",
     "draw_stage_path",
     "draw_step_histogram",
@@ -34,6 +37,7 @@ __all__ = [
     "draw_step_series",
     "draw_trajectory",
     "figure_pngs",
+    "grid_residuals_png",
     "save_figures",
     "step_size_histogram",
 ]
@@ -163,13 +167,36 @@ def draw_step_scatter(axes, result) -> None:
     axes.legend(loc="best")
 
 
-#: file name -> drawing function, in the contract's order
+def draw_psf_width(axes, localizations, summary: dict) -> None:
+    """Each frame's median fitted PSF σ (nm) of the device's particles (and the substrate's), with
+    the trend line of the summary (:mod:`~napari_mems_kin.kinematics.focus`) and its slope ± SE."""
+    series = psf_width_series(body_localizations(localizations, summary.get("body")))  # a body's own
+    frame = series["frame"].to_numpy(np.float64)
+    axes.plot(frame, series["device_sigma_nm"], ".", ms=2.5, color="tab:blue", label="device (median)")
+    if series["reference_sigma_nm"].notna().any():
+        axes.plot(frame, series["reference_sigma_nm"], ".", ms=2.5, color="tab:gray", label="substrate (median)")
+    slope, se = summary.get("psf_sigma_trend_nm_per_frame"), summary.get("psf_sigma_trend_se_nm_per_frame")
+    start = summary.get("psf_sigma_start_nm")
+    if len(frame) and slope is not None and start is not None and np.isfinite(slope) and np.isfinite(start):
+        line = start + slope * (frame - frame[0])
+        widens = " — widens" if summary.get("psf_widens") else ""
+        axes.plot(frame, line, "--", lw=1.0, color="tab:red", label=f"trend {slope:.3g} ± {se:.2g} nm/frame{widens}")
+    axes.set(xlabel="frame", ylabel="PSF σ (nm)", title="Focus: fitted PSF width")
+    axes.legend(loc="best", fontsize="small")
+
+
+def _psf_width(axes, result) -> None:
+    draw_psf_width(axes, result.localizations, result.summary)
+
+
+#: file name -> drawing function, in the contract's order (then ours)
 DRAWERS = {
     "trajectory.png": draw_trajectory,
     "orientation.png": draw_orientation,
     "step_histogram.png": draw_step_histogram,
     "step_series.png": draw_step_series,
     "step_scatter.png": draw_step_scatter,
+    "psf_width.png": _psf_width,
 }
 
 
@@ -266,7 +293,63 @@ def _stage_allan(axes, result) -> None:
 
 
 #: Stability mode's figures: the stage's drift against time, its path, its Allan deviation.
-STAGE_DRAWERS = {"stage_drift.png": _stage_drift, "stage_path.png": _stage_path, "stage_allan.png": _stage_allan}
+STAGE_DRAWERS = {
+    "stage_drift.png": _stage_drift,
+    "stage_path.png": _stage_path,
+    "stage_allan.png": _stage_allan,
+    "psf_width.png": _psf_width,
+}
+
+
+def draw_grid_residuals(axes, fit) -> None:
+    """A grid calibration's residual vectors over the field (a
+    :class:`~napari_mems_kin.calibration.lattice.GridFit`): each point's offset from the lattice
+    without distortion (before) and from the model chosen (after), in nm, drawn at one scale."""
+    points = fit.points
+    x, y = points["x_px"].to_numpy(np.float64), points["y_px"].to_numpy(np.float64)
+    scale = np.array([fit.pixel_size_x_nm, fit.pixel_size_y_nm])
+    before = points[["dx0_px", "dy0_px"]].to_numpy(np.float64) * scale
+    after = points[["dx_px", "dy_px"]].to_numpy(np.float64) * scale
+    longest = float(np.nanmax(np.hypot(*before.T))) if len(before) else 0.0
+    cell_px = fit.pitch_nm / fit.pixel_size_nm
+    arrow_px_per_nm = 0.8 * cell_px / longest if longest > 0 else 1.0  # the longest: 0.8 of a cell
+    rms0, rms = (float(np.sqrt(np.mean(np.sum(v**2, axis=1)))) for v in (before, after))
+    for vectors, colour, label in (
+        (before, "tab:orange", f"without distortion (RMS {rms0:.2g} nm)"),
+        (after, "tab:blue", f"after the {fit.model} model (RMS {rms:.2g} nm)"),
+    ):
+        axes.quiver(
+            x,
+            y,
+            vectors[:, 0] * arrow_px_per_nm,
+            vectors[:, 1] * arrow_px_per_nm,
+            color=colour,
+            angles="xy",
+            scale_units="xy",
+            scale=1.0,
+            width=0.003,
+            label=label,
+        )
+    axes.invert_yaxis()  # image convention: y downwards
+    axes.set_aspect("equal", adjustable="datalim")
+    axes.set(
+        xlabel="x (px)",
+        ylabel="y (px)",
+        title=f"Grid residuals ({1 / arrow_px_per_nm:.2g} nm a pixel of arrow)",
+    )
+    axes.legend(loc="upper right", fontsize="small")
+
+
+def grid_residuals_png(fit) -> bytes:
+    """:func:`draw_grid_residuals` as PNG bytes (Agg, in memory)."""
+    import io
+
+    figure = Figure(figsize=(6.4, 6.0), dpi=120, layout="constrained")
+    FigureCanvasAgg(figure)
+    draw_grid_residuals(figure.add_subplot(), fit)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    return buffer.getvalue()
 
 
 def drawers_of(result) -> dict:
@@ -285,12 +368,12 @@ def _figure(name: str, result) -> Figure:
 
 
 def draw_figures(result) -> dict[str, Figure]:
-    """The five figures of the contract (stability mode: the stage's three), by file name."""
+    """The five figures of the contract and the PSF width (stability mode: the stage's three and it), by file name."""
     return {name: _figure(name, result) for name in drawers_of(result)}
 
 
 def figure_pngs(result) -> dict[str, bytes]:
-    """The five figures of the contract as PNG bytes, by file name (drawn with Agg, in memory)."""
+    """The figures of :func:`draw_figures` as PNG bytes, by file name (drawn with Agg, in memory)."""
     import io
 
     pngs = {}
@@ -302,7 +385,7 @@ def figure_pngs(result) -> dict[str, bytes]:
 
 
 def save_figures(result, folder: Path, pngs: dict[str, bytes] | None = None) -> None:
-    """Write the five figures as PNG into ``folder`` (``pngs``: already drawn by :func:`figure_pngs`)."""
+    """Write the figures as PNG into ``folder`` (``pngs``: already drawn by :func:`figure_pngs`)."""
     folder.mkdir(parents=True, exist_ok=True)
     for name, data in (figure_pngs(result) if pngs is None else pngs).items():
         atomic_write_bytes(folder / name, data)

@@ -25,7 +25,8 @@ from ..config.parameters import Parameters
 from ..config.spec import jsonable
 from ..errors import InputError, worded
 from ..io.transactions import atomic_write_text, check_output_folder, folder_transaction, output_lock
-from ..kinematics.uncertainties import summarize
+from ..kinematics.focus import focus_message
+from ..kinematics.uncertainties import calibration_uncertainties, summarize
 
 __all__ = [
     "BODY_FILES",
@@ -50,7 +51,14 @@ BODY_FILES = ("bodies.csv", "body_poses.csv", "body_steps.csv", "relative_poses.
 OPTIONAL_RESULT_FILES = ("figures", "report.html", "stage.csv", *BODY_FILES)
 #: Files whose presence makes ``Result.save`` refuse a folder without ``force``.
 REFUSED_FILES = (*RESULT_FILES, "report.html", "stage.csv", *BODY_FILES)
-FIGURES = ("trajectory.png", "orientation.png", "step_histogram.png", "step_series.png", "step_scatter.png")
+FIGURES = (
+    "trajectory.png",
+    "orientation.png",
+    "step_histogram.png",
+    "step_series.png",
+    "step_scatter.png",
+    "psf_width.png",
+)
 
 
 #: rows a chunk when a table is written as CSV: a worker thread (the GUI's Export) never holds
@@ -91,6 +99,11 @@ class Result:
         steps, a ``body`` column first.
     relative_poses : DataFrame or None
         ``relative_poses.csv``: body B's poses in body A's frame for each ``relative`` pair A:B.
+    psf_width : DataFrame or None
+        Each frame's median fitted PSF width of the device
+        (:func:`~napari_mems_kin.kinematics.focus.psf_width_series`), made with the analysis so that
+        the plots dock does not group a long run's fits on the GUI's thread; None for a result made
+        otherwise.
     """
 
     localizations: pd.DataFrame
@@ -104,6 +117,7 @@ class Result:
     body_poses: pd.DataFrame | None = None
     body_steps: pd.DataFrame | None = None
     relative_poses: pd.DataFrame | None = None
+    psf_width: pd.DataFrame | None = None
 
     def note(self, message: str) -> None:
         """Add a note (its parameters in braces) to :attr:`messages` and to the summary's."""
@@ -183,6 +197,16 @@ def body_view(result: Result, body: str | None) -> Result:
     return dataclasses.replace(result, poses=poses, steps=steps, summary=summary)
 
 
+def _calibration_block(calibration, terms: dict) -> dict:
+    """``summary["calibration"]``: the calibration's record and its standard uncertainty shares
+    of the measured numbers (``grid_fit``, ``grid_pitch``, in ``unit``)."""
+    block = calibration.summary()
+    block["uncertainty_shares"] = {
+        name: {"grid_fit": fit, "grid_pitch": pitch, "unit": unit} for name, (fit, pitch, unit) in terms.items()
+    }
+    return jsonable(block)
+
+
 def build_summary(
     localizations: pd.DataFrame,
     poses: pd.DataFrame,
@@ -196,6 +220,7 @@ def build_summary(
     mode: str = "actuator",
     stage: pd.DataFrame | None = None,
     mode_reason: str = "",
+    calibration=None,
 ) -> dict:
     """``summary.json``: provenance, every parameter (and the phase used), the measured numbers.
 
@@ -219,16 +244,26 @@ def build_summary(
         :func:`~napari_mems_kin.kinematics.stability.stability_summary`.
     mode_reason : str
         Why that mode (given, or what ``--mode auto`` saw), beside it as ``mode_reason``.
+    calibration : Calibration, optional
+        The grid calibration applied: its terms enter the budget
+        (:func:`~napari_mems_kin.kinematics.uncertainties.calibration_uncertainties`) and
+        ``calibration`` records it, with its shares of the measured numbers.
     """
     parameters = {**params.to_dict(), "phase_used": phase, "reference_correction_used": correction.mode}
     # stability mode has no positions (phase None), so no rests: the stage's jitter takes their place
-    measured = summarize(localizations, poses, steps, params, phase if stage is None else None, correction.mode)
+    phase_used = phase if stage is None else None
+    terms = None
+    if calibration is not None:
+        terms = calibration_uncertainties(calibration, poses, params.frames_per_position, phase_used)
+    measured = summarize(localizations, poses, steps, params, phase_used, correction.mode, terms)
     if stage is not None:
         from ..kinematics.stability import stability_summary
 
         measured.update(stability_summary(stage, params.frame_interval_s))
     if not measured["rest_pair_consistency"].startswith(("consistent", "not evaluated")):
         messages.append(measured["rest_pair_consistency"])  # too high or too low: either is news
+    if measured["psf_widens"]:
+        messages.append(focus_message(measured))
     return {
         "version": __version__,
         "input": source,
@@ -239,6 +274,7 @@ def build_summary(
         "pixel_size_nm": float(params.pixel_size_nm),
         "camera_calibrated": params.calibrated,
         **measured,
+        **({} if calibration is None else {"calibration": _calibration_block(calibration, terms)}),
         "reference_correction": correction.mode,
         "reference_rotation_chi2_ratio": correction.rotation_chi2_ratio,
         "weighting": params.weighting,

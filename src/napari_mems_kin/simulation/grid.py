@@ -39,7 +39,8 @@ class GridTruth:
     ----------
     points : DataFrame
         One row a lattice point in the field: ``i, j`` (lattice indices), ``u_nm, v_nm`` (object
-        plane, nm), ``x_px, y_px`` (the image of its centre, distorted, px).
+        plane, nm), ``x_px, y_px`` (the image of its centre, distorted, px) and ``ideal_x_px,
+        ideal_y_px`` (undistorted: the object plane's position over the pixel size, in px).
     pitch_nm : float
     lattice : str
     pixel_size_nm : tuple of float
@@ -129,6 +130,7 @@ def simulate_grid(
     uv_nm = i[:, None] * basis[0] + j[:, None] * basis[1]
     middle = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     xy = grid_image_px(uv_nm, rotation_rad, (a_x, a_y), shift_px, middle, centre, radius, k1, k2)
+    ideal = grid_image_px(uv_nm, rotation_rad, (a_x, a_y), shift_px, middle, centre, radius, 0.0, 0.0)
     margin = 4.0 * psf_sigma_nm / min(a_x, a_y) + 2.0
     inside = (
         (xy[:, 0] > margin) & (xy[:, 0] < width - 1 - margin) & (xy[:, 1] > margin) & (xy[:, 1] < height - 1 - margin)
@@ -141,6 +143,8 @@ def simulate_grid(
             "v_nm": uv_nm[inside, 1],
             "x_px": xy[inside, 0],
             "y_px": xy[inside, 1],
+            "ideal_x_px": ideal[inside, 0],
+            "ideal_y_px": ideal[inside, 1],
         }
     )
     if missing is not None:

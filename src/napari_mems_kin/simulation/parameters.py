@@ -68,6 +68,13 @@ class SimulationParameters:
     """Brightest to dimmest particle's photons (log-spaced factors in a random order), >= 1."""
     sigma_spread: float = 0.0
     """Each particle's PSF sigma is ``sigma_nm`` times a factor uniform in [1 - s, 1 + s]."""
+    sigma_trend_nm_per_frame: float = 0.0
+    """Focus drift: every PSF sigma grows by this much per frame, nm (linear in the frame)."""
+    distortion_k1: float = 0.0
+    """Radial distortion of the image: a point at ``d`` px from the field's middle is imaged at
+    ``d (1 + k1 rho^2 + k2 rho^4)``, ``rho = |d| /`` the half-diagonal (the grid's model,
+    :func:`~napari_mems_kin.calibration.lattice.radial_distortion_px`)."""
+    distortion_k2: float = 0.0
     illumination_gradient: float = 0.0
     """Photons times ``1 + g (2 x / W - 1)`` along x of the field (g = 0.3: +-30 %)."""
     background_gradient: float = 0.0
@@ -152,6 +159,9 @@ SIMULATION_SPECS: dict[str, Spec] = {
     "background_photons": _spec("float", 0, 1e9),
     "photon_ratio": _spec("float", 1, 1e6),
     "sigma_spread": _spec("float", 0, 1, high_open=True),
+    "sigma_trend_nm_per_frame": _spec("float", -1e3, 1e3, "nm"),
+    "distortion_k1": _spec("float", -0.2, 0.2),
+    "distortion_k2": _spec("float", -0.2, 0.2),
     "illumination_gradient": _spec("float", -1, 1),
     "background_gradient": _spec("float", -1, 1),
     "gain_adu_per_photon": _spec("float", 0, 1e6, "ADU/photon", low_open=True),
@@ -224,6 +234,10 @@ def _check(p: SimulationParameters) -> None:
     need(p.background_photons >= 0, f"background_photons = {p.background_photons}: must be 0 or more")
     need(p.sigma_nm > 0, f"sigma_nm = {p.sigma_nm}: the PSF width must be positive")
     need(p.pixel_size_nm > 0, f"pixel_size_nm = {p.pixel_size_nm}: the pixel pitch must be positive")
+    need(
+        p.sigma_nm + p.sigma_trend_nm_per_frame * (p.n_frames - 1) > 0,
+        f"sigma_trend_nm_per_frame = {p.sigma_trend_nm_per_frame}: the PSF would shrink to nothing by the last frame",
+    )
     need(p.constellation_diameter_nm >= 0, "constellation_diameter_nm must be 0 or more")
     need(p.min_separation_nm >= 0, "min_separation_nm must be 0 or more")
     need(p.n_positions >= 1, f"n_positions = {p.n_positions}: simulate at least 1 position")

@@ -47,7 +47,9 @@ The optics and camera
 
 Coordinates and angles
     The truth follows the contract: pixel centres at integer coordinates, x the column and y the
-    row (downwards on screen), ``x_nm = x_px * pixel_size_nm``. Every angle (the heading, the
+    row (downwards on screen), ``x_nm = x_px * pixel_size_nm`` (with ``distortion_k1`` or
+    ``distortion_k2``, the particles' ``x_px, y_px`` are that point's image, moved along its
+    radius about the field's middle as the grid's model has it). Every angle (the heading, the
     curvature's turns, the rocking, the stage's rotation and the truth's ``theta_urad``,
     ``dtheta_urad`` and ``camera_dtheta_urad``) is counter-clockwise as seen on screen, where y
     points down: a positive angle turns a particle right of the centroid upwards, and a heading
@@ -141,6 +143,14 @@ def _particles_table(p: SimulationParameters, scene: Scene) -> pd.DataFrame:
     frame, all_obs_nm, photons, sigma_nm = scene.frame, scene.observed_nm, scene.photons, scene.sigma_nm
     n_all = p.n_particles + p.n_reference
     roles = np.array(["device"] * p.n_particles + ["reference"] * p.n_reference, dtype=object)
+    image_px = all_obs_nm.reshape(-1, 2) / p.pixel_size_nm
+    if p.distortion_k1 or p.distortion_k2:
+        from ..calibration.lattice import radial_distortion_px
+
+        height, width = scene.field_shape_px
+        middle = ((width - 1) / 2.0, (height - 1) / 2.0)
+        radius = math.hypot(width, height) / 2.0
+        image_px = radial_distortion_px(image_px, middle, radius, p.distortion_k1, p.distortion_k2)
     return pd.DataFrame(
         {
             "frame": np.repeat(frame, n_all),
@@ -148,10 +158,10 @@ def _particles_table(p: SimulationParameters, scene: Scene) -> pd.DataFrame:
             "role": np.tile(roles, p.n_frames),
             "x_nm": all_obs_nm[:, :, 0].ravel(),
             "y_nm": all_obs_nm[:, :, 1].ravel(),
-            "x_px": all_obs_nm[:, :, 0].ravel() / p.pixel_size_nm,
-            "y_px": all_obs_nm[:, :, 1].ravel() / p.pixel_size_nm,
+            "x_px": image_px[:, 0],
+            "y_px": image_px[:, 1],
             "photons": photons.ravel(),
-            "sigma_nm": np.tile(sigma_nm, p.n_frames),
+            "sigma_nm": np.tile(sigma_nm, p.n_frames) + p.sigma_trend_nm_per_frame * np.repeat(frame, n_all),
         }
     )
 
