@@ -26,7 +26,7 @@ nav:
       - Many stacks (batch): batch.md
       - Live mode (watch): live.md
       - Stage stability: stability.md
-      - Scale and distortion from a grid: calibration.md
+      - "Accuracy: scale, distortion, focus": calibration.md
       - Where we read the paper differently: paper.md
   - Developing: develop.md
   - API reference:
