@@ -12,6 +12,12 @@ LM at 1e-6), Picasso with its defaults (``gausslq``, its own tolerance and threa
 Each rate is the best of a few repeats after a warm-up (numba compiles on first use in both),
 measured in one run; the ratio is printed, and our CPU time per frame (with another process on
 the machine, wall time alone understates a run that would have both cores).
+
+``--table [--stages]``: for 12 x 12 (one spot a frame, 20 000 frames), 340 x 460 and 2048 x 2048
+frames, each at PSF sigma 1.2, 2.0 and 3.4 px (the paper's 160 nm over a pixel of 160 / sigma nm),
+ours and Picasso's Mpx/s (Picasso on the first 10 frames of 2048^2; it has no 12 x 12 box), the
+ratio, our share of the memory bandwidth (a NumPy sum of a 2048^2 uint16 stack), and with
+``--stages`` each stage's time a frame. The stacks are in memory.
 """
 
 from __future__ import annotations
@@ -77,16 +83,24 @@ def ours(path: Path, **options):
 
 
 def stage_breakdown(path: Path) -> None:
-    """CPU time per frame of each stage of ``localize``'s default detection, in one thread."""
+    """Print the CPU time per frame of each stage of ``localize``'s default detection, in one thread."""
+    stack, _ = open_stack(path)
+    print("stages, CPU time per frame in one thread:")
+    for name, seconds in stage_times(stack).items():
+        print(f"  {name:48s} {1e3 * seconds:6.2f} ms")
+
+
+def stage_times(stack: np.ndarray, pixel_size_nm: float = PIXEL_SIZE_NM) -> dict[str, float]:
+    """Seconds per frame of each stage of ``localize``'s default detection (CPU time in one thread),
+    and of the fit, the table and the flags over all frames in one batch (wall time)."""
     import importlib
 
     from napari_mems_kin.localization import detection as d
     from napari_mems_kin.localization.localizer import localize_parameters
 
     ours_localize = importlib.import_module("napari_mems_kin.localization.localizer")
-    stack, _ = open_stack(path)
     n, (h, w) = stack.shape[0], stack.shape[1:]
-    settings = localize_parameters(PIXEL_SIZE_NM, {})
+    settings = localize_parameters(pixel_size_nm, {})
     offset, gain, z = settings.offset_adu, settings.gain_adu_per_photon, float(settings.significance)
     workspace = d.Workspace()
     d.detect_frame(stack[0], settings, workspace)  # warm-up
@@ -142,18 +156,134 @@ def stage_breakdown(path: Path) -> None:
     ours_localize._flag(table, settings)
     totals["fit + table (all frames in one batch, wall)"] = fitted - started
     totals["flags (wall)"] = time.perf_counter() - fitted
-    print("stages, CPU time per frame in one thread:")
-    for name, seconds in totals.items():
-        print(f"  {name:48s} {1e3 * seconds / n:6.2f} ms")
+    return {name: seconds / n for name, seconds in totals.items()}
 
 
-def picasso_runner(path: Path, min_net_gradient: float):
+#: the table's stacks: frame size (Y, X), frames, particles a frame
+TABLE_SIZES = {"12x12": ((12, 12), 20000, 1), "340x460": ((340, 460), 300, 13), "2048x2048": ((2048, 2048), 40, 30)}
+#: the table's PSF widths, px: sCMOS at 60x, a middle one, the paper's optics
+TABLE_SIGMAS_PX = (1.2, 2.0, 3.4)
+PSF_SIGMA_NM = 160.0
+
+
+def table_stack(size: str, sigma_px: float, seed: int = 5) -> tuple[np.ndarray, float, int]:
+    """A uint16 stack of ``size`` whose PSF is ``sigma_px`` wide (the paper's 160 nm over a pixel of
+    160 / sigma nm), its pixel size and its particles in all. 12 x 12 frames hold one spot each,
+    drawn directly (the simulator's scene does not fit in them)."""
+    from napari_mems_kin.simulation.render import pixel_fractions
+
+    shape, n_frames, n_particles = TABLE_SIZES[size]
+    pixel_nm = PSF_SIGMA_NM / sigma_px
+    if size == "12x12":
+        rng = np.random.default_rng(seed)
+        centres = 5.5 + rng.uniform(-1, 1, (n_frames, 2))
+        stack = np.empty((n_frames, *shape), np.uint16)
+        for i, (x, y) in enumerate(centres):
+            spot = np.outer(pixel_fractions(y, sigma_px, 0, 12), pixel_fractions(x, sigma_px, 0, 12))
+            expected = 15.0 + 20000.0 * spot
+            stack[i] = np.minimum(rng.poisson(expected), 65535)
+        return stack, pixel_nm, n_frames
+    diameter_nm = 0.45 * min(shape) * pixel_nm
+    stack, truth = simulate(
+        "paper",
+        n_particles=n_particles,
+        n_positions=n_frames // 2,
+        field_shape_px=shape,
+        pixel_size_nm=pixel_nm,
+        sigma_nm=PSF_SIGMA_NM,
+        constellation_diameter_nm=diameter_nm,
+        min_separation_nm=max(1500.0, 8 * PSF_SIGMA_NM),
+        step_mean_nm=min(47.3, 0.2 * min(shape) * pixel_nm / (n_frames // 2)),
+        n_transients=0,
+        seed=seed,
+    )
+    return stack, pixel_nm, len(truth.particles)
+
+
+def memory_bandwidth_mpx_s(repeats: int = 5) -> float:
+    """The machine's floor: a NumPy sum of a 2048 x 2048 uint16 stack (40 frames, in memory), Mpx/s."""
+    stack = np.ones((40, 2048, 2048), np.uint16)
+    stack.sum(dtype=np.uint64)
+    seconds = min(_timed(lambda: stack.sum(dtype=np.uint64)) for _ in range(repeats))
+    return stack.size / seconds / 1e6
+
+
+def _timed(function) -> float:
+    started = time.perf_counter()
+    function()
+    return time.perf_counter() - started
+
+
+def run_table(args) -> None:
+    """The issue-28 table: ours beside Picasso for each frame size and PSF width, the stages, and
+    the fraction of the memory bandwidth."""
+    floor = memory_bandwidth_mpx_s()
+    print(f"memory bandwidth (NumPy sum of a 2048^2 uint16 stack): {floor:.0f} Mpx/s ({2 * floor / 1e3:.1f} GB/s)")
+    rows, stages = [], {}
+    for size in args.sizes:
+        for sigma_px in TABLE_SIGMAS_PX:
+            stack, pixel_nm, expected = table_stack(size, sigma_px)
+            n = stack.shape[0]
+            megapixels = stack.size / 1e6
+            run = lambda: localize(stack, pixel_size_nm=pixel_nm)  # noqa: E731
+            run()  # warm-up: numba compiles or loads its cache
+            seconds, found = best_seconds(run, args.repeats)
+            ours_mpx = megapixels / seconds
+            picasso = "n/a"
+            ratio = "n/a"
+            if size != "12x12":
+                measured = _picasso_rate(stack, pixel_nm, args, size)
+                if measured is not None:
+                    rate, n_locs, n_picasso = measured
+                    share = round(expected * n_picasso / n)
+                    picasso, ratio = f"{rate:.1f} ({n_locs} of {share} fits)", f"{ours_mpx / rate:.1f}x"
+            rows.append(
+                f"| {size} | {sigma_px:g} | {n} | {len(found)} of {expected} | {1e3 * seconds / n:.3f} "
+                f"| {ours_mpx:.0f} | {picasso} | {ratio} | {ours_mpx / floor:.1%} |"
+            )
+            if args.stages:
+                stages[(size, sigma_px)] = stage_times(stack[: min(n, 2000)], pixel_nm)
+            print(rows[-1], flush=True)
+    print(
+        "\n| frame size | σ (px) | frames | fits | ms a frame | ours Mpx/s | Picasso Mpx/s | ours / Picasso "
+        "| of bandwidth |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    if stages:
+        names = list(next(iter(stages.values())))
+        print("\nstages, ms a frame (CPU time in one thread; the fit and the flags: wall, all frames in one batch)")
+        print("| frame size | σ (px) | " + " | ".join(names) + " |")
+        print("|---|---|" + "---|" * len(names))
+        for (size, sigma_px), times in stages.items():
+            print(f"| {size} | {sigma_px:g} | " + " | ".join(f"{1e3 * times[k]:.3f}" for k in names) + " |")
+
+
+def _picasso_rate(stack: np.ndarray, pixel_nm: float, args, size: str) -> tuple[float, int, int] | None:
+    """Picasso's Mpx/s on the stack's first frames (``--picasso-frames``), read from a TIFF, its fits
+    and the frames it ran on."""
+    try:
+        from picasso import io as picasso_io  # noqa: F401
+    except ImportError:
+        return None
+    n = min(len(stack), args.picasso_frames or (10 if size == "2048x2048" else len(stack)))
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "picasso.tif"
+        tifffile.imwrite(path, stack[:n])
+        warm = Path(folder) / "warm-up.tif"
+        tifffile.imwrite(warm, stack[:2])
+        picasso_runner(warm, args.min_net_gradient, pixel_nm)()
+        seconds, locs = best_seconds(picasso_runner(path, args.min_net_gradient, pixel_nm), args.repeats)
+    return stack[:n].size / 1e6 / seconds, len(locs), n
+
+
+def picasso_runner(path: Path, min_net_gradient: float, pixel_size_nm: float = PIXEL_SIZE_NM):
     try:
         from picasso import io as picasso_io
         from picasso import localize as picasso_localize
     except ImportError:
         return None
-    camera = {"Baseline": 0, "Sensitivity": 1, "Gain": 1, "Pixelsize": PIXEL_SIZE_NM, "Quantum Efficiency": 1}
+    camera = {"Baseline": 0, "Sensitivity": 1, "Gain": 1, "Pixelsize": pixel_size_nm, "Quantum Efficiency": 1}
     identification = {"Min. Net Gradient": min_net_gradient, "Box Size": 15}
 
     def run():
@@ -183,7 +313,16 @@ def main() -> None:
         default=None,
         help="time Picasso on the stack's first N frames only (it is slow on large frames)",
     )
+    parser.add_argument(
+        "--table",
+        action="store_true",
+        help="the table of frame sizes (12x12, 340x460, 2048x2048) and PSF widths (1.2, 2.0, 3.4 px), with the "
+        "memory bandwidth's fraction (and the stages with --stages)",
+    )
+    parser.add_argument("--sizes", nargs="+", default=list(TABLE_SIZES), choices=list(TABLE_SIZES))
     args = parser.parse_args()
+    if args.table:
+        return run_table(args)
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "stack.tif"
         truth = make_stack(path, args.field, n_positions=args.positions)
