@@ -76,6 +76,10 @@ def test_calibrate_from_a_grid_shows_its_residuals_and_saved_it_is_used(qtbot, v
     # saving again beside an existing residual figure asks first: not replaced unasked
     assert not panel.save_to(path)
     assert "exists: not saved" in panel.status.value
+    # a calibration made again and saved under the same name (replacing its figure): its numbers in use
+    panel.record = {**panel.record, "pixel_size_uncertainty_nm": 2 * record["pixel_size_uncertainty_nm"]}
+    assert panel.save_to(path, replace_figure=True)
+    assert model.parameters.pixel_size_uncertainty_nm == 2 * record["pixel_size_uncertainty_nm"]
 
 
 def test_a_bad_pitch_or_calibration_file_is_refused_and_the_one_before_kept(qtbot, viewer_with_grid, tmp_path):

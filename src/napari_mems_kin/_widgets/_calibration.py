@@ -331,14 +331,22 @@ class CalibrationWidget(QWidget):
             params.pixel_size_nm,
             params.pixel_size_uncertainty_nm,
         ):
-            report(
-                self.grid.status,
-                "the grid calibration gives the pixel size and its uncertainty; clear the grid calibration to "
-                "enter them",
-            )
-            size, uncertainty = self._calibration_values
-            self.model.update_parameters(pixel_size_nm=size, pixel_size_uncertainty_nm=uncertainty)
-            return
+            from ..calibration.correction import read_calibration
+
+            try:  # the file again: saved anew under the same name, its numbers are the ones now in use
+                again = read_calibration(params.calibration)
+                self._calibration_values = (again.pixel_size_nm, again.pixel_size_uncertainty_nm)
+            except InputError:
+                pass
+            if self._calibration_values != (params.pixel_size_nm, params.pixel_size_uncertainty_nm):
+                report(
+                    self.grid.status,
+                    "the grid calibration gives the pixel size and its uncertainty; clear the grid calibration to "
+                    "enter them",
+                )
+                size, uncertainty = self._calibration_values
+                self.model.update_parameters(pixel_size_nm=size, pixel_size_uncertainty_nm=uncertainty)
+                return
         size = self.model.parameters.pixel_size_nm
         layer = self._layer()
         if size is not None and layer is not None and not _same(layer_pixel_size_nm(layer), size):
