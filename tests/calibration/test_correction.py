@@ -294,3 +294,18 @@ def test_fits_made_at_another_pixel_size_are_taken_to_the_one_in_use():
     for column in ("x_nm", "y_nm", "x_se_nm", "y_se_nm", "sigma_nm", "precision_nm"):
         np.testing.assert_allclose(moved[column], direct[column], rtol=1e-12, err_msg=column)
     assert at_pixel_size(direct, Parameters(pixel_size_nm=TRUE_PIXEL_NM, **camera)) is direct
+
+
+def test_fits_without_photons_keep_eq1_unknown_and_other_tools_tables_are_rescaled():
+    from napari_mems_kin import localize
+    from napari_mems_kin.config.parameters import Parameters
+    from napari_mems_kin.localization.localizer import at_pixel_size
+
+    stack, _ = simulate("small", n_positions=3, seed=9)
+    adu = localize(stack, pixel_size_nm=47.0)  # no gain: photons in ADU, eq. (1) unknown
+    later = Parameters(pixel_size_nm=TRUE_PIXEL_NM, camera_offset_adu=0.0, camera_gain_adu_per_photon=1.0)
+    assert at_pixel_size(adu, later)["precision_nm"].isna().all()
+    tool = adu.drop(columns=["ssr", "noise_scale"]).assign(precision_nm=7.0)  # another tool's own precision
+    moved = at_pixel_size(tool, later)
+    np.testing.assert_allclose(moved["precision_nm"], 7.0 * TRUE_PIXEL_NM / 47.0, rtol=1e-12)
+    np.testing.assert_allclose(moved["x_nm"], tool["x_nm"] * TRUE_PIXEL_NM / 47.0, rtol=1e-12)

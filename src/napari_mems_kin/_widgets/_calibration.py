@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -193,6 +194,8 @@ class GridCalibrationPanel:
                 QMessageBox.StandardButton.No,
             )
             if answer != QMessageBox.StandardButton.Yes:
+                kept = f"not saved: {figure.name} is kept; save calib.json under another name"
+                report(self.status, kept, error=False)
                 return
             replace = True
         self.save_to(path, replace_figure=replace)
@@ -325,7 +328,7 @@ class CalibrationWidget(QWidget):
             return
         params = self.model.parameters
         if params.calibration != self._calibration_seen:
-            if not self._take_calibration():
+            if not self._take_calibration(part):
                 return  # the change it made shows itself
         elif self._calibration_values is not None and self._calibration_values != (
             params.pixel_size_nm,
@@ -364,7 +367,7 @@ class CalibrationWidget(QWidget):
             source = "" if self._pixel_source == "grid" else self._pixel_source
             self._plain = (params.pixel_size_nm, params.pixel_size_uncertainty_nm, source)
 
-    def _take_calibration(self) -> bool:
+    def _take_calibration(self, part: str = "parameters") -> bool:
         """A calibration file newly given (typed, loaded or saved): its pixel size and uncertainty
         put in use, or it is refused and the one before kept; cleared, the pixel size and
         uncertainty from before it come back. Whether the change is done (False: another change
@@ -372,14 +375,24 @@ class CalibrationWidget(QWidget):
         from ..calibration.correction import read_calibration
 
         params, previous = self.model.parameters, self._calibration_seen
+        absolute = os.path.abspath(os.path.expanduser(params.calibration)) if params.calibration else None
+        if absolute != params.calibration:  # the summary names the file wherever it is read
+            self.model.update_parameters(calibration=absolute)
+            return False  # taken as that change
         self._calibration_seen = params.calibration
-        if params.calibration is None:  # cleared
+        if params.calibration is None:  # cleared (or a parameter file without one loaded)
             self._calibration_values = None
             before, self._before_calibration = self._before_calibration, None
-            if before is not None and before[:2] != (params.pixel_size_nm, params.pixel_size_uncertainty_nm):
-                self.model.update_parameters(pixel_size_nm=before[0], pixel_size_uncertainty_nm=before[1])
-                self._pixel_source = before[2]  # where it came from, not "entered" as the change just shown
+            if part == "loaded":  # the file's pixel size stands
+                self._pixel_source = "file"
                 self._remember_plain()
+                return True
+            restore = before is not None and before[:2] != (params.pixel_size_nm, params.pixel_size_uncertainty_nm)
+            if restore:
+                self.model.update_parameters(pixel_size_nm=before[0], pixel_size_uncertainty_nm=before[1])
+            self._pixel_source = before[2] if before is not None else "entered"  # not "grid", nor the change's
+            self._remember_plain()
+            if restore:
                 self.show_state()
                 return False
             return True

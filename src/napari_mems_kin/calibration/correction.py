@@ -195,7 +195,8 @@ def read_calibration(path: str | Path) -> Calibration:
         or not ({"a_nm"} <= set(names) or {"a_x_nm", "a_y_nm"} <= set(names))
         or len(shape) != 2
         or min(shape) < 1
-        or not (pixel > 0 and np.isfinite(values).all() and np.isfinite(covariance).all())
+        or not (0.1 <= pixel <= 1e5 and np.isfinite(values).all() and np.isfinite(covariance).all())
+        or not numbers[0] <= 1e4  # the range of --pixel-size and --pixel-size-uncertainty
         or (np.diag(covariance) < 0).any()
     ):
         _refuse(path, "its fitted terms do not hold together")

@@ -335,8 +335,9 @@ def at_pixel_size(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
     """Our localization table with its nm columns (``x_nm, y_nm, x_se_nm, y_se_nm, sigma_nm,
     precision_nm``) at ``params.pixel_size_nm``, from its pixel columns: the fits as they would
     have been made at that pixel size (a pixel size entered, or a grid calibration taken, after
-    Fit). The table itself when it is at that pixel size already, or is no table of ours (another
-    tool's, without ``sigma_px``).
+    Fit). A fit whose eq. (1) was unknown (no camera gain then) keeps it unknown. Another tool's
+    table (without ``ssr`` and ``noise_scale``) has its own nm columns rescaled, not recomputed.
+    The table itself when it is at that pixel size already, or has no pixel columns.
     """
     a = params.pixel_size_nm
     if a is None or table.empty or not {"sigma_px", "x_se_px", "photons"} <= set(table.columns):
@@ -346,11 +347,19 @@ def at_pixel_size(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
     if usable.any() and abs(float(np.median(x_nm[usable] / x_px[usable])) / a - 1) < 1e-12:
         return table
     out = table.copy()
+    if not {"ssr", "noise_scale"} <= set(table.columns):  # another tool's table: its own numbers, rescaled
+        ratio = a / float(np.median(x_nm[usable] / x_px[usable])) if usable.any() else np.nan
+        for column in ("x_nm", "y_nm", "x_se_nm", "y_se_nm", "sigma_nm", "precision_nm"):
+            if column in out:
+                out[column] = out[column].to_numpy(np.float64) * ratio
+        return out
     for column in ("x", "y"):
         out[f"{column}_nm"] = out[f"{column}_px"].to_numpy(np.float64) * a
         out[f"{column}_se_nm"] = out[f"{column}_se_px"].to_numpy(np.float64) * a
     out["sigma_nm"] = out["sigma_px"].to_numpy(np.float64) * a
-    out["precision_nm"] = _precision_nm(out["sigma_px"], out["photons"], out["background_photons"], float(a), params)
+    precision = _precision_nm(out["sigma_px"], out["photons"], out["background_photons"], float(a), params)
+    # a fit made without the camera's gain has ADU, not photons: its eq. (1) stays unknown
+    out["precision_nm"] = np.where(np.isfinite(out["precision_nm"].to_numpy(np.float64)), precision, np.nan)
     return out
 
 
