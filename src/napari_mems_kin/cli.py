@@ -303,10 +303,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .results.figures import grid_residuals_png
 
     out = _output_file(args, ".json")
-    _refuse_existing(residuals_figure_path(out), args.force)
+    figure = residuals_figure_path(out)
+    _refuse_existing(figure, args.force)
     params = _parameters(args, LOCALIZE_GROUPS)  # before the stack is opened; the pixel size is not asked for
     with output_lock(out):
-        for written in (out, residuals_figure_path(out)):  # under the lock: check and write do not race
+        for written in (out, figure):  # under the lock: check and write do not race
             _refuse_existing(written, args.force)
         stack, metadata_pixel_nm = open_stack(args.stack)
         nominal_nm = params.pixel_size_nm if params.pixel_size_nm is not None else metadata_pixel_nm
@@ -322,7 +323,6 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         )
         record = calibration_record(fit, str(args.stack), file_sha256(args.stack), frame_shape)
         out.parent.mkdir(parents=True, exist_ok=True)
-        figure = residuals_figure_path(out)
         atomic_write_bytes(figure, grid_residuals_png(fit))
         atomic_write_text(out, json.dumps(record, indent=2) + "\n")
     x_rms, y_rms = fit.residual_rms_nm
@@ -330,7 +330,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     print(
         f"wrote {out}: pixel size {fit.pixel_size_nm:.4f} ± {fit.pixel_size_uncertainty_nm:.4f} nm ({axes}"
         f"distortion {fit.model}) from {fit.n_points} points of a {fit.lattice} grid in {fit.n_frames} frames; "
-        f"residual RMS {x_rms:.2f}, {y_rms:.2f} nm; residual vectors in {residuals_figure_path(out).name}"
+        f"residual RMS {x_rms:.2f}, {y_rms:.2f} nm; residual vectors in {figure.name}"
     )
     return 0
 

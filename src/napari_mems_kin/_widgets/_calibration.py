@@ -48,15 +48,13 @@ def residual_vectors(fit) -> tuple[np.ndarray, np.ndarray, float]:
     """A grid fit's residual vectors for a napari Vectors layer: ``(n, 2, 2)`` data in the image's
     (y, x) pixels, before (without distortion) then after, their colours, and the arrows' scale
     (px of arrow a nm): the longest 0.8 of a lattice cell."""
-    points = fit.points
-    where = points[["y_px", "x_px"]].to_numpy(np.float64)
-    scale = np.array([fit.pixel_size_y_nm, fit.pixel_size_x_nm])
-    before = points[["dy0_px", "dx0_px"]].to_numpy(np.float64) * scale
-    after = points[["dy_px", "dx_px"]].to_numpy(np.float64) * scale
-    longest = float(np.nanmax(np.hypot(*before.T))) if len(before) else 0.0
-    px_per_nm = 0.8 * (fit.pitch_nm / fit.pixel_size_nm) / longest if longest > 0 else 1.0
-    data = np.concatenate([np.stack([where, before * px_per_nm], 1), np.stack([where, after * px_per_nm], 1)])
-    colours = np.array([RESIDUAL_COLOURS[0]] * len(points) + [RESIDUAL_COLOURS[1]] * len(points))
+    from ..results.figures import grid_residual_arrows
+
+    where, before, after, px_per_nm = grid_residual_arrows(fit)
+    yx = where[:, ::-1]  # napari's order
+    arrows = [np.stack([yx, vectors[:, ::-1] * px_per_nm], 1) for vectors in (before, after)]
+    data = np.concatenate(arrows)
+    colours = np.array([RESIDUAL_COLOURS[0]] * len(where) + [RESIDUAL_COLOURS[1]] * len(where))
     return data, colours, px_per_nm
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "draw_step_series",
     "draw_trajectory",
     "figure_pngs",
+    "grid_residual_arrows",
     "grid_residuals_png",
     "save_figures",
     "step_size_histogram",
@@ -301,18 +302,28 @@ STAGE_DRAWERS = {
 }
 
 
-def draw_grid_residuals(axes, fit) -> None:
-    """A grid calibration's residual vectors over the field (a
-    :class:`~napari_mems_kin.calibration.lattice.GridFit`): each point's offset from the lattice
-    without distortion (before) and from the model chosen (after), in nm, drawn at one scale."""
+def grid_residual_arrows(fit) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """A grid fit's residual vectors (a :class:`~napari_mems_kin.calibration.lattice.GridFit`), as
+    this figure and the GUI's *grid residuals* layer draw them: the points ``(n, 2)`` px, their
+    offsets from the lattice without distortion (before) and from the model chosen (after),
+    ``(n, 2)`` nm, all ``(x, y)``, and the arrows' scale, px of arrow a nm (the longest before:
+    0.8 of a lattice cell)."""
     points = fit.points
-    x, y = points["x_px"].to_numpy(np.float64), points["y_px"].to_numpy(np.float64)
+    where = points[["x_px", "y_px"]].to_numpy(np.float64)
     scale = np.array([fit.pixel_size_x_nm, fit.pixel_size_y_nm])
     before = points[["dx0_px", "dy0_px"]].to_numpy(np.float64) * scale
     after = points[["dx_px", "dy_px"]].to_numpy(np.float64) * scale
     longest = float(np.nanmax(np.hypot(*before.T))) if len(before) else 0.0
-    cell_px = fit.pitch_nm / fit.pixel_size_nm
-    arrow_px_per_nm = 0.8 * cell_px / longest if longest > 0 else 1.0  # the longest: 0.8 of a cell
+    px_per_nm = 0.8 * (fit.pitch_nm / fit.pixel_size_nm) / longest if longest > 0 else 1.0
+    return where, before, after, px_per_nm
+
+
+def draw_grid_residuals(axes, fit) -> None:
+    """A grid calibration's residual vectors over the field (:func:`grid_residual_arrows`): each
+    point's offset from the lattice without distortion (before) and from the model chosen
+    (after), in nm, drawn at one scale."""
+    where, before, after, arrow_px_per_nm = grid_residual_arrows(fit)
+    x, y = where.T
     rms0, rms = (float(np.sqrt(np.mean(np.sum(v**2, axis=1)))) for v in (before, after))
     for vectors, colour, label in (
         (before, "tab:orange", f"without distortion (RMS {rms0:.2g} nm)"),
