@@ -115,18 +115,22 @@ def stage_times(stack: np.ndarray, pixel_size_nm: float = PIXEL_SIZE_NM) -> dict
     for i in range(n):
         t = clock()
         raw = stack[i]
-        medians, sds = d._tile_levels(raw, offset, gain, int(settings.background_tile_px))
+        finite = d._finite_photons(raw, offset, gain)
+        medians, sds = d._tile_levels(raw, offset, gain, int(settings.background_tile_px), finite)
         t = tick("tile levels", t)
         y_axis, x_axis = d._interpolation(h, medians.shape[0]), d._interpolation(w, medians.shape[1])
         score, components, claimed, scratch, first, last = workspace.take((h, w))
         t = tick("scratch maps cleared", t)
-        d._local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last)
+        levels = (raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last)
+        if finite and min(h, w) >= 3 and np.isfinite(medians).all() and np.isfinite(sds).all():
+            d._sparse_maps_spans(*levels)
+        else:
+            d._local_maps_spans(*levels)
         t = tick("score pass", t)
         areas, *_, candidates = d._label_spans(score, 0.0, 1.0, z, settings.connectivity == 8, components, first, last)
         workspace.candidates = candidates
         t = tick("labelling", t)
         excess = d._excess_of(raw, offset, gain, medians, y_axis, x_axis, candidates)
-        order = candidates[np.argsort(-excess, kind="stable")]
         workspace.boxes = d._quarter_height_regions(
             raw,
             offset,
@@ -138,7 +142,8 @@ def stage_times(stack: np.ndarray, pixel_size_nm: float = PIXEL_SIZE_NM) -> dict
             score,
             components,
             areas,
-            order,
+            candidates,
+            excess,
             z,
             float(settings.k),
             int(settings.min_area),

@@ -516,40 +516,194 @@ def _interpolation(n_pixels, n_tiles):
     return low, high, weight
 
 
-@numba.njit(nogil=True, cache=True)
-def _tile_levels(raw, offset, gain, tile):
+def _finite_photons(raw: np.ndarray, offset: float, gain: float) -> bool:
+    """Whether every pixel of ``raw`` is finite in photons, ``(raw - offset) / gain``, without looking:
+    integer pixels of up to 16 bits (the kernels' fast paths take them)."""
+    return (
+        raw.dtype.kind in "iu"
+        and raw.dtype.itemsize <= 2
+        and bool(np.isfinite(offset))
+        and bool(np.isfinite((65536.0 + abs(offset)) / gain))
+    )
+
+
+def tile_levels(raw: np.ndarray, offset: float, gain: float, tile: int) -> tuple[np.ndarray, np.ndarray]:
+    """The clipped median and SD (photons) of each ``tile`` x ``tile`` tile of a raw frame.
+
+    Parameters
+    ----------
+    raw : ndarray, (Y, X)
+        A native-endian frame, any numeric dtype.
+    offset, gain : float
+        ``photons = (raw - offset) / gain``.
+    tile : int
+        Tile side, px.
+
+    Returns
+    -------
+    medians, sds : ndarray, (Y // tile, X // tile) float64 each (at least 1 x 1)
+        NaN for a tile without a finite pixel.
+    """
+    return _tile_levels(raw, offset, gain, tile, _finite_photons(raw, offset, gain))
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _tile_samples(raw, offset, gain, ya, yb, xa, xb, step, finite, out):
+    """The samples of the tile ``[ya, yb) x [xa, xb)`` on its grid of ``step`` px, row by row, in
+    photons, into ``out``, the finite ones; returns how many. ``finite``: all pixels are finite
+    (:func:`_finite_photons`), so the rows are copied in loops that vectorize (a stride of 1 or 2
+    px, known when compiled), with the same operations, to the bit."""
+    n = 0
+    if finite and step <= 2:
+        k = (xb - xa + step - 1) // step
+        for y in range(ya, yb, step):
+            row = raw[y, xa:xb]
+            if gain == 1.0:  # x / 1.0 is x: skip the division
+                if step == 2:
+                    for i in range(k):
+                        out[n + i] = row[2 * i] - offset
+                else:
+                    for i in range(k):
+                        out[n + i] = row[i] - offset
+            elif step == 2:
+                for i in range(k):
+                    out[n + i] = (row[2 * i] - offset) / gain
+            else:
+                for i in range(k):
+                    out[n + i] = (row[i] - offset) / gain
+            n += k
+        return n
+    for y in range(ya, yb, step):
+        for x in range(xa, xb, step):
+            value = (raw[y, x] - offset) / gain
+            out[n] = value
+            n += np.isfinite(value)
+    return n
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _median_window(values, deviations):
+    """The median of ``values`` (:func:`_median_of`'s; it may reorder them) and the clipping window
+    about it, 3 SD from the MAD (inf when more than half the values equal the median: no clipping).
+    ``deviations``: scratch of at least ``values.size``."""
+    n = values.size
+    median = _median_of(values)
+    for i in range(n):
+        deviations[i] = abs(values[i] - median)
+    window = 3 * 1.4826 * _median_of(deviations[:n])
+    return median, (window if window > 0 else np.inf)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _clipped_sd(values, median, window):
+    """The SD of the ``values`` within ``window`` of ``median`` (divided by 0.9866, a clipped
+    Gaussian's), their sums taken in the values' order; 0 for fewer than 2 of them."""
+    total = 0.0
+    m = 0
+    for i in range(values.size):
+        keep = abs(values[i] - median) <= window
+        total += values[i] if keep else 0.0  # (+0.0 leaves a sum that started at +0.0 as it was)
+        m += keep
+    if m < 2:
+        return 0.0
+    mean = total / m
+    squares = 0.0
+    for i in range(values.size):
+        squares += (values[i] - mean) ** 2 if abs(values[i] - median) <= window else 0.0
+    return np.sqrt(squares / (m - 1)) / 0.9866
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _clipped_sds4(v0, v1, v2, v3, c0, c1, c2, c3, w0, w1, w2, w3, out):
+    """:func:`_clipped_sd` of four tiles of as many values into ``out[:4]``, each its own sums in its
+    own order, the four side by side: a sum's additions wait on each other, four sums' do not."""
+    t0 = t1 = t2 = t3 = 0.0
+    m0 = m1 = m2 = m3 = 0
+    for i in range(v0.size):
+        a, b, c, d = v0[i], v1[i], v2[i], v3[i]
+        k0, k1, k2, k3 = abs(a - c0) <= w0, abs(b - c1) <= w1, abs(c - c2) <= w2, abs(d - c3) <= w3
+        t0 += a if k0 else 0.0
+        t1 += b if k1 else 0.0
+        t2 += c if k2 else 0.0
+        t3 += d if k3 else 0.0
+        m0 += k0
+        m1 += k1
+        m2 += k2
+        m3 += k3
+    u0, u1, u2, u3 = t0 / max(m0, 1), t1 / max(m1, 1), t2 / max(m2, 1), t3 / max(m3, 1)
+    s0 = s1 = s2 = s3 = 0.0
+    for i in range(v0.size):
+        a, b, c, d = v0[i], v1[i], v2[i], v3[i]
+        s0 += (a - u0) ** 2 if abs(a - c0) <= w0 else 0.0
+        s1 += (b - u1) ** 2 if abs(b - c1) <= w1 else 0.0
+        s2 += (c - u2) ** 2 if abs(c - c2) <= w2 else 0.0
+        s3 += (d - u3) ** 2 if abs(d - c3) <= w3 else 0.0
+    out[0] = np.sqrt(s0 / (m0 - 1)) / 0.9866 if m0 >= 2 else 0.0
+    out[1] = np.sqrt(s1 / (m1 - 1)) / 0.9866 if m1 >= 2 else 0.0
+    out[2] = np.sqrt(s2 / (m2 - 1)) / 0.9866 if m2 >= 2 else 0.0
+    out[3] = np.sqrt(s3 / (m3 - 1)) / 0.9866 if m3 >= 2 else 0.0
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _tile_levels(raw, offset, gain, tile, finite=False):
     """The clipped median and SD (photons) of each ``tile`` x ``tile`` tile of a raw frame,
     (ny, nx) each.
 
     Sparse particles leave a tile's median on the background, so a gradient of illumination or
     background across the frame is followed tile by tile. A tile is sampled on a grid of at most
     16 x 16 pixels: the median of 256 background pixels is within ~2 % of the noise SD of the
-    full tile's, and it only seeds the fit and sets the candidates' threshold.
+    full tile's, and it only seeds the fit and sets the candidates' threshold. The median is
+    :func:`_median_of`'s, the SD :func:`_clipped_sd`'s (that of :func:`_clipped_median_sd`, to
+    the bit), four tiles at a time where a row of tiles allows. ``finite``: see
+    :func:`_tile_samples`.
     """
     h, w = raw.shape
     ny, nx = max(1, h // tile), max(1, w // tile)
     medians = np.empty((ny, nx))
     sds = np.empty((ny, nx))
-    scratch = np.empty(((h // ny) + 1) * ((w // nx) + 1))
-    deviations = np.empty(scratch.size)
-    ups, downs = np.empty(scratch.size, np.int64), np.empty(scratch.size, np.int64)
     step = max(1, min(h // ny, w // nx) // 16)  # the tiles' real size: a tile may exceed the frame
+    capacity = (-(-(h // ny + 1) // step)) * (-(-(w // nx + 1) // step))  # the most samples a tile has
+    values = np.empty((nx, capacity))  # a row of tiles' samples
+    counts = np.empty(nx, np.int64)
+    windows = np.empty(nx)
+    deviations = np.empty(capacity)
+    four = np.empty(4)
     for ty in range(ny):
         ya, yb = ty * h // ny, (ty + 1) * h // ny
         for tx in range(nx):
             xa, xb = tx * w // nx, (tx + 1) * w // nx
-            n = 0
-            for y in range(ya, yb, step):
-                for x in range(xa, xb, step):
-                    value = (raw[y, x] - offset) / gain
-                    if np.isfinite(value):
-                        scratch[n] = value
-                        n += 1
+            n = _tile_samples(raw, offset, gain, ya, yb, xa, xb, step, finite, values[tx])
+            counts[tx] = n
             if n == 0:
-                medians[ty, tx] = np.nan
-                sds[ty, tx] = np.nan
+                medians[ty, tx] = sds[ty, tx] = np.nan
             else:
-                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(scratch, n, deviations, ups, downs)
+                medians[ty, tx], windows[tx] = _median_window(values[tx, :n], deviations)
+        tx = 0
+        while tx < nx:
+            n = counts[tx]
+            if n > 0 and tx + 4 <= nx and counts[tx + 1] == n and counts[tx + 2] == n and counts[tx + 3] == n:
+                m = medians[ty]
+                _clipped_sds4(
+                    values[tx, :n],
+                    values[tx + 1, :n],
+                    values[tx + 2, :n],
+                    values[tx + 3, :n],
+                    m[tx],
+                    m[tx + 1],
+                    m[tx + 2],
+                    m[tx + 3],
+                    windows[tx],
+                    windows[tx + 1],
+                    windows[tx + 2],
+                    windows[tx + 3],
+                    four,
+                )
+                sds[ty, tx : tx + 4] = four
+                tx += 4
+            else:
+                if n > 0:
+                    sds[ty, tx] = _clipped_sd(values[tx, :n], medians[ty, tx], windows[tx])
+                tx += 1
     return medians, sds
 
 
@@ -745,6 +899,382 @@ def _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z,
     return any_finite
 
 
+#: the columns of a row that :func:`_sparse_maps_spans` bounds together
+CHUNK_PX = 32
+
+
+@numba.njit(nogil=True, cache=True)
+def _tile_index(n_pixels, n_tiles):
+    """The tile of each pixel along one axis, (n_pixels,) int64, tiles as :func:`_tile_levels` cuts them."""
+    out = np.empty(n_pixels, np.int64)
+    for t in range(n_tiles):
+        for i in range(t * n_pixels // n_tiles, (t + 1) * n_pixels // n_tiles):
+            out[i] = t
+    return out
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _row_sums_within(cleaned, out, xa, xb):
+    """:func:`_row_sums` at ``xa <= x < xb`` alone (``cleaned`` used at ``xa - 1 .. xb``)."""
+    w = cleaned.size
+    if xa >= xb:
+        return
+    if w == 1:
+        out[0] = (0.0 + cleaned[0]) + 0.0
+        return
+    if xa == 0:
+        out[0] = (0.0 + cleaned[0]) + cleaned[1]
+    for x in range(max(xa, 1), min(xb, w - 1)):
+        out[x] = (cleaned[x - 1] + cleaned[x]) + cleaned[x + 1]
+    if xb == w:
+        out[w - 1] = (cleaned[w - 2] + cleaned[w - 1]) + 0.0
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _score_within(above, here, below, n_rows, noise, out, xa, xb):
+    """:func:`_score_row` at ``xa <= x < xb`` alone (``w >= 2``)."""
+    w = out.size
+    inner, edge = np.sqrt(n_rows * 3), np.sqrt(n_rows * 2)
+    for x in (xa, xb - 1):  # the frame's first and last column, if in the range
+        if (x == 0 or x == w - 1) and xa <= x < xb:
+            if n_rows == 3:
+                total = ((0.0 + above[x]) + here[x]) + below[x]
+            else:
+                total = (0.0 + above[x]) + here[x]
+            out[x] = _scored(total, noise[x], edge)
+    if n_rows == 3:
+        for x in range(max(xa, 1), min(xb, w - 1)):
+            out[x] = _scored(((0.0 + above[x]) + here[x]) + below[x], noise[x], inner)
+    else:
+        for x in range(max(xa, 1), min(xb, w - 1)):
+            out[x] = _scored((0.0 + above[x]) + here[x], noise[x], inner)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _bounded_chunks(raw, y, limit, columns, box, hits):
+    """Into ``hits`` (n_chunks,): whether a pixel of each chunk of row ``y`` (``0 < y < h - 1``) has
+    a 3 x 3 sum of raw values above its ``limit``; returns the row's maximum, raw units."""
+    w = raw.shape[1]
+    above, here, below = raw[y - 1], raw[y], raw[y + 1]
+    top = here[0]
+    for x in range(w):
+        columns[x] = np.int32(above[x]) + np.int32(here[x]) + np.int32(below[x])
+        top = max(top, here[x])
+    for x in range(1, w - 1):
+        box[x] = ((columns[x - 1] + columns[x]) + columns[x + 1]) - limit[x]
+    box[0] = (columns[0] + columns[1]) - limit[0]
+    box[w - 1] = (columns[w - 2] + columns[w - 1]) - limit[w - 1]
+    for j in range(hits.size):
+        most = np.int32(0)
+        for x in range(j * CHUNK_PX, min((j + 1) * CHUNK_PX, w)):
+            most = max(most, box[x])
+        hits[j] = most > 0
+    return top
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _sparse_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last):
+    """:func:`_local_maps_spans` for frames of integer pixels (up to 16 bits, :func:`_finite_photons`),
+    finite tile levels, ``z >= 0`` and at least 3 x 3 pixels, computing the score only where it may
+    exceed ``z``. Returns the frame's maximum, raw units.
+
+    A pass over the raw integers bounds each pixel's score from above: its 3 x 3 sum of raw values
+    against the sum at which the score would reach 0.999 ``z`` if the background were the lowest
+    tile median around it and the noise the lowest tile SD (the interpolated levels lie between
+    the tiles'), less a margin for rounding. Only chunks of :data:`CHUNK_PX` columns with a pixel
+    over that bound (and the first and last rows) are scored, from the excess of the rows and
+    columns around them, each computed once, with :func:`_local_maps_spans`' operations in its
+    order. ``first``, ``last`` and the scores above ``z`` are its own, to the bit; inside a span,
+    pixels of chunks left unscored keep the 0 they had (theirs is not above ``z``): the labels and
+    regions, which compare only scores above ``z``, come out the same.
+    """
+    h, w = raw.shape
+    ny, nx = medians.shape
+    y_low, y_high, y_weight = y_axis
+    x_low, x_high, x_weight = x_axis
+    low_level = np.empty((ny, nx))  # the least tile level, and noise, over each tile's neighbours:
+    low_noise = np.empty((ny, nx))  # the levels interpolated in a 3 x 3 box lie above them
+    for ty in range(ny):
+        for tx in range(nx):
+            level, noise = np.inf, np.inf
+            for j in range(max(ty - 1, 0), min(ty + 2, ny)):
+                for i in range(max(tx - 1, 0), min(tx + 2, nx)):
+                    level, noise = min(level, medians[j, i]), min(noise, sds[j, i])
+            low_level[ty, tx], low_noise[ty, tx] = level, noise
+    tile_y, tile_x = _tile_index(h, ny), _tile_index(w, nx)
+    n_chunks = (w + CHUNK_PX - 1) // CHUNK_PX
+    limit = np.empty(w, np.int32)  # a 3 x 3 sum of raw values above this may score above z
+    band_limit = np.empty((2, nx), np.int32)  # inner pixels', and the first and last columns'
+    columns = np.empty(w, np.int32)  # 3 rows' sums of raw values
+    box = np.empty(w, np.int32)
+    hits = np.zeros((3, n_chunks), np.bool_)  # rows y - 1, y, y + 1 in hits[(row) % 3]
+    summed = np.empty(n_chunks, np.bool_)  # the chunks whose row sums are needed
+    level_a, level_b, sd_a, sd_b = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
+    cleaned = np.empty(w)
+    noise = np.empty((2, w))
+    sums = np.empty((3, w))
+    row = np.empty(w)
+    peak = raw[0, 0]
+    for y in (0, h - 1):
+        for x in range(w):
+            peak = max(peak, raw[y, x])
+    band = -1
+    a_row = b_row = -1
+    hits[0, :] = True  # the first row, scored whole
+    for y in range(h):
+        following = y + 1
+        if following == h - 1:
+            hits[following % 3, :] = True
+        elif following < h - 1:
+            if tile_y[following] != band:
+                band = tile_y[following]
+                for tx in range(nx):
+                    for k in range(2):
+                        n_pixels = 9 if k == 0 else 6
+                        level, spread = low_level[band, tx], low_noise[band, tx]
+                        slack = 1e-9 * n_pixels * (abs(level) + (65536.0 + abs(offset)) / gain)
+                        bound = gain * (n_pixels * level + 0.999 * z * np.sqrt(n_pixels) * spread - slack)
+                        bound += n_pixels * offset
+                        bound -= 1e-6 * (abs(bound) + 1.0)
+                        band_limit[k, tx] = np.int32(np.floor(max(min(bound, 2.0e9), -2.0e9)))
+                for x in range(w):
+                    limit[x] = band_limit[0, tile_x[x]]
+                limit[0], limit[w - 1] = band_limit[1, tile_x[0]], band_limit[1, tile_x[w - 1]]
+            peak = max(peak, _bounded_chunks(raw, following, limit, columns, box, hits[following % 3]))
+        # row y's excess where the scores of rows y - 1 .. y + 1 need its row sums
+        current, previous, next_ = hits[y % 3], hits[(y - 1) % 3], hits[(y + 1) % 3]
+        for j in range(n_chunks):
+            summed[j] = current[j] or (y >= 1 and previous[j]) or (y + 1 < h and next_[j])
+        a, b, ay = y_low[y], y_high[y], y_weight[y]
+        wa = 1 - ay
+        if a != a_row or b != b_row:
+            a_row, b_row = a, b
+            for x in range(w):
+                c, d, ax = x_low[x], x_high[x], x_weight[x]
+                level_a[x] = (1 - ax) * medians[a, c] + ax * medians[a, d]
+                level_b[x] = (1 - ax) * medians[b, c] + ax * medians[b, d]
+                sd_a[x] = (1 - ax) * sds[a, c] + ax * sds[a, d]
+                sd_b[x] = (1 - ax) * sds[b, c] + ax * sds[b, d]
+        noise_row = noise[y % 2]
+        j = 0
+        while j < n_chunks:  # runs of chunks
+            if not summed[j]:
+                j += 1
+                continue
+            k = j
+            while k < n_chunks and summed[k]:
+                k += 1
+            xa, xb = j * CHUNK_PX, min(k * CHUNK_PX, w)
+            for x in range(max(xa - 1, 0), min(xb + 1, w)):
+                value = (raw[y, x] - offset) / gain
+                e = value - (wa * level_a[x] + ay * level_b[x]) if np.isfinite(value) else np.nan
+                cleaned[x] = e if np.isfinite(e) else 0.0
+            for x in range(xa, xb):
+                noise_row[x] = wa * sd_a[x] + ay * sd_b[x]
+            _row_sums_within(cleaned, sums[y % 3], xa, xb)
+            j = k
+        if y >= 1:  # row y - 1's score: rows y - 2 (if any), y - 1 and y
+            _score_chunks(sums, noise, previous, y - 1, h, z, row, score, first, last)
+    _score_chunks(sums, noise, hits[(h - 1) % 3], h - 1, h, z, row, score, first, last)
+    return peak
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _score_chunks(sums, noise, chunks, y, h, z, row, score, first, last):
+    """Row ``y``'s score in the ``chunks`` marked, from the row sums of rows ``y - 1 .. y + 1``
+    (``sums[row % 3]``); its span above ``z`` into ``first[y]``, ``last[y]`` and ``score[y]``."""
+    w = row.size
+    lo, hi = w, -1
+    if y == 0:
+        above, here, below, n_rows = sums[0], sums[1], sums[1], 2
+    elif y == h - 1:
+        above, here, below, n_rows = sums[(y - 1) % 3], sums[y % 3], sums[y % 3], 2
+    else:
+        above, here, below, n_rows = sums[(y - 1) % 3], sums[y % 3], sums[(y + 1) % 3], 3
+    j = 0
+    while j < chunks.size:
+        if not chunks[j]:
+            j += 1
+            continue
+        k = j
+        while k < chunks.size and chunks[k]:
+            k += 1
+        xa, xb = j * CHUNK_PX, min(k * CHUNK_PX, w)
+        _score_within(above, here, below, n_rows, noise[y % 2], row, xa, xb)
+        for x in range(xa, xb):
+            if row[x] > z:
+                lo = min(lo, x)
+                hi = x
+        j = k
+    first[y], last[y] = lo, hi
+    if hi >= 0:
+        out = score[y]
+        for j in range(lo // CHUNK_PX, hi // CHUNK_PX + 1):
+            if chunks[j]:
+                for x in range(max(j * CHUNK_PX, lo), min((j + 1) * CHUNK_PX, hi + 1)):
+                    out[x] = row[x]
+
+
+@numba.njit(nogil=True, cache=True)
+def _claim_region(
+    raw,
+    offset,
+    gain,
+    medians,
+    sds,
+    y_axis,
+    x_axis,
+    score,
+    components,
+    component_areas,
+    flat,
+    z,
+    k,
+    min_area,
+    eight,
+    claimed,
+    stack,
+    done,
+    found,
+    n_found,
+):
+    """:func:`_quarter_height_regions`' step for one candidate pixel (flat index ``flat``): its region,
+    if it starts one, into ``found[n_found]`` (grown when full); returns ``found, n_found``."""
+    h, w = score.shape
+    y, x = flat // w, flat % w
+    c = components[y, x]
+    if c == 0 or claimed[y, x] != 0 or not (score[y, x] > z) or component_areas[c - 1] < min_area:
+        return found, n_found
+    peak = _excess_at(raw, offset, gain, medians, y, x, y_axis, x_axis)
+    if not (peak > 0):
+        return found, n_found
+    if done[c] > 0:  # a further particle in this component must be a local maximum
+        local_max = True
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                yy, xx = y + dy, x + dx
+                if (dy or dx) and 0 <= yy < h and 0 <= xx < w and score[yy, xx] > score[y, x]:
+                    local_max = False
+        if not local_max:
+            return found, n_found
+    level = max(peak / k, _interpolated(sds, y, x, y_axis, x_axis))
+    label = n_found + 1
+    stack[0] = flat
+    top = 1
+    claimed[y, x] = label
+    area = 0
+    x0, y0, x1, y1 = x, y, x + 1, y + 1
+    touches_other = False
+    while top > 0:
+        top -= 1
+        here = stack[top]
+        cy, cx = here // w, here % w
+        area += 1
+        x0, y0 = min(x0, cx), min(y0, cy)
+        x1, y1 = max(x1, cx + 1), max(y1, cy + 1)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if not (dy or dx) or (not eight and dy and dx):
+                    continue
+                yy, xx = cy + dy, cx + dx
+                if not (0 <= yy < h and 0 <= xx < w) or claimed[yy, xx] == label:
+                    continue
+                if not (_excess_at(raw, offset, gain, medians, yy, xx, y_axis, x_axis) > level):
+                    continue
+                other = claimed[yy, xx]
+                if other == 0:
+                    claimed[yy, xx] = label
+                    stack[top] = yy * w + xx
+                    top += 1
+                elif other != label:
+                    touches_other = True
+    if (touches_other and done[c] > 0) or area < min_area:
+        for yy in range(y0, y1):  # not a particle of its own (a hot pixel, a tail): release it
+            for xx in range(x0, x1):
+                if claimed[yy, xx] == label:
+                    claimed[yy, xx] = 0
+        return found, n_found
+    done[c] += 1
+    if n_found == found.shape[0]:
+        grown = np.zeros((2 * found.shape[0], 8))
+        grown[:n_found] = found
+        found = grown
+    row = found[n_found]
+    row[0], row[1], row[2], row[3] = y, x, peak, area
+    row[4], row[5], row[6], row[7] = x0, y0, x1, y1
+    n_found += 1
+    return found, n_found
+
+
+@numba.njit(nogil=True, cache=True)
+def _before(excess, i, j):
+    """Whether candidate ``i`` comes before ``j``: higher excess first, NaN last, ties by index
+    (the order of a stable sort of ``-excess``)."""
+    a, b = excess[i], excess[j]
+    if np.isnan(a) != np.isnan(b):
+        return np.isnan(b)
+    if not np.isnan(a) and a != b:
+        return a > b
+    return i < j
+
+
+@numba.njit(nogil=True, cache=True)
+def _sorted_candidates(excess, chosen):
+    """``chosen`` (candidate indices, increasing) in :func:`_before`'s order, by a merge sort."""
+    n = chosen.size
+    items, spare = chosen.copy(), np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid, hi = min(lo + width, n), min(lo + 2 * width, n)
+            i, j, at = lo, mid, lo
+            while i < mid and j < hi:
+                if _before(excess, items[j], items[i]):
+                    spare[at] = items[j]
+                    j += 1
+                else:
+                    spare[at] = items[i]
+                    i += 1
+                at += 1
+            spare[at : at + mid - i] = items[i:mid]
+            at += mid - i
+            spare[at : at + hi - j] = items[j:hi]
+        items, spare = spare, items
+        width *= 2
+    return items
+
+
+@numba.njit(nogil=True, cache=True)
+def _heap_push(heap, size, excess, item):
+    heap[size] = item
+    at = size
+    while at > 0:
+        parent = (at - 1) // 2
+        if not _before(excess, heap[at], heap[parent]):
+            break
+        heap[at], heap[parent] = heap[parent], heap[at]
+        at = parent
+    return size + 1
+
+
+@numba.njit(nogil=True, cache=True)
+def _heap_pop(heap, size, excess):
+    item = heap[0]
+    size -= 1
+    heap[0] = heap[size]
+    at = 0
+    while True:
+        left, right, least = 2 * at + 1, 2 * at + 2, at
+        if left < size and _before(excess, heap[left], heap[least]):
+            least = left
+        if right < size and _before(excess, heap[right], heap[least]):
+            least = right
+        if least == at:
+            return item, size
+        heap[at], heap[least] = heap[least], heap[at]
+        at = least
+
+
 @numba.njit(nogil=True, cache=True)
 def _quarter_height_regions(
     raw,
@@ -757,7 +1287,8 @@ def _quarter_height_regions(
     score,
     components,
     component_areas,
-    order,
+    candidates,
+    excess,
     z,
     k,
     min_area,
@@ -771,7 +1302,12 @@ def _quarter_height_regions(
 
     A further maximum in a component (significant, a 3 x 3 maximum of ``score``) starts another
     particle unless its region runs into one already claimed (then it is the same blob).
-    ``order`` lists the flat indices of the components' pixels, highest excess first. The excess
+    The candidates are taken highest excess first (ties in the order of ``candidates``, the
+    components' pixels in raster order, with ``excess`` theirs: :func:`_excess_of`), but only those
+    that can start a region are visited: each component's first, the 3 x 3 maxima of ``score``,
+    and the rest of a component's only while it has no region (its first did not make one). The
+    others would be passed over (a component with a region takes only maxima), so the regions are
+    those of visiting them all, to the bit. The excess
     and the noise SD come from the raw frame and the tiles' levels (``medians``, ``sds``), as
     :func:`_local_maps` computes them (:func:`_excess_at`, :func:`_interpolated`).
 
@@ -785,70 +1321,76 @@ def _quarter_height_regions(
     found = np.zeros((4 * n_components + 8, 8))
     n_found = 0
     done = np.zeros(n_components + 1, np.int64)  # regions kept per component
-    for flat in order:
+    n = candidates.size
+    first_of = np.full(n_components + 1, -1, np.int64)  # each component's first candidate
+    primary = np.zeros(n, np.bool_)
+    for i in range(n):
+        flat = candidates[i]
         y, x = flat // w, flat % w
         c = components[y, x]
-        if c == 0 or claimed[y, x] != 0 or not (score[y, x] > z) or component_areas[c - 1] < min_area:
-            continue
-        peak = _excess_at(raw, offset, gain, medians, y, x, y_axis, x_axis)
-        if not (peak > 0):
-            continue
-        if done[c] > 0:  # a further particle in this component must be a local maximum
-            local_max = True
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    yy, xx = y + dy, x + dx
-                    if (dy or dx) and 0 <= yy < h and 0 <= xx < w and score[yy, xx] > score[y, x]:
-                        local_max = False
-            if not local_max:
-                continue
-        level = max(peak / k, _interpolated(sds, y, x, y_axis, x_axis))
-        label = n_found + 1
-        top = 0
-        stack[0] = flat
-        top = 1
-        claimed[y, x] = label
-        area = 0
-        x0, y0, x1, y1 = x, y, x + 1, y + 1
-        touches_other = False
-        while top > 0:
-            top -= 1
-            here = stack[top]
-            cy, cx = here // w, here % w
-            area += 1
-            x0, y0 = min(x0, cx), min(y0, cy)
-            x1, y1 = max(x1, cx + 1), max(y1, cy + 1)
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    if not (dy or dx) or (not eight and dy and dx):
-                        continue
-                    yy, xx = cy + dy, cx + dx
-                    if not (0 <= yy < h and 0 <= xx < w) or claimed[yy, xx] == label:
-                        continue
-                    if not (_excess_at(raw, offset, gain, medians, yy, xx, y_axis, x_axis) > level):
-                        continue
-                    other = claimed[yy, xx]
-                    if other == 0:
-                        claimed[yy, xx] = label
-                        stack[top] = yy * w + xx
-                        top += 1
-                    elif other != label:
-                        touches_other = True
-        if (touches_other and done[c] > 0) or area < min_area:
-            for yy in range(y0, y1):  # not a particle of its own (a hot pixel, a tail): release it
-                for xx in range(x0, x1):
-                    if claimed[yy, xx] == label:
-                        claimed[yy, xx] = 0
-            continue
-        done[c] += 1
-        if n_found == found.shape[0]:
-            grown = np.zeros((2 * found.shape[0], 8))
-            grown[:n_found] = found
-            found = grown
-        row = found[n_found]
-        row[0], row[1], row[2], row[3] = y, x, peak, area
-        row[4], row[5], row[6], row[7] = x0, y0, x1, y1
-        n_found += 1
+        if first_of[c] < 0 or _before(excess, i, first_of[c]):
+            first_of[c] = i
+        local_max = True
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                yy, xx = y + dy, x + dx
+                if (dy or dx) and 0 <= yy < h and 0 <= xx < w and score[yy, xx] > score[y, x]:
+                    local_max = False
+        primary[i] = local_max
+    for c in range(1, n_components + 1):
+        if first_of[c] >= 0:
+            primary[first_of[c]] = True
+    # the other candidates, by component, for a component whose first makes no region
+    others_start = np.zeros(n_components + 2, np.int64)
+    for i in range(n):
+        if not primary[i]:
+            others_start[components[candidates[i] // w, candidates[i] % w] + 1] += 1
+    for c in range(n_components + 1):
+        others_start[c + 1] += others_start[c]
+    others = np.empty(others_start[-1], np.int64)
+    filled = others_start[:-1].copy()
+    for i in range(n):
+        if not primary[i]:
+            c = components[candidates[i] // w, candidates[i] % w]
+            others[filled[c]] = i
+            filled[c] += 1
+    queue = _sorted_candidates(excess, np.flatnonzero(primary))
+    heap = np.empty(max(others.size, 1), np.int64)
+    size = 0
+    at = 0
+    while at < queue.size or size > 0:
+        if size > 0 and (at == queue.size or _before(excess, heap[0], queue[at])):
+            i, size = _heap_pop(heap, size, excess)
+        else:
+            i = queue[at]
+            at += 1
+        flat = candidates[i]
+        c = components[flat // w, flat % w]
+        found, n_found = _claim_region(
+            raw,
+            offset,
+            gain,
+            medians,
+            sds,
+            y_axis,
+            x_axis,
+            score,
+            components,
+            component_areas,
+            flat,
+            z,
+            k,
+            min_area,
+            eight,
+            claimed,
+            stack,
+            done,
+            found,
+            n_found,
+        )
+        if i == first_of[c] and done[c] == 0 and component_areas[c - 1] >= min_area:
+            for j in others[others_start[c] : others_start[c + 1]]:
+                size = _heap_push(heap, size, excess, j)
     return found[:n_found]
 
 
@@ -905,18 +1447,23 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
     """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
     height, width = raw.shape
     offset, gain = params.offset_adu, params.gain_adu_per_photon
-    tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px))
+    finite = _finite_photons(raw, offset, gain)
+    tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px), finite)
     y_axis, x_axis = _interpolation(height, tile_medians.shape[0]), _interpolation(width, tile_medians.shape[1])
     if workspace is None:
         workspace = Workspace()
     score, components, claimed, stack, first, last = workspace.take((height, width))
     z = float(params.significance)
-    any_finite = _local_maps_spans(raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, z, first, last)
+    levels = (raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, z, first, last)
+    sparse = finite and z >= 0 and min(height, width) >= 3
+    if sparse and np.isfinite(tile_medians).all() and np.isfinite(tile_sds).all():
+        peak_raw, any_finite = float(_sparse_maps_spans(*levels)), True
+    else:
+        peak_raw, any_finite = np.nan, _local_maps_spans(*levels)  # (the peak: found by _finish_regions)
     # only the rows' spans above z are labelled (a few pixels around each particle), not the frame
     areas, *_, candidates = _label_spans(score, 0.0, 1.0, z, params.connectivity == 8, components, first, last)
     workspace.candidates = candidates
     excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
-    order = candidates[np.argsort(-excess, kind="stable")]
     found = _quarter_height_regions(
         raw,
         offset,
@@ -928,7 +1475,8 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
         score,
         components,
         areas,
-        order,
+        candidates,
+        excess,
         float(params.significance),
         float(params.k),
         int(params.min_area),
@@ -939,8 +1487,9 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
     workspace.boxes = found
     workspace.done = True
     margin_px = -1 if params.margin_px is None else int(params.margin_px)
+    k, exclude_edge = float(params.k), bool(params.exclude_edge)
     rois, boxes, areas, touches, keep, roi_background, roi_threshold, levels = _finish_regions(
-        raw, offset, gain, found, float(params.k), margin_px, bool(params.exclude_edge), tile_medians, tile_sds
+        raw, offset, gain, found, k, margin_px, exclude_edge, tile_medians, tile_sds, peak_raw
     )
     level, noise_sd = levels[0], levels[1]
     peak = levels[2] if any_finite else np.nan
@@ -971,14 +1520,15 @@ def _finite_median(values):
 
 
 @numba.njit(nogil=True, cache=True)
-def _finish_regions(raw, offset, gain, found, k, margin_px, exclude_edge, tile_medians, tile_sds):
+def _finish_regions(raw, offset, gain, found, k, margin_px, exclude_edge, tile_medians, tile_sds, peak=np.nan):
     """The ROIs of :func:`_quarter_height_regions`' ``found`` rows, in one pass.
 
     Returns the kept regions' ROIs (grown by :func:`_grown_boxes`' margin, ``margin_px < 0`` for
     the PSF-scaled one) and own boxes, (n, 4) int64 ``x0, y0, x1, y1``; their areas, whether they
     touch the frame's edge, their row in ``found``, their background (the pixel at the peak less
     its excess, as the local maps interpolated it) and threshold ``b + excess / k``; and the
-    frame's levels ``(median tile median, median tile SD, finite maximum)`` in photons.
+    frame's levels ``(median tile median, median tile SD, finite maximum)`` in photons. ``peak``:
+    the frame's finite maximum in raw units when it is known (NaN: found here).
     """
     height, width = raw.shape
     n = found.shape[0]
@@ -1016,12 +1566,13 @@ def _finish_regions(raw, offset, gain, found, k, margin_px, exclude_edge, tile_m
         roi_background[at] = background
         roi_threshold[at] = background + found[r, 2] / k
         at += 1
-    peak = -np.inf
-    for y in range(height):
-        for x in range(width):
-            value = raw[y, x]
-            if np.isfinite(value) and value > peak:
-                peak = value
+    if np.isnan(peak):  # not known yet
+        peak = -np.inf
+        for y in range(height):
+            for x in range(width):
+                value = raw[y, x]
+                if np.isfinite(value) and value > peak:
+                    peak = value
     levels = np.empty(3)
     levels[0] = _finite_median(tile_medians)
     levels[1] = _finite_median(tile_sds)
