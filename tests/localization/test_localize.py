@@ -185,3 +185,67 @@ def test_frame_medians_are_pandas_groupby_medians():
         grouped = table.groupby("frame")["value"]
         np.testing.assert_array_equal(medians, grouped.transform("median").to_numpy())
         np.testing.assert_array_equal(counts, grouped.transform("size").to_numpy())
+
+
+def _plain_flags(table, params):
+    """The flags written the plain pandas way (one reason at a time, groupby medians)."""
+    by_frame = table.groupby("frame")
+    median_sigma, median_area = by_frame["sigma_px"].transform("median"), by_frame["area_px"].transform("median")
+    count = by_frame["frame"].transform("size")
+    width, height = table["_box_width"], table["_box_height"]
+    long, short = np.maximum(width, height), np.minimum(width, height)
+    reasons = {
+        "nonfinite": table["_nonfinite"],
+        "saturated": table["_saturated"],
+        "edge": table["_edge"],
+        "merged": ((count >= 3) & (table["area_px"] > params.merged_area_factor * median_area))
+        | ((short >= 5) & (long >= 1.3 * short) & ~table["_edge"]),
+        "outside_roi": ~(
+            (table["x_px"] >= table["roi_x0"] - 0.5)
+            & (table["x_px"] <= table["roi_x1"] - 0.5)
+            & (table["y_px"] >= table["roi_y0"] - 0.5)
+            & (table["y_px"] <= table["roi_y1"] - 0.5)
+        ),
+        "amplitude": ~(table["amplitude"] > 0),
+        "sigma": (count >= 3) & ((table["sigma_px"] / median_sigma - 1).abs() > params.sigma_tolerance),
+    }
+    flags = [",".join(name for name, hit in reasons.items() if hit.iloc[i]) for i in range(len(table))]
+    status = [f"flagged:{f}" if s == "converged" and f else s for s, f in zip(table["status"], flags, strict=True)]
+    return flags, status
+
+
+def test_flags_are_the_plain_computation():
+    """Every reason, alone and together, on fits with NaN, edges and unequal frames."""
+    from napari_mems_kin.localization.localizer import _flag, localize_parameters
+
+    rng = np.random.default_rng(3)
+    n = 3000
+    frame = np.sort(rng.integers(0, 400, n))
+    x0, y0 = rng.integers(0, 100, n), rng.integers(0, 100, n)
+    side = rng.integers(3, 12, n)
+    table = pd.DataFrame(
+        {
+            "frame": frame,
+            "x_px": x0 + rng.uniform(-2, side + 2),
+            "y_px": y0 + rng.uniform(-2, side + 2),
+            "amplitude": np.where(rng.random(n) < 0.03, np.nan, rng.normal(100, 60, n)),
+            "sigma_px": np.where(rng.random(n) < 0.03, np.nan, rng.gamma(20, 0.1, n)),
+            "status": rng.choice(["converged", "converged", "max_iterations", "singular"], n),
+            "roi_x0": x0,
+            "roi_y0": y0,
+            "roi_x1": x0 + side,
+            "roi_y1": y0 + side,
+            "area_px": rng.integers(1, 60, n),
+        }
+    )
+    for name, p in (("_edge", 0.05), ("_saturated", 0.03), ("_nonfinite", 0.03)):
+        table[name] = rng.random(n) < p
+    table["_box_width"], table["_box_height"] = rng.integers(1, 12, n), rng.integers(1, 12, n)
+    params = localize_parameters(100.0, {})
+    flags, status = _plain_flags(table, params)
+    flagged = _flag(table.copy(), params)
+    assert flagged["flags"].tolist() == flags
+    assert flagged["status"].tolist() == status
+    assert flagged["status"].dtype == table["status"].dtype and flagged["flags"].dtype == object
+    assert not any(name.startswith("_") for name in flagged.columns)
+    assert len(set(flags)) > 20  # many combinations of reasons

@@ -1443,33 +1443,51 @@ def _clear_used(components, candidates, claimed, found, score, first, last):
                 claimed[y, x] = 0
 
 
-def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace | None = None) -> FrameDetection:
-    """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
+@numba.njit(nogil=True, cache=True)
+def _local_regions(
+    raw,
+    offset,
+    gain,
+    tile,
+    finite,
+    z,
+    k,
+    min_area,
+    eight,
+    margin_px,
+    exclude_edge,
+    score,
+    components,
+    claimed,
+    stack,
+    first,
+    last,
+):
+    """:func:`_local_detection`'s steps in one compiled call (no Python between them): the tile
+    levels, the score and its spans, the components, the regions and their ROIs.
+
+    ``score``, ``components``, ``claimed``, ``stack``, ``first``, ``last``: a :class:`Workspace`'s
+    maps (zeros where read). Returns :func:`_finish_regions`' arrays, whether any excess is finite,
+    and the candidates and regions found (what :func:`_clear_used` clears).
+    """
     height, width = raw.shape
-    offset, gain = params.offset_adu, params.gain_adu_per_photon
-    finite = _finite_photons(raw, offset, gain)
-    tile_medians, tile_sds = _tile_levels(raw, offset, gain, int(params.background_tile_px), finite)
-    y_axis, x_axis = _interpolation(height, tile_medians.shape[0]), _interpolation(width, tile_medians.shape[1])
-    if workspace is None:
-        workspace = Workspace()
-    score, components, claimed, stack, first, last = workspace.take((height, width))
-    z = float(params.significance)
-    levels = (raw, offset, gain, tile_medians, tile_sds, y_axis, x_axis, score, z, first, last)
-    sparse = finite and z >= 0 and min(height, width) >= 3
-    if sparse and np.isfinite(tile_medians).all() and np.isfinite(tile_sds).all():
-        peak_raw, any_finite = float(_sparse_maps_spans(*levels)), True
-    else:
-        peak_raw, any_finite = np.nan, _local_maps_spans(*levels)  # (the peak: found by _finish_regions)
+    medians, sds = _tile_levels(raw, offset, gain, tile, finite)
+    y_axis, x_axis = _interpolation(height, medians.shape[0]), _interpolation(width, medians.shape[1])
+    if finite and z >= 0 and min(height, width) >= 3 and np.isfinite(medians).all() and np.isfinite(sds).all():
+        peak_raw = float(_sparse_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last))
+        any_finite = True
+    else:  # (the peak: found by _finish_regions)
+        peak_raw = np.nan
+        any_finite = _local_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last)
     # only the rows' spans above z are labelled (a few pixels around each particle), not the frame
-    areas, *_, candidates = _label_spans(score, 0.0, 1.0, z, params.connectivity == 8, components, first, last)
-    workspace.candidates = candidates
-    excess = _excess_of(raw, offset, gain, tile_medians, y_axis, x_axis, candidates)
+    areas, _, _, _, _, candidates = _label_spans(score, 0.0, 1.0, z, eight, components, first, last)
+    excess = _excess_of(raw, offset, gain, medians, y_axis, x_axis, candidates)
     found = _quarter_height_regions(
         raw,
         offset,
         gain,
-        tile_medians,
-        tile_sds,
+        medians,
+        sds,
         y_axis,
         x_axis,
         score,
@@ -1477,25 +1495,47 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
         areas,
         candidates,
         excess,
+        z,
+        k,
+        min_area,
+        eight,
+        claimed,
+        stack,
+    )
+    regions = _finish_regions(raw, offset, gain, found, k, margin_px, exclude_edge, medians, sds, peak_raw)
+    return regions, any_finite, candidates, found
+
+
+def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace | None = None) -> FrameDetection:
+    """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
+    offset, gain = params.offset_adu, params.gain_adu_per_photon
+    if workspace is None:
+        workspace = Workspace()
+    score, components, claimed, stack, first, last = workspace.take(raw.shape)
+    regions, any_finite, workspace.candidates, workspace.boxes = _local_regions(
+        raw,
+        offset,
+        gain,
+        int(params.background_tile_px),
+        _finite_photons(raw, offset, gain),
         float(params.significance),
         float(params.k),
         int(params.min_area),
         params.connectivity == 8,
+        -1 if params.margin_px is None else int(params.margin_px),
+        bool(params.exclude_edge),
+        score,
+        components,
         claimed,
         stack,
+        first,
+        last,
     )
-    workspace.boxes = found
     workspace.done = True
-    margin_px = -1 if params.margin_px is None else int(params.margin_px)
-    k, exclude_edge = float(params.k), bool(params.exclude_edge)
-    rois, boxes, areas, touches, keep, roi_background, roi_threshold, levels = _finish_regions(
-        raw, offset, gain, found, k, margin_px, exclude_edge, tile_medians, tile_sds, peak_raw
-    )
-    level, noise_sd = levels[0], levels[1]
-    peak = levels[2] if any_finite else np.nan
+    rois, boxes, areas, touches, keep, roi_background, roi_threshold, levels = regions
     return FrameDetection(
-        float(level),
-        float(peak),
+        float(levels[0]),
+        float(levels[2]) if any_finite else np.nan,
         float("nan"),
         rois,
         areas,
@@ -1504,7 +1544,7 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
         (keep + 1).astype(np.int32),
         roi_background,
         roi_threshold,
-        float(noise_sd),
+        float(levels[1]),
         boxes,
     )
 

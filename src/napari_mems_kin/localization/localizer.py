@@ -25,7 +25,7 @@ from scipy.special import erf
 from .. import interrupt
 from ..config.parameters import LOCALIZE_GROUPS, Parameters
 from ..errors import InputError
-from .detection import Workspace, detect_frame, native_frame
+from .detection import Workspace, _clear_used, _finite_photons, _local_regions, detect_frame, native_frame
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
 from .precision import unchecked_precision
 from .schema import concat_localizations
@@ -246,6 +246,143 @@ def _cut(frame_index: int, raw: np.ndarray, params: Parameters, saturation: floa
     return pixels, initial, rows
 
 
+@numba.njit(nogil=True, cache=True)
+def _cut_frames(
+    raws,
+    first_index,
+    offset,
+    gain,
+    tile,
+    finite,
+    z,
+    k,
+    min_area,
+    eight,
+    margin_px,
+    exclude_edge,
+    saturation,
+    integer,
+    score,
+    components,
+    claimed,
+    stack,
+    first,
+    last,
+):
+    """:func:`_cut` of each frame of ``raws`` (T, Y, X), numbered from ``first_index``, with the local
+    threshold, in one compiled call: no Python between frames (a 12 x 12 px frame took ~0.1 ms of
+    it). Returns the ROIs' pixels, seeds and rows (:class:`_Batch`'s) of all the frames, in order.
+
+    ``score`` ... ``last``: a :class:`~napari_mems_kin.localization.detection.Workspace`'s maps,
+    taken; each frame's marks are cleared after it (:func:`_clear_used`), so they are all zeros,
+    and the spans empty, on return.
+    """
+    n_frames, height, width = raws.shape
+    pixels = np.empty(4096)
+    initial = np.empty((64, 5))
+    rows = np.empty((64, 13))
+    n_pixels = n_rois = 0
+    for f in range(n_frames):
+        raw = raws[f]
+        regions, any_finite, candidates, found = _local_regions(
+            raw,
+            offset,
+            gain,
+            tile,
+            finite,
+            z,
+            k,
+            min_area,
+            eight,
+            margin_px,
+            exclude_edge,
+            score,
+            components,
+            claimed,
+            stack,
+            first,
+            last,
+        )
+        rois, boxes, areas, touches, _, roi_background, roi_threshold, levels = regions
+        n = rois.shape[0]
+        if n:
+            pixel_offsets = np.empty(n + 1, np.int64)
+            pixel_offsets[0] = n_pixels
+            for r in range(n):
+                pixel_offsets[r + 1] = pixel_offsets[r] + (rois[r, 2] - rois[r, 0]) * (rois[r, 3] - rois[r, 1])
+            if pixel_offsets[n] > pixels.size:
+                grown = np.empty(max(2 * pixels.size, pixel_offsets[n]))
+                grown[:n_pixels] = pixels[:n_pixels]
+                pixels = grown
+            if n_rois + n > rows.shape[0]:
+                size = max(2 * rows.shape[0], n_rois + n)
+                grown_initial, grown_rows = np.empty((size, 5)), np.empty((size, 13))
+                grown_initial[:n_rois], grown_rows[:n_rois] = initial[:n_rois], rows[:n_rois]
+                initial, rows = grown_initial, grown_rows
+            maximum = levels[2] if any_finite else np.nan
+            saturated, nonfinite = np.empty(n, np.bool_), np.empty(n, np.bool_)
+            _cut_rois(
+                raw,
+                offset,
+                gain,
+                rois,
+                roi_background,
+                roi_threshold,
+                saturation,
+                integer,
+                maximum * gain + offset - 0.5,  # back to raw units, with room for rounding
+                pixel_offsets,
+                pixels,
+                initial[n_rois : n_rois + n],
+                saturated,
+                nonfinite,
+            )
+            for r in range(n):
+                row = rows[n_rois + r]
+                row[0] = first_index + f
+                row[1], row[2], row[3], row[4] = rois[r, 0], rois[r, 1], rois[r, 2], rois[r, 3]
+                row[5], row[6], row[7], row[8] = areas[r], touches[r], saturated[r], nonfinite[r]
+                row[9], row[10] = roi_background[r], roi_threshold[r]
+                row[11], row[12] = boxes[r, 2] - boxes[r, 0], boxes[r, 3] - boxes[r, 1]
+            n_pixels, n_rois = pixel_offsets[n], n_rois + n
+        _clear_used(components, candidates, claimed, found, score, first, last)
+        first[:] = width
+        last[:] = -1
+    return pixels[:n_pixels], initial[:n_rois], rows[:n_rois]
+
+
+def _compiled_cuts(params: Parameters) -> bool:
+    """Whether :func:`_cut_frames` takes these settings (the local threshold, the default)."""
+    return params.threshold == "local" and params.absolute_threshold is None
+
+
+def _cut_block(first_index: int, raws: np.ndarray, params: Parameters, saturation: float, workspace: Workspace):
+    """:func:`_cut_frames` of the frames ``raws`` (T, Y, X): one :func:`_cut`-like cut for them all,
+    or None without a ROI. Runs in any thread."""
+    raws = native_frame(raws)
+    offset, gain = params.offset_adu, params.gain_adu_per_photon
+    maps = workspace.take(tuple(raws.shape[1:]))
+    pixels, initial, rows = _cut_frames(
+        raws,
+        first_index,
+        offset,
+        gain,
+        int(params.background_tile_px),
+        _finite_photons(raws, offset, gain),
+        float(params.significance),
+        float(params.k),
+        int(params.min_area),
+        params.connectivity == 8,
+        -1 if params.margin_px is None else int(params.margin_px),
+        bool(params.exclude_edge),
+        float(saturation),
+        np.issubdtype(raws.dtype, np.integer),
+        *maps,
+    )
+    workspace.done = True  # (all its marks cleared)
+    return (pixels, initial, rows) if len(rows) else None
+
+
 def _fit_gathered(batch: _Batch, params: Parameters) -> pd.DataFrame:
     rows = np.concatenate(batch.rows)
     heights = (rows[:, 4] - rows[:, 2]).astype(np.int64)
@@ -401,32 +538,46 @@ def _flag(table: pd.DataFrame, params: Parameters) -> pd.DataFrame:
     if table.empty:
         return table
     frame = table["frame"].to_numpy()
-    median_sigma, count = _frame_medians(frame, table["sigma_px"].to_numpy(np.float64))
-    median_area, _ = _frame_medians(frame, table["area_px"].to_numpy(np.float64))
-    reasons = {
-        "nonfinite": table["_nonfinite"],
-        "saturated": table["_saturated"],
-        "edge": table["_edge"],
-        # two PSFs in one component: much larger than the frame's others, or an elongated box
-        # (a single PSF's box is round; boxes under 5 px are too coarse to tell)
-        "merged": ((count >= 3) & (table["area_px"] > params.merged_area_factor * median_area))
-        | (_elongated(table) & ~table["_edge"]),
-        "outside_roi": ~(
-            (table["x_px"] >= table["roi_x0"] - 0.5)
-            & (table["x_px"] <= table["roi_x1"] - 0.5)
-            & (table["y_px"] >= table["roi_y0"] - 0.5)
-            & (table["y_px"] <= table["roi_y1"] - 0.5)
-        ),
-        "amplitude": ~(table["amplitude"] > 0),
-        "sigma": (count >= 3) & ((table["sigma_px"] / median_sigma - 1).abs() > params.sigma_tolerance),
-    }
-    labels = pd.Series([""] * len(table), index=table.index, dtype=object)
-    for name, hit in reasons.items():
-        hit = hit.fillna(True).to_numpy(bool)
-        labels[hit] = labels[hit] + np.where(labels[hit] == "", name, "," + name)
-    table["flags"] = labels
-    flagged = (table["status"] == "converged") & (labels != "")
-    table.loc[flagged, "status"] = "flagged:" + labels[flagged]
+    column = {name: table[name].to_numpy() for name in table.columns}
+    median_sigma, count = _frame_medians(frame, column["sigma_px"].astype(np.float64))
+    area = column["area_px"].astype(np.float64)
+    median_area, _ = _frame_medians(frame, area)
+    edge = column["_edge"].astype(bool)
+    x, y = column["x_px"], column["y_px"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        reasons = {
+            "nonfinite": column["_nonfinite"].astype(bool),
+            "saturated": column["_saturated"].astype(bool),
+            "edge": edge,
+            # two PSFs in one component: much larger than the frame's others, or an elongated box
+            # (a single PSF's box is round; boxes under 5 px are too coarse to tell)
+            "merged": ((count >= 3) & (area > params.merged_area_factor * median_area))
+            | (_elongated(column["_box_width"], column["_box_height"]) & ~edge),
+            "outside_roi": ~(
+                (x >= column["roi_x0"] - 0.5)
+                & (x <= column["roi_x1"] - 0.5)
+                & (y >= column["roi_y0"] - 0.5)
+                & (y <= column["roi_y1"] - 0.5)
+            ),
+            "amplitude": ~(column["amplitude"] > 0),
+            "sigma": (count >= 3) & (np.abs(column["sigma_px"] / median_sigma - 1) > params.sigma_tolerance),
+        }
+    # each row's reasons as bits, and the few combinations that occur named once
+    codes = np.zeros(len(table), np.int64)
+    for bit, hit in enumerate(reasons.values()):
+        codes |= np.asarray(hit, bool).astype(np.int64) << bit
+    present = np.unique(codes)
+    names = np.empty(present.size, object)
+    for i, code in enumerate(present):
+        names[i] = ",".join(name for bit, name in enumerate(reasons) if code >> bit & 1)
+    labels = names[np.searchsorted(present, codes)]
+    table["flags"] = pd.Series(labels, index=table.index, dtype=object)
+    status = column["status"]
+    flagged = (status == "converged") & (codes != 0)
+    if flagged.any():
+        renamed = status.astype(object)
+        renamed[flagged] = "flagged:" + labels[flagged]
+        table["status"] = pd.Series(renamed, index=table.index, dtype=table["status"].dtype)
     return table.drop(columns=["_edge", "_saturated", "_nonfinite", "_box_width", "_box_height"])
 
 
@@ -452,9 +603,9 @@ def _frame_medians(frame: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, n
     return per_row_median, per_row_count
 
 
-def _elongated(table: pd.DataFrame, aspect: float = 1.3, min_side_px: int = 5) -> pd.Series:
-    """Whether a component's box (before the margin) is elongated: two PSFs side by side."""
-    width, height = table["_box_width"], table["_box_height"]
+def _elongated(width: np.ndarray, height: np.ndarray, aspect: float = 1.3, min_side_px: int = 5) -> np.ndarray:
+    """Whether a component's box (before the margin, ``width`` x ``height`` px) is elongated: two
+    PSFs side by side."""
     long, short = np.maximum(width, height), np.minimum(width, height)
     return (short >= min_side_px) & (long >= aspect * short)
 
@@ -501,15 +652,19 @@ def iter_batches(
     saturation = _saturation_level(frames.dtype, params.saturation_adu)
     per_batch = frames_per_batch(params, frames.shape)
     batch = _Batch.empty()
-    for count, cut in enumerate(_cuts(frames, indices, params, saturation), start=1):
+    count = gathered = 0
+    for n_frames, cut in _cuts(frames, indices, params, saturation):
         _add(batch, cut)
-        if count % per_batch == 0 or count == len(indices):
+        count += n_frames
+        gathered += n_frames
+        if gathered >= per_batch or count == len(indices):
             _release_mapped_pages(frames)
             if batch.rows:
                 with interrupt.deferred():
                     table = _flag(_fit_gathered(batch, params), params)
                 yield table
             batch = _Batch.empty()
+            gathered = 0
             if progress is not None:
                 progress(count, len(indices))
 
@@ -520,7 +675,8 @@ TASK_PIXELS = 2**15
 
 
 def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: float) -> Iterator:
-    """:func:`_cut` of ``frames[indices]``, in their order.
+    """:func:`_cut` of ``frames[indices]``, in their order, as ``(frames, cut)`` pairs: a task's
+    frames in one cut (:func:`_cut_frames`, the local threshold) or a frame's (any other).
 
     Frames are detected in a pool of ``numba.get_num_threads()`` threads (the kernels release the
     GIL), each with its own :class:`~napari_mems_kin.localization.detection.Workspace`, a few tasks
@@ -531,24 +687,32 @@ def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: fl
     per_task = max(1, TASK_PIXELS // _frame_pixels(frames.shape))
     tasks = [indices[start : start + per_task] for start in range(0, len(indices), per_task)]
     n_threads = min(numba.get_num_threads(), len(tasks))
+    compiled = _compiled_cuts(params)
+
+    def read(task):
+        if isinstance(frames, np.ndarray):  # a view (a memory map's pages are read in the kernels)
+            return frames[task.start : task.stop]
+        return np.stack([np.asarray(frames[index]) for index in task])
+
+    def work(task, raws, workspace):
+        if compiled:
+            return [(len(task), _cut_block(task.start, raws, params, saturation, workspace))]
+        return [(1, _cut(index, raw, params, saturation, workspace)) for index, raw in zip(task, raws)]
+
     if n_threads <= 1:
         workspace = Workspace()
-        for index in indices:
-            with interrupt.deferred():  # a Ctrl-C is taken between frames, never inside a kernel
-                cut = _cut(index, frames[index], params, saturation, workspace)
-            yield cut
+        for task in tasks:
+            with interrupt.deferred():  # a Ctrl-C is taken between tasks, never inside a kernel
+                cuts = work(task, read(task), workspace)
+            yield from cuts
         return
     local = threading.local()
 
-    def work(task, raws):
+    def in_thread(task, raws):
         workspace = getattr(local, "workspace", None)
         if workspace is None:
             workspace = local.workspace = Workspace()
-        return [_cut(index, raw, params, saturation, workspace) for index, raw in zip(task, raws)]
-
-    def read(task):
-        raws = [frames[index] for index in task]
-        return [raw if isinstance(raw, np.ndarray) else np.asarray(raw) for raw in raws]
+        return work(task, raws, workspace)
 
     ahead = 2 * n_threads  # tasks in flight: a thread never waits for the next
     pool = ThreadPoolExecutor(n_threads, thread_name_prefix="localize")
@@ -556,12 +720,12 @@ def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: fl
         pending = deque()
         queued = iter(tasks)
         for task in itertools.islice(queued, ahead):
-            pending.append(pool.submit(work, task, read(task)))
+            pending.append(pool.submit(in_thread, task, read(task)))
         while pending:
             with interrupt.deferred():  # a Ctrl-C is taken between tasks
                 cuts = pending.popleft().result()
                 for task in itertools.islice(queued, 1):
-                    pending.append(pool.submit(work, task, read(task)))
+                    pending.append(pool.submit(in_thread, task, read(task)))
             yield from cuts
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
