@@ -91,19 +91,27 @@ def stage_breakdown(path: Path) -> None:
 
 
 def stage_times(stack: np.ndarray, pixel_size_nm: float = PIXEL_SIZE_NM) -> dict[str, float]:
-    """Seconds per frame of each stage of ``localize``'s default detection (CPU time in one thread),
-    and of the fit, the table and the flags over all frames in one batch (wall time)."""
+    """Seconds per frame of each stage of ``localize``'s default path: the detection's and the ROI
+    cut's stages frame by frame (CPU time in one thread), then the fit, the table's assembly and
+    the flags over all the frames in one batch (wall time, the fit on all cores), and beside them
+    the compiled path that ``localize`` takes for the detection and the cut (one thread)."""
     import importlib
 
     from napari_mems_kin.localization import detection as d
+    from napari_mems_kin.localization.fit import fit_ragged
     from napari_mems_kin.localization.localizer import localize_parameters
 
     ours_localize = importlib.import_module("napari_mems_kin.localization.localizer")
     n, (h, w) = stack.shape[0], stack.shape[1:]
-    settings = localize_parameters(pixel_size_nm, {})
-    offset, gain, z = settings.offset_adu, settings.gain_adu_per_photon, float(settings.significance)
+    p = localize_parameters(pixel_size_nm, {})
+    offset, gain, z, k = p.offset_adu, p.gain_adu_per_photon, float(p.significance), float(p.k)
+    eight, tile, margin = (
+        p.connectivity == 8,
+        int(p.background_tile_px),
+        -1 if p.margin_px is None else int(p.margin_px),
+    )
     workspace = d.Workspace()
-    d.detect_frame(stack[0], settings, workspace)  # warm-up
+    d.detect_frame(stack[0], p, workspace)  # warm-up
     totals: dict[str, float] = {}
     clock = time.thread_time
 
@@ -111,56 +119,74 @@ def stage_times(stack: np.ndarray, pixel_size_nm: float = PIXEL_SIZE_NM) -> dict
         totals[name] = totals.get(name, 0.0) + clock() - started
         return clock()
 
-    batch = ours_localize._Batch.empty()
-    for i in range(n):
+    def frame(i, batch):
         t = clock()
         raw = stack[i]
         finite = d._finite_photons(raw, offset, gain)
-        medians, sds = d._tile_levels(raw, offset, gain, int(settings.background_tile_px), finite)
-        t = tick("tile levels", t)
+        medians, sds = d._tile_levels(raw, offset, gain, tile, finite)
+        t = tick("tile statistics", t)
         y_axis, x_axis = d._interpolation(h, medians.shape[0]), d._interpolation(w, medians.shape[1])
         score, components, claimed, scratch, first, last = workspace.take((h, w))
-        t = tick("scratch maps cleared", t)
         levels = (raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last)
         if finite and min(h, w) >= 3 and np.isfinite(medians).all() and np.isfinite(sds).all():
-            d._sparse_maps_spans(*levels)
+            peak = d._sparse_maps_spans(*levels)
         else:
+            peak = np.nan
             d._local_maps_spans(*levels)
-        t = tick("score pass", t)
-        areas, *_, candidates = d._label_spans(score, 0.0, 1.0, z, settings.connectivity == 8, components, first, last)
-        workspace.candidates = candidates
+        t = tick("significance map", t)
+        areas, *_, candidates = d._label_spans(score, 0.0, 1.0, z, eight, components, first, last)
         t = tick("labelling", t)
         excess = d._excess_of(raw, offset, gain, medians, y_axis, x_axis, candidates)
-        workspace.boxes = d._quarter_height_regions(
-            raw,
-            offset,
-            gain,
-            medians,
-            sds,
-            y_axis,
-            x_axis,
-            score,
-            components,
-            areas,
-            candidates,
-            excess,
-            z,
-            float(settings.k),
-            int(settings.min_area),
-            settings.connectivity == 8,
-            claimed,
-            scratch,
-        )
+        found = d._quarter_height_regions(
+            raw, offset, gain, medians, sds, y_axis, x_axis, score, components, areas, candidates, excess,
+            z, k, int(p.min_area), eight, claimed, scratch,
+        )  # fmt: skip
+        regions = d._finish_regions(raw, offset, gain, found, k, margin, bool(p.exclude_edge), medians, sds, peak)
+        t = tick("regions (quarter height, area opening, ROIs)", t)
+        rois, boxes, areas, touches, _, background, threshold, frame_levels = regions
+        m = len(rois)
+        sizes = (rois[:, 2] - rois[:, 0]) * (rois[:, 3] - rois[:, 1])
+        pixel_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        pixels, initial = np.empty(pixel_offsets[-1]), np.empty((m, 5))
+        saturated, nonfinite = np.empty(m, bool), np.empty(m, bool)
+        ours_localize._cut_rois(
+            raw, offset, gain, rois, background, threshold, 65535.0, True, frame_levels[2] * gain + offset - 0.5,
+            pixel_offsets, pixels, initial, saturated, nonfinite,
+        )  # fmt: skip
+        rows = np.zeros((m, 13))
+        rows[:, 0], rows[:, 1:5], rows[:, 5], rows[:, 6] = i, rois, areas, touches
+        rows[:, 7], rows[:, 8], rows[:, 9], rows[:, 10] = saturated, nonfinite, background, threshold
+        rows[:, 11], rows[:, 12] = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+        ours_localize._add(batch, (pixels, initial, rows))
+        t = tick("ROI cut and seeds (eq. 4)", t)
+        d._clear_used(components, candidates, claimed, found, score, first, last)
+        first[:], last[:] = w, -1
         workspace.done = True
-        t = tick("candidates' order, regions", t)
-        ours_localize._add(batch, ours_localize._cut(i, raw, settings, 65535.0, workspace))
-        t = tick("detect_frame + ROI cut + seeds (again, whole)", t)
+        tick("scratch maps cleared", t)
+
+    frame(0, ours_localize._Batch.empty())  # a warm-up: each kernel compiles for these types, or loads
+    totals.clear()
+    batch = ours_localize._Batch.empty()
+    for i in range(n):
+        frame(i, batch)
+    t = clock()
+    ours_localize._cut_block(0, stack, p, 65535.0, workspace)
+    compiled = clock() - t
+    rows = np.concatenate(batch.rows)
+    heights, widths = (rows[:, 4] - rows[:, 2]).astype(np.int64), (rows[:, 3] - rows[:, 1]).astype(np.int64)
+    offsets = np.concatenate([[0], np.cumsum(heights * widths)]).astype(np.int64)
+    data, initial = np.concatenate(batch.pixels), np.concatenate(batch.initial)
     started = time.perf_counter()
-    table = ours_localize._fit_gathered(batch, settings)
-    fitted = time.perf_counter()
-    ours_localize._flag(table, settings)
-    totals["fit + table (all frames in one batch, wall)"] = fitted - started
-    totals["flags (wall)"] = time.perf_counter() - fitted
+    fit_ragged(data, offsets, heights, widths, initial, p.estimator, p.psf, p.xtol, p.ftol, p.max_iterations)
+    fit = time.perf_counter() - started
+    started = time.perf_counter()
+    table = ours_localize._fit_gathered(batch, p)
+    totals["fit (LM, all cores)"] = fit
+    totals["table assembly"] = max(time.perf_counter() - started - fit, 0.0)
+    started = time.perf_counter()
+    ours_localize._flag(table, p)
+    totals["flags"] = time.perf_counter() - started
+    totals["detection + cut, compiled, as localize runs it"] = compiled
     return {name: seconds / n for name, seconds in totals.items()}
 
 
@@ -257,7 +283,10 @@ def run_table(args) -> None:
     print("\n".join(rows))
     if stages:
         names = list(next(iter(stages.values())))
-        print("\nstages, ms a frame (CPU time in one thread; the fit and the flags: wall, all frames in one batch)")
+        print(
+            "\nstages, ms a frame (detection and cut: CPU time in one thread, frame by frame; fit, table and "
+            "flags: wall time, all frames in one batch; last, the compiled path localize takes, one thread)"
+        )
         print("| frame size | σ (px) | " + " | ".join(names) + " |")
         print("|---|---|" + "---|" * len(names))
         for (size, sigma_px), times in stages.items():

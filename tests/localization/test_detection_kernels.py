@@ -134,3 +134,34 @@ def test_regions_from_the_candidates_that_can_start_one_are_those_of_visiting_al
         np.testing.assert_array_equal(claimed, expected_claimed)
         n_regions += n_found
     assert n_regions > 100
+
+
+@pytest.mark.parametrize("eight", [False, True])
+def test_labels_of_runs_are_scipys(eight):
+    """Labelling a row's runs at once gives scipy's components, numbered in raster order of their
+    first pixel, with their areas and boxes: random masks of every density (runs that end at a row's
+    end and go on at the next row's start, diagonal chains, U shapes joined late)."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(14)
+    structure = ndimage.generate_binary_structure(2, 2 if eight else 1)
+    n_components = 0
+    for _ in range(120):
+        shape = (int(rng.integers(1, 40)), int(rng.integers(1, 40)))
+        mask = rng.random(shape) < rng.uniform(0.05, 0.8)
+        expected, n = ndimage.label(mask, structure=structure)
+        labels = np.zeros(shape, np.int32)
+        area, x0, y0, x1, y1, flat = d._label_listed(np.flatnonzero(mask), eight, labels)
+        np.testing.assert_array_equal(labels, expected)
+        np.testing.assert_array_equal(area, np.bincount(expected.ravel(), minlength=n + 1)[1:])
+        boxes = ndimage.find_objects(expected)
+        np.testing.assert_array_equal(
+            np.c_[x0, y0, x1, y1], [(b[1].start, b[0].start, b[1].stop, b[0].stop) for b in boxes] or np.zeros((0, 4))
+        )
+        score = np.where(mask, 2.0, 0.0)
+        spans = np.zeros(shape, np.int32)
+        first, last = np.zeros(shape[0], np.int64), np.full(shape[0], shape[1] - 1, np.int64)
+        d._label_spans(score, 0.0, 1.0, 1.0, eight, spans, first, last)
+        np.testing.assert_array_equal(spans, expected)
+        n_components += n
+    assert n_components > 1000

@@ -172,69 +172,84 @@ def _label_spans(raw, offset, gain, threshold, eight, labels, span_first, span_l
     ``span_first[y] .. span_last[y]`` (none if ``span_last[y] < span_first[y]``): only those are
     visited, the same pixels in the same order, so the same components, numbers and lists."""
     h, w = raw.shape
-    parent = np.empty(h * w // 2 + 2, np.int32)
-    parent[0] = 0
+    flat = np.empty(1024, np.int64)
     n = 0
     unit = gain == 1.0  # x / 1.0 is x: skip the division
-    first = np.full(h, w, np.int64)  # each row's first and last pixel above the threshold
-    last = np.full(h, -1, np.int64)
-    n_above = 0
     for y in range(h):
-        for x in range(max(span_first[y], 0), min(span_last[y], w - 1) + 1):
+        lo, hi = max(span_first[y], 0), min(span_last[y], w - 1) + 1
+        if n + hi - lo > flat.size:
+            grown = np.empty(max(2 * flat.size, n + hi - lo), np.int64)
+            grown[:n] = flat[:n]
+            flat = grown
+        start = y * w
+        for x in range(lo, hi):  # each pixel written, kept if above: no branch to mispredict
             value = raw[y, x] - offset if unit else (raw[y, x] - offset) / gain
-            if not (value > threshold):
-                continue
-            n_above += 1
-            first[y] = min(first[y], x)
-            last[y] = x
-            label = 0
-            if x > 0 and labels[y, x - 1] > 0:
-                label = labels[y, x - 1]
-            if y > 0:
-                for dx in (-1, 0, 1):
-                    if dx != 0 and not eight:
-                        continue
-                    xx = x + dx
-                    if 0 <= xx < w and labels[y - 1, xx] > 0:
-                        other = labels[y - 1, xx]
-                        label = other if label == 0 else _join(parent, label, other)
-            if label == 0:
-                n += 1
-                if n >= parent.size:  # only a pathological mask needs more; grow the table
-                    grown = np.empty(parent.size * 2, np.int32)
-                    grown[: parent.size] = parent
-                    parent = grown
-                parent[n] = n
-                label = n
-            labels[y, x] = label
+            flat[n] = start + x
+            n += value > threshold
+    return _label_listed(flat[:n], eight, labels)
+
+
+@numba.njit(nogil=True, cache=True)
+def _label_listed(flat, eight, labels):
+    """:func:`_label_above`'s components of the pixels of flat indices ``flat`` (raster order),
+    visiting only those: a row's runs of pixels are joined to the labels above them (each run once,
+    not each pixel: several times faster on a PSF's disc), then each pixel gets its component's
+    number in raster order of the components' first pixels."""
+    h, w = labels.shape
+    parent = np.empty(flat.size + 2, np.int32)  # at most a provisional label a run
+    parent[0] = 0
+    n = 0
+    reach = 1 if eight else 0  # the row above's columns that touch a run x0 .. x1 - 1
+    y = row_start = i = 0
+    while i < flat.size:
+        while flat[i] >= row_start + w:
+            y += 1
+            row_start += w
+        x0 = flat[i] - row_start
+        j = i + 1
+        while j < flat.size and flat[j] == flat[j - 1] + 1 and flat[j] - row_start < w:
+            j += 1
+        x1 = x0 + j - i
+        label = 0
+        if y > 0:
+            above = labels[y - 1]
+            for x in range(max(x0 - reach, 0), min(x1 + reach, w)):
+                other = above[x]
+                if other > 0 and other != label:
+                    label = other if label == 0 else _join(parent, label, other)
+        if label == 0:
+            n += 1
+            parent[n] = n
+            label = n
+        here = labels[y]
+        for x in range(x0, x1):
+            here[x] = label
+        i = j
     compact = np.zeros(n + 1, np.int32)
     area = np.zeros(n + 1, np.int64)
-    x0 = np.full(n + 1, w, np.int64)
-    y0 = np.full(n + 1, h, np.int64)
-    x1 = np.zeros(n + 1, np.int64)
-    y1 = np.zeros(n + 1, np.int64)
+    x0s = np.full(n + 1, w, np.int64)
+    y0s = np.full(n + 1, h, np.int64)
+    x1s = np.zeros(n + 1, np.int64)
+    y1s = np.zeros(n + 1, np.int64)
     count = 0
-    flat = np.empty(n_above, np.int64)
-    n_above = 0
-    for y in range(h):
-        for x in range(first[y], last[y] + 1):
-            label = labels[y, x]
-            if label == 0:
-                continue
-            flat[n_above] = y * w + x
-            n_above += 1
-            root = _root(parent, label)
-            if compact[root] == 0:
-                count += 1
-                compact[root] = count
-            c = compact[root]
-            labels[y, x] = c
-            area[c] += 1
-            x0[c] = min(x0[c], x)
-            y0[c] = min(y0[c], y)
-            x1[c] = max(x1[c], x + 1)
-            y1[c] = max(y1[c], y + 1)
-    return (area[1 : count + 1], x0[1 : count + 1], y0[1 : count + 1], x1[1 : count + 1], y1[1 : count + 1], flat)
+    y = row_start = 0
+    for i in range(flat.size):
+        while flat[i] >= row_start + w:
+            y += 1
+            row_start += w
+        x = flat[i] - row_start
+        root = _root(parent, labels[y, x])
+        if compact[root] == 0:
+            count += 1
+            compact[root] = count
+        c = compact[root]
+        labels[y, x] = c
+        area[c] += 1
+        x0s[c] = min(x0s[c], x)
+        y0s[c] = min(y0s[c], y)
+        x1s[c] = max(x1s[c], x + 1)
+        y1s[c] = max(y1s[c], y + 1)
+    return (area[1 : count + 1], x0s[1 : count + 1], y0s[1 : count + 1], x1s[1 : count + 1], y1s[1 : count + 1], flat)
 
 
 @numba.njit(nogil=True, cache=True)
