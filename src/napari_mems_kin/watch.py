@@ -41,7 +41,7 @@ from .config.parameters import Parameters
 from .errors import InputError
 from .io.growing import FrameSource, SourceChanged, frame_source
 from .io.stacks import resolve_pixel_size
-from .localization.localizer import as_frames, iter_batches
+from .localization.localizer import DetectionThreads, as_frames, iter_batches
 from .localization.schema import concat_localizations, pool_noise_scale
 from .results.result import Result
 
@@ -49,17 +49,24 @@ __all__ = ["LiveAnalysis", "UpdateSchedule", "status_line"]
 
 #: Frames read from a source in one go (the rest wait for the next call), to bound memory.
 READ_CHUNK = 64
+#: ... and bytes: 2048² pages go 8 a poll, so that the frames of one poll are freed before the next
+#: is read and the allocator gives their memory again (512 MB of fresh pages a poll cost ~4 ms a
+#: page in page faults, more than the read)
+READ_BYTES = 64 * 2**20
 
 
 class _GlobalFrames:
-    """Frames ``start ...`` of a batch, indexed by their frame number (for ``iter_batches``)."""
+    """Frames ``start ...`` of a poll, indexed by their frame number (for ``iter_batches``): each
+    frame as read, in :func:`as_frames`' form, a view (a 2048² page is not copied into a stack)."""
 
-    def __init__(self, frames: np.ndarray, start: int) -> None:
-        self._frames, self._start, self.dtype = frames, start, frames.dtype
-        self.shape = (start + len(frames), *frames.shape[1:])  # frame numbers run up to start + len
+    def __init__(self, frames: list[np.ndarray], start: int, channel: str) -> None:
+        self._frames, self._start, self._channel = frames, start, channel
+        first = self[start]
+        self.dtype = first.dtype
+        self.shape = (start + len(frames), *first.shape)  # frame numbers run up to start + len
 
     def __getitem__(self, index: int) -> np.ndarray:
-        return self._frames[index - self._start]
+        return as_frames(self._frames[index - self._start][None], self._channel)[0]
 
 
 class UpdateSchedule:
@@ -181,6 +188,7 @@ class LiveAnalysis:
         self.frame_shape_px: tuple[int, int] | None = None  # (Y, X), once the first frame is read
         self.calibration = None  # the grid calibration, read once with the first frame
         self.changed: SourceChanged | None = None  # why the source stopped being the file begun with
+        self._threads: DetectionThreads | None = None
 
     # -- reading and localizing ----------------------------------------------------------------
     def _resolve(self) -> None:
@@ -202,11 +210,19 @@ class LiveAnalysis:
         """Read the frames completed since the last poll and localize them; returns how many
         were localized. ``limit`` caps the frames read (and localized) in this call."""
         wanted = self._wanted()
-        cap = READ_CHUNK if limit is None else min(limit, READ_CHUNK)
-        cap = cap if wanted is None else min(cap, wanted)
-        if cap <= 0:
+
+        def cap() -> int:  # READ_CHUNK frames, fewer if they would pass READ_BYTES (1 if not known yet)
+            nbytes = self.source.frame_nbytes
+            most = 1 if nbytes is None else max(1, min(READ_CHUNK, READ_BYTES // max(nbytes, 1)))
+            most = most if limit is None else min(limit, most)
+            return most if wanted is None else min(most, wanted)
+
+        if cap() <= 0:
             return 0
-        frames = self.source.poll(cap)
+        unknown = self.source.frame_nbytes is None
+        frames = self.source.poll(cap())
+        if unknown and frames and cap() > 1:  # the first frame told the size: the rest of this poll's
+            frames += self.source.poll(cap() - 1)
         seen_at = self.clock()
         if not frames:
             return 0
@@ -222,14 +238,14 @@ class LiveAnalysis:
             self._resolve()
             from .kinematics.regions import check_regions_in_image
 
-            self.frame_shape_px = tuple(as_frames(np.stack(frames[:1]), self.params.channel).shape[1:])
+            self.frame_shape_px = tuple(as_frames(frames[0][None], self.params.channel).shape[1:])
             check_regions_in_image(self.params, self.frame_shape_px)
             if self.calibration is not None:
                 from .calibration.correction import check_frame_shape
 
                 check_frame_shape(self.calibration, self.frame_shape_px)
         start += skip
-        batch = as_frames(np.stack(frames), self.params.channel)
+        batch = _GlobalFrames(frames, start, self.params.channel)
         done = [0]
 
         def progress(count: int, total: int) -> None:
@@ -237,9 +253,10 @@ class LiveAnalysis:
 
         before = self.n_frames
         try:
-            for table in iter_batches(
-                _GlobalFrames(batch, start), range(start, start + len(frames)), self._localize_params, progress
-            ):
+            if self._threads is None:  # kept from poll to poll, with their scratch maps
+                self._threads = DetectionThreads()
+            indices = range(start, start + len(frames))
+            for table in iter_batches(batch, indices, self._localize_params, progress, self._threads):
                 self._tables.append(table)
         finally:  # a Ctrl-C between batches keeps the batches fitted so far
             self.n_frames = start + done[0] - self._first
@@ -309,6 +326,9 @@ class LiveAnalysis:
         InputError
             If no frame arrived, or the frames do not make a measurement (as ``analyze`` would).
         """
+        if self._threads is not None:
+            self._threads.close()
+            self._threads = None
         if self.params is None or not self.n_frames:
             raise InputError(f"{self.source.name}: no frame arrived; check the acquisition is writing there")
         if self.changed is None:

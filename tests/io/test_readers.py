@@ -441,16 +441,20 @@ def test_ctrl_c_in_a_kernel_loop_is_taken_between_frames(stack, monkeypatch):
     from napari_mems_kin import interrupt, localize
 
     module = sys.modules["napari_mems_kin.localization.localizer"]
-    cut = module._cut
     calls = []
 
-    def cut_and_press(*args):
-        calls.append(1)
-        if len(calls) == 3:
-            os.kill(os.getpid(), signal.SIGINT)  # arrives while a frame is being detected
-        return cut(*args)
+    def pressing(cut):
+        def cut_and_press(*args):
+            calls.append(1)
+            if len(calls) == 3:
+                os.kill(os.getpid(), signal.SIGINT)  # arrives while a frame is being detected
+            return cut(*args)
 
-    monkeypatch.setattr(module, "_cut", cut_and_press)
+        return cut_and_press
+
+    # a frame's cut, or a task's frames' in one compiled call (the default; here a frame a task)
+    for name in ("_cut", "_cut_block"):
+        monkeypatch.setattr(module, name, pressing(getattr(module, name)))
     threads = numba.get_num_threads()
     assert stack.shape[0] > 3 + 2 * threads
     try:

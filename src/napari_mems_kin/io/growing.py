@@ -28,6 +28,7 @@ import os
 import re
 import struct
 import xml.etree.ElementTree as ET
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -122,6 +123,11 @@ def _refuse_channels(tif: tifffile.TiffFile, name: str) -> None:
         )
 
 
+#: the thread that hashes the frames taken, in the order taken (hashlib releases the GIL): a
+#: 2048² page's SHA-256 costs ~5 ms, which the poll that read it need not wait for
+_HASHING = ThreadPoolExecutor(1, thread_name_prefix="frame-sha256")
+
+
 class FrameSource:
     """What the sources have in common: frames of one shape and type, and their pixel size."""
 
@@ -133,6 +139,7 @@ class FrameSource:
         self._shape: tuple[int, ...] | None = None
         self._dtype: np.dtype | None = None
         self._digest = hashlib.sha256()  # the pixels' SHA-256, as results.stack_sha256 makes it
+        self._hashed: Future | None = None  # the last frame's update of it, in _HASHING
 
     def _accept(self, frame: np.ndarray, where: str) -> np.ndarray:
         if self._shape is None:
@@ -142,12 +149,20 @@ class FrameSource:
                 f"{where}: a frame of {'×'.join(map(str, frame.shape))} {frame.dtype} after frames of "
                 f"{'×'.join(map(str, self._shape))} {self._dtype}; expected frames of one shape and type"
             )
-        self._digest.update(np.ascontiguousarray(frame).tobytes())
+        pixels = memoryview(np.ascontiguousarray(frame)).cast("B")  # tobytes()' bytes, without the copy
+        self._hashed = _HASHING.submit(self._digest.update, pixels)  # one thread: in order
         self.n_taken += 1
         return frame
 
+    @property
+    def frame_nbytes(self) -> int | None:
+        """The bytes of one frame, once the first is taken (None before)."""
+        return None if self._shape is None else int(np.prod(self._shape)) * self._dtype.itemsize
+
     def pixels_sha256(self) -> str:
         """SHA-256 of the pixels taken so far (``results.stack_sha256`` of their stack)."""
+        if self._hashed is not None:
+            self._hashed.result()  # the frames before were hashed before it
         return self._digest.hexdigest()
 
     def sha256(self) -> str:

@@ -15,6 +15,7 @@ import threading
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import wait as wait_for
 from dataclasses import dataclass
 
 import numba
@@ -32,6 +33,7 @@ from .schema import concat_localizations
 from .seed import eq4
 
 __all__ = [
+    "DetectionThreads",
     "as_frames",
     "at_pixel_size",
     "fit_images",
@@ -639,21 +641,62 @@ def _frame_pixels(shape: tuple[int, ...]) -> int:
     return max(int(np.prod(shape[-2:])), 1)
 
 
+class DetectionThreads:
+    """The threads that detect frames, each with its own scratch maps
+    (:class:`~napari_mems_kin.localization.detection.Workspace`), kept from one
+    :func:`iter_batches` call to the next: a live poll's few frames would otherwise pay for new
+    threads and a 2048² frame's ~100 MB of fresh scratch pages at each call.
+
+    Parameters
+    ----------
+    n_threads : int, optional
+        Threads; ``numba.get_num_threads()`` of the creating thread by default.
+    """
+
+    def __init__(self, n_threads: int | None = None) -> None:
+        self.n_threads = int(numba.get_num_threads() if n_threads is None else n_threads)
+        self._pool: ThreadPoolExecutor | None = None
+        self._local = threading.local()
+
+    def workspace(self) -> Workspace:
+        """The calling thread's scratch maps."""
+        workspace = getattr(self._local, "workspace", None)
+        if workspace is None:
+            workspace = self._local.workspace = Workspace()
+        return workspace
+
+    def submit(self, function: Callable, *args):
+        """``function(*args, workspace)`` in one of the threads, with its scratch maps; a future."""
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.n_threads, thread_name_prefix="localize")
+        return self._pool.submit(lambda: function(*args, self.workspace()))
+
+    def close(self) -> None:
+        """End the threads (their scratch maps go with them)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
 def iter_batches(
-    frames: np.ndarray, indices: range, params: Parameters, progress: Callable[[int, int], None] | None = None
+    frames: np.ndarray,
+    indices: range,
+    params: Parameters,
+    progress: Callable[[int, int], None] | None = None,
+    threads: DetectionThreads | None = None,
 ) -> Iterator[pd.DataFrame]:
     """Localize ``frames[indices]`` batch by batch; yields one table per batch of frames.
 
     ``frames`` is (T, Y, X) as :func:`as_frames` gives it; the ``_nm`` columns are NaN when
     ``params.pixel_size_nm`` is None. Frames are detected a few ahead in threads (see
-    :func:`_cuts`); the tables are those of a frame-by-frame loop. A batch holds
-    :func:`frames_per_batch` frames.
+    :func:`_cuts`; ``threads``: ones kept between calls, else this call's own); the tables are
+    those of a frame-by-frame loop. A batch holds :func:`frames_per_batch` frames.
     """
     saturation = _saturation_level(frames.dtype, params.saturation_adu)
     per_batch = frames_per_batch(params, frames.shape)
     batch = _Batch.empty()
     count = gathered = 0
-    for n_frames, cut in _cuts(frames, indices, params, saturation):
+    for n_frames, cut in _cuts(frames, indices, params, saturation, threads):
         _add(batch, cut)
         count += n_frames
         gathered += n_frames
@@ -674,24 +717,30 @@ def iter_batches(
 TASK_PIXELS = 2**15
 
 
-def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: float) -> Iterator:
+def _cuts(
+    frames: np.ndarray, indices: range, params: Parameters, saturation: float, threads: DetectionThreads | None = None
+) -> Iterator:
     """:func:`_cut` of ``frames[indices]``, in their order, as ``(frames, cut)`` pairs: a task's
     frames in one cut (:func:`_cut_frames`, the local threshold) or a frame's (any other).
 
-    Frames are detected in a pool of ``numba.get_num_threads()`` threads (the kernels release the
-    GIL), each with its own :class:`~napari_mems_kin.localization.detection.Workspace`, a few tasks
-    ahead of the one handed on; a task is one frame, or as many small frames as span
-    :data:`TASK_PIXELS`. With one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread.
-    Lazy frames (dask) are read here, memory-mapped ones in the threads (page faults in the kernels).
+    Frames are detected in ``threads`` (a :class:`DetectionThreads` of ``numba.get_num_threads()``
+    threads, this call's own if not given; the kernels release the GIL), a few tasks ahead of the
+    one handed on; a task is one frame, or as many small frames as span :data:`TASK_PIXELS`. With
+    one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread. Lazy frames (dask) are
+    read here, memory-mapped ones in the threads (page faults in the kernels).
     """
     per_task = max(1, TASK_PIXELS // _frame_pixels(frames.shape))
     tasks = [indices[start : start + per_task] for start in range(0, len(indices), per_task)]
-    n_threads = min(numba.get_num_threads(), len(tasks))
+    own = threads is None
+    if own:
+        threads = DetectionThreads()
     compiled = _compiled_cuts(params)
 
     def read(task):
         if isinstance(frames, np.ndarray):  # a view (a memory map's pages are read in the kernels)
             return frames[task.start : task.stop]
+        if len(task) == 1:  # a large frame: its own array, not a copy
+            return np.asarray(frames[task.start])[None]
         return np.stack([np.asarray(frames[index]) for index in task])
 
     def work(task, raws, workspace):
@@ -699,36 +748,31 @@ def _cuts(frames: np.ndarray, indices: range, params: Parameters, saturation: fl
             return [(len(task), _cut_block(task.start, raws, params, saturation, workspace))]
         return [(1, _cut(index, raw, params, saturation, workspace)) for index, raw in zip(task, raws)]
 
-    if n_threads <= 1:
-        workspace = Workspace()
+    if min(threads.n_threads, len(tasks)) <= 1:
         for task in tasks:
             with interrupt.deferred():  # a Ctrl-C is taken between tasks, never inside a kernel
-                cuts = work(task, read(task), workspace)
+                cuts = work(task, read(task), threads.workspace())
             yield from cuts
         return
-    local = threading.local()
-
-    def in_thread(task, raws):
-        workspace = getattr(local, "workspace", None)
-        if workspace is None:
-            workspace = local.workspace = Workspace()
-        return work(task, raws, workspace)
-
-    ahead = 2 * n_threads  # tasks in flight: a thread never waits for the next
-    pool = ThreadPoolExecutor(n_threads, thread_name_prefix="localize")
+    ahead = 2 * threads.n_threads  # tasks in flight: a thread never waits for the next
+    pending = deque()
     try:
-        pending = deque()
         queued = iter(tasks)
         for task in itertools.islice(queued, ahead):
-            pending.append(pool.submit(in_thread, task, read(task)))
+            pending.append(threads.submit(work, task, read(task)))
         while pending:
             with interrupt.deferred():  # a Ctrl-C is taken between tasks
                 cuts = pending.popleft().result()
                 for task in itertools.islice(queued, 1):
-                    pending.append(pool.submit(in_thread, task, read(task)))
+                    pending.append(threads.submit(work, task, read(task)))
             yield from cuts
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        if own:
+            threads.close()
+        else:  # (kept threads: this call's tasks not begun are dropped, those begun end first)
+            for future in pending:
+                future.cancel()
+            wait_for(pending)
 
 
 def _release_mapped_pages(frames: np.ndarray) -> None:
