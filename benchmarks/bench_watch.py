@@ -42,12 +42,15 @@ from napari_mems_kin.watch import LiveAnalysis
 PIXEL_NM = 46.82
 
 
-def write_pages(source: Path, path: Path, fps: float, times: Path) -> None:
+def write_pages(source: Path, path: Path, fps: float, times: Path, ready=None) -> None:
     """Append the frames of the ``.npy`` at ``source`` to the TIFF at ``path`` as pages, one every
     ``1 / fps`` s on the clock however long writing one takes (one ``TiffWriter``, flushed after
-    each page); the monotonic clock's time of each page written, into ``times`` (``.npy``)."""
+    each page); the monotonic clock's time of each page written, into ``times`` (``.npy``).
+    ``ready`` (an event) is set when the frames are loaded and the clock starts."""
     frames = np.load(source)  # all in memory before the clock starts: a page costs only its writing
     written = []
+    if ready is not None:
+        ready.set()
     started = time.monotonic()
     with tifffile.TiffWriter(path) as tw:
         for index, frame in enumerate(frames):
@@ -97,10 +100,12 @@ def main() -> None:
         del stack  # (the writer holds the frames now: 4 GB of 2048² pages once, not twice)
         times = Path(folder) / "written.npy"
         context = multiprocessing.get_context("spawn")  # a process of its own, as a camera's software is
-        writer = context.Process(target=write_pages, args=(source, path, args.fps, times))
+        ready = context.Event()
+        writer = context.Process(target=write_pages, args=(source, path, args.fps, times, ready))
         live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
         updates: list[float] = []
         writer.start()
+        ready.wait()  # (loading 4 GB of frames takes longer than the idle timeout)
         live.follow(
             poll_s=0.2,
             idle_timeout_s=2.0,

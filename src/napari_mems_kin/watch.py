@@ -49,9 +49,9 @@ __all__ = ["LiveAnalysis", "UpdateSchedule", "status_line"]
 
 #: Frames read from a source in one go (the rest wait for the next call), to bound memory.
 READ_CHUNK = 64
-#: ... and bytes: 2048² pages go 8 a poll, so that the frames of one poll are freed before the next
-#: is read and the allocator gives their memory again (512 MB of fresh pages a poll cost ~4 ms a
-#: page in page faults, more than the read)
+#: ... and bytes (at least a frame): 2048² pages go 8 a poll, so that the frames of one poll are
+#: freed before the next is read and the allocator gives their memory again (512 MB of fresh
+#: pages a poll cost ~4 ms a page in page faults, more than the read)
 READ_BYTES = 64 * 2**20
 
 
@@ -210,19 +210,11 @@ class LiveAnalysis:
         """Read the frames completed since the last poll and localize them; returns how many
         were localized. ``limit`` caps the frames read (and localized) in this call."""
         wanted = self._wanted()
-
-        def cap() -> int:  # READ_CHUNK frames, fewer if they would pass READ_BYTES (1 if not known yet)
-            nbytes = self.source.frame_nbytes
-            most = 1 if nbytes is None else max(1, min(READ_CHUNK, READ_BYTES // max(nbytes, 1)))
-            most = most if limit is None else min(limit, most)
-            return most if wanted is None else min(most, wanted)
-
-        if cap() <= 0:
+        cap = READ_CHUNK if limit is None else min(limit, READ_CHUNK)
+        cap = cap if wanted is None else min(cap, wanted)
+        if cap <= 0:
             return 0
-        unknown = self.source.frame_nbytes is None
-        frames = self.source.poll(cap())
-        if unknown and frames and cap() > 1:  # the first frame told the size: the rest of this poll's
-            frames += self.source.poll(cap() - 1)
+        frames = self.source.poll(cap, max_bytes=READ_BYTES)
         seen_at = self.clock()
         if not frames:
             return 0

@@ -27,8 +27,10 @@ import hashlib
 import os
 import re
 import struct
+import threading
 import xml.etree.ElementTree as ET
 from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_for
 from pathlib import Path
 
 import numpy as np
@@ -125,7 +127,24 @@ def _refuse_channels(tif: tifffile.TiffFile, name: str) -> None:
 
 #: the thread that hashes the frames taken, in the order taken (hashlib releases the GIL): a
 #: 2048² page's SHA-256 costs ~5 ms, which the poll that read it need not wait for
-_HASHING = ThreadPoolExecutor(1, thread_name_prefix="frame-sha256")
+_HASHING: ThreadPoolExecutor | None = None
+_HASHING_LOCK = threading.Lock()
+
+
+def _hashing() -> ThreadPoolExecutor:
+    global _HASHING
+    with _HASHING_LOCK:
+        if _HASHING is None:
+            _HASHING = ThreadPoolExecutor(1, thread_name_prefix="frame-sha256")
+        return _HASHING
+
+
+def _forget_hashing() -> None:  # a forked child has no thread behind the parent's executor
+    global _HASHING, _HASHING_LOCK
+    _HASHING, _HASHING_LOCK = None, threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_hashing)
 
 
 class FrameSource:
@@ -139,7 +158,8 @@ class FrameSource:
         self._shape: tuple[int, ...] | None = None
         self._dtype: np.dtype | None = None
         self._digest = hashlib.sha256()  # the pixels' SHA-256, as results.stack_sha256 makes it
-        self._hashed: Future | None = None  # the last frame's update of it, in _HASHING
+        self._hashed: Future | None = None  # the last frame's update of it, in _hashing()
+        self._hash_error: BaseException | None = None  # the first update that failed
 
     def _accept(self, frame: np.ndarray, where: str) -> np.ndarray:
         if self._shape is None:
@@ -150,9 +170,25 @@ class FrameSource:
                 f"{'×'.join(map(str, self._shape))} {self._dtype}; expected frames of one shape and type"
             )
         pixels = memoryview(np.ascontiguousarray(frame)).cast("B")  # tobytes()' bytes, without the copy
-        self._hashed = _HASHING.submit(self._digest.update, pixels)  # one thread: in order
+        self._hashed = _hashing().submit(self._digest.update, pixels)  # one thread: in order
+        self._hashed.add_done_callback(self._note_hash_error)
         self.n_taken += 1
         return frame
+
+    def _note_hash_error(self, future: Future) -> None:
+        if self._hash_error is None and not future.cancelled() and future.exception() is not None:
+            self._hash_error = future.exception()
+
+    def _hashes_caught_up(self) -> None:
+        """Wait until the frames taken before are hashed (at each poll: the frames held for hashing
+        are never more than a poll's)."""
+        if self._hashed is not None:
+            wait_for([self._hashed])
+
+    def _full(self, frames: list, max_bytes: int | None) -> bool:
+        """Whether one frame more would take ``frames`` past ``max_bytes`` (never before the first)."""
+        nbytes = self.frame_nbytes
+        return max_bytes is not None and bool(frames) and nbytes is not None and (len(frames) + 1) * nbytes > max_bytes
 
     @property
     def frame_nbytes(self) -> int | None:
@@ -161,8 +197,9 @@ class FrameSource:
 
     def pixels_sha256(self) -> str:
         """SHA-256 of the pixels taken so far (``results.stack_sha256`` of their stack)."""
-        if self._hashed is not None:
-            self._hashed.result()  # the frames before were hashed before it
+        self._hashes_caught_up()  # (the frames before the last were hashed before it)
+        if self._hash_error is not None:
+            raise self._hash_error
         return self._digest.hexdigest()
 
     def sha256(self) -> str:
@@ -228,9 +265,11 @@ class GrowingTiff(FrameSource):
             (start, _read_at(fh, start, min(count, _IDENTITY_PIXEL_BYTES))),
         ]
 
-    def poll(self, limit: int | None = None) -> list[np.ndarray]:
-        """The frames completed since the last poll (at most ``limit``), in page order."""
+    def poll(self, limit: int | None = None, max_bytes: int | None = None) -> list[np.ndarray]:
+        """The frames completed since the last poll (at most ``limit``, and no more than fit in
+        ``max_bytes``, but at least one), in page order."""
         frames: list[np.ndarray] = []
+        self._hashes_caught_up()
         self._check_same_file()
         try:
             with open(self.path, "rb") as handle:
@@ -257,7 +296,7 @@ class GrowingTiff(FrameSource):
                     _refuse_channels(tif, self.name)
                     self.pixel_size_nm = pixel_size_of_tiff(tif)
                     self._next_ifd = first
-                while self._next_ifd and (limit is None or len(frames) < limit):
+                while self._next_ifd and (limit is None or len(frames) < limit) and not self._full(frames, max_bytes):
                     complete = _page_complete(tif, self._next_ifd, size)
                     if complete is None:
                         break
@@ -309,9 +348,11 @@ class TiffFolder(FrameSource):
         ]
         return sorted(names, key=_natural_key)
 
-    def poll(self, limit: int | None = None) -> list[np.ndarray]:
-        """The frames whose files were completed since the last poll (at most ``limit``)."""
+    def poll(self, limit: int | None = None, max_bytes: int | None = None) -> list[np.ndarray]:
+        """The frames whose files were completed since the last poll (at most ``limit``, and no more
+        than fit in ``max_bytes``, but at least one)."""
         frames: list[np.ndarray] = []
+        self._hashes_caught_up()
         names = self._names()
         taken = set(self._taken)
         if self._taken:
@@ -335,7 +376,7 @@ class TiffFolder(FrameSource):
                 self._seen[name] = state  # every waiting file's size is noted, so each needs one more look only
                 blocked = True
                 continue
-            if blocked or (limit is not None and len(frames) >= limit):
+            if blocked or (limit is not None and len(frames) >= limit) or self._full(frames, max_bytes):
                 continue
             frame = self._read(path, stat.st_size)
             if frame is None:

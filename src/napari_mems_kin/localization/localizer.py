@@ -696,7 +696,7 @@ def iter_batches(
     per_batch = frames_per_batch(params, frames.shape)
     batch = _Batch.empty()
     count = gathered = 0
-    for n_frames, cut in _cuts(frames, indices, params, saturation, threads):
+    for n_frames, cut in _cuts(frames, indices, params, saturation, threads, per_batch):
         _add(batch, cut)
         count += n_frames
         gathered += n_frames
@@ -718,7 +718,12 @@ TASK_PIXELS = 2**15
 
 
 def _cuts(
-    frames: np.ndarray, indices: range, params: Parameters, saturation: float, threads: DetectionThreads | None = None
+    frames: np.ndarray,
+    indices: range,
+    params: Parameters,
+    saturation: float,
+    threads: DetectionThreads | None = None,
+    per_batch: int | None = None,
 ) -> Iterator:
     """:func:`_cut` of ``frames[indices]``, in their order, as ``(frames, cut)`` pairs: a task's
     frames in one cut (:func:`_cut_frames`, the local threshold) or a frame's (any other).
@@ -727,10 +732,18 @@ def _cuts(
     threads, this call's own if not given; the kernels release the GIL), a few tasks ahead of the
     one handed on; a task is one frame, or as many small frames as span :data:`TASK_PIXELS`. With
     one thread (``NUMBA_NUM_THREADS=1``, a dask worker), in this thread. Lazy frames (dask) are
-    read here, memory-mapped ones in the threads (page faults in the kernels).
+    read here, memory-mapped ones in the threads (page faults in the kernels). No task crosses
+    a multiple of ``per_batch`` frames (a batch of :func:`iter_batches` ends with a task).
     """
+    if indices.step != 1:
+        raise ValueError(f"frames {indices}: give consecutive frames (a range of step 1)")
     per_task = max(1, TASK_PIXELS // _frame_pixels(frames.shape))
-    tasks = [indices[start : start + per_task] for start in range(0, len(indices), per_task)]
+    per_batch = len(indices) if per_batch is None else max(1, per_batch)
+    tasks = [
+        indices[start : min(start + per_task, first + per_batch)]
+        for first in range(0, len(indices), per_batch)
+        for start in range(first, min(first + per_batch, len(indices)), per_task)
+    ]
     own = threads is None
     if own:
         threads = DetectionThreads()
