@@ -122,7 +122,7 @@ def stage_times(stack: np.ndarray, pixel_size_nm: float = PIXEL_SIZE_NM) -> dict
     def frame(i, batch):
         t = clock()
         raw = stack[i]
-        finite = d._finite_photons(raw, offset, gain)
+        finite = d.finite_photons(raw, offset, gain)
         medians, sds = d._tile_levels(raw, offset, gain, tile, finite)
         t = tick("tile statistics", t)
         y_axis, x_axis = d._interpolation(h, medians.shape[0]), d._interpolation(w, medians.shape[1])
@@ -159,7 +159,7 @@ def stage_times(stack: np.ndarray, pixel_size_nm: float = PIXEL_SIZE_NM) -> dict
         rows[:, 11], rows[:, 12] = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
         ours_localize._add(batch, (pixels, initial, rows))
         t = tick("ROI cut and seeds (eq. 4)", t)
-        d._clear_used(components, candidates, claimed, found, score, first, last)
+        d.clear_used(components, candidates, claimed, found, score, first, last)
         first[:], last[:] = w, -1
         workspace.done = True
         tick("scratch maps cleared", t)

@@ -531,7 +531,7 @@ def _interpolation(n_pixels, n_tiles):
     return low, high, weight
 
 
-def _finite_photons(raw: np.ndarray, offset: float, gain: float) -> bool:
+def finite_photons(raw: np.ndarray, offset: float, gain: float) -> bool:
     """Whether every pixel of ``raw`` is finite in photons, ``(raw - offset) / gain``, without looking:
     integer pixels of up to 16 bits (the kernels' fast paths take them)."""
     return (
@@ -559,14 +559,14 @@ def tile_levels(raw: np.ndarray, offset: float, gain: float, tile: int) -> tuple
     medians, sds : ndarray, (Y // tile, X // tile) float64 each (at least 1 x 1)
         NaN for a tile without a finite pixel.
     """
-    return _tile_levels(raw, offset, gain, tile, _finite_photons(raw, offset, gain))
+    return _tile_levels(raw, offset, gain, tile, finite_photons(raw, offset, gain))
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _tile_samples(raw, offset, gain, ya, yb, xa, xb, step, finite, out):
     """The samples of the tile ``[ya, yb) x [xa, xb)`` on its grid of ``step`` px, row by row, in
     photons, into ``out``, the finite ones; returns how many. ``finite``: all pixels are finite
-    (:func:`_finite_photons`), so the rows are copied in loops that vectorize (a stride of 1 or 2
+    (:func:`finite_photons`), so the rows are copied in loops that vectorize (a stride of 1 or 2
     px, known when compiled), with the same operations, to the bit."""
     n = 0
     if finite and step <= 2:
@@ -989,7 +989,7 @@ def _bounded_chunks(raw, y, limit, columns, box, hits):
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _sparse_maps_spans(raw, offset, gain, medians, sds, y_axis, x_axis, score, z, first, last):
-    """:func:`_local_maps_spans` for frames of integer pixels (up to 16 bits, :func:`_finite_photons`),
+    """:func:`_local_maps_spans` for frames of integer pixels (up to 16 bits, :func:`finite_photons`),
     finite tile levels, ``z >= 0`` and at least 3 x 3 pixels, computing the score only where it may
     exceed ``z``. Returns the frame's maximum, raw units.
 
@@ -1433,7 +1433,7 @@ class Workspace:
             self.stack = np.empty(height * width, np.int64)
             self.shape = shape
         else:
-            _clear_used(self.components, self.candidates, self.claimed, self.boxes, self.score, self.first, self.last)
+            clear_used(self.components, self.candidates, self.claimed, self.boxes, self.score, self.first, self.last)
         self.candidates = np.zeros(0, np.int64)
         self.boxes = np.zeros((0, 8))
         self.first, self.last = np.full(shape[0], shape[1], np.int64), np.full(shape[0], -1, np.int64)
@@ -1442,7 +1442,7 @@ class Workspace:
 
 
 @numba.njit(nogil=True, cache=True)
-def _clear_used(components, candidates, claimed, found, score, first, last):
+def clear_used(components, candidates, claimed, found, score, first, last):
     """Zero ``components`` at the flat indices ``candidates``, ``claimed`` in the boxes of
     ``found`` (:func:`_quarter_height_regions`' rows) and ``score`` in the rows' spans
     ``first[y] .. last[y]``: all that a frame set in them."""
@@ -1459,7 +1459,7 @@ def _clear_used(components, candidates, claimed, found, score, first, last):
 
 
 @numba.njit(nogil=True, cache=True)
-def _local_regions(
+def local_regions(
     raw,
     offset,
     gain,
@@ -1483,7 +1483,7 @@ def _local_regions(
 
     ``score``, ``components``, ``claimed``, ``stack``, ``first``, ``last``: a :class:`Workspace`'s
     maps (zeros where read). Returns :func:`_finish_regions`' arrays, whether any excess is finite,
-    and the candidates and regions found (what :func:`_clear_used` clears).
+    and the candidates and regions found (what :func:`clear_used` clears).
     """
     height, width = raw.shape
     medians, sds = _tile_levels(raw, offset, gain, tile, finite)
@@ -1527,12 +1527,12 @@ def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace |
     if workspace is None:
         workspace = Workspace()
     score, components, claimed, stack, first, last = workspace.take(raw.shape)
-    regions, any_finite, workspace.candidates, workspace.boxes = _local_regions(
+    regions, any_finite, workspace.candidates, workspace.boxes = local_regions(
         raw,
         offset,
         gain,
         int(params.background_tile_px),
-        _finite_photons(raw, offset, gain),
+        finite_photons(raw, offset, gain),
         float(params.significance),
         float(params.k),
         int(params.min_area),

@@ -26,7 +26,7 @@ from scipy.special import erf
 from .. import interrupt
 from ..config.parameters import LOCALIZE_GROUPS, Parameters
 from ..errors import InputError
-from .detection import Workspace, _clear_used, _finite_photons, _local_regions, detect_frame, native_frame
+from .detection import Workspace, clear_used, detect_frame, finite_photons, local_regions, native_frame
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
 from .precision import unchecked_precision
 from .schema import concat_localizations
@@ -276,7 +276,7 @@ def _cut_frames(
     it). Returns the ROIs' pixels, seeds and rows (:class:`_Batch`'s) of all the frames, in order.
 
     ``score`` ... ``last``: a :class:`~napari_mems_kin.localization.detection.Workspace`'s maps,
-    taken; each frame's marks are cleared after it (:func:`_clear_used`), so they are all zeros,
+    taken; each frame's marks are cleared after it (:func:`clear_used`), so they are all zeros,
     and the spans empty, on return.
     """
     n_frames, height, width = raws.shape
@@ -286,7 +286,7 @@ def _cut_frames(
     n_pixels = n_rois = 0
     for f in range(n_frames):
         raw = raws[f]
-        regions, any_finite, candidates, found = _local_regions(
+        regions, any_finite, candidates, found = local_regions(
             raw,
             offset,
             gain,
@@ -347,7 +347,7 @@ def _cut_frames(
                 row[9], row[10] = roi_background[r], roi_threshold[r]
                 row[11], row[12] = boxes[r, 2] - boxes[r, 0], boxes[r, 3] - boxes[r, 1]
             n_pixels, n_rois = pixel_offsets[n], n_rois + n
-        _clear_used(components, candidates, claimed, found, score, first, last)
+        clear_used(components, candidates, claimed, found, score, first, last)
         first[:] = width
         last[:] = -1
     return pixels[:n_pixels], initial[:n_rois], rows[:n_rois]
@@ -370,7 +370,7 @@ def _cut_block(first_index: int, raws: np.ndarray, params: Parameters, saturatio
         offset,
         gain,
         int(params.background_tile_px),
-        _finite_photons(raws, offset, gain),
+        finite_photons(raws, offset, gain),
         float(params.significance),
         float(params.k),
         int(params.min_area),
