@@ -226,18 +226,19 @@ class LiveAnalysis:
         frames = frames[skip:]
         if not frames:
             return 0
+        start += skip
         if self.params is None:
             self._resolve()
+        batch = _GlobalFrames(frames, start, self.params.channel)  # (a channel not in the frames: refused)
+        if self.frame_shape_px is None:
             from .kinematics.regions import check_regions_in_image
 
-            self.frame_shape_px = tuple(as_frames(frames[0][None], self.params.channel).shape[1:])
+            self.frame_shape_px = tuple(batch.shape[1:])
             check_regions_in_image(self.params, self.frame_shape_px)
             if self.calibration is not None:
                 from .calibration.correction import check_frame_shape
 
                 check_frame_shape(self.calibration, self.frame_shape_px)
-        start += skip
-        batch = _GlobalFrames(frames, start, self.params.channel)
         done = [0]
 
         def progress(count: int, total: int) -> None:

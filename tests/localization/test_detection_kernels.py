@@ -3,6 +3,7 @@ bit: tile levels sampled row by row and summed four tiles at a time, the score c
 a bound on the raw sums lets it exceed ``z``, and the regions visited from the candidates that can
 start one."""
 
+import numba
 import numpy as np
 import pytest
 
@@ -32,6 +33,33 @@ def _frame(rng, shape, dtype, hot=True):
     return np.clip(counts, info.min, info.max).astype(dtype)
 
 
+@numba.njit(cache=True)
+def _clipped_median_sd(values, n, deviations):
+    """The plain computation, one tile at a time (what the tile statistics were before issue 28):
+    the median of ``values[:n]``, the clipping window 3 SD from the MAD, and the SD of the values
+    within it (divided by 0.9866), summed in their order; reorders ``values``."""
+    median = d._median_of(values[:n])
+    for i in range(n):
+        deviations[i] = abs(values[i] - median)
+    window = 3 * 1.4826 * d._median_of(deviations[:n])
+    if not window > 0:  # more than half the values equal: no clipping (the SD of them all)
+        window = np.inf
+    m = 0
+    total = 0.0
+    for i in range(n):
+        if abs(values[i] - median) <= window:
+            values[m] = values[i]
+            total += values[i]
+            m += 1
+    if m < 2:
+        return median, 0.0
+    mean = total / m
+    squares = 0.0
+    for i in range(m):
+        squares += (values[i] - mean) ** 2
+    return median, np.sqrt(squares / (m - 1)) / 0.9866
+
+
 def _reference_tile_levels(raw, offset, gain, tile):
     """Tile by tile: the samples on the grid, the finite ones, then the clipped median and SD."""
     h, w = raw.shape
@@ -44,9 +72,7 @@ def _reference_tile_levels(raw, offset, gain, tile):
             values = (block.astype(np.float64) - offset) / gain
             values = values[np.isfinite(values)].ravel()
             if values.size:
-                n = values.size
-                scratch = [np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64)]
-                medians[ty, tx], sds[ty, tx] = d._clipped_median_sd(values, n, *scratch)
+                medians[ty, tx], sds[ty, tx] = _clipped_median_sd(values, values.size, np.empty(values.size))
     return medians, sds
 
 

@@ -478,44 +478,6 @@ def _median_of(values):
 
 
 @numba.njit(nogil=True, cache=True)
-def _clipped_median_sd(values, n, deviations, ups, downs):
-    """Median of ``values[:n]`` and their SD clipped to within 3 SD of the median (a particle's
-    tail in a tile lifts neither); reorders ``values``.
-
-    The clipping window comes from the MAD; the SD is that of the clipped values (divided by
-    0.9866, a clipped Gaussian's), not the MAD itself, which for integer counts of a few photons
-    takes only a few discrete values (1.48, 2.97, 4.45 ...). ``deviations`` (float64), ``ups`` and
-    ``downs`` (int64) are scratch space of at least ``n`` values each.
-
-    The median is :func:`_median_of`'s (:func:`median_in_place`'s, by counting ranks: on the many
-    ties of integer counts a few passes, ~10x faster than the selection that moves the values),
-    and the SD sums the clipped values in the order it leaves them (as a rule, as sampled). The
-    medians are :func:`median_in_place`'s to the bit; the SD, a sum in another order than the
-    quickselect's, may differ from it in the last bits. ``ups`` and ``downs`` are not used.
-    """
-    median = _median_of(values[:n])
-    for i in range(n):
-        deviations[i] = abs(values[i] - median)
-    window = 3 * 1.4826 * _median_of(deviations[:n])
-    if not window > 0:  # more than half the values equal: no clipping (the SD of them all)
-        window = np.inf
-    m = 0
-    total = 0.0
-    for i in range(n):
-        if abs(values[i] - median) <= window:
-            values[m] = values[i]
-            total += values[i]
-            m += 1
-    if m < 2:
-        return median, 0.0
-    mean = total / m
-    squares = 0.0
-    for i in range(m):
-        squares += (values[i] - mean) ** 2
-    return median, np.sqrt(squares / (m - 1)) / 0.9866
-
-
-@numba.njit(nogil=True, cache=True)
 def _interpolation(n_pixels, n_tiles):
     """Lower tile index, upper tile index and weight of the upper one, per pixel along one axis,
     for bilinear interpolation between the tiles' centres (constant beyond the outer centres)."""
@@ -668,8 +630,8 @@ def _tile_levels(raw, offset, gain, tile, finite=False):
     background across the frame is followed tile by tile. A tile is sampled on a grid of at most
     16 x 16 pixels: the median of 256 background pixels is within ~2 % of the noise SD of the
     full tile's, and it only seeds the fit and sets the candidates' threshold. The median is
-    :func:`_median_of`'s, the SD :func:`_clipped_sd`'s (that of :func:`_clipped_median_sd`, to
-    the bit), four tiles at a time where a row of tiles allows. ``finite``: see
+    :func:`_median_of`'s, the SD :func:`_clipped_sd`'s (the clipped values' SD, its sums in the
+    samples' order), four tiles at a time where a row of tiles allows. ``finite``: see
     :func:`_tile_samples`.
     """
     h, w = raw.shape
@@ -1458,6 +1420,24 @@ def clear_used(components, candidates, claimed, found, score, first, last):
                 claimed[y, x] = 0
 
 
+def local_arguments(raw: np.ndarray, params: Parameters) -> tuple:
+    """The settings :func:`local_regions` takes after ``raw`` (a frame or frames of its type):
+    ``offset, gain, tile, finite, z, k, min_area, eight, margin_px, exclude_edge``."""
+    offset, gain = params.offset_adu, params.gain_adu_per_photon
+    return (
+        offset,
+        gain,
+        int(params.background_tile_px),
+        finite_photons(raw, offset, gain),
+        float(params.significance),
+        float(params.k),
+        int(params.min_area),
+        params.connectivity == 8,
+        -1 if params.margin_px is None else int(params.margin_px),
+        bool(params.exclude_edge),
+    )
+
+
 @numba.njit(nogil=True, cache=True)
 def local_regions(
     raw,
@@ -1523,28 +1503,11 @@ def local_regions(
 
 def _local_detection(raw: np.ndarray, params: Parameters, workspace: Workspace | None = None) -> FrameDetection:
     """Step 1 with a threshold of each particle's own: see :func:`detect_frame`."""
-    offset, gain = params.offset_adu, params.gain_adu_per_photon
     if workspace is None:
         workspace = Workspace()
     score, components, claimed, stack, first, last = workspace.take(raw.shape)
     regions, any_finite, workspace.candidates, workspace.boxes = local_regions(
-        raw,
-        offset,
-        gain,
-        int(params.background_tile_px),
-        finite_photons(raw, offset, gain),
-        float(params.significance),
-        float(params.k),
-        int(params.min_area),
-        params.connectivity == 8,
-        -1 if params.margin_px is None else int(params.margin_px),
-        bool(params.exclude_edge),
-        score,
-        components,
-        claimed,
-        stack,
-        first,
-        last,
+        raw, *local_arguments(raw, params), score, components, claimed, stack, first, last
     )
     workspace.done = True
     rois, boxes, areas, touches, keep, roi_background, roi_threshold, levels = regions

@@ -26,7 +26,7 @@ from scipy.special import erf
 from .. import interrupt
 from ..config.parameters import LOCALIZE_GROUPS, Parameters
 from ..errors import InputError
-from .detection import Workspace, clear_used, detect_frame, finite_photons, local_regions, native_frame
+from .detection import Workspace, clear_used, detect_frame, local_arguments, local_regions, native_frame
 from .fit import STATUS_NAMES, fit_ragged, model_image, standard_errors
 from .precision import unchecked_precision
 from .schema import concat_localizations
@@ -362,24 +362,10 @@ def _cut_block(first_index: int, raws: np.ndarray, params: Parameters, saturatio
     """:func:`_cut_frames` of the frames ``raws`` (T, Y, X): one :func:`_cut`-like cut for them all,
     or None without a ROI. Runs in any thread."""
     raws = native_frame(raws)
-    offset, gain = params.offset_adu, params.gain_adu_per_photon
     maps = workspace.take(tuple(raws.shape[1:]))
+    integer = np.issubdtype(raws.dtype, np.integer)
     pixels, initial, rows = _cut_frames(
-        raws,
-        first_index,
-        offset,
-        gain,
-        int(params.background_tile_px),
-        finite_photons(raws, offset, gain),
-        float(params.significance),
-        float(params.k),
-        int(params.min_area),
-        params.connectivity == 8,
-        -1 if params.margin_px is None else int(params.margin_px),
-        bool(params.exclude_edge),
-        float(saturation),
-        np.issubdtype(raws.dtype, np.integer),
-        *maps,
+        raws, first_index, *local_arguments(raws, params), float(saturation), integer, *maps
     )
     workspace.done = True  # (all its marks cleared)
     return (pixels, initial, rows) if len(rows) else None
