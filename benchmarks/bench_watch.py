@@ -16,14 +16,25 @@ sensor, 8 MB a page), 250 positions unless told.
    update at most once a second); the latency from each page
    written (the writer's clock) to its pose known, in each quarter of the pages (a lag that grows
    shows as a rising median) and its trend (least squares, s per 100 pages), and the final result
-   against ``analyze``.
+   against ``analyze``. The writer runs alone first, for the rate the machine writes pages at
+   without a follower, and both processes' CPU time per page is printed (the follower's by
+   thread: detection, the main thread's reading, fitting and updates, the SHA-256, numba's own).
+   ``--writer preallocated`` (the default) writes into a file whose memory is set aside before
+   the clock (``fallocate``, in RAM on ``/dev/shm`` where there is one), as a camera's recorder
+   streams into a preallocated file: on this VM a page written to fresh page-cache memory costs
+   the kernel 10-27 ms (the host backs each new page), more than the follower's work on it;
+   ``--writer append``: plain appends to a new file in the temporary folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import multiprocessing
+import os
+import resource
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -42,23 +53,77 @@ from napari_mems_kin.watch import LiveAnalysis
 PIXEL_NM = 46.82
 
 
-def write_pages(source: Path, path: Path, fps: float, times: Path, ready=None) -> None:
+def _preallocate(handle, nbytes: int) -> bool:
+    """Set aside ``nbytes`` for the open file ``handle`` without changing its size (Linux's
+    ``fallocate`` with ``FALLOC_FL_KEEP_SIZE``); whether it was done."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.fallocate(handle.fileno(), 1, ctypes.c_long(0), ctypes.c_long(nbytes)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def write_pages(source: Path, path: Path, fps: float, times: Path, ready=None, preallocate: bool = False) -> None:
     """Append the frames of the ``.npy`` at ``source`` to the TIFF at ``path`` as pages, one every
     ``1 / fps`` s on the clock however long writing one takes (one ``TiffWriter``, flushed after
-    each page); the monotonic clock's time of each page written, into ``times`` (``.npy``).
-    ``ready`` (an event) is set when the frames are loaded and the clock starts."""
+    each page); the monotonic clock's time of each page written, into ``times`` (``.npy``), and the
+    CPU seconds of the writing (user + system) beside it (``times`` with ``.cpu.npy``).
+    ``ready`` (an event) is set when the frames are loaded and the clock starts. ``preallocate``:
+    the file's memory is set aside first (:func:`_preallocate`)."""
     frames = np.load(source)  # all in memory before the clock starts: a page costs only its writing
     written = []
-    if ready is not None:
-        ready.set()
-    started = time.monotonic()
-    with tifffile.TiffWriter(path) as tw:
-        for index, frame in enumerate(frames):
-            tw.write(np.asarray(frame), contiguous=False, metadata=None)
-            tw.filehandle.flush()
-            written.append(time.monotonic())
-            time.sleep(max(0.0, started + (index + 1) / fps - time.monotonic()))
+    with open(path, "wb") as handle:
+        if preallocate and not _preallocate(handle, frames.nbytes + 2**24):
+            print(f"  (could not preallocate {path}: plain appends)")
+        if ready is not None:
+            ready.set()
+        before = resource.getrusage(resource.RUSAGE_SELF)
+        started = time.monotonic()
+        with tifffile.TiffWriter(handle) as tw:
+            for index, frame in enumerate(frames):
+                tw.write(np.asarray(frame), contiguous=False, metadata=None)
+                handle.flush()
+                written.append(time.monotonic())
+                time.sleep(max(0.0, started + (index + 1) / fps - time.monotonic()))
+        after = resource.getrusage(resource.RUSAGE_SELF)
     np.save(times, np.asarray(written))
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    np.save(times.with_suffix(".cpu.npy"), np.asarray([cpu]))
+
+
+def _thread_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) of this process's threads so far, by the name of their Python
+    thread less its number (``localize``, ``frame-sha256``, ``MainThread``), ``numba`` for threads
+    Python does not know (numba's parallel kernels'); empty where ``/proc`` does not tell."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    names = {thread.native_id: thread.name.rsplit("_", 1)[0] for thread in threading.enumerate()}
+    seconds: dict[str, float] = {}
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return seconds
+    for task in tasks:
+        try:
+            with open(f"/proc/self/task/{task}/stat") as handle:
+                fields = handle.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = names.get(int(task), "numba")
+        seconds[name] = seconds.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return seconds
+
+
+def _writer(context, source: Path, path: Path, fps: float, times: Path, preallocate: bool):
+    """The writer process, started, once its frames are loaded and its clock runs."""
+    ready = context.Event()
+    writer = context.Process(target=write_pages, args=(source, path, fps, times, ready, preallocate))
+    writer.start()
+    ready.wait()  # (loading 4 GB of frames takes longer than the idle timeout)
+    return writer
+
+
+def _rate(written: np.ndarray) -> float:
+    return (len(written) - 1) / (written[-1] - written[0])
 
 
 def main() -> None:
@@ -68,6 +133,12 @@ def main() -> None:
     )
     parser.add_argument("--fps", type=float, default=50.0, help="pages the writer appends per second")
     parser.add_argument("--field", choices=("paper", "2048"), default="paper", help="the preset's frames or 2048^2")
+    parser.add_argument(
+        "--writer",
+        choices=("preallocated", "append"),
+        default="preallocated",
+        help="pages into a file whose memory is set aside first (in /dev/shm where there), or plain appends",
+    )
     args = parser.parse_args()
     if args.field == "2048":
         settings = {**CASES["2048"], "n_positions": args.positions or 250}
@@ -91,35 +162,44 @@ def main() -> None:
             f"({seconds / (count * per_frame):.2f}x localizing them)"
         )
 
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "acquisition.tif"
-        path.touch()
+    preallocate = args.writer == "preallocated"
+    place = "/dev/shm" if preallocate and os.path.isdir("/dev/shm") else None
+    with tempfile.TemporaryDirectory() as folder, tempfile.TemporaryDirectory(dir=place) as pages:
+        path = Path(pages) / "acquisition.tif"
         source = Path(folder) / "frames.npy"
         np.save(source, stack)
         shape = stack.shape
         del stack  # (the writer holds the frames now: 4 GB of 2048² pages once, not twice)
         times = Path(folder) / "written.npy"
         context = multiprocessing.get_context("spawn")  # a process of its own, as a camera's software is
-        ready = context.Event()
-        writer = context.Process(target=write_pages, args=(source, path, args.fps, times, ready))
+        where = "in RAM" if place else "in the temporary folder"
+        _writer(context, source, path, args.fps, times, preallocate).join()
+        alone, alone_cpu = np.load(times), float(np.load(times.with_suffix(".cpu.npy"))[0])
+        print(
+            f"the writer alone ({args.writer}, {where}): {_rate(alone):.1f} pages/s, "
+            f"{alone_cpu / n * 1e3:.1f} ms of CPU a page"
+        )
+        path.unlink()
+        path.touch()
         live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
         updates: list[float] = []
-        writer.start()
-        ready.wait()  # (loading 4 GB of frames takes longer than the idle timeout)
+        writer = _writer(context, source, path, args.fps, times, preallocate)
+        before = _thread_cpu_s()
         live.follow(
             poll_s=0.2,
             idle_timeout_s=2.0,
             update_interval_s=1.0,
             on_update=lambda lv, result: updates.append(time.monotonic()),
         )
+        after = _thread_cpu_s()
         writer.join()
-        written = np.load(times)
+        written, writer_cpu = np.load(times), float(np.load(times.with_suffix(".cpu.npy"))[0])
         result = live.finish()
         latency = live.timing["pose_s"].to_numpy() - np.asarray(written)
         gaps = np.diff(updates)
         print(
             f"following {n} pages of {shape[1]}x{shape[2]} px written at {args.fps:g} frames/s "
-            f"({(n - 1) / (written[-1] - written[0]):.1f} frames/s): {len(updates)} updates, at most "
+            f"({_rate(written):.1f} frames/s): {len(updates)} updates, at most "
             f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart; latency page written -> pose known "
             f"median {np.median(latency):.3f} s, max {latency.max():.3f} s"
         )
@@ -127,6 +207,12 @@ def main() -> None:
         trend = np.polyfit(np.arange(n), latency, 1)[0] * 100
         print(
             f"  latency by quarter of the pages, median: {' / '.join(quarters)} s; trend {trend:+.4f} s per 100 pages"
+        )
+        spent = {name: seconds - before.get(name, 0.0) for name, seconds in after.items()}
+        threads = ", ".join(f"{name} {seconds / n * 1e3:.1f}" for name, seconds in sorted(spent.items()) if seconds > 0)
+        print(
+            f"  CPU a page, ms: the writer {writer_cpu / n * 1e3:.1f}; the follower "
+            f"{sum(spent.values()) / n * 1e3:.1f} ({threads})"
         )
         pixels, _ = open_stack(path)
         batch = analyze(pixels, pixel_size_nm=PIXEL_NM, source=str(path), source_sha256=file_sha256(path))

@@ -5,7 +5,14 @@ The public API (see the project's interface contract): :func:`simulate`, :func:`
 :func:`localization_precision`; every option is a field of :class:`Parameters`.
 """
 
+import os
 from importlib.metadata import PackageNotFoundError, version
+
+# The fit's and the seeds' parallel kernels run on numba's OpenMP threads, which by default spin
+# for a while after each kernel: CPU taken from the detection threads between batches, and from
+# an acquisition's writer in live mode (~2 ms a 2048² page, and 0.65 -> 0.58 ms a 388×882 frame
+# in ``localize`` when they sleep instead). Read when OpenMP loads; a value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 try:
     __version__ = version("napari-mems-kin")

@@ -249,3 +249,19 @@ def test_flags_are_the_plain_computation():
     assert flagged["status"].dtype == table["status"].dtype and flagged["flags"].dtype == object
     assert not any(name.startswith("_") for name in flagged.columns)
     assert len(set(flags)) > 20  # many combinations of reasons
+
+
+@pytest.mark.parametrize("given", [None, "ACTIVE"])
+def test_openmp_threads_sleep_between_kernels_unless_told(given):
+    """The fit's OpenMP threads wait passively (they had spun, taking CPU from the detection threads
+    and from an acquisition's writer); a policy the user set is kept."""
+    import os
+    import subprocess
+    import sys
+
+    env = {key: value for key, value in os.environ.items() if key != "OMP_WAIT_POLICY"}
+    if given is not None:
+        env["OMP_WAIT_POLICY"] = given
+    code = "import os, napari_mems_kin; print(os.environ['OMP_WAIT_POLICY'])"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == (given or "PASSIVE")

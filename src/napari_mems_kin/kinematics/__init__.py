@@ -6,6 +6,7 @@ from .._lazy import lazy_exports
 
 #: The modules, in the order of the method: none imports one after it (``_layout_check``).
 MODULES = (
+    "medians",
     "hac",
     "budget",
     "tracks",

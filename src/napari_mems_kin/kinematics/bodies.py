@@ -49,6 +49,7 @@ import pandas as pd
 from scipy import stats
 
 from ..errors import InputError
+from .medians import nanmedian_columns
 from .registration import POSE_COLUMNS, device_poses, particle_weights, register, rotation_matrix
 from .steps import classify_pairs, nonnegative_definite, place_mean_test
 from .tracks import track_array, unlink_outliers
@@ -183,7 +184,7 @@ def pair_rigidity(
         n = ok.sum(axis=0)
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # pairs without common frames
-            centre = np.nanmedian(np.where(ok, d, np.nan), axis=0)
+            centre = nanmedian_columns(np.where(ok, d, np.nan))
             r2 = np.where(ok, (d - centre) ** 2 / v, 0.0)
             clipped = np.minimum(r2, WINSOR**2).sum(axis=0)
             expected = np.maximum(n - _MEDIAN_SHORTFALL, 1) * _CLIP_MEAN
@@ -191,7 +192,7 @@ def pair_rigidity(
             # frame-to-frame changes: blind to a slow relative motion, they check the SEs
             both = ok[1:] & ok[:-1]
             q = np.where(both, (d[1:] - d[:-1]) ** 2 / (v[1:] + v[:-1]) * scale, np.nan)
-            noise = np.nanmedian(q, axis=0) / _CHI2_1_MEDIAN
+            noise = nanmedian_columns(q) / _CHI2_1_MEDIAN
         known = n >= min_common
         z[i, i + 1 :] = np.where(known, score, np.nan)
         ratio[i, i + 1 :] = np.where(known & (both.sum(axis=0) >= min_common), noise, np.nan)
@@ -605,9 +606,7 @@ def motion_test(poses: pd.DataFrame, scale: float) -> float:
     n = int(ok.sum())
     if n < MIN_COMMON:
         return float("nan")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # theta unmeasured (one particle)
-        centre = np.nanmedian(np.where(ok, values, np.nan), axis=0)
+    centre = nanmedian_columns(np.where(ok, values, np.nan))  # NaN for theta unmeasured (one particle)
     r2 = np.where(ok, (values - np.nan_to_num(centre)) ** 2 / np.where(ok, se, 1.0) ** 2, 0.0)
     clipped = float(np.minimum(r2, WINSOR**2).sum())
     columns = int(ok.any(axis=0).sum())

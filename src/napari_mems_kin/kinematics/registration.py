@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from .medians import nanmedian_columns, running_median_by_group
 from .tracks import track_array
 
 __all__ = [
@@ -373,7 +374,7 @@ def register(
         per_frame = np.ones((n_frames, n_particles))
     with np.errstate(all="ignore"):  # a particle's weight for the model: its median where it is seen
         w = (
-            np.nan_to_num(np.nanmedian(np.where(present & (per_frame > 0), per_frame, np.nan), axis=0))
+            np.nan_to_num(nanmedian_columns(np.where(present & (per_frame > 0), per_frame, np.nan)))
             if n_particles
             else np.zeros(0)
         )
@@ -616,8 +617,9 @@ def particle_weights(
     if {"x_se_nm", "y_se_nm"} <= set(ordered.columns):  # uncalibrated: the fits' standard errors
         variance = variance.fillna((ordered["x_se_nm"] ** 2 + ordered["y_se_nm"] ** 2) / 2)
     variance = variance.where(variance > 0)
-    smoothed = variance.groupby(ordered["particle"]).transform(
-        lambda v: v.rolling(window_frames, center=True, min_periods=1).median()
+    smoothed = pd.Series(
+        running_median_by_group(variance.to_numpy(float), ordered["particle"].to_numpy(), window_frames),
+        index=ordered.index,
     )
     if not np.isfinite(smoothed).any():
         return None
