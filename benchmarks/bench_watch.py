@@ -32,7 +32,6 @@ import argparse
 import ctypes
 import multiprocessing
 import os
-import resource
 import tempfile
 import threading
 import time
@@ -77,7 +76,7 @@ def write_pages(source: Path, path: Path, fps: float, times: Path, ready=None, p
             print(f"  (could not preallocate {path}: plain appends)")
         if ready is not None:
             ready.set()
-        before = resource.getrusage(resource.RUSAGE_SELF)
+        before = time.process_time()
         started = time.monotonic()
         with tifffile.TiffWriter(handle) as tw:
             for index, frame in enumerate(frames):
@@ -85,9 +84,8 @@ def write_pages(source: Path, path: Path, fps: float, times: Path, ready=None, p
                 handle.flush()
                 written.append(time.monotonic())
                 time.sleep(max(0.0, started + (index + 1) / fps - time.monotonic()))
-        after = resource.getrusage(resource.RUSAGE_SELF)
+        cpu = time.process_time() - before
     np.save(times, np.asarray(written))
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     np.save(times.with_suffix(".cpu.npy"), np.asarray([cpu]))
 
 

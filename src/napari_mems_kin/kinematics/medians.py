@@ -21,7 +21,7 @@ def _middle(ordered: np.ndarray, counts: np.ndarray) -> np.ndarray:
     high = counts // 2
     columns = np.arange(ordered.shape[1])
     with np.errstate(invalid="ignore"):  # inf and -inf as the two middle values: NaN, as NumPy gives
-        median = (ordered[low, columns] + ordered[np.minimum(high, len(ordered) - 1), columns]) / 2
+        median = (ordered[low, columns] + ordered[high, columns]) / 2  # (high <= rows // 2)
     return np.where(counts > 0, median, np.nan)
 
 
