@@ -57,3 +57,13 @@ def test_running_median_by_group_refuses_groups_not_in_runs():
         running_median_by_group(np.ones(3), np.array([1, 2, 1]), 3)
     with pytest.raises(ValueError, match="at least 1"):
         running_median_by_group(np.ones(3), np.array([1, 1, 1]), 0)
+
+
+def test_running_median_by_group_leaves_rows_without_a_group_out_as_pandas_does():
+    groups = np.array([0.0, 1.0, 1.0, 1.0, 2.0, 2.0, np.nan, np.nan])  # (row 1's key is a row number)
+    values = np.array([6.0, 1.0, 5.0, 2.0, 7.0, 3.0, 4.0, 9.0])
+    for window in (1, 3, 9):
+        ours = running_median_by_group(values, groups, window)
+        np.testing.assert_array_equal(ours, _pandas_running(values, groups, window))
+    objects = np.array([0, 1, 1, None], dtype=object)
+    np.testing.assert_array_equal(running_median_by_group(values[:4], objects, 3), [6.0, 3.0, 3.0, np.nan])

@@ -10,6 +10,7 @@ mean of the two middle ones as both libraries take it, ``(a + b) / 2``.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 __all__ = ["nanmedian_columns", "running_median_by_group"]
 
@@ -57,7 +58,8 @@ def running_median_by_group(values: np.ndarray, groups: np.ndarray, window: int)
     values : ndarray, (N,) float
         NaN where missing: skipped, as pandas skips it.
     groups : ndarray, (N,)
-        The group of each row; each group's rows consecutive (a table sorted by group).
+        The group of each row; each group's rows consecutive (a table sorted by group). A row
+        without a group (NaN, None) gets NaN, as pandas leaves it out of every group.
     window : int
         Rows in the window, ``>= 1``, centred as pandas centres it: row ``i``'s window ends at
         row ``i + (window - 1) // 2`` (rows ``i - 4`` to ``i + 4`` for 9).
@@ -77,8 +79,12 @@ def running_median_by_group(values: np.ndarray, groups: np.ndarray, window: int)
         raise ValueError(f"{len(groups)} groups for {n} values: expected one a value")
     if n == 0:
         return np.empty(0)
-    starts = np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
-    if len(np.unique(groups[starts])) != len(starts):
+    absent = np.asarray(pd.isna(groups), bool)  # each its own run, of no value
+    values = np.where(absent, np.nan, values)
+    changes = (groups[1:] != groups[:-1]) | absent[1:] | absent[:-1]
+    starts = np.flatnonzero(np.r_[True, changes])
+    present = starts[~absent[starts]]
+    if len(pd.unique(groups[present])) != len(present):
         raise ValueError("groups not in runs: sort the rows by group first")
     first = np.repeat(starts, np.diff(np.r_[starts, n]))  # each row's group's first row
     last = np.repeat(np.r_[starts[1:], n], np.diff(np.r_[starts, n]))  # ... and one past its last
@@ -87,4 +93,4 @@ def running_median_by_group(values: np.ndarray, groups: np.ndarray, window: int)
     inside = (rows >= first) & (rows < last)
     taken = np.where(inside, values[np.clip(rows, 0, n - 1)], np.nan)
     counts = np.count_nonzero(~np.isnan(taken), axis=0)
-    return _middle(np.sort(taken, axis=0), counts)
+    return np.where(absent, np.nan, _middle(np.sort(taken, axis=0), counts))
