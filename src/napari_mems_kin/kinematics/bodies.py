@@ -182,8 +182,7 @@ def pair_rigidity(
         v = scale * (variance[:, i : i + 1] + variance[:, i + 1 :])
         ok = np.isfinite(d) & np.isfinite(v) & (v > 0)
         n = ok.sum(axis=0)
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # pairs without common frames
+        with np.errstate(all="ignore"):  # pairs without common frames
             centre = nanmedian_columns(np.where(ok, d, np.nan))
             r2 = np.where(ok, (d - centre) ** 2 / v, 0.0)
             clipped = np.minimum(r2, WINSOR**2).sum(axis=0)

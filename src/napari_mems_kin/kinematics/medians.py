@@ -86,8 +86,9 @@ def running_median_by_group(values: np.ndarray, groups: np.ndarray, window: int)
     present = starts[~absent[starts]]
     if len(pd.unique(groups[present])) != len(present):
         raise ValueError("groups not in runs: sort the rows by group first")
-    first = np.repeat(starts, np.diff(np.r_[starts, n]))  # each row's group's first row
-    last = np.repeat(np.r_[starts[1:], n], np.diff(np.r_[starts, n]))  # ... and one past its last
+    lengths = np.diff(np.r_[starts, n])
+    first = np.repeat(starts, lengths)  # each row's group's first row
+    last = np.repeat(starts + lengths, lengths)  # ... and one past its last
     end = np.arange(n) + (window - 1) // 2  # pandas' centred window: its last row
     rows = end[None, :] + np.arange(1 - window, 1)[:, None]  # (window, N)
     inside = (rows >= first) & (rows < last)
