@@ -128,7 +128,9 @@ class LiveAnalysis:
         Wall time in seconds (``time.monotonic``), for the latencies.
     on_frames : callable, optional
         Called with each poll's new frames (a list of arrays, as the source gives them) before
-        they are localized: how a viewer shows the stack growing without reading it twice.
+        they are localized: how a viewer shows the stack growing without reading it twice. The
+        arrays are read into again by the next poll (fresh ones cost the kernel ~2 ms a 2048²
+        page): copy what is kept.
     params : Parameters, optional
         Checked parameters, given instead of ``pixel_size_nm`` and ``options`` (its pixel size
         may be None: the first frame's metadata gives it).
@@ -214,7 +216,7 @@ class LiveAnalysis:
         cap = cap if wanted is None else min(cap, wanted)
         if cap <= 0:
             return 0
-        frames = self.source.poll(cap, max_bytes=READ_BYTES)
+        frames = self.source.poll(cap, max_bytes=READ_BYTES, reuse=True)  # (no pixels are kept)
         seen_at = self.clock()
         if not frames:
             return 0

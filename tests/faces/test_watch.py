@@ -5,6 +5,7 @@ import io
 import json
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -18,6 +19,7 @@ from napari_mems_kin.cli import main
 from napari_mems_kin.io.files import file_sha256
 from napari_mems_kin.io.growing import GrowingTiff, TiffFolder
 from napari_mems_kin.io.stacks import open_stack
+from napari_mems_kin.results.result import stack_sha256
 from napari_mems_kin.watch import LiveAnalysis, status_line
 
 PIXEL_NM = 46.82  # the small preset's pixel
@@ -178,6 +180,49 @@ def test_a_truncated_first_page_and_an_empty_file_give_nothing_yet(tmp_path, sta
     assert np.array_equal(frame, stack[0])
 
 
+@pytest.mark.parametrize("kind", ["tiff", "folder"])
+def test_frames_read_into_reused_arrays_are_the_pixels_and_all_are_hashed(tmp_path, stack, kind, monkeypatch):
+    """``reuse``: frames are read into arrays used again (no fresh 8 MB pages for the kernel to
+    clear), each only once the frame before in it is hashed; a poll takes no more frames than
+    there are arrays."""
+    from napari_mems_kin.io import growing
+
+    frames = stack[:12]
+    monkeypatch.setattr(growing, "REUSE_BYTES", 5 * frames[0].nbytes)  # five arrays
+    if kind == "tiff":
+        path = tmp_path / "growing.tif"
+        path.write_bytes(tiff_bytes(frames))
+        source = GrowingTiff(path)
+    else:
+        path = tmp_path / "folder"
+        path.mkdir()
+        for index, frame in enumerate(frames):
+            tifffile.imwrite(path / f"img_{index:02d}.tif", frame)
+        source = TiffFolder(path)
+        source.poll()  # sizes first seen
+    got, memory, sizes = [], set(), []
+    while len(got) < len(frames):
+        polled = source.poll(limit=8, reuse=True)
+        assert polled, "the frames stopped coming"
+        sizes.append(len(polled))
+        got.extend(frame.copy() for frame in polled)
+        memory.update(frame.__array_interface__["data"][0] for frame in polled)
+    assert sizes == [5, 5, 2]
+    assert all(np.array_equal(a, b) for a, b in zip(got, frames))
+    assert len(memory) == 5
+    assert source.pixels_sha256() == stack_sha256(frames)
+
+
+def test_the_frame_hashing_thread_runs_at_the_lowest_priority(tmp_path, stack):
+    """On Linux the hashing takes only the CPU the detection leaves (its result is needed at the end)."""
+    from napari_mems_kin.io import growing
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("a thread's own priority is Linux's")
+    native = growing._hashing().submit(threading.get_native_id).result()
+    assert os.getpriority(os.PRIO_PROCESS, native) == 19
+
+
 class FolderWriter(threading.Thread):
     """Writes one TIFF per frame into ``folder``: via a hidden temporary name and a rename, or
     (``chunks``) straight to its name in two chunks with a pause between them."""
@@ -212,8 +257,8 @@ def test_folder_of_one_tiff_per_frame(tmp_path, stack, chunks):
     incomplete = []
     read = source._read
 
-    def spy(path, size):
-        frame = read(path, size)
+    def spy(path, size, reuse=False):
+        frame = read(path, size, reuse)
         if frame is None:
             incomplete.append(path.name)
         return frame

@@ -108,8 +108,8 @@ class _Replacer:
         self.done = threading.Event()
         original = GrowingTiff.poll
 
-        def poll(source, limit=None, max_bytes=None):
-            got = original(source, limit, max_bytes)
+        def poll(source, limit=None, max_bytes=None, reuse=False):
+            got = original(source, limit, max_bytes, reuse)
             if source.n_taken >= frames and not self.done.is_set():
                 os.replace(other, path)
                 self.done.set()

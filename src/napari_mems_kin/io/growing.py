@@ -27,6 +27,7 @@ import hashlib
 import os
 import re
 import struct
+import sys
 import threading
 import xml.etree.ElementTree as ET
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -92,9 +93,10 @@ def _page_complete(tif: tifffile.TiffFile, offset: int, size: int) -> tuple[tiff
     return page, int(next_offset), end - tiff.offsetsize
 
 
-def _page_frame(page: tifffile.TiffPage, name: str) -> np.ndarray:
-    """A page's pixels as ``(Y, X)`` or ``(Y, X, S)``."""
-    frame = page.asarray()
+def _page_frame(page: tifffile.TiffPage, name: str, out: np.ndarray | None = None) -> np.ndarray:
+    """A page's pixels as ``(Y, X)`` or ``(Y, X, S)``; read into ``out`` (of the page's shape and
+    type) where given."""
+    frame = page.asarray() if out is None else page.asarray(out=out)
     axes = page.axes
     if frame.ndim == 3 and axes.startswith("S"):  # planar RGB
         frame = np.moveaxis(frame, 0, -1)
@@ -126,16 +128,32 @@ def _refuse_channels(tif: tifffile.TiffFile, name: str) -> None:
 
 
 #: the thread that hashes the frames taken, in the order taken (hashlib releases the GIL): a
-#: 2048² page's SHA-256 costs ~5 ms, which the poll that read it need not wait for
+#: 2048² page's SHA-256 costs ~5 ms, which the poll that read it need not wait for. On Linux it runs
+#: at the lowest priority (nice 19): the hash is needed only at the end, so it takes the CPU the
+#: detection leaves (during the kinematics' updates, the reads, the sleeps), not the detection's
 _HASHING: ThreadPoolExecutor | None = None
 _HASHING_LOCK = threading.Lock()
+#: bytes of frames a source reads into again and again with ``poll(reuse=True)``: a frame's array
+#: is read into again once the frame is hashed, so the hashing may lag the reading by this much
+#: (16 frames of 2048² uint16, two polls of ``watch``); a poll takes no more frames than fit. (512
+#: MB made the first second slower: fresh memory costs this VM's kernel ~20 ms a 2048² frame.)
+REUSE_BYTES = 128 * 2**20
+
+
+def _background_priority() -> None:
+    """Give the calling thread the lowest priority, where the system allows it per thread (Linux)."""
+    if sys.platform.startswith("linux"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except (OSError, AttributeError):
+            pass
 
 
 def _hashing() -> ThreadPoolExecutor:
     global _HASHING
     with _HASHING_LOCK:
         if _HASHING is None:
-            _HASHING = ThreadPoolExecutor(1, thread_name_prefix="frame-sha256")
+            _HASHING = ThreadPoolExecutor(1, thread_name_prefix="frame-sha256", initializer=_background_priority)
         return _HASHING
 
 
@@ -160,8 +178,35 @@ class FrameSource:
         self._digest = hashlib.sha256()  # the pixels' SHA-256, as results.stack_sha256 makes it
         self._hashed: Future | None = None  # the last frame's update of it, in _hashing()
         self._hash_error: BaseException | None = None  # the first update that failed
+        self._ring: list[np.ndarray] = []  # the arrays frames are read into with reuse, in turn
+        self._ring_hashed: list[Future | None] = []  # each one's frame's hash, once submitted
+        self._ring_next = 0  # the array the next frame is read into
 
-    def _accept(self, frame: np.ndarray, where: str) -> np.ndarray:
+    def _ring_full(self, n_frames: int) -> bool:
+        """Whether a poll holding ``n_frames`` has all the arrays :data:`REUSE_BYTES` allows."""
+        nbytes = self.frame_nbytes
+        return nbytes is not None and n_frames >= max(1, REUSE_BYTES // max(nbytes, 1))
+
+    def _buffer(self, page: tifffile.TiffPage) -> tuple[int, np.ndarray]:
+        """The next of the arrays frames are read into with ``poll(reuse=True)`` (its index, and
+        it, of ``page``'s shape and type), once the frame read into it before is hashed. Fresh 8 MB
+        arrays cost the kernel ~2 ms a 2048² page to map and clear."""
+        shape, dtype = tuple(page.shape), np.dtype(page.dtype)
+        capacity = max(1, REUSE_BYTES // max(int(np.prod(shape)) * dtype.itemsize, 1))
+        index = self._ring_next if self._ring_next < capacity else 0
+        if index == len(self._ring):
+            self._ring.append(np.empty(shape, dtype))
+            self._ring_hashed.append(None)
+        elif self._ring_hashed[index] is not None:
+            wait_for([self._ring_hashed[index]])
+        if self._ring[index].shape != shape or self._ring[index].dtype != dtype:
+            self._ring[index] = np.empty(shape, dtype)
+        self._ring_next = index + 1
+        return index, self._ring[index]
+
+    def _accept(self, frame: np.ndarray, where: str, slot: int | None = None) -> np.ndarray:
+        """Check a frame against the first's shape and type and submit its hash (``slot``: the
+        array of :meth:`_buffer` it was read into, read into again once the hash is done)."""
         if self._shape is None:
             self._shape, self._dtype = tuple(frame.shape), frame.dtype
         elif tuple(frame.shape) != self._shape or frame.dtype != self._dtype:
@@ -172,6 +217,8 @@ class FrameSource:
         pixels = memoryview(np.ascontiguousarray(frame)).cast("B")  # tobytes()' bytes, without the copy
         self._hashed = _hashing().submit(self._digest.update, pixels)  # one thread: in order
         self._hashed.add_done_callback(self._note_hash_error)
+        if slot is not None:
+            self._ring_hashed[slot] = self._hashed
         self.n_taken += 1
         return frame
 
@@ -180,8 +227,8 @@ class FrameSource:
             self._hash_error = future.exception()
 
     def _hashes_caught_up(self) -> None:
-        """Wait until the frames taken before are hashed (at each poll: the frames held for hashing
-        are never more than a poll's)."""
+        """Wait until the frames taken before are hashed (at each poll without ``reuse``: the frames
+        held for hashing are never more than a poll's)."""
         if self._hashed is not None:
             wait_for([self._hashed])
 
@@ -265,11 +312,15 @@ class GrowingTiff(FrameSource):
             (start, _read_at(fh, start, min(count, _IDENTITY_PIXEL_BYTES))),
         ]
 
-    def poll(self, limit: int | None = None, max_bytes: int | None = None) -> list[np.ndarray]:
+    def poll(self, limit: int | None = None, max_bytes: int | None = None, reuse: bool = False) -> list[np.ndarray]:
         """The frames completed since the last poll (at most ``limit``, and no more than fit in
-        ``max_bytes``, but at least one), in page order."""
+        ``max_bytes``, but at least one), in page order. ``reuse``: the frames are read into
+        arrays read into again by the polls after (once hashed; at most :data:`REUSE_BYTES` of
+        them, and no more frames a poll), so they hold their pixels only until the next poll:
+        copy what is kept."""
         frames: list[np.ndarray] = []
-        self._hashes_caught_up()
+        if not reuse:
+            self._hashes_caught_up()
         self._check_same_file()
         try:
             with open(self.path, "rb") as handle:
@@ -296,7 +347,12 @@ class GrowingTiff(FrameSource):
                     _refuse_channels(tif, self.name)
                     self.pixel_size_nm = pixel_size_of_tiff(tif)
                     self._next_ifd = first
-                while self._next_ifd and (limit is None or len(frames) < limit) and not self._full(frames, max_bytes):
+                while (
+                    self._next_ifd
+                    and (limit is None or len(frames) < limit)
+                    and not self._full(frames, max_bytes)
+                    and not (reuse and self._ring_full(len(frames)))
+                ):
                     complete = _page_complete(tif, self._next_ifd, size)
                     if complete is None:
                         break
@@ -304,7 +360,9 @@ class GrowingTiff(FrameSource):
                     if self._head is None:
                         refuse_frame_memory(self.name, page.shape, page.dtype)  # before its pixels are read
                         self._remember_head(tif, page)
-                    frames.append(self._accept(_page_frame(page, self.name), f"{self.name}, page {self.n_taken}"))
+                    slot, out = self._buffer(page) if reuse else (None, None)
+                    frame = _page_frame(page, self.name, out)
+                    frames.append(self._accept(frame, f"{self.name}, page {self.n_taken}", slot))
                     self._taken_ifds.add(self._next_ifd)
                     if next_offset in self._taken_ifds:
                         raise InputError(
@@ -348,11 +406,12 @@ class TiffFolder(FrameSource):
         ]
         return sorted(names, key=_natural_key)
 
-    def poll(self, limit: int | None = None, max_bytes: int | None = None) -> list[np.ndarray]:
+    def poll(self, limit: int | None = None, max_bytes: int | None = None, reuse: bool = False) -> list[np.ndarray]:
         """The frames whose files were completed since the last poll (at most ``limit``, and no more
-        than fit in ``max_bytes``, but at least one)."""
+        than fit in ``max_bytes``, but at least one). ``reuse``: as :meth:`GrowingTiff.poll`'s."""
         frames: list[np.ndarray] = []
-        self._hashes_caught_up()
+        if not reuse:
+            self._hashes_caught_up()
         names = self._names()
         taken = set(self._taken)
         if self._taken:
@@ -376,19 +435,23 @@ class TiffFolder(FrameSource):
                 self._seen[name] = state  # every waiting file's size is noted, so each needs one more look only
                 blocked = True
                 continue
-            if blocked or (limit is not None and len(frames) >= limit) or self._full(frames, max_bytes):
+            full = self._full(frames, max_bytes) or (reuse and self._ring_full(len(frames)))
+            if blocked or (limit is not None and len(frames) >= limit) or full:
                 continue
-            frame = self._read(path, stat.st_size)
-            if frame is None:
+            read = self._read(path, stat.st_size, reuse)
+            if read is None:
                 blocked = True
                 continue
-            frames.append(self._accept(frame, str(path)))
+            slot, frame = read
+            frames.append(self._accept(frame, str(path), slot))
             self._taken.append(name)
             self._seen.pop(name, None)
             self._failed.pop(name, None)
         return frames
 
-    def _read(self, path: Path, size: int) -> np.ndarray | None:
+    def _read(self, path: Path, size: int, reuse: bool = False) -> tuple[int | None, np.ndarray] | None:
+        """The frame of the file at ``path`` and the array of :meth:`_buffer` it was read into
+        (``reuse``; else None and a new array), or None while the file is incomplete."""
         try:
             with tifffile_log(), tifffile.TiffFile(path) as tif:
                 size = min(size, tif.filehandle.size)
@@ -405,10 +468,11 @@ class TiffFolder(FrameSource):
                         f"{path}: more than one page; expected one TIFF per frame in a watched folder "
                         "(watch a stack's file itself)"
                     )
-                frame = _page_frame(page, str(path))
+                slot, out = self._buffer(page) if reuse else (None, None)
+                frame = _page_frame(page, str(path), out)
                 if not self.n_taken:
                     self.pixel_size_nm = pixel_size_of_tiff(tif)
-                return frame
+                return slot, frame
         except InputError:
             raise
         except _PARSE_ERRORS as error:
