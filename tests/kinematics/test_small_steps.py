@@ -122,6 +122,49 @@ def test_a_white_series_keeps_its_variance_and_a_short_persistent_one_is_approxi
     assert not mean_estimate(rng.normal(size=400)).approximate
 
 
+def _scipy_refinement(e: np.ndarray, i: int, j: int) -> tuple[float, float, float]:
+    from scipy import optimize
+
+    from napari_mems_kin.kinematics import hac
+
+    simplex = hac._simplex(i, j)
+    options = {"xatol": 1e-4, "fatol": 1e-12, "maxiter": 200, "initial_simplex": simplex}
+    best = optimize.minimize(hac._css, simplex[0], args=(e,), method="Nelder-Mead", options=options)
+    return float(best.x[0]), float(best.x[1]), float(best.fun)
+
+
+def test_the_compiled_arma_refinement_is_scipys_nelder_mead_to_the_bit():
+    """The ARMA(1, 1) fit's Nelder-Mead, compiled (3x faster, a live update's largest statistic),
+    gives SciPy's minimum bit for bit: persistent, anti-persistent and white series, near the
+    stationarity edge (vertices of equal penalty: ties), integer-valued ones (ties of value),
+    short and long; and SciPy's own result where it cannot repeat the order of a sort."""
+    from napari_mems_kin.kinematics import hac
+
+    rng = np.random.default_rng(11)
+    compiled = 0
+    for trial in range(400):
+        n = int(rng.integers(8, 600))
+        phi, theta = rng.uniform(-0.99, 0.999), rng.uniform(-0.99, 0.99)
+        w = rng.normal(size=n + 1) * rng.choice([1e-3, 1.0, 1e3])
+        e = np.empty(n)
+        x = w[0]
+        for t in range(n):
+            x = phi * x + w[t + 1] - theta * w[t]
+            e[t] = x
+        if trial % 5 == 0:
+            e = np.round(e)
+        e = e - e.mean()
+        surface = hac._css_grid(e, hac._ARMA_GRID, hac._ARMA_GRID)
+        i, j = np.unravel_index(int(np.argmin(surface)), surface.shape)
+        assert hac._refine(e, i, j) == _scipy_refinement(e, i, j), trial
+        compiled += hac._nelder_mead_css(e, hac._simplex(i, j), 1e-4, 1e-12, 200, hac._STABLE_ON_THREE)[3]
+    assert compiled == 400 if hac._STABLE_ON_THREE else compiled > 0
+    # where NumPy's order of ties were not known, ties go to SciPy, and the result is still its
+    e = np.round(rng.normal(size=50))
+    e -= e.mean()
+    assert not hac._nelder_mead_css(e, np.array([[0.99, 0.0], [0.999, 0.0], [0.9999, 0.0]]), 1e-4, 1e-12, 200, False)[3]
+
+
 def test_standard_errors_twice_the_scatter_are_reported_as_clearly_as_too_small_ones():
     rng = np.random.default_rng(7)
     poses = straight_poses(5.0, 200, rng, se_nm=2 * NOISE_NM)

@@ -34,6 +34,7 @@ of its 95 % interval falls to 67-96 % there (``benchmarks/mc_uncertainty.py grid
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -291,6 +292,148 @@ def _css(parameters: np.ndarray, e: np.ndarray) -> float:
     return float(_css_grid(e, np.array([phi]), np.array([theta]))[0, 0])
 
 
+#: the Nelder-Mead refinement's tolerances and its iterations at most
+_XATOL, _FATOL, _MAXITER = 1e-4, 1e-12, 200
+
+
+def _refine(e: np.ndarray, i: int, j: int) -> tuple[float, float, float]:
+    """``(phi, theta, CSS)`` at the minimum of the CSS by Nelder-Mead from the simplex about grid
+    point (i, j): :func:`_nelder_mead_css`, which is SciPy's ``minimize(method="Nelder-Mead")``
+    step for step, compiled; SciPy's itself where that one cannot repeat it (a NaN, or ties
+    where NumPy's sort is not known to order them as a stable sort)."""
+    simplex = _simplex(i, j)
+    phi, theta, fun, repeated = _nelder_mead_css(e, simplex, _XATOL, _FATOL, _MAXITER, _STABLE_ON_THREE)
+    if repeated:
+        return float(phi), float(theta), float(fun)
+    best = optimize.minimize(
+        _css,
+        simplex[0],
+        args=(e,),
+        method="Nelder-Mead",
+        options={"xatol": _XATOL, "fatol": _FATOL, "maxiter": _MAXITER, "initial_simplex": simplex},
+    )
+    return float(best.x[0]), float(best.x[1]), float(best.fun)
+
+
+@numba.njit(cache=True, nogil=True)
+def _css_at(e: np.ndarray, phi: float, theta: float) -> float:
+    """:func:`_css` at ``(phi, theta)``, its arithmetic :func:`_css_grid`'s."""
+    if abs(phi) >= 0.995 or abs(theta) >= 0.995:
+        return 1e300
+    u = e[0]
+    total = 0.0
+    for t in range(1, len(e)):
+        u = e[t] - phi * e[t - 1] + theta * u
+        total += u * u
+    return total
+
+
+def _argsort_is_stable_on_three() -> bool:
+    """Whether NumPy's ``argsort`` (the default kind, which SciPy's Nelder-Mead uses) orders three
+    values with ties as a stable sort does, on every pattern of ties (its insertion sort of short
+    arrays does; a SIMD sort need not)."""
+    for values in itertools.product((0.0, 1.0, 2.0), repeat=3):
+        array = np.array(values)
+        if not np.array_equal(np.argsort(array), np.argsort(array, kind="stable")):
+            return False
+    return True
+
+
+_STABLE_ON_THREE = _argsort_is_stable_on_three()
+
+
+@numba.njit(cache=True, nogil=True)
+def _sort_vertices(sim: np.ndarray, fsim: np.ndarray, ties_stable: bool) -> bool:
+    """Order the three vertices by value, least first, as a stable sort does (NumPy's
+    ``argsort`` of three values, ``ties_stable``); False, leaving them, if two values are equal
+    and not ``ties_stable``, or a value is NaN."""
+    f0, f1, f2 = fsim[0], fsim[1], fsim[2]
+    if np.isnan(f0) or np.isnan(f1) or np.isnan(f2):
+        return False
+    if not ties_stable and not (f0 != f1 and f0 != f2 and f1 != f2):
+        return False
+    order = np.array([0, 1, 2])
+    for k in range(1, 3):  # insertion sort: a value moves only past greater ones
+        m = k
+        while m > 0 and fsim[order[m]] < fsim[order[m - 1]]:
+            order[m], order[m - 1] = order[m - 1], order[m]
+            m -= 1
+    values = fsim.copy()
+    points = sim.copy()
+    for k in range(3):
+        fsim[k] = values[order[k]]
+        sim[k, 0], sim[k, 1] = points[order[k], 0], points[order[k], 1]
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _nelder_mead_css(e, simplex, xatol, fatol, maxiter, ties_stable):
+    """SciPy 1.17's ``_minimize_neldermead`` (not adaptive, no bounds, ``maxfev`` unset) on
+    :func:`_css_at` from ``simplex`` (3, 2): the same operations in the same order, so the same
+    floating-point result. Returns ``(phi, theta, CSS, repeated)``; ``repeated`` False where a
+    sort met a NaN, or two equal values when NumPy's order of ties is not known
+    (``ties_stable``, :func:`_sort_vertices`): SciPy alone can repeat those."""
+    sim = simplex.copy()
+    fsim = np.empty(3)
+    for k in range(3):
+        fsim[k] = _css_at(e, sim[k, 0], sim[k, 1])
+    if not _sort_vertices(sim, fsim, ties_stable):
+        return np.nan, np.nan, np.nan, False
+    xr = np.empty(2)
+    xe = np.empty(2)
+    xc = np.empty(2)
+    xbar = np.empty(2)
+    iterations = 1
+    while iterations < maxiter:
+        spread = 0.0
+        for k in range(1, 3):
+            for d in range(2):
+                spread = max(spread, abs(sim[k, d] - sim[0, d]))
+        if spread <= xatol and max(abs(fsim[0] - fsim[1]), abs(fsim[0] - fsim[2])) <= fatol:
+            break
+        for d in range(2):
+            xbar[d] = (sim[0, d] + sim[1, d]) / 2
+            xr[d] = 2 * xbar[d] - sim[2, d]
+        fxr = _css_at(e, xr[0], xr[1])
+        if fxr < fsim[0]:
+            for d in range(2):
+                xe[d] = 3 * xbar[d] - 2 * sim[2, d]
+            fxe = _css_at(e, xe[0], xe[1])
+            if fxe < fxr:
+                sim[2, 0], sim[2, 1], fsim[2] = xe[0], xe[1], fxe
+            else:
+                sim[2, 0], sim[2, 1], fsim[2] = xr[0], xr[1], fxr
+        elif fxr < fsim[1]:
+            sim[2, 0], sim[2, 1], fsim[2] = xr[0], xr[1], fxr
+        else:
+            shrink = False
+            if fxr < fsim[2]:  # contraction
+                for d in range(2):
+                    xc[d] = 1.5 * xbar[d] - 0.5 * sim[2, d]
+                fxc = _css_at(e, xc[0], xc[1])
+                if fxc <= fxr:
+                    sim[2, 0], sim[2, 1], fsim[2] = xc[0], xc[1], fxc
+                else:
+                    shrink = True
+            else:  # inside contraction
+                for d in range(2):
+                    xc[d] = 0.5 * xbar[d] + 0.5 * sim[2, d]
+                fxc = _css_at(e, xc[0], xc[1])
+                if fxc < fsim[2]:
+                    sim[2, 0], sim[2, 1], fsim[2] = xc[0], xc[1], fxc
+                else:
+                    shrink = True
+            if shrink:
+                for k in range(1, 3):
+                    for d in range(2):
+                        sim[k, d] = sim[0, d] + 0.5 * (sim[k, d] - sim[0, d])
+                    fsim[k] = _css_at(e, sim[k, 0], sim[k, 1])
+        iterations += 1
+        if not _sort_vertices(sim, fsim, ties_stable):
+            return np.nan, np.nan, np.nan, False
+    return sim[0, 0], sim[0, 1], fsim[0], True
+
+
 def _simplex(i: int, j: int) -> np.ndarray:
     """A starting simplex one grid step wide about grid point (i, j)."""
     step = float(_ARMA_GRID[1] - _ARMA_GRID[0])
@@ -309,17 +452,10 @@ def _arma11(e: np.ndarray) -> tuple[float, float, float, float] | None:
     n = len(e)
     surface = _css_grid(e, _ARMA_GRID, _ARMA_GRID)
     i, j = np.unravel_index(int(np.argmin(surface)), surface.shape)
-    best = optimize.minimize(
-        _css,
-        (_ARMA_GRID[i], _ARMA_GRID[j]),
-        args=(e,),
-        method="Nelder-Mead",
-        options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 200, "initial_simplex": _simplex(i, j)},
-    )
-    if best is None or not np.isfinite(best.fun) or best.fun <= 0 or best.fun >= 1e300:
+    phi, theta, fun = _refine(e, i, j)
+    if not np.isfinite(fun) or fun <= 0 or fun >= 1e300:
         return None
-    phi, theta = (float(v) for v in best.x)
-    scale = best.fun / max(n - 3, 1)
+    scale = fun / max(n - 3, 1)
     corrected = min(phi + (1 + 3 * phi) / n, MAX_AUTOCORRELATION)
     omega = scale * (1 - theta) ** 2 / (1 - corrected) ** 2
     step = 1e-4
@@ -339,7 +475,7 @@ def _arma11(e: np.ndarray) -> tuple[float, float, float, float] | None:
     log_variance = max(float(gradient @ covariance @ gradient), 0.0) + 2 / n
     if not (np.isfinite(omega) and omega > 0 and np.isfinite(log_variance)):
         return None
-    aic = n * math.log(best.fun / n) + 2 * 3
+    aic = n * math.log(fun / n) + 2 * 3
     return aic, float(omega), float(np.clip(2 / log_variance, 1.0, n - 1)), phi
 
 
