@@ -55,6 +55,10 @@ READ_CHUNK = 64
 READ_BYTES = 64 * 2**20
 
 
+#: The largest share of the time :class:`UpdateSchedule`'s updates take (their interval stretches).
+MAX_UPDATE_SHARE = 0.25
+
+
 class _GlobalFrames:
     """Frames ``start ...`` of a poll, indexed by their frame number (for ``iter_batches``): each
     frame as read, in :func:`as_frames`' form, a view (a 2048² page is not copied into a stack)."""
@@ -70,31 +74,48 @@ class _GlobalFrames:
 
 
 class UpdateSchedule:
-    """When the next kinematics update is due, so that updates come at most ``interval_s`` apart.
+    """When the next kinematics update is due: results at most ``interval_s`` apart while the
+    updates are quick, and the updates never more than ``max_share`` of the time.
 
-    An update is due ``interval_s`` after the previous one ended, less the time the previous one
+    An update is due ``interval`` after the previous one ended, less the time the previous one
     took and a tenth of the interval for the poll in between: the next result is then known within
-    ``interval_s`` of the last (while updates take the same time, give or take that tenth).
+    ``interval`` of the last (while updates take the same time, give or take that tenth). The
+    ``interval`` is ``interval_s``, stretched to ``took / max_share`` once an update takes longer
+    than ``max_share`` of it: an update recomputes the kinematics of every frame so far, so its
+    cost grows with the acquisition, and updates once a second would in time leave no time to read
+    and localize the frames arriving (at 2048² and 50 frames/s an update on 2000 frames takes
+    ~0.6 s), and the lag would grow without end; stretched, it stays bounded.
     :meth:`sleep_s` caps a poll's sleep at the time left until the next update is due.
 
     Parameters
     ----------
     interval_s : float
-        The longest wanted time between two results known, s.
+        The longest wanted time between two results known, s, while updates are quick.
     clock : callable, optional
         Seconds (``time.monotonic`` by default).
+    max_share : float, optional
+        The largest share of the time the updates take (0.25).
     """
 
-    def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, interval_s: float, clock: Callable[[], float] = time.monotonic, max_share: float = MAX_UPDATE_SHARE
+    ) -> None:
         self.interval_s = float(interval_s)
         self.clock = clock
+        self.max_share = float(max_share)
         self._ended = -np.inf
         self._took = 0.0
 
     @property
+    def interval(self) -> float:
+        """The time between two results, s: ``interval_s``, or longer where updates are slow."""
+        return max(self.interval_s, self._took / self.max_share)
+
+    @property
     def next_due(self) -> float:
         """The clock time the next update is due at."""
-        return self._ended + self.interval_s - self._took - 0.1 * self.interval_s
+        interval = self.interval
+        return self._ended + interval - self._took - 0.1 * interval
 
     def due(self, now: float | None = None) -> bool:
         """Whether an update is due now."""
@@ -358,8 +379,9 @@ class LiveAnalysis:
     ) -> str:
         """Poll the source until it is idle, ``max_frames`` are localized, ``stop()`` is true or
         Ctrl-C; while frames arrive, update the kinematics so that results come at most
-        ``update_interval_s`` apart (:class:`UpdateSchedule`; ``on_update(self, result)`` after
-        each). Returns why it stopped: ``"idle"``, ``"max_frames"``, ``"stopped"``,
+        ``update_interval_s`` apart, or further where the updates would otherwise take more than
+        a quarter of the time (:class:`UpdateSchedule`; ``on_update(self, result)`` after each).
+        Returns why it stopped: ``"idle"``, ``"max_frames"``, ``"stopped"``,
         ``"interrupted"`` (Ctrl-C; the frames localized so far are kept), ``"complete"``
         (``frames``' last frame reached) or ``"changed"`` (the file was replaced, cut short or
         rewritten: :attr:`changed` says how; the frames read before are kept, none of the new

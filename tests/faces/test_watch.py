@@ -20,7 +20,7 @@ from napari_mems_kin.io.files import file_sha256
 from napari_mems_kin.io.growing import GrowingTiff, TiffFolder
 from napari_mems_kin.io.stacks import open_stack
 from napari_mems_kin.results.result import stack_sha256
-from napari_mems_kin.watch import LiveAnalysis, status_line
+from napari_mems_kin.watch import LiveAnalysis, UpdateSchedule, status_line
 
 PIXEL_NM = 46.82  # the small preset's pixel
 POLL = 0.02
@@ -104,6 +104,61 @@ def test_growing_tiff_is_followed_and_ends_as_analyze(tmp_path, stack):
         f"\nlatency page written -> pose known: median {np.median(from_written):.3f} s, max "
         f"{from_written.max():.3f} s; seen complete -> pose known: median {latency['median']:.3f} s"
     )
+
+
+def test_update_schedule_stretches_the_interval_of_slow_updates():
+    now = [0.0]
+    schedule = UpdateSchedule(1.0, clock=lambda: now[0])
+    assert schedule.due()
+
+    def taking(seconds):
+        return lambda: now.__setitem__(0, now[0] + seconds)
+
+    schedule.run(taking(0.1))  # quick: the next result 1 s after this one
+    assert schedule.interval == 1.0 and schedule.next_due == pytest.approx(0.1 + 1.0 - 0.1 - 0.1)
+    now[0] = 2.0
+    schedule.run(taking(0.6))  # slow: 4 x 0.6 s between results, the updates a quarter of the time
+    assert schedule.interval == pytest.approx(2.4)
+    assert schedule.next_due == pytest.approx(2.6 + 2.4 - 0.6 - 0.24)
+    assert schedule.sleep_s(5.0, now=3.0) == pytest.approx(schedule.next_due - 3.0)
+    assert schedule.sleep_s(0.2, now=3.0) == 0.2 and schedule.sleep_s(0.2, now=10.0) == 0.0
+
+
+def _follow_model(max_share: float, seconds: float = 120.0) -> np.ndarray:
+    """The follow loop on a model clock: 50 frames/s arrive, each costs 10 ms to read and localize,
+    an update 0.4 ms per frame so far (as on 2048² pages); the lag from each frame's arrival to
+    its reading, s."""
+    now = [0.0]
+    schedule = UpdateSchedule(1.0, clock=lambda: now[0], max_share=max_share)
+    read = 0
+    lags = []
+
+    def update():
+        now[0] += 4e-4 * read
+
+    while now[0] < seconds:
+        arrived = int(now[0] * 50)
+        batch = min(arrived - read, 8)  # a poll reads at most 8 pages
+        for k in range(batch):
+            lags.append(now[0] - (read + k) / 50)
+        read += batch
+        now[0] += 0.010 * batch
+        if batch and schedule.due():
+            schedule.run(update)
+        if not batch:
+            now[0] += min(0.2, max(0.0, schedule.next_due - now[0])) or 0.02
+    return np.asarray(lags)
+
+
+def test_stretched_updates_keep_the_reading_up_with_a_long_acquisition():
+    """Updates once a second whose cost grows with the frames leave the reading ever further
+    behind; taking at most a quarter of the time, they leave behind only the frames that arrive
+    during one update (the reading lags at most an update's duration)."""
+    kept = _follow_model(0.25)
+    left = _follow_model(1.0)  # stretched only once an update takes longer than the interval
+    last_update_s = 4e-4 * len(kept)
+    assert kept[-500:].max() < last_update_s + 0.1
+    assert len(left) < 0.5 * len(kept) and left[-500:].min() > 5 * last_update_s  # ever further behind
 
 
 def test_cli_watch_follows_a_growing_tiff(tmp_path, stack, capsys):
