@@ -268,14 +268,14 @@ def test_frames_read_into_reused_arrays_are_the_pixels_and_all_are_hashed(tmp_pa
     assert source.pixels_sha256() == stack_sha256(frames)
 
 
-def test_the_frame_hashing_thread_runs_at_the_lowest_priority(tmp_path, stack):
-    """On Linux the hashing takes only the CPU the detection leaves (its result is needed at the end)."""
+def test_the_frame_hashing_thread_runs_at_a_low_priority(tmp_path, stack):
+    """On Linux the hashing takes mostly the CPU the detection leaves (its result is needed at the end)."""
     from napari_mems_kin.io import growing
 
     if not sys.platform.startswith("linux"):
         pytest.skip("a thread's own priority is Linux's")
     native = growing._hashing().submit(threading.get_native_id).result()
-    assert os.getpriority(os.PRIO_PROCESS, native) == 19
+    assert os.getpriority(os.PRIO_PROCESS, native) >= growing.HASHING_NICE  # (higher if the process runs so)
 
 
 class FolderWriter(threading.Thread):

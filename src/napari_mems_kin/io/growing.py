@@ -129,8 +129,10 @@ def _refuse_channels(tif: tifffile.TiffFile, name: str) -> None:
 
 #: the thread that hashes the frames taken, in the order taken (hashlib releases the GIL): a
 #: 2048² page's SHA-256 costs ~5 ms, which the poll that read it need not wait for. On Linux it runs
-#: at the lowest priority (nice 19): the hash is needed only at the end, so it takes the CPU the
-#: detection leaves (during the kinematics' updates, the reads, the sleeps), not the detection's
+#: at a low priority (nice 10, :data:`HASHING_NICE`): the hash is needed only at the end, so it takes
+#: the CPU the detection leaves (during the kinematics' updates, the reads, the sleeps), and against
+#: a detection thread it gets ~10 % of a core. Not the lowest (19, ~1.5 %): a poll waits for the
+#: hashes of the arrays it reads into, and programs beside it that fill every core must not starve it
 _HASHING: ThreadPoolExecutor | None = None
 _HASHING_LOCK = threading.Lock()
 #: bytes of frames a source reads into again and again with ``poll(reuse=True)``: a frame's array
@@ -140,11 +142,16 @@ _HASHING_LOCK = threading.Lock()
 REUSE_BYTES = 128 * 2**20
 
 
+#: the frame-hashing thread's niceness on Linux (a thread's own there)
+HASHING_NICE = 10
+
+
 def _background_priority() -> None:
-    """Give the calling thread the lowest priority, where the system allows it per thread (Linux)."""
+    """Lower the calling thread's priority to :data:`HASHING_NICE`, where the system allows it per
+    thread (Linux)."""
     if sys.platform.startswith("linux"):
         try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), HASHING_NICE)
         except (OSError, AttributeError):
             pass
 
