@@ -79,12 +79,14 @@ class UpdateSchedule:
 
     An update is due ``interval`` after the previous one ended, less the time the previous one
     took and a tenth of the interval for the poll in between: the next result is then known within
-    ``interval`` of the last (while updates take the same time, give or take that tenth). The
-    ``interval`` is ``interval_s``, stretched to ``took / max_share`` once an update takes longer
-    than ``max_share`` of it: an update recomputes the kinematics of every frame so far, so its
-    cost grows with the acquisition, and updates once a second would in time leave no time to read
-    and localize the frames arriving (at 2048² and 50 frames/s an update on 2000 frames takes
-    ~0.6 s), and the lag would grow without end; stretched, it stays bounded.
+    ``interval`` of the last (while updates take the same time, give or take that tenth), and the
+    updates start 0.9 ``interval`` apart. The ``interval`` is ``interval_s``, stretched to
+    ``took / (0.9 max_share)`` once the last two updates both took longer than ``max_share`` of
+    0.9 ``interval_s`` (``took`` the shorter of the two: one slow update, a cold cache's first,
+    does not stretch it). An update recomputes the kinematics of every frame so far, so its cost
+    grows with the acquisition, and updates once a second would in time leave no time to read and
+    localize the frames arriving (at 2048² and 50 frames/s an update on 1000 frames takes
+    ~0.5-0.8 s), and the lag would grow without end; stretched, the reading keeps up.
     :meth:`sleep_s` caps a poll's sleep at the time left until the next update is due.
 
     Parameters
@@ -94,28 +96,31 @@ class UpdateSchedule:
     clock : callable, optional
         Seconds (``time.monotonic`` by default).
     max_share : float, optional
-        The largest share of the time the updates take (0.25).
+        The largest share of the time the updates take, 0 < ``max_share`` <= 1 (0.25).
     """
 
     def __init__(
         self, interval_s: float, clock: Callable[[], float] = time.monotonic, max_share: float = MAX_UPDATE_SHARE
     ) -> None:
+        if not 0 < max_share <= 1:
+            raise ValueError(f"max_share {max_share}: expected a share of the time, 0 < max_share <= 1")
         self.interval_s = float(interval_s)
         self.clock = clock
         self.max_share = float(max_share)
         self._ended = -np.inf
         self._took = 0.0
+        self._took_before = 0.0  # the update before the last's (0 before there were two)
 
     @property
     def interval(self) -> float:
         """The time between two results, s: ``interval_s``, or longer where updates are slow."""
-        return max(self.interval_s, self._took / self.max_share)
+        return max(self.interval_s, min(self._took, self._took_before) / (0.9 * self.max_share))
 
     @property
     def next_due(self) -> float:
         """The clock time the next update is due at."""
         interval = self.interval
-        return self._ended + interval - self._took - 0.1 * interval
+        return self._ended + 0.9 * interval - self._took
 
     def due(self, now: float | None = None) -> bool:
         """Whether an update is due now."""
@@ -126,7 +131,7 @@ class UpdateSchedule:
         started = self.clock()
         out = update()
         self._ended = self.clock()
-        self._took = self._ended - started
+        self._took_before, self._took = self._took, self._ended - started
         return out
 
     def sleep_s(self, poll_s: float, now: float | None = None) -> float:

@@ -115,13 +115,19 @@ def test_update_schedule_stretches_the_interval_of_slow_updates():
         return lambda: now.__setitem__(0, now[0] + seconds)
 
     schedule.run(taking(0.1))  # quick: the next result 1 s after this one
-    assert schedule.interval == 1.0 and schedule.next_due == pytest.approx(0.1 + 1.0 - 0.1 - 0.1)
+    assert schedule.interval == 1.0 and schedule.next_due == pytest.approx(0.1 + 0.9 - 0.1)
     now[0] = 2.0
-    schedule.run(taking(0.6))  # slow: 4 x 0.6 s between results, the updates a quarter of the time
-    assert schedule.interval == pytest.approx(2.4)
-    assert schedule.next_due == pytest.approx(2.6 + 2.4 - 0.6 - 0.24)
-    assert schedule.sleep_s(5.0, now=3.0) == pytest.approx(schedule.next_due - 3.0)
-    assert schedule.sleep_s(0.2, now=3.0) == 0.2 and schedule.sleep_s(0.2, now=10.0) == 0.0
+    schedule.run(taking(0.6))  # one slow update (a cold cache's, say) does not stretch it
+    assert schedule.interval == 1.0 and schedule.next_due == pytest.approx(2.6 + 0.9 - 0.6)
+    now[0] = 3.0
+    schedule.run(taking(0.6))  # two do: the next starts 2.4 s after this one did, 0.6 s a quarter of it
+    assert schedule.interval == pytest.approx(0.6 / (0.9 * 0.25))
+    assert schedule.next_due - 3.0 == pytest.approx(0.6 / 0.25)
+    assert schedule.sleep_s(5.0, now=4.0) == pytest.approx(schedule.next_due - 4.0)
+    assert schedule.sleep_s(0.2, now=4.0) == 0.2 and schedule.sleep_s(0.2, now=10.0) == 0.0
+    for share in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="max_share"):
+            UpdateSchedule(1.0, max_share=share)
 
 
 def _follow_model(max_share: float, seconds: float = 120.0) -> np.ndarray:
@@ -266,6 +272,7 @@ def test_frames_read_into_reused_arrays_are_the_pixels_and_all_are_hashed(tmp_pa
     assert all(np.array_equal(a, b) for a, b in zip(got, frames))
     assert len(memory) == 5
     assert source.pixels_sha256() == stack_sha256(frames)
+    assert source._ring_capacity(2 * 12 * 12) == growing.REUSE_ARRAYS  # tiny frames: not 400 000 arrays
 
 
 def test_the_frame_hashing_thread_runs_at_a_low_priority(tmp_path, stack):

@@ -140,6 +140,9 @@ _HASHING_LOCK = threading.Lock()
 #: (16 frames of 2048² uint16, two polls of ``watch``); a poll takes no more frames than fit. (512
 #: MB made the first second slower: fresh memory costs this VM's kernel ~20 ms a 2048² frame.)
 REUSE_BYTES = 128 * 2**20
+#: ... and at most this many arrays (small frames gain nothing from reuse; each array is held with
+#: its frame's hash future)
+REUSE_ARRAYS = 128
 
 
 #: the frame-hashing thread's niceness on Linux (a thread's own there)
@@ -151,7 +154,8 @@ def _background_priority() -> None:
     thread (Linux)."""
     if sys.platform.startswith("linux"):
         try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), HASHING_NICE)
+            thread = threading.get_native_id()  # never raised: a process run nicer keeps its niceness
+            os.setpriority(os.PRIO_PROCESS, thread, max(HASHING_NICE, os.getpriority(os.PRIO_PROCESS, thread)))
         except (OSError, AttributeError):
             pass
 
@@ -189,17 +193,23 @@ class FrameSource:
         self._ring_hashed: list[Future | None] = []  # each one's frame's hash, once submitted
         self._ring_next = 0  # the array the next frame is read into
 
+    @staticmethod
+    def _ring_capacity(nbytes: int) -> int:
+        """How many arrays of ``nbytes`` a source reads into in turn (:data:`REUSE_BYTES`,
+        :data:`REUSE_ARRAYS`; at least one)."""
+        return max(1, min(REUSE_BYTES // max(nbytes, 1), REUSE_ARRAYS))
+
     def _ring_full(self, n_frames: int) -> bool:
-        """Whether a poll holding ``n_frames`` has all the arrays :data:`REUSE_BYTES` allows."""
+        """Whether a poll holding ``n_frames`` has all the arrays :meth:`_ring_capacity` allows."""
         nbytes = self.frame_nbytes
-        return nbytes is not None and n_frames >= max(1, REUSE_BYTES // max(nbytes, 1))
+        return nbytes is not None and n_frames >= self._ring_capacity(nbytes)
 
     def _buffer(self, page: tifffile.TiffPage) -> tuple[int, np.ndarray]:
         """The next of the arrays frames are read into with ``poll(reuse=True)`` (its index, and
         it, of ``page``'s shape and type), once the frame read into it before is hashed. Fresh 8 MB
         arrays cost the kernel ~2 ms a 2048² page to map and clear."""
         shape, dtype = tuple(page.shape), np.dtype(page.dtype)
-        capacity = max(1, REUSE_BYTES // max(int(np.prod(shape)) * dtype.itemsize, 1))
+        capacity = self._ring_capacity(int(np.prod(shape)) * dtype.itemsize)
         index = self._ring_next if self._ring_next < capacity else 0
         if index == len(self._ring):
             self._ring.append(np.empty(shape, dtype))
@@ -322,9 +332,9 @@ class GrowingTiff(FrameSource):
     def poll(self, limit: int | None = None, max_bytes: int | None = None, reuse: bool = False) -> list[np.ndarray]:
         """The frames completed since the last poll (at most ``limit``, and no more than fit in
         ``max_bytes``, but at least one), in page order. ``reuse``: the frames are read into
-        arrays read into again by the polls after (once hashed; at most :data:`REUSE_BYTES` of
-        them, and no more frames a poll), so they hold their pixels only until the next poll:
-        copy what is kept."""
+        arrays read into again by the polls after (once hashed; at most :data:`REUSE_BYTES` and
+        :data:`REUSE_ARRAYS` of them, and no more frames a poll), so they hold their pixels only
+        until the next poll: copy what is kept."""
         frames: list[np.ndarray] = []
         if not reuse:
             self._hashes_caught_up()
