@@ -127,9 +127,15 @@ def _scipy_refinement(e: np.ndarray, i: int, j: int) -> tuple[float, float, floa
 
     from napari_mems_kin.kinematics import hac
 
+    def css(parameters, e):  # the objective as it was before it was compiled: one cell of the grid
+        phi, theta = parameters
+        if abs(phi) >= 0.995 or abs(theta) >= 0.995:
+            return 1e300
+        return float(hac._css_grid(e, np.array([phi]), np.array([theta]))[0, 0])
+
     simplex = hac._simplex(i, j)
     options = {"xatol": 1e-4, "fatol": 1e-12, "maxiter": 200, "initial_simplex": simplex}
-    best = optimize.minimize(hac._css, simplex[0], args=(e,), method="Nelder-Mead", options=options)
+    best = optimize.minimize(css, simplex[0], args=(e,), method="Nelder-Mead", options=options)
     return float(best.x[0]), float(best.x[1]), float(best.fun)
 
 

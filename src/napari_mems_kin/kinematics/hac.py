@@ -284,12 +284,24 @@ def _css_grid(e: np.ndarray, phis: np.ndarray, thetas: np.ndarray) -> np.ndarray
     return out
 
 
-def _css(parameters: np.ndarray, e: np.ndarray) -> float:
-    """Conditional sum of squares of the ARMA(1, 1) at ``parameters = (phi, theta)``."""
-    phi, theta = parameters
+@numba.njit(cache=True, nogil=True)
+def _css_at(e: np.ndarray, phi: float, theta: float) -> float:
+    """Conditional sum of squares of the ARMA(1, 1) at ``(phi, theta)``, its arithmetic
+    :func:`_css_grid`'s; 1e300 outside ``|phi|, |theta| < 0.995``."""
     if abs(phi) >= 0.995 or abs(theta) >= 0.995:
         return 1e300
-    return float(_css_grid(e, np.array([phi]), np.array([theta]))[0, 0])
+    u = e[0]
+    total = 0.0
+    for t in range(1, len(e)):
+        u = e[t] - phi * e[t - 1] + theta * u
+        total += u * u
+    return total
+
+
+def _css(parameters: np.ndarray, e: np.ndarray) -> float:
+    """:func:`_css_at` at ``parameters = (phi, theta)`` (SciPy's form of the objective)."""
+    phi, theta = parameters
+    return float(_css_at(e, float(phi), float(theta)))
 
 
 #: the Nelder-Mead refinement's tolerances and its iterations at most
@@ -313,19 +325,6 @@ def _refine(e: np.ndarray, i: int, j: int) -> tuple[float, float, float]:
         options={"xatol": _XATOL, "fatol": _FATOL, "maxiter": _MAXITER, "initial_simplex": simplex},
     )
     return float(best.x[0]), float(best.x[1]), float(best.fun)
-
-
-@numba.njit(cache=True, nogil=True)
-def _css_at(e: np.ndarray, phi: float, theta: float) -> float:
-    """:func:`_css` at ``(phi, theta)``, its arithmetic :func:`_css_grid`'s."""
-    if abs(phi) >= 0.995 or abs(theta) >= 0.995:
-        return 1e300
-    u = e[0]
-    total = 0.0
-    for t in range(1, len(e)):
-        u = e[t] - phi * e[t - 1] + theta * u
-        total += u * u
-    return total
 
 
 def _argsort_is_stable_on_three() -> bool:
