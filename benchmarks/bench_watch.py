@@ -1,11 +1,11 @@
 """Live mode: what one kinematics update costs as the fits accumulate, and the latency from a
 page written to its pose known while a writer appends pages to a TIFF.
 
-Run: ``.venv/bin/python benchmarks/bench_watch.py [--positions 500] [--fps 50] [--field 2048]``
+Run: ``.venv/bin/python benchmarks/bench_watch.py [--positions 500] [--fps 50] [--field 2048] [--step-nm 30]``
 
 The stack is the ``paper`` preset (388 x 882 px, 6 device particles), 2 frames per position;
 ``--field 2048``: 2048 x 2048 px uint16 frames with 30 particles (``bench_localize``'s large
-sensor, 8 MB a page), 250 positions unless told.
+sensor, 8 MB a page), 250 positions unless told (500 fit the field with ``--step-nm 30``).
 1. Kinematics: :func:`~napari_mems_kin.pipeline.analyze_localizations` (linking, roles,
    registration, steps, uncertainties) on the fits of the first 100, 250, 500 and all frames:
    the cost of :meth:`LiveAnalysis.update`, recomputed on the accumulated table, against the
@@ -13,12 +13,14 @@ sensor, 8 MB a page), 250 positions unless told.
 2. Following: a writer process appends the pages to a TIFF at ``--fps`` (one ``TiffWriter``,
    flushed after each page, on a fixed schedule; the rate achieved is printed) while
    :meth:`LiveAnalysis.follow` follows it with the command line's settings (poll 0.2 s, an
-   update at most once a second); the latency from each page
-   written (the writer's clock) to its pose known, in each quarter of the pages (a lag that grows
-   shows as a rising median) and its trend (least squares, s per 100 pages), and the final result
-   against ``analyze``. The writer runs alone first, for the rate the machine writes pages at
-   without a follower, and both processes' CPU time per page is printed (the follower's by
-   thread: detection, the main thread's reading, fitting and updates, the SHA-256, numba's own).
+   update at most once a second, the poses extended in between); the latency from each page
+   written (the writer's clock) to its pose known (provisional or not) and to an update's
+   analysis of it, in each quarter of the pages (a lag that grows shows as a rising median) and
+   its trend (least squares, s per 100 pages); how far the provisional poses are from the final
+   ones (in their standard errors); and the final result against ``analyze``. The writer runs
+   alone first, for the rate the machine writes pages at without a follower, and both processes'
+   CPU time per page is printed (the follower's by thread: detection, the main thread's reading,
+   fitting and updates, the SHA-256, numba's own).
    ``--writer preallocated`` (the default) writes into a file whose memory is set aside before
    the clock (``fallocate``, in RAM on ``/dev/shm`` where there is one), as a camera's recorder
    streams into a preallocated file: on this VM a page written to fresh page-cache memory costs
@@ -78,7 +80,7 @@ def write_pages(source: Path, path: Path, fps: float, times: Path, ready=None, p
             ready.set()
         before = time.process_time()
         started = time.monotonic()
-        with tifffile.TiffWriter(handle) as tw:
+        with tifffile.TiffWriter(handle, bigtiff=frames.nbytes > 2**32 - 2**28) as tw:  # BigTIFF past 4 GB
             for index, frame in enumerate(frames):
                 tw.write(np.asarray(frame), contiguous=False, metadata=None)
                 handle.flush()
@@ -124,6 +126,29 @@ def _rate(written: np.ndarray) -> float:
     return (len(written) - 1) / (written[-1] - written[0])
 
 
+def _compare_provisional(provisional: list[pd.DataFrame], final: pd.DataFrame) -> None:
+    """Print how far the provisional poses were from the final ones: in their standard errors, and in nm / urad."""
+    if not provisional:
+        print("  no provisional poses")
+        return
+    given = pd.concat(provisional).set_index("frame")
+    final = final.set_index("frame").loc[given.index]
+    parts = []
+    for column, se, unit in (
+        ("x_nm", "x_se_nm", "nm"),
+        ("y_nm", "y_se_nm", "nm"),
+        ("theta_urad", "theta_se_urad", "urad"),
+    ):
+        off = (given[column] - final[column]).abs()
+        parts.append(
+            f"{column} max {np.nanmax(off / final[se]):.3f} SE ({np.nanmax(off):.3g} {unit}), "
+            f"RMS {np.sqrt(np.nanmean((off / final[se]) ** 2)):.3f} SE"
+        )
+    print(
+        f"  provisional poses ({len(given)} of {given.index.nunique()} frames) against the final: " + "; ".join(parts)
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -131,6 +156,7 @@ def main() -> None:
     )
     parser.add_argument("--fps", type=float, default=50.0, help="pages the writer appends per second")
     parser.add_argument("--field", choices=("paper", "2048"), default="paper", help="the preset's frames or 2048^2")
+    parser.add_argument("--step-nm", type=float, help="the mean step (the preset's 47.3 nm unless told)")
     parser.add_argument(
         "--writer",
         choices=("preallocated", "append"),
@@ -142,6 +168,8 @@ def main() -> None:
         settings = {**CASES["2048"], "n_positions": args.positions or 250}
     else:
         settings = {"n_positions": args.positions or 500}
+    if args.step_nm is not None:
+        settings.update(step_mean_nm=args.step_nm, step_sd_nm=args.step_nm * 10.6 / 47.3)
     stack, _ = simulate("paper", seed=7, **settings)
     n = len(stack)
     localize(stack[:4], pixel_size_nm=PIXEL_NM)  # numba's first use
@@ -181,31 +209,44 @@ def main() -> None:
         path.touch()
         live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
         updates: list[float] = []
+        analysed = [0]  # frames the last update analysed
+        provisional: list[pd.DataFrame] = []  # each extension's new poses
+
+        def updated(lv, result) -> None:
+            updates.append(time.monotonic())
+            if result is not None:
+                analysed[0] = len(result.poses)
+
         writer = _writer(context, source, path, args.fps, times, preallocate)
         before = _thread_cpu_s()
         live.follow(
             poll_s=0.2,
             idle_timeout_s=2.0,
             update_interval_s=1.0,
-            on_update=lambda lv, result: updates.append(time.monotonic()),
+            on_update=updated,
+            on_poses=lambda lv, result: provisional.append(result.poses.iloc[analysed[0] :]),
         )
         after = _thread_cpu_s()
         writer.join()
         written, writer_cpu = np.load(times), float(np.load(times.with_suffix(".cpu.npy"))[0])
         result = live.finish()
-        latency = live.timing["pose_s"].to_numpy() - np.asarray(written)
+        timing = live.timing
+        latency = timing["pose_s"].to_numpy() - np.asarray(written)
         gaps = np.diff(updates)
         print(
             f"following {n} pages of {shape[1]}x{shape[2]} px written at {args.fps:g} frames/s "
             f"({_rate(written):.1f} frames/s): {len(updates)} updates, at most "
-            f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart; latency page written -> pose known "
-            f"median {np.median(latency):.3f} s, max {latency.max():.3f} s"
+            f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart, {len(provisional)} extensions between; "
+            f"latency page written -> pose known median {np.median(latency):.3f} s, max {latency.max():.3f} s"
         )
-        quarters = [f"{np.median(part):.3f}" for part in np.array_split(latency, 4)]
-        trend = np.polyfit(np.arange(n), latency, 1)[0] * 100
-        print(
-            f"  latency by quarter of the pages, median: {' / '.join(quarters)} s; trend {trend:+.4f} s per 100 pages"
-        )
+        for name, values in (("pose known", latency), ("analysed", timing["analysed_s"].to_numpy() - written)):
+            quarters = [f"{np.median(part):.3f}" for part in np.array_split(values, 4)]
+            trend = np.polyfit(np.arange(n), values, 1)[0] * 100
+            print(
+                f"  latency to {name} by quarter of the pages, median: {' / '.join(quarters)} s; max "
+                f"{values.max():.3f} s; trend {trend:+.4f} s per 100 pages"
+            )
+        _compare_provisional(provisional, result.poses)
         spent = {name: seconds - before.get(name, 0.0) for name, seconds in after.items()}
         threads = ", ".join(f"{name} {seconds / n * 1e3:.1f}" for name, seconds in sorted(spent.items()) if seconds > 0)
         print(

@@ -43,6 +43,7 @@ __all__ = [
     "analyze_table",
     "apply_exclusions",
     "calibrated_parameters",
+    "prepare_localizations",
 ]
 
 #: What the summary, the CLI and the GUI say when the camera's gain and offset are not given.
@@ -408,6 +409,28 @@ def _note_loose_tracks(table: pd.DataFrame, n_frames: int, messages: list[str]) 
         )
 
 
+def prepare_localizations(
+    table: pd.DataFrame,
+    params: Parameters,
+    calibration: Calibration | None,
+    frame_shape_px: tuple[int, int] | None,
+    messages: list[str],
+) -> pd.DataFrame:
+    """The fits as the analysis takes them: without earlier links and roles, at ``params``' pixel
+    size, undistorted by the ``calibration`` (frames of another size refused) and with the
+    ``excluded_fits`` marked (notes appended to ``messages``). A copy; ``params`` calibrated
+    (:func:`calibrated_parameters`)."""
+    table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
+    table = at_pixel_size(table, params)  # fits made before the pixel size in use was set (the GUI)
+    if calibration is not None:
+        from .calibration.correction import apply_calibration, check_frame_shape
+
+        if frame_shape_px is not None:
+            check_frame_shape(calibration, frame_shape_px)
+        table = apply_calibration(table, calibration)
+    return apply_exclusions(table, params.excluded_fits, messages)
+
+
 def analyze_localizations(
     table: pd.DataFrame,
     params: Parameters,
@@ -449,17 +472,9 @@ def analyze_localizations(
         messages.append(UNCALIBRATED)
     if table.empty:
         raise InputError("no particles were found in any frame; lower {k} or {min_area}, or check the stack")
-    table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
-    table = at_pixel_size(table, params)  # fits made before the pixel size in use was set (the GUI)
-    if calibration is not None:
-        from .calibration.correction import apply_calibration, check_frame_shape
-
-        if frame_shape_px is not None:
-            check_frame_shape(calibration, frame_shape_px)
-        table = apply_calibration(table, calibration)
+    table = prepare_localizations(table, params, calibration, frame_shape_px, messages)
     frame_index = np.asarray(frame_index)
     check_roi_frame(params, frame_index)
-    table = apply_exclusions(table, params.excluded_fits, messages)
     drawn = params.device_roi is not None or bool(params.reference_rois) or bool(params.bodies)
     bodies = _link_and_find_bodies(table, params, frame_index, messages)
     table = bodies.table

@@ -16,9 +16,13 @@ receiving one TIFF per frame; neither ever reads a half-written page.
   (:func:`~napari_mems_kin.pipeline.analyze_localizations`). They are not made incremental
   because every one of them looks at the whole run: roles take tracks present in half the
   frames, the constellation's model is built from all frames, ``--phase auto`` picks the phase
-  whose rests move least over all rests, and the rest-pair uncertainty pools all rests. Their
-  cost is small next to localization (``benchmarks/bench_watch.py``: see docs/live.md), and it is
-  what makes the final result exactly ``analyze``'s.
+  whose rests move least over all rests, and the rest-pair uncertainty pools all rests. That is
+  what makes the final result exactly ``analyze``'s; but its cost grows with the frames, so the
+  updates come further apart as the run grows (:class:`UpdateSchedule`).
+- **Poses are extended in between** (:meth:`LiveAnalysis.extend`): the frames localized since the
+  last update are linked to its tracks and registered against its last frames
+  (:func:`~napari_mems_kin.kinematics.provisional.provisional_poses`), at a cost that does not
+  grow with the run. Those poses are provisional, and the next update replaces them.
 
 :meth:`LiveAnalysis.finish` is the final result: ``analyze`` of the finished stack, table for
 table. Each frame's wall time when it was first seen complete and when its pose was first
@@ -42,7 +46,7 @@ from .errors import InputError
 from .io.growing import FrameSource, SourceChanged, frame_source
 from .io.stacks import resolve_pixel_size
 from .localization.localizer import DetectionThreads, as_frames, iter_batches
-from .localization.schema import concat_localizations, pool_noise_scale
+from .localization.schema import concat_localizations, pool_noise_scale, pooled_noise_scale
 from .results.result import Result
 
 __all__ = ["LiveAnalysis", "UpdateSchedule", "status_line"]
@@ -57,6 +61,8 @@ READ_BYTES = 64 * 2**20
 
 #: The largest share of the time :class:`UpdateSchedule`'s updates take (their interval stretches).
 MAX_UPDATE_SHARE = 0.25
+#: Seconds at least between two provisional extensions of the poses (:meth:`LiveAnalysis.extend`).
+PROVISIONAL_INTERVAL_S = 0.2
 
 
 class _GlobalFrames:
@@ -172,7 +178,10 @@ class LiveAnalysis:
     n_frames : int
         Frames localized so far (from the first of ``frames``).
     result : Result or None
-        The latest provisional result (:meth:`update`), None before the first.
+        The latest provisional result (:meth:`update`, or :meth:`extend`: the last update's with
+        the newer frames' provisional poses appended), None before the first.
+    n_posed : int
+        Frames whose pose is known so far, provisional or not.
     waiting : str
         Why the last :meth:`update` has no result yet (too few frames, no rest ...), else "".
     """
@@ -205,13 +214,19 @@ class LiveAnalysis:
         self.params: Parameters | None = None
         self._localize_params: Parameters | None = None
         self._tables: list[pd.DataFrame] = []
+        self._fresh: list[pd.DataFrame] = []  # the fits since the last update, as fitted
+        self._scale = float("nan")  # the last update's pooled noise scale (pool_noise_scale)
         self._table: pd.DataFrame | None = None
         self.n_seen = 0  # frames the source gave, all of them (also before --frames' first)
         self.n_frames = 0  # frames localized
         self._readable: list[float] = []  # per frame localized: when it was seen complete
         self._pose: list[float] = []  # per frame: when a result first held its pose
+        self._analysed: list[float] = []  # ... and when an update first analysed it
         self.result: Result | None = None
-        self._result_frames = 0
+        self._updated: Result | None = None  # the last update's result (without provisional poses)
+        self._result_frames = 0  # frames it analysed
+        self.n_posed = 0
+        self._extended_at = -np.inf
         self.waiting = ""
         self.frame_shape_px: tuple[int, int] | None = None  # (Y, X), once the first frame is read
         self.calibration = None  # the grid calibration, read once with the first frame
@@ -279,10 +294,12 @@ class LiveAnalysis:
             indices = range(start, start + len(frames))
             for table in iter_batches(batch, indices, self._localize_params, progress, self._threads):
                 self._tables.append(table)
+                self._fresh.append(table)
         finally:  # a Ctrl-C between batches keeps the batches fitted so far
             self.n_frames = start + done[0] - self._first
             self._readable.extend([seen_at] * (self.n_frames - before))
             self._pose.extend([np.nan] * (self.n_frames - before))
+            self._analysed.extend([np.nan] * (self.n_frames - before))
             self._table = None
         return self.n_frames - before
 
@@ -292,7 +309,8 @@ class LiveAnalysis:
             raw = concat_localizations(self._tables, pool=False)  # the fits as fitted, joined once
             if self._tables:
                 self._tables = [raw]
-            self._table = pool_noise_scale(raw)
+            self._scale = pooled_noise_scale(raw)
+            self._table = pool_noise_scale(raw, self._scale)
         return self._table
 
     @property
@@ -328,15 +346,70 @@ class LiveAnalysis:
         except InputError as error:  # too few frames for tracks, steps or rests yet
             self.waiting = str(error)
             return None
-        self._known(self.n_frames)
+        self._fresh = []  # (all the fits are in the table analysed)
+        self._known(self.n_frames, analysed=True)
         self.result, self._result_frames, self.waiting = result, self.n_frames, ""
+        self._updated = result
         return result
 
-    def _known(self, n_frames: int) -> None:
+    def extend(self, force: bool = False) -> Result | None:
+        """The last update's result with the poses of the frames localized since appended,
+        provisional (:func:`~napari_mems_kin.kinematics.provisional.provisional_poses`); its steps,
+        uncertainties and summary are the update's. None before the first update, when nothing
+        is new, within :data:`PROVISIONAL_INTERVAL_S` of the last extension (unless ``force``),
+        or where the new frames cannot be registered (the next update will say why)."""
+        from .kinematics.provisional import provisional_poses
+        from .pipeline import prepare_localizations
+
+        updated, now = self._updated, self.clock()
+        if updated is None or self.n_frames <= self.n_posed:
+            return None
+        if not force and now - self._extended_at < PROVISIONAL_INTERVAL_S:
+            return None
+        self._extended_at = now
+        raw = concat_localizations(self._fresh, pool=False)
+        self._fresh = [raw]
+        params = self.params
+        fits = prepare_localizations(pool_noise_scale(raw, self._scale), params, self.calibration, None, [])
+        first = self._first + self._result_frames
+        new_frames = np.arange(first, self._first + self.n_frames)
+        poses = provisional_poses(
+            updated.localizations,
+            updated.poses,
+            fits,
+            new_frames,
+            params.max_link_distance_nm,
+            updated.summary.get("reference_correction", "translation"),
+            params.weighting,
+            params.registration,
+            role="stage" if updated.stage is not None else "device",
+        )
+        if poses is None:
+            return None
+        summary = {**updated.summary, "messages": list(updated.summary.get("messages", []))}
+        result = dataclasses.replace(
+            updated,
+            poses=pd.concat([updated.poses, poses], ignore_index=True),
+            summary=summary,
+            messages=list(updated.messages),
+        )
+        result.note(
+            f"the poses of frames {first} to {new_frames[-1]} are provisional: registered against the last "
+            f"update's tracks; its steps and uncertainties are of frames {self._first} to {first - 1}"
+        )
+        self._known(self.n_frames)
+        self.result = result
+        return result
+
+    def _known(self, n_frames: int, analysed: bool = False) -> None:
         now = self.clock()
-        for i in range(n_frames):
+        for i in range(self.n_posed, n_frames):
             if np.isnan(self._pose[i]):
                 self._pose[i] = now
+        self.n_posed = max(self.n_posed, n_frames)
+        if analysed:
+            for i in range(self._result_frames, n_frames):
+                self._analysed[i] = now
 
     def finish(self) -> Result:
         """The final result: ``analyze`` of the stack made of the frames read (its input SHA-256
@@ -367,7 +440,7 @@ class LiveAnalysis:
                 f"{{frames}} {self._first}:{self._last} asked for frames up to {self._last - 1}; "
                 f"frames {self._first} to {self._first + self.n_frames - 1} were analysed"
             )
-        self._known(self.n_frames)
+        self._known(self.n_frames, analysed=True)
         self.result, self._result_frames = result, self.n_frames
         return result
 
@@ -381,11 +454,13 @@ class LiveAnalysis:
         on_update: Callable[[LiveAnalysis, Result | None], None] | None = None,
         stop: Callable[[], bool] | None = None,
         sleep: Callable[[float], None] = time.sleep,
+        on_poses: Callable[[LiveAnalysis, Result], None] | None = None,
     ) -> str:
         """Poll the source until it is idle, ``max_frames`` are localized, ``stop()`` is true or
         Ctrl-C; while frames arrive, update the kinematics so that results come at most
         ``update_interval_s`` apart, or further where the updates would otherwise take more than
-        a quarter of the time (:class:`UpdateSchedule`; ``on_update(self, result)`` after each).
+        a quarter of the time (:class:`UpdateSchedule`; ``on_update(self, result)`` after each),
+        and extend the poses in between (:meth:`extend`; ``on_poses(self, result)`` after each).
         Returns why it stopped: ``"idle"``, ``"max_frames"``, ``"stopped"``,
         ``"interrupted"`` (Ctrl-C; the frames localized so far are kept), ``"complete"``
         (``frames``' last frame reached) or ``"changed"`` (the file was replaced, cut short or
@@ -408,6 +483,10 @@ class LiveAnalysis:
                     result = schedule.run(self.update)
                     if on_update is not None:
                         on_update(self, result)
+                elif self.n_frames > self.n_posed:
+                    result = self.extend()
+                    if result is not None and on_poses is not None:
+                        on_poses(self, result)
                 if max_frames is not None and self.n_seen >= max_frames:
                     return "max_frames"
                 if self._wanted() == 0:
@@ -432,12 +511,19 @@ class LiveAnalysis:
     # -- timing --------------------------------------------------------------------------------
     @property
     def timing(self) -> pd.DataFrame:
-        """Per frame localized: ``frame``, when it was seen complete and when its pose was known
-        (``clock`` seconds), and the latency between the two."""
+        """Per frame localized: ``frame``, when it was seen complete, when its pose was known
+        (provisional or not) and when an update analysed it (``clock`` seconds), and the latency
+        from seen to pose known."""
         readable = np.asarray(self._readable, float)
         pose = np.asarray(self._pose, float)
         return pd.DataFrame(
-            {"frame": self.frame_index, "readable_s": readable, "pose_s": pose, "latency_s": pose - readable}
+            {
+                "frame": self.frame_index,
+                "readable_s": readable,
+                "pose_s": pose,
+                "analysed_s": np.asarray(self._analysed, float),
+                "latency_s": pose - readable,
+            }
         )
 
     def latency_s(self) -> dict:

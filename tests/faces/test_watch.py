@@ -32,10 +32,10 @@ def stack():
     return frames  # 30 frames of 227x246 uint16
 
 
-def tiff_bytes(frames) -> bytes:
+def tiff_bytes(frames, bigtiff=False) -> bytes:
     """A TIFF of one page per frame, as an acquisition appends them (no shaped metadata)."""
     buffer = io.BytesIO()
-    with tifffile.TiffWriter(buffer) as tw:
+    with tifffile.TiffWriter(buffer, bigtiff=bigtiff) as tw:
         for frame in frames:
             tw.write(frame, contiguous=False, metadata=None)
     return buffer.getvalue()
@@ -202,10 +202,11 @@ def test_cli_watch_follows_a_growing_tiff(tmp_path, stack, capsys):
     assert len(steps) == len(stack) - 1
 
 
+@pytest.mark.parametrize("bigtiff", [False, True], ids=["tiff", "bigtiff"])  # past 4 GB, a BigTIFF
 @pytest.mark.parametrize("where", ["in the IFD", "after the IFD", "in the pixels", "one byte short"])
-def test_a_half_written_last_page_is_waited_for(tmp_path, stack, where):
+def test_a_half_written_last_page_is_waited_for(tmp_path, stack, where, bigtiff):
     frames = stack[:4]
-    data = tiff_bytes(frames)
+    data = tiff_bytes(frames, bigtiff)
     with tifffile.TiffFile(io.BytesIO(data)) as tif:
         last = tif.pages[3]
         ifd, start, count = last.offset, last.dataoffsets[0], last.databytecounts[0]
@@ -480,3 +481,67 @@ def test_every_provisional_update_works_and_the_rest_uncertainty_grows_with_the_
     assert counts == sorted(counts) and counts[-1] == 10
     assert all(np.isfinite(sigma) for n, sigma in rests if n >= 2)
     assert live.latency_s()["n"] == 20
+
+
+def test_the_poses_are_extended_between_updates_and_the_next_update_replaces_them(tmp_path, stack):
+    from napari_mems_kin import watch
+
+    path = tmp_path / "done.tif"
+    path.write_bytes(tiff_bytes(stack[:24]))
+    now = [0.0]
+    live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM, clock=lambda: now[0])
+    live.poll(limit=12)
+    assert live.extend() is None  # before the first update: nothing to extend
+    updated = live.update()
+    assert updated is not None and live.n_posed == 12
+    assert live.extend(force=True) is None  # nothing new
+    live.poll(limit=6)
+    now[0] = 1.0
+    extended = live.extend()
+    assert extended is live.result and len(extended.poses) == 18 and extended.poses["frame"].tolist() == list(range(18))
+    pd.testing.assert_frame_equal(extended.poses.iloc[:12], updated.poses)
+    pd.testing.assert_frame_equal(extended.steps, updated.steps)
+    assert extended.localizations is updated.localizations and extended.summary["n_steps"] == updated.summary["n_steps"]
+    assert any("frames 12 to 17 are provisional" in m for m in extended.summary["messages"])
+    assert not any("provisional" in m for m in updated.summary["messages"])  # the update's own is untouched
+    assert live.n_posed == 18 and "steps: mean" in status_line(live, extended)
+    live.poll(limit=2)
+    now[0] = 1.0 + watch.PROVISIONAL_INTERVAL_S / 2
+    assert live.extend() is None  # too soon after the last extension
+    now[0] = 2.0
+    assert len(live.extend().poses) == 20
+    timing = live.timing
+    assert (timing["pose_s"].to_numpy() == [0.0] * 12 + [1.0] * 6 + [2.0] * 2).all()
+    assert (timing["analysed_s"].iloc[:12] == 0.0).all() and timing["analysed_s"].iloc[12:].isna().all()
+    now[0] = 3.0
+    full = live.update()  # the update replaces the provisional poses: they were within a fraction of an SE
+    assert len(full.poses) == 20 and (live.timing["analysed_s"].iloc[12:] == 3.0).all()
+    assert (live.timing["pose_s"].iloc[12:] < 3.0).all()  # known before, provisionally
+    given, final = extended.poses.iloc[12:], full.poses.iloc[12:18]
+    for column, se in (("x_nm", "x_se_nm"), ("y_nm", "y_se_nm")):
+        assert ((given[column] - final[column]).abs() / final[se]).max() < 0.3
+
+
+def test_following_extends_the_poses_between_slow_updates(tmp_path, stack):
+    path = tmp_path / "acquisition.tif"
+    path.touch()
+    enough = threading.Event()  # the first update is made of 12 frames, enough for the kinematics
+    writer = Writer(path, stack, fps=50, after=lambda index: index == 11 and enough.set())
+    live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+    updates, extended = [], []
+    writer.start()
+    assert enough.wait(timeout=30)
+    live.follow(
+        poll_s=POLL,
+        idle_timeout_s=0.5,
+        update_interval_s=60.0,  # one update only, as soon as the kinematics can be computed
+        on_update=lambda lv, result: updates.append(lv.n_frames),
+        on_poses=lambda lv, result: extended.append(len(result.poses)),
+    )
+    writer.join()
+    assert extended and extended == sorted(extended) and extended[-1] == len(stack)
+    assert all(n < len(stack) for n in updates)
+    timing = live.timing
+    assert timing["pose_s"].notna().all() and timing["analysed_s"].isna().any()  # posed, not all analysed
+    assert_same_result(live.finish(), batch_analyze(path))
+    assert live.timing["analysed_s"].notna().all()

@@ -164,3 +164,39 @@ def test_a_track_absent_on_the_regions_frame_is_taken_on_its_nearest_frame():
     positions = region_positions(tracks, 40)
     assert positions["x_px"].tolist() == [86.0, 70.0, 100.0]  # a tie (38 and 42) takes the earlier frame
     assert region_positions(tracks)["x_px"].tolist() == [10.0, 10.0, 100.0]
+
+
+def test_continued_tracks_are_the_tracks_linking_the_whole_run_would_make():
+    """Live mode links the frames after an analysis to its tracks (:func:`continue_tracks`): each
+    point joins the track that linking the whole run would have put it in; a particle the tracks
+    never held, or a point beyond reach, joins none."""
+    import numpy as np
+
+    from napari_mems_kin.kinematics.tracks import continue_tracks, link_tracks
+
+    rng = np.random.default_rng(4)
+    places = np.array([(x, y) for x in range(0, 5000, 1000) for y in range(0, 3000, 1000)], float)  # 15
+    frames, xy = [], []
+    for frame in range(60):
+        here = places + frame * np.array([6.0, -3.0]) + rng.normal(0, 2.0, places.shape)
+        seen = rng.random(len(places)) > 0.15  # blinking: a track is missing in some frames
+        if frame >= 45:
+            here = np.vstack([here, [20000.0, 20000.0]])  # a particle that appears late
+            seen = np.append(seen, True)
+        frames += [frame] * int(seen.sum())
+        xy.append(here[seen])
+    frames, xy = np.array(frames), np.vstack(xy)
+    whole = link_tracks(frames, xy[:, 0], xy[:, 1], 200.0, unlink=False)
+    early = frames < 30
+    first = link_tracks(frames[early], xy[early, 0], xy[early, 1], 200.0, unlink=False)
+    assert (first == whole[early]).all()
+    ids = np.unique(first)
+    last = np.array([xy[early][first == i][-1] for i in ids])  # each track's last position
+    later = continue_tracks(frames[~early], xy[~early, 0], xy[~early, 1], 200.0, last, ids * 10)
+    new_track = ~np.isin(whole[~early], ids)
+    assert new_track.sum() == 15  # the late particle, in frames 45-59
+    assert (later[new_track] == -1).all()
+    assert (later[~new_track] == 10 * whole[~early][~new_track]).all()  # the ids given, as linking gave them
+    # nothing to join, or nothing to link
+    assert (continue_tracks(frames[~early], xy[~early, 0], xy[~early, 1], 200.0, np.zeros((0, 2)), []) == -1).all()
+    assert len(continue_tracks([], [], [], 200.0, last, ids)) == 0

@@ -2,9 +2,10 @@
 
 The GUI's side of :class:`~napari_mems_kin.watch.LiveAnalysis` (``napari-mems-kin watch``): a
 worker thread polls the source, localizes each new frame once and recomputes the kinematics at
-most once a second; the main thread grows a ``live: NAME`` image layer with the frames read,
-shows the fits so far and hands each provisional result to the shared model, so that the
-Trajectory summary and the plots follow the run. Stopping (the toggle again) analyses the frames
+most once a second (the newer frames' poses provisional in between); the main thread grows a
+``live: NAME`` image layer with the frames read, shows the fits so far and hands each
+provisional result to the shared model, so that the Trajectory summary and the plots follow the
+run. Stopping (the toggle again) analyses the frames
 read, as ``analyze`` would the finished stack, and that result replaces the provisional one.
 """
 
@@ -28,6 +29,9 @@ UPDATE_INTERVAL_S = 1.0
 POLL_S = 0.1
 #: at most one redraw of the live layer in this time (each costs napari a slice of every layer)
 LAYER_INTERVAL_MS = 250
+#: at most one provisional result shown in this time (the poses are extended up to 5 times a
+#: second, and each result redraws the plots and the summary)
+RESULT_INTERVAL_MS = 500
 
 
 def _follow(live, stop, update_interval_s: float = UPDATE_INTERVAL_S, poll_s: float = POLL_S):
@@ -82,6 +86,8 @@ def _follow_loop(live, stop, update_interval_s: float, poll_s: float):
         if live.n_frames != updated_frames and schedule.due():
             result = schedule.run(live.update)
             updated_frames = live.n_frames
+        elif live.n_frames > live.n_posed:  # the newer frames' poses, provisional, in between
+            result = live.extend()
         frames = buffer.frames() if buffer.n != shown_frames else None
         shown_frames = buffer.n
         yield frames, result, status_line(live, live.result)
@@ -128,10 +134,11 @@ class FollowControls:
         self._provisional = None  # the newest provisional result not yet shown
         self._shown = None  # (result, final) whose fits are to be shown next
         self._shown_result = None  # (result, final) whose fits are shown, the result itself next
+        self._fits_shown = None  # the table of the fits drawn (a provisional extension keeps its update's)
         parent = self.container.native
         self._grow_layer = Redraw(parent, self._show_frames, LAYER_INTERVAL_MS)
         self._go_to_newest = Redraw(parent, self._show_newest_frame)
-        self._show_provisional = Redraw(parent, self._show_newest)
+        self._show_provisional = Redraw(parent, self._show_newest, RESULT_INTERVAL_MS)
         self._next_fits = Redraw(parent, self._show_fits)
         self._next_result = Redraw(parent, self._show_result)
         self.container.native.destroyed.connect(self._close)
@@ -247,7 +254,9 @@ class FollowControls:
             self.model.set_localizations(
                 self.live.localizations, self.layer_name, self._n, frame_shape_px=self.live.frame_shape_px
             )
-        self.show_fits(result.localizations, self.layer_name)
+        if result.localizations is not self._fits_shown:
+            self.show_fits(result.localizations, self.layer_name)
+            self._fits_shown = result.localizations
         if self._shown_result is None or not self._shown_result[1]:  # a provisional never replaces the final
             self._shown_result = (result, final)
         self._next_result()

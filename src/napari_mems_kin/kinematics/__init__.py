@@ -19,6 +19,7 @@ MODULES = (
     "compare",
     "smoothing",
     "stability",
+    "provisional",
 )
 
 # each module's public names (its __all__), imported on first use

@@ -17,6 +17,7 @@ from scipy.optimize import linear_sum_assignment
 from ..errors import InputError
 
 __all__ = [
+    "continue_tracks",
     "in_region",
     "link_tracks",
     "region_positions",
@@ -59,12 +60,49 @@ def link_tracks(
         Track id of each point, numbered 0, 1, ... in order of first appearance. Non-finite
         points get -1.
     """
+    ids, _ = _link_frames(frames, x, y, max_distance, np.zeros((0, 2)), new_tracks=True)
+    return unlink_outliers(ids, frames, np.asarray(x, np.float64), np.asarray(y, np.float64)) if unlink else ids
+
+
+def continue_tracks(
+    frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: float, last_xy: np.ndarray, last_ids: np.ndarray
+) -> np.ndarray:
+    """Link the points of later frames to tracks already made, as :func:`link_tracks` would have
+    linked them on: optimal assignment, frame by frame, to each track's last position.
+
+    Parameters
+    ----------
+    frames, x, y : ndarray, (n,)
+        The new points, as :func:`link_tracks` takes them (frames after the tracks' last).
+    max_distance : float
+        As :func:`link_tracks`.
+    last_xy : ndarray, (K, 2)
+        Each track's last position.
+    last_ids : ndarray, (K,) int
+        Their track ids.
+
+    Returns
+    -------
+    ndarray, (n,) int64
+        The track id each point joins; -1 for a point that joins none (a new track is not started).
+    """
+    last_ids = np.append(np.asarray(last_ids, np.int64), -1)  # row -1: no track
+    rows, _ = _link_frames(frames, x, y, max_distance, np.asarray(last_xy, np.float64).reshape(-1, 2), new_tracks=False)
+    return last_ids[rows]
+
+
+def _link_frames(
+    frames: np.ndarray, x: np.ndarray, y: np.ndarray, max_distance: float, last: np.ndarray, new_tracks: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The linking of :func:`link_tracks`: each point's row of ``last`` (K, 2), the tracks' last
+    positions, which the points update frame by frame; a point that joins no track starts one
+    (``new_tracks``, a row appended) or gets -1. Returns the rows and the last positions."""
     frames = np.asarray(frames)
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
     ids = np.full(len(frames), -1, np.int64)
     if not max_distance > 0:
         raise InputError(f"max link distance {max_distance}: must be positive")
-    last = np.zeros((0, 2))
+    last = last.copy()
     order = np.argsort(frames, kind="stable")
     boundaries = np.flatnonzero(np.diff(frames[order])) + 1
     for rows in np.split(order, boundaries):
@@ -82,11 +120,13 @@ def link_tracks(
             ok = distance[point_index, track_index] <= max_distance
             assigned[point_index[ok]] = track_index[ok]
         new = assigned < 0
-        assigned[new] = len(last) + np.arange(new.sum())
-        last = np.concatenate([last, points[new]]) if new.any() else last
-        last[assigned] = points
+        if new_tracks:
+            assigned[new] = len(last) + np.arange(new.sum())
+            last = np.concatenate([last, points[new]]) if new.any() else last
+        joined = assigned >= 0
+        last[assigned[joined]] = points[joined]
         ids[rows] = assigned
-    return unlink_outliers(ids, frames, x, y) if unlink else ids
+    return ids, last
 
 
 def unlink_outliers(ids: np.ndarray, frames: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ __all__ = [
     "empty_localizations",
     "fit_key",
     "pool_noise_scale",
+    "pooled_noise_scale",
 ]
 
 #: The columns of ``localizations.csv`` that exist before linking, in the contract's order.
@@ -105,19 +106,28 @@ def concat_localizations(tables: Sequence[pd.DataFrame], pool: bool = True) -> p
     return pool_noise_scale(joined) if pool else joined
 
 
-def pool_noise_scale(table: pd.DataFrame) -> pd.DataFrame:
+def pooled_noise_scale(table: pd.DataFrame) -> float:
+    """The median ``noise_scale`` of ``table``'s converged fits; NaN without a ``noise_scale``
+    column or with fewer than :data:`MIN_POOLED_FITS` such fits."""
+    if "noise_scale" not in table.columns or not len(table):
+        return float("nan")
+    scale = table["noise_scale"].to_numpy(np.float64)
+    usable = (table["status"] == "converged").to_numpy() & np.isfinite(scale) & (scale > 0)
+    return float(np.median(scale[usable])) if usable.sum() >= MIN_POOLED_FITS else float("nan")
+
+
+def pool_noise_scale(table: pd.DataFrame, pooled: float | None = None) -> pd.DataFrame:
     """``table`` with its standard errors (:data:`SE_COLUMNS`) at the median ``noise_scale`` of its
     converged fits instead of each fit's own (see the module's text); unchanged without a
     ``noise_scale`` column or with fewer than :data:`MIN_POOLED_FITS` such fits. Apply it once,
-    to the fits as the fit gave them (``concat_localizations`` does)."""
-    if "noise_scale" not in table.columns or not len(table):
+    to the fits as the fit gave them (``concat_localizations`` does). ``pooled``: the scale to
+    put them at instead (:func:`pooled_noise_scale` of a larger table they belong to)."""
+    pooled = pooled_noise_scale(table) if pooled is None else pooled
+    if not np.isfinite(pooled) or "noise_scale" not in table.columns or not len(table):
         return table
     scale = table["noise_scale"].to_numpy(np.float64)
-    usable = (table["status"] == "converged").to_numpy() & np.isfinite(scale) & (scale > 0)
-    if usable.sum() < MIN_POOLED_FITS:
-        return table
     with np.errstate(invalid="ignore", divide="ignore"):
-        factor = np.sqrt(float(np.median(scale[usable])) / scale)
+        factor = np.sqrt(pooled / scale)
     factor = np.where(np.isfinite(factor) & (factor > 0), factor, 1.0)
     out = table.copy()
     for column in SE_COLUMNS:
