@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import inspect
 import multiprocessing
 import os
 import tempfile
@@ -158,6 +159,9 @@ def main() -> None:
     parser.add_argument("--field", choices=("paper", "2048"), default="paper", help="the preset's frames or 2048^2")
     parser.add_argument("--step-nm", type=float, help="the mean step (the preset's 47.3 nm unless told)")
     parser.add_argument(
+        "--stack-cache", help="a .npy of the simulated stack: read if there (an earlier run's, same settings), or made"
+    )
+    parser.add_argument(
         "--writer",
         choices=("preallocated", "append"),
         default="preallocated",
@@ -170,7 +174,14 @@ def main() -> None:
         settings = {"n_positions": args.positions or 500}
     if args.step_nm is not None:
         settings.update(step_mean_nm=args.step_nm, step_sd_nm=args.step_nm * 10.6 / 47.3)
-    stack, _ = simulate("paper", seed=7, **settings)
+    cache = Path(args.stack_cache) if args.stack_cache else None
+    if cache is not None and cache.exists():  # an earlier run's, with the same settings
+        stack = np.load(cache, mmap_mode="r")
+        print(f"the stack from {cache}")
+    else:
+        stack, _ = simulate("paper", seed=7, **settings)
+        if cache is not None:
+            np.save(cache, stack)
     n = len(stack)
     localize(stack[:4], pixel_size_nm=PIXEL_NM)  # numba's first use
     start = time.perf_counter()
@@ -192,8 +203,9 @@ def main() -> None:
     place = "/dev/shm" if preallocate and os.path.isdir("/dev/shm") else None
     with tempfile.TemporaryDirectory() as folder, tempfile.TemporaryDirectory(dir=place) as pages:
         path = Path(pages) / "acquisition.tif"
-        source = Path(folder) / "frames.npy"
-        np.save(source, stack)
+        source = cache if cache is not None else Path(folder) / "frames.npy"
+        if cache is None:
+            np.save(source, stack)
         shape = stack.shape
         del stack  # (the writer holds the frames now: 4 GB of 2048² pages once, not twice)
         times = Path(folder) / "written.npy"
@@ -209,23 +221,21 @@ def main() -> None:
         path.touch()
         live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
         updates: list[float] = []
-        analysed = [0]  # frames the last update analysed
-        provisional: list[pd.DataFrame] = []  # each extension's new poses
+        provisional: list[pd.DataFrame] = []  # the poses of each result beyond its update's frames
+
+        def posed(lv, result) -> None:
+            analysed = getattr(lv, "n_analysed", len(result.poses) if result is not None else 0)  # (older code)
+            if result is not None and len(result.poses) > analysed:
+                provisional.append(result.poses.iloc[analysed:])
 
         def updated(lv, result) -> None:
             updates.append(time.monotonic())
-            if result is not None:
-                analysed[0] = len(result.poses)
+            posed(lv, result)
 
         writer = _writer(context, source, path, args.fps, times, preallocate)
         before = _thread_cpu_s()
-        live.follow(
-            poll_s=0.2,
-            idle_timeout_s=2.0,
-            update_interval_s=1.0,
-            on_update=updated,
-            on_poses=lambda lv, result: provisional.append(result.poses.iloc[analysed[0] :]),
-        )
+        extended = {"on_poses": posed} if "on_poses" in inspect.signature(live.follow).parameters else {}
+        live.follow(poll_s=0.2, idle_timeout_s=2.0, update_interval_s=1.0, on_update=updated, **extended)
         after = _thread_cpu_s()
         writer.join()
         written, writer_cpu = np.load(times), float(np.load(times.with_suffix(".cpu.npy"))[0])
@@ -236,10 +246,12 @@ def main() -> None:
         print(
             f"following {n} pages of {shape[1]}x{shape[2]} px written at {args.fps:g} frames/s "
             f"({_rate(written):.1f} frames/s): {len(updates)} updates, at most "
-            f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart, {len(provisional)} extensions between; "
+            f"{gaps.max() if len(gaps) else float('nan'):.2f} s apart, {len(provisional)} results with "
+            "provisional poses; "
             f"latency page written -> pose known median {np.median(latency):.3f} s, max {latency.max():.3f} s"
         )
-        for name, values in (("pose known", latency), ("analysed", timing["analysed_s"].to_numpy() - written)):
+        analysed = timing["analysed_s" if "analysed_s" in timing else "pose_s"].to_numpy() - written
+        for name, values in (("pose known", latency), ("analysed", analysed)):
             quarters = [f"{np.median(part):.3f}" for part in np.array_split(values, 4)]
             trend = np.polyfit(np.arange(n), values, 1)[0] * 100
             print(

@@ -28,11 +28,14 @@ receiving one TIFF per frame; neither ever reads a half-written page.
 table. Each frame's wall time when it was first seen complete and when its pose was first
 known (the update that followed) give the latency (:meth:`LiveAnalysis.latency_s`).
 
-No Qt here: the command line's ``watch`` and the GUI call the same object from one thread.
+No Qt here: the command line's ``watch`` and the GUI call the same object from one thread; the
+object runs its updates in a thread of its own (:meth:`LiveAnalysis.start_update`), on a table
+taken before, so that the polls and the extensions of the poses go on while one runs.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import time
 from collections.abc import Callable
@@ -114,6 +117,7 @@ class UpdateSchedule:
         self.clock = clock
         self.max_share = float(max_share)
         self._ended = -np.inf
+        self._started = -np.inf
         self._took = 0.0
         self._took_before = 0.0  # the update before the last's (0 before there were two)
 
@@ -134,11 +138,19 @@ class UpdateSchedule:
 
     def run(self, update: Callable[[], object]) -> object:
         """Call ``update()``, timing it; returns what it returns."""
-        started = self.clock()
+        self.begin()
         out = update()
-        self._ended = self.clock()
-        self._took_before, self._took = self._took, self._ended - started
+        self.end()
         return out
+
+    def begin(self) -> None:
+        """An update starts now (one run elsewhere, in a thread of its own: :meth:`end` when it ends)."""
+        self._started = self.clock()
+
+    def end(self) -> None:
+        """The update begun last has ended now."""
+        self._ended = self.clock()
+        self._took_before, self._took = self._took, self._ended - self._started
 
     def sleep_s(self, poll_s: float, now: float | None = None) -> float:
         """How long to sleep before the next poll: ``poll_s``, or less if an update falls due."""
@@ -227,6 +239,9 @@ class LiveAnalysis:
         self._result_frames = 0  # frames it analysed
         self.n_posed = 0
         self._extended_at = -np.inf
+        self._tried = 0  # frames the last update begun was of (one that failed is not tried again on them)
+        self._background: tuple[concurrent.futures.Future, int] | None = None  # (the update, its frames)
+        self._updater: concurrent.futures.ThreadPoolExecutor | None = None
         self.waiting = ""
         self.frame_shape_px: tuple[int, int] | None = None  # (Y, X), once the first frame is read
         self.calibration = None  # the grid calibration, read once with the first frame
@@ -319,11 +334,13 @@ class LiveAnalysis:
         return np.arange(self._first, self._first + self.n_frames)
 
     # -- the kinematics ----------------------------------------------------------------------
-    def _analyze(self, source_sha256: str, frame_index: np.ndarray) -> Result:
+    def _analyze(self, source_sha256: str, frame_index: np.ndarray, table: pd.DataFrame | None = None) -> Result:
+        """``analyze_localizations`` of ``table`` (the fits so far if None); reads nothing else that
+        a poll changes, so that it runs in a thread of its own on a table taken before."""
         from .pipeline import analyze_localizations
 
         return analyze_localizations(
-            self.localizations,
+            self.localizations if table is None else table,
             self.params,
             frame_index,
             source=self.source.name,
@@ -331,6 +348,16 @@ class LiveAnalysis:
             frame_shape_px=self.frame_shape_px,
             calibration=self.calibration,
         )
+
+    @property
+    def n_analysed(self) -> int:
+        """Frames the last update analysed."""
+        return self._result_frames
+
+    @property
+    def updating(self) -> bool:
+        """Whether an update runs in the background (:meth:`start_update`)."""
+        return self._background is not None
 
     def update(self) -> Result | None:
         """The provisional result on the frames localized so far (and the poses it holds known
@@ -341,16 +368,101 @@ class LiveAnalysis:
             return None
         if self._result_frames == self.n_frames and self.result is not None:
             return self.result
+        self._tried = self.n_frames
         try:
             result = self._analyze("", self.frame_index)
         except InputError as error:  # too few frames for tracks, steps or rests yet
             self.waiting = str(error)
             return None
-        self._fresh = []  # (all the fits are in the table analysed)
-        self._known(self.n_frames, analysed=True)
-        self.result, self._result_frames, self.waiting = result, self.n_frames, ""
-        self._updated = result
+        self._adopt(result, self.n_frames)
         return result
+
+    def _adopt(self, result: Result, n_frames: int) -> None:
+        """``result``, an update of the first ``n_frames``, is the newest."""
+        self._known(n_frames, analysed=True)
+        self.result, self._result_frames, self.waiting, self._updated = result, n_frames, "", result
+        if n_frames == self.n_frames:
+            self._fresh = []  # (all the fits are in the table analysed)
+        else:  # an update in the background: the fits that arrived while it ran stay
+            raw = concat_localizations(self._fresh, pool=False)
+            self._fresh = [raw[raw["frame"].to_numpy() >= self._first + n_frames]]
+
+    def start_update(self) -> bool:
+        """Begin an update of the frames localized so far in a thread of its own, while the polls
+        and the extensions of the poses go on; :meth:`collect` takes its result. False if one runs
+        already, or nothing is new since the last begun (one that failed is tried again on more
+        frames only). The update holds the GIL for much of its pandas work, but a poll's reading,
+        detection and fits mostly do not need it."""
+        if self._background is not None or self.params is None or self.n_frames <= self._tried:
+            return False
+        if self._updater is None:
+            self._updater = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="live-update")
+        table, frame_index = self.localizations, self.frame_index  # taken now: the polls go on
+        self._tried = self.n_frames
+        self._background = (self._updater.submit(self._analyze, "", frame_index, table), self.n_frames)
+        return True
+
+    def collect(self, wait: bool = False) -> tuple[bool, Result | None]:
+        """The update begun by :meth:`start_update`, once it has ended (``wait``: waits for it):
+        ``(True, result)``, the result with the frames localized since it began extended
+        (:meth:`extend`), or None while the kinematics cannot be computed yet (:attr:`waiting`
+        says why); ``(False, None)`` while it runs, or when none was begun."""
+        if self._background is None:
+            return False, None
+        future, n_frames = self._background
+        if not wait and not future.done():
+            return False, None
+        self._background = None
+        try:
+            result = future.result()
+        except InputError as error:  # too few frames for tracks, steps or rests yet
+            self.waiting = str(error)
+            return True, None
+        self._adopt(result, n_frames)
+        if self.n_frames > n_frames:
+            self.extend(force=True)
+        return True, self.result
+
+    def advance(self, schedule: UpdateSchedule, now: float | None = None) -> tuple[str, Result | None]:
+        """What follows a poll, in :meth:`follow` and the GUI: take the update that has ended in
+        the background, begin the next one when ``schedule`` says it is due, and extend the poses
+        in between. Returns ``("update", result)`` when an update has ended (its result as
+        :meth:`collect` gives it), ``("poses", result)`` when the poses were extended, else
+        ``("", None)``."""
+        ended, result = self.collect()
+        if ended:
+            schedule.end()
+        now = self.clock() if now is None else now
+        if not self.updating and self.n_frames > self._tried and schedule.due(now):
+            schedule.begin()
+            self.start_update()
+        elif not ended and self.n_frames > self.n_posed:
+            extended = self.extend()
+            if extended is not None:
+                return "poses", extended
+        return ("update", result) if ended else ("", None)
+
+    def wait_s(self, schedule: UpdateSchedule, poll_s: float) -> float:
+        """How long a poll with nothing new may sleep: ``poll_s``, less if an update falls due."""
+        if self.updating or self.n_frames <= self._tried:
+            return poll_s
+        return schedule.sleep_s(poll_s)
+
+    def _sleep(self, sleep: Callable[[float], None], seconds: float) -> None:
+        """``sleep(seconds)``; with ``time.sleep`` while an update runs, woken when it ends."""
+        if self._background is not None and sleep is time.sleep:
+            concurrent.futures.wait([self._background[0]], timeout=seconds)
+        else:
+            sleep(seconds)
+
+    def _stop_updating(self) -> None:
+        """Let an update in the background end (its result is not taken), and its thread go."""
+        if self._background is not None:
+            concurrent.futures.wait([self._background[0]])
+            self._background = None
+        if self._updater is not None:
+            self._updater.shutdown(wait=True)
+            self._updater = None
 
     def extend(self, force: bool = False) -> Result | None:
         """The last update's result with the poses of the frames localized since appended,
@@ -423,6 +535,7 @@ class LiveAnalysis:
         if self._threads is not None:
             self._threads.close()
             self._threads = None
+        self._stop_updating()
         if self.params is None or not self.n_frames:
             raise InputError(f"{self.source.name}: no frame arrived; check the acquisition is writing there")
         if self.changed is None:
@@ -459,8 +572,9 @@ class LiveAnalysis:
         """Poll the source until it is idle, ``max_frames`` are localized, ``stop()`` is true or
         Ctrl-C; while frames arrive, update the kinematics so that results come at most
         ``update_interval_s`` apart, or further where the updates would otherwise take more than
-        a quarter of the time (:class:`UpdateSchedule`; ``on_update(self, result)`` after each),
-        and extend the poses in between (:meth:`extend`; ``on_poses(self, result)`` after each).
+        a quarter of the time (:class:`UpdateSchedule`; each in the background,
+        :meth:`start_update`; ``on_update(self, result)`` once it has ended), and extend the
+        poses in between (:meth:`extend`; ``on_poses(self, result)`` after each).
         Returns why it stopped: ``"idle"``, ``"max_frames"``, ``"stopped"``,
         ``"interrupted"`` (Ctrl-C; the frames localized so far are kept), ``"complete"``
         (``frames``' last frame reached) or ``"changed"`` (the file was replaced, cut short or
@@ -478,15 +592,11 @@ class LiveAnalysis:
                 now = self.clock()
                 if got:
                     last_new = now
-                pending = self.n_frames > self._result_frames
-                if pending and schedule.due(now):
-                    result = schedule.run(self.update)
-                    if on_update is not None:
-                        on_update(self, result)
-                elif self.n_frames > self.n_posed:
-                    result = self.extend()
-                    if result is not None and on_poses is not None:
-                        on_poses(self, result)
+                made, result = self.advance(schedule, now)
+                if made == "update" and on_update is not None:
+                    on_update(self, result)
+                elif made == "poses" and on_poses is not None:
+                    on_poses(self, result)
                 if max_frames is not None and self.n_seen >= max_frames:
                     return "max_frames"
                 if self._wanted() == 0:
@@ -497,7 +607,7 @@ class LiveAnalysis:
                     continue  # more may be waiting: read on before sleeping
                 if now - last_new >= idle_timeout_s:
                     return "idle"
-                sleep(schedule.sleep_s(poll_s) if self.n_frames > self._result_frames else poll_s)
+                self._sleep(sleep, self.wait_s(schedule, poll_s))
         except SourceChanged as error:
             self.changed = error
             return "changed"

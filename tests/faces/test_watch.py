@@ -85,7 +85,7 @@ def test_growing_tiff_is_followed_and_ends_as_analyze(tmp_path, stack):
         poll_s=POLL,
         idle_timeout_s=0.5,
         update_interval_s=0.05,
-        on_update=lambda lv, result: updates.append((lv.n_frames, status_line(lv, result))),
+        on_update=lambda lv, result: updates.append((lv.n_analysed, status_line(lv, result))),
     )
     writer.join()
     assert why == "idle"
@@ -535,7 +535,7 @@ def test_following_extends_the_poses_between_slow_updates(tmp_path, stack):
         poll_s=POLL,
         idle_timeout_s=0.5,
         update_interval_s=60.0,  # one update only, as soon as the kinematics can be computed
-        on_update=lambda lv, result: updates.append(lv.n_frames),
+        on_update=lambda lv, result: updates.append(lv.n_analysed),
         on_poses=lambda lv, result: extended.append(len(result.poses)),
     )
     writer.join()
@@ -545,3 +545,35 @@ def test_following_extends_the_poses_between_slow_updates(tmp_path, stack):
     assert timing["pose_s"].notna().all() and timing["analysed_s"].isna().any()  # posed, not all analysed
     assert_same_result(live.finish(), batch_analyze(path))
     assert live.timing["analysed_s"].notna().all()
+
+
+def test_an_update_runs_in_the_background_while_the_polls_go_on(tmp_path, stack):
+    blank = tmp_path / "blank.tif"
+    blank.write_bytes(tiff_bytes(np.full((3, 64, 64), 100, np.uint16)))
+    empty = LiveAnalysis(blank, pixel_size_nm=PIXEL_NM)
+    empty.poll(limit=2)
+    assert empty.start_update() and empty.updating and not empty.start_update()  # one at a time
+    assert empty.collect(wait=True) == (True, None) and "no particles" in empty.waiting
+    assert not empty.start_update()  # not again on the same frames
+    empty.poll()
+    assert empty.start_update() and empty.collect(wait=True) == (True, None)
+    path = tmp_path / "done.tif"
+    path.write_bytes(tiff_bytes(stack[:24]))
+    live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+    live.poll(limit=12)
+    assert live.start_update()
+    live.poll(limit=6)  # read and localized while the update of the first 12 runs
+    ended, result = live.collect(wait=True)
+    assert ended and not live.updating and live.n_analysed == 12 and live.collect() == (False, None)
+    assert len(result.poses) == 18 and any("frames 12 to 17 are provisional" in m for m in result.messages)
+    alone = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+    alone.poll(limit=12)
+    pd.testing.assert_frame_equal(result.poses.iloc[:12], alone.update().poses)  # the update of its 12 frames
+    timing = live.timing
+    assert timing["analysed_s"].iloc[:12].notna().all() and timing["analysed_s"].iloc[12:].isna().all()
+    assert timing["pose_s"].notna().all()
+    live.poll()
+    assert live.start_update()
+    final = live.finish()  # waits for the update running, then analyses every frame read
+    assert not live.updating and live.n_analysed == 24
+    assert_same_result(final, batch_analyze(path), ignore=("input_sha256", "input"))

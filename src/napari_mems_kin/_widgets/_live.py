@@ -79,20 +79,15 @@ def _follow_loop(live, stop, update_interval_s: float, poll_s: float):
 
     buffer = FrameBuffer()
     live.on_frames = buffer.extend
-    schedule, updated_frames, shown_frames = UpdateSchedule(update_interval_s), 0, 0
+    schedule, shown_frames = UpdateSchedule(update_interval_s), 0
     while not stop():
         got = live.poll()
-        result = None
-        if live.n_frames != updated_frames and schedule.due():
-            result = schedule.run(live.update)
-            updated_frames = live.n_frames
-        elif live.n_frames > live.n_posed:  # the newer frames' poses, provisional, in between
-            result = live.extend()
+        _, result = live.advance(schedule)  # an update ended, or the newer frames' poses extended
         frames = buffer.frames() if buffer.n != shown_frames else None
         shown_frames = buffer.n
         yield frames, result, status_line(live, live.result)
         if not got:
-            time.sleep(schedule.sleep_s(poll_s) if live.n_frames != updated_frames else poll_s)
+            time.sleep(live.wait_s(schedule, poll_s))
     return live.finish()
 
 
