@@ -415,11 +415,13 @@ def prepare_localizations(
     calibration: Calibration | None,
     frame_shape_px: tuple[int, int] | None,
     messages: list[str],
+    frame_index: np.ndarray | None = None,
 ) -> pd.DataFrame:
     """The fits as the analysis takes them: without earlier links and roles, at ``params``' pixel
     size, undistorted by the ``calibration`` (frames of another size refused) and with the
     ``excluded_fits`` marked (notes appended to ``messages``). A copy; ``params`` calibrated
-    (:func:`calibrated_parameters`)."""
+    (:func:`calibrated_parameters`). With ``frame_index`` (the frames analysed), ``roi_frame``
+    is checked to be among them first."""
     table = table.drop(columns=[c for c in ("particle", "role") if c in table.columns]).copy()
     table = at_pixel_size(table, params)  # fits made before the pixel size in use was set (the GUI)
     if calibration is not None:
@@ -428,6 +430,8 @@ def prepare_localizations(
         if frame_shape_px is not None:
             check_frame_shape(calibration, frame_shape_px)
         table = apply_calibration(table, calibration)
+    if frame_index is not None:
+        check_roi_frame(params, frame_index)
     return apply_exclusions(table, params.excluded_fits, messages)
 
 
@@ -472,9 +476,8 @@ def analyze_localizations(
         messages.append(UNCALIBRATED)
     if table.empty:
         raise InputError("no particles were found in any frame; lower {k} or {min_area}, or check the stack")
-    table = prepare_localizations(table, params, calibration, frame_shape_px, messages)
     frame_index = np.asarray(frame_index)
-    check_roi_frame(params, frame_index)
+    table = prepare_localizations(table, params, calibration, frame_shape_px, messages, frame_index)
     drawn = params.device_roi is not None or bool(params.reference_rois) or bool(params.bodies)
     bodies = _link_and_find_bodies(table, params, frame_index, messages)
     table = bodies.table

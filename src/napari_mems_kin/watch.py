@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import threading
 import time
 from collections.abc import Callable
 
@@ -147,10 +148,12 @@ class UpdateSchedule:
         """An update starts now (one run elsewhere, in a thread of its own: :meth:`end` when it ends)."""
         self._started = self.clock()
 
-    def end(self) -> None:
-        """The update begun last has ended now."""
+    def end(self, took_s: float | None = None) -> None:
+        """The update begun last has ended now; ``took_s``: what it took (an update in a thread of
+        its own: its CPU time), else the time since :meth:`begin`."""
         self._ended = self.clock()
-        self._took_before, self._took = self._took, self._ended - self._started
+        took = self._ended - self._started if took_s is None or not np.isfinite(took_s) else took_s
+        self._took_before, self._took = self._took, took
 
     def sleep_s(self, poll_s: float, now: float | None = None) -> float:
         """How long to sleep before the next poll: ``poll_s``, or less if an update falls due."""
@@ -228,6 +231,7 @@ class LiveAnalysis:
         self._tables: list[pd.DataFrame] = []
         self._fresh: list[pd.DataFrame] = []  # the fits since the last update, as fitted
         self._scale = float("nan")  # the last update's pooled noise scale (pool_noise_scale)
+        self._table_scale = float("nan")  # ... and the table's, as last joined
         self._table: pd.DataFrame | None = None
         self.n_seen = 0  # frames the source gave, all of them (also before --frames' first)
         self.n_frames = 0  # frames localized
@@ -238,10 +242,12 @@ class LiveAnalysis:
         self._updated: Result | None = None  # the last update's result (without provisional poses)
         self._result_frames = 0  # frames it analysed
         self.n_posed = 0
+        self._covered = 0  # frames self.result holds the poses of
+        self._ends: pd.DataFrame | None = None  # the last update's tracks' last positions (track_ends)
         self._extended_at = -np.inf
         self._tried = 0  # frames the last update begun was of (one that failed is not tried again on them)
-        self._background: tuple[concurrent.futures.Future, int] | None = None  # (the update, its frames)
-        self._updater: concurrent.futures.ThreadPoolExecutor | None = None
+        self._background: tuple | None = None  # (the update's future, its frames, its table's scale)
+        self.took_s = float("nan")  # the CPU time the last update in the background took
         self.waiting = ""
         self.frame_shape_px: tuple[int, int] | None = None  # (Y, X), once the first frame is read
         self.calibration = None  # the grid calibration, read once with the first frame
@@ -324,8 +330,8 @@ class LiveAnalysis:
             raw = concat_localizations(self._tables, pool=False)  # the fits as fitted, joined once
             if self._tables:
                 self._tables = [raw]
-            self._scale = pooled_noise_scale(raw)
-            self._table = pool_noise_scale(raw, self._scale)
+            self._table_scale = pooled_noise_scale(raw)
+            self._table = pool_noise_scale(raw, self._table_scale)
         return self._table
 
     @property
@@ -362,25 +368,33 @@ class LiveAnalysis:
     def update(self) -> Result | None:
         """The provisional result on the frames localized so far (and the poses it holds known
         from now), or None while the kinematics cannot be computed yet (:attr:`waiting` says
-        why). Costs one :func:`~napari_mems_kin.pipeline.analyze_localizations` of the table."""
+        why). Costs one :func:`~napari_mems_kin.pipeline.analyze_localizations` of the table;
+        an update running in the background is waited for first (its result taken)."""
+        if self._background is not None:
+            self.collect(wait=True)
         if self.params is None or not self.n_frames:
             self.waiting = "no frame yet"
             return None
         if self._result_frames == self.n_frames and self.result is not None:
             return self.result
         self._tried = self.n_frames
+        table = self.localizations
         try:
-            result = self._analyze("", self.frame_index)
+            result = self._analyze("", self.frame_index, table)
         except InputError as error:  # too few frames for tracks, steps or rests yet
             self.waiting = str(error)
             return None
-        self._adopt(result, self.n_frames)
+        self._adopt(result, self.n_frames, self._table_scale)
         return result
 
-    def _adopt(self, result: Result, n_frames: int) -> None:
-        """``result``, an update of the first ``n_frames``, is the newest."""
+    def _adopt(self, result: Result, n_frames: int, scale: float) -> None:
+        """``result``, an update of the first ``n_frames`` whose fits were pooled at ``scale``, is the newest."""
+        from .kinematics.provisional import track_ends
+
         self._known(n_frames, analysed=True)
         self.result, self._result_frames, self.waiting, self._updated = result, n_frames, "", result
+        self._covered, self._scale = n_frames, scale
+        self._ends = track_ends(result.localizations)
         if n_frames == self.n_frames:
             self._fresh = []  # (all the fits are in the table analysed)
         else:  # an update in the background: the fits that arrived while it ran stay
@@ -392,33 +406,45 @@ class LiveAnalysis:
         and the extensions of the poses go on; :meth:`collect` takes its result. False if one runs
         already, or nothing is new since the last begun (one that failed is tried again on more
         frames only). The update holds the GIL for much of its pandas work, but a poll's reading,
-        detection and fits mostly do not need it."""
+        detection and fits mostly do not need it. The thread is a daemon: a second Ctrl-C ends
+        the program without waiting for it."""
         if self._background is not None or self.params is None or self.n_frames <= self._tried:
             return False
-        if self._updater is None:
-            self._updater = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="live-update")
         table, frame_index = self.localizations, self.frame_index  # taken now: the polls go on
         self._tried = self.n_frames
-        self._background = (self._updater.submit(self._analyze, "", frame_index, table), self.n_frames)
+        future: concurrent.futures.Future = concurrent.futures.Future()
+
+        def run() -> None:
+            started = time.thread_time()  # its CPU: the share it takes of the cores is what the schedule bounds
+            try:
+                result = self._analyze("", frame_index, table)
+            except BaseException as error:  # given to collect, in the thread that follows
+                future.set_exception(error)
+            else:
+                future.set_result((result, time.thread_time() - started))
+
+        self._background = (future, self.n_frames, self._table_scale)
+        threading.Thread(target=run, name="live-update", daemon=True).start()
         return True
 
     def collect(self, wait: bool = False) -> tuple[bool, Result | None]:
         """The update begun by :meth:`start_update`, once it has ended (``wait``: waits for it):
         ``(True, result)``, the result with the frames localized since it began extended
         (:meth:`extend`), or None while the kinematics cannot be computed yet (:attr:`waiting`
-        says why); ``(False, None)`` while it runs, or when none was begun."""
+        says why); ``(False, None)`` while it runs, or when none was begun. :attr:`took_s` is
+        the CPU time it took (its thread's; beside the polls, its wall time is longer)."""
         if self._background is None:
             return False, None
-        future, n_frames = self._background
+        future, n_frames, scale = self._background
         if not wait and not future.done():
             return False, None
         self._background = None
         try:
-            result = future.result()
+            result, self.took_s = future.result()
         except InputError as error:  # too few frames for tracks, steps or rests yet
             self.waiting = str(error)
             return True, None
-        self._adopt(result, n_frames)
+        self._adopt(result, n_frames, scale)
         if self.n_frames > n_frames:
             self.extend(force=True)
         return True, self.result
@@ -431,12 +457,12 @@ class LiveAnalysis:
         ``("", None)``."""
         ended, result = self.collect()
         if ended:
-            schedule.end()
+            schedule.end(self.took_s)
         now = self.clock() if now is None else now
         if not self.updating and self.n_frames > self._tried and schedule.due(now):
             schedule.begin()
             self.start_update()
-        elif not ended and self.n_frames > self.n_posed:
+        elif not ended and self.n_frames > self._covered:
             extended = self.extend()
             if extended is not None:
                 return "poses", extended
@@ -455,26 +481,18 @@ class LiveAnalysis:
         else:
             sleep(seconds)
 
-    def _stop_updating(self) -> None:
-        """Let an update in the background end (its result is not taken), and its thread go."""
-        if self._background is not None:
-            concurrent.futures.wait([self._background[0]])
-            self._background = None
-        if self._updater is not None:
-            self._updater.shutdown(wait=True)
-            self._updater = None
-
     def extend(self, force: bool = False) -> Result | None:
         """The last update's result with the poses of the frames localized since appended,
         provisional (:func:`~napari_mems_kin.kinematics.provisional.provisional_poses`); its steps,
-        uncertainties and summary are the update's. None before the first update, when nothing
-        is new, within :data:`PROVISIONAL_INTERVAL_S` of the last extension (unless ``force``),
-        or where the new frames cannot be registered (the next update will say why)."""
+        uncertainties, summary and other tables (stability mode's stage, the bodies' poses) are
+        the update's. None before the first update, when nothing is new, within
+        :data:`PROVISIONAL_INTERVAL_S` of the last extension (unless ``force``), or where the
+        new frames cannot be registered (the next update will say why)."""
         from .kinematics.provisional import provisional_poses
         from .pipeline import prepare_localizations
 
         updated, now = self._updated, self.clock()
-        if updated is None or self.n_frames <= self.n_posed:
+        if updated is None or self.n_frames <= self._covered:
             return None
         if not force and now - self._extended_at < PROVISIONAL_INTERVAL_S:
             return None
@@ -495,6 +513,7 @@ class LiveAnalysis:
             params.weighting,
             params.registration,
             role="stage" if updated.stage is not None else "device",
+            ends=self._ends,
         )
         if poses is None:
             return None
@@ -510,14 +529,13 @@ class LiveAnalysis:
             f"update's tracks; its steps and uncertainties are of frames {self._first} to {first - 1}"
         )
         self._known(self.n_frames)
-        self.result = result
+        self.result, self._covered = result, self.n_frames
         return result
 
     def _known(self, n_frames: int, analysed: bool = False) -> None:
         now = self.clock()
         for i in range(self.n_posed, n_frames):
-            if np.isnan(self._pose[i]):
-                self._pose[i] = now
+            self._pose[i] = now
         self.n_posed = max(self.n_posed, n_frames)
         if analysed:
             for i in range(self._result_frames, n_frames):
@@ -535,7 +553,9 @@ class LiveAnalysis:
         if self._threads is not None:
             self._threads.close()
             self._threads = None
-        self._stop_updating()
+        if self._background is not None:  # let it end: the final analysis is not to share the CPU with it
+            concurrent.futures.wait([self._background[0]])
+            self._background = None
         if self.params is None or not self.n_frames:
             raise InputError(f"{self.source.name}: no frame arrived; check the acquisition is writing there")
         if self.changed is None:
@@ -554,7 +574,7 @@ class LiveAnalysis:
                 f"frames {self._first} to {self._first + self.n_frames - 1} were analysed"
             )
         self._known(self.n_frames, analysed=True)
-        self.result, self._result_frames = result, self.n_frames
+        self.result, self._result_frames, self._covered = result, self.n_frames, self.n_frames
         return result
 
     # -- following -----------------------------------------------------------------------------

@@ -125,6 +125,20 @@ def test_update_schedule_stretches_the_interval_of_slow_updates():
     assert schedule.next_due - 3.0 == pytest.approx(0.6 / 0.25)
     assert schedule.sleep_s(5.0, now=4.0) == pytest.approx(schedule.next_due - 4.0)
     assert schedule.sleep_s(0.2, now=4.0) == 0.2 and schedule.sleep_s(0.2, now=10.0) == 0.0
+    # an update in a thread of its own: begun, then seen ended; what it took is its CPU, given
+    schedule = UpdateSchedule(1.0, clock=lambda: now[0])
+    for start in (20.0, 30.0):
+        now[0] = start
+        schedule.begin()
+        now[0] = start + 2.0  # seen ended 2 s later, beside the polls
+        schedule.end(took_s=0.5)
+    assert schedule.interval == pytest.approx(0.5 / (0.9 * 0.25)) and schedule.next_due == pytest.approx(
+        32.0 + 0.9 * schedule.interval - 0.5
+    )
+    schedule.begin()
+    now[0] += 0.1
+    schedule.end(float("nan"))  # unknown: the time since begin
+    assert schedule.interval == 1.0  # 0.1 s: quick again
     for share in (0.0, -0.1, 1.5):
         with pytest.raises(ValueError, match="max_share"):
             UpdateSchedule(1.0, max_share=share)
@@ -525,22 +539,35 @@ def test_the_poses_are_extended_between_updates_and_the_next_update_replaces_the
 def test_following_extends_the_poses_between_slow_updates(tmp_path, stack):
     path = tmp_path / "acquisition.tif"
     path.touch()
-    enough = threading.Event()  # the first update is made of 12 frames, enough for the kinematics
-    writer = Writer(path, stack, fps=50, after=lambda index: index == 11 and enough.set())
+    # the writer waits after 12 frames until the first update (of them) has ended: the frames
+    # after it are posed by extensions, however slow the machine
+    enough, updated = threading.Event(), threading.Event()
+
+    def after(index):
+        if index == 11:
+            enough.set()
+            assert updated.wait(timeout=60)
+
+    writer = Writer(path, stack, fps=50, after=after)
     live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
     updates, extended = [], []
+
+    def on_update(lv, result):
+        updates.append((lv.n_analysed, result is not None))
+        updated.set()
+
     writer.start()
     assert enough.wait(timeout=30)
     live.follow(
         poll_s=POLL,
         idle_timeout_s=0.5,
         update_interval_s=60.0,  # one update only, as soon as the kinematics can be computed
-        on_update=lambda lv, result: updates.append(lv.n_analysed),
+        on_update=on_update,
         on_poses=lambda lv, result: extended.append(len(result.poses)),
     )
     writer.join()
+    assert updates == [(12, True)]
     assert extended and extended == sorted(extended) and extended[-1] == len(stack)
-    assert all(n < len(stack) for n in updates)
     timing = live.timing
     assert timing["pose_s"].notna().all() and timing["analysed_s"].isna().any()  # posed, not all analysed
     assert_same_result(live.finish(), batch_analyze(path))
@@ -560,9 +587,19 @@ def test_an_update_runs_in_the_background_while_the_polls_go_on(tmp_path, stack)
     path = tmp_path / "done.tif"
     path.write_bytes(tiff_bytes(stack[:24]))
     live = LiveAnalysis(path, pixel_size_nm=PIXEL_NM)
+    release = threading.Event()
+    analyze_now = live._analyze
+
+    def held(*args):  # the update waits until the polls below are done
+        assert release.wait(timeout=60)
+        return analyze_now(*args)
+
+    live._analyze = held
     live.poll(limit=12)
     assert live.start_update()
     live.poll(limit=6)  # read and localized while the update of the first 12 runs
+    assert live.updating and live.collect() == (False, None)
+    release.set()
     ended, result = live.collect(wait=True)
     assert ended and not live.updating and live.n_analysed == 12 and live.collect() == (False, None)
     assert len(result.poses) == 18 and any("frames 12 to 17 are provisional" in m for m in result.messages)
@@ -572,7 +609,15 @@ def test_an_update_runs_in_the_background_while_the_polls_go_on(tmp_path, stack)
     timing = live.timing
     assert timing["analysed_s"].iloc[:12].notna().all() and timing["analysed_s"].iloc[12:].isna().all()
     assert timing["pose_s"].notna().all()
-    live.poll()
+    release.clear()
+    live.poll(limit=3)
+    assert live.start_update()  # of 21 frames, held
+    live.poll(limit=3)
+    assert len(live.extend(force=True).poses) == 24  # extended from the update of 12 meanwhile
+    release.set()
+    ended, result = live.collect(wait=True)
+    assert ended and live.n_analysed == 21 and len(result.poses) == 24  # the frames posed stay posed
+    assert any("frames 21 to 23 are provisional" in m for m in result.messages)
     assert live.start_update()
     final = live.finish()  # waits for the update running, then analyses every frame read
     assert not live.updating and live.n_analysed == 24

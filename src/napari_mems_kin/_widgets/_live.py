@@ -133,7 +133,9 @@ class FollowControls:
         parent = self.container.native
         self._grow_layer = Redraw(parent, self._show_frames, LAYER_INTERVAL_MS)
         self._go_to_newest = Redraw(parent, self._show_newest_frame)
-        self._show_provisional = Redraw(parent, self._show_newest, RESULT_INTERVAL_MS)
+        self._show_provisional = Redraw(parent, self._show_newest)  # at the next turn ...
+        self._show_provisional_later = Redraw(parent, self._show_newest, RESULT_INTERVAL_MS)  # ... or later
+        self._result_shown_at = -np.inf
         self._next_fits = Redraw(parent, self._show_fits)
         self._next_result = Redraw(parent, self._show_result)
         self.container.native.destroyed.connect(self._close)
@@ -178,7 +180,7 @@ class FollowControls:
             self._set_toggle(False)
             report(self.status, error)
             return
-        self._stop, self._frames = False, None
+        self._stop, self._frames, self._fits_shown = False, None, None
         self.layer_name = LIVE_PREFIX + Path(text).name
         self.worker = create_worker(
             _follow,
@@ -196,8 +198,9 @@ class FollowControls:
 
     def _arrived(self, update) -> None:
         """A poll's news: the frames are buffered and the newest result kept; both are drawn
-        coalesced (the layer at most every LAYER_INTERVAL_MS, a result once per turn of the event
-        loop), so a burst of news costs the GUI one redraw, not one per poll."""
+        coalesced (the layer at most every LAYER_INTERVAL_MS, a result at the next turn of the
+        event loop but at most every RESULT_INTERVAL_MS), so a burst of news costs the GUI one
+        redraw, not one per poll."""
         if self._closed:
             return
         frames, result, status = update
@@ -206,12 +209,16 @@ class FollowControls:
             self._grow_layer()
         if result is not None:
             self._provisional = result
-            self._show_provisional()
+            if time.monotonic() - self._result_shown_at >= RESULT_INTERVAL_MS / 1000:
+                self._show_provisional()
+            else:
+                self._show_provisional_later()
         self.status.value = status
 
     def _show_newest(self) -> None:
         result, self._provisional = self._provisional, None
         if result is not None and not self._closed and self.worker is not None:
+            self._result_shown_at = time.monotonic()
             self._show(result, final=False)
 
     def _show_frames(self) -> None:

@@ -6,7 +6,8 @@ since the last one get a provisional pose here, at a cost that does not grow wit
 
 1. their fits are linked to the analysis's tracks as its linking would have continued them
    (:func:`~napari_mems_kin.kinematics.tracks.continue_tracks`, from each track's last position
-   in the analysis), and take their track's role (device, reference, stage);
+   in the analysis, :func:`track_ends`: every track, so that a fit near a track of no role is
+   not taken by a device's), and take their track's role (device, reference, stage);
 2. the last :data:`WINDOW_FRAMES` analysed frames and the new ones are registered together by
    :func:`~napari_mems_kin.kinematics.registration.device_poses`, with the analysis's weighting,
    registration and reference correction (the one it chose under ``auto``);
@@ -28,7 +29,7 @@ from ..errors import InputError
 from .registration import POSE_COLUMNS, device_poses
 from .tracks import continue_tracks
 
-__all__ = ["WINDOW_FRAMES", "provisional_poses"]
+__all__ = ["WINDOW_FRAMES", "provisional_poses", "track_ends"]
 
 #: Analysed frames registered beside the new ones (the model's and the offset's frames): the
 #: offset's noise is the poses' over about this many frames, far below one frame's.
@@ -38,6 +39,18 @@ WINDOW_FRAMES = 64
 _OFFSET_COLUMNS = ["x_nm", "y_nm", "theta_urad", "drift_x_nm", "drift_y_nm", "drift_theta_urad"]
 #: The localization columns the registration reads.
 _COLUMNS = ["frame", "particle", "role", "status", "x_nm", "y_nm", "x_se_nm", "y_se_nm", "precision_nm"]
+
+
+def track_ends(localizations: pd.DataFrame) -> pd.DataFrame:
+    """Each track's last position and its role: ``x_nm, y_nm, role`` indexed by ``particle``, of
+    the linked, converged fits of an analysis's ``localizations`` (the tracks the linking would
+    continue from)."""
+    linked = localizations[
+        (localizations["particle"].to_numpy() >= 0) & (localizations["status"] == "converged").to_numpy()
+    ]
+    columns = ["x_nm", "y_nm", "role"] if "role" in linked.columns else ["x_nm", "y_nm"]
+    ends = linked.sort_values("frame", kind="stable").groupby("particle")[columns].last()
+    return ends if "role" in ends.columns else ends.assign(role="unassigned")
 
 
 def provisional_poses(
@@ -51,6 +64,7 @@ def provisional_poses(
     registration: str,
     role: str = "device",
     window_frames: int = WINDOW_FRAMES,
+    ends: pd.DataFrame | None = None,
 ) -> pd.DataFrame | None:
     """The poses of ``new_frames``, registered against an analysis of the frames before them.
 
@@ -75,6 +89,8 @@ def provisional_poses(
         The body posed: ``device``, or ``stage`` in stability mode.
     window_frames : int
         Analysed frames registered with the new ones.
+    ends : DataFrame, optional
+        :func:`track_ends` of ``localizations``, made once for many calls.
 
     Returns
     -------
@@ -97,7 +113,7 @@ def provisional_poses(
     before = localizations.loc[kept, [c for c in _COLUMNS if c in localizations.columns]]
     if before.empty:
         return None
-    last = before.sort_values("frame", kind="stable").groupby("particle")[["x_nm", "y_nm", "role"]].last()
+    last = track_ends(localizations) if ends is None else ends
     converged = new_fits[(new_fits["status"] == "converged").to_numpy()]
     particle = continue_tracks(
         converged["frame"].to_numpy(),
@@ -109,6 +125,7 @@ def provisional_poses(
     )
     joined = converged.assign(particle=particle)[particle >= 0]
     joined = joined.assign(role=last["role"].reindex(joined["particle"]).to_numpy())
+    joined = joined[joined["role"].isin([role, "reference"]).to_numpy()]  # (a track of no role: left out)
     table = pd.concat([before, joined[[c for c in before.columns if c in joined.columns]]], ignore_index=True)
     frame_index = np.concatenate([window, new_frames])
     mode = "rigid" if reference_correction == "rigid" else "translation"
