@@ -20,7 +20,7 @@ sensor, 8 MB a page), 250 positions unless told (500 fit the field with ``--step
    ones (in their standard errors); and the final result against ``analyze``. The writer runs
    alone first, for the rate the machine writes pages at without a follower, and both processes'
    CPU time per page is printed (the follower's by thread: detection, the main thread's reading,
-   fitting and updates, the SHA-256, numba's own).
+   fitting and extensions, the SHA-256, numba's own, and the threads that ended: the updates').
    ``--writer preallocated`` (the default) writes into a file whose memory is set aside before
    the clock (``fallocate``, in RAM on ``/dev/shm`` where there is one), as a camera's recorder
    streams into a preallocated file: on this VM a page written to fresh page-cache memory costs
@@ -233,10 +233,10 @@ def main() -> None:
             posed(lv, result)
 
         writer = _writer(context, source, path, args.fps, times, preallocate)
-        before = _thread_cpu_s()
+        before, process_before = _thread_cpu_s(), time.process_time()
         extended = {"on_poses": posed} if "on_poses" in inspect.signature(live.follow).parameters else {}
         live.follow(poll_s=0.2, idle_timeout_s=2.0, update_interval_s=1.0, on_update=updated, **extended)
-        after = _thread_cpu_s()
+        after, process_cpu = _thread_cpu_s(), time.process_time() - process_before
         writer.join()
         written, writer_cpu = np.load(times), float(np.load(times.with_suffix(".cpu.npy"))[0])
         result = live.finish()
@@ -260,10 +260,12 @@ def main() -> None:
             )
         _compare_provisional(provisional, result.poses)
         spent = {name: seconds - before.get(name, 0.0) for name, seconds in after.items()}
+        if after:  # threads that ended (the updates') are in the process's time only
+            spent["ended threads"] = max(0.0, process_cpu - sum(spent.values()))
         threads = ", ".join(f"{name} {seconds / n * 1e3:.1f}" for name, seconds in sorted(spent.items()) if seconds > 0)
         print(
             f"  CPU a page, ms: the writer {writer_cpu / n * 1e3:.1f}; the follower "
-            f"{sum(spent.values()) / n * 1e3:.1f} ({threads})"
+            f"{(process_cpu if after else sum(spent.values())) / n * 1e3:.1f} ({threads})"
         )
         pixels, _ = open_stack(path)
         batch = analyze(pixels, pixel_size_nm=PIXEL_NM, source=str(path), source_sha256=file_sha256(path))
