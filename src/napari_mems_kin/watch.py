@@ -88,15 +88,17 @@ class UpdateSchedule:
     updates are quick, and the updates never more than ``max_share`` of the time.
 
     An update is due ``interval`` after the previous one ended, less the time the previous one
-    took and a tenth of the interval for the poll in between: the next result is then known within
+    ran and a tenth of the interval for the poll in between: the next result is then known within
     ``interval`` of the last (while updates take the same time, give or take that tenth), and the
     updates start 0.9 ``interval`` apart. The ``interval`` is ``interval_s``, stretched to
     ``took / (0.9 max_share)`` once the last two updates both took longer than ``max_share`` of
     0.9 ``interval_s`` (``took`` the shorter of the two: one slow update, a cold cache's first,
-    does not stretch it). An update recomputes the kinematics of every frame so far, so its cost
-    grows with the acquisition, and updates once a second would in time leave no time to read and
-    localize the frames arriving (at 2048² and 50 frames/s an update on 1000 frames takes
-    ~0.5-0.8 s), and the lag would grow without end; stretched, the reading keeps up.
+    does not stretch it; an update in a thread of its own, :meth:`end`, stretches it by its CPU
+    time, the share of the cores it takes from the reading). An update recomputes the kinematics
+    of every frame so far, so its cost grows with the acquisition, and updates once a second
+    would in time leave no time to read and localize the frames arriving (at 2048² and 50
+    frames/s an update on 1000 frames takes ~0.3-0.8 s), and the lag would grow without end;
+    stretched, the reading keeps up.
     :meth:`sleep_s` caps a poll's sleep at the time left until the next update is due.
 
     Parameters
@@ -119,8 +121,9 @@ class UpdateSchedule:
         self.max_share = float(max_share)
         self._ended = -np.inf
         self._started = -np.inf
-        self._took = 0.0
+        self._took = 0.0  # what the last update took (an update in a thread: its CPU)
         self._took_before = 0.0  # the update before the last's (0 before there were two)
+        self._ran = 0.0  # the last update's wall time, from begin to end
 
     @property
     def interval(self) -> float:
@@ -131,7 +134,7 @@ class UpdateSchedule:
     def next_due(self) -> float:
         """The clock time the next update is due at."""
         interval = self.interval
-        return self._ended + 0.9 * interval - self._took
+        return self._ended + 0.9 * interval - self._ran
 
     def due(self, now: float | None = None) -> bool:
         """Whether an update is due now."""
@@ -152,7 +155,8 @@ class UpdateSchedule:
         """The update begun last has ended now; ``took_s``: what it took (an update in a thread of
         its own: its CPU time), else the time since :meth:`begin`."""
         self._ended = self.clock()
-        took = self._ended - self._started if took_s is None or not np.isfinite(took_s) else took_s
+        self._ran = self._ended - self._started
+        took = self._ran if took_s is None or not np.isfinite(took_s) else took_s
         self._took_before, self._took = self._took, took
 
     def sleep_s(self, poll_s: float, now: float | None = None) -> float:

@@ -132,8 +132,9 @@ def test_update_schedule_stretches_the_interval_of_slow_updates():
         schedule.begin()
         now[0] = start + 2.0  # seen ended 2 s later, beside the polls
         schedule.end(took_s=0.5)
+    # stretched by its CPU, due on its wall time (the next result within the interval of the last)
     assert schedule.interval == pytest.approx(0.5 / (0.9 * 0.25)) and schedule.next_due == pytest.approx(
-        32.0 + 0.9 * schedule.interval - 0.5
+        32.0 + 0.9 * schedule.interval - 2.0
     )
     schedule.begin()
     now[0] += 0.1
