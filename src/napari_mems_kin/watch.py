@@ -446,7 +446,7 @@ class LiveAnalysis:
         try:
             result, self.took_s = future.result()
         except InputError as error:  # too few frames for tracks, steps or rests yet
-            self.waiting = str(error)
+            self.waiting, self.took_s = str(error), float("nan")  # (the schedule takes its wall time)
             return True, None
         self._adopt(result, n_frames, scale)
         if self.n_frames > n_frames:
