@@ -26,7 +26,7 @@ receiving one TIFF per frame; neither ever reads a half-written page.
 
 :meth:`LiveAnalysis.finish` is the final result: ``analyze`` of the finished stack, table for
 table. Each frame's wall time when it was first seen complete and when its pose was first
-known (the update that followed) give the latency (:meth:`LiveAnalysis.latency_s`).
+known (an extension's or an update's) give the latency (:meth:`LiveAnalysis.latency_s`).
 
 No Qt here: the command line's ``watch`` and the GUI call the same object from one thread; the
 object runs its updates in a thread of its own (:meth:`LiveAnalysis.start_update`), on a table
@@ -391,14 +391,16 @@ class LiveAnalysis:
         self._adopt(result, self.n_frames, self._table_scale)
         return result
 
-    def _adopt(self, result: Result, n_frames: int, scale: float) -> None:
-        """``result``, an update of the first ``n_frames`` whose fits were pooled at ``scale``, is the newest."""
+    def _adopt(self, result: Result, n_frames: int, scale: float, ends: pd.DataFrame | None = None) -> None:
+        """``result``, an update of the first ``n_frames`` whose fits were pooled at ``scale``, is
+        the newest; ``ends``: its tracks' ends (:func:`~napari_mems_kin.kinematics.provisional.track_ends`),
+        made here if not given."""
         from .kinematics.provisional import track_ends
 
         self._known(n_frames, analysed=True)
         self.result, self._result_frames, self.waiting, self._updated = result, n_frames, "", result
         self._covered, self._scale = n_frames, scale
-        self._ends = track_ends(result.localizations)
+        self._ends = track_ends(result.localizations) if ends is None else ends
         if n_frames == self.n_frames:
             self._fresh = []  # (all the fits are in the table analysed)
         else:  # an update in the background: the fits that arrived while it ran stay
@@ -419,13 +421,16 @@ class LiveAnalysis:
         future: concurrent.futures.Future = concurrent.futures.Future()
 
         def run() -> None:
+            from .kinematics.provisional import track_ends
+
             started = time.thread_time()  # its CPU: the share it takes of the cores is what the schedule bounds
             try:
                 result = self._analyze("", frame_index, table)
+                ends = track_ends(result.localizations)  # (here, not on the thread that follows)
             except BaseException as error:  # given to collect, in the thread that follows
                 future.set_exception(error)
             else:
-                future.set_result((result, time.thread_time() - started))
+                future.set_result((result, ends, time.thread_time() - started))
 
         self._background = (future, self.n_frames, self._table_scale)
         threading.Thread(target=run, name="live-update", daemon=True).start()
@@ -444,11 +449,11 @@ class LiveAnalysis:
             return False, None
         self._background = None
         try:
-            result, self.took_s = future.result()
+            result, ends, self.took_s = future.result()
         except InputError as error:  # too few frames for tracks, steps or rests yet
             self.waiting, self.took_s = str(error), float("nan")  # (the schedule takes its wall time)
             return True, None
-        self._adopt(result, n_frames, scale)
+        self._adopt(result, n_frames, scale, ends)
         if self.n_frames > n_frames:
             self.extend(force=True)
         return True, self.result
